@@ -1,0 +1,705 @@
+"""The NURBS kernel: vectorised curves and surfaces.
+
+:class:`NurbsCurve` (2D curves in uv or in the flat plane, 3D space curves) and
+:class:`NurbsSurface` are frozen, validated values holding read-only arrays. Every
+evaluation is vectorised over the parameters: knot spans are found with
+``np.searchsorted`` and the non-zero B-spline basis functions and their derivatives
+are computed for all points at once (Piegl & Tiller, *The NURBS Book*, A2.2 with the
+derivative recurrence of eq 2.9, vectorised over points). Rational curves and surfaces are
+evaluated in homogeneous coordinates and divided by the quotient rule (P&T A4.2, A4.4).
+
+Conventions
+-----------
+* Full clamped knot vectors only: the first and last knot are repeated ``degree + 1``
+  times, interior knots at most ``degree`` times.
+* Parameters outside the domain are clamped to it (evaluating a clamped NURBS outside
+  its domain has no geometric meaning); NaN or inf parameters raise :class:`ShapeError`.
+* Surface control points are ``(nu, nv, 3)``: the first index runs along u.
+
+Bad input raises a :class:`gridkit.errors.NurbsError` subclass with a one-line message.
+geomdl is imported only inside :meth:`NurbsCurve.from_geomdl` / ``to_geomdl`` (and the
+surface equivalents), never at module import time.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from gridkit.errors import DegreeError, KnotVectorError, NurbsError, ShapeError, WeightError
+
+__all__ = ["NurbsCurve", "NurbsSurface"]
+
+_HALF_SQRT2 = math.sqrt(0.5)
+
+
+# ----------------------------------------------------------------------------------------
+# input conversion and validation
+# ----------------------------------------------------------------------------------------
+def _float_array(value: Any, name: str, error: type[NurbsError] = ShapeError) -> np.ndarray:
+    """``np.asarray(value, float)`` raising ``error`` instead of a numpy error."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise error(f"{name} must be an array of real numbers ({exc})") from None
+    return arr
+
+
+def _check_finite(arr: np.ndarray, name: str, error: type[NurbsError] = ShapeError) -> None:
+    if not np.all(np.isfinite(arr)):
+        raise error(f"{name} contains NaN or inf; all values must be finite")
+
+
+def _as_degree(value: Any, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise DegreeError(f"{name} must be an integer >= 1, got {value!r}")
+    if value < 1:
+        raise DegreeError(f"{name} must be an integer >= 1, got {value}")
+    return int(value)
+
+
+def _as_count(value: Any, name: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise NurbsError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    if value < minimum:
+        raise NurbsError(f"{name} must be an integer >= {minimum}, got {value}")
+    return int(value)
+
+
+def _as_order(value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise NurbsError(f"order must be an integer >= 0, got {value!r}")
+    return int(value)
+
+
+def _as_positive(value: Any, name: str, allow_zero: bool = False) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise NurbsError(f"{name} must be a real number, got {value!r}") from None
+    if not math.isfinite(x) or x < 0.0 or (x == 0.0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise NurbsError(f"{name} must be finite and {bound}, got {value!r}")
+    return x
+
+
+def _check_knots(knots: Any, degree: int, count: int, name: str) -> np.ndarray:
+    """Validate a full clamped knot vector for ``count`` control points."""
+    arr = _float_array(knots, name, KnotVectorError)
+    if arr.ndim != 1:
+        raise KnotVectorError(f"{name} must be 1-D, got shape {arr.shape}")
+    need = count + degree + 1
+    if arr.shape[0] != need:
+        raise KnotVectorError(
+            f"{name} has {arr.shape[0]} knots; {count} control points of degree {degree} "
+            f"need {need} (control points + degree + 1)"
+        )
+    _check_finite(arr, name, KnotVectorError)
+    if np.any(np.diff(arr) < 0):
+        raise KnotVectorError(f"{name} must be non-decreasing")
+    if arr[0] == arr[-1]:
+        raise KnotVectorError(f"{name} spans an empty domain [{arr[0]}, {arr[-1]}]")
+    if np.any(arr[: degree + 1] != arr[0]) or np.any(arr[-degree - 1 :] != arr[-1]):
+        raise KnotVectorError(
+            f"{name} must be clamped: first and last knot repeated degree + 1 = "
+            f"{degree + 1} times"
+        )
+    interior = arr[degree + 1 : -degree - 1]
+    if interior.size:
+        if np.any(interior == arr[0]) or np.any(interior == arr[-1]):
+            raise KnotVectorError(
+                f"{name} must be clamped with end multiplicity exactly degree + 1 = {degree + 1}"
+            )
+        _, multiplicity = np.unique(interior, return_counts=True)
+        if np.any(multiplicity > degree):
+            raise KnotVectorError(
+                f"{name} has an interior knot of multiplicity {int(multiplicity.max())}; "
+                f"at most degree = {degree} is valid"
+            )
+    return arr
+
+
+def _check_weights(weights: Any, shape: tuple[int, ...], name: str = "weights") -> np.ndarray:
+    arr = _float_array(weights, name, WeightError)
+    if arr.shape != shape:
+        raise WeightError(f"{name} must have shape {shape} to match the control points, "
+                          f"got {arr.shape}")
+    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise WeightError(f"{name} must be finite and > 0")
+    return arr
+
+
+def _readonly(arr: np.ndarray) -> np.ndarray:
+    arr = np.ascontiguousarray(arr)
+    arr.setflags(write=False)
+    return arr
+
+
+def _points(value: Any, dim: int, name: str = "points") -> np.ndarray:
+    """Convert to a finite ``(k, dim)`` array; a single ``(dim,)`` point gives ``(1, dim)``."""
+    arr = _float_array(value, name)
+    if arr.ndim == 1 and arr.shape[0] == dim:
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[1] != dim:
+        raise ShapeError(f"{name} must have shape (k, {dim}), got {arr.shape}")
+    _check_finite(arr, name)
+    return arr
+
+
+# ----------------------------------------------------------------------------------------
+# vectorised B-spline basis
+# ----------------------------------------------------------------------------------------
+def _spans(knots: np.ndarray, degree: int, count: int, t: np.ndarray) -> np.ndarray:
+    """Knot span index i with knots[i] <= t < knots[i + 1] (last span closed), ``(k,)``."""
+    span = np.searchsorted(knots, t, side="right") - 1
+    return np.clip(span, degree, count - 1)
+
+
+def _basis(knots: np.ndarray, degree: int, t: np.ndarray, span: np.ndarray,
+           order: int) -> np.ndarray:
+    """Non-zero basis functions and derivatives at ``t``.
+
+    Returns ``(k, order + 1, degree + 1)``: ``[:, d, j]`` is the d-th derivative of
+    ``N_{span - degree + j, degree}`` at ``t``. Derivatives above the degree are zero.
+    """
+    p = degree
+    k = t.shape[0]
+    # Cox-de Boor triangle (P&T A2.2), keeping the table of every lower degree.
+    left = np.empty((p + 1, k))
+    right = np.empty((p + 1, k))
+    table = np.zeros((k, p + 1))
+    table[:, 0] = 1.0
+    tables = [table[:, :1].copy()]
+    for j in range(1, p + 1):
+        left[j] = t - knots[span + 1 - j]
+        right[j] = knots[span + j] - t
+        saved = np.zeros(k)
+        for r in range(j):
+            temp = table[:, r] / (right[r + 1] + left[j - r])
+            table[:, r] = saved + right[r + 1] * temp
+            saved = left[j - r] * temp
+        table[:, j] = saved
+        tables.append(table[:, : j + 1].copy())
+    out = np.zeros((k, order + 1, p + 1))
+    out[:, 0] = tables[p]
+    # Derivatives by N'_{i,q} = q (N_{i,q-1} / (U_{i+q} - U_i)
+    #                              - N_{i+1,q-1} / (U_{i+q+1} - U_{i+1})), applied d times
+    # to the degree p - d table (P&T eq 2.9), 0/0 taken as 0.
+    for d in range(1, min(order, p) + 1):
+        values = tables[p - d]
+        for q in range(p - d + 1, p + 1):
+            index = span[:, None] - q + np.arange(q + 1)
+            den_left = knots[index + q] - knots[index]
+            den_right = knots[index + q + 1] - knots[index + 1]
+            lower_left = np.zeros((k, q + 1))
+            lower_left[:, 1:] = values
+            lower_right = np.zeros((k, q + 1))
+            lower_right[:, :q] = values
+            term_left = np.where(den_left > 0, lower_left / np.where(den_left > 0, den_left, 1), 0)
+            term_right = np.where(den_right > 0,
+                                  lower_right / np.where(den_right > 0, den_right, 1), 0)
+            values = q * (term_left - term_right)
+        out[:, d] = values
+    return out
+
+
+def _design(knots: np.ndarray, degree: int, count: int, t: np.ndarray,
+            order: int = 0) -> np.ndarray:
+    """Dense design matrices ``(order + 1, k, count)`` of the basis and its derivatives."""
+    span = _spans(knots, degree, count, t)
+    ders = _basis(knots, degree, t, span, order)
+    matrix = np.zeros((order + 1, t.shape[0], count))
+    rows = np.arange(t.shape[0])[:, None]
+    cols = span[:, None] - degree + np.arange(degree + 1)
+    for d in range(order + 1):
+        matrix[d, rows, cols] = ders[:, d]
+    return matrix
+
+
+def _binomial(n: int, k: int) -> float:
+    return float(math.comb(n, k))
+
+
+def _rational_curve(ders_w: np.ndarray) -> np.ndarray:
+    """Quotient rule (P&T A4.2): ``(k, o + 1, d + 1)`` homogeneous -> ``(k, o + 1, d)``."""
+    a = ders_w[..., :-1]
+    w = ders_w[..., -1]
+    out = np.empty_like(a)
+    for k in range(ders_w.shape[1]):
+        v = a[:, k].copy()
+        for i in range(1, k + 1):
+            v -= _binomial(k, i) * w[:, i, None] * out[:, k - i]
+        out[:, k] = v / w[:, 0, None]
+    return out
+
+
+def _rational_surface(ders_w: np.ndarray, order: int) -> np.ndarray:
+    """Quotient rule (P&T A4.4): ``(k, o+1, o+1, 4)`` homogeneous -> ``(k, o+1, o+1, 3)``."""
+    a = ders_w[..., :-1]
+    w = ders_w[..., -1]
+    out = np.zeros_like(a)
+    for k in range(order + 1):
+        for m in range(order - k + 1):
+            v = a[:, k, m].copy()
+            for j in range(1, m + 1):
+                v -= _binomial(m, j) * w[:, 0, j, None] * out[:, k, m - j]
+            for i in range(1, k + 1):
+                v -= _binomial(k, i) * w[:, i, 0, None] * out[:, k - i, m]
+                inner = np.zeros_like(v)
+                for j in range(1, m + 1):
+                    inner += _binomial(m, j) * w[:, i, j, None] * out[:, k - i, m - j]
+                v -= _binomial(k, i) * inner
+            out[:, k, m] = v / w[:, 0, 0, None]
+    return out
+
+
+def _uniform_clamped_knots(degree: int, count: int, start: float, end: float) -> np.ndarray:
+    inner = np.linspace(start, end, count - degree + 1)
+    return np.concatenate([np.full(degree, start), inner, np.full(degree, end)])
+
+
+# ----------------------------------------------------------------------------------------
+# NurbsCurve
+# ----------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class NurbsCurve:
+    """A clamped NURBS curve in 2D (uv or flat plane) or 3D.
+
+    Parameters
+    ----------
+    degree : int
+        Polynomial degree, >= 1.
+    knots : (n + degree + 1,) float
+        Full clamped knot vector (end knots repeated ``degree + 1`` times).
+    control_points : (n, d) float
+        Control points, ``d`` in (2, 3), ``n >= degree + 1``. Units are the caller's
+        (uv units for curves in the parameter domain, metres otherwise).
+    weights : (n,) float or None
+        Positive finite weights; ``None`` for a non-rational B-spline.
+
+    Raises
+    ------
+    DegreeError, KnotVectorError, WeightError, ShapeError
+        On invalid input (all :class:`gridkit.errors.NurbsError`).
+    """
+
+    degree: int
+    knots: np.ndarray
+    control_points: np.ndarray
+    weights: np.ndarray | None = None
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        degree = _as_degree(self.degree, "degree")
+        points = _float_array(self.control_points, "control_points")
+        if points.ndim != 2 or points.shape[1] not in (2, 3):
+            raise ShapeError(f"control_points must have shape (n, 2) or (n, 3), "
+                             f"got {points.shape}")
+        _check_finite(points, "control_points")
+        count = points.shape[0]
+        if count < degree + 1:
+            raise DegreeError(f"degree {degree} needs at least {degree + 1} control points, "
+                              f"got {count}")
+        knots = _check_knots(self.knots, degree, count, "knots")
+        weights = None if self.weights is None else _check_weights(self.weights, (count,))
+        object.__setattr__(self, "degree", degree)
+        object.__setattr__(self, "knots", _readonly(knots))
+        object.__setattr__(self, "control_points", _readonly(points))
+        object.__setattr__(self, "weights", None if weights is None else _readonly(weights))
+        w = np.ones(count) if weights is None else weights
+        object.__setattr__(self, "_homogeneous",
+                           np.concatenate([points * w[:, None], w[:, None]], axis=1))
+
+    # --- value semantics ------------------------------------------------------------
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, NurbsCurve):
+            return NotImplemented
+        if (self.weights is None) != (other.weights is None):
+            return False
+        return (self.degree == other.degree
+                and np.array_equal(self.knots, other.knots)
+                and np.array_equal(self.control_points, other.control_points)
+                and (self.weights is None or np.array_equal(self.weights, other.weights)))
+
+    def __hash__(self) -> int:
+        w = b"" if self.weights is None else self.weights.tobytes()
+        return hash((self.degree, self.knots.tobytes(), self.control_points.tobytes(), w))
+
+    # --- properties -------------------------------------------------------------------
+    @property
+    def dim(self) -> int:
+        """Dimension of the control points, 2 or 3."""
+        return int(self.control_points.shape[1])
+
+    @property
+    def count(self) -> int:
+        """Number of control points."""
+        return int(self.control_points.shape[0])
+
+    @property
+    def domain(self) -> tuple[float, float]:
+        """Parameter domain ``(t0, t1)``."""
+        return float(self.knots[0]), float(self.knots[-1])
+
+    @property
+    def is_rational(self) -> bool:
+        """True when the curve has weights."""
+        return self.weights is not None
+
+    # --- evaluation -------------------------------------------------------------------
+    def _params(self, t: Any, name: str = "t") -> np.ndarray:
+        arr = _float_array(t, name)
+        if arr.ndim == 0:
+            arr = arr[None]
+        if arr.ndim != 1:
+            raise ShapeError(f"{name} must be a scalar or have shape (k,), got {arr.shape}")
+        _check_finite(arr, name)
+        t0, t1 = self.domain
+        return np.clip(arr, t0, t1)
+
+    def _derivatives(self, t: np.ndarray, order: int) -> np.ndarray:
+        span = _spans(self.knots, self.degree, self.count, t)
+        basis = _basis(self.knots, self.degree, t, span, order)
+        index = span[:, None] - self.degree + np.arange(self.degree + 1)
+        patch = self._homogeneous[index]  # (k, p + 1, d + 1)
+        ders_w = np.einsum("koj,kjd->kod", basis, patch)
+        if self.weights is None:
+            return ders_w[..., :-1]
+        return _rational_curve(ders_w)
+
+    def evaluate(self, t: Any) -> np.ndarray:
+        """Points on the curve.
+
+        Parameters
+        ----------
+        t : (k,) float or float
+            Parameters (clamped to :attr:`domain`).
+
+        Returns
+        -------
+        (k, d) float
+        """
+        return self._derivatives(self._params(t), 0)[:, 0]
+
+    def derivatives(self, t: Any, order: int = 1) -> np.ndarray:
+        """Point and derivatives with respect to t.
+
+        Returns
+        -------
+        (k, order + 1, d) float
+            ``[:, j]`` is the j-th derivative (``[:, 0]`` the point).
+        """
+        return self._derivatives(self._params(t), _as_order(order))
+
+    def tangents(self, t: Any) -> np.ndarray:
+        """Unit tangents ``(k, d)`` (zero where the first derivative vanishes)."""
+        d1 = self.derivatives(t, 1)[:, 1]
+        norm = np.linalg.norm(d1, axis=1, keepdims=True)
+        return np.divide(d1, norm, out=np.zeros_like(d1), where=norm > 0)
+
+    def sample(self, count: int) -> np.ndarray:
+        """``(count, d)`` points at uniform parameters, ends included."""
+        count = _as_count(count, "count", 2)
+        t0, t1 = self.domain
+        return self.evaluate(np.linspace(t0, t1, count))
+
+    # --- constructors -----------------------------------------------------------------
+    @classmethod
+    def polyline(cls, points: Any, closed: bool = False) -> NurbsCurve:
+        """Degree-1 curve through ``points (k, d)``, parameter = cumulative chord length.
+
+        Consecutive duplicate points are dropped. ``closed=True`` appends the first point
+        when the last one differs from it.
+        """
+        arr = _float_array(points, "points")
+        if arr.ndim != 2 or arr.shape[1] not in (2, 3):
+            raise ShapeError(f"points must have shape (k, 2) or (k, 3), got {arr.shape}")
+        _check_finite(arr, "points")
+        if closed and arr.shape[0] >= 1 and np.any(arr[0] != arr[-1]):
+            arr = np.vstack([arr, arr[:1]])
+        if arr.shape[0] >= 2:
+            keep = np.concatenate([[True], np.any(np.diff(arr, axis=0) != 0, axis=1)])
+            arr = arr[keep]
+        if arr.shape[0] < 2:
+            raise ShapeError("points must contain at least 2 distinct points for a polyline")
+        chord = np.linalg.norm(np.diff(arr, axis=0), axis=1)
+        s = np.concatenate([[0.0], np.cumsum(chord)])
+        knots = np.concatenate([[0.0], s, [s[-1]]])
+        return cls(1, knots, arr)
+
+    @classmethod
+    def circle(cls, center: Any, radius: float) -> NurbsCurve:
+        """Rational quadratic circle, counter-clockwise, 9 control points, domain [0, 1].
+
+        Parameters
+        ----------
+        center : (d,) float
+            Centre, ``d`` in (2, 3); a 3D circle lies in the plane z = center[2].
+        radius : float
+            Radius > 0.
+        """
+        c = _float_array(center, "center")
+        if c.ndim != 1 or c.shape[0] not in (2, 3):
+            raise ShapeError(f"center must have shape (2,) or (3,), got {c.shape}")
+        _check_finite(c, "center")
+        r = _as_positive(radius, "radius")
+        square = np.array([[1, 0], [1, 1], [0, 1], [-1, 1], [-1, 0], [-1, -1], [0, -1],
+                           [1, -1], [1, 0]], dtype=float) * r
+        points = np.zeros((9, c.shape[0]))
+        points[:, :2] = square
+        points += c
+        weights = np.array([1, _HALF_SQRT2] * 4 + [1], dtype=float)
+        knots = np.array([0, 0, 0, 0.25, 0.25, 0.5, 0.5, 0.75, 0.75, 1, 1, 1], dtype=float)
+        return cls(2, knots, points, weights)
+
+
+# ----------------------------------------------------------------------------------------
+# NurbsSurface
+# ----------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class NurbsSurface:
+    """A clamped tensor-product NURBS surface in 3D.
+
+    Parameters
+    ----------
+    degree_u, degree_v : int
+        Degrees, >= 1.
+    knots_u : (nu + degree_u + 1,) float
+    knots_v : (nv + degree_v + 1,) float
+        Full clamped knot vectors.
+    control_points : (nu, nv, 3) float
+        Control net in metres, first index along u.
+    weights : (nu, nv) float or None
+        Positive finite weights; ``None`` for a non-rational surface.
+
+    Raises
+    ------
+    DegreeError, KnotVectorError, WeightError, ShapeError
+        On invalid input (all :class:`gridkit.errors.NurbsError`).
+    """
+
+    degree_u: int
+    degree_v: int
+    knots_u: np.ndarray
+    knots_v: np.ndarray
+    control_points: np.ndarray
+    weights: np.ndarray | None = None
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        degree_u = _as_degree(self.degree_u, "degree_u")
+        degree_v = _as_degree(self.degree_v, "degree_v")
+        points = _float_array(self.control_points, "control_points")
+        if points.ndim != 3 or points.shape[2] != 3:
+            raise ShapeError(f"control_points must have shape (nu, nv, 3), got {points.shape}")
+        _check_finite(points, "control_points")
+        nu, nv = points.shape[:2]
+        if nu < degree_u + 1:
+            raise DegreeError(f"degree_u {degree_u} needs at least {degree_u + 1} control "
+                              f"points along u, got {nu}")
+        if nv < degree_v + 1:
+            raise DegreeError(f"degree_v {degree_v} needs at least {degree_v + 1} control "
+                              f"points along v, got {nv}")
+        knots_u = _check_knots(self.knots_u, degree_u, nu, "knots_u")
+        knots_v = _check_knots(self.knots_v, degree_v, nv, "knots_v")
+        weights = None if self.weights is None else _check_weights(self.weights, (nu, nv))
+        object.__setattr__(self, "degree_u", degree_u)
+        object.__setattr__(self, "degree_v", degree_v)
+        object.__setattr__(self, "knots_u", _readonly(knots_u))
+        object.__setattr__(self, "knots_v", _readonly(knots_v))
+        object.__setattr__(self, "control_points", _readonly(points))
+        object.__setattr__(self, "weights", None if weights is None else _readonly(weights))
+        w = np.ones((nu, nv)) if weights is None else weights
+        object.__setattr__(self, "_homogeneous",
+                           np.concatenate([points * w[..., None], w[..., None]], axis=2))
+
+    # --- value semantics ------------------------------------------------------------
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, NurbsSurface):
+            return NotImplemented
+        if (self.weights is None) != (other.weights is None):
+            return False
+        return (self.degree_u == other.degree_u and self.degree_v == other.degree_v
+                and np.array_equal(self.knots_u, other.knots_u)
+                and np.array_equal(self.knots_v, other.knots_v)
+                and np.array_equal(self.control_points, other.control_points)
+                and (self.weights is None or np.array_equal(self.weights, other.weights)))
+
+    def __hash__(self) -> int:
+        w = b"" if self.weights is None else self.weights.tobytes()
+        return hash((self.degree_u, self.degree_v, self.knots_u.tobytes(),
+                     self.knots_v.tobytes(), self.control_points.tobytes(), w))
+
+    # --- properties -------------------------------------------------------------------
+    @property
+    def count(self) -> tuple[int, int]:
+        """Control net size ``(nu, nv)``."""
+        return int(self.control_points.shape[0]), int(self.control_points.shape[1])
+
+    @property
+    def domain(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """Parameter domain ``((u0, u1), (v0, v1))``."""
+        return ((float(self.knots_u[0]), float(self.knots_u[-1])),
+                (float(self.knots_v[0]), float(self.knots_v[-1])))
+
+    @property
+    def is_rational(self) -> bool:
+        """True when the surface has weights."""
+        return self.weights is not None
+
+    # --- evaluation -------------------------------------------------------------------
+    def _uv(self, uv: Any, name: str = "uv") -> np.ndarray:
+        arr = _points(uv, 2, name)
+        (u0, u1), (v0, v1) = self.domain
+        return np.column_stack([np.clip(arr[:, 0], u0, u1), np.clip(arr[:, 1], v0, v1)])
+
+    def _axis(self, values: Any, name: str, lo: float, hi: float) -> np.ndarray:
+        arr = _float_array(values, name)
+        if arr.ndim == 0:
+            arr = arr[None]
+        if arr.ndim != 1:
+            raise ShapeError(f"{name} must have shape (k,), got {arr.shape}")
+        _check_finite(arr, name)
+        return np.clip(arr, lo, hi)
+
+    def _derivatives(self, uv: np.ndarray, order: int) -> np.ndarray:
+        pu, pv = self.degree_u, self.degree_v
+        nu, nv = self.count
+        u, v = uv[:, 0], uv[:, 1]
+        span_u = _spans(self.knots_u, pu, nu, u)
+        span_v = _spans(self.knots_v, pv, nv, v)
+        basis_u = _basis(self.knots_u, pu, u, span_u, order)
+        basis_v = _basis(self.knots_v, pv, v, span_v, order)
+        index_u = span_u[:, None] - pu + np.arange(pu + 1)
+        index_v = span_v[:, None] - pv + np.arange(pv + 1)
+        patch = self._homogeneous[index_u[:, :, None], index_v[:, None, :]]  # (k, a, b, 4)
+        if order == 0:
+            point_w = np.einsum("ka,kb,kabd->kd", basis_u[:, 0], basis_v[:, 0], patch)
+            out = point_w[:, None, None, :]
+        else:
+            partial = np.einsum("kia,kabd->kibd", basis_u, patch)
+            out = np.einsum("kjb,kibd->kijd", basis_v, partial)
+            mask = np.add.outer(np.arange(order + 1), np.arange(order + 1)) > order
+            out[:, mask] = 0.0
+        if self.weights is None:
+            return out[..., :-1]
+        return _rational_surface(out, order)
+
+    def evaluate(self, uv: Any) -> np.ndarray:
+        """Points on the surface.
+
+        Parameters
+        ----------
+        uv : (k, 2) float
+            Parameters (clamped to :attr:`domain`); a single ``(2,)`` pair gives ``(1, 3)``.
+
+        Returns
+        -------
+        (k, 3) float, metres
+        """
+        return self._derivatives(self._uv(uv), 0)[:, 0, 0]
+
+    def evaluate_grid(self, u: Any, v: Any) -> np.ndarray:
+        """Points on the tensor grid ``u x v`` (fast path by design matrices).
+
+        Parameters
+        ----------
+        u : (a,) float
+        v : (b,) float
+
+        Returns
+        -------
+        (a, b, 3) float, metres; ``[i, j]`` is the point at ``(u[i], v[j])``.
+        """
+        (u0, u1), (v0, v1) = self.domain
+        u = self._axis(u, "u", u0, u1)
+        v = self._axis(v, "v", v0, v1)
+        nu, nv = self.count
+        matrix_u = _design(self.knots_u, self.degree_u, nu, u)[0]  # (a, nu)
+        matrix_v = _design(self.knots_v, self.degree_v, nv, v)[0]  # (b, nv)
+        net = self._homogeneous if self.weights is not None else self.control_points
+        width = net.shape[2]
+        along_u = (matrix_u @ net.reshape(nu, nv * width)).reshape(u.shape[0], nv, width)
+        grid = np.einsum("bj,ajd->abd", matrix_v, along_u)
+        if self.weights is None:
+            return grid
+        return grid[..., :3] / grid[..., 3:]
+
+    def derivatives(self, uv: Any, order: int = 1) -> np.ndarray:
+        """Point and partial derivatives.
+
+        Returns
+        -------
+        (k, order + 1, order + 1, 3) float
+            ``[:, i, j]`` is d^(i+j) S / du^i dv^j; entries with ``i + j > order`` are zero.
+        """
+        return self._derivatives(self._uv(uv), _as_order(order))
+
+    def normals(self, uv: Any) -> np.ndarray:
+        """Unit normals ``Su x Sv``, ``(k, 3)``.
+
+        Where ``Su x Sv`` vanishes (a degenerate edge such as a sphere's pole) the normal
+        is taken at a parameter nudged by 1e-7 of the domain towards its centre.
+        """
+        uv = self._uv(uv)
+        d = self._derivatives(uv, 1)
+        n = np.cross(d[:, 1, 0], d[:, 0, 1])
+        size = np.linalg.norm(n, axis=1)
+        scale = np.linalg.norm(d[:, 1, 0], axis=1) * np.linalg.norm(d[:, 0, 1], axis=1)
+        bad = size <= 1e-10 * np.maximum(scale, 1e-300)
+        bad |= size == 0
+        if np.any(bad):
+            (u0, u1), (v0, v1) = self.domain
+            centre = np.array([(u0 + u1) / 2, (v0 + v1) / 2])
+            nudged = uv[bad] + 1e-7 * (centre - uv[bad])
+            d2 = self._derivatives(nudged, 1)
+            n[bad] = np.cross(d2[:, 1, 0], d2[:, 0, 1])
+            size = np.linalg.norm(n, axis=1)
+        return np.divide(n, size[:, None], out=np.zeros_like(n), where=size[:, None] > 0)
+
+    # --- constructors -----------------------------------------------------------------
+    @classmethod
+    def sphere(cls, center: Any = (0.0, 0.0, 0.0), radius: float = 1.0) -> NurbsSurface:
+        """Exact rational biquadratic sphere; u from north to south pole, v around z.
+
+        Normals ``Su x Sv`` point outwards.
+
+        Domain ``[0, 1] x [0, 1]``, control net ``(5, 9)``.
+        """
+        c = _points(center, 3, "center")[0]
+        r = _as_positive(radius, "radius")
+        # profile: semicircle in the (rho, z) half plane, from (0, 1) down to (0, -1)
+        rho = np.array([0.0, 1.0, 1.0, 1.0, 0.0])
+        z = np.array([1.0, 1.0, 0.0, -1.0, -1.0])
+        w_profile = np.array([1.0, _HALF_SQRT2, 1.0, _HALF_SQRT2, 1.0])
+        ring = NurbsCurve.circle((0.0, 0.0), 1.0)
+        xy = ring.control_points
+        points = np.empty((5, 9, 3))
+        points[..., 0] = rho[:, None] * xy[None, :, 0]
+        points[..., 1] = rho[:, None] * xy[None, :, 1]
+        points[..., 2] = z[:, None]
+        points = points * r + c
+        weights = w_profile[:, None] * ring.weights[None, :]
+        knots_u = np.array([0, 0, 0, 0.5, 0.5, 1, 1, 1], dtype=float)
+        return cls(2, 2, knots_u, ring.knots, points, weights)
+
+    @classmethod
+    def cylinder(cls, center: Any = (0.0, 0.0, 0.0), radius: float = 1.0,
+                 height: float = 1.0) -> NurbsSurface:
+        """Exact rational cylinder about z; u along the axis (degree 1), v around it.
+
+        ``center`` is the centre of the bottom circle; domain ``[0, 1] x [0, 1]``.
+        """
+        c = _points(center, 3, "center")[0]
+        r = _as_positive(radius, "radius")
+        h = _as_positive(height, "height")
+        ring = NurbsCurve.circle((0.0, 0.0), r)
+        points = np.zeros((2, 9, 3))
+        points[:, :, :2] = ring.control_points[None]
+        points[1, :, 2] = h
+        points = points + c
+        weights = np.vstack([ring.weights, ring.weights])
+        return cls(1, 2, np.array([0.0, 0.0, 1.0, 1.0]), ring.knots, points, weights)
