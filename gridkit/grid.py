@@ -1,0 +1,673 @@
+"""The :class:`Grid` value type: nodes, members, faces and their roles.
+
+A grid is what :func:`gridkit.generate` produces and what relaxation, metrics, views and exports
+consume. It is an immutable, validated value: every array is read-only, every index is checked
+at construction, and a grid survives a JSON round trip bit for bit (:meth:`Grid.to_json` writes
+floats with ``repr`` precision).
+
+Role codes
+----------
+Node roles (``Grid.node_roles``, ``int8``):
+
+- :data:`NODE_INTERIOR` = 0: a free node inside the trimmed domain (``node_loops == -1``,
+  ``boundary_t`` NaN).
+- :data:`NODE_BOUNDARY` = 1: a node on trimming loop ``node_loops[i]`` at curve parameter
+  ``boundary_t[i]``.
+- :data:`NODE_CORNER` = 2: a boundary node at a corner of its loop (fixed by default).
+
+Edge roles (``Grid.edge_roles``, ``int8``):
+
+- :data:`EDGE_A` = 0, :data:`EDGE_B` = 1: members along guide-line ``edge_lines[k]`` of family
+  a or b.
+- :data:`EDGE_BOUNDARY` = 2: a member along trimming loop ``edge_lines[k]``.
+- :data:`EDGE_DIAGONAL` = 3: a diagonal added by :meth:`Grid.triangulate` (``edge_lines == -1``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+
+from gridkit.errors import GridError
+
+__all__ = [
+    "EDGE_A",
+    "EDGE_B",
+    "EDGE_BOUNDARY",
+    "EDGE_DIAGONAL",
+    "EDGE_ROLE_NAMES",
+    "FORMAT",
+    "Grid",
+    "NODE_BOUNDARY",
+    "NODE_CORNER",
+    "NODE_INTERIOR",
+    "NODE_ROLE_NAMES",
+]
+
+NODE_INTERIOR = 0
+NODE_BOUNDARY = 1
+NODE_CORNER = 2
+
+EDGE_A = 0
+EDGE_B = 1
+EDGE_BOUNDARY = 2
+EDGE_DIAGONAL = 3
+
+#: role code -> name used in JSON
+NODE_ROLE_NAMES: tuple[str, ...] = ("interior", "boundary", "corner")
+EDGE_ROLE_NAMES: tuple[str, ...] = ("a", "b", "boundary", "diagonal")
+
+#: format tag of the JSON layout written by :meth:`Grid.to_json`
+FORMAT = "gridkit.grid/1"
+
+_JSON_KEYS = (
+    "format", "units", "rod_length", "xyz", "uv", "edges", "faces", "node_roles",
+    "node_loops", "boundary_t", "edge_roles", "edge_lines", "fixed",
+)
+
+# relative tolerance under which two diagonals of a quadrilateral count as equally long
+_TIE_RTOL = 1e-12
+
+
+# --------------------------------------------------------------------------------------
+# validation helpers
+# --------------------------------------------------------------------------------------
+def _float_array(value: Any, name: str, width: int | None, n: int | None) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=float)  # copy: the grid owns its arrays
+    except (TypeError, ValueError) as exc:
+        raise GridError(f"Grid.{name} must be an array of numbers ({exc})") from None
+    if width is not None and arr.size == 0 and arr.ndim == 1:
+        arr = arr.reshape(0, width)
+    want = f"({'n' if n is None else n}, {width})" if width is not None else f"({n},)"
+    if width is not None:
+        if arr.ndim != 2 or arr.shape[1] != width:
+            raise GridError(f"Grid.{name} must have shape {want}, got {arr.shape}")
+    elif arr.ndim != 1:
+        raise GridError(f"Grid.{name} must have shape {want}, got {arr.shape}")
+    if n is not None and arr.shape[0] != n:
+        raise GridError(f"Grid.{name} must have shape {want} (one row per node), got {arr.shape}")
+    return arr
+
+
+def _int_array(value: Any, name: str, shape: tuple[int | None, ...], dtype: Any) -> np.ndarray:
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError) as exc:
+        raise GridError(f"Grid.{name} must be an array of integers ({exc})") from None
+    if raw.size == 0 and len(shape) == 2:
+        raw = raw.reshape(0, shape[1])
+    if raw.dtype == bool or not (np.issubdtype(raw.dtype, np.integer)
+                                 or np.issubdtype(raw.dtype, np.floating)):
+        raise GridError(f"Grid.{name} must hold integers, got dtype {raw.dtype}")
+    if np.issubdtype(raw.dtype, np.floating):
+        if not np.all(np.isfinite(raw)) or np.any(raw != np.round(raw)):
+            raise GridError(f"Grid.{name} must hold integers, got non-integral values")
+    dims = ["n" if s is None else str(s) for s in shape]
+    want = f"({dims[0]},)" if len(dims) == 1 else "(" + ", ".join(dims) + ")"
+    if raw.ndim != len(shape) or any(
+            s is not None and s != a for s, a in zip(shape, raw.shape, strict=True)):
+        raise GridError(f"Grid.{name} must have shape {want}, got {raw.shape}")
+    if np.any(raw > np.iinfo(dtype).max) or np.any(raw < np.iinfo(dtype).min):
+        raise GridError(f"Grid.{name} holds values outside the range of {np.dtype(dtype).name}")
+    return np.array(raw, dtype=dtype)
+
+
+def _freeze(arr: np.ndarray) -> np.ndarray:
+    arr.setflags(write=False)
+    return arr
+
+
+def _first_bad(mask: np.ndarray) -> int:
+    return int(np.flatnonzero(mask)[0])
+
+
+# --------------------------------------------------------------------------------------
+# the value type
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False, repr=False)
+class Grid:
+    """A structural grid on a surface: nodes, members (edges), faces and their roles.
+
+    Parameters
+    ----------
+    xyz : (n, 3) float
+        Node positions on the surface (m).
+    uv : (n, 2) float
+        Surface parameters of the nodes.
+    edges : (m, 2) int
+        Members as pairs of node indices (0-based). ``i < j`` is not required; an edge may not
+        join a node to itself and no two edges may join the same pair of nodes.
+    faces : sequence of sequences of int
+        Node cycles (at least three distinct nodes each), counter-clockwise in uv.
+    node_roles : (n,) int8
+        :data:`NODE_INTERIOR`, :data:`NODE_BOUNDARY` or :data:`NODE_CORNER`.
+    node_loops : (n,) int
+        Trimming-loop index of boundary and corner nodes (0 outer, 1.. holes), -1 for interior
+        nodes.
+    boundary_t : (n,) float
+        Curve parameter of boundary and corner nodes on their loop; NaN for interior nodes.
+    edge_roles : (m,) int8
+        :data:`EDGE_A`, :data:`EDGE_B`, :data:`EDGE_BOUNDARY` or :data:`EDGE_DIAGONAL`.
+    edge_lines : (m,) int
+        Guide-line index within its family for A/B edges, loop index for boundary edges, -1
+        for diagonals. Edges sharing ``(edge_roles, edge_lines)`` form continuous members.
+    rod_length : float
+        The target (slack) member length l (m), > 0.
+    fixed : (n,) bool, optional
+        Nodes relaxation must not move. Default: the corner nodes.
+
+    Raises
+    ------
+    GridError
+        On a wrong shape, a non-finite coordinate, an index out of range, an unknown role code,
+        role data that disagree (an interior node with a loop index, a diagonal with a line
+        index, ...), a duplicate edge or a degenerate face.
+    """
+
+    xyz: np.ndarray
+    uv: np.ndarray
+    edges: np.ndarray
+    faces: tuple[tuple[int, ...], ...]
+    node_roles: np.ndarray
+    node_loops: np.ndarray
+    boundary_t: np.ndarray
+    edge_roles: np.ndarray
+    edge_lines: np.ndarray
+    rod_length: float
+    fixed: np.ndarray | None = field(default=None)
+
+    # ---------------------------------------------------------------- construction
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+        xyz = _float_array(self.xyz, "xyz", 3, None)
+        n = xyz.shape[0]
+        uv = _float_array(self.uv, "uv", 2, n)
+        for name, arr in (("xyz", xyz), ("uv", uv)):
+            bad = ~np.all(np.isfinite(arr), axis=1)
+            if np.any(bad):
+                raise GridError(f"Grid.{name} of node {_first_bad(bad)} is not finite "
+                                "(NaN or inf); node coordinates must be finite numbers")
+
+        edges = _int_array(self.edges, "edges", (None, 2), np.int64)
+        m = edges.shape[0]
+        if m:
+            out = (edges < 0) | (edges >= n)
+            if np.any(out):
+                k = _first_bad(np.any(out, axis=1))
+                raise GridError(f"Grid.edges[{k}] = {edges[k].tolist()} refers to a node out of "
+                                f"range; valid node indices are 0..{n - 1}")
+            loops = edges[:, 0] == edges[:, 1]
+            if np.any(loops):
+                k = _first_bad(loops)
+                raise GridError(f"Grid.edges[{k}] joins node {edges[k, 0]} to itself; an edge "
+                                "needs two different nodes")
+            key = np.sort(edges, axis=1)
+            order = np.lexsort((key[:, 1], key[:, 0]))
+            same = np.all(key[order[1:]] == key[order[:-1]], axis=1)
+            if np.any(same):
+                j = _first_bad(same)
+                a, b = sorted((int(order[j]), int(order[j + 1])))
+                raise GridError(f"Grid.edges[{a}] and Grid.edges[{b}] both join nodes "
+                                f"{key[order[j]].tolist()}; edges must not be duplicated")
+
+        faces = self._check_faces(self.faces, n)
+
+        node_roles = _int_array(self.node_roles, "node_roles", (n,), np.int8)
+        bad = (node_roles < 0) | (node_roles > NODE_CORNER)
+        if np.any(bad):
+            i = _first_bad(bad)
+            raise GridError(f"Grid.node_roles[{i}] = {node_roles[i]} is not a node role; valid: "
+                            "0 interior, 1 boundary, 2 corner")
+        node_loops = _int_array(self.node_loops, "node_loops", (n,), np.int64)
+        boundary_t = _float_array(self.boundary_t, "boundary_t", None, n)
+        interior = node_roles == NODE_INTERIOR
+        bad = interior & (node_loops != -1)
+        if np.any(bad):
+            i = _first_bad(bad)
+            raise GridError(f"Grid.node_loops[{i}] = {node_loops[i]} for an interior node; "
+                            "interior nodes have loop index -1")
+        bad = ~interior & (node_loops < 0)
+        if np.any(bad):
+            i = _first_bad(bad)
+            raise GridError(f"Grid.node_loops[{i}] = {node_loops[i]} for a boundary/corner node; "
+                            "it must be the loop index (0 outer, 1.. holes)")
+        bad = interior & ~np.isnan(boundary_t)
+        if np.any(bad):
+            i = _first_bad(bad)
+            raise GridError(f"Grid.boundary_t[{i}] = {boundary_t[i]} for an interior node; "
+                            "interior nodes have boundary_t NaN")
+        bad = ~interior & ~np.isfinite(boundary_t)
+        if np.any(bad):
+            i = _first_bad(bad)
+            raise GridError(f"Grid.boundary_t[{i}] is {boundary_t[i]} for a boundary/corner node;"
+                            " it must be the finite parameter on its loop curve")
+
+        edge_roles = _int_array(self.edge_roles, "edge_roles", (m,), np.int8)
+        bad = (edge_roles < 0) | (edge_roles > EDGE_DIAGONAL)
+        if np.any(bad):
+            k = _first_bad(bad)
+            raise GridError(f"Grid.edge_roles[{k}] = {edge_roles[k]} is not an edge role; valid: "
+                            "0 a, 1 b, 2 boundary, 3 diagonal")
+        edge_lines = _int_array(self.edge_lines, "edge_lines", (m,), np.int64)
+        diagonal = edge_roles == EDGE_DIAGONAL
+        bad = diagonal & (edge_lines != -1)
+        if np.any(bad):
+            k = _first_bad(bad)
+            raise GridError(f"Grid.edge_lines[{k}] = {edge_lines[k]} for a diagonal; diagonals "
+                            "have line index -1")
+        bad = ~diagonal & (edge_lines < 0)
+        if np.any(bad):
+            k = _first_bad(bad)
+            raise GridError(f"Grid.edge_lines[{k}] = {edge_lines[k]} for an "
+                            f"{EDGE_ROLE_NAMES[edge_roles[k]]!r} edge; it must be the guide-line "
+                            "or loop index (>= 0)")
+
+        try:
+            rod_length = float(self.rod_length)
+        except (TypeError, ValueError):
+            raise GridError(f"Grid.rod_length must be a number, got {self.rod_length!r}") from None
+        if not (math.isfinite(rod_length) and rod_length > 0.0):
+            raise GridError(f"Grid.rod_length must be finite and > 0 (m), got {rod_length}")
+
+        if self.fixed is None:
+            fixed = node_roles == NODE_CORNER
+        else:
+            raw = np.asarray(self.fixed)
+            if raw.dtype != bool:
+                raise GridError(f"Grid.fixed must be a boolean array, got dtype {raw.dtype}")
+            if raw.shape != (n,):
+                raise GridError(f"Grid.fixed must have shape ({n},), got {raw.shape}")
+            fixed = np.array(raw, dtype=bool)
+
+        for name, value in (("xyz", xyz), ("uv", uv), ("edges", edges),
+                            ("node_roles", node_roles), ("node_loops", node_loops),
+                            ("boundary_t", boundary_t), ("edge_roles", edge_roles),
+                            ("edge_lines", edge_lines), ("fixed", fixed)):
+            put(self, name, _freeze(value))
+        put(self, "faces", faces)
+        put(self, "rod_length", rod_length)
+
+    @staticmethod
+    def _check_faces(faces: Any, n: int) -> tuple[tuple[int, ...], ...]:
+        if isinstance(faces, (str, bytes)) or not hasattr(faces, "__iter__"):
+            raise GridError("Grid.faces must be a sequence of node-index sequences")
+        out = []
+        for f, face in enumerate(faces):
+            try:
+                raw = np.asarray(face)
+            except (TypeError, ValueError):
+                raise GridError(f"Grid.faces[{f}] is not a sequence of node indices") from None
+            if raw.ndim != 1 or raw.dtype == bool or not np.issubdtype(raw.dtype, np.integer):
+                if raw.ndim == 1 and raw.size and np.issubdtype(raw.dtype, np.floating) \
+                        and np.all(np.isfinite(raw)) and np.all(raw == np.round(raw)):
+                    raw = raw.astype(np.int64)
+                else:
+                    raise GridError(f"Grid.faces[{f}] must be a flat sequence of integer node "
+                                    "indices")
+            if raw.size < 3:
+                raise GridError(f"Grid.faces[{f}] has {raw.size} nodes; a face needs at least 3")
+            if np.any((raw < 0) | (raw >= n)):
+                raise GridError(f"Grid.faces[{f}] = {raw.tolist()} refers to a node out of "
+                                f"range; valid node indices are 0..{n - 1}")
+            if np.unique(raw).size != raw.size:
+                raise GridError(f"Grid.faces[{f}] = {raw.tolist()} repeats a node; a face is a "
+                                "cycle of distinct nodes")
+            out.append(tuple(int(i) for i in raw))
+        return tuple(out)
+
+    # ---------------------------------------------------------------- basic queries
+    @property
+    def n_nodes(self) -> int:
+        """Number of nodes n."""
+        return int(self.xyz.shape[0])
+
+    @property
+    def n_edges(self) -> int:
+        """Number of edges (members) m."""
+        return int(self.edges.shape[0])
+
+    @property
+    def n_faces(self) -> int:
+        """Number of faces."""
+        return len(self.faces)
+
+    def edge_lengths(self) -> np.ndarray:
+        """Length of every edge in 3D.
+
+        Returns
+        -------
+        (m,) float
+            ``|xyz[j] - xyz[i]|`` for each edge ``(i, j)`` (m).
+        """
+        d = self.xyz[self.edges[:, 1]] - self.xyz[self.edges[:, 0]]
+        return np.sqrt(np.einsum("ij,ij->i", d, d))
+
+    def with_positions(self, xyz: Any, uv: Any, boundary_t: Any = None) -> Grid:
+        """The same grid (topology and roles) with new node positions.
+
+        Parameters
+        ----------
+        xyz : (n, 3) float
+            New node positions (m).
+        uv : (n, 2) float
+            Their surface parameters.
+        boundary_t : (n,) float, optional
+            New loop parameters of boundary nodes (NaN for interior); default: unchanged.
+
+        Returns
+        -------
+        Grid
+        """
+        xyz = _float_array(xyz, "xyz", 3, self.n_nodes)
+        uv = _float_array(uv, "uv", 2, self.n_nodes)
+        bt = self.boundary_t if boundary_t is None else boundary_t
+        return replace(self, xyz=xyz, uv=uv, boundary_t=bt)
+
+    def __eq__(self, other: object) -> bool:
+        """Equal when every field is equal (NaN equal to NaN in ``boundary_t``)."""
+        if not isinstance(other, Grid):
+            return NotImplemented
+        for f in fields(self):
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            if isinstance(a, np.ndarray):
+                if a.dtype != b.dtype or a.shape != b.shape:
+                    return False
+                if not np.array_equal(a, b, equal_nan=a.dtype.kind == "f"):
+                    return False
+            elif a != b:
+                return False
+        return True
+
+    __hash__ = None  # type: ignore[assignment]  # holds arrays: not hashable
+
+    def __repr__(self) -> str:
+        return (f"Grid(n_nodes={self.n_nodes}, n_edges={self.n_edges}, n_faces={self.n_faces}, "
+                f"rod_length={self.rod_length!r})")
+
+    # ---------------------------------------------------------------- triangulation
+    def triangulate(self) -> Grid:
+        """Split every face into triangles by adding diagonal members (the paper's Fig 29).
+
+        The rule:
+
+        - A triangle is kept as it is.
+        - A quadrilateral ``(a, b, c, d)`` gets one diagonal, the shorter in 3D of ``a-c`` and
+          ``b-d``. When both are equally long (within a relative 1e-12) the diagonal through the
+          lowest node index is taken, so the choice does not depend on round-off or face order.
+          The two triangles keep the face's orientation: ``(a, b, c), (a, c, d)`` or
+          ``(b, c, d), (b, d, a)``.
+        - A face of more than four nodes is split by ear clipping in uv: among the current ears
+          (convex vertices, in the face's own orientation, whose triangle contains no other
+          vertex of the face) the one whose closing diagonal is shortest in 3D is clipped, ties
+          to the lower node indices. For four nodes this is exactly the quadrilateral rule.
+          If round-off leaves no valid ear (a degenerate, nearly collinear polygon), the most
+          convex vertex is clipped.
+
+        Each diagonal becomes an edge with role :data:`EDGE_DIAGONAL` and line index -1,
+        appended after the existing edges in face order; a diagonal that already is an edge is
+        not added twice. Nodes, roles and ``fixed`` are unchanged. Each n-gon adds n - 3 edges
+        and n - 3 faces, so V - E + F is preserved.
+
+        Returns
+        -------
+        Grid
+            A grid whose faces are all triangles.
+        """
+        diag: list[tuple[int, int]] = []  # chosen diagonals, in face order
+
+        quads = [f for f, face in enumerate(self.faces) if len(face) == 4]
+        if quads:
+            q = np.array([self.faces[f] for f in quads], dtype=np.int64)  # (k, 4)
+            p = self.xyz[q]
+            d02 = np.linalg.norm(p[:, 0] - p[:, 2], axis=1)
+            d13 = np.linalg.norm(p[:, 1] - p[:, 3], axis=1)
+            tie = np.abs(d02 - d13) <= _TIE_RTOL * np.maximum(d02, d13)
+            low02 = np.minimum(q[:, 0], q[:, 2]) < np.minimum(q[:, 1], q[:, 3])
+            use02 = np.where(tie, low02, d02 < d13)
+        # triangles per face, in face order (quads handled from the arrays above)
+        per_face: list[list[tuple[int, int, int]]] = []
+        quad_pos = {f: k for k, f in enumerate(quads)}
+        for f, face in enumerate(self.faces):
+            if len(face) == 3:
+                per_face.append([face])  # type: ignore[list-item]
+            elif len(face) == 4:
+                a, b, c, d = face
+                if use02[quad_pos[f]]:
+                    per_face.append([(a, b, c), (a, c, d)])
+                    diag.append((a, c))
+                else:
+                    per_face.append([(b, c, d), (b, d, a)])
+                    diag.append((b, d))
+            else:
+                tris, dg = self._ear_clip(face)
+                per_face.append(tris)
+                diag.extend(dg)
+
+        faces = tuple(t for tris in per_face for t in tris)
+        existing = {(min(i, j), max(i, j)) for i, j in self.edges.tolist()}
+        new_edges: list[tuple[int, int]] = []
+        for i, j in diag:
+            key = (min(i, j), max(i, j))
+            if key not in existing:
+                existing.add(key)
+                new_edges.append((int(i), int(j)))
+        k = len(new_edges)
+        edges = np.concatenate([self.edges, np.array(new_edges, dtype=np.int64).reshape(k, 2)])
+        edge_roles = np.concatenate([self.edge_roles, np.full(k, EDGE_DIAGONAL, np.int8)])
+        edge_lines = np.concatenate([self.edge_lines, np.full(k, -1, np.int64)])
+        return replace(self, edges=edges, faces=faces, edge_roles=edge_roles,
+                       edge_lines=edge_lines)
+
+    def _ear_clip(self, face: tuple[int, ...]) -> tuple[list[tuple[int, int, int]],
+                                                        list[tuple[int, int]]]:
+        """Ear clipping of one polygonal face in uv (see :meth:`triangulate` for the rule)."""
+        ring = list(face)
+        uv = self.uv[np.array(ring)]
+        x, y = uv[:, 0], uv[:, 1]
+        signed = 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+        orient = 1.0 if signed >= 0.0 else -1.0  # clip in the face's own orientation
+        scale = float(np.ptp(uv, axis=0).max()) or 1.0
+        eps = 1e-14 * scale * scale
+        pos = {node: self.uv[node] for node in ring}
+        tris: list[tuple[int, int, int]] = []
+        diags: list[tuple[int, int]] = []
+
+        def cross(a: int, b: int, c: int) -> float:
+            pa, pb, pc = pos[a], pos[b], pos[c]
+            return orient * float((pb[0] - pa[0]) * (pc[1] - pa[1])
+                                  - (pb[1] - pa[1]) * (pc[0] - pa[0]))
+
+        while len(ring) > 3:
+            count = len(ring)
+            best: tuple[float, int, int, int] | None = None
+            fallback: tuple[float, int] | None = None
+            for k in range(count):
+                a, b, c = ring[k - 1], ring[k], ring[(k + 1) % count]
+                turn = cross(a, b, c)
+                if fallback is None or turn > fallback[0]:
+                    fallback = (turn, k)
+                if turn <= eps:
+                    continue
+                inside = False
+                for other in ring:
+                    if other in (a, b, c):
+                        continue
+                    # strictly inside, or on the new diagonal a-c: not an ear
+                    if (cross(a, b, other) > eps and cross(b, c, other) > eps
+                            and cross(c, a, other) >= -eps):
+                        inside = True
+                        break
+                if inside:
+                    continue
+                length = float(np.linalg.norm(self.xyz[a] - self.xyz[c]))
+                cand = (length, min(a, c), max(a, c), k)
+                if best is None or cand < best:
+                    best = cand
+            if best is not None:
+                k = best[3]
+            else:
+                assert fallback is not None
+                k = fallback[1]
+            a, b, c = ring[k - 1], ring[k], ring[(k + 1) % count]
+            tris.append((a, b, c))
+            diags.append((a, c))
+            del ring[k]
+        tris.append((ring[0], ring[1], ring[2]))
+        return tris, diags
+
+    # ---------------------------------------------------------------- serialisation
+    def to_dict(self) -> dict[str, Any]:
+        """The grid as plain Python data in the ``gridkit.grid/1`` layout.
+
+        Returns
+        -------
+        dict
+            Keys ``format``, ``units``, ``rod_length``, ``xyz``, ``uv``, ``edges``, ``faces``,
+            ``node_roles`` and ``edge_roles`` (as names: ``"interior" | "boundary" |
+            "corner"``, ``"a" | "b" | "boundary" | "diagonal"``), ``node_loops``,
+            ``boundary_t`` (NaN as ``None``), ``edge_lines``, ``fixed``. Indices are 0-based.
+        """
+        bt = [None if math.isnan(t) else t for t in self.boundary_t.tolist()]
+        return {
+            "format": FORMAT,
+            "units": "m",
+            "rod_length": self.rod_length,
+            "xyz": self.xyz.tolist(),
+            "uv": self.uv.tolist(),
+            "edges": self.edges.tolist(),
+            "faces": [list(face) for face in self.faces],
+            "node_roles": [NODE_ROLE_NAMES[r] for r in self.node_roles.tolist()],
+            "node_loops": self.node_loops.tolist(),
+            "boundary_t": bt,
+            "edge_roles": [EDGE_ROLE_NAMES[r] for r in self.edge_roles.tolist()],
+            "edge_lines": self.edge_lines.tolist(),
+            "fixed": self.fixed.tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, data: Any) -> Grid:
+        """Rebuild a grid from :meth:`to_dict` output (or parsed ``gridkit.grid/1`` JSON).
+
+        Raises
+        ------
+        GridError
+            On a wrong or missing format tag, a missing or unknown key, an unknown role name,
+            or any inconsistency :class:`Grid` itself rejects.
+        """
+        if not isinstance(data, dict):
+            raise GridError(f"a {FORMAT} grid must be a JSON object / dict, got "
+                            f"{type(data).__name__}")
+        tag = data.get("format")
+        if tag != FORMAT:
+            raise GridError(f"grid data has format {tag!r}; expected {FORMAT!r}")
+        missing = [k for k in _JSON_KEYS if k not in data]
+        if missing:
+            raise GridError(f"grid data is missing key(s) {', '.join(missing)}; a {FORMAT} grid "
+                            f"has keys {', '.join(_JSON_KEYS)}")
+        unknown = sorted(set(data) - set(_JSON_KEYS))
+        if unknown:
+            raise GridError(f"grid data has unknown key(s) {', '.join(map(str, unknown))}; a "
+                            f"{FORMAT} grid has keys {', '.join(_JSON_KEYS)}")
+        if data["units"] != "m":
+            raise GridError(f"grid data has units {data['units']!r}; only 'm' is supported")
+
+        def roles(key: str, names: tuple[str, ...]) -> np.ndarray:
+            value = data[key]
+            if not isinstance(value, list):
+                raise GridError(f"grid data key {key!r} must be a list of role names")
+            lookup = {name: code for code, name in enumerate(names)}
+            out = np.empty(len(value), dtype=np.int8)
+            for i, name in enumerate(value):
+                if not isinstance(name, str) or name not in lookup:
+                    raise GridError(f"grid data {key}[{i}] = {name!r} is not a role; valid: "
+                                    f"{', '.join(names)}")
+                out[i] = lookup[name]
+            return out
+
+        def numbers(key: str, allow_null: bool = False) -> Any:
+            value = data[key]
+            if not isinstance(value, list):
+                raise GridError(f"grid data key {key!r} must be a list")
+            if allow_null:
+                if not all(v is None or (isinstance(v, (int, float)) and not isinstance(v, bool))
+                           for v in value):
+                    raise GridError(f"grid data key {key!r} must hold numbers or null")
+                return [math.nan if v is None else v for v in value]
+            return value
+
+        def check_rows(key: str) -> Any:
+            value = numbers(key)
+            for i, row in enumerate(value):
+                if not isinstance(row, list) or not all(
+                        isinstance(v, (int, float)) and not isinstance(v, bool) for v in row):
+                    raise GridError(f"grid data {key}[{i}] must be a list of numbers")
+            return value
+
+        fixed = data["fixed"]
+        if not isinstance(fixed, list) or not all(isinstance(v, bool) for v in fixed):
+            raise GridError("grid data key 'fixed' must be a list of true/false")
+        faces = data["faces"]
+        if not isinstance(faces, list) or not all(
+                isinstance(f, list) and all(isinstance(i, int) and not isinstance(i, bool)
+                                            for i in f) for f in faces):
+            raise GridError("grid data key 'faces' must be a list of lists of node indices")
+        for key in ("node_loops", "edge_lines"):
+            if not isinstance(data[key], list) or not all(
+                    isinstance(v, int) and not isinstance(v, bool) for v in data[key]):
+                raise GridError(f"grid data key {key!r} must be a list of integers")
+        edges = check_rows("edges")
+        if not all(isinstance(i, int) and not isinstance(i, bool) for r in edges for i in r):
+            raise GridError("grid data key 'edges' must hold integer node indices")
+        rod = data["rod_length"]
+        if not isinstance(rod, (int, float)) or isinstance(rod, bool):
+            raise GridError(f"grid data key 'rod_length' must be a number, got {rod!r}")
+        return cls(
+            xyz=check_rows("xyz"),
+            uv=check_rows("uv"),
+            edges=edges,
+            faces=tuple(tuple(f) for f in faces),
+            node_roles=roles("node_roles", NODE_ROLE_NAMES),
+            node_loops=data["node_loops"],
+            boundary_t=numbers("boundary_t", allow_null=True),
+            edge_roles=roles("edge_roles", EDGE_ROLE_NAMES),
+            edge_lines=data["edge_lines"],
+            rod_length=rod,
+            fixed=np.array(fixed, dtype=bool),
+        )
+
+    def to_json(self, indent: int | None = None) -> str:
+        """The grid as ``gridkit.grid/1`` JSON text (floats at ``repr`` precision: lossless).
+
+        Parameters
+        ----------
+        indent : int, optional
+            Passed to :func:`json.dumps` for pretty printing.
+        """
+        return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
+
+    @classmethod
+    def from_json(cls, text: str | bytes) -> Grid:
+        """Read a grid from ``gridkit.grid/1`` JSON text.
+
+        Raises
+        ------
+        GridError
+            If the text is not valid JSON (``NaN``/``Infinity`` literals included) or not a
+            valid grid.
+        """
+
+        def no_constants(name: str) -> Any:
+            raise GridError(f"grid JSON contains {name}; write missing values as null")
+
+        try:
+            data = json.loads(text, parse_constant=no_constants)
+        except json.JSONDecodeError as exc:
+            raise GridError(f"grid JSON is not valid JSON: {exc}") from None
+        except (TypeError, UnicodeDecodeError) as exc:
+            raise GridError(f"grid JSON must be text: {exc}") from None
+        return cls.from_dict(data)
