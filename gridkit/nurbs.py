@@ -262,6 +262,120 @@ def _uniform_clamped_knots(degree: int, count: int, start: float, end: float) ->
 
 
 # ----------------------------------------------------------------------------------------
+# closest points: projected, safeguarded Newton iteration (shared by curves and surfaces)
+# ----------------------------------------------------------------------------------------
+def _curve_step(d: np.ndarray, target: np.ndarray, t: np.ndarray, lo: np.ndarray,
+                hi: np.ndarray) -> np.ndarray:
+    """Projected Newton step ``(k, 1)`` for min |C(t) - target|^2 from derivatives ``d``."""
+    r = d[:, 0] - target
+    c1, c2 = d[:, 1], d[:, 2]
+    g = np.einsum("kd,kd->k", c1, r)
+    gauss = np.einsum("kd,kd->k", c1, c1)
+    h = gauss + np.einsum("kd,kd->k", c2, r)
+    # Newton where the second derivative of the squared distance is positive, otherwise
+    # Gauss-Newton (always a descent direction); the line search guards both.
+    h = np.where(h > 1e-12 * gauss, h, gauss * (1 + 1e-12) + 1e-300)
+    x = t[:, 0]
+    fixed = ((x <= lo[0]) & (g > 0)) | ((x >= hi[0]) & (g < 0))
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        step = np.where(fixed, 0.0, -g / h)
+    return np.where(np.isfinite(step), step, 0.0)[:, None]
+
+
+def _surface_step(d: np.ndarray, target: np.ndarray, uv: np.ndarray, lo: np.ndarray,
+                  hi: np.ndarray) -> np.ndarray:
+    """Projected Newton step ``(k, 2)`` for min |S(u, v) - target|^2 from derivatives ``d``."""
+    r = d[:, 0, 0] - target
+    su, sv = d[:, 1, 0], d[:, 0, 1]
+    suu, suv, svv = d[:, 2, 0], d[:, 1, 1], d[:, 0, 2]
+
+    def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return np.einsum("kd,kd->k", a, b)
+
+    g0, g1 = dot(su, r), dot(sv, r)
+    ga, gb, gc = dot(su, su), dot(su, sv), dot(sv, sv)
+    a, b, c = ga + dot(suu, r), gb + dot(suv, r), gc + dot(svv, r)
+    # Newton where the Hessian of the squared distance is positive definite, otherwise
+    # Levenberg-damped Gauss-Newton (a descent direction); the line search guards both.
+    definite = (a > 0) & (c > 0) & (a * c - b * b > 1e-12 * np.abs(a * c))
+    damping = 1e-12 * (ga + gc) + 1e-300
+    a = np.where(definite, a, ga + damping)
+    b = np.where(definite, b, gb)
+    c = np.where(definite, c, gc + damping)
+    # active set: a coordinate on a bound whose descent direction points outwards stays
+    fix_u = ((uv[:, 0] <= lo[0]) & (g0 > 0)) | ((uv[:, 0] >= hi[0]) & (g0 < 0))
+    fix_v = ((uv[:, 1] <= lo[1]) & (g1 > 0)) | ((uv[:, 1] >= hi[1]) & (g1 < 0))
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        det = a * c - b * b
+        both_u = -(c * g0 - b * g1) / det
+        both_v = -(a * g1 - b * g0) / det
+        step_u = np.where(fix_u, 0.0, np.where(fix_v, -g0 / a, both_u))
+        step_v = np.where(fix_v, 0.0, np.where(fix_u, -g1 / c, both_v))
+    step = np.column_stack([step_u, step_v])
+    return np.where(np.isfinite(step), step, 0.0)
+
+
+def _minimise(step_fn: Any, value_fn: Any, target: np.ndarray, x: np.ndarray,
+              lo: np.ndarray, hi: np.ndarray, iterations: int) -> tuple[np.ndarray, np.ndarray]:
+    """Projected Newton with backtracking, vectorised over points.
+
+    ``step_fn(x, target) -> step`` and ``value_fn(x) -> points``. Every accepted step
+    decreases (or keeps) the squared distance, so the result is never worse than the
+    start. Returns ``(x, squared_distance)``.
+    """
+    extent = hi - lo
+    x = np.clip(x, lo, hi)
+    f = np.einsum("kd,kd->k", value_fn(x) - target, value_fn(x) - target)
+    active = np.arange(x.shape[0])
+    for _ in range(iterations):
+        if active.size == 0:
+            break
+        xa, ta, fa = x[active], target[active], f[active]
+        step = step_fn(xa, ta)
+        # at most a quarter of the domain per step and coordinate (clipping each coordinate,
+        # not scaling the whole step, so a wild step along a degenerate direction, e.g. v at
+        # a sphere's pole, does not stall progress along the other)
+        step = np.clip(step, -0.25 * extent, 0.25 * extent)
+        x_new, f_new = xa.copy(), fa.copy()
+        accepted = np.zeros(active.size, dtype=bool)
+        pending = np.arange(active.size)
+        alpha = 1.0
+        for _ in range(10):
+            trial = np.clip(xa[pending] + alpha * step[pending], lo, hi)
+            diff = value_fn(trial) - ta[pending]
+            ft = np.einsum("kd,kd->k", diff, diff)
+            ok = ft <= fa[pending]
+            chosen = pending[ok]
+            x_new[chosen], f_new[chosen] = trial[ok], ft[ok]
+            accepted[chosen] = True
+            pending = pending[~ok]
+            if pending.size == 0:
+                break
+            alpha *= 0.5
+        moved = np.max(np.abs(x_new - xa) / extent, axis=1)
+        done = ~accepted | (moved <= 1e-15) | (fa - f_new <= 1e-15 * fa)
+        x[active], f[active] = x_new, f_new
+        active = active[~done]
+    return x, f
+
+
+def _seeded_minimise(step_fn: Any, value_fn: Any, target: np.ndarray, tree: Any,
+                     samples: np.ndarray, lo: np.ndarray, hi: np.ndarray, seeds: int,
+                     iterations: int) -> tuple[np.ndarray, np.ndarray]:
+    """Run :func:`_minimise` from the ``seeds`` nearest samples of each target; keep the best."""
+    seeds = min(seeds, samples.shape[0])
+    _, nearest = tree.query(target, k=seeds)
+    nearest = np.asarray(nearest).reshape(target.shape[0], seeds)
+    start = samples[nearest.ravel()]
+    repeated = np.repeat(target, seeds, axis=0)
+    x, f = _minimise(step_fn, value_fn, repeated, start, lo, hi, iterations)
+    f = f.reshape(target.shape[0], seeds)
+    best = np.argmin(f, axis=1)
+    x = x.reshape(target.shape[0], seeds, -1)[np.arange(target.shape[0]), best]
+    return x, f[np.arange(target.shape[0]), best]
+
+
+# ----------------------------------------------------------------------------------------
 # NurbsCurve
 # ----------------------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
@@ -405,6 +519,82 @@ class NurbsCurve:
         count = _as_count(count, "count", 2)
         t0, t1 = self.domain
         return self.evaluate(np.linspace(t0, t1, count))
+
+    # --- closest points ---------------------------------------------------------------
+    def _samples(self) -> tuple[np.ndarray, Any]:
+        if "samples" not in self._cache:
+            from scipy.spatial import cKDTree
+
+            t0, t1 = self.domain
+            count = int(np.clip(16 * self.count, 64, 4000))
+            t = np.linspace(t0, t1, count)
+            self._cache["samples"] = (t[:, None], cKDTree(self.evaluate(t)))
+        return self._cache["samples"]
+
+    def _step(self, t: np.ndarray, target: np.ndarray) -> np.ndarray:
+        t0, t1 = self.domain
+        d = self._derivatives(t[:, 0], 2)
+        return _curve_step(d, target, t, np.array([t0]), np.array([t1]))
+
+    def _value(self, t: np.ndarray) -> np.ndarray:
+        return self._derivatives(t[:, 0], 0)[:, 0]
+
+    def closest_points(self, points: Any, t0: Any = None, *, iterations: int = 50,
+                       seeds: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Closest points on the curve, by seeded projected Newton iteration.
+
+        Parameters
+        ----------
+        points : (k, d) float
+            Query points in the curve's units.
+        t0 : (k,) float, optional
+            Warm start: Newton from these parameters only (no global search).
+        iterations : int
+            Maximum Newton iterations.
+        seeds : int
+            Without ``t0``: Newton runs from this many nearest samples of a dense sampling
+            (KD-tree) and the best result is kept.
+
+        Returns
+        -------
+        t : (k,) float
+            Parameters in the domain.
+        points : (k, d) float
+            Closest points.
+        distance : (k,) float
+        """
+        target = _points(points, self.dim, "points")
+        lo, hi = (np.array([x]) for x in self.domain)
+        iterations = _as_count(iterations, "iterations", 1)
+        if t0 is None:
+            samples, tree = self._samples()
+            t, _ = _seeded_minimise(self._step, self._value, target, tree, samples, lo, hi,
+                                    _as_count(seeds, "seeds", 1), iterations)
+        else:
+            start = self._params(t0, "t0")
+            if start.shape[0] != target.shape[0]:
+                raise ShapeError(f"t0 must have shape ({target.shape[0]},) to match points, "
+                                 f"got {start.shape}")
+            t, _ = _minimise(self._step, self._value, target, start[:, None], lo, hi,
+                             iterations)
+        t = t[:, 0]
+        closest = self.evaluate(t)
+        return t, closest, np.linalg.norm(closest - target, axis=1)
+
+    def project_step(self, points: Any, t: Any) -> np.ndarray:
+        """One clamped, safeguarded Newton step of the closest-point problem from ``t``.
+
+        Returns ``(k,)`` parameters whose points are no farther from ``points`` than
+        those at ``t``.
+        """
+        target = _points(points, self.dim, "points")
+        start = self._params(t, "t")
+        if start.shape[0] != target.shape[0]:
+            raise ShapeError(f"t must have shape ({target.shape[0]},) to match points, "
+                             f"got {start.shape}")
+        lo, hi = (np.array([x]) for x in self.domain)
+        out, _ = _minimise(self._step, self._value, target, start[:, None], lo, hi, 1)
+        return out[:, 0]
 
     # --- constructors -----------------------------------------------------------------
     @classmethod
@@ -659,6 +849,97 @@ class NurbsSurface:
             n[bad] = np.cross(d2[:, 1, 0], d2[:, 0, 1])
             size = np.linalg.norm(n, axis=1)
         return np.divide(n, size[:, None], out=np.zeros_like(n), where=size[:, None] > 0)
+
+    # --- closest points ---------------------------------------------------------------
+    def _samples(self) -> tuple[np.ndarray, Any]:
+        if "samples" not in self._cache:
+            from scipy.spatial import cKDTree
+
+            (u0, u1), (v0, v1) = self.domain
+            nu, nv = self.count
+            u = np.linspace(u0, u1, int(np.clip(8 * nu, 32, 200)))
+            v = np.linspace(v0, v1, int(np.clip(8 * nv, 32, 200)))
+            grid = np.stack(np.meshgrid(u, v, indexing="ij"), axis=-1).reshape(-1, 2)
+            xyz = self.evaluate_grid(u, v).reshape(-1, 3)
+            self._cache["samples"] = (grid, cKDTree(xyz))
+        return self._cache["samples"]
+
+    def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        (u0, u1), (v0, v1) = self.domain
+        return np.array([u0, v0]), np.array([u1, v1])
+
+    def _step(self, uv: np.ndarray, target: np.ndarray) -> np.ndarray:
+        lo, hi = self._bounds()
+        return _surface_step(self._derivatives(uv, 2), target, uv, lo, hi)
+
+    def _value(self, uv: np.ndarray) -> np.ndarray:
+        return self._derivatives(uv, 0)[:, 0, 0]
+
+    def closest_points(self, xyz: Any, uv0: Any = None, *, iterations: int = 50,
+                       seeds: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Closest points on the surface, by seeded projected Newton iteration.
+
+        Parameters
+        ----------
+        xyz : (k, 3) float
+            Query points, metres.
+        uv0 : (k, 2) float, optional
+            Warm start: Newton from these parameters only (no global search).
+        iterations : int
+            Maximum Newton iterations.
+        seeds : int
+            Without ``uv0``: Newton runs from this many nearest samples of a dense grid
+            (KD-tree) and the best result is kept.
+
+        Returns
+        -------
+        uv : (k, 2) float
+            Parameters in the domain.
+        xyz : (k, 3) float
+            Closest points, metres.
+        distance : (k,) float
+            Distances, metres.
+        """
+        target = _points(xyz, 3, "xyz")
+        lo, hi = self._bounds()
+        iterations = _as_count(iterations, "iterations", 1)
+        if uv0 is None:
+            samples, tree = self._samples()
+            uv, _ = _seeded_minimise(self._step, self._value, target, tree, samples, lo, hi,
+                                     _as_count(seeds, "seeds", 1), iterations)
+        else:
+            start = self._uv(uv0, "uv0")
+            if start.shape[0] != target.shape[0]:
+                raise ShapeError(f"uv0 must have shape ({target.shape[0]}, 2) to match xyz, "
+                                 f"got {start.shape}")
+            uv, _ = _minimise(self._step, self._value, target, start, lo, hi, iterations)
+        closest = self.evaluate(uv)
+        return uv, closest, np.linalg.norm(closest - target, axis=1)
+
+    def project_step(self, xyz: Any, uv: Any) -> np.ndarray:
+        """One clamped, safeguarded Newton step of the closest-point problem from ``uv``.
+
+        Parameters
+        ----------
+        xyz : (k, 3) float
+            Points to project, metres.
+        uv : (k, 2) float
+            Current parameters (e.g. of the previous iteration).
+
+        Returns
+        -------
+        (k, 2) float
+            New parameters in the domain; ``S(new)`` is never farther from ``xyz`` than
+            ``S(uv)`` (the step is halved until it does not increase the distance).
+        """
+        target = _points(xyz, 3, "xyz")
+        start = self._uv(uv, "uv")
+        if start.shape[0] != target.shape[0]:
+            raise ShapeError(f"uv must have shape ({target.shape[0]}, 2) to match xyz, "
+                             f"got {start.shape}")
+        lo, hi = self._bounds()
+        out, _ = _minimise(self._step, self._value, target, start, lo, hi, 1)
+        return out
 
     # --- constructors -----------------------------------------------------------------
     @classmethod
