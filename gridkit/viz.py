@@ -33,6 +33,7 @@ __all__ = [
     "MEMBER_TRACES",
     "deviation_percent",
     "flat_figure",
+    "flat_grid_traces",
     "grid_figure",
     "grid_traces",
     "history_figure",
@@ -395,21 +396,33 @@ def flat_figure(flattening: Flattening, families: Sequence[GuideFamily] = (),
                                        name=f"guide {index + 1}", hoverinfo="skip",
                                        line=dict(color=colour, width=4)))
     if grid is not None:
-        flat_nodes = np.asarray(flattening.to_flat(np.asarray(grid.uv, float)), float)
-        edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
-        for (name, _, _), mask in zip(MEMBER_TRACES, _role_masks(grid), strict=True):
-            if not mask.any():
-                continue
-            line = segments(flat_nodes, edges[mask])
-            traces.append(go.Scattergl(x=line[:, 0], y=line[:, 1], mode="lines", name=name,
-                                       line=dict(color=ROLE_COLOURS[name], width=1.5),
-                                       hoverinfo="skip"))
+        traces.extend(t for t in flat_grid_traces(flattening, grid) if len(t.x))
     fig = go.Figure(traces)
     fig.update_layout(title=title, margin=dict(l=10, r=10, t=40 if title else 10, b=10),
                       xaxis=dict(title="x (m, flat)"),
                       yaxis=dict(title="y (m, flat)", scaleanchor="x", scaleratio=1),
                       plot_bgcolor="white")
     return fig
+
+
+def flat_grid_traces(flattening: Flattening, grid: Grid) -> list[Any]:
+    """The grid's members in the flat plane, one ``Scattergl`` per role.
+
+    Nodes are mapped by ``flattening.to_flat(grid.uv)``. Like :func:`grid_traces`, the list
+    always has the :data:`MEMBER_TRACES` names in order (empty traces for absent roles).
+    """
+    go = _go()
+    flat_nodes = np.asarray(flattening.to_flat(np.asarray(grid.uv, float)), float)
+    edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
+    traces = []
+    for (name, _, _), mask in zip(MEMBER_TRACES, _role_masks(grid), strict=True):
+        line = segments(flat_nodes, edges[mask])
+        if line.size == 0:
+            line = np.zeros((0, 2))
+        traces.append(go.Scattergl(x=line[:, 0], y=line[:, 1], mode="lines", name=name,
+                                   line=dict(color=ROLE_COLOURS[name], width=1.5),
+                                   hoverinfo="skip"))
+    return traces
 
 
 # --------------------------------------------------------------------------- charts

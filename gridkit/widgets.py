@@ -1,0 +1,596 @@
+"""The interactive grid designer: live guide-line, rod-length and relaxation controls.
+
+:class:`Designer` wraps the pipeline ``generate -> (relax) -> measure`` behind ipywidgets
+controls and two plotly ``FigureWidget`` views (the grid in 3D, the flat plane with the
+guide-lines). ipywidgets and plotly are imported when a Designer is built, never by
+``import gridkit``.
+
+Guide-line controls
+-------------------
+The designer starts from the case's guides (or, for a bare surface, the two diagonals of the
+uv domain) and reshapes them in the flat plane, in metres:
+
+- ``cross x`` / ``cross y`` move both guides together, so their crossing point moves;
+- ``rotate i`` turns guide i about the crossing point of the two guides (about its own
+  midpoint when there is a single guide or they do not cross), in degrees;
+- ``bend i`` bows guide i sideways: a parabolic offset ``4 s (1 - s) bend`` along the normal
+  of its chord, ``s`` the arc-length fraction (0 at either end, ``bend`` metres at the middle).
+
+With every control at zero the guides are exactly the starting ones (sampled at
+:data:`GUIDE_SAMPLES` points and interpolated by a cubic). The flattening is computed once
+per surface and passed to every regeneration (``generate(..., flattening=...)``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import html
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from gridkit.errors import GridkitError, GuideError
+
+__all__ = ["GUIDE_SAMPLES", "MEASURE_ROWS", "Designer", "bend_guide", "measures_html"]
+
+GUIDE_SAMPLES = 17
+"""Points at which a starting guide is sampled before being reshaped and re-interpolated."""
+
+MEASURE_ROWS: tuple[tuple[str, str, str], ...] = (
+    ("nodes", "nodes", "{:d}"),
+    ("members", "members", "{:d}"),
+    ("delta", "delta, eq (20) (m)", "{:.4f}"),
+    ("length_min", "shortest member (m)", "{:.3f}"),
+    ("length_mean", "mean member (m)", "{:.3f}"),
+    ("length_max", "longest member (m)", "{:.3f}"),
+    ("length_cv", "length cv", "{:.4f}"),
+    ("short_rods", "short rods", "{:d}"),
+    ("panel_planarity", "panel planarity", "{:.4f}"),
+    ("length_classes", "length classes", "{:d}"),
+    ("turning_max_deg", "max turning (deg)", "{:.2f}"),
+    ("turning_p95_deg", "p95 turning (deg)", "{:.2f}"),
+)
+"""(key, label, format) of the measures shown beside the view, in order."""
+
+RELAX_FIELDS = (("k_spring", "k_spring"), ("k_curve", "k_curve"), ("k_surface", "k_surface"),
+                ("damping", "c (damping)"), ("dt", "dt"), ("iterations", "iterations"))
+
+
+# --------------------------------------------------------------------------- pure helpers
+def bend_guide(points: np.ndarray, *, shift: Sequence[float] = (0.0, 0.0),
+               rotate_deg: float = 0.0, bend: float = 0.0,
+               pivot: Sequence[float] | None = None) -> np.ndarray:
+    """Reshape a flat-plane guide polyline: rotate about ``pivot``, bow, then shift.
+
+    Parameters
+    ----------
+    points : (k, 2) float
+        Guide polyline in the flat plane (m), k >= 2.
+    shift : (2,) float
+        Translation (m).
+    rotate_deg : float
+        Counter-clockwise rotation about ``pivot`` (degrees).
+    bend : float
+        Sideways bow at the middle of the guide (m), along the left normal of its chord;
+        the offset is ``4 s (1 - s) bend`` with ``s`` the arc-length fraction.
+    pivot : (2,) float, optional
+        Centre of rotation; default the polyline's arc-length midpoint.
+
+    Returns
+    -------
+    (k, 2) float
+    """
+    pts = np.asarray(points, dtype=float)
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    total = s[-1]
+    if not total > 0:
+        raise GuideError("a guide-line has zero length; give at least two distinct points")
+    s = s / total
+    if pivot is None:
+        pivot = np.array([np.interp(0.5, s, pts[:, 0]), np.interp(0.5, s, pts[:, 1])])
+    pivot = np.asarray(pivot, float)
+    chord = pts[-1] - pts[0]
+    chord_len = np.linalg.norm(chord)
+    normal = (np.array([-chord[1], chord[0]]) / chord_len if chord_len > 0
+              else np.array([0.0, 1.0]))
+    pts = pts + np.outer(4.0 * s * (1.0 - s) * bend, normal)
+    angle = math.radians(rotate_deg)
+    rot = np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
+    pts = (pts - pivot) @ rot.T + pivot
+    return pts + np.asarray(shift, float)
+
+
+def _crossing(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """First intersection point of two polylines, or None."""
+    from shapely import LineString, Point
+
+    inter = LineString(a).intersection(LineString(b))
+    if inter.is_empty:
+        return None
+    if isinstance(inter, Point):
+        return np.array([inter.x, inter.y])
+    geoms = getattr(inter, "geoms", [inter])
+    first = geoms[0]
+    return np.asarray(first.coords[0], float)
+
+
+def _fmt(value: Any, fmt: str) -> str:
+    if value is None:
+        return "-"
+    try:
+        if "d" in fmt:
+            return fmt.format(int(value))
+        value = float(value)
+        return "-" if not math.isfinite(value) else fmt.format(value)
+    except (TypeError, ValueError):
+        return html.escape(str(value))
+
+
+def measures_html(measures: dict[str, Any], previous: dict[str, Any] | None = None) -> str:
+    """An HTML table of the measures in :data:`MEASURE_ROWS`.
+
+    With ``previous`` (for example the unrelaxed grid's measures) a second column shows them.
+    """
+    head = "<tr><th style='text-align:left'>measure</th><th>value</th>"
+    head += "<th>before relax</th></tr>" if previous else "</tr>"
+    rows = []
+    for key, label, fmt in MEASURE_ROWS:
+        if key not in measures:
+            continue
+        row = f"<tr><td>{html.escape(label)}</td><td style='text-align:right'>" \
+              f"{_fmt(measures[key], fmt)}</td>"
+        if previous:
+            row += f"<td style='text-align:right'>{_fmt(previous.get(key), fmt)}</td>"
+        rows.append(row + "</tr>")
+    return ("<table class='gridkit-measures' style='border-collapse:collapse;font-size:12px'>"
+            + head + "".join(rows) + "</table>")
+
+
+def _error_html(message: str) -> str:
+    return ("<div class='gridkit-error' style='color:#b00020;font-weight:600;max-width:320px'>"
+            + html.escape(message) + "</div>")
+
+
+# --------------------------------------------------------------------------- Designer
+class Designer:
+    """Interactive grid designer for a case or a trimmed surface.
+
+    Parameters
+    ----------
+    source : Case or TrimmedSurface
+        A :class:`gridkit.cases.Case` (its surface, guides, rod length, pattern and relaxation
+        parameters are the starting values) or a :class:`gridkit.trim.TrimmedSurface`.
+    guides : sequence of Guide, optional
+        Starting guides (one or two); default the case's guides, or the two diagonals of the
+        surface's uv domain.
+    rod_length : float, optional
+        Starting rod length (m); default the case's, or 1/20 of the flat plane's larger side.
+    pattern : {"quad", "triangle"}, optional
+    relax_params : RelaxParams, optional
+    flattening : Flattening, optional
+        Reuse a flattening of the same surface; default ``flatten(trimmed, resolution)``.
+    resolution : (int, int), optional
+        Flattening resolution when ``flattening`` is not given.
+    export_path : str
+        Default path of the Export button.
+    figure_height : int
+        Height of each view in pixels.
+
+    Attributes
+    ----------
+    grid : Grid or None
+        The grid on show (relaxed after Relax, until the next regeneration).
+    measures : dict
+        ``measure(grid)`` plus ``nodes`` and ``members``.
+    error : str
+        The last error message ("" when the last regeneration worked).
+    controls : dict[str, ipywidgets.Widget]
+        Every control by name (``cross_x``, ``cross_y``, ``rotate_1``, ``bend_1``, ...,
+        ``rod_length``, ``pattern``, ``k_spring``, ``k_curve``, ``k_surface``, ``damping``,
+        ``dt``, ``iterations``).
+    figure, flat_view : plotly.graph_objects.FigureWidget
+    widget : ipywidgets.Box
+        The whole designer (displaying the Designer displays it).
+    regeneration_seconds : float
+        Wall time of the last regeneration (generate + measure + view update).
+    """
+
+    def __init__(self, source: Any, guides: Sequence[Any] | None = None, *,
+                 rod_length: float | None = None, pattern: str | None = None,
+                 relax_params: Any = None, flattening: Any = None,
+                 resolution: tuple[int, int] | None = None,
+                 export_path: str = "design.json", figure_height: int = 520) -> None:
+        import ipywidgets as w
+        import plotly.graph_objects as go
+
+        from gridkit import viz
+        from gridkit.flatten import flatten
+        from gridkit.relax import RelaxParams
+
+        self._w, self._go, self._viz = w, go, viz
+        case = None if hasattr(source, "contains") and hasattr(source, "surface") else source
+        self.case = case
+        self.trimmed = source if case is None else case.trimmed
+        self.flattening = (flattening if flattening is not None
+                           else flatten(self.trimmed, resolution=resolution))
+        bounds = np.asarray(self.flattening.bounds(), float)
+        self._extent = np.array([bounds[2] - bounds[0], bounds[3] - bounds[1]])
+
+        if guides is None:
+            guides = getattr(case, "guides", None) or ()
+        self._base = [self._guide_points(g) for g in guides] or self._diagonals()
+        if len(self._base) > 2:
+            raise GuideError(f"the designer takes one or two guides, got {len(self._base)}")
+        pivot = _crossing(*self._base) if len(self._base) == 2 else None
+        self._pivots = [pivot if pivot is not None else None for _ in self._base]
+
+        if rod_length is None:
+            rod_length = getattr(case, "rod_length", None) or float(self._extent.max() / 20)
+        pattern = pattern or getattr(case, "pattern", None) or "quad"
+        if relax_params is None:
+            relax_params = getattr(case, "relax_params", None) or RelaxParams()
+        self._relax_defaults = relax_params
+
+        self.grid: Any = None
+        self.unrelaxed: Any = None
+        self.measures: dict[str, Any] = {}
+        self.unrelaxed_measures: dict[str, Any] | None = None
+        self.relax_result: Any = None
+        self.error = ""
+        self.regeneration_seconds = float("nan")
+        self.controls: dict[str, Any] = {}
+        self._default_export = export_path
+        self._build_controls(rod_length, pattern, relax_params)
+        self._build_views(figure_height)
+        self._layout()
+        self.regenerate()
+        for control in self.controls.values():
+            control.observe(self._on_change, names="value")
+
+    # ---------------------------------------------------------------- construction
+    def _guide_points(self, guide: Any) -> np.ndarray:
+        """Starting guide as a (GUIDE_SAMPLES, 2) flat-plane polyline."""
+        from gridkit.guides import Guide
+        from gridkit.nurbs import NurbsCurve
+
+        if not isinstance(guide, Guide):
+            guide = Guide(guide if isinstance(guide, NurbsCurve) else np.asarray(guide, float),
+                          space="uv")
+        curve = guide.to_flat(self.flattening)
+        return np.asarray(curve.sample(GUIDE_SAMPLES), float)
+
+    def _diagonals(self) -> list[np.ndarray]:
+        (u0, u1), (v0, v1) = self.trimmed.surface.domain
+        s = np.linspace(0.0, 1.0, GUIDE_SAMPLES)[:, None]
+        d1 = np.array([u0, v0]) + s * np.array([u1 - u0, v1 - v0])
+        d2 = np.array([u0, v1]) + s * np.array([u1 - u0, v0 - v1])
+        return [np.asarray(self.flattening.to_flat(d), float) for d in (d1, d2)]
+
+    def _build_controls(self, rod_length: float, pattern: str, params: Any) -> None:
+        w = self._w
+        style = {"description_width": "92px"}
+        layout = w.Layout(width="300px")
+
+        def slider(name: str, description: str, value: float, lo: float, hi: float,
+                   step: float) -> Any:
+            ctrl = w.FloatSlider(value=value, min=lo, max=hi, step=step,
+                                 description=description, continuous_update=False,
+                                 readout_format=".2f", style=style, layout=layout)
+            self.controls[name] = ctrl
+            return ctrl
+
+        ex, ey = self._extent
+        guide_rows = [slider("cross_x", "cross x (m)", 0.0, -ex, ex, ex / 200),
+                      slider("cross_y", "cross y (m)", 0.0, -ey, ey, ey / 200)]
+        for i, base in enumerate(self._base, start=1):
+            chord = float(np.linalg.norm(base[-1] - base[0]))
+            guide_rows.append(slider(f"rotate_{i}", f"rotate {i} (deg)", 0.0, -60, 60, 0.5))
+            guide_rows.append(slider(f"bend_{i}", f"bend {i} (m)", 0.0, -chord / 3,
+                                     chord / 3, chord / 300))
+        lo = max(rod_length / 4, 1e-3)
+        grid_rows = [slider("rod_length", "rod length (m)", rod_length, lo, rod_length * 4,
+                            rod_length / 100)]
+        self.controls["rod_length"].readout_format = ".3f"
+        self.controls["pattern"] = w.Dropdown(options=["quad", "triangle"], value=pattern,
+                                              description="pattern", style=style,
+                                              layout=layout)
+        grid_rows.append(self.controls["pattern"])
+
+        relax_rows = []
+        for name, label in RELAX_FIELDS:
+            value = getattr(params, name)
+            if name == "iterations":
+                ctrl = w.BoundedIntText(value=int(value), min=1, max=100_000, description=label,
+                                        style=style, layout=layout)
+            else:
+                ctrl = w.BoundedFloatText(value=float(value), min=0.0, max=1e12, step=None,
+                                          description=label, style=style, layout=layout)
+            self.controls[name] = ctrl
+            relax_rows.append(ctrl)
+        self._relax_names = [name for name, _ in RELAX_FIELDS]
+        self._guide_box = w.VBox(guide_rows)
+        self._grid_box = w.VBox(grid_rows)
+        self._relax_box = w.VBox(relax_rows)
+
+    def _build_views(self, height: int) -> None:
+        w, go, viz = self._w, self._go, self._viz
+        fig = viz.grid_figure(_empty_grid_like(), self.trimmed)
+        fig.update_layout(height=height, width=640, uirevision="keep",
+                          legend=dict(font=dict(size=10)))
+        self.figure = go.FigureWidget(fig)
+        names = [name for name, _, _ in viz.MEMBER_TRACES]
+        self._member_traces = [t for t in self.figure.data if t.name in names]
+        self._nodes_trace = next(t for t in self.figure.data if t.name == "fixed nodes")
+
+        flat = viz.flat_figure(self.flattening)
+        for i in range(len(self._base)):
+            flat.add_scatter(x=[], y=[], mode="lines", name=f"guide {i + 1}",
+                             line=dict(width=4, color=("#d62728", "#9467bd")[i]))
+        for trace in viz.flat_grid_traces(self.flattening, _empty_grid_like()):
+            flat.add_trace(trace)
+        flat.update_layout(height=height, width=440, uirevision="keep", showlegend=False,
+                           margin=dict(l=40, r=10, t=10, b=40))
+        self.flat_view = go.FigureWidget(flat)
+        self._flat_guides = [t for t in self.flat_view.data if t.name.startswith("guide ")]
+        self._flat_members = [t for t in self.flat_view.data if t.name in names][-len(names):]
+
+        self.measures_view = w.HTML(value="", layout=w.Layout(min_width="260px"))
+        self.error_label = w.HTML(value="")
+        self.status_label = w.HTML(value="")
+        self.relax_button = w.Button(description="Relax", button_style="primary",
+                                     icon="magic")
+        self.progress = w.IntProgress(value=0, min=0, max=1, description="relax",
+                                      layout=w.Layout(width="260px"))
+        self.export_path = w.Text(value=self._default_export, description="export to",
+                                  layout=w.Layout(width="260px"))
+        self.export_button = w.Button(description="Export", icon="download")
+        self.relax_button.on_click(lambda _b: self.relax())
+        self.export_button.on_click(lambda _b: self.export())
+
+    def _layout(self) -> None:
+        w = self._w
+        controls = w.Accordion(children=[self._guide_box, self._grid_box, self._relax_box])
+        for i, title in enumerate(("guide-lines", "grid", "relaxation")):
+            controls.set_title(i, title)
+        controls.selected_index = 0
+        side = w.VBox([w.HTML("<b>measures</b>"), self.measures_view, self.error_label,
+                       self.relax_button, self.progress, self.export_path,
+                       self.export_button, self.status_label])
+        self.widget = w.HBox([controls, self.flat_view, self.figure, side],
+                             layout=w.Layout(flex_flow="row wrap"))
+
+    # ---------------------------------------------------------------- current design
+    def guide_points(self) -> list[np.ndarray]:
+        """The current guides as flat-plane polylines ``(GUIDE_SAMPLES, 2)`` (m)."""
+        c = self.controls
+        shift = (c["cross_x"].value, c["cross_y"].value)
+        out = []
+        for i, (base, pivot) in enumerate(zip(self._base, self._pivots, strict=True), start=1):
+            out.append(bend_guide(base, shift=shift, rotate_deg=c[f"rotate_{i}"].value,
+                                  bend=c[f"bend_{i}"].value, pivot=pivot))
+        return out
+
+    def guides(self) -> list[Any]:
+        """The current guides as flat-plane :class:`gridkit.guides.Guide` values.
+
+        Raises
+        ------
+        GuideError
+            When a guide has no point inside the trimmed surface (pushed off it).
+        """
+        from gridkit.guides import Guide
+        from gridkit.nurbs import NurbsCurve
+
+        guides = []
+        for i, pts in enumerate(self.guide_points(), start=1):
+            uv = np.asarray(self.flattening.to_uv(pts), float)
+            ok = np.all(np.isfinite(uv), axis=1)
+            inside = np.zeros(len(pts), bool)
+            if ok.any():
+                inside[ok] = np.asarray(self.trimmed.contains(uv[ok]), bool)
+            if not inside.any():
+                raise GuideError(f"guide {i} lies entirely off the surface; move it back so "
+                                 "that it crosses the trimmed surface")
+            guides.append(Guide(NurbsCurve.interpolate(pts, degree=3), space="flat"))
+        return guides
+
+    def relax_params(self) -> Any:
+        """The relaxation parameters from the controls (validated by RelaxParams)."""
+        values = {name: self.controls[name].value for name in self._relax_names}
+        values["iterations"] = int(values["iterations"])
+        return dataclasses.replace(self._relax_defaults, **values)
+
+    # ---------------------------------------------------------------- actions
+    def _on_change(self, _change: Any = None) -> None:
+        if _change is not None and _change.get("name") == "value" and \
+                _change.get("owner") in [self.controls[n] for n in self._relax_names]:
+            return  # relaxation parameters take effect on the next Relax
+        self.regenerate()
+
+    def regenerate(self) -> bool:
+        """Regenerate the grid from the controls (no relaxation) and refresh the views.
+
+        Returns
+        -------
+        bool
+            False when the method failed; the error is then shown in the widget
+            (:attr:`error`) and the previous grid stays on show.
+        """
+        from gridkit.generate import generate
+
+        start = time.perf_counter()
+        try:
+            guides = self.guides()
+            self._show_guides()
+            grid = generate(self.trimmed, guides, float(self.controls["rod_length"].value),
+                            pattern=self.controls["pattern"].value, flattening=self.flattening)
+            measures = self._measure(grid)
+        except Exception as exc:  # noqa: BLE001 - shown to the designer, never raised
+            self._fail(exc)
+            return False
+        self.grid = self.unrelaxed = grid
+        self.measures = measures
+        self.unrelaxed_measures = None
+        self.relax_result = None
+        self.error = ""
+        self.error_label.value = ""
+        self.progress.value = 0
+        self._show_grid(grid)
+        self.measures_view.value = measures_html(measures)
+        self.regeneration_seconds = time.perf_counter() - start
+        self.status_label.value = (f"<small>regenerated in "
+                                   f"{1000 * self.regeneration_seconds:.0f} ms</small>")
+        return True
+
+    def relax(self, progress: Callable[[int, int], None] | None = None) -> bool:
+        """Relax the current grid with the parameters in the controls; shows progress.
+
+        Returns
+        -------
+        bool
+            False when there was no grid or relaxation failed (error shown in the widget).
+        """
+        from gridkit.relax import relax
+
+        if self.unrelaxed is None:
+            self._fail(GridkitError("nothing to relax: the last regeneration failed"))
+            return False
+        self.relax_button.disabled = True
+        try:
+            params = self.relax_params()
+            total = int(params.iterations)
+            self.progress.max = max(total, 1)
+            self.progress.value = 0
+            step = max(1, total // 100)
+
+            def report(iteration: int, total_: int) -> None:
+                if iteration % step == 0 or iteration >= total_:
+                    self.progress.value = min(int(iteration), self.progress.max)
+                if progress is not None:
+                    progress(iteration, total_)
+
+            result = relax(self.unrelaxed, self.trimmed, params, progress=report)
+            measures = self._measure(result.grid)
+        except Exception as exc:  # noqa: BLE001 - shown to the designer, never raised
+            self._fail(exc)
+            return False
+        finally:
+            self.relax_button.disabled = False
+        self.progress.value = self.progress.max
+        self.relax_result = result
+        self.unrelaxed_measures = self.measures if self.grid is self.unrelaxed else \
+            self.unrelaxed_measures
+        self.grid = result.grid
+        self.measures = measures
+        self.error = ""
+        self.error_label.value = ""
+        self._show_grid(result.grid)
+        self.measures_view.value = measures_html(measures, self.unrelaxed_measures)
+        self.status_label.value = f"<small>{html.escape(str(result.message))} " \
+                                  f"({result.iterations} iterations)</small>"
+        return True
+
+    def export(self, path: str | os.PathLike[str] | None = None) -> str | None:
+        """Write the grid on show; by extension through :func:`gridkit.exchange.write`.
+
+        Falls back to the grid's JSON (``Grid.to_json``) written atomically when the exchange
+        module is not available. Returns the path written, or None on failure (shown).
+        """
+        if self.grid is None:
+            self._fail(GridkitError("nothing to export: there is no grid yet"))
+            return None
+        path = os.fspath(path if path is not None else self.export_path.value)
+        try:
+            try:
+                from gridkit.exchange import write
+            except ImportError:
+                write = None
+            if write is not None:
+                write(self.grid, path, surface=self.trimmed)
+            else:
+                if not path.lower().endswith(".json"):
+                    raise GridkitError(f"without gridkit.exchange only .json export is "
+                                       f"available, got {path!r}")
+                _atomic_write_text(path, self.grid.to_json())
+        except Exception as exc:  # noqa: BLE001 - shown to the designer, never raised
+            self._fail(exc)
+            return None
+        self.status_label.value = f"<small>exported {html.escape(path)}</small>"
+        return path
+
+    # ---------------------------------------------------------------- internals
+    def _measure(self, grid: Any) -> dict[str, Any]:
+        from gridkit.metrics import measure
+
+        values = dict(measure(grid))
+        values["nodes"] = int(grid.n_nodes)
+        values["members"] = int(grid.n_edges)
+        return values
+
+    def _fail(self, exc: BaseException) -> None:
+        kind = "" if isinstance(exc, GridkitError) else f"{type(exc).__name__}: "
+        self.error = f"{kind}{exc}"
+        self.error_label.value = _error_html(self.error)
+
+    def _show_guides(self) -> None:
+        pts = self.guide_points()
+        with self.flat_view.batch_update():
+            for trace, p in zip(self._flat_guides, pts, strict=True):
+                trace.x, trace.y = p[:, 0], p[:, 1]
+
+    def _show_grid(self, grid: Any) -> None:
+        viz = self._viz
+        new3d = viz.grid_traces(grid)
+        fixed = np.asarray(grid.xyz, float)[np.asarray(grid.fixed, bool)]
+        span = viz._deviation_range(viz.deviation_percent(grid))
+        with self.figure.batch_update():
+            for trace, new in zip(self._member_traces, new3d, strict=True):
+                trace.x, trace.y, trace.z = new.x, new.y, new.z
+                trace.customdata = new.customdata
+                if new.line.coloraxis:
+                    trace.line.color = new.line.color
+            self._nodes_trace.x, self._nodes_trace.y, self._nodes_trace.z = fixed.T
+            self.figure.layout.coloraxis.cmin = -span
+            self.figure.layout.coloraxis.cmax = span
+        newflat = viz.flat_grid_traces(self.flattening, grid)
+        with self.flat_view.batch_update():
+            for trace, new in zip(self._flat_members, newflat, strict=True):
+                trace.x, trace.y = new.x, new.y
+
+    def _repr_mimebundle_(self, **kwargs: Any) -> Any:
+        return self.widget._repr_mimebundle_(**kwargs)
+
+    def _ipython_display_(self) -> None:
+        from IPython.display import display
+
+        display(self.widget)
+
+
+def _empty_grid_like() -> Any:
+    """A one-member placeholder grid used to lay out the traces before the first grid."""
+    from gridkit.grid import EDGE_BOUNDARY, NODE_CORNER, Grid
+
+    return Grid(xyz=np.zeros((2, 3)) + [[0, 0, 0], [1e-9, 0, 0]], uv=np.zeros((2, 2)),
+                edges=np.array([[0, 1]]), faces=(), node_roles=np.full(2, NODE_CORNER),
+                node_loops=np.zeros(2, int), boundary_t=np.zeros(2),
+                edge_roles=np.array([EDGE_BOUNDARY]), edge_lines=np.array([0]),
+                rod_length=1.0)
+
+
+def _atomic_write_text(path: str, text: str) -> None:
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=".gridkit-", dir=folder)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

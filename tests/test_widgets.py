@@ -1,0 +1,184 @@
+"""The Designer widget driven from Python: controls regenerate the grid, errors are shown."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("ipywidgets")
+pytest.importorskip("plotly")
+
+from gridkit import widgets  # noqa: E402
+from gridkit.widgets import Designer, bend_guide, measures_html  # noqa: E402
+
+
+# --------------------------------------------------------------------------- pure helpers
+def test_bend_guide_identity_at_zero():
+    pts = np.column_stack([np.linspace(0, 10, 9), np.linspace(0, 5, 9)])
+    np.testing.assert_allclose(bend_guide(pts), pts)
+
+
+def test_bend_guide_bows_middle_by_bend_along_normal():
+    pts = np.column_stack([np.linspace(0, 10, 11), np.zeros(11)])
+    out = bend_guide(pts, bend=2.0)
+    np.testing.assert_allclose(out[[0, -1]], pts[[0, -1]], atol=1e-12)
+    np.testing.assert_allclose(out[5], [5.0, 2.0])  # left normal of +x is +y
+    np.testing.assert_allclose(out[:, 1], 8.0 * np.linspace(0, 1, 11) * (1 - np.linspace(0, 1, 11)))
+
+
+def test_bend_guide_rotation_and_shift():
+    pts = np.column_stack([np.linspace(-1, 1, 5), np.zeros(5)])
+    out = bend_guide(pts, rotate_deg=90.0, shift=(3.0, 0.0), pivot=(0.0, 0.0))
+    np.testing.assert_allclose(out, np.column_stack([np.full(5, 3.0), np.linspace(-1, 1, 5)]),
+                               atol=1e-12)
+
+
+def test_measures_html_rows_and_previous_column():
+    text = measures_html({"nodes": 12, "delta": 0.123456, "unknown": 3})
+    assert "12" in text and "0.1235" in text and "unknown" not in text
+    assert "before relax" not in text
+    both = measures_html({"delta": 0.1}, {"delta": 0.5})
+    assert "before relax" in both and "0.5000" in both
+
+
+# --------------------------------------------------------------------------- the Designer
+@pytest.fixture(scope="module")
+def surface():
+    """A 20 m x 14 m gently domed surface with a round hole, trimmed in uv."""
+    from gridkit.nurbs import NurbsSurface
+    from gridkit.trim import TrimmedSurface
+
+    nu, nv = 5, 4
+    x = np.linspace(0.0, 20.0, nu)
+    y = np.linspace(0.0, 14.0, nv)
+    xx, yy = np.meshgrid(x, y, indexing="ij")
+    zz = 3.0 - 0.02 * (xx - 10.0) ** 2 - 0.03 * (yy - 7.0) ** 2
+    cps = np.stack([xx, yy, zz], axis=-1)
+    knots_u = np.r_[np.zeros(4), [0.5], np.ones(4)]
+    knots_v = np.r_[np.zeros(4), np.ones(4)]
+    srf = NurbsSurface(3, 3, knots_u, knots_v, cps)
+    t = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+    hole = np.column_stack([0.62 + 0.1 * np.cos(t), 0.5 + 0.14 * np.sin(t)])
+    return TrimmedSurface.from_uv(srf, holes=[hole])
+
+
+@pytest.fixture()
+def designer(surface):
+    return Designer(surface, rod_length=1.5)
+
+
+def member_xyz(designer):
+    out = []
+    for trace in designer.figure.data:
+        if trace.name in ("members A", "members B"):
+            out.append(np.asarray(trace.x, float))
+    return np.concatenate(out)
+
+
+def test_designer_shows_a_grid_and_its_measures(designer):
+    assert designer.error == ""
+    assert designer.grid is not None and designer.grid.n_nodes > 20
+    assert designer.measures["nodes"] == designer.grid.n_nodes
+    assert f"<td style='text-align:right'>{designer.grid.n_nodes}</td>" in \
+        designer.measures_view.value
+    a = next(t for t in designer.figure.data if t.name == "members A")
+    assert len(a.x) == 3 * int(np.sum(np.asarray(designer.grid.edge_roles) == 0))
+    holes = next(t for t in designer.figure.data if t.name == "boundary (holes)")
+    assert len(holes.x) > 0
+
+
+def test_moving_a_slider_changes_figure_and_measures(designer):
+    before_x = member_xyz(designer).copy()
+    before_html = designer.measures_view.value
+    before_grid = designer.grid
+    designer.controls["rotate_1"].value = 20.0
+    assert designer.error == ""
+    assert designer.grid is not before_grid
+    after_x = member_xyz(designer)
+    assert after_x.shape != before_x.shape or not np.allclose(after_x, before_x,
+                                                              equal_nan=True)
+    assert designer.measures_view.value != before_html
+    # the flat view's guide follows the control
+    guide = next(t for t in designer.flat_view.data if t.name == "guide 1")
+    np.testing.assert_allclose(np.column_stack([guide.x, guide.y]),
+                               designer.guide_points()[0])
+
+
+def test_rod_length_slider_sets_node_count(designer):
+    n_fine = designer.grid.n_nodes
+    designer.controls["rod_length"].value = 3.0
+    assert designer.error == ""
+    assert designer.grid.rod_length == pytest.approx(3.0)
+    assert designer.grid.n_nodes < n_fine / 2
+    assert f"<td style='text-align:right'>{designer.grid.n_nodes}</td>" in \
+        designer.measures_view.value
+
+
+def test_guide_pushed_off_the_surface_shows_error_and_keeps_grid(designer):
+    grid = designer.grid
+    x_before = member_xyz(designer).copy()
+    designer.controls["cross_x"].value = designer.controls["cross_x"].max
+    assert "off the surface" in designer.error
+    assert "off the surface" in designer.error_label.value
+    assert designer.grid is grid
+    np.testing.assert_array_equal(member_xyz(designer), x_before)
+    designer.controls["cross_x"].value = 0.0
+    assert designer.error == "" and designer.error_label.value == ""
+
+
+def test_bad_value_from_the_method_is_shown_not_raised(designer):
+    # a rod length far too small for the node budget: generate raises, the widget shows it
+    designer.controls["rod_length"].min = 1e-4
+    designer.controls["rod_length"].value = 1e-4
+    assert designer.error != ""
+    assert "gridkit-error" in designer.error_label.value
+
+
+def test_triangle_pattern_fills_diagonals(designer):
+    diag = next(t for t in designer.figure.data if t.name == "diagonals")
+    assert len(diag.x) == 0
+    designer.controls["pattern"].value = "triangle"
+    assert designer.error == ""
+    diag = next(t for t in designer.figure.data if t.name == "diagonals")
+    assert len(diag.x) == 3 * int(np.sum(np.asarray(designer.grid.edge_roles) == 3)) > 0
+
+
+def test_relax_button_runs_with_progress(designer):
+    designer.controls["iterations"].value = 30
+    seen = []
+    assert designer.relax(progress=lambda i, n: seen.append((i, n)))
+    assert designer.relax_result is not None
+    assert seen and seen[-1][1] == 30
+    assert designer.progress.value == designer.progress.max == 30
+    assert "before relax" in designer.measures_view.value
+    assert designer.grid is designer.relax_result.grid
+    from gridkit.metrics import delta
+
+    assert designer.measures["delta"] == pytest.approx(delta(designer.relax_result.grid))
+    assert designer.unrelaxed_measures["delta"] == pytest.approx(delta(designer.unrelaxed))
+    # relaxation parameters alone do not regenerate
+    grid = designer.grid
+    designer.controls["k_spring"].value = 10.0
+    assert designer.grid is grid
+
+
+def test_invalid_relax_parameter_is_shown(designer):
+    designer.controls["dt"].value = 0.0
+    assert designer.relax() is False
+    assert designer.error != ""
+
+
+def test_export_json(designer, tmp_path):
+    from gridkit.grid import Grid
+
+    path = designer.export(tmp_path / "design.json")
+    assert path is not None and designer.error == ""
+    text = (tmp_path / "design.json").read_text()
+    back = Grid.from_json(text)
+    assert back.n_nodes == designer.grid.n_nodes
+    np.testing.assert_allclose(back.xyz, designer.grid.xyz)
+
+
+def test_module_constants():
+    assert widgets.GUIDE_SAMPLES >= 4
+    assert {key for key, _, _ in widgets.MEASURE_ROWS} >= {"nodes", "members", "delta"}
