@@ -45,8 +45,7 @@ def test_measures_html_rows_and_previous_column():
 @pytest.fixture(scope="module")
 def surface():
     """A 20 m x 14 m gently domed surface with a round hole, trimmed in uv."""
-    from gridkit.nurbs import NurbsSurface
-    from gridkit.trim import TrimmedSurface
+    from gridkit import NurbsSurface, TrimmedSurface
 
     nu, nv = 5, 4
     x = np.linspace(0.0, 20.0, nu)
