@@ -596,6 +596,271 @@ class NurbsCurve:
         out, _ = _minimise(self._step, self._value, target, start[:, None], lo, hi, 1)
         return out[:, 0]
 
+    # --- length -----------------------------------------------------------------------
+    _GAUSS_ORDER = 16
+
+    def _speed_integral(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Integral of |C'(t)| over each ``[a, b]`` by 16-point Gauss-Legendre, ``(m,)``."""
+        nodes, wts = np.polynomial.legendre.leggauss(self._GAUSS_ORDER)
+        half = (b - a) / 2
+        t = ((a + b) / 2)[None, :] + half[None, :] * nodes[:, None]  # (g, m)
+        d1 = self._derivatives(t.ravel(), 1)[:, 1]
+        speed = np.linalg.norm(d1, axis=1).reshape(t.shape)
+        return half * (wts @ speed)
+
+    def _length_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """Breaks ``(m + 1,)`` (knot spans, each split into equal pieces) and cumulative
+        arc length at each break, refined until the total changes by < 1e-13 relative."""
+        if "length" not in self._cache:
+            spans = np.unique(self.knots)
+            pieces = 1
+            previous = None
+            while True:
+                fractions = np.linspace(0.0, 1.0, pieces + 1)[:-1]
+                starts = spans[:-1, None] + np.diff(spans)[:, None] * fractions[None, :]
+                breaks = np.append(starts.ravel(), spans[-1])
+                piece = self._speed_integral(breaks[:-1], breaks[1:])
+                total = float(piece.sum())
+                if previous is not None and (abs(total - previous) <= 1e-13 * total
+                                             or pieces >= 1024):
+                    break
+                if self.degree == 1 and not self.is_rational:
+                    break  # constant speed per span: Gauss-Legendre is exact
+                previous = total
+                pieces *= 2
+            cumulative = np.concatenate([[0.0], np.cumsum(piece)])
+            self._cache["length"] = (breaks, cumulative)
+        return self._cache["length"]
+
+    def length(self) -> float:
+        """Arc length over the whole domain (Gauss-Legendre per knot span, refined by
+        span subdivision until converged to about 1e-13 relative)."""
+        return float(self._length_table()[1][-1])
+
+    def arc_length(self, t: Any) -> np.ndarray:
+        """Arc length from the domain start to each parameter, ``(k,)``."""
+        t = self._params(t)
+        breaks, cumulative = self._length_table()
+        piece = np.clip(np.searchsorted(breaks, t, side="right") - 1, 0, breaks.size - 2)
+        return cumulative[piece] + self._speed_integral(breaks[piece], t)
+
+    def param_at_length(self, s: Any) -> np.ndarray:
+        """Parameters at arc lengths ``s (k,)`` from the start (clamped to [0, length]).
+
+        Safeguarded Newton (bisection fallback) inside the Gauss-Legendre piece holding
+        each length; accurate to about 1e-13 of the curve length.
+        """
+        s = _float_array(s, "s")
+        if s.ndim == 0:
+            s = s[None]
+        if s.ndim != 1:
+            raise ShapeError(f"s must be a scalar or have shape (k,), got {s.shape}")
+        _check_finite(s, "s")
+        breaks, cumulative = self._length_table()
+        total = cumulative[-1]
+        s = np.clip(s, 0.0, total)
+        piece = np.clip(np.searchsorted(cumulative, s, side="right") - 1, 0, breaks.size - 2)
+        lo, hi = breaks[piece].copy(), breaks[piece + 1].copy()
+        start = breaks[piece]
+        target = s - cumulative[piece]
+        piece_length = cumulative[piece + 1] - cumulative[piece]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            fraction = np.where(piece_length > 0, target / piece_length, 0.0)
+        t = lo + (hi - lo) * np.clip(fraction, 0.0, 1.0)
+        for _ in range(60):
+            error = self._speed_integral(start, t) - target
+            if np.all(np.abs(error) <= 1e-14 * max(total, 1e-300)):
+                break
+            hi = np.where(error > 0, t, hi)
+            lo = np.where(error <= 0, t, lo)
+            speed = np.linalg.norm(self._derivatives(t, 1)[:, 1], axis=1)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                newton = t - error / speed
+            inside = np.isfinite(newton) & (newton > lo) & (newton < hi)
+            t = np.where(inside, newton, (lo + hi) / 2)
+        return t
+
+    def divide_by_count(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """Divide into ``count`` pieces of equal arc length.
+
+        Returns
+        -------
+        t : (count + 1,) float
+        points : (count + 1, d) float
+            Ends included.
+        """
+        count = _as_count(count, "count", 1)
+        t = self.param_at_length(np.linspace(0.0, self.length(), count + 1))
+        t[0], t[-1] = self.domain
+        return t, self.evaluate(t)
+
+    def divide_by_length(self, length: float) -> tuple[np.ndarray, np.ndarray]:
+        """Points at arc-length steps of ``length`` from the start, end point appended.
+
+        The last piece may be shorter than ``length`` (a remainder below 1e-9 of the
+        curve length is absorbed: the end point replaces the last step point).
+
+        Returns
+        -------
+        t : (k,) float
+        points : (k, d) float
+        """
+        step = _as_positive(length, "length")
+        total = self.length()
+        steps = int(math.floor(total / step * (1 + 1e-12)))
+        if steps > 10_000_000:
+            raise NurbsError(f"length {step} gives {steps} pieces on a curve of length "
+                             f"{total}; at most 10 million are allowed")
+        s = step * np.arange(steps + 1, dtype=float)
+        if total - s[-1] <= 1e-9 * total:
+            s[-1] = total
+        else:
+            s = np.append(s, total)
+        if s.size == 1:
+            s = np.array([0.0, total])
+        t = self.param_at_length(s)
+        t[0], t[-1] = self.domain
+        return t, self.evaluate(t)
+
+    # --- editing ----------------------------------------------------------------------
+    def extend(self, start: float = 0.0, end: float = 0.0) -> NurbsCurve:
+        """Extend by tangent lines of lengths ``start`` and ``end`` at the two ends.
+
+        The result is one curve of the same degree: each extension is a straight
+        degree-``p`` Bezier piece joined at a ``p``-fold knot. Its parameter length is
+        chosen so the speed matches the curve's end speed (C1 join), so the domain grows
+        to ``[t0 - start / |C'(t0)|, t1 + end / |C'(t1)|]``.
+
+        Parameters
+        ----------
+        start, end : float
+            Extension lengths (>= 0) in the curve's own units.
+        """
+        start = _as_positive(start, "start", allow_zero=True)
+        end = _as_positive(end, "end", allow_zero=True)
+        if start == 0.0 and end == 0.0:
+            return self
+        p = self.degree
+        t0, t1 = self.domain
+        ders = self._derivatives(np.array([t0, t1]), 1)
+        w = np.ones(self.count) if self.weights is None else np.asarray(self.weights)
+        points = [np.asarray(self.control_points)]
+        weights = [w]
+        knots = np.asarray(self.knots)
+        knots_start = [knots[1:-1]]
+        fraction = np.arange(p) / p  # Bezier control points evenly spaced along the line
+        for side, amount in (("start", start), ("end", end)):
+            if amount == 0.0:
+                continue
+            index = 0 if side == "start" else 1
+            speed = float(np.linalg.norm(ders[index, 1]))
+            if not speed > 0:
+                raise NurbsError(f"cannot extend at the {side}: the tangent there is zero")
+            tangent = ders[index, 1] / speed
+            delta = amount / speed
+            if side == "start":
+                anchor = self.control_points[0]
+                line = anchor - (1.0 - fraction)[:, None] * amount * tangent
+                points.insert(0, line)
+                weights.insert(0, np.full(p, w[0]))
+                knots_start.insert(0, np.full(p + 1, t0 - delta))
+            else:
+                anchor = self.control_points[-1]
+                line = anchor + (1.0 - fraction[::-1])[:, None] * amount * tangent
+                points.append(line)
+                weights.append(np.full(p, w[-1]))
+                knots_start.append(np.full(p + 1, t1 + delta))
+        if start == 0.0:
+            knots_start.insert(0, np.array([t0]))
+        if end == 0.0:
+            knots_start.append(np.array([t1]))
+        new_weights = None if self.weights is None else np.concatenate(weights)
+        return NurbsCurve(p, np.concatenate(knots_start), np.vstack(points), new_weights)
+
+    def reversed(self) -> NurbsCurve:
+        """The same curve traversed backwards over the same domain."""
+        t0, t1 = self.domain
+        weights = None if self.weights is None else self.weights[::-1]
+        return NurbsCurve(self.degree, (t0 + t1) - self.knots[::-1],
+                          self.control_points[::-1], weights)
+
+    def is_closed(self, tol: float = 1e-9) -> bool:
+        """True when the end points coincide within ``tol * max(1, extent)``, where
+        extent is the diagonal of the control points' bounding box."""
+        tol = _as_positive(tol, "tol", allow_zero=True)
+        ends = self.evaluate(np.array(self.domain))
+        extent = float(np.linalg.norm(np.ptp(self.control_points, axis=0)))
+        return bool(np.linalg.norm(ends[1] - ends[0]) <= tol * max(1.0, extent))
+
+    # --- constructors -----------------------------------------------------------------
+    @classmethod
+    def interpolate(cls, points: Any, degree: int = 3) -> NurbsCurve:
+        """Global interpolation through ``points (k, d)`` (P&T 9.2.1).
+
+        Chord-length parameters on [0, 1] and knots by averaging. The degree is lowered to
+        ``k - 1`` when there are too few points.
+        """
+        degree = _as_degree(degree, "degree")
+        arr = _float_array(points, "points")
+        if arr.ndim != 2 or arr.shape[1] not in (2, 3) or arr.shape[0] < 2:
+            raise ShapeError(f"points must have shape (k, 2) or (k, 3) with k >= 2, "
+                             f"got {arr.shape}")
+        _check_finite(arr, "points")
+        chord = np.linalg.norm(np.diff(arr, axis=0), axis=1)
+        if np.any(chord == 0):
+            raise ShapeError("points must not repeat consecutively (zero chord length)")
+        p = min(degree, arr.shape[0] - 1)
+        params = np.concatenate([[0.0], np.cumsum(chord)]) / chord.sum()
+        params[-1] = 1.0
+        count = arr.shape[0]
+        inner = np.array([params[j:j + p].mean() for j in range(1, count - p)])
+        knots = np.concatenate([np.zeros(p + 1), inner, np.ones(p + 1)])
+        matrix = _design(knots, p, count, params)[0]
+        try:
+            control = np.linalg.solve(matrix, arr)
+        except np.linalg.LinAlgError:
+            raise NurbsError("interpolation system is singular for these points") from None
+        return cls(p, knots, control)
+
+    @classmethod
+    def from_geomdl(cls, obj: Any) -> NurbsCurve:
+        """From a geomdl 5 ``BSpline.Curve`` or ``NURBS.Curve`` (weights read from
+        ``ctrlptsw``, whose coordinates are stored multiplied by the weight)."""
+        try:
+            degree = obj.degree
+            knots = list(obj.knotvector)
+            rational = bool(getattr(obj, "rational", False))
+            if rational:
+                weighted = np.array(obj.ctrlptsw, dtype=float)
+            else:
+                points = np.array(obj.ctrlpts, dtype=float)
+        except (AttributeError, TypeError, ValueError) as exc:
+            raise NurbsError(f"obj must be a geomdl curve ({exc})") from None
+        if rational:
+            if weighted.ndim != 2 or weighted.shape[1] < 2:
+                raise ShapeError(f"geomdl ctrlptsw must be (n, d + 1), got {weighted.shape}")
+            weights = weighted[:, -1]
+            if np.any(weights <= 0) or not np.all(np.isfinite(weights)):
+                raise WeightError("geomdl weights must be finite and > 0")
+            return cls(degree, knots, weighted[:, :-1] / weights[:, None], weights)
+        return cls(degree, knots, points)
+
+    def to_geomdl(self) -> Any:
+        """A geomdl 5 ``NURBS.Curve`` (rational) or ``BSpline.Curve`` with the same knots
+        (not normalised: ``normalize_kv=False``)."""
+        from geomdl import NURBS, BSpline
+
+        if self.is_rational:
+            curve = NURBS.Curve(normalize_kv=False)
+            curve.degree = self.degree
+            curve.ctrlptsw = np.asarray(self._homogeneous).tolist()
+        else:
+            curve = BSpline.Curve(normalize_kv=False)
+            curve.degree = self.degree
+            curve.ctrlpts = self.control_points.tolist()
+        curve.knotvector = self.knots.tolist()
+        return curve
+
     # --- constructors -----------------------------------------------------------------
     @classmethod
     def polyline(cls, points: Any, closed: bool = False) -> NurbsCurve:
@@ -940,6 +1205,119 @@ class NurbsSurface:
         lo, hi = self._bounds()
         out, _ = _minimise(self._step, self._value, target, start, lo, hi, 1)
         return out
+
+    # --- fitting and conversion -------------------------------------------------------
+    @classmethod
+    def fit(cls, points: Any, count_u: int, count_v: int, degree_u: int = 3,
+            degree_v: int = 3, u: Any = None, v: Any = None) -> NurbsSurface:
+        """Least-squares fit of a grid of points (non-rational).
+
+        The tensor-product least-squares problem ``N_u P N_v^T = X`` is solved separably
+        (first along u, then along v), which equals the full least-squares solution.
+
+        Parameters
+        ----------
+        points : (a, b, 3) float
+            Grid of points, metres; ``points[i, j]`` is at parameters ``(u[i], v[j])``.
+        count_u, count_v : int
+            Control points along u and v (``degree + 1 <= count <= a`` resp. ``b``).
+        degree_u, degree_v : int
+        u : (a,) float, optional
+            Non-decreasing parameters of the rows, default uniform on [0, 1].
+        v : (b,) float, optional
+            Parameters of the columns, default uniform on [0, 1].
+
+        Returns
+        -------
+        NurbsSurface
+            Knots uniform clamped over ``[u[0], u[-1]] x [v[0], v[-1]]``.
+        """
+        grid = _float_array(points, "points")
+        if grid.ndim != 3 or grid.shape[2] != 3:
+            raise ShapeError(f"points must have shape (a, b, 3), got {grid.shape}")
+        _check_finite(grid, "points")
+        a, b = grid.shape[:2]
+        degree_u = _as_degree(degree_u, "degree_u")
+        degree_v = _as_degree(degree_v, "degree_v")
+        params = []
+        for name, values, size in (("u", u, a), ("v", v, b)):
+            if values is None:
+                values = np.linspace(0.0, 1.0, size)
+            arr = _float_array(values, name)
+            if arr.shape != (size,):
+                raise ShapeError(f"{name} must have shape ({size},), got {arr.shape}")
+            _check_finite(arr, name)
+            if np.any(np.diff(arr) < 0) or arr[0] == arr[-1]:
+                raise NurbsError(f"{name} must be non-decreasing with {name}[0] < {name}[-1]")
+            params.append(arr)
+        matrices = []
+        for name, count, degree, size, arr in (("count_u", count_u, degree_u, a, params[0]),
+                                               ("count_v", count_v, degree_v, b, params[1])):
+            if isinstance(count, bool) or not isinstance(count, (int, np.integer)):
+                raise NurbsError(f"{name} must be an integer, got {count!r}")
+            if count < degree + 1:
+                raise DegreeError(f"{name} = {count} is too small for degree {degree}; "
+                                  f"need >= {degree + 1}")
+            if count > size:
+                raise NurbsError(f"{name} = {count} exceeds the {size} points along that "
+                                 f"direction; need <= {size}")
+            knots = _uniform_clamped_knots(degree, int(count), arr[0], arr[-1])
+            matrix = _design(knots, degree, int(count), arr)[0]
+            if np.linalg.matrix_rank(matrix) < count:
+                raise NurbsError(f"{name} = {count}: some knot spans hold too few "
+                                 f"parameters for a unique fit; use fewer control points")
+            matrices.append((knots, matrix))
+        (knots_u, matrix_u), (knots_v, matrix_v) = matrices
+        cu, cv = matrix_u.shape[1], matrix_v.shape[1]
+        along_u = np.linalg.lstsq(matrix_u, grid.reshape(a, b * 3), rcond=None)[0]
+        along_u = along_u.reshape(cu, b, 3).transpose(1, 0, 2).reshape(b, cu * 3)
+        control = np.linalg.lstsq(matrix_v, along_u, rcond=None)[0]
+        control = control.reshape(cv, cu, 3).transpose(1, 0, 2)
+        return cls(degree_u, degree_v, knots_u, knots_v, control)
+
+    @classmethod
+    def from_geomdl(cls, obj: Any) -> NurbsSurface:
+        """From a geomdl 5 ``BSpline.Surface`` or ``NURBS.Surface`` (control points in
+        geomdl's flat v-fastest order; weights read from ``ctrlptsw``)."""
+        try:
+            degree_u, degree_v = obj.degree_u, obj.degree_v
+            nu, nv = int(obj.ctrlpts_size_u), int(obj.ctrlpts_size_v)
+            knots_u, knots_v = list(obj.knotvector_u), list(obj.knotvector_v)
+            rational = bool(getattr(obj, "rational", False))
+            flat = np.array(obj.ctrlptsw if rational else obj.ctrlpts, dtype=float)
+        except (AttributeError, TypeError, ValueError) as exc:
+            raise NurbsError(f"obj must be a geomdl surface ({exc})") from None
+        width = 4 if rational else 3
+        if flat.shape != (nu * nv, width):
+            raise ShapeError(f"geomdl control points must be ({nu * nv}, {width}), "
+                             f"got {flat.shape}")
+        net = flat.reshape(nu, nv, width)
+        if not rational:
+            return cls(degree_u, degree_v, knots_u, knots_v, net)
+        weights = net[..., 3]
+        if np.any(weights <= 0) or not np.all(np.isfinite(weights)):
+            raise WeightError("geomdl weights must be finite and > 0")
+        return cls(degree_u, degree_v, knots_u, knots_v, net[..., :3] / weights[..., None],
+                   weights)
+
+    def to_geomdl(self) -> Any:
+        """A geomdl 5 ``NURBS.Surface`` (rational) or ``BSpline.Surface`` with the same
+        knots (``normalize_kv=False``)."""
+        from geomdl import NURBS, BSpline
+
+        nu, nv = self.count
+        if self.is_rational:
+            surface = NURBS.Surface(normalize_kv=False)
+            flat = np.asarray(self._homogeneous).reshape(nu * nv, 4)
+        else:
+            surface = BSpline.Surface(normalize_kv=False)
+            flat = self.control_points.reshape(nu * nv, 3)
+        surface.degree_u = self.degree_u
+        surface.degree_v = self.degree_v
+        surface.set_ctrlpts(flat.tolist(), nu, nv)
+        surface.knotvector_u = self.knots_u.tolist()
+        surface.knotvector_v = self.knots_v.tolist()
+        return surface
 
     # --- constructors -----------------------------------------------------------------
     @classmethod
