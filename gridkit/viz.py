@@ -272,7 +272,9 @@ def grid_figure(grid: Grid, trimmed: TrimmedSurface | None = None, *,
 
 
 def _curve_points(curve: Any, count: int = 200) -> np.ndarray:
-    """Sample a NurbsCurve or pass a polyline array through."""
+    """Sample a NurbsCurve (a degree-1 curve gives its control points) or pass an array."""
+    if getattr(curve, "degree", None) == 1 and not getattr(curve, "is_rational", True):
+        return np.asarray(curve.control_points, float)
     if hasattr(curve, "sample"):
         return np.asarray(curve.sample(count), float)
     return np.asarray(curve, float)

@@ -1,0 +1,291 @@
+"""Render the pictures of docs/ from real runs of the pipeline.
+
+    .venv/bin/python scripts/render_docs.py [--out docs/images] [--only NAME ...]
+
+Every picture is computed here, from the built-in surfaces and the case files in
+case_studies/, so the pictures in docs/method.md are the method's actual output. Plotly's
+static export needs kaleido and a browser, which are not available offline, so the pictures
+are drawn with matplotlib (Agg backend); the interactive plotly views live in the notebooks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
+from matplotlib.colors import TwoSlopeNorm  # noqa: E402
+from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import gridkit  # noqa: E402
+from gridkit import cases  # noqa: E402
+from gridkit.grid import EDGE_A, EDGE_B, EDGE_BOUNDARY, EDGE_DIAGONAL  # noqa: E402
+
+ROLE_COLOURS = {EDGE_A: "#1f77b4", EDGE_B: "#2ca02c", EDGE_DIAGONAL: "#ff7f0e"}
+OUTER, HOLES = "#1b1b1b", "#8b1a9b"
+DPI = 130
+
+
+# --------------------------------------------------------------------------- drawing
+def _surface_triangles(trimmed, count=60):
+    (u0, u1), (v0, v1) = trimmed.surface.domain
+    u = np.linspace(u0, u1, count + 1)
+    v = np.linspace(v0, v1, count + 1)
+    xyz = np.asarray(trimmed.surface.evaluate_grid(u, v)).reshape(-1, 3)
+    idx = np.arange((count + 1) ** 2).reshape(count + 1, count + 1)
+    a, b, c, d = (idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(),
+                  idx[:-1, 1:].ravel())
+    tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    uu, vv = np.meshgrid(u, v, indexing="ij")
+    uv = np.stack([uu.ravel(), vv.ravel()], 1)
+    keep = np.asarray(trimmed.contains(uv[tris].mean(axis=1)), bool)
+    return xyz[tris[keep]]
+
+
+def _equal_3d(ax, pts, z_exaggeration=1.0):
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    span = hi - lo
+    ax.set_box_aspect((span[0], span[1], max(span[2] * z_exaggeration, 0.05 * span.max())))
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_zlim(lo[2], hi[2])
+
+
+def draw_surface(ax, trimmed, *, alpha=0.35, loops=True):
+    tris = _surface_triangles(trimmed)
+    ax.add_collection3d(Poly3DCollection(tris, facecolor="#b9cbe0", edgecolor="none",
+                                         alpha=alpha, shade=True))
+    if loops:
+        for index in range(len(trimmed.loops)):
+            ring = np.asarray(trimmed.loop_xyz(index))
+            ring = np.vstack([ring, ring[:1]])
+            ax.plot(ring[:, 0], ring[:, 1], ring[:, 2], color=OUTER if index == 0 else HOLES,
+                    lw=1.2, ls="--")
+    return tris.reshape(-1, 3)
+
+
+def draw_grid_3d(ax, grid, trimmed=None, *, colour_by_deviation=True, z_exaggeration=1.0,
+                 lw=0.8, span=None):
+    """Members in 3D; A/B/diagonals coloured by deviation from l (percent), boundary dark."""
+    pts = np.asarray(grid.xyz)
+    if trimmed is not None:
+        pts = np.vstack([pts, draw_surface(ax, trimmed)])
+    edges = np.asarray(grid.edges)
+    roles = np.asarray(grid.edge_roles)
+    lines = np.asarray(grid.edge_lines)
+    seg = np.asarray(grid.xyz)[edges]
+    dev = 100 * (grid.edge_lengths() - grid.rod_length) / grid.rod_length
+    inner = roles != EDGE_BOUNDARY
+    mappable = None
+    if colour_by_deviation:
+        span = span or max(1.0, float(np.percentile(np.abs(dev[inner]), 98)))
+        norm = TwoSlopeNorm(vcenter=0.0, vmin=-span, vmax=span)
+        coll = Line3DCollection(seg[inner], cmap="RdBu_r", norm=norm, linewidths=lw)
+        coll.set_array(dev[inner])
+        ax.add_collection3d(coll)
+        mappable = coll
+    else:
+        colours = [ROLE_COLOURS[r] for r in roles[inner]]
+        ax.add_collection3d(Line3DCollection(seg[inner], colors=colours, linewidths=lw))
+    for mask, colour in ((roles == EDGE_BOUNDARY) & (lines <= 0), OUTER), \
+                        ((roles == EDGE_BOUNDARY) & (lines > 0), HOLES):
+        if mask.any():
+            ax.add_collection3d(Line3DCollection(seg[mask], colors=colour, linewidths=lw * 1.8))
+    _equal_3d(ax, pts, z_exaggeration)
+    ax.set_axis_off()
+    return mappable
+
+
+def draw_flat(ax, flattening, families=(), grid=None, *, lattice=True, guides=True):
+    if lattice:
+        flat = np.asarray(flattening.flat)
+        segs = [flat[i] for i in range(flat.shape[0])] + [flat[:, j] for j in
+                                                          range(flat.shape[1])]
+        ax.add_collection(LineCollection(segs, colors="#b8b8b8", linewidths=0.4))
+    for index, loop in enumerate(flattening.loops_flat()):
+        loop = np.vstack([loop, loop[:1]])
+        ax.plot(loop[:, 0], loop[:, 1], color=OUTER if index == 0 else HOLES, lw=1.4)
+    colours = ("#1f77b4", "#2ca02c")
+    for index, family in enumerate(families):
+        for line, offset in zip(family.lines, np.asarray(family.offsets), strict=True):
+            pts = np.asarray(line.sample(200))
+            if offset == 0 and guides:
+                ax.plot(pts[:, 0], pts[:, 1], color="#d62728", lw=2.2, zorder=5)
+            else:
+                ax.plot(pts[:, 0], pts[:, 1], color=colours[index % 2], lw=0.6)
+    if grid is not None:
+        flat_nodes = np.asarray(flattening.to_flat(np.asarray(grid.uv)))
+        edges = np.asarray(grid.edges)
+        roles = np.asarray(grid.edge_roles)
+        lines = np.asarray(grid.edge_lines)
+        colours = [ROLE_COLOURS.get(r, OUTER) for r in roles]
+        colours = [HOLES if (r == EDGE_BOUNDARY and k > 0) else c
+                   for r, k, c in zip(roles, lines, colours, strict=True)]
+        ax.add_collection(LineCollection(flat_nodes[edges], colors=colours, linewidths=0.7))
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.set_xlabel("x (m, flat)")
+    ax.set_ylabel("y (m, flat)")
+
+
+def draw_history(ax, history, label=None):
+    delta = np.asarray(history["delta"])
+    ax.plot(np.arange(1, len(delta) + 1), delta, lw=1.8, label=label)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("delta (m), eq (20)")
+    ax.grid(alpha=0.3)
+
+
+def save(fig, out, name):
+    path = out / f"{name}.png"
+    fig.savefig(path, dpi=DPI, bbox_inches="tight", facecolor="white")
+    plt.close(fig)
+    print(f"  wrote {path}")
+    return path
+
+
+# --------------------------------------------------------------------------- pictures
+def _case(path):
+    return cases.load_case(ROOT / "case_studies" / path)
+
+
+def render_method(out):
+    """The crescent through every step (Figs 8-18)."""
+    case = _case("crescent.toml")
+    trimmed = case.trimmed
+    flattening = gridkit.flatten(trimmed)
+
+    fig = plt.figure(figsize=(7, 4.5))
+    ax = fig.add_subplot(projection="3d")
+    pts = draw_surface(ax, trimmed, alpha=0.6)
+    _equal_3d(ax, pts)
+    ax.set_axis_off()
+    ax.set_title("trimmed crescent surface (Fig 8)")
+    save(fig, out, "method_surface")
+
+    fig, ax = plt.subplots(figsize=(7, 5))
+    draw_flat(ax, flattening)
+    ax.set_title("equal-area flattening with the mapped trimming loops (Figs 12-13)")
+    save(fig, out, "method_flat")
+
+    region = flattening.bounds()
+    families = [gridkit.advance(g.to_flat(flattening), case.rod_length, region)
+                for g in case.guides]
+    grid = gridkit.generate(trimmed, case.guides, case.rod_length, flattening=flattening)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5))
+    draw_flat(axes[0], flattening, families, lattice=False)
+    axes[0].set_title("guide families advanced by l (Figs 15-16)")
+    draw_flat(axes[1], flattening, grid=grid, lattice=False)
+    axes[1].set_title("trimmed at the boundaries (Fig 17)")
+    save(fig, out, "method_families")
+
+    fig = plt.figure(figsize=(8, 5))
+    ax = fig.add_subplot(projection="3d")
+    mappable = draw_grid_3d(ax, grid, trimmed)
+    fig.colorbar(mappable, ax=ax, shrink=0.6, label="l_i - l (% of l)")
+    ax.set_title(f"mapped back to the surface (Fig 18): {grid.n_nodes} nodes, "
+                 f"{grid.n_edges} members")
+    save(fig, out, "method_grid")
+
+
+def render_relaxation(out):
+    """Figs 20-22: a coarse distorted grid relaxed with the paper's parameters."""
+    case = _case("relaxation_example.toml")
+    grid = gridkit.generate(case.trimmed, case.guides, case.rod_length, pattern=case.pattern)
+    result = gridkit.relax(grid, case.trimmed, case.relax_params)
+    before = gridkit.measure(grid)["delta"]
+    after = gridkit.measure(result.grid)["delta"]
+    fig = plt.figure(figsize=(14, 4.5))
+    span = max(1.0, float(np.percentile(np.abs(100 * (grid.edge_lengths() - grid.rod_length)
+                                                     / grid.rod_length), 98)))
+    for k, (g, title) in enumerate(((grid, f"initial grid, delta = {before:.3f} m"),
+                                    (result.grid, f"relaxed, delta = {after:.3f} m"))):
+        ax = fig.add_subplot(1, 3, k + 1, projection="3d")
+        mappable = draw_grid_3d(ax, g, case.trimmed, span=span)
+        ax.set_title(title + (" (Fig 21)" if k else ""))
+    fig.colorbar(mappable, ax=fig.axes[:2], shrink=0.6, label="l_i - l (% of l)")
+    ax = fig.add_subplot(1, 3, 3)
+    draw_history(ax, result.history)
+    ax.set_title("delta against iteration (Fig 22)")
+    save(fig, out, "relaxation")
+
+
+def render_british_museum(out):
+    """The README picture and the case 1 steps (Figs 25-31)."""
+    case = _case("british_museum_case1.toml")
+    trimmed = case.trimmed
+    flattening = gridkit.flatten(trimmed)
+    quad = gridkit.generate(trimmed, case.guides, case.rod_length, flattening=flattening)
+    tri = quad.triangulate()
+    relaxed = gridkit.relax(tri, trimmed, case.relax_params)
+    m = gridkit.measure(relaxed.grid)
+
+    fig = plt.figure(figsize=(10, 6.5))
+    ax = fig.add_subplot(projection="3d")
+    mappable = draw_grid_3d(ax, relaxed.grid, trimmed, z_exaggeration=2.0, lw=0.5)
+    ax.view_init(elev=38, azim=-62)
+    fig.colorbar(mappable, ax=ax, shrink=0.5, label="l_i - l (% of l)")
+    ax.set_title(f"British Museum Great Court, case 1: relaxed triangular grid, "
+                 f"l = {case.rod_length:g} m\n{relaxed.grid.n_nodes} nodes, "
+                 f"{relaxed.grid.n_edges} members, delta = {m['delta']:.3f} m "
+                 f"(height x2)")
+    save(fig, out, "british_museum")
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 6))
+    draw_flat(axes[0], flattening)
+    axes[0].set_title("flattened complete surface and trimming loops (Fig 24)")
+    draw_flat(axes[1], flattening, grid=quad, lattice=False)
+    axes[1].set_title("case 1 quadrilateral grid in the flat plane (Figs 25-26)")
+    save(fig, out, "british_museum_flat")
+
+
+def render_case(out, name, toml, title, z_exaggeration=1.0):
+    case = _case(toml)
+    grid = gridkit.generate(case.trimmed, case.guides, case.rod_length, pattern=case.pattern)
+    fig = plt.figure(figsize=(10, 6))
+    ax = fig.add_subplot(projection="3d")
+    mappable = draw_grid_3d(ax, grid, case.trimmed, z_exaggeration=z_exaggeration, lw=0.6)
+    fig.colorbar(mappable, ax=ax, shrink=0.5, label="l_i - l (% of l)")
+    ax.set_title(f"{title}: {case.pattern} grid, l = {case.rod_length:g} m, "
+                 f"{grid.n_nodes} nodes, {grid.n_edges} members")
+    save(fig, out, name)
+
+
+RENDERS = {
+    "method": render_method,
+    "relaxation": render_relaxation,
+    "british_museum": render_british_museum,
+    "stadium": lambda out: render_case(out, "stadium", "stadium.toml",
+                                       "stadium roof (Figs 42-46)"),
+    "round_hole": lambda out: render_case(out, "round_hole", "round_hole.toml",
+                                          "roof with a round hole (Figs 47-50)"),
+}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default=str(ROOT / "docs" / "images"))
+    parser.add_argument("--only", nargs="*", choices=sorted(RENDERS), default=None)
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for name in args.only or RENDERS:
+        start = time.perf_counter()
+        print(f"{name}:")
+        RENDERS[name](out)
+        print(f"  {time.perf_counter() - start:.1f} s")
+
+
+if __name__ == "__main__":
+    main()
