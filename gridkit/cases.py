@@ -91,6 +91,9 @@ BM_H_EDG = 19.71
 _BM_BLEND = 8.0  # width of the blend band inside the circle (m)
 _BM_DOME = 1.0  # rise of the dome at the centre above h_cen (m)
 
+# points within this distance (m) of the rectangle or the circle get the exact boundary limit
+_BM_BOUNDARY_TOL = 1e-9
+
 # Knots of the fitted surface: 1 m spans in the interior, graded geometrically down to 2 cm at
 # the rectangle (the corner terms of z3 behave like X Y / sqrt(X^2 + Y^2), a cone at each corner,
 # and exp(-mu (1 - x/b)) has a 2.6 m length scale at the edges). 95 x 119 control points.
@@ -159,8 +162,9 @@ def british_museum_height(x: Any, y: Any) -> np.ndarray:
     z : ndarray of float, the broadcast shape of ``x`` and ``y``
         Height in metres over the roof region ``-b <= x <= b, -d <= y <= c, r >= a``; the exact
         limits are returned on its boundaries (``h_edg = 19.71`` on the rectangle, ``h_cen =
-        20.955`` on the Reading Room circle). NaN outside the roof region (inside the Reading
-        Room, where the formula has no meaning, or outside the court).
+        20.955`` on the Reading Room circle), where "on" means within 1e-9 m (so points put on
+        a boundary by floating-point arithmetic count). NaN outside the roof region (inside the
+        Reading Room, where the formula has no meaning, or outside the court).
 
     Raises
     ------
@@ -170,12 +174,13 @@ def british_museum_height(x: Any, y: Any) -> np.ndarray:
     xa, ya = _as_xy(x, y)
     z = _williams_formula(xa, ya)
     r = np.hypot(xa, ya)
-    in_rect = (np.abs(xa) <= BM_B) & (ya <= BM_C) & (ya >= -BM_D)
-    on_rect = in_rect & ((np.abs(xa) == BM_B) | (ya == BM_C) | (ya == -BM_D))
-    on_circle = np.isclose(r, BM_A, rtol=0.0, atol=1e-12 * BM_A)
+    tol = _BM_BOUNDARY_TOL
+    in_rect = (np.abs(xa) <= BM_B + tol) & (ya <= BM_C + tol) & (ya >= -BM_D - tol)
+    on_rect = in_rect & ((np.abs(xa) >= BM_B - tol) | (ya >= BM_C - tol) | (ya <= -BM_D + tol))
+    on_circle = np.abs(r - BM_A) <= tol
     z = np.where(on_circle, BM_H_CEN, z)
     z = np.where(on_rect, BM_H_EDG, z)
-    z = np.where(in_rect & ((r >= BM_A) | on_circle), z, np.nan)
+    z = np.where(in_rect & (r >= BM_A - tol), z, np.nan)
     return z
 
 
