@@ -1,0 +1,1273 @@
+"""CAD and data exchange: trimmed NURBS surfaces in, grids out.
+
+This is the only gridkit module that touches OCP (the Python binding of Open CASCADE) and
+ezdxf. Both are imported *inside* functions, so ``import gridkit.exchange`` stays light.
+
+Reading
+-------
+:func:`read_surface` reads STEP, IGES and BREP files with Open CASCADE's own readers (which
+parse data only: nothing in a file is ever executed) and returns the chosen face as a
+:class:`gridkit.trim.TrimmedSurface`:
+
+- the face's B-spline surface (poles, weights, full clamped knot vectors, degrees); a
+  periodic B-spline is cut to the face's parameter range and made non-periodic; a face on any
+  other surface (plane, cylinder, cone, sphere, torus, revolution, extrusion, offset, Bezier) is
+  converted with ``BRepBuilderAPI_NurbsConvert`` and accepted only when the converted surface
+  and loops stay within :data:`CONVERSION_TOLERANCE` (m) of the original surface;
+- its outer wire (``BRepTools.OuterWire``) and inner wires as uv loops from the face's pcurves.
+  Each edge's pcurve is trimmed to the edge's range, converted to a 2D B-spline, reversed for
+  reversed edges, raised to the wire's highest degree, and the edges are joined *exactly* into
+  one clamped NurbsCurve per wire (C0 joints: interior knot multiplicity = degree; a rational
+  piece's weights are scaled by a constant so the shared weight matches, which leaves the piece
+  unchanged). Gaps between consecutive pcurves (modelling tolerance) are closed by moving both
+  end control points to their midpoint; a gap larger than :data:`LOOP_GAP_TOLERANCE` times the
+  uv domain size is refused as an open wire.
+
+Units: the readers convert the file's units to metres (``xstep.cascade.unit = M``); BREP files
+carry no units and are taken to be in metres.
+
+Writing
+-------
+:func:`write` chooses the format by the extension (case-insensitive):
+
+=================  ==========================================================================
+``.step``/``.stp``  AP214 via XCAF: one named compound per member role (``family_a``,
+                    ``family_b``, ``boundary``, ``diagonal``) of line edges sharing vertices,
+                    ``nodes`` (a compound of vertices) and optionally ``surface`` (the trimmed
+                    design surface as a B-spline face). Unit: metre.
+``.iges``/``.igs``  the same items, named, through IGESCAFControl. Unit: metre.
+``.brep``           one compound holding, in this order, the non-empty role compounds (family
+                    a, family b, boundary, diagonal), the nodes compound and the optional
+                    surface face. BREP has no units or names (metres by convention).
+``.stl``            binary STL of ``grid.triangulate()``'s triangles (header states metres).
+``.obj``            vertices and polygonal faces (1-based), a comment states metres.
+``.dxf``            ezdxf R2010, ``$INSUNITS = 6`` (metres); members as 3D ``LINE`` entities on
+                    layers ``FAMILY_A``, ``FAMILY_B``, ``BOUNDARY``, ``DIAGONAL``; nodes as
+                    ``POINT`` entities on layer ``NODES``.
+``.csv``            two files beside each other: ``<stem>_nodes.csv`` and
+                    ``<stem>_members.csv`` (see :func:`nodes_csv`, :func:`members_csv`).
+``.json``           ``grid.to_json()`` (format ``gridkit.grid/1``).
+=================  ==========================================================================
+
+Every write is atomic: the data goes to a temporary file beside the target, which is renamed
+over the target with ``os.replace`` only when complete; on any failure the temporary file is
+removed and the target is left as it was.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import os
+import tempfile
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from gridkit.errors import ExchangeError, GridkitError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from gridkit.grid import Grid
+    from gridkit.nurbs import NurbsCurve, NurbsSurface
+    from gridkit.trim import TrimmedSurface
+
+__all__ = [
+    "CONVERSION_TOLERANCE",
+    "LOOP_GAP_TOLERANCE",
+    "READ_FORMATS",
+    "WRITE_FORMATS",
+    "ROLE_NAMES",
+    "FaceInfo",
+    "list_faces",
+    "read_surface",
+    "read_shape",
+    "write",
+    "nodes_csv",
+    "members_csv",
+    "obj_text",
+    "csv_paths",
+    "geom_surface",
+    "geom2d_curve",
+    "trimmed_face",
+    "wireframe_shapes",
+]
+
+#: Largest distance (m) between a converted surface and the original one for a face that is not
+#: a B-spline surface to be accepted (exact conversions of analytic surfaces stay near 1e-12).
+CONVERSION_TOLERANCE = 1e-6
+
+#: Largest gap between consecutive pcurves of a wire, as a fraction of the uv domain diagonal.
+LOOP_GAP_TOLERANCE = 1e-4
+
+#: extension -> format name, for reading
+READ_FORMATS = {".step": "step", ".stp": "step", ".iges": "iges", ".igs": "iges", ".brep": "brep"}
+
+#: extension -> format name, for writing
+WRITE_FORMATS = {
+    **READ_FORMATS,
+    ".stl": "stl",
+    ".obj": "obj",
+    ".dxf": "dxf",
+    ".csv": "csv",
+    ".json": "json",
+}
+
+#: edge role code (Grid.edge_roles) -> name used for compounds, labels and layers
+ROLE_NAMES = {0: "family_a", 1: "family_b", 2: "boundary", 3: "diagonal"}
+_NODE_ROLE_NAMES = {0: "interior", 1: "boundary", 2: "corner"}
+
+
+# ============================================================================================
+# small OCP helpers (portable between OCP 7.x and 8.x spellings)
+# ============================================================================================
+def _static(owner: Any, name: str) -> Callable[..., Any]:
+    """A static OCCT method: ``name_s`` on OCP 7/8 classes, plain ``name`` on namespaces."""
+    fn = getattr(owner, name + "_s", None)
+    return fn if fn is not None else getattr(owner, name)
+
+
+def _cast(shape: Any, kind: str) -> Any:
+    """Down-cast a TopoDS_Shape (``kind`` in Face, Edge, Wire, Vertex, Compound)."""
+    from OCP.TopoDS import TopoDS
+
+    return _static(TopoDS, kind)(shape)
+
+
+def _arr1_double(values: Sequence[float]) -> Any:
+    try:
+        from OCP.collections import Array1_double as Arr
+    except ImportError:  # OCP 7.x
+        from OCP.TColStd import TColStd_Array1OfReal as Arr
+    arr = Arr(1, len(values))
+    for k, x in enumerate(values):
+        arr.SetValue(k + 1, float(x))
+    return arr
+
+
+def _arr1_int(values: Sequence[int]) -> Any:
+    try:
+        from OCP.collections import Array1_int as Arr
+    except ImportError:  # OCP 7.x
+        from OCP.TColStd import TColStd_Array1OfInteger as Arr
+    arr = Arr(1, len(values))
+    for k, x in enumerate(values):
+        arr.SetValue(k + 1, int(x))
+    return arr
+
+
+def _arr1_pnt2d(points: np.ndarray) -> Any:
+    from OCP.gp import gp_Pnt2d
+
+    try:
+        from OCP.collections import Array1_gp_Pnt2d as Arr
+    except ImportError:  # OCP 7.x
+        from OCP.TColgp import TColgp_Array1OfPnt2d as Arr
+    arr = Arr(1, len(points))
+    for k, (x, y) in enumerate(points):
+        arr.SetValue(k + 1, gp_Pnt2d(float(x), float(y)))
+    return arr
+
+
+def _arr2_pnt(points: np.ndarray) -> Any:
+    from OCP.gp import gp_Pnt
+
+    try:
+        from OCP.collections import Array2_gp_Pnt as Arr
+    except ImportError:  # OCP 7.x
+        from OCP.TColgp import TColgp_Array2OfPnt as Arr
+    nu, nv = points.shape[:2]
+    arr = Arr(1, nu, 1, nv)
+    for i in range(nu):
+        for j in range(nv):
+            x, y, z = points[i, j]
+            arr.SetValue(i + 1, j + 1, gp_Pnt(float(x), float(y), float(z)))
+    return arr
+
+
+def _arr2_double(values: np.ndarray) -> Any:
+    try:
+        from OCP.collections import Array2_double as Arr
+    except ImportError:  # OCP 7.x
+        from OCP.TColStd import TColStd_Array2OfReal as Arr
+    nu, nv = values.shape
+    arr = Arr(1, nu, 1, nv)
+    for i in range(nu):
+        for j in range(nv):
+            arr.SetValue(i + 1, j + 1, float(values[i, j]))
+    return arr
+
+
+def _unique_subshapes(shape: Any, kind: Any) -> list[Any]:
+    """Sub-shapes of ``shape`` of TopAbs type ``kind``, each once (``IsSame``), in order."""
+    from OCP.TopExp import TopExp_Explorer
+
+    found: list[Any] = []
+    buckets: dict[int, list[Any]] = {}
+    explorer = TopExp_Explorer(shape, kind)
+    while explorer.More():
+        current = explorer.Current()
+        bucket = buckets.setdefault(hash(current), [])
+        if not any(current.IsSame(other) for other in bucket):
+            bucket.append(current)
+            found.append(current)
+        explorer.Next()
+    return found
+
+
+def _compress_knots(knots: np.ndarray, tol: float = 0.0) -> tuple[list[float], list[int]]:
+    """Full knot vector -> (distinct knots, multiplicities), OCCT's convention."""
+    values: list[float] = []
+    mults: list[int] = []
+    for t in np.asarray(knots, float):
+        if values and abs(t - values[-1]) <= tol:
+            mults[-1] += 1
+        else:
+            values.append(float(t))
+            mults.append(1)
+    return values, mults
+
+
+def _set_static(name: str, value: str) -> str:
+    """Set an Interface_Static text parameter, returning its previous value."""
+    from OCP.Interface import Interface_Static
+
+    previous = _static(Interface_Static, "CVal")(name) or ""
+    _static(Interface_Static, "SetCVal")(name, value)
+    return previous
+
+
+@contextlib.contextmanager
+def _statics(**values: str) -> Iterator[None]:
+    """Set OCCT's global exchange parameters for one read/write, then restore them.
+
+    Keyword names use ``__`` for ``.`` (``write__step__unit="M"``).
+    """
+    previous = {}
+    try:
+        for key, value in values.items():
+            name = key.replace("__", ".")
+            previous[name] = _set_static(name, value)
+        yield
+    finally:
+        for name, value in previous.items():
+            if value:
+                _set_static(name, value)
+
+
+# ============================================================================================
+# reading
+# ============================================================================================
+@dataclass(frozen=True)
+class FaceInfo:
+    """One face of a CAD file, as listed by :func:`list_faces`.
+
+    Attributes
+    ----------
+    index : int
+        0-based face index (the ``face`` argument of :func:`read_surface`).
+    kind : str
+        Surface type (``"BSplineSurface"``, ``"Plane"``, ``"Cylinder"``, ...).
+    area : float
+        Face area in m^2.
+    """
+
+    index: int
+    kind: str
+    area: float
+
+    def __str__(self) -> str:
+        return f"{self.index}: {self.kind}, area {self.area:.6g} m^2"
+
+
+def _format_of(path: Path, table: dict[str, str], verb: str) -> str:
+    fmt = table.get(path.suffix.lower())
+    if fmt is None:
+        valid = ", ".join(sorted(table))
+        raise ExchangeError(
+            f"cannot {verb} '{path}': unknown extension {path.suffix or '(none)'!r}; "
+            f"valid extensions are {valid}"
+        )
+    return fmt
+
+
+def _check_file(path: Path, fmt: str) -> None:
+    """Cheap structural checks before OCCT parses the file (clear errors, no crashes)."""
+    if not path.exists():
+        raise ExchangeError(f"cannot read '{path}': no such file")
+    if not path.is_file():
+        raise ExchangeError(f"cannot read '{path}': not a regular file")
+    try:
+        size = path.stat().st_size
+        with path.open("rb") as handle:
+            head = handle.read(4096)
+            handle.seek(max(0, size - 4096))
+            tail = handle.read()
+    except OSError as err:
+        raise ExchangeError(f"cannot read '{path}': {err.strerror or err}") from err
+    if size == 0 or not head.strip():
+        raise ExchangeError(f"cannot read '{path}': the file is empty")
+    head_text = head.removeprefix(b"\xef\xbb\xbf").lstrip(b"\r\n")
+    tail_text = tail.rstrip()
+    if fmt == "step":
+        if not head_text.lstrip().upper().startswith(b"ISO-10303-21"):
+            raise ExchangeError(
+                f"cannot read '{path}': not a STEP file (it does not start with 'ISO-10303-21;')"
+            )
+        if not tail_text.upper().endswith(b"END-ISO-10303-21;"):
+            raise ExchangeError(
+                f"cannot read '{path}': the STEP file is truncated "
+                "(it does not end with 'END-ISO-10303-21;')"
+            )
+    elif fmt == "iges":
+        first = head_text.splitlines()[0] if head_text else b""
+        last = tail_text.splitlines()[-1] if tail_text else b""
+        if len(first) < 73 or first[72:73] not in (b"S", b"G", b"F"):
+            raise ExchangeError(
+                f"cannot read '{path}': not an IGES file (no Start section in column 73)"
+            )
+        if len(last) < 73 or last[72:73] != b"T":
+            raise ExchangeError(
+                f"cannot read '{path}': the IGES file is truncated (no Terminate section)"
+            )
+    elif fmt == "brep":
+        if b"CASCADE Topology" not in head:
+            if b"binary" in head[:200].lower():
+                raise ExchangeError(
+                    f"cannot read '{path}': binary BREP is not supported; write ASCII BREP"
+                )
+            raise ExchangeError(
+                f"cannot read '{path}': not an Open CASCADE BREP file "
+                "(no 'CASCADE Topology' header)"
+            )
+
+
+def read_shape(path: str | os.PathLike[str]) -> Any:
+    """Read a STEP, IGES or BREP file into one OCP ``TopoDS_Shape`` (coordinates in metres).
+
+    Parameters
+    ----------
+    path : str or path-like
+        ``.step``/``.stp``, ``.iges``/``.igs`` or ``.brep`` (case-insensitive).
+
+    Returns
+    -------
+    OCP.TopoDS.TopoDS_Shape
+
+    Raises
+    ------
+    ExchangeError
+        Unknown extension, missing, empty, truncated or unreadable file.
+    """
+    path = Path(path)
+    fmt = _format_of(path, READ_FORMATS, "read")
+    _check_file(path, fmt)
+    from OCP.IFSelect import IFSelect_ReturnStatus
+
+    try:
+        if fmt == "brep":
+            from OCP.BRep import BRep_Builder
+            from OCP.BRepTools import BRepTools
+            from OCP.TopoDS import TopoDS_Shape
+
+            shape = TopoDS_Shape()
+            ok = _static(BRepTools, "Read")(shape, str(path), BRep_Builder())
+            if not ok or shape.IsNull():
+                raise ExchangeError(f"cannot read '{path}': Open CASCADE could not parse the BREP")
+            return shape
+        if fmt == "step":
+            from OCP.STEPControl import STEPControl_Reader
+
+            reader = STEPControl_Reader()
+        else:
+            from OCP.IGESControl import IGESControl_Reader
+
+            reader = IGESControl_Reader()
+        with _quiet(), _statics(xstep__cascade__unit="M"):
+            status = reader.ReadFile(str(path))
+            if status != IFSelect_ReturnStatus.IFSelect_RetDone:
+                raise ExchangeError(
+                    f"cannot read '{path}': the {fmt.upper()} reader failed "
+                    f"({status.name.replace('IFSelect_Ret', '').lower()})"
+                )
+            if hasattr(reader, "SetSystemLengthUnit"):
+                reader.SetSystemLengthUnit(1000.0)  # metres, in the reader's millimetres
+            count = reader.TransferRoots()
+            shape = reader.OneShape()
+    except ExchangeError:
+        raise
+    except Exception as err:  # OCCT Standard_Failure and friends
+        raise ExchangeError(f"cannot read '{path}': {type(err).__name__}: {err}") from err
+    if not count or shape is None or shape.IsNull():
+        raise ExchangeError(f"cannot read '{path}': the file holds no shapes")
+    return shape
+
+
+def _surface_kind(face: Any) -> str:
+    from OCP.BRepAdaptor import BRepAdaptor_Surface
+
+    return BRepAdaptor_Surface(face).GetType().name.replace("GeomAbs_", "")
+
+
+def _face_area(face: Any) -> float:
+    from OCP.BRepGProp import BRepGProp
+    from OCP.GProp import GProp_GProps
+
+    props = GProp_GProps()
+    _static(BRepGProp, "SurfaceProperties")(face, props)
+    return float(props.Mass())
+
+
+def _faces(shape: Any) -> list[Any]:
+    from OCP.TopAbs import TopAbs_FACE
+
+    return [_cast(f, "Face") for f in _unique_subshapes(shape, TopAbs_FACE)]
+
+
+def list_faces(path: str | os.PathLike[str]) -> list[FaceInfo]:
+    """The faces of a STEP, IGES or BREP file: index, surface type and area (m^2)."""
+    shape = read_shape(path)
+    return [FaceInfo(i, _surface_kind(f), _face_area(f)) for i, f in enumerate(_faces(shape))]
+
+
+def _choose_face(path: Path, shape: Any, face: int | None) -> tuple[int, Any]:
+    from OCP.TopAbs import TopAbs_EDGE, TopAbs_VERTEX
+
+    faces = _faces(shape)
+    if not faces:
+        n_edges = len(_unique_subshapes(shape, TopAbs_EDGE))
+        n_vertices = len(_unique_subshapes(shape, TopAbs_VERTEX))
+        raise ExchangeError(
+            f"cannot read a surface from '{path}': the file has no faces "
+            f"({n_edges} edges, {n_vertices} vertices); a surface file needs at least one face"
+        )
+    infos = [FaceInfo(i, _surface_kind(f), _face_area(f)) for i, f in enumerate(faces)]
+    listing = "; ".join(str(info) for info in infos)
+    if face is None:
+        areas = np.array([info.area for info in infos])
+        best = int(np.argmax(areas))
+        ties = np.flatnonzero(np.abs(areas - areas[best]) <= 1e-9 * max(areas[best], 1e-300))
+        if ties.size > 1:
+            raise ExchangeError(
+                f"'{path}' has {len(faces)} faces and {ties.size} share the largest area; "
+                f"choose one with face=index: {listing}"
+            )
+        return best, faces[best]
+    if isinstance(face, bool) or not isinstance(face, (int, np.integer)):
+        raise ExchangeError(f"face must be an int index or None, got {face!r}; faces: {listing}")
+    if not 0 <= int(face) < len(faces):
+        raise ExchangeError(
+            f"'{path}' has no face {int(face)}; valid indices are 0..{len(faces) - 1}: {listing}"
+        )
+    return int(face), faces[int(face)]
+
+
+# --- B-spline surface data -------------------------------------------------------------------
+@dataclass(frozen=True)
+class _SurfaceData:
+    degree_u: int
+    degree_v: int
+    knots_u: np.ndarray  # full clamped
+    knots_v: np.ndarray
+    poles: np.ndarray  # (nu, nv, 3)
+    weights: np.ndarray | None  # (nu, nv)
+
+
+def _seq(arr: Any) -> list[float]:
+    return [arr.Value(i) for i in range(arr.Lower(), arr.Upper() + 1)]
+
+
+def _bspline_surface_data(surface: Any) -> _SurfaceData:
+    """Plain arrays from a non-periodic ``Geom_BSplineSurface``."""
+    nu, nv = surface.NbUPoles(), surface.NbVPoles()
+    poles = np.empty((nu, nv, 3))
+    weights = np.ones((nu, nv))
+    for i in range(nu):
+        for j in range(nv):
+            p = surface.Pole(i + 1, j + 1)
+            poles[i, j] = (p.X(), p.Y(), p.Z())
+            weights[i, j] = surface.Weight(i + 1, j + 1)
+    knots_u = np.array(_seq(surface.UKnotSequence()))
+    knots_v = np.array(_seq(surface.VKnotSequence()))
+    pu, pv = surface.UDegree(), surface.VDegree()
+    for name, knots, n, p in (("u", knots_u, nu, pu), ("v", knots_v, nv, pv)):
+        if knots.size != n + p + 1 or not (
+            np.all(knots[: p + 1] == knots[0]) and np.all(knots[-p - 1 :] == knots[-1])
+        ):
+            raise ExchangeError(f"the B-spline surface is not clamped in {name}")
+    rational = bool(surface.IsURational() or surface.IsVRational())
+    return _SurfaceData(pu, pv, knots_u, knots_v, poles, weights if rational else None)
+
+
+@dataclass(frozen=True)
+class _CurveData:
+    degree: int
+    knots: np.ndarray  # full clamped
+    points: np.ndarray  # (n, 2)
+    weights: np.ndarray  # (n,)
+
+
+def _bspline2d_data(curve: Any) -> _CurveData:
+    n = curve.NbPoles()
+    points = np.empty((n, 2))
+    weights = np.ones(n)
+    for i in range(n):
+        p = curve.Pole(i + 1)
+        points[i] = (p.X(), p.Y())
+        weights[i] = curve.Weight(i + 1)
+    return _CurveData(curve.Degree(), np.array(_seq(curve.KnotSequence())), points, weights)
+
+
+def _pcurve_bspline(edge: Any, face: Any) -> Any | None:
+    """The edge's pcurve on ``face`` as a non-periodic 2D B-spline over the edge's range,
+    oriented along the edge's orientation in the face; ``None`` for a zero-range edge."""
+    from OCP.BRep import BRep_Tool
+    from OCP.Geom2d import Geom2d_BSplineCurve, Geom2d_TrimmedCurve
+    from OCP.Geom2dConvert import Geom2dConvert, Geom2dConvert_ApproxCurve
+    from OCP.GeomAbs import GeomAbs_Shape
+    from OCP.TopAbs import TopAbs_REVERSED
+
+    curve = _static(BRep_Tool, "CurveOnSurface")(edge, face, 0.0, 0.0)
+    if curve is None:
+        raise ExchangeError("an edge of the face has no curve on the surface (pcurve)")
+    first, last = _static(BRep_Tool, "Range")(edge, face)
+    if not last - first > 1e-14 * max(1.0, abs(first), abs(last)):
+        return None
+    trimmed = Geom2d_TrimmedCurve(curve, first, last)
+    try:
+        bspline = _static(Geom2dConvert, "CurveToBSplineCurve")(trimmed)
+    except Exception:  # e.g. offset pcurves: approximate tightly
+        approx = Geom2dConvert_ApproxCurve(trimmed, 1e-10, GeomAbs_Shape.GeomAbs_C2, 200, 9)
+        if not approx.HasResult():
+            raise ExchangeError("a pcurve of the face cannot be converted to a B-spline") from None
+        bspline = approx.Curve()
+    if not isinstance(bspline, Geom2d_BSplineCurve):
+        raise ExchangeError("a pcurve of the face cannot be converted to a B-spline")
+    if bspline.IsPeriodic():
+        bspline.SetNotPeriodic()
+    if edge.Orientation() == TopAbs_REVERSED:
+        bspline.Reverse()
+    return bspline
+
+
+def _join_pieces(pieces: list[_CurveData], gap_limit: float, what: str) -> _CurveData:
+    """Join clamped 2D B-splines (same degree, end to end) into one closed clamped B-spline.
+
+    The joint knots get multiplicity ``degree`` (C0, exact). A rational piece's weights are
+    scaled by a constant so its first weight equals the previous piece's last weight (a
+    rational curve is unchanged by a constant weight factor). Consecutive end points closer
+    than ``gap_limit`` are both moved to their midpoint; farther ones raise.
+    """
+    degree = pieces[0].degree
+    points = [pieces[0].points.copy()]
+    weights = [pieces[0].weights.copy()]
+    knots: list[np.ndarray] = [np.full(degree + 1, 0.0)]
+    end = 0.0
+
+    def interior(piece: _CurveData, start: float) -> tuple[np.ndarray, float]:
+        shifted = piece.knots - piece.knots[0] + start
+        return shifted[degree + 1 : -(degree + 1)], float(shifted[-1])
+
+    inner, end = interior(pieces[0], 0.0)
+    knots.append(inner)
+    for number, piece in enumerate(pieces[1:], start=2):
+        prev_end = points[-1][-1]
+        gap = float(np.hypot(*(piece.points[0] - prev_end)))
+        if gap > gap_limit:
+            raise ExchangeError(
+                f"{what} is open in uv: edge {number} starts {gap:.3g} from the end of edge "
+                f"{number - 1} (limit {gap_limit:.3g})"
+            )
+        joint = 0.5 * (prev_end + piece.points[0])
+        points[-1][-1] = joint
+        w = piece.weights * (weights[-1][-1] / piece.weights[0])
+        points.append(piece.points[1:].copy())
+        weights.append(w[1:])
+        knots.append(np.full(degree, end))
+        inner, end = interior(piece, end)
+        knots.append(inner)
+    knots.append(np.full(degree + 1, end))
+    all_points = np.concatenate(points)
+    all_weights = np.concatenate(weights)
+    gap = float(np.hypot(*(all_points[-1] - all_points[0])))
+    if gap > gap_limit:
+        raise ExchangeError(
+            f"{what} is not closed in uv: its end is {gap:.3g} from its start "
+            f"(limit {gap_limit:.3g})"
+        )
+    closing = 0.5 * (all_points[0] + all_points[-1])
+    all_points[0] = closing
+    all_points[-1] = closing
+    return _CurveData(degree, np.concatenate(knots), all_points, all_weights)
+
+
+def _wire_loop(
+    wire: Any, face: Any, gap_limit: float, what: str
+) -> tuple[_CurveData, np.ndarray]:
+    """One wire of a face -> (one closed clamped 2D B-spline in the face's uv, sample points
+    ``(k, 2)`` of the edges' pcurves)."""
+    from OCP.BRepTools import BRepTools_WireExplorer
+
+    splines = []
+    explorer = BRepTools_WireExplorer(wire, face)
+    while explorer.More():
+        bspline = _pcurve_bspline(explorer.Current(), face)
+        if bspline is not None:
+            splines.append(bspline)
+        explorer.Next()
+    if not splines:
+        raise ExchangeError(f"{what} has no edges with a pcurve")
+    samples = []
+    for s in splines:
+        t0, t1 = s.FirstParameter(), s.LastParameter()
+        for t in np.linspace(t0, t1, 9):
+            p = s.Value(float(t))
+            samples.append((p.X(), p.Y()))
+    degree = max(s.Degree() for s in splines)
+    for s in splines:
+        s.IncreaseDegree(degree)
+    loop = _join_pieces([_bspline2d_data(s) for s in splines], gap_limit, what)
+    return loop, np.array(samples)
+
+
+def _as_bspline_face(face: Any) -> tuple[Any, Any, str]:
+    """(face on a B-spline surface, its Geom_BSplineSurface, original surface kind)."""
+    from OCP.BRep import BRep_Tool
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_NurbsConvert
+    from OCP.Geom import Geom_BSplineSurface, Geom_RectangularTrimmedSurface
+
+    kind = _surface_kind(face)
+    surface = _static(BRep_Tool, "Surface")(face)
+    while isinstance(surface, Geom_RectangularTrimmedSurface):
+        surface = surface.BasisSurface()
+    if isinstance(surface, Geom_BSplineSurface) and face.Location().IsIdentity():
+        return face, surface, kind
+    try:
+        converter = BRepBuilderAPI_NurbsConvert(face, True)
+        converted = _cast(converter.Shape(), "Face")
+        new_surface = _static(BRep_Tool, "Surface")(converted)
+    except Exception as err:
+        raise ExchangeError(
+            f"the {kind} face cannot be converted to a B-spline surface ({err})"
+        ) from err
+    while isinstance(new_surface, Geom_RectangularTrimmedSurface):
+        new_surface = new_surface.BasisSurface()
+    if not isinstance(new_surface, Geom_BSplineSurface):
+        raise ExchangeError(
+            f"the {kind} face cannot be converted to a B-spline surface "
+            f"(Open CASCADE returned {type(new_surface).__name__})"
+        )
+    return converted, new_surface, kind
+
+
+def _make_non_periodic(surface: Any, samples: np.ndarray) -> Any:
+    """A non-periodic copy of ``surface`` whose domain holds every loop (cut at the loops'
+    range in a periodic direction, so a face across the seam keeps its parameters)."""
+    surface = surface.Copy()
+    if not (surface.IsUPeriodic() or surface.IsVPeriodic()):
+        return surface
+    lo, hi = samples.min(axis=0), samples.max(axis=0)
+    u0, u1, v0, v1 = surface.Bounds()
+    if surface.IsUPeriodic():
+        period = surface.UPeriod()
+        if hi[0] - lo[0] > period * (1 + 1e-9):
+            raise ExchangeError("the face's loops span more than one period of its surface in u")
+        u0, u1 = lo[0], min(hi[0], lo[0] + period)
+    if surface.IsVPeriodic():
+        period = surface.VPeriod()
+        if hi[1] - lo[1] > period * (1 + 1e-9):
+            raise ExchangeError("the face's loops span more than one period of its surface in v")
+        v0, v1 = lo[1], min(hi[1], lo[1] + period)
+    surface.Segment(u0, u1, v0, v1)
+    if surface.IsUPeriodic():
+        surface.SetUNotPeriodic()
+    if surface.IsVPeriodic():
+        surface.SetVNotPeriodic()
+    return surface
+
+
+def _conversion_error(original: Any, surface: Any, samples: np.ndarray) -> float:
+    """Largest distance (m) from points of the converted surface (a uv lattice over the loops'
+    bounding box, and the loops' own points) to the original surface."""
+    from OCP.BRep import BRep_Tool
+    from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
+    from OCP.gp import gp_Pnt
+
+    target = _static(BRep_Tool, "Surface")(original)
+    lo, hi = samples.min(axis=0), samples.max(axis=0)
+    gu, gv = np.meshgrid(np.linspace(lo[0], hi[0], 9), np.linspace(lo[1], hi[1], 9))
+    step = max(1, len(samples) // 60)
+    points = np.concatenate([np.column_stack([gu.ravel(), gv.ravel()]), samples[::step]])
+    worst = 0.0
+    for u, v in points:
+        p = surface.Value(float(u), float(v))
+        projector = GeomAPI_ProjectPointOnSurf(gp_Pnt(p.X(), p.Y(), p.Z()), target)
+        if projector.NbPoints() == 0:
+            return math.inf
+        worst = max(worst, float(projector.LowerDistance()))
+    return worst
+
+
+def _face_data(face: Any) -> tuple[_SurfaceData, _CurveData, list[_CurveData], str]:
+    """(surface arrays, outer loop, hole loops, original kind) of one face, plain numpy."""
+    from OCP.BRepTools import BRepTools
+    from OCP.TopAbs import TopAbs_FORWARD, TopAbs_WIRE
+
+    face = _cast(face.Oriented(TopAbs_FORWARD), "Face")
+    bs_face, surface, kind = _as_bspline_face(face)
+    converted = bs_face is not face
+    bs_face = _cast(bs_face.Oriented(TopAbs_FORWARD), "Face")
+    u0, u1, v0, v1 = surface.Bounds()
+    if surface.IsUPeriodic() or surface.IsVPeriodic():
+        bu0, bu1, bv0, bv1 = _static(BRepTools, "UVBounds")(bs_face)
+        size = float(np.hypot(bu1 - bu0, bv1 - bv0))
+    else:
+        size = float(np.hypot(u1 - u0, v1 - v0))
+    gap_limit = LOOP_GAP_TOLERANCE * size
+    outer_wire = _static(BRepTools, "OuterWire")(bs_face)
+    if outer_wire.IsNull():
+        raise ExchangeError("the face has no outer wire")
+    outer, samples = _wire_loop(outer_wire, bs_face, gap_limit, "the outer wire")
+    holes = []
+    all_samples = [samples]
+    number = 0
+    for wire in _unique_subshapes(bs_face, TopAbs_WIRE):
+        if wire.IsSame(outer_wire):
+            continue
+        number += 1
+        hole, samples = _wire_loop(_cast(wire, "Wire"), bs_face, gap_limit, f"inner wire {number}")
+        holes.append(hole)
+        all_samples.append(samples)
+    samples = np.concatenate(all_samples)
+    surface = _make_non_periodic(surface, samples)
+    if converted:
+        error = _conversion_error(face, surface, samples)
+        if not error <= CONVERSION_TOLERANCE:
+            raise ExchangeError(
+                f"the {kind} face converts to a B-spline surface only within {error:.3g} m, "
+                f"more than the tolerance {CONVERSION_TOLERANCE:g} m"
+            )
+    return _bspline_surface_data(surface), outer, holes, kind
+
+
+def _nurbs_curve(data: _CurveData) -> NurbsCurve:
+    from gridkit.nurbs import NurbsCurve
+
+    uniform = np.allclose(data.weights, data.weights[0], rtol=0, atol=1e-15)
+    weights = None if uniform else data.weights
+    return NurbsCurve(data.degree, data.knots, data.points, weights)
+
+
+def _nurbs_surface(data: _SurfaceData) -> NurbsSurface:
+    from gridkit.nurbs import NurbsSurface
+
+    return NurbsSurface(
+        data.degree_u, data.degree_v, data.knots_u, data.knots_v, data.poles, data.weights
+    )
+
+
+def read_surface(path: str | os.PathLike[str], face: int | None = None) -> TrimmedSurface:
+    """Read one trimmed NURBS face of a STEP, IGES or BREP file.
+
+    Parameters
+    ----------
+    path : str or path-like
+        ``.step``/``.stp``, ``.iges``/``.igs`` or ``.brep`` (case-insensitive). Coordinates are
+        converted to metres.
+    face : int, optional
+        0-based index of the face (see :func:`list_faces`). Default: the face of largest area;
+        a tie for the largest raises, listing the faces.
+
+    Returns
+    -------
+    TrimmedSurface
+        The face's B-spline surface and its outer and inner wires as uv loops (each wire one
+        exact closed NurbsCurve, see the module notes).
+
+    Raises
+    ------
+    ExchangeError
+        Naming the file: unknown extension, missing, empty, truncated or unreadable file, no
+        faces, an out-of-range or ambiguous face choice (with the list of faces), a surface
+        that cannot be converted to a B-spline within :data:`CONVERSION_TOLERANCE`, or loops
+        that do not make a valid trimmed surface.
+    """
+    path = Path(path)
+    shape = read_shape(path)
+    index, chosen = _choose_face(path, shape, face)
+    try:
+        surface_data, outer, holes, _ = _face_data(chosen)
+    except ExchangeError as err:
+        raise ExchangeError(f"cannot read face {index} of '{path}': {err}") from err
+    except Exception as err:  # OCCT failures on malformed geometry
+        raise ExchangeError(
+            f"cannot read face {index} of '{path}': {type(err).__name__}: {err}"
+        ) from err
+    from gridkit.trim import TrimmedSurface
+
+    try:
+        return TrimmedSurface(
+            _nurbs_surface(surface_data),
+            outer=_nurbs_curve(outer),
+            holes=tuple(_nurbs_curve(h) for h in holes),
+        )
+    except GridkitError as err:
+        raise ExchangeError(f"cannot read face {index} of '{path}': {err}") from err
+
+
+# ============================================================================================
+# plain arrays -> OCP shapes
+# ============================================================================================
+def geom_surface(surface: NurbsSurface) -> Any:
+    """A gridkit :class:`~gridkit.nurbs.NurbsSurface` as an OCP ``Geom_BSplineSurface``."""
+    from OCP.Geom import Geom_BSplineSurface
+
+    ku, mu = _compress_knots(surface.knots_u)
+    kv, mv = _compress_knots(surface.knots_v)
+    poles = _arr2_pnt(np.asarray(surface.control_points, float))
+    if surface.weights is None:
+        return Geom_BSplineSurface(
+            poles, _arr1_double(ku), _arr1_double(kv), _arr1_int(mu), _arr1_int(mv),
+            int(surface.degree_u), int(surface.degree_v),
+        )
+    return Geom_BSplineSurface(
+        poles, _arr2_double(np.asarray(surface.weights, float)), _arr1_double(ku),
+        _arr1_double(kv), _arr1_int(mu), _arr1_int(mv),
+        int(surface.degree_u), int(surface.degree_v),
+    )
+
+
+def geom2d_curve(curve: NurbsCurve) -> Any:
+    """A 2D gridkit :class:`~gridkit.nurbs.NurbsCurve` as an OCP ``Geom2d_BSplineCurve``."""
+    from OCP.Geom2d import Geom2d_BSplineCurve
+
+    points = np.asarray(curve.control_points, float)
+    if points.shape[1] != 2:
+        raise ExchangeError(f"a uv loop must be a 2D curve, got dimension {points.shape[1]}")
+    knots, mults = _compress_knots(curve.knots)
+    if curve.weights is None:
+        return Geom2d_BSplineCurve(
+            _arr1_pnt2d(points), _arr1_double(knots), _arr1_int(mults), int(curve.degree)
+        )
+    return Geom2d_BSplineCurve(
+        _arr1_pnt2d(points), _arr1_double(np.asarray(curve.weights, float)),
+        _arr1_double(knots), _arr1_int(mults), int(curve.degree),
+    )
+
+
+def trimmed_face(trimmed: TrimmedSurface) -> Any:
+    """The trimmed design surface as an OCP ``TopoDS_Face``.
+
+    The face lies on the B-spline surface; each loop becomes one edge whose pcurve is the
+    loop's NurbsCurve (3D curves are built from the pcurves, ``BRepLib.BuildCurves3d``).
+    TrimmedSurface's orientation (outer counter-clockwise, holes clockwise in uv) is Open
+    CASCADE's convention for a forward face, so loops are used as they are.
+    """
+    from OCP.BRepBuilderAPI import (
+        BRepBuilderAPI_MakeEdge,
+        BRepBuilderAPI_MakeFace,
+        BRepBuilderAPI_MakeWire,
+    )
+    from OCP.BRepLib import BRepLib
+    from OCP.ShapeFix import ShapeFix_Face
+
+    surface = geom_surface(trimmed.surface)
+    loops = trimmed.loops
+
+    def wire(loop: NurbsCurve) -> Any:
+        edge = BRepBuilderAPI_MakeEdge(geom2d_curve(loop), surface).Edge()
+        _static(BRepLib, "BuildCurves3d")(edge, 1e-9)
+        maker = BRepBuilderAPI_MakeWire(edge)
+        if not maker.IsDone():
+            raise ExchangeError("a trimming loop cannot be made into a closed wire")
+        return maker.Wire()
+
+    maker = BRepBuilderAPI_MakeFace(surface, wire(loops[0]), True)
+    for loop in loops[1:]:
+        maker.Add(wire(loop))
+    if not maker.IsDone():
+        raise ExchangeError("the trimmed surface cannot be made into an Open CASCADE face")
+    face = maker.Face()
+    _static(BRepLib, "BuildCurves3d")(face, 1e-9)
+    fixer = ShapeFix_Face(face)
+    fixer.Perform()
+    return fixer.Face()
+
+
+def _compound(shapes: Sequence[Any]) -> Any:
+    from OCP.BRep import BRep_Builder
+    from OCP.TopoDS import TopoDS_Compound
+
+    builder = BRep_Builder()
+    compound = TopoDS_Compound()
+    builder.MakeCompound(compound)
+    for shape in shapes:
+        builder.Add(compound, shape)
+    return compound
+
+
+def wireframe_shapes(
+    xyz: np.ndarray, edges: np.ndarray, edge_roles: np.ndarray
+) -> tuple[dict[str, Any], Any]:
+    """Members as straight OCP edges sharing vertices, one compound per role, and the nodes.
+
+    Parameters
+    ----------
+    xyz : (n, 3) float
+        Node positions (m).
+    edges : (m, 2) int
+        Node index pairs.
+    edge_roles : (m,) int
+        Role codes (0 family a, 1 family b, 2 boundary, 3 diagonal).
+
+    Returns
+    -------
+    compounds : dict
+        Role name (:data:`ROLE_NAMES`) -> ``TopoDS_Compound`` of edges, non-empty roles only,
+        in role order.
+    nodes : TopoDS_Compound
+        One vertex per node, in node order (the same vertices the edges use).
+    """
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeEdge, BRepBuilderAPI_MakeVertex
+    from OCP.gp import gp_Pnt
+
+    xyz = np.asarray(xyz, float)
+    edges = np.asarray(edges, np.int64).reshape(-1, 2)
+    edge_roles = np.asarray(edge_roles).reshape(-1)
+    vertices = [BRepBuilderAPI_MakeVertex(gp_Pnt(*map(float, p))).Vertex() for p in xyz]
+    compounds: dict[str, Any] = {}
+    for code, name in ROLE_NAMES.items():
+        chosen = edges[edge_roles == code]
+        if not len(chosen):
+            continue
+        members = []
+        for i, j in chosen:
+            maker = BRepBuilderAPI_MakeEdge(vertices[i], vertices[j])
+            if not maker.IsDone():
+                raise ExchangeError(
+                    f"member ({i}, {j}) cannot be made into an edge (zero length?)"
+                )
+            members.append(maker.Edge())
+        compounds[name] = _compound(members)
+    return compounds, _compound(vertices)
+
+
+# ============================================================================================
+# CAD writers (STEP, IGES, BREP)
+# ============================================================================================
+@contextlib.contextmanager
+def _quiet() -> Iterator[None]:
+    """Silence Open CASCADE's console messages (statistics of transfer) for one call."""
+    try:
+        from OCP.Message import Message, Message_Gravity
+    except ImportError:  # pragma: no cover
+        yield
+        return
+    printers = _static(Message, "DefaultMessenger")().Printers()
+    saved = []
+    for i in range(1, printers.Length() + 1):
+        printer = printers.Value(i)
+        saved.append((printer, printer.GetTraceLevel()))
+        printer.SetTraceLevel(Message_Gravity.Message_Fail)
+    try:
+        yield
+    finally:
+        for printer, level in saved:
+            printer.SetTraceLevel(level)
+
+
+def _cad_items(grid: Grid, surface: TrimmedSurface | None) -> list[tuple[str, Any]]:
+    """(name, shape) in file order: role compounds, nodes, optional design surface."""
+    compounds, nodes = wireframe_shapes(grid.xyz, grid.edges, grid.edge_roles)
+    items = [*compounds.items(), ("nodes", nodes)]
+    if surface is not None:
+        items.append(("surface", trimmed_face(surface)))
+    return items
+
+
+def _xcaf_document(items: list[tuple[str, Any]]) -> Any:
+    from OCP.TCollection import TCollection_ExtendedString
+    from OCP.TDataStd import TDataStd_Name
+    from OCP.TDocStd import TDocStd_Document
+    from OCP.XCAFDoc import XCAFDoc_DocumentTool
+
+    document = TDocStd_Document(TCollection_ExtendedString("XmlOcaf"))
+    shapes = _static(XCAFDoc_DocumentTool, "ShapeTool")(document.Main())
+    with contextlib.suppress(Exception):  # OCCT >= 7.6: the document's own unit is the metre
+        _static(XCAFDoc_DocumentTool, "SetLengthUnit")(document, 1.0)
+    for name, shape in items:
+        label = shapes.AddShape(shape, False)
+        _static(TDataStd_Name, "Set")(label, TCollection_ExtendedString(name))
+    return document
+
+
+def _write_step(items: list[tuple[str, Any]], target: str) -> None:
+    from OCP.IFSelect import IFSelect_ReturnStatus
+    from OCP.STEPCAFControl import STEPCAFControl_Writer
+    from OCP.STEPControl import STEPControl_StepModelType
+
+    document = _xcaf_document(items)
+    with _quiet(), _statics(write__step__unit="M", xstep__cascade__unit="M"):
+        writer = STEPCAFControl_Writer()
+        writer.SetNameMode(True)
+        if not writer.Transfer(document, STEPControl_StepModelType.STEPControl_AsIs):
+            raise ExchangeError("Open CASCADE could not translate the grid to STEP")
+        status = writer.Write(target)
+    if status != IFSelect_ReturnStatus.IFSelect_RetDone:
+        raise ExchangeError(f"Open CASCADE could not write STEP ({status.name})")
+
+
+def _write_iges(items: list[tuple[str, Any]], target: str) -> None:
+    from OCP.IGESCAFControl import IGESCAFControl_Writer
+    from OCP.IGESControl import IGESControl_Controller
+    from OCP.XSControl import XSControl_WorkSession
+
+    document = _xcaf_document(items)
+    _static(IGESControl_Controller, "Init")()
+    with _quiet():
+        session = XSControl_WorkSession()
+        session.SelectNorm("IGES")
+        writer = IGESCAFControl_Writer(session, "M")  # global section: unit flag 6, metres
+        writer.SetNameMode(True)
+        if not writer.Transfer(document):
+            raise ExchangeError("Open CASCADE could not translate the grid to IGES")
+        if not writer.Write(target):
+            raise ExchangeError("Open CASCADE could not write IGES")
+
+
+def _write_brep(items: list[tuple[str, Any]], target: str) -> None:
+    from OCP.BRepTools import BRepTools
+
+    with _quiet():
+        if not _static(BRepTools, "Write")(_compound([shape for _, shape in items]), target):
+            raise ExchangeError("Open CASCADE could not write BREP")
+
+
+# ============================================================================================
+# mesh and data writers (text / bytes, no OCP)
+# ============================================================================================
+def _role_name(code: int) -> str:
+    return ROLE_NAMES.get(int(code), f"role_{int(code)}")
+
+
+def nodes_csv(grid: Grid) -> str:
+    """The grid's nodes as CSV text.
+
+    Columns: ``node, x_m, y_m, z_m, u, v, role, loop, boundary_t, fixed`` (one row per node,
+    0-based ``node``; ``role`` is ``interior``/``boundary``/``corner``; ``boundary_t`` is empty
+    for interior nodes; ``fixed`` is 0/1). Coordinates in metres, written with ``repr``
+    precision (lossless).
+    """
+    fixed = np.zeros(grid.n_nodes, bool) if grid.fixed is None else np.asarray(grid.fixed)
+    lines = ["node,x_m,y_m,z_m,u,v,role,loop,boundary_t,fixed"]
+    for k in range(grid.n_nodes):
+        x, y, z = (repr(float(c)) for c in grid.xyz[k])
+        u, v = (repr(float(c)) for c in grid.uv[k])
+        t = float(grid.boundary_t[k])
+        lines.append(
+            f"{k},{x},{y},{z},{u},{v},{_NODE_ROLE_NAMES.get(int(grid.node_roles[k]), '?')},"
+            f"{int(grid.node_loops[k])},{'' if math.isnan(t) else repr(t)},{int(fixed[k])}"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def members_csv(grid: Grid) -> str:
+    """The grid's members as CSV text.
+
+    Columns: ``member, node_i, node_j, role, line, length_m`` (``role`` is ``family_a``,
+    ``family_b``, ``boundary`` or ``diagonal``; ``line`` as ``Grid.edge_lines``; length in
+    metres).
+    """
+    lengths = grid.edge_lengths()
+    lines = ["member,node_i,node_j,role,line,length_m"]
+    for k, (i, j) in enumerate(np.asarray(grid.edges)):
+        lines.append(
+            f"{k},{int(i)},{int(j)},{_role_name(grid.edge_roles[k])},"
+            f"{int(grid.edge_lines[k])},{float(lengths[k])!r}"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def obj_text(grid: Grid) -> str:
+    """Wavefront OBJ text: one ``v`` per node (metres), one ``f`` per grid face (1-based)."""
+    out = io.StringIO()
+    out.write("# gridkit grid (format gridkit.grid/1 as OBJ)\n# units: m\n")
+    out.write(f"# nodes {grid.n_nodes}, faces {len(grid.faces)}\n")
+    np.savetxt(out, np.asarray(grid.xyz, float), fmt="v %.17g %.17g %.17g")
+    for face in grid.faces:
+        out.write("f " + " ".join(str(int(i) + 1) for i in face) + "\n")
+    return out.getvalue()
+
+
+def _stl_bytes(grid: Grid) -> bytes:
+    """Binary STL of the triangulated grid faces (normals from the vertex order)."""
+    triangulated = grid.triangulate()
+    triangles = np.array([f for f in triangulated.faces if len(f) == 3], np.int64).reshape(-1, 3)
+    if len(triangles) != len(triangulated.faces):
+        raise ExchangeError("Grid.triangulate() returned faces that are not triangles")
+    xyz = np.asarray(triangulated.xyz, float)
+    corners = xyz[triangles]  # (t, 3, 3)
+    normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    norm = np.linalg.norm(normals, axis=1, keepdims=True)
+    normals = np.divide(normals, norm, out=np.zeros_like(normals), where=norm > 0)
+    record = np.dtype([("normal", "<f4", 3), ("corners", "<f4", (3, 3)), ("attr", "<u2")])
+    data = np.zeros(len(triangles), record)
+    data["normal"] = normals
+    data["corners"] = corners
+    header = b"gridkit grid, binary STL, units: m".ljust(80, b" ")
+    return header + np.uint32(len(triangles)).tobytes() + data.tobytes()
+
+
+def _write_dxf(grid: Grid, target: str) -> None:
+    import ezdxf
+
+    document = ezdxf.new("R2010")
+    document.header["$INSUNITS"] = 6  # metres
+    document.header["$MEASUREMENT"] = 1  # metric
+    modelspace = document.modelspace()
+    xyz = np.asarray(grid.xyz, float)
+    for code, name in ROLE_NAMES.items():
+        chosen = np.asarray(grid.edges)[np.asarray(grid.edge_roles) == code]
+        if not len(chosen):
+            continue
+        layer = name.upper()
+        document.layers.add(layer)
+        for i, j in chosen:
+            modelspace.add_line(tuple(xyz[i]), tuple(xyz[j]), dxfattribs={"layer": layer})
+    document.layers.add("NODES")
+    for p in xyz:
+        modelspace.add_point(tuple(p), dxfattribs={"layer": "NODES"})
+    document.saveas(target)
+
+
+# ============================================================================================
+# atomic writes and the public writer
+# ============================================================================================
+def _file_mode(target: Path) -> int:
+    """Permissions for a new file: the existing target's, else 0o666 less the umask
+    (``mkstemp`` creates files readable by the owner only)."""
+    with contextlib.suppress(OSError):
+        return target.stat().st_mode & 0o777
+    umask = os.umask(0o022)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+def _atomic(target: Path, produce: Callable[[str], None]) -> None:
+    """Run ``produce(temporary_path)`` then rename the temporary file over ``target``.
+
+    The temporary file lives in the target's directory (so the rename is atomic on one file
+    system) and is removed on any failure, leaving the target untouched.
+    """
+    directory = target.parent
+    if not directory.is_dir():
+        raise ExchangeError(f"cannot write '{target}': directory '{directory}' does not exist")
+    handle, temporary = tempfile.mkstemp(
+        dir=directory, prefix=f".{target.stem}.", suffix=f"{target.suffix}.tmp"
+    )
+    os.close(handle)
+    try:
+        produce(temporary)
+        if not os.path.exists(temporary) or os.path.getsize(temporary) == 0:
+            raise ExchangeError("the writer produced an empty file")
+        os.chmod(temporary, _file_mode(target))
+        os.replace(temporary, target)
+    except BaseException as err:
+        with contextlib.suppress(OSError):
+            os.unlink(temporary)
+        if isinstance(err, GridkitError):
+            raise ExchangeError(f"cannot write '{target}': {err}") from err
+        if isinstance(err, Exception):
+            raise ExchangeError(f"cannot write '{target}': {type(err).__name__}: {err}") from err
+        raise
+
+
+def _text_writer(text: str) -> Callable[[str], None]:
+    def produce(temporary: str) -> None:
+        with open(temporary, "w", encoding="utf-8", newline="\n") as handle:
+            handle.write(text)
+
+    return produce
+
+
+def _bytes_writer(data: bytes) -> Callable[[str], None]:
+    def produce(temporary: str) -> None:
+        with open(temporary, "wb") as handle:
+            handle.write(data)
+
+    return produce
+
+
+def csv_paths(path: str | os.PathLike[str]) -> tuple[Path, Path]:
+    """The two files ``write(grid, "dir/name.csv")`` writes: ``dir/name_nodes.csv`` and
+    ``dir/name_members.csv``."""
+    path = Path(path)
+    return (
+        path.with_name(f"{path.stem}_nodes{path.suffix}"),
+        path.with_name(f"{path.stem}_members{path.suffix}"),
+    )
+
+
+def write(
+    grid: Grid, path: str | os.PathLike[str], *, surface: TrimmedSurface | None = None
+) -> tuple[Path, ...]:
+    """Write a grid to a file whose format is chosen by the extension.
+
+    Parameters
+    ----------
+    grid : Grid
+        The grid (coordinates in metres).
+    path : str or path-like
+        Target file; the extension (case-insensitive) picks the format: ``.step``/``.stp``,
+        ``.iges``/``.igs``, ``.brep`` (members as edges grouped by role, nodes as vertices,
+        optional design surface), ``.stl`` (triangulated faces), ``.obj`` (polygonal faces),
+        ``.dxf`` (3D lines on a layer per role), ``.csv`` (two files, see :func:`csv_paths`),
+        ``.json`` (``Grid.to_json()``). See the module notes for details.
+    surface : TrimmedSurface, optional
+        The design surface, added as a trimmed B-spline face (STEP, IGES, BREP only).
+
+    Returns
+    -------
+    tuple of Path
+        The files written (two for ``.csv``, one otherwise).
+
+    Raises
+    ------
+    ExchangeError
+        Unknown extension (listing the valid ones), a missing directory, ``surface`` given for
+        a format that cannot hold it, or a failure of the writer. Writes are atomic: on failure
+        no target file is created or changed.
+    """
+    path = Path(path)
+    fmt = _format_of(path, WRITE_FORMATS, "write")
+    if surface is not None and fmt not in ("step", "iges", "brep"):
+        raise ExchangeError(
+            f"cannot write '{path}': a design surface can only be written to STEP, IGES or BREP"
+        )
+    if fmt in ("step", "iges", "brep"):
+        try:
+            items = _cad_items(grid, surface)
+        except GridkitError as err:
+            raise ExchangeError(f"cannot write '{path}': {err}") from err
+        except Exception as err:  # OCCT construction failures
+            raise ExchangeError(f"cannot write '{path}': {type(err).__name__}: {err}") from err
+        writer = {"step": _write_step, "iges": _write_iges, "brep": _write_brep}[fmt]
+        _atomic(path, lambda temporary: writer(items, temporary))
+        return (path,)
+    if fmt == "csv":
+        nodes_path, members_path = csv_paths(path)
+        _atomic(nodes_path, _text_writer(nodes_csv(grid)))
+        _atomic(members_path, _text_writer(members_csv(grid)))
+        return (nodes_path, members_path)
+    if fmt == "json":
+        _atomic(path, _text_writer(grid.to_json()))
+    elif fmt == "obj":
+        _atomic(path, _text_writer(obj_text(grid)))
+    elif fmt == "stl":
+        _atomic(path, _bytes_writer(_stl_bytes(grid)))
+    elif fmt == "dxf":
+        _atomic(path, lambda temporary: _write_dxf(grid, temporary))
+    return (path,)
