@@ -1,0 +1,635 @@
+"""Trimmed surfaces: a NURBS surface with an outer loop and holes in its uv domain.
+
+A :class:`TrimmedSurface` is the first value of the pipeline. Its loops are closed 2D
+:class:`~gridkit.nurbs.NurbsCurve` s in the surface's parameter domain, validated with shapely at
+construction (closed, simple, inside the domain, holes inside the outer loop and pairwise
+disjoint) and normalised (outer loop counter-clockwise, holes clockwise in uv).
+
+Loop indices are used throughout gridkit: 0 is the outer loop, 1, 2, ... the holes in the order
+given. Error messages call them "outer loop", "hole 1", "hole 2", ..., so "hole k" is loop k.
+
+Sampling
+--------
+Loops are sampled adaptively (:meth:`TrimmedSurface.loop_uv` with ``count=None``): each knot
+span is cut into a few pieces, then any piece whose curve deviates from its chord by more than
+``CHORD_TOLERANCE`` times the domain size (the longer side of the uv rectangle) is halved until
+none does. Degree-1 loops (polylines) are sampled exactly at their vertices. The contract asks
+for a chord error below 1e-4 of the domain size; we use 1e-6 so that :meth:`contains` is right
+to within a millionth of the domain near curved loops, at the cost of a few hundred to a few
+thousand points per curved loop.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import shapely
+
+from gridkit.errors import NurbsError, TrimError
+from gridkit.nurbs import NurbsCurve, NurbsSurface
+
+__all__ = ["CHORD_TOLERANCE", "TrimmedSurface"]
+
+#: chord error of the adaptive loop sampling, as a fraction of the uv domain size
+CHORD_TOLERANCE = 1e-6
+
+# closedness and domain tolerances, as fractions of the uv domain size
+_CLOSE_RTOL = 1e-9
+_DOMAIN_RTOL = 1e-9
+
+# area quadrature: cells per direction over the whole domain (at least), Gauss points per
+# direction in a full cell, and per direction of the collapsed-square rule on a triangle
+_AREA_CELLS = 48
+_AREA_GAUSS = 6
+_AREA_GAUSS_TRIANGLE = 5
+
+# the adaptive sampler stops after this many halvings of a piece, or this many points
+_MAX_LEVELS = 40
+_MAX_SAMPLES = 2_000_000
+
+
+def _loop_name(index: int) -> str:
+    return "outer loop" if index == 0 else f"hole {index}"
+
+
+def _fmt(p: np.ndarray) -> str:
+    return f"(u, v) = ({p[0]:.6g}, {p[1]:.6g})"
+
+
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance of points ``p`` from segments ``a-b`` (all ``(k, d)``)."""
+    ab = b - a
+    denom = np.einsum("ij,ij->i", ab, ab)
+    s = np.divide(np.einsum("ij,ij->i", p - a, ab), denom, out=np.zeros_like(denom),
+                  where=denom > 0)
+    s = np.clip(s, 0.0, 1.0)
+    return np.linalg.norm(p - (a + s[:, None] * ab), axis=1)
+
+
+def _adaptive_params(curve: NurbsCurve, tol: float) -> np.ndarray:
+    """Parameters, ``t0`` to ``t1`` inclusive, at which the chords of ``curve`` deviate from it
+    by at most ``tol`` (checked at the quarter, half and three-quarter points of each chord)."""
+    breaks = np.unique(curve.knots)
+    if curve.degree == 1:  # straight pieces between knots (also when rational)
+        return breaks
+    pieces = max(4, 2 * curve.degree)
+    a = np.concatenate([np.linspace(breaks[i], breaks[i + 1], pieces + 1)[:-1]
+                        for i in range(breaks.size - 1)])
+    b = np.append(a[1:], breaks[-1])
+    accepted: list[np.ndarray] = []
+    t_span = breaks[-1] - breaks[0]
+    total = 0
+    for _level in range(_MAX_LEVELS):
+        if a.size == 0:
+            break
+        fractions = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
+        t = a[:, None] + fractions[None, :] * (b - a)[:, None]  # (k, 5)
+        p = curve.evaluate(t.ravel()).reshape(a.size, 5, -1)
+        dev = np.max(np.stack([_segment_distance(p[:, j], p[:, 0], p[:, 4])
+                               for j in (1, 2, 3)]), axis=0)
+        split = (dev > tol) & ((b - a) > 1e-13 * t_span)
+        accepted.append(a[~split])
+        total += int(np.count_nonzero(~split)) + 2 * int(np.count_nonzero(split))
+        if total > _MAX_SAMPLES:
+            raise TrimError(f"a trimming loop needs more than {_MAX_SAMPLES} samples to reach "
+                            f"chord error {tol:.3g}; simplify the loop curve")
+        mid = 0.5 * (a[split] + b[split])
+        a, b = np.concatenate([a[split], mid]), np.concatenate([mid, b[split]])
+    accepted.append(a)  # pieces still unresolved after _MAX_LEVELS halvings
+    return np.append(np.sort(np.concatenate(accepted)), breaks[-1])
+
+
+def _ring_area(ring: np.ndarray) -> float:
+    """Signed (shoelace) area of a ring ``(k, 2)`` without its closing point."""
+    x, y = ring[:, 0], ring[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def _reverse(curve: NurbsCurve) -> NurbsCurve:
+    """The same curve run backwards over the same domain."""
+    t0, t1 = curve.domain
+    knots = (t0 + t1) - curve.knots[::-1]
+    weights = None if curve.weights is None else curve.weights[::-1]
+    return NurbsCurve(curve.degree, knots, curve.control_points[::-1], weights)
+
+
+def _gauss01(count: int) -> tuple[np.ndarray, np.ndarray]:
+    x, w = np.polynomial.legendre.leggauss(count)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
+def _as_loop_uv(value: Any, name: str) -> NurbsCurve:
+    """A loop given as a 2D NurbsCurve or a ``(k, 2)`` polyline (closed implicitly)."""
+    if isinstance(value, NurbsCurve):
+        if value.dim != 2:
+            raise TrimError(f"{name} is a {value.dim}D curve; loops of a TrimmedSurface are 2D "
+                            "curves in uv (use TrimmedSurface.from_xyz for curves in space)")
+        return value
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise TrimError(f"{name} must be a 2D NurbsCurve or a (k, 2) array of uv points, got "
+                        f"{type(value).__name__}") from None
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise TrimError(f"{name} must be a 2D NurbsCurve or a (k, 2) array of uv points, got an "
+                        f"array of shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise TrimError(f"{name} has NaN or inf coordinates; uv points must be finite")
+    if arr.shape[0] < 3:
+        raise TrimError(f"{name} has {arr.shape[0]} points; a closed loop needs at least 3")
+    try:
+        return NurbsCurve.polyline(arr, closed=True)
+    except NurbsError as exc:
+        raise TrimError(f"{name}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class TrimmedSurface:
+    """A NURBS surface trimmed by an outer loop and any number of holes (in uv).
+
+    Parameters
+    ----------
+    surface : NurbsSurface
+        The untrimmed surface.
+    outer : NurbsCurve or (k, 2) array, optional
+        The outer loop, a closed 2D curve in the surface's uv domain; a ``(k, 2)`` array is a
+        polyline, closed implicitly. ``None`` (default) means the domain rectangle.
+    holes : sequence of NurbsCurve or (k, 2) arrays
+        Holes, closed 2D curves inside the outer loop, pairwise disjoint.
+
+    Attributes
+    ----------
+    outer : NurbsCurve
+        The outer loop, counter-clockwise in uv.
+    holes : tuple of NurbsCurve
+        The holes, each clockwise in uv.
+
+    Raises
+    ------
+    TrimError
+        If a loop is not closed, not simple (self-intersecting or touching itself), encloses no
+        area, leaves the domain, if a hole crosses, touches or lies outside the outer loop, or
+        if two holes overlap or touch. The message names the loop ("outer loop", "hole 2").
+    """
+
+    surface: NurbsSurface
+    outer: Any = None
+    holes: Any = ()
+    _rings: tuple = field(default=(), init=False, repr=False, compare=False)
+    _polygon: Any = field(default=None, init=False, repr=False, compare=False)
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+        if not isinstance(self.surface, NurbsSurface):
+            raise TrimError(f"surface must be a NurbsSurface, got {type(self.surface).__name__}")
+        (u0, u1), (v0, v1) = self.surface.domain
+        size = max(u1 - u0, v1 - v0)
+        if self.outer is None:
+            outer = NurbsCurve.polyline([[u0, v0], [u1, v0], [u1, v1], [u0, v1]], closed=True)
+        else:
+            outer = _as_loop_uv(self.outer, "outer loop")
+        holes_in = self.holes
+        if isinstance(holes_in, (NurbsCurve, np.ndarray)):
+            raise TrimError("holes must be a sequence of loops (a tuple or list), not a single "
+                            "curve or array; wrap one hole as (hole,)")
+        try:
+            holes_list = list(holes_in)
+        except TypeError:
+            raise TrimError(f"holes must be a sequence of loops, got "
+                            f"{type(holes_in).__name__}") from None
+        loops = [outer] + [_as_loop_uv(h, _loop_name(i + 1)) for i, h in enumerate(holes_list)]
+
+        tol = CHORD_TOLERANCE * size
+        eps = _DOMAIN_RTOL * size
+        rings = []
+        for index, curve in enumerate(loops):
+            name = _loop_name(index)
+            start, end = curve.evaluate(np.array(curve.domain))
+            gap = float(np.linalg.norm(end - start))
+            if gap > _CLOSE_RTOL * size:
+                raise TrimError(f"{name} is not closed: its ends are {gap:.3g} apart in uv; a "
+                                "trimming loop must end where it starts")
+            ring = self._sample(curve, tol)
+            out = ((ring[:, 0] < u0 - eps) | (ring[:, 0] > u1 + eps)
+                   | (ring[:, 1] < v0 - eps) | (ring[:, 1] > v1 + eps))
+            if np.any(out):
+                p = ring[np.flatnonzero(out)[0]]
+                raise TrimError(f"{name} leaves the surface domain [{u0:.6g}, {u1:.6g}] x "
+                                f"[{v0:.6g}, {v1:.6g}] at {_fmt(p)}")
+            no_area = TrimError(f"{name} encloses no area; a trimming loop must be a simple "
+                                "closed curve around a region")
+            if ring.shape[0] < 3:
+                raise no_area
+            if not shapely.LinearRing(ring).is_simple:
+                if shapely.make_valid(shapely.Polygon(ring)).area <= 1e-12 * size * size:
+                    raise no_area
+                raise TrimError(f"{name} is self-intersecting at {self._self_intersection(ring)}"
+                                "; a trimming loop must be a simple closed curve")
+            area = _ring_area(ring)
+            if abs(area) <= 1e-12 * size * size:
+                raise no_area
+            want_ccw = index == 0  # normalise: outer counter-clockwise, holes clockwise (uv)
+            if (area > 0) != want_ccw:
+                curve = _reverse(curve)
+                loops[index] = curve
+                ring = self._sample(curve, tol)
+            rings.append(ring)
+
+        # relations between loops, with shapely ---------------------------------------------
+        outer_ring = shapely.LinearRing(rings[0])
+        outer_poly = shapely.Polygon(rings[0])
+        shapely.prepare(outer_poly)
+        hole_polys = [shapely.Polygon(r) for r in rings[1:]]
+        for k, (ring, poly) in enumerate(zip(rings[1:], hole_polys, strict=True), start=1):
+            hole_ring = shapely.LinearRing(ring)
+            if hole_ring.intersects(outer_ring):
+                p = shapely.get_coordinates(hole_ring.intersection(outer_ring))[0]
+                raise TrimError(f"hole {k} crosses or touches the outer loop at {_fmt(p)}; "
+                                "holes must lie strictly inside the outer loop")
+            if not outer_poly.contains(poly):
+                raise TrimError(f"hole {k} lies outside the outer loop; holes must lie inside "
+                                "the outer loop")
+        if len(hole_polys) > 1:
+            tree = shapely.STRtree(hole_polys)
+            pairs = tree.query(hole_polys, predicate="intersects")
+            pairs = pairs[:, pairs[0] < pairs[1]]
+            if pairs.size:
+                order = np.lexsort((pairs[1], pairs[0]))
+                i, j = (int(x) + 1 for x in pairs[:, order[0]])
+                raise TrimError(f"hole {i} overlaps hole {j}; holes must be pairwise disjoint "
+                                "(not nested or touching)")
+
+        polygon = shapely.Polygon(rings[0], rings[1:])
+        shapely.prepare(polygon)
+        for ring in rings:
+            ring.setflags(write=False)
+        put(self, "outer", loops[0])
+        put(self, "holes", tuple(loops[1:]))
+        put(self, "_rings", tuple(rings))
+        put(self, "_polygon", polygon)
+
+    @staticmethod
+    def _sample(curve: NurbsCurve, tol: float) -> np.ndarray:
+        t = _adaptive_params(curve, tol)
+        ring = curve.evaluate(t[:-1])
+        keep = np.ones(ring.shape[0], bool)
+        keep[1:] = np.any(np.diff(ring, axis=0) != 0, axis=1)
+        ring = ring[keep]
+        if ring.shape[0] > 1 and np.all(ring[-1] == ring[0]):
+            ring = ring[:-1]
+        return ring
+
+    @staticmethod
+    def _self_intersection(ring: np.ndarray) -> str:
+        reason = shapely.is_valid_reason(shapely.Polygon(ring))
+        if "[" in reason and "]" in reason:
+            try:
+                u, v = (float(x) for x in reason[reason.index("[") + 1:reason.index("]")].split())
+                return _fmt(np.array([u, v]))
+            except ValueError:
+                pass
+        # fall back: the first point shared by two non-adjacent segments
+        closed = np.vstack([ring, ring[:1]])
+        segs = shapely.linestrings(np.stack([closed[:-1], closed[1:]], axis=1))
+        tree = shapely.STRtree(segs)
+        i, j = tree.query(segs, predicate="intersects")
+        n = segs.size
+        far = (j > i + 1) & ~((i == 0) & (j == n - 1))
+        if np.any(far):
+            k = np.flatnonzero(far)[0]
+            p = shapely.get_coordinates(shapely.intersection(segs[i[k]], segs[j[k]]))[0]
+            return _fmt(p)
+        return "a repeated point"
+
+    # ---------------------------------------------------------------- constructors
+    @classmethod
+    def from_uv(cls, surface: NurbsSurface, outer: Any = None,
+                holes: Any = ()) -> TrimmedSurface:
+        """Trim ``surface`` by loops given in its uv domain.
+
+        Parameters
+        ----------
+        surface : NurbsSurface
+        outer : NurbsCurve or (k, 2) float, optional
+            Outer loop (2D curve, or polyline points; the first point need not be repeated).
+            ``None``: the domain rectangle.
+        holes : sequence of NurbsCurve or (k, 2) float
+            Holes, in the same forms.
+
+        Returns
+        -------
+        TrimmedSurface
+        """
+        return cls(surface, outer, holes)
+
+    @classmethod
+    def from_xyz(cls, surface: NurbsSurface, outer: Any = None, holes: Any = (),
+                 tolerance: float = 1e-3) -> TrimmedSurface:
+        """Trim ``surface`` by loops given in space, pulled back to uv by closest points.
+
+        Parameters
+        ----------
+        surface : NurbsSurface
+        outer : NurbsCurve (3D) or (k, 3) float, optional
+            Outer loop on or near the surface. A curve is sampled adaptively (chord error
+            ``CHORD_TOLERANCE`` times the size of its control net); each sample is pulled back
+            and the uv loop is the closed polyline through the pulled-back samples. A point
+            array is pulled back point by point and joined as a closed polyline.
+            ``None``: the domain rectangle.
+        holes : sequence of NurbsCurve (3D) or (k, 3) float
+        tolerance : float
+            Largest allowed distance (m) of a loop point from the surface.
+
+        Returns
+        -------
+        TrimmedSurface
+
+        Raises
+        ------
+        TrimError
+            If a loop point lies farther than ``tolerance`` from the surface, a curve is not 3D
+            or not closed, or the pulled-back loops fail validation.
+
+        Notes
+        -----
+        A loop that crosses a periodic seam of the surface (where uv jumps) is not unwrapped;
+        it fails validation. Trim such surfaces with loops that stay on one side of the seam.
+        """
+        if not isinstance(surface, NurbsSurface):
+            raise TrimError(f"surface must be a NurbsSurface, got {type(surface).__name__}")
+        try:
+            tol = float(tolerance)
+        except (TypeError, ValueError):
+            raise TrimError(f"tolerance must be a number (m), got {tolerance!r}") from None
+        if not (math.isfinite(tol) and tol > 0):
+            raise TrimError(f"tolerance must be finite and > 0 (m), got {tol}")
+        if isinstance(holes, (NurbsCurve, np.ndarray)):
+            raise TrimError("holes must be a sequence of loops (a tuple or list), not a single "
+                            "curve or array; wrap one hole as (hole,)")
+        outer_uv = None if outer is None else cls._pull_back(surface, outer, "outer loop", tol)
+        holes_uv = tuple(cls._pull_back(surface, h, _loop_name(i + 1), tol)
+                         for i, h in enumerate(holes))
+        return cls(surface, outer_uv, holes_uv)
+
+    @staticmethod
+    def _pull_back(surface: NurbsSurface, loop: Any, name: str, tol: float) -> np.ndarray:
+        if isinstance(loop, NurbsCurve):
+            if loop.dim != 3:
+                raise TrimError(f"{name} is a {loop.dim}D curve; from_xyz takes 3D curves or "
+                                "(k, 3) points (use from_uv for uv loops)")
+            ends = loop.evaluate(np.array(loop.domain))
+            gap = float(np.linalg.norm(ends[1] - ends[0]))
+            if gap > tol:
+                raise TrimError(f"{name} is not closed: its ends are {gap:.3g} m apart "
+                                f"(tolerance {tol:g} m); a trimming loop must end where it starts")
+            extent = float(np.ptp(loop.control_points, axis=0).max())
+            t = _adaptive_params(loop, CHORD_TOLERANCE * max(extent, 1e-12))
+            points = loop.evaluate(t[:-1])
+        else:
+            try:
+                points = np.asarray(loop, dtype=float)
+            except (TypeError, ValueError):
+                raise TrimError(f"{name} must be a 3D NurbsCurve or a (k, 3) array of points, "
+                                f"got {type(loop).__name__}") from None
+            if points.ndim != 2 or points.shape[1] != 3:
+                raise TrimError(f"{name} must be a 3D NurbsCurve or a (k, 3) array of points, "
+                                f"got an array of shape {points.shape}")
+            if not np.all(np.isfinite(points)):
+                raise TrimError(f"{name} has NaN or inf coordinates; points must be finite")
+            if points.shape[0] < 3:
+                raise TrimError(f"{name} has {points.shape[0]} points; a closed loop needs at "
+                                "least 3")
+        uv, _, distance = surface.closest_points(points)
+        far = distance > tol
+        if np.any(far):
+            i = int(np.argmax(distance))
+            raise TrimError(f"{name}: point {i} at {points[i].round(6).tolist()} is "
+                            f"{distance[i]:.3g} m from the surface; loop points must lie within "
+                            f"tolerance={tol:g} m of it")
+        return uv
+
+    # ---------------------------------------------------------------- loops
+    @property
+    def loops(self) -> tuple[NurbsCurve, ...]:
+        """All loops: the outer loop (index 0), then the holes (1, 2, ...)."""
+        return (self.outer, *self.holes)
+
+    @property
+    def n_loops(self) -> int:
+        """Number of loops (1 + number of holes)."""
+        return 1 + len(self.holes)
+
+    def _index(self, index: Any) -> int:
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
+            raise TrimError(f"loop index must be an integer, got {index!r}")
+        if not 0 <= int(index) < self.n_loops:
+            raise TrimError(f"loop index {index} is out of range; valid: 0 (outer loop) .. "
+                            f"{self.n_loops - 1}")
+        return int(index)
+
+    def loop_uv(self, index: int, count: int | None = None) -> np.ndarray:
+        """Sample a loop in uv.
+
+        Parameters
+        ----------
+        index : int
+            Loop index (0 outer, 1.. holes).
+        count : int, optional
+            Number of points at uniform curve parameters (>= 3). ``None``: the adaptive
+            sampling (chord error at most ``CHORD_TOLERANCE`` times the domain size).
+
+        Returns
+        -------
+        (k, 2) float
+            The ring in the loop's orientation, closing point not repeated.
+        """
+        i = self._index(index)
+        if count is None:
+            return self._rings[i]
+        if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 3:
+            raise TrimError(f"count must be an integer >= 3 or None, got {count!r}")
+        curve = self.loops[i]
+        t0, t1 = curve.domain
+        return curve.evaluate(np.linspace(t0, t1, int(count) + 1)[:-1])
+
+    def loop_xyz(self, index: int, count: int | None = None) -> np.ndarray:
+        """Sample a loop on the surface: ``(k, 3)`` points (m), as :meth:`loop_uv` in 3D."""
+        return self.surface.evaluate(self.loop_uv(index, count))
+
+    def polygon(self) -> shapely.Polygon:
+        """The trimmed domain in uv as a shapely polygon (outer ring CCW, holes CW).
+
+        The rings are the adaptive loop samples of :meth:`loop_uv`.
+        """
+        return self._polygon
+
+    # ---------------------------------------------------------------- queries
+    def contains(self, uv: Any, tolerance: float = 0.0) -> np.ndarray:
+        """Which uv points lie in the trimmed domain.
+
+        Parameters
+        ----------
+        uv : (k, 2) float
+            Points in the surface's parameter domain (a single ``(2,)`` point is allowed).
+        tolerance : float
+            Points within this distance (uv units) of a loop count as inside; points exactly
+            on a loop count as inside for any tolerance.
+
+        Returns
+        -------
+        (k,) bool
+            Inside the outer loop and outside every hole.
+        """
+        arr = self._points_uv(uv)
+        try:
+            tol = float(tolerance)
+        except (TypeError, ValueError):
+            raise TrimError(f"tolerance must be a number (uv units), got {tolerance!r}") from None
+        if not (math.isfinite(tol) and tol >= 0.0):
+            raise TrimError(f"tolerance must be finite and >= 0, got {tol}")
+        inside = shapely.intersects_xy(self._polygon, arr[:, 0], arr[:, 1])
+        if tol > 0.0 and not np.all(inside):
+            rest = np.flatnonzero(~inside)
+            boundary = self._cache.get("boundary")
+            if boundary is None:
+                boundary = self._polygon.boundary
+                shapely.prepare(boundary)
+                self._cache["boundary"] = boundary
+            near = shapely.dwithin(boundary, shapely.points(arr[rest]), tol) \
+                if hasattr(shapely, "dwithin") else \
+                shapely.distance(boundary, shapely.points(arr[rest])) <= tol
+            inside[rest[near]] = True
+        return inside
+
+    @staticmethod
+    def _points_uv(uv: Any) -> np.ndarray:
+        try:
+            arr = np.asarray(uv, dtype=float)
+        except (TypeError, ValueError):
+            raise TrimError("uv must be a (k, 2) array of numbers") from None
+        if arr.ndim == 1 and arr.shape[0] == 2:
+            arr = arr[None]
+        if arr.ndim != 2 or arr.shape[1] != 2:
+            raise TrimError(f"uv must have shape (k, 2), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise TrimError("uv has NaN or inf values; points must be finite")
+        return arr
+
+    def area(self) -> float:
+        """Area of the trimmed surface (m^2).
+
+        Integrates ``|Su x Sv|`` over the trimmed uv domain: the domain is cut into cells
+        bounded by the knot lines (at least ~48 per direction); cells wholly inside use a
+        6 x 6 Gauss-Legendre rule; cells cut by a loop are clipped against the trimmed polygon
+        (shapely) and each clipped piece is integrated exactly as a signed fan of triangles
+        from one of its vertices, each triangle with a 5 x 5 collapsed-square Gauss rule. The
+        only approximation beyond quadrature is the loop sampling (chord error 1e-6 of the
+        domain size), so smooth surfaces come out to about 1e-8 relative.
+
+        Returns
+        -------
+        float
+        """
+        cached = self._cache.get("area")
+        if cached is None:
+            cached = self._integrate_area()
+            self._cache["area"] = cached
+        return cached
+
+    def _cell_edges(self, knots: np.ndarray) -> np.ndarray:
+        breaks = np.unique(knots)
+        spans = breaks.size - 1
+        per = max(1, math.ceil(_AREA_CELLS / spans))
+        return np.concatenate([np.linspace(breaks[i], breaks[i + 1], per + 1)[:-1]
+                               for i in range(spans)] + [breaks[-1:]])
+
+    def _jacobian(self, uv: np.ndarray) -> np.ndarray:
+        """``|Su x Sv|`` at ``uv (k, 2)``, in chunks to bound memory."""
+        out = np.empty(uv.shape[0])
+        step = 200_000
+        for s in range(0, uv.shape[0], step):
+            d = self.surface.derivatives(uv[s:s + step], 1)
+            out[s:s + step] = np.linalg.norm(np.cross(d[:, 1, 0], d[:, 0, 1]), axis=1)
+        return out
+
+    def _integrate_area(self) -> float:
+        s = self.surface
+        ue = self._cell_edges(s.knots_u)
+        ve = self._cell_edges(s.knots_v)
+        ua, ub = np.meshgrid(ue[:-1], ve[:-1], indexing="ij")
+        uc, vc = np.meshgrid(ue[1:], ve[1:], indexing="ij")
+        u0, v0, u1, v1 = ua.ravel(), ub.ravel(), uc.ravel(), vc.ravel()
+        boxes = shapely.box(u0, v0, u1, v1)
+        poly = self._polygon
+        full = shapely.contains_properly(poly, boxes)
+        touch = shapely.intersects(poly, boxes)
+        cut = touch & ~full
+
+        total = 0.0
+        # cells wholly inside: tensor Gauss-Legendre
+        if np.any(full):
+            x, w = _gauss01(_AREA_GAUSS)
+            du, dv = (u1 - u0)[full], (v1 - v0)[full]
+            pu = u0[full, None, None] + du[:, None, None] * x[None, :, None]
+            pv = v0[full, None, None] + dv[:, None, None] * x[None, None, :]
+            pu, pv = np.broadcast_arrays(pu, pv)
+            f = self._jacobian(np.column_stack([pu.ravel(), pv.ravel()]))
+            f = f.reshape(-1, _AREA_GAUSS, _AREA_GAUSS)
+            total += float(np.sum(np.einsum("kij,i,j->k", f, w, w) * du * dv))
+
+        # cells cut by a loop: clip, then signed fans of triangles per ring
+        if np.any(cut):
+            pieces = shapely.intersection(boxes[cut], poly)
+            parts = shapely.get_parts(pieces)
+            parts = parts[shapely.get_type_id(parts) == 3]  # polygons only
+            parts = parts[shapely.area(parts) > 0]
+            if parts.size:
+                rings = [shapely.get_exterior_ring(parts)]
+                signs = [np.ones(parts.size)]
+                n_int = shapely.get_num_interior_rings(parts)
+                for k in range(int(n_int.max(initial=0))):
+                    has = n_int > k
+                    rings.append(shapely.get_interior_ring(parts[has], k))
+                    signs.append(-np.ones(int(has.sum())))
+                rings_all = np.concatenate(rings)
+                sign_all = np.concatenate(signs)
+                total += self._integrate_rings(rings_all, sign_all)
+        return total
+
+    def _integrate_rings(self, rings: np.ndarray, sign: np.ndarray) -> float:
+        """Integral of |Su x Sv| over the regions bounded by ``rings`` (exterior rings with
+        sign +1, interior rings with sign -1), each as a signed triangle fan."""
+        coords, ring_id = shapely.get_coordinates(rings, return_index=True)
+        # orientation of each ring (shoelace), so that the fan is counted with the right sign
+        nxt = np.arange(1, coords.shape[0] + 1)
+        same = np.zeros(coords.shape[0], bool)
+        same[:-1] = ring_id[1:] == ring_id[:-1]
+        a = coords[same]
+        b = coords[nxt[same]]
+        rid = ring_id[same]
+        start = np.searchsorted(ring_id, np.arange(rings.size))
+        c = coords[start[rid]]  # fan centre: the first vertex of each ring
+        ea, eb = a - c, b - c
+        cross = ea[:, 0] * eb[:, 1] - ea[:, 1] * eb[:, 0]
+        ring_area = np.bincount(rid, weights=0.5 * cross, minlength=rings.size)
+        orient = np.where(ring_area >= 0, 1.0, -1.0)
+        keep = cross != 0.0
+        a, b, c, cross, rid = a[keep], b[keep], c[keep], cross[keep], rid[keep]
+        if a.shape[0] == 0:
+            return 0.0
+        # collapsed square: P(s, t) = c + s ((1 - t)(a - c) + t (b - c)), Jacobian s * cross
+        x, w = _gauss01(_AREA_GAUSS_TRIANGLE)
+        s_, t_ = np.meshgrid(x, x, indexing="ij")
+        ws = (w[:, None] * w[None, :] * s_).ravel()  # (q,)
+        s_, t_ = s_.ravel(), t_.ravel()
+        ea, eb = a - c, b - c
+        pts = (c[:, None, :] + s_[None, :, None] * ((1.0 - t_)[None, :, None] * ea[:, None, :]
+                                                    + t_[None, :, None] * eb[:, None, :]))
+        f = self._jacobian(pts.reshape(-1, 2)).reshape(a.shape[0], -1)
+        tri = (f @ ws) * cross
+        per_ring = np.bincount(rid, weights=tri, minlength=rings.size)
+        return float(np.sum(per_ring * orient * sign))
