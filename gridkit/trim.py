@@ -116,6 +116,13 @@ def _reverse(curve: NurbsCurve) -> NurbsCurve:
     return NurbsCurve(curve.degree, knots, curve.control_points[::-1], weights)
 
 
+def _dwithin(geom: Any, points: np.ndarray, distance: float) -> np.ndarray:
+    """Which of the shapely ``points`` lie within ``distance`` of ``geom`` (vectorised)."""
+    if hasattr(shapely, "dwithin"):  # shapely >= 2.1
+        return shapely.dwithin(geom, points, distance)
+    return shapely.distance(geom, points) <= distance
+
+
 def _gauss01(count: int) -> tuple[np.ndarray, np.ndarray]:
     x, w = np.polynomial.legendre.leggauss(count)
     return 0.5 * (x + 1.0), 0.5 * w
@@ -271,6 +278,8 @@ class TrimmedSurface:
         put(self, "holes", tuple(loops[1:]))
         put(self, "_rings", tuple(rings))
         put(self, "_polygon", polygon)
+        curved = any(c.degree > 1 for c in loops)
+        self._cache.update(size=size, band=tol if curved else 0.0)
 
     @staticmethod
     def _sample(curve: NurbsCurve, tol: float) -> np.ndarray:
@@ -476,8 +485,12 @@ class TrimmedSurface:
         uv : (k, 2) float
             Points in the surface's parameter domain (a single ``(2,)`` point is allowed).
         tolerance : float
-            Points within this distance (uv units) of a loop count as inside; points exactly
-            on a loop count as inside for any tolerance.
+            Points within this distance (uv units) of a loop count as inside. Points on a loop
+            count as inside for any tolerance: the test runs against the sampled polygon of
+            :meth:`polygon`, and points within the sampling chord error (``CHORD_TOLERANCE``
+            times the domain size) of a curved loop (degree > 1) count as inside, so that
+            points exactly on a curved loop are never rejected by round-off of the sampling.
+            Polyline loops are exact.
 
         Returns
         -------
@@ -492,18 +505,45 @@ class TrimmedSurface:
         if not (math.isfinite(tol) and tol >= 0.0):
             raise TrimError(f"tolerance must be finite and >= 0, got {tol}")
         inside = shapely.intersects_xy(self._polygon, arr[:, 0], arr[:, 1])
-        if tol > 0.0 and not np.all(inside):
+        band = self._cache["band"]
+        reach = max(tol, band)
+        if reach > 0.0 and not np.all(inside):
             rest = np.flatnonzero(~inside)
-            boundary = self._cache.get("boundary")
-            if boundary is None:
-                boundary = self._polygon.boundary
-                shapely.prepare(boundary)
-                self._cache["boundary"] = boundary
-            near = shapely.dwithin(boundary, shapely.points(arr[rest]), tol) \
-                if hasattr(shapely, "dwithin") else \
-                shapely.distance(boundary, shapely.points(arr[rest])) <= tol
-            inside[rest[near]] = True
+            grown = self._grown(reach)  # cheap prefilter: the domain dilated by `reach`
+            rest = rest[shapely.intersects_xy(grown, arr[rest, 0], arr[rest, 1])]
+            if rest.size:
+                pts = shapely.points(arr[rest])
+                near = np.zeros(rest.size, bool)
+                if tol > 0.0:
+                    near |= _dwithin(self._boundary("boundary"), pts, tol)
+                if band > 0.0:
+                    near |= _dwithin(self._boundary("curved"), pts, band)
+                inside[rest[near]] = True
         return inside
+
+    def _boundary(self, which: str) -> Any:
+        """All loop rings ("boundary") or the rings of curved loops ("curved"), prepared."""
+        geom = self._cache.get(which)
+        if geom is None:
+            rings = [shapely.LinearRing(r) for r, c in zip(self._rings, self.loops, strict=True)
+                     if which == "boundary" or c.degree > 1]
+            geom = shapely.MultiLineString(rings)
+            shapely.prepare(geom)
+            self._cache[which] = geom
+        return geom
+
+    def _grown(self, reach: float) -> Any:
+        grown_cache = self._cache.setdefault("grown", {})
+        geom = grown_cache.get(reach)
+        if geom is None:
+            # buffer() approximates round joins by chords (within 2 % at 8 segments per
+            # quarter circle): grow by 5 % more so that no point within `reach` is missed
+            geom = self._polygon.buffer(1.05 * reach + 1e-15 * self._cache["size"])
+            shapely.prepare(geom)
+            if len(grown_cache) >= 8:
+                grown_cache.clear()
+            grown_cache[reach] = geom
+        return geom
 
     @staticmethod
     def _points_uv(uv: Any) -> np.ndarray:

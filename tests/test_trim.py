@@ -345,3 +345,22 @@ def test_from_xyz_errors():
         TrimmedSurface.from_xyz(s, holes=[uv_loop])
     with pytest.raises(TrimError, match="tolerance must be finite and > 0"):
         TrimmedSurface.from_xyz(s, outer=xyz, tolerance=0.0)
+
+
+def test_points_on_curved_loops_count_as_inside():
+    outer = NurbsCurve.circle([0.5, 0.5], 0.45)
+    hole = NurbsCurve.circle([0.45, 0.5], 0.2)
+    ts = TrimmedSurface(plane(), outer=outer, holes=(hole,))
+    t = np.random.default_rng(5).uniform(0, 1, 5000)
+    for curve, centre, radius in ((outer, [0.5, 0.5], 0.45), (hole, [0.45, 0.5], 0.2)):
+        on = curve.evaluate(t)
+        assert ts.contains(on).all()
+        direction = (on - centre) / radius
+        # 3e-6 beyond the loop (three times the band): outside the domain
+        beyond = on + 3e-6 * direction * (1 if radius == 0.45 else -1)
+        assert not ts.contains(beyond).any()
+    # polyline loops are exact: no band
+    sq = TrimmedSurface.from_uv(plane(), square(0.2, 0.2, 0.8, 0.8))
+    assert sq.contains([[0.5, 0.8], [0.5, 0.8 + 1e-9], [0.2 - 1e-9, 0.5]]).tolist() == \
+        [True, False, False]
+    assert sq.contains([[0.5, 0.8 + 1e-9]], tolerance=2e-9).tolist() == [True]
