@@ -1,0 +1,885 @@
+"""Guide-line grid generation on a trimmed surface (paper, Figs 13-18).
+
+:func:`generate` is the one entry point::
+
+    trimmed surface --flatten--> flat plane --advance guides--> families of lines l apart
+        --trim by every loop (Fig 17)--> pieces --nodes, members, faces--> merge short rods
+        --flat -> uv -> xyz (Fig 18)--> Grid
+
+Everything geometric happens in the flat plane on dense polyline samples (``(n, 2)`` arrays,
+vectorised). Boundary nodes are computed on the uv loop curves themselves (their uv is
+``loop.evaluate(t)`` exactly) and every node's ``xyz`` is ``surface.evaluate(uv)``.
+
+Two guides give the quadrilateral pattern (nodes at the crossings of the two families); one
+guide gives the single-family pattern (each trimmed piece divided equally, dividing points of
+neighbouring lines connected).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from gridkit.errors import GenerateError, GuideError
+from gridkit.grid import (
+    EDGE_A,
+    EDGE_B,
+    EDGE_BOUNDARY,
+    NODE_BOUNDARY,
+    NODE_CORNER,
+    NODE_INTERIOR,
+    Grid,
+)
+from gridkit.guides import Guide, GuideFamily, advance, segment_crossings
+from gridkit.nurbs import NurbsCurve
+
+__all__ = ["generate", "CORNER_ANGLE_DEG"]
+
+#: A loop vertex whose tangent turns by more than this (degrees, in the flat plane) is a
+#: corner: it becomes a NODE_CORNER node so the loop's shape is kept.
+CORNER_ANGLE_DEG = 30.0
+
+#: Loops are sampled with a flat chord of at most ``rod_length / _LOOP_DENSITY``.
+_LOOP_DENSITY = 16
+
+#: A gap between consecutive boundary nodes along a loop longer than this many rod lengths is
+#: divided equally by extra boundary nodes (boundary members stay near l).
+_GAP_FACTOR = 1.5
+
+#: Two guides closer than this angle (degrees) cannot make a quadrilateral pattern.
+_MIN_GUIDE_ANGLE_DEG = 10.0
+
+_PATTERNS = ("quad", "triangle")
+
+
+# ----------------------------------------------------------------------------------------
+# validation
+# ----------------------------------------------------------------------------------------
+def _check_rod_length(rod_length: Any) -> float:
+    if isinstance(rod_length, bool):
+        raise GenerateError(f"rod_length must be a number of metres, got {rod_length!r}")
+    try:
+        rod = float(rod_length)
+    except (TypeError, ValueError):
+        raise GenerateError(f"rod_length must be a number of metres, got {rod_length!r}"
+                            ) from None
+    if not (math.isfinite(rod) and rod > 0.0):
+        raise GenerateError(f"rod_length must be finite and > 0 (m), got {rod}")
+    return rod
+
+
+def _as_guides(guides: Any) -> list[Guide]:
+    if isinstance(guides, (Guide, NurbsCurve)):
+        items = [guides]
+    elif isinstance(guides, np.ndarray) and guides.ndim == 2:
+        items = [guides]
+    else:
+        try:
+            items = list(guides)
+        except TypeError:
+            raise GuideError("guides must be one or two Guide, NurbsCurve or (k, 2) uv arrays"
+                             ) from None
+        # a single (k, 2) polyline given as nested lists
+        if items and all(np.ndim(g) == 1 and len(g) == 2 for g in items
+                         if not isinstance(g, (Guide, NurbsCurve))) \
+                and not any(isinstance(g, (Guide, NurbsCurve)) for g in items):
+            items = [np.asarray(items, float)]
+    if len(items) not in (1, 2):
+        raise GuideError(f"generate takes one or two guides, got {len(items)}")
+    out = []
+    for k, g in enumerate(items):
+        try:
+            out.append(g if isinstance(g, Guide) else Guide(g, space="uv"))
+        except GuideError as exc:
+            raise GuideError(f"guide {k}: {exc}") from None
+    return out
+
+
+# ----------------------------------------------------------------------------------------
+# loops in the flat plane
+# ----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Loop:
+    """One trimming loop sampled in the flat plane (closed polyline, last point = first)."""
+
+    curve: NurbsCurve          # the uv loop
+    t: np.ndarray              # (k + 1,) parameters, t[-1] = t1 (same point as t[0])
+    flat: np.ndarray           # (k + 1, 2)
+    arc: np.ndarray            # (k + 1,) cumulative flat arc length
+
+    @property
+    def period(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+    def flat_at(self, flattening: Any, t: np.ndarray) -> np.ndarray:
+        return np.asarray(flattening.to_flat(self.curve.evaluate(t)), float)
+
+
+def _loop_params(curve: NurbsCurve, count: int) -> np.ndarray:
+    t0, t1 = curve.domain
+    knots = np.asarray(curve.knots)
+    inner = knots[(knots > t0) & (knots < t1)]
+    return np.union1d(np.linspace(t0, t1, count + 1), inner)
+
+
+def _sample_loop(curve: NurbsCurve, flattening: Any, count: int) -> _Loop:
+    t = _loop_params(curve, count)
+    flat = np.asarray(flattening.to_flat(curve.evaluate(t)), float)
+    if not np.all(np.isfinite(flat)):
+        raise GenerateError("a trimming loop could not be mapped into the flat plane (NaN); "
+                            "the flattening must cover the whole trimmed domain")
+    flat[-1] = flat[0]
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(flat, axis=0), axis=1))])
+    return _Loop(curve=curve, t=t, flat=flat, arc=arc)
+
+
+def _ring_area(ring: np.ndarray) -> float:
+    x, y = ring[:, 0], ring[:, 1]
+    return 0.5 * float(np.sum(x[:-1] * y[1:] - x[1:] * y[:-1]))
+
+
+def _corner_params(loop: _Loop, flattening: Any) -> np.ndarray:
+    """Parameters of the loop's sharp corners (turning > CORNER_ANGLE_DEG in the flat plane).
+
+    Candidates are where the curve may lose tangent continuity: interior knots of
+    multiplicity >= degree (every vertex of a polyline) and the closing point. The turning
+    angle is measured between one-sided chords of 1e-6 of the domain in the flat plane.
+    """
+    curve = loop.curve
+    knots = np.asarray(curve.knots)
+    t0, t1 = curve.domain
+    values, counts = np.unique(knots[(knots > t0) & (knots < t1)], return_counts=True)
+    cand = np.concatenate([[t0], values[counts >= curve.degree]])
+    h = 1e-6 * (t1 - t0)
+    before = np.where(cand == t0, t1 - h, cand - h)
+    after = np.minimum(cand + h, t1)
+    pm, pc, pp = (loop.flat_at(flattening, x) for x in (before, cand, after))
+    pc_end = loop.flat_at(flattening, np.array([t1]))[0]
+    d_in = np.where((cand == t0)[:, None], pc_end - pm, pc - pm)
+    d_out = pp - pc
+    norm = np.linalg.norm(d_in, axis=1) * np.linalg.norm(d_out, axis=1)
+    cosang = np.einsum("kd,kd->k", d_in, d_out) / np.maximum(norm, 1e-300)
+    angle = np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
+    return cand[(angle > CORNER_ANGLE_DEG) & (norm > 0)]
+
+
+# ----------------------------------------------------------------------------------------
+# lines as concatenated segment arrays
+# ----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Lines:
+    """All lines of one family as one segment soup, with arc-length bookkeeping."""
+
+    a0: np.ndarray             # (S, 2) segment starts
+    a1: np.ndarray             # (S, 2) segment ends
+    line: np.ndarray           # (S,) line index of each segment
+    s0: np.ndarray             # (S,) arc length at the segment start along its line
+    seg_len: np.ndarray        # (S,)
+    base: np.ndarray           # (L,) global key offset of each line (key = base[line] + s)
+    points: tuple              # per line (n_i, 2) vertices
+    cum: tuple                 # per line (n_i,) cumulative arc length
+
+    @classmethod
+    def build(cls, polylines: tuple) -> _Lines:
+        a0, a1, line, s0, seg, cums = [], [], [], [], [], []
+        for i, p in enumerate(polylines):
+            d = np.linalg.norm(np.diff(p, axis=0), axis=1)
+            c = np.concatenate([[0.0], np.cumsum(d)])
+            a0.append(p[:-1])
+            a1.append(p[1:])
+            line.append(np.full(d.size, i, np.int64))
+            s0.append(c[:-1])
+            seg.append(d)
+            cums.append(c)
+        lengths = np.array([c[-1] for c in cums])
+        base = np.concatenate([[0.0], np.cumsum(lengths + 1.0)[:-1]])
+        return cls(np.concatenate(a0), np.concatenate(a1), np.concatenate(line),
+                   np.concatenate(s0), np.concatenate(seg), base, tuple(polylines), tuple(cums))
+
+    def point_at(self, line: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """Points at arc lengths ``s`` along lines ``line`` (vectorised over a global key)."""
+        keys = np.concatenate([self.base[i] + c for i, c in enumerate(self.cum)])
+        xs = np.concatenate([p[:, 0] for p in self.points])
+        ys = np.concatenate([p[:, 1] for p in self.points])
+        k = self.base[line] + s
+        return np.stack([np.interp(k, keys, xs), np.interp(k, keys, ys)], axis=1)
+
+
+@dataclass(frozen=True)
+class _Crossings:
+    """Where the lines of one family cross the loops, sorted along each line."""
+
+    line: np.ndarray           # (c,)
+    s: np.ndarray              # (c,) arc length along the line
+    loop: np.ndarray           # (c,) loop index
+    t: np.ndarray              # (c,) loop parameter (refined on the uv curve)
+    flat: np.ndarray           # (c, 2) flat position of the boundary point
+    is_end: np.ndarray         # (c,) True where a piece ends (odd rank along the line)
+    keys: np.ndarray           # (c,) global keys, sorted
+    first: np.ndarray          # (L + 1,) index of each line's first crossing
+
+    def count_before(self, lines: _Lines, line: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """Number of crossings of ``line`` strictly before arc length ``s``."""
+        return np.searchsorted(self.keys, lines.base[line] + s) - self.first[line]
+
+    def inside(self, lines: _Lines, line: np.ndarray, s: np.ndarray) -> np.ndarray:
+        return self.count_before(lines, line, s) % 2 == 1
+
+
+def _trim(lines: _Lines, loops: list[_Loop], flattening: Any, rod: float) -> _Crossings:
+    """Intersect every line with every loop (Fig 17) and refine the points on the uv loops.
+
+    A tangency (the line only touches a loop) gives two crossings at the same point under the
+    half-open rule of :func:`gridkit.guides.segment_crossings`; such pairs are dropped, so a
+    tangency is not a crossing. Lines start and end outside the region, so along each line
+    the crossings alternate entering / leaving the trimmed domain (outside the outer loop or
+    inside a hole is outside): pieces between crossing ``2p`` and ``2p + 1`` are kept.
+    """
+    b0 = np.concatenate([lp.flat[:-1] for lp in loops])
+    b1 = np.concatenate([lp.flat[1:] for lp in loops])
+    bloop = np.concatenate([np.full(lp.flat.shape[0] - 1, i, np.int64)
+                            for i, lp in enumerate(loops)])
+    bseg = np.concatenate([np.arange(lp.flat.shape[0] - 1) for lp in loops])
+    ia, ib, _, fa, fb = segment_crossings(lines.a0, lines.a1, b0, b1)
+    line = lines.line[ia]
+    s = lines.s0[ia] + fa * lines.seg_len[ia]
+    order = np.lexsort((s, line))
+    ia, ib, fa, fb, line, s = ia[order], ib[order], fa[order], fb[order], line[order], s[order]
+    loop = bloop[ib]
+
+    # tangencies: two crossings of the same loop at the same place along the line
+    same = ((line[1:] == line[:-1]) & (loop[1:] == loop[:-1])
+            & (s[1:] - s[:-1] <= 1e-9 * rod))
+    drop = np.zeros(line.size, bool)
+    for k in np.flatnonzero(same):
+        if not drop[k]:
+            drop[k] = drop[k + 1] = True
+    keep = ~drop
+    ia, ib, fa, fb, line, s, loop = (x[keep] for x in (ia, ib, fa, fb, line, s, loop))
+
+    n_lines = len(lines.points)
+    counts = np.bincount(line, minlength=n_lines)
+    if np.any(counts % 2):
+        k = int(np.flatnonzero(counts % 2)[0])
+        raise GenerateError(f"guide-line {k} crosses the trimming loops an odd number of times "
+                            "(a line that does not leave the domain at both ends); this is an "
+                            "internal error, please report it with the input")
+    first = np.concatenate([[0], np.cumsum(counts)])
+    rank = np.arange(line.size) - first[line]
+
+    # boundary points on the uv loop curves: bisection on the loop parameter between the two
+    # samples of the crossed chord, for the crossing of F(t) = to_flat(loop(t)) with the line
+    t = np.empty(line.size)
+    flat = np.empty((line.size, 2))
+    j = bseg[ib]
+    for li, lp in enumerate(loops):
+        sel = np.flatnonzero(loop == li)
+        if sel.size == 0:
+            continue
+        lo, hi = lp.t[j[sel]].copy(), lp.t[j[sel] + 1].copy()
+        t_lin = lo + fb[sel] * (hi - lo)
+        p0 = lines.a0[ia[sel]]
+        d = lines.a1[ia[sel]] - p0
+
+        def side(tt: np.ndarray, p0: np.ndarray = p0, d: np.ndarray = d,
+                 lp: _Loop = lp) -> np.ndarray:
+            q = lp.flat_at(flattening, tt) - p0
+            return d[:, 0] * q[:, 1] - d[:, 1] * q[:, 0]
+
+        glo, ghi = side(lo), side(hi)
+        ok = glo * ghi < 0
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            gm = side(mid)
+            left = np.sign(gm) == np.sign(glo)
+            lo = np.where(left, mid, lo)
+            glo = np.where(left, gm, glo)
+            hi = np.where(left, hi, mid)
+        tt = np.where(ok, 0.5 * (lo + hi), t_lin)
+        tt = np.where(tt >= lp.t[-1], lp.t[0], tt)           # closing point is t0
+        t[sel] = tt
+        flat[sel] = lp.flat_at(flattening, tt)
+    keys = lines.base[line] + s
+    return _Crossings(line=line, s=s, loop=loop, t=t, flat=flat, is_end=rank % 2 == 1,
+                      keys=keys, first=first)
+
+
+def _kept_segments(lines: _Lines, cr: _Crossings) -> np.ndarray:
+    """Indices of segments that overlap a kept piece of their line."""
+    c0 = cr.count_before(lines, lines.line, lines.s0)
+    c1 = cr.count_before(lines, lines.line, lines.s0 + lines.seg_len)
+    return np.flatnonzero((c0 % 2 == 1) | (c1 != c0))
+
+
+# ----------------------------------------------------------------------------------------
+# node and edge bookkeeping
+# ----------------------------------------------------------------------------------------
+class _Builder:
+    """Accumulates nodes (flat position, role, loop, t) and edges (pairs, role, line)."""
+
+    def __init__(self) -> None:
+        self.flat: list[np.ndarray] = []
+        self.role: list[np.ndarray] = []
+        self.loop: list[np.ndarray] = []
+        self.t: list[np.ndarray] = []
+        self.n = 0
+        self.edges: list[np.ndarray] = []
+        self.erole: list[np.ndarray] = []
+        self.eline: list[np.ndarray] = []
+
+    def add_nodes(self, flat: np.ndarray, role: int, loop: np.ndarray | int = -1,
+                  t: np.ndarray | float = np.nan) -> np.ndarray:
+        k = flat.shape[0]
+        self.flat.append(np.asarray(flat, float).reshape(k, 2))
+        self.role.append(np.full(k, role, np.int8))
+        self.loop.append(np.broadcast_to(np.asarray(loop, np.int64), (k,)).copy())
+        self.t.append(np.broadcast_to(np.asarray(t, float), (k,)).copy())
+        ids = np.arange(self.n, self.n + k)
+        self.n += k
+        return ids
+
+    def add_edges(self, pairs: np.ndarray, role: int, line: np.ndarray | int) -> None:
+        pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
+        self.edges.append(pairs)
+        self.erole.append(np.full(pairs.shape[0], role, np.int8))
+        self.eline.append(np.broadcast_to(np.asarray(line, np.int64), (pairs.shape[0],)).copy())
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        def cat(parts: list[np.ndarray], shape: tuple[int, ...], dtype: Any) -> np.ndarray:
+            return np.concatenate(parts) if parts else np.zeros(shape, dtype)
+        return (cat(self.flat, (0, 2), float), cat(self.role, (0,), np.int8),
+                cat(self.loop, (0,), np.int64), cat(self.t, (0,), float),
+                cat(self.edges, (0, 2), np.int64), cat(self.erole, (0,), np.int8),
+                cat(self.eline, (0,), np.int64))
+
+
+def _line_edges(builder: _Builder, line: np.ndarray, s: np.ndarray, node: np.ndarray,
+                is_end: np.ndarray, role: int) -> None:
+    """Members along each line between consecutive nodes of the same piece."""
+    order = np.lexsort((s, line))
+    line, node, is_end = line[order], node[order], is_end[order]
+    link = (line[1:] == line[:-1]) & ~is_end[:-1] & (node[1:] != node[:-1])
+    pairs = np.stack([node[:-1][link], node[1:][link]], axis=1)
+    builder.add_edges(pairs, role, line[:-1][link])
+
+
+def _boundary_nodes(builder: _Builder, cr: _Crossings) -> np.ndarray:
+    return builder.add_nodes(cr.flat, NODE_BOUNDARY, cr.loop, cr.t)
+
+
+def _frame_loops(builder: _Builder, loops: list[_Loop], flattening: Any, rod: float) -> None:
+    """Corners, gap-filling boundary nodes, and boundary members along every loop.
+
+    Each loop gets NODE_CORNER nodes at its sharp corners; a gap between consecutive boundary
+    nodes longer than ``_GAP_FACTOR * l`` (flat arc length) is divided equally into pieces
+    near ``l``; every loop has at least three nodes. Boundary members join consecutive nodes
+    along the loop, all the way round.
+    """
+    flat, role, loop, t, *_ = builder.arrays()
+    for li, lp in enumerate(loops):
+        corners = _corner_params(lp, flattening)
+        if corners.size:
+            builder.add_nodes(lp.flat_at(flattening, corners), NODE_CORNER, li, corners)
+    flat, role, loop, t, *_ = builder.arrays()
+    for li, lp in enumerate(loops):
+        ids = np.flatnonzero(loop == li)
+        total = float(lp.arc[-1])
+        pos = np.interp(t[ids], lp.t, lp.arc)
+        order = np.argsort(pos, kind="stable")
+        ids, pos = ids[order], pos[order]
+        if ids.size == 0:
+            count = max(3, int(round(total / rod)))
+            new_pos = np.arange(count) * (total / count)
+        else:
+            gaps = np.diff(np.concatenate([pos, [pos[0] + total]]))
+            pieces = np.where(gaps > _GAP_FACTOR * rod, np.maximum(np.rint(gaps / rod), 1), 1)
+            pieces = pieces.astype(np.int64)
+            while ids.size + int(np.sum(pieces - 1)) < 3:
+                pieces[int(np.argmax(gaps / pieces))] += 1
+            reps = pieces - 1
+            start = np.repeat(pos, reps)
+            step = np.repeat(gaps / pieces, reps)
+            k = np.concatenate([np.arange(1, r + 1) for r in reps]) if reps.sum() else \
+                np.zeros(0)
+            new_pos = np.mod(start + k * step, total)
+        if new_pos.size:
+            new_t = np.interp(new_pos, lp.arc, lp.t)
+            new_t = np.where(new_t >= lp.t[-1], lp.t[0], new_t)
+            builder.add_nodes(lp.flat_at(flattening, new_t), NODE_BOUNDARY, li, new_t)
+    flat, role, loop, t, *_ = builder.arrays()
+    for li, lp in enumerate(loops):
+        ids = np.flatnonzero(loop == li)
+        pos = np.interp(t[ids], lp.t, lp.arc)
+        ids = ids[np.argsort(pos, kind="stable")]
+        pairs = np.stack([ids, np.roll(ids, -1)], axis=1)
+        builder.add_edges(pairs[pairs[:, 0] != pairs[:, 1]], EDGE_BOUNDARY, li)
+
+
+# ----------------------------------------------------------------------------------------
+# the two patterns
+# ----------------------------------------------------------------------------------------
+def _quad_pattern(builder: _Builder, fams: list[_Lines], crs: list[_Crossings]) -> None:
+    """Nodes at the crossings of family a with family b inside the domain (Fig 18)."""
+    la, lb = fams
+    ca, cb = crs
+    bnd = [_boundary_nodes(builder, c) for c in crs]
+    ka, kb = _kept_segments(la, ca), _kept_segments(lb, cb)
+    ia, ib, pts, fa, fb = segment_crossings(la.a0[ka], la.a1[ka], lb.a0[kb], lb.a1[kb])
+    ia, ib = ka[ia], kb[ib]
+    line_a, line_b = la.line[ia], lb.line[ib]
+    sa = la.s0[ia] + fa * la.seg_len[ia]
+    sb = lb.s0[ib] + fb * lb.seg_len[ib]
+    ok = ca.inside(la, line_a, sa) & cb.inside(lb, line_b, sb)
+    nodes = builder.add_nodes(pts[ok], NODE_INTERIOR)
+    for role, cr, ids, line, s in ((EDGE_A, ca, bnd[0], line_a[ok], sa[ok]),
+                                   (EDGE_B, cb, bnd[1], line_b[ok], sb[ok])):
+        _line_edges(builder,
+                    np.concatenate([cr.line, line]), np.concatenate([cr.s, s]),
+                    np.concatenate([ids, nodes]),
+                    np.concatenate([cr.is_end, np.zeros(nodes.size, bool)]), role)
+
+
+def _single_pattern(builder: _Builder, lines: _Lines, cr: _Crossings,
+                    loops: list[_Loop], polygon: Any, rod: float) -> None:
+    """One family: each trimmed piece divided equally into round(length / l) members, and
+    each dividing point joined to the nearest dividing point of each neighbouring line.
+
+    Joins ("rungs") longer than 2 l, leaving the domain or crossing a loop are dropped, and
+    of two rungs between the same pair of lines that would cross, the longer is dropped.
+    Rungs are EDGE_B members; rungs that continue each other through a node (exactly one rung
+    to each neighbouring line there) share a chain index in ``edge_lines``.
+    """
+    import shapely
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    bnd = _boundary_nodes(builder, cr)
+    starts = np.flatnonzero(~cr.is_end)
+    s_a, s_b = cr.s[starts], cr.s[starts + 1]
+    piece_line = cr.line[starts]
+    count = np.maximum(np.rint((s_b - s_a) / rod), 1).astype(np.int64)
+    reps = count - 1
+    j = np.concatenate([np.arange(1, r + 1) for r in reps]) if reps.sum() else np.zeros(0)
+    s_div = np.repeat(s_a, reps) + j * np.repeat((s_b - s_a) / count, reps)
+    line_div = np.repeat(piece_line, reps)
+    div = builder.add_nodes(lines.point_at(line_div, s_div), NODE_INTERIOR)
+    all_line = np.concatenate([cr.line, line_div])
+    all_s = np.concatenate([cr.s, s_div])
+    all_node = np.concatenate([bnd, div])
+    _line_edges(builder, all_line, all_s, all_node,
+                np.concatenate([cr.is_end, np.zeros(div.size, bool)]), EDGE_A)
+    if all_node.size == 0:
+        return
+
+    flat = np.concatenate(builder.flat)
+    pts = flat[all_node]
+    # rank of each node along its line (for the non-crossing rule)
+    order = np.lexsort((all_s, all_line))
+    rank = np.empty(order.size, np.int64)
+    rank[order] = np.arange(order.size)
+    big = 10.0 * (float(np.max(np.ptp(pts, axis=0))) + rod) * 4.0
+    tree = cKDTree(np.column_stack([pts, all_line * big]))
+    pairs = []
+    for step in (1, -1):
+        q = np.column_stack([pts, (all_line + step) * big])
+        dist, idx = tree.query(q)
+        ok = (dist < 0.5 * big) & (all_line[np.minimum(idx, all_line.size - 1)]
+                                    == all_line + step)
+        a = np.flatnonzero(ok)
+        pairs.append(np.stack([a, idx[a]], axis=1))
+    cand = np.concatenate(pairs)
+    # orient lower line first, dedupe
+    swap = all_line[cand[:, 0]] > all_line[cand[:, 1]]
+    cand[swap] = cand[swap][:, ::-1]
+    cand = np.unique(cand, axis=0)
+    p, q = pts[cand[:, 0]], pts[cand[:, 1]]
+    length = np.linalg.norm(q - p, axis=1)
+    ok = (length <= 2.0 * rod) & (length > 0)
+    ok &= shapely.contains_xy(polygon, *(0.5 * (p + q)).T)
+    cand, p, q, length = cand[ok], p[ok], q[ok], length[ok]
+    # no rung may cross a loop (away from its own ends)
+    b0 = np.concatenate([lp.flat[:-1] for lp in loops])
+    b1 = np.concatenate([lp.flat[1:] for lp in loops])
+    ia, _, _, fa, _ = segment_crossings(p, q, b0, b1)
+    margin = 1e-3 * rod / np.maximum(length[ia], 1e-300)
+    bad = np.unique(ia[(fa > margin) & (fa < 1 - margin)])
+    keep = np.ones(cand.shape[0], bool)
+    keep[bad] = False
+    cand, length = cand[keep], length[keep]
+    # non-crossing between the same pair of lines: greedy by length
+    lower = all_line[cand[:, 0]]
+    accepted = np.zeros(cand.shape[0], bool)
+    for pair_line in np.unique(lower):
+        sel = np.flatnonzero(lower == pair_line)
+        sel = sel[np.argsort(length[sel], kind="stable")]
+        ri, rj = rank[cand[sel, 0]], rank[cand[sel, 1]]
+        acc_i: list[int] = []
+        acc_j: list[int] = []
+        for k in range(sel.size):
+            if acc_i:
+                ai, aj = np.array(acc_i), np.array(acc_j)
+                if np.any((ai - ri[k]) * (aj - rj[k]) < 0):
+                    continue
+            acc_i.append(int(ri[k]))
+            acc_j.append(int(rj[k]))
+            accepted[sel[k]] = True
+    cand = cand[accepted]
+    if cand.shape[0] == 0:
+        return
+    # chains: rungs continuing through a node with exactly one rung up and one rung down
+    n_all = all_node.size
+    up = np.bincount(cand[:, 0], minlength=n_all)       # rungs going to the next line
+    down = np.bincount(cand[:, 1], minlength=n_all)     # rungs coming from the previous line
+    through = (up == 1) & (down == 1)
+    r_up = np.full(n_all, -1)
+    r_down = np.full(n_all, -1)
+    r_up[cand[:, 0]] = np.arange(cand.shape[0])
+    r_down[cand[:, 1]] = np.arange(cand.shape[0])
+    v = np.flatnonzero(through)
+    graph = coo_matrix((np.ones(v.size), (r_down[v], r_up[v])),
+                       shape=(cand.shape[0], cand.shape[0]))
+    _, label = connected_components(graph, directed=False)
+    builder.add_edges(all_node[cand], EDGE_B, label)
+
+
+# ----------------------------------------------------------------------------------------
+# merging short rods, faces
+# ----------------------------------------------------------------------------------------
+_ROLE_PREFERENCE = np.array([1, 2, 0, 3])   # on duplicates keep boundary, then a, then b
+
+
+def _dedupe_edges(edges: np.ndarray, erole: np.ndarray, eline: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    keep = edges[:, 0] != edges[:, 1]
+    edges, erole, eline = edges[keep], erole[keep], eline[keep]
+    key = np.sort(edges, axis=1)
+    order = np.lexsort((_ROLE_PREFERENCE[erole], key[:, 1], key[:, 0]))
+    key = key[order]
+    first = np.concatenate([[True], np.any(key[1:] != key[:-1], axis=1)])
+    sel = np.sort(order[first])
+    return edges[sel], erole[sel], eline[sel]
+
+
+def _circular_mid(ta: float, tb: float, t0: float, period: float) -> float:
+    d = (tb - ta) % period
+    if d > 0.5 * period:
+        d -= period
+    return t0 + (ta + 0.5 * d - t0) % period
+
+
+class _State:
+    """Nodes with flat, uv and xyz positions, and edges, during merging."""
+
+    def __init__(self, builder: _Builder, loops: list[_Loop], flattening: Any,
+                 surface: Any) -> None:
+        (self.flat, self.role, self.loop, self.t, edges, erole, eline) = builder.arrays()
+        self.loops, self.flattening, self.surface = loops, flattening, surface
+        self.edges, self.erole, self.eline = _dedupe_edges(edges, erole, eline)
+        self.uv = np.empty_like(self.flat)
+        self.alive = np.ones(self.flat.shape[0], bool)
+        self._place(np.arange(self.flat.shape[0]))
+
+    def _place(self, ids: np.ndarray) -> None:
+        """uv and xyz of nodes ``ids``: boundary uv = loop(t), interior uv = to_uv(flat)."""
+        if ids.size == 0:
+            return
+        interior = ids[self.role[ids] == NODE_INTERIOR]
+        if interior.size:
+            uv = np.asarray(self.flattening.to_uv(self.flat[interior]), float)
+            if not np.all(np.isfinite(uv)):
+                raise GenerateError("a grid node fell outside the flattened lattice (to_uv "
+                                    "gave NaN); the flattening must cover the trimmed domain")
+            self.uv[interior] = uv
+        for li, lp in enumerate(self.loops):
+            sel = ids[(self.role[ids] != NODE_INTERIOR) & (self.loop[ids] == li)]
+            if sel.size:
+                self.uv[sel] = lp.curve.evaluate(self.t[sel])
+                self.flat[sel] = lp.flat_at(self.flattening, self.t[sel])
+        if not hasattr(self, "xyz"):
+            self.xyz = np.empty((self.flat.shape[0], 3))
+        self.xyz[ids] = self.surface.evaluate(self.uv[ids])
+
+    def merge_short(self, min_length: float) -> None:
+        """Merge the ends of members shorter than ``min_length`` (3D), near the boundaries.
+
+        Each pass merges a matching of short members, shortest first: an interior node merges
+        into a boundary node (which stays on its loop), a boundary node into a corner, two
+        boundary nodes of one loop into one at the mid parameter, two interior nodes into
+        their flat midpoint. Nodes on different loops and two corners are never merged, and
+        a loop keeps at least three nodes.
+        """
+        if min_length <= 0:
+            return
+        for _ in range(10):
+            e = self.edges
+            if e.shape[0] == 0:
+                return
+            length = np.linalg.norm(self.xyz[e[:, 0]] - self.xyz[e[:, 1]], axis=1)
+            short = np.flatnonzero(length < min_length)
+            if short.size == 0:
+                return
+            short = short[np.argsort(length[short], kind="stable")]
+            target = np.arange(self.flat.shape[0])
+            used = np.zeros(self.flat.shape[0], bool)
+            on_loop = self.alive & (self.role != NODE_INTERIOR)
+            per_loop = np.bincount(self.loop[on_loop], minlength=len(self.loops))
+            moved: list[int] = []
+            for k in short:
+                i, j = int(e[k, 0]), int(e[k, 1])
+                if used[i] or used[j]:
+                    continue
+                ri, rj = int(self.role[i]), int(self.role[j])
+                if ri == NODE_CORNER and rj == NODE_CORNER:
+                    continue
+                if ri != NODE_INTERIOR and rj != NODE_INTERIOR:
+                    li = int(self.loop[i])
+                    if li != int(self.loop[j]) or per_loop[li] <= 3:
+                        continue
+                    per_loop[li] -= 1
+                    if ri == NODE_CORNER or rj == NODE_CORNER:
+                        keep, drop = (i, j) if ri == NODE_CORNER else (j, i)
+                    else:
+                        keep, drop = i, j
+                        lp = self.loops[li]
+                        self.t[keep] = _circular_mid(self.t[i], self.t[j], lp.t[0], lp.period)
+                        moved.append(keep)
+                elif ri == NODE_INTERIOR and rj == NODE_INTERIOR:
+                    keep, drop = i, j
+                    self.flat[keep] = 0.5 * (self.flat[i] + self.flat[j])
+                    moved.append(keep)
+                else:
+                    keep, drop = (j, i) if ri == NODE_INTERIOR else (i, j)
+                target[drop] = keep
+                used[i] = used[j] = True
+                self.alive[drop] = False
+            if not used.any():
+                return
+            self._place(np.array(moved, np.int64))
+            self.edges, self.erole, self.eline = _dedupe_edges(target[self.edges], self.erole,
+                                                               self.eline)
+
+
+def _faces(flat: np.ndarray, edges: np.ndarray, erole: np.ndarray, eline: np.ndarray
+           ) -> list[list[int]]:
+    """Bounded faces of the planar graph (flat plane), counter-clockwise there.
+
+    Half-edges around each node are sorted by angle; the face to the left of ``u -> v`` goes
+    on along the edge leaving ``v`` next clockwise after ``v -> u``. Cycles of positive area
+    are faces; the cycle inside a hole (only boundary members of that hole) is not.
+    """
+    m = edges.shape[0]
+    if m == 0:
+        return []
+    src = np.concatenate([edges[:, 0], edges[:, 1]])
+    dst = np.concatenate([edges[:, 1], edges[:, 0]])
+    d = flat[dst] - flat[src]
+    ang = np.arctan2(d[:, 1], d[:, 0])
+    order = np.lexsort((ang, src))
+    pos = np.empty(2 * m, np.int64)
+    pos[order] = np.arange(2 * m)
+    n = flat.shape[0]
+    cnt = np.bincount(src, minlength=n)
+    start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    twin = (np.arange(2 * m) + m) % (2 * m)
+    tw = twin
+    v = src[tw]
+    nxt = order[start[v] + (pos[tw] - start[v] - 1) % cnt[v]]
+    visited = np.zeros(2 * m, bool)
+    faces = []
+    for h0 in range(2 * m):
+        if visited[h0]:
+            continue
+        cycle = []
+        h = h0
+        while not visited[h]:
+            visited[h] = True
+            cycle.append(h)
+            h = int(nxt[h])
+        faces.append(cycle)
+    out = []
+    for cycle in faces:
+        hs = np.array(cycle)
+        nodes = src[hs]
+        if nodes.size < 3 or np.unique(nodes).size != nodes.size:
+            continue
+        p = flat[nodes]
+        area = 0.5 * np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1])
+        if area <= 0:
+            continue
+        ek = hs % m
+        if np.all(erole[ek] == EDGE_BOUNDARY) and np.all(eline[ek] == eline[ek[0]]) \
+                and eline[ek[0]] >= 1:
+            continue                                    # the inside of a hole
+        out.append(nodes.tolist())
+    return out
+
+
+# ----------------------------------------------------------------------------------------
+# the entry point
+# ----------------------------------------------------------------------------------------
+def _direction(curve: NurbsCurve) -> np.ndarray:
+    p = curve.evaluate(np.array(curve.domain))
+    d = p[1] - p[0]
+    return d / max(float(np.linalg.norm(d)), 1e-300)
+
+
+def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad", *,
+             flattening: Any = None, resolution: Any = None, merge_tolerance: float = 0.3,
+             max_nodes: int = 200_000) -> Grid:
+    """Generate a structural grid on a trimmed surface from one or two guide-lines.
+
+    Parameters
+    ----------
+    trimmed : gridkit.trim.TrimmedSurface
+        The surface with its outer loop and holes.
+    guides : Guide, NurbsCurve, (k, 2) array, or a sequence of one or two of them
+        Designer guide-lines; bare curves / arrays are in uv. Two guides give the
+        quadrilateral pattern (crossings of the two families), one guide the single-family
+        pattern.
+    rod_length : float
+        Target member length l (m), > 0.
+    pattern : {"quad", "triangle"}
+        "triangle" returns the same grid with one diagonal per quadrilateral
+        (:meth:`Grid.triangulate`).
+    flattening : gridkit.flatten.Flattening, optional
+        Reuse a flattening of ``trimmed``; computed with ``resolution`` when omitted.
+    resolution : (N, M), optional
+        Lattice resolution for :func:`gridkit.flatten.flatten`.
+    merge_tolerance : float
+        Members shorter than ``merge_tolerance * l`` (3D) are removed by merging their end
+        nodes (the paper merges vertices near the boundary to avoid short rods). The default
+        0.3 removes the slivers where a line passes close to a boundary crossing or a corner,
+        yet never merges two regular nodes (those are about l apart); it must be < 0.5.
+    max_nodes : int
+        Refuse (before generating) when the estimated node count, flattened area / l^2 plus
+        boundary length / l, exceeds this.
+
+    Returns
+    -------
+    Grid
+        Nodes on the surface (``xyz = surface.evaluate(uv)``), boundary nodes exactly on their
+        loops (``uv = loop.evaluate(boundary_t)``), faces counter-clockwise in uv.
+
+    Raises
+    ------
+    GenerateError
+        Bad rod length, pattern, merge tolerance or max_nodes; too many nodes; empty grid.
+    GuideError
+        Degenerate guides, guides outside the domain, parallel guides, folding offsets.
+    """
+    rod = _check_rod_length(rod_length)
+    if pattern not in _PATTERNS:
+        raise GenerateError(f"pattern {pattern!r} is unknown; valid: 'quad', 'triangle'")
+    try:
+        tol = float(merge_tolerance)
+    except (TypeError, ValueError):
+        raise GenerateError(f"merge_tolerance must be a number, got {merge_tolerance!r}"
+                            ) from None
+    if not (math.isfinite(tol) and 0.0 <= tol < 0.5):
+        raise GenerateError(f"merge_tolerance must be in [0, 0.5) (a fraction of the rod "
+                            f"length), got {tol}")
+    if isinstance(max_nodes, bool) or not isinstance(max_nodes, (int, np.integer)) \
+            or max_nodes < 1:
+        raise GenerateError(f"max_nodes must be a positive integer, got {max_nodes!r}")
+    guide_list = _as_guides(guides)
+    if not hasattr(trimmed, "loops") or not hasattr(trimmed, "surface"):
+        raise GenerateError("generate needs a TrimmedSurface (gridkit.trim); wrap a bare "
+                            "surface with TrimmedSurface(surface)")
+
+    if flattening is None:
+        from gridkit.flatten import flatten
+
+        flattening = flatten(trimmed, resolution=resolution)
+    surface = trimmed.surface
+    curves = list(trimmed.loops)
+
+    # node-count estimate from a coarse sample, before anything proportional to 1 / l
+    coarse = [_sample_loop(c, flattening, 64) for c in curves]
+    area = abs(_ring_area(coarse[0].flat)) - sum(abs(_ring_area(lp.flat)) for lp in coarse[1:])
+    perimeter = sum(float(lp.arc[-1]) for lp in coarse)
+    estimate = max(area, 0.0) / rod ** 2 + perimeter / rod
+    if estimate > max_nodes:
+        raise GenerateError(f"rod_length {rod} m would give about {estimate:.3g} nodes on this "
+                            f"surface (flattened area {area:.4g} m^2), more than max_nodes = "
+                            f"{max_nodes}; use a rod length of at least "
+                            f"{math.sqrt(max(area, 0.0) / max_nodes):.3g} m or raise max_nodes")
+
+    loops = []
+    for c, lp in zip(curves, coarse, strict=True):
+        count = int(min(max(math.ceil(_LOOP_DENSITY * lp.arc[-1] / rod), 64), 200_000))
+        loops.append(_sample_loop(c, flattening, count))
+    import shapely
+
+    polygon = shapely.Polygon(loops[0].flat, [lp.flat for lp in loops[1:]])
+    allpts = np.concatenate([lp.flat for lp in loops])
+    region = (*allpts.min(axis=0), *allpts.max(axis=0))
+
+    flat_guides = []
+    for k, g in enumerate(guide_list):
+        try:
+            gf = g.to_flat(flattening)
+        except GuideError as exc:
+            raise GuideError(f"guide {k}: {exc}") from None
+        pts = gf.evaluate(np.linspace(*gf.domain, 257))
+        if not shapely.intersects(shapely.LineString(pts), polygon):
+            raise GuideError(f"guide {k} lies entirely outside the trimmed domain (outside the "
+                             "outer boundary or inside a hole); draw it across the surface")
+        flat_guides.append(gf)
+    if len(flat_guides) == 2:
+        cos = abs(float(np.dot(_direction(flat_guides[0]), _direction(flat_guides[1]))))
+        if cos > math.cos(math.radians(_MIN_GUIDE_ANGLE_DEG)):
+            apart = math.degrees(math.acos(min(cos, 1.0)))
+            raise GuideError(f"the two guides are nearly parallel ({apart:.1f} deg "
+                             "apart); the quadrilateral pattern needs two directions at "
+                             f"least {_MIN_GUIDE_ANGLE_DEG:.0f} deg apart")
+
+    families: list[GuideFamily] = []
+    for k, gf in enumerate(flat_guides):
+        try:
+            families.append(advance(gf, rod, region))
+        except GuideError as exc:
+            raise GuideError(f"guide {k}: {exc}") from None
+    lines = [_Lines.build(f.polylines()) for f in families]
+    crossings = [_trim(ln, loops, flattening, rod) for ln in lines]
+
+    builder = _Builder()
+    if len(families) == 2:
+        _quad_pattern(builder, lines, crossings)
+    else:
+        _single_pattern(builder, lines[0], crossings[0], loops, polygon, rod)
+    _frame_loops(builder, loops, flattening, rod)
+
+    state = _State(builder, loops, flattening, surface)
+    state.merge_short(tol * rod)
+    grid = _assemble(state, rod)
+    if grid.n_edges == 0:
+        raise GenerateError("generation produced no members; the rod length is larger than "
+                            "the trimmed domain")
+    return grid.triangulate() if pattern == "triangle" else grid
+
+
+def _assemble(state: _State, rod: float) -> Grid:
+    """Compact the merged state into a Grid with faces counter-clockwise in uv."""
+    used = np.zeros(state.flat.shape[0], bool)
+    used[state.edges.ravel()] = True
+    keep = np.flatnonzero(state.alive & used)
+    index = np.full(state.flat.shape[0], -1, np.int64)
+    index[keep] = np.arange(keep.size)
+    edges = index[state.edges]
+    flat = state.flat[keep]
+    uv = state.uv[keep]
+    faces = []
+    for f in _faces(flat, edges, state.erole, state.eline):
+        p = uv[f]
+        area = np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1])
+        faces.append(tuple(f) if area > 0 else tuple(f[::-1]))
+    role = state.role[keep]
+    interior = role == NODE_INTERIOR
+    return Grid(xyz=state.xyz[keep], uv=uv, edges=edges, faces=tuple(faces),
+                node_roles=role, node_loops=np.where(interior, -1, state.loop[keep]),
+                boundary_t=np.where(interior, np.nan, state.t[keep]),
+                edge_roles=state.erole, edge_lines=state.eline, rod_length=rod)

@@ -1,0 +1,527 @@
+"""Guide-lines and their advancing families (paper, "Grid generation based on an improved
+guide-line method", Figs 14-16).
+
+A designer's guide-line (:class:`Guide`) is given in the surface's uv domain, as points sketched
+on the 3D surface, or directly in the flat plane. :meth:`Guide.to_flat` maps it into the flat
+plane of a :class:`gridkit.flatten.Flattening`; :func:`advance` then covers the flattened domain
+with a :class:`GuideFamily` of lines that are the rod length ``l`` apart.
+
+The plane geometry used by :mod:`gridkit.generate` (vectorised segment crossings) lives here too,
+as plain functions on ``(n, 2)`` arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from gridkit.errors import GuideError
+from gridkit.nurbs import NurbsCurve
+
+__all__ = [
+    "Guide",
+    "GuideFamily",
+    "advance",
+    "offset_points",
+    "segment_crossings",
+]
+
+_SPACES = ("uv", "flat", "xyz")
+
+#: Number of points of the dense sample that maps a uv / xyz guide into the flat plane before
+#: it is re-interpolated there (the flattening map is only piecewise smooth, so the image of a
+#: curve is sampled densely and a cubic is interpolated through it).
+_MAP_SAMPLES = 129
+
+#: At most this many lines per family side; more means a rod length absurdly small for the
+#: region (``generate`` checks node counts before it gets here).
+_MAX_LINES_PER_SIDE = 20_000
+
+
+# ----------------------------------------------------------------------------------------
+# small array helpers
+# ----------------------------------------------------------------------------------------
+def _as_points(value: Any, dim: int, name: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise GuideError(f"{name} must be an array of {dim}D points, got {type(value).__name__}"
+                         ) from None
+    if arr.ndim != 2 or arr.shape[1] != dim:
+        raise GuideError(f"{name} must have shape (k, {dim}), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise GuideError(f"{name} contains NaN or inf; guide points must be finite")
+    return arr
+
+
+def _drop_repeats(points: np.ndarray, tol: float) -> np.ndarray:
+    """Drop consecutive points closer than ``tol`` (keeps the first and the last)."""
+    if points.shape[0] < 2:
+        return points
+    step = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    keep = np.concatenate([[True], step > tol])
+    out = points[keep]
+    if not keep[-1] and out.shape[0] >= 2:
+        out[-1] = points[-1]
+    return out
+
+
+def _interpolate(points: np.ndarray, name: str) -> NurbsCurve:
+    """A smooth curve through ``points`` (cubic; lower degree for 2 or 3 points)."""
+    scale = float(np.max(np.ptp(points, axis=0))) if points.shape[0] else 0.0
+    pts = _drop_repeats(points, 1e-12 * max(scale, 1e-300))
+    length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))) if pts.shape[0] else 0.0
+    if pts.shape[0] < 2 or not length > 1e-12 * max(scale, 1.0):
+        raise GuideError(f"{name} is degenerate (zero length); a guide-line needs at least two "
+                         "distinct points")
+    if pts.shape[0] == 2:
+        return NurbsCurve.polyline(pts)
+    return NurbsCurve.interpolate(pts, degree=min(3, pts.shape[0] - 1))
+
+
+def _curve_sample(curve: NurbsCurve, count: int) -> tuple[np.ndarray, np.ndarray]:
+    t0, t1 = curve.domain
+    t = np.linspace(t0, t1, count)
+    return t, curve.evaluate(t)
+
+
+def _polyline_dense(points: np.ndarray, count: int) -> np.ndarray:
+    """``count`` points at equal arc-length steps along a polyline (its vertices kept)."""
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    s = np.union1d(np.linspace(0.0, cum[-1], count), cum)
+    return np.stack([np.interp(s, cum, points[:, 0]), np.interp(s, cum, points[:, 1])], axis=1)
+
+
+# ----------------------------------------------------------------------------------------
+# Guide
+# ----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Guide:
+    """A designer's guide-line.
+
+    Parameters
+    ----------
+    curve : NurbsCurve or (k, 2) / (k, 3) float
+        ``space="uv"``: a 2D ``NurbsCurve`` or ``(k, 2)`` polyline in the surface's uv domain.
+        ``space="flat"``: the same in the flat plane (metres).
+        ``space="xyz"``: ``(k, 3)`` points sketched on (or near) the 3D surface (metres), or a
+        3D ``NurbsCurve`` (sampled); they are pulled back to uv by closest points and a cubic is
+        interpolated through them in uv.
+    space : {"uv", "flat", "xyz"}
+
+    Raises
+    ------
+    GuideError
+        Unknown space, wrong shape, NaN/inf, or a degenerate (zero-length) guide.
+    """
+
+    curve: Any
+    space: str = "uv"
+
+    def __post_init__(self) -> None:
+        if self.space not in _SPACES:
+            raise GuideError(f"Guide space {self.space!r} is unknown; valid: 'uv', 'flat', 'xyz'")
+        dim = 3 if self.space == "xyz" else 2
+        if isinstance(self.curve, NurbsCurve):
+            if self.curve.dim != dim:
+                raise GuideError(f"a Guide in space {self.space!r} needs a {dim}D curve, got a "
+                                 f"{self.curve.dim}D NurbsCurve")
+            pts = self.curve.evaluate(np.linspace(*self.curve.domain, 65))
+        else:
+            pts = _as_points(self.curve, dim, f"Guide curve ({self.space})")
+            pts.setflags(write=False)
+            object.__setattr__(self, "curve", pts)
+        if pts.shape[0] < 2:
+            raise GuideError(f"Guide curve has {pts.shape[0]} point(s); a guide-line needs at "
+                             "least two distinct points")
+        length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+        scale = float(np.max(np.abs(pts)))
+        if not length > 1e-12 * max(scale, 1.0):
+            raise GuideError("Guide curve is degenerate (zero length); a guide-line needs at "
+                             "least two distinct points")
+
+    # ------------------------------------------------------------------------------------
+    def uv_points(self, flattening: Any, count: int = _MAP_SAMPLES) -> np.ndarray:
+        """Dense ``(k, 2)`` sample of the guide in uv (for ``space`` "uv" or "xyz")."""
+        if self.space == "flat":
+            raise GuideError("a flat-plane guide has no uv points before it is mapped; use "
+                             "to_flat")
+        if self.space == "uv":
+            if isinstance(self.curve, NurbsCurve):
+                return _curve_sample(self.curve, count)[1]
+            return _polyline_dense(np.asarray(self.curve), count)
+        # xyz: closest points on the surface, then a uv interpolant through them
+        surface = flattening.surface
+        if isinstance(self.curve, NurbsCurve):
+            xyz = _curve_sample(self.curve, count)[1]
+        else:
+            xyz = np.asarray(self.curve)
+        uv, _, _ = surface.closest_points(xyz)
+        uv_curve = _interpolate(np.asarray(uv, float), "Guide (pulled back to uv)")
+        return _curve_sample(uv_curve, count)[1]
+
+    def to_flat(self, flattening: Any) -> NurbsCurve:
+        """The guide in the flat plane.
+
+        A uv (or pulled-back xyz) guide is sampled densely in uv (``_MAP_SAMPLES`` points),
+        the part inside the surface's uv domain is mapped by ``flattening.to_flat`` and a
+        cubic is interpolated through the mapped points. Mapping a dense sample, rather than
+        the control points, is deliberate: the flattening is piecewise bilinear, so the image
+        of a control polygon is not the control polygon of the image.
+
+        Parameters
+        ----------
+        flattening : gridkit.flatten.Flattening
+
+        Returns
+        -------
+        NurbsCurve
+            2D, in the flat plane (metres).
+
+        Raises
+        ------
+        GuideError
+            When the guide lies outside the surface's uv domain, or maps to a degenerate curve.
+        """
+        if self.space == "flat":
+            if isinstance(self.curve, NurbsCurve):
+                return self.curve
+            return _interpolate(np.asarray(self.curve), "Guide (flat)")
+        uv = self.uv_points(flattening)
+        (u0, u1), (v0, v1) = flattening.surface.domain
+        tol = 1e-12 * max(u1 - u0, v1 - v0)
+        inside = ((uv[:, 0] >= u0 - tol) & (uv[:, 0] <= u1 + tol)
+                  & (uv[:, 1] >= v0 - tol) & (uv[:, 1] <= v1 + tol))
+        if inside.sum() < 2:
+            raise GuideError(f"Guide lies outside the surface's uv domain [{u0}, {u1}] x "
+                             f"[{v0}, {v1}]; draw it on the surface")
+        # keep the longest run of consecutive samples inside the domain
+        idx = np.flatnonzero(inside)
+        breaks = np.flatnonzero(np.diff(idx) > 1)
+        starts = np.concatenate([[0], breaks + 1])
+        ends = np.concatenate([breaks, [idx.size - 1]])
+        best = int(np.argmax(ends - starts))
+        run = idx[starts[best]: ends[best] + 1]
+        uv_in = np.clip(uv[run], [u0, v0], [u1, v1])
+        flat = np.asarray(flattening.to_flat(uv_in), float)
+        if not np.all(np.isfinite(flat)):
+            raise GuideError("Guide could not be mapped into the flat plane (the flattening "
+                             "returned NaN); keep the guide inside the surface's uv domain")
+        return _interpolate(flat, "Guide (mapped to the flat plane)")
+
+
+# ----------------------------------------------------------------------------------------
+# GuideFamily and advancing
+# ----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class GuideFamily:
+    """A family of guide-lines in the flat plane, ``rod_length`` apart.
+
+    Parameters
+    ----------
+    lines : tuple of NurbsCurve
+        2D degree-1 curves in the flat plane (metres), ordered by offset. Their control points
+        are the dense offset samples (see :func:`advance`).
+    offsets : (k,) int
+        Signed offset index of each line: line ``i`` lies ``offsets[i] * rod_length`` from the
+        initial guide (0), positive on the guide's left (its normal ``(-t_y, t_x)``).
+    rod_length : float
+        The spacing l (m).
+    """
+
+    lines: tuple
+    offsets: np.ndarray
+    rod_length: float
+
+    def __post_init__(self) -> None:
+        lines = tuple(self.lines)
+        if not lines or not all(isinstance(c, NurbsCurve) and c.dim == 2 for c in lines):
+            raise GuideError("GuideFamily.lines must be a non-empty tuple of 2D NurbsCurves")
+        offsets = np.asarray(self.offsets)
+        if offsets.shape != (len(lines),) or not np.issubdtype(offsets.dtype, np.integer):
+            raise GuideError(f"GuideFamily.offsets must be ({len(lines)},) integers, got "
+                             f"{offsets.shape} {offsets.dtype}")
+        if np.any(np.diff(offsets) <= 0):
+            raise GuideError("GuideFamily.offsets must be strictly increasing")
+        rod = float(self.rod_length)
+        if not (math.isfinite(rod) and rod > 0):
+            raise GuideError(f"GuideFamily.rod_length must be finite and > 0, got {rod}")
+        offsets = np.array(offsets, dtype=np.int64)
+        offsets.setflags(write=False)
+        object.__setattr__(self, "lines", lines)
+        object.__setattr__(self, "offsets", offsets)
+        object.__setattr__(self, "rod_length", rod)
+
+    def polylines(self) -> tuple[np.ndarray, ...]:
+        """The lines as ``(n_i, 2)`` point arrays (dense samples for curved lines)."""
+        out = []
+        for c in self.lines:
+            if c.degree == 1 and not c.is_rational:
+                out.append(np.asarray(c.control_points))
+            else:
+                out.append(_curve_sample(c, 8 * c.count + 1)[1])
+        return tuple(out)
+
+
+def _check_region(region: Any) -> tuple[float, float, float, float]:
+    try:
+        arr = np.asarray(region, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise GuideError("region must be (xmin, ymin, xmax, ymax)") from None
+    if arr.shape != (4,) or not np.all(np.isfinite(arr)) or arr[2] <= arr[0] or arr[3] <= arr[1]:
+        raise GuideError(f"region must be finite (xmin, ymin, xmax, ymax) with xmax > xmin and "
+                         f"ymax > ymin, got {arr.tolist()}")
+    return float(arr[0]), float(arr[1]), float(arr[2]), float(arr[3])
+
+
+def _check_rod_length(rod_length: Any) -> float:
+    try:
+        rod = float(rod_length)
+    except (TypeError, ValueError):
+        raise GuideError(f"rod_length must be a number (m), got {rod_length!r}") from None
+    if not (math.isfinite(rod) and rod > 0):
+        raise GuideError(f"rod_length must be finite and > 0 (m), got {rod}")
+    return rod
+
+
+def _smooth_sample(curve: NurbsCurve, rod_length: float
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Dense sample of a smooth flat curve: points, unit tangents, signed curvature.
+
+    The sample spacing is at most ``l / 8`` and at most 1/20 of the smallest radius of
+    curvature, so chord errors are far below the 1% spacing tolerance.
+    """
+    t0, t1 = curve.domain
+    t = np.linspace(t0, t1, 257)
+    d = curve.derivatives(t, order=2)
+    length = float(np.sum(np.linalg.norm(np.diff(d[:, 0], axis=0), axis=1)))
+    for _ in range(3):
+        speed = np.linalg.norm(d[:, 1], axis=1)
+        kappa = (d[:, 1, 0] * d[:, 2, 1] - d[:, 1, 1] * d[:, 2, 0]) / np.maximum(speed, 1e-300) ** 3
+        kmax = float(np.max(np.abs(kappa)))
+        step = min(rod_length / 8.0, 0.05 / kmax if kmax > 0 else math.inf)
+        count = int(min(max(math.ceil(length / step) + 1, 65), 40_001))
+        if count <= t.size:
+            break
+        t = np.linspace(t0, t1, count)
+        d = curve.derivatives(t, order=2)
+    speed = np.linalg.norm(d[:, 1], axis=1)
+    if np.any(speed <= 1e-14 * max(length, 1e-300)):
+        raise GuideError("the guide-line has a stationary point (zero tangent); give a guide "
+                         "with a regular parametrisation")
+    tangents = d[:, 1] / speed[:, None]
+    kappa = (d[:, 1, 0] * d[:, 2, 1] - d[:, 1, 1] * d[:, 2, 0]) / speed ** 3
+    return d[:, 0], tangents, kappa
+
+
+def offset_points(points: np.ndarray, tangents: np.ndarray, distances: np.ndarray) -> np.ndarray:
+    """Move every point of a sampled curve along its left unit normal.
+
+    This is the paper's advancing step (Fig 16): each control point of the preceding line
+    moves by the rod length along the curve normal ``N = (-t_y, t_x)`` (the tangent turned by
+    +90 degrees). Because the offsets of a curve share its normals, moving line ``k`` by ``l``
+    along its normals gives line ``k + 1 = C + (k + 1) l N``: consecutive lines are exactly
+    ``l`` apart (for a straight guide this is a parallel translation).
+
+    Parameters
+    ----------
+    points : (n, 2) float
+        Samples of the curve (flat plane, m).
+    tangents : (n, 2) float
+        Unit tangents at the samples.
+    distances : (k,) float
+        Signed offset distances (m), positive to the left.
+
+    Returns
+    -------
+    (k, n, 2) float
+    """
+    normals = np.stack([-tangents[:, 1], tangents[:, 0]], axis=1)
+    return points[None, :, :] + np.asarray(distances, float)[:, None, None] * normals[None]
+
+
+def _exit_length(origin: np.ndarray, direction: np.ndarray,
+                 box: tuple[float, float, float, float]) -> np.ndarray:
+    """Distance along unit ``direction`` from ``origin (k, 2)`` to leave ``box``; 0 outside."""
+    lo = np.array(box[:2])
+    hi = np.array(box[2:])
+    inside = np.all((origin >= lo) & (origin <= hi), axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        far = np.where(direction > 0, (hi - origin) / direction,
+                       np.where(direction < 0, (lo - origin) / direction, np.inf))
+    return np.where(inside, np.min(far, axis=1), 0.0)
+
+
+def advance(guide_flat: NurbsCurve, rod_length: float,
+            region: tuple[float, float, float, float]) -> GuideFamily:
+    """Cover ``region`` with guide-lines advanced from ``guide_flat`` by ``rod_length``.
+
+    Lines are generated on both sides of the guide by moving each control point of the
+    preceding line by ``l`` along the curve normal (:func:`offset_points`), until a line no
+    longer meets the region (Figs 15-16). The smooth guide is first sampled densely (spacing
+    <= l/8 and <= 1/20 of the smallest radius of curvature) and the sample is used as the
+    control polygon of a degree-1 curve: advancing the control points of a coarse cubic would
+    not keep curved lines ``l`` apart. A line whose end lies inside the region is extended by
+    its tangent line at that end until it leaves the region (plus ``l``), as the paper does for
+    guides too short to reach the boundary.
+
+    Parameters
+    ----------
+    guide_flat : NurbsCurve
+        2D guide in the flat plane (metres). A degree-1 curve with more than two control points
+        is first replaced by a cubic through its vertices (offsets of kinks are undefined).
+    rod_length : float
+        l (m), > 0.
+    region : (xmin, ymin, xmax, ymax)
+        Box to cover, in the flat plane (the bounds of the flattened trimming loops).
+
+    Returns
+    -------
+    GuideFamily
+
+    Raises
+    ------
+    GuideError
+        Bad rod length or region; or an offset line that folds on itself inside the region
+        (the offset exceeds the radius of curvature on the concave side, or the line crosses
+        itself), naming the line and where.
+    """
+    rod = _check_rod_length(rod_length)
+    box = _check_region(region)
+    if not isinstance(guide_flat, NurbsCurve) or guide_flat.dim != 2:
+        raise GuideError("advance needs the guide as a 2D NurbsCurve in the flat plane")
+    curve = guide_flat
+    if curve.degree == 1 and curve.count > 2:
+        curve = _interpolate(np.asarray(curve.control_points), "guide")
+    points, tangents, kappa = _smooth_sample(curve, rod)
+
+    # candidate offsets: enough to sweep the union of the guide's and the region's boxes
+    lo = np.minimum(points.min(axis=0), box[:2])
+    hi = np.maximum(points.max(axis=0), box[2:])
+    diameter = float(np.hypot(*(hi - lo)))
+    side = math.ceil(diameter / rod) + 1
+    if side > _MAX_LINES_PER_SIDE:
+        raise GuideError(f"rod_length {rod} m would need {2 * side + 1} guide-lines to cover a "
+                         f"region {diameter:.3g} m across; use a larger rod length")
+    ks = np.arange(-side, side + 1)
+    dist = ks * rod
+    body = offset_points(points, tangents, dist)                 # (K, n, 2)
+
+    # tangent-line extensions at both ends of every line whose end lies inside the region
+    grown = (box[0] - rod, box[1] - rod, box[2] + rod, box[3] + rod)
+    e0 = _exit_length(body[:, 0], np.broadcast_to(-tangents[0], body[:, 0].shape), grown)
+    e1 = _exit_length(body[:, -1], np.broadcast_to(tangents[-1], body[:, -1].shape), grown)
+    e0 = np.where(e0 > 0, e0 + rod, 0.0)
+    e1 = np.where(e1 > 0, e1 + rod, 0.0)
+    start = body[:, 0] - e0[:, None] * tangents[0]
+    end = body[:, -1] + e1[:, None] * tangents[-1]
+    lines = np.concatenate([start[:, None], body, end[:, None]], axis=1)
+
+    import shapely
+
+    geoms = shapely.linestrings(lines)
+    hits = shapely.intersects(geoms, shapely.box(*box))
+    hits[side] = True                                            # the initial guide stays
+    sel = np.flatnonzero(hits)
+    keep = np.arange(sel.min(), sel.max() + 1)
+
+    # folds: the parallel curve C + d N has speed |C'| (1 - d kappa); it cusps where
+    # d kappa >= 1 (offset beyond the radius of curvature on the concave side)
+    inside = np.all((body >= np.array(grown[:2])) & (body <= np.array(grown[2:])), axis=2)
+    fold = (dist[:, None] * kappa[None, :] >= 1.0 - 1e-9) & inside
+    fold[side] = False
+    bad = np.flatnonzero(fold[keep].any(axis=1))
+    if bad.size:
+        k = int(keep[bad[0]])
+        j = int(np.flatnonzero(fold[k])[0])
+        x, y = points[j]
+        raise GuideError(
+            f"guide-line offset {int(ks[k]):+d} ({abs(dist[k]):.4g} m) folds on itself near flat "
+            f"({x:.4g}, {y:.4g}): the radius of curvature there is {1 / abs(kappa[j]):.4g} m, "
+            "less than the offset; use a less curved guide or a smaller region")
+    clipped = shapely.clip_by_rect(geoms[keep], *grown)
+    simple = shapely.is_simple(clipped)
+    if not np.all(simple):
+        k = int(keep[np.flatnonzero(~simple)[0]])
+        where = _self_crossing(lines[k])
+        name = "the initial guide" if ks[k] == 0 else f"guide-line offset {int(ks[k]):+d}"
+        raise GuideError(f"{name} crosses itself near flat ({where[0]:.4g}, {where[1]:.4g}) "
+                         "inside the region; use a guide without loops")
+
+    scale = diameter
+    curves = tuple(NurbsCurve.polyline(_drop_repeats(lines[k], 1e-12 * scale)) for k in keep)
+    return GuideFamily(lines=curves, offsets=ks[keep].astype(np.int64), rod_length=rod)
+
+
+def _self_crossing(line: np.ndarray) -> np.ndarray:
+    """A point where a polyline crosses itself (non-adjacent segments), or its midpoint."""
+    a0, a1 = line[:-1], line[1:]
+    ia, ib, pts, _, _ = segment_crossings(a0, a1, a0, a1)
+    ok = np.abs(ia - ib) > 1
+    if np.any(ok):
+        return pts[np.flatnonzero(ok)[0]]
+    return line[line.shape[0] // 2]
+
+
+# ----------------------------------------------------------------------------------------
+# plane geometry shared with gridkit.generate
+# ----------------------------------------------------------------------------------------
+def _cross(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray) -> np.ndarray:
+    return ax * by - ay * bx
+
+
+def segment_crossings(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """All crossings between segments ``a0[i]-a1[i]`` and ``b0[j]-b1[j]`` (vectorised).
+
+    Candidate pairs come from a shapely ``STRtree`` of bounding boxes; each pair is then
+    tested exactly with orientation signs under a half-open rule (a point on a line counts as
+    being on its non-positive side). With that rule a chain that crosses another chain at a
+    shared vertex is counted exactly once, and a chain that only touches another (a tangency)
+    is counted zero or two times at the same point, never once.
+
+    Parameters
+    ----------
+    a0, a1 : (p, 2) float
+        Segment ends of the first set.
+    b0, b1 : (q, 2) float
+        Segment ends of the second set.
+
+    Returns
+    -------
+    ia, ib : (c,) int
+        Indices of the crossing segment pairs.
+    points : (c, 2) float
+        Crossing points (computed on the ``a`` segments).
+    fa, fb : (c,) float
+        Fractions along ``a`` and ``b`` segments, in [0, 1].
+    """
+    import shapely
+
+    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0),
+             np.zeros(0))
+    if a0.shape[0] == 0 or b0.shape[0] == 0:
+        return empty
+    tree = shapely.STRtree(shapely.linestrings(np.stack([b0, b1], axis=1)))
+    ia, ib = tree.query(shapely.linestrings(np.stack([a0, a1], axis=1)))
+    if ia.size == 0:
+        return empty
+    p0, p1, q0, q1 = a0[ia], a1[ia], b0[ib], b1[ib]
+    dax, day = p1[:, 0] - p0[:, 0], p1[:, 1] - p0[:, 1]
+    dbx, dby = q1[:, 0] - q0[:, 0], q1[:, 1] - q0[:, 1]
+    s0 = _cross(dax, day, q0[:, 0] - p0[:, 0], q0[:, 1] - p0[:, 1])   # side of q0 wrt a
+    s1 = _cross(dax, day, q1[:, 0] - p0[:, 0], q1[:, 1] - p0[:, 1])
+    r0 = _cross(dbx, dby, p0[:, 0] - q0[:, 0], p0[:, 1] - q0[:, 1])   # side of p0 wrt b
+    r1 = _cross(dbx, dby, p1[:, 0] - q0[:, 0], p1[:, 1] - q0[:, 1])
+    hit = ((s0 > 0) != (s1 > 0)) & ((r0 > 0) != (r1 > 0))
+    ia, ib = ia[hit], ib[hit]
+    s0, s1, r0, r1 = s0[hit], s1[hit], r0[hit], r1[hit]
+    fa = np.clip(r0 / (r0 - r1), 0.0, 1.0)
+    fb = np.clip(s0 / (s0 - s1), 0.0, 1.0)
+    points = a0[ia] + fa[:, None] * (a1[ia] - a0[ia])
+    order = np.lexsort((ib, ia))
+    return ia[order], ib[order], points[order], fa[order], fb[order]
