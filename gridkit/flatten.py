@@ -289,7 +289,7 @@ def _solve_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, inner_i: n
       parallel). Gauss-Newton from the parallelogram completion ``ni + nj - d``.
     - **convexity guard.** If the new flat cell D-Nj-P-Ni is not strictly convex (its bilinear
       map would fold), P is moved back towards the parallelogram completion (halving the
-      step) until it is.
+      step) until it is (where the parallelogram itself is convex, see _convexity_guard).
 
     All index arguments are ``(k, 2)`` integer arrays. Returns the flat points ``(k, 2)``
     (also written into ``flat``).
@@ -358,8 +358,15 @@ def _convex(p: np.ndarray, d: np.ndarray, ni: np.ndarray, nj: np.ndarray,
 
 def _convexity_guard(p: np.ndarray, guess: np.ndarray, d: np.ndarray, ni: np.ndarray,
                      nj: np.ndarray, orientation: np.ndarray) -> np.ndarray:
-    """Move non-convex solutions back towards the parallelogram completion ``guess``."""
+    """Move non-convex solutions back towards the parallelogram completion ``guess``.
+
+    Only where that helps: if the guess itself is not convex (the inner neighbours are
+    already degenerate, e.g. collinear) no position of P makes the cell convex, and the
+    solve's answer is kept.
+    """
     bad = ~_convex(p, d, ni, nj, orientation)
+    if bad.any():
+        bad &= _convex(guess, d, ni, nj, orientation)
     if not bad.any():
         return p
     p = p.copy()
@@ -553,7 +560,26 @@ def _lscm(xyz: np.ndarray) -> np.ndarray:
                            np.repeat(r2, 3)])
     cols = np.concatenate([tri.ravel(), tri.ravel() + count, tri.ravel(), tri.ravel() + count])
     vals = np.concatenate([gx.ravel(), -gy.ravel(), gy.ravel(), gx.ravel()])
-    matrix = sp.csr_matrix((vals, (rows, cols)), shape=(2 * tri.shape[0], 2 * count))
+    n_rows = 2 * tri.shape[0]
+    # nodes in no non-degenerate triangle (a collapsed edge such as a pole): one row each
+    # ties them to the mean of their lattice neighbours, so the system stays regular
+    lonely = np.setdiff1d(np.arange(count), tri.ravel())
+    if lonely.size:
+        li, lj = np.divmod(lonely, m1)
+        extra_rows, extra_cols, extra_vals = [], [], []
+        for k, (i, j) in enumerate(zip(li, lj, strict=True)):
+            near = [index[a, b] for a, b in ((i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1))
+                    if 0 <= a < n1 and 0 <= b < m1]
+            for shift in (0, count):                             # U row, then V row
+                row = n_rows + 2 * k + (shift > 0)
+                extra_rows += [row] * (len(near) + 1)
+                extra_cols += [lonely[k] + shift] + [q + shift for q in near]
+                extra_vals += [1.0] + [-1.0 / len(near)] * len(near)
+        rows = np.concatenate([rows, extra_rows])
+        cols = np.concatenate([cols, extra_cols])
+        vals = np.concatenate([vals, extra_vals])
+        n_rows += 2 * lonely.size
+    matrix = sp.csr_matrix((vals, (rows, cols)), shape=(n_rows, 2 * count))
     j0 = (m1 - 1) // 2
     pins = np.array([index[0, j0], index[n1 - 1, j0]])
     pin_values = np.array([0.0, 1.0, 0.0, 0.0])                  # U(p0), U(p1), V(p0), V(p1)
@@ -899,7 +925,9 @@ class Flattening:
         p00, p10, p11, p01 = f[:-1, :-1], f[1:, :-1], f[1:, 1:], f[:-1, 1:]
         jac = np.stack([_cross2(p10 - p00, p01 - p00), _cross2(p10 - p00, p11 - p10),
                         _cross2(p11 - p01, p11 - p10), _cross2(p11 - p01, p01 - p00)])
-        length_ratio = flat_len / np.where(len_3d > 0, len_3d, np.nan)
+        # edges of (near) zero 3D length, e.g. along a pole, have no meaningful ratio
+        real = len_3d > 1e-9 * len_3d.mean()
+        length_ratio = flat_len[real] / len_3d[real]
         return {
             "area_error": float(np.abs(area_flat - area_3d).sum() / total_3d),
             "total_area_error": float(abs(area_flat.sum() - total_3d) / total_3d),
@@ -909,8 +937,8 @@ class Flattening:
             "area_ratio_max": float(np.nanmax(ratio)),
             "length_error": float(np.abs(flat_len - len_3d).sum() / len_3d.sum()),
             "total_length_error": float(abs(flat_len.sum() - len_3d.sum()) / len_3d.sum()),
-            "length_ratio_min": float(np.nanmin(length_ratio)),
-            "length_ratio_max": float(np.nanmax(length_ratio)),
+            "length_ratio_min": float(length_ratio.min()),
+            "length_ratio_max": float(length_ratio.max()),
             "foldovers": int(np.count_nonzero(np.any(jac <= 0.0, axis=0))),
             "cells": int(area_3d.size),
             "area_3d": total_3d,

@@ -1,0 +1,424 @@
+"""Tests of gridkit.flatten: the paper's equal-area flattening (eqs 6-11) and its maps."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gridkit.errors import FlattenError, GridkitError
+from gridkit.flatten import (
+    Flattening,
+    _equal_area,
+    _equal_area_sequential,
+    _sequential_order,
+    _solve_nodes,
+    default_resolution,
+    flatten,
+)
+from gridkit.nurbs import NurbsSurface
+
+
+# ----------------------------------------------------------------------------------------
+# test surfaces (exact NURBS where possible)
+# ----------------------------------------------------------------------------------------
+def _arc(angle: float, radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Rational quadratic arc from -angle/2 to angle/2 (angle < pi): points (3, 2), weights."""
+    half = angle / 2
+    points = radius * np.array([[math.cos(half), -math.sin(half)], [1.0 / math.cos(half), 0.0],
+                                [math.cos(half), math.sin(half)]])
+    return points, np.array([1.0, math.cos(half), 1.0])
+
+
+def cylinder_patch(angle: float = math.pi / 2, radius: float = 2.0,
+                   height: float = 3.0) -> NurbsSurface:
+    arc, w = _arc(angle, radius)
+    net = np.zeros((3, 2, 3))
+    net[:, :, :2] = arc[:, None]
+    net[:, 1, 2] = height
+    return NurbsSurface(2, 1, [0, 0, 0, 1, 1, 1], [0, 0, 1, 1], net, np.repeat(w[:, None], 2, 1))
+
+
+def cone_patch(angle: float = math.pi / 2, r0: float = 1.0, r1: float = 3.0,
+               height: float = 2.0) -> NurbsSurface:
+    arc, w = _arc(angle)
+    net = np.zeros((3, 2, 3))
+    net[:, 0, :2], net[:, 1, :2] = r0 * arc, r1 * arc
+    net[:, 1, 2] = height
+    return NurbsSurface(2, 1, [0, 0, 0, 1, 1, 1], [0, 0, 1, 1], net, np.repeat(w[:, None], 2, 1))
+
+
+def oblique_cylinder(radius: float = 3.0) -> NurbsSurface:
+    """A developable cylinder whose lattice is oblique to the rulings (non-planar cells)."""
+    a, b = np.meshgrid(np.linspace(0, 1, 40), np.linspace(0, 1, 40), indexing="ij")
+    theta, z = 0.9 * a + 0.5 * b, 2.0 * a - 3.0 * b
+    points = np.stack([radius * np.cos(theta), radius * np.sin(theta), z], axis=-1)
+    return NurbsSurface.fit(points, 12, 12)
+
+
+def sphere_patch(angle: float = math.pi / 3, radius: float = 5.0) -> NurbsSurface:
+    """The spherical patch of 60 x 60 degrees (latitude x longitude), exact rational."""
+    profile, wp = _arc(angle)          # (rho, z) from latitude -angle/2 to angle/2
+    ring, wr = _arc(angle)             # longitude from -angle/2 to angle/2
+    net = np.zeros((3, 3, 3))
+    net[..., 0] = profile[:, None, 0] * ring[None, :, 0]
+    net[..., 1] = profile[:, None, 0] * ring[None, :, 1]
+    net[..., 2] = profile[:, None, 1]
+    return NurbsSurface(2, 2, [0, 0, 0, 1, 1, 1], [0, 0, 0, 1, 1, 1], radius * net,
+                        wp[:, None] * wr[None, :])
+
+
+def saddle(size: float = 4.0, depth: float = 1.0) -> NurbsSurface:
+    """z = depth (x^2 - y^2) / (size / 2)^2 on a size x size square (exact biquadratic)."""
+    c = np.array([-size / 2, 0.0, size / 2])
+    square = np.array([1.0, -1.0, 1.0])            # Bernstein coefficients of (x / half)^2
+    net = np.zeros((3, 3, 3))
+    net[..., 0], net[..., 1] = c[:, None], c[None, :]
+    net[..., 2] = depth * (square[:, None] - square[None, :])
+    return NurbsSurface(2, 2, [0, 0, 0, 1, 1, 1], [0, 0, 0, 1, 1, 1], net)
+
+
+def clustered_dome() -> NurbsSurface:
+    """A bicubic dome whose u knots cluster at u = 0 (most of the surface in 30% of u)."""
+    knots_u = np.r_[[0.0] * 4, [0.001, 0.003, 0.01, 0.03, 0.1, 0.3], [1.0] * 4]
+    knots_v = np.r_[[0.0] * 4, [0.5], [1.0] * 4]
+    x, y = np.linspace(0, 10, 10), np.linspace(0, 6, 5)
+    net = np.zeros((10, 5, 3))
+    net[..., 0], net[..., 1] = x[:, None], y[None, :]
+    net[..., 2] = 3 * np.sin(np.pi * x[:, None] / 10) * np.sin(np.pi * y[None, :] / 6)
+    return NurbsSurface(3, 3, knots_u, knots_v, net)
+
+
+def _random_uv(flattening: Flattening, count: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    (u0, u1), (v0, v1) = flattening.surface.domain
+    return np.column_stack([rng.uniform(u0, u1, count), rng.uniform(v0, v1, count)])
+
+
+# ----------------------------------------------------------------------------------------
+# developable surfaces: (near) isometric
+# ----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("make", [cylinder_patch, cone_patch, oblique_cylinder])
+@pytest.mark.parametrize("method", ["equal_area", "lscm"])
+@pytest.mark.parametrize("resolution", [(24, 24), (31, 12)])
+def test_developable_surfaces_flatten_with_tiny_length_and_area_error(make, method, resolution):
+    d = flatten(make(), resolution, method).distortion()
+    assert d["length_error"] < 0.005 and d["total_length_error"] < 0.005
+    assert d["area_error"] < 0.005 and d["total_area_error"] < 0.005
+    assert d["foldovers"] == 0
+    assert 0.995 < d["worst_area_ratio"] < 1.005
+
+
+def test_developable_flattening_is_an_isometry_of_the_lattice():
+    # every lattice edge and both cell diagonals keep their 3D chord length
+    f = flatten(cone_patch(), (20, 16))
+    for axis in (0, 1):
+        flat_len = np.linalg.norm(np.diff(f.flat, axis=axis), axis=-1)
+        xyz_len = np.linalg.norm(np.diff(f.xyz, axis=axis), axis=-1)
+        np.testing.assert_allclose(flat_len, xyz_len, rtol=1e-9)
+    diag_flat = np.linalg.norm(f.flat[1:, 1:] - f.flat[:-1, :-1], axis=-1)
+    diag_xyz = np.linalg.norm(f.xyz[1:, 1:] - f.xyz[:-1, :-1], axis=-1)
+    np.testing.assert_allclose(diag_flat, diag_xyz, rtol=1e-9)
+
+
+# ----------------------------------------------------------------------------------------
+# doubly curved surfaces: area kept, no fold-overs, distortion reported
+# ----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("make", [sphere_patch, saddle])
+@pytest.mark.parametrize("resolution", [(40, 40), (25, 60)])
+def test_doubly_curved_keeps_area_without_foldovers(make, resolution):
+    d = flatten(make(), resolution).distortion()
+    assert d["foldovers"] == 0
+    assert d["total_area_error"] < 0.01
+    assert d["area_error"] < 0.01
+    assert 0.95 < d["area_ratio_min"] <= d["area_ratio_max"] < 1.05
+    # a doubly curved surface cannot keep lengths too: the distortion shows up there
+    assert d["length_error"] > 1e-3
+    for key in ("area_error", "length_error", "worst_area_ratio", "foldovers"):
+        assert key in d
+
+
+@pytest.mark.parametrize("make", [sphere_patch, saddle])
+def test_equal_area_keeps_area_better_than_the_conformal_map(make):
+    paper = flatten(make(), (40, 40)).distortion()
+    conformal = flatten(make(), (40, 40), "lscm").distortion()
+    assert conformal["foldovers"] == 0
+    assert conformal["total_area_error"] < 1e-9           # scaled to the same total area
+    assert paper["area_error"] < 0.1 * conformal["area_error"]
+
+
+def test_strongly_non_uniform_parameterisation_flattens_without_foldovers():
+    surface = clustered_dome()
+    for resolution in (None, (20, 20), (120, 30)):
+        f = flatten(surface, resolution)
+        d = f.distortion()
+        assert d["foldovers"] == 0
+        assert d["total_area_error"] < 0.01
+        # the 3D cells are strongly graded: the largest is many times the smallest
+        area_3d = f.cell_areas()[1]
+        assert area_3d.max() > 20 * area_3d.min()
+
+
+def test_whole_sphere_with_poles_flattens_without_foldovers():
+    # collapsed edges (both poles) and a seam: a degenerate-cell stress test
+    f = flatten(NurbsSurface.sphere(radius=5.0), (30, 30))
+    d = f.distortion()
+    assert d["foldovers"] == 0
+    assert d["total_area_error"] < 0.01
+    uv = _random_uv(f, 2000, seed=3)
+    np.testing.assert_allclose(f.to_uv(f.to_flat(uv)), uv, atol=1e-9)
+
+
+# ----------------------------------------------------------------------------------------
+# the paper's equations
+# ----------------------------------------------------------------------------------------
+def test_centre_and_edge_neighbours_follow_eqs_6_to_9():
+    surface = sphere_patch()
+    f = flatten(surface, (10, 10), length_weight=0.0)
+    i0, j0 = 5, 5
+    assert np.array_equal(f.flat[i0, j0], [0.0, 0.0])               # a0 is the origin
+    ring = [(i0 + 1, j0), (i0, j0 + 1), (i0 - 1, j0), (i0, j0 - 1)]
+    a = np.array([f.flat[p] for p in ring])
+    big_a = np.array([f.xyz[p] for p in ring]) - f.xyz[i0, j0]
+    assert a[0, 1] == 0.0 and a[0, 0] > 0                           # a1 on +x
+    # eq (8): one scale t for the four edges
+    t = np.linalg.norm(a, axis=1) / np.linalg.norm(big_a, axis=1)
+    np.testing.assert_allclose(t, t[0], rtol=1e-12)
+    # eq (7): flat angles proportional to the 3D angles, summing to 2 pi
+    alpha = np.array([math.acos(np.dot(big_a[k], big_a[(k + 1) % 4])
+                                / np.linalg.norm(big_a[k]) / np.linalg.norm(big_a[(k + 1) % 4]))
+                      for k in range(4)])
+    phi = np.mod(np.arctan2(a[:, 1], a[:, 0]), 2 * math.pi)
+    beta = np.diff(np.r_[phi, 2 * math.pi])
+    np.testing.assert_allclose(beta, alpha * 2 * math.pi / alpha.sum(), rtol=1e-12)
+    assert alpha.sum() < 2 * math.pi                                # positive curvature
+    # eq (9): the four flat triangles keep the sum of the 3D triangle areas
+    flat_area = sum(0.5 * abs(a[k, 0] * a[(k + 1) % 4, 1] - a[k, 1] * a[(k + 1) % 4, 0])
+                    for k in range(4))
+    xyz_area = sum(0.5 * np.linalg.norm(np.cross(big_a[k], big_a[(k + 1) % 4]))
+                   for k in range(4))
+    assert flat_area == pytest.approx(xyz_area, rel=1e-12)
+
+
+def _delta_s(f: Flattening, node, points):
+    """eq (10) for the three triangles of ``node`` when it is put at each of ``points``."""
+    i, j = node
+    si, sj = np.sign(i - 5), np.sign(j - 5)
+    ni, nj, d = (i - si, j), (i, j - sj), (i - si, j - sj)
+
+    def area3(a, b, c):
+        return 0.5 * np.linalg.norm(np.cross(b - a, c - a))
+
+    def area2(a, b, c):
+        return 0.5 * abs((b - a)[0] * (c - a)[1] - (b - a)[1] * (c - a)[0])
+
+    x = f.xyz
+    e = [area3(x[d], x[ni], x[i, j]), area3(x[d], x[nj], x[i, j]), area3(x[ni], x[nj], x[i, j])]
+    out = []
+    for p in points:
+        s = [area2(f.flat[d], f.flat[ni], p), area2(f.flat[d], f.flat[nj], p),
+             area2(f.flat[ni], f.flat[nj], p)]
+        out.append(sum((si_ - ei) ** 2 for si_, ei in zip(s, e, strict=True)))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("node", [(6, 6), (4, 6), (4, 4), (6, 4), (8, 7), (2, 9)])
+def test_diagonal_and_later_nodes_minimise_the_squared_area_change(node):
+    # eqs (10)-(11) without the regulariser: any small move of the node raises Delta S
+    f = flatten(saddle(depth=1.5), (10, 10), length_weight=0.0)
+    p = f.flat[node]
+    scale = np.linalg.norm(f.flat[6, 5] - f.flat[5, 5])
+    rng = np.random.default_rng(7)
+    moves = p + 1e-3 * scale * rng.normal(size=(50, 2))
+    best = _delta_s(f, node, [p])[0]
+    assert np.all(_delta_s(f, node, moves) >= best)
+
+
+@pytest.mark.parametrize("resolution", [(2, 2), (3, 5), (7, 10), (12, 9)])
+def test_fronts_reproduce_the_papers_sequential_order(resolution):
+    n, m = resolution
+    order = _sequential_order(n, m)
+    # every node but the centre ring exactly once
+    i0, j0 = n // 2, m // 2
+    ring = {(i0, j0), (i0 + 1, j0), (i0 - 1, j0), (i0, j0 + 1), (i0, j0 - 1)}
+    assert len(order) == len(set(order)) == (n + 1) * (m + 1) - 5
+    assert not ring & set(order)
+    xyz = saddle(depth=2.0).evaluate_grid(np.linspace(0, 1, n + 1), np.linspace(0, 1, m + 1))
+    sequential = _equal_area_sequential(xyz)
+    fronts = _equal_area(xyz)
+    assert np.isfinite(sequential).all()
+    np.testing.assert_allclose(fronts, sequential, rtol=0, atol=1e-12)
+
+
+def test_convexity_guard_resolves_a_folding_solve():
+    # 3D: P lies on the segment Ni-Nj, so the best area fit makes the flat cell a triangle;
+    # the guard moves P towards the parallelogram completion until the cell is convex
+    xyz = np.zeros((2, 2, 3))
+    xyz[0, 1], xyz[1, 0], xyz[1, 1] = (0, 1, 0), (1, 0, 0), (0.5, 0.5, 0)
+    flat = np.full((2, 2, 2), np.nan)
+    flat[0, 0], flat[0, 1], flat[1, 0] = (0, 0), (0, 1), (1, 0)
+    node = np.array([[1, 1]])
+    p = _solve_nodes(xyz, flat, node, np.array([[0, 1]]), np.array([[1, 0]]),
+                     np.array([[0, 0]]), length_weight=0.0)[0]
+    assert p[0] + p[1] > 1.0 + 1e-9                 # strictly beyond the diagonal Ni-Nj
+    assert p[0] == pytest.approx(p[1])              # on the segment to the guess (1, 1)
+    assert p[0] < 1.0
+
+
+def test_regulariser_makes_a_degenerate_solve_regular():
+    # the flat inner neighbours are collinear, so the area rows alone have rank one
+    xyz = np.zeros((2, 2, 3))
+    xyz[0, 1], xyz[1, 0], xyz[1, 1] = (0, 1, 0), (1, 0, 0), (1, 1, 0)
+    flat = np.full((2, 2, 2), np.nan)
+    flat[0, 0], flat[0, 1], flat[1, 0] = (0, 0), (0, 1), (0, 2)
+    args = (np.array([[1, 1]]), np.array([[0, 1]]), np.array([[1, 0]]), np.array([[0, 0]]))
+    p = _solve_nodes(xyz, flat.copy(), *args, length_weight=0.1)[0]
+    assert np.isfinite(p).all()
+    # the length terms decide the free direction: |p - ni| and |p - nj| fitted
+    lengths = np.linalg.norm(p - np.array([[0, 1], [0, 2]]), axis=1)
+    guess = np.array([0.0, 3.0])
+    guess_lengths = np.linalg.norm(guess - np.array([[0, 1], [0, 2]]), axis=1)
+    assert np.sum((lengths - 1) ** 2) < np.sum((guess_lengths - 1) ** 2)
+
+
+# ----------------------------------------------------------------------------------------
+# the maps
+# ----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("make", [sphere_patch, saddle, clustered_dome, cone_patch])
+@pytest.mark.parametrize("method", ["equal_area", "lscm"])
+def test_round_trip_uv_flat_uv(make, method):
+    f = flatten(make(), (33, 21), method)
+    uv = _random_uv(f, 5000, seed=11)
+    back = f.to_uv(f.to_flat(uv))
+    assert not np.isnan(back).any()
+    np.testing.assert_allclose(back, uv, rtol=0, atol=1e-9)
+    # and the other way, for flat points inside the lattice
+    xy = f.to_flat(_random_uv(f, 2000, seed=12))
+    np.testing.assert_allclose(f.to_flat(f.to_uv(xy)), xy, rtol=0, atol=1e-9)
+
+
+def test_maps_hit_lattice_nodes_edges_and_corners_exactly():
+    f = flatten(saddle(), (9, 7))
+    uu, vv = np.meshgrid(f.u, f.v, indexing="ij")
+    nodes = np.column_stack([uu.ravel(), vv.ravel()])
+    np.testing.assert_allclose(f.to_flat(nodes), f.flat.reshape(-1, 2), atol=1e-14)
+    np.testing.assert_allclose(f.to_uv(f.flat.reshape(-1, 2)), nodes, atol=1e-12)
+    # bilinear along an edge: the midpoint of a lattice edge maps to the flat midpoint
+    mid = f.to_flat([[0.5 * (f.u[3] + f.u[4]), f.v[2]]])[0]
+    np.testing.assert_allclose(mid, 0.5 * (f.flat[3, 2] + f.flat[4, 2]), atol=1e-14)
+
+
+def test_points_outside_map_to_nan():
+    f = flatten(sphere_patch(), (12, 12))
+    xmin, ymin, xmax, ymax = f.bounds()
+    far = np.array([[xmax + 1.0, 0.0], [xmin - 5.0, ymax + 5.0]])
+    assert np.isnan(f.to_uv(far)).all()
+    # inside the bounding box but outside the curved lattice (the box corner region)
+    corner = f.flat[0, 0] + 1e-3 * (f.flat[0, 0] - f.flat[6, 6])
+    assert np.isnan(f.to_uv(corner[None])).all()
+    assert np.isnan(f.to_flat([[1.5, 0.5], [0.5, -0.1]])).all()
+    assert f.to_uv(np.zeros((0, 2))).shape == (0, 2)
+
+
+def test_bounds_enclose_the_lattice():
+    f = flatten(saddle(), (10, 14))
+    xmin, ymin, xmax, ymax = f.bounds()
+    flat = f.flat.reshape(-1, 2)
+    assert (xmin, ymin) == tuple(flat.min(axis=0)) and (xmax, ymax) == tuple(flat.max(axis=0))
+
+
+def test_loops_flat_without_trimming_is_the_lattice_boundary():
+    f = flatten(cone_patch(), (8, 6))
+    (ring,) = f.loops_flat()
+    assert ring.shape == (2 * (8 + 6), 2)
+    np.testing.assert_array_equal(ring[0], f.flat[0, 0])
+    np.testing.assert_array_equal(ring[8], f.flat[8, 0])
+    np.testing.assert_array_equal(ring[14], f.flat[8, 6])
+    # counter-clockwise in the plane (the flat lattice keeps the uv orientation)
+    x, y = ring[:, 0], ring[:, 1]
+    assert 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0
+    (sampled,) = f.loops_flat(40)
+    assert sampled.shape == (40, 2) and not np.isnan(sampled).any()
+    with pytest.raises(FlattenError):
+        f.loops_flat(2)
+
+
+def test_loops_flat_of_a_trimmed_surface_keeps_the_trimmed_area():
+    trim = pytest.importorskip("gridkit.trim")
+    shapely = pytest.importorskip("shapely")
+    surface = sphere_patch()
+    angle = np.linspace(0, 2 * np.pi, 200, endpoint=False)
+    outer = np.column_stack([0.5 + 0.45 * np.cos(angle), 0.5 + 0.4 * np.sin(angle)])
+    hole = np.column_stack([0.55 + 0.1 * np.cos(angle), 0.45 + 0.15 * np.sin(angle)])
+    trimmed = trim.TrimmedSurface.from_uv(surface, outer, [hole])
+    f = flatten(trimmed, (40, 40))
+    assert f.trimmed is trimmed and f.surface is trimmed.surface
+    loops = f.loops_flat()
+    assert len(loops) == 2
+    for k, ring in enumerate(loops):
+        np.testing.assert_allclose(f.to_uv(ring), trimmed.loop_uv(k), atol=1e-9)
+    # equal-area flattening: the flat trimmed region has (nearly) the surface's trimmed area
+    flat_area = shapely.Polygon(loops[0], [loops[1]]).area
+    assert flat_area == pytest.approx(trimmed.area(), rel=2e-3)
+
+
+# ----------------------------------------------------------------------------------------
+# resolution, validation, value semantics
+# ----------------------------------------------------------------------------------------
+def test_default_resolution_makes_roughly_square_cells():
+    long_patch = cylinder_patch(angle=math.pi / 3, radius=1.0, height=4.0)   # 1.05 m x 4 m
+    n, m = default_resolution(long_patch)
+    assert 10 <= n < m <= 200
+    f = flatten(long_patch)
+    assert f.resolution == (n, m)
+    du = np.linalg.norm(np.diff(f.xyz, axis=0), axis=-1).mean()
+    dv = np.linalg.norm(np.diff(f.xyz, axis=1), axis=-1).mean()
+    assert 0.8 < du / dv < 1.25
+    # a very long strip is clamped to the sane range
+    assert default_resolution(cylinder_patch(angle=0.05, radius=1.0, height=20.0)) == (10, 200)
+
+
+@pytest.mark.parametrize("bad", [(1, 5), (5, 1), (5,), (2.5, 3), (True, 4), "ab", (3000, 3),
+                                 (4, 4, 4), 0, object()])
+def test_bad_resolution_raises_flatten_error(bad):
+    with pytest.raises(FlattenError, match="resolution"):
+        flatten(saddle(), bad)
+
+
+def test_bad_inputs_raise_flatten_error():
+    with pytest.raises(FlattenError, match="method"):
+        flatten(saddle(), (4, 4), method="arap")
+    with pytest.raises(FlattenError, match="NurbsSurface or a TrimmedSurface"):
+        flatten(object(), (4, 4))
+    with pytest.raises(FlattenError, match="length_weight"):
+        flatten(saddle(), (4, 4), length_weight=-1.0)
+    f = flatten(saddle(), (4, 4))
+    with pytest.raises(FlattenError, match=r"\(k, 2\)"):
+        f.to_flat(np.zeros((3, 3)))
+    with pytest.raises(FlattenError, match="NaN"):
+        f.to_uv([[np.nan, 0.0]])
+    assert issubclass(FlattenError, GridkitError)
+
+
+def test_flattening_is_immutable_and_deterministic():
+    a = flatten(saddle(), (16, 12))
+    b = flatten(saddle(), (16, 12))
+    assert np.array_equal(a.flat, b.flat)
+    for name in ("u", "v", "xyz", "flat"):
+        with pytest.raises(ValueError):
+            getattr(a, name)[0] = 0.0
+    with pytest.raises(AttributeError):
+        a.method = "lscm"
+    assert a.method == "equal_area" and a.xyz.shape == (17, 13, 3) and a.flat.shape == (17, 13, 2)
+    np.testing.assert_allclose(a.xyz, saddle().evaluate_grid(a.u, a.v))
+
+
+def test_flattening_validates_its_fields():
+    f = flatten(saddle(), (4, 4))
+    with pytest.raises(FlattenError):
+        Flattening(f.surface, None, f.u, f.v, f.xyz, f.flat[:-1], "equal_area")
+    with pytest.raises(FlattenError):
+        Flattening(f.surface, None, f.u[::-1], f.v, f.xyz, f.flat, "equal_area")
+    with pytest.raises(FlattenError):
+        Flattening(f.surface, None, f.u, f.v, f.xyz, f.flat, "other")
