@@ -344,7 +344,9 @@ def _minimise(step_fn: Any, value_fn: Any, target: np.ndarray, x: np.ndarray,
             trial = np.clip(xa[pending] + alpha * step[pending], lo, hi)
             diff = value_fn(trial) - ta[pending]
             ft = np.einsum("kd,kd->k", diff, diff)
-            ok = ft <= fa[pending]
+            # accept rounding-level increases so the last Newton step, which sharpens the
+            # parameters after the distance itself has converged, is not refused
+            ok = ft <= fa[pending] * (1 + 1e-15) + 1e-300
             chosen = pending[ok]
             x_new[chosen], f_new[chosen] = trial[ok], ft[ok]
             accepted[chosen] = True
@@ -353,9 +355,21 @@ def _minimise(step_fn: Any, value_fn: Any, target: np.ndarray, x: np.ndarray,
                 break
             alpha *= 0.5
         moved = np.max(np.abs(x_new - xa) / extent, axis=1)
-        done = ~accepted | (moved <= 1e-15) | (fa - f_new <= 1e-15 * fa)
+        # converged: the step is negligible, or no longer strictly decreases the distance
+        done = ~accepted | (moved <= 1e-15) | (f_new >= fa)
         x[active], f[active] = x_new, f_new
         active = active[~done]
+    if iterations > 1:
+        # polish: once the distance has converged to rounding, the parameters may still be
+        # off by ~sqrt(eps); two plain Newton steps, kept unless they lose more than rounding
+        # (rounding of the distance itself is ~eps times the coordinates' magnitude)
+        slack = 8 * np.finfo(float).eps * (np.max(np.abs(target), axis=1) + 1.0)
+        for _ in range(2):
+            trial = np.clip(x + step_fn(x, target), lo, hi)
+            diff = value_fn(trial) - target
+            ft = np.einsum("kd,kd->k", diff, diff)
+            keep = np.sqrt(ft) <= np.sqrt(f) + slack
+            x[keep], f[keep] = trial[keep], ft[keep]
     return x, f
 
 
@@ -1103,9 +1117,10 @@ class NurbsSurface:
         d = self._derivatives(uv, 1)
         n = np.cross(d[:, 1, 0], d[:, 0, 1])
         size = np.linalg.norm(n, axis=1)
-        scale = np.linalg.norm(d[:, 1, 0], axis=1) * np.linalg.norm(d[:, 0, 1], axis=1)
-        bad = size <= 1e-10 * np.maximum(scale, 1e-300)
-        bad |= size == 0
+        # degenerate where |Su x Sv| is negligible against the larger derivative squared
+        scale = np.maximum(np.linalg.norm(d[:, 1, 0], axis=1),
+                           np.linalg.norm(d[:, 0, 1], axis=1)) ** 2
+        bad = (size <= 1e-10 * scale) | (size == 0)
         if np.any(bad):
             (u0, u1), (v0, v1) = self.domain
             centre = np.array([(u0 + u1) / 2, (v0 + v1) / 2])
@@ -1122,8 +1137,9 @@ class NurbsSurface:
 
             (u0, u1), (v0, v1) = self.domain
             nu, nv = self.count
-            u = np.linspace(u0, u1, int(np.clip(8 * nu, 32, 200)))
-            v = np.linspace(v0, v1, int(np.clip(8 * nv, 32, 200)))
+            # dense enough for strongly rational or wavy nets; built once per surface
+            u = np.linspace(u0, u1, int(np.clip(16 * nu, 64, 256)))
+            v = np.linspace(v0, v1, int(np.clip(16 * nv, 64, 256)))
             grid = np.stack(np.meshgrid(u, v, indexing="ij"), axis=-1).reshape(-1, 2)
             xyz = self.evaluate_grid(u, v).reshape(-1, 3)
             self._cache["samples"] = (grid, cKDTree(xyz))

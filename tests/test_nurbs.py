@@ -1,0 +1,813 @@
+"""Tests of gridkit.nurbs: geomdl as oracle, finite differences, exact conics, validation."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from gridkit.errors import (
+    DegreeError,
+    KnotVectorError,
+    NurbsError,
+    ShapeError,
+    WeightError,
+)
+from gridkit.nurbs import NurbsCurve, NurbsSurface
+
+geomdl_nurbs = pytest.importorskip("geomdl.NURBS")
+
+
+# ----------------------------------------------------------------------------------------
+# helpers
+# ----------------------------------------------------------------------------------------
+def random_knots(rng: np.random.Generator, degree: int, count: int, lo: float = 0.0,
+                 hi: float = 1.0, repeat: bool = False) -> np.ndarray:
+    inner = np.sort(rng.uniform(lo, hi, count - degree - 1))
+    if repeat and inner.size >= 2 and degree >= 2:
+        inner[1] = inner[0]  # a double interior knot
+    return np.concatenate([np.full(degree + 1, lo), inner, np.full(degree + 1, hi)])
+
+
+def random_surface(seed: int, degree_u: int = 3, degree_v: int = 2, nu: int = 7, nv: int = 6,
+                   domain=((0.0, 1.0), (0.0, 1.0))) -> NurbsSurface:
+    rng = np.random.default_rng(seed)
+    (u0, u1), (v0, v1) = domain
+    return NurbsSurface(
+        degree_u, degree_v,
+        random_knots(rng, degree_u, nu, u0, u1, repeat=True),
+        random_knots(rng, degree_v, nv, v0, v1),
+        rng.normal(size=(nu, nv, 3)),
+        rng.uniform(0.3, 3.0, size=(nu, nv)),
+    )
+
+
+def random_curve(seed: int, dim: int = 3, degree: int = 3, count: int = 9,
+                 rational: bool = True) -> NurbsCurve:
+    rng = np.random.default_rng(seed)
+    weights = rng.uniform(0.3, 3.0, count) if rational else None
+    return NurbsCurve(degree, random_knots(rng, degree, count, repeat=True),
+                      rng.normal(size=(count, dim)), weights)
+
+
+def geomdl_surface(surface: NurbsSurface):
+    """Build the geomdl oracle directly from weighted control points (x*w, y*w, z*w, w)."""
+    nu, nv = surface.control_points.shape[:2]
+    w = surface.weights
+    weighted = np.concatenate([surface.control_points * w[..., None], w[..., None]], axis=2)
+    g = geomdl_nurbs.Surface(normalize_kv=False)
+    g.degree_u, g.degree_v = surface.degree_u, surface.degree_v
+    g.set_ctrlpts(weighted.reshape(-1, 4).tolist(), nu, nv)
+    g.knotvector_u = surface.knots_u.tolist()
+    g.knotvector_v = surface.knots_v.tolist()
+    return g
+
+
+def geomdl_curve(curve: NurbsCurve):
+    w = curve.weights
+    g = geomdl_nurbs.Curve(normalize_kv=False)
+    g.degree = curve.degree
+    g.ctrlptsw = np.column_stack([curve.control_points * w[:, None], w]).tolist()
+    g.knotvector = curve.knots.tolist()
+    return g
+
+
+def relative_error(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.max(np.abs(a - b)) / max(1.0, float(np.max(np.abs(b)))))
+
+
+# ----------------------------------------------------------------------------------------
+# evaluation against geomdl
+# ----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("seed, degrees, counts", [
+    (0, (3, 3), (7, 6)), (1, (2, 3), (5, 8)), (2, (1, 4), (4, 7)), (3, (3, 2), (10, 4)),
+])
+def test_surface_derivatives_match_geomdl(seed, degrees, counts):
+    surface = random_surface(seed, *degrees, *counts)
+    oracle = geomdl_surface(surface)
+    rng = np.random.default_rng(100 + seed)
+    uv = rng.uniform(0.0, 1.0, size=(40, 2))
+    uv[:4] = [[0, 0], [1, 1], [0, 1], [1, 0.37]]
+    uv[4] = [surface.knots_u[degrees[0] + 1], 0.5]  # exactly on a knot
+    ours = surface.derivatives(uv, order=2)
+    worst = 0.0
+    for k, (u, v) in enumerate(uv):
+        ref = np.array(oracle.derivatives(u, v, order=2))
+        for i in range(3):
+            for j in range(3 - i):
+                worst = max(worst, relative_error(ours[k, i, j], ref[i, j]))
+    assert worst < 1e-9
+    points = surface.evaluate(uv)
+    ref_points = np.array(oracle.evaluate_list([tuple(p) for p in uv]))
+    assert relative_error(points, ref_points) < 1e-9
+    # entries above the order are zero, order 0 is the point
+    assert np.all(ours[:, 1, 2] == 0) and np.all(ours[:, 2, 1] == 0) and np.all(ours[:, 2, 2] == 0)
+    np.testing.assert_allclose(ours[:, 0, 0], points, atol=1e-14)
+
+
+def test_surface_on_nonunit_domain_matches_geomdl():
+    surface = random_surface(7, domain=((-2.0, 3.0), (10.0, 10.5)))
+    oracle = geomdl_surface(surface)
+    rng = np.random.default_rng(7)
+    uv = np.column_stack([rng.uniform(-2, 3, 20), rng.uniform(10, 10.5, 20)])
+    ours = surface.derivatives(uv, 2)
+    for k, (u, v) in enumerate(uv):
+        ref = np.array(oracle.derivatives(u, v, order=2))
+        for i in range(3):
+            for j in range(3 - i):
+                assert relative_error(ours[k, i, j], ref[i, j]) < 1e-9
+
+
+@pytest.mark.parametrize("seed, dim, degree, count", [
+    (0, 3, 3, 9), (1, 2, 2, 6), (2, 3, 1, 4), (3, 2, 5, 11), (4, 3, 4, 5),
+])
+def test_curve_derivatives_match_geomdl(seed, dim, degree, count):
+    curve = random_curve(seed, dim, degree, count)
+    oracle = geomdl_curve(curve)
+    t = np.random.default_rng(seed).uniform(0, 1, 40)
+    t[:3] = [0.0, 1.0, curve.knots[degree + 1]]
+    ours = curve.derivatives(t, order=2)
+    assert ours.shape == (40, 3, dim)
+    for k, tk in enumerate(t):
+        ref = np.array(oracle.derivatives(tk, order=2))
+        assert relative_error(ours[k], ref) < 1e-9
+    np.testing.assert_allclose(curve.evaluate(t), ours[:, 0], atol=1e-14)
+
+
+def test_evaluate_grid_matches_evaluate():
+    surface = random_surface(11, nu=9, nv=8)
+    u = np.linspace(0, 1, 13)
+    v = np.linspace(0, 1, 17) ** 2
+    grid = surface.evaluate_grid(u, v)
+    uv = np.stack(np.meshgrid(u, v, indexing="ij"), axis=-1).reshape(-1, 2)
+    assert grid.shape == (13, 17, 3)
+    np.testing.assert_allclose(grid.reshape(-1, 3), surface.evaluate(uv), atol=1e-13)
+    # non-rational fast path too
+    plain = dataclasses.replace(surface, weights=None)
+    np.testing.assert_allclose(plain.evaluate_grid(u, v).reshape(-1, 3), plain.evaluate(uv),
+                               atol=1e-13)
+
+
+def test_scalar_and_single_point_inputs():
+    curve = random_curve(5)
+    assert curve.evaluate(0.3).shape == (1, 3)
+    surface = random_surface(5)
+    assert surface.evaluate([0.2, 0.4]).shape == (1, 3)
+    assert surface.derivatives([[0.2, 0.4]], order=3).shape == (1, 4, 4, 3)
+
+
+def test_parameters_outside_domain_are_clamped():
+    curve = random_curve(6)
+    np.testing.assert_array_equal(curve.evaluate([-1.0, 2.0]), curve.evaluate([0.0, 1.0]))
+    surface = random_surface(6)
+    np.testing.assert_array_equal(surface.evaluate([[-0.5, 1.5]]), surface.evaluate([[0, 1]]))
+
+
+# ----------------------------------------------------------------------------------------
+# derivatives against finite differences
+# ----------------------------------------------------------------------------------------
+def test_surface_derivatives_match_finite_differences():
+    surface = random_surface(21, 3, 3, 6, 6)
+    rng = np.random.default_rng(21)
+    uv = rng.uniform(0.05, 0.95, size=(50, 2))
+    h = 1e-6
+    d = surface.derivatives(uv, order=2)
+    eu, ev = np.array([h, 0.0]), np.array([0.0, h])
+    su = (surface.evaluate(uv + eu) - surface.evaluate(uv - eu)) / (2 * h)
+    sv = (surface.evaluate(uv + ev) - surface.evaluate(uv - ev)) / (2 * h)
+    first_u = lambda x: surface.derivatives(x, 1)[:, 1, 0]  # noqa: E731
+    first_v = lambda x: surface.derivatives(x, 1)[:, 0, 1]  # noqa: E731
+    suu = (first_u(uv + eu) - first_u(uv - eu)) / (2 * h)
+    suv = (first_u(uv + ev) - first_u(uv - ev)) / (2 * h)
+    svv = (first_v(uv + ev) - first_v(uv - ev)) / (2 * h)
+    # the random knots may put a knot within h of a sample: skip those few points
+    span_u = np.searchsorted(surface.knots_u, uv[:, 0] + h) - np.searchsorted(
+        surface.knots_u, uv[:, 0] - h)
+    span_v = np.searchsorted(surface.knots_v, uv[:, 1] + h) - np.searchsorted(
+        surface.knots_v, uv[:, 1] - h)
+    ok = (span_u == 0) & (span_v == 0)
+    assert ok.sum() > 40
+    for ours, fd in ((d[:, 1, 0], su), (d[:, 0, 1], sv), (d[:, 2, 0], suu),
+                     (d[:, 1, 1], suv), (d[:, 0, 2], svv)):
+        scale = np.max(np.abs(fd[ok]))
+        assert np.max(np.abs(ours[ok] - fd[ok])) < 1e-5 * max(scale, 1.0)
+
+
+def test_curve_derivatives_match_finite_differences():
+    curve = random_curve(22, dim=3, degree=4, count=8)
+    t = np.random.default_rng(22).uniform(0.05, 0.95, 60)
+    h = 1e-6
+    t = t[np.searchsorted(curve.knots, t + h) == np.searchsorted(curve.knots, t - h)]
+    d = curve.derivatives(t, order=2)
+    d1 = (curve.evaluate(t + h) - curve.evaluate(t - h)) / (2 * h)
+    d2 = (curve.derivatives(t + h, 1)[:, 1] - curve.derivatives(t - h, 1)[:, 1]) / (2 * h)
+    assert relative_error(d[:, 1], d1) < 1e-6
+    assert relative_error(d[:, 2], d2) < 1e-5
+
+
+def test_high_order_derivatives_vanish_above_degree():
+    curve = random_curve(23, degree=2, count=5, rational=False)
+    d = curve.derivatives(np.linspace(0, 1, 7), order=4)
+    assert np.all(d[:, 3:] == 0)
+
+
+# ----------------------------------------------------------------------------------------
+# exact cases: sphere, cylinder, circle
+# ----------------------------------------------------------------------------------------
+CENTER = np.array([0.3, -1.2, 2.0])
+RADIUS = 2.5
+
+
+@pytest.fixture(scope="module")
+def sphere() -> NurbsSurface:
+    return NurbsSurface.sphere(CENTER, RADIUS)
+
+
+def test_sphere_points_are_at_exact_radius(sphere):
+    rng = np.random.default_rng(31)
+    uv = np.vstack([rng.uniform(0, 1, (2000, 2)), [[0, 0], [1, 1], [0.5, 0], [0.25, 0.5]]])
+    radius = np.linalg.norm(sphere.evaluate(uv) - CENTER, axis=1)
+    assert np.max(np.abs(radius - RADIUS)) < 1e-12
+    grid = sphere.evaluate_grid(np.linspace(0, 1, 51), np.linspace(0, 1, 61))
+    assert np.max(np.abs(np.linalg.norm(grid - CENTER, axis=2) - RADIUS)) < 1e-12
+
+
+def test_sphere_normals_are_radial_and_outward(sphere):
+    rng = np.random.default_rng(32)
+    uv = np.vstack([rng.uniform(0, 1, (300, 2)), [[0.0, 0.3], [1.0, 0.8]]])  # incl. poles
+    normals = sphere.normals(uv)
+    radial = (sphere.evaluate(uv) - CENTER) / RADIUS
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-12)
+    assert np.max(np.abs(normals[:-2] - radial[:-2])) < 1e-9
+    assert np.max(np.abs(normals[-2:] - radial[-2:])) < 1e-5  # poles: nudged normal
+
+
+def test_sphere_closest_points_give_exact_distance(sphere):
+    rng = np.random.default_rng(33)
+    directions = rng.normal(size=(3000, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    distances = rng.uniform(0.05, 3.0, 3000) * RADIUS
+    query = CENTER + directions * distances[:, None]
+    axis = CENTER + np.array([[0, 0, 0.5], [0, 0, -4.0], [0, 0, 1e-3], [1e-9, 0, 3.0]])
+    query = np.vstack([query, axis])
+    uv, points, distance = sphere.closest_points(query)
+    exact = np.abs(np.linalg.norm(query - CENTER, axis=1) - RADIUS)
+    assert np.max(np.abs(distance - exact)) < 1e-8
+    assert np.all((uv >= 0) & (uv <= 1))
+    np.testing.assert_allclose(distance, np.linalg.norm(points - query, axis=1), atol=1e-15)
+    np.testing.assert_allclose(np.linalg.norm(points - CENTER, axis=1), RADIUS, atol=1e-12)
+
+
+def test_sphere_warm_start_and_project_step(sphere):
+    rng = np.random.default_rng(34)
+    uv_true = rng.uniform(0.1, 0.9, (500, 2))
+    on = sphere.evaluate(uv_true)
+    query = CENTER + (on - CENTER) * rng.uniform(0.7, 1.3, (500, 1))
+    exact = np.abs(np.linalg.norm(query - CENTER, axis=1) - RADIUS)
+    start = np.clip(uv_true + rng.uniform(-0.03, 0.03, (500, 2)), 0, 1)
+    _, _, distance = sphere.closest_points(query, uv0=start)
+    assert np.max(np.abs(distance - exact)) < 1e-8
+    uv = start
+    previous = np.linalg.norm(sphere.evaluate(uv) - query, axis=1)
+    for _ in range(6):
+        uv = sphere.project_step(query, uv)
+        now = np.linalg.norm(sphere.evaluate(uv) - query, axis=1)
+        assert np.all(now <= previous + 1e-15)  # never moves away
+        previous = now
+    assert np.max(np.abs(previous - exact)) < 1e-8  # Newton converges from a warm start
+
+
+def test_cylinder_exact_radius_and_closest_points():
+    cylinder = NurbsSurface.cylinder((1.0, 2.0, -1.0), 1.5, 4.0)
+    rng = np.random.default_rng(35)
+    points = cylinder.evaluate(rng.uniform(0, 1, (1000, 2)))
+    assert np.max(np.abs(np.hypot(points[:, 0] - 1, points[:, 1] - 2) - 1.5)) < 1e-12
+    query = np.column_stack([rng.uniform(-3, 5, 1000), rng.uniform(-2, 6, 1000),
+                             rng.uniform(-0.9, 2.9, 1000)])
+    _, _, distance = cylinder.closest_points(query)
+    exact = np.abs(np.hypot(query[:, 0] - 1, query[:, 1] - 2) - 1.5)
+    assert np.max(np.abs(distance - exact)) < 1e-8
+
+
+def test_surface_closest_points_clamped_to_boundary():
+    # points beyond a corner of a flat patch project to the corner / edges
+    plane = NurbsSurface(1, 1, [0, 0, 1, 1], [0, 0, 1, 1],
+                         np.array([[[0, 0, 0], [0, 1, 0]], [[1, 0, 0], [1, 1, 0]]], float))
+    query = np.array([[2.0, 3.0, 1.0], [-1.0, 0.5, -2.0], [0.25, 0.75, 0.5]])
+    uv, points, distance = plane.closest_points(query)
+    np.testing.assert_allclose(uv, [[1, 1], [0, 0.5], [0.25, 0.75]], atol=1e-12)
+    np.testing.assert_allclose(distance, [math.sqrt(1 + 4 + 1), math.sqrt(1 + 4), 0.5],
+                               atol=1e-12)
+
+
+def test_random_surface_closest_points_beat_dense_sampling():
+    # a gently curved rational roof-like surface (the intended use), 10 m x 8 m
+    rng = np.random.default_rng(36)
+    nu, nv = 7, 6
+    grid = np.stack(np.meshgrid(np.linspace(0, 10, nu), np.linspace(0, 8, nv), indexing="ij"),
+                    axis=-1)
+    net = np.concatenate([grid, rng.uniform(0, 3, (nu, nv, 1))], axis=2)
+    surface = NurbsSurface(3, 3, random_knots(rng, 3, nu), random_knots(rng, 3, nv), net,
+                           rng.uniform(0.5, 2.0, (nu, nv)))
+    query = surface.evaluate(rng.uniform(0, 1, (300, 2))) + rng.normal(scale=0.5,
+                                                                       size=(300, 3))
+    uv, points, distance = surface.closest_points(query)
+    dense = surface.evaluate_grid(np.linspace(0, 1, 400), np.linspace(0, 1, 400))
+    from scipy.spatial import cKDTree
+
+    brute, _ = cKDTree(dense.reshape(-1, 3)).query(query)
+    assert np.all(distance <= brute + 1e-12)
+    # first-order optimality at interior solutions
+    d = surface.derivatives(uv, 1)
+    r = points - query
+    interior = np.all((uv > 1e-9) & (uv < 1 - 1e-9), axis=1)
+    g = np.column_stack([np.einsum("kd,kd->k", d[:, 1, 0], r),
+                         np.einsum("kd,kd->k", d[:, 0, 1], r)])
+    assert np.max(np.abs(g[interior])) < 1e-10
+
+
+def test_circle_is_exact():
+    circle = NurbsCurve.circle((1.0, 2.0), 0.7)
+    assert circle.domain == (0.0, 1.0) and circle.count == 9 and circle.is_rational
+    t = np.linspace(0, 1, 1001)
+    points = circle.evaluate(t)
+    assert np.max(np.abs(np.linalg.norm(points - [1, 2], axis=1) - 0.7)) < 1e-14
+    angle = np.unwrap(np.arctan2(points[:, 1] - 2, points[:, 0] - 1))
+    assert np.all(np.diff(angle) > 0)  # counter-clockwise
+    assert circle.is_closed()
+    assert abs(circle.length() - 2 * math.pi * 0.7) < 1e-10 * 2 * math.pi * 0.7
+    circle3 = NurbsCurve.circle((0.0, 0.0, 5.0), 2.0)
+    assert circle3.dim == 3 and np.allclose(circle3.evaluate(t)[:, 2], 5.0)
+
+
+def test_curve_closest_points_on_circle():
+    circle = NurbsCurve.circle((1.0, 2.0), 0.7)
+    rng = np.random.default_rng(41)
+    query = rng.normal(size=(2000, 2)) + [1, 2]
+    t, points, distance = circle.closest_points(query)
+    exact = np.abs(np.linalg.norm(query - [1, 2], axis=1) - 0.7)
+    assert np.max(np.abs(distance - exact)) < 1e-10
+    t2, _, distance2 = circle.closest_points(query, t0=np.clip(t + 0.01, 0, 1))
+    assert np.max(np.abs(distance2 - exact)) < 1e-10
+    t3 = circle.project_step(query, np.clip(t + 0.001, 0, 1))
+    assert np.all(np.linalg.norm(circle.evaluate(t3) - query, axis=1) <= np.linalg.norm(
+        circle.evaluate(np.clip(t + 0.001, 0, 1)) - query, axis=1) + 1e-15)
+
+
+def test_curve_closest_points_clamped_at_ends():
+    line = NurbsCurve.polyline([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]])
+    t, points, distance = line.closest_points([[-1.0, 1.0, 0.0], [3.0, 0.0, 0.0], [1, 1, 1]])
+    np.testing.assert_allclose(t, [0.0, 2.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(distance, [math.sqrt(2), 1.0, math.sqrt(2)], atol=1e-12)
+
+
+# ----------------------------------------------------------------------------------------
+# curve lengths, division, editing
+# ----------------------------------------------------------------------------------------
+def test_length_of_polyline_and_rational_curve():
+    line = NurbsCurve.polyline([[0, 0], [3, 4], [3, 10]])
+    assert line.domain == (0.0, 11.0)
+    assert line.length() == pytest.approx(11.0, rel=1e-14)
+    curve = random_curve(51)
+    # compare with a very fine chord sum (error ~ L h^2 / 24 kappa)
+    fine = curve.evaluate(np.linspace(0, 1, 400_001))
+    chord = np.sum(np.linalg.norm(np.diff(fine, axis=0), axis=1))
+    assert curve.length() == pytest.approx(chord, rel=1e-7)
+    assert curve.length() >= chord
+
+
+def test_arc_length_and_param_at_length_are_inverse():
+    curve = random_curve(52, dim=2)
+    total = curve.length()
+    s = np.linspace(0, total, 200)
+    t = curve.param_at_length(s)
+    assert np.all(np.diff(t) > 0)
+    np.testing.assert_allclose(curve.arc_length(t), s, atol=1e-11 * total)
+    assert curve.arc_length(np.array([1.0]))[0] == pytest.approx(total, rel=1e-13)
+    assert curve.arc_length(0.0)[0] == 0.0
+
+
+def test_divide_by_count_gives_equal_arcs():
+    curve = random_curve(53)
+    t, points = curve.divide_by_count(12)
+    assert t.shape == (13,) and points.shape == (13, 3)
+    assert t[0] == 0.0 and t[-1] == 1.0
+    arcs = np.diff(curve.arc_length(t))
+    np.testing.assert_allclose(arcs, curve.length() / 12, rtol=1e-10)
+    np.testing.assert_allclose(points, curve.evaluate(t))
+
+
+def test_divide_by_length():
+    circle = NurbsCurve.circle((0.0, 0.0), 1.0)
+    t, points = circle.divide_by_length(1.0)
+    arcs = np.diff(circle.arc_length(t))
+    assert t.shape == (8,)  # 2 pi = 6 full steps + a shorter last piece, ends included
+    np.testing.assert_allclose(arcs[:-1], 1.0, rtol=1e-10)
+    assert arcs[-1] == pytest.approx(2 * math.pi - 6, rel=1e-9)
+    square = NurbsCurve.polyline([[0, 0], [1, 0], [1, 1], [0, 1]], closed=True)
+    t, points = square.divide_by_length(0.5)  # exact multiple: no sliver at the end
+    assert t.shape == (9,)
+    np.testing.assert_allclose(points[-1], [0, 0], atol=1e-12)
+    t, points = square.divide_by_length(10.0)  # longer than the curve: just the ends
+    assert t.shape == (2,)
+
+
+def test_extend_adds_tangent_lines():
+    curve = random_curve(54, dim=2, degree=3, count=7)
+    extended = curve.extend(start=0.4, end=0.25)
+    (t0, t1), (e0, e1) = curve.domain, extended.domain
+    assert e0 < t0 and e1 > t1 and extended.degree == curve.degree
+    assert extended.length() == pytest.approx(curve.length() + 0.65, rel=1e-10)
+    t = np.linspace(t0, t1, 101)
+    np.testing.assert_allclose(extended.evaluate(t), curve.evaluate(t), atol=1e-12)
+    ends = curve.derivatives([t0, t1], 1)
+    tangent = ends[:, 1] / np.linalg.norm(ends[:, 1], axis=1, keepdims=True)
+    np.testing.assert_allclose(extended.evaluate(e0)[0], ends[0, 0] - 0.4 * tangent[0],
+                               atol=1e-12)
+    np.testing.assert_allclose(extended.evaluate(e1)[0], ends[1, 0] + 0.25 * tangent[1],
+                               atol=1e-12)
+    # the extension is straight and joins C1 (same first derivative at the joint)
+    line = extended.evaluate(np.linspace(e0, t0, 9)) - ends[0, 0]
+    cross = line[:, 0] * tangent[0, 1] - line[:, 1] * tangent[0, 0]
+    assert np.max(np.abs(cross)) < 1e-12
+    np.testing.assert_allclose(extended.derivatives(t0, 1)[0, 1], ends[0, 1], rtol=1e-10)
+    only_end = curve.extend(end=1.0)
+    assert only_end.domain[0] == t0 and only_end.domain[1] > t1
+    assert curve.extend() == curve
+    with pytest.raises(NurbsError):
+        curve.extend(start=-1.0)
+
+
+def test_reversed_and_is_closed():
+    curve = random_curve(55)
+    back = curve.reversed()
+    t = np.linspace(0, 1, 50)
+    np.testing.assert_allclose(back.evaluate(1 - t), curve.evaluate(t), atol=1e-13)
+    assert back.reversed() == curve
+    assert not curve.is_closed()
+    assert NurbsCurve.polyline([[0, 0], [1, 0], [0, 1]], closed=True).is_closed()
+
+
+def test_polyline_and_sample():
+    line = NurbsCurve.polyline([[0, 0, 0], [1, 0, 0], [1, 0, 0], [1, 2, 0]])
+    assert line.degree == 1 and line.count == 3  # duplicate dropped
+    np.testing.assert_allclose(line.evaluate([0.5, 2.0]), [[0.5, 0, 0], [1, 1, 0]])
+    samples = line.sample(4)
+    assert samples.shape == (4, 3)
+    np.testing.assert_allclose(samples[[0, -1]], [[0, 0, 0], [1, 2, 0]])
+
+
+def test_interpolate_passes_through_points():
+    rng = np.random.default_rng(56)
+    points = np.cumsum(rng.uniform(0.2, 1.0, (15, 3)), axis=0)
+    curve = NurbsCurve.interpolate(points)
+    chord = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    params = np.concatenate([[0], np.cumsum(chord)]) / chord.sum()
+    np.testing.assert_allclose(curve.evaluate(params), points, atol=1e-12)
+    assert curve.degree == 3 and curve.domain == (0.0, 1.0)
+    assert NurbsCurve.interpolate(points[:3]).degree == 2
+    with pytest.raises(ShapeError):
+        NurbsCurve.interpolate([[0, 0], [0, 0], [1, 1]])
+
+
+# ----------------------------------------------------------------------------------------
+# fitting and geomdl conversion
+# ----------------------------------------------------------------------------------------
+def test_fit_recovers_cubic_polynomial_exactly():
+    u = np.linspace(0, 2, 25)
+    v = np.linspace(-1, 1, 20)
+    uu, vv = np.meshgrid(u, v, indexing="ij")
+    height = uu**3 - 2 * uu * vv**2 + vv - 0.5
+    points = np.stack([uu, vv, height], axis=-1)
+    surface = NurbsSurface.fit(points, 6, 5, u=u, v=v)
+    assert surface.domain == ((0.0, 2.0), (-1.0, 1.0))
+    rng = np.random.default_rng(61)
+    uv = np.column_stack([rng.uniform(0, 2, 200), rng.uniform(-1, 1, 200)])
+    xyz = surface.evaluate(uv)
+    exact = uv[:, 0] ** 3 - 2 * uv[:, 0] * uv[:, 1] ** 2 + uv[:, 1] - 0.5
+    np.testing.assert_allclose(xyz[:, :2], uv, atol=1e-12)
+    np.testing.assert_allclose(xyz[:, 2], exact, atol=1e-11)
+
+
+def test_fit_approximates_smooth_function():
+    u = np.linspace(0, 1, 60)
+    v = np.linspace(0, 1, 50)
+    uu, vv = np.meshgrid(u, v, indexing="ij")
+    points = np.stack([10 * uu, 8 * vv, np.sin(3 * uu) * np.cos(2 * vv)], axis=-1)
+    surface = NurbsSurface.fit(points, 14, 12)
+    rng = np.random.default_rng(62)
+    uv = rng.uniform(0, 1, (300, 2))
+    xyz = surface.evaluate(uv)
+    exact = np.sin(3 * uv[:, 0]) * np.cos(2 * uv[:, 1])
+    assert np.max(np.abs(xyz[:, 2] - exact)) < 1e-5
+    with pytest.raises(DegreeError):
+        NurbsSurface.fit(points, 3, 12)
+    with pytest.raises(NurbsError):
+        NurbsSurface.fit(points, 61, 12)
+    with pytest.raises(ShapeError):
+        NurbsSurface.fit(points[..., :2], 10, 10)
+
+
+@pytest.mark.parametrize("rational", [True, False])
+def test_curve_geomdl_round_trip(rational):
+    curve = random_curve(71, dim=3, rational=rational)
+    curve = NurbsCurve(curve.degree, curve.knots * 3.0 - 1.0, curve.control_points,
+                       curve.weights)  # a non-unit domain survives
+    g = curve.to_geomdl()
+    assert bool(g.rational) == rational
+    back = NurbsCurve.from_geomdl(g)
+    assert back.degree == curve.degree and np.array_equal(back.knots, curve.knots)
+    assert (back.weights is None) == (not rational)
+    if rational:  # coordinates go through x * w / w: equal to rounding
+        np.testing.assert_allclose(back.weights, curve.weights, rtol=1e-15)
+        np.testing.assert_allclose(back.control_points, curve.control_points, rtol=1e-14,
+                                   atol=1e-15)
+    else:
+        assert back == curve
+    t = np.linspace(-1.0, 2.0, 11)
+    np.testing.assert_allclose(np.array(g.evaluate_list(t.tolist())), curve.evaluate(t),
+                               atol=1e-12)
+    if rational:  # geomdl stores weighted coordinates (x*w, y*w, z*w, w)
+        np.testing.assert_allclose(np.array(g.ctrlptsw)[:, :3],
+                                   curve.control_points * curve.weights[:, None])
+        np.testing.assert_allclose(g.weights, curve.weights)
+        np.testing.assert_allclose(np.array(g.ctrlpts), curve.control_points)
+
+
+@pytest.mark.parametrize("rational", [True, False])
+def test_surface_geomdl_round_trip(rational):
+    surface = random_surface(72, domain=((0.0, 4.0), (-1.0, 1.0)))
+    if not rational:
+        surface = dataclasses.replace(surface, weights=None)
+    g = surface.to_geomdl()
+    back = NurbsSurface.from_geomdl(g)
+    assert np.array_equal(back.knots_u, surface.knots_u)
+    assert np.array_equal(back.knots_v, surface.knots_v)
+    assert (back.degree_u, back.degree_v) == (surface.degree_u, surface.degree_v)
+    np.testing.assert_allclose(back.control_points, surface.control_points, rtol=1e-14,
+                               atol=1e-15)
+    if rational:
+        np.testing.assert_allclose(back.weights, surface.weights, rtol=1e-15)
+    else:
+        assert back == surface
+    uv = [(0.5, 0.2), (3.9, -0.9)]
+    np.testing.assert_allclose(np.array(g.evaluate_list(uv)), surface.evaluate(uv),
+                               atol=1e-12)
+
+
+def test_from_geomdl_reads_geomdl_built_nurbs():
+    g = geomdl_nurbs.Curve()
+    g.degree = 2
+    g.ctrlpts = [[0, 0], [1, 1], [2, 0]]
+    g.weights = [1.0, 2.0, 1.0]
+    g.knotvector = [0, 0, 0, 1, 1, 1]
+    curve = NurbsCurve.from_geomdl(g)
+    np.testing.assert_allclose(curve.control_points, [[0, 0], [1, 1], [2, 0]])
+    np.testing.assert_allclose(curve.weights, [1, 2, 1])
+    np.testing.assert_allclose(curve.evaluate(0.5)[0], g.evaluate_single(0.5), atol=1e-14)
+    with pytest.raises(NurbsError):
+        NurbsCurve.from_geomdl(object())
+
+
+def test_import_does_not_load_geomdl():
+    code = "import sys, gridkit.nurbs; print('geomdl' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "False"
+
+
+# ----------------------------------------------------------------------------------------
+# immutability and validation
+# ----------------------------------------------------------------------------------------
+def test_values_are_frozen_and_read_only():
+    curve = random_curve(81)
+    surface = random_surface(81)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        curve.degree = 2
+    with pytest.raises(ValueError):
+        curve.control_points[0, 0] = 1.0
+    with pytest.raises(ValueError):
+        surface.weights[0, 0] = 1.0
+    with pytest.raises(ValueError):
+        surface.knots_u[0] = -1.0
+    source = np.array([[0.0, 0.0], [1.0, 0.0]])
+    line = NurbsCurve(1, [0, 0, 1, 1], source)
+    source[0, 0] = 5.0  # the value owns a copy
+    assert line.control_points[0, 0] == 0.0
+    assert hash(curve) == hash(random_curve(81)) and curve == random_curve(81)
+
+
+VALID_KNOTS = [0.0, 0.0, 0.0, 0.0, 0.4, 1.0, 1.0, 1.0, 1.0]
+VALID_POINTS = np.arange(15, dtype=float).reshape(5, 3)
+
+
+@pytest.mark.parametrize("kwargs, error", [
+    ({"degree": 0}, DegreeError),
+    ({"degree": -2}, DegreeError),
+    ({"degree": 2.5}, DegreeError),
+    ({"degree": True}, DegreeError),
+    ({"degree": 5}, DegreeError),  # needs 6 control points
+    ({"knots": VALID_KNOTS[:-1]}, KnotVectorError),
+    ({"knots": VALID_KNOTS + [1.0]}, KnotVectorError),
+    ({"knots": [0, 0, 0, 0, 0.6, 0.4, 1, 1, 1]}, KnotVectorError),  # decreasing
+    ({"knots": [0, 0, 0, 0.1, 0.4, 1, 1, 1, 1]}, KnotVectorError),  # not clamped
+    ({"knots": [0, 0, 0, 0, 0.4, 0.9, 1, 1, 1]}, KnotVectorError),  # not clamped at end
+    ({"knots": [0, 0, 0, 0, 0.4, 1, 1, 1, 1.5]}, KnotVectorError),
+    ({"knots": [1, 1, 1, 1, 1, 1, 1, 1, 1]}, KnotVectorError),  # empty domain
+    ({"knots": [0, 0, 0, 0, np.nan, 1, 1, 1, 1]}, KnotVectorError),
+    ({"knots": [[0, 0, 0, 0, 0.4, 1, 1, 1, 1]]}, KnotVectorError),
+    ({"knots": "abc"}, KnotVectorError),
+    ({"weights": [1, 1, 0, 1, 1]}, WeightError),
+    ({"weights": [1, 1, -1, 1, 1]}, WeightError),
+    ({"weights": [1, 1, np.nan, 1, 1]}, WeightError),
+    ({"weights": [1, 1, np.inf, 1, 1]}, WeightError),
+    ({"weights": [1, 1, 1, 1]}, WeightError),
+    ({"weights": [[1, 1, 1, 1, 1]]}, WeightError),
+    ({"control_points": np.full((5, 3), np.nan)}, ShapeError),
+    ({"control_points": np.ones((5, 4))}, ShapeError),
+    ({"control_points": np.ones(15)}, ShapeError),
+    ({"control_points": [[0, 0, 0], [1, 1]]}, ShapeError),  # ragged
+    ({"control_points": [["a", "b", "c"]] * 5}, ShapeError),
+])
+def test_curve_validation_errors(kwargs, error):
+    args = {"degree": 3, "knots": VALID_KNOTS, "control_points": VALID_POINTS, "weights": None}
+    args.update(kwargs)
+    with pytest.raises(error) as info:
+        NurbsCurve(**args)
+    message = str(info.value)
+    assert message and "\n" not in message
+
+
+def test_interior_knot_multiplicity_above_degree_is_rejected():
+    with pytest.raises(KnotVectorError, match="multiplicity"):
+        NurbsCurve(2, [0, 0, 0, 0.5, 0.5, 0.5, 1, 1, 1], np.zeros((6, 2)))
+
+
+def test_surface_validation_errors():
+    good = random_surface(90)
+    base = dict(degree_u=good.degree_u, degree_v=good.degree_v, knots_u=good.knots_u,
+                knots_v=good.knots_v, control_points=good.control_points, weights=good.weights)
+    cases = [
+        ({"control_points": good.control_points[..., :2]}, ShapeError),
+        ({"control_points": good.control_points[0]}, ShapeError),
+        ({"weights": good.weights[:, :-1]}, WeightError),
+        ({"weights": -good.weights}, WeightError),
+        ({"knots_u": good.knots_v}, KnotVectorError),
+        ({"knots_v": good.knots_v[::-1]}, KnotVectorError),
+        ({"degree_u": 0}, DegreeError),
+        ({"degree_v": 9}, DegreeError),
+    ]
+    for change, error in cases:
+        with pytest.raises(error):
+            NurbsSurface(**{**base, **change})
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, "x", [[0.1, 0.2]], np.zeros((2, 2))])
+def test_curve_parameter_errors(bad):
+    with pytest.raises(ShapeError):
+        random_curve(91).evaluate(bad)
+
+
+@pytest.mark.parametrize("bad", [[[np.nan, 0.1]], np.zeros((3, 3)), np.zeros(3), "uv",
+                                 np.zeros((2, 2, 2))])
+def test_surface_parameter_errors(bad):
+    surface = random_surface(92)
+    with pytest.raises(ShapeError):
+        surface.evaluate(bad)
+    with pytest.raises(ShapeError):
+        surface.normals(bad)
+
+
+def test_operation_argument_errors():
+    curve = random_curve(93)
+    surface = random_surface(93)
+    with pytest.raises(ShapeError):
+        surface.closest_points(np.zeros((3, 2)))
+    with pytest.raises(ShapeError):
+        surface.closest_points(np.zeros((3, 3)), uv0=np.zeros((2, 2)))
+    with pytest.raises(ShapeError):
+        surface.project_step(np.zeros((3, 3)), np.zeros((4, 2)))
+    with pytest.raises(ShapeError):
+        curve.closest_points(np.zeros((3, 2)))
+    with pytest.raises(NurbsError):
+        curve.derivatives([0.5], order=-1)
+    with pytest.raises(NurbsError):
+        curve.divide_by_count(0)
+    with pytest.raises(NurbsError):
+        curve.divide_by_length(0.0)
+    with pytest.raises(NurbsError):
+        curve.divide_by_length(np.nan)
+    with pytest.raises(NurbsError):
+        NurbsCurve.circle((0, 0), -1.0)
+    with pytest.raises(ShapeError):
+        NurbsCurve.polyline([[0, 0], [0, 0]])
+
+
+# --- property tests: random corruption of valid inputs -------------------------------------
+@st.composite
+def curve_spec(draw):
+    degree = draw(st.integers(1, 4))
+    count = draw(st.integers(degree + 1, degree + 6))
+    dim = draw(st.sampled_from([2, 3]))
+    inner = sorted(draw(st.lists(st.floats(0.01, 0.99), min_size=count - degree - 1,
+                                 max_size=count - degree - 1)))
+    knots = [0.0] * (degree + 1) + inner + [1.0] * (degree + 1)
+    points = draw(st.lists(st.lists(st.floats(-10, 10), min_size=dim, max_size=dim),
+                           min_size=count, max_size=count))
+    weights = draw(st.lists(st.floats(0.1, 10), min_size=count, max_size=count))
+    return degree, knots, points, weights
+
+
+def _valid(degree, knots, points, weights):
+    inner = np.asarray(knots[degree + 1: -degree - 1])
+    if inner.size == 0:
+        return True
+    return np.unique(inner, return_counts=True)[1].max() <= degree
+
+
+CORRUPTIONS = ["drop_knot", "extra_knot", "decreasing", "unclamp_start", "unclamp_end",
+               "nan_knot", "zero_weight", "negative_weight", "nan_weight", "short_weights",
+               "nan_point", "inf_point", "bad_dim", "flat_points", "degree_zero",
+               "degree_float", "too_few_points"]
+EXPECTED = {
+    "drop_knot": KnotVectorError, "extra_knot": KnotVectorError, "decreasing": KnotVectorError,
+    "unclamp_start": KnotVectorError, "unclamp_end": KnotVectorError,
+    "nan_knot": KnotVectorError, "zero_weight": WeightError, "negative_weight": WeightError,
+    "nan_weight": WeightError, "short_weights": WeightError, "nan_point": ShapeError,
+    "inf_point": ShapeError, "bad_dim": ShapeError, "flat_points": ShapeError,
+    "degree_zero": DegreeError, "degree_float": DegreeError, "too_few_points": DegreeError,
+}
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(spec=curve_spec(), corruption=st.sampled_from(CORRUPTIONS), index=st.integers(0, 100))
+def test_corrupted_curves_raise_documented_error(spec, corruption, index):
+    degree, knots, points, weights = spec
+    if not _valid(degree, knots, points, weights):
+        return
+    NurbsCurve(degree, knots, points, weights)  # the uncorrupted spec is valid
+    knots, points, weights = list(knots), [list(p) for p in points], list(weights)
+    i = index % len(weights)
+    if corruption == "drop_knot":
+        knots = knots[:-1]
+    elif corruption == "extra_knot":
+        knots = knots + [1.0]
+    elif corruption == "decreasing":
+        knots = knots[::-1]
+    elif corruption == "unclamp_start":
+        knots[0] = -1e-3
+    elif corruption == "unclamp_end":
+        knots[-1] = 1.5
+    elif corruption == "nan_knot":
+        knots[index % len(knots)] = math.nan
+    elif corruption == "zero_weight":
+        weights[i] = 0.0
+    elif corruption == "negative_weight":
+        weights[i] = -weights[i]
+    elif corruption == "nan_weight":
+        weights[i] = math.nan
+    elif corruption == "short_weights":
+        weights = weights[:-1]
+    elif corruption == "nan_point":
+        points[i][0] = math.nan
+    elif corruption == "inf_point":
+        points[i][-1] = -math.inf
+    elif corruption == "bad_dim":
+        points = [p + [0.0, 0.0] for p in points]
+    elif corruption == "flat_points":
+        points = [c for p in points for c in p]
+    elif corruption == "degree_zero":
+        degree = 0
+    elif corruption == "degree_float":
+        degree = degree + 0.5
+    elif corruption == "too_few_points":
+        degree = len(points)
+        knots = [0.0] * (degree + 1) + [1.0] * (degree + 1)
+        knots = knots[:-1]  # would have the right count only for len + 1 points
+    with pytest.raises(EXPECTED[corruption]):
+        NurbsCurve(degree, knots, points, weights)
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.lists(st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                               st.integers(-5, 5)), min_size=0, max_size=12),
+       shape=st.sampled_from([(-1,), (-1, 1), (-1, 2), (-1, 3), (1, -1, 2)]))
+def test_surface_evaluate_never_raises_raw_numpy_errors(data, shape):
+    surface = random_surface(95)
+    arr = np.asarray(data, dtype=float)
+    try:
+        arr = arr.reshape(shape)
+    except ValueError:
+        return
+    try:
+        out = surface.evaluate(arr)
+    except ShapeError:
+        return
+    assert out.shape == (arr.reshape(-1, 2).shape[0], 3)
+    assert np.all(np.isfinite(out))
