@@ -406,28 +406,57 @@ def _surface_of(obj: Any) -> Any:
 
 
 def project_to_surface(
-    surface: Any, xyz: np.ndarray, uv0: np.ndarray
+    surface: Any, xyz: np.ndarray, uv0: np.ndarray | None = None, samples: int = 8
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Closest points on a surface by full Newton from warm starts.
+    """Closest points on a surface: full Newton from a global seed and from a warm start.
+
+    The global seed of each point is the nearest of a dense sample of the surface
+    (``samples`` parameters per knot span and direction, at least 64 per direction, KD-tree);
+    with ``uv0`` Newton also runs from the warm start and the nearer result is kept.
 
     Parameters
     ----------
     surface : NurbsSurface (or a TrimmedSurface, whose surface is used).
     xyz : (k, 3) float, points (m).
-    uv0 : (k, 2) float, starting parameters (for example the nodes' own uv).
+    uv0 : (k, 2) float or None, warm-start parameters (for example the nodes' own uv).
 
     Returns
     -------
     uv : (k, 2), points : (k, 3), distance : (k,) in metres.
     """
+    from scipy.spatial import cKDTree
+
     ps = _PatchSurface(_surface_of(surface))
     xyz = _as_points(xyz, 3, "xyz")
-    uv0 = _as_points(uv0, 2, "uv0")
-    if uv0.shape[0] != xyz.shape[0]:
-        raise RelaxError(f"uv0 has {uv0.shape[0]} rows, xyz has {xyz.shape[0]}; they must match")
-    uv = _newton_surface(ps, np.ascontiguousarray(xyz.T), uv0)
-    pts = ps.evaluate(uv, order=1)["S"].T
-    return uv, pts, np.linalg.norm(pts - xyz, axis=1)
+    target = np.ascontiguousarray(xyz.T)
+    per_u = max(samples, -(-64 // ps.hu.size))
+    per_v = max(samples, -(-64 // ps.hv.size))
+    su = (ps.bu[:-1, None] + ps.hu[:, None] * (np.arange(per_u) + 0.5) / per_u).ravel()
+    sv = (ps.bv[:-1, None] + ps.hv[:, None] * (np.arange(per_v) + 0.5) / per_v).ravel()
+    grid_uv = np.stack(np.meshgrid(su, sv, indexing="ij"), axis=-1).reshape(-1, 2)
+    grid_xyz = ps.evaluate(grid_uv, order=1)["S"].T
+    _, nearest = cKDTree(grid_xyz).query(xyz)
+    starts = [grid_uv[nearest]]
+    if uv0 is not None:
+        uv0 = _as_points(uv0, 2, "uv0")
+        if uv0.shape[0] != xyz.shape[0]:
+            raise RelaxError(
+                f"uv0 has {uv0.shape[0]} rows, xyz has {xyz.shape[0]}; they must match"
+            )
+        starts.append(uv0)
+    best_uv = best_pts = best_d = None
+    for start in starts:
+        uv = _newton_surface(ps, target, start)
+        pts = ps.evaluate(uv, order=1)["S"].T
+        dist = np.linalg.norm(pts - xyz, axis=1)
+        if best_d is None:
+            best_uv, best_pts, best_d = uv, pts, dist
+        else:
+            take = dist < best_d
+            best_uv = np.where(take[:, None], uv, best_uv)
+            best_pts = np.where(take[:, None], pts, best_pts)
+            best_d = np.where(take, dist, best_d)
+    return best_uv, best_pts, best_d
 
 
 def project_to_loop(

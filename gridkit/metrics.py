@@ -1,0 +1,384 @@
+"""Quality measures of a grid (shared/reference/metrics.md).
+
+:func:`measure` returns every measure as a plain ``dict`` of numbers; the pieces are public
+functions too (:func:`delta`, :func:`turning_angles`, :func:`joint_types`,
+:func:`panel_planarity`, :func:`deviations`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from gridkit.errors import GridError
+
+__all__ = [
+    "measure",
+    "delta",
+    "length_stats",
+    "turning_angles",
+    "joint_types",
+    "panel_planarity",
+    "deviations",
+]
+
+# Grid role codes (gridkit.grid contract)
+_NODE_CORNER = 2
+_EDGE_BOUNDARY = 2
+
+
+def _lengths(grid: Any) -> np.ndarray:
+    xyz = np.asarray(grid.xyz, float)
+    edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
+    d = xyz[edges[:, 1]] - xyz[edges[:, 0]]
+    return np.sqrt(np.einsum("ij,ij->i", d, d))
+
+
+def _rod_length(grid: Any) -> float:
+    rod = float(grid.rod_length)
+    if not (rod > 0 and math.isfinite(rod)):
+        raise GridError(f"grid.rod_length must be a positive length in metres, got {rod}")
+    return rod
+
+
+def delta(grid: Any) -> float:
+    """Length variation of eq (20), ``sqrt(sum_i (l_i - l)^2 / N)`` (m).
+
+    ``l`` is the target (slack) rod length ``grid.rod_length``, not the mean length; ``N``
+    the number of members. 0.0 for a grid without members.
+    """
+    lengths = _lengths(grid)
+    if lengths.size == 0:
+        return 0.0
+    return float(np.sqrt(np.mean((lengths - _rod_length(grid)) ** 2)))  # eq (20)
+
+
+def length_stats(grid: Any, *, fabrication_step: float = 0.005,
+                 short_fraction: float = 0.5) -> dict[str, float | int]:
+    """Member length spread: min, mean, max, CV, short rods, similarity, length classes.
+
+    ``length_cv`` is sigma / mu (population standard deviation), ``beam_length_similarity``
+    1 + sigma / mu (freeGrid), ``short_rods`` the members shorter than ``short_fraction *
+    rod_length``, ``length_classes`` the distinct lengths after rounding to
+    ``fabrication_step`` metres.
+    """
+    if not (fabrication_step > 0 and math.isfinite(fabrication_step)):
+        raise GridError(f"fabrication_step must be a positive length in metres, got "
+                        f"{fabrication_step!r}")
+    if not (short_fraction >= 0 and math.isfinite(short_fraction)):
+        raise GridError(f"short_fraction must be a finite number >= 0, got {short_fraction!r}")
+    lengths = _lengths(grid)
+    rod = _rod_length(grid)
+    if lengths.size == 0:
+        return {"length_min": 0.0, "length_mean": 0.0, "length_max": 0.0, "length_cv": 0.0,
+                "short_rods": 0, "beam_length_similarity": 1.0, "length_classes": 0}
+    mean = float(lengths.mean())
+    cv = float(lengths.std() / mean) if mean > 0 else 0.0
+    return {
+        "length_min": float(lengths.min()),
+        "length_mean": mean,
+        "length_max": float(lengths.max()),
+        "length_cv": cv,
+        "short_rods": int(np.count_nonzero(lengths < short_fraction * rod)),
+        "beam_length_similarity": 1.0 + cv,
+        "length_classes": int(np.unique(np.round(lengths / fabrication_step)).size),
+    }
+
+
+# ----------------------------------------------------------------------------- fluidity
+def _half_edges(edges: np.ndarray, group: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
+    """Half-edges (node, other end, group) sorted by (group, node)."""
+    node = np.concatenate([edges[:, 0], edges[:, 1]])
+    other = np.concatenate([edges[:, 1], edges[:, 0]])
+    grp = np.concatenate([group, group])
+    key = grp.astype(np.int64) * n + node
+    order = np.argsort(key, kind="stable")
+    return key[order], node[order], other[order], grp[order]
+
+
+def _turn(xyz: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Turning angle (degrees) at b of the path a -> b -> c."""
+    d_in = xyz[b] - xyz[a]
+    d_out = xyz[c] - xyz[b]
+    norm = np.linalg.norm(d_in, axis=1) * np.linalg.norm(d_out, axis=1)
+    cos = np.divide(np.einsum("ij,ij->i", d_in, d_out), norm, out=np.ones(norm.shape),
+                    where=norm > 0)
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def turning_angles(grid: Any) -> np.ndarray:
+    """Turning angles (degrees) at the interior nodes of every continuous member.
+
+    A continuous member is a chain of edges sharing ``(edge_roles, edge_lines)``; diagonals
+    (``edge_lines == -1``) form no members and are left out. At a node where a member has
+    exactly two edges, the angle is between the incoming and outgoing edge directions. Where
+    a member has more than two edges at one node (a line crossing itself), edges are paired
+    by straightest continuation: repeatedly the pair with the smallest turning angle, a
+    leftover edge being a chain end. Boundary members are not counted at corner nodes
+    (``NODE_CORNER``), where the boundary itself turns.
+
+    Returns
+    -------
+    (k,) float, one angle per chain-interior node and member, in degrees.
+    """
+    xyz = np.asarray(grid.xyz, float)
+    edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
+    roles = np.asarray(grid.edge_roles, np.int64)
+    lines = np.asarray(grid.edge_lines, np.int64)
+    node_roles = np.asarray(grid.node_roles)
+    keep = lines >= 0
+    if not keep.any():
+        return np.zeros(0)
+    edges, roles, lines = edges[keep], roles[keep], lines[keep]
+    pairs, group = np.unique(np.stack([roles, lines], axis=1), axis=0, return_inverse=True)
+    group = group.reshape(-1)
+    boundary_group = pairs[:, 0] == _EDGE_BOUNDARY
+    n = xyz.shape[0]
+    key, node, other, grp = _half_edges(edges, group, n)
+    _, start, count = np.unique(key, return_index=True, return_counts=True)
+    skip = boundary_group[grp[start]] & (node_roles[node[start]] == _NODE_CORNER)
+    two = (count == 2) & ~skip
+    s2 = start[two]
+    angles = [_turn(xyz, other[s2], node[s2], other[s2 + 1])]
+    for s, c in zip(start[(count > 2) & ~skip], count[(count > 2) & ~skip], strict=True):
+        ends = list(other[s : s + c])
+        centre = int(node[s])
+        while len(ends) >= 2:  # straightest continuation first
+            a_idx, b_idx = np.triu_indices(len(ends), 1)
+            ends_arr = np.array(ends)
+            turn = _turn(xyz, ends_arr[a_idx], np.full(a_idx.size, centre), ends_arr[b_idx])
+            best = int(np.argmin(turn))
+            angles.append(turn[best : best + 1])
+            for i in sorted((a_idx[best], b_idx[best]), reverse=True):
+                ends.pop(i)
+    return np.concatenate(angles)
+
+
+# ----------------------------------------------------------------------------- joints
+def _node_normals(xyz: np.ndarray, faces: Any, n: int) -> np.ndarray:
+    """Area-weighted node normals from the faces (Newell's method), (n, 3), unnormalised."""
+    normals = np.zeros((n, 3))
+    by_size: dict[int, list[tuple[int, ...]]] = {}
+    for face in faces:
+        by_size.setdefault(len(face), []).append(tuple(face))
+    for size, group in by_size.items():
+        f = np.asarray(group, np.intp)
+        p = xyz[f]
+        q = np.roll(p, -1, axis=1)
+        face_normal = np.cross(p, q).sum(axis=1)  # (nf, 3), 2 * area * unit normal
+        for axis in range(3):
+            normals[:, axis] += np.bincount(
+                f.ravel(), np.repeat(face_normal[:, axis], size), minlength=n
+            )
+    return normals
+
+
+def joint_types(grid: Any, angle_step_deg: float = 1.0) -> int:
+    """Number of distinct joint (node) types (freeGrid joint similarity).
+
+    Each node's star of unit member directions is described in a local frame whose normal is
+    the area-weighted normal of the adjacent faces (the best-fit plane of the star where a
+    node has no faces): going round the normal, the azimuth gap to the next member and the
+    elevation of each member out of the tangent plane. Nodes of equal valence whose stars,
+    with angles rounded to ``angle_step_deg`` degrees and compared up to a cyclic relabelling
+    of the members, coincide are one type. The tolerance is therefore the rounding step:
+    stars that differ by less than half a step in every angle are the same type unless a
+    value sits on a rounding boundary. Nodes without members are not joints and not counted.
+    """
+    if not (angle_step_deg > 0 and math.isfinite(angle_step_deg)):
+        raise GridError(f"angle_step_deg must be a positive number of degrees, got "
+                        f"{angle_step_deg!r}")
+    xyz = np.asarray(grid.xyz, float)
+    edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
+    n = xyz.shape[0]
+    if edges.shape[0] == 0:
+        return 0
+    node = np.concatenate([edges[:, 0], edges[:, 1]])
+    other = np.concatenate([edges[:, 1], edges[:, 0]])
+    order = np.argsort(node, kind="stable")
+    node, other = node[order], other[order]
+    valence = np.bincount(node, minlength=n)
+    offset = np.concatenate([[0], np.cumsum(valence)])
+    direction = xyz[other] - xyz[node]
+    direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-300)
+    normals = _node_normals(xyz, grid.faces, n)
+    types = 0
+    for k in np.unique(valence[valence > 0]):
+        nodes = np.flatnonzero(valence == k)
+        star = direction[offset[nodes][:, None] + np.arange(k)]  # (nk, k, 3)
+        nrm = normals[nodes]
+        weak = np.linalg.norm(nrm, axis=1) < 1e-12 * (1.0 + np.abs(xyz[nodes]).max())
+        if weak.any():  # no faces: the normal of the best-fit plane through the star
+            _, _, vh = np.linalg.svd(star[weak])
+            nrm[weak] = vh[:, -1]
+        nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+        along = np.einsum("nkj,nj->nk", star, nrm)
+        elevation = np.degrees(np.arcsin(np.clip(along, -1.0, 1.0)))
+        tangent = star - along[..., None] * nrm[:, None, :]
+        ref = tangent[:, 0]
+        ref_len = np.linalg.norm(ref, axis=1, keepdims=True)
+        ref = np.where(ref_len > 1e-12, ref / np.maximum(ref_len, 1e-300), _any_perp(nrm))
+        side = np.cross(nrm, ref)
+        azimuth = np.degrees(np.arctan2(np.einsum("nkj,nj->nk", tangent, side),
+                                        np.einsum("nkj,nj->nk", tangent, ref))) % 360.0
+        sort = np.argsort(azimuth, axis=1, kind="stable")
+        azimuth = np.take_along_axis(azimuth, sort, axis=1)
+        elevation = np.take_along_axis(elevation, sort, axis=1)
+        gap = (np.roll(azimuth, -1, axis=1) - azimuth) % 360.0
+        if k == 1:
+            gap = np.zeros_like(gap)
+        feat = np.stack([np.round(gap / angle_step_deg), np.round(elevation / angle_step_deg)],
+                        axis=2).astype(np.int64)  # (nk, k, 2)
+        canon = _canonical_rotation(feat)
+        types += np.unique(canon, axis=0).shape[0]
+    return int(types)
+
+
+def _any_perp(nrm: np.ndarray) -> np.ndarray:
+    trial = np.where(np.abs(nrm[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    perp = np.cross(nrm, trial)
+    return perp / np.linalg.norm(perp, axis=1, keepdims=True)
+
+
+def _canonical_rotation(feat: np.ndarray) -> np.ndarray:
+    """Lexicographically smallest cyclic rotation of each row of ``feat (n, k, f)``, (n, k*f)."""
+    n, k, f = feat.shape
+    rots = np.stack([np.roll(feat, -r, axis=1).reshape(n, k * f) for r in range(k)], axis=1)
+    alive = np.ones((n, k), bool)
+    big = np.iinfo(np.int64).max
+    for col in range(k * f):
+        vals = np.where(alive, rots[:, :, col], big)
+        alive &= vals == vals.min(axis=1, keepdims=True)
+    first = np.argmax(alive, axis=1)
+    return rots[np.arange(n), first]
+
+
+# ----------------------------------------------------------------------------- planarity
+def panel_planarity(grid: Any) -> float:
+    """freeGrid panel planarity: 1 + mean over faces of >= 4 nodes of (mean node distance to
+    the face's least-squares plane (SVD) / half the face perimeter). 1.0 is ideal (and the
+    value when there are no such faces, e.g. a triangulated grid)."""
+    xyz = np.asarray(grid.xyz, float)
+    ratios = []
+    by_size: dict[int, list[tuple[int, ...]]] = {}
+    for face in grid.faces:
+        if len(face) >= 4:
+            by_size.setdefault(len(face), []).append(tuple(face))
+    for group in by_size.values():
+        p = xyz[np.asarray(group, np.intp)]  # (nf, s, 3)
+        centred = p - p.mean(axis=1, keepdims=True)
+        _, _, vh = np.linalg.svd(centred)
+        normal = vh[:, -1]
+        dist = np.abs(np.einsum("fsj,fj->fs", centred, normal)).mean(axis=1)
+        perimeter = np.linalg.norm(np.roll(p, -1, axis=1) - p, axis=2).sum(axis=1)
+        ratios.append(np.divide(dist, 0.5 * perimeter, out=np.zeros_like(dist),
+                                where=perimeter > 0))
+    if not ratios:
+        return 1.0
+    return float(1.0 + np.concatenate(ratios).mean())
+
+
+# ----------------------------------------------------------------------------- fidelity
+def _closest_on_surface(surface: Any, xyz: np.ndarray, uv0: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """(uv, distance) of the closest surface points: the better of Newton from a global
+    KD-tree seed and Newton from ``uv0`` (:func:`gridkit.relax.project_to_surface`)."""
+    from gridkit.relax import project_to_surface
+
+    uv, _, dist = project_to_surface(surface, xyz, uv0)
+    return uv, dist
+
+
+def deviations(grid: Any, trimmed: Any) -> dict[str, float | int]:
+    """Fidelity to the design surface.
+
+    Returns
+    -------
+    dict with ``surface_deviation_max`` (largest node distance to the surface, m, by closest
+    points, not a uv look-up), ``midpoint_deviation_max`` (same for member midpoints),
+    ``boundary_deviation_max`` (largest distance of a boundary or corner node to its own
+    boundary curve in 3D, m) and ``outside_nodes`` (nodes whose closest surface point lies
+    outside the outer loop or inside a hole by more than 1e-6 of the uv domain size).
+    """
+    surface = trimmed.surface
+    xyz = np.asarray(grid.xyz, float)
+    uv = np.asarray(grid.uv, float)
+    edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
+    out: dict[str, float | int] = {}
+    if xyz.shape[0] == 0:
+        return {"surface_deviation_max": 0.0, "midpoint_deviation_max": 0.0,
+                "boundary_deviation_max": 0.0, "outside_nodes": 0}
+    uv_c, dist = _closest_on_surface(surface, xyz, uv)
+    out["surface_deviation_max"] = float(dist.max())
+    if edges.shape[0]:
+        mid = 0.5 * (xyz[edges[:, 0]] + xyz[edges[:, 1]])
+        _, mdist = _closest_on_surface(surface, mid, 0.5 * (uv[edges[:, 0]] + uv[edges[:, 1]]))
+        out["midpoint_deviation_max"] = float(mdist.max())
+    else:
+        out["midpoint_deviation_max"] = 0.0
+    from gridkit.relax import project_to_loop
+
+    loops_of = np.asarray(grid.node_loops, np.intp)
+    bt = np.asarray(grid.boundary_t, float)
+    worst = 0.0
+    for index in range(len(trimmed.loops)):
+        nodes = np.flatnonzero(loops_of == index)
+        if nodes.size:
+            _, _, bdist = project_to_loop(trimmed, index, xyz[nodes], bt[nodes])
+            worst = max(worst, float(bdist.max()))
+    out["boundary_deviation_max"] = worst
+    (u0, u1), (v0, v1) = surface.domain
+    tol = 1e-6 * max(u1 - u0, v1 - v0)
+    out["outside_nodes"] = int(np.count_nonzero(~trimmed.contains(uv_c, tolerance=tol)))
+    return out
+
+
+# ----------------------------------------------------------------------------- all
+def measure(grid: Any, trimmed: Any = None, *, fabrication_step: float = 0.005,
+            short_fraction: float = 0.5, joint_angle_step_deg: float = 1.0
+            ) -> dict[str, float | int]:
+    """Every quality measure of shared/reference/metrics.md, as a plain dict of numbers.
+
+    Parameters
+    ----------
+    grid : Grid
+    trimmed : TrimmedSurface, optional
+        When given, the fidelity measures are added (see :func:`deviations`).
+    fabrication_step : float
+        Rounding step (m) for ``length_classes``.
+    short_fraction : float
+        ``short_rods`` counts members shorter than this fraction of the rod length.
+    joint_angle_step_deg : float
+        Angle rounding step of :func:`joint_types` (degrees).
+
+    Returns
+    -------
+    dict
+        ``delta`` (eq 20, m), ``length_min``, ``length_mean``, ``length_max`` (m),
+        ``length_cv``, ``short_rods``, ``beam_length_similarity``, ``panel_planarity``,
+        ``joints`` (node count), ``joint_types``, ``length_classes``, ``members``,
+        ``faces``, ``turning_max_deg``, ``turning_mean_deg``, ``turning_p95_deg`` and with
+        ``trimmed``: ``surface_deviation_max``, ``midpoint_deviation_max``,
+        ``boundary_deviation_max`` (m), ``outside_nodes``.
+    """
+    result: dict[str, float | int] = {"delta": delta(grid)}
+    result.update(length_stats(grid, fabrication_step=fabrication_step,
+                               short_fraction=short_fraction))
+    result["panel_planarity"] = panel_planarity(grid)
+    result["joints"] = int(np.asarray(grid.xyz).shape[0])
+    result["joint_types"] = joint_types(grid, joint_angle_step_deg)
+    result["members"] = int(np.asarray(grid.edges).reshape(-1, 2).shape[0])
+    result["faces"] = len(grid.faces)
+    angles = turning_angles(grid)
+    if angles.size:
+        result["turning_max_deg"] = float(angles.max())
+        result["turning_mean_deg"] = float(angles.mean())
+        result["turning_p95_deg"] = float(np.percentile(angles, 95))
+    else:
+        result["turning_max_deg"] = result["turning_mean_deg"] = 0.0
+        result["turning_p95_deg"] = 0.0
+    if trimmed is not None:
+        result.update(deviations(grid, trimmed))
+    return result
