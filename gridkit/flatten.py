@@ -254,13 +254,13 @@ def _place_axis_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, centr
     turn = np.where(ccw_b > ccw_2, 1.0, -1.0)
     free = np.where(turn > 0, ccw_2, _TWO_PI - ccw_2)            # flat angle left for R
     share = alpha1 / np.maximum(alpha1 + alpha2, 1e-300)
-    beta1, beta2 = free * share, free * (1.0 - share)            # eq (7) on the free angles
+    beta1, beta2 = free * share, free * (1.0 - share)  # rule of eq 7, free angles only
     phi = psi1 + turn * beta1
     area_3d = _triangle_area_3d(c3, s13, r3) + _triangle_area_3d(c3, r3, s23)
     per_length = 0.5 * (_norm(s1 - c) * np.sin(beta1) + _norm(s2 - c) * np.sin(beta2))
     length_3d = _norm(r3 - c3)
     ok = (per_length > 1e-12 * np.maximum(_norm(s1 - c) + _norm(s2 - c), 1e-300)) & (area_3d > 0)
-    radius = np.where(ok, area_3d / np.where(ok, per_length, 1.0), length_3d)  # eqs (8)-(9)
+    radius = np.where(ok, area_3d / np.where(ok, per_length, 1.0), length_3d)  # as eqs 8-9
     flat[node[:, 0], node[:, 1]] = c + radius[:, None] * np.column_stack([np.cos(phi),
                                                                           np.sin(phi)])
 
