@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field, fields, replace
+from itertools import chain
 from typing import Any
 
 import numpy as np
@@ -294,31 +295,57 @@ class Grid:
 
     @staticmethod
     def _check_faces(faces: Any, n: int) -> tuple[tuple[int, ...], ...]:
+        """Validate and normalise faces to a tuple of tuples of Python ints (vectorised)."""
         if isinstance(faces, (str, bytes)) or not hasattr(faces, "__iter__"):
-            raise GridError("Grid.faces must be a sequence of node-index sequences")
-        out = []
+            raise GridError("Grid.faces must be a sequence (tuple or list) of node-index "
+                            "sequences")
+        faces = list(faces)
+        lengths = np.empty(len(faces), dtype=np.int64)
         for f, face in enumerate(faces):
-            try:
-                raw = np.asarray(face)
-            except (TypeError, ValueError):
-                raise GridError(f"Grid.faces[{f}] is not a sequence of node indices") from None
-            if raw.ndim != 1 or raw.dtype == bool or not np.issubdtype(raw.dtype, np.integer):
-                if raw.ndim == 1 and raw.size and np.issubdtype(raw.dtype, np.floating) \
-                        and np.all(np.isfinite(raw)) and np.all(raw == np.round(raw)):
-                    raw = raw.astype(np.int64)
-                else:
+            if isinstance(face, (str, bytes)) or not hasattr(face, "__len__"):
+                raise GridError(f"Grid.faces[{f}] is not a sequence of node indices")
+            lengths[f] = len(face)
+        if not faces:
+            return ()
+        short = lengths < 3
+        if np.any(short):
+            f = _first_bad(short)
+            raise GridError(f"Grid.faces[{f}] has {lengths[f]} nodes; a face needs at least 3")
+        try:
+            flat = np.array(list(chain.from_iterable(faces)))
+        except (TypeError, ValueError):
+            flat = np.array([], dtype=object)
+        face_id = np.repeat(np.arange(len(faces)), lengths)
+        if flat.ndim != 1 or flat.shape[0] != face_id.shape[0] or flat.dtype == bool or not (
+                np.issubdtype(flat.dtype, np.integer) or np.issubdtype(flat.dtype, np.floating)):
+            for f, face in enumerate(faces):  # find the offending face for the message
+                raw = np.asarray(face, dtype=object)
+                if raw.ndim != 1 or not all(isinstance(i, (int, np.integer))
+                                            and not isinstance(i, (bool, np.bool_)) for i in raw):
                     raise GridError(f"Grid.faces[{f}] must be a flat sequence of integer node "
                                     "indices")
-            if raw.size < 3:
-                raise GridError(f"Grid.faces[{f}] has {raw.size} nodes; a face needs at least 3")
-            if np.any((raw < 0) | (raw >= n)):
-                raise GridError(f"Grid.faces[{f}] = {raw.tolist()} refers to a node out of "
-                                f"range; valid node indices are 0..{n - 1}")
-            if np.unique(raw).size != raw.size:
-                raise GridError(f"Grid.faces[{f}] = {raw.tolist()} repeats a node; a face is a "
-                                "cycle of distinct nodes")
-            out.append(tuple(int(i) for i in raw))
-        return tuple(out)
+            raise GridError("Grid.faces must hold integer node indices")
+        if np.issubdtype(flat.dtype, np.floating):
+            bad = ~np.isfinite(flat) | (flat != np.round(np.nan_to_num(flat)))
+            if np.any(bad):
+                f = int(face_id[_first_bad(bad)])
+                raise GridError(f"Grid.faces[{f}] must be a flat sequence of integer node "
+                                "indices")
+        out_of_range = (flat < 0) | (flat >= n)
+        if np.any(out_of_range):
+            f = int(face_id[_first_bad(out_of_range)])
+            raise GridError(f"Grid.faces[{f}] = {list(faces[f])} refers to a node out of "
+                            f"range; valid node indices are 0..{n - 1}")
+        flat = flat.astype(np.int64)
+        order = np.lexsort((flat, face_id))
+        repeat = (face_id[order][1:] == face_id[order][:-1]) & (flat[order][1:] == flat[order][:-1])
+        if np.any(repeat):
+            f = int(face_id[order][_first_bad(repeat)])
+            raise GridError(f"Grid.faces[{f}] = {list(faces[f])} repeats a node; a face is a "
+                            "cycle of distinct nodes")
+        values = flat.tolist()
+        bounds = np.concatenate([[0], np.cumsum(lengths)]).tolist()
+        return tuple(tuple(values[a:b]) for a, b in zip(bounds[:-1], bounds[1:], strict=True))
 
     # ---------------------------------------------------------------- basic queries
     @property

@@ -469,3 +469,20 @@ def test_round_trip_random_floats(rows, rod):
              boundary_t=data[:, 0], edge_roles=np.full(n - 1, EDGE_A),
              edge_lines=np.arange(n - 1), rod_length=rod)
     bitwise_equal(g, Grid.from_json(g.to_json()))
+
+
+def test_faces_accept_arrays_and_normalise_to_int_tuples():
+    g = quad_patch(2)
+    as_array = dataclasses.replace(g, faces=np.array(g.faces, dtype=np.int32))
+    assert as_array.faces == g.faces
+    assert all(type(i) is int for face in as_array.faces for i in face)
+    as_lists = dataclasses.replace(g, faces=[list(f) for f in g.faces])
+    assert as_lists == g
+    with pytest.raises(GridError, match=r"faces\[1\] must be a flat sequence of integer"):
+        dataclasses.replace(g, faces=[g.faces[0], (0, 1, (2, 3))])
+    with pytest.raises(GridError, match=r"faces\[0\] is not a sequence"):
+        dataclasses.replace(g, faces=[5])
+    with pytest.raises(GridError, match="faces must be a sequence"):
+        dataclasses.replace(g, faces="0 1 2")
+    with pytest.raises(GridError, match=r"faces\[0\] must be a flat sequence of integer"):
+        dataclasses.replace(g, faces=[(True, False, True)])
