@@ -144,7 +144,9 @@ class Grid:
         Members as pairs of node indices (0-based). ``i < j`` is not required; an edge may not
         join a node to itself and no two edges may join the same pair of nodes.
     faces : sequence of sequences of int
-        Node cycles (at least three distinct nodes each), counter-clockwise in uv.
+        Node cycles (at least three distinct nodes each), counter-clockwise in uv (the
+        producer's duty, e.g. :func:`gridkit.generate`; not checked here, since relaxation may
+        move nodes). Stored as a tuple of tuples of Python ints.
     node_roles : (n,) int8
         :data:`NODE_INTERIOR`, :data:`NODE_BOUNDARY` or :data:`NODE_CORNER`.
     node_loops : (n,) int

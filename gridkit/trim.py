@@ -153,7 +153,7 @@ def _as_loop_uv(value: Any, name: str) -> NurbsCurve:
         raise TrimError(f"{name}: {exc}") from None
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class TrimmedSurface:
     """A NURBS surface trimmed by an outer loop and any number of holes (in uv).
 
@@ -313,6 +313,15 @@ class TrimmedSurface:
             p = shapely.get_coordinates(shapely.intersection(segs[i[k]], segs[j[k]]))[0]
             return _fmt(p)
         return "a repeated point"
+
+    def __repr__(self) -> str:
+        (u0, u1), (v0, v1) = self.surface.domain
+        nu, nv = self.surface.count
+        loops = ", ".join(f"{_loop_name(i)}: degree {c.degree}, {c.count} control points"
+                          for i, c in enumerate(self.loops))
+        return (f"TrimmedSurface(surface: {nu} x {nv} control points, degrees "
+                f"({self.surface.degree_u}, {self.surface.degree_v}), domain [{u0:.6g}, {u1:.6g}]"
+                f" x [{v0:.6g}, {v1:.6g}]; {loops})")
 
     # ---------------------------------------------------------------- constructors
     @classmethod

@@ -364,3 +364,10 @@ def test_points_on_curved_loops_count_as_inside():
     assert sq.contains([[0.5, 0.8], [0.5, 0.8 + 1e-9], [0.2 - 1e-9, 0.5]]).tolist() == \
         [True, False, False]
     assert sq.contains([[0.5, 0.8 + 1e-9]], tolerance=2e-9).tolist() == [True]
+
+
+def test_repr_is_short():
+    ts = TrimmedSurface(bumpy(), holes=(NurbsCurve.circle([0.5, 0.5], 0.2),))
+    text = repr(ts)
+    assert text.startswith("TrimmedSurface(surface: 6 x 6 control points, degrees (3, 3)")
+    assert "hole 1: degree 2, 9 control points" in text and len(text) < 300
