@@ -1,0 +1,195 @@
+"""Tests of gridkit.guides: plane geometry, guide validation, advancing families."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gridkit.errors import GuideError
+from gridkit.guides import Guide, GuideFamily, advance, offset_points, segment_crossings
+from gridkit.nurbs import NurbsCurve
+
+
+# ----------------------------------------------------------------------------------------
+# segment crossings
+# ----------------------------------------------------------------------------------------
+def test_segment_crossings_simple_cross() -> None:
+    a0, a1 = np.array([[0.0, 0.0]]), np.array([[2.0, 2.0]])
+    b0, b1 = np.array([[0.0, 2.0]]), np.array([[2.0, 0.0]])
+    ia, ib, pts, fa, fb = segment_crossings(a0, a1, b0, b1)
+    assert ia.tolist() == [0] and ib.tolist() == [0]
+    np.testing.assert_allclose(pts, [[1.0, 1.0]])
+    np.testing.assert_allclose(fa, [0.5])
+    np.testing.assert_allclose(fb, [0.5])
+
+
+def test_segment_crossings_disjoint_and_parallel() -> None:
+    a0, a1 = np.array([[0.0, 0.0], [0.0, 0.0]]), np.array([[1.0, 0.0], [1.0, 0.0]])
+    b0, b1 = np.array([[0.0, 1.0], [2.0, -1.0]]), np.array([[1.0, 1.0], [2.0, 1.0]])
+    ia, *_ = segment_crossings(a0, a1, b0, b1)
+    assert ia.size == 0
+
+
+def test_chain_through_vertex_counts_once_and_touch_counts_even() -> None:
+    # a horizontal line y = 0 against a V whose vertex lies exactly on it
+    line0, line1 = np.array([[-5.0, 0.0]]), np.array([[5.0, 0.0]])
+    cross_chain = np.array([[-1.0, -1.0], [0.0, 0.0], [1.0, 1.0]])     # passes through
+    touch_chain = np.array([[-1.0, 1.0], [0.0, 0.0], [1.0, 1.0]])      # touches from above
+    below_chain = np.array([[-1.0, -1.0], [0.0, 0.0], [1.0, -1.0]])    # touches from below
+    n = [segment_crossings(line0, line1, c[:-1], c[1:])[0].size
+         for c in (cross_chain, touch_chain, below_chain)]
+    assert n[0] == 1
+    assert n[1] % 2 == 0 and n[2] % 2 == 0
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000))
+def test_segment_crossings_match_shapely(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    a0, a1 = rng.uniform(0, 10, (40, 2)), rng.uniform(0, 10, (40, 2))
+    b0, b1 = rng.uniform(0, 10, (50, 2)), rng.uniform(0, 10, (50, 2))
+    ia, ib, pts, _, _ = segment_crossings(a0, a1, b0, b1)
+    la = shapely.linestrings(np.stack([a0, a1], 1))
+    lb = shapely.linestrings(np.stack([b0, b1], 1))
+    expect = {(i, j) for i in range(40) for j in range(50) if shapely.intersects(la[i], lb[j])}
+    assert set(zip(ia.tolist(), ib.tolist(), strict=True)) == expect
+    # the points lie on both segments
+    d = shapely.distance(shapely.points(pts), lb[ib])
+    assert np.all(d < 1e-9)
+
+
+# ----------------------------------------------------------------------------------------
+# Guide
+# ----------------------------------------------------------------------------------------
+def test_guide_validation() -> None:
+    with pytest.raises(GuideError, match="space"):
+        Guide(np.zeros((3, 2)), space="3d")
+    with pytest.raises(GuideError, match="shape"):
+        Guide(np.zeros((3, 3)), space="uv")
+    with pytest.raises(GuideError, match="degenerate"):
+        Guide(np.ones((4, 2)), space="uv")
+    with pytest.raises(GuideError, match="at least two"):
+        Guide(np.ones((1, 2)), space="flat")
+    with pytest.raises(GuideError, match="NaN"):
+        Guide(np.array([[0.0, 0.0], [np.nan, 1.0]]))
+    with pytest.raises(GuideError, match="2D"):
+        Guide(NurbsCurve.polyline(np.array([[0.0, 0, 0], [1, 1, 1]])), space="uv")
+    g = Guide([[0.0, 0.0], [1.0, 0.5]], space="flat")
+    assert not g.curve.flags.writeable
+
+
+def test_flat_guide_to_flat_without_flattening() -> None:
+    g = Guide(np.array([[0.0, 0.0], [5.0, 1.0], [10.0, 0.0]]), space="flat")
+    c = g.to_flat(None)
+    np.testing.assert_allclose(c.evaluate(np.array(c.domain)), [[0, 0], [10, 0]], atol=1e-12)
+
+
+# ----------------------------------------------------------------------------------------
+# advancing
+# ----------------------------------------------------------------------------------------
+def _spacing(family: GuideFamily, region: tuple[float, float, float, float]) -> np.ndarray:
+    """Distances from the vertices (inside region) of each line to the previous line."""
+    lines = family.polylines()
+    out = []
+    box = shapely.box(*region)
+    for a, b in zip(lines[:-1], lines[1:], strict=True):
+        inside = shapely.contains_xy(box, b[:, 0], b[:, 1])
+        if inside.any():
+            out.append(shapely.distance(shapely.points(b[inside]), shapely.LineString(a)))
+    return np.concatenate(out)
+
+
+def test_offset_points_is_translation_for_a_straight_line() -> None:
+    p = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
+    t = np.tile([1.0, 0.0], (3, 1))
+    out = offset_points(p, t, np.array([-2.0, 3.0]))
+    np.testing.assert_allclose(out[0], p + [0.0, -2.0])
+    np.testing.assert_allclose(out[1], p + [0.0, 3.0])
+
+
+def test_advance_straight_guide_covers_region_with_parallel_lines() -> None:
+    region = (0.0, 0.0, 30.0, 20.0)
+    guide = NurbsCurve.polyline(np.array([[5.0, 5.0], [25.0, 15.0]]))   # shorter than region
+    fam = advance(guide, 2.0, region)
+    assert 0 in fam.offsets.tolist()
+    assert np.all(np.diff(fam.offsets) == 1)
+    d = _spacing(fam, region)
+    np.testing.assert_allclose(d, 2.0, rtol=1e-9)
+    # every line reaches beyond the region at both ends (tangent extensions) ...
+    for pts in fam.polylines():
+        line = shapely.LineString(pts)
+        clipped = shapely.clip_by_rect(line, *region)
+        if not clipped.is_empty:
+            ends = shapely.points(pts[[0, -1]])
+            assert not np.any(shapely.contains(shapely.box(*region), ends))
+    # ... and the family covers the region: between two lines a point is within l / 2 of
+    # one; beyond the outermost line (the next one would miss the region) within l
+    rng = np.random.default_rng(1)
+    probe = rng.uniform([0, 0], [30, 20], (2000, 2))
+    union = shapely.MultiLineString([p for p in fam.polylines()])
+    dist = shapely.distance(shapely.points(probe), union)
+    assert np.max(dist) <= 2.0 + 1e-9
+    normal = np.array([-1.0, 2.0]) / np.sqrt(5.0)
+    across = (probe - [5.0, 5.0]) @ normal
+    between = (across > fam.offsets.min() * 2.0) & (across < fam.offsets.max() * 2.0)
+    assert np.max(dist[between]) <= 1.0 + 1e-9
+
+
+def test_advance_arc_keeps_lines_rod_length_apart() -> None:
+    # a gentle arc of radius 200 m; offsets up to ~40 m stay far from folding
+    ang = np.linspace(-0.2, 0.2, 9)
+    pts = np.column_stack([200.0 * np.sin(ang) + 20.0, 200.0 * (1 - np.cos(ang)) + 5.0])
+    guide = NurbsCurve.interpolate(pts, degree=3)
+    region = (0.0, 0.0, 40.0, 30.0)
+    fam = advance(guide, 1.5, region)
+    d = _spacing(fam, region)
+    np.testing.assert_allclose(d, 1.5, rtol=1e-2)
+
+
+def test_advance_detects_fold_and_names_the_line() -> None:
+    # a tight arc (radius 5 m) inside a 40 m region: offsets on the concave side fold
+    guide = NurbsCurve.interpolate(np.array([[15.0, 20.0], [20.0, 25.0], [25.0, 20.0]]))
+    with pytest.raises(GuideError, match=r"offset [+-]\d+ .*folds on itself near flat"):
+        advance(guide, 2.0, (0.0, 0.0, 40.0, 40.0))
+
+
+def test_advance_detects_self_crossing_guide() -> None:
+    loop = np.array([[0.0, 0.0], [10.0, 10.0], [10.0, 0.0], [0.0, 10.0]])
+    guide = NurbsCurve.polyline(loop)
+    with pytest.raises(GuideError):
+        advance(guide, 20.0, (0.0, 0.0, 10.0, 10.0))
+
+
+def test_advance_validation() -> None:
+    guide = NurbsCurve.polyline(np.array([[0.0, 0.0], [1.0, 1.0]]))
+    for bad in (0.0, -1.0, np.nan, np.inf):
+        with pytest.raises(GuideError, match="rod_length"):
+            advance(guide, bad, (0, 0, 1, 1))
+    with pytest.raises(GuideError, match="region"):
+        advance(guide, 1.0, (0, 0, -1, 1))
+    with pytest.raises(GuideError, match="larger rod length"):
+        advance(guide, 1e-6, (0, 0, 100, 100))
+    with pytest.raises(GuideError, match="2D NurbsCurve"):
+        advance(np.zeros((2, 2)), 1.0, (0, 0, 1, 1))
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.floats(0.0, np.pi), st.floats(0.5, 4.0), st.floats(-10.0, 10.0))
+def test_advance_spacing_any_direction(theta: float, rod: float, shift: float) -> None:
+    region = (-20.0, -15.0, 20.0, 15.0)
+    d = np.array([np.cos(theta), np.sin(theta)])
+    c = np.array([shift, 0.3 * shift])
+    guide = NurbsCurve.polyline(np.array([c - 3 * d, c + 3 * d]))
+    fam = advance(guide, rod, region)
+    np.testing.assert_allclose(_spacing(fam, region), rod, rtol=1e-9)
+    # coverage: exactly the lines that meet the region, i.e. offsets within its extent
+    normal = np.array([-d[1], d[0]])
+    corners = np.array([[region[0], region[1]], [region[2], region[1]],
+                        [region[0], region[3]], [region[2], region[3]]])
+    reach = (corners - c) @ normal
+    lo, hi = fam.offsets.min() * rod, fam.offsets.max() * rod
+    assert reach.min() - 1e-9 <= lo < reach.min() + rod
+    assert reach.max() - rod < hi <= reach.max() + 1e-9
