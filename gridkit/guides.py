@@ -346,14 +346,23 @@ def offset_points(points: np.ndarray, tangents: np.ndarray, distances: np.ndarra
 
 def _exit_length(origin: np.ndarray, direction: np.ndarray,
                  box: tuple[float, float, float, float]) -> np.ndarray:
-    """Distance along unit ``direction`` from ``origin (k, 2)`` to leave ``box``; 0 outside."""
+    """Distance along unit ``direction`` from ``origin (k, 2)`` until the ray has left
+    ``box`` for good (slab method); 0 where the ray never meets the box."""
     lo = np.array(box[:2])
     hi = np.array(box[2:])
-    inside = np.all((origin >= lo) & (origin <= hi), axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
-        far = np.where(direction > 0, (hi - origin) / direction,
-                       np.where(direction < 0, (lo - origin) / direction, np.inf))
-    return np.where(inside, np.min(far, axis=1), 0.0)
+        ta = (lo - origin) / direction
+        tb = (hi - origin) / direction
+    near = np.where(np.isnan(ta), -np.inf, np.minimum(ta, tb))
+    far = np.where(np.isnan(tb), np.inf, np.maximum(ta, tb))
+    # an axis the ray is parallel to: inside the slab -> (-inf, inf), outside -> empty
+    parallel = direction == 0
+    inside_slab = (origin >= lo) & (origin <= hi)
+    near = np.where(parallel, np.where(inside_slab, -np.inf, np.inf), near)
+    far = np.where(parallel, np.where(inside_slab, np.inf, -np.inf), far)
+    t_in, t_out = np.max(near, axis=1), np.min(far, axis=1)
+    meets = (t_out >= np.maximum(t_in, 0.0)) & (t_out > 0)
+    return np.where(meets, t_out, 0.0)
 
 
 def advance(guide_flat: NurbsCurve, rod_length: float,
@@ -365,9 +374,9 @@ def advance(guide_flat: NurbsCurve, rod_length: float,
     longer meets the region (Figs 15-16). The smooth guide is first sampled densely (spacing
     <= l/8 and <= 1/20 of the smallest radius of curvature) and the sample is used as the
     control polygon of a degree-1 curve: advancing the control points of a coarse cubic would
-    not keep curved lines ``l`` apart. A line whose end lies inside the region is extended by
-    its tangent line at that end until it leaves the region (plus ``l``), as the paper does for
-    guides too short to reach the boundary.
+    not keep curved lines ``l`` apart. A line whose tangent ray at an end still meets the region is
+    extended along that tangent line until it has left the region (plus ``l``), as the paper
+    does for guides too short to reach the boundary.
 
     Parameters
     ----------
@@ -411,7 +420,7 @@ def advance(guide_flat: NurbsCurve, rod_length: float,
     dist = ks * rod
     body = offset_points(points, tangents, dist)                 # (K, n, 2)
 
-    # tangent-line extensions at both ends of every line whose end lies inside the region
+    # tangent-line extensions at both ends of every line whose end ray still meets the region
     grown = (box[0] - rod, box[1] - rod, box[2] + rod, box[3] + rod)
     e0 = _exit_length(body[:, 0], np.broadcast_to(-tangents[0], body[:, 0].shape), grown)
     e1 = _exit_length(body[:, -1], np.broadcast_to(tangents[-1], body[:, -1].shape), grown)
