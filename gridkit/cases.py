@@ -375,7 +375,7 @@ def _stadium_height(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def _stadium_outline() -> np.ndarray:
-    # a rounded oval about 240 m x 184 m, with a 20 m deep notch at the north entrance (non-convex)
+    # a rounded oval 239 m x 166 m, with a 20 m deep notch at the north entrance (non-convex)
     t = np.linspace(0.0, 2 * np.pi, 64, endpoint=False)
     r = 1.0 + 0.04 * np.cos(2 * t) - 0.33 * np.exp(-(((t - np.pi / 2) / 0.3) ** 2))
     return np.column_stack([115.0 * r * np.cos(t), 92.0 * r * np.sin(t)])
@@ -448,13 +448,13 @@ _BUILTINS: dict[str, tuple[Callable[[], TrimmedSurface], str]] = {
         "Reading Room r = 22.245 m)"),
     "crescent": (
         _build_crescent,
-        "crescent shell with three holes, about 50 m x 60 m (our design, paper Figs 8-18)"),
+        "crescent shell 48 m x 60 m with three holes (our design, paper Figs 8-18)"),
     "stadium": (
         _build_stadium,
-        "stadium canopy, non-convex outline 230 m x 184 m, four voids (our design, Figs 42-46)"),
+        "stadium canopy, non-convex outline 239 m x 166 m, four voids (our design, Figs 42-46)"),
     "round_hole": (
         _build_round_hole,
-        "free-form roof about 80 m x 60 m with one round hole r = 8 m (our design, Figs 47-50)"),
+        "free-form roof 80 m x 61 m with one round hole r = 8 m (our design, Figs 47-50)"),
     "relaxation_example": (
         _build_relaxation_example,
         "untrimmed free-form surface 40 m x 30 m (our design, Figs 20-22)"),
@@ -509,6 +509,8 @@ _EXCHANGE_FORMATS = {"step": ".step", "iges": ".iges", "brep": ".brep", "stl": "
                      "obj": ".obj", "dxf": ".dxf"}
 _SURFACE_FILE_SUFFIXES = (".step", ".stp", ".iges", ".igs", ".brep")
 _PATTERNS = ("quad", "triangle")
+#: points of a ``points_xyz`` guide must lie this close to the surface (m)
+_XYZ_GUIDE_TOLERANCE = 0.01
 
 _TOP_KEYS = {"name": True, "description": False, "surface": True, "boundary": False,
              "guides": True, "grid": True, "relax": False, "output": False}
@@ -914,6 +916,12 @@ def _parse_guides(ctx: _Ctx, value: Any, trimmed: TrimmedSurface) -> tuple[Guide
             space = "uv"
         else:
             space = "xyz"
+            _, _, dist = trimmed.surface.closest_points(curve)
+            if np.max(dist) > _XYZ_GUIDE_TOLERANCE:
+                i = int(np.argmax(dist))
+                raise ctx.error(f"{key}.points_xyz", f"point {i} is {dist[i]:.3g} m from the "
+                                f"surface; sketched points must lie within "
+                                f"{_XYZ_GUIDE_TOLERANCE:g} m of it")
         try:
             guides.append(Guide(curve, space=space))
         except GridkitError as exc:
@@ -970,7 +978,11 @@ def _parse_relax(ctx: _Ctx, value: Any) -> tuple[bool, RelaxParams]:
     try:
         params = RelaxParams(**kwargs)
     except GridkitError as exc:
-        raise _wrap(ctx, "relax", exc) from None
+        import re
+
+        m = re.search(r"RelaxParams\.(\w+)", str(exc))
+        key = f"relax.{m.group(1)}" if m and m.group(1) in _RELAX_KEYS else "relax"
+        raise _wrap(ctx, key, exc) from None
     return enabled, params
 
 

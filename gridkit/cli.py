@@ -1,0 +1,266 @@
+"""The ``gridkit`` command.
+
+::
+
+    gridkit run CASE.toml --out DIR     run a case file, write grid.json, metrics.json, CSVs, HTML
+    gridkit cases                       list the built-in surfaces and the case files
+    gridkit demo [--out out]            run British Museum case 1 (triangle grid) into out/
+
+Exit codes: 0 success, 2 bad input (one line on stderr, nothing written), 1 internal failure.
+``--debug`` shows the traceback of any failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import traceback
+from collections.abc import Sequence
+from pathlib import Path
+from typing import IO, Any
+
+__all__ = ["DEMO_CASE", "case_study_dirs", "list_case_files", "main"]
+
+EXIT_OK = 0
+EXIT_INTERNAL = 1
+EXIT_BAD_INPUT = 2
+
+#: the case ``gridkit demo`` runs when case_studies/ is not next to the package (an installed
+#: wheel); identical to case_studies/british_museum/case1_triangle.toml (a test checks)
+DEMO_CASE: dict[str, Any] = {
+    "name": "British Museum Great Court, case 1 (triangle)",
+    "description": "case 1, the two diagonals (Fig 25); triangle grid at 2 m, relaxed",
+    "surface": {"builtin": "british_museum"},
+    "guides": [
+        {"polyline": [[-36.625, -51.125], [36.625, 46.025]]},
+        {"polyline": [[36.625, -51.125], [-36.625, 46.025]]},
+    ],
+    "grid": {"rod_length": 2.0, "pattern": "triangle"},
+    "relax": {"enabled": True},
+    "output": {"formats": ["json", "csv", "html"]},
+}
+DEMO_FILE = Path("british_museum") / "case1_triangle.toml"
+
+
+def case_study_dirs() -> list[Path]:
+    """Directories searched for case files: ``case_studies/`` beside the package (a source
+    checkout or editable install) and ``./case_studies`` (if different)."""
+    here = Path(__file__).resolve().parent.parent / "case_studies"
+    found = []
+    for d in (here, Path.cwd() / "case_studies"):
+        if d.is_dir() and all(d.resolve() != f.resolve() for f in found):
+            found.append(d)
+    return found
+
+
+def list_case_files() -> list[tuple[Path, str]]:
+    """Every ``*.toml`` under the case-study directories, with its ``name`` (or a note)."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+        import tomli as tomllib  # type: ignore[no-redef]
+
+    out = []
+    for d in case_study_dirs():
+        for path in sorted(d.rglob("*.toml")):
+            try:
+                name = tomllib.loads(path.read_text(encoding="utf-8")).get("name", "")
+                name = name if isinstance(name, str) and name else "(no name)"
+            except (OSError, ValueError) as exc:
+                name = f"(unreadable: {exc})"
+            out.append((path, name))
+    return out
+
+
+class _ProgressBar:
+    """A text progress bar on a stream, for relax(progress=...): at most ~40 redraws."""
+
+    def __init__(self, stream: IO[str], label: str = "relaxing", width: int = 30) -> None:
+        self.stream = stream
+        self.label = label
+        self.width = width
+        self.shown = -1
+        self.started = time.perf_counter()
+        self.done = False
+
+    def __call__(self, iteration: int, total: int) -> None:
+        total = max(int(total), 1)
+        frac = min(max(iteration / total, 0.0), 1.0)
+        step = int(frac * 40)
+        if step == self.shown and iteration < total:
+            return
+        self.shown = step
+        filled = int(round(frac * self.width))
+        bar = "#" * filled + "-" * (self.width - filled)
+        self.stream.write(f"\r{self.label} [{bar}] {iteration:>5d}/{total} "
+                          f"{time.perf_counter() - self.started:5.1f} s")
+        self.stream.flush()
+        self.done = False
+
+    def finish(self) -> None:
+        if self.shown >= 0 and not self.done:
+            self.stream.write("\n")
+            self.stream.flush()
+            self.done = True
+
+
+def _fmt(value: Any, digits: int = 4) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return str(value)
+    if isinstance(value, int):
+        return f"{value:d}"
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        return str(value)
+    if x != x:
+        return "nan"
+    if x == int(x) and abs(x) < 1e9 and digits == 0:
+        return f"{int(x)}"
+    return f"{x:.{digits}g}"
+
+
+def _summary(case: Any, result: dict[str, Any], out: Path, seconds: float) -> str:
+    before = result["metrics"]["before"]
+    after = result["metrics"]["after"]
+    g0, g1 = result["grid_unrelaxed"], result["grid"]
+    rows: list[tuple[str, Any, Any, int]] = [
+        ("nodes", g0.n_nodes, g1.n_nodes, 0),
+        ("members", g0.n_edges, g1.n_edges, 0),
+        ("faces", len(g0.faces), len(g1.faces), 0),
+    ]
+    for key, label in (("delta", "delta (eq 20)"), ("length_min", "length min (m)"),
+                       ("length_mean", "length mean (m)"), ("length_max", "length max (m)"),
+                       ("length_cv", "length cv"), ("short_rods", "short rods"),
+                       ("turning_max_deg", "turning max (deg)"),
+                       ("surface_deviation_max", "surface dev max (m)"),
+                       ("outside_nodes", "outside nodes")):
+        if key in before:
+            rows.append((label, before.get(key), None if after is None else after.get(key), 4))
+    lines = [f"case: {case.name}",
+             f"pattern {case.pattern}, rod length {case.rod_length:g} m"]
+    head = f"  {'':<22}{'unrelaxed':>14}{'relaxed' if after is not None else '':>14}"
+    lines.append(head)
+    for label, a, b, digits in rows:
+        b_txt = _fmt(b, digits) if after is not None else ""
+        lines.append(f"  {label:<22}{_fmt(a, digits):>14}{b_txt:>14}")
+    relax = result.get("relax")
+    if relax is not None:
+        state = "converged" if relax.converged else ("diverged" if relax.diverged else "stopped")
+        lines.append(f"relaxation: {relax.iterations} iterations, {state} ({relax.message})")
+    names = ", ".join(sorted(result["paths"]))
+    lines.append(f"wrote {out}/: {names}")
+    if result.get("html") == "fallback":
+        lines.append("note: gridkit.viz unavailable; grid.html is a minimal plotly view")
+    lines.append(f"time: {seconds:.2f} s")
+    return "\n".join(lines)
+
+
+def _run(case_path: Path | None, out: Path, quiet: bool, *, demo: bool = False) -> int:
+    from gridkit.cases import case_from_dict, load_case, run_case
+
+    started = time.perf_counter()
+    if case_path is None:
+        case = case_from_dict(DEMO_CASE)
+    else:
+        case = load_case(case_path)
+    bar = _ProgressBar(sys.stderr) if not quiet else None
+    try:
+        result = run_case(case, out, progress=bar)
+    finally:
+        if bar is not None:
+            bar.finish()
+    if not quiet:
+        print(_summary(case, result, out, time.perf_counter() - started))
+    return EXIT_OK
+
+
+def _cmd_cases(_: argparse.Namespace) -> int:
+    from gridkit.cases import builtin_description, builtin_names
+
+    print("built-in surfaces (surface.builtin = \"NAME\"):")
+    for name in builtin_names():
+        print(f"  {name:<20} {builtin_description(name)}")
+    files = list_case_files()
+    print("case files:" if files else "case files: none found (no case_studies/ directory)")
+    cwd = Path.cwd()
+    for path, name in files:
+        try:
+            shown = path.relative_to(cwd)
+        except ValueError:
+            shown = path
+        print(f"  {str(shown):<56} {name}")
+    return EXIT_OK
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    return _run(Path(args.case), Path(args.out), args.quiet)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    path = None
+    for d in case_study_dirs():
+        if (d / DEMO_FILE).is_file():
+            path = d / DEMO_FILE
+            break
+    return _run(path, Path(args.out), args.quiet, demo=True)
+
+
+def _parser() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                        help="show the traceback of any failure")
+    parser = argparse.ArgumentParser(
+        prog="gridkit", parents=[common],
+        description="Structural grids for free-form gridshell roofs on trimmed NURBS surfaces.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    run = sub.add_parser("run", parents=[common], help="run a case file",
+                         description="Run a TOML case file and write its outputs into DIR.")
+    run.add_argument("case", metavar="CASE.toml", help="the case file (docs/case-format.md)")
+    run.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    run.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    run.set_defaults(func=_cmd_run)
+    cases = sub.add_parser("cases", parents=[common],
+                           help="list built-in surfaces and case files")
+    cases.set_defaults(func=_cmd_cases)
+    demo = sub.add_parser("demo", parents=[common],
+                          help="run British Museum case 1 (triangle grid) into out/")
+    demo.add_argument("--out", default="out", metavar="DIR", help="output directory (out)")
+    demo.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    demo.set_defaults(func=_cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``gridkit`` command; returns the exit code."""
+    parser = _parser()
+    args = parser.parse_args(list(argv) if argv is not None else None)
+    debug = getattr(args, "debug", False)
+    from gridkit.errors import GridkitError
+
+    try:
+        return int(args.func(args))
+    except GridkitError as exc:
+        if debug:
+            traceback.print_exc()
+        message = " ".join(str(exc).split())
+        print(f"gridkit: error: {message}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("gridkit: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - the command's last line of defence
+        if debug:
+            traceback.print_exc()
+        message = " ".join(str(exc).split())
+        print(f"gridkit: internal error: {type(exc).__name__}: {message} "
+              "(run with --debug for the traceback)", file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,434 @@
+"""Case files: schema, strict validation, built-in surfaces (gridkit.cases)."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tomllib
+
+from gridkit import cases
+from gridkit.cases import Case, builtin_names, builtin_surface, case_from_dict, load_case
+from gridkit.errors import CaseError
+
+ROOT = Path(__file__).resolve().parent.parent
+CASE_FILES = sorted((ROOT / "case_studies").rglob("*.toml"))
+
+# a 20 m x 10 m bilinear-ish patch: degree 1 x 1 with a raised middle row (3 x 2 points)
+EXPLICIT = """
+name = "explicit patch"
+
+[surface]
+degree_u = 2
+degree_v = 1
+knots_u = [0, 0, 0, 20, 20, 20]
+knots_v = [0, 0, 10, 10]
+control_points = [[[0, 0, 0], [0, 10, 0]], [[10, 0, 3], [10, 10, 3]], [[20, 0, 0], [20, 10, 0]]]
+
+[boundary]
+outer = { polyline = [[1, 1], [19, 1], [19, 9], [1, 9]] }
+
+[[boundary.holes]]
+circle = { center = [6, 5], radius = 1.5 }
+
+[[boundary.holes]]
+[boundary.holes.nurbs]
+degree = 1
+knots = [0, 0, 1, 2, 3, 4, 4]
+control_points = [[13, 4], [15, 4], [15, 6], [13, 6], [13, 4]]
+
+[[guides]]
+polyline = [[0, 0], [20, 10]]
+
+[[guides]]
+nurbs = { degree = 2, knots = [0, 0, 0, 1, 1, 1], control_points = [[20, 0], [10, 6], [0, 10]] }
+
+[grid]
+rod_length = 1.0
+pattern = "triangle"
+
+[relax]
+enabled = false
+iterations = 50
+k_spring = 10
+
+[output]
+formats = ["json", "csv"]
+"""
+
+
+def _write(tmp_path: Path, text: str, name: str = "case.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def _data() -> dict:
+    return tomllib.loads(EXPLICIT)
+
+
+def _error(data: dict, path: str = "my.toml") -> str:
+    with pytest.raises(CaseError) as info:
+        case_from_dict(data, path)
+    message = str(info.value)
+    assert message.startswith("my.toml: "), message
+    assert "\n" not in message
+    return message
+
+
+# --------------------------------------------------------------------------------------
+# valid cases
+# --------------------------------------------------------------------------------------
+def test_explicit_case_loads_with_every_loop_kind(tmp_path):
+    case = load_case(_write(tmp_path, EXPLICIT))
+    assert isinstance(case, Case)
+    assert case.name == "explicit patch"
+    assert case.path == (tmp_path / "case.toml").resolve()
+    assert case.rod_length == 1.0 and case.pattern == "triangle"
+    assert case.relax_enabled is False
+    assert case.relax_params.iterations == 50 and case.relax_params.k_spring == 10.0
+    assert case.output_formats == ("json", "csv")
+    assert len(case.guides) == 2
+    t = case.trimmed
+    assert len(t.holes) == 2
+    assert t.surface.domain == ((0.0, 20.0), (0.0, 10.0))
+    # outer square 18 x 8 minus a circle r = 1.5 and a 2 x 2 square
+    assert t.polygon().area == pytest.approx(144 - np.pi * 1.5**2 - 4, rel=1e-3)
+    inside = t.contains(np.array([[3.0, 3.0], [6.0, 5.0], [14.0, 5.0], [0.5, 5.0]]))
+    assert inside.tolist() == [True, False, False, False]
+
+
+def test_defaults_when_optional_tables_are_absent():
+    data = _data()
+    for key in ("relax", "output", "boundary"):
+        del data[key]
+    data["grid"] = {"rod_length": 2}
+    case = case_from_dict(data)
+    assert case.pattern == "quad"
+    assert case.relax_enabled is True
+    assert case.output_formats == ("json", "csv", "html")
+    assert case.path is None
+    assert case.trimmed.holes == ()
+    assert case.trimmed.polygon().area == pytest.approx(200.0)
+
+
+def test_points_xyz_guide_is_accepted_near_the_surface():
+    data = _data()
+    surface = case_from_dict(data).trimmed.surface
+    uv = np.column_stack([np.linspace(2, 18, 6), np.full(6, 5.0)])
+    data["guides"][1] = {"points_xyz": surface.evaluate(uv).tolist()}
+    case = case_from_dict(data)
+    assert case.guides[1].space == "xyz"
+
+
+def test_builtin_case_needs_no_boundary():
+    data = {"name": "bm", "surface": {"builtin": "british_museum"},
+            "guides": [{"polyline": [[-36.625, -51.125], [36.625, 46.025]]}],
+            "grid": {"rod_length": 2.0}}
+    case = case_from_dict(data)
+    assert case.trimmed is builtin_surface("british_museum")
+
+
+def test_boundary_overrides_builtin_holes():
+    data = {"name": "no hole", "surface": {"builtin": "relaxation_example"},
+            "boundary": {"holes": [{"circle": {"center": [0.0, 0.0], "radius": 3.0}}]},
+            "guides": [{"polyline": [[-20, -15], [20, 15]]}], "grid": {"rod_length": 2.0}}
+    case = case_from_dict(data)
+    assert len(case.trimmed.holes) == 1
+    assert case.trimmed.polygon().area == pytest.approx(1200 - np.pi * 9, rel=1e-3)
+
+
+def test_surface_file_resolves_relative_to_the_case_file(tmp_path, monkeypatch):
+    from gridkit import exchange
+
+    (tmp_path / "cad").mkdir()
+    (tmp_path / "cad" / "roof.step").write_text("ISO-10303-21;")
+    seen = {}
+
+    def fake_read_surface(path, face=None):
+        seen["path"], seen["face"] = Path(path), face
+        return builtin_surface("relaxation_example")
+
+    monkeypatch.setattr(exchange, "read_surface", fake_read_surface)
+    text = """
+name = "from CAD"
+[surface]
+file = "cad/roof.step"
+face = 2
+[[guides]]
+polyline = [[-20, -15], [20, 15]]
+[grid]
+rod_length = 2.0
+"""
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    monkeypatch.chdir(other)
+    case = load_case(_write(tmp_path, text))
+    assert seen["path"] == (tmp_path / "cad" / "roof.step").resolve()
+    assert seen["face"] == 2
+    assert case.trimmed is builtin_surface("relaxation_example")
+
+
+@pytest.mark.parametrize("path", CASE_FILES, ids=[p.stem for p in CASE_FILES])
+def test_every_case_study_file_validates(path):
+    case = load_case(path)
+    assert case.rod_length > 0
+    assert case.pattern in ("quad", "triangle")
+    assert case.relax_enabled
+    assert (path.parent / "README.md").is_file()
+
+
+def test_case_studies_cover_the_paper():
+    names = {p.relative_to(ROOT / "case_studies").as_posix() for p in CASE_FILES}
+    for n in (1, 2, 3):
+        for pattern in ("quad", "triangle"):
+            assert f"british_museum/case{n}_{pattern}.toml" in names
+    assert {"stadium/stadium.toml", "round_hole/round_hole_quad.toml",
+            "round_hole/round_hole_triangle.toml", "crescent/crescent.toml",
+            "relaxation_example/relaxation_example.toml"} <= names
+    for path in CASE_FILES:
+        if path.parent.name == "british_museum":
+            assert load_case(path).rod_length == 2.0
+
+
+def test_demo_case_matches_its_file():
+    from gridkit.cli import DEMO_CASE, DEMO_FILE
+
+    with open(ROOT / "case_studies" / DEMO_FILE, "rb") as f:
+        assert tomllib.load(f) == DEMO_CASE
+
+
+# --------------------------------------------------------------------------------------
+# built-in surfaces
+# --------------------------------------------------------------------------------------
+def test_builtin_names():
+    assert builtin_names() == ("british_museum", "crescent", "stadium", "round_hole",
+                               "relaxation_example")
+    with pytest.raises(CaseError, match="valid names: british_museum"):
+        builtin_surface("louvre")
+
+
+@pytest.mark.parametrize("name", ["crescent", "stadium", "round_hole", "relaxation_example"])
+def test_own_builtins_use_plan_coordinates(name):
+    t = builtin_surface(name)
+    (u0, u1), (v0, v1) = t.surface.domain
+    rng = np.random.default_rng(3)
+    uv = np.column_stack([rng.uniform(u0, u1, 500), rng.uniform(v0, v1, 500)])
+    np.testing.assert_allclose(t.surface.evaluate(uv)[:, :2], uv, atol=1e-9)
+    assert t.area() > t.polygon().area > 0  # a curved roof has more area than its plan
+
+
+def test_crescent_has_holes_and_a_non_convex_outline():
+    t = builtin_surface("crescent")
+    assert len(t.holes) >= 2
+    outer = t.polygon().exterior
+    import shapely
+
+    hull = shapely.Polygon(outer).convex_hull
+    assert hull.area > 1.5 * shapely.Polygon(outer).area  # a crescent, not a blob
+
+
+def test_stadium_outline_and_voids():
+    import shapely
+
+    t = builtin_surface("stadium")
+    assert len(t.holes) >= 3
+    outline = shapely.Polygon(t.loop_uv(0))
+    assert outline.convex_hull.area - outline.area > 300.0  # non-convex
+    holes = [shapely.Polygon(t.loop_uv(i + 1)) for i in range(len(t.holes))]
+    assert min(h.exterior.distance(outline.exterior) for h in holes) < 6.0  # one near the edge
+    areas = sorted(round(h.area) for h in holes)
+    assert len(set(areas)) == len(areas)  # different shapes and sizes
+    # a 20,000-seat stadium: roof of the order of 20,000 m^2, over 200 m long
+    assert 15_000 < t.polygon().area < 30_000
+    minx, miny, maxx, maxy = outline.bounds
+    assert 200 < maxx - minx < 300 and 140 < maxy - miny < 250
+
+
+def test_round_hole_has_one_round_hole():
+    t = builtin_surface("round_hole")
+    assert len(t.holes) == 1
+    ring = t.loop_uv(1)
+    r = np.hypot(ring[:, 0] - 9.0, ring[:, 1] - 4.0)
+    np.testing.assert_allclose(r, 8.0, atol=1e-9)
+
+
+def test_closed_bspline_is_closed_and_smooth():
+    pts = cases._ellipse_points((0.0, 0.0), 4.0, 2.0, 12)
+    curve = cases._closed_bspline(pts)
+    t0, t1 = curve.domain
+    ends = curve.evaluate(np.array([t0, t1]))
+    np.testing.assert_allclose(ends[0], ends[1], atol=1e-12)
+    d = curve.derivatives(np.array([t0, t1, 0.999999 * t1, 1.0000001]), order=2)
+    np.testing.assert_allclose(d[0, 1], d[1, 1], atol=1e-9)  # tangent continuous at the seam
+    np.testing.assert_allclose(d[0, 2], d[1, 2], atol=1e-9)  # curvature continuous at the seam
+
+
+# --------------------------------------------------------------------------------------
+# bad case files: each names the file, the key and what would be valid
+# --------------------------------------------------------------------------------------
+def test_missing_keys():
+    for key, expect in (("name", "name: missing"), ("surface", "surface: missing"),
+                        ("guides", "guides: missing"), ("grid", "grid: missing")):
+        data = _data()
+        del data[key]
+        assert expect in _error(data)
+    data = _data()
+    del data["grid"]["rod_length"]
+    assert "grid.rod_length: missing" in _error(data)
+    data = _data()
+    del data["surface"]["knots_v"]
+    assert "surface.knots_v: missing" in _error(data)
+
+
+def test_unknown_keys():
+    data = _data()
+    data["colour"] = "red"
+    msg = _error(data)
+    assert "colour: unknown key" in msg and "valid keys here" in msg
+    data = _data()
+    data["relax"]["iteratons"] = 10
+    msg = _error(data)
+    assert "relax.iteratons: unknown key" in msg and "iterations" in msg
+    data = _data()
+    data["guides"][0]["spline"] = [[0, 0], [1, 1]]
+    assert "guides[0].spline: unknown key" in _error(data)
+
+
+@pytest.mark.parametrize(("mutate", "expect"), [
+    (lambda d: d["grid"].__setitem__("rod_length", "2.0"), "grid.rod_length: must be a number"),
+    (lambda d: d["grid"].__setitem__("rod_length", True), "grid.rod_length: must be a number"),
+    (lambda d: d["grid"].__setitem__("pattern", "hex"), "grid.pattern: must be \"quad\" or"),
+    (lambda d: d.__setitem__("name", 3), "name: must be a string"),
+    (lambda d: d["relax"].__setitem__("enabled", "yes"), "relax.enabled: must be true or false"),
+    (lambda d: d["relax"].__setitem__("iterations", 2.5), "relax.iterations: must be an integer"),
+    (lambda d: d["surface"].__setitem__("degree_u", "2"), "surface.degree_u: must be an integer"),
+    (lambda d: d["surface"].__setitem__("control_points", [[1, 2, 3]]),
+     "surface.control_points: must be nu rows of nv [x, y, z] points"),
+    (lambda d: d["guides"][0].__setitem__("polyline", [[0, 0, 0], [1, 1, 1]]),
+     "guides[0].polyline: must be an array of [u, v] points"),
+    (lambda d: d.__setitem__("guides", {"polyline": [[0, 0], [1, 1]]}),
+     "guides: must be an array of tables"),
+    (lambda d: d["output"].__setitem__("formats", ["json", "pdf"]),
+     "output.formats: unknown format 'pdf'; valid: json, csv, html"),
+    (lambda d: d["boundary"].__setitem__("holes", {"circle": {}}),
+     "boundary.holes: must be an array"),
+    (lambda d: d["grid"].__setitem__("resolution", [10]), "grid.resolution: must be [N, M]"),
+])
+def test_wrong_types(mutate, expect):
+    data = _data()
+    mutate(data)
+    assert expect in _error(data)
+
+
+def test_negative_and_zero_rod_length():
+    for value in (-2.0, 0):
+        data = _data()
+        data["grid"]["rod_length"] = value
+        msg = _error(data)
+        assert "grid.rod_length: must be a positive length in metres" in msg
+
+
+def test_hole_outside_the_outline():
+    data = _data()
+    data["boundary"]["holes"].append({"circle": {"center": [18.5, 5.0], "radius": 1.0}})
+    msg = _error(data)
+    assert "boundary.holes[2]: is not inside the outer loop" in msg
+
+
+def test_overlapping_holes():
+    data = _data()
+    data["boundary"]["holes"].append({"circle": {"center": [7.0, 5.0], "radius": 1.0}})
+    assert "boundary.holes[2]: overlaps boundary.holes[0]" in _error(data)
+
+
+def test_loop_outside_the_domain():
+    data = _data()
+    data["boundary"]["outer"] = {"polyline": [[1, 1], [25, 1], [19, 9]]}
+    assert "boundary.outer: leaves the surface's uv domain [0, 20] x [0, 10]" in _error(data)
+
+
+def test_guide_outside_the_domain():
+    data = _data()
+    data["guides"][0]["polyline"] = [[0, 0], [30, 10]]
+    msg = _error(data)
+    assert "guides[0].polyline: leaves the surface's uv domain" in msg
+    assert "u = 30" in msg
+    data = _data()
+    data["guides"][1]["nurbs"]["control_points"][1] = [10, 30]
+    assert "guides[1].nurbs: leaves the surface's uv domain" in _error(data)
+
+
+def test_xyz_guide_off_the_surface():
+    data = _data()
+    data["guides"][0] = {"points_xyz": [[2, 5, 10], [18, 5, 10]]}
+    assert "guides[0].points_xyz: point 0 is" in _error(data)
+
+
+def test_guide_count():
+    data = _data()
+    data["guides"] = data["guides"] * 2
+    assert "guides: needs one or two [[guides]] tables, got 4" in _error(data)
+    data["guides"] = []
+    assert "guides: needs one or two" in _error(data)
+
+
+def test_surface_forms_are_exclusive():
+    data = _data()
+    data["surface"]["builtin"] = "british_museum"
+    msg = _error(data)
+    assert "surface: needs exactly one of builtin" in msg
+    assert "found builtin and explicit NURBS" in msg
+    data = {"name": "x", "surface": {"builtin": "british_museum", "file": "roof.step"},
+            "guides": [{"polyline": [[0, 0], [1, 1]]}], "grid": {"rod_length": 1.0}}
+    assert "found builtin and file" in _error(data)
+    data["surface"] = {}
+    assert "found none of them" in _error(data)
+    data["surface"] = {"builtin": "louvre"}
+    assert "surface.builtin: unknown built-in surface 'louvre'; valid names" in _error(data)
+    data["surface"] = {"builtin": "crescent", "face": 1}
+    assert "surface.face: only valid together with surface.file" in _error(data)
+
+
+def test_surface_file_problems(tmp_path):
+    data = {"name": "x", "surface": {"file": "roof.pdf"},
+            "guides": [{"polyline": [[0, 0], [1, 1]]}], "grid": {"rod_length": 1.0}}
+    assert "surface.file: 'roof.pdf' is not a STEP, IGES or BREP file" in _error(data)
+    data["surface"] = {"file": str(tmp_path / "missing.step")}
+    assert "surface.file: no such file" in _error(data)
+
+
+def test_invalid_nurbs_is_reported_against_surface():
+    data = _data()
+    data["surface"]["knots_u"] = [0, 0, 1, 2, 2, 2]  # not clamped for degree 2
+    msg = _error(data)
+    assert msg.startswith("my.toml: surface: ")
+
+
+def test_relax_parameter_out_of_range_names_the_key():
+    data = _data()
+    data["relax"]["dt"] = -0.01
+    assert "relax.dt:" in _error(data)
+
+
+def test_unreadable_files(tmp_path):
+    with pytest.raises(CaseError, match=r"missing\.toml: cannot read the case file"):
+        load_case(tmp_path / "missing.toml")
+    bad = _write(tmp_path, "name = \"x\"\n[grid\nrod_length = 2\n", "broken.toml")
+    with pytest.raises(CaseError, match=r"broken\.toml: not valid TOML"):
+        load_case(bad)
+    binary = tmp_path / "binary.toml"
+    binary.write_bytes(b"\xff\xfe\x00\x01")
+    with pytest.raises(CaseError, match="not a UTF-8 text file"):
+        load_case(binary)
+    with pytest.raises(CaseError, match="cannot read"):
+        load_case(tmp_path)  # a directory
+
+
+def test_case_from_dict_does_not_modify_its_input():
+    data = _data()
+    before = copy.deepcopy(data)
+    case_from_dict(data)
+    assert data == before
