@@ -1,0 +1,370 @@
+"""Tests of gridkit.relax: the particle-spring relaxation (paper eqs 12-19, Figs 20-22)."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from lattice import freeform_surface, lattice_grid, rectangle_trimmed
+from scipy.spatial import cKDTree
+
+from gridkit.errors import RelaxError
+from gridkit.grid import EDGE_A, EDGE_B, EDGE_BOUNDARY, NODE_BOUNDARY, NODE_INTERIOR, Grid
+from gridkit.metrics import delta
+from gridkit.nurbs import NurbsCurve, NurbsSurface
+from gridkit.relax import (
+    RelaxParams,
+    RelaxResult,
+    _PatchCurve,
+    _PatchSurface,
+    project_to_loop,
+    project_to_surface,
+    relax,
+    spring_schedule,
+    stability_limit,
+)
+from gridkit.trim import TrimmedSurface
+
+PAPER_EXAMPLE = dict(k_curve=1000.0, k_surface=1000.0, k_spring=0.01, damping=30.0, dt=0.01,
+                     e1=2.0, e2=2.0)
+CASE_STUDY = dict(k_curve=15000.0, k_surface=15000.0, k_spring=64.0, damping=16.0, dt=0.01,
+                  e1=2.0, e2=2.0)
+
+
+@pytest.fixture(scope="module")
+def surface() -> NurbsSurface:
+    return freeform_surface()
+
+
+@pytest.fixture(scope="module")
+def trimmed(surface: NurbsSurface) -> TrimmedSurface:
+    return rectangle_trimmed(surface)
+
+
+@pytest.fixture(scope="module")
+def coarse(surface: NurbsSurface) -> Grid:
+    """Figs 20-21 left: a coarse, deliberately distorted grid on a free-form surface."""
+    return lattice_grid(surface, 8, jitter=0.35, seed=1)
+
+
+@pytest.fixture(scope="module")
+def relaxed_case(coarse: Grid, trimmed: TrimmedSurface) -> RelaxResult:
+    return relax(coarse, trimmed, iterations=1500, **CASE_STUDY)
+
+
+def _boundary_curve_distance(trimmed: TrimmedSurface, xyz: np.ndarray) -> np.ndarray:
+    """Distance of points to the 3D outer boundary curve, from a dense independent sample."""
+    loop = trimmed.loops[0]
+    t0, t1 = loop.domain
+    dense = trimmed.surface.evaluate(loop.evaluate(np.linspace(t0, t1, 400_001)))
+    return cKDTree(dense).query(xyz)[0]
+
+
+# ------------------------------------------------------------------ evaluator
+def test_patch_surface_matches_nurbs_derivatives() -> None:
+    rng = np.random.default_rng(3)
+    for surf in (freeform_surface(), NurbsSurface.sphere((1.0, 2.0, 3.0), 2.5)):
+        ps = _PatchSurface(surf)
+        uv = rng.uniform(0.02, 0.98, (200, 2))
+        uv[:2] = [[0.0, 0.0], [1.0, 1.0]]
+        ours = ps.evaluate(uv, order=2)
+        ref = surf.derivatives(uv, order=2)
+        scale = np.abs(ref).max()
+        for key, (i, j) in {"S": (0, 0), "Su": (1, 0), "Sv": (0, 1), "Suu": (2, 0),
+                            "Suv": (1, 1), "Svv": (0, 2)}.items():
+            np.testing.assert_allclose(ours[key].T, ref[:, i, j], atol=1e-10 * scale, err_msg=key)
+
+
+def test_patch_curve_matches_nurbs_derivatives() -> None:
+    circle = NurbsCurve.circle((0.5, 0.5), 0.3)
+    t = np.linspace(0.0, 1.0, 77)
+    ours = _PatchCurve(circle).evaluate(t, order=2)
+    ref = circle.derivatives(t, order=2)
+    for j in range(3):
+        np.testing.assert_allclose(ours[j].T, ref[:, j], atol=1e-10 * np.abs(ref[:, j]).max())
+
+
+def test_project_to_surface_agrees_with_nurbs_closest_points(surface: NurbsSurface) -> None:
+    rng = np.random.default_rng(5)
+    uv = rng.uniform(0.05, 0.95, (300, 2))
+    pts = surface.evaluate(uv) + surface.normals(uv) * rng.uniform(-0.3, 0.3, (300, 1))
+    uv_ours, xyz_ours, d_ours = project_to_surface(surface, pts)
+    _, _, d_ref = surface.closest_points(pts)
+    np.testing.assert_allclose(d_ours, d_ref, atol=1e-9)
+    np.testing.assert_allclose(surface.evaluate(uv_ours), xyz_ours, atol=1e-12)
+
+
+def test_project_to_loop_on_rectangle(trimmed: TrimmedSurface) -> None:
+    rng = np.random.default_rng(6)
+    t = rng.uniform(0.0, 4.0, 100)
+    on = trimmed.surface.evaluate(trimmed.loops[0].evaluate(t))
+    t_found, xyz, dist = project_to_loop(trimmed, 0, on)
+    assert dist.max() < 1e-9
+    np.testing.assert_allclose(xyz, on, atol=1e-9)
+
+
+# ------------------------------------------------------------------ parameters
+def test_defaults_are_the_case_study_values() -> None:
+    p = RelaxParams()
+    assert (p.k_curve, p.k_surface, p.k_spring, p.e1, p.e2, p.damping, p.dt, p.mass) == (
+        15000.0, 15000.0, 64.0, 2.0, 2.0, 16.0, 0.01, 1.0)
+    assert p.fix_corners and p.project
+
+
+@pytest.mark.parametrize("bad", [dict(dt=0.0), dict(dt=-1.0), dict(k_spring=-1.0),
+                                 dict(e1=0.5), dict(damping=float("nan")), dict(iterations=-3),
+                                 dict(iterations=2.5), dict(project="yes"), dict(mass=0.0),
+                                 dict(k_spring_initial=-2.0), dict(tolerance=float("inf"))])
+def test_bad_parameters_raise(bad: dict) -> None:
+    with pytest.raises(RelaxError):
+        RelaxParams(**bad)
+
+
+def test_unknown_override_raises(coarse: Grid, trimmed: TrimmedSurface) -> None:
+    with pytest.raises(RelaxError, match="k_sprung"):
+        relax(coarse, trimmed, k_sprung=3.0)
+    with pytest.raises(RelaxError):
+        relax(coarse, trimmed, params={"k_spring": 3.0})
+    with pytest.raises(RelaxError):
+        relax("not a grid", trimmed)
+
+
+def test_spring_schedule_starts_high_and_decreases() -> None:
+    p = RelaxParams(k_spring=64.0, k_spring_initial=640.0, initial_iterations=10, iterations=40)
+    k = spring_schedule(p)
+    assert k.shape == (40,)
+    assert np.all(k[:10] == 640.0)
+    assert np.all(np.diff(k) <= 0)
+    assert k[19] == pytest.approx(64.0)
+    assert np.all(k[20:] == 64.0)
+    assert np.all(spring_schedule(RelaxParams(iterations=5)) == 64.0)
+
+
+def test_stability_limit_formula() -> None:
+    p = RelaxParams(k_spring=64.0, damping=16.0)
+    # valence 4: k_max = 2 * 4 * 64 = 512; dt < 2 c / k_max = 0.0625 and dt < 2 m / c = 0.125
+    assert stability_limit(p, 4) == pytest.approx(0.0625)
+    assert stability_limit(RelaxParams(k_spring=1.0, damping=40.0), 4) == pytest.approx(0.05)
+
+
+# ------------------------------------------------------------------ Figs 20-22
+def test_figs_20_22_case_study_values_cut_delta(coarse: Grid, trimmed: TrimmedSurface,
+                                                relaxed_case: RelaxResult) -> None:
+    """The case-study parameters reach the cut: delta falls to a plateau, >= 70% lower."""
+    r = relaxed_case
+    assert not r.diverged
+    d0 = delta(coarse)
+    hist = r.history["delta"]
+    assert hist.shape == (r.iterations,)
+    assert hist[0] < d0
+    cut = 1.0 - delta(r.grid) / d0
+    assert cut >= 0.70, f"delta {d0:.4f} -> {delta(r.grid):.4f}: cut {cut:.1%}"
+    # plateau: over the last 30% of the run delta moves by less than 0.5% of its start
+    tail = hist[int(0.7 * hist.size):]
+    assert np.ptp(tail) < 0.005 * d0
+    # the history mostly falls: never rises by more than 1% of the start between iterations
+    assert np.all(np.diff(hist) < 0.01 * d0)
+
+
+def test_figs_20_22_relaxed_grid_stays_on_surface_and_curves(
+        relaxed_case: RelaxResult, trimmed: TrimmedSurface) -> None:
+    g = relaxed_case.grid
+    _, _, dist = trimmed.surface.closest_points(g.xyz)
+    assert dist.max() < 1e-3
+    np.testing.assert_allclose(trimmed.surface.evaluate(g.uv), g.xyz, atol=1e-9)
+    b = g.node_roles != NODE_INTERIOR
+    assert _boundary_curve_distance(trimmed, g.xyz[b]).max() < 1e-3
+    # each boundary node sits exactly on its curve at its own parameter
+    on_curve = trimmed.surface.evaluate(trimmed.loops[0].evaluate(g.boundary_t[b]))
+    np.testing.assert_allclose(on_curve, g.xyz[b], atol=1e-9)
+    # corners (fixed) did not move
+    corner = g.node_roles == 2
+    assert np.all(g.fixed[corner])
+
+
+def test_figs_20_22_paper_example_values_are_far_too_slow(coarse: Grid,
+                                                          trimmed: TrimmedSurface) -> None:
+    """With k_spring = 0.01 and c = 30 (mass 1) a member's stretch relaxes at a rate of about
+    dt * k_spring / c = 3.3e-6 per iteration (0.04 with the case-study values): after 1500
+    iterations delta has hardly moved, while the grid stays on the surface."""
+    r = relax(coarse, trimmed, iterations=1500, **PAPER_EXAMPLE)
+    assert not r.diverged
+    d0 = delta(coarse)
+    cut = 1.0 - r.history["delta"][-1] / d0
+    assert 0.0 < cut < 0.05
+    assert r.history["surface_distance_max"].max() < 1e-3
+    _, _, dist = trimmed.surface.closest_points(r.grid.xyz)
+    assert dist.max() < 1e-9
+
+
+def test_without_projection_nodes_track_the_surface(coarse: Grid,
+                                                    trimmed: TrimmedSurface) -> None:
+    r = relax(coarse, trimmed, iterations=400, project=False)
+    g = r.grid
+    uv_ref, _, dist = trimmed.surface.closest_points(g.xyz)
+    interior = g.node_roles == NODE_INTERIOR
+    # the tracked (u, v) is the closest point of the final position, to first order
+    np.testing.assert_allclose(g.uv[interior], uv_ref[interior], atol=1e-4)
+    # the pull equilibrium leaves nodes a little off the surface (k d^2 balances the springs)
+    assert dist.max() < 0.05
+    assert r.history["surface_distance_max"][-1] == pytest.approx(dist[interior].max(), rel=0.05)
+
+
+def test_history_fields(relaxed_case: RelaxResult) -> None:
+    h = relaxed_case.history
+    for key in ("delta", "max_force", "kinetic_energy", "max_step", "k_spring"):
+        assert h[key].shape == (relaxed_case.iterations,)
+        assert np.isfinite(h[key]).all()
+    assert h["kinetic_energy"][-1] < 1e-3 * h["kinetic_energy"].max()
+    assert h["max_force"][-1] < 0.05 * h["max_force"][0]
+    with pytest.raises(ValueError):
+        h["delta"][0] = 1.0
+
+
+def test_converges_on_a_plane_to_the_regular_lattice() -> None:
+    """On a flat square with corners fixed the regular lattice is the equilibrium."""
+    plane = NurbsSurface(1, 1, [0, 0, 1, 1], [0, 0, 1, 1],
+                         np.array([[[0, 0, 0], [0, 6, 0]], [[6, 0, 0], [6, 6, 0]]], float))
+    tr = rectangle_trimmed(plane)
+    regular = lattice_grid(plane, 6, jitter=0.0)
+    jittered = lattice_grid(plane, 6, jitter=0.3, seed=2, rod_length=regular.rod_length)
+    r = relax(jittered, tr, iterations=4000, tolerance=1e-7)
+    assert not r.diverged
+    # quadrilaterals shear almost freely (lengths change to second order), so the last
+    # approach is slow; the e = 2 pulls leave boundary nodes ~sqrt(F / k) off their lines
+    np.testing.assert_allclose(r.grid.xyz, regular.xyz, atol=3e-4)
+    assert delta(r.grid) < 1e-3 * delta(jittered)
+    # a looser tolerance is reached, and the stop is at the first state below it
+    r1 = relax(jittered, tr, iterations=4000, tolerance=1e-4)
+    assert r1.converged and 0 < r1.iterations < 4000
+    assert r1.history["max_force"][-1] <= 1e-4 * 64.0 * regular.rod_length
+    assert r1.history["max_force"][-2] > 1e-4 * 64.0 * regular.rod_length
+    assert "converged" in r1.message
+    # a grid already in equilibrium stops at once
+    r0 = relax(regular, tr)
+    assert r0.converged and r0.iterations == 0
+    np.testing.assert_allclose(r0.grid.xyz, regular.xyz, atol=1e-12)
+
+
+def test_fixed_nodes_do_not_move(surface: NurbsSurface, trimmed: TrimmedSurface) -> None:
+    g = lattice_grid(surface, 6, jitter=0.3, seed=4)
+    fixed = g.node_roles == 2
+    fixed[[8, 16, 24]] = True
+    g = Grid(xyz=g.xyz, uv=g.uv, edges=g.edges, faces=g.faces, node_roles=g.node_roles,
+             node_loops=g.node_loops, boundary_t=g.boundary_t, edge_roles=g.edge_roles,
+             edge_lines=g.edge_lines, rod_length=g.rod_length, fixed=fixed)
+    r = relax(g, trimmed, iterations=200)
+    np.testing.assert_array_equal(r.grid.xyz[fixed], g.xyz[fixed])
+    assert np.abs(r.grid.xyz[~fixed] - g.xyz[~fixed]).max() > 0.01
+    # freeing the corners lets them slide along the boundary curve
+    r2 = relax(g, trimmed, iterations=200, fix_corners=False)
+    corner = g.node_roles == 2
+    assert np.abs(r2.grid.xyz[corner] - g.xyz[corner]).max() > 1e-4
+    assert _boundary_curve_distance(trimmed, r2.grid.xyz[corner]).max() < 1e-3
+
+
+def test_triangular_grid_relaxes(surface: NurbsSurface, trimmed: TrimmedSurface) -> None:
+    tri = lattice_grid(surface, 6, jitter=0.3, seed=7, triangulate=True)
+    assert tri.n_edges > 2 * 6 * 7
+    r = relax(tri, trimmed, iterations=800)
+    assert not r.diverged
+    assert delta(r.grid) < 0.6 * delta(tri)
+    _, _, dist = trimmed.surface.closest_points(r.grid.xyz)
+    assert dist.max() < 1e-9
+
+
+def test_deterministic(coarse: Grid, trimmed: TrimmedSurface) -> None:
+    a = relax(coarse, trimmed, iterations=50)
+    b = relax(coarse, trimmed, iterations=50)
+    np.testing.assert_array_equal(a.grid.xyz, b.grid.xyz)
+    np.testing.assert_array_equal(a.history["delta"], b.history["delta"])
+
+
+def test_progress_callback(coarse: Grid, trimmed: TrimmedSurface) -> None:
+    calls = []
+    relax(coarse, trimmed, iterations=7, progress=lambda i, n: calls.append((i, n)))
+    assert calls == [(i, 7) for i in range(1, 8)]
+
+
+def test_divergence_detected_and_last_stable_state_returned(coarse: Grid,
+                                                            trimmed: TrimmedSurface) -> None:
+    # dt = 0.2 > 2c/k_max = 0.0625 for valence 4 and k_spring 64, c 16
+    with pytest.warns(RuntimeWarning, match="stability bound"):
+        r = relax(coarse, trimmed, dt=0.2, iterations=300)
+    assert r.diverged and not r.converged
+    assert "diverged" in r.message
+    assert r.iterations < 300
+    g = r.grid
+    assert np.isfinite(g.xyz).all()
+    _, _, dist = trimmed.surface.closest_points(g.xyz)
+    assert dist.max() < 1e-9
+    # the returned state is no worse than a grid blown apart: members stay near the size
+    assert g.edge_lengths().max() < 5 * coarse.edge_lengths().max()
+
+
+def test_stable_parameters_do_not_warn(coarse: Grid, trimmed: TrimmedSurface) -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        relax(coarse, trimmed, iterations=5)
+
+
+# ------------------------------------------------------------------ curved loop
+def _spider_grid(surface: NurbsSurface, loop: NurbsCurve, rings: int, spokes: int,
+                 jitter: float, seed: int) -> Grid:
+    """Polar grid in uv: a centre node, ``rings`` rings of ``spokes`` nodes, the outer ring on
+    the circular loop (boundary nodes, no corners)."""
+    rng = np.random.default_rng(seed)
+    centre, radius = np.array([0.5, 0.5]), 0.4
+    angle = 2 * np.pi * np.arange(spokes) / spokes
+    uv = [centre]
+    for k in range(1, rings + 1):
+        r = radius * k / rings
+        a = angle + (rng.uniform(-jitter, jitter, spokes) * 2 * np.pi / spokes)
+        rr = r + (0 if k == rings else rng.uniform(-jitter, jitter, spokes) * radius / rings)
+        uv.extend(np.stack([centre[0] + rr * np.cos(a), centre[1] + rr * np.sin(a)], 1))
+    uv = np.array(uv)
+    ring = lambda k, i: 1 + (k - 1) * spokes + (i % spokes)  # noqa: E731
+    edges, roles, lines, faces = [], [], [], []
+    for i in range(spokes):
+        edges.append((0, ring(1, i)))
+        roles.append(EDGE_B)
+        lines.append(i)
+        faces.append((0, ring(1, i), ring(1, i + 1)))
+        for k in range(1, rings + 1):
+            edges.append((ring(k, i), ring(k, i + 1)))
+            roles.append(EDGE_BOUNDARY if k == rings else EDGE_A)
+            lines.append(0 if k == rings else k)
+            if k < rings:
+                edges.append((ring(k, i), ring(k + 1, i)))
+                roles.append(EDGE_B)
+                lines.append(i)
+                faces.append((ring(k, i), ring(k + 1, i), ring(k + 1, i + 1), ring(k, i + 1)))
+    n = uv.shape[0]
+    outer = np.arange(n) >= 1 + (rings - 1) * spokes
+    t, _, _ = loop.closest_points(uv[outer])
+    bt = np.full(n, np.nan)
+    bt[outer] = t
+    roles_n = np.where(outer, NODE_BOUNDARY, NODE_INTERIOR).astype(np.int8)
+    lengths = np.linalg.norm(np.diff(surface.evaluate(uv)[np.array(edges)], axis=1), axis=2)
+    return Grid(xyz=surface.evaluate(uv), uv=uv, edges=np.array(edges), faces=tuple(faces),
+                node_roles=roles_n, node_loops=np.where(outer, 0, -1), boundary_t=bt,
+                edge_roles=np.array(roles, np.int8), edge_lines=np.array(lines),
+                rod_length=float(np.median(lengths)))
+
+
+def test_boundary_nodes_stay_on_a_circular_loop(surface: NurbsSurface) -> None:
+    circle = NurbsCurve.circle((0.5, 0.5), 0.4)
+    tr = TrimmedSurface.from_uv(surface, outer=circle)
+    g = _spider_grid(surface, tr.loops[0], rings=4, spokes=16, jitter=0.3, seed=8)
+    r = relax(g, tr, iterations=600)
+    assert not r.diverged
+    out = r.grid
+    b = out.node_roles == NODE_BOUNDARY
+    # analytic check in uv: on the circle of radius 0.4, and xyz = S(uv)
+    radius = np.linalg.norm(out.uv[b] - 0.5, axis=1)
+    np.testing.assert_allclose(radius, 0.4, atol=1e-9)
+    np.testing.assert_allclose(surface.evaluate(out.uv), out.xyz, atol=1e-9)
+    # boundary nodes moved along the loop (t wraps at the seam without jumping off it)
+    assert np.abs(out.boundary_t[b] - g.boundary_t[b]).max() > 1e-3
+    assert delta(out) < delta(g)
