@@ -376,15 +376,20 @@ def read_shape(path: str | os.PathLike[str]) -> Any:
             shape = TopoDS_Shape()
             ok = _static(BRepTools, "Read")(shape, str(path), BRep_Builder())
             if not ok or shape.IsNull():
-                raise ExchangeError(f"cannot read '{path}': Open CASCADE could not parse the BREP")
+                raise ExchangeError(
+                    f"cannot read '{path}': the BREP file is truncated or corrupt "
+                    "(Open CASCADE could not parse it)"
+                )
             return shape
         if fmt == "step":
-            from OCP.STEPControl import STEPControl_Reader
+            from OCP.STEPControl import STEPControl_Controller, STEPControl_Reader
 
+            _static(STEPControl_Controller, "Init")()
             reader = STEPControl_Reader()
         else:
-            from OCP.IGESControl import IGESControl_Reader
+            from OCP.IGESControl import IGESControl_Controller, IGESControl_Reader
 
+            _static(IGESControl_Controller, "Init")()
             reader = IGESControl_Reader()
         with _quiet(), _statics(xstep__cascade__unit="M"):
             status = reader.ReadFile(str(path))
@@ -400,7 +405,10 @@ def read_shape(path: str | os.PathLike[str]) -> Any:
     except ExchangeError:
         raise
     except Exception as err:  # OCCT Standard_Failure and friends
-        raise ExchangeError(f"cannot read '{path}': {type(err).__name__}: {err}") from err
+        raise ExchangeError(
+            f"cannot read '{path}': the {fmt.upper()} file is truncated or corrupt "
+            f"({type(err).__name__}: {err})"
+        ) from err
     if not count or shape is None or shape.IsNull():
         raise ExchangeError(f"cannot read '{path}': the file holds no shapes")
     return shape
@@ -1007,9 +1015,10 @@ def _xcaf_document(items: list[tuple[str, Any]]) -> Any:
 def _write_step(items: list[tuple[str, Any]], target: str) -> None:
     from OCP.IFSelect import IFSelect_ReturnStatus
     from OCP.STEPCAFControl import STEPCAFControl_Writer
-    from OCP.STEPControl import STEPControl_StepModelType
+    from OCP.STEPControl import STEPControl_Controller, STEPControl_StepModelType
 
     document = _xcaf_document(items)
+    _static(STEPControl_Controller, "Init")()  # registers the statics (once per process)
     with _quiet(), _statics(write__step__unit="M", xstep__cascade__unit="M"):
         writer = STEPCAFControl_Writer()
         writer.SetNameMode(True)
