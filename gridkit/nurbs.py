@@ -164,46 +164,50 @@ def _basis(knots: np.ndarray, degree: int, t: np.ndarray, span: np.ndarray,
 
     Returns ``(k, order + 1, degree + 1)``: ``[:, d, j]`` is the d-th derivative of
     ``N_{span - degree + j, degree}`` at ``t``. Derivatives above the degree are zero.
+    Internally rows are basis functions and columns points (contiguous per function).
     """
     p = degree
     k = t.shape[0]
     # Cox-de Boor triangle (P&T A2.2), keeping the table of every lower degree.
     left = np.empty((p + 1, k))
     right = np.empty((p + 1, k))
-    table = np.zeros((k, p + 1))
-    table[:, 0] = 1.0
-    tables = [table[:, :1].copy()]
+    tables = [np.ones((1, k))]
     for j in range(1, p + 1):
-        left[j] = t - knots[span + 1 - j]
-        right[j] = knots[span + j] - t
+        left[j] = t - np.take(knots, span + 1 - j)
+        right[j] = np.take(knots, span + j) - t
+        lower = tables[-1]
+        table = np.empty((j + 1, k))
         saved = np.zeros(k)
         for r in range(j):
-            temp = table[:, r] / (right[r + 1] + left[j - r])
-            table[:, r] = saved + right[r + 1] * temp
+            temp = lower[r] / (right[r + 1] + left[j - r])
+            table[r] = saved + right[r + 1] * temp
             saved = left[j - r] * temp
-        table[:, j] = saved
-        tables.append(table[:, : j + 1].copy())
-    out = np.zeros((k, order + 1, p + 1))
-    out[:, 0] = tables[p]
+        table[j] = saved
+        tables.append(table)
+    out = np.zeros((order + 1, p + 1, k))
+    out[0] = tables[p]
     # Derivatives by N'_{i,q} = q (N_{i,q-1} / (U_{i+q} - U_i)
     #                              - N_{i+1,q-1} / (U_{i+q+1} - U_{i+1})), applied d times
-    # to the degree p - d table (P&T eq 2.9), 0/0 taken as 0.
-    for d in range(1, min(order, p) + 1):
-        values = tables[p - d]
-        for q in range(p - d + 1, p + 1):
-            index = span[:, None] - q + np.arange(q + 1)
-            den_left = knots[index + q] - knots[index]
-            den_right = knots[index + q + 1] - knots[index + 1]
-            lower_left = np.zeros((k, q + 1))
-            lower_left[:, 1:] = values
-            lower_right = np.zeros((k, q + 1))
-            lower_right[:, :q] = values
-            term_left = np.where(den_left > 0, lower_left / np.where(den_left > 0, den_left, 1), 0)
-            term_right = np.where(den_right > 0,
-                                  lower_right / np.where(den_right > 0, den_right, 1), 0)
-            values = q * (term_left - term_right)
-        out[:, d] = values
-    return out
+    # to the degree p - d table (P&T eq 2.9), 0/0 taken as 0. coefficient[q][i] holds
+    # q / (U_{i+q} - U_i) (0 for an empty interval).
+    if order >= 1:
+        coefficient = {}
+        for q in range(1, p + 1):
+            gap = knots[q:] - knots[:-q]
+            coefficient[q] = np.divide(q, gap, out=np.zeros_like(gap), where=gap > 0)
+        for d in range(1, min(order, p) + 1):
+            values = tables[p - d]
+            for q in range(p - d + 1, p + 1):
+                first = span - q  # index of the first function of degree q
+                new = np.zeros((q + 1, k))
+                for j in range(q + 1):
+                    if j >= 1:  # + N_{i,q-1} q / (U_{i+q} - U_i), i = first + j
+                        new[j] += values[j - 1] * np.take(coefficient[q], first + j)
+                    if j < q:  # - N_{i+1,q-1} q / (U_{i+q+1} - U_{i+1})
+                        new[j] -= values[j] * np.take(coefficient[q], first + j + 1)
+                values = new
+            out[d] = values
+    return np.ascontiguousarray(out.transpose(2, 0, 1))
 
 
 def _design(knots: np.ndarray, degree: int, count: int, t: np.ndarray,
@@ -492,11 +496,12 @@ class NurbsCurve:
         span = _spans(self.knots, self.degree, self.count, t)
         basis = _basis(self.knots, self.degree, t, span, order)
         index = span[:, None] - self.degree + np.arange(self.degree + 1)
-        patch = self._homogeneous[index]  # (k, p + 1, d + 1)
-        ders_w = np.einsum("koj,kjd->kod", basis, patch)
+        net = self.control_points if self.weights is None else self._homogeneous
+        patch = np.take(net, index, axis=0)  # (k, p + 1, width)
+        ders = np.matmul(basis, patch)  # (k, order + 1, width)
         if self.weights is None:
-            return ders_w[..., :-1]
-        return _rational_curve(ders_w)
+            return ders
+        return _rational_curve(ders)
 
     def evaluate(self, t: Any) -> np.ndarray:
         """Points on the curve.
@@ -1042,19 +1047,24 @@ class NurbsSurface:
         span_v = _spans(self.knots_v, pv, nv, v)
         basis_u = _basis(self.knots_u, pu, u, span_u, order)
         basis_v = _basis(self.knots_v, pv, v, span_v, order)
+        k = uv.shape[0]
         index_u = span_u[:, None] - pu + np.arange(pu + 1)
         index_v = span_v[:, None] - pv + np.arange(pv + 1)
-        patch = self._homogeneous[index_u[:, :, None], index_v[:, None, :]]  # (k, a, b, 4)
-        if order == 0:
-            point_w = np.einsum("ka,kb,kabd->kd", basis_u[:, 0], basis_v[:, 0], patch)
-            out = point_w[:, None, None, :]
-        else:
-            partial = np.einsum("kia,kabd->kibd", basis_u, patch)
-            out = np.einsum("kjb,kibd->kijd", basis_v, partial)
+        flat_index = (index_u[:, :, None] * nv + index_v[:, None, :]).reshape(-1)
+        net = self.control_points if self.weights is None else self._homogeneous
+        width = net.shape[2]
+        patch = np.take(net.reshape(nu * nv, width), flat_index, axis=0)
+        patch = patch.reshape(k, (pu + 1) * (pv + 1), width)
+        # tensor-product basis weights for every (i, j) derivative pair, then one batched
+        # contraction with the control patch
+        tensor = basis_u[:, :, None, :, None] * basis_v[:, None, :, None, :]
+        tensor = tensor.reshape(k, (order + 1) ** 2, (pu + 1) * (pv + 1))
+        out = np.matmul(tensor, patch).reshape(k, order + 1, order + 1, width)
+        if order > 0:
             mask = np.add.outer(np.arange(order + 1), np.arange(order + 1)) > order
             out[:, mask] = 0.0
         if self.weights is None:
-            return out[..., :-1]
+            return out
         return _rational_surface(out, order)
 
     def evaluate(self, uv: Any) -> np.ndarray:
@@ -1089,13 +1099,14 @@ class NurbsSurface:
         nu, nv = self.count
         matrix_u = _design(self.knots_u, self.degree_u, nu, u)[0]  # (a, nu)
         matrix_v = _design(self.knots_v, self.degree_v, nv, v)[0]  # (b, nv)
-        net = self._homogeneous if self.weights is not None else self.control_points
-        width = net.shape[2]
-        along_u = (matrix_u @ net.reshape(nu, nv * width)).reshape(u.shape[0], nv, width)
-        grid = np.einsum("bj,ajd->abd", matrix_v, along_u)
-        if self.weights is None:
-            return grid
-        return grid[..., :3] / grid[..., 3:]
+        if "net_by_component" not in self._cache:  # (width, nu, nv), contiguous
+            net = self._homogeneous if self.weights is not None else self.control_points
+            self._cache["net_by_component"] = np.ascontiguousarray(np.moveaxis(net, 2, 0))
+        net = self._cache["net_by_component"]
+        grid = np.matmul(np.matmul(matrix_u, net), matrix_v.T)  # (width, a, b)
+        if self.weights is not None:
+            grid = grid[:3] / grid[3]
+        return np.ascontiguousarray(np.moveaxis(grid, 0, 2))
 
     def derivatives(self, uv: Any, order: int = 1) -> np.ndarray:
         """Point and partial derivatives.
