@@ -57,6 +57,8 @@ MEASURE_ROWS: tuple[tuple[str, str, str], ...] = (
 )
 """(key, label, format) of the measures shown beside the view, in order."""
 
+_SURFACE_FORMATS = (".step", ".stp", ".iges", ".igs", ".brep")
+
 RELAX_FIELDS = (("k_spring", "k_spring"), ("k_curve", "k_curve"), ("k_surface", "k_surface"),
                 ("damping", "c (damping)"), ("dt", "dt"), ("iterations", "iterations"))
 
@@ -512,7 +514,9 @@ class Designer:
             except ImportError:
                 write = None
             if write is not None:
-                write(self.grid, path, surface=self.trimmed)
+                # the design surface goes along where the format can hold it (CAD B-reps)
+                cad = os.path.splitext(path)[1].lower() in _SURFACE_FORMATS
+                write(self.grid, path, surface=self.trimmed if cad else None)
             else:
                 if not path.lower().endswith(".json"):
                     raise GridkitError(f"without gridkit.exchange only .json export is "

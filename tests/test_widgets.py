@@ -181,3 +181,24 @@ def test_export_json(designer, tmp_path):
 def test_module_constants():
     assert widgets.GUIDE_SAMPLES >= 4
     assert {key for key, _, _ in widgets.MEASURE_ROWS} >= {"nodes", "members", "delta"}
+
+
+def test_export_through_exchange_by_extension(designer, tmp_path):
+    pytest.importorskip("gridkit.exchange")
+    path = designer.export(tmp_path / "design.obj")
+    assert path is not None, designer.error
+    lines = (tmp_path / "design.obj").read_text().splitlines()
+    assert sum(line.startswith("v ") for line in lines) == designer.grid.n_nodes
+    assert "exported" in designer.status_label.value
+
+
+def test_export_bad_extension_is_shown(designer, tmp_path):
+    assert designer.export(tmp_path / "design.nope") is None
+    assert designer.error != "" and "gridkit-error" in designer.error_label.value
+
+
+def test_buttons_are_wired(designer):
+    designer.controls["iterations"].value = 5
+    designer.relax_button.click()
+    assert designer.relax_result is not None and designer.relax_result.iterations <= 5
+    assert designer.progress.value == designer.progress.max
