@@ -1,0 +1,194 @@
+"""Tests of gridkit.metrics (shared/reference/metrics.md)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from lattice import freeform_surface, lattice_grid, rectangle_trimmed
+
+from gridkit.errors import GridError
+from gridkit.grid import EDGE_A, NODE_INTERIOR, Grid
+from gridkit.metrics import (
+    delta,
+    joint_types,
+    length_stats,
+    measure,
+    panel_planarity,
+    turning_angles,
+)
+from gridkit.nurbs import NurbsCurve, NurbsSurface
+from gridkit.trim import TrimmedSurface
+
+CONTRACT_KEYS = {
+    "delta", "length_min", "length_mean", "length_max", "length_cv", "short_rods",
+    "beam_length_similarity", "panel_planarity", "joints", "joint_types", "length_classes",
+    "turning_max_deg", "turning_mean_deg", "turning_p95_deg",
+}
+FIDELITY_KEYS = {"surface_deviation_max", "midpoint_deviation_max", "boundary_deviation_max",
+                 "outside_nodes"}
+
+
+def _plane(size: float = 6.0) -> NurbsSurface:
+    pts = np.array([[[0, 0, 0], [0, size, 0]], [[size, 0, 0], [size, size, 0]]], float)
+    return NurbsSurface(1, 1, [0, 0, 1, 1], [0, 0, 1, 1], pts)
+
+
+def _chain_grid(xyz: np.ndarray, edges: list[tuple[int, int]], rod_length: float = 1.0,
+                lines: list[int] | None = None, faces: tuple = ()) -> Grid:
+    """Interior-only grid of A edges (for length / turning tests)."""
+    n = len(xyz)
+    m = len(edges)
+    return Grid(xyz=np.asarray(xyz, float), uv=np.asarray(xyz, float)[:, :2], edges=edges,
+                faces=faces, node_roles=np.zeros(n, np.int8), node_loops=np.full(n, -1),
+                boundary_t=np.full(n, np.nan), edge_roles=np.full(m, EDGE_A, np.int8),
+                edge_lines=np.zeros(m, int) if lines is None else np.array(lines),
+                rod_length=rod_length)
+
+
+# ------------------------------------------------------------------ lengths
+def test_delta_uses_the_target_length_not_the_mean() -> None:
+    g = _chain_grid([[0, 0, 0], [2, 0, 0], [4, 0, 0]], [(0, 1), (1, 2)], rod_length=1.0)
+    assert delta(g) == pytest.approx(1.0)  # both members 1 m too long; sigma would be 0
+    g2 = _chain_grid([[0, 0, 0], [1, 0, 0], [4, 0, 0]], [(0, 1), (1, 2)], rod_length=2.0)
+    assert delta(g2) == pytest.approx(1.0)  # lengths 1 and 3 against 2: sqrt((1 + 1) / 2)
+
+
+def test_length_stats() -> None:
+    xs = np.cumsum([0.0, 1.0, 1.001, 1.004, 1.2, 0.3])
+    g = _chain_grid(np.stack([xs, 0 * xs, 0 * xs], 1), [(i, i + 1) for i in range(5)])
+    lengths = np.array([1.0, 1.001, 1.004, 1.2, 0.3])
+    s = length_stats(g, fabrication_step=0.005, short_fraction=0.5)
+    assert s["length_min"] == pytest.approx(0.3)
+    assert s["length_max"] == pytest.approx(1.2)
+    assert s["length_mean"] == pytest.approx(lengths.mean())
+    assert s["length_cv"] == pytest.approx(lengths.std() / lengths.mean())
+    assert s["beam_length_similarity"] == pytest.approx(1 + lengths.std() / lengths.mean())
+    assert s["short_rods"] == 1
+    # 1.000 and 1.001 round to 200 steps of 5 mm, 1.004 to 201, 1.2 to 240, 0.3 to 60
+    assert s["length_classes"] == 4
+    assert length_stats(g, fabrication_step=0.5)["length_classes"] == 2
+    with pytest.raises(GridError):
+        length_stats(g, fabrication_step=0.0)
+
+
+# ------------------------------------------------------------------ planarity
+def test_panel_planarity_of_a_twisted_quad() -> None:
+    h = 0.1
+    xyz = [[0, 0, h], [1, 0, -h], [1, 1, h], [0, 1, -h]]
+    g = _chain_grid(xyz, [(0, 1), (1, 2), (2, 3), (3, 0)], faces=((0, 1, 2, 3),))
+    # best plane z = 0 by symmetry: mean distance h over half the 3D perimeter
+    expected = 1 + h / (2 * np.sqrt(1 + 4 * h * h))
+    assert panel_planarity(g) == pytest.approx(expected, rel=1e-12)
+    flat = _chain_grid([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]],
+                       [(0, 1), (1, 2), (2, 3), (3, 0)], faces=((0, 1, 2, 3),))
+    assert panel_planarity(flat) == pytest.approx(1.0, abs=1e-15)
+
+
+def test_triangulated_grid_is_planar() -> None:
+    s = freeform_surface()
+    quad = lattice_grid(s, 5)
+    assert panel_planarity(quad) > 1.0 + 1e-4
+    assert panel_planarity(quad.triangulate()) == 1.0
+
+
+# ------------------------------------------------------------------ joints
+def test_joint_types_of_a_regular_lattice() -> None:
+    g = lattice_grid(_plane(), 6)
+    # interior (valence 4), side (valence 3) and corner (valence 2) nodes: three types,
+    # whatever their orientation in the plane
+    assert joint_types(g) == 3
+    # invariant under a rigid rotation of the grid in 3D
+    a = np.radians(37.0)
+    rot = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    assert joint_types(g.with_positions(g.xyz @ rot.T, g.uv)) == 3
+    # a jittered lattice has (almost) as many types as joints
+    j = lattice_grid(_plane(), 6, jitter=0.3, seed=1)
+    assert joint_types(j) > 30
+    assert joint_types(j, angle_step_deg=90.0) < joint_types(j)
+    with pytest.raises(GridError):
+        joint_types(g, angle_step_deg=0.0)
+
+
+# ------------------------------------------------------------------ fluidity
+def test_turning_angles_of_a_bent_chain() -> None:
+    a = np.radians(30.0)
+    xyz = [[0, 0, 0], [1, 0, 0], [2, 0, 0], [2 + np.cos(a), np.sin(a), 0]]
+    g = _chain_grid(xyz, [(0, 1), (2, 1), (2, 3)])  # edge direction in the list is irrelevant
+    np.testing.assert_allclose(np.sort(turning_angles(g)), [0.0, 30.0], atol=1e-12)
+    # two different members never pair up
+    g2 = _chain_grid(xyz, [(0, 1), (1, 2), (2, 3)], lines=[0, 0, 1])
+    np.testing.assert_allclose(turning_angles(g2), [0.0], atol=1e-12)
+
+
+def test_turning_pairs_by_straightest_continuation() -> None:
+    # one member passing twice through node 0 (E-W and N-S): pairs E-W and N-S, not E-N
+    xyz = [[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0]]
+    g = _chain_grid(xyz, [(0, 1), (0, 2), (0, 3), (0, 4)])
+    np.testing.assert_allclose(turning_angles(g), [0.0, 0.0], atol=1e-12)
+
+
+def test_regular_plane_lattice_is_fluent_and_diagonals_ignored() -> None:
+    g = lattice_grid(_plane(), 5)
+    m = measure(g)
+    assert m["turning_max_deg"] == pytest.approx(0.0, abs=1e-9)  # boundary corners excluded
+    t = g.triangulate()
+    assert turning_angles(t).size == turning_angles(g).size
+
+
+# ------------------------------------------------------------------ fidelity
+def test_deviations_on_a_cylinder() -> None:
+    radius = 2.0
+    cyl = NurbsSurface.cylinder((0.0, 0.0, 0.0), radius, 3.0)
+    tr = TrimmedSurface.from_uv(cyl, outer=NurbsCurve.polyline(
+        [[0, 0], [1, 0], [1, 1], [0, 1]], closed=True))
+    g = lattice_grid(cyl, 8)  # v = k/8: 45 degrees around the axis per member
+    m = measure(g, tr)
+    assert m["surface_deviation_max"] < 1e-9
+    assert m["boundary_deviation_max"] < 1e-9
+    assert m["outside_nodes"] == 0
+    # chords of 45 degrees: the sagitta of the circumferential members
+    assert m["midpoint_deviation_max"] == pytest.approx(radius * (1 - np.cos(np.pi / 8)),
+                                                        rel=1e-9)
+    # lift one interior node radially by 5 cm; slide a boundary node off its curve
+    xyz = g.xyz.copy()
+    interior = int(np.flatnonzero(g.node_roles == NODE_INTERIOR)[10])
+    xyz[interior, :2] *= (radius + 0.05) / radius
+    moved = g.with_positions(xyz, g.uv)
+    m2 = measure(moved, tr)
+    assert m2["surface_deviation_max"] == pytest.approx(0.05, rel=1e-9)
+    # a side node of the bottom circle (u = 0) at half-way round, lifted 0.3 m up the
+    # surface: 0.3 m from its boundary curve, still on the surface
+    side = int(np.flatnonzero((g.node_roles == 1) & np.isclose(g.uv[:, 0], 0.0)
+                              & np.isclose(g.uv[:, 1], 0.5))[0])
+    uv2 = g.uv.copy()
+    uv2[side, 0] = 0.1
+    m3 = measure(g.with_positions(cyl.evaluate(uv2), uv2), tr)
+    assert m3["boundary_deviation_max"] == pytest.approx(0.3, rel=1e-9)
+    assert m3["surface_deviation_max"] < 1e-9
+
+
+def test_outside_nodes_of_a_circular_trim() -> None:
+    s = freeform_surface()
+    tr = TrimmedSurface.from_uv(s, outer=NurbsCurve.circle((0.5, 0.5), 0.4))
+    g = lattice_grid(s, 6)  # the square lattice sticks out of the circle
+    uv = g.uv
+    outside = np.linalg.norm(uv - 0.5, axis=1) > 0.4 + 1e-9
+    assert measure(g, tr)["outside_nodes"] == int(outside.sum())
+
+
+# ------------------------------------------------------------------ measure
+def test_measure_returns_every_measure_as_plain_numbers() -> None:
+    s = freeform_surface()
+    tr = rectangle_trimmed(s)
+    g = lattice_grid(s, 6, jitter=0.2, seed=3)
+    m = measure(g, tr)
+    assert CONTRACT_KEYS | FIDELITY_KEYS <= set(m)
+    for key, value in m.items():
+        assert type(value) in (int, float), key
+    assert m["joints"] == g.n_nodes
+    assert m["delta"] == pytest.approx(delta(g))
+    angles = turning_angles(g)
+    assert m["turning_p95_deg"] == pytest.approx(np.percentile(angles, 95))
+    assert m["turning_max_deg"] >= m["turning_p95_deg"] >= m["turning_mean_deg"] > 0
+    bare = measure(g)
+    assert CONTRACT_KEYS <= set(bare) and not (FIDELITY_KEYS & set(bare))
