@@ -1250,8 +1250,19 @@ def write(
         a format that cannot hold it, or a failure of the writer. Writes are atomic: on failure
         no target file is created or changed.
     """
+    from gridkit.grid import Grid
+
     path = Path(path)
     fmt = _format_of(path, WRITE_FORMATS, "write")
+    if not isinstance(grid, Grid):
+        raise ExchangeError(
+            f"cannot write '{path}': grid must be a gridkit.grid.Grid, got {type(grid).__name__}"
+        )
+    if surface is not None and not hasattr(surface, "loops"):
+        raise ExchangeError(
+            f"cannot write '{path}': surface must be a gridkit.trim.TrimmedSurface, "
+            f"got {type(surface).__name__}"
+        )
     if surface is not None and fmt not in ("step", "iges", "brep"):
         raise ExchangeError(
             f"cannot write '{path}': a design surface can only be written to STEP, IGES or BREP"

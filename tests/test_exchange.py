@@ -427,6 +427,41 @@ def test_holed_face_imports_with_same_surface_and_loops(holed, ext):
     assert trimmed.contains([[0.5, 0.5], [0.35, 0.45]]).all()
 
 
+def test_step_without_pcurves_and_a_moved_face(holed, tmp_path):
+    """Many CAD systems write STEP faces without pcurves; Open CASCADE's reader then
+    projects the 3D edges onto the surface. A face placed by a location is read in place."""
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_Transform
+    from OCP.gp import gp_Trsf, gp_Vec
+    from OCP.Interface import Interface_Static
+    from OCP.STEPControl import STEPControl_Controller
+
+    face, surface, _ = holed
+    path = tmp_path / "no_pcurves.step"
+    _static(STEPControl_Controller, "Init")()
+    _static(Interface_Static, "SetIVal")("write.surfacecurve.mode", 0)
+    try:
+        write_with_ocp(face, path)
+    finally:
+        _static(Interface_Static, "SetIVal")("write.surfacecurve.mode", 1)
+    assert "PCURVE" not in path.read_text()
+    trimmed = exchange.read_surface(path)
+    assert len(trimmed.holes) == 2
+    for loop, expected in zip(trimmed.loops, pcurve_samples(face), strict=True):
+        assert loop.closest_points(expected)[2].max() < 1e-4  # projected, not exact
+
+    shift = gp_Trsf()
+    shift.SetTranslation(gp_Vec(100.0, 0.0, 5.0))
+    moved = BRepBuilderAPI_Transform(face, shift, False).Shape()
+    assert not moved.Location().IsIdentity()
+    path = tmp_path / "moved.brep"
+    write_with_ocp(moved, path)
+    trimmed = exchange.read_surface(path)
+    uv = np.random.default_rng(2).random((50, 2))
+    expected = np.array([[q.X() + 100.0, q.Y(), q.Z() + 5.0]
+                         for q in (surface.Value(float(u), float(v)) for u, v in uv)])
+    np.testing.assert_allclose(trimmed.surface.evaluate(uv), expected, atol=1e-9)
+
+
 def test_holed_face_area_matches_ocp(holed):
     from OCP.BRepGProp import BRepGProp
     from OCP.GProp import GProp_GProps
@@ -613,13 +648,17 @@ def test_read_errors_name_the_file(tmp_path, grid):
         assert "\n" not in str(err.value)
 
 
-def test_unknown_write_extension_lists_valid_ones(grid, tmp_path):
+def test_unknown_write_extension_lists_valid_ones(grid, holed, tmp_path):
     with pytest.raises(ExchangeError, match=r"unknown extension '\.xlsx'.*\.dxf.*\.obj.*\.stl"):
         exchange.write(grid, tmp_path / "grid.xlsx")
     with pytest.raises(ExchangeError, match="only be written to STEP, IGES or BREP"):
-        exchange.write(grid, tmp_path / "grid.stl", surface=object())
+        exchange.write(grid, tmp_path / "grid.stl", surface=exchange.read_surface(holed[2]["brep"]))
+    with pytest.raises(ExchangeError, match="surface must be a gridkit.trim.TrimmedSurface"):
+        exchange.write(grid, tmp_path / "grid.step", surface="roof.step")
     with pytest.raises(ExchangeError, match="does not exist"):
         exchange.write(grid, tmp_path / "no" / "such" / "grid.json")
+    with pytest.raises(ExchangeError, match="must be a gridkit.grid.Grid"):
+        exchange.write({"xyz": []}, tmp_path / "grid.json")
     assert list(tmp_path.iterdir()) == []
 
 
