@@ -382,6 +382,8 @@ def _seeded_minimise(step_fn: Any, value_fn: Any, target: np.ndarray, tree: Any,
                      iterations: int) -> tuple[np.ndarray, np.ndarray]:
     """Run :func:`_minimise` from the ``seeds`` nearest samples of each target; keep the best."""
     seeds = min(seeds, samples.shape[0])
+    if target.shape[0] == 0:
+        return np.zeros((0, samples.shape[1])), np.zeros(0)
     _, nearest = tree.query(target, k=seeds)
     nearest = np.asarray(nearest).reshape(target.shape[0], seeds)
     start = samples[nearest.ravel()]
@@ -459,6 +461,12 @@ class NurbsCurve:
     def __hash__(self) -> int:
         w = b"" if self.weights is None else self.weights.tobytes()
         return hash((self.degree, self.knots.tobytes(), self.control_points.tobytes(), w))
+
+    def __repr__(self) -> str:
+        t0, t1 = self.domain
+        kind = "rational" if self.is_rational else "non-rational"
+        return (f"NurbsCurve(degree {self.degree}, {self.count} control points in "
+                f"{self.dim}D, {kind}, domain [{t0:.6g}, {t1:.6g}])")
 
     # --- properties -------------------------------------------------------------------
     @property
@@ -832,13 +840,26 @@ class NurbsCurve:
         params = np.concatenate([[0.0], np.cumsum(chord)]) / chord.sum()
         params[-1] = 1.0
         count = arr.shape[0]
-        inner = np.array([params[j:j + p].mean() for j in range(1, count - p)])
+        # knots by averaging: u_{j+p} = mean(params[j:j+p]), j = 1 .. count - p - 1
+        if count - p - 1 > 0:
+            windows = np.lib.stride_tricks.sliding_window_view(params[1:-1], p)
+            inner = windows.mean(axis=1)
+        else:
+            inner = np.zeros(0)
         knots = np.concatenate([np.zeros(p + 1), inner, np.ones(p + 1)])
-        matrix = _design(knots, p, count, params)[0]
-        try:
-            control = np.linalg.solve(matrix, arr)
-        except np.linalg.LinAlgError:
-            raise NurbsError("interpolation system is singular for these points") from None
+        # banded collocation system (P&T 9.2.1), solved sparse so long point lists are cheap
+        from scipy.sparse import csc_matrix
+        from scipy.sparse.linalg import spsolve
+
+        span = _spans(knots, p, count, params)
+        basis = _basis(knots, p, params, span, 0)[:, 0]
+        rows = np.repeat(np.arange(count), p + 1)
+        cols = (span[:, None] - p + np.arange(p + 1)).ravel()
+        matrix = csc_matrix((basis.ravel(), (rows, cols)), shape=(count, count))
+        with np.errstate(all="ignore"):
+            control = np.asarray(spsolve(matrix, arr)).reshape(count, arr.shape[1])
+        if not np.all(np.isfinite(control)):
+            raise NurbsError("interpolation system is singular for these points")
         return cls(p, knots, control)
 
     @classmethod
@@ -1006,6 +1027,13 @@ class NurbsSurface:
         w = b"" if self.weights is None else self.weights.tobytes()
         return hash((self.degree_u, self.degree_v, self.knots_u.tobytes(),
                      self.knots_v.tobytes(), self.control_points.tobytes(), w))
+
+    def __repr__(self) -> str:
+        (u0, u1), (v0, v1) = self.domain
+        nu, nv = self.count
+        kind = "rational" if self.is_rational else "non-rational"
+        return (f"NurbsSurface(degrees ({self.degree_u}, {self.degree_v}), {nu} x {nv} "
+                f"control points, {kind}, domain [{u0:.6g}, {u1:.6g}] x [{v0:.6g}, {v1:.6g}])")
 
     # --- properties -------------------------------------------------------------------
     @property
