@@ -671,30 +671,49 @@ def _as_bspline_face(face: Any) -> tuple[Any, Any, str]:
     return converted, new_surface, kind
 
 
-def _make_non_periodic(surface: Any, samples: np.ndarray) -> Any:
-    """A non-periodic copy of ``surface`` whose domain holds every loop (cut at the loops'
-    range in a periodic direction, so a face across the seam keeps its parameters)."""
+def _make_non_periodic(surface: Any, samples: np.ndarray) -> tuple[Any, np.ndarray]:
+    """A non-periodic copy of ``surface`` whose domain holds every loop, and the uv shift
+    ``(2,)`` (whole periods) to add to the loops.
+
+    In a periodic direction the surface keeps its first period when the loops lie in it;
+    otherwise (a face across the seam) it is cut to the loops' range, at most one period.
+    """
     surface = surface.Copy()
-    if not (surface.IsUPeriodic() or surface.IsVPeriodic()):
-        return surface
+    shift = np.zeros(2)
+    periodic = (bool(surface.IsUPeriodic()), bool(surface.IsVPeriodic()))
+    if not any(periodic):
+        return surface, shift
     lo, hi = samples.min(axis=0), samples.max(axis=0)
     u0, u1, v0, v1 = surface.Bounds()
-    if surface.IsUPeriodic():
-        period = surface.UPeriod()
-        if hi[0] - lo[0] > period * (1 + 1e-9):
-            raise ExchangeError("the face's loops span more than one period of its surface in u")
-        u0, u1 = lo[0], min(hi[0], lo[0] + period)
-    if surface.IsVPeriodic():
-        period = surface.VPeriod()
-        if hi[1] - lo[1] > period * (1 + 1e-9):
-            raise ExchangeError("the face's loops span more than one period of its surface in v")
-        v0, v1 = lo[1], min(hi[1], lo[1] + period)
-    surface.Segment(u0, u1, v0, v1)
+    bounds = [[u0, u1], [v0, v1]]
+    periods = [surface.UPeriod() if periodic[0] else 0.0,
+               surface.VPeriod() if periodic[1] else 0.0]
+    cut = False
+    for k, name in enumerate("uv"):
+        if not periodic[k]:
+            continue
+        period, tol = periods[k], 1e-9 * periods[k]
+        if hi[k] - lo[k] > period + tol:
+            raise ExchangeError(
+                f"the face's loops span more than one period of its surface in {name}"
+            )
+        if not (lo[k] >= bounds[k][0] - tol and hi[k] <= bounds[k][1] + tol):
+            bounds[k] = [lo[k], min(hi[k], lo[k] + period)]
+            cut = True
+    if cut:
+        surface.Segment(bounds[0][0], bounds[0][1], bounds[1][0], bounds[1][1])
     if surface.IsUPeriodic():
         surface.SetUNotPeriodic()
     if surface.IsVPeriodic():
         surface.SetVNotPeriodic()
-    return surface
+    # SetNotPeriodic leaves unclamped end knots when their multiplicity was below degree + 1;
+    # segmenting to the surface's own bounds clamps them (the surface is unchanged)
+    surface.Segment(*surface.Bounds())
+    new = surface.Bounds()
+    for k in range(2):
+        if periodic[k]:  # Open CASCADE may place the cut range one period away
+            shift[k] = round((new[2 * k] - bounds[k][0]) / periods[k]) * periods[k]
+    return surface, shift
 
 
 def _conversion_error(original: Any, surface: Any, samples: np.ndarray) -> float:
@@ -717,6 +736,10 @@ def _conversion_error(original: Any, surface: Any, samples: np.ndarray) -> float
             return math.inf
         worst = max(worst, float(projector.LowerDistance()))
     return worst
+
+
+def _shifted(loop: _CurveData, shift: np.ndarray) -> _CurveData:
+    return _CurveData(loop.degree, loop.knots, loop.points + shift, loop.weights)
 
 
 def _face_data(face: Any) -> tuple[_SurfaceData, _CurveData, list[_CurveData], str]:
@@ -750,7 +773,10 @@ def _face_data(face: Any) -> tuple[_SurfaceData, _CurveData, list[_CurveData], s
         holes.append(hole)
         all_samples.append(samples)
     samples = np.concatenate(all_samples)
-    surface = _make_non_periodic(surface, samples)
+    surface, shift = _make_non_periodic(surface, samples)
+    if np.any(shift):
+        samples = samples + shift
+        outer, holes = _shifted(outer, shift), [_shifted(h, shift) for h in holes]
     if converted:
         error = _conversion_error(face, surface, samples)
         if not error <= CONVERSION_TOLERANCE:

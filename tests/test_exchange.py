@@ -462,6 +462,26 @@ def test_step_without_pcurves_and_a_moved_face(holed, tmp_path):
     np.testing.assert_allclose(trimmed.surface.evaluate(uv), expected, atol=1e-9)
 
 
+def test_untrimmed_design_surface_round_trip(grid, tmp_path):
+    """A TrimmedSurface with the default outer loop (the domain rectangle) as a STEP face."""
+    from gridkit.nurbs import NurbsSurface
+    from gridkit.trim import TrimmedSurface
+
+    x, y = np.meshgrid(np.linspace(0, 6, 4), np.linspace(0, 4, 3), indexing="ij")
+    points = np.stack([x, y, 0.2 * x * y], axis=-1)
+    weights = np.linspace(0.8, 1.3, 12).reshape(4, 3)
+    surface = NurbsSurface(2, 1, [0, 0, 0, 0.5, 1, 1, 1], [0, 0, 0.4, 1, 1], points, weights)
+    trimmed = TrimmedSurface(surface)
+    path = tmp_path / "plain.step"
+    exchange.write(grid, path, surface=trimmed)
+    back = exchange.read_surface(path)
+    assert back.surface.is_rational
+    np.testing.assert_allclose(back.surface.weights, weights, rtol=1e-12)
+    uv = np.random.default_rng(4).random((100, 2))
+    np.testing.assert_allclose(back.surface.evaluate(uv), surface.evaluate(uv), atol=1e-9)
+    assert back.area() == pytest.approx(trimmed.area(), rel=1e-9)
+
+
 def test_holed_face_area_matches_ocp(holed):
     from OCP.BRepGProp import BRepGProp
     from OCP.GProp import GProp_GProps
@@ -556,6 +576,28 @@ def test_analytic_faces_are_converted_exactly(tmp_path):
     assert trimmed.loops[1].closest_points([[1.5, 1.5]])[2][0] == pytest.approx(0.5, abs=1e-9)
     xyz = sample(trimmed)
     assert np.ptp(xyz[:, 2]) < 1e-12
+
+
+@pytest.mark.parametrize("name", ["sphere", "cone", "torus"])
+def test_closed_analytic_faces_with_seams_and_poles(tmp_path, name):
+    """Whole sphere (two poles), cone to its apex, torus (periodic both ways): seam edges
+    and degenerate edges become the sides of the uv rectangle; the areas are exact."""
+    from OCP.BRepPrimAPI import (
+        BRepPrimAPI_MakeCone,
+        BRepPrimAPI_MakeSphere,
+        BRepPrimAPI_MakeTorus,
+    )
+
+    shape, area = {
+        "sphere": (BRepPrimAPI_MakeSphere(2.0).Shape(), 16 * math.pi),
+        "cone": (BRepPrimAPI_MakeCone(2.0, 0.0, 3.0).Shape(), 2 * math.pi * math.sqrt(13)),
+        "torus": (BRepPrimAPI_MakeTorus(3.0, 1.0).Shape(), 12 * math.pi**2),
+    }[name]
+    path = tmp_path / f"{name}.brep"
+    write_with_ocp(shape, path)
+    trimmed = exchange.read_surface(path)
+    assert trimmed.holes == ()
+    assert trimmed.area() == pytest.approx(area, rel=1e-9)
 
 
 def test_periodic_bspline_face_across_the_seam(tmp_path):
