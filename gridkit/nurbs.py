@@ -329,7 +329,8 @@ def _minimise(step_fn: Any, value_fn: Any, target: np.ndarray, x: np.ndarray,
     """
     extent = hi - lo
     x = np.clip(x, lo, hi)
-    f = np.einsum("kd,kd->k", value_fn(x) - target, value_fn(x) - target)
+    diff = value_fn(x) - target
+    f = np.einsum("kd,kd->k", diff, diff)
     active = np.arange(x.shape[0])
     for _ in range(iterations):
         if active.size == 0:
@@ -445,7 +446,7 @@ class NurbsCurve:
         object.__setattr__(self, "weights", None if weights is None else _readonly(weights))
         w = np.ones(count) if weights is None else weights
         object.__setattr__(self, "_homogeneous",
-                           np.concatenate([points * w[:, None], w[:, None]], axis=1))
+                           _readonly(np.concatenate([points * w[:, None], w[:, None]], axis=1)))
 
     # --- value semantics ------------------------------------------------------------
     def __eq__(self, other: object) -> bool:
@@ -1009,7 +1010,8 @@ class NurbsSurface:
         object.__setattr__(self, "weights", None if weights is None else _readonly(weights))
         w = np.ones((nu, nv)) if weights is None else weights
         object.__setattr__(self, "_homogeneous",
-                           np.concatenate([points * w[..., None], w[..., None]], axis=2))
+                           _readonly(np.concatenate([points * w[..., None], w[..., None]],
+                                                    axis=2)))
 
     # --- value semantics ------------------------------------------------------------
     def __eq__(self, other: object) -> bool:

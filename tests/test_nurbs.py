@@ -811,3 +811,62 @@ def test_surface_evaluate_never_raises_raw_numpy_errors(data, shape):
         return
     assert out.shape == (arr.reshape(-1, 2).shape[0], 3)
     assert np.all(np.isfinite(out))
+
+
+SURFACE_CORRUPTIONS = {
+    "knots_u_short": KnotVectorError, "knots_v_decreasing": KnotVectorError,
+    "knots_u_unclamped": KnotVectorError, "knots_v_nan": KnotVectorError,
+    "weights_zero": WeightError, "weights_negative": WeightError, "weights_nan": WeightError,
+    "weights_transposed": WeightError, "points_nan": ShapeError, "points_2d": ShapeError,
+    "points_flat": ShapeError, "degree_u_zero": DegreeError, "degree_v_too_high": DegreeError,
+}
+
+
+@settings(max_examples=80, deadline=None)
+@given(degree_u=st.integers(1, 3), degree_v=st.integers(1, 3), extra_u=st.integers(0, 3),
+       extra_v=st.integers(1, 3), seed=st.integers(0, 2**16),
+       corruption=st.sampled_from(sorted(SURFACE_CORRUPTIONS)), index=st.integers(0, 50))
+def test_corrupted_surfaces_raise_documented_error(degree_u, degree_v, extra_u, extra_v, seed,
+                                                   corruption, index):
+    rng = np.random.default_rng(seed)
+    nu, nv = degree_u + 1 + extra_u, degree_v + 1 + extra_v
+    args = {
+        "degree_u": degree_u, "degree_v": degree_v,
+        "knots_u": random_knots(rng, degree_u, nu), "knots_v": random_knots(rng, degree_v, nv),
+        "control_points": rng.normal(size=(nu, nv, 3)),
+        "weights": rng.uniform(0.2, 5.0, (nu, nv)),
+    }
+    NurbsSurface(**args)  # valid before corruption
+    i, j = index % nu, (index // nu) % nv
+    if corruption == "knots_u_short":
+        args["knots_u"] = args["knots_u"][1:]
+    elif corruption == "knots_v_decreasing":
+        args["knots_v"] = args["knots_v"][::-1]
+    elif corruption == "knots_u_unclamped":
+        args["knots_u"] = np.concatenate([[-0.5], args["knots_u"][1:]])
+    elif corruption == "knots_v_nan":
+        args["knots_v"] = args["knots_v"].copy()
+        args["knots_v"][index % nv] = np.nan
+    elif corruption == "weights_zero":
+        args["weights"][i, j] = 0.0
+    elif corruption == "weights_negative":
+        args["weights"][i, j] = -1.0
+    elif corruption == "weights_nan":
+        args["weights"][i, j] = np.nan
+    elif corruption == "weights_transposed":
+        args["weights"] = args["weights"].T
+    elif corruption == "points_nan":
+        args["control_points"][i, j, index % 3] = np.nan
+    elif corruption == "points_2d":
+        args["control_points"] = args["control_points"][..., :2]
+    elif corruption == "points_flat":
+        args["control_points"] = args["control_points"].reshape(-1, 3)
+    elif corruption == "degree_u_zero":
+        args["degree_u"] = 0
+    elif corruption == "degree_v_too_high":
+        args["degree_v"] = nv
+    if corruption == "weights_transposed" and nu == nv:
+        args["weights"] = args["weights"][:, :-1]
+    with pytest.raises(SURFACE_CORRUPTIONS[corruption]) as info:
+        NurbsSurface(**args)
+    assert "\n" not in str(info.value)
