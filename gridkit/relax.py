@@ -31,6 +31,7 @@ __all__ = [
     "relax",
     "spring_schedule",
     "stability_limit",
+    "pull_stable_distance",
     "project_to_surface",
     "project_to_loop",
 ]
@@ -108,17 +109,26 @@ def _horner(coef: np.ndarray, s: np.ndarray, order: int) -> list[np.ndarray]:
     """
     p = coef.shape[-2] - 1
     val = coef[..., p, :].copy()
-    d1 = np.zeros_like(val) if order >= 1 else None
-    d2 = np.zeros_like(val) if order >= 2 else None
+    d1 = d2 = None
     for a in range(p - 1, -1, -1):
-        if d2 is not None:
-            d2 *= s
-            d2 += 2.0 * d1
-        if d1 is not None:
-            d1 *= s
-            d1 += val
+        if order >= 2 and d1 is not None:
+            if d2 is None:
+                d2 = 2.0 * d1
+            else:
+                d2 *= s
+                d2 += 2.0 * d1
+        if order >= 1:
+            if d1 is None:
+                d1 = val.copy()
+            else:
+                d1 *= s
+                d1 += val
         val *= s
         val += coef[..., a, :]
+    if order >= 1 and d1 is None:
+        d1 = np.zeros_like(val)
+    if order >= 2 and d2 is None:
+        d2 = np.zeros_like(val)
     return [val, d1, d2][: order + 1]
 
 
@@ -202,7 +212,7 @@ class _PatchSurface:
     # ---------------------------------------------------------------- evaluation
     def eval_local(
         self, block: np.ndarray, iu: np.ndarray, iv: np.ndarray, s: np.ndarray, t: np.ndarray,
-        order: int = 1,
+        order: int = 1, inv_h: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> dict[str, np.ndarray]:
         """Point and derivatives from cached patch coefficients.
 
@@ -221,8 +231,10 @@ class _PatchSurface:
         tv = _horner(block, t, order)  # each (dim, p+1, k): d^j/dt^j
         su = [_horner(tv[j], s, order - j) for j in range(order + 1)]
         # su[j][i] = d^(i+j) H / ds^i dt^j, shape (dim, k)
-        inv_hu = 1.0 / self.hu[iu]
-        inv_hv = 1.0 / self.hv[iv]
+        if inv_h is None:
+            inv_hu, inv_hv = 1.0 / self.hu[iu], 1.0 / self.hv[iv]
+        else:
+            inv_hu, inv_hv = inv_h
         h = {"S": su[0][0], "Su": su[0][1] * inv_hu, "Sv": su[1][0] * inv_hv}
         if order >= 2:
             h["Suu"] = su[0][2] * inv_hu**2
@@ -716,6 +728,28 @@ def stability_limit(params: RelaxParams, max_valence: int) -> float:
     return min(limits)
 
 
+def pull_stable_distance(params: RelaxParams) -> tuple[float, float]:
+    """Distances (m) from the surface and from the boundary curves within which the pulls of
+    eqs 15 and 14 keep the damped update stable.
+
+    The pull ``k d^e`` has stiffness ``e k d^(e - 1)`` at distance d; with the bound of
+    :func:`stability_limit` (``k_eff dt < 2 c``) the update is stable while
+    ``d < (2 c / (e k dt))^(1 / (e - 1))``. A particle driven farther off (by strong spring
+    forces, e.g. a large initial k_spring) starts to oscillate with growing amplitude.
+
+    Returns
+    -------
+    (surface distance, curve distance), inf where the pull is linear-free (e = 1) or zero.
+    """
+
+    def bound(k: float, e: float) -> float:
+        if k == 0 or e == 1.0:
+            return math.inf
+        return (2.0 * params.damping / (e * k * params.dt)) ** (1.0 / (e - 1.0))
+
+    return bound(params.k_surface, params.e2), bound(params.k_curve, params.e1)
+
+
 # --------------------------------------------------------------------------------------
 # The relaxation
 # --------------------------------------------------------------------------------------
@@ -738,6 +772,7 @@ class _Tracker:
         self.relocate(np.ones(self.u.size, bool))
 
     def relocate(self, mask: np.ndarray) -> None:
+        """Refresh the cached patch (indices, bounds, coefficients) of the nodes in ``mask``."""
         ps = self.ps
         if not hasattr(self, "iu"):
             n = self.u.size
@@ -745,6 +780,8 @@ class _Tracker:
             self.iu = np.zeros(n, np.intp)
             self.iv = np.zeros(n, np.intp)
             self.block = np.empty((ps.dim, p + 1, q + 1, n))
+            self.lo_u, self.hi_u, self.inv_hu = np.zeros(n), np.zeros(n), np.zeros(n)
+            self.lo_v, self.hi_v, self.inv_hv = np.zeros(n), np.zeros(n), np.zeros(n)
         idx = np.flatnonzero(mask)
         if idx.size == 0:
             return
@@ -752,12 +789,12 @@ class _Tracker:
         self.iu[idx] = iu
         self.iv[idx] = iv
         self.block[..., idx] = ps.gather(iu, iv)
-        self.lo_u = ps.bu[self.iu]
-        self.hi_u = ps.bu[self.iu + 1]
-        self.lo_v = ps.bv[self.iv]
-        self.hi_v = ps.bv[self.iv + 1]
-        self.inv_hu = 1.0 / (self.hi_u - self.lo_u)
-        self.inv_hv = 1.0 / (self.hi_v - self.lo_v)
+        self.lo_u[idx] = ps.bu[iu]
+        self.hi_u[idx] = ps.bu[iu + 1]
+        self.inv_hu[idx] = 1.0 / ps.hu[iu]
+        self.lo_v[idx] = ps.bv[iv]
+        self.hi_v[idx] = ps.bv[iv + 1]
+        self.inv_hv[idx] = 1.0 / ps.hv[iv]
 
     def step(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One warm-started Gauss-Newton step towards the closest points of ``x (3, k)``.
@@ -772,7 +809,8 @@ class _Tracker:
             self.relocate(out)
         s = (u - self.lo_u) * self.inv_hu
         t = (v - self.lo_v) * self.inv_hv
-        d = self.ps.eval_local(self.block, self.iu, self.iv, s, t, order=1)
+        d = self.ps.eval_local(self.block, self.iu, self.iv, s, t, order=1,
+                               inv_h=(self.inv_hu, self.inv_hv))
         surf, su, sv = d["S"], d["Su"], d["Sv"]
         r = x - surf
         g_u = np.einsum("ik,ik->k", r, su)
@@ -1087,10 +1125,13 @@ def _run(
 
     if diverged:
         x[:, :nf], tracker.u, tracker.v, t[:] = stable
+        d_surface, d_curve = pull_stable_distance(params)
         message = (
             f"diverged at iteration {done} ({reason}); returned the last stable state "
             f"(iteration {stable_iteration}); the damped update is stable for dt < {limit:.3g} "
-            "at this stiffness: reduce dt or k, or raise damping"
+            f"for these springs, and the pulls only for nodes within {d_surface:.3g} m of the "
+            f"surface and {d_curve:.3g} m of the boundary curves: reduce dt or the "
+            "stiffnesses, or raise damping"
         )
         hist = {key: val[:done] for key, val in hist.items()}
     elif converged:

@@ -20,6 +20,7 @@ from gridkit.relax import (
     _PatchSurface,
     project_to_loop,
     project_to_surface,
+    pull_stable_distance,
     relax,
     spring_schedule,
     stability_limit,
@@ -146,6 +147,23 @@ def test_stability_limit_formula() -> None:
     # valence 4: k_max = 2 * 4 * 64 = 512; dt < 2 c / k_max = 0.0625 and dt < 2 m / c = 0.125
     assert stability_limit(p, 4) == pytest.approx(0.0625)
     assert stability_limit(RelaxParams(k_spring=1.0, damping=40.0), 4) == pytest.approx(0.05)
+    # pulls k d^2: stiffness 2 k d, stable while 2 k d dt < 2 c: d < c / (k dt)
+    d_surface, d_curve = pull_stable_distance(RelaxParams(k_surface=15000.0, k_curve=1000.0))
+    assert d_surface == pytest.approx(16.0 / 150.0)
+    assert d_curve == pytest.approx(16.0 / 10.0)
+
+
+def test_strong_initial_springs_push_nodes_past_the_pull_stability_distance(
+        coarse: Grid, trimmed: TrimmedSurface) -> None:
+    """k_spring_initial = 256 drives boundary nodes ~0.3 m off their curves, beyond the
+    0.107 m where k_curve d^2 stays stable at c = 16, dt = 0.01: detected, not returned."""
+    r = relax(coarse, trimmed, iterations=300, k_spring_initial=256.0, initial_iterations=50)
+    assert r.diverged
+    assert "0.107 m" in r.message
+    assert np.isfinite(r.grid.xyz).all()
+    ok = relax(coarse, trimmed, iterations=300, k_spring_initial=128.0, initial_iterations=50)
+    assert not ok.diverged
+    assert ok.history["k_spring"][0] == 128.0 and ok.history["k_spring"][-1] == 64.0
 
 
 # ------------------------------------------------------------------ Figs 20-22
