@@ -21,7 +21,12 @@ parse data only: nothing in a file is ever executed) and returns the chosen face
   piece's weights are scaled by a constant so the shared weight matches, which leaves the piece
   unchanged). Gaps between consecutive pcurves (modelling tolerance) are closed by moving both
   end control points to their midpoint; a gap larger than :data:`LOOP_GAP_TOLERANCE` times the
-  uv domain size is refused as an open wire.
+  uv domain size is refused as an open wire. A loop that overshoots the surface's uv domain
+  by at most :data:`DOMAIN_SNAP_TOLERANCE` of its size (CAD round-off at a natural boundary)
+  has its control points clamped into the domain.
+- STEP files without pcurves (written by many CAD systems) get pcurves projected by Open
+  CASCADE's reader (about 1e-5 of the uv size); the loops are then that accurate.
+- A file holding a surface split into several faces (a polysurface) gives one face only.
 
 Units: the readers convert the file's units to metres (``xstep.cascade.unit = M``); BREP files
 carry no units and are taken to be in metres.
@@ -77,6 +82,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = [
     "CONVERSION_TOLERANCE",
+    "DOMAIN_SNAP_TOLERANCE",
     "LOOP_GAP_TOLERANCE",
     "READ_FORMATS",
     "WRITE_FORMATS",
@@ -102,6 +108,11 @@ CONVERSION_TOLERANCE = 1e-6
 
 #: Largest gap between consecutive pcurves of a wire, as a fraction of the uv domain diagonal.
 LOOP_GAP_TOLERANCE = 1e-4
+
+#: Largest excursion of a loop outside the surface's uv domain that is pulled back in (by
+#: clamping control points into the domain), as a fraction of the domain size. CAD files
+#: often have pcurves that overshoot a natural boundary by round-off or modelling tolerance.
+DOMAIN_SNAP_TOLERANCE = 1e-6
 
 #: extension -> format name, for reading
 READ_FORMATS = {".step": "step", ".stp": "step", ".iges": "iges", ".igs": "iges", ".brep": "brep"}
@@ -795,6 +806,29 @@ def _nurbs_curve(data: _CurveData) -> NurbsCurve:
     return NurbsCurve(data.degree, data.knots, data.points, weights)
 
 
+def _snap_into_domain(curve: NurbsCurve, surface: NurbsSurface) -> NurbsCurve:
+    """``curve`` with its control points clamped into the surface's uv domain when the curve
+    leaves the domain by at most :data:`DOMAIN_SNAP_TOLERANCE` of its size.
+
+    The curve is a convex combination of its control points (positive weights), so moving
+    every control point by at most d moves the curve by at most d; the displacement is
+    checked on a dense sample before the snapped curve is accepted.
+    """
+    (u0, u1), (v0, v1) = surface.domain
+    lo, hi = np.array([u0, v0]), np.array([u1, v1])
+    size = float(max(u1 - u0, v1 - v0))
+    points = curve.sample(4000)
+    excursion = float(np.max(np.maximum(lo - points, points - hi).clip(min=0.0)))
+    limit = DOMAIN_SNAP_TOLERANCE * size
+    if excursion == 0.0 or excursion > limit:
+        return curve
+    control = np.clip(np.asarray(curve.control_points), lo, hi)
+    if float(np.max(np.abs(control - curve.control_points))) > limit:
+        return curve
+    snapped = type(curve)(curve.degree, curve.knots, control, curve.weights)
+    return snapped
+
+
 def _nurbs_surface(data: _SurfaceData) -> NurbsSurface:
     from gridkit.nurbs import NurbsSurface
 
@@ -843,11 +877,9 @@ def read_surface(path: str | os.PathLike[str], face: int | None = None) -> Trimm
     from gridkit.trim import TrimmedSurface
 
     try:
-        return TrimmedSurface(
-            _nurbs_surface(surface_data),
-            outer=_nurbs_curve(outer),
-            holes=tuple(_nurbs_curve(h) for h in holes),
-        )
+        nurbs = _nurbs_surface(surface_data)
+        loops = [_snap_into_domain(_nurbs_curve(loop), nurbs) for loop in (outer, *holes)]
+        return TrimmedSurface(nurbs, outer=loops[0], holes=tuple(loops[1:]))
     except GridkitError as err:
         raise ExchangeError(f"cannot read face {index} of '{path}': {err}") from err
 

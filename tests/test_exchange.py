@@ -482,6 +482,39 @@ def test_untrimmed_design_surface_round_trip(grid, tmp_path):
     assert back.area() == pytest.approx(trimmed.area(), rel=1e-9)
 
 
+@pytest.mark.parametrize("overshoot", [3e-8, 1e-3])
+def test_loops_overshooting_the_domain(tmp_path, overshoot):
+    """A loop a hair outside the natural boundary (CAD tolerance) is pulled in; one clearly
+    outside is refused, naming the file and the loop."""
+    from OCP.BRepBuilderAPI import (
+        BRepBuilderAPI_MakeEdge,
+        BRepBuilderAPI_MakeFace,
+        BRepBuilderAPI_MakeWire,
+    )
+    from OCP.BRepLib import BRepLib
+    from OCP.GC import GC_MakeSegment2d
+    from OCP.gp import gp_Pnt2d
+
+    surface = curved_bspline_surface()
+    d = overshoot
+    corners = [(-d, -d), (1 + d, -d), (1 + d, 1 + d), (-d, 1 + d)]
+    wire = BRepBuilderAPI_MakeWire()
+    for a, b in zip(corners, corners[1:] + corners[:1], strict=True):
+        segment = GC_MakeSegment2d(gp_Pnt2d(*a), gp_Pnt2d(*b)).Value()
+        wire.Add(BRepBuilderAPI_MakeEdge(segment, surface).Edge())
+    face = BRepBuilderAPI_MakeFace(surface, wire.Wire(), True).Face()
+    _static(BRepLib, "BuildCurves3d")(face)
+    path = tmp_path / "overshoot.brep"
+    write_with_ocp(face, path)
+    if overshoot < exchange.DOMAIN_SNAP_TOLERANCE:
+        ring = exchange.read_surface(path).loop_uv(0)
+        np.testing.assert_allclose([ring.min(axis=0), ring.max(axis=0)], [[0, 0], [1, 1]],
+                                   atol=1e-15)
+    else:
+        with pytest.raises(ExchangeError, match="overshoot.brep.*outer loop leaves the surface"):
+            exchange.read_surface(path)
+
+
 def test_holed_face_area_matches_ocp(holed):
     from OCP.BRepGProp import BRepGProp
     from OCP.GProp import GProp_GProps
