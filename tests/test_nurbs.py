@@ -870,3 +870,23 @@ def test_corrupted_surfaces_raise_documented_error(degree_u, degree_v, extra_u, 
     with pytest.raises(SURFACE_CORRUPTIONS[corruption]) as info:
         NurbsSurface(**args)
     assert "\n" not in str(info.value)
+
+
+def test_tangents_and_normals_are_unit_and_consistent():
+    curve = random_curve(96, dim=2)
+    t = np.linspace(0, 1, 25)
+    tangent = curve.tangents(t)
+    d1 = curve.derivatives(t, 1)[:, 1]
+    np.testing.assert_allclose(np.linalg.norm(tangent, axis=1), 1.0, atol=1e-14)
+    np.testing.assert_allclose(tangent * np.linalg.norm(d1, axis=1, keepdims=True), d1,
+                               atol=1e-12)
+    surface = random_surface(96)
+    uv = np.random.default_rng(96).uniform(0, 1, (40, 2))
+    d = surface.derivatives(uv, 1)
+    normal = surface.normals(uv)
+    np.testing.assert_allclose(np.linalg.norm(normal, axis=1), 1.0, atol=1e-14)
+    np.testing.assert_allclose(np.einsum("kd,kd->k", normal, d[:, 1, 0]), 0.0, atol=1e-10)
+    np.testing.assert_allclose(np.einsum("kd,kd->k", normal, d[:, 0, 1]), 0.0, atol=1e-10)
+    assert np.all(np.einsum("kd,kd->k", normal, np.cross(d[:, 1, 0], d[:, 0, 1])) > 0)
+    assert surface.is_rational and not dataclasses.replace(surface, weights=None).is_rational
+    assert curve.dim == 2 and surface.count == (7, 6)
