@@ -1152,7 +1152,8 @@ class NurbsSurface:
         """Unit normals ``Su x Sv``, ``(k, 3)``.
 
         Where ``Su x Sv`` vanishes (a degenerate edge such as a sphere's pole) the normal
-        is taken at a parameter nudged by 1e-7 of the domain towards its centre.
+        is taken at a parameter nudged by 1e-7 of the domain towards its centre; a normal
+        still undefined there is returned as zeros.
         """
         uv = self._uv(uv)
         d = self._derivatives(uv, 1)
