@@ -281,12 +281,14 @@ def _solve_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, inner_i: n
       (unfolded) uv lattice, so ``S_i = E_i`` can only be met on the correct side: the
       minimiser never mirrors P across a base line. Each ``S_i`` is then linear in P and
       eq (11) is a 2x2 linear system.
-    - **a small length-preserving regulariser.** ``length_weight * L * (|p - q| - L)`` for the
-      two edges P-Ni, P-Nj (``L`` the 3D edge length, so the term has units of area) is added
-      to the least squares. It does not matter where the area rows determine P (for a
-      developable surface both terms vanish together) and makes the solve regular where
-      they do not (a collapsed or needle cell, where the base lines D-Ni and D-Nj are
-      parallel). Gauss-Newton from the parallelogram completion ``ni + nj - d``.
+    - **a small length-preserving regulariser.** ``length_weight * A * (|p - q| - L) / L'``
+      for the two edges P-Ni, P-Nj (``L`` the 3D edge length, ``A = E_1 + E_2`` the 3D cell
+      area, ``L' = max(L, sqrt(A))``: a relative length error in units of area for a long
+      edge, so a needle cell is not dominated by it, and an absolute one for a short or
+      collapsed edge) is added to the least squares. It does not matter where the area rows
+      determine P (for a developable surface both terms vanish together) and makes the
+      solve regular where they do not (a collapsed cell, or base lines D-Ni and D-Nj that
+      are parallel). Gauss-Newton from the parallelogram completion ``ni + nj - d``.
     - **convexity guard.** If the new flat cell D-Nj-P-Ni is not strictly convex (its bilinear
       map would fold), P is moved back towards the parallelogram completion (halving the
       step) until it is (where the parallelogram itself is convex, see _convexity_guard).
@@ -313,6 +315,9 @@ def _solve_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, inner_i: n
     grad = 0.5 * np.stack([-edge[..., 1], edge[..., 0]], axis=-1)  # (k, 3, 2)
     offset = -np.sum(grad * q1, axis=-1)                         # (k, 3)
     length_3d = np.stack([_norm(p3 - ni3), _norm(p3 - nj3)], axis=1)  # (k, 2)
+    cell_size = np.sqrt(area_3d[:, 0] + area_3d[:, 1])[:, None]
+    safe_length = np.maximum(length_3d, cell_size)
+    cell_area = cell_size * cell_size                               # (k, 1)
     ends = np.stack([ni, nj], axis=1)                            # (k, 2, 2)
     guess = ni + nj - d
     p = guess.copy()
@@ -321,7 +326,7 @@ def _solve_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, inner_i: n
         area_res = np.sum(grad * p[:, None, :], axis=-1) + offset - target   # S_i - E_i
         diff = p[:, None, :] - ends                              # (k, 2, 2)
         dist = np.maximum(_norm(diff), 1e-300)
-        weight = length_weight * length_3d
+        weight = length_weight * cell_area / safe_length
         len_res = weight * (dist - length_3d)
         len_jac = (weight / dist)[..., None] * diff              # (k, 2, 2)
         jac = np.concatenate([grad, len_jac], axis=1)            # (k, 5, 2)

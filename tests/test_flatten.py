@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gridkit.errors import FlattenError, GridkitError
 from gridkit.flatten import (
@@ -422,3 +424,43 @@ def test_flattening_validates_its_fields():
         Flattening(f.surface, None, f.u[::-1], f.v, f.xyz, f.flat, "equal_area")
     with pytest.raises(FlattenError):
         Flattening(f.surface, None, f.u, f.v, f.xyz, f.flat, "other")
+
+
+# ----------------------------------------------------------------------------------------
+# the distortion measures themselves
+# ----------------------------------------------------------------------------------------
+def test_distortion_measures_a_known_distortion():
+    f = flatten(cone_patch(), (10, 8))
+    scaled = Flattening(f.surface, None, f.u, f.v, f.xyz, 2.0 * f.flat, f.method)
+    d = scaled.distortion()
+    assert d["area_error"] == pytest.approx(3.0, rel=1e-9)        # area x 4
+    assert d["worst_area_ratio"] == pytest.approx(4.0, rel=1e-9)
+    assert d["length_error"] == pytest.approx(1.0, rel=1e-9)      # lengths x 2
+    assert d["foldovers"] == 0
+    mirrored = Flattening(f.surface, None, f.u, f.v, f.xyz, f.flat * [1.0, -1.0], f.method)
+    assert mirrored.distortion()["foldovers"] == 80               # every cell flipped
+
+
+def test_distortion_counts_a_single_folded_cell():
+    f = flatten(saddle(), (10, 10))
+    flat = np.array(f.flat)
+    flat[4, 4] = flat[6, 6]          # node (4, 4) pushed across its neighbours
+    d = Flattening(f.surface, None, f.u, f.v, f.xyz, flat, f.method).distortion()
+    assert 1 <= d["foldovers"] <= 4  # only the four cells around the node can fold
+    assert d["area_error"] > 0.01
+
+
+@settings(max_examples=15, deadline=None)
+@given(depth=st.floats(0.0, 2.5), n=st.integers(2, 40), m=st.integers(2, 40),
+       seed=st.integers(0, 2**16))
+def test_saddles_of_any_depth_and_resolution(depth, n, m, seed):
+    f = flatten(saddle(depth=depth), (n, m))
+    d = f.distortion()
+    assert d["foldovers"] == 0
+    # the area error falls with the cell size (first order; coarse deep saddles have
+    # strongly non-planar cells)
+    if depth <= 1.0 and min(n, m) >= 6:
+        assert d["total_area_error"] < 0.01
+    assert d["total_area_error"] < 0.1
+    uv = _random_uv(f, 200, seed)
+    np.testing.assert_allclose(f.to_uv(f.to_flat(uv)), uv, rtol=0, atol=1e-9)
