@@ -59,7 +59,10 @@ ROLE_COLOURS = {"members A": "#1f77b4", "members B": "#2ca02c", "diagonals": "#f
                 "boundary (outer)": "#1b1b1b", "boundary (holes)": "#8b1a9b"}
 """Fixed colours by role, used where a figure does not colour by deviation (the flat view)."""
 
-DEVIATION_COLORSCALE = "RdBu_r"
+DEVIATION_COLORSCALE = [[0.0, "#2166ac"], [0.25, "#5e8fc4"], [0.5, "#3a3a3a"],
+                        [0.75, "#d6604d"], [1.0, "#b2182b"]]
+"""Members shorter than l blue, exact dark grey, longer red (dark centre: visible on the
+light surface mesh, unlike a white-centred diverging scale)."""
 SURFACE_COLOUR = "#c9d6e3"
 LOOP_COLOURS = ("#1b1b1b", "#8b1a9b")  # outer, holes
 

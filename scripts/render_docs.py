@@ -1,11 +1,15 @@
 """Render the pictures of docs/ from real runs of the pipeline.
 
     .venv/bin/python scripts/render_docs.py [--out docs/images] [--only NAME ...]
+    .venv/bin/python scripts/render_docs.py --notebooks [notebooks/NAME.ipynb ...]
 
 Every picture is computed here, from the built-in surfaces and the case files in
 case_studies/, so the pictures in docs/method.md are the method's actual output. Plotly's
 static export needs kaleido and a browser, which are not available offline, so the pictures
 are drawn with matplotlib (Agg backend); the interactive plotly views live in the notebooks.
+
+``--notebooks`` re-executes the notebooks in place (nbclient) so that the outputs nbval
+compares are the current method's; run it after a deliberate change of the method's results.
 """
 
 from __future__ import annotations
@@ -22,19 +26,28 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
-from matplotlib.colors import TwoSlopeNorm  # noqa: E402
+from matplotlib.colors import LinearSegmentedColormap, TwoSlopeNorm  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import gridkit  # noqa: E402
-from gridkit import cases  # noqa: E402
+from gridkit.cases import load_case  # noqa: E402
+from gridkit.flatten import flatten  # noqa: E402
+from gridkit.generate import generate  # noqa: E402
 from gridkit.grid import EDGE_A, EDGE_B, EDGE_BOUNDARY, EDGE_DIAGONAL  # noqa: E402
+from gridkit.guides import advance  # noqa: E402
+from gridkit.metrics import measure  # noqa: E402
+from gridkit.relax import relax  # noqa: E402
 
 ROLE_COLOURS = {EDGE_A: "#1f77b4", EDGE_B: "#2ca02c", EDGE_DIAGONAL: "#ff7f0e"}
 OUTER, HOLES = "#1b1b1b", "#8b1a9b"
 DPI = 130
+# the plotly views' deviation scale (gridkit.viz.DEVIATION_COLORSCALE): blue short, dark exact,
+# red long
+DEVIATION_CMAP = LinearSegmentedColormap.from_list(
+    "deviation", [(0.0, "#2166ac"), (0.25, "#5e8fc4"), (0.5, "#3a3a3a"), (0.75, "#d6604d"),
+                  (1.0, "#b2182b")])
 
 
 # --------------------------------------------------------------------------- drawing
@@ -56,7 +69,8 @@ def _surface_triangles(trimmed, count=60):
 def _equal_3d(ax, pts, z_exaggeration=1.0):
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     span = hi - lo
-    ax.set_box_aspect((span[0], span[1], max(span[2] * z_exaggeration, 0.05 * span.max())))
+    ax.set_box_aspect((span[0], span[1], max(span[2] * z_exaggeration, 0.05 * span.max())),
+                      zoom=1.1)
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_zlim(lo[2], hi[2])
@@ -64,8 +78,13 @@ def _equal_3d(ax, pts, z_exaggeration=1.0):
 
 def draw_surface(ax, trimmed, *, alpha=0.35, loops=True):
     tris = _surface_triangles(trimmed)
-    ax.add_collection3d(Poly3DCollection(tris, facecolor="#b9cbe0", edgecolor="none",
-                                         alpha=alpha, shade=True))
+    normal = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
+    light = np.array([-0.4, -0.5, 0.77])
+    shade = 0.55 + 0.45 * np.abs(normal @ (light / np.linalg.norm(light)))
+    colours = np.column_stack([shade[:, None] * np.array([0.73, 0.80, 0.88]),
+                               np.full(len(tris), alpha)])
+    ax.add_collection3d(Poly3DCollection(tris, facecolors=colours, edgecolors="none"))
     if loops:
         for index in range(len(trimmed.loops)):
             ring = np.asarray(trimmed.loop_xyz(index))
@@ -91,7 +110,7 @@ def draw_grid_3d(ax, grid, trimmed=None, *, colour_by_deviation=True, z_exaggera
     if colour_by_deviation:
         span = span or max(1.0, float(np.percentile(np.abs(dev[inner]), 98)))
         norm = TwoSlopeNorm(vcenter=0.0, vmin=-span, vmax=span)
-        coll = Line3DCollection(seg[inner], cmap="RdBu_r", norm=norm, linewidths=lw)
+        coll = Line3DCollection(seg[inner], cmap=DEVIATION_CMAP, norm=norm, linewidths=lw)
         coll.set_array(dev[inner])
         ax.add_collection3d(coll)
         mappable = coll
@@ -157,14 +176,14 @@ def save(fig, out, name):
 
 # --------------------------------------------------------------------------- pictures
 def _case(path):
-    return cases.load_case(ROOT / "case_studies" / path)
+    return load_case(ROOT / "case_studies" / path)
 
 
 def render_method(out):
     """The crescent through every step (Figs 8-18)."""
-    case = _case("crescent.toml")
+    case = _case("crescent/crescent.toml")
     trimmed = case.trimmed
-    flattening = gridkit.flatten(trimmed)
+    flattening = flatten(trimmed)
 
     fig = plt.figure(figsize=(7, 4.5))
     ax = fig.add_subplot(projection="3d")
@@ -180,9 +199,9 @@ def render_method(out):
     save(fig, out, "method_flat")
 
     region = flattening.bounds()
-    families = [gridkit.advance(g.to_flat(flattening), case.rod_length, region)
+    families = [advance(g.to_flat(flattening), case.rod_length, region)
                 for g in case.guides]
-    grid = gridkit.generate(trimmed, case.guides, case.rod_length, flattening=flattening)
+    grid = generate(trimmed, case.guides, case.rod_length, flattening=flattening)
     fig, axes = plt.subplots(1, 2, figsize=(12, 5))
     draw_flat(axes[0], flattening, families, lattice=False)
     axes[0].set_title("guide families advanced by l (Figs 15-16)")
@@ -201,11 +220,11 @@ def render_method(out):
 
 def render_relaxation(out):
     """Figs 20-22: a coarse distorted grid relaxed with the paper's parameters."""
-    case = _case("relaxation_example.toml")
-    grid = gridkit.generate(case.trimmed, case.guides, case.rod_length, pattern=case.pattern)
-    result = gridkit.relax(grid, case.trimmed, case.relax_params)
-    before = gridkit.measure(grid)["delta"]
-    after = gridkit.measure(result.grid)["delta"]
+    case = _case("relaxation_example/relaxation_example.toml")
+    grid = generate(case.trimmed, case.guides, case.rod_length, pattern=case.pattern)
+    result = relax(grid, case.trimmed, case.relax_params)
+    before = measure(grid)["delta"]
+    after = measure(result.grid)["delta"]
     fig = plt.figure(figsize=(14, 4.5))
     span = max(1.0, float(np.percentile(np.abs(100 * (grid.edge_lengths() - grid.rod_length)
                                                      / grid.rod_length), 98)))
@@ -223,13 +242,13 @@ def render_relaxation(out):
 
 def render_british_museum(out):
     """The README picture and the case 1 steps (Figs 25-31)."""
-    case = _case("british_museum_case1.toml")
+    case = _case("british_museum/case1_quad.toml")
     trimmed = case.trimmed
-    flattening = gridkit.flatten(trimmed)
-    quad = gridkit.generate(trimmed, case.guides, case.rod_length, flattening=flattening)
+    flattening = flatten(trimmed)
+    quad = generate(trimmed, case.guides, case.rod_length, flattening=flattening)
     tri = quad.triangulate()
-    relaxed = gridkit.relax(tri, trimmed, case.relax_params)
-    m = gridkit.measure(relaxed.grid)
+    relaxed = relax(tri, trimmed, case.relax_params)
+    m = measure(relaxed.grid)
 
     fig = plt.figure(figsize=(10, 6.5))
     ax = fig.add_subplot(projection="3d")
@@ -252,10 +271,11 @@ def render_british_museum(out):
 
 def render_case(out, name, toml, title, z_exaggeration=1.0):
     case = _case(toml)
-    grid = gridkit.generate(case.trimmed, case.guides, case.rod_length, pattern=case.pattern)
+    grid = generate(case.trimmed, case.guides, case.rod_length, pattern=case.pattern)
     fig = plt.figure(figsize=(10, 6))
     ax = fig.add_subplot(projection="3d")
-    mappable = draw_grid_3d(ax, grid, case.trimmed, z_exaggeration=z_exaggeration, lw=0.6)
+    mappable = draw_grid_3d(ax, grid, case.trimmed, z_exaggeration=z_exaggeration, lw=0.7)
+    ax.view_init(elev=40, azim=-60)
     fig.colorbar(mappable, ax=ax, shrink=0.5, label="l_i - l (% of l)")
     ax.set_title(f"{title}: {case.pattern} grid, l = {case.rod_length:g} m, "
                  f"{grid.n_nodes} nodes, {grid.n_edges} members")
@@ -266,18 +286,56 @@ RENDERS = {
     "method": render_method,
     "relaxation": render_relaxation,
     "british_museum": render_british_museum,
-    "stadium": lambda out: render_case(out, "stadium", "stadium.toml",
-                                       "stadium roof (Figs 42-46)"),
-    "round_hole": lambda out: render_case(out, "round_hole", "round_hole.toml",
+    "stadium": lambda out: render_case(out, "stadium", "stadium/stadium.toml",
+                                       "stadium roof (Figs 42-46)", z_exaggeration=3.0),
+    "round_hole": lambda out: render_case(out, "round_hole", "round_hole/round_hole_triangle.toml",
                                           "roof with a round hole (Figs 47-50)"),
 }
+
+
+# --------------------------------------------------------------------------- notebooks
+HEAVY_OUTPUTS = ("application/vnd.plotly.v1+json", "application/vnd.jupyter.widget-view+json")
+
+
+def execute_notebooks(paths):
+    """Run notebooks top to bottom in place, storing their outputs for nbval.
+
+    Plotly figures and widget views are dropped from the stored outputs (they are large, carry
+    random ids, and nbval checks only the cells marked ``# NBVAL_CHECK_OUTPUT``, which print
+    numbers); text outputs are kept.
+    """
+    import nbformat
+    from nbclient import NotebookClient
+
+    for path in paths:
+        path = Path(path)
+        start = time.perf_counter()
+        book = nbformat.read(path, as_version=4)
+        NotebookClient(book, timeout=1200, kernel_name="python3",
+                       resources={"metadata": {"path": str(path.parent)}}).execute()
+        for cell in book.cells:
+            if cell.cell_type != "code":
+                continue
+            cell.outputs = [o for o in cell.outputs
+                            if not (o.get("output_type") in ("display_data", "execute_result")
+                                    and any(k in o.get("data", {}) for k in HEAVY_OUTPUTS))]
+            cell.metadata.pop("execution", None)
+        book.metadata.pop("widgets", None)
+        nbformat.write(book, path)
+        print(f"{path.name}: executed in {time.perf_counter() - start:.1f} s")
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(ROOT / "docs" / "images"))
     parser.add_argument("--only", nargs="*", choices=sorted(RENDERS), default=None)
+    parser.add_argument("--notebooks", nargs="*", default=None, metavar="NOTEBOOK",
+                        help="execute these notebooks in place instead (none given: all of "
+                             "notebooks/*.ipynb) to refresh the outputs nbval compares")
     args = parser.parse_args(argv)
+    if args.notebooks is not None:
+        execute_notebooks(args.notebooks or sorted((ROOT / "notebooks").glob("*.ipynb")))
+        return
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for name in args.only or RENDERS:
