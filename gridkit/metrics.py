@@ -19,6 +19,7 @@ __all__ = [
     "delta",
     "length_stats",
     "turning_angles",
+    "member_chains",
     "joint_types",
     "panel_planarity",
     "deviations",
@@ -88,16 +89,6 @@ def length_stats(grid: Any, *, fabrication_step: float = 0.005,
 
 
 # ----------------------------------------------------------------------------- fluidity
-def _half_edges(edges: np.ndarray, group: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
-    """Half-edges (node, other end, group) sorted by (group, node)."""
-    node = np.concatenate([edges[:, 0], edges[:, 1]])
-    other = np.concatenate([edges[:, 1], edges[:, 0]])
-    grp = np.concatenate([group, group])
-    key = grp.astype(np.int64) * n + node
-    order = np.argsort(key, kind="stable")
-    return key[order], node[order], other[order], grp[order]
-
-
 def _turn(xyz: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Turning angle (degrees) at b of the path a -> b -> c."""
     d_in = xyz[b] - xyz[a]
@@ -106,6 +97,60 @@ def _turn(xyz: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.nd
     cos = np.divide(np.einsum("ij,ij->i", d_in, d_out), norm, out=np.ones(norm.shape),
                     where=norm > 0)
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def _pairings(grid: Any) -> tuple[np.ndarray, ...]:
+    """Consecutive edge pairs of the continuous members, at each chain-interior node.
+
+    Returns ``(edge_a, edge_b, node, angle_deg, counted)``, one entry per pair; edge indices
+    refer to ``grid.edges``; ``counted`` is False at corner nodes of boundary members.
+    """
+    xyz = np.asarray(grid.xyz, float)
+    edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
+    roles = np.asarray(grid.edge_roles, np.int64)
+    lines = np.asarray(grid.edge_lines, np.int64)
+    node_roles = np.asarray(grid.node_roles)
+    keep = np.flatnonzero(lines >= 0)
+    empty = np.zeros(0, np.intp)
+    if keep.size == 0:
+        return empty, empty, empty, np.zeros(0), np.zeros(0, bool)
+    pairs, group = np.unique(np.stack([roles[keep], lines[keep]], axis=1), axis=0,
+                             return_inverse=True)
+    group = group.reshape(-1)
+    boundary_group = pairs[:, 0] == _EDGE_BOUNDARY
+    n = xyz.shape[0]
+    eid = np.concatenate([keep, keep])
+    node = np.concatenate([edges[keep, 0], edges[keep, 1]])
+    other = np.concatenate([edges[keep, 1], edges[keep, 0]])
+    grp = np.concatenate([group, group])
+    order = np.argsort(grp.astype(np.int64) * n + node, kind="stable")
+    eid, node, other, grp = eid[order], node[order], other[order], grp[order]
+    key = grp.astype(np.int64) * n + node
+    _, start, count = np.unique(key, return_index=True, return_counts=True)
+    s2 = start[count == 2]
+    ea, eb, at = [eid[s2]], [eid[s2 + 1]], [node[s2]]
+    ang = [_turn(xyz, other[s2], node[s2], other[s2 + 1])]
+    for s, c in zip(start[count > 2], count[count > 2], strict=True):
+        ends = list(range(s, s + c))
+        centre = int(node[s])
+        while len(ends) >= 2:  # straightest continuation first
+            a_idx, b_idx = np.triu_indices(len(ends), 1)
+            ends_arr = np.array(ends)
+            turn = _turn(xyz, other[ends_arr[a_idx]], np.full(a_idx.size, centre),
+                         other[ends_arr[b_idx]])
+            best = int(np.argmin(turn))
+            ha, hb = ends_arr[a_idx[best]], ends_arr[b_idx[best]]
+            ea.append(eid[[ha]])
+            eb.append(eid[[hb]])
+            at.append(np.array([centre]))
+            ang.append(turn[best : best + 1])
+            for i in sorted((a_idx[best], b_idx[best]), reverse=True):
+                ends.pop(i)
+    edge_a, edge_b, at_node = np.concatenate(ea), np.concatenate(eb), np.concatenate(at)
+    group_of_edge = np.full(edges.shape[0], -1)
+    group_of_edge[keep] = group
+    counted = ~(boundary_group[group_of_edge[edge_a]] & (node_roles[at_node] == _NODE_CORNER))
+    return edge_a, edge_b, at_node, np.concatenate(ang), counted
 
 
 def turning_angles(grid: Any) -> np.ndarray:
@@ -123,37 +168,58 @@ def turning_angles(grid: Any) -> np.ndarray:
     -------
     (k,) float, one angle per chain-interior node and member, in degrees.
     """
-    xyz = np.asarray(grid.xyz, float)
+    _, _, _, angle, counted = _pairings(grid)
+    return angle[counted]
+
+
+def member_chains(grid: Any) -> list[np.ndarray]:
+    """The continuous members as node sequences ordered by connectivity.
+
+    Edges sharing ``(edge_roles, edge_lines)`` are linked at each node by the pairing of
+    :func:`turning_angles` (straightest continuation; boundary loops run through their
+    corners). Open chains run from one end to the other; a closed chain (a boundary loop)
+    repeats its first node at the end. Diagonals are not members.
+
+    Returns
+    -------
+    list of (k,) int arrays of node indices, in the order of the chains' first edges.
+    """
     edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
-    roles = np.asarray(grid.edge_roles, np.int64)
     lines = np.asarray(grid.edge_lines, np.int64)
-    node_roles = np.asarray(grid.node_roles)
-    keep = lines >= 0
-    if not keep.any():
-        return np.zeros(0)
-    edges, roles, lines = edges[keep], roles[keep], lines[keep]
-    pairs, group = np.unique(np.stack([roles, lines], axis=1), axis=0, return_inverse=True)
-    group = group.reshape(-1)
-    boundary_group = pairs[:, 0] == _EDGE_BOUNDARY
-    n = xyz.shape[0]
-    key, node, other, grp = _half_edges(edges, group, n)
-    _, start, count = np.unique(key, return_index=True, return_counts=True)
-    skip = boundary_group[grp[start]] & (node_roles[node[start]] == _NODE_CORNER)
-    two = (count == 2) & ~skip
-    s2 = start[two]
-    angles = [_turn(xyz, other[s2], node[s2], other[s2 + 1])]
-    for s, c in zip(start[(count > 2) & ~skip], count[(count > 2) & ~skip], strict=True):
-        ends = list(other[s : s + c])
-        centre = int(node[s])
-        while len(ends) >= 2:  # straightest continuation first
-            a_idx, b_idx = np.triu_indices(len(ends), 1)
-            ends_arr = np.array(ends)
-            turn = _turn(xyz, ends_arr[a_idx], np.full(a_idx.size, centre), ends_arr[b_idx])
-            best = int(np.argmin(turn))
-            angles.append(turn[best : best + 1])
-            for i in sorted((a_idx[best], b_idx[best]), reverse=True):
-                ends.pop(i)
-    return np.concatenate(angles)
+    edge_a, edge_b, at_node, _, _ = _pairings(grid)
+    partner: dict[tuple[int, int], int] = {}
+    for a, b, v in zip(edge_a.tolist(), edge_b.tolist(), at_node.tolist(), strict=True):
+        partner[(a, v)] = b
+        partner[(b, v)] = a
+    members = np.flatnonzero(lines >= 0).tolist()
+    visited: set[int] = set()
+    chains: list[np.ndarray] = []
+
+    def walk(first: int, start_node: int) -> None:
+        nodes = [start_node]
+        e, v = first, start_node
+        while True:
+            visited.add(e)
+            i, j = int(edges[e, 0]), int(edges[e, 1])
+            v = j if v == i else i
+            nodes.append(v)
+            nxt = partner.get((e, v))
+            if nxt is None or nxt in visited:
+                break
+            e = nxt
+        chains.append(np.array(nodes, np.intp))
+
+    for e in members:  # open chains first, from an end
+        if e in visited:
+            continue
+        for end in (int(edges[e, 0]), int(edges[e, 1])):
+            if (e, end) not in partner:
+                walk(e, end)
+                break
+    for e in members:  # what is left are closed chains
+        if e not in visited:
+            walk(e, int(edges[e, 0]))
+    return chains
 
 
 # ----------------------------------------------------------------------------- joints

@@ -13,6 +13,7 @@ from gridkit.metrics import (
     joint_types,
     length_stats,
     measure,
+    member_chains,
     panel_planarity,
     turning_angles,
 )
@@ -125,6 +126,28 @@ def test_turning_pairs_by_straightest_continuation() -> None:
     xyz = [[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0]]
     g = _chain_grid(xyz, [(0, 1), (0, 2), (0, 3), (0, 4)])
     np.testing.assert_allclose(turning_angles(g), [0.0, 0.0], atol=1e-12)
+    chains = sorted(sorted(c.tolist()) for c in member_chains(g))
+    assert chains == [[0, 1, 3], [0, 2, 4]]
+    assert all(c[1] == 0 for c in member_chains(g))
+
+
+def test_member_chains_of_a_lattice_are_ordered_lines() -> None:
+    k = 5
+    g = lattice_grid(_plane(), k)
+    chains = member_chains(g)
+    edge_set = {frozenset(map(int, e)) for e in g.edges}
+    # k - 1 interior lines per family of k + 1 nodes, and one closed boundary loop
+    sizes = sorted(len(c) for c in chains)
+    assert sizes == [k + 1] * (2 * (k - 1)) + [4 * k + 1]
+    for c in chains:
+        steps = zip(c[:-1], c[1:], strict=True)
+        assert all(frozenset((int(a), int(b))) in edge_set for a, b in steps)
+    loop = next(c for c in chains if len(c) == 4 * k + 1)
+    assert loop[0] == loop[-1] and len(set(loop.tolist())) == 4 * k
+    # every member edge is in exactly one chain
+    assert sum(len(c) - 1 for c in chains) == g.n_edges
+    # diagonals are not members
+    assert len(member_chains(g.triangulate())) == len(chains)
 
 
 def test_regular_plane_lattice_is_fluent_and_diagonals_ignored() -> None:
