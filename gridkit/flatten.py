@@ -316,7 +316,7 @@ def _solve_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, inner_i: n
     offset = -np.sum(grad * q1, axis=-1)                         # (k, 3)
     length_3d = np.stack([_norm(p3 - ni3), _norm(p3 - nj3)], axis=1)  # (k, 2)
     cell_size = np.sqrt(area_3d[:, 0] + area_3d[:, 1])[:, None]
-    safe_length = np.maximum(length_3d, cell_size)
+    safe_length = np.maximum(np.maximum(length_3d, cell_size), 1e-300)
     cell_area = cell_size * cell_size                               # (k, 1)
     ends = np.stack([ni, nj], axis=1)                            # (k, 2, 2)
     guess = ni + nj - d
