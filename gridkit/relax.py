@@ -658,7 +658,9 @@ class RelaxResult:
         force on a free node), ``kinetic_energy`` (sum of m v^2 / 2 over free nodes),
         ``max_step`` (largest node displacement in the iteration, m), ``k_spring`` (the
         stiffness used), ``surface_distance_max`` / ``curve_distance_max`` (largest tracked
-        distance to the surface / boundary curves, m).
+        distance to the surface / boundary curves, m). Converged and diverged runs are cut
+        at the last iteration performed; after a divergence the last entry may be NaN (the
+        blown-up state is not evaluated).
     iterations : int, iterations performed.
     converged : bool, the force tolerance was reached.
     diverged : bool, the run blew up (see ``message``).

@@ -6,6 +6,8 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from lattice import freeform_surface, lattice_grid, rectangle_trimmed
 from scipy.spatial import cKDTree
 
@@ -386,3 +388,23 @@ def test_boundary_nodes_stay_on_a_circular_loop(surface: NurbsSurface) -> None:
     # boundary nodes moved along the loop (t wraps at the seam without jumping off it)
     assert np.abs(out.boundary_t[b] - g.boundary_t[b]).max() > 1e-3
     assert delta(out) < delta(g)
+
+
+@settings(max_examples=6, deadline=None)
+@given(seed=st.integers(0, 10_000), jitter=st.floats(0.05, 0.4), cells=st.integers(3, 7),
+       triangulate=st.booleans())
+def test_relaxation_property(surface: NurbsSurface, trimmed: TrimmedSurface, seed: int,
+                             jitter: float, cells: int, triangulate: bool) -> None:
+    """Any distorted lattice: no divergence, delta does not grow, nodes end on the surface and
+    boundary nodes exactly on the rectangle loop (checked analytically in uv)."""
+    g = lattice_grid(surface, cells, jitter=jitter, seed=seed, triangulate=triangulate)
+    r = relax(g, trimmed, iterations=250)
+    assert not r.diverged
+    out = r.grid
+    assert delta(out) < delta(g)
+    np.testing.assert_allclose(surface.evaluate(out.uv), out.xyz, atol=1e-9)
+    b = out.node_roles != NODE_INTERIOR
+    u, v = out.uv[b, 0], out.uv[b, 1]
+    side = np.minimum(np.minimum(np.abs(u), np.abs(1 - u)), np.minimum(np.abs(v), np.abs(1 - v)))
+    assert side.max() < 1e-9
+    assert np.all((out.uv >= -1e-12) & (out.uv <= 1 + 1e-12))
