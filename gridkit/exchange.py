@@ -938,6 +938,7 @@ def trimmed_face(trimmed: TrimmedSurface) -> Any:
         BRepBuilderAPI_MakeWire,
     )
     from OCP.BRepLib import BRepLib
+    from OCP.GeomAbs import GeomAbs_Shape
     from OCP.ShapeFix import ShapeFix_Face
 
     surface = geom_surface(trimmed.surface)
@@ -945,7 +946,9 @@ def trimmed_face(trimmed: TrimmedSurface) -> Any:
 
     def wire(loop: NurbsCurve) -> Any:
         edge = BRepBuilderAPI_MakeEdge(geom2d_curve(loop), surface).Edge()
-        _static(BRepLib, "BuildCurves3d")(edge, 1e-9)
+        # the 3D curve approximates the pcurve on the surface; Open CASCADE's default of
+        # 30 segments leaves ~1e-3 m on large surfaces, 10000 reaches ~1e-9 m
+        _static(BRepLib, "BuildCurves3d")(edge, 1e-9, GeomAbs_Shape.GeomAbs_C1, 8, 10000)
         maker = BRepBuilderAPI_MakeWire(edge)
         if not maker.IsDone():
             raise ExchangeError("a trimming loop cannot be made into a closed wire")
@@ -956,9 +959,7 @@ def trimmed_face(trimmed: TrimmedSurface) -> Any:
         maker.Add(wire(loop))
     if not maker.IsDone():
         raise ExchangeError("the trimmed surface cannot be made into an Open CASCADE face")
-    face = maker.Face()
-    _static(BRepLib, "BuildCurves3d")(face, 1e-9)
-    fixer = ShapeFix_Face(face)
+    fixer = ShapeFix_Face(maker.Face())
     fixer.Perform()
     return fixer.Face()
 

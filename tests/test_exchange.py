@@ -462,6 +462,28 @@ def test_step_without_pcurves_and_a_moved_face(holed, tmp_path):
     np.testing.assert_allclose(trimmed.surface.evaluate(uv), expected, atol=1e-9)
 
 
+def test_british_museum_design_surface_keeps_exact_loops(grid, tmp_path):
+    """A large surface (95 x 119 poles) with a circular hole: the exported edges' 3D curves are
+    accurate (small tolerances), so STEP readers keep the exact pcurves."""
+    from OCP.BRep import BRep_Tool
+
+    cases = pytest.importorskip("gridkit.cases")
+    trimmed = cases.builtin_surface("british_museum")
+    for ext in ("step", "iges"):
+        path = tmp_path / f"bm.{ext}"
+        exchange.write(grid, path, surface=trimmed)
+        face = subshapes(read_with_ocp(path), "FACE")[0]
+        tolerances = [_static(BRep_Tool, "Tolerance")(exchange._cast(e, "Edge"))
+                      for e in subshapes(face, "EDGE")]
+        # IGES readers set at least the file's resolution (1e-5 m) as tolerance
+        assert max(tolerances) < (1e-6 if ext == "step" else 1.01e-5)
+        back = exchange.read_surface(path)
+        assert len(back.holes) == len(trimmed.holes) == 1
+        for mine, original in zip(back.loops, trimmed.loops, strict=True):
+            assert mine.closest_points(original.sample(500))[2].max() < 1e-8
+        assert back.area() == pytest.approx(trimmed.area(), rel=1e-9)
+
+
 def test_untrimmed_design_surface_round_trip(grid, tmp_path):
     """A TrimmedSurface with the default outer loop (the domain rectangle) as a STEP face."""
     from gridkit.nurbs import NurbsSurface
