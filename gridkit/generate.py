@@ -54,6 +54,9 @@ _MIN_GUIDE_ANGLE_DEG = 10.0
 
 _PATTERNS = ("quad", "triangle")
 
+#: Lines passing within 1e-7 l of a loop sample are moved off it by this fraction of l.
+_NUDGE = 1e-5
+
 
 # ----------------------------------------------------------------------------------------
 # validation
@@ -229,7 +232,42 @@ class _Crossings:
         return self.count_before(lines, line, s) % 2 == 1
 
 
-def _trim(lines: _Lines, loops: list[_Loop], flattening: Any, rod: float) -> _Crossings:
+def _clear_loops(polylines: tuple, loops: list[_Loop], polygon: Any, rod: float) -> tuple:
+    """Nudge lines that run exactly through loop samples off the loops, outwards.
+
+    A line that coincides with a stretch of a loop (a straight boundary parallel to the
+    family at a multiple of l from the guide) or passes exactly through a loop vertex makes
+    its crossings a matter of rounding. Such a line is moved by ``_NUDGE * l`` along its normal,
+    to the side that leaves the domain where it touched: the line then runs just outside (it is
+    trimmed away and the boundary members stand in for it), or, when that side is inside
+    elsewhere, its nodes lie within ``_NUDGE * l`` of the boundary and are merged onto it.
+    """
+    import shapely
+
+    verts = np.concatenate([lp.flat[:-1] for lp in loops])
+    tree = shapely.STRtree(shapely.points(verts))
+    out = []
+    eps = 1e-7 * rod
+    for pts in polylines:
+        geom = shapely.LineString(pts)
+        near = tree.query(geom, predicate="dwithin", distance=eps)
+        if near.size == 0:
+            out.append(pts)
+            continue
+        tangent = np.gradient(pts, axis=0)
+        tangent /= np.maximum(np.linalg.norm(tangent, axis=1), 1e-300)[:, None]
+        normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+        v = verts[near[0]]
+        j = int(np.argmin(np.linalg.norm(pts - v, axis=1)))
+        step = _NUDGE * rod
+        probe = pts[j] + step * normal[j]
+        sign = -1.0 if shapely.contains_xy(polygon, probe[0], probe[1]) else 1.0
+        out.append(pts + sign * step * normal)
+    return tuple(out)
+
+
+def _trim(lines: _Lines, loops: list[_Loop], polygon: Any, flattening: Any, rod: float
+          ) -> _Crossings:
     """Intersect every line with every loop (Fig 17) and refine the points on the uv loops.
 
     A tangency (the line only touches a loop) gives two crossings at the same point under the
@@ -238,6 +276,8 @@ def _trim(lines: _Lines, loops: list[_Loop], flattening: Any, rod: float) -> _Cr
     the crossings alternate entering / leaving the trimmed domain (outside the outer loop or
     inside a hole is outside): pieces between crossing ``2p`` and ``2p + 1`` are kept.
     """
+    import shapely
+
     b0 = np.concatenate([lp.flat[:-1] for lp in loops])
     b1 = np.concatenate([lp.flat[1:] for lp in loops])
     bloop = np.concatenate([np.full(lp.flat.shape[0] - 1, i, np.int64)
@@ -262,11 +302,19 @@ def _trim(lines: _Lines, loops: list[_Loop], flattening: Any, rod: float) -> _Cr
 
     n_lines = len(lines.points)
     counts = np.bincount(line, minlength=n_lines)
-    if np.any(counts % 2):
-        k = int(np.flatnonzero(counts % 2)[0])
-        raise GenerateError(f"guide-line {k} crosses the trimming loops an odd number of times "
-                            "(a line that does not leave the domain at both ends); this is an "
-                            "internal error, please report it with the input")
+    odd = np.flatnonzero(counts % 2)
+    if odd.size:
+        # a numerically ambiguous line (should not happen after _clear_loops): keep only the
+        # crossings where containment of the neighbouring intervals' midpoints changes
+        keep = np.ones(line.size, bool)
+        for k in odd:
+            sel = np.flatnonzero(line == k)
+            mids = 0.5 * (s[sel][1:] + s[sel][:-1])
+            pts = lines.point_at(np.full(mids.size, k), mids)
+            state = np.concatenate([[False], shapely.contains_xy(polygon, *pts.T), [False]])
+            keep[sel] = state[1:] != state[:-1]
+        ia, ib, fa, fb, line, s, loop = (x[keep] for x in (ia, ib, fa, fb, line, s, loop))
+        counts = np.bincount(line, minlength=n_lines)
     first = np.concatenate([[0], np.cumsum(counts)])
     rank = np.arange(line.size) - first[line]
 
@@ -499,6 +547,11 @@ def _single_pattern(builder: _Builder, lines: _Lines, cr: _Crossings,
     p, q = pts[cand[:, 0]], pts[cand[:, 1]]
     length = np.linalg.norm(q - p, axis=1)
     ok = (length <= 2.0 * rod) & (length > 0)
+    # two boundary nodes of one loop are joined by boundary members along the loop already;
+    # a rung between them would run along (or cut across) the boundary
+    node_loop = np.concatenate([cr.loop, np.full(div.size, -1)])
+    la, lb = node_loop[cand[:, 0]], node_loop[cand[:, 1]]
+    ok &= ~((la >= 0) & (la == lb))
     ok &= shapely.contains_xy(polygon, *(0.5 * (p + q)).T)
     cand, p, q, length = cand[ok], p[ok], q[ok], length[ok]
     # no rung may cross a loop (away from its own ends)
@@ -661,6 +714,36 @@ class _State:
             self._place(np.array(moved, np.int64))
             self.edges, self.erole, self.eline = _dedupe_edges(target[self.edges], self.erole,
                                                                self.eline)
+
+
+    def drop_slivers(self, distance: float) -> None:
+        """Remove line members that join two nodes of one loop and run along it.
+
+        After merging, a line that passed within the merge tolerance of a boundary can be left
+        as a member between two boundary nodes, lying on top of the boundary members. Such a
+        member (its flat midpoint within ``distance`` of the loop) is dropped: the boundary
+        members frame that stretch.
+        """
+        import shapely
+
+        e = self.edges
+        ends = self.role[e] != NODE_INTERIOR
+        cand = np.flatnonzero((self.erole != EDGE_BOUNDARY) & ends.all(axis=1)
+                              & (self.loop[e[:, 0]] == self.loop[e[:, 1]]))
+        if cand.size == 0:
+            return
+        mid = 0.5 * (self.flat[e[cand, 0]] + self.flat[e[cand, 1]])
+        rings = [shapely.LinearRing(lp.flat) for lp in self.loops]
+        li = self.loop[e[cand, 0]]
+        dist = np.empty(cand.size)
+        for k, ring in enumerate(rings):
+            sel = li == k
+            if sel.any():
+                dist[sel] = shapely.distance(shapely.points(mid[sel]), ring)
+        drop = cand[dist < distance]
+        keep = np.ones(e.shape[0], bool)
+        keep[drop] = False
+        self.edges, self.erole, self.eline = e[keep], self.erole[keep], self.eline[keep]
 
 
 def _faces(flat: np.ndarray, edges: np.ndarray, erole: np.ndarray, eline: np.ndarray
@@ -843,8 +926,8 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
             families.append(advance(gf, rod, region))
         except GuideError as exc:
             raise GuideError(f"guide {k}: {exc}") from None
-    lines = [_Lines.build(f.polylines()) for f in families]
-    crossings = [_trim(ln, loops, flattening, rod) for ln in lines]
+    lines = [_Lines.build(_clear_loops(f.polylines(), loops, polygon, rod)) for f in families]
+    crossings = [_trim(ln, loops, polygon, flattening, rod) for ln in lines]
 
     builder = _Builder()
     if len(families) == 2:
@@ -855,6 +938,7 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
 
     state = _State(builder, loops, flattening, surface)
     state.merge_short(tol * rod)
+    state.drop_slivers(max(0.5 * tol, 1e-3) * rod)
     grid = _assemble(state, rod)
     if grid.n_edges == 0:
         raise GenerateError("generation produced no members; the rod length is larger than "

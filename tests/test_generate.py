@@ -1,0 +1,337 @@
+"""Tests of gridkit.generate: invariants of generated grids, patterns, errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+from scipy.spatial import cKDTree
+
+from gridkit.errors import GenerateError, GuideError
+from gridkit.flatten import flatten
+from gridkit.generate import generate
+from gridkit.grid import (
+    EDGE_A,
+    EDGE_B,
+    EDGE_BOUNDARY,
+    NODE_BOUNDARY,
+    NODE_CORNER,
+    NODE_INTERIOR,
+    Grid,
+)
+from gridkit.guides import Guide, advance
+from gridkit.nurbs import NurbsCurve, NurbsSurface
+from gridkit.trim import TrimmedSurface
+
+
+# ----------------------------------------------------------------------------------------
+# fixtures
+# ----------------------------------------------------------------------------------------
+def height_surface(width: float, depth: float, a: float = 0.0, b: float = 0.0, c: float = 0.0,
+                   n: int = 9) -> NurbsSurface:
+    """A bicubic fit of z = a x^2 + b y^2 + c x y over [0, width] x [0, depth] (centred)."""
+    x = np.linspace(0.0, width, n)
+    y = np.linspace(0.0, depth, n)
+    gx, gy = np.meshgrid(x, y, indexing="ij")
+    xc, yc = gx - width / 2, gy - depth / 2
+    z = a * xc ** 2 + b * yc ** 2 + c * xc * yc
+    return NurbsSurface.fit(np.stack([gx, gy, z], axis=-1), 6, 6)
+
+
+def plane(width: float = 20.0, depth: float = 10.0) -> NurbsSurface:
+    return height_surface(width, depth)
+
+
+# ----------------------------------------------------------------------------------------
+# the invariant checker
+# ----------------------------------------------------------------------------------------
+def check_grid(grid: Grid, trimmed: TrimmedSurface, rod: float, tol: float = 0.3) -> None:
+    """Assert every invariant of issue 4 on one generated grid."""
+    surface = trimmed.surface
+    n = grid.n_nodes
+    assert n > 0 and grid.n_edges > 0
+    # nodes are surface points: exactly surface(uv), and within 1e-6 m by closest points
+    np.testing.assert_array_equal(grid.xyz, surface.evaluate(grid.uv))
+    _, _, dist = surface.closest_points(grid.xyz, uv0=grid.uv)
+    assert np.max(dist) < 1e-6
+    # inside the trimmed domain or on its boundary; none in a hole
+    assert np.all(trimmed.contains(grid.uv, tolerance=1e-7))
+    # boundary nodes exactly on their loop curves
+    loops = trimmed.loops
+    on = grid.node_roles != NODE_INTERIOR
+    for li, loop in enumerate(loops):
+        sel = np.flatnonzero(on & (grid.node_loops == li))
+        np.testing.assert_allclose(grid.uv[sel], loop.evaluate(grid.boundary_t[sel]),
+                                   atol=1e-12, rtol=0)
+    # no duplicate nodes
+    assert not cKDTree(grid.xyz).query_pairs(1e-6)
+    # no member shorter than the merge tolerance (members between two loops excepted, which
+    # the merge cannot remove; the fixtures keep loops far apart)
+    length = grid.edge_lengths()
+    assert np.min(length) >= tol * rod * (1 - 1e-9), np.min(length)
+    # no two members crossing in uv, except at shared nodes
+    e = grid.edges
+    segs = shapely.linestrings(np.stack([grid.uv[e[:, 0]], grid.uv[e[:, 1]]], axis=1))
+    tree = shapely.STRtree(segs)
+    i, j = tree.query(segs, predicate="intersects")
+    pair = i < j
+    i, j = i[pair], j[pair]
+    share = ((e[i, 0] == e[j, 0]) | (e[i, 0] == e[j, 1]) | (e[i, 1] == e[j, 0])
+             | (e[i, 1] == e[j, 1]))
+    assert not np.any(~share), f"{np.sum(~share)} crossing member pairs"
+    # shared-node pairs may touch only at that node
+    inter = shapely.intersection(segs[i[share]], segs[j[share]])
+    assert np.all(shapely.get_type_id(inter) == 0)          # a point
+    # every loop framed end to end: boundary members join consecutive nodes along the loop
+    for li in range(len(loops)):
+        sel = np.flatnonzero(on & (grid.node_loops == li))
+        assert sel.size >= 3
+        ids = sel[np.argsort(grid.boundary_t[sel], kind="stable")]
+        expect = {frozenset(p) for p in zip(ids, np.roll(ids, -1), strict=True)}
+        mine = {frozenset(p) for p in e[(grid.edge_roles == EDGE_BOUNDARY)
+                                        & (grid.edge_lines == li)].tolist()}
+        assert mine == expect
+    # faces: counter-clockwise in uv
+    for face in grid.faces:
+        p = grid.uv[list(face)]
+        area = np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1])
+        assert area > 0
+
+
+def family_spacing(trimmed: TrimmedSurface, flattening, guide, rod: float) -> np.ndarray:
+    """Relative spacing error of consecutive lines over the flattened domain."""
+    loops = flattening.loops_flat()
+    pts = np.concatenate(loops)
+    region = (*pts.min(axis=0), *pts.max(axis=0))
+    fam = advance(Guide(guide).to_flat(flattening), rod, region)
+    poly = shapely.Polygon(loops[0], loops[1:])
+    err = []
+    lines = fam.polylines()
+    for a, b in zip(lines[:-1], lines[1:], strict=True):
+        inside = shapely.contains_xy(poly, b[:, 0], b[:, 1])
+        if inside.any():
+            d = shapely.distance(shapely.points(b[inside]), shapely.LineString(a))
+            err.append(np.abs(d / rod - 1))
+    return np.concatenate(err) if err else np.zeros(0)
+
+
+# ----------------------------------------------------------------------------------------
+# exact small cases
+# ----------------------------------------------------------------------------------------
+def test_quad_on_a_plane_is_the_regular_lattice() -> None:
+    trimmed = TrimmedSurface(plane(20.0, 10.0))
+    # guides through x = 9 m and y = 5 m: lines x = 1, 3, .., 19 and y = 1, 3, .., 9
+    gu = np.array([[0.45, 0.1], [0.45, 0.9]])
+    gv = np.array([[0.1, 0.5], [0.9, 0.5]])
+    grid = generate(trimmed, [gu, gv], 2.0)
+    check_grid(grid, trimmed, 2.0)
+    roles = np.bincount(grid.node_roles, minlength=3)
+    assert roles[NODE_INTERIOR] == 50
+    assert roles[NODE_BOUNDARY] == 30
+    assert roles[NODE_CORNER] == 4
+    e = grid.edges
+    inner = np.all(grid.node_roles[e] == NODE_INTERIOR, axis=1)
+    np.testing.assert_allclose(grid.edge_lengths()[inner], 2.0, rtol=1e-6)
+    line = (grid.edge_roles != EDGE_BOUNDARY) & ~inner     # last member to the boundary: 1 m
+    np.testing.assert_allclose(grid.edge_lengths()[line], 1.0, rtol=1e-6)
+    assert len(grid.faces) == 66                       # 11 x 6 cells
+    assert set(np.unique(grid.edge_roles).tolist()) == {EDGE_A, EDGE_B, EDGE_BOUNDARY}
+
+
+def test_line_on_the_boundary_is_not_doubled() -> None:
+    # guide x = 10 m with l = 2: lines x = 0 and x = 20 run along the boundary
+    trimmed = TrimmedSurface(plane(20.0, 10.0))
+    grid = generate(trimmed, [np.array([[0.5, 0.1], [0.5, 0.9]]),
+                              np.array([[0.1, 0.5], [0.9, 0.5]])], 2.0)
+    check_grid(grid, trimmed, 2.0)
+
+
+def test_single_family_on_a_plane() -> None:
+    trimmed = TrimmedSurface(plane(20.0, 10.0))
+    grid = generate(trimmed, np.array([[0.1, 0.5], [0.9, 0.5]]), 2.0)
+    check_grid(grid, trimmed, 2.0)
+    a = grid.edge_roles == EDGE_A
+    b = grid.edge_roles == EDGE_B
+    # five lines y = 1..9, each divided into 10 pieces; rungs 2 m long between them
+    assert np.sum(a) == 50
+    np.testing.assert_allclose(grid.edge_lengths()[a], 2.0, rtol=1e-6)
+    rung = grid.edge_lengths()[b]
+    # 4 x 11 rungs, of which the 8 at the two ends run along the boundary and stay
+    # boundary members
+    assert np.sum(np.abs(rung - 2.0) < 1e-6) == 36
+
+
+def test_round_hole_quad_and_triangle() -> None:
+    surface = height_surface(40.0, 30.0, a=-0.004, b=-0.006)
+    hole = NurbsCurve.circle([0.5, 0.5], 0.2)
+    trimmed = TrimmedSurface(surface, holes=(hole,))
+    guides = [np.array([[0.2, 0.2], [0.8, 0.8]]), np.array([[0.2, 0.8], [0.8, 0.2]])]
+    grid = generate(trimmed, guides, 1.5)
+    check_grid(grid, trimmed, 1.5)
+    assert np.any(grid.node_loops == 1)
+    tri = generate(trimmed, guides, 1.5, pattern="triangle")
+    assert tri.n_nodes == grid.n_nodes
+    assert all(len(f) == 3 for f in tri.faces)
+
+
+def test_guide_spaces_agree() -> None:
+    surface = height_surface(30.0, 20.0, a=-0.01, b=-0.01)
+    trimmed = TrimmedSurface(surface)
+    fl = flatten(trimmed)
+    uv = np.array([[0.2, 0.3], [0.8, 0.6]])
+    flat_a = Guide(uv, "uv").to_flat(fl)
+    xyz = surface.evaluate(np.column_stack([np.linspace(0.2, 0.8, 20),
+                                            np.linspace(0.3, 0.6, 20)]))
+    flat_b = Guide(xyz, "xyz").to_flat(fl)
+    flat_c = Guide(fl.to_flat(np.column_stack([np.linspace(0.2, 0.8, 40),
+                                               np.linspace(0.3, 0.6, 40)])), "flat").to_flat(fl)
+    probe = flat_a.evaluate(np.linspace(*flat_a.domain, 50))
+    for other in (flat_b, flat_c):
+        d = shapely.distance(shapely.points(probe),
+                             shapely.LineString(other.evaluate(np.linspace(*other.domain, 400))))
+        assert np.max(d) < 1e-2
+
+
+def test_corners_of_a_polygon_outline_are_corner_nodes() -> None:
+    trimmed = TrimmedSurface.from_uv(plane(30.0, 30.0),
+                                     outer=np.array([[0.1, 0.1], [0.9, 0.2], [0.7, 0.9],
+                                                     [0.2, 0.7]]))
+    grid = generate(trimmed, [np.array([[0.3, 0.5], [0.7, 0.5]]),
+                              np.array([[0.5, 0.3], [0.5, 0.7]])], 2.0)
+    check_grid(grid, trimmed, 2.0)
+    corners = grid.uv[grid.node_roles == NODE_CORNER]
+    assert corners.shape[0] == 4
+    np.testing.assert_allclose(np.sort(corners[:, 0]), [0.1, 0.2, 0.7, 0.9], atol=1e-12)
+    assert np.all(grid.fixed == (grid.node_roles == NODE_CORNER))
+
+
+# ----------------------------------------------------------------------------------------
+# errors
+# ----------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def roof() -> tuple[TrimmedSurface, object]:
+    surface = height_surface(70.0, 100.0, a=-0.003, b=-0.002)
+    trimmed = TrimmedSurface(surface, holes=(NurbsCurve.circle([0.5, 0.5], 0.2),))
+    return trimmed, flatten(trimmed)
+
+
+GU = np.array([[0.1, 0.1], [0.9, 0.9]])
+GV = np.array([[0.1, 0.9], [0.9, 0.1]])
+
+
+@pytest.mark.parametrize("rod", [0.0, -1.0, float("nan"), float("inf"), "abc", None, True])
+def test_bad_rod_length(roof, rod) -> None:
+    trimmed, fl = roof
+    with pytest.raises(GenerateError, match="rod_length"):
+        generate(trimmed, [GU, GV], rod, flattening=fl)
+
+
+def test_absurdly_small_rod_length_is_refused_before_work(roof) -> None:
+    trimmed, fl = roof
+    with pytest.raises(GenerateError, match="max_nodes"):
+        generate(trimmed, [GU, GV], 1e-3, flattening=fl)
+    with pytest.raises(GenerateError, match="max_nodes"):
+        generate(trimmed, [GU, GV], 2.0, flattening=fl, max_nodes=100)
+
+
+def test_bad_guides(roof) -> None:
+    trimmed, fl = roof
+    with pytest.raises(GuideError, match="degenerate"):
+        generate(trimmed, [np.array([[0.3, 0.3], [0.3, 0.3]]), GV], 2.0, flattening=fl)
+    with pytest.raises(GuideError, match="outside the surface's uv domain"):
+        generate(trimmed, [np.array([[1.5, 1.5], [2.0, 3.0]]), GV], 2.0, flattening=fl)
+    with pytest.raises(GuideError, match="entirely outside the trimmed domain"):
+        generate(trimmed, [np.array([[0.45, 0.45], [0.55, 0.55]]), GV], 2.0, flattening=fl)
+    with pytest.raises(GuideError, match="one or two guides"):
+        generate(trimmed, [GU, GV, GU], 2.0, flattening=fl)
+    with pytest.raises(GuideError, match="parallel"):
+        generate(trimmed, [GU, GU + 0.05], 2.0, flattening=fl)
+    tight = NurbsCurve.circle([0.3, 0.3], 0.02)
+    with pytest.raises(GuideError, match="folds on itself"):
+        generate(trimmed, [tight, GV], 2.0, flattening=fl)
+
+
+def test_bad_options(roof) -> None:
+    trimmed, fl = roof
+    with pytest.raises(GenerateError, match="pattern"):
+        generate(trimmed, [GU, GV], 2.0, pattern="hex", flattening=fl)
+    with pytest.raises(GenerateError, match="merge_tolerance"):
+        generate(trimmed, [GU, GV], 2.0, merge_tolerance=0.7, flattening=fl)
+    with pytest.raises(GenerateError, match="max_nodes"):
+        generate(trimmed, [GU, GV], 2.0, max_nodes=0, flattening=fl)
+
+
+def test_generation_is_deterministic(roof) -> None:
+    trimmed, fl = roof
+    a = generate(trimmed, [GU, GV], 3.0, flattening=fl)
+    b = generate(trimmed, [GU, GV], 3.0, flattening=fl)
+    assert a == b
+
+
+# ----------------------------------------------------------------------------------------
+# property-based: random surfaces, outlines with holes, guide directions
+# ----------------------------------------------------------------------------------------
+@st.composite
+def scenes(draw):
+    width = draw(st.floats(20.0, 40.0))
+    depth = draw(st.floats(20.0, 40.0))
+    a = draw(st.floats(-0.01, 0.01))
+    b = draw(st.floats(-0.01, 0.01))
+    c = draw(st.floats(-0.005, 0.005))
+    rod = draw(st.floats(1.5, 3.0))
+    outline = draw(st.sampled_from(["domain", "ellipse", "polygon"]))
+    if outline == "domain":
+        outer = None
+        outer_shape = shapely.box(0, 0, 1, 1)
+    elif outline == "ellipse":
+        outer = NurbsCurve.circle([0.5, 0.5], 0.45)
+        ang = np.linspace(0, 2 * np.pi, 200, endpoint=False)
+        outer_shape = shapely.Polygon(np.column_stack([0.5 + 0.45 * np.cos(ang),
+                                                       0.5 + 0.45 * np.sin(ang)]))
+    else:
+        k = draw(st.integers(5, 7))
+        radii = draw(st.lists(st.floats(0.35, 0.45), min_size=k, max_size=k))
+        ang = np.linspace(0, 2 * np.pi, k, endpoint=False) + draw(st.floats(0, 1))
+        outer = np.column_stack([0.5 + np.array(radii) * np.cos(ang),
+                                 0.5 + np.array(radii) * np.sin(ang)])
+        outer_shape = shapely.Polygon(outer)
+    n_holes = draw(st.integers(0, 2))
+    holes = []
+    shapes = []
+    scale = min(width, depth)
+    for _ in range(n_holes):
+        cx = draw(st.floats(0.25, 0.75))
+        cy = draw(st.floats(0.25, 0.75))
+        r = draw(st.floats(0.06, 0.14))
+        disc = shapely.Point(cx, cy).buffer(r, 64)
+        clearance = 2.5 * rod / scale
+        assume(outer_shape.buffer(-clearance).contains(disc))
+        assume(all(disc.distance(s) > clearance for s in shapes))
+        shapes.append(disc)
+        holes.append(NurbsCurve.circle([cx, cy], r))
+    theta = draw(st.floats(0.0, np.pi))
+    phi = draw(st.floats(np.radians(50), np.radians(130)))
+    two = draw(st.booleans())
+    return width, depth, a, b, c, rod, outer, holes, theta, phi, two
+
+
+def _guide(theta: float) -> np.ndarray:
+    d = 0.3 * np.array([np.cos(theta), np.sin(theta)])
+    return np.array([[0.5, 0.5] - d, [0.5, 0.5] + d])
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.filter_too_much,
+                                                                 HealthCheck.too_slow])
+@given(scenes())
+def test_random_scenes_satisfy_every_invariant(scene) -> None:
+    width, depth, a, b, c, rod, outer, holes, theta, phi, two = scene
+    surface = height_surface(width, depth, a, b, c)
+    trimmed = TrimmedSurface.from_uv(surface, outer=outer, holes=holes)
+    fl = flatten(trimmed)
+    guides = [_guide(theta), _guide(theta + phi)] if two else [_guide(theta)]
+    grid = generate(trimmed, guides, rod, flattening=fl)
+    check_grid(grid, trimmed, rod)
+    err = family_spacing(trimmed, fl, guides[0], rod)
+    assert err.size and np.max(err) < 0.01
