@@ -10,7 +10,8 @@ parse data only: nothing in a file is ever executed) and returns the chosen face
 :class:`gridkit.trim.TrimmedSurface`:
 
 - the face's B-spline surface (poles, weights, full clamped knot vectors, degrees); a
-  periodic B-spline is cut to the face's parameter range and made non-periodic; a face on any
+  periodic B-spline is made non-periodic (and clamped) over its first period when the loops lie
+  in it, else cut to the loops' range (a face across the seam); a face on any
   other surface (plane, cylinder, cone, sphere, torus, revolution, extrusion, offset, Bezier) is
   converted with ``BRepBuilderAPI_NurbsConvert`` and accepted only when the converted surface
   and loops stay within :data:`CONVERSION_TOLERANCE` (m) of the original surface;
@@ -40,7 +41,9 @@ Writing
                     ``family_b``, ``boundary``, ``diagonal``) of line edges sharing vertices,
                     ``nodes`` (a compound of vertices) and optionally ``surface`` (the trimmed
                     design surface as a B-spline face). Unit: metre.
-``.iges``/``.igs``  the same items, named, through IGESCAFControl. Unit: metre.
+``.iges``/``.igs``  the same items, named, through IGESCAFControl. Unit: metre (global section
+                    unit flag 6). Open CASCADE writes about 10 significant digits in IGES, so
+                    coordinates round-trip to ~1e-10 relative (STEP and BREP: ~1e-15).
 ``.brep``           one compound holding, in this order, the non-empty role compounds (family
                     a, family b, boundary, diagonal), the nodes compound and the optional
                     surface face. BREP has no units or names (metres by convention).
@@ -54,6 +57,9 @@ Writing
 ``.json``           ``grid.to_json()`` (format ``gridkit.grid/1``).
 =================  ==========================================================================
 
+The trimmed design surface (``surface=``) is one B-spline face; its edges carry the loops as
+pcurves and 3D curves approximated to about 1e-9 m, so readers keep the exact pcurves.
+
 Every write is atomic: the data goes to a temporary file beside the target, which is renamed
 over the target with ``os.replace`` only when complete; on any failure the temporary file is
 removed and the target is left as it was.
@@ -66,9 +72,10 @@ import io
 import math
 import os
 import tempfile
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -115,21 +122,25 @@ LOOP_GAP_TOLERANCE = 1e-4
 DOMAIN_SNAP_TOLERANCE = 1e-6
 
 #: extension -> format name, for reading
-READ_FORMATS = {".step": "step", ".stp": "step", ".iges": "iges", ".igs": "iges", ".brep": "brep"}
+READ_FORMATS: Mapping[str, str] = MappingProxyType(
+    {".step": "step", ".stp": "step", ".iges": "iges", ".igs": "iges", ".brep": "brep"}
+)
 
 #: extension -> format name, for writing
-WRITE_FORMATS = {
+WRITE_FORMATS: Mapping[str, str] = MappingProxyType({
     **READ_FORMATS,
     ".stl": "stl",
     ".obj": "obj",
     ".dxf": "dxf",
     ".csv": "csv",
     ".json": "json",
-}
+})
 
-#: edge role code (Grid.edge_roles) -> name used for compounds, labels and layers
-ROLE_NAMES = {0: "family_a", 1: "family_b", 2: "boundary", 3: "diagonal"}
-_NODE_ROLE_NAMES = {0: "interior", 1: "boundary", 2: "corner"}
+#: edge role code (Grid.edge_roles) -> name used for compounds, labels, layers and CSV rows
+ROLE_NAMES: Mapping[int, str] = MappingProxyType(
+    {0: "family_a", 1: "family_b", 2: "boundary", 3: "diagonal"}
+)
+_NODE_ROLE_NAMES = MappingProxyType({0: "interior", 1: "boundary", 2: "corner"})
 
 
 # ============================================================================================
@@ -294,7 +305,7 @@ class FaceInfo:
         return f"{self.index}: {self.kind}, area {self.area:.6g} m^2"
 
 
-def _format_of(path: Path, table: dict[str, str], verb: str) -> str:
+def _format_of(path: Path, table: Mapping[str, str], verb: str) -> str:
     fmt = table.get(path.suffix.lower())
     if fmt is None:
         valid = ", ".join(sorted(table))
