@@ -245,24 +245,25 @@ def _clear_loops(polylines: tuple, loops: list[_Loop], polygon: Any, rod: float)
     import shapely
 
     verts = np.concatenate([lp.flat[:-1] for lp in loops])
-    tree = shapely.STRtree(shapely.points(verts))
-    out = []
-    eps = 1e-7 * rod
-    for pts in polylines:
-        geom = shapely.LineString(pts)
-        near = tree.query(geom, predicate="dwithin", distance=eps)
-        if near.size == 0:
-            out.append(pts)
-            continue
+    built = _Lines.build(polylines)
+    segs = shapely.linestrings(np.stack([built.a0, built.a1], axis=1))
+    vi, si = shapely.STRtree(segs).query(shapely.points(verts), predicate="dwithin",
+                                         distance=1e-7 * rod)
+    if vi.size == 0:
+        return tuple(polylines)
+    out = list(polylines)
+    hit_line = built.line[si]
+    for k in np.unique(hit_line):
+        pts = polylines[k]
         tangent = np.gradient(pts, axis=0)
         tangent /= np.maximum(np.linalg.norm(tangent, axis=1), 1e-300)[:, None]
         normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
-        v = verts[near[0]]
+        v = verts[vi[np.flatnonzero(hit_line == k)[0]]]
         j = int(np.argmin(np.linalg.norm(pts - v, axis=1)))
         step = _NUDGE * rod
         probe = pts[j] + step * normal[j]
         sign = -1.0 if shapely.contains_xy(polygon, probe[0], probe[1]) else 1.0
-        out.append(pts + sign * step * normal)
+        out[k] = pts + sign * step * normal
     return tuple(out)
 
 
@@ -746,13 +747,14 @@ class _State:
         self.edges, self.erole, self.eline = e[keep], self.erole[keep], self.eline[keep]
 
 
-def _faces(flat: np.ndarray, edges: np.ndarray, erole: np.ndarray, eline: np.ndarray
-           ) -> list[list[int]]:
-    """Bounded faces of the planar graph (flat plane), counter-clockwise there.
+def _faces(flat: np.ndarray, uv: np.ndarray, edges: np.ndarray, erole: np.ndarray,
+           eline: np.ndarray) -> list[tuple[int, ...]]:
+    """Bounded faces of the planar graph in the flat plane, returned counter-clockwise in uv.
 
     Half-edges around each node are sorted by angle; the face to the left of ``u -> v`` goes
-    on along the edge leaving ``v`` next clockwise after ``v -> u``. Cycles of positive area
-    are faces; the cycle inside a hole (only boundary members of that hole) is not.
+    on along the edge leaving ``v`` next clockwise after ``v -> u``. Cycles of positive flat
+    area with distinct nodes are faces, except the cycle inside a hole (only boundary members
+    of that hole). A face is reversed where the flattening flips orientation relative to uv.
     """
     m = edges.shape[0]
     if m == 0:
@@ -764,40 +766,54 @@ def _faces(flat: np.ndarray, edges: np.ndarray, erole: np.ndarray, eline: np.nda
     order = np.lexsort((ang, src))
     pos = np.empty(2 * m, np.int64)
     pos[order] = np.arange(2 * m)
-    n = flat.shape[0]
-    cnt = np.bincount(src, minlength=n)
+    cnt = np.bincount(src, minlength=flat.shape[0])
     start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
     twin = (np.arange(2 * m) + m) % (2 * m)
-    tw = twin
-    v = src[tw]
-    nxt = order[start[v] + (pos[tw] - start[v] - 1) % cnt[v]]
-    visited = np.zeros(2 * m, bool)
-    faces = []
+    v = src[twin]
+    nxt = order[start[v] + (pos[twin] - start[v] - 1) % cnt[v]]
+    # cycles of the permutation nxt (integer walk; O(half-edges))
+    label = np.full(2 * m, -1, np.int64)
+    walk = np.empty(2 * m, np.int64)
+    nxt_list = nxt.tolist()
+    k = 0
+    n_cycles = 0
     for h0 in range(2 * m):
-        if visited[h0]:
+        if label[h0] >= 0:
             continue
-        cycle = []
         h = h0
-        while not visited[h]:
-            visited[h] = True
-            cycle.append(h)
-            h = int(nxt[h])
-        faces.append(cycle)
+        while label[h] < 0:
+            label[h] = n_cycles
+            walk[k] = h
+            k += 1
+            h = nxt_list[h]
+        n_cycles += 1
+    hs = walk
+    lab = label[hs]
+    size = np.bincount(lab, minlength=n_cycles)
+
+    def area(p: np.ndarray) -> np.ndarray:
+        a, b = p[src[hs]], p[dst[hs]]
+        return np.bincount(lab, a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1], minlength=n_cycles)
+
+    area_flat, area_uv = area(flat), area(uv)
+    # distinct nodes per cycle
+    key = np.lexsort((src[hs], lab))
+    dup = (lab[key][1:] == lab[key][:-1]) & (src[hs][key][1:] == src[hs][key][:-1])
+    repeated = np.bincount(lab[key][1:][dup], minlength=n_cycles) > 0
+    ek = hs % m
+    not_boundary = np.bincount(lab, erole[ek] != EDGE_BOUNDARY, minlength=n_cycles)
+    line_min = np.full(n_cycles, np.iinfo(np.int64).max)
+    line_max = np.full(n_cycles, np.iinfo(np.int64).min)
+    np.minimum.at(line_min, lab, eline[ek])
+    np.maximum.at(line_max, lab, eline[ek])
+    hole = (not_boundary == 0) & (line_min == line_max) & (line_min >= 1)
+    good = (size >= 3) & (area_flat > 0) & ~repeated & ~hole
+    bounds = np.concatenate([[0], np.cumsum(size)])
+    nodes = src[hs].tolist()
     out = []
-    for cycle in faces:
-        hs = np.array(cycle)
-        nodes = src[hs]
-        if nodes.size < 3 or np.unique(nodes).size != nodes.size:
-            continue
-        p = flat[nodes]
-        area = 0.5 * np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1])
-        if area <= 0:
-            continue
-        ek = hs % m
-        if np.all(erole[ek] == EDGE_BOUNDARY) and np.all(eline[ek] == eline[ek[0]]) \
-                and eline[ek[0]] >= 1:
-            continue                                    # the inside of a hole
-        out.append(nodes.tolist())
+    for c in np.flatnonzero(good).tolist():
+        face = nodes[bounds[c]: bounds[c + 1]]
+        out.append(tuple(face) if area_uv[c] > 0 else tuple(face[::-1]))
     return out
 
 
@@ -956,11 +972,7 @@ def _assemble(state: _State, rod: float) -> Grid:
     edges = index[state.edges]
     flat = state.flat[keep]
     uv = state.uv[keep]
-    faces = []
-    for f in _faces(flat, edges, state.erole, state.eline):
-        p = uv[f]
-        area = np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1])
-        faces.append(tuple(f) if area > 0 else tuple(f[::-1]))
+    faces = _faces(flat, uv, edges, state.erole, state.eline)
     role = state.role[keep]
     interior = role == NODE_INTERIOR
     return Grid(xyz=state.xyz[keep], uv=uv, edges=edges, faces=tuple(faces),
