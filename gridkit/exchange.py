@@ -589,16 +589,22 @@ def _join_pieces(pieces: list[_CurveData], gap_limit: float, what: str) -> _Curv
     The joint knots get multiplicity ``degree`` (C0, exact). A rational piece's weights are
     scaled by a constant so its first weight equals the previous piece's last weight (a
     rational curve is unchanged by a constant weight factor). Consecutive end points closer
-    than ``gap_limit`` are both moved to their midpoint; farther ones raise.
+    than ``gap_limit`` are both moved to their midpoint; farther ones raise. Each piece keeps
+    its parameter range, shifted to follow the previous piece, except that a range shorter than
+    1e-6 of the longest is stretched to that (an affine change of parameter, exact) so knots
+    of tiny edges cannot merge by round-off.
     """
     degree = pieces[0].degree
+    shortest = 1e-6 * max(float(p.knots[-1] - p.knots[0]) for p in pieces)
     points = [pieces[0].points.copy()]
     weights = [pieces[0].weights.copy()]
     knots: list[np.ndarray] = [np.full(degree + 1, 0.0)]
     end = 0.0
 
     def interior(piece: _CurveData, start: float) -> tuple[np.ndarray, float]:
-        shifted = piece.knots - piece.knots[0] + start
+        span = float(piece.knots[-1] - piece.knots[0])
+        scale = max(span, shortest) / span
+        shifted = (piece.knots - piece.knots[0]) * scale + start
         return shifted[degree + 1 : -(degree + 1)], float(shifted[-1])
 
     inner, end = interior(pieces[0], 0.0)

@@ -853,3 +853,31 @@ def test_json_round_trip(grid, tmp_path):
     data = json.loads(path.read_text())
     assert data["format"] == "gridkit.grid/1" and data["units"] == "m"
     assert Grid.from_json(path.read_text()) == grid
+
+
+# ============================================================================ joining pcurves
+def test_join_pieces_is_exact_for_mixed_rational_pieces():
+    """Three pieces (a quarter circle with weights scaled by 3, a line raised to degree 2, and
+    a line with a 1e-12 parameter range, after a 1e-9 gap) join into one valid clamped curve
+    that is still the exact circle on the arc."""
+    from gridkit.nurbs import NurbsCurve
+
+    Piece = exchange._CurveData
+    s = math.sqrt(0.5)
+    arc = Piece(2, np.array([0, 0, 0, 1, 1, 1.0]), np.array([[1, 0], [1, 1], [0, 1.0]]),
+                3.0 * np.array([1, s, 1]))
+    line = Piece(2, np.array([5, 5, 5, 7, 7, 7.0]), np.array([[0, 1], [0, 0.5], [0, 1e-9]]),
+                 np.ones(3))
+    tiny = Piece(2, np.array([0, 0, 0, 1e-12, 1e-12, 1e-12]),
+                 np.array([[0, 0], [0.5, 0], [1, 0.0]]), np.ones(3))
+    joined = exchange._join_pieces([arc, line, tiny], 1e-6, "test wire")
+    curve = NurbsCurve(joined.degree, joined.knots, joined.points, joined.weights)
+    points = curve.sample(2000)
+    radius = np.hypot(points[:, 0], points[:, 1])
+    on_arc = (points[:, 0] > 1e-9) & (points[:, 1] > 1e-9)
+    assert np.abs(radius[on_arc] - 1.0).max() < 1e-14  # still the exact circle
+    assert np.allclose(curve.evaluate(curve.domain[0]), curve.evaluate(curve.domain[1]))
+    assert len(joined.knots) == len(joined.points) + 3
+    with pytest.raises(ExchangeError, match="test wire is open in uv: edge 2"):
+        far = Piece(2, line.knots, line.points + 0.1, line.weights)
+        exchange._join_pieces([arc, far, tiny], 1e-6, "test wire")
