@@ -707,6 +707,95 @@ def test_face_choice(tmp_path):
     assert exchange.read_surface(path, face=small.index).area() == pytest.approx(2.0)
 
 
+_STEP_HEAD = """ISO-10303-21;
+HEADER;
+FILE_DESCRIPTION(('a trimmed roof surface written by hand'),'2;1');
+FILE_NAME('roof.stp','2024-05-01T12:00:00',('gridkit tests'),('none'),'hand','hand','');
+FILE_SCHEMA(('AUTOMOTIVE_DESIGN { 1 0 10303 214 1 1 1 1 }'));
+ENDSEC;
+DATA;
+#1=APPLICATION_CONTEXT('automotive design');
+#2=APPLICATION_PROTOCOL_DEFINITION('international standard','automotive_design',2000,#1);
+#3=PRODUCT_CONTEXT('',#1,'mechanical');
+#4=PRODUCT('roof','roof','',(#3));
+#5=PRODUCT_DEFINITION_FORMATION('','',#4);
+#6=PRODUCT_DEFINITION_CONTEXT('part definition',#1,'design');
+#7=PRODUCT_DEFINITION('design','',#5,#6);
+#8=PRODUCT_DEFINITION_SHAPE('','',#7);
+#9=SHAPE_DEFINITION_REPRESENTATION(#8,#10);
+#20=(GEOMETRIC_REPRESENTATION_CONTEXT(3) GLOBAL_UNCERTAINTY_ASSIGNED_CONTEXT((#24))
+ GLOBAL_UNIT_ASSIGNED_CONTEXT((#21,#22,#23)) REPRESENTATION_CONTEXT('',''));
+#21=(LENGTH_UNIT() NAMED_UNIT(*) SI_UNIT(.MILLI.,.METRE.));
+#22=(NAMED_UNIT(*) PLANE_ANGLE_UNIT() SI_UNIT($,.RADIAN.));
+#23=(NAMED_UNIT(*) SI_UNIT($,.STERADIAN.) SOLID_ANGLE_UNIT());
+#24=UNCERTAINTY_MEASURE_WITH_UNIT(LENGTH_MEASURE(0.001),#21,'distance_accuracy_value','');
+"""
+
+
+def hand_step(poles_mm: np.ndarray) -> str:
+    """STEP AP214 text written the way other CAD systems do (not by Open CASCADE):
+    millimetres, a shell-based surface model, one bicubic face bounded by its four B-spline
+    boundary edges, no pcurves. ``poles_mm``: (4, 4, 3) control net in mm."""
+    lines: list[str] = []
+
+    def ent(text: str) -> str:
+        ref = f"#{101 + len(lines)}"
+        lines.append(f"{ref}={text};")
+        return ref
+
+    pts = [[ent("CARTESIAN_POINT('',({:.10f},{:.10f},{:.10f}))".format(*p)) for p in row]
+           for row in poles_mm]
+    net = ",".join("(" + ",".join(row) + ")" for row in pts)
+    surface = ent(f"B_SPLINE_SURFACE_WITH_KNOTS('',3,3,({net}),.UNSPECIFIED.,.F.,.F.,.F.,"
+                  "(4,4),(4,4),(0.,1.),(0.,1.),.UNSPECIFIED.)")
+    corner = {ij: ent(f"VERTEX_POINT('',{pts[ij[0]][ij[1]]})")
+              for ij in ((0, 0), (3, 0), (3, 3), (0, 3))}
+
+    def edge(start, end, poles) -> str:
+        curve = ent(f"B_SPLINE_CURVE_WITH_KNOTS('',3,({','.join(poles)}),.UNSPECIFIED.,.F.,"
+                    ".F.,(4,4),(0.,1.),.UNSPECIFIED.)")
+        return ent(f"EDGE_CURVE('',{corner[start]},{corner[end]},{curve},.T.)")
+
+    edges = [
+        (edge((0, 0), (3, 0), [pts[i][0] for i in range(4)]), ".T."),
+        (edge((3, 0), (3, 3), [pts[3][j] for j in range(4)]), ".T."),
+        (edge((0, 3), (3, 3), [pts[i][3] for i in range(4)]), ".F."),
+        (edge((0, 0), (0, 3), [pts[0][j] for j in range(4)]), ".F."),
+    ]
+    oriented = [ent(f"ORIENTED_EDGE('',*,*,{e},{sense})") for e, sense in edges]
+    loop = ent(f"EDGE_LOOP('',({','.join(oriented)}))")
+    bound = ent(f"FACE_OUTER_BOUND('',{loop},.T.)")
+    face = ent(f"ADVANCED_FACE('',({bound}),{surface},.T.)")
+    shell = ent(f"OPEN_SHELL('',({face}))")
+    model = ent(f"SHELL_BASED_SURFACE_MODEL('',({shell}))")
+    origin = ent("CARTESIAN_POINT('',(0.,0.,0.))")
+    z_axis = ent("DIRECTION('',(0.,0.,1.))")
+    x_axis = ent("DIRECTION('',(1.,0.,0.))")
+    axes = ent(f"AXIS2_PLACEMENT_3D('',{origin},{z_axis},{x_axis})")
+    representation = f"#10=MANIFOLD_SURFACE_SHAPE_REPRESENTATION('roof',({model},{axes}),#20);"
+    return _STEP_HEAD + representation + "\n" + "\n".join(lines) + "\nENDSEC;\nEND-ISO-10303-21;\n"
+
+
+def test_hand_written_step_in_millimetres(tmp_path):
+    """A STEP file not written by Open CASCADE: the surface comes back in metres, exactly."""
+    from gridkit.nurbs import NurbsSurface
+    from gridkit.trim import TrimmedSurface
+
+    x, y = np.meshgrid(np.linspace(0, 30000, 4), np.linspace(0, 20000, 4), indexing="ij")
+    poles = np.stack([x, y, 3000 * np.sin(x / 15000) * np.cos(y / 20000)], axis=-1)
+    path = tmp_path / "roof.stp"
+    path.write_text(hand_step(poles))
+    trimmed = exchange.read_surface(path)
+    clamped = [0, 0, 0, 0, 1, 1, 1, 1]
+    expected = NurbsSurface(3, 3, clamped, clamped, poles / 1000.0)
+    uv = np.random.default_rng(9).random((200, 2))
+    np.testing.assert_allclose(trimmed.surface.evaluate(uv), expected.evaluate(uv), atol=1e-9)
+    ring = trimmed.loop_uv(0)
+    np.testing.assert_allclose([ring.min(axis=0), ring.max(axis=0)], [[0, 0], [1, 1]],
+                               atol=1e-9)
+    assert trimmed.area() == pytest.approx(TrimmedSurface(expected).area(), rel=1e-9)
+
+
 # ============================================================================ errors
 def test_read_errors_name_the_file(tmp_path, grid):
     cases = {}
