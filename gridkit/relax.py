@@ -182,13 +182,16 @@ class _PatchSurface:
         rows_v = np.arange(sv.size)[:, None]
         bu_mat[rows_u, span_u[:, None] - p + np.arange(p + 1)] = _basis_functions(ku, p, span_u, su)
         bv_mat[rows_v, span_v[:, None] - q + np.arange(q + 1)] = _basis_functions(kv, q, span_v, sv)
-        samples = np.einsum("ai,ijk,bj->abk", bu_mat, pw, bv_mat)
+        samples = np.tensordot(bu_mat, pw, axes=(1, 0))  # (su, nv, dim)
+        samples = np.einsum("bj,ajk->abk", bv_mat, samples, optimize=True)
         npu, npv = self.hu.size, self.hv.size
         samples = samples.reshape(npu, p + 1, npv, q + 1, self.dim)
         mu = _power_from_samples(p)
         mv = _power_from_samples(q)
         # coef[i, j, a, b, k] = sum_{r, s} mu[a, r] samples[i, r, j, s, k] mv[b, s]
-        self.coef = np.ascontiguousarray(np.einsum("ar,irjsk,bs->ijabk", mu, samples, mv))
+        self.coef = np.ascontiguousarray(
+            np.einsum("ar,irjsk,bs->ijabk", mu, samples, mv, optimize=True)
+        )
 
     # ---------------------------------------------------------------- patch location
     def locate(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
