@@ -345,7 +345,7 @@ def _guide_uv(guide: Any, flattening: Flattening | None) -> np.ndarray:
 # --------------------------------------------------------------------------- flat view
 def flat_figure(flattening: Flattening, families: Sequence[GuideFamily] = (),
                 grid: Grid | None = None, *, lattice: bool = True,
-                title: str | None = None) -> go.Figure:
+                title: str | None = None, webgl: bool = True) -> go.Figure:
     """The flattened plane: lattice, mapped trimming loops, guide families, grid (Figs 12-17).
 
     Parameters
@@ -361,6 +361,8 @@ def flat_figure(flattening: Flattening, families: Sequence[GuideFamily] = (),
         per role (Fig 17).
     lattice : bool
         Draw the lattice.
+    webgl : bool
+        Draw with ``Scattergl`` (fast for large grids) or plain SVG ``Scatter``.
 
     Returns
     -------
@@ -368,13 +370,14 @@ def flat_figure(flattening: Flattening, families: Sequence[GuideFamily] = (),
         Equal axis scales, metres.
     """
     go = _go()
+    scatter = go.Scattergl if webgl else go.Scatter
     traces: list[Any] = []
     if lattice:
         flat = np.asarray(flattening.flat, float)
         rows = [flat[i] for i in range(flat.shape[0])]
         cols = [flat[:, j] for j in range(flat.shape[1])]
         line = _polylines(rows + cols, closed=False)
-        traces.append(go.Scattergl(x=line[:, 0], y=line[:, 1], mode="lines", name="lattice",
+        traces.append(scatter(x=line[:, 0], y=line[:, 1], mode="lines", name="lattice",
                                    line=dict(color="#b0b0b0", width=1), hoverinfo="skip"))
     loops = [np.asarray(loop, float) for loop in flattening.loops_flat()]
     for name, colour, rings in (("outer loop", LOOP_COLOURS[0], loops[:1]),
@@ -382,7 +385,7 @@ def flat_figure(flattening: Flattening, families: Sequence[GuideFamily] = (),
         line = _polylines(rings, closed=True)
         if len(line) == 0:
             line = np.zeros((0, 2))
-        traces.append(go.Scattergl(x=line[:, 0], y=line[:, 1], mode="lines", name=name,
+        traces.append(scatter(x=line[:, 0], y=line[:, 1], mode="lines", name=name,
                                    line=dict(color=colour, width=2.5), hoverinfo="skip"))
     colours = ("#1f77b4", "#2ca02c", "#ff7f0e", "#9467bd")
     for index, family in enumerate(families):
@@ -392,16 +395,16 @@ def flat_figure(flattening: Flattening, families: Sequence[GuideFamily] = (),
         initial = [_curve_points(c) for c, o in zip(family.lines, offsets, strict=True) if o == 0]
         line = _polylines(others, closed=False)
         if len(line):
-            traces.append(go.Scattergl(x=line[:, 0], y=line[:, 1], mode="lines",
+            traces.append(scatter(x=line[:, 0], y=line[:, 1], mode="lines",
                                        name=f"family {index + 1}", hoverinfo="skip",
                                        line=dict(color=colour, width=1)))
         line = _polylines(initial, closed=False)
         if len(line):
-            traces.append(go.Scattergl(x=line[:, 0], y=line[:, 1], mode="lines",
+            traces.append(scatter(x=line[:, 0], y=line[:, 1], mode="lines",
                                        name=f"guide {index + 1}", hoverinfo="skip",
                                        line=dict(color=colour, width=4)))
     if grid is not None:
-        traces.extend(t for t in flat_grid_traces(flattening, grid) if len(t.x))
+        traces.extend(t for t in flat_grid_traces(flattening, grid, webgl=webgl) if len(t.x))
     fig = go.Figure(traces)
     fig.update_layout(title=title, margin=dict(l=10, r=10, t=40 if title else 10, b=10),
                       xaxis=dict(title="x (m, flat)"),
@@ -410,13 +413,14 @@ def flat_figure(flattening: Flattening, families: Sequence[GuideFamily] = (),
     return fig
 
 
-def flat_grid_traces(flattening: Flattening, grid: Grid) -> list[Any]:
-    """The grid's members in the flat plane, one ``Scattergl`` per role.
+def flat_grid_traces(flattening: Flattening, grid: Grid, *, webgl: bool = True) -> list[Any]:
+    """The grid's members in the flat plane, one ``Scattergl`` (or ``Scatter``) per role.
 
     Nodes are mapped by ``flattening.to_flat(grid.uv)``. Like :func:`grid_traces`, the list
     always has the :data:`MEMBER_TRACES` names in order (empty traces for absent roles).
     """
     go = _go()
+    scatter = go.Scattergl if webgl else go.Scatter
     flat_nodes = np.asarray(flattening.to_flat(np.asarray(grid.uv, float)), float)
     edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
     traces = []
@@ -424,7 +428,7 @@ def flat_grid_traces(flattening: Flattening, grid: Grid) -> list[Any]:
         line = segments(flat_nodes, edges[mask])
         if line.size == 0:
             line = np.zeros((0, 2))
-        traces.append(go.Scattergl(x=line[:, 0], y=line[:, 1], mode="lines", name=name,
+        traces.append(scatter(x=line[:, 0], y=line[:, 1], mode="lines", name=name,
                                    line=dict(color=ROLE_COLOURS[name], width=1.5),
                                    hoverinfo="skip"))
     return traces

@@ -249,9 +249,14 @@ class Designer:
         self.controls: dict[str, Any] = {}
         self._default_export = export_path
         self._build_controls(rod_length, pattern, relax_params)
+        self._build_side()
+        # first grid before the views: a FigureWidget shows the data it was built with, and
+        # edits made before its first display would not reach the browser
+        self.figure: Any = None
+        self.flat_view: Any = None
+        self.regenerate()
         self._build_views(figure_height)
         self._layout()
-        self.regenerate()
         for control in self.controls.values():
             control.observe(self._on_change, names="value")
 
@@ -321,8 +326,9 @@ class Designer:
         self._relax_box = w.VBox(relax_rows)
 
     def _build_views(self, height: int) -> None:
-        w, go, viz = self._w, self._go, self._viz
-        fig = viz.grid_figure(_empty_grid_like(), self.trimmed)
+        go, viz = self._go, self._viz
+        grid = self.grid if self.grid is not None else _empty_grid_like()
+        fig = viz.grid_figure(grid, self.trimmed)
         fig.update_layout(height=height, width=640, uirevision="keep",
                           legend=dict(font=dict(size=10)))
         self.figure = go.FigureWidget(fig)
@@ -330,18 +336,20 @@ class Designer:
         self._member_traces = [t for t in self.figure.data if t.name in names]
         self._nodes_trace = next(t for t in self.figure.data if t.name == "fixed nodes")
 
-        flat = viz.flat_figure(self.flattening)
-        for i in range(len(self._base)):
-            flat.add_scatter(x=[], y=[], mode="lines", name=f"guide {i + 1}",
-                             line=dict(width=4, color=("#d62728", "#9467bd")[i]))
-        for trace in viz.flat_grid_traces(self.flattening, _empty_grid_like()):
+        flat = viz.flat_figure(self.flattening, webgl=False)
+        for trace in viz.flat_grid_traces(self.flattening, grid, webgl=False):
             flat.add_trace(trace)
+        for i, pts in enumerate(self.guide_points()):
+            flat.add_scatter(x=pts[:, 0], y=pts[:, 1], mode="lines", name=f"guide {i + 1}",
+                             line=dict(width=4, color=("#d62728", "#9467bd")[i]))
         flat.update_layout(height=height, width=440, uirevision="keep", showlegend=False,
                            margin=dict(l=40, r=10, t=10, b=40))
         self.flat_view = go.FigureWidget(flat)
         self._flat_guides = [t for t in self.flat_view.data if t.name.startswith("guide ")]
         self._flat_members = [t for t in self.flat_view.data if t.name in names][-len(names):]
 
+    def _build_side(self) -> None:
+        w = self._w
         self.measures_view = w.HTML(value="", layout=w.Layout(min_width="260px"))
         self.error_label = w.HTML(value="")
         self.status_label = w.HTML(value="")
@@ -543,12 +551,16 @@ class Designer:
         self.error_label.value = _error_html(self.error)
 
     def _show_guides(self) -> None:
+        if self.flat_view is None:
+            return
         pts = self.guide_points()
         with self.flat_view.batch_update():
             for trace, p in zip(self._flat_guides, pts, strict=True):
                 trace.x, trace.y = p[:, 0], p[:, 1]
 
     def _show_grid(self, grid: Any) -> None:
+        if self.figure is None:
+            return
         viz = self._viz
         new3d = viz.grid_traces(grid)
         fixed = np.asarray(grid.xyz, float)[np.asarray(grid.fixed, bool)]
@@ -562,7 +574,7 @@ class Designer:
             self._nodes_trace.x, self._nodes_trace.y, self._nodes_trace.z = fixed.T
             self.figure.layout.coloraxis.cmin = -span
             self.figure.layout.coloraxis.cmax = span
-        newflat = viz.flat_grid_traces(self.flattening, grid)
+        newflat = viz.flat_grid_traces(self.flattening, grid, webgl=False)
         with self.flat_view.batch_update():
             for trace, new in zip(self._flat_members, newflat, strict=True):
                 trace.x, trace.y = new.x, new.y
