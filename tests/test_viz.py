@@ -203,3 +203,80 @@ def test_importing_viz_does_not_import_plotly():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == "False"
+
+
+# --------------------------------------------------------------------------- with a real surface
+@pytest.fixture(scope="module")
+def crescent():
+    cases = pytest.importorskip("gridkit.cases")
+    return cases.builtin_surface("crescent")
+
+
+@pytest.fixture(scope="module")
+def crescent_flat(crescent):
+    from gridkit.flatten import flatten
+
+    return flatten(crescent, resolution=(24, 28))
+
+
+def test_surface_mesh_keeps_only_trimmed_triangles(crescent):
+    mesh = viz.surface_mesh(crescent, count=30)
+    (u0, u1), (v0, v1) = crescent.surface.domain
+    tris = np.column_stack([mesh.i, mesh.j, mesh.k])
+    assert 0 < len(tris) < 2 * 30 * 30
+    xyz = np.column_stack([mesh.x, mesh.y, mesh.z])
+    # built-ins have u = x, v = y, so the centroids' plan coordinates are their uv
+    centroids = xyz[tris].mean(axis=1)[:, :2]
+    assert np.asarray(crescent.contains(centroids, tolerance=1e-6)).all()
+
+
+def test_grid_figure_with_surface_draws_loops(crescent):
+    grid = lattice_grid(4)
+    traces = by_name(viz.grid_figure(grid, crescent))
+    assert traces["surface"].type == "mesh3d"
+    holes_x = np.asarray(traces["holes"].x, float)
+    assert np.isnan(holes_x).sum() == len(crescent.holes)
+    outer_x = np.asarray(traces["outer loop"].x, float)
+    assert np.isnan(outer_x).sum() == 1
+    ring = np.asarray(crescent.loop_xyz(0), float)
+    np.testing.assert_allclose(outer_x[: len(ring)], ring[:, 0])
+
+
+def test_flat_figure_lattice_loops_families_grid(crescent, crescent_flat):
+    from gridkit.guides import advance
+    from gridkit.nurbs import NurbsCurve
+
+    flat = np.asarray(crescent_flat.flat)
+    (xmin, ymin, xmax, ymax) = crescent_flat.bounds()
+    guide = NurbsCurve.polyline(np.array([[xmin, ymin], [xmax, ymax]]))
+    family = advance(guide, 6.0, crescent_flat.bounds())
+    grid = lattice_grid(4)
+    fig = viz.flat_figure(crescent_flat, [family], grid=grid)
+    traces = by_name(fig)
+    lattice = np.asarray(traces["lattice"].x, float)
+    assert np.isnan(lattice).sum() == flat.shape[0] + flat.shape[1]
+    assert np.isnan(np.asarray(traces["holes"].x, float)).sum() == len(crescent.holes)
+    initial = np.asarray(traces["guide 1"].x, float)
+    assert np.isnan(initial).sum() == 1  # the offset-0 line alone
+    others = np.asarray(traces["family 1"].x, float)
+    assert np.isnan(others).sum() == len(family.lines) - 1
+    a = np.asarray(traces["members A"].x, float)
+    edges = np.asarray(grid.edges)[np.asarray(grid.edge_roles) == EDGE_A]
+    expected = np.asarray(crescent_flat.to_flat(grid.uv))[edges[:, 0], 0]
+    np.testing.assert_allclose(a[0::3], expected)
+    assert fig.layout.yaxis.scaleanchor == "x"
+
+
+def test_flat_figure_svg_option(crescent_flat):
+    fig = viz.flat_figure(crescent_flat, webgl=False)
+    assert {t.type for t in fig.data} == {"scatter"}
+    assert {t.type for t in viz.flat_figure(crescent_flat).data} == {"scattergl"}
+
+
+def test_surface_figure_maps_guides_onto_the_surface(crescent, crescent_flat):
+    guide = np.array([[-20.0, -10.0], [10.0, 20.0]])
+    fig = viz.surface_figure(crescent, [guide])
+    trace = by_name(fig)["guide 1"]
+    pts = np.column_stack([trace.x, trace.y, trace.z]).astype(float)
+    expected = np.asarray(crescent.surface.evaluate(pts[:, :2]))
+    np.testing.assert_allclose(pts, expected, atol=1e-9)  # u = x, v = y on the built-ins
