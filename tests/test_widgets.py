@@ -202,3 +202,23 @@ def test_buttons_are_wired(designer):
     designer.relax_button.click()
     assert designer.relax_result is not None and designer.relax_result.iterations <= 5
     assert designer.progress.value == designer.progress.max
+
+
+def test_single_guide_has_its_own_controls(surface):
+    from gridkit.guides import Guide
+
+    d = Designer(surface, guides=[Guide(np.array([[0.1, 0.2], [0.9, 0.8]]), space="uv")],
+                 rod_length=1.5)
+    assert "rotate_1" in d.controls and "rotate_2" not in d.controls
+    assert d.error == "" and d.grid.n_nodes > 10
+    before = d.grid
+    d.controls["bend_1"].value = d.controls["bend_1"].max / 10
+    assert d.error == "" and d.grid is not before
+
+
+def test_more_than_two_guides_is_refused(surface):
+    from gridkit.errors import GuideError
+
+    line = np.array([[0.1, 0.2], [0.9, 0.8]])
+    with pytest.raises(GuideError, match="one or two guides"):
+        Designer(surface, guides=[line, line, line])
