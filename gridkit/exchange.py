@@ -13,8 +13,10 @@ parse data only: nothing in a file is ever executed) and returns the chosen face
   periodic B-spline is made non-periodic (and clamped) over its first period when the loops lie
   in it, else cut to the loops' range (a face across the seam); a face on any
   other surface (plane, cylinder, cone, sphere, torus, revolution, extrusion, offset, Bezier) is
-  converted with ``BRepBuilderAPI_NurbsConvert`` and accepted only when the converted surface
-  and loops stay within :data:`CONVERSION_TOLERANCE` (m) of the original surface;
+  converted with ``BRepBuilderAPI_NurbsConvert`` (exact for analytic surfaces; offset and other
+  surfaces are approximated on their own parameters by ``GeomConvert_ApproxSurface``, so the
+  pcurves stay valid) and accepted only when the converted surface and loops stay within
+  :data:`CONVERSION_TOLERANCE` (m) of the original surface;
 - its outer wire (``BRepTools.OuterWire``) and inner wires as uv loops from the face's pcurves.
   Each edge's pcurve is trimmed to the edge's range, converted to a 2D B-spline, reversed for
   reversed edges, raised to the wire's highest degree, and the edges are joined *exactly* into
@@ -669,22 +671,52 @@ def _wire_loop(
     return loop, np.array(samples)
 
 
-def _as_bspline_face(face: Any) -> tuple[Any, Any, str]:
-    """(face on a B-spline surface, its Geom_BSplineSurface, original surface kind)."""
+#: surface kinds whose B-spline form is an approximation: approximated on the face's own
+#: parameters (so the face's pcurves stay valid) instead of by BRepBuilderAPI_NurbsConvert
+_APPROXIMATED_KINDS = ("OffsetSurface", "OtherSurface")
+
+
+def _approximate_surface(face: Any, surface: Any) -> Any:
+    """A B-spline approximation (1e-8 m aimed) of ``surface`` over the face's uv bounds, in
+    the same parameters."""
+    from OCP.BRepTools import BRepTools
+    from OCP.Geom import Geom_RectangularTrimmedSurface
+    from OCP.GeomAbs import GeomAbs_Shape
+    from OCP.GeomConvert import GeomConvert_ApproxSurface
+
+    u0, u1, v0, v1 = _static(BRepTools, "UVBounds")(face)
+    bounded = Geom_RectangularTrimmedSurface(surface, u0, u1, v0, v1)
+    # C1, not C2: an offset of a C2 B-spline is only C1 at its knots, and asking for C2
+    # there returns a surface off by ~1e-4 m although it reports 1e-9
+    approx = GeomConvert_ApproxSurface(
+        bounded, 1e-8, GeomAbs_Shape.GeomAbs_C1, GeomAbs_Shape.GeomAbs_C1, 9, 9, 2000, 0
+    )
+    if not approx.HasResult():
+        raise ExchangeError("Open CASCADE could not approximate the surface by a B-spline")
+    return approx.Surface()
+
+
+def _as_bspline_face(face: Any) -> tuple[Any, Any, str, bool]:
+    """(face whose pcurves lie on the B-spline, its Geom_BSplineSurface, original surface kind,
+    whether the B-spline is a conversion to be checked against the original)."""
     from OCP.BRep import BRep_Tool
     from OCP.BRepBuilderAPI import BRepBuilderAPI_NurbsConvert
     from OCP.Geom import Geom_BSplineSurface, Geom_RectangularTrimmedSurface
 
     kind = _surface_kind(face)
-    surface = _static(BRep_Tool, "Surface")(face)
+    surface = _static(BRep_Tool, "Surface")(face)  # located: in the file's coordinates
     while isinstance(surface, Geom_RectangularTrimmedSurface):
         surface = surface.BasisSurface()
-    if isinstance(surface, Geom_BSplineSurface) and face.Location().IsIdentity():
-        return face, surface, kind
+    if isinstance(surface, Geom_BSplineSurface):
+        return face, surface, kind, False
     try:
+        if kind in _APPROXIMATED_KINDS:
+            return face, _approximate_surface(face, surface), kind, True
         converter = BRepBuilderAPI_NurbsConvert(face, True)
         converted = _cast(converter.Shape(), "Face")
         new_surface = _static(BRep_Tool, "Surface")(converted)
+    except ExchangeError:
+        raise
     except Exception as err:
         raise ExchangeError(
             f"the {kind} face cannot be converted to a B-spline surface ({err})"
@@ -696,7 +728,7 @@ def _as_bspline_face(face: Any) -> tuple[Any, Any, str]:
             f"the {kind} face cannot be converted to a B-spline surface "
             f"(Open CASCADE returned {type(new_surface).__name__})"
         )
-    return converted, new_surface, kind
+    return converted, new_surface, kind, True
 
 
 def _make_non_periodic(surface: Any, samples: np.ndarray) -> tuple[Any, np.ndarray]:
@@ -744,25 +776,37 @@ def _make_non_periodic(surface: Any, samples: np.ndarray) -> tuple[Any, np.ndarr
     return surface, shift
 
 
-def _conversion_error(original: Any, surface: Any, samples: np.ndarray) -> float:
-    """Largest distance (m) from points of the converted surface (a uv lattice over the loops'
-    bounding box, and the loops' own points) to the original surface."""
+def _conversion_error(
+    original: Any, surface: Any, samples: np.ndarray, same_parameters: bool
+) -> float:
+    """Largest distance (m) between the B-spline ``surface`` and the original face's surface,
+    over a 17 x 17 uv lattice on the loops' bounding box (cell centres, off the knot lines a
+    regular lattice would hit) and the loops' own points.
+
+    ``same_parameters``: compare S(u, v) with the original at the same (u, v) (approximations
+    that keep the face's pcurves); otherwise the distance of S(u, v) to the original surface
+    (conversions that reparametrise, with their own pcurves).
+    """
     from OCP.BRep import BRep_Tool
     from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
-    from OCP.gp import gp_Pnt
 
     target = _static(BRep_Tool, "Surface")(original)
     lo, hi = samples.min(axis=0), samples.max(axis=0)
-    gu, gv = np.meshgrid(np.linspace(lo[0], hi[0], 9), np.linspace(lo[1], hi[1], 9))
-    step = max(1, len(samples) // 60)
+    centres = (np.arange(17) + 0.5) / 17
+    gu, gv = np.meshgrid(lo[0] + centres * (hi[0] - lo[0]), lo[1] + centres * (hi[1] - lo[1]))
+    step = max(1, len(samples) // 100)
     points = np.concatenate([np.column_stack([gu.ravel(), gv.ravel()]), samples[::step]])
     worst = 0.0
     for u, v in points:
         p = surface.Value(float(u), float(v))
-        projector = GeomAPI_ProjectPointOnSurf(gp_Pnt(p.X(), p.Y(), p.Z()), target)
-        if projector.NbPoints() == 0:
-            return math.inf
-        worst = max(worst, float(projector.LowerDistance()))
+        if same_parameters:
+            distance = p.Distance(target.Value(float(u), float(v)))
+        else:
+            projector = GeomAPI_ProjectPointOnSurf(p, target)
+            if projector.NbPoints() == 0:
+                return math.inf
+            distance = projector.LowerDistance()
+        worst = max(worst, float(distance))
     return worst
 
 
@@ -776,8 +820,7 @@ def _face_data(face: Any) -> tuple[_SurfaceData, _CurveData, list[_CurveData], s
     from OCP.TopAbs import TopAbs_FORWARD, TopAbs_WIRE
 
     face = _cast(face.Oriented(TopAbs_FORWARD), "Face")
-    bs_face, surface, kind = _as_bspline_face(face)
-    converted = bs_face is not face
+    bs_face, surface, kind, converted = _as_bspline_face(face)
     bs_face = _cast(bs_face.Oriented(TopAbs_FORWARD), "Face")
     u0, u1, v0, v1 = surface.Bounds()
     if surface.IsUPeriodic() or surface.IsVPeriodic():
@@ -806,7 +849,7 @@ def _face_data(face: Any) -> tuple[_SurfaceData, _CurveData, list[_CurveData], s
         samples = samples + shift
         outer, holes = _shifted(outer, shift), [_shifted(h, shift) for h in holes]
     if converted:
-        error = _conversion_error(face, surface, samples)
+        error = _conversion_error(face, surface, samples, bs_face is face)
         if not error <= CONVERSION_TOLERANCE:
             raise ExchangeError(
                 f"the {kind} face converts to a B-spline surface only within {error:.3g} m, "

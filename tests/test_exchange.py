@@ -655,6 +655,74 @@ def test_closed_analytic_faces_with_seams_and_poles(tmp_path, name):
     assert trimmed.area() == pytest.approx(area, rel=1e-9)
 
 
+@pytest.mark.parametrize("kind", ["OffsetSurface", "SurfaceOfRevolution", "SurfaceOfExtrusion"])
+def test_swept_and_offset_faces(tmp_path, kind):
+    """Revolution and extrusion convert exactly; an offset surface is approximated on its own
+    parameters (within CONVERSION_TOLERANCE). Checked by projecting onto the original."""
+    from OCP.BRep import BRep_Tool
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeEdge, BRepBuilderAPI_MakeFace
+    from OCP.BRepGProp import BRepGProp
+    from OCP.BRepPrimAPI import BRepPrimAPI_MakePrism, BRepPrimAPI_MakeRevol
+    from OCP.BRepTools import BRepTools
+    from OCP.Geom import Geom_BSplineCurve, Geom_OffsetSurface
+    from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
+    from OCP.gp import gp_Ax1, gp_Dir, gp_Pnt, gp_Vec
+    from OCP.GProp import GProp_GProps
+
+    Array1_double, Array1_int, _ = _arrays()
+    try:
+        from OCP.collections import Array1_gp_Pnt
+    except ImportError:  # OCP 7.x
+        from OCP.TColgp import TColgp_Array1OfPnt as Array1_gp_Pnt
+    poles = Array1_gp_Pnt(1, 4)
+    for k, (x, z) in enumerate([(2.0, 0.0), (2.6, 1.0), (1.8, 2.0), (2.2, 3.0)]):
+        poles.SetValue(k + 1, gp_Pnt(x, 0.0, z))
+    knots, mults = Array1_double(1, 2), Array1_int(1, 2)
+    for k in (1, 2):
+        knots.SetValue(k, float(k - 1))
+        mults.SetValue(k, 4)
+    profile = BRepBuilderAPI_MakeEdge(Geom_BSplineCurve(poles, knots, mults, 3)).Edge()
+    shape = {
+        "OffsetSurface": lambda: BRepBuilderAPI_MakeFace(
+            Geom_OffsetSurface(curved_bspline_surface(), 0.5), 0.0, 1.0, 0.0, 1.0, 1e-7).Face(),
+        "SurfaceOfRevolution": lambda: BRepPrimAPI_MakeRevol(
+            profile, gp_Ax1(gp_Pnt(0, 0, 0), gp_Dir(0, 0, 1)), 2.0).Shape(),
+        "SurfaceOfExtrusion": lambda: BRepPrimAPI_MakePrism(profile, gp_Vec(0, 3, 0.5)).Shape(),
+    }[kind]()
+    path = tmp_path / "swept.brep"
+    write_with_ocp(shape, path)
+    assert [f.kind for f in exchange.list_faces(path)] == [kind]
+    trimmed = exchange.read_surface(path)
+    original = _static(BRep_Tool, "Surface")(exchange._cast(subshapes(shape, "FACE")[0], "Face"))
+    (u0, u1), (v0, v1) = trimmed.surface.domain
+    rng = np.random.default_rng(11)
+    uv = np.column_stack([rng.uniform(u0, u1, 60), rng.uniform(v0, v1, 60)])
+    worst = max(
+        GeomAPI_ProjectPointOnSurf(gp_Pnt(*map(float, p)), original).LowerDistance()
+        for p in trimmed.surface.evaluate(uv)
+    )
+    assert worst < (exchange.CONVERSION_TOLERANCE if kind == "OffsetSurface" else 1e-9)
+    # area: the faces are whole uv rectangles of the original surfaces, so integrate
+    # |S_u x S_v| of the original directly (Gauss-Legendre, 8 x 8 cells of 8 x 8 points;
+    # OCP's own GProp is only about 1e-5 accurate on offset surfaces)
+    b0, b1, c0, c1 = _static(BRepTools, "UVBounds")(exchange._cast(subshapes(shape, "FACE")[0],
+                                                                   "Face"))
+    x, w = np.polynomial.legendre.leggauss(8)
+    cells = (np.arange(8)[:, None] + (x[None, :] + 1) / 2).ravel() / 8
+    weights = np.tile(w / 16, 8)
+    p, du, dv = gp_Pnt(), gp_Vec(), gp_Vec()
+    area = 0.0
+    for a, wa in zip(b0 + cells * (b1 - b0), weights, strict=True):
+        for b, wb in zip(c0 + cells * (c1 - c0), weights, strict=True):
+            original.D1(float(a), float(b), p, du, dv)
+            area += wa * wb * du.Crossed(dv).Magnitude()
+    area *= (b1 - b0) * (c1 - c0)
+    props = GProp_GProps()
+    _static(BRepGProp, "SurfaceProperties")(shape, props, 1e-9)
+    assert area == pytest.approx(props.Mass(), rel=1e-4)  # the two references agree roughly
+    assert trimmed.area() == pytest.approx(area, rel=1e-9)
+
+
 def test_periodic_bspline_face_across_the_seam(tmp_path):
     from OCP.BRep import BRep_Tool
     from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace, BRepBuilderAPI_NurbsConvert
