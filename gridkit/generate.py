@@ -492,7 +492,7 @@ def _quad_pattern(builder: _Builder, fams: list[_Lines], crs: list[_Crossings]) 
 
 
 def _single_pattern(builder: _Builder, lines: _Lines, cr: _Crossings,
-                    loops: list[_Loop], polygon: Any, rod: float) -> None:
+                    loops: list[_Loop], polygon: Any, rod: float) -> dict | None:
     """One family: each trimmed piece divided equally into round(length / l) members, and
     each dividing point joined to the nearest dividing point of each neighbouring line.
 
@@ -522,7 +522,7 @@ def _single_pattern(builder: _Builder, lines: _Lines, cr: _Crossings,
     _line_edges(builder, all_line, all_s, all_node,
                 np.concatenate([cr.is_end, np.zeros(div.size, bool)]), EDGE_A)
     if all_node.size == 0:
-        return
+        return None
 
     flat = np.concatenate(builder.flat)
     pts = flat[all_node]
@@ -582,8 +582,15 @@ def _single_pattern(builder: _Builder, lines: _Lines, cr: _Crossings,
             acc_j.append(int(rj[k]))
             accepted[sel[k]] = True
     cand = cand[accepted]
+    n_all = all_node.size
+    context = {"node": all_node, "line": all_line, "s": all_s,
+               "is_div": np.concatenate([np.zeros(bnd.size, bool), np.ones(div.size, bool)]),
+               "up": np.bincount(cand[:, 0], minlength=n_all) if cand.size else np.zeros(n_all),
+               "down": np.bincount(cand[:, 1], minlength=n_all) if cand.size
+               else np.zeros(n_all), "label_up": np.full(n_all, -1),
+               "label_down": np.full(n_all, -1), "n_labels": 0}
     if cand.shape[0] == 0:
-        return
+        return context
     # chains: rungs continuing through a node with exactly one rung up and one rung down
     n_all = all_node.size
     up = np.bincount(cand[:, 0], minlength=n_all)       # rungs going to the next line
@@ -596,8 +603,112 @@ def _single_pattern(builder: _Builder, lines: _Lines, cr: _Crossings,
     v = np.flatnonzero(through)
     graph = coo_matrix((np.ones(v.size), (r_down[v], r_up[v])),
                        shape=(cand.shape[0], cand.shape[0]))
-    _, label = connected_components(graph, directed=False)
+    n_labels, label = connected_components(graph, directed=False)
     builder.add_edges(all_node[cand], EDGE_B, label)
+    context["label_up"][cand[:, 0]] = label
+    context["label_down"][cand[:, 1]] = label
+    context["n_labels"] = int(n_labels)
+    return context
+
+
+def _proper_crossings(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray
+                      ) -> np.ndarray:
+    """(k, j) bool: segment p[k]-q[k] properly crosses a[j]-b[j] (strict signs)."""
+    def orient(o: np.ndarray, d: np.ndarray, x: np.ndarray) -> np.ndarray:
+        return (d[..., 0] * (x[..., 1] - o[..., 1]) - d[..., 1] * (x[..., 0] - o[..., 0]))
+
+    P, Q = p[:, None, :], q[:, None, :]
+    A, B = a[None, :, :], b[None, :, :]
+    s1, s2 = orient(P, Q - P, A), orient(P, Q - P, B)
+    s3, s4 = orient(A, B - A, P), orient(A, B - A, Q)
+    return (s1 * s2 < 0) & (s3 * s4 < 0)
+
+
+def _boundary_rungs(builder: _Builder, ctx: dict | None, lines: _Lines, loops: list[_Loop],
+                    polygon: Any, rod: float) -> None:
+    """Single-family pattern: join dividing points that have no neighbouring line on one
+    side (the strip between the outermost line and a boundary) to the nearest boundary node
+    in front of them on that side, so no face spans a whole strip.
+
+    A join is kept when it is at most 1.6 l long, points to that side (its direction within
+    about 70 deg of the line normal), stays inside the domain and crosses no member, loop or
+    other join. It continues the rung chain on the point's other side, if there is one.
+    """
+    import shapely
+    from scipy.spatial import cKDTree
+
+    if ctx is None:
+        return
+    flat, role, *_ = builder.arrays()[:2]
+    edges = np.concatenate(builder.edges) if builder.edges else np.zeros((0, 2), np.int64)
+    boundary = np.flatnonzero(role != NODE_INTERIOR)
+    if boundary.size == 0:
+        return
+    node, line, s_pos, is_div = ctx["node"], ctx["line"], ctx["s"], ctx["is_div"]
+    h = 1e-3 * rod
+    tangent = lines.point_at(line, s_pos + h) - lines.point_at(line, np.maximum(s_pos - h, 0))
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1), 1e-300)[:, None]
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+    todo_p, todo_side, todo_label = [], [], []
+    for side, missing, count, other in ((1.0, ctx["up"] == 0, ctx["down"], ctx["label_down"]),
+                                        (-1.0, ctx["down"] == 0, ctx["up"], ctx["label_up"])):
+        sel = np.flatnonzero(is_div & missing)
+        todo_p.append(sel)
+        todo_side.append(np.full(sel.size, side))
+        todo_label.append(np.where(count[sel] == 1, other[sel], -1))
+    who = np.concatenate(todo_p)
+    if who.size == 0:
+        return
+    side = np.concatenate(todo_side)
+    other_label = np.concatenate(todo_label)
+    tree = cKDTree(flat[boundary])
+    k = min(8, boundary.size)
+    dist, idx = tree.query(flat[node[who]], k=k)
+    dist, idx = dist.reshape(who.size, k), idx.reshape(who.size, k)
+    p = flat[node[who]][:, None, :]
+    q = flat[boundary[idx]]
+    d = q - p
+    front = np.einsum("kjd,kd->kj", d, side[:, None] * normal[who]) >= 0.35 * dist
+    ok = front & (dist <= 1.6 * rod) & (dist > 0)
+    rows, cols = np.nonzero(ok)
+    if rows.size == 0:
+        return
+    pp, qq = p[rows, 0], q[rows, cols]
+    inside = shapely.contains_xy(polygon, *(0.5 * (pp + qq)).T)
+    b0 = np.concatenate([lp.flat[:-1] for lp in loops])
+    b1 = np.concatenate([lp.flat[1:] for lp in loops])
+    ia, _, _, fa, _ = segment_crossings(pp, qq, b0, b1)
+    length = np.linalg.norm(qq - pp, axis=1)
+    margin = 1e-3 * rod / np.maximum(length[ia], 1e-300)
+    inside[np.unique(ia[(fa > margin) & (fa < 1 - margin)])] = False
+    if edges.size:
+        ia, _, _, fa, _ = segment_crossings(pp, qq, flat[edges[:, 0]], flat[edges[:, 1]])
+        margin = 1e-6 * rod / np.maximum(length[ia], 1e-300)
+        inside[np.unique(ia[(fa > margin) & (fa < 1 - margin)])] = False
+    rows, cols, length = rows[inside], cols[inside], length[inside]
+    # the shortest valid join per point, then greedily without crossings
+    order = np.lexsort((length, rows))
+    rows, cols, length = rows[order], cols[order], length[order]
+    first = np.concatenate([[True], rows[1:] != rows[:-1]])
+    rows, cols, length = rows[first], cols[first], length[first]
+    order = np.argsort(length, kind="stable")
+    acc_p: list[np.ndarray] = []
+    acc_q: list[np.ndarray] = []
+    pairs, labels = [], []
+    next_label = ctx["n_labels"]
+    for r in order:
+        a, b = flat[node[who[rows[r]]]], flat[boundary[idx[rows[r], cols[r]]]]
+        if acc_p and _proper_crossings(a[None], b[None], np.array(acc_p), np.array(acc_q)).any():
+            continue
+        acc_p.append(a)
+        acc_q.append(b)
+        pairs.append((node[who[rows[r]]], boundary[idx[rows[r], cols[r]]]))
+        lab = other_label[rows[r]]
+        if lab < 0:
+            lab, next_label = next_label, next_label + 1
+        labels.append(lab)
+    if pairs:
+        builder.add_edges(np.array(pairs), EDGE_B, np.array(labels))
 
 
 # ----------------------------------------------------------------------------------------
@@ -716,6 +827,43 @@ class _State:
             self.edges, self.erole, self.eline = _dedupe_edges(target[self.edges], self.erole,
                                                                self.eline)
 
+
+    def drop_crossings(self) -> None:
+        """Remove line members that cross another member away from a shared node.
+
+        Merging moves the ends of a few members along a loop (two boundary nodes become one
+        at their mid parameter, or an interior node joins a boundary node); a member that
+        met a loop at a grazing angle can then cut a boundary member. Boundary members are
+        never removed (each loop stays framed); of two crossing line members the longer goes.
+        Crossings are looked for both in the flat plane and in uv.
+        """
+        for _ in range(5):
+            e = self.edges
+            if e.shape[0] < 2:
+                return
+            bad: set[int] = set()
+            for pos in (self.flat, self.uv):
+                a0, a1 = pos[e[:, 0]], pos[e[:, 1]]
+                ia, ib, _, _, _ = segment_crossings(a0, a1, a0, a1)
+                sel = ia < ib
+                ia, ib = ia[sel], ib[sel]
+                shared = ((e[ia, 0] == e[ib, 0]) | (e[ia, 0] == e[ib, 1])
+                          | (e[ia, 1] == e[ib, 0]) | (e[ia, 1] == e[ib, 1]))
+                ia, ib = ia[~shared], ib[~shared]
+                if ia.size == 0:
+                    continue
+                length = np.linalg.norm(a1 - a0, axis=1)
+                a_bnd = self.erole[ia] == EDGE_BOUNDARY
+                b_bnd = self.erole[ib] == EDGE_BOUNDARY
+                pick = np.where(a_bnd, ib, np.where(b_bnd, ia,
+                                                    np.where(length[ia] >= length[ib], ia, ib)))
+                pick = pick[~(a_bnd & b_bnd)]
+                bad.update(pick.tolist())
+            if not bad:
+                return
+            keep = np.ones(e.shape[0], bool)
+            keep[list(bad)] = False
+            self.edges, self.erole, self.eline = e[keep], self.erole[keep], self.eline[keep]
 
     def drop_slivers(self, distance: float) -> None:
         """Remove line members that join two nodes of one loop and run along it.
@@ -949,12 +1097,15 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
     if len(families) == 2:
         _quad_pattern(builder, lines, crossings)
     else:
-        _single_pattern(builder, lines[0], crossings[0], loops, polygon, rod)
+        context = _single_pattern(builder, lines[0], crossings[0], loops, polygon, rod)
     _frame_loops(builder, loops, flattening, rod)
+    if len(families) == 1:
+        _boundary_rungs(builder, context, lines[0], loops, polygon, rod)
 
     state = _State(builder, loops, flattening, surface)
     state.merge_short(tol * rod)
     state.drop_slivers(max(0.5 * tol, 1e-3) * rod)
+    state.drop_crossings()
     grid = _assemble(state, rod)
     if grid.n_edges == 0:
         raise GenerateError("generation produced no members; the rod length is larger than "

@@ -159,8 +159,12 @@ def test_single_family_on_a_plane() -> None:
     np.testing.assert_allclose(grid.edge_lengths()[a], 2.0, rtol=1e-6)
     rung = grid.edge_lengths()[b]
     # 4 x 11 rungs, of which the 8 at the two ends run along the boundary and stay
-    # boundary members
+    # boundary members; the 9 inner points of the outer lines y = 1 and y = 9 are joined to
+    # the boundary nodes 1 m away, so every face is a 1 x 2 m or 2 x 2 m quadrilateral
     assert np.sum(np.abs(rung - 2.0) < 1e-6) == 36
+    assert np.sum(np.abs(rung - 1.0) < 1e-6) == 18
+    assert rung.size == 54
+    assert len(grid.faces) == 60 and all(len(f) == 4 for f in grid.faces)
 
 
 def test_round_hole_quad_and_triangle() -> None:
@@ -277,9 +281,9 @@ def test_generation_is_deterministic(roof) -> None:
 def scenes(draw):
     width = draw(st.floats(20.0, 40.0))
     depth = draw(st.floats(20.0, 40.0))
-    a = draw(st.floats(-0.01, 0.01))
-    b = draw(st.floats(-0.01, 0.01))
-    c = draw(st.floats(-0.005, 0.005))
+    a = draw(st.floats(-0.015, 0.015))
+    b = draw(st.floats(-0.015, 0.015))
+    c = draw(st.floats(-0.008, 0.008))
     rod = draw(st.floats(1.5, 3.0))
     outline = draw(st.sampled_from(["domain", "ellipse", "polygon"]))
     if outline == "domain":
@@ -305,33 +309,50 @@ def scenes(draw):
         cx = draw(st.floats(0.25, 0.75))
         cy = draw(st.floats(0.25, 0.75))
         r = draw(st.floats(0.06, 0.14))
-        disc = shapely.Point(cx, cy).buffer(r, 64)
+        if draw(st.booleans()):
+            disc = shapely.Point(cx, cy).buffer(r, 64)
+            hole = NurbsCurve.circle([cx, cy], r)
+        else:                                   # a polygon hole with sharp corners
+            k = draw(st.integers(3, 6))
+            ang = np.linspace(0, 2 * np.pi, k, endpoint=False) + draw(st.floats(0, 1))
+            hole = np.column_stack([cx + r * np.cos(ang), cy + r * np.sin(ang)])
+            disc = shapely.Polygon(hole)
         clearance = 2.5 * rod / scale
         assume(outer_shape.buffer(-clearance).contains(disc))
         assume(all(disc.distance(s) > clearance for s in shapes))
         shapes.append(disc)
-        holes.append(NurbsCurve.circle([cx, cy], r))
+        holes.append(hole)
     theta = draw(st.floats(0.0, np.pi))
     phi = draw(st.floats(np.radians(50), np.radians(130)))
+    bow = draw(st.sampled_from([0.0, 0.0, -0.05, 0.05]))
     two = draw(st.booleans())
-    return width, depth, a, b, c, rod, outer, holes, theta, phi, two
+    return width, depth, a, b, c, rod, outer, holes, theta, phi, bow, two
 
 
-def _guide(theta: float) -> np.ndarray:
+def _guide(theta: float, bow: float = 0.0):
     d = 0.3 * np.array([np.cos(theta), np.sin(theta)])
-    return np.array([[0.5, 0.5] - d, [0.5, 0.5] + d])
+    if bow == 0.0:
+        return np.array([[0.5, 0.5] - d, [0.5, 0.5] + d])
+    n = bow * np.array([-np.sin(theta), np.cos(theta)])
+    return NurbsCurve.interpolate(np.array([[0.5, 0.5] - d, [0.5, 0.5] + n, [0.5, 0.5] + d]),
+                                  degree=2)
 
 
-@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.filter_too_much,
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.filter_too_much,
                                                                  HealthCheck.too_slow])
 @given(scenes())
 def test_random_scenes_satisfy_every_invariant(scene) -> None:
-    width, depth, a, b, c, rod, outer, holes, theta, phi, two = scene
+    width, depth, a, b, c, rod, outer, holes, theta, phi, bow, two = scene
     surface = height_surface(width, depth, a, b, c)
     trimmed = TrimmedSurface.from_uv(surface, outer=outer, holes=holes)
     fl = flatten(trimmed)
-    guides = [_guide(theta), _guide(theta + phi)] if two else [_guide(theta)]
-    grid = generate(trimmed, guides, rod, flattening=fl)
+    guides = [_guide(theta, bow), _guide(theta + phi)] if two else [_guide(theta, bow)]
+    try:
+        grid = generate(trimmed, guides, rod, flattening=fl)
+    except GuideError as exc:
+        # a bowed guide may legitimately fold over a large domain; that must be reported
+        assert bow != 0.0 and "folds on itself" in str(exc)
+        return
     check_grid(grid, trimmed, rod)
     err = family_spacing(trimmed, fl, guides[0], rod)
     assert err.size and np.max(err) < 0.01
