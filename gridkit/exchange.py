@@ -55,7 +55,8 @@ Writing
                     layers ``FAMILY_A``, ``FAMILY_B``, ``BOUNDARY``, ``DIAGONAL``; nodes as
                     ``POINT`` entities on layer ``NODES``.
 ``.csv``            two files beside each other: ``<stem>_nodes.csv`` and
-                    ``<stem>_members.csv`` (see :func:`nodes_csv`, :func:`members_csv`).
+                    ``<stem>_members.csv`` (see :func:`nodes_csv`, :func:`members_csv`),
+                    both complete before either is renamed into place.
 ``.json``           ``grid.to_json()`` (format ``gridkit.grid/1``).
 =================  ==========================================================================
 
@@ -1285,27 +1286,39 @@ def _file_mode(target: Path) -> int:
 
 
 def _atomic(target: Path, produce: Callable[[str], None]) -> None:
-    """Run ``produce(temporary_path)`` then rename the temporary file over ``target``.
+    """Run ``produce(temporary_path)`` then rename the temporary file over ``target``."""
+    _atomic_many([(target, produce)])
 
-    The temporary file lives in the target's directory (so the rename is atomic on one file
-    system) and is removed on any failure, leaving the target untouched.
+
+def _atomic_many(jobs: Sequence[tuple[Path, Callable[[str], None]]]) -> None:
+    """Write every ``(target, produce)`` job to a temporary file beside its target, and only
+    when all are complete rename them over their targets.
+
+    The temporary files live in the targets' directories (so each rename is atomic on one
+    file system) and are removed on any failure, leaving every target untouched.
     """
-    directory = target.parent
-    if not directory.is_dir():
-        raise ExchangeError(f"cannot write '{target}': directory '{directory}' does not exist")
-    handle, temporary = tempfile.mkstemp(
-        dir=directory, prefix=f".{target.stem}.", suffix=f"{target.suffix}.tmp"
-    )
-    os.close(handle)
+    temporaries: list[str] = []
+    target = jobs[0][0]
     try:
-        produce(temporary)
-        if not os.path.exists(temporary) or os.path.getsize(temporary) == 0:
-            raise ExchangeError("the writer produced an empty file")
-        os.chmod(temporary, _file_mode(target))
-        os.replace(temporary, target)
+        for target, produce in jobs:
+            directory = target.parent
+            if not directory.is_dir():
+                raise ExchangeError(f"directory '{directory}' does not exist")
+            handle, temporary = tempfile.mkstemp(
+                dir=directory, prefix=f".{target.stem}.", suffix=f"{target.suffix}.tmp"
+            )
+            os.close(handle)
+            temporaries.append(temporary)
+            produce(temporary)
+            if not os.path.exists(temporary) or os.path.getsize(temporary) == 0:
+                raise ExchangeError("the writer produced an empty file")
+            os.chmod(temporary, _file_mode(target))
+        for (target, _), temporary in zip(jobs, temporaries, strict=True):
+            os.replace(temporary, target)
     except BaseException as err:
-        with contextlib.suppress(OSError):
-            os.unlink(temporary)
+        for temporary in temporaries:
+            with contextlib.suppress(OSError):
+                os.unlink(temporary)
         if isinstance(err, GridkitError):
             raise ExchangeError(f"cannot write '{target}': {err}") from err
         if isinstance(err, Exception):
@@ -1313,16 +1326,22 @@ def _atomic(target: Path, produce: Callable[[str], None]) -> None:
         raise
 
 
-def _text_writer(text: str) -> Callable[[str], None]:
+def _text_writer(make_text: Callable[[], str]) -> Callable[[str], None]:
+    """A producer writing ``make_text()`` (called inside the atomic write) as UTF-8."""
+
     def produce(temporary: str) -> None:
+        text = make_text()
         with open(temporary, "w", encoding="utf-8", newline="\n") as handle:
             handle.write(text)
 
     return produce
 
 
-def _bytes_writer(data: bytes) -> Callable[[str], None]:
+def _bytes_writer(make_data: Callable[[], bytes]) -> Callable[[str], None]:
+    """A producer writing ``make_data()`` (called inside the atomic write)."""
+
     def produce(temporary: str) -> None:
+        data = make_data()
         with open(temporary, "wb") as handle:
             handle.write(data)
 
@@ -1398,15 +1417,17 @@ def write(
         return (path,)
     if fmt == "csv":
         nodes_path, members_path = csv_paths(path)
-        _atomic(nodes_path, _text_writer(nodes_csv(grid)))
-        _atomic(members_path, _text_writer(members_csv(grid)))
+        _atomic_many([
+            (nodes_path, _text_writer(lambda: nodes_csv(grid))),
+            (members_path, _text_writer(lambda: members_csv(grid))),
+        ])
         return (nodes_path, members_path)
     if fmt == "json":
-        _atomic(path, _text_writer(grid.to_json()))
+        _atomic(path, _text_writer(grid.to_json))
     elif fmt == "obj":
-        _atomic(path, _text_writer(obj_text(grid)))
+        _atomic(path, _text_writer(lambda: obj_text(grid)))
     elif fmt == "stl":
-        _atomic(path, _bytes_writer(_stl_bytes(grid)))
+        _atomic(path, _bytes_writer(lambda: _stl_bytes(grid)))
     elif fmt == "dxf":
         _atomic(path, lambda temporary: _write_dxf(grid, temporary))
     return (path,)

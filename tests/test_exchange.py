@@ -935,6 +935,16 @@ def test_writes_are_atomic(grid, tmp_path, monkeypatch):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["grid.step"]
     mode = target.stat().st_mode & 0o777
     assert mode & 0o600 == 0o600
+    # the two CSV files: both or neither
+    def broken(_grid):
+        raise GridError("no members today")
+
+    from gridkit.errors import GridError
+
+    monkeypatch.setattr(exchange, "members_csv", broken)
+    with pytest.raises(ExchangeError, match="no members today"):
+        exchange.write(grid, tmp_path / "grid.csv")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["grid.step"]
 
 
 # ============================================================ grids out: meshes and data
