@@ -828,6 +828,17 @@ class _State:
                                                                self.eline)
 
 
+    def drop_short_lines(self, min_length: float) -> None:
+        """Remove line members still shorter than ``min_length`` after merging.
+
+        Those join nodes that may not merge (two loops, two corners): a stub of a line between
+        a hole and the outer boundary, say. Boundary members stay (loops stay framed).
+        """
+        e = self.edges
+        length = np.linalg.norm(self.xyz[e[:, 0]] - self.xyz[e[:, 1]], axis=1)
+        keep = (length >= min_length) | (self.erole == EDGE_BOUNDARY)
+        self.edges, self.erole, self.eline = e[keep], self.erole[keep], self.eline[keep]
+
     def drop_crossings(self) -> None:
         """Remove line members that cross another member away from a shared node.
 
@@ -1106,6 +1117,7 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
     state.merge_short(tol * rod)
     state.drop_slivers(max(0.5 * tol, 1e-3) * rod)
     state.drop_crossings()
+    state.drop_short_lines(tol * rod)
     grid = _assemble(state, rod)
     if grid.n_edges == 0:
         raise GenerateError("generation produced no members; the rod length is larger than "
