@@ -564,16 +564,32 @@ def test_file_in_millimetres_is_read_in_metres(holed, tmp_path, ext):
 
 
 def test_generated_grid_on_imported_face(holed, tmp_path):
+    """The guide-line invariants (issue 4) on a grid generated on the imported holed face."""
     generate = pytest.importorskip("gridkit.generate").generate
     trimmed = exchange.read_surface(holed[2]["step"])
     guides = [np.array([[0.3, 0.5], [0.7, 0.5]]), np.array([[0.5, 0.1], [0.5, 0.9]])]
-    grid = generate(trimmed, guides, 0.8)
+    rod = 0.8
+    grid = generate(trimmed, guides, rod)
     assert grid.n_nodes > 20
-    # nodes on the surface at their own parameters, none in a hole, all inside the outer loop
+    # nodes are surface points, inside the trimmed domain or on its boundary, none in a hole
+    _, _, distance = trimmed.surface.closest_points(grid.xyz, uv0=grid.uv)
+    assert distance.max() < 1e-6
     np.testing.assert_allclose(grid.xyz, trimmed.surface.evaluate(grid.uv), atol=1e-6)
     assert trimmed.contains(grid.uv, tolerance=1e-6).all()
     for u, v, r in HOLES:
         assert np.hypot(grid.uv[:, 0] - u, grid.uv[:, 1] - v).min() > r - 1e-6
+    # no duplicate nodes, no member shorter than the default merge tolerance (0.3 l)
+    assert len(np.unique(grid.xyz.round(9), axis=0)) == grid.n_nodes
+    assert grid.edge_lengths().min() > 0.3 * rod * (1 - 1e-9)
+    # every loop (outer and both holes) is framed end to end by its boundary members
+    for index, loop in enumerate(trimmed.loops):
+        on_loop = np.flatnonzero(grid.node_loops == index)
+        assert len(on_loop) >= 3
+        assert loop.closest_points(grid.uv[on_loop])[2].max() < 1e-6
+        members = grid.edges[(grid.edge_roles == 2) & (grid.edge_lines == index)]
+        degree = np.bincount(members.ravel(), minlength=grid.n_nodes)
+        assert len(members) == len(on_loop)
+        assert (degree[on_loop] == 2).all()
     # and the grid goes back out to STEP with its design surface
     path = tmp_path / "generated.step"
     exchange.write(grid, path, surface=trimmed)
