@@ -243,11 +243,14 @@ def _unique_subshapes(shape: Any, kind: Any) -> list[Any]:
     return found
 
 
-def _compress_knots(knots: np.ndarray, tol: float = 0.0) -> tuple[list[float], list[int]]:
-    """Full knot vector -> (distinct knots, multiplicities), OCCT's convention."""
+def _compress_knots(knots: np.ndarray) -> tuple[list[float], list[int]]:
+    """Full knot vector -> (distinct knots, multiplicities), OCCT's convention. Knots closer
+    than 1e-12 of the span count as one (Open CASCADE rejects nearly equal distinct knots)."""
+    knots = np.asarray(knots, float)
+    tol = 1e-12 * float(knots[-1] - knots[0])
     values: list[float] = []
     mults: list[int] = []
-    for t in np.asarray(knots, float):
+    for t in knots:
         if values and abs(t - values[-1]) <= tol:
             mults[-1] += 1
         else:
