@@ -469,6 +469,9 @@ def list_faces(path: str | os.PathLike[str]) -> list[FaceInfo]:
     return [FaceInfo(i, _surface_kind(f), _face_area(f)) for i, f in enumerate(_faces(shape))]
 
 
+_LISTED_FACES = 20  # faces named in an error message (the largest)
+
+
 def _choose_face(path: Path, shape: Any, face: int | None) -> tuple[int, Any]:
     from OCP.TopAbs import TopAbs_EDGE, TopAbs_VERTEX
 
@@ -481,7 +484,11 @@ def _choose_face(path: Path, shape: Any, face: int | None) -> tuple[int, Any]:
             f"({n_edges} edges, {n_vertices} vertices); a surface file needs at least one face"
         )
     infos = [FaceInfo(i, _surface_kind(f), _face_area(f)) for i, f in enumerate(faces)]
-    listing = "; ".join(str(info) for info in infos)
+    shown = sorted(infos, key=lambda info: -info.area)[:_LISTED_FACES]
+    listing = "; ".join(str(info) for info in sorted(shown, key=lambda info: info.index))
+    if len(infos) > len(shown):
+        listing += (f"; and {len(infos) - len(shown)} smaller faces "
+                    "(gridkit.exchange.list_faces lists all)")
     if face is None:
         areas = np.array([info.area for info in infos])
         best = int(np.argmax(areas))
@@ -493,7 +500,10 @@ def _choose_face(path: Path, shape: Any, face: int | None) -> tuple[int, Any]:
             )
         return best, faces[best]
     if isinstance(face, bool) or not isinstance(face, (int, np.integer)):
-        raise ExchangeError(f"face must be an int index or None, got {face!r}; faces: {listing}")
+        raise ExchangeError(
+            f"cannot read '{path}': face must be an int index or None, got {face!r}; "
+            f"faces: {listing}"
+        )
     if not 0 <= int(face) < len(faces):
         raise ExchangeError(
             f"'{path}' has no face {int(face)}; valid indices are 0..{len(faces) - 1}: {listing}"
