@@ -1263,6 +1263,9 @@ def _stl_bytes(grid: Grid) -> bytes:
     return header + np.uint32(len(triangles)).tobytes() + data.tobytes()
 
 
+_DXF_COLOURS = MappingProxyType({0: 1, 1: 5, 2: 3, 3: 2})  # ACI: red, blue, green, yellow
+
+
 def _write_dxf(grid: Grid, target: str) -> None:
     import ezdxf
 
@@ -1276,10 +1279,10 @@ def _write_dxf(grid: Grid, target: str) -> None:
         if not len(chosen):
             continue
         layer = name.upper()
-        document.layers.add(layer)
+        document.layers.add(layer, color=_DXF_COLOURS[code])
         for i, j in chosen:
             modelspace.add_line(tuple(xyz[i]), tuple(xyz[j]), dxfattribs={"layer": layer})
-    document.layers.add("NODES")
+    document.layers.add("NODES", color=7)
     for p in xyz:
         modelspace.add_point(tuple(p), dxfattribs={"layer": "NODES"})
     document.saveas(target)
