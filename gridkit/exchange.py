@@ -44,8 +44,8 @@ Writing
                     ``nodes`` (a compound of vertices) and optionally ``surface`` (the trimmed
                     design surface as a B-spline face). Unit: metre.
 ``.iges``/``.igs``  the same items, named, through IGESCAFControl. Unit: metre (global section
-                    unit flag 6). Open CASCADE writes about 10 significant digits in IGES, so
-                    coordinates round-trip to ~1e-10 relative (STEP and BREP: ~1e-15).
+                    unit flag 6); numbers printed with 15 significant digits (Open CASCADE's
+                    default of ~10 would round coordinates to ~1e-10 relative).
 ``.brep``           one compound holding, in this order, the non-empty role compounds (family
                     a, family b, boundary, diagonal), the nodes compound and the optional
                     surface face. BREP has no units or names (metres by convention).
@@ -1165,6 +1165,8 @@ def _write_step(items: list[tuple[str, Any]], target: str) -> None:
 def _write_iges(items: list[tuple[str, Any]], target: str) -> None:
     from OCP.IGESCAFControl import IGESCAFControl_Writer
     from OCP.IGESControl import IGESControl_Controller
+    from OCP.IGESData import IGESData_IGESWriter
+    from OCP.IGESSelect import IGESSelect_WorkLibrary
     from OCP.XSControl import XSControl_WorkSession
 
     document = _xcaf_document(items)
@@ -1176,8 +1178,18 @@ def _write_iges(items: list[tuple[str, Any]], target: str) -> None:
         writer.SetNameMode(True)
         if not writer.Transfer(document):
             raise ExchangeError("Open CASCADE could not translate the grid to IGES")
-        if not writer.Write(target):
+        # print the model ourselves: Open CASCADE's default float format keeps ~10 significant
+        # digits (1e-10 relative); 15 digits round-trip doubles to ~1e-15
+        printer = IGESData_IGESWriter(writer.Model())
+        floats = printer.FloatWriter()
+        floats.SetFormat("%.15E", True)
+        floats.SetFormatForRange("%.15f", 0.1, 1000.0)
+        printer.SendModel(_static(IGESSelect_WorkLibrary, "DefineProtocol")())
+        stream = io.BytesIO()
+        if not printer.Print(stream):
             raise ExchangeError("Open CASCADE could not write IGES")
+    with open(target, "wb") as handle:
+        handle.write(stream.getvalue())
 
 
 def _write_brep(items: list[tuple[str, Any]], target: str) -> None:
