@@ -386,8 +386,9 @@ def test_cad_export_with_design_surface(grid, holed, tmp_path, ext):
     assert len(edge_ends(shape)) >= grid.n_edges + 3  # members + the three loops
     back = exchange.read_surface(path)
     uv = np.random.default_rng(3).random((300, 2))
+    # 15 significant digits in every format (IGES too: gridkit prints its own floats)
     np.testing.assert_allclose(back.surface.evaluate(uv), trimmed.surface.evaluate(uv),
-                               atol=1e-9)
+                               atol=1e-12)
     assert len(back.holes) == 2
     assert back.area() == pytest.approx(trimmed.area(), rel=1e-9)
 
