@@ -835,6 +835,7 @@ def _face_data(face: Any) -> tuple[_SurfaceData, _CurveData, list[_CurveData], s
 
     face = _cast(face.Oriented(TopAbs_FORWARD), "Face")
     bs_face, surface, kind, converted = _as_bspline_face(face)
+    same_parameters = bs_face is face  # an approximation on the face's own pcurves
     bs_face = _cast(bs_face.Oriented(TopAbs_FORWARD), "Face")
     u0, u1, v0, v1 = surface.Bounds()
     if surface.IsUPeriodic() or surface.IsVPeriodic():
@@ -863,7 +864,7 @@ def _face_data(face: Any) -> tuple[_SurfaceData, _CurveData, list[_CurveData], s
         samples = samples + shift
         outer, holes = _shifted(outer, shift), [_shifted(h, shift) for h in holes]
     if converted:
-        error = _conversion_error(face, surface, samples, bs_face is face)
+        error = _conversion_error(face, surface, samples, same_parameters)
         if not error <= CONVERSION_TOLERANCE:
             raise ExchangeError(
                 f"the {kind} face converts to a B-spline surface only within {error:.3g} m, "

@@ -673,7 +673,7 @@ def test_closed_analytic_faces_with_seams_and_poles(tmp_path, name):
 
 
 @pytest.mark.parametrize("kind", ["OffsetSurface", "SurfaceOfRevolution", "SurfaceOfExtrusion"])
-def test_swept_and_offset_faces(tmp_path, kind):
+def test_swept_and_offset_faces(tmp_path, monkeypatch, kind):
     """Revolution and extrusion convert exactly; an offset surface is approximated on its own
     parameters (within CONVERSION_TOLERANCE). Checked by projecting onto the original."""
     from OCP.BRep import BRep_Tool
@@ -738,6 +738,11 @@ def test_swept_and_offset_faces(tmp_path, kind):
     _static(BRepGProp, "SurfaceProperties")(shape, props, 1e-9)
     assert area == pytest.approx(props.Mass(), rel=1e-4)  # the two references agree roughly
     assert trimmed.area() == pytest.approx(area, rel=1e-9)
+    if kind == "OffsetSurface":  # an approximation is refused when the tolerance is tighter
+        monkeypatch.setattr(exchange, "CONVERSION_TOLERANCE", 1e-13)
+        with pytest.raises(ExchangeError, match=r"swept.brep.*OffsetSurface face converts to a "
+                                                r"B-spline surface only within .* m, more than"):
+            exchange.read_surface(path)
 
 
 def test_periodic_bspline_face_across_the_seam(tmp_path):
