@@ -520,7 +520,7 @@ _SURFACE_KEYS = ("builtin", "file", "face", *_NURBS_SURFACE_KEYS)
 _BOUNDARY_KEYS = ("outer", "holes")
 _LOOP_KINDS = ("polyline", "circle", "nurbs")
 _GUIDE_KINDS = ("polyline", "nurbs", "points_xyz")
-_GRID_KEYS = ("rod_length", "pattern", "merge_tolerance", "resolution")
+_GRID_KEYS = ("rod_length", "pattern", "merge_tolerance", "resolution", "guide_smoothing")
 # relaxation keys: the issue's set plus the remaining RelaxParams fields
 _RELAX_FLOAT_KEYS = ("k_spring", "k_curve", "k_surface", "e1", "e2", "damping", "dt", "mass",
                      "tolerance", "k_spring_initial")
@@ -560,6 +560,10 @@ class Case:
         Flattening lattice ``(N, M)``, or None for the flattening module's default.
     description : str
         Optional free text.
+    guide_smoothing : "auto" or float
+        Knot spacing (m) of the least-squares cubic that replaces each guide once mapped to the
+        flat plane (0: never); ``"auto"``: only if the guide as mapped folds when advanced
+        (see :func:`run_case`).
     """
 
     name: str
@@ -574,6 +578,7 @@ class Case:
     merge_tolerance: float = 0.3
     resolution: tuple[int, int] | None = None
     description: str = field(default="")
+    guide_smoothing: str | float = "auto"
 
 
 class _Ctx:
@@ -930,7 +935,8 @@ def _parse_guides(ctx: _Ctx, value: Any, trimmed: TrimmedSurface) -> tuple[Guide
 
 
 # --- grid, relax, output --------------------------------------------------------------
-def _parse_grid(ctx: _Ctx, value: Any) -> tuple[float, str, float, tuple[int, int] | None]:
+def _parse_grid(ctx: _Ctx, value: Any
+                ) -> tuple[float, str, float, tuple[int, int] | None, str | float]:
     table = _table(ctx, value, "grid")
     _check_keys(ctx, table, _GRID_KEYS, "grid")
     if "rod_length" not in table:
@@ -956,7 +962,15 @@ def _parse_grid(ctx: _Ctx, value: Any) -> tuple[float, str, float, tuple[int, in
             raise ctx.error("grid.resolution", "must be [N, M], two integers >= 2 (flattening "
                             "lattice cells)")
         resolution = (int(res[0]), int(res[1]))
-    return rod, pattern, merge, resolution
+    smoothing: str | float = "auto"
+    if "guide_smoothing" in table:
+        raw = table["guide_smoothing"]
+        if raw != "auto":
+            if isinstance(raw, str):
+                raise ctx.error("grid.guide_smoothing", f"must be \"auto\" or a length in "
+                                f"metres >= 0, got {raw!r}")
+            smoothing = _number(ctx, raw, "grid.guide_smoothing", minimum=0.0)
+    return rod, pattern, merge, resolution, smoothing
 
 
 def _parse_relax(ctx: _Ctx, value: Any) -> tuple[bool, RelaxParams]:
@@ -1038,7 +1052,7 @@ def case_from_dict(data: Mapping[str, Any], path: str | os.PathLike[str] | None 
     name = _string(ctx, data["name"], "name")
     description = _string(ctx, data.get("description", ""), "description")
     # cheap checks first, so an error in [grid] / [relax] / [output] costs no surface build
-    rod, pattern, merge, resolution = _parse_grid(ctx, data["grid"])
+    rod, pattern, merge, resolution, smoothing = _parse_grid(ctx, data["grid"])
     relax_enabled, relax_params = _parse_relax(ctx, data.get("relax"))
     formats = _parse_output(ctx, data.get("output"))
     trimmed = _parse_surface(ctx, data["surface"])
@@ -1048,7 +1062,7 @@ def case_from_dict(data: Mapping[str, Any], path: str | os.PathLike[str] | None 
     return Case(name=name, path=ctx.path, trimmed=trimmed, guides=guides, rod_length=rod,
                 pattern=pattern, relax_enabled=relax_enabled, relax_params=relax_params,
                 output_formats=formats, merge_tolerance=merge, resolution=resolution,
-                description=description)
+                description=description, guide_smoothing=smoothing)
 
 
 def load_case(path: str | os.PathLike[str]) -> Case:
@@ -1199,6 +1213,86 @@ def _write_outputs(out: Path, texts: Mapping[str, str],
     return {name: out / name for name in names}
 
 
+# "auto" guide smoothing: knot spacings tried, as fractions of each guide's flat length
+_AUTO_SMOOTHING = (1 / 8, 1 / 4, 1 / 2)
+
+
+def _smoothed_guide(guide: Guide, flattening: Any, spacing: float | None,
+                    fraction: float | None) -> tuple[Guide, float, float]:
+    """The guide mapped to the flat plane and replaced by a least-squares cubic B-spline.
+
+    The knots are uniform in arc length, ``spacing`` metres apart (or ``fraction`` of the
+    mapped guide's length). Returns the flat Guide, the knot spacing used (m) and the largest
+    distance (m) between the smoothed and the mapped guide.
+    """
+    from scipy.interpolate import make_lsq_spline
+
+    from gridkit.guides import Guide as _Guide
+    from gridkit.nurbs import NurbsCurve
+
+    mapped = guide.to_flat(flattening)
+    t0, t1 = mapped.domain
+    pts = mapped.evaluate(np.linspace(t0, t1, 2001))
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    length = float(s[-1])
+    step = spacing if spacing is not None else fraction * length
+    spans = max(1, int(math.ceil(length / max(step, 1e-12) - 1e-9)))
+    spans = min(spans, 200)
+    inner = np.linspace(0.0, length, spans + 1)[1:-1]
+    knots = np.concatenate([[0.0] * 4, inner, [length] * 4])
+    spline = make_lsq_spline(s, pts, knots, 3)
+    curve = NurbsCurve(3, knots, spline.c)
+    deviation = float(np.linalg.norm(curve.evaluate(s) - pts, axis=1).max())
+    return _Guide(curve, space="flat"), length / spans, deviation
+
+
+def _generate(case: Case, flattening: Any) -> tuple[Grid, dict[str, Any] | None]:
+    """generate() for the case, with the guide smoothing of ``case.guide_smoothing``.
+
+    The flattening is piecewise bilinear and a doubly curved roof bends the image of a uv
+    line locally (the British Museum diagonals map to lines within 0.4 m of straight, but with
+    radii of curvature down to 20-60 m over a few metres near the Reading Room). Advancing such
+    a guide by normal offsets of tens of metres folds, and :func:`gridkit.guides.advance`
+    rightly refuses. With ``"auto"`` the guides are first used exactly as mapped; if that folds,
+    each mapped guide is replaced by a least-squares cubic with knots 1/8, then 1/4, then 1/2 of
+    its length apart (the designer's intent kept to a few centimetres on the British Museum
+    cases). The spacing used and the largest deviation are reported in ``metrics.json``.
+    """
+    from gridkit.errors import GuideError
+    from gridkit.generate import generate
+
+    def run(guides: Sequence[Any]) -> Grid:
+        return generate(case.trimmed, list(guides), case.rod_length, pattern=case.pattern,
+                        flattening=flattening, merge_tolerance=case.merge_tolerance)
+
+    def smoothed(spacing: float | None, fraction: float | None
+                 ) -> tuple[list[Any], dict[str, Any]]:
+        out = [_smoothed_guide(g, flattening, spacing, fraction) for g in case.guides]
+        info = {"knot_spacing_m": [o[1] for o in out], "max_deviation_m": [o[2] for o in out]}
+        return [o[0] for o in out], info
+
+    if case.guide_smoothing != "auto":
+        spacing = float(case.guide_smoothing)
+        if spacing == 0.0:
+            return run(case.guides), None
+        guides, info = smoothed(spacing, None)
+        return run(guides), info
+    try:
+        return run(case.guides), None
+    except GuideError as exc:
+        if "fold" not in str(exc):
+            raise
+        first = exc
+    for fraction in _AUTO_SMOOTHING:
+        guides, info = smoothed(None, fraction)
+        try:
+            return run(guides), info
+        except GuideError as exc:
+            if "fold" not in str(exc):
+                raise
+    raise first
+
+
 def run_case(case: Case, out_dir: str | os.PathLike[str],
              progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Run a case through the pipeline and write its outputs atomically into ``out_dir``.
@@ -1226,7 +1320,6 @@ def run_case(case: Case, out_dir: str | os.PathLike[str],
         ``"fallback"`` or None).
     """
     from gridkit.flatten import flatten
-    from gridkit.generate import generate
     from gridkit.metrics import measure
 
     out = Path(out_dir)
@@ -1243,8 +1336,7 @@ def run_case(case: Case, out_dir: str | os.PathLike[str],
     flattening = flatten(case.trimmed, resolution=case.resolution)
     timings["flatten"] = time.perf_counter() - t
     t = time.perf_counter()
-    grid0 = generate(case.trimmed, list(case.guides), case.rod_length, pattern=case.pattern,
-                     flattening=flattening, merge_tolerance=case.merge_tolerance)
+    grid0, smoothing = _generate(case, flattening)
     timings["generate"] = time.perf_counter() - t
     t = time.perf_counter()
     before = measure(grid0, case.trimmed)
@@ -1269,6 +1361,7 @@ def run_case(case: Case, out_dir: str | os.PathLike[str],
         "rod_length": case.rod_length,
         "pattern": case.pattern,
         "counts": {"nodes": grid.n_nodes, "members": grid.n_edges, "faces": len(grid.faces)},
+        "guide_smoothing": smoothing,
         "before": before,
         "after": after,
         "relax": None if result is None else {
@@ -1311,6 +1404,6 @@ def run_case(case: Case, out_dir: str | os.PathLike[str],
     t = time.perf_counter()
     paths = _write_outputs(out, texts, exports)
     timings["write"] = time.perf_counter() - t
-    return {"grid": grid, "grid_unrelaxed": grid0, "relax": result,
+    return {"grid": grid, "grid_unrelaxed": grid0, "relax": result, "guide_smoothing": smoothing,
             "metrics": {"before": before, "after": after}, "flattening": flattening,
             "paths": paths, "timings": timings, "html": html_source}

@@ -81,10 +81,12 @@ class _ProgressBar:
         self.label = label
         self.width = width
         self.shown = -1
-        self.started = time.perf_counter()
+        self.started: float | None = None
         self.done = False
 
     def __call__(self, iteration: int, total: int) -> None:
+        if self.started is None:
+            self.started = time.perf_counter()
         total = max(int(total), 1)
         frac = min(max(iteration / total, 0.0), 1.0)
         step = int(frac * 40)
@@ -147,6 +149,12 @@ def _summary(case: Any, result: dict[str, Any], out: Path, seconds: float) -> st
     for label, a, b, digits in rows:
         b_txt = _fmt(b, digits) if after is not None else ""
         lines.append(f"  {label:<22}{_fmt(a, digits):>14}{b_txt:>14}")
+    smoothing = result.get("guide_smoothing")
+    if smoothing:
+        spacing = ", ".join(f"{x:.3g}" for x in smoothing["knot_spacing_m"])
+        dev = max(smoothing["max_deviation_m"])
+        lines.append(f"guides smoothed in the flat plane (knots every {spacing} m, within "
+                     f"{dev:.3g} m of the mapped guides): as mapped they fold when advanced")
     relax = result.get("relax")
     if relax is not None:
         state = "converged" if relax.converged else ("diverged" if relax.diverged else "stopped")
