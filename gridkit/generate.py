@@ -233,18 +233,20 @@ class _Crossings:
 
 
 def _clear_loops(polylines: tuple, loops: list[_Loop], polygon: Any, rod: float) -> tuple:
-    """Nudge lines that run exactly through loop samples off the loops, outwards.
+    """Nudge lines that run exactly through loop samples off the loops.
 
     A line that coincides with a stretch of a loop (a straight boundary parallel to the
-    family at a multiple of l from the guide) or passes exactly through a loop vertex makes
-    its crossings a matter of rounding. Such a line is moved by ``_NUDGE * l`` along its normal,
-    to the side that leaves the domain where it touched: the line then runs just outside (it is
-    trimmed away and the boundary members stand in for it), or, when that side is inside
-    elsewhere, its nodes lie within ``_NUDGE * l`` of the boundary and are merged onto it.
+    family at a multiple of l from the guide) or touches a loop exactly at a sample (a
+    tangency) makes its crossings a matter of rounding. Such a line is moved by ``_NUDGE * l``
+    along its normal, to the side where it crosses the loops fewer times: a tangent line
+    passes by the loop (a tangency is not a crossing), a line along a boundary leaves the
+    domain (the boundary members stand in for it). On a tie it moves out of the domain.
     """
     import shapely
 
     verts = np.concatenate([lp.flat[:-1] for lp in loops])
+    b0 = verts
+    b1 = np.concatenate([lp.flat[1:] for lp in loops])
     built = _Lines.build(polylines)
     segs = shapely.linestrings(np.stack([built.a0, built.a1], axis=1))
     vi, si = shapely.STRtree(segs).query(shapely.points(verts), predicate="dwithin",
@@ -262,8 +264,14 @@ def _clear_loops(polylines: tuple, loops: list[_Loop], polygon: Any, rod: float)
         j = int(np.argmin(np.linalg.norm(pts - v, axis=1)))
         step = _NUDGE * rod
         probe = pts[j] + step * normal[j]
-        sign = -1.0 if shapely.contains_xy(polygon, probe[0], probe[1]) else 1.0
-        out[k] = pts + sign * step * normal
+        outward = -1.0 if shapely.contains_xy(polygon, probe[0], probe[1]) else 1.0
+        best = None
+        for sign in (outward, -outward):
+            moved = pts + sign * step * normal
+            count = segment_crossings(moved[:-1], moved[1:], b0, b1)[0].size
+            if best is None or count < best[0]:
+                best = (count, moved)
+        out[k] = best[1]
     return tuple(out)
 
 
@@ -769,9 +777,11 @@ class _State:
         self.xyz[ids] = self.surface.evaluate(self.uv[ids])
 
     def merge_short(self, min_length: float) -> None:
-        """Merge the ends of members shorter than ``min_length`` (3D), near the boundaries.
+        """Merge nodes closer than ``min_length`` (3D): the ends of short members, and nodes
+        that lie that close without a member between them (a dividing point on a boundary
+        node, say).
 
-        Each pass merges a matching of short members, shortest first: an interior node merges
+        Each pass merges a matching of close pairs, closest first: an interior node merges
         into a boundary node (which stays on its loop), a boundary node into a corner, two
         boundary nodes of one loop into one at the mid parameter, two interior nodes into
         their flat midpoint. Nodes on different loops and two corners are never merged, and
@@ -779,15 +789,22 @@ class _State:
         """
         if min_length <= 0:
             return
+        from scipy.spatial import cKDTree
+
         for _ in range(10):
-            e = self.edges
-            if e.shape[0] == 0:
+            if self.edges.shape[0] == 0:
                 return
+            alive = np.flatnonzero(self.alive)
+            near = cKDTree(self.xyz[alive]).query_pairs(min_length, output_type="ndarray")
+            e = np.concatenate([self.edges, alive[near].reshape(-1, 2)])
+            # two nodes of one loop merge only along a boundary member (consecutive on the
+            # loop), never across the loop's inside
+            along = np.concatenate([self.erole == EDGE_BOUNDARY, np.zeros(near.shape[0], bool)])
             length = np.linalg.norm(self.xyz[e[:, 0]] - self.xyz[e[:, 1]], axis=1)
             short = np.flatnonzero(length < min_length)
             if short.size == 0:
                 return
-            short = short[np.argsort(length[short], kind="stable")]
+            short = short[np.lexsort((short, length[short]))]
             target = np.arange(self.flat.shape[0])
             used = np.zeros(self.flat.shape[0], bool)
             on_loop = self.alive & (self.role != NODE_INTERIOR)
@@ -802,7 +819,7 @@ class _State:
                     continue
                 if ri != NODE_INTERIOR and rj != NODE_INTERIOR:
                     li = int(self.loop[i])
-                    if li != int(self.loop[j]) or per_loop[li] <= 3:
+                    if li != int(self.loop[j]) or per_loop[li] <= 3 or not along[k]:
                         continue
                     per_loop[li] -= 1
                     if ri == NODE_CORNER or rj == NODE_CORNER:

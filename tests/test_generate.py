@@ -167,6 +167,36 @@ def test_single_family_on_a_plane() -> None:
     assert len(grid.faces) == 60 and all(len(f) == 4 for f in grid.faces)
 
 
+def test_tangency_is_not_a_crossing() -> None:
+    # a 4 m hole centred in a 20 m plane; lines y = 10 +- 2k touch it at (10, 14), (10, 6).
+    # Single family without merging, so that the trimming alone is seen: the tangent lines
+    # are not cut at the hole and are divided into 10 equal members from x = 0 to x = 20.
+    trimmed = TrimmedSurface(plane(20.0, 20.0), holes=(NurbsCurve.circle([0.5, 0.5], 0.2),))
+    grid = generate(trimmed, [np.array([[0.1, 0.5], [0.9, 0.5]])], 2.0, merge_tolerance=0.0)
+    check_grid(grid, trimmed, 2.0, tol=0.0)
+    xyz = grid.xyz
+    for y in (14.0, 6.0):
+        a = (np.abs(xyz[grid.edges][:, :, 1] - y) < 1e-4).all(axis=1)
+        a &= grid.edge_roles == EDGE_A
+        assert np.sum(a) == 10 and len(set(grid.edge_lines[a].tolist())) == 1
+        x = np.sort(np.sort(xyz[grid.edges[a]][:, :, 0], axis=1), axis=0)
+        np.testing.assert_allclose(x[:, 0], np.arange(0.0, 20.0, 2.0), atol=1e-6)
+        np.testing.assert_allclose(x[:, 1], np.arange(2.0, 22.0, 2.0), atol=1e-6)
+    # with the default merging the grid stays valid (nodes near the hole join its frame)
+    check_grid(generate(trimmed, [np.array([[0.1, 0.5], [0.9, 0.5]])], 2.0), trimmed, 2.0)
+
+
+def test_guides_given_as_guide_objects_in_every_space() -> None:
+    surface = height_surface(30.0, 20.0, a=-0.01, b=0.008)
+    trimmed = TrimmedSurface(surface, holes=(NurbsCurve.circle([0.5, 0.5], 0.15),))
+    fl = flatten(trimmed)
+    uv = np.column_stack([np.linspace(0.1, 0.9, 30), np.full(30, 0.3)])
+    sketch = Guide(surface.evaluate(uv), space="xyz")
+    flat = Guide(fl.to_flat(np.array([[0.3, 0.1], [0.35, 0.9]])), space="flat")
+    grid = generate(trimmed, [sketch, flat], 1.5, flattening=fl)
+    check_grid(grid, trimmed, 1.5)
+
+
 def test_round_hole_quad_and_triangle() -> None:
     surface = height_surface(40.0, 30.0, a=-0.004, b=-0.006)
     hole = NurbsCurve.circle([0.5, 0.5], 0.2)
