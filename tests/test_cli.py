@@ -1,0 +1,266 @@
+"""The gridkit command: every case study through `gridkit run`, the demo, bad input, exit codes."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gridkit import cli
+from gridkit.cases import BM_A, BM_B, BM_C, BM_D, british_museum_height, load_case
+from gridkit.grid import Grid
+
+ROOT = Path(__file__).resolve().parent.parent
+CASE_FILES = sorted((ROOT / "case_studies").rglob("*.toml"))
+GRIDKIT = Path(sys.executable).parent / "gridkit"
+
+
+def _check_outputs(out: Path, case_path: Path) -> tuple[Grid, dict]:
+    """The guide-line issue's invariants on what `gridkit run` wrote."""
+    case = load_case(case_path)
+    grid = Grid.from_json((out / "grid.json").read_text())
+    raw = json.loads((out / "grid.json").read_text())
+    assert raw["format"] == "gridkit.grid/1" and raw["units"] == "m"
+    assert raw["rod_length"] == case.rod_length
+    trimmed = case.trimmed
+    # nodes on the surface, at their own uv
+    np.testing.assert_allclose(trimmed.surface.evaluate(grid.uv), grid.xyz, atol=1e-6)
+    # none in a hole, none outside the outline
+    assert trimmed.contains(grid.uv, tolerance=1e-6).all()
+    # every member joins two distinct nodes and has a sensible length
+    assert np.all(grid.edges[:, 0] != grid.edges[:, 1])
+    lengths = grid.edge_lengths()
+    assert lengths.min() > 0.1 * case.rod_length
+    assert abs(np.median(lengths) / case.rod_length - 1) < 0.25
+    assert grid.n_nodes > 50
+    if case.pattern == "triangle":
+        assert all(len(f) == 3 for f in grid.faces)
+    # boundary members along every loop
+    loops = set(grid.node_loops[grid.node_roles > 0].tolist())
+    assert loops == set(range(1 + len(trimmed.holes)))
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["format"] == "gridkit.metrics/1"
+    assert metrics["counts"] == {"nodes": grid.n_nodes, "members": grid.n_edges,
+                                 "faces": len(grid.faces)}
+    for key in ("delta", "length_min", "length_mean", "length_max", "length_cv",
+                "outside_nodes", "surface_deviation_max"):
+        assert key in metrics["before"] and key in metrics["after"]
+    assert metrics["after"]["outside_nodes"] == 0
+    assert metrics["after"]["delta"] < metrics["before"]["delta"]  # relaxation helps
+    unrelaxed = Grid.from_json((out / "grid_unrelaxed.json").read_text())
+    assert unrelaxed.n_nodes == grid.n_nodes
+    # CSVs agree with the grid
+    with open(out / "nodes.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == grid.n_nodes
+    np.testing.assert_allclose([[float(r["x"]), float(r["y"]), float(r["z"])] for r in rows],
+                               grid.xyz)
+    with open(out / "members.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == grid.n_edges
+    np.testing.assert_allclose([float(r["length"]) for r in rows], lengths)
+    assert {r["role"] for r in rows} <= {"a", "b", "boundary", "diagonal"}
+    html = (out / "grid.html").read_text()
+    assert "plotly" in html.lower() and len(html) > 10_000
+    assert not [p for p in out.parent.iterdir() if ".tmp-" in p.name]  # no temp dirs left
+    return grid, metrics
+
+
+@pytest.mark.parametrize("path", CASE_FILES, ids=[p.stem for p in CASE_FILES])
+def test_every_case_study_runs_through_the_command(path, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert cli.main(["run", str(path), "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "nodes" in captured.out and "delta (eq 20)" in captured.out
+    assert "relaxing [" in captured.err  # the progress bar
+    grid, _ = _check_outputs(out, path)
+    if path.parent.name == "british_museum":
+        # within 1 cm of Williams' surface, none in the Reading Room or outside the court
+        x, y, z = grid.xyz.T
+        r = np.hypot(x, y)
+        assert np.all(r >= BM_A - 1e-6)
+        assert np.all((np.abs(x) <= BM_B + 1e-6) & (y <= BM_C + 1e-6) & (y >= -BM_D - 1e-6))
+        xs = np.clip(x, -BM_B, BM_B)
+        ys = np.clip(y, -BM_D, BM_C)
+        scale = np.maximum(r, BM_A) / np.maximum(r, 1e-12)
+        williams = british_museum_height(np.where(r < BM_A, xs * scale, xs),
+                                         np.where(r < BM_A, ys * scale, ys))
+        assert np.nanmax(np.abs(z - williams)) < 0.01
+
+
+def test_demo_from_the_installed_command(tmp_path):
+    out = tmp_path / "out"
+    proc = subprocess.run([str(GRIDKIT), "demo", "--out", str(out)], capture_output=True,
+                          text=True, cwd=tmp_path, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "British Museum Great Court, case 1 (triangle)" in proc.stdout
+    grid, metrics = _check_outputs(out, ROOT / "case_studies" / cli.DEMO_FILE)
+    # the real roof: 1,566 nodes, 4,878 members; ours at 2 m is of the same order
+    assert 1566 / 3 < grid.n_nodes < 1566 * 3
+    assert 4878 / 3 < grid.n_edges < 4878 * 3
+
+
+def test_cases_lists_builtins_and_files(capsys):
+    assert cli.main(["cases"]) == 0
+    out = capsys.readouterr().out
+    for name in ("british_museum", "crescent", "stadium", "round_hole", "relaxation_example"):
+        assert name in out
+    assert "case1_triangle.toml" in out and "Stadium roof with internal voids" in out
+
+
+# --------------------------------------------------------------------------------------
+# bad input: exit 2, one line naming the problem, nothing written
+# --------------------------------------------------------------------------------------
+GOOD = """
+name = "small"
+[surface]
+builtin = "relaxation_example"
+[[guides]]
+polyline = [[-20, -15], [20, 15]]
+[[guides]]
+polyline = [[20, -15], [-20, 15]]
+[grid]
+rod_length = 3.0
+[relax]
+enabled = true
+iterations = 20
+"""
+
+BAD = {
+    "missing_key": (GOOD.replace("rod_length = 3.0", ""), "grid.rod_length: missing"),
+    "wrong_type": (GOOD.replace("rod_length = 3.0", "rod_length = \"3\""),
+                   "grid.rod_length: must be a number"),
+    "negative_rod": (GOOD.replace("rod_length = 3.0", "rod_length = -3.0"),
+                     "grid.rod_length: must be a positive length"),
+    "unknown_key": (GOOD.replace("iterations = 20", "iteration = 20"),
+                    "relax.iteration: unknown key"),
+    "hole_outside": (GOOD.replace("[[guides]]", "[boundary]\nouter = { polyline = [[-15, -10], "
+                                  "[15, -10], [15, 10], [-15, 10]] }\nholes = [ { circle = { "
+                                  "center = [15, 0], radius = 3 } } ]\n[[guides]]", 1),
+                     "boundary.holes[0]: is not inside the outer loop"),
+    "guide_outside": (GOOD.replace("[[-20, -15], [20, 15]]", "[[-20, -15], [40, 15]]"),
+                      "guides[0].polyline: leaves the surface's uv domain"),
+    "builtin_and_file": (GOOD.replace("builtin = \"relaxation_example\"",
+                                      "builtin = \"relaxation_example\"\nfile = \"roof.step\""),
+                         "surface: needs exactly one of builtin"),
+    "not_toml": ("name = \"x\"\n[grid\n", "not valid TOML"),
+    "rod_too_small": (GOOD.replace("rod_length = 3.0", "rod_length = 0.001"), "rod"),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(BAD))
+def test_bad_case_files_exit_2_and_write_nothing(kind, tmp_path, capsys):
+    text, expect = BAD[kind]
+    path = tmp_path / f"{kind}.toml"
+    path.write_text(text)
+    out = tmp_path / "out"
+    assert cli.main(["run", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("gridkit: error: ")
+    assert expect in err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]
+
+
+def test_unreadable_file_exits_2(tmp_path, capsys):
+    assert cli.main(["run", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "nope.toml: cannot read the case file" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_bad_input_leaves_an_existing_output_directory_alone(tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "grid.json").write_text("previous")
+    path = tmp_path / "bad.toml"
+    path.write_text(BAD["negative_rod"][0])
+    assert cli.main(["run", str(path), "--out", str(out)]) == 2
+    assert (out / "grid.json").read_text() == "previous"
+    assert sorted(p.name for p in out.iterdir()) == ["grid.json"]
+
+
+def test_rerun_replaces_outputs_in_an_existing_directory(tmp_path):
+    path = tmp_path / "good.toml"
+    path.write_text(GOOD)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "grid.json").write_text("previous")
+    (out / "notes.txt").write_text("mine")
+    assert cli.main(["run", str(path), "--out", str(out), "--quiet"]) == 0
+    assert json.loads((out / "grid.json").read_text())["format"] == "gridkit.grid/1"
+    assert (out / "notes.txt").read_text() == "mine"
+    assert not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]
+
+
+def test_failure_while_writing_leaves_nothing(tmp_path, monkeypatch, capsys):
+    from gridkit import cases
+
+    def broken(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(cases, "_members_csv", lambda grid: "id\n")
+    path = tmp_path / "good.toml"
+    path.write_text(GOOD.replace("[relax]", "[output]\nformats = [\"json\", \"stl\"]\n[relax]"))
+    from gridkit import exchange
+
+    monkeypatch.setattr(exchange, "write", broken)
+    out = tmp_path / "out"
+    assert cli.main(["run", str(path), "--out", str(out), "--quiet"]) == 1
+    assert "internal error: OSError: disk full" in capsys.readouterr().err
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["good.toml"]
+
+
+def test_exchange_formats_are_written(tmp_path):
+    path = tmp_path / "good.toml"
+    path.write_text(GOOD.replace("[relax]", "[output]\nformats = [\"json\", \"obj\"]\n[relax]"))
+    out = tmp_path / "out"
+    assert cli.main(["run", str(path), "--out", str(out), "--quiet"]) == 0
+    assert (out / "grid.obj").stat().st_size > 0
+    assert not (out / "grid.html").exists()  # html was not asked for
+
+
+def test_internal_failure_exits_1_and_debug_shows_the_traceback(tmp_path, monkeypatch, capsys):
+    from gridkit import cases
+
+    def boom(*args, **kwargs):
+        raise RuntimeError("unexpected")
+
+    monkeypatch.setattr(cases, "run_case", boom)
+    path = tmp_path / "good.toml"
+    path.write_text(GOOD)
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err
+    assert "internal error: RuntimeError: unexpected" in err and "Traceback" not in err
+    assert cli.main(["--debug", "run", str(path), "--out", str(tmp_path / "o")]) == 1
+    assert "Traceback" in capsys.readouterr().err
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "o"), "--debug"]) == 1
+    assert "Traceback" in capsys.readouterr().err
+
+
+def test_usage_errors_exit_2(capsys):
+    with pytest.raises(SystemExit) as info:
+        cli.main(["run"])
+    assert info.value.code == 2
+    with pytest.raises(SystemExit) as info:
+        cli.main([])
+    assert info.value.code == 2
+
+
+def test_the_command_exits_2_on_bad_input(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text(BAD["guide_outside"][0])
+    env = dict(os.environ)
+    proc = subprocess.run([str(GRIDKIT), "run", str(path), "--out", str(tmp_path / "o")],
+                          capture_output=True, text=True, env=env, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "guides[0].polyline" in proc.stderr
+    assert not (tmp_path / "o").exists()
