@@ -28,8 +28,8 @@ import io
 import json
 import math
 import os
+import secrets
 import shutil
-import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -217,11 +217,12 @@ def _graded_breakpoints(lo: float, hi: float, spacing: float, edge_spacing: floa
     while h < spacing:
         steps.append(h)
         h *= ratio
-    edge = np.cumsum(steps) if steps else np.zeros(1)
+    edge = np.cumsum(steps) if steps else np.zeros(0)
+    graded = float(edge[-1]) if steps else 0.0
     length = hi - lo
-    middle = length - 2 * edge[-1]
+    middle = length - 2 * graded
     count = max(1, int(math.ceil(middle / spacing - 1e-9)))
-    mid = edge[-1] + np.linspace(0.0, middle, count + 1)
+    mid = graded + np.linspace(0.0, middle, count + 1)
     t = np.concatenate([[0.0], edge, mid[1:-1], length - edge[::-1], [length]]) + lo
     t[0], t[-1] = lo, hi
     return t
@@ -1191,7 +1192,9 @@ def _write_outputs(out: Path, texts: Mapping[str, str],
     parent = out.parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
+        # not tempfile.mkdtemp: its 0700 mode would become the output directory's mode
+        tmp = parent / f".{out.name}.tmp-{secrets.token_hex(6)}"
+        tmp.mkdir()
     except OSError as exc:
         raise CaseError(f"{out}: cannot create the output directory "
                         f"({exc.strerror or exc})") from None

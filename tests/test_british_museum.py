@@ -188,3 +188,14 @@ def test_fit_is_deterministic(bm):
     again = cases._build_british_museum()
     np.testing.assert_array_equal(again.surface.control_points, bm.surface.control_points)
     np.testing.assert_array_equal(again.surface.knots_u, bm.surface.knots_u)
+
+
+@pytest.mark.parametrize(("spacing", "edge"), [(1.0, 0.02), (2.0, 2.0), (1.0, 1.5)])
+def test_graded_breakpoints(spacing, edge):
+    t = cases._graded_breakpoints(-BM_B, BM_B, spacing, edge, 1.4)
+    assert t[0] == -BM_B and t[-1] == BM_B
+    steps = np.diff(t)
+    assert np.all(steps > 0)
+    assert steps.max() <= spacing + 1e-9
+    assert steps[0] == pytest.approx(min(edge, spacing), rel=1e-9) or steps[0] <= spacing
+    np.testing.assert_allclose(steps, steps[::-1], rtol=1e-9, atol=1e-12)  # symmetric grading
