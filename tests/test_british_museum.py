@@ -197,5 +197,9 @@ def test_graded_breakpoints(spacing, edge):
     steps = np.diff(t)
     assert np.all(steps > 0)
     assert steps.max() <= spacing + 1e-9
-    assert steps[0] == pytest.approx(min(edge, spacing), rel=1e-9) or steps[0] <= spacing
+    if edge < spacing:
+        assert steps[0] == pytest.approx(edge, rel=1e-9)  # graded down to the edge spacing
+        assert np.all(steps[1:len(steps) // 2] >= steps[:len(steps) // 2 - 1] - 1e-12)
+    else:
+        np.testing.assert_allclose(steps, steps[0], rtol=1e-9)  # uniform
     np.testing.assert_allclose(steps, steps[::-1], rtol=1e-9, atol=1e-12)  # symmetric grading
