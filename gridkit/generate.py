@@ -1115,7 +1115,7 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
     families: list[GuideFamily] = []
     for k, gf in enumerate(flat_guides):
         try:
-            families.append(advance(gf, rod, region))
+            families.append(advance(gf, rod, region, domain=polygon))
         except GuideError as exc:
             raise GuideError(f"guide {k}: {exc}") from None
     lines = [_Lines.build(_clear_loops(f.polylines(), loops, polygon, rod)) for f in families]

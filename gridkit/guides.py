@@ -36,6 +36,9 @@ _SPACES = ("uv", "flat", "xyz")
 #: curve is sampled densely and a cubic is interpolated through it).
 _MAP_SAMPLES = 129
 
+#: Knot spacing of the least-squares fit of a mapped guide, in lattice cells.
+_FIT_CELLS = 3.0
+
 #: At most this many lines per family side; more means a rod length absurdly small for the
 #: region (``generate`` checks node counts before it gets here).
 _MAX_LINES_PER_SIDE = 20_000
@@ -80,6 +83,37 @@ def _interpolate(points: np.ndarray, name: str) -> NurbsCurve:
     if pts.shape[0] == 2:
         return NurbsCurve.polyline(pts)
     return NurbsCurve.interpolate(pts, degree=min(3, pts.shape[0] - 1))
+
+
+def _cell_size(flattening: Any) -> float:
+    """Mean edge length (m) of the flattened lattice; 0 when unknown."""
+    flat = getattr(flattening, "flat", None)
+    if flat is None:
+        return 0.0
+    flat = np.asarray(flat, float)
+    du = np.linalg.norm(np.diff(flat, axis=0), axis=-1)
+    dv = np.linalg.norm(np.diff(flat, axis=1), axis=-1)
+    return float(0.5 * (du.mean() + dv.mean()))
+
+
+def _smooth_fit(points: np.ndarray, cell: float, name: str) -> NurbsCurve:
+    """Least-squares cubic through a dense sample, knots ``_FIT_CELLS * cell`` apart."""
+    from scipy.interpolate import make_lsq_spline
+
+    pts = _drop_repeats(points, 1e-12 * max(float(np.max(np.ptp(points, axis=0))), 1e-300))
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    length = float(s[-1]) if s.size else 0.0
+    if pts.shape[0] < 16 or not cell > 0 or not length > 0:
+        return _interpolate(points, name)
+    spans = int(min(max(round(length / (_FIT_CELLS * cell)), 1), (pts.shape[0] - 1) // 8))
+    spans = max(spans, 1)
+    inner = np.linspace(0.0, length, spans + 1)[1:-1]
+    knots = np.concatenate([[0.0] * 4, inner, [length] * 4])
+    try:
+        spline = make_lsq_spline(s, pts, knots, 3)
+    except (ValueError, np.linalg.LinAlgError):
+        return _interpolate(points, name)
+    return NurbsCurve(3, knots, np.asarray(spline.c, float))
 
 
 def _curve_sample(curve: NurbsCurve, count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -167,11 +201,17 @@ class Guide:
     def to_flat(self, flattening: Any) -> NurbsCurve:
         """The guide in the flat plane.
 
-        A uv (or pulled-back xyz) guide is sampled densely in uv (``_MAP_SAMPLES`` points),
-        the part inside the surface's uv domain is mapped by ``flattening.to_flat`` and a
-        cubic is interpolated through the mapped points. Mapping a dense sample, rather than
-        the control points, is deliberate: the flattening is piecewise bilinear, so the image
-        of a control polygon is not the control polygon of the image.
+        A uv (or pulled-back xyz) guide is sampled densely in uv (about 8 points per lattice
+        cell it crosses, at least ``_MAP_SAMPLES``), the part inside the surface's uv domain is
+        mapped by ``flattening.to_flat``, and a least-squares cubic B-spline with knots about
+        ``_FIT_CELLS`` lattice cells apart (in flat arc length) is fitted to the mapped points.
+        Mapping a dense sample, rather than the control points, is deliberate: the flattening is
+        piecewise bilinear, so the image of a control polygon is not the control polygon of the
+        image. Fitting rather than interpolating is deliberate too: the bilinear map bends the
+        image slightly at every cell edge, and an interpolant would turn those tiny kinks into
+        curvature spikes that make the advanced offsets fold; the fit stays within millimetres
+        of the mapped guide on the surfaces tested. A guide given in the flat plane is used
+        exactly (interpolated through its points).
 
         Parameters
         ----------
@@ -191,8 +231,15 @@ class Guide:
             if isinstance(self.curve, NurbsCurve):
                 return self.curve
             return _interpolate(np.asarray(self.curve), "Guide (flat)")
-        uv = self.uv_points(flattening)
         (u0, u1), (v0, v1) = flattening.surface.domain
+        # sample density: about 8 points per lattice cell crossed
+        coarse = self.uv_points(flattening)
+        n_u = max(len(getattr(flattening, "u", ())) - 1, 1)
+        n_v = max(len(getattr(flattening, "v", ())) - 1, 1)
+        crossed = (np.sum(np.abs(np.diff(coarse[:, 0]))) * n_u / (u1 - u0)
+                   + np.sum(np.abs(np.diff(coarse[:, 1]))) * n_v / (v1 - v0))
+        count = int(min(max(8 * crossed + 1, _MAP_SAMPLES), 20_001))
+        uv = coarse if count <= _MAP_SAMPLES else self.uv_points(flattening, count)
         tol = 1e-12 * max(u1 - u0, v1 - v0)
         inside = ((uv[:, 0] >= u0 - tol) & (uv[:, 0] <= u1 + tol)
                   & (uv[:, 1] >= v0 - tol) & (uv[:, 1] <= v1 + tol))
@@ -211,7 +258,7 @@ class Guide:
         if not np.all(np.isfinite(flat)):
             raise GuideError("Guide could not be mapped into the flat plane (the flattening "
                              "returned NaN); keep the guide inside the surface's uv domain")
-        return _interpolate(flat, "Guide (mapped to the flat plane)")
+        return _smooth_fit(flat, _cell_size(flattening), "Guide (mapped to the flat plane)")
 
 
 # ----------------------------------------------------------------------------------------
@@ -366,7 +413,7 @@ def _exit_length(origin: np.ndarray, direction: np.ndarray,
 
 
 def advance(guide_flat: NurbsCurve, rod_length: float,
-            region: tuple[float, float, float, float]) -> GuideFamily:
+            region: tuple[float, float, float, float], *, domain: Any = None) -> GuideFamily:
     """Cover ``region`` with guide-lines advanced from ``guide_flat`` by ``rod_length``.
 
     Lines are generated on both sides of the guide by moving each control point of the
@@ -387,6 +434,11 @@ def advance(guide_flat: NurbsCurve, rod_length: float,
         l (m), > 0.
     region : (xmin, ymin, xmax, ymax)
         Box to cover, in the flat plane (the bounds of the flattened trimming loops).
+    domain : shapely geometry, optional
+        The flattened trimmed domain. When given, folds and self-crossings are reported only
+        where they come within ``l`` of it: a line that folds inside a hole (the concave side
+        of a guide bending round a hole) is trimmed away there and does no harm. Without it
+        the whole region box counts.
 
     Returns
     -------
@@ -440,19 +492,30 @@ def advance(guide_flat: NurbsCurve, rod_length: float,
 
     # folds: the parallel curve C + d N has speed |C'| (1 - d kappa); it cusps where
     # d kappa >= 1 (offset beyond the radius of curvature on the concave side)
-    inside = np.all((body >= np.array(grown[:2])) & (body <= np.array(grown[2:])), axis=2)
-    fold = (dist[:, None] * kappa[None, :] >= 1.0 - 1e-9) & inside
+    fold = dist[:, None] * kappa[None, :] >= 1.0 - 1e-9
     fold[side] = False
-    bad = np.flatnonzero(fold[keep].any(axis=1))
-    if bad.size:
-        k = int(keep[bad[0]])
-        j = int(np.flatnonzero(fold[k])[0])
-        x, y = points[j]
-        raise GuideError(
-            f"guide-line offset {int(ks[k]):+d} ({abs(dist[k]):.4g} m) folds on itself near flat "
-            f"({x:.4g}, {y:.4g}): the radius of curvature there is {1 / abs(kappa[j]):.4g} m, "
-            "less than the offset; use a less curved guide or a smaller region")
-    clipped = shapely.clip_by_rect(geoms[keep], *grown)
+    fold[~np.isin(np.arange(ks.size), keep)] = False
+    near = None
+    if domain is not None:
+        near = shapely.buffer(domain, rod)
+    cand = np.argwhere(fold)
+    if cand.size:
+        at = body[cand[:, 0], cand[:, 1]]
+        if near is not None:
+            hit = shapely.contains_xy(near, at[:, 0], at[:, 1])
+        else:
+            hit = np.all((at >= np.array(grown[:2])) & (at <= np.array(grown[2:])), axis=1)
+        if np.any(hit):
+            k, j = (int(x) for x in cand[np.flatnonzero(hit)[0]])
+            x, y = body[k, j]
+            raise GuideError(
+                f"guide-line offset {int(ks[k]):+d} ({abs(dist[k]):.4g} m) folds on itself near "
+                f"flat ({x:.4g}, {y:.4g}): the guide's radius of curvature there is "
+                f"{1 / abs(kappa[j]):.4g} m, less than the offset; use a less curved guide")
+    if near is not None:
+        clipped = shapely.intersection(geoms[keep], near)
+    else:
+        clipped = shapely.clip_by_rect(geoms[keep], *grown)
     simple = shapely.is_simple(clipped)
     if not np.all(simple):
         k = int(keep[np.flatnonzero(~simple)[0]])

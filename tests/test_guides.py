@@ -156,6 +156,17 @@ def test_advance_detects_fold_and_names_the_line() -> None:
         advance(guide, 2.0, (0.0, 0.0, 40.0, 40.0))
 
 
+def test_advance_reports_folds_only_near_the_domain() -> None:
+    guide = NurbsCurve.interpolate(np.array([[15.0, 20.0], [20.0, 25.0], [25.0, 20.0]]))
+    region = (0.0, 0.0, 40.0, 40.0)
+    with pytest.raises(GuideError, match="folds on itself"):
+        advance(guide, 2.0, region, domain=shapely.box(*region))
+    # the folded (reversed) parts lie under the arc, around (20, 20) and beyond; a domain that
+    # keeps 2 m clear of them (here a strip along the top) accepts the family
+    fam = advance(guide, 2.0, region, domain=shapely.box(0.0, 38.0, 40.0, 40.0))
+    assert len(fam.lines) > 10
+
+
 def test_advance_detects_self_crossing_guide() -> None:
     loop = np.array([[0.0, 0.0], [10.0, 10.0], [10.0, 0.0], [0.0, 10.0]])
     guide = NurbsCurve.polyline(loop)
