@@ -264,3 +264,17 @@ def test_the_command_exits_2_on_bad_input(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "guides[0].polyline" in proc.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_html_falls_back_to_a_minimal_figure_without_viz(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "gridkit.viz", None)  # import gridkit.viz -> ImportError
+    import gridkit
+
+    monkeypatch.delattr(gridkit, "viz", raising=False)
+    path = tmp_path / "good.toml"
+    path.write_text(GOOD)
+    out = tmp_path / "out"
+    assert cli.main(["run", str(path), "--out", str(out)]) == 0
+    assert "grid.html is a minimal plotly view" in capsys.readouterr().out
+    html = (out / "grid.html").read_text()
+    assert "members" in html and "plotly" in html.lower()
