@@ -1009,8 +1009,8 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
 
     Parameters
     ----------
-    trimmed : gridkit.trim.TrimmedSurface
-        The surface with its outer loop and holes.
+    trimmed : gridkit.trim.TrimmedSurface or gridkit.nurbs.NurbsSurface
+        The surface with its outer loop and holes (a bare surface means its whole domain).
     guides : Guide, NurbsCurve, (k, 2) array, or a sequence of one or two of them
         Designer guide-lines; bare curves / arrays are in uv. Two guides give the
         quadrilateral pattern (crossings of the two families), one guide the single-family
@@ -1061,14 +1061,22 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
             or max_nodes < 1:
         raise GenerateError(f"max_nodes must be a positive integer, got {max_nodes!r}")
     guide_list = _as_guides(guides)
-    if not hasattr(trimmed, "loops") or not hasattr(trimmed, "surface"):
-        raise GenerateError("generate needs a TrimmedSurface (gridkit.trim); wrap a bare "
-                            "surface with TrimmedSurface(surface)")
+    from gridkit.nurbs import NurbsSurface
+    from gridkit.trim import TrimmedSurface
+
+    if isinstance(trimmed, NurbsSurface):
+        trimmed = TrimmedSurface(trimmed)               # the whole domain, no holes
+    if not isinstance(trimmed, TrimmedSurface):
+        raise GenerateError(f"generate needs a TrimmedSurface (or a NurbsSurface), got "
+                            f"{type(trimmed).__name__}")
 
     if flattening is None:
         from gridkit.flatten import flatten
 
         flattening = flatten(trimmed, resolution=resolution)
+    elif not (getattr(flattening, "surface", None) == trimmed.surface):
+        raise GenerateError("the flattening given is of another surface; flatten this "
+                            "TrimmedSurface (or leave flattening=None)")
     surface = trimmed.surface
     curves = list(trimmed.loops)
 

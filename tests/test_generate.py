@@ -297,6 +297,17 @@ def test_bad_options(roof) -> None:
         generate(trimmed, [GU, GV], 2.0, max_nodes=0, flattening=fl)
 
 
+def test_bare_surface_and_foreign_flattening(roof) -> None:
+    trimmed, fl = roof
+    surface = plane(20.0, 10.0)
+    grid = generate(surface, [GU, GV], 2.0)
+    check_grid(grid, TrimmedSurface(surface), 2.0)
+    with pytest.raises(GenerateError, match="another surface"):
+        generate(surface, [GU, GV], 2.0, flattening=fl)
+    with pytest.raises(GenerateError, match="TrimmedSurface"):
+        generate("roof", [GU, GV], 2.0)
+
+
 def test_generation_is_deterministic(roof) -> None:
     trimmed, fl = roof
     a = generate(trimmed, [GU, GV], 3.0, flattening=fl)
