@@ -270,7 +270,8 @@ def test_html_falls_back_to_a_minimal_figure_without_viz(tmp_path, monkeypatch, 
     monkeypatch.setitem(sys.modules, "gridkit.viz", None)  # import gridkit.viz -> ImportError
     import gridkit
 
-    monkeypatch.delattr(gridkit, "viz", raising=False)
+    if "viz" in vars(gridkit):  # a submodule attribute left by an earlier import
+        monkeypatch.delattr(gridkit, "viz")
     path = tmp_path / "good.toml"
     path.write_text(GOOD)
     out = tmp_path / "out"
