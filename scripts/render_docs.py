@@ -32,13 +32,11 @@ from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection  # noq
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gridkit.cases import load_case  # noqa: E402
+from gridkit.cases import load_case, run_case  # noqa: E402
 from gridkit.flatten import flatten  # noqa: E402
 from gridkit.generate import generate  # noqa: E402
 from gridkit.grid import EDGE_A, EDGE_B, EDGE_BOUNDARY, EDGE_DIAGONAL  # noqa: E402
 from gridkit.guides import advance  # noqa: E402
-from gridkit.metrics import measure  # noqa: E402
-from gridkit.relax import relax  # noqa: E402
 
 ROLE_COLOURS = {EDGE_A: "#1f77b4", EDGE_B: "#2ca02c", EDGE_DIAGONAL: "#ff7f0e"}
 OUTER, HOLES = "#1b1b1b", "#8b1a9b"
@@ -70,7 +68,7 @@ def _equal_3d(ax, pts, z_exaggeration=1.0):
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     span = hi - lo
     ax.set_box_aspect((span[0], span[1], max(span[2] * z_exaggeration, 0.05 * span.max())),
-                      zoom=1.1)
+                      zoom=1.0)
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_zlim(lo[2], hi[2])
@@ -218,53 +216,57 @@ def render_method(out):
     save(fig, out, "method_grid")
 
 
+def _run(path):
+    """run_case into a temporary folder (the case's guide smoothing included)."""
+    import tempfile
+
+    case = _case(path)
+    with tempfile.TemporaryDirectory() as tmp:
+        return case, run_case(case, tmp)
+
+
 def render_relaxation(out):
-    """Figs 20-22: a coarse distorted grid relaxed with the paper's parameters."""
-    case = _case("relaxation_example/relaxation_example.toml")
-    grid = generate(case.trimmed, case.guides, case.rod_length, pattern=case.pattern)
-    result = relax(grid, case.trimmed, case.relax_params)
-    before = measure(grid)["delta"]
-    after = measure(result.grid)["delta"]
-    fig = plt.figure(figsize=(14, 4.5))
+    """Figs 20-22: a coarse distorted grid relaxed with the paper's case-study parameters."""
+    case, run = _run("relaxation_example/relaxation_example.toml")
+    grid, relaxed, history = run["grid_unrelaxed"], run["grid"], run["relax"].history
+    before, after = run["metrics"]["before"]["delta"], run["metrics"]["after"]["delta"]
+    fig = plt.figure(figsize=(15, 4.6))
     span = max(1.0, float(np.percentile(np.abs(100 * (grid.edge_lengths() - grid.rod_length)
                                                      / grid.rod_length), 98)))
-    for k, (g, title) in enumerate(((grid, f"initial grid, delta = {before:.3f} m"),
-                                    (result.grid, f"relaxed, delta = {after:.3f} m"))):
+    for k, (g, title) in enumerate(((grid, f"initial grid (Fig 21), delta = {before:.3f} m"),
+                                    (relaxed, f"relaxed, delta = {after:.3f} m"))):
         ax = fig.add_subplot(1, 3, k + 1, projection="3d")
-        mappable = draw_grid_3d(ax, g, case.trimmed, span=span)
-        ax.set_title(title + (" (Fig 21)" if k else ""))
+        mappable = draw_grid_3d(ax, g, case.trimmed, span=span, lw=1.2)
+        ax.set_title(title)
     fig.colorbar(mappable, ax=fig.axes[:2], shrink=0.6, label="l_i - l (% of l)")
     ax = fig.add_subplot(1, 3, 3)
-    draw_history(ax, result.history)
-    ax.set_title("delta against iteration (Fig 22)")
+    draw_history(ax, history)
+    ax.set_title(f"delta against iteration (Fig 22), l = {case.rod_length:g} m")
     save(fig, out, "relaxation")
 
 
 def render_british_museum(out):
-    """The README picture and the case 1 steps (Figs 25-31)."""
-    case = _case("british_museum/case1_quad.toml")
-    trimmed = case.trimmed
-    flattening = flatten(trimmed)
-    quad = generate(trimmed, case.guides, case.rod_length, flattening=flattening)
-    tri = quad.triangulate()
-    relaxed = relax(tri, trimmed, case.relax_params)
-    m = measure(relaxed.grid)
+    """The README picture (case 1, relaxed triangles) and the flat plane (Figs 24-26)."""
+    case, run = _run("british_museum/case1_triangle.toml")
+    _, quad_run = _run("british_museum/case1_quad.toml")
+    relaxed, trimmed = run["grid"], case.trimmed
+    m = run["metrics"]["after"]
 
     fig = plt.figure(figsize=(10, 6.5))
     ax = fig.add_subplot(projection="3d")
-    mappable = draw_grid_3d(ax, relaxed.grid, trimmed, z_exaggeration=2.0, lw=0.5)
+    mappable = draw_grid_3d(ax, relaxed, trimmed, z_exaggeration=2.0, lw=0.5)
     ax.view_init(elev=38, azim=-62)
     fig.colorbar(mappable, ax=ax, shrink=0.5, label="l_i - l (% of l)")
     ax.set_title(f"British Museum Great Court, case 1: relaxed triangular grid, "
-                 f"l = {case.rod_length:g} m\n{relaxed.grid.n_nodes} nodes, "
-                 f"{relaxed.grid.n_edges} members, delta = {m['delta']:.3f} m "
-                 f"(height x2)")
+                 f"l = {case.rod_length:g} m\n{relaxed.n_nodes} nodes, {relaxed.n_edges} "
+                 f"members, delta = {m['delta']:.3f} m (heights x2)")
     save(fig, out, "british_museum")
 
-    fig, axes = plt.subplots(1, 2, figsize=(12, 6))
+    flattening = quad_run["flattening"]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 7))
     draw_flat(axes[0], flattening)
     axes[0].set_title("flattened complete surface and trimming loops (Fig 24)")
-    draw_flat(axes[1], flattening, grid=quad, lattice=False)
+    draw_flat(axes[1], flattening, grid=quad_run["grid_unrelaxed"], lattice=False)
     axes[1].set_title("case 1 quadrilateral grid in the flat plane (Figs 25-26)")
     save(fig, out, "british_museum_flat")
 
