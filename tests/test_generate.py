@@ -205,6 +205,12 @@ def test_round_hole_quad_and_triangle() -> None:
     grid = generate(trimmed, guides, 1.5)
     check_grid(grid, trimmed, 1.5)
     assert np.any(grid.node_loops == 1)
+    # without merging, lines passing close to boundary crossings leave short rods; the
+    # default merge removes every member under 0.3 l and keeps boundary nodes on the loops
+    raw = generate(trimmed, guides, 1.5, merge_tolerance=0.0)
+    assert np.sum(raw.edge_lengths() < 0.45) > 0
+    assert np.sum(grid.edge_lengths() < 0.45) == 0
+    assert grid.n_nodes < raw.n_nodes
     tri = generate(trimmed, guides, 1.5, pattern="triangle")
     assert tri.n_nodes == grid.n_nodes
     assert all(len(f) == 3 for f in tri.faces)
