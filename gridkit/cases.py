@@ -1400,8 +1400,10 @@ def run_case(case: Case, out_dir: str | os.PathLike[str],
         for f in wanted:
             name = "grid" + _EXCHANGE_FORMATS[f]
 
-            def write(path: Path, _grid: Grid = grid) -> None:
-                exchange.write(_grid, path)
+            def write(path: Path, _grid: Grid = grid, _fmt: str = f) -> None:
+                # CAD formats carry the design surface too (a trimmed B-spline face)
+                surface = case.trimmed if _fmt in ("step", "iges", "brep") else None
+                exchange.write(_grid, path, surface=surface)
 
             exports.append((name, write))
     t = time.perf_counter()

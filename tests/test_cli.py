@@ -279,3 +279,20 @@ def test_html_falls_back_to_a_minimal_figure_without_viz(tmp_path, monkeypatch, 
     assert "grid.html is a minimal plotly view" in capsys.readouterr().out
     html = (out / "grid.html").read_text()
     assert "members" in html and "plotly" in html.lower()
+
+
+def test_cad_round_trip_through_case_files(tmp_path):
+    """Export a grid with its design surface to STEP, then run a case whose surface.file (a
+    relative path) is that STEP file: the surface and its loops come back from the CAD file."""
+    (tmp_path / "a").mkdir()
+    first = tmp_path / "a" / "export.toml"
+    first.write_text(GOOD.replace("[relax]", "[output]\nformats = [\"json\", \"step\"]\n[relax]"))
+    assert cli.main(["run", str(first), "--out", str(tmp_path / "a" / "out"), "--quiet"]) == 0
+    (tmp_path / "b" / "cad").mkdir(parents=True)
+    os.replace(tmp_path / "a" / "out" / "grid.step", tmp_path / "b" / "cad" / "roof.step")
+    second = tmp_path / "b" / "from_step.toml"
+    second.write_text(GOOD.replace("builtin = \"relaxation_example\"", "file = \"cad/roof.step\""))
+    assert cli.main(["run", str(second), "--out", str(tmp_path / "b" / "out"), "--quiet"]) == 0
+    grid, _ = _check_outputs(tmp_path / "b" / "out", second)
+    original = load_case(first).trimmed
+    np.testing.assert_allclose(original.surface.evaluate(grid.uv), grid.xyz, atol=1e-6)
