@@ -565,6 +565,8 @@ class Case:
         Knot spacing (m) of the least-squares cubic that replaces each guide once mapped to the
         flat plane (0: never); ``"auto"``: only if the guide as mapped folds when advanced
         (see :func:`run_case`).
+    surface_file : pathlib.Path or None
+        The CAD file the surface was read from (``surface.file``), if any.
     """
 
     name: str
@@ -580,6 +582,7 @@ class Case:
     resolution: tuple[int, int] | None = None
     description: str = field(default="")
     guide_smoothing: str | float = "auto"
+    surface_file: Path | None = None
 
 
 class _Ctx:
@@ -718,6 +721,14 @@ def _parse_nurbs_surface(ctx: _Ctx, table: Mapping[str, Any]) -> NurbsSurface:
         raise _wrap(ctx, "surface", exc) from None
 
 
+def _surface_file_path(ctx: _Ctx, table: Mapping[str, Any]) -> Path | None:
+    """The resolved ``surface.file`` of an already validated [surface] table, or None."""
+    if "file" not in table:
+        return None
+    path = Path(table["file"]).expanduser()
+    return path if path.is_absolute() else ctx.base / path
+
+
 def _parse_surface(ctx: _Ctx, value: Any) -> TrimmedSurface:
     from gridkit.trim import TrimmedSurface
 
@@ -745,9 +756,8 @@ def _parse_surface(ctx: _Ctx, value: Any) -> TrimmedSurface:
         face = None
         if "face" in table:
             face = _integer(ctx, table["face"], "surface.face", 0)
-        path = Path(raw).expanduser()
-        if not path.is_absolute():
-            path = ctx.base / path
+        path = _surface_file_path(ctx, table)
+        assert path is not None
         if path.suffix.lower() not in _SURFACE_FILE_SUFFIXES:
             raise ctx.error("surface.file", f"{raw!r} is not a STEP, IGES or BREP file; valid "
                             "suffixes: " + ", ".join(_SURFACE_FILE_SUFFIXES))
@@ -1057,13 +1067,15 @@ def case_from_dict(data: Mapping[str, Any], path: str | os.PathLike[str] | None 
     relax_enabled, relax_params = _parse_relax(ctx, data.get("relax"))
     formats = _parse_output(ctx, data.get("output"))
     trimmed = _parse_surface(ctx, data["surface"])
+    surface_file = _surface_file_path(ctx, data["surface"])
     if "boundary" in data:
         trimmed = _parse_boundary(ctx, data["boundary"], trimmed)
     guides = _parse_guides(ctx, data["guides"], trimmed)
     return Case(name=name, path=ctx.path, trimmed=trimmed, guides=guides, rod_length=rod,
                 pattern=pattern, relax_enabled=relax_enabled, relax_params=relax_params,
                 output_formats=formats, merge_tolerance=merge, resolution=resolution,
-                description=description, guide_smoothing=smoothing)
+                description=description, guide_smoothing=smoothing,
+                surface_file=surface_file)
 
 
 def load_case(path: str | os.PathLike[str]) -> Case:
@@ -1326,14 +1338,19 @@ def run_case(case: Case, out_dir: str | os.PathLike[str],
     from gridkit.metrics import measure
 
     out = Path(out_dir)
-    if case.path is not None:
+    outputs = {*_CORE_FILES, "grid.html", "grid_unrelaxed.json",
+               *("grid" + _EXCHANGE_FORMATS[f] for f in case.output_formats
+                 if f in _EXCHANGE_FORMATS)}
+    for what, source in (("case file", case.path), ("surface file", case.surface_file)):
+        if source is None:
+            continue
         try:
-            if case.path.resolve().parent == out.resolve() and case.path.name in (
-                    *_CORE_FILES, "grid.html", "grid_unrelaxed.json"):
-                raise CaseError(f"{case.path}: the output would overwrite the case file; "
-                                "choose another --out directory")
+            clash = source.resolve().parent == out.resolve() and source.name in outputs
         except OSError:
-            pass
+            clash = False
+        if clash:
+            raise CaseError(f"{source}: the outputs would overwrite the {what}; choose another "
+                            "--out directory")
     timings: dict[str, float] = {}
     t = time.perf_counter()
     flattening = flatten(case.trimmed, resolution=case.resolution)

@@ -296,3 +296,13 @@ def test_cad_round_trip_through_case_files(tmp_path):
     grid, _ = _check_outputs(tmp_path / "b" / "out", second)
     original = load_case(first).trimmed
     np.testing.assert_allclose(original.surface.evaluate(grid.uv), grid.xyz, atol=1e-6)
+
+
+def test_outputs_never_overwrite_the_inputs(tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    case = out / "grid.json"  # a case file named like an output, inside --out
+    case.write_text(GOOD)
+    assert cli.main(["run", str(case), "--out", str(out)]) == 2
+    assert "would overwrite the case file" in capsys.readouterr().err
+    assert case.read_text() == GOOD
