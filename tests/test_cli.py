@@ -306,3 +306,19 @@ def test_outputs_never_overwrite_the_inputs(tmp_path, capsys):
     assert cli.main(["run", str(case), "--out", str(out)]) == 2
     assert "would overwrite the case file" in capsys.readouterr().err
     assert case.read_text() == GOOD
+
+
+def test_relaxation_off(tmp_path, capsys):
+    path = tmp_path / "plain.toml"
+    path.write_text(GOOD.replace("enabled = true", "enabled = false"))
+    out = tmp_path / "out"
+    assert cli.main(["run", str(path), "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert captured.out.count("relaxed") == captured.out.count("unrelaxed") == 1
+    assert "relaxing [" not in captured.err
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["after"] is None and metrics["relax"] is None
+    assert not (out / "grid_unrelaxed.json").exists()
+    grid = Grid.from_json((out / "grid.json").read_text())
+    assert metrics["before"]["delta"] == pytest.approx(  # eq (20), metres
+        float(np.sqrt(np.mean((grid.edge_lengths() - 3.0) ** 2))), rel=1e-9)
