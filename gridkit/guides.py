@@ -335,34 +335,45 @@ def _check_rod_length(rod_length: Any) -> float:
     return rod
 
 
-def _smooth_sample(curve: NurbsCurve, rod_length: float
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Dense sample of a smooth flat curve: points, unit tangents, signed curvature.
-
-    The sample spacing is at most ``l / 8`` and at most 1/20 of the smallest radius of
-    curvature, so chord errors are far below the 1% spacing tolerance.
-    """
-    t0, t1 = curve.domain
-    t = np.linspace(t0, t1, 257)
+def _sample_curve(curve: NurbsCurve, count: int
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Points, unit tangents, signed curvature and speed at ``count`` uniform parameters."""
+    t = np.linspace(*curve.domain, count)
     d = curve.derivatives(t, order=2)
-    length = float(np.sum(np.linalg.norm(np.diff(d[:, 0], axis=0), axis=1)))
-    for _ in range(3):
-        speed = np.linalg.norm(d[:, 1], axis=1)
-        kappa = (d[:, 1, 0] * d[:, 2, 1] - d[:, 1, 1] * d[:, 2, 0]) / np.maximum(speed, 1e-300) ** 3
-        kmax = float(np.max(np.abs(kappa)))
-        step = min(rod_length / 8.0, 0.05 / kmax if kmax > 0 else math.inf)
-        count = int(min(max(math.ceil(length / step) + 1, 65), 40_001))
-        if count <= t.size:
-            break
-        t = np.linspace(t0, t1, count)
-        d = curve.derivatives(t, order=2)
     speed = np.linalg.norm(d[:, 1], axis=1)
-    if np.any(speed <= 1e-14 * max(length, 1e-300)):
+    kappa = (d[:, 1, 0] * d[:, 2, 1] - d[:, 1, 1] * d[:, 2, 0]) / np.maximum(speed, 1e-300) ** 3
+    return d[:, 0], d[:, 1] / np.maximum(speed, 1e-300)[:, None], kappa, speed
+
+
+#: Chord error allowed when a guide (and so each offset line) is replaced by a polyline, as
+#: a fraction of the rod length.
+_CHORD_TOLERANCE = 1e-4
+
+
+def _smooth_sample(curve: NurbsCurve, rod_length: float
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Polyline sample of a smooth flat curve, plus a finer sample for the fold check.
+
+    The polyline's spacing h is at most ``l / 2`` and keeps the chord error h^2 kappa / 8
+    below ``_CHORD_TOLERANCE * l`` at the largest curvature, so consecutive offset lines stay
+    ``l`` apart to far better than 1%. Returns the polyline points, unit tangents and signed
+    curvatures, and the fine sample's curvatures and points (for :func:`advance`'s fold test,
+    which must not miss a short tight bend between polyline vertices).
+    """
+    fine_pts, fine_tan, fine_kappa, fine_speed = _sample_curve(curve, 2049)
+    t0, t1 = curve.domain
+    length = float(np.sum(np.linalg.norm(np.diff(fine_pts, axis=0), axis=1)))
+    if np.any(fine_speed <= 1e-14 * max(length, 1e-300) / max(t1 - t0, 1e-300)):
         raise GuideError("the guide-line has a stationary point (zero tangent); give a guide "
                          "with a regular parametrisation")
-    tangents = d[:, 1] / speed[:, None]
-    kappa = (d[:, 1, 0] * d[:, 2, 1] - d[:, 1, 1] * d[:, 2, 0]) / speed ** 3
-    return d[:, 0], tangents, kappa
+    kmax = float(np.max(np.abs(fine_kappa)))
+    step = rod_length / 2.0
+    if kmax > 0:
+        step = min(step, math.sqrt(8.0 * _CHORD_TOLERANCE * rod_length / kmax))
+    count = int(min(max(math.ceil(float(np.max(fine_speed)) * (t1 - t0) / step) + 1, 33),
+                    40_001))
+    points, tangents, kappa, _ = _sample_curve(curve, count)
+    return points, tangents, kappa, fine_pts, np.column_stack([fine_tan, fine_kappa])
 
 
 def offset_points(points: np.ndarray, tangents: np.ndarray, distances: np.ndarray) -> np.ndarray:
@@ -418,12 +429,12 @@ def advance(guide_flat: NurbsCurve, rod_length: float,
 
     Lines are generated on both sides of the guide by moving each control point of the
     preceding line by ``l`` along the curve normal (:func:`offset_points`), until a line no
-    longer meets the region (Figs 15-16). The smooth guide is first sampled densely (spacing
-    <= l/8 and <= 1/20 of the smallest radius of curvature) and the sample is used as the
-    control polygon of a degree-1 curve: advancing the control points of a coarse cubic would
-    not keep curved lines ``l`` apart. A line whose tangent ray at an end still meets the region is
-    extended along that tangent line until it has left the region (plus ``l``), as the paper
-    does for guides too short to reach the boundary.
+    longer meets the region (Figs 15-16). The smooth guide is first sampled (spacing <= l/2,
+    chord error <= 1e-4 l) and the sample is used as the control polygon of a degree-1
+    curve: advancing the control points of a coarse cubic would not keep curved lines ``l``
+    apart. A line whose tangent ray at an end still meets the region is extended along that
+    tangent line until it has left the region (plus ``l``), as the paper does for guides too
+    short to reach the boundary.
 
     Parameters
     ----------
@@ -458,7 +469,8 @@ def advance(guide_flat: NurbsCurve, rod_length: float,
     curve = guide_flat
     if curve.degree == 1 and curve.count > 2:
         curve = _interpolate(np.asarray(curve.control_points), "guide")
-    points, tangents, kappa = _smooth_sample(curve, rod)
+    points, tangents, kappa, fine_pts, fine = _smooth_sample(curve, rod)
+    fine_tan, fine_kappa = fine[:, :2], fine[:, 2]
 
     # candidate offsets: enough to sweep the union of the guide's and the region's boxes
     lo = np.minimum(points.min(axis=0), box[:2])
@@ -492,7 +504,8 @@ def advance(guide_flat: NurbsCurve, rod_length: float,
 
     # folds: the parallel curve C + d N has speed |C'| (1 - d kappa); it cusps where
     # d kappa >= 1 (offset beyond the radius of curvature on the concave side)
-    fold = dist[:, None] * kappa[None, :] >= 1.0 - 1e-9
+    # (tested on the fine sample, so a short tight bend between polyline vertices counts)
+    fold = dist[:, None] * fine_kappa[None, :] >= 1.0 - 1e-9
     fold[side] = False
     fold[~np.isin(np.arange(ks.size), keep)] = False
     near = None
@@ -500,18 +513,20 @@ def advance(guide_flat: NurbsCurve, rod_length: float,
         near = shapely.buffer(domain, rod)
     cand = np.argwhere(fold)
     if cand.size:
-        at = body[cand[:, 0], cand[:, 1]]
+        fine_normal = np.stack([-fine_tan[:, 1], fine_tan[:, 0]], axis=1)
+        at = fine_pts[cand[:, 1]] + dist[cand[:, 0], None] * fine_normal[cand[:, 1]]
         if near is not None:
             hit = shapely.contains_xy(near, at[:, 0], at[:, 1])
         else:
             hit = np.all((at >= np.array(grown[:2])) & (at <= np.array(grown[2:])), axis=1)
         if np.any(hit):
-            k, j = (int(x) for x in cand[np.flatnonzero(hit)[0]])
-            x, y = body[k, j]
+            first = int(np.flatnonzero(hit)[0])
+            k, j = (int(x) for x in cand[first])
+            x, y = at[first]
             raise GuideError(
                 f"guide-line offset {int(ks[k]):+d} ({abs(dist[k]):.4g} m) folds on itself near "
                 f"flat ({x:.4g}, {y:.4g}): the guide's radius of curvature there is "
-                f"{1 / abs(kappa[j]):.4g} m, less than the offset; use a less curved guide")
+                f"{1 / abs(fine_kappa[j]):.4g} m, less than the offset; use a less curved guide")
     if near is not None:
         clipped = shapely.intersection(geoms[keep], near)
     else:
