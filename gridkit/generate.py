@@ -1084,7 +1084,11 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
     coarse = [_sample_loop(c, flattening, 64) for c in curves]
     area = abs(_ring_area(coarse[0].flat)) - sum(abs(_ring_area(lp.flat)) for lp in coarse[1:])
     perimeter = sum(float(lp.arc[-1]) for lp in coarse)
-    estimate = max(area, 0.0) / rod ** 2 + perimeter / rod
+    estimate = max(area, 0.0) / rod / rod + perimeter / rod      # inf for absurdly small l
+    span = float(np.hypot(*np.ptp(np.concatenate([lp.flat for lp in coarse]), axis=0)))
+    if rod > span:
+        raise GenerateError(f"rod_length {rod} m is larger than the trimmed domain "
+                            f"({span:.4g} m across); use a rod length below {span:.4g} m")
     if estimate > max_nodes:
         raise GenerateError(f"rod_length {rod} m would give about {estimate:.3g} nodes on this "
                             f"surface (flattened area {area:.4g} m^2), more than max_nodes = "

@@ -274,6 +274,10 @@ def test_absurdly_small_rod_length_is_refused_before_work(roof) -> None:
         generate(trimmed, [GU, GV], 1e-3, flattening=fl)
     with pytest.raises(GenerateError, match="max_nodes"):
         generate(trimmed, [GU, GV], 2.0, flattening=fl, max_nodes=100)
+    with pytest.raises(GenerateError, match="max_nodes"):
+        generate(trimmed, [GU, GV], 1e-200, flattening=fl)
+    with pytest.raises(GenerateError, match="larger than the trimmed domain"):
+        generate(trimmed, [GU, GV], 1e300, flattening=fl)
 
 
 def test_bad_guides(roof) -> None:
