@@ -133,7 +133,7 @@ def _polyline_dense(points: np.ndarray, count: int) -> np.ndarray:
 # ----------------------------------------------------------------------------------------
 # Guide
 # ----------------------------------------------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Guide:
     """A designer's guide-line.
 
@@ -177,6 +177,20 @@ class Guide:
         if not length > 1e-12 * max(scale, 1.0):
             raise GuideError("Guide curve is degenerate (zero length); a guide-line needs at "
                              "least two distinct points")
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Guide):
+            return NotImplemented
+        if self.space != other.space or type(self.curve) is not type(other.curve):
+            return False
+        if isinstance(self.curve, NurbsCurve):
+            return self.curve == other.curve
+        return bool(np.array_equal(self.curve, other.curve))
+
+    def __hash__(self) -> int:
+        if isinstance(self.curve, NurbsCurve):
+            return hash((self.space, self.curve))
+        return hash((self.space, self.curve.shape, self.curve.tobytes()))
 
     # ------------------------------------------------------------------------------------
     def uv_points(self, flattening: Any, count: int = _MAP_SAMPLES) -> np.ndarray:
@@ -264,7 +278,7 @@ class Guide:
 # ----------------------------------------------------------------------------------------
 # GuideFamily and advancing
 # ----------------------------------------------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class GuideFamily:
     """A family of guide-lines in the flat plane, ``rod_length`` apart.
 
@@ -302,6 +316,17 @@ class GuideFamily:
         object.__setattr__(self, "lines", lines)
         object.__setattr__(self, "offsets", offsets)
         object.__setattr__(self, "rod_length", rod)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, GuideFamily):
+            return NotImplemented
+        return (self.rod_length == other.rod_length
+                and np.array_equal(self.offsets, other.offsets)
+                and len(self.lines) == len(other.lines)
+                and all(a == b for a, b in zip(self.lines, other.lines, strict=True)))
+
+    def __hash__(self) -> int:
+        return hash((self.rod_length, self.offsets.tobytes(), self.lines))
 
     def polylines(self) -> tuple[np.ndarray, ...]:
         """The lines as ``(n_i, 2)`` point arrays (dense samples for curved lines)."""

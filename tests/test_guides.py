@@ -81,6 +81,20 @@ def test_guide_validation() -> None:
     assert not g.curve.flags.writeable
 
 
+def test_guide_and_family_value_semantics() -> None:
+    a = Guide(np.array([[0.0, 0.0], [1.0, 0.5]]))
+    b = Guide([[0.0, 0.0], [1.0, 0.5]])
+    c = Guide(np.array([[0.0, 0.0], [1.0, 0.6]]))
+    assert a == b and hash(a) == hash(b) and a != c
+    assert Guide(a.curve, "flat") != a
+    curve = NurbsCurve.polyline(np.array([[0.0, 0.0], [3.0, 1.0]]))
+    assert Guide(curve) == Guide(curve)
+    f1 = advance(curve, 1.0, (0, 0, 5, 5))
+    f2 = advance(curve, 1.0, (0, 0, 5, 5))
+    assert f1 == f2 and hash(f1) == hash(f2)
+    assert f1 != advance(curve, 1.5, (0, 0, 5, 5))
+
+
 def test_flat_guide_to_flat_without_flattening() -> None:
     g = Guide(np.array([[0.0, 0.0], [5.0, 1.0], [10.0, 0.0]]), space="flat")
     c = g.to_flat(None)
