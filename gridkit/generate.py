@@ -1042,9 +1042,34 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
     Raises
     ------
     GenerateError
-        Bad rod length, pattern, merge tolerance or max_nodes; too many nodes; empty grid.
+        Bad rod length (not positive and finite, larger than the domain, or so small that
+        the node estimate exceeds ``max_nodes``), pattern, merge tolerance or max_nodes; a
+        flattening of another surface; an empty grid.
     GuideError
-        Degenerate guides, guides outside the domain, parallel guides, folding offsets.
+        Degenerate guides, guides outside the domain, nearly parallel guides (< 10 deg),
+        offsets that fold inside the domain.
+
+    Notes
+    -----
+    Choices where the paper is silent:
+
+    - ``rod_length`` is the spacing of the lines of a family (the paper advances by l). In
+      the quadrilateral pattern the members along a line are ``l / sin(angle)`` long where
+      the families cross at ``angle``; guides at right angles give members of length l.
+    - Trimming (Fig 17): lines are cut at every loop; a line exactly tangent to a loop, or
+      running along it, is moved off it by 1e-5 l so the tangency is not a crossing.
+    - Boundary nodes are the crossings, refined on the uv loop by bisection, plus a NODE_CORNER
+      node at every loop corner turning more than ``CORNER_ANGLE_DEG``, plus equal divisions
+      of any gap along a loop longer than 1.5 l; boundary members join them all round.
+    - Short rods: nodes closer than ``merge_tolerance * l`` are merged (interior into boundary,
+      boundary into corner, two boundary nodes of a loop at their mid parameter, two interior
+      nodes at their midpoint); line members then lying on a boundary, crossing another
+      member, or still shorter than the tolerance are dropped. Boundary members are never
+      dropped: the only members left shorter than the tolerance are loop sides between two
+      corners (and loops too small for three nodes).
+    - Single-family pattern: dividing points are joined to the nearest dividing point of each
+      neighbouring line (rungs, EDGE_B); points with no neighbouring line on one side (the
+      strip along a boundary) are joined to the nearest boundary node on that side.
     """
     rod = _check_rod_length(rod_length)
     if pattern not in _PATTERNS:
