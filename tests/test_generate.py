@@ -105,8 +105,8 @@ def family_spacing(trimmed: TrimmedSurface, flattening, guide, rod: float) -> np
     loops = flattening.loops_flat()
     pts = np.concatenate(loops)
     region = (*pts.min(axis=0), *pts.max(axis=0))
-    fam = advance(Guide(guide).to_flat(flattening), rod, region)
     poly = shapely.Polygon(loops[0], loops[1:])
+    fam = advance(Guide(guide).to_flat(flattening), rod, region, domain=poly)
     err = []
     lines = fam.polylines()
     for a, b in zip(lines[:-1], lines[1:], strict=True):
