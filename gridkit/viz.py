@@ -231,7 +231,7 @@ def _scene_layout(title: str | None) -> dict[str, Any]:
     return dict(
         title=title, margin=dict(l=0, r=0, t=40 if title else 10, b=0),
         scene=dict(aspectmode="data", xaxis_title="x (m)", yaxis_title="y (m)",
-                   zaxis_title="z (m)", camera=dict(eye=dict(x=-1.2, y=-1.6, z=1.1))),
+                   zaxis_title="z (m)", camera=dict(eye=dict(x=-1.6, y=-2.1, z=1.5))),
         legend=dict(x=0.0, y=1.0, bgcolor="rgba(255,255,255,0.6)"),
     )
 
