@@ -100,6 +100,34 @@ def check_grid(grid: Grid, trimmed: TrimmedSurface, rod: float, tol: float = 0.3
         assert area > 0
 
 
+def grid_line_spacing(grid: Grid, flattening, rod: float) -> np.ndarray:
+    """Relative error of the flat distance from interior nodes on line i of a family to the
+    members of line i + 1, away from the boundaries (merging moves nodes there)."""
+    flat = flattening.to_flat(grid.uv)
+    e = grid.edges
+    boundary = flat[grid.node_roles != NODE_INTERIOR]
+    far = cKDTree(boundary).query(flat)[0] > 2.5 * rod
+    inner = np.all(grid.node_roles[e] == NODE_INTERIOR, axis=1)
+    err = []
+    for role in (EDGE_A, EDGE_B):
+        sel = grid.edge_roles == role
+        lines = grid.edge_lines[sel]
+        for i in np.unique(lines):
+            mine = e[sel][lines == i]
+            nxt = e[sel & inner][grid.edge_lines[sel & inner] == i + 1]
+            if nxt.size == 0:
+                continue
+            nodes = np.unique(mine)
+            nodes = nodes[far[nodes] & (grid.node_roles[nodes] == NODE_INTERIOR)]
+            if nodes.size == 0:
+                continue
+            other = shapely.multilinestrings(np.stack([flat[nxt[:, 0]], flat[nxt[:, 1]]], 1))
+            d = shapely.distance(shapely.points(flat[nodes]), other)
+            d = d[d < 1.5 * rod]                    # where line i + 1 runs alongside
+            err.append(np.abs(d / rod - 1))
+    return np.concatenate(err) if err else np.zeros(0)
+
+
 def family_spacing(trimmed: TrimmedSurface, flattening, guide, rod: float) -> np.ndarray:
     """Relative spacing error of consecutive lines over the flattened domain."""
     loops = flattening.loops_flat()
@@ -407,3 +435,9 @@ def test_random_scenes_satisfy_every_invariant(scene) -> None:
     check_grid(grid, trimmed, rod)
     err = family_spacing(trimmed, fl, guides[0], rod)
     assert err.size and np.max(err) < 0.01
+    if two and bow == 0.0:
+        # the quad grid's own lines: interior nodes of line i are l from line i + 1 (measured
+        # to the members, chords of the lines: only for the nearly straight families, where
+        # the chords' sagitta is far below 1% of l)
+        err = grid_line_spacing(grid, fl, rod)
+        assert np.max(err, initial=0.0) < 0.01
