@@ -16,9 +16,18 @@ uv domain) and reshapes them in the flat plane, in metres:
 - ``bend i`` bows guide i sideways: a parabolic offset ``4 s (1 - s) bend`` along the normal
   of its chord, ``s`` the arc-length fraction (0 at either end, ``bend`` metres at the middle).
 
-With every control at zero the guides are exactly the starting ones (sampled at
-:data:`GUIDE_SAMPLES` points and interpolated by a cubic). The flattening is computed once
-per surface and passed to every regeneration (``generate(..., flattening=...)``).
+With every control at zero the guides are the starting ones (sampled at :data:`GUIDE_SAMPLES`
+points and interpolated by a cubic). The flattening is computed once per surface and passed to
+every regeneration (``generate(..., flattening=...)``).
+
+Guide smoothing
+---------------
+The flattening is piecewise bilinear, so a guide mapped into the flat plane can bend locally
+(near the British Museum's Reading Room, for example), and advancing it by tens of metres would
+fold (``generate`` refuses). Like a case file's ``guide_smoothing = "auto"``, the designer then
+replaces each guide by a least-squares cubic whose knots are 1/8, then 1/4, then 1/2 of its
+length apart (:data:`SMOOTHING_SPANS`), the first that does not fold; the status line says
+which was used.
 """
 
 from __future__ import annotations
@@ -36,10 +45,15 @@ import numpy as np
 
 from gridkit.errors import GridkitError, GuideError
 
-__all__ = ["GUIDE_SAMPLES", "MEASURE_ROWS", "Designer", "bend_guide", "measures_html"]
+__all__ = ["GUIDE_SAMPLES", "MEASURE_ROWS", "SMOOTHING_SPANS", "Designer", "bend_guide",
+           "measures_html"]
 
-GUIDE_SAMPLES = 17
+GUIDE_SAMPLES = 65
 """Points at which a starting guide is sampled before being reshaped and re-interpolated."""
+
+SMOOTHING_SPANS: tuple[int | None, ...] = (None, 8, 4, 2)
+"""Guide fits tried in turn when advancing folds: None interpolates the samples; k is a
+least-squares cubic with k spans of equal arc length."""
 
 MEASURE_ROWS: tuple[tuple[str, str, str], ...] = (
     ("nodes", "nodes", "{:d}"),
@@ -246,6 +260,7 @@ class Designer:
         self.relax_result: Any = None
         self.error = ""
         self.regeneration_seconds = float("nan")
+        self.guide_smoothing: int | None = None
         self.controls: dict[str, Any] = {}
         self._default_export = export_path
         self._build_controls(rod_length, pattern, relax_params)
@@ -386,8 +401,14 @@ class Designer:
                                   bend=c[f"bend_{i}"].value, pivot=pivot))
         return out
 
-    def guides(self) -> list[Any]:
+    def guides(self, spans: int | None = None) -> list[Any]:
         """The current guides as flat-plane :class:`gridkit.guides.Guide` values.
+
+        Parameters
+        ----------
+        spans : int, optional
+            None: a cubic through the guide's samples; k: a least-squares cubic with k spans
+            of equal arc length (smoother; see the module notes on guide smoothing).
 
         Raises
         ------
@@ -407,7 +428,9 @@ class Designer:
             if not inside.any():
                 raise GuideError(f"guide {i} lies entirely off the surface; move it back so "
                                  "that it crosses the trimmed surface")
-            guides.append(Guide(NurbsCurve.interpolate(pts, degree=3), space="flat"))
+            curve = (NurbsCurve.interpolate(pts, degree=3) if spans is None
+                     else _lsq_cubic(pts, spans))
+            guides.append(Guide(curve, space="flat"))
         return guides
 
     def relax_params(self) -> Any:
@@ -436,10 +459,19 @@ class Designer:
 
         start = time.perf_counter()
         try:
-            guides = self.guides()
             self._show_guides()
-            grid = generate(self.trimmed, guides, float(self.controls["rod_length"].value),
-                            pattern=self.controls["pattern"].value, flattening=self.flattening)
+            for attempt, spans in enumerate(SMOOTHING_SPANS):
+                try:
+                    grid = generate(self.trimmed, self.guides(spans),
+                                    float(self.controls["rod_length"].value),
+                                    pattern=self.controls["pattern"].value,
+                                    flattening=self.flattening)
+                except GuideError as exc:
+                    if "fold" not in str(exc) or attempt == len(SMOOTHING_SPANS) - 1:
+                        raise
+                    continue
+                self.guide_smoothing = spans
+                break
             measures = self._measure(grid)
         except Exception as exc:  # noqa: BLE001 - shown to the designer, never raised
             self._fail(exc)
@@ -454,8 +486,10 @@ class Designer:
         self._show_grid(grid)
         self.measures_view.value = measures_html(measures)
         self.regeneration_seconds = time.perf_counter() - start
+        smoothed = ("" if self.guide_smoothing is None else
+                    f"; guides smoothed (knots 1/{self.guide_smoothing} of their length)")
         self.status_label.value = (f"<small>regenerated in "
-                                   f"{1000 * self.regeneration_seconds:.0f} ms</small>")
+                                   f"{1000 * self.regeneration_seconds:.0f} ms{smoothed}</small>")
         return True
 
     def relax(self, progress: Callable[[int, int], None] | None = None) -> bool:
@@ -586,6 +620,26 @@ class Designer:
         from IPython.display import display
 
         display(self.widget)
+
+
+def _lsq_cubic(points: np.ndarray, spans: int) -> Any:
+    """Least-squares cubic B-spline through ``points (k, 2)``, ``spans`` equal arc-length spans.
+
+    The parameter is the chord length. A least-squares fit need not pass through the first and
+    last samples, so they carry large weights: the guide keeps its ends.
+    """
+    from scipy.interpolate import make_lsq_spline
+
+    from gridkit.nurbs import NurbsCurve
+
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    length = float(s[-1])
+    inner = np.linspace(0.0, length, spans + 1)[1:-1]
+    knots = np.concatenate([np.zeros(4), inner, np.full(4, length)])
+    weights = np.ones(len(s))
+    weights[[0, -1]] = 1e3
+    spline = make_lsq_spline(s, points, knots, k=3, w=weights)
+    return NurbsCurve(3, knots, np.asarray(spline.c, float))
 
 
 def _empty_grid_like() -> Any:

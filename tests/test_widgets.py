@@ -222,3 +222,33 @@ def test_more_than_two_guides_is_refused(surface):
     line = np.array([[0.1, 0.2], [0.9, 0.8]])
     with pytest.raises(GuideError, match="one or two guides"):
         Designer(surface, guides=[line, line, line])
+
+
+def test_lsq_cubic_keeps_ends_and_follows_the_samples():
+    from gridkit.widgets import _lsq_cubic
+
+    t = np.linspace(0.0, 1.0, 65)
+    line = np.column_stack([10 * t, 5 * t])
+    _, _, dist = _lsq_cubic(line, 2).closest_points(line)
+    assert dist.max() < 1e-9  # a straight line is in the spline space
+    pts = np.column_stack([10 * t, 2 * t**3 - t])
+    curve = _lsq_cubic(pts, 4)
+    np.testing.assert_allclose(curve.evaluate(np.array(curve.domain)), pts[[0, -1]], atol=1e-6)
+    _, _, dist = curve.closest_points(pts)
+    assert dist.max() < 1e-3
+    _, _, coarse = _lsq_cubic(np.column_stack([10 * t, np.sin(6 * t)]), 2).closest_points(
+        np.column_stack([10 * t, np.sin(6 * t)]))
+    assert coarse.max() > 1e-2  # fewer spans smooth more: a wiggle is not followed exactly
+
+
+def test_folding_guides_are_smoothed_like_a_case_file():
+    """British Museum case 2: the mapped curved diagonals fold unless smoothed."""
+    cases = pytest.importorskip("gridkit.cases")
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "case_studies/british_museum/case2_quad.toml"
+    d = Designer(cases.load_case(path))
+    assert d.error == "", d.error
+    assert d.guide_smoothing in widgets.SMOOTHING_SPANS[1:]
+    assert f"1/{d.guide_smoothing}" in d.status_label.value
+    assert d.grid.n_nodes > 1000
