@@ -1019,7 +1019,8 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
         Target member length l (m), > 0.
     pattern : {"quad", "triangle"}
         "triangle" returns the same grid with one diagonal per quadrilateral
-        (:meth:`Grid.triangulate`).
+        (:meth:`Grid.triangulate`; a quadrilateral that the shorter diagonal would split into a
+        flat triangle gets the other one).
     flattening : gridkit.flatten.Flattening, optional
         Reuse a flattening of ``trimmed``; computed with ``resolution`` when omitted.
     resolution : (N, M), optional
@@ -1176,7 +1177,76 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
     if grid.n_edges == 0:
         raise GenerateError("generation produced no members; the rod length is larger than "
                             "the trimmed domain")
-    return grid.triangulate() if pattern == "triangle" else grid
+    return _triangulate(grid) if pattern == "triangle" else grid
+
+
+def _triangulate(grid: Grid) -> Grid:
+    """``grid.triangulate()``, with any quadrilateral split into a triangle of no area swapped
+    for the other diagonal.
+
+    :meth:`Grid.triangulate` takes the shorter diagonal of each quadrilateral. A cell whose
+    side runs straight through a node (a corner cell with a boundary node on one side) has a
+    straight angle there; if the diagonal through that node is the shorter one it lies on
+    two members and one triangle is flat. Such quadrilaterals get the other diagonal.
+    """
+    from dataclasses import replace
+
+    from gridkit.grid import EDGE_DIAGONAL
+
+    tri = grid.triangulate()
+    counts = [len(f) - 2 for f in grid.faces]
+    starts = np.concatenate([[0], np.cumsum(counts)]).astype(int)
+    quads = [k for k, f in enumerate(grid.faces) if len(f) == 4]
+    if not quads:
+        return tri
+    uv = grid.uv
+    scale = float(np.max(np.ptp(uv, axis=0))) or 1.0
+    eps = 1e-9 * scale * scale
+
+    def areas(t: np.ndarray) -> np.ndarray:
+        a, b, c = uv[t[:, 0]], uv[t[:, 1]], uv[t[:, 2]]
+        return ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
+                - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+
+    faces = list(tri.faces)
+    q = np.array([grid.faces[k] for k in quads])
+    made = np.array([faces[starts[k]] + faces[starts[k] + 1] for k in quads])    # (k, 6)
+    bad = np.minimum(areas(made[:, :3]), areas(made[:, 3:])) <= eps
+    if not np.any(bad):
+        return tri
+    a, b, c, d = q.T
+    split02 = np.stack([np.stack([a, b, c], 1), np.stack([a, c, d], 1)], 1)
+    split13 = np.stack([np.stack([b, c, d], 1), np.stack([b, d, a], 1)], 1)
+    used02 = np.all(made[:, :3] == split02[:, 0], axis=1)
+    other = np.where(used02[:, None, None], split13, split02)
+    ok = np.minimum(areas(other[:, 0]), areas(other[:, 1])) > eps
+    swap = np.flatnonzero(bad & ok)
+    if swap.size == 0:
+        return tri
+    edges = [tuple(e) for e in tri.edges.tolist()]
+    roles = tri.edge_roles.tolist()
+    lines = tri.edge_lines.tolist()
+    index = {frozenset(e): i for i, e in enumerate(edges)}
+    drop: set[int] = set()
+    for k in swap.tolist():
+        old = (a[k], c[k]) if used02[k] else (b[k], d[k])
+        new = (b[k], d[k]) if used02[k] else (a[k], c[k])
+        i = index.get(frozenset(old))
+        if i is not None and roles[i] == EDGE_DIAGONAL:
+            drop.add(i)
+        if frozenset(new) not in index:
+            index[frozenset(new)] = len(edges)
+            edges.append((int(new[0]), int(new[1])))
+            roles.append(EDGE_DIAGONAL)
+            lines.append(-1)
+        f = quads[k]
+        faces[starts[f]] = tuple(int(x) for x in other[k, 0])
+        faces[starts[f] + 1] = tuple(int(x) for x in other[k, 1])
+    keep = [i for i in range(len(edges)) if i not in drop]
+    return replace(tri, edges=np.array([edges[i] for i in keep], np.int64),
+                   edge_roles=np.array([roles[i] for i in keep], np.int8),
+                   edge_lines=np.array([lines[i] for i in keep], np.int64),
+                   faces=tuple(faces))
 
 
 def _assemble(state: _State, rod: float) -> Grid:
