@@ -435,10 +435,9 @@ def test_random_scenes_satisfy_every_invariant(scene) -> None:
     check_grid(grid, trimmed, rod)
     err = family_spacing(trimmed, fl, guides[0], rod)
     assert err.size and np.max(err) < 0.01
-    if two:
-        tri = generate(trimmed, guides, rod, pattern="triangle", flattening=fl)
-        assert all(len(f) == 3 for f in tri.faces)
-        check_grid(tri, trimmed, rod)
+    tri = generate(trimmed, guides, rod, pattern="triangle", flattening=fl)
+    assert all(len(f) == 3 for f in tri.faces)
+    check_grid(tri, trimmed, rod)
     if two and bow == 0.0:
         # the quad grid's own lines: interior nodes of line i are l from line i + 1 (measured
         # to the members, chords of the lines: only for the nearly straight families, where
