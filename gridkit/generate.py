@@ -694,6 +694,8 @@ def _boundary_rungs(builder: _Builder, ctx: dict | None, lines: _Lines, loops: l
         margin = 1e-6 * rod / np.maximum(length[ia], 1e-300)
         inside[np.unique(ia[(fa > margin) & (fa < 1 - margin)])] = False
     rows, cols, length = rows[inside], cols[inside], length[inside]
+    if rows.size == 0:
+        return
     # the shortest valid join per point, then greedily without crossings
     order = np.lexsort((length, rows))
     rows, cols, length = rows[order], cols[order], length[order]
@@ -729,6 +731,8 @@ def _dedupe_edges(edges: np.ndarray, erole: np.ndarray, eline: np.ndarray
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     keep = edges[:, 0] != edges[:, 1]
     edges, erole, eline = edges[keep], erole[keep], eline[keep]
+    if edges.shape[0] == 0:
+        return edges, erole, eline
     key = np.sort(edges, axis=1)
     order = np.lexsort((_ROLE_PREFERENCE[erole], key[:, 1], key[:, 0]))
     key = key[order]
