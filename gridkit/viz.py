@@ -227,11 +227,29 @@ def _nodes_trace(grid: Grid) -> Any:
                         hoverinfo="skip")
 
 
-def _scene_layout(title: str | None) -> dict[str, Any]:
+def _aspect(points: np.ndarray) -> dict[str, float]:
+    """True proportions with the longest side 1.
+
+    plotly's ``aspectmode="data"`` normalises the box to unit volume, so a shallow roof gets a
+    box much larger than the camera distance and opens cropped; a manual ratio with the longest
+    side 1 keeps true proportions and fits the default camera.
+    """
+    pts = np.asarray(points, float).reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if len(pts) == 0:
+        return dict(x=1.0, y=1.0, z=1.0)
+    span = pts.max(axis=0) - pts.min(axis=0)
+    span = span / span.max() if span.max() > 0 else np.ones(3)
+    return dict(x=float(max(span[0], 0.02)), y=float(max(span[1], 0.02)),
+                z=float(max(span[2], 0.02)))
+
+
+def _scene_layout(title: str | None, points: np.ndarray) -> dict[str, Any]:
     return dict(
         title=title, margin=dict(l=0, r=0, t=40 if title else 10, b=0),
-        scene=dict(aspectmode="data", xaxis_title="x (m)", yaxis_title="y (m)",
-                   zaxis_title="z (m)", camera=dict(eye=dict(x=-1.6, y=-2.1, z=1.5))),
+        scene=dict(aspectmode="manual", aspectratio=_aspect(points), xaxis_title="x (m)",
+                   yaxis_title="y (m)", zaxis_title="z (m)",
+                   camera=dict(eye=dict(x=-0.8, y=-1.1, z=0.75))),
         legend=dict(x=0.0, y=1.0, bgcolor="rgba(255,255,255,0.6)"),
     )
 
@@ -259,15 +277,18 @@ def grid_figure(grid: Grid, trimmed: TrimmedSurface | None = None, *,
     """
     go = _go()
     traces: list[Any] = []
+    points = np.asarray(grid.xyz, float)
     if trimmed is not None:
-        traces.append(surface_mesh(trimmed, surface_count))
+        mesh = surface_mesh(trimmed, surface_count)
+        traces.append(mesh)
         traces.extend(_loop_traces(trimmed))
+        points = np.vstack([points, np.column_stack([mesh.x, mesh.y, mesh.z])])
     traces.extend(grid_traces(grid))
     traces.append(_nodes_trace(grid))
     fig = go.Figure(traces)
     span = _deviation_range(deviation_percent(grid))
     fig.update_layout(
-        **_scene_layout(title),
+        **_scene_layout(title, points),
         coloraxis=dict(colorscale=DEVIATION_COLORSCALE, cmin=-span, cmax=span,
                        colorbar=dict(title="l<sub>i</sub> - l<br>(% of l)", len=0.6)),
     )
@@ -326,7 +347,8 @@ def surface_figure(trimmed: TrimmedSurface, guides: Sequence[Guide] = (), *,
                                    name=f"guide {index + 1}", hoverinfo="skip",
                                    line=dict(color=colours[index % 4], width=8)))
     fig = go.Figure(traces)
-    fig.update_layout(**_scene_layout(title))
+    mesh = traces[0]
+    fig.update_layout(**_scene_layout(title, np.column_stack([mesh.x, mesh.y, mesh.z])))
     return fig
 
 

@@ -280,3 +280,15 @@ def test_surface_figure_maps_guides_onto_the_surface(crescent, crescent_flat):
     pts = np.column_stack([trace.x, trace.y, trace.z]).astype(float)
     expected = np.asarray(crescent.surface.evaluate(pts[:, :2]))
     np.testing.assert_allclose(pts, expected, atol=1e-9)  # u = x, v = y on the built-ins
+
+
+def test_scene_keeps_true_proportions_with_longest_side_one(crescent):
+    grid = lattice_grid(5)
+    scene = viz.grid_figure(grid, crescent).layout.scene
+    assert scene.aspectmode == "manual"
+    ratio = np.array([scene.aspectratio.x, scene.aspectratio.y, scene.aspectratio.z])
+    mesh = viz.surface_mesh(crescent)
+    pts = np.column_stack([mesh.x, mesh.y, mesh.z])
+    span = np.ptp(np.vstack([pts, grid.xyz]), axis=0)
+    np.testing.assert_allclose(ratio, np.maximum(span / span.max(), 0.02))
+    assert ratio.max() == 1.0
