@@ -444,3 +444,14 @@ def test_random_scenes_satisfy_every_invariant(scene) -> None:
         # the chords' sagitta is far below 1% of l)
         err = grid_line_spacing(grid, fl, rod)
         assert np.max(err, initial=0.0) < 0.01
+
+
+def test_package_entry_point_is_callable_either_way() -> None:
+    import gridkit
+    import gridkit.generate as module
+
+    surface = plane(20.0, 10.0)
+    a = gridkit.generate(surface, [GU, GV], 2.0)        # whichever object the attribute is
+    b = module(surface, [GU, GV], 2.0)
+    assert a == b == generate(surface, [GU, GV], 2.0)
+
