@@ -228,9 +228,16 @@ class Designer:
         from gridkit import viz
         from gridkit.flatten import flatten
         from gridkit.relax import RelaxParams
+        from gridkit.trim import TrimmedSurface
 
         self._w, self._go, self._viz = w, go, viz
-        case = None if hasattr(source, "contains") and hasattr(source, "surface") else source
+        if isinstance(source, TrimmedSurface):
+            case = None
+        elif isinstance(getattr(source, "trimmed", None), TrimmedSurface):
+            case = source
+        else:
+            raise GridkitError(f"Designer needs a gridkit.cases.Case or a TrimmedSurface, got "
+                               f"{type(source).__name__}")
         self.case = case
         self.trimmed = source if case is None else case.trimmed
         self.flattening = (flattening if flattening is not None
@@ -244,7 +251,7 @@ class Designer:
         if len(self._base) > 2:
             raise GuideError(f"the designer takes one or two guides, got {len(self._base)}")
         pivot = _crossing(*self._base) if len(self._base) == 2 else None
-        self._pivots = [pivot if pivot is not None else None for _ in self._base]
+        self._pivots = [pivot] * len(self._base)  # None: each guide turns about its middle
 
         if rod_length is None:
             rod_length = getattr(case, "rod_length", None) or float(self._extent.max() / 20)

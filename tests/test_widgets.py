@@ -252,3 +252,10 @@ def test_folding_guides_are_smoothed_like_a_case_file():
     assert d.guide_smoothing in widgets.SMOOTHING_SPANS[1:]
     assert f"1/{d.guide_smoothing}" in d.status_label.value
     assert d.grid.n_nodes > 1000
+
+
+def test_designer_refuses_other_sources():
+    from gridkit.errors import GridkitError
+
+    with pytest.raises(GridkitError, match="Case or a TrimmedSurface"):
+        Designer(np.zeros((3, 3)))
