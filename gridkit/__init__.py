@@ -33,19 +33,26 @@ from gridkit.errors import (
 
 __version__ = "0.1.0"
 
+# Three pipeline functions share their name with the module that defines them. Python binds a
+# submodule to its package attribute when the submodule is first loaded, which would shadow a
+# lazily bound function of the same name (``gridkit.generate`` becoming the module). Loading
+# these three here, before binding the functions, keeps ``gridkit.flatten``,
+# ``gridkit.generate`` and ``gridkit.relax`` the functions whatever is imported later. They
+# need only numpy at import time (scipy and shapely load inside functions or are light).
+from gridkit.flatten import flatten  # noqa: E402
+from gridkit.generate import generate  # noqa: E402
+from gridkit.relax import relax  # noqa: E402
+
 # public name -> module that defines it (loaded on first attribute access)
 _LAZY = {
     "NurbsCurve": "gridkit.nurbs",
     "NurbsSurface": "gridkit.nurbs",
     "TrimmedSurface": "gridkit.trim",
     "Flattening": "gridkit.flatten",
-    "flatten": "gridkit.flatten",
     "Guide": "gridkit.guides",
     "GuideFamily": "gridkit.guides",
     "advance": "gridkit.guides",
     "Grid": "gridkit.grid",
-    "generate": "gridkit.generate",
-    "relax": "gridkit.relax",
     "RelaxParams": "gridkit.relax",
     "RelaxResult": "gridkit.relax",
     "measure": "gridkit.metrics",
@@ -60,6 +67,7 @@ _SUBMODULES = {
 }
 
 __all__ = [
+    "flatten", "generate", "relax",
     "GridkitError", "NurbsError", "KnotVectorError", "WeightError", "ShapeError",
     "DegreeError", "TrimError", "FlattenError", "GuideError", "GenerateError",
     "GridError", "RelaxError", "CaseError", "ExchangeError", *_LAZY,

@@ -426,8 +426,10 @@ class Grid:
 
         - A triangle is kept as it is.
         - A quadrilateral ``(a, b, c, d)`` gets one diagonal, the shorter in 3D of ``a-c`` and
-          ``b-d``. When both are equally long (within a relative 1e-12) the diagonal through the
-          lowest node index is taken, so the choice does not depend on round-off or face order.
+          ``b-d`` among those whose two triangles both keep the face's orientation in uv (a
+          non-convex or degenerate quadrilateral has only one such diagonal). When both are
+          equally long (within a relative 1e-12) the diagonal through the lowest node index is
+          taken, so the choice does not depend on round-off or face order.
           The two triangles keep the face's orientation: ``(a, b, c), (a, c, d)`` or
           ``(b, c, d), (b, d, a)``.
         - A face of more than four nodes is split by ear clipping in uv: among the current ears
@@ -458,6 +460,16 @@ class Grid:
             tie = np.abs(d02 - d13) <= _TIE_RTOL * np.maximum(d02, d13)
             low02 = np.minimum(q[:, 0], q[:, 2]) < np.minimum(q[:, 1], q[:, 3])
             use02 = np.where(tie, low02, d02 < d13)
+            # A diagonal is admissible only if both of its triangles keep the face's
+            # orientation in uv (non-convex or degenerate quads, e.g. a boundary node lying
+            # on the segment between two others): take the admissible one when only one is.
+            w = self.uv[q]  # (k, 4, 2)
+            quad_area = _signed_area(w)
+            ok02 = (_tri_area(w[:, 0], w[:, 1], w[:, 2]) * quad_area > 0) & (
+                _tri_area(w[:, 0], w[:, 2], w[:, 3]) * quad_area > 0)
+            ok13 = (_tri_area(w[:, 1], w[:, 2], w[:, 3]) * quad_area > 0) & (
+                _tri_area(w[:, 1], w[:, 3], w[:, 0]) * quad_area > 0)
+            use02 = np.where(ok02 & ~ok13, True, np.where(ok13 & ~ok02, False, use02))
         # triangles per face, in face order (quads handled from the arrays above)
         per_face: list[list[tuple[int, int, int]]] = []
         quad_pos = {f: k for k, f in enumerate(quads)}
@@ -700,3 +712,15 @@ class Grid:
         except (TypeError, UnicodeDecodeError) as exc:
             raise GridError(f"grid JSON must be text: {exc}") from None
         return cls.from_dict(data)
+
+
+def _tri_area(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Signed areas of triangles ``(a, b, c)``; ``a, b, c`` are ``(k, 2)``."""
+    return 0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
+                  - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+
+
+def _signed_area(ring: np.ndarray) -> np.ndarray:
+    """Signed (shoelace) areas of polygons ``ring (k, n, 2)``."""
+    x, y = ring[..., 0], ring[..., 1]
+    return 0.5 * np.sum(x * np.roll(y, -1, axis=-1) - np.roll(x, -1, axis=-1) * y, axis=-1)

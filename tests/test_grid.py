@@ -486,3 +486,21 @@ def test_faces_accept_arrays_and_normalise_to_int_tuples():
         dataclasses.replace(g, faces="0 1 2")
     with pytest.raises(GridError, match=r"faces\[0\] must be a flat sequence of integer"):
         dataclasses.replace(g, faces=[(True, False, True)])
+
+
+@pytest.mark.parametrize(
+    "ring",
+    [
+        # node 1 lies on the segment 0-2 (a boundary node on a straight border): a-c would give
+        # a flat triangle, so b-d must be taken although a-c is shorter in 3D
+        [[0, 0], [0.5, 0], [1, 0], [0.2, 3.0]],
+        # a dart (non-convex at node 2): only the diagonal through the reflex node is valid
+        [[0, 0], [2, -1], [0.6, 0.0], [2, 1]],
+    ],
+)
+def test_triangulate_quad_takes_the_diagonal_that_keeps_both_triangles(ring):
+    uv = np.array(ring, float)
+    t = _polygon_grid(uv).triangulate()
+    areas = np.array([_shoelace(uv[list(f)]) for f in t.faces])
+    assert t.n_faces == 2 and np.all(areas > 0)
+    assert abs(areas.sum() - _shoelace(uv)) < 1e-12

@@ -48,3 +48,14 @@ def test_errors_are_value_errors_with_one_base():
             cls = getattr(gridkit, name)
             assert issubclass(cls, gridkit.GridkitError)
             assert issubclass(cls, ValueError)
+
+
+@pytest.mark.parametrize("name", ["flatten", "generate", "relax"])
+def test_pipeline_functions_are_not_shadowed_by_their_modules(name):
+    # Importing the submodule first used to rebind gridkit.<name> to the module.
+    code = (
+        f"import gridkit.{name}, gridkit.cases, gridkit\n"
+        f"import types\nprint(isinstance(gridkit.{name}, types.FunctionType))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "True"
