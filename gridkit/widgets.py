@@ -466,7 +466,6 @@ class Designer:
 
         start = time.perf_counter()
         try:
-            self._show_guides()
             for attempt, spans in enumerate(SMOOTHING_SPANS):
                 try:
                     grid = generate(self.trimmed, self.guides(spans),
@@ -482,6 +481,7 @@ class Designer:
             measures = self._measure(grid)
         except Exception as exc:  # noqa: BLE001 - shown to the designer, never raised
             self._fail(exc)
+            self._show_guides()  # where the failing guides are
             return False
         self.grid = self.unrelaxed = grid
         self.measures = measures
@@ -490,7 +490,7 @@ class Designer:
         self.error = ""
         self.error_label.value = ""
         self.progress.value = 0
-        self._show_grid(grid)
+        self._show_grid(grid, guides=True)
         self.measures_view.value = measures_html(measures)
         self.regeneration_seconds = time.perf_counter() - start
         smoothed = ("" if self.guide_smoothing is None else
@@ -591,15 +591,20 @@ class Designer:
         self.error = f"{kind}{exc}"
         self.error_label.value = _error_html(self.error)
 
+    # Each view gets at most one batched update per user action: two updates of one
+    # FigureWidget in quick succession were seen to lose the second in the browser.
     def _show_guides(self) -> None:
         if self.flat_view is None:
             return
-        pts = self.guide_points()
         with self.flat_view.batch_update():
-            for trace, p in zip(self._flat_guides, pts, strict=True):
-                trace.x, trace.y = p[:, 0], p[:, 1]
+            self._set_flat_guides()
 
-    def _show_grid(self, grid: Any) -> None:
+    def _set_flat_guides(self) -> None:
+        for trace, p in zip(self._flat_guides, self.guide_points(), strict=True):
+            trace.x, trace.y = p[:, 0], p[:, 1]
+
+    def _show_grid(self, grid: Any, guides: bool = False) -> None:
+        """Put ``grid`` in both views (and the current guides in the flat view)."""
         if self.figure is None:
             return
         viz = self._viz
@@ -619,6 +624,8 @@ class Designer:
         with self.flat_view.batch_update():
             for trace, new in zip(self._flat_members, newflat, strict=True):
                 trace.x, trace.y = new.x, new.y
+            if guides:
+                self._set_flat_guides()
 
     def _repr_mimebundle_(self, **kwargs: Any) -> Any:
         return self.widget._repr_mimebundle_(**kwargs)
