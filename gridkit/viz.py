@@ -248,7 +248,7 @@ def _scene_layout(title: str | None, points: np.ndarray) -> dict[str, Any]:
     return dict(
         title=title, margin=dict(l=0, r=0, t=40 if title else 10, b=0),
         scene=dict(aspectmode="manual", aspectratio=_aspect(points), xaxis_title="x (m)",
-                   yaxis_title="y (m)", zaxis_title="z (m)",
+                   yaxis_title="y (m)", zaxis=dict(title="z (m)", nticks=4),
                    camera=dict(eye=dict(x=-0.8, y=-1.1, z=0.75))),
         legend=dict(x=0.0, y=1.0, bgcolor="rgba(255,255,255,0.6)"),
     )
