@@ -37,6 +37,7 @@ __all__ = [
     "grid_figure",
     "grid_traces",
     "history_figure",
+    "lattice_figure",
     "length_histogram",
     "segments",
     "surface_figure",
@@ -362,6 +363,34 @@ def _guide_uv(guide: Any, flattening: Flattening | None) -> np.ndarray:
         raise ValueError(f"a guide in space {space!r} needs flattening= to be drawn")
     flat = _curve_points(guide.to_flat(flattening))
     return np.asarray(flattening.to_uv(flat), float)
+
+
+def lattice_figure(flattening: Flattening, trimmed: TrimmedSurface | None = None, *,
+                   title: str | None = None) -> go.Figure:
+    """The discretised complete surface in 3D: the flattening's N x M lattice (Fig 9).
+
+    Parameters
+    ----------
+    flattening : Flattening
+        Its ``xyz (N + 1, M + 1, 3)`` lattice points are joined along both parameter directions
+        in one NaN-separated trace.
+    trimmed : TrimmedSurface, optional
+        Adds the trimming loops (defaults to ``flattening.trimmed``).
+    """
+    go = _go()
+    xyz = np.asarray(flattening.xyz, float)
+    rows = [xyz[i] for i in range(xyz.shape[0])]
+    cols = [xyz[:, j] for j in range(xyz.shape[1])]
+    line = _polylines(rows + cols, closed=False)
+    traces: list[Any] = [go.Scatter3d(x=line[:, 0], y=line[:, 1], z=line[:, 2], mode="lines",
+                                      name="lattice", hoverinfo="skip",
+                                      line=dict(color="#5a6b7d", width=1.5))]
+    trimmed = trimmed if trimmed is not None else getattr(flattening, "trimmed", None)
+    if trimmed is not None:
+        traces.extend(_loop_traces(trimmed))
+    fig = go.Figure(traces)
+    fig.update_layout(**_scene_layout(title, xyz))
+    return fig
 
 
 # --------------------------------------------------------------------------- flat view

@@ -292,3 +292,14 @@ def test_scene_keeps_true_proportions_with_longest_side_one(crescent):
     span = np.ptp(np.vstack([pts, grid.xyz]), axis=0)
     np.testing.assert_allclose(ratio, np.maximum(span / span.max(), 0.02))
     assert ratio.max() == 1.0
+
+
+def test_lattice_figure_joins_rows_and_columns(crescent, crescent_flat):
+    fig = viz.lattice_figure(crescent_flat)
+    traces = by_name(fig)
+    xyz = np.asarray(crescent_flat.xyz)
+    x = np.asarray(traces["lattice"].x, float)
+    assert np.isnan(x).sum() == xyz.shape[0] + xyz.shape[1]
+    assert np.isfinite(x).sum() == 2 * xyz.shape[0] * xyz.shape[1]
+    np.testing.assert_allclose(x[: xyz.shape[1]], xyz[0, :, 0])
+    assert "holes" in traces  # the flattening's trimmed surface brings its loops
