@@ -563,8 +563,8 @@ class Case:
         Optional free text.
     guide_smoothing : "auto" or float
         Knot spacing (m) of the least-squares cubic that replaces each guide once mapped to the
-        flat plane (0: never); ``"auto"``: only if the guide as mapped folds when advanced
-        (see :func:`run_case`).
+        flat plane (0: never); ``"auto"``: only if the guides as mapped fold when advanced
+        (passed to :func:`gridkit.generate.generate`).
     surface_file : pathlib.Path or None
         The CAD file the surface was read from (``surface.file``), if any.
     """
@@ -1228,84 +1228,27 @@ def _write_outputs(out: Path, texts: Mapping[str, str],
     return {name: out / name for name in names}
 
 
-# "auto" guide smoothing: knot spacings tried, as fractions of each guide's flat length
-_AUTO_SMOOTHING = (1 / 8, 1 / 4, 1 / 2)
-
-
-def _smoothed_guide(guide: Guide, flattening: Any, spacing: float | None,
-                    fraction: float | None) -> tuple[Guide, float, float]:
-    """The guide mapped to the flat plane and replaced by a least-squares cubic B-spline.
-
-    The knots are uniform in arc length, ``spacing`` metres apart (or ``fraction`` of the
-    mapped guide's length). Returns the flat Guide, the knot spacing used (m) and the largest
-    distance (m) between the smoothed and the mapped guide.
-    """
-    from scipy.interpolate import make_lsq_spline
-
-    from gridkit.guides import Guide as _Guide
-    from gridkit.nurbs import NurbsCurve
-
-    mapped = guide.to_flat(flattening)
-    t0, t1 = mapped.domain
-    pts = mapped.evaluate(np.linspace(t0, t1, 2001))
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
-    length = float(s[-1])
-    step = spacing if spacing is not None else fraction * length
-    spans = max(1, int(math.ceil(length / max(step, 1e-12) - 1e-9)))
-    spans = min(spans, 200)
-    inner = np.linspace(0.0, length, spans + 1)[1:-1]
-    knots = np.concatenate([[0.0] * 4, inner, [length] * 4])
-    spline = make_lsq_spline(s, pts, knots, 3)
-    curve = NurbsCurve(3, knots, spline.c)
-    deviation = float(np.linalg.norm(curve.evaluate(s) - pts, axis=1).max())
-    return _Guide(curve, space="flat"), length / spans, deviation
-
-
 def _generate(case: Case, flattening: Any) -> tuple[Grid, dict[str, Any] | None]:
     """generate() for the case, with the guide smoothing of ``case.guide_smoothing``.
 
-    The flattening is piecewise bilinear and a doubly curved roof bends the image of a uv
-    line locally (the British Museum diagonals map to lines within 0.4 m of straight, but with
-    radii of curvature down to 20-60 m over a few metres near the Reading Room). Advancing such
-    a guide by normal offsets of tens of metres folds, and :func:`gridkit.guides.advance`
-    rightly refuses. With ``"auto"`` the guides are first used exactly as mapped; if that folds,
-    each mapped guide is replaced by a least-squares cubic with knots 1/8, then 1/4, then 1/2 of
-    its length apart (the designer's intent kept to a few centimetres on the British Museum
-    cases). The spacing used and the largest deviation are reported in ``metrics.json``.
+    The smoothing itself is :func:`gridkit.generate.generate`'s ``guide_smoothing`` (``"auto"``:
+    the guides as mapped, and only if their offsets fold, least-squares cubics with knots 1/8,
+    then 1/4, then 1/2 of their length apart; a number: that knot spacing in metres; 0: never).
+    Its report (knot spacing used and largest deviation from the mapped guide, per guide) goes
+    into ``metrics.json``; the GuideSmoothingWarning is not repeated, the summary says it.
     """
-    from gridkit.errors import GuideError
-    from gridkit.generate import generate
+    import warnings
 
-    def run(guides: Sequence[Any]) -> Grid:
-        return generate(case.trimmed, list(guides), case.rod_length, pattern=case.pattern,
-                        flattening=flattening, merge_tolerance=case.merge_tolerance)
+    from gridkit.generate import generate_with_report
+    from gridkit.guides import GuideSmoothingWarning
 
-    def smoothed(spacing: float | None, fraction: float | None
-                 ) -> tuple[list[Any], dict[str, Any]]:
-        out = [_smoothed_guide(g, flattening, spacing, fraction) for g in case.guides]
-        info = {"knot_spacing_m": [o[1] for o in out], "max_deviation_m": [o[2] for o in out]}
-        return [o[0] for o in out], info
-
-    if case.guide_smoothing != "auto":
-        spacing = float(case.guide_smoothing)
-        if spacing == 0.0:
-            return run(case.guides), None
-        guides, info = smoothed(spacing, None)
-        return run(guides), info
-    try:
-        return run(case.guides), None
-    except GuideError as exc:
-        if "fold" not in str(exc):
-            raise
-        first = exc
-    for fraction in _AUTO_SMOOTHING:
-        guides, info = smoothed(None, fraction)
-        try:
-            return run(guides), info
-        except GuideError as exc:
-            if "fold" not in str(exc):
-                raise
-    raise first
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", GuideSmoothingWarning)
+        grid, report = generate_with_report(
+            case.trimmed, list(case.guides), case.rod_length, pattern=case.pattern,
+            flattening=flattening, merge_tolerance=case.merge_tolerance,
+            guide_smoothing=case.guide_smoothing)
+    return grid, report["guide_smoothing"]
 
 
 def run_case(case: Case, out_dir: str | os.PathLike[str],

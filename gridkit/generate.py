@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import sys
 import types
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,10 +36,18 @@ from gridkit.grid import (
     NODE_INTERIOR,
     Grid,
 )
-from gridkit.guides import Guide, GuideFamily, advance, segment_crossings
+from gridkit.guides import (
+    Guide,
+    GuideFamily,
+    GuideSmoothingWarning,
+    _advance_guides,
+    _smoothing_message,
+    check_guide_smoothing,
+    segment_crossings,
+)
 from gridkit.nurbs import NurbsCurve
 
-__all__ = ["generate", "CORNER_ANGLE_DEG"]
+__all__ = ["generate", "generate_with_report", "CORNER_ANGLE_DEG"]
 
 #: A loop vertex whose tangent turns by more than this (degrees, in the flat plane) is a
 #: corner: it becomes a NODE_CORNER node so the loop's shape is kept.
@@ -1010,7 +1019,7 @@ def _direction(curve: NurbsCurve) -> np.ndarray:
 
 def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad", *,
              flattening: Any = None, resolution: Any = None, merge_tolerance: float = 0.3,
-             max_nodes: int = 200_000) -> Grid:
+             max_nodes: int = 200_000, guide_smoothing: str | float = "auto") -> Grid:
     """Generate a structural grid on a trimmed surface from one or two guide-lines.
 
     Parameters
@@ -1039,12 +1048,26 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
     max_nodes : int
         Refuse (before generating) when the estimated node count, flattened area / l^2 plus
         boundary length / l, exceeds this.
+    guide_smoothing : "auto", 0 or float
+        ``"auto"`` (the default): the guides are advanced as mapped into the flat plane, and
+        only if an offset folds inside the domain are the mapped uv / xyz guides replaced by
+        least-squares cubics with knots 1/8, then 1/4, then 1/2 of their length apart
+        (:data:`gridkit.guides.SMOOTHING_LADDER`), the first step at which none folds; a
+        :class:`gridkit.guides.GuideSmoothingWarning` names each smoothed guide, its knot
+        spacing and its largest deviation (m) from the mapped guide
+        (:func:`generate_with_report` returns them). ``0``: never smooth (a fold raises).
+        A knot spacing ``h > 0`` (m): every guide is smoothed with knots ``h`` apart.
 
     Returns
     -------
     Grid
         Nodes on the surface (``xyz = surface.evaluate(uv)``), boundary nodes exactly on their
         loops (``uv = loop.evaluate(boundary_t)``), faces counter-clockwise in uv.
+
+    Warns
+    -----
+    GuideSmoothingWarning
+        When ``"auto"`` smoothed the guides.
 
     Raises
     ------
@@ -1054,7 +1077,8 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
         flattening of another surface; an empty grid.
     GuideError
         Degenerate guides, guides outside the domain, nearly parallel guides (< 10 deg),
-        offsets that fold inside the domain.
+        offsets that fold inside the domain (:class:`gridkit.guides.GuideFoldError`; with
+        ``"auto"``: even after the coarsest smoothing, reported for the guides as mapped).
 
     Notes
     -----
@@ -1077,7 +1101,58 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
     - Single-family pattern: dividing points are joined to the nearest dividing point of each
       neighbouring line (rungs, EDGE_B); points with no neighbouring line on one side (the
       strip along a boundary) are joined to the nearest boundary node on that side.
+    - Guide smoothing (``"auto"``): the flattening is piecewise bilinear and a doubly curved
+      roof bends the image of a uv line locally (the British Museum diagonals map to lines
+      within 0.4 m of straight, with radii of curvature down to 20-60 m over a few metres near
+      the Reading Room), so offsets of tens of metres fold. Only guides given in uv or xyz
+      (mapped ones) are smoothed automatically: a guide given in the flat plane is the
+      designer's exact curve and a fold of it is reported. When one mapped guide folds, every
+      mapped guide takes the same step of the ladder, so the two families are treated alike.
     """
+    grid, report, records = _generate(
+        trimmed, guides, rod_length, pattern, flattening=flattening, resolution=resolution,
+        merge_tolerance=merge_tolerance, max_nodes=max_nodes, guide_smoothing=guide_smoothing)
+    _warn_smoothing(records, guide_smoothing)
+    return grid
+
+
+def generate_with_report(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad",
+                         *, flattening: Any = None, resolution: Any = None,
+                         merge_tolerance: float = 0.3, max_nodes: int = 200_000,
+                         guide_smoothing: str | float = "auto") -> tuple[Grid, dict[str, Any]]:
+    """:func:`generate`, also returning what was done to the guides.
+
+    Parameters are those of :func:`generate` (and the same GuideSmoothingWarning is issued).
+
+    Returns
+    -------
+    grid : Grid
+    report : dict
+        ``guide_smoothing``: None when no guide was smoothed, else ``{"knot_spacing_m": [...],
+        "max_deviation_m": [...]}``, one entry per guide (0.0 for a guide left as mapped), the
+        knot spacing used (m) and the largest distance (m) between the smoothed and the
+        mapped guide in the flat plane. ``mapped_guides``: the guides as mapped into the flat
+        plane (``Guide.to_flat``), ``flat_guides``: the curves actually advanced (tuples of 2D
+        NurbsCurve, m).
+    """
+    grid, report, records = _generate(
+        trimmed, guides, rod_length, pattern, flattening=flattening, resolution=resolution,
+        merge_tolerance=merge_tolerance, max_nodes=max_nodes, guide_smoothing=guide_smoothing)
+    _warn_smoothing(records, guide_smoothing)
+    return grid, report
+
+
+def _warn_smoothing(records: list[Any], smoothing: str | float) -> None:
+    """The GuideSmoothingWarning of an "auto" smoothing (stacklevel: generate's caller)."""
+    if smoothing == "auto" and any(r.smoothed for r in records):
+        labels = [f"guide {k}" for k in range(len(records))]
+        warnings.warn(GuideSmoothingWarning(_smoothing_message(labels, records)), stacklevel=3)
+
+
+def _generate(trimmed: Any, guides: Any, rod_length: float, pattern: str, *,
+              flattening: Any, resolution: Any, merge_tolerance: float, max_nodes: int,
+              guide_smoothing: str | float) -> tuple[Grid, dict[str, Any], list[Any]]:
+    """The work of :func:`generate`: the grid, the report and the smoothing records."""
     rod = _check_rod_length(rod_length)
     if pattern not in _PATTERNS:
         raise GenerateError(f"pattern {pattern!r} is unknown; valid: 'quad', 'triangle'")
@@ -1092,6 +1167,10 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
     if isinstance(max_nodes, bool) or not isinstance(max_nodes, (int, np.integer)) \
             or max_nodes < 1:
         raise GenerateError(f"max_nodes must be a positive integer, got {max_nodes!r}")
+    try:
+        smoothing = check_guide_smoothing(guide_smoothing)
+    except GuideError as exc:
+        raise GenerateError(str(exc)) from None
     guide_list = _as_guides(guides)
     from gridkit.nurbs import NurbsSurface
     from gridkit.trim import TrimmedSurface
@@ -1156,12 +1235,11 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
                              "apart); the quadrilateral pattern needs two directions at "
                              f"least {_MIN_GUIDE_ANGLE_DEG:.0f} deg apart")
 
-    families: list[GuideFamily] = []
-    for k, gf in enumerate(flat_guides):
-        try:
-            families.append(advance(gf, rod, region, domain=polygon))
-        except GuideError as exc:
-            raise GuideError(f"guide {k}: {exc}") from None
+    families: list[GuideFamily]
+    families, records = _advance_guides(
+        flat_guides, rod, region, domain=polygon, guide_smoothing=smoothing,
+        smoothable=[g.space != "flat" for g in guide_list],
+        labels=[f"guide {k}" for k in range(len(flat_guides))])
     lines = [_Lines.build(_clear_loops(f.polylines(), loops, polygon, rod)) for f in families]
     crossings = [_trim(ln, loops, polygon, flattening, rod) for ln in lines]
 
@@ -1183,7 +1261,15 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
     if grid.n_edges == 0:
         raise GenerateError("generation produced no members; the rod length is larger than "
                             "the trimmed domain")
-    return _triangulate(grid) if pattern == "triangle" else grid
+    report: dict[str, Any] = {
+        "guide_smoothing": None,
+        "mapped_guides": tuple(flat_guides),
+        "flat_guides": tuple(r.curve for r in records),
+    }
+    if any(r.smoothed for r in records):
+        report["guide_smoothing"] = {"knot_spacing_m": [r.knot_spacing for r in records],
+                                     "max_deviation_m": [r.max_deviation for r in records]}
+    return (_triangulate(grid) if pattern == "triangle" else grid), report, records
 
 
 def _triangulate(grid: Grid) -> Grid:

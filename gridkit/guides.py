@@ -13,7 +13,9 @@ as plain functions on ``(n, 2)`` arrays.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -22,11 +24,18 @@ from gridkit.errors import GuideError
 from gridkit.nurbs import NurbsCurve
 
 __all__ = [
+    "SMOOTHING_LADDER",
     "Guide",
     "GuideFamily",
+    "GuideFoldError",
+    "GuideSmoothing",
+    "GuideSmoothingWarning",
     "advance",
+    "check_guide_smoothing",
+    "flat_length",
     "offset_points",
     "segment_crossings",
+    "smooth_flat",
 ]
 
 _SPACES = ("uv", "flat", "xyz")
@@ -39,9 +48,31 @@ _MAP_SAMPLES = 129
 #: Knot spacing of the least-squares fit of a mapped guide, in lattice cells.
 _FIT_CELLS = 3.0
 
+#: ``guide_smoothing="auto"``: knot spacings tried in turn, as fractions of each guide's flat
+#: length (least smoothing first), when the guide as given folds when advanced.
+SMOOTHING_LADDER: tuple[float, ...] = (1 / 8, 1 / 4, 1 / 2)
+
+#: Samples of a flat guide that a smoothing cubic is fitted to (and its deviation measured on).
+_SMOOTH_SAMPLES = 2001
+
+#: At most this many spans in a smoothing cubic.
+_SMOOTH_MAX_SPANS = 200
+
 #: At most this many lines per family side; more means a rod length absurdly small for the
 #: region (``generate`` checks node counts before it gets here).
 _MAX_LINES_PER_SIDE = 20_000
+
+
+class GuideFoldError(GuideError):
+    """An offset of a guide-line folds on itself inside the region (raised by :func:`advance`).
+
+    The offset distance exceeds the guide's radius of curvature on its concave side. Guide
+    smoothing (``guide_smoothing="auto"``) retries exactly these.
+    """
+
+
+class GuideSmoothingWarning(UserWarning):
+    """A guide was replaced by a smoothing cubic because its offsets folded as given."""
 
 
 # ----------------------------------------------------------------------------------------
@@ -433,7 +464,7 @@ def _exit_length(origin: np.ndarray, direction: np.ndarray,
     ``box`` for good (slab method); 0 where the ray never meets the box."""
     lo = np.array(box[:2])
     hi = np.array(box[2:])
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         ta = (lo - origin) / direction
         tb = (hi - origin) / direction
     near = np.where(np.isnan(ta), -np.inf, np.minimum(ta, tb))
@@ -449,7 +480,8 @@ def _exit_length(origin: np.ndarray, direction: np.ndarray,
 
 
 def advance(guide_flat: NurbsCurve, rod_length: float,
-            region: tuple[float, float, float, float], *, domain: Any = None) -> GuideFamily:
+            region: tuple[float, float, float, float], *, domain: Any = None,
+            guide_smoothing: str | float = 0.0) -> GuideFamily:
     """Cover ``region`` with guide-lines advanced from ``guide_flat`` by ``rod_length``.
 
     Lines are generated on both sides of the guide by moving each control point of the
@@ -475,6 +507,12 @@ def advance(guide_flat: NurbsCurve, rod_length: float,
         where they come within ``l`` of it: a line that folds inside a hole (the concave side
         of a guide bending round a hole) is trimmed away there and does no harm. Without it
         the whole region box counts.
+    guide_smoothing : "auto" or float
+        0 (the default): the guide is advanced exactly as given. A knot spacing ``h > 0`` (m):
+        the guide is first replaced by :func:`smooth_flat` ``(guide_flat, h)``. ``"auto"``: the
+        guide as given, and only if its offsets fold, the least-squares cubics with knots
+        :data:`SMOOTHING_LADDER` of its length apart in turn, the first that does not fold; a
+        :class:`GuideSmoothingWarning` then names the knot spacing and the largest deviation.
 
     Returns
     -------
@@ -482,11 +520,215 @@ def advance(guide_flat: NurbsCurve, rod_length: float,
 
     Raises
     ------
+    GuideFoldError
+        An offset line that folds on itself inside the region (the offset exceeds the radius
+        of curvature on the concave side), naming the line and where; with ``"auto"``, when
+        even the coarsest smoothing folds (the error of the guide as given).
     GuideError
-        Bad rod length or region; or an offset line that folds on itself inside the region
-        (the offset exceeds the radius of curvature on the concave side, or the line crosses
-        itself), naming the line and where.
+        Bad rod length, region or guide_smoothing; a line that crosses itself inside the
+        region.
     """
+    smoothing = check_guide_smoothing(guide_smoothing)
+    families, records = _advance_guides([guide_flat], rod_length, region, domain=domain,
+                                        guide_smoothing=smoothing)
+    if smoothing == "auto" and records[0].smoothed:
+        warnings.warn(GuideSmoothingWarning(_smoothing_message(["the guide"], records,
+                                                               "as given")), stacklevel=2)
+    return families[0]
+
+
+# ----------------------------------------------------------------------------------------
+# guide smoothing
+# ----------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class GuideSmoothing:
+    """What guide smoothing did to one guide (see :func:`smooth_flat`).
+
+    Attributes
+    ----------
+    curve : NurbsCurve
+        The flat-plane curve that was advanced (the guide as given when not smoothed).
+    knot_spacing : float
+        Knot spacing (m) of the smoothing cubic; 0 when the guide was not smoothed.
+    max_deviation : float
+        Largest distance (m) between the smoothed and the given guide; 0 when not smoothed.
+    reason : str
+        With ``"auto"``: the fold of the guides as given that made smoothing necessary.
+    """
+
+    curve: NurbsCurve
+    knot_spacing: float = 0.0
+    max_deviation: float = 0.0
+    reason: str = ""
+
+    @property
+    def smoothed(self) -> bool:
+        """Whether the guide was replaced by a smoothing cubic."""
+        return self.knot_spacing > 0.0
+
+
+def check_guide_smoothing(value: Any) -> str | float:
+    """Validate a ``guide_smoothing`` option: ``"auto"`` or a knot spacing in metres >= 0.
+
+    Raises
+    ------
+    GuideError
+        Anything else (a bool, another string, a negative or non-finite number).
+    """
+    if isinstance(value, str) and value == "auto":
+        return "auto"
+    bad = GuideError(f"guide_smoothing must be \"auto\" or a knot spacing in metres >= 0 "
+                     f"(0: never smooth), got {value!r}")
+    if isinstance(value, (bool, np.bool_, str)):
+        raise bad
+    try:
+        spacing = float(value)
+    except (TypeError, ValueError):
+        raise bad from None
+    if not (math.isfinite(spacing) and spacing >= 0.0):
+        raise bad
+    return spacing
+
+
+def _arc_sample(curve: NurbsCurve) -> tuple[np.ndarray, np.ndarray]:
+    """``_SMOOTH_SAMPLES`` points of ``curve`` at uniform parameters and their arc lengths."""
+    pts = curve.evaluate(np.linspace(*curve.domain, _SMOOTH_SAMPLES))
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    return pts, arc
+
+
+def flat_length(curve: NurbsCurve) -> float:
+    """Length (m) of a flat curve (polyline through ``_SMOOTH_SAMPLES`` uniform samples)."""
+    return float(_arc_sample(curve)[1][-1])
+
+
+def smooth_flat(curve: NurbsCurve, knot_spacing: float) -> GuideSmoothing:
+    """Replace a flat guide by a least-squares cubic B-spline with knots ``knot_spacing`` apart.
+
+    The flattening is piecewise bilinear and a doubly curved roof bends the image of a
+    straight uv line locally (on the British Museum the court diagonals map to lines within
+    0.4 m of straight, but with radii of curvature of 20-60 m over a few metres near the
+    Reading Room); offsets of tens of metres then fold. A least-squares cubic with knots
+    metres apart keeps the guide's course and removes the local bends.
+
+    The curve is sampled at ``_SMOOTH_SAMPLES`` uniform parameters; the cubic is parametrised
+    by the sample's arc length s, with ``ceil(length / knot_spacing)`` equal spans (at most
+    ``_SMOOTH_MAX_SPANS``), fitted by least squares to the samples at their s. The deviation
+    reported is ``max |smoothed(s_i) - p_i|`` over the samples: a bound on the distance from
+    each sample to the smoothed curve and from the smoothed curve's points to the guide.
+
+    Parameters
+    ----------
+    curve : NurbsCurve
+        2D guide in the flat plane (m).
+    knot_spacing : float
+        Wanted knot spacing (m), > 0; the spacing used is ``length / spans``.
+
+    Returns
+    -------
+    GuideSmoothing
+
+    Raises
+    ------
+    GuideError
+        Not a 2D curve, a spacing that is not positive, or a degenerate guide.
+    """
+    from scipy.interpolate import make_lsq_spline
+
+    if not isinstance(curve, NurbsCurve) or curve.dim != 2:
+        raise GuideError("smooth_flat needs the guide as a 2D NurbsCurve in the flat plane")
+    spacing = float(knot_spacing)
+    if not (math.isfinite(spacing) and spacing > 0.0):
+        raise GuideError(f"knot_spacing must be a finite length > 0 (m), got {knot_spacing!r}")
+    pts, arc = _arc_sample(curve)
+    length = float(arc[-1])
+    if not length > 0.0 or np.any(np.diff(arc) <= 0.0):
+        raise GuideError("the guide has a stationary point or zero length; it cannot be "
+                         "smoothed")
+    spans = min(max(1, math.ceil(length / spacing - 1e-9)), _SMOOTH_MAX_SPANS)
+    inner = np.linspace(0.0, length, spans + 1)[1:-1]
+    knots = np.concatenate([[0.0] * 4, inner, [length] * 4])
+    try:
+        spline = make_lsq_spline(arc, pts, knots, 3)
+    except (ValueError, np.linalg.LinAlgError):
+        raise GuideError(f"the guide could not be smoothed with knots {spacing:.4g} m apart; "
+                         "use a larger knot spacing") from None
+    smooth = NurbsCurve(3, knots, np.asarray(spline.c, float))
+    deviation = float(np.linalg.norm(smooth.evaluate(arc) - pts, axis=1).max())
+    return GuideSmoothing(curve=smooth, knot_spacing=length / spans, max_deviation=deviation)
+
+
+def _smoothing_message(labels: Sequence[str], records: Sequence[GuideSmoothing],
+                       given: str = "as mapped") -> str:
+    """One line: why the guides were smoothed, then each smoothed guide's knot spacing and
+    largest deviation."""
+    parts = [f"{label} with knots {r.knot_spacing:.3g} m apart (within {r.max_deviation:.3g} m "
+             f"of the guide {given})"
+             for label, r in zip(labels, records, strict=True) if r.smoothed]
+    reason = next((r.reason for r in records if r.smoothed), "")
+    reason = reason.removesuffix("; use a less curved guide")
+    return (f"{reason}; so the guides {given} were replaced by least-squares cubics in the "
+            "flat plane: "
+            + ", ".join(parts) + " (guide_smoothing=0 refuses instead)")
+
+
+def _advance_guides(guides_flat: Sequence[NurbsCurve], rod_length: float,
+                    region: tuple[float, float, float, float], *, domain: Any = None,
+                    guide_smoothing: str | float = 0.0,
+                    smoothable: Sequence[bool] | None = None, labels: Sequence[str] | None = None
+                    ) -> tuple[list[GuideFamily], list[GuideSmoothing]]:
+    """Advance every guide, with guide smoothing (no warning; see :func:`advance`).
+
+    With ``"auto"`` the guides are first advanced as given; if any folds, every guide marked
+    ``smoothable`` is replaced by its least-squares cubic with knots ``f`` of its length apart,
+    for ``f`` in :data:`SMOOTHING_LADDER` in turn, until none folds. All smoothable guides take
+    the same step of the ladder (both families of a grid are treated alike). A knot spacing
+    ``h > 0`` smooths every guide with knots ``h`` apart. Errors name ``labels[k]`` when given.
+    """
+    smoothing = check_guide_smoothing(guide_smoothing)
+    curves = list(guides_flat)
+    names = list(labels) if labels is not None else [""] * len(curves)
+    can_smooth = [True] * len(curves) if smoothable is None else list(smoothable)
+
+    def run(records: list[GuideSmoothing]) -> list[GuideFamily]:
+        out = []
+        for name, rec in zip(names, records, strict=True):
+            try:
+                out.append(_advance_exact(rec.curve, rod_length, region, domain=domain))
+            except GuideError as exc:
+                if not name:
+                    raise
+                raise type(exc)(f"{name}: {exc}") from None
+        return out
+
+    as_given = [GuideSmoothing(curve=c) for c in curves]
+    if smoothing != "auto":
+        if smoothing == 0.0:
+            return run(as_given), as_given
+        records = [smooth_flat(c, float(smoothing)) for c in curves]
+        return run(records), records
+    try:
+        return run(as_given), as_given
+    except GuideFoldError as exc:
+        if not any(can_smooth):
+            raise
+        first = exc
+    lengths = [flat_length(c) for c in curves]
+    for fraction in SMOOTHING_LADDER:
+        records = [replace(smooth_flat(c, fraction * n), reason=str(first)) if ok
+                   else GuideSmoothing(curve=c)
+                   for c, n, ok in zip(curves, lengths, can_smooth, strict=True)]
+        try:
+            return run(records), records
+        except GuideFoldError:
+            continue
+    raise first
+
+
+def _advance_exact(guide_flat: NurbsCurve, rod_length: float,
+                   region: tuple[float, float, float, float], *, domain: Any = None
+                   ) -> GuideFamily:
+    """:func:`advance` of the guide exactly as given (no smoothing)."""
     rod = _check_rod_length(rod_length)
     box = _check_region(region)
     if not isinstance(guide_flat, NurbsCurve) or guide_flat.dim != 2:
@@ -548,7 +790,7 @@ def advance(guide_flat: NurbsCurve, rod_length: float,
             first = int(np.flatnonzero(hit)[0])
             k, j = (int(x) for x in cand[first])
             x, y = at[first]
-            raise GuideError(
+            raise GuideFoldError(
                 f"guide-line offset {int(ks[k]):+d} ({abs(dist[k]):.4g} m) folds on itself near "
                 f"flat ({x:.4g}, {y:.4g}): the guide's radius of curvature there is "
                 f"{1 / abs(fine_kappa[j]):.4g} m, less than the offset; use a less curved guide")
