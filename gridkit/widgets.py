@@ -24,10 +24,11 @@ Guide smoothing
 ---------------
 The flattening is piecewise bilinear, so a guide mapped into the flat plane can bend locally
 (near the British Museum's Reading Room, for example), and advancing it by tens of metres would
-fold (``generate`` refuses). Like a case file's ``guide_smoothing = "auto"``, the designer then
-replaces each guide by a least-squares cubic whose knots are 1/8, then 1/4, then 1/2 of its
-length apart (:data:`SMOOTHING_SPANS`), the first that does not fold; the status line says
-which was used.
+fold (``generate`` refuses with a ``GuideFoldError``). As ``generate(guide_smoothing="auto")``
+does for uv guides, the designer then replaces each of its flat-plane guides by
+:func:`gridkit.guides.smooth_flat` with knots 1/8, then 1/4, then 1/2 of its length apart
+(:data:`gridkit.guides.SMOOTHING_LADDER`), the first step at which none folds; the status line
+gives the largest deviation from the unsmoothed guide.
 """
 
 from __future__ import annotations
@@ -45,15 +46,10 @@ import numpy as np
 
 from gridkit.errors import GridkitError, GuideError
 
-__all__ = ["GUIDE_SAMPLES", "MEASURE_ROWS", "SMOOTHING_SPANS", "Designer", "bend_guide",
-           "measures_html"]
+__all__ = ["GUIDE_SAMPLES", "MEASURE_ROWS", "Designer", "bend_guide", "measures_html"]
 
 GUIDE_SAMPLES = 65
 """Points at which a starting guide is sampled before being reshaped and re-interpolated."""
-
-SMOOTHING_SPANS: tuple[int | None, ...] = (None, 8, 4, 2)
-"""Guide fits tried in turn when advancing folds: None interpolates the samples; k is a
-least-squares cubic with k spans of equal arc length."""
 
 MEASURE_ROWS: tuple[tuple[str, str, str], ...] = (
     ("nodes", "nodes", "{:d}"),
@@ -267,7 +263,9 @@ class Designer:
         self.relax_result: Any = None
         self.error = ""
         self.regeneration_seconds = float("nan")
-        self.guide_smoothing: int | None = None
+        self.guide_smoothing: float | None = None
+        self.guide_deviation = 0.0
+        self._deviation = 0.0
         self.controls: dict[str, Any] = {}
         self._default_export = export_path
         self._build_controls(rod_length, pattern, relax_params)
@@ -408,24 +406,26 @@ class Designer:
                                   bend=c[f"bend_{i}"].value, pivot=pivot))
         return out
 
-    def guides(self, spans: int | None = None) -> list[Any]:
+    def guides(self, smoothing: float | None = None) -> list[Any]:
         """The current guides as flat-plane :class:`gridkit.guides.Guide` values.
 
         Parameters
         ----------
-        spans : int, optional
-            None: a cubic through the guide's samples; k: a least-squares cubic with k spans
-            of equal arc length (smoother; see the module notes on guide smoothing).
+        smoothing : float, optional
+            None: a cubic through the guide's samples; a fraction f: that cubic replaced by
+            :func:`gridkit.guides.smooth_flat` with knots f of its length apart (see the
+            module notes on guide smoothing).
 
         Raises
         ------
         GuideError
             When a guide has no point inside the trimmed surface (pushed off it).
         """
-        from gridkit.guides import Guide
+        from gridkit.guides import Guide, smooth_flat
         from gridkit.nurbs import NurbsCurve
 
         guides = []
+        self._deviation = 0.0
         for i, pts in enumerate(self.guide_points(), start=1):
             uv = np.asarray(self.flattening.to_uv(pts), float)
             ok = np.all(np.isfinite(uv), axis=1)
@@ -435,8 +435,11 @@ class Designer:
             if not inside.any():
                 raise GuideError(f"guide {i} lies entirely off the surface; move it back so "
                                  "that it crosses the trimmed surface")
-            curve = (NurbsCurve.interpolate(pts, degree=3) if spans is None
-                     else _lsq_cubic(pts, spans))
+            curve = NurbsCurve.interpolate(pts, degree=3)
+            if smoothing is not None:
+                fit = smooth_flat(curve, smoothing * curve.length())
+                curve = fit.curve
+                self._deviation = max(self._deviation, float(fit.max_deviation))
             guides.append(Guide(curve, space="flat"))
         return guides
 
@@ -463,20 +466,23 @@ class Designer:
             (:attr:`error`) and the previous grid stays on show.
         """
         from gridkit.generate import generate
+        from gridkit.guides import SMOOTHING_LADDER, GuideFoldError
 
         start = time.perf_counter()
+        ladder = (None, *SMOOTHING_LADDER)
         try:
-            for attempt, spans in enumerate(SMOOTHING_SPANS):
+            for attempt, smoothing in enumerate(ladder):
                 try:
-                    grid = generate(self.trimmed, self.guides(spans),
+                    grid = generate(self.trimmed, self.guides(smoothing),
                                     float(self.controls["rod_length"].value),
                                     pattern=self.controls["pattern"].value,
                                     flattening=self.flattening)
-                except GuideError as exc:
-                    if "fold" not in str(exc) or attempt == len(SMOOTHING_SPANS) - 1:
+                except GuideFoldError:
+                    if attempt == len(ladder) - 1:
                         raise
                     continue
-                self.guide_smoothing = spans
+                self.guide_smoothing = smoothing
+                self.guide_deviation = self._deviation
                 break
             measures = self._measure(grid)
         except Exception as exc:  # noqa: BLE001 - shown to the designer, never raised
@@ -494,7 +500,8 @@ class Designer:
         self.measures_view.value = measures_html(measures)
         self.regeneration_seconds = time.perf_counter() - start
         smoothed = ("" if self.guide_smoothing is None else
-                    f"; guides smoothed (knots 1/{self.guide_smoothing} of their length)")
+                    f"; guides smoothed (knots {self.guide_smoothing:.3g} of their length "
+                    f"apart, within {100 * self.guide_deviation:.0f} cm)")
         self.status_label.value = (f"<small>regenerated in "
                                    f"{1000 * self.regeneration_seconds:.0f} ms{smoothed}</small>")
         return True
@@ -634,26 +641,6 @@ class Designer:
         from IPython.display import display
 
         display(self.widget)
-
-
-def _lsq_cubic(points: np.ndarray, spans: int) -> Any:
-    """Least-squares cubic B-spline through ``points (k, 2)``, ``spans`` equal arc-length spans.
-
-    The parameter is the chord length. A least-squares fit need not pass through the first and
-    last samples, so they carry large weights: the guide keeps its ends.
-    """
-    from scipy.interpolate import make_lsq_spline
-
-    from gridkit.nurbs import NurbsCurve
-
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-    length = float(s[-1])
-    inner = np.linspace(0.0, length, spans + 1)[1:-1]
-    knots = np.concatenate([np.zeros(4), inner, np.full(4, length)])
-    weights = np.ones(len(s))
-    weights[[0, -1]] = 1e3
-    spline = make_lsq_spline(s, points, knots, k=3, w=weights)
-    return NurbsCurve(3, knots, np.asarray(spline.c, float))
 
 
 def _empty_grid_like() -> Any:

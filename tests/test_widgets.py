@@ -224,23 +224,6 @@ def test_more_than_two_guides_is_refused(surface):
         Designer(surface, guides=[line, line, line])
 
 
-def test_lsq_cubic_keeps_ends_and_follows_the_samples():
-    from gridkit.widgets import _lsq_cubic
-
-    t = np.linspace(0.0, 1.0, 65)
-    line = np.column_stack([10 * t, 5 * t])
-    _, _, dist = _lsq_cubic(line, 2).closest_points(line)
-    assert dist.max() < 1e-9  # a straight line is in the spline space
-    pts = np.column_stack([10 * t, 2 * t**3 - t])
-    curve = _lsq_cubic(pts, 4)
-    np.testing.assert_allclose(curve.evaluate(np.array(curve.domain)), pts[[0, -1]], atol=1e-6)
-    _, _, dist = curve.closest_points(pts)
-    assert dist.max() < 1e-3
-    _, _, coarse = _lsq_cubic(np.column_stack([10 * t, np.sin(6 * t)]), 2).closest_points(
-        np.column_stack([10 * t, np.sin(6 * t)]))
-    assert coarse.max() > 1e-2  # fewer spans smooth more: a wiggle is not followed exactly
-
-
 def test_folding_guides_are_smoothed_like_a_case_file():
     """British Museum case 2: the mapped curved diagonals fold unless smoothed."""
     cases = pytest.importorskip("gridkit.cases")
@@ -249,9 +232,18 @@ def test_folding_guides_are_smoothed_like_a_case_file():
     path = Path(__file__).resolve().parents[1] / "case_studies/british_museum/case2_quad.toml"
     d = Designer(cases.load_case(path))
     assert d.error == "", d.error
-    assert d.guide_smoothing in widgets.SMOOTHING_SPANS[1:]
-    assert f"1/{d.guide_smoothing}" in d.status_label.value
+    from gridkit.guides import SMOOTHING_LADDER
+
+    assert d.guide_smoothing in SMOOTHING_LADDER
+    assert 0.0 < d.guide_deviation < 2.0  # metres: the guides keep their course
+    assert f"{d.guide_smoothing:.3g} of their length" in d.status_label.value
     assert d.grid.n_nodes > 1000
+    # unsmoothed, the same guides fold: the smoothing is what made this case work
+    from gridkit.generate import generate
+    from gridkit.guides import GuideFoldError
+
+    with pytest.raises(GuideFoldError):
+        generate(d.trimmed, d.guides(None), d.grid.rod_length, flattening=d.flattening)
 
 
 def test_designer_refuses_other_sources():
