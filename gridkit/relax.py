@@ -37,6 +37,9 @@ __all__ = [
 ]
 
 _NODE_INTERIOR = 0  # gridkit.grid.NODE_INTERIOR (roles are part of the Grid contract)
+_EDGE_BOUNDARY = 2  # gridkit.grid.EDGE_BOUNDARY
+_EDGE_DIAGONAL = 3  # gridkit.grid.EDGE_DIAGONAL
+_REST_MODES = ("rod", "initial")  # RelaxParams.diagonal_rest / boundary_rest
 
 
 # --------------------------------------------------------------------------------------
@@ -586,6 +589,18 @@ class RelaxParams:
     project : bool
         At the end, put interior nodes exactly on the surface and boundary nodes exactly on
         their boundary curves (full Newton from the tracked parameters).
+    diagonal_rest : {"rod", "initial"}
+        Slack length of the diagonals (``EDGE_DIAGONAL``) of a triangular grid. ``"rod"``
+        (the paper: every member has the one slack length ``l = grid.rod_length``) or
+        ``"initial"``: each diagonal keeps its length in the input grid, so diagonals of about
+        sqrt(2) l do not shear the cells towards equilateral triangles.
+    boundary_rest : {"rod", "initial"}
+        Slack length of the members that end on the boundary: non-boundary members with a
+        boundary or corner node at an end (the pieces where a grid line is cut by a loop).
+        ``"rod"`` (the paper) or ``"initial"``: they keep their input length. Cut pieces are
+        often much shorter than l; pulling them to l pushes their inner node inwards and
+        slides their boundary node along the loop, which kinks the member at its last
+        interior node (the largest turning angles of a relaxed grid sit there).
     """
 
     k_spring: float = 64.0
@@ -602,6 +617,8 @@ class RelaxParams:
     tolerance: float = 1e-6
     fix_corners: bool = True
     project: bool = True
+    diagonal_rest: str = "rod"
+    boundary_rest: str = "rod"
 
     def __post_init__(self) -> None:
         def number(name: str, low: float, strict: bool = False) -> None:
@@ -636,6 +653,12 @@ class RelaxParams:
                     f"RelaxParams.{name} must be True or False, got {getattr(self, name)!r}"
                 )
             object.__setattr__(self, name, bool(getattr(self, name)))
+        for name in ("diagonal_rest", "boundary_rest"):
+            if getattr(self, name) not in _REST_MODES:
+                raise RelaxError(
+                    f"RelaxParams.{name} must be one of {', '.join(map(repr, _REST_MODES))}, "
+                    f"got {getattr(self, name)!r}"
+                )
 
     def replace(self, **overrides: Any) -> RelaxParams:
         """A copy with some parameters changed (unknown names raise RelaxError)."""
@@ -927,7 +950,30 @@ class _Setup:
     i: np.ndarray  # (m,) permuted edge ends
     j: np.ndarray
     rod_length: float
+    rest: np.ndarray  # (m,) slack length of every member (m)
     max_valence: int
+
+
+def _rest_lengths(
+    xyz: np.ndarray, edges: np.ndarray, edge_roles: np.ndarray, node_roles: np.ndarray,
+    rod_length: float, params: RelaxParams,
+) -> np.ndarray:
+    """Slack length of every member ``(m,)``: ``rod_length`` (eq 12's l), or the input length
+    for diagonals / members ending on the boundary when the params ask for ``"initial"``."""
+    rest = np.full(edges.shape[0], rod_length)
+    if edges.shape[0] == 0:
+        return rest
+    keep = np.zeros(edges.shape[0], bool)
+    if params.diagonal_rest == "initial":
+        keep |= edge_roles == _EDGE_DIAGONAL
+    if params.boundary_rest == "initial":
+        on_boundary = node_roles != _NODE_INTERIOR
+        keep |= (on_boundary[edges[:, 0]] | on_boundary[edges[:, 1]]) & (
+            edge_roles != _EDGE_BOUNDARY)
+    if keep.any():
+        d = xyz[edges[keep, 1]] - xyz[edges[keep, 0]]
+        rest[keep] = np.sqrt(np.einsum("ij,ij->i", d, d))
+    return rest
 
 
 def _setup(grid: Any, trimmed: Any, params: RelaxParams) -> _Setup:
@@ -940,6 +986,7 @@ def _setup(grid: Any, trimmed: Any, params: RelaxParams) -> _Setup:
         bt = np.asarray(grid.boundary_t, float)
         fixed = np.asarray(grid.fixed, bool).copy()
         rod_length = float(grid.rod_length)
+        edge_roles = np.asarray(grid.edge_roles)
     except AttributeError as exc:
         raise RelaxError(f"grid must be a gridkit Grid, got {type(grid).__name__}") from exc
     try:
@@ -997,7 +1044,10 @@ def _setup(grid: Any, trimmed: Any, params: RelaxParams) -> _Setup:
         n_free=start, x=x, uv=uv[order].copy(), t=t,
         i=position[edges[:, 0]] if edges.size else np.zeros(0, np.intp),
         j=position[edges[:, 1]] if edges.size else np.zeros(0, np.intp),
-        rod_length=rod_length, max_valence=int(valence.max()) if n else 0,
+        rod_length=rod_length,
+        rest=_rest_lengths(xyz, edges.reshape(-1, 2), edge_roles.reshape(-1), roles,
+                           rod_length, params),
+        max_valence=int(valence.max()) if n else 0,
     )
 
 
@@ -1007,7 +1057,8 @@ def _run(
     n = st.x.shape[1]
     nf, ni = st.n_free, st.n_int
     total = params.iterations
-    l_rest = st.rod_length
+    l_rest = st.rod_length  # l of eq (20) and the scale of the divergence tests
+    slack = st.rest  # (m,) slack length of each spring (l, or the input length if asked)
     ks = spring_schedule(params, total + 1)
     dt, c, m = params.dt, params.damping, params.mass
     limit = stability_limit(params, st.max_valence)
@@ -1038,8 +1089,9 @@ def _run(
             d = np.take(x, ej, axis=1)
             d -= np.take(x, ei, axis=1)
             length = np.sqrt(np.einsum("ik,ik->k", d, d))
-            stretch = length - l_rest
-            delta = float(np.sqrt(np.mean(stretch * stretch)))  # eq (20)
+            dev = length - l_rest
+            delta = float(np.sqrt(np.mean(dev * dev)))  # eq (20), always against l
+            stretch = length - slack
             # eq (12): f = (l_d - l) k_spring, along the member (unit vector d / l_d)
             scale = np.divide(k_spring * stretch, length, out=np.zeros_like(length),
                               where=length > 0)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from typing import Any
 
 import numpy as np
 import pytest
@@ -408,3 +409,80 @@ def test_relaxation_property(surface: NurbsSurface, trimmed: TrimmedSurface, see
     side = np.minimum(np.minimum(np.abs(u), np.abs(1 - u)), np.minimum(np.abs(v), np.abs(1 - v)))
     assert side.max() < 1e-9
     assert np.all((out.uv >= -1e-12) & (out.uv <= 1 + 1e-12))
+
+
+# ------------------------------------------------------------------ slack lengths (opt-in)
+def _plane_surface(size: float) -> NurbsSurface:
+    pts = np.array([[[0, 0, 0], [0, size, 0]], [[size, 0, 0], [size, size, 0]]], float)
+    return NurbsSurface(1, 1, [0, 0, 1, 1], [0, 0, 1, 1], pts)
+
+
+def _cut_lattice(cells: int, rod: float, cut: float, fix_boundary: bool) -> tuple[Grid, Any]:
+    """A regular lattice of spacing ``rod`` on a plane whose outermost lines lie ``cut`` from
+    the boundary: every member reaching the boundary from inside is a short cut piece."""
+    from lattice import _rectangle_t
+
+    width = 2 * cut + (cells - 2) * rod
+    plane = _plane_surface(width)
+    tr = rectangle_trimmed(plane)
+    base = lattice_grid(plane, cells, rod_length=rod)
+    offsets = np.concatenate([[0.0], cut + rod * np.arange(cells - 1), [width]]) / width
+    uu, vv = np.meshgrid(offsets, offsets, indexing="ij")
+    uv = np.stack([uu.ravel(), vv.ravel()], axis=1)
+    boundary = base.node_roles != NODE_INTERIOR
+    bt = np.where(boundary, _rectangle_t(uv), np.nan)
+    g = base.with_positions(plane.evaluate(uv), uv, boundary_t=bt)
+    fixed = boundary if fix_boundary else base.node_roles == 2
+    g = Grid(xyz=g.xyz, uv=g.uv, edges=g.edges, faces=g.faces, node_roles=g.node_roles,
+             node_loops=g.node_loops, boundary_t=g.boundary_t, edge_roles=g.edge_roles,
+             edge_lines=g.edge_lines, rod_length=rod, fixed=fixed)
+    return g, tr
+
+
+def test_rest_modes_default_to_the_paper_and_are_validated() -> None:
+    p = RelaxParams()
+    assert (p.diagonal_rest, p.boundary_rest) == ("rod", "rod")
+    for bad in (dict(diagonal_rest="initally"), dict(boundary_rest=1), dict(diagonal_rest=None)):
+        with pytest.raises(RelaxError, match="rest must be one of"):
+            RelaxParams(**bad)
+
+
+def test_short_cut_pieces_pulled_to_the_rod_length_kink_the_members() -> None:
+    """The mechanism behind the kinks of relaxed case-study grids: with the one slack length l
+    (the paper) the short pieces where lines meet the boundary push their inner node inwards
+    and bend the member there; with boundary_rest="initial" the lattice is in equilibrium."""
+    from gridkit.metrics import turning_angles
+
+    g, tr = _cut_lattice(6, 1.0, 0.3, fix_boundary=True)
+    assert turning_angles(g).max() < 1e-9
+    rod = relax(g, tr, iterations=800)
+    assert not rod.diverged
+    inner = g.node_roles == NODE_INTERIOR
+    assert np.abs(rod.grid.xyz[inner] - g.xyz[inner]).max() > 0.1
+    assert turning_angles(rod.grid).max() > 5.0  # kinked at the last interior nodes
+    kept = relax(g, tr, iterations=800, boundary_rest="initial")
+    assert kept.converged and kept.iterations == 0
+    np.testing.assert_allclose(kept.grid.xyz, g.xyz, atol=1e-12)
+    assert turning_angles(kept.grid).max() < 1e-9
+    # the diagonal option alone changes nothing on a quadrilateral grid
+    quad = relax(g, tr, iterations=800, diagonal_rest="initial")
+    np.testing.assert_array_equal(quad.grid.xyz, rod.grid.xyz)
+
+
+def test_diagonal_rest_initial_keeps_a_square_triangulated_lattice() -> None:
+    """Diagonals of sqrt(2) l pulled to l shear the squares (the paper's physics); keeping
+    their input length leaves the regular lattice in equilibrium. delta is always eq (20)
+    against l, whatever the slack lengths."""
+    plane = _plane_surface(6.0)
+    tr = rectangle_trimmed(plane)
+    tri = lattice_grid(plane, 6, rod_length=1.0, triangulate=True)
+    diagonal = tri.edge_roles == 3
+    np.testing.assert_allclose(tri.edge_lengths()[diagonal], np.sqrt(2.0))
+    rod = relax(tri, tr, iterations=600)
+    assert not rod.diverged
+    assert rod.grid.edge_lengths()[diagonal].mean() < np.sqrt(2.0) - 0.05
+    assert np.abs(rod.grid.xyz - tri.xyz).max() > 0.05
+    kept = relax(tri, tr, iterations=5, tolerance=0.0, diagonal_rest="initial")
+    np.testing.assert_allclose(kept.grid.xyz, tri.xyz, atol=1e-12)
+    np.testing.assert_allclose(kept.history["delta"], delta(tri), rtol=1e-12)
+    assert delta(tri) == pytest.approx(np.sqrt(diagonal.mean()) * (np.sqrt(2.0) - 1.0))
