@@ -20,14 +20,18 @@ __all__ = [
     "length_stats",
     "turning_angles",
     "member_chains",
+    "turning_sites",
+    "diagonal_turning_angles",
     "joint_types",
     "panel_planarity",
     "deviations",
 ]
 
 # Grid role codes (gridkit.grid contract)
+_NODE_INTERIOR = 0
 _NODE_CORNER = 2
 _EDGE_BOUNDARY = 2
+_EDGE_DIAGONAL = 3
 
 
 def _lengths(grid: Any) -> np.ndarray:
@@ -170,6 +174,87 @@ def turning_angles(grid: Any) -> np.ndarray:
     """
     _, _, _, angle, counted = _pairings(grid)
     return angle[counted]
+
+
+def turning_sites(grid: Any) -> dict[str, np.ndarray]:
+    """Where the turning angles of :func:`turning_angles` are, one entry per angle.
+
+    Returns
+    -------
+    dict of (k,) arrays, in the order of :func:`turning_angles`:
+    ``angle_deg``; ``node`` (the chain-interior node); ``role`` and ``line`` (the member's
+    ``edge_roles`` / ``edge_lines``); ``before``, ``after`` (the chain neighbours);
+    ``boundary_node`` (the node itself is a boundary or corner node); ``next_to_boundary``
+    (an interior node with a chain neighbour on a boundary: the last interior node of a
+    member that ends on a loop, where the cut piece joins); ``cut_length`` (length of the
+    shortest of the two edges at the node whose far end is on a boundary, m; NaN if none).
+    """
+    edge_a, edge_b, at_node, angle, counted = _pairings(grid)
+    edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
+    node_roles = np.asarray(grid.node_roles)
+    roles = np.asarray(grid.edge_roles, np.int64)
+    lines = np.asarray(grid.edge_lines, np.int64)
+    edge_a, edge_b, at_node, angle = (edge_a[counted], edge_b[counted], at_node[counted],
+                                      angle[counted])
+    ends_a, ends_b = edges[edge_a], edges[edge_b]
+    before = np.where(ends_a[:, 0] == at_node, ends_a[:, 1], ends_a[:, 0])
+    after = np.where(ends_b[:, 0] == at_node, ends_b[:, 1], ends_b[:, 0])
+    on_b = node_roles != _NODE_INTERIOR
+    lengths = _lengths(grid)
+    cut = np.fmin(np.where(on_b[before], lengths[edge_a], np.nan),
+                  np.where(on_b[after], lengths[edge_b], np.nan))
+    return {
+        "angle_deg": angle, "node": at_node, "role": roles[edge_a], "line": lines[edge_a],
+        "before": before, "after": after, "boundary_node": on_b[at_node],
+        "next_to_boundary": ~on_b[at_node] & (on_b[before] | on_b[after]),
+        "cut_length": cut,
+    }
+
+
+def diagonal_turning_angles(grid: Any, max_turn_deg: float = 60.0) -> np.ndarray:
+    """Turning angles (degrees) along the lines formed by the diagonals of a triangular grid.
+
+    The diagonals (``EDGE_DIAGONAL``) are no members of :func:`turning_angles`, yet they are
+    the third family of rods of a triangulated grid, the rods whose kinks the paper's
+    relaxation of triangular grids is said to remove. At each node the diagonal edges are
+    paired by straightest continuation (repeatedly the pair with the smallest turning angle);
+    a pair turning by more than ``max_turn_deg`` is not a continuation (the diagonal
+    direction flips there, or the lines end), and those edges end their lines.
+
+    Returns
+    -------
+    (k,) float, one angle per continuation, in degrees; empty for a grid without diagonals.
+    """
+    if not (0 < max_turn_deg <= 180 and math.isfinite(max_turn_deg)):
+        raise GridError(f"max_turn_deg must be a number of degrees in (0, 180], got "
+                        f"{max_turn_deg!r}")
+    xyz = np.asarray(grid.xyz, float)
+    edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
+    diag = edges[np.asarray(grid.edge_roles) == _EDGE_DIAGONAL]
+    if diag.shape[0] == 0:
+        return np.zeros(0)
+    node = np.concatenate([diag[:, 0], diag[:, 1]])
+    other = np.concatenate([diag[:, 1], diag[:, 0]])
+    order = np.argsort(node, kind="stable")
+    node, other = node[order], other[order]
+    _, start, count = np.unique(node, return_index=True, return_counts=True)
+    s2 = start[count == 2]
+    out = [_turn(xyz, other[s2], node[s2], other[s2 + 1])]
+    for s, c in zip(start[count > 2], count[count > 2], strict=True):
+        ends = other[s : s + c].tolist()
+        centre = int(node[s])
+        while len(ends) >= 2:
+            a_idx, b_idx = np.triu_indices(len(ends), 1)
+            ends_arr = np.array(ends)
+            turn = _turn(xyz, ends_arr[a_idx], np.full(a_idx.size, centre), ends_arr[b_idx])
+            best = int(np.argmin(turn))
+            if turn[best] > max_turn_deg:
+                break
+            out.append(turn[best : best + 1])
+            for i in sorted((a_idx[best], b_idx[best]), reverse=True):
+                ends.pop(i)
+    angles = np.concatenate(out)
+    return angles[angles <= max_turn_deg]
 
 
 def member_chains(grid: Any) -> list[np.ndarray]:

@@ -7,15 +7,17 @@ import pytest
 from lattice import freeform_surface, lattice_grid, rectangle_trimmed
 
 from gridkit.errors import GridError
-from gridkit.grid import EDGE_A, NODE_INTERIOR, Grid
+from gridkit.grid import EDGE_A, NODE_BOUNDARY, NODE_INTERIOR, Grid
 from gridkit.metrics import (
     delta,
+    diagonal_turning_angles,
     joint_types,
     length_stats,
     measure,
     member_chains,
     panel_planarity,
     turning_angles,
+    turning_sites,
 )
 from gridkit.nurbs import NurbsCurve, NurbsSurface
 from gridkit.trim import TrimmedSurface
@@ -156,6 +158,56 @@ def test_regular_plane_lattice_is_fluent_and_diagonals_ignored() -> None:
     assert m["turning_max_deg"] == pytest.approx(0.0, abs=1e-9)  # boundary corners excluded
     t = g.triangulate()
     assert turning_angles(t).size == turning_angles(g).size
+
+
+def test_turning_sites_locate_the_angles() -> None:
+    """A member 0-1-2-3-4 whose ends 0 and 4 are boundary nodes, bent 30 deg at node 1 and
+    with a 0.4 m cut piece 3-4: sites say which angles sit next to a boundary end."""
+    a = np.radians(30.0)
+    xyz = np.array([[-np.cos(a), np.sin(a), 0], [0, 0, 0], [1, 0, 0], [2, 0, 0], [2.4, 0, 0]])
+    roles = np.array([NODE_BOUNDARY, 0, 0, 0, NODE_BOUNDARY], np.int8)
+    g = Grid(xyz=xyz, uv=xyz[:, :2], edges=[(0, 1), (2, 1), (2, 3), (4, 3)], faces=(),
+             node_roles=roles, node_loops=np.where(roles > 0, 0, -1),
+             boundary_t=np.where(roles > 0, 0.5, np.nan),
+             edge_roles=np.full(4, EDGE_A, np.int8), edge_lines=np.full(4, 7), rod_length=1.0)
+    sites = turning_sites(g)
+    np.testing.assert_array_equal(sites["angle_deg"], turning_angles(g))
+    by_node = {int(n): i for i, n in enumerate(sites["node"])}
+    assert sorted(by_node) == [1, 2, 3]
+    np.testing.assert_allclose(sites["angle_deg"][[by_node[1], by_node[2], by_node[3]]],
+                               [30.0, 0.0, 0.0], atol=1e-9)
+    assert sites["next_to_boundary"].tolist() == [by_node[k] in (by_node[1], by_node[3])
+                                                  for k in sites["node"].tolist()]
+    assert not sites["boundary_node"].any()
+    assert (sites["role"] == EDGE_A).all() and (sites["line"] == 7).all()
+    assert sites["cut_length"][by_node[1]] == pytest.approx(1.0)
+    assert sites["cut_length"][by_node[3]] == pytest.approx(0.4)
+    assert np.isnan(sites["cut_length"][by_node[2]])
+    i = by_node[3]
+    assert {int(sites["before"][i]), int(sites["after"][i])} == {2, 4}
+
+
+def test_diagonal_lines_of_a_triangulated_lattice() -> None:
+    k, size = 5, 6.0
+    t = lattice_grid(_plane(size), k).triangulate()
+    assert diagonal_turning_angles(lattice_grid(_plane(size), k)).size == 0
+    straight = diagonal_turning_angles(t)
+    # all diagonals run one way (u - v = const): 2k - 1 lines, k^2 diagonals
+    assert straight.size == k * k - (2 * k - 1)
+    assert straight.max() < 1e-5
+    # shift the node at uv (0.4, 0.4) by e across its diagonal line (h = one cell)
+    h, e = size / k, 0.12
+    node = int(np.flatnonzero(np.all(np.isclose(t.uv, 0.4), axis=1))[0])
+    xyz = t.xyz.copy()
+    xyz[node, :2] += [e, -e]
+    bent = np.sort(diagonal_turning_angles(t.with_positions(xyz, t.uv)))
+    expected = np.degrees([np.arctan(e / h), np.arctan(e / h), 2 * np.arctan(e / h)])
+    np.testing.assert_allclose(bent[-3:], expected, rtol=1e-9)
+    assert bent[:-3].max() < 1e-5
+    assert diagonal_turning_angles(t.with_positions(xyz, t.uv), max_turn_deg=10.0).size == (
+        straight.size - 1)
+    with pytest.raises(GridError):
+        diagonal_turning_angles(t, max_turn_deg=0.0)
 
 
 # ------------------------------------------------------------------ fidelity
