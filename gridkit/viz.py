@@ -21,6 +21,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from gridkit.errors import GridkitError
+from gridkit.grid import EDGE_A, EDGE_B, EDGE_BOUNDARY, EDGE_DIAGONAL
+
 if TYPE_CHECKING:  # pragma: no cover - for type checkers only
     import plotly.graph_objects as go
 
@@ -45,8 +48,7 @@ __all__ = [
     "turning_histogram",
 ]
 
-# role code (Grid.edge_roles) -> trace name, line width, fixed colour (None: by deviation)
-EDGE_A, EDGE_B, EDGE_BOUNDARY, EDGE_DIAGONAL = 0, 1, 2, 3
+# trace name, line width, fixed colour (None: by deviation), in the order of _role_masks
 MEMBER_TRACES: tuple[tuple[str, int, str | None], ...] = (
     ("members A", 5, None),
     ("members B", 5, None),
@@ -334,7 +336,7 @@ def surface_figure(trimmed: TrimmedSurface, guides: Sequence[Guide] = (), *,
 
     for index, family in enumerate(families):
         if flattening is None:
-            raise ValueError("surface_figure: families need flattening= to map back to uv")
+            raise GridkitError("surface_figure: families need flattening= to map back to uv")
         rings = [np.asarray(flattening.to_uv(_curve_points(line)), float)
                  for line in family.lines]
         line = to_xyz(_polylines(rings, closed=False))
@@ -360,7 +362,7 @@ def _guide_uv(guide: Any, flattening: Flattening | None) -> np.ndarray:
     if space == "uv":
         return _curve_points(curve)
     if flattening is None:
-        raise ValueError(f"a guide in space {space!r} needs flattening= to be drawn")
+        raise GridkitError(f"a guide in space {space!r} needs flattening= to be drawn")
     flat = _curve_points(guide.to_flat(flattening))
     return np.asarray(flattening.to_uv(flat), float)
 
@@ -511,7 +513,7 @@ def history_figure(history: Mapping[str, Any], *, title: str | None = None) -> g
     history = getattr(history, "history", history)
     series = [(key, label, log) for key, label, log in HISTORY_SERIES if key in history]
     if not series:
-        raise ValueError("history_figure: history has none of delta, max_force, kinetic_energy")
+        raise GridkitError("history_figure: history has none of delta, max_force, kinetic_energy")
     fig = make_subplots(rows=len(series), cols=1, shared_xaxes=True, vertical_spacing=0.06,
                         subplot_titles=[label for _, label, _ in series])
     for row, (key, _label, log) in enumerate(series, start=1):
