@@ -1,7 +1,9 @@
 """Particle-spring relaxation of a grid on its trimmed surface (paper eqs 12-19).
 
 Every node is a particle of mass ``m`` and every member a linear spring of slack length
-``l = grid.rod_length``. Boundary particles are pulled to the closest point of their own
+``l = grid.rod_length`` (the paper; opt-in, diagonals and cut pieces at the boundary may keep
+their input lengths instead, see ``RelaxParams.diagonal_rest`` / ``cut_rest``).
+Boundary particles are pulled to the closest point of their own
 boundary curve in 3D, all other particles to the closest point of the surface; the motion is
 integrated with viscous damping. See :func:`relax`.
 
@@ -39,7 +41,7 @@ __all__ = [
 _NODE_INTERIOR = 0  # gridkit.grid.NODE_INTERIOR (roles are part of the Grid contract)
 _EDGE_BOUNDARY = 2  # gridkit.grid.EDGE_BOUNDARY
 _EDGE_DIAGONAL = 3  # gridkit.grid.EDGE_DIAGONAL
-_REST_MODES = ("rod", "initial")  # RelaxParams.diagonal_rest / boundary_rest
+_REST_MODES = ("rod", "initial")  # RelaxParams.diagonal_rest / cut_rest
 
 
 # --------------------------------------------------------------------------------------
@@ -594,13 +596,14 @@ class RelaxParams:
         (the paper: every member has the one slack length ``l = grid.rod_length``) or
         ``"initial"``: each diagonal keeps its length in the input grid, so diagonals of about
         sqrt(2) l do not shear the cells towards equilateral triangles.
-    boundary_rest : {"rod", "initial"}
-        Slack length of the members that end on the boundary: non-boundary members with a
-        boundary or corner node at an end (the pieces where a grid line is cut by a loop).
-        ``"rod"`` (the paper) or ``"initial"``: they keep their input length. Cut pieces are
-        often much shorter than l; pulling them to l pushes their inner node inwards and
-        slides their boundary node along the loop, which kinks the member at its last
-        interior node (the largest turning angles of a relaxed grid sit there).
+    cut_rest : {"rod", "initial"}
+        Slack length of the cut pieces: the non-boundary members (A, B, diagonals) with a
+        boundary or corner node at an end, where a grid line meets a loop. ``"rod"`` (the
+        paper) or ``"initial"``: they keep their input length. Cut pieces are often much
+        shorter than l; pulled to l they push their inner node inwards and slide their
+        boundary node along the loop, which kinks the member at its last interior node (the
+        largest turning angles of relaxed case-study grids sit there). Boundary members keep
+        the slack length l in both modes.
     """
 
     k_spring: float = 64.0
@@ -618,7 +621,7 @@ class RelaxParams:
     fix_corners: bool = True
     project: bool = True
     diagonal_rest: str = "rod"
-    boundary_rest: str = "rod"
+    cut_rest: str = "rod"
 
     def __post_init__(self) -> None:
         def number(name: str, low: float, strict: bool = False) -> None:
@@ -653,7 +656,7 @@ class RelaxParams:
                     f"RelaxParams.{name} must be True or False, got {getattr(self, name)!r}"
                 )
             object.__setattr__(self, name, bool(getattr(self, name)))
-        for name in ("diagonal_rest", "boundary_rest"):
+        for name in ("diagonal_rest", "cut_rest"):
             if getattr(self, name) not in _REST_MODES:
                 raise RelaxError(
                     f"RelaxParams.{name} must be one of {', '.join(map(repr, _REST_MODES))}, "
@@ -912,7 +915,10 @@ def relax(
     -----
     Forces, per particle i (metres, mass ``m``):
 
-    * springs, eqs 12-13: ``f = k_spring (l_d - l)`` along each member, summed per node;
+    * springs, eqs 12-13: ``f = k_spring (l_d - l)`` along each member, summed per node
+      (``l`` the member's slack length: ``grid.rod_length``, or its input length for the
+      members that ``params.diagonal_rest`` / ``params.cut_rest`` set to ``"initial"``;
+      ``history["delta"]`` is eq 20 against ``grid.rod_length`` either way);
     * boundary particles, eq 14: ``k_curve d^e1`` towards the closest point of their own
       boundary curve ``S(C(t))`` in 3D;
     * other particles, eq 15: ``k_surface d^e2`` towards the closest point of the surface;
@@ -966,7 +972,7 @@ def _rest_lengths(
     keep = np.zeros(edges.shape[0], bool)
     if params.diagonal_rest == "initial":
         keep |= edge_roles == _EDGE_DIAGONAL
-    if params.boundary_rest == "initial":
+    if params.cut_rest == "initial":
         on_boundary = node_roles != _NODE_INTERIOR
         keep |= (on_boundary[edges[:, 0]] | on_boundary[edges[:, 1]]) & (
             edge_roles != _EDGE_BOUNDARY)

@@ -441,8 +441,8 @@ def _cut_lattice(cells: int, rod: float, cut: float, fix_boundary: bool) -> tupl
 
 def test_rest_modes_default_to_the_paper_and_are_validated() -> None:
     p = RelaxParams()
-    assert (p.diagonal_rest, p.boundary_rest) == ("rod", "rod")
-    for bad in (dict(diagonal_rest="initally"), dict(boundary_rest=1), dict(diagonal_rest=None)):
+    assert (p.diagonal_rest, p.cut_rest) == ("rod", "rod")
+    for bad in (dict(diagonal_rest="initally"), dict(cut_rest=1), dict(diagonal_rest=None)):
         with pytest.raises(RelaxError, match="rest must be one of"):
             RelaxParams(**bad)
 
@@ -450,7 +450,7 @@ def test_rest_modes_default_to_the_paper_and_are_validated() -> None:
 def test_short_cut_pieces_pulled_to_the_rod_length_kink_the_members() -> None:
     """The mechanism behind the kinks of relaxed case-study grids: with the one slack length l
     (the paper) the short pieces where lines meet the boundary push their inner node inwards
-    and bend the member there; with boundary_rest="initial" the lattice is in equilibrium."""
+    and bend the member there; with cut_rest="initial" the lattice is in equilibrium."""
     from gridkit.metrics import turning_angles
 
     g, tr = _cut_lattice(6, 1.0, 0.3, fix_boundary=True)
@@ -460,7 +460,7 @@ def test_short_cut_pieces_pulled_to_the_rod_length_kink_the_members() -> None:
     inner = g.node_roles == NODE_INTERIOR
     assert np.abs(rod.grid.xyz[inner] - g.xyz[inner]).max() > 0.1
     assert turning_angles(rod.grid).max() > 5.0  # kinked at the last interior nodes
-    kept = relax(g, tr, iterations=800, boundary_rest="initial")
+    kept = relax(g, tr, iterations=800, cut_rest="initial")
     assert kept.converged and kept.iterations == 0
     np.testing.assert_allclose(kept.grid.xyz, g.xyz, atol=1e-12)
     assert turning_angles(kept.grid).max() < 1e-9
