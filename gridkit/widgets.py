@@ -183,7 +183,8 @@ class Designer:
         surface's uv domain.
     rod_length : float, optional
         Starting rod length (m); default the case's, or 1/20 of the flat plane's larger side.
-    pattern : {"quad", "triangle"}, optional
+    pattern : {"quad", "triangle", "single"}, optional
+        ``"single"`` (two guides only): guide 1 alone, the single-family pattern.
     relax_params : RelaxParams, optional
     flattening : Flattening, optional
         Reuse a flattening of the same surface; default ``flatten(trimmed, resolution)``.
@@ -324,7 +325,9 @@ class Designer:
         grid_rows = [slider("rod_length", "rod length (m)", rod_length, lo, rod_length * 4,
                             rod_length / 100)]
         self.controls["rod_length"].readout_format = ".3f"
-        self.controls["pattern"] = w.Dropdown(options=["quad", "triangle"], value=pattern,
+        # with two guides, "single" uses guide 1 alone (the single-family pattern)
+        options = ["quad", "triangle", "single"] if len(self._base) == 2 else ["quad", "triangle"]
+        self.controls["pattern"] = w.Dropdown(options=options, value=pattern,
                                               description="pattern", style=style,
                                               layout=layout)
         grid_rows.append(self.controls["pattern"])
@@ -470,13 +473,17 @@ class Designer:
 
         start = time.perf_counter()
         ladder = (None, *SMOOTHING_LADDER)
+        single = self.controls["pattern"].value == "single"
+        pattern = "quad" if single else self.controls["pattern"].value
         try:
             for attempt, smoothing in enumerate(ladder):
+                guides = self.guides(smoothing)
+                if single:
+                    guides = guides[:1]
                 try:
-                    grid = generate(self.trimmed, self.guides(smoothing),
+                    grid = generate(self.trimmed, guides,
                                     float(self.controls["rod_length"].value),
-                                    pattern=self.controls["pattern"].value,
-                                    flattening=self.flattening)
+                                    pattern=pattern, flattening=self.flattening)
                 except GuideFoldError:
                     if attempt == len(ladder) - 1:
                         raise

@@ -251,3 +251,18 @@ def test_designer_refuses_other_sources():
 
     with pytest.raises(GridkitError, match="Case or a TrimmedSurface"):
         Designer(np.zeros((3, 3)))
+
+
+def test_single_pattern_uses_the_first_guide_alone(designer):
+    from gridkit.generate import generate
+
+    assert "single" in designer.controls["pattern"].options
+    quad_edges = designer.grid.edges.copy()
+    designer.controls["pattern"].value = "single"
+    assert designer.error == ""
+    expected = generate(designer.trimmed, designer.guides()[:1], designer.grid.rod_length,
+                        flattening=designer.flattening)
+    assert designer.grid.n_nodes == expected.n_nodes
+    np.testing.assert_allclose(designer.grid.xyz, expected.xyz)
+    assert designer.grid.edges.shape != quad_edges.shape or \
+        not np.array_equal(designer.grid.edges, quad_edges)
