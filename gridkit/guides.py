@@ -55,6 +55,9 @@ SMOOTHING_LADDER: tuple[float, ...] = (1 / 8, 1 / 4, 1 / 2)
 #: Samples of a flat guide that a smoothing cubic is fitted to (and its deviation measured on).
 _SMOOTH_SAMPLES = 2001
 
+#: Samples on which the deviation of a smoothing cubic from its guide is measured.
+_DEVIATION_SAMPLES = 8 * (_SMOOTH_SAMPLES - 1) + 1
+
 #: At most this many spans in a smoothing cubic.
 _SMOOTH_MAX_SPANS = 200
 
@@ -614,8 +617,9 @@ def smooth_flat(curve: NurbsCurve, knot_spacing: float) -> GuideSmoothing:
     The curve is sampled at ``_SMOOTH_SAMPLES`` uniform parameters; the cubic is parametrised
     by the sample's arc length s, with ``ceil(length / knot_spacing)`` equal spans (at most
     ``_SMOOTH_MAX_SPANS``), fitted by least squares to the samples at their s. The deviation
-    reported is ``max |smoothed(s_i) - p_i|`` over the samples: a bound on the distance from
-    each sample to the smoothed curve and from the smoothed curve's points to the guide.
+    reported is ``max |smoothed(s(t)) - guide(t)|`` over a sample 8 times finer (s(t) its arc
+    length): a bound on the distance from the guide's points to the smoothed curve and from
+    the smoothed curve's points to the guide, both ways.
 
     Parameters
     ----------
@@ -654,7 +658,14 @@ def smooth_flat(curve: NurbsCurve, knot_spacing: float) -> GuideSmoothing:
         raise GuideError(f"the guide could not be smoothed with knots {spacing:.4g} m apart; "
                          "use a larger knot spacing") from None
     smooth = NurbsCurve(3, knots, np.asarray(spline.c, float))
-    deviation = float(np.linalg.norm(smooth.evaluate(arc) - pts, axis=1).max())
+    # deviation on a sample 8 times finer than the fit's, at matching arc lengths:
+    # |smooth(s(t)) - curve(t)| bounds the distance from curve(t) to the smoothed curve and
+    # from smooth(s(t)) to the guide, and s(t) runs over the whole smoothed curve
+    fine = curve.evaluate(np.linspace(*curve.domain, _DEVIATION_SAMPLES))
+    fine_arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(fine, axis=0), axis=1))])
+    fine_arc *= length / fine_arc[-1]
+    gap = np.linalg.norm(smooth.evaluate(fine_arc) - fine, axis=1)
+    deviation = float(max(gap.max(), np.linalg.norm(smooth.evaluate(arc) - pts, axis=1).max()))
     return GuideSmoothing(curve=smooth, knot_spacing=length / spans, max_deviation=deviation)
 
 

@@ -432,3 +432,76 @@ def test_case_from_dict_does_not_modify_its_input():
     before = copy.deepcopy(data)
     case_from_dict(data)
     assert data == before
+
+
+# --------------------------------------------------------------------------------------
+# guide smoothing: done by generate, reported by run_case
+# --------------------------------------------------------------------------------------
+ROOT_CASES = Path(__file__).resolve().parents[1] / "case_studies"
+
+
+def _relaxation_case(smoothing=None) -> Case:
+    path = ROOT_CASES / "relaxation_example" / "relaxation_example.toml"
+    data = tomllib.loads(path.read_text(encoding="utf-8"))
+    data["relax"]["enabled"] = False
+    data["output"]["formats"] = ["json", "csv"]
+    if smoothing is not None:
+        data["grid"]["guide_smoothing"] = smoothing
+    return case_from_dict(data)
+
+
+def test_run_case_reports_the_smoothing_generate_did(tmp_path):
+    import json
+    import warnings
+
+    from gridkit.flatten import flatten
+    from gridkit.generate import generate_with_report
+    from gridkit.guides import GuideSmoothingWarning
+
+    case = _relaxation_case()
+    assert case.guide_smoothing == "auto"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", GuideSmoothingWarning)   # reported, not warned
+        result = cases.run_case(case, tmp_path / "out")
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    fl = flatten(case.trimmed, resolution=case.resolution)
+    with pytest.warns(GuideSmoothingWarning, match="guide 1"):
+        grid, report = generate_with_report(case.trimmed, list(case.guides), case.rod_length,
+                                            flattening=fl)
+    assert result["grid"] == grid
+    info = report["guide_smoothing"]
+    assert set(info) == {"knot_spacing_m", "max_deviation_m"}
+    assert result["guide_smoothing"] == info
+    np.testing.assert_allclose(metrics["guide_smoothing"]["knot_spacing_m"],
+                               info["knot_spacing_m"])
+    np.testing.assert_allclose(metrics["guide_smoothing"]["max_deviation_m"],
+                               info["max_deviation_m"])
+    assert all(0.0 < d < 0.3 for d in info["max_deviation_m"])
+
+
+def test_run_case_guide_smoothing_key(tmp_path):
+    import json
+
+    from gridkit.errors import GuideError
+
+    with pytest.raises(GuideError, match="folds on itself"):
+        cases.run_case(_relaxation_case(0), tmp_path / "off")
+    assert not (tmp_path / "off").exists()
+    with pytest.raises(GuideError, match="folds on itself"):     # knots too close to help
+        cases.run_case(_relaxation_case(5.0), tmp_path / "fine")
+    result = cases.run_case(_relaxation_case(20.0), tmp_path / "fixed")
+    metrics = json.loads((tmp_path / "fixed" / "metrics.json").read_text())
+    spacing = metrics["guide_smoothing"]["knot_spacing_m"]
+    # guides of about 41.8 m and 37.9 m: 3 and 2 spans of at most 20 m
+    assert len(spacing) == 2 and all(12.0 < h <= 20.0 for h in spacing)
+    assert result["guide_smoothing"]["knot_spacing_m"] == spacing
+    unsmoothed = cases.case_from_dict({
+        "name": "plain", "surface": {"builtin": "round_hole"},
+        "guides": [{"polyline": [[-30.0, -20.0], [30.0, 20.0]]},
+                   {"polyline": [[-30.0, 20.0], [30.0, -20.0]]}],
+        "grid": {"rod_length": 3.0}, "relax": {"enabled": False},
+        "output": {"formats": ["json"]}})
+    result = cases.run_case(unsmoothed, tmp_path / "plain")
+    assert result["guide_smoothing"] is None
+    assert json.loads((tmp_path / "plain" / "metrics.json").read_text())["guide_smoothing"] \
+        is None

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import shapely
@@ -11,7 +13,7 @@ from scipy.spatial import cKDTree
 
 from gridkit.errors import GenerateError, GuideError
 from gridkit.flatten import flatten
-from gridkit.generate import generate
+from gridkit.generate import generate, generate_with_report
 from gridkit.grid import (
     EDGE_A,
     EDGE_B,
@@ -21,7 +23,14 @@ from gridkit.grid import (
     NODE_INTERIOR,
     Grid,
 )
-from gridkit.guides import Guide, advance
+from gridkit.guides import (
+    SMOOTHING_LADDER,
+    Guide,
+    GuideFoldError,
+    GuideSmoothingWarning,
+    advance,
+    flat_length,
+)
 from gridkit.nurbs import NurbsCurve, NurbsSurface
 from gridkit.trim import TrimmedSurface
 
@@ -134,7 +143,8 @@ def family_spacing(trimmed: TrimmedSurface, flattening, guide, rod: float) -> np
     pts = np.concatenate(loops)
     region = (*pts.min(axis=0), *pts.max(axis=0))
     poly = shapely.Polygon(loops[0], loops[1:])
-    fam = advance(Guide(guide).to_flat(flattening), rod, region, domain=poly)
+    guide = guide if isinstance(guide, Guide) else Guide(guide)
+    fam = advance(guide.to_flat(flattening), rod, region, domain=poly)
     err = []
     lines = fam.polylines()
     for a, b in zip(lines[:-1], lines[1:], strict=True):
@@ -427,13 +437,17 @@ def test_random_scenes_satisfy_every_invariant(scene) -> None:
     fl = flatten(trimmed)
     guides = [_guide(theta, bow), _guide(theta + phi)] if two else [_guide(theta, bow)]
     try:
-        grid = generate(trimmed, guides, rod, flattening=fl)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", GuideSmoothingWarning)
+            grid, report = generate_with_report(trimmed, guides, rod, flattening=fl)
     except GuideError as exc:
         # a bowed guide may legitimately fold over a large domain; that must be reported
         assert bow != 0.0 and "folds on itself" in str(exc)
         return
     check_grid(grid, trimmed, rod)
-    err = family_spacing(trimmed, fl, guides[0], rod)
+    # the family of the guide that was advanced (smoothed when it folded as mapped)
+    first = Guide(report["flat_guides"][0], space="flat")
+    err = family_spacing(trimmed, fl, first, rod)
     assert err.size and np.max(err) < 0.01
     tri = generate(trimmed, guides, rod, pattern="triangle", flattening=fl)
     assert all(len(f) == 3 for f in tri.faces)
@@ -455,3 +469,121 @@ def test_package_entry_point_is_callable_either_way() -> None:
     b = module(surface, [GU, GV], 2.0)
     assert a == b == generate(surface, [GU, GV], 2.0)
 
+
+
+# ----------------------------------------------------------------------------------------
+# guide smoothing (British Museum: straight court diagonals bend near the Reading Room)
+# ----------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def museum():
+    from gridkit.cases import BM_B, BM_C, BM_D, builtin_surface
+
+    trimmed = builtin_surface("british_museum")
+    diagonals = [np.array([[-BM_B, -BM_D], [BM_B, BM_C]]),
+                 np.array([[BM_B, -BM_D], [-BM_B, BM_C]])]
+    return trimmed, flatten(trimmed), diagonals
+
+
+def _polyline_distance(points: np.ndarray, line: np.ndarray, k: int = 8) -> np.ndarray:
+    """Distance from each point to a dense polyline: exact over the segments at the ``k``
+    vertices nearest to the point (the nearest segment is among them for dense samples)."""
+    from scipy.spatial import cKDTree
+
+    _, near = cKDTree(line).query(points, k=k)
+    seg = np.concatenate([near, near - 1], axis=1).clip(0, line.shape[0] - 2)   # (n, 2k)
+    a, b = line[seg], line[seg + 1]
+    ab = b - a
+    t = np.clip(np.einsum("nkd,nkd->nk", points[:, None] - a, ab)
+                / np.maximum(np.einsum("nkd,nkd->nk", ab, ab), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(a + t[..., None] * ab - points[:, None], axis=2).min(axis=1)
+
+
+#: Error of the measurement below: distances to polylines through 8001 samples of a 120 m
+#: curve (h = 1.5 cm) are off by at most the chord sagitta h^2 / (8 R) ~ 1.4e-6 m for radii of
+#: curvature R >= 20 m; 1e-5 m is allowed.
+_CHORD = 1e-5
+
+
+def _distance_both_ways(a: NurbsCurve, b: NurbsCurve, count: int = 8001) -> float:
+    pa = a.evaluate(np.linspace(*a.domain, count))
+    pb = b.evaluate(np.linspace(*b.domain, count))
+    return float(max(_polyline_distance(pa, pb).max(), _polyline_distance(pb, pa).max()))
+
+
+def test_museum_diagonals_are_smoothed_by_default(museum) -> None:
+    trimmed, fl, diagonals = museum
+    with pytest.warns(GuideSmoothingWarning, match=r"guide \d: guide-line offset .* folds on "
+                      r"itself.*guide 0 with knots .* m apart \(within .* m of the guide as "
+                      r"mapped\), guide 1 with knots"):
+        grid = generate(trimmed, diagonals, 2.0, flattening=fl)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", GuideSmoothingWarning)
+        again, report = generate_with_report(trimmed, diagonals, 2.0, flattening=fl)
+    assert grid == again
+    check_grid(grid, trimmed, 2.0)
+    info = report["guide_smoothing"]
+    assert set(info) == {"knot_spacing_m", "max_deviation_m"}
+    for k, diagonal in enumerate(diagonals):
+        mapped = Guide(diagonal).to_flat(fl)
+        assert report["mapped_guides"][k] == mapped
+        smoothed = report["flat_guides"][k]
+        # the first step of the ladder is enough for these (knots 1/8 of the length apart)
+        assert info["knot_spacing_m"][k] == pytest.approx(SMOOTHING_LADDER[0]
+                                                          * flat_length(mapped))
+        # measured: the smoothed guide stays within the reported deviation of the mapped one,
+        # and the report is not a loose bound; a few centimetres on a 120 m diagonal
+        measured = _distance_both_ways(smoothed, mapped)
+        assert measured <= info["max_deviation_m"][k] + _CHORD
+        assert measured > 0.5 * info["max_deviation_m"][k]
+        assert 0.01 < info["max_deviation_m"][k] < 0.3
+        # the family of the smoothed guide is l apart over the domain
+        err = family_spacing(trimmed, fl, Guide(smoothed, space="flat"), 2.0)
+        assert err.size and np.max(err) < 0.01
+
+
+def test_museum_diagonals_fold_with_smoothing_off(museum) -> None:
+    trimmed, fl, diagonals = museum
+    with pytest.raises(GuideFoldError, match=r"guide \d: guide-line offset .* folds on itself"):
+        generate(trimmed, diagonals, 2.0, flattening=fl, guide_smoothing=0)
+    with pytest.raises(GuideError, match="folds on itself"):
+        generate(trimmed, diagonals, 2.0, flattening=fl, guide_smoothing=0.0)
+
+
+def test_museum_fixed_knot_spacing_smooths_every_guide_without_warning(museum) -> None:
+    trimmed, fl, diagonals = museum
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", GuideSmoothingWarning)
+        grid, report = generate_with_report(trimmed, diagonals, 2.0, flattening=fl,
+                                            guide_smoothing=25.0)
+    check_grid(grid, trimmed, 2.0)
+    info = report["guide_smoothing"]
+    for k in range(2):
+        length = flat_length(report["mapped_guides"][k])
+        assert info["knot_spacing_m"][k] == pytest.approx(length / np.ceil(length / 25.0))
+        assert info["knot_spacing_m"][k] <= 25.0
+        assert _distance_both_ways(report["flat_guides"][k], report["mapped_guides"][k]) \
+            <= info["max_deviation_m"][k] + _CHORD
+
+
+def test_flat_guides_are_never_smoothed_automatically(museum) -> None:
+    trimmed, fl, diagonals = museum
+    mapped = [Guide(Guide(d).to_flat(fl), space="flat") for d in diagonals]
+    with pytest.raises(GuideFoldError, match="folds on itself"):
+        generate(trimmed, mapped, 2.0, flattening=fl)
+
+
+def test_no_smoothing_and_no_warning_when_nothing_folds() -> None:
+    surface = plane(20.0, 10.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", GuideSmoothingWarning)
+        grid, report = generate_with_report(surface, [GU, GV], 2.0)
+    assert report["guide_smoothing"] is None
+    assert report["flat_guides"] == report["mapped_guides"]
+    assert grid == generate(surface, [GU, GV], 2.0, guide_smoothing=0)
+
+
+def test_bad_guide_smoothing(roof) -> None:
+    trimmed, fl = roof
+    for bad in ("on", -1.0, np.nan, True, None):
+        with pytest.raises(GenerateError, match="guide_smoothing must be"):
+            generate(trimmed, [GU, GV], 2.0, flattening=fl, guide_smoothing=bad)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import shapely
@@ -9,7 +11,19 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gridkit.errors import GuideError
-from gridkit.guides import Guide, GuideFamily, advance, offset_points, segment_crossings
+from gridkit.guides import (
+    SMOOTHING_LADDER,
+    Guide,
+    GuideFamily,
+    GuideFoldError,
+    GuideSmoothingWarning,
+    advance,
+    check_guide_smoothing,
+    flat_length,
+    offset_points,
+    segment_crossings,
+    smooth_flat,
+)
 from gridkit.nurbs import NurbsCurve
 
 
@@ -218,3 +232,132 @@ def test_advance_spacing_any_direction(theta: float, rod: float, shift: float) -
     lo, hi = fam.offsets.min() * rod, fam.offsets.max() * rod
     assert reach.min() - 1e-9 <= lo < reach.min() + rod
     assert reach.max() - rod < hi <= reach.max() + 1e-9
+
+
+# ----------------------------------------------------------------------------------------
+# guide smoothing
+# ----------------------------------------------------------------------------------------
+def _bumped_line(amplitude: float, width: float) -> NurbsCurve:
+    """y = a exp(-((x - 50) / w)^2) on 0 <= x <= 100: straight but for a local bump whose
+    radius of curvature at the top is w^2 / (2 a)."""
+    x = np.linspace(0.0, 100.0, 201)
+    return NurbsCurve.interpolate(np.column_stack([x, amplitude * np.exp(-((x - 50) / width)
+                                                                         ** 2)]), degree=3)
+
+
+_BUMP_REGION = (0.0, -40.0, 100.0, 40.0)
+
+
+def _polyline_distance(points: np.ndarray, line: np.ndarray, k: int = 8) -> np.ndarray:
+    """Distance from each point to a dense polyline: exact over the segments at the ``k``
+    vertices nearest to the point (the nearest segment is among them for dense samples)."""
+    from scipy.spatial import cKDTree
+
+    _, near = cKDTree(line).query(points, k=k)
+    seg = np.concatenate([near, near - 1], axis=1).clip(0, line.shape[0] - 2)   # (n, 2k)
+    a, b = line[seg], line[seg + 1]
+    ab = b - a
+    t = np.clip(np.einsum("nkd,nkd->nk", points[:, None] - a, ab)
+                / np.maximum(np.einsum("nkd,nkd->nk", ab, ab), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(a + t[..., None] * ab - points[:, None], axis=2).min(axis=1)
+
+
+def _hausdorff(a: NurbsCurve, b: NurbsCurve, count: int = 8001) -> float:
+    """Largest distance between two curves, both ways, measured on polylines through
+    ``count`` samples (chord sagitta below 1e-5 m here: h = 1.25 cm, radii >= 8 m)."""
+    pa = a.evaluate(np.linspace(*a.domain, count))
+    pb = b.evaluate(np.linspace(*b.domain, count))
+    return float(max(_polyline_distance(pa, pb).max(), _polyline_distance(pb, pa).max()))
+
+
+def test_smooth_flat_keeps_a_straight_line_and_reports_its_spacing() -> None:
+    line = NurbsCurve.polyline(np.array([[0.0, 0.0], [30.0, 40.0]]))     # 50 m
+    rec = smooth_flat(line, 12.0)                                         # 5 spans of 10 m
+    assert rec.smoothed and rec.knot_spacing == pytest.approx(10.0)
+    assert rec.max_deviation < 1e-9
+    assert len(rec.curve.knots) == 4 + 4 + 4 and rec.curve.degree == 3
+    assert _hausdorff(rec.curve, line) < 1e-9
+    assert flat_length(line) == pytest.approx(50.0)
+    with pytest.raises(GuideError, match="knot_spacing"):
+        smooth_flat(line, 0.0)
+    with pytest.raises(GuideError, match="2D NurbsCurve"):
+        smooth_flat(np.zeros((2, 2)), 1.0)
+
+
+def test_smooth_flat_deviation_is_the_distance_to_the_guide() -> None:
+    guide = _bumped_line(1.0, 4.0)
+    for spacing in (5.0, 12.5, 50.0):
+        rec = smooth_flat(guide, spacing)
+        measured = _hausdorff(rec.curve, guide)
+        # the reported deviation bounds the distance both ways and is not a loose bound
+        assert measured <= rec.max_deviation + 1e-5
+        assert measured > 0.5 * rec.max_deviation
+    # coarser knots smooth more: the bump is followed less closely
+    devs = [smooth_flat(guide, h).max_deviation for h in (5.0, 12.5, 50.0)]
+    assert devs[0] < devs[1] < devs[2] < 1.0
+
+
+def test_check_guide_smoothing() -> None:
+    assert check_guide_smoothing("auto") == "auto"
+    assert check_guide_smoothing(0) == 0.0
+    assert check_guide_smoothing(np.float64(2.5)) == 2.5
+    for bad in (True, "yes", -1.0, np.nan, np.inf, None, [1.0]):
+        with pytest.raises(GuideError, match="guide_smoothing must be"):
+            check_guide_smoothing(bad)
+    guide = NurbsCurve.polyline(np.array([[0.0, 0.0], [1.0, 1.0]]))
+    with pytest.raises(GuideError, match="guide_smoothing must be"):
+        advance(guide, 1.0, (0, 0, 1, 1), guide_smoothing="on")
+
+
+def test_advance_is_strict_by_default_and_fold_errors_are_guide_errors() -> None:
+    guide = _bumped_line(0.3, 3.0)         # radius 15 m at the bump, offsets up to 40 m
+    with pytest.raises(GuideFoldError, match="folds on itself"):
+        advance(guide, 2.0, _BUMP_REGION)
+    with pytest.raises(GuideFoldError):
+        advance(guide, 2.0, _BUMP_REGION, guide_smoothing=0)
+    assert issubclass(GuideFoldError, GuideError)
+
+
+@pytest.mark.parametrize(("amplitude", "width", "step"), [(0.3, 3.0, 0), (2.0, 6.0, 1),
+                                                           (3.0, 8.0, 2)])
+def test_advance_auto_takes_the_first_ladder_step_that_does_not_fold(amplitude, width, step):
+    guide = _bumped_line(amplitude, width)
+    length = flat_length(guide)
+    with pytest.warns(GuideSmoothingWarning, match=r"folds on itself.*knots (\d|\.)+ m apart "
+                      r"\(within (\d|\.)+ m of the guide as given\)"):
+        fam = advance(guide, 2.0, _BUMP_REGION, guide_smoothing="auto")
+    want = smooth_flat(guide, SMOOTHING_LADDER[step] * length)
+    assert want.knot_spacing == pytest.approx(SMOOTHING_LADDER[step] * length)
+    # the family is advanced from exactly that smoothing, and the finer steps do fold
+    assert fam == advance(want.curve, 2.0, _BUMP_REGION)
+    for finer in SMOOTHING_LADDER[:step]:
+        with pytest.raises(GuideFoldError):
+            advance(smooth_flat(guide, finer * length).curve, 2.0, _BUMP_REGION)
+    np.testing.assert_allclose(_spacing(fam, _BUMP_REGION), 2.0, rtol=1e-2)
+
+
+def test_advance_auto_leaves_a_guide_that_does_not_fold_alone() -> None:
+    guide = _bumped_line(0.3, 3.0)
+    small = (0.0, -10.0, 100.0, 10.0)           # offsets below 10 m < the 15 m radius
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", GuideSmoothingWarning)
+        fam = advance(guide, 2.0, small, guide_smoothing="auto")
+    assert fam == advance(guide, 2.0, small)
+
+
+def test_advance_auto_raises_the_original_fold_when_even_the_coarsest_smoothing_folds():
+    # a tight arc (radius 5 m): no least-squares cubic of it is straight enough
+    guide = NurbsCurve.interpolate(np.array([[15.0, 20.0], [20.0, 25.0], [25.0, 20.0]]))
+    with pytest.raises(GuideFoldError, match="folds on itself") as info:
+        advance(guide, 2.0, (0.0, 0.0, 40.0, 40.0), guide_smoothing="auto")
+    with pytest.raises(GuideFoldError) as strict:
+        advance(guide, 2.0, (0.0, 0.0, 40.0, 40.0))
+    assert str(info.value) == str(strict.value)
+
+
+def test_advance_with_a_fixed_knot_spacing_smooths_first() -> None:
+    guide = _bumped_line(0.3, 3.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", GuideSmoothingWarning)   # asked for: no warning
+        fam = advance(guide, 2.0, _BUMP_REGION, guide_smoothing=20.0)
+    assert fam == advance(smooth_flat(guide, 20.0).curve, 2.0, _BUMP_REGION)
