@@ -18,6 +18,7 @@ neighbouring lines connected).
 from __future__ import annotations
 
 import math
+import os
 import sys
 import types
 import warnings
@@ -1143,10 +1144,17 @@ def generate_with_report(trimmed: Any, guides: Any, rod_length: float, pattern: 
 
 
 def _warn_smoothing(records: list[Any], smoothing: str | float) -> None:
-    """The GuideSmoothingWarning of an "auto" smoothing (stacklevel: generate's caller)."""
-    if smoothing == "auto" and any(r.smoothed for r in records):
-        labels = [f"guide {k}" for k in range(len(records))]
-        warnings.warn(GuideSmoothingWarning(_smoothing_message(labels, records)), stacklevel=3)
+    """The GuideSmoothingWarning of an "auto" smoothing, attributed to the first caller
+    outside the gridkit package (``gridkit.generate(...)`` may go through the module's
+    ``__call__``)."""
+    if smoothing != "auto" or not any(r.smoothed for r in records):
+        return
+    labels = [f"guide {k}" for k in range(len(records))]
+    package = os.path.dirname(os.path.abspath(__file__)) + os.sep
+    level, frame = 1, sys._getframe(0)
+    while frame is not None and frame.f_code.co_filename.startswith(package):
+        frame, level = frame.f_back, level + 1
+    warnings.warn(GuideSmoothingWarning(_smoothing_message(labels, records)), stacklevel=level)
 
 
 def _generate(trimmed: Any, guides: Any, rod_length: float, pattern: str, *,

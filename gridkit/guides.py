@@ -6,6 +6,12 @@ on the 3D surface, or directly in the flat plane. :meth:`Guide.to_flat` maps it 
 plane of a :class:`gridkit.flatten.Flattening`; :func:`advance` then covers the flattened domain
 with a :class:`GuideFamily` of lines that are the rod length ``l`` apart.
 
+Guide smoothing: a guide whose offsets fold (:class:`GuideFoldError`: the offset exceeds its
+radius of curvature, as for uv lines mapped across a doubly curved roof) can be replaced by a
+least-squares cubic (:func:`smooth_flat`); ``advance(..., guide_smoothing="auto")`` and
+:func:`gridkit.generate.generate` (by default) try :data:`SMOOTHING_LADDER` in turn and say so
+with a :class:`GuideSmoothingWarning`.
+
 The plane geometry used by :mod:`gridkit.generate` (vectorised segment crossings) lives here too,
 as plain functions on ``(n, 2)`` arrays.
 """

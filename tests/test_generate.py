@@ -514,8 +514,9 @@ def test_museum_diagonals_are_smoothed_by_default(museum) -> None:
     trimmed, fl, diagonals = museum
     with pytest.warns(GuideSmoothingWarning, match=r"guide \d: guide-line offset .* folds on "
                       r"itself.*guide 0 with knots .* m apart \(within .* m of the guide as "
-                      r"mapped\), guide 1 with knots"):
+                      r"mapped\), guide 1 with knots") as record:
         grid = generate(trimmed, diagonals, 2.0, flattening=fl)
+    assert record[0].filename == __file__            # attributed to the caller of generate
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", GuideSmoothingWarning)
         again, report = generate_with_report(trimmed, diagonals, 2.0, flattening=fl)
