@@ -40,7 +40,7 @@ __version__ = "0.1.0"
 # ``gridkit.generate`` and ``gridkit.relax`` the functions whatever is imported later. They
 # need only numpy at import time (scipy and shapely load inside functions or are light).
 from gridkit.flatten import flatten  # noqa: E402
-from gridkit.generate import generate  # noqa: E402
+from gridkit.generate import generate, generate_with_report  # noqa: E402
 from gridkit.relax import relax  # noqa: E402
 
 # public name -> module that defines it (loaded on first attribute access)
@@ -67,7 +67,7 @@ _SUBMODULES = {
 }
 
 __all__ = [
-    "flatten", "generate", "relax",
+    "flatten", "generate", "generate_with_report", "relax",
     "GridkitError", "NurbsError", "KnotVectorError", "WeightError", "ShapeError",
     "DegreeError", "TrimError", "FlattenError", "GuideError", "GenerateError",
     "GridError", "RelaxError", "CaseError", "ExchangeError", *_LAZY,

@@ -20,7 +20,6 @@ from __future__ import annotations
 import math
 import os
 import sys
-import types
 import warnings
 from dataclasses import dataclass
 from typing import Any
@@ -1366,19 +1365,3 @@ def _assemble(state: _State, rod: float) -> Grid:
                 node_roles=role, node_loops=np.where(interior, -1, state.loop[keep]),
                 boundary_t=np.where(interior, np.nan, state.t[keep]),
                 edge_roles=state.erole, edge_lines=state.eline, rod_length=rod)
-
-
-class _CallableModule(types.ModuleType):
-    """This module, callable as :func:`generate`.
-
-    ``gridkit.generate`` is both this module and (lazily, via the package root) the function.
-    Python binds the submodule to the package attribute whenever ``gridkit.generate`` is
-    imported before the attribute is first read (``from gridkit.generate import ...``, or a
-    module that imports it), so ``gridkit.generate(...)`` must work on the module too.
-    """
-
-    def __call__(self, *args: Any, **kwargs: Any) -> Grid:
-        return generate(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule

@@ -460,15 +460,15 @@ def test_random_scenes_satisfy_every_invariant(scene) -> None:
         assert np.max(err, initial=0.0) < 0.01
 
 
-def test_package_entry_point_is_callable_either_way() -> None:
+def test_package_entry_point_is_the_function() -> None:
+    import sys
+
     import gridkit
-    import gridkit.generate as module
 
     surface = plane(20.0, 10.0)
-    a = gridkit.generate(surface, [GU, GV], 2.0)        # whichever object the attribute is
-    b = module(surface, [GU, GV], 2.0)
-    assert a == b == generate(surface, [GU, GV], 2.0)
-
+    assert gridkit.generate is generate  # not the module, whatever was imported first
+    assert sys.modules["gridkit.generate"].generate is generate
+    assert gridkit.generate(surface, [GU, GV], 2.0) == generate(surface, [GU, GV], 2.0)
 
 
 # ----------------------------------------------------------------------------------------
