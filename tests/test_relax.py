@@ -397,9 +397,12 @@ def test_boundary_nodes_stay_on_a_circular_loop(surface: NurbsSurface) -> None:
 def test_relaxation_property(surface: NurbsSurface, trimmed: TrimmedSurface, seed: int,
                              jitter: float, cells: int, triangulate: bool) -> None:
     """Any distorted lattice: no divergence, delta does not grow, nodes end on the surface and
-    boundary nodes exactly on the rectangle loop (checked analytically in uv)."""
+    boundary nodes exactly on the rectangle loop (checked analytically in uv).
+
+    dt = 0.005: with the default 0.01 about 3% of coarse triangulated lattices diverge (see
+    test_coarse_triangles_overshoot_the_pull_at_the_default_step)."""
     g = lattice_grid(surface, cells, jitter=jitter, seed=seed, triangulate=triangulate)
-    r = relax(g, trimmed, iterations=250)
+    r = relax(g, trimmed, iterations=250, dt=0.005)
     assert not r.diverged
     out = r.grid
     assert delta(out) < delta(g)
@@ -409,6 +412,26 @@ def test_relaxation_property(surface: NurbsSurface, trimmed: TrimmedSurface, see
     side = np.minimum(np.minimum(np.abs(u), np.abs(1 - u)), np.minimum(np.abs(v), np.abs(1 - v)))
     assert side.max() < 1e-9
     assert np.all((out.uv >= -1e-12) & (out.uv <= 1 + 1e-12))
+
+
+def test_coarse_triangles_overshoot_the_pull_at_the_default_step(
+        surface: NurbsSurface, trimmed: TrimmedSurface) -> None:
+    """A coarse triangulated lattice (rods 3.2 m, diagonals ~sqrt(2) l pulled to l): in the
+    first iterations the boundary nodes fly ~0.25 m off their curves before the soft k d^2
+    pull catches them, beyond its 0.107 m stable range at dt = 0.01, and the run diverges
+    (detected and reported). The equilibrium itself lies inside the range: at dt = 0.005 the
+    same run settles."""
+    g = lattice_grid(surface, 4, jitter=0.25, seed=4, triangulate=True)
+    r = relax(g, trimmed, iterations=250)
+    assert r.diverged and "0.107 m" in r.message
+    _, _, dist = trimmed.surface.closest_points(r.grid.xyz)
+    assert np.isfinite(r.grid.xyz).all() and dist.max() < 1e-9
+    slow = relax(g, trimmed, iterations=1500, dt=0.005)
+    assert not slow.diverged
+    curve = slow.history["curve_distance_max"]
+    assert curve[:20].max() > pull_stable_distance(RelaxParams())[1]
+    assert curve[-1] < pull_stable_distance(RelaxParams())[1]
+    assert delta(slow.grid) < 0.6 * delta(g)
 
 
 # ------------------------------------------------------------------ slack lengths (opt-in)
