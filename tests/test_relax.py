@@ -509,3 +509,46 @@ def test_diagonal_rest_initial_keeps_a_square_triangulated_lattice() -> None:
     np.testing.assert_allclose(kept.grid.xyz, tri.xyz, atol=1e-12)
     np.testing.assert_allclose(kept.history["delta"], delta(tri), rtol=1e-12)
     assert delta(tri) == pytest.approx(np.sqrt(diagonal.mean()) * (np.sqrt(2.0) - 1.0))
+
+
+def test_diagonals_pulled_to_the_rod_length_kink_the_lines_where_they_flip() -> None:
+    """Where a triangulation switches from one diagonal of the quadrilaterals to the other,
+    diagonals of sqrt(2) l pulled to l shear the cells in opposite senses on the two sides,
+    and the lines crossing the switch kink there (the interior kinks of relaxed case-study
+    triangle grids sit on such lines). With diagonal_rest="initial" nothing moves."""
+    from gridkit.metrics import turning_angles, turning_sites
+
+    k = 6
+    plane = _plane_surface(float(k))
+    tr = rectangle_trimmed(plane)
+    quad = lattice_grid(plane, k, rod_length=1.0)
+    idx = np.arange((k + 1) ** 2).reshape(k + 1, k + 1)
+    diagonals, faces = [], []
+    for i in range(k):
+        for j in range(k):
+            a, b, c, d = idx[i, j], idx[i + 1, j], idx[i + 1, j + 1], idx[i, j + 1]
+            if i < k // 2:  # left half: diagonal a-c, right half: b-d
+                diagonals.append((a, c))
+                faces += [(a, b, c), (a, c, d)]
+            else:
+                diagonals.append((b, d))
+                faces += [(a, b, d), (b, c, d)]
+    m = len(diagonals)
+    g = Grid(xyz=quad.xyz, uv=quad.uv, edges=np.concatenate([quad.edges, diagonals]),
+             faces=tuple(faces), node_roles=quad.node_roles, node_loops=quad.node_loops,
+             boundary_t=quad.boundary_t,
+             edge_roles=np.concatenate([quad.edge_roles, np.full(m, 3, np.int8)]),
+             edge_lines=np.concatenate([quad.edge_lines, np.full(m, -1)]), rod_length=1.0)
+    assert turning_angles(g).max() < 1e-9
+    rod = relax(g, tr, iterations=1500)
+    assert not rod.diverged
+    sites = turning_sites(rod.grid)
+    crossing = sites["role"] == EDGE_A  # the lines of constant v cross the switch u = 0.5
+    on_switch = crossing & np.isclose(g.uv[sites["node"], 0], 0.5) & ~sites["boundary_node"]
+    elsewhere = ~on_switch & ~sites["boundary_node"] & ~sites["next_to_boundary"]
+    assert on_switch.sum() == k - 1
+    assert sites["angle_deg"][on_switch].min() > 20.0
+    assert sites["angle_deg"][on_switch].min() > sites["angle_deg"][elsewhere].max()
+    kept = relax(g, tr, iterations=1500, diagonal_rest="initial")
+    assert kept.converged and kept.iterations == 0
+    assert turning_angles(kept.grid).max() < 1e-9
