@@ -527,7 +527,9 @@ _RELAX_FLOAT_KEYS = ("k_spring", "k_curve", "k_surface", "e1", "e2", "damping", 
                      "tolerance", "k_spring_initial")
 _RELAX_INT_KEYS = ("iterations", "initial_iterations")
 _RELAX_BOOL_KEYS = ("fix_corners", "project")
-_RELAX_KEYS = ("enabled", *_RELAX_FLOAT_KEYS, *_RELAX_INT_KEYS, *_RELAX_BOOL_KEYS)
+_RELAX_CHOICE_KEYS = ("diagonal_rest", "cut_rest")  # "rod" (the paper's) or "initial"
+_RELAX_KEYS = ("enabled", *_RELAX_FLOAT_KEYS, *_RELAX_INT_KEYS, *_RELAX_BOOL_KEYS,
+               *_RELAX_CHOICE_KEYS)
 _OUTPUT_KEYS = ("formats",)
 
 
@@ -1000,6 +1002,11 @@ def _parse_relax(ctx: _Ctx, value: Any) -> tuple[bool, RelaxParams]:
     for k in _RELAX_BOOL_KEYS:
         if k in table:
             kwargs[k] = _boolean(ctx, table[k], f"relax.{k}")
+    for k in _RELAX_CHOICE_KEYS:
+        if k in table:
+            kwargs[k] = _string(ctx, table[k], f"relax.{k}")
+            if kwargs[k] not in ("rod", "initial"):
+                raise ctx.error(f"relax.{k}", f'must be "rod" or "initial", got {kwargs[k]!r}')
     try:
         params = RelaxParams(**kwargs)
     except GridkitError as exc:

@@ -413,6 +413,18 @@ def test_relax_parameter_out_of_range_names_the_key():
     assert "relax.dt:" in _error(data)
 
 
+def test_relax_rest_length_modes_are_read_and_checked():
+    from gridkit.cases import case_from_dict
+
+    data = _data()
+    data["relax"]["diagonal_rest"] = "initial"
+    data["relax"]["cut_rest"] = "initial"
+    case = case_from_dict(data, path="my.toml")
+    assert (case.relax_params.diagonal_rest, case.relax_params.cut_rest) == ("initial", "initial")
+    data["relax"]["cut_rest"] = "free"
+    assert 'relax.cut_rest: must be "rod" or "initial"' in _error(data)
+
+
 def test_unreadable_files(tmp_path):
     with pytest.raises(CaseError, match=r"missing\.toml: cannot read the case file"):
         load_case(tmp_path / "missing.toml")
