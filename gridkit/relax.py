@@ -604,6 +604,15 @@ class RelaxParams:
         boundary node along the loop, which kinks the member at its last interior node (the
         largest turning angles of relaxed case-study grids sit there). Boundary members keep
         the slack length l in both modes.
+    pull_cap : bool
+        Cap the pulls of eqs 14-15 where the explicit update of eqs 17-19 would overshoot.
+        The pull ``k d^e`` has stiffness ``e k d^(e-1)``; beyond the distance of
+        :func:`pull_stable_distance` it exceeds what the damped update can integrate
+        (``k_eff dt < 2c``), and a particle pushed that far off (strong early springs, coarse
+        triangulated cells) oscillates with growing amplitude. With the cap the pull grows
+        only linearly beyond that point, as ``2c / (max(e, 2) dt) * d``, so it still pulls
+        back but cannot blow up. Inside that distance (where every settled state lies) the
+        force is exactly the paper's. ``False`` gives the uncapped forces of eqs 14-15.
     """
 
     k_spring: float = 64.0
@@ -622,6 +631,7 @@ class RelaxParams:
     project: bool = True
     diagonal_rest: str = "rod"
     cut_rest: str = "rod"
+    pull_cap: bool = True
 
     def __post_init__(self) -> None:
         def number(name: str, low: float, strict: bool = False) -> None:
@@ -650,7 +660,7 @@ class RelaxParams:
             number("k_spring_initial", 0.0)
         integer("initial_iterations")
         integer("iterations")
-        for name in ("fix_corners", "project"):
+        for name in ("fix_corners", "project", "pull_cap"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise RelaxError(
                     f"RelaxParams.{name} must be True or False, got {getattr(self, name)!r}"
@@ -784,13 +794,27 @@ def pull_stable_distance(params: RelaxParams) -> tuple[float, float]:
 # --------------------------------------------------------------------------------------
 # The relaxation
 # --------------------------------------------------------------------------------------
-def _pull_factor(k: float, e: float, d: np.ndarray) -> np.ndarray:
-    """``k d^(e - 1)``: the pull ``k d^e`` along the unit vector ``dvec / d`` is this times dvec."""
+def _pull_factor(k: float, e: float, d: np.ndarray, cap: float = math.inf) -> np.ndarray:
+    """``k d^(e - 1)``: the pull ``k d^e`` along the unit vector ``dvec / d`` is this times dvec.
+
+    ``cap`` bounds the factor (``RelaxParams.pull_cap``): beyond it the pull is linear in d.
+    """
     if e == 2.0:
-        return k * d
-    if e == 1.0:
-        return np.divide(k, d, out=np.zeros_like(d), where=d > 0)
-    return k * d ** (e - 1.0)
+        factor = k * d
+    elif e == 1.0:
+        factor = np.divide(k, d, out=np.zeros_like(d), where=d > 0)
+    else:
+        factor = k * d ** (e - 1.0)
+    if cap < math.inf:
+        np.minimum(factor, cap, out=factor)
+    return factor
+
+
+def _pull_cap(params: RelaxParams, e: float) -> float:
+    """Largest pull factor the damped explicit update integrates stably (see ``pull_cap``)."""
+    if not params.pull_cap:
+        return math.inf
+    return 2.0 * params.damping / (max(e, 2.0) * params.dt)
 
 
 class _Tracker:
@@ -1088,6 +1112,8 @@ def _run(
                     "surface_distance_max", "curve_distance_max")
     }
 
+    cap_surface, cap_curve = _pull_cap(params, params.e2), _pull_cap(params, params.e1)
+
     def forces(k_spring: float) -> tuple[np.ndarray, float, float, float, float]:
         """Resultant forces on the free nodes (3, nf), delta, max |F|, pull distances."""
         force = np.zeros((3, nf))
@@ -1113,7 +1139,7 @@ def _run(
             foot, _ = tracker.step(xi)
             foot -= xi
             dist = np.sqrt(np.einsum("ik,ik->k", foot, foot))
-            foot *= _pull_factor(params.k_surface, params.e2, dist)  # eq (15)
+            foot *= _pull_factor(params.k_surface, params.e2, dist, cap_surface)  # eq (15)
             force[:, :ni] += foot
             surf_max = float(dist.max())
         curve_max = 0.0
@@ -1122,7 +1148,7 @@ def _run(
             foot, t[a:b] = _loop_track_step(st.ps, st.curves[index], xb, t[a:b])
             foot -= xb
             dist = np.sqrt(np.einsum("ik,ik->k", foot, foot))
-            foot *= _pull_factor(params.k_curve, params.e1, dist)  # eq (14)
+            foot *= _pull_factor(params.k_curve, params.e1, dist, cap_curve)  # eq (14)
             force[:, a:b] += foot  # eq (16): curve pull for boundary particles
             curve_max = max(curve_max, float(dist.max()))
         fmax = float(np.sqrt(np.einsum("ik,ik->k", force, force).max())) if nf else 0.0

@@ -159,11 +159,19 @@ def test_stability_limit_formula() -> None:
 def test_strong_initial_springs_push_nodes_past_the_pull_stability_distance(
         coarse: Grid, trimmed: TrimmedSurface) -> None:
     """k_spring_initial = 256 drives boundary nodes ~0.3 m off their curves, beyond the
-    0.107 m where k_curve d^2 stays stable at c = 16, dt = 0.01: detected, not returned."""
-    r = relax(coarse, trimmed, iterations=300, k_spring_initial=256.0, initial_iterations=50)
+    0.107 m where k_curve d^2 stays stable at c = 16, dt = 0.01: with the paper's uncapped
+    pulls this diverges (detected, not returned); the default capped pull brings them back."""
+    r = relax(coarse, trimmed, iterations=300, k_spring_initial=256.0, initial_iterations=50,
+              pull_cap=False)
     assert r.diverged
     assert "0.107 m" in r.message
     assert np.isfinite(r.grid.xyz).all()
+    capped = relax(coarse, trimmed, iterations=300, k_spring_initial=256.0,
+                   initial_iterations=50)
+    assert not capped.diverged
+    assert capped.history["curve_distance_max"][:60].max() > pull_stable_distance(RelaxParams())[1]
+    assert capped.history["curve_distance_max"][-1] < pull_stable_distance(RelaxParams())[1]
+    assert delta(capped.grid) < delta(coarse)
     ok = relax(coarse, trimmed, iterations=300, k_spring_initial=128.0, initial_iterations=50)
     assert not ok.diverged
     assert ok.history["k_spring"][0] == 128.0 and ok.history["k_spring"][-1] == 64.0
@@ -399,10 +407,11 @@ def test_relaxation_property(surface: NurbsSurface, trimmed: TrimmedSurface, see
     """Any distorted lattice: no divergence, delta does not grow, nodes end on the surface and
     boundary nodes exactly on the rectangle loop (checked analytically in uv).
 
-    dt = 0.005: with the default 0.01 about 3% of coarse triangulated lattices diverge (see
-    test_coarse_triangles_overshoot_the_pull_at_the_default_step)."""
+    At the default dt = 0.01: with the paper's uncapped pulls about 3% of coarse triangulated
+    lattices diverge (see test_coarse_triangles_overshoot_the_pull_at_the_default_step); the
+    default capped pull keeps every one stable."""
     g = lattice_grid(surface, cells, jitter=jitter, seed=seed, triangulate=triangulate)
-    r = relax(g, trimmed, iterations=250, dt=0.005)
+    r = relax(g, trimmed, iterations=250)
     assert not r.diverged
     out = r.grid
     assert delta(out) < delta(g)
@@ -422,8 +431,10 @@ def test_coarse_triangles_overshoot_the_pull_at_the_default_step(
     (detected and reported). The equilibrium itself lies inside the range: at dt = 0.005 the
     same run settles."""
     g = lattice_grid(surface, 4, jitter=0.25, seed=4, triangulate=True)
-    r = relax(g, trimmed, iterations=250)
+    r = relax(g, trimmed, iterations=250, pull_cap=False)
     assert r.diverged and "0.107 m" in r.message
+    capped = relax(g, trimmed, iterations=250)  # the default: the pull cannot overshoot
+    assert not capped.diverged and delta(capped.grid) < delta(g)
     _, _, dist = trimmed.surface.closest_points(r.grid.xyz)
     assert np.isfinite(r.grid.xyz).all() and dist.max() < 1e-9
     slow = relax(g, trimmed, iterations=1500, dt=0.005)
