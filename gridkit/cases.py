@@ -526,7 +526,7 @@ _GRID_KEYS = ("rod_length", "pattern", "merge_tolerance", "resolution", "guide_s
 _RELAX_FLOAT_KEYS = ("k_spring", "k_curve", "k_surface", "e1", "e2", "damping", "dt", "mass",
                      "tolerance", "k_spring_initial")
 _RELAX_INT_KEYS = ("iterations", "initial_iterations")
-_RELAX_BOOL_KEYS = ("fix_corners", "project")
+_RELAX_BOOL_KEYS = ("fix_corners", "project", "pull_cap")
 _RELAX_CHOICE_KEYS = ("diagonal_rest", "cut_rest")  # "rod" (the paper's) or "initial"
 _RELAX_KEYS = ("enabled", *_RELAX_FLOAT_KEYS, *_RELAX_INT_KEYS, *_RELAX_BOOL_KEYS,
                *_RELAX_CHOICE_KEYS)

@@ -421,6 +421,11 @@ def test_relax_rest_length_modes_are_read_and_checked():
     data["relax"]["cut_rest"] = "initial"
     case = case_from_dict(data, path="my.toml")
     assert (case.relax_params.diagonal_rest, case.relax_params.cut_rest) == ("initial", "initial")
+    data["relax"]["pull_cap"] = False
+    assert case_from_dict(data, path="my.toml").relax_params.pull_cap is False
+    data["relax"]["pull_cap"] = "no"
+    assert "relax.pull_cap" in _error(data)
+    data["relax"]["pull_cap"] = True
     data["relax"]["cut_rest"] = "free"
     assert 'relax.cut_rest: must be "rod" or "initial"' in _error(data)
 
