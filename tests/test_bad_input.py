@@ -24,6 +24,7 @@ import pytest
 
 from gridkit import cli
 from gridkit.errors import (
+    CaseError,
     DegreeError,
     ExchangeError,
     FlattenError,
@@ -648,7 +649,16 @@ API_BUGS = [
      lambda: _curve(control_points=np.array([[0, 1j], [1, 1]])), ShapeError, "real"),
     ("NurbsCurve.evaluate(None) says 'contains NaN or inf'",
      lambda: LINE.evaluate(None), ShapeError, "None"),
+    ("cases.load_case(None) raises a raw TypeError",
+     lambda: _cases().load_case(None), CaseError, "path"),
+    ("cases.run_case('c', out) raises AttributeError",
+     lambda: _cases().run_case("c", "unused-out"), CaseError, "Case"),
 ]
+
+
+def _cases():
+    from gridkit import cases
+    return cases
 
 
 @pytest.mark.parametrize(
@@ -856,6 +866,46 @@ CLI_PROBES = [
      "relax.dt: RelaxParams.dt must be finite and > 0"),
     ("relax iterations 0", _edit("enabled = false", "enabled = true\niterations = 0"),
      "relax.iterations: must be an integer >= 1"),
+    ("relax iterations float", _edit("enabled = false", "enabled = true\niterations = 2.5"),
+     "relax.iterations: must be an integer >= 1"),
+    ("relax k_spring nan", _edit("enabled = false", "enabled = true\nk_spring = nan"),
+     "relax.k_spring: must be finite"),
+    ("relax enabled string", _edit("enabled = false", 'enabled = "yes"'),
+     "relax.enabled: must be true or false"),
+    ("rod_length boolean", _edit("rod_length = 6.0", "rod_length = true"),
+     "got a boolean"),
+    ("name integer", _edit('name = "bad-input probe"', "name = 5"), "name: must be a string"),
+    ("three guides", _edit("[grid]", "[[guides]]\npolyline = [[0.0, 0.0], [1.0, 1.0]]\n[grid]"),
+     "needs one or two [[guides]] tables, got 3"),
+    ("guide one point", _edit("[[-44.0, -8.0], [44.0, 8.0]]", "[[-44.0, -8.0]]"),
+     "guides[0].polyline: needs at least 2 points"),
+    ("guide two forms", _edit("[[-44.0, -8.0], [44.0, 8.0]]",
+                              "[[-44.0, -8.0], [44.0, 8.0]]\npoints_xyz = [[0.0, 0.0, 0.0]]"),
+     "guides[0]: needs exactly one of polyline, nurbs, points_xyz"),
+    ("guide far from the surface",
+     _edit("polyline = [[-44.0, -8.0], [44.0, 8.0]]",
+           "points_xyz = [[0.0, 0.0, 100.0], [10.0, 10.0, 100.0]]"),
+     "sketched points must lie within 0.01 m"),
+    ("merge_tolerance 1.0", _edit("rod_length = 6.0", "rod_length = 6.0\nmerge_tolerance = 1.0"),
+     "grid.merge_tolerance: is a fraction of rod_length and must be in [0, 1)"),
+    ("formats string", _edit('formats = ["json"]', 'formats = "json"'),
+     "output.formats: must be an array of format names"),
+    ("surface face without file",
+     _edit('builtin = "round_hole"', 'builtin = "round_hole"\nface = 0'),
+     "surface.face: only valid together with surface.file"),
+    ("figure-eight outer loop",
+     _edit('builtin = "round_hole"', 'builtin = "round_hole"\n[boundary]\nholes = []\nouter = '
+           '{ polyline = [[-40.0, -30.0], [40.0, 30.0], [40.0, -30.0], [-40.0, 30.0]] }'),
+     "outer loop is self-intersecting"),
+    ("overlapping holes",
+     _edit('builtin = "round_hole"', 'builtin = "round_hole"\n[boundary]\nholes = ['
+           '{ circle = { center = [20.0, 0.0], radius = 5.0 } }, '
+           '{ circle = { center = [22.0, 0.0], radius = 5.0 } }]'),
+     "boundary.holes[1]: overlaps boundary.holes[0]"),
+    ("circle radius 0",
+     _edit('builtin = "round_hole"', 'builtin = "round_hole"\n[boundary]\nholes = ['
+           '{ circle = { center = [20.0, 0.0], radius = 0.0 } }]'),
+     "boundary.holes[0].circle.radius: must be > 0"),
 ]
 
 CLI_BUGS = [
@@ -867,6 +917,17 @@ CLI_BUGS = [
      "the case file nor grid.rod_length, and suggests 'raise max_nodes', which a case file "
      "cannot do",
      _edit("rod_length = 6.0", "rod_length = 1e-6"), "grid.rod_length"),
+    ("relax.iterations = 10**12 passes the case validator, then relax raises MemoryError: "
+     "exit 1 'internal error: MemoryError' instead of exit 2",
+     _edit("enabled = false", "enabled = true\niterations = 1000000000000"), "relax.iterations"),
+    ("a figure-eight outer loop with the built-in's hole kept is reported as "
+     "'boundary.holes[0]: is not inside the outer loop' instead of naming the broken outer loop",
+     _edit('builtin = "round_hole"', 'builtin = "round_hole"\n[boundary]\nouter = '
+           '{ polyline = [[-40.0, -30.0], [40.0, 30.0], [40.0, -30.0], [-40.0, 30.0]] }'),
+     "outer loop is self-intersecting"),
+    ("'guides = 5' (wrong type) is reported as 'guides: missing'",
+     _edit("[[guides]]\npolyline = [[-44.0, -8.0], [44.0, 8.0]]\n[[guides]]\n"
+           "polyline = [[-6.0, -34.0], [6.0, 34.0]]\n", "guides = 5\n"), "got"),
 ]
 
 
