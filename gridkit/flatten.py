@@ -203,10 +203,12 @@ def _place_centre(xyz: np.ndarray, flat: np.ndarray, i0: int, j0: int) -> None:
     length = _norm(points - a0_3d)                              # |A0 Ai|
     alpha = _angle_3d(a0_3d, points, following)                 # angle A_i A0 A_(i+1)
     gamma = _TWO_PI - alpha.sum()                               # eq (6)
-    beta = alpha + gamma * alpha / alpha.sum()                  # eq (7)
-    pair = length * np.roll(length, -1)                         # |A0 Ai| |A0 A(i+1)|
-    area_3d = np.sum(pair * np.sin(alpha))                      # eq (9), left side
-    area_flat = np.sum(pair * np.sin(beta))                     # eq (9), right side / t^2
+    # a degenerate ring (all angles 0) gives NaN here; it is detected and reported just below
+    with np.errstate(divide="ignore", invalid="ignore"):
+        beta = alpha + gamma * alpha / alpha.sum()              # eq (7)
+        pair = length * np.roll(length, -1)                     # |A0 Ai| |A0 A(i+1)|
+        area_3d = np.sum(pair * np.sin(alpha))                  # eq (9), left side
+        area_flat = np.sum(pair * np.sin(beta))                 # eq (9), right side / t^2
     if not (np.all(length > 0.0) and area_3d > 0.0 and area_flat > 0.0):
         raise FlattenError(f"degenerate lattice at the flattening centre (node ({i0}, {j0})): "
                            f"its four neighbours must be distinct points spanning an area; "

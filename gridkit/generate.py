@@ -1074,7 +1074,7 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
     GenerateError
         Bad rod length (not positive and finite, larger than the domain, or so small that
         the node estimate exceeds ``max_nodes``), pattern, merge tolerance or max_nodes; a
-        flattening of another surface; an empty grid.
+        flattening that is not a Flattening or is of another surface; an empty grid.
     GuideError
         Degenerate guides, guides outside the domain, nearly parallel guides (< 10 deg),
         offsets that fold inside the domain (:class:`gridkit.guides.GuideFoldError`; with
@@ -1192,9 +1192,15 @@ def _generate(trimmed: Any, guides: Any, rod_length: float, pattern: str, *,
         from gridkit.flatten import flatten
 
         flattening = flatten(trimmed, resolution=resolution)
-    elif not (getattr(flattening, "surface", None) == trimmed.surface):
-        raise GenerateError("the flattening given is of another surface; flatten this "
-                            "TrimmedSurface (or leave flattening=None)")
+    else:
+        from gridkit.flatten import Flattening
+
+        if not isinstance(flattening, Flattening):
+            raise GenerateError(f"flattening must be a Flattening (from gridkit.flatten.flatten) "
+                                f"or None, got {type(flattening).__name__}")
+        if not (flattening.surface == trimmed.surface):
+            raise GenerateError("the flattening given is of another surface; flatten this "
+                                "TrimmedSurface (or leave flattening=None)")
     surface = trimmed.surface
     curves = list(trimmed.loops)
 

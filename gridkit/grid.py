@@ -189,7 +189,10 @@ class Grid:
         put = object.__setattr__
         xyz = _float_array(self.xyz, "xyz", 3, None)
         n = xyz.shape[0]
-        uv = _float_array(self.uv, "uv", 2, n)
+        uv = _float_array(self.uv, "uv", 2, None)
+        if uv.shape[0] != n:
+            raise GridError(f"Grid.xyz and Grid.uv need one row per node, got {n} xyz rows and "
+                            f"{uv.shape[0]} uv rows (uv must have shape ({n}, 2) to match xyz)")
         for name, arr in (("xyz", xyz), ("uv", uv)):
             bad = ~np.all(np.isfinite(arr), axis=1)
             if np.any(bad):

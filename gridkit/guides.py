@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -31,6 +31,7 @@ from gridkit.nurbs import NurbsCurve
 
 __all__ = [
     "SMOOTHING_LADDER",
+    "XYZ_TOLERANCE",
     "Guide",
     "GuideFamily",
     "GuideFoldError",
@@ -45,6 +46,10 @@ __all__ = [
 ]
 
 _SPACES = ("uv", "flat", "xyz")
+
+#: Default ``Guide.tolerance``: points of an xyz guide must lie this close to the surface (m),
+#: as a ``points_xyz`` guide of a case file.
+XYZ_TOLERANCE = 0.01
 
 #: Number of points of the dense sample that maps a uv / xyz guide into the flat plane before
 #: it is re-interpolated there (the flattening map is only piecewise smooth, so the image of a
@@ -186,19 +191,32 @@ class Guide:
         3D ``NurbsCurve`` (sampled); they are pulled back to uv by closest points and a cubic is
         interpolated through them in uv.
     space : {"uv", "flat", "xyz"}
+    tolerance : float > 0, keyword-only
+        ``space="xyz"`` only: the largest distance (m) of a sketched point (or of a sample of a
+        3D curve) from the surface; a guide farther away raises :class:`GuideError` when it is
+        pulled back (:meth:`uv_points`, :meth:`to_flat`). Default :data:`XYZ_TOLERANCE`
+        (1 cm, the case-file check).
 
     Raises
     ------
     GuideError
-        Unknown space, wrong shape, NaN/inf, or a degenerate (zero-length) guide.
+        Unknown space, wrong shape, NaN/inf, a bad tolerance, or a degenerate (zero-length)
+        guide.
     """
 
     curve: Any
     space: str = "uv"
+    tolerance: float = field(default=XYZ_TOLERANCE, kw_only=True)
 
     def __post_init__(self) -> None:
         if self.space not in _SPACES:
             raise GuideError(f"Guide space {self.space!r} is unknown; valid: 'uv', 'flat', 'xyz'")
+        tol = self.tolerance
+        if (isinstance(tol, bool) or not isinstance(tol, (int, float, np.integer, np.floating))
+                or not (math.isfinite(tol) and tol > 0)):
+            raise GuideError(f"Guide tolerance must be a finite distance > 0 in metres, got "
+                             f"{tol!r}")
+        object.__setattr__(self, "tolerance", float(tol))
         dim = 3 if self.space == "xyz" else 2
         if isinstance(self.curve, NurbsCurve):
             if self.curve.dim != dim:
@@ -221,7 +239,8 @@ class Guide:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Guide):
             return NotImplemented
-        if self.space != other.space or type(self.curve) is not type(other.curve):
+        if (self.space != other.space or type(self.curve) is not type(other.curve)
+                or self.tolerance != other.tolerance):
             return False
         if isinstance(self.curve, NurbsCurve):
             return self.curve == other.curve
@@ -229,12 +248,24 @@ class Guide:
 
     def __hash__(self) -> int:
         if isinstance(self.curve, NurbsCurve):
-            return hash((self.space, self.curve))
-        return hash((self.space, self.curve.shape, self.curve.tobytes()))
+            return hash((self.space, self.tolerance, self.curve))
+        return hash((self.space, self.tolerance, self.curve.shape, self.curve.tobytes()))
+
+    def _check_flattening(self, flattening: Any) -> None:
+        if not (hasattr(flattening, "surface") and hasattr(flattening, "to_flat")):
+            raise GuideError(f"flattening must be a Flattening (from gridkit.flatten.flatten), "
+                             f"got {type(flattening).__name__}")
 
     # ------------------------------------------------------------------------------------
     def uv_points(self, flattening: Any, count: int = _MAP_SAMPLES) -> np.ndarray:
-        """Dense ``(k, 2)`` sample of the guide in uv (for ``space`` "uv" or "xyz")."""
+        """Dense ``(k, 2)`` sample of the guide in uv (for ``space`` "uv" or "xyz").
+
+        Raises
+        ------
+        GuideError
+            For a flat-plane guide; for an xyz guide with a point farther than
+            ``tolerance`` from the surface.
+        """
         if self.space == "flat":
             raise GuideError("a flat-plane guide has no uv points before it is mapped; use "
                              "to_flat")
@@ -243,12 +274,21 @@ class Guide:
                 return _curve_sample(self.curve, count)[1]
             return _polyline_dense(np.asarray(self.curve), count)
         # xyz: closest points on the surface, then a uv interpolant through them
+        self._check_flattening(flattening)
         surface = flattening.surface
         if isinstance(self.curve, NurbsCurve):
             xyz = _curve_sample(self.curve, count)[1]
+            what = "sample"
         else:
             xyz = np.asarray(self.curve)
-        uv, _, _ = surface.closest_points(xyz)
+            what = "point"
+        uv, _, dist = surface.closest_points(xyz)
+        dist = np.asarray(dist, float)
+        if np.any(dist > self.tolerance):
+            i = int(np.argmax(dist))
+            raise GuideError(f"Guide (xyz) {what} {i} {np.round(xyz[i], 6).tolist()} is "
+                             f"{dist[i]:.3g} m from the surface; sketched points must lie "
+                             f"within tolerance={self.tolerance:g} m of it")
         uv_curve = _interpolate(np.asarray(uv, float), "Guide (pulled back to uv)")
         return _curve_sample(uv_curve, count)[1]
 
@@ -285,6 +325,7 @@ class Guide:
             if isinstance(self.curve, NurbsCurve):
                 return self.curve
             return _interpolate(np.asarray(self.curve), "Guide (flat)")
+        self._check_flattening(flattening)
         (u0, u1), (v0, v1) = flattening.surface.domain
         # sample density: about 8 points per lattice cell crossed
         coarse = self.uv_points(flattening)

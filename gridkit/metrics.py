@@ -48,12 +48,30 @@ def _rod_length(grid: Any) -> float:
     return rod
 
 
+_GRID_ATTRIBUTES = ("xyz", "uv", "edges", "faces", "rod_length", "edge_roles", "node_roles")
+_TRIMMED_ATTRIBUTES = ("surface", "loops", "contains")
+
+
+def _require_grid(grid: Any) -> None:
+    """Raise GridError unless ``grid`` has the attributes of a :class:`gridkit.grid.Grid`."""
+    if not all(hasattr(grid, name) for name in _GRID_ATTRIBUTES):
+        raise GridError(f"grid must be a gridkit Grid, got {type(grid).__name__}")
+
+
+def _require_trimmed(trimmed: Any, *, optional: bool = False) -> None:
+    """Raise GridError unless ``trimmed`` has the attributes of a TrimmedSurface."""
+    if not all(hasattr(trimmed, name) for name in _TRIMMED_ATTRIBUTES):
+        valid = "a gridkit TrimmedSurface or None" if optional else "a gridkit TrimmedSurface"
+        raise GridError(f"trimmed must be {valid}, got {type(trimmed).__name__}")
+
+
 def delta(grid: Any) -> float:
     """Length variation of eq (20), ``sqrt(sum_i (l_i - l)^2 / N)`` (m).
 
     ``l`` is the target (slack) rod length ``grid.rod_length``, not the mean length; ``N``
     the number of members. 0.0 for a grid without members.
     """
+    _require_grid(grid)
     lengths = _lengths(grid)
     if lengths.size == 0:
         return 0.0
@@ -69,6 +87,7 @@ def length_stats(grid: Any, *, fabrication_step: float = 0.005,
     rod_length``, ``length_classes`` the distinct lengths after rounding to
     ``fabrication_step`` metres.
     """
+    _require_grid(grid)
     if not (fabrication_step > 0 and math.isfinite(fabrication_step)):
         raise GridError(f"fabrication_step must be a positive length in metres, got "
                         f"{fabrication_step!r}")
@@ -172,6 +191,7 @@ def turning_angles(grid: Any) -> np.ndarray:
     -------
     (k,) float, one angle per chain-interior node and member, in degrees.
     """
+    _require_grid(grid)
     _, _, _, angle, counted = _pairings(grid)
     return angle[counted]
 
@@ -189,6 +209,7 @@ def turning_sites(grid: Any) -> dict[str, np.ndarray]:
     member that ends on a loop, where the cut piece joins); ``cut_length`` (length of the
     shortest of the two edges at the node whose far end is on a boundary, m; NaN if none).
     """
+    _require_grid(grid)
     edge_a, edge_b, at_node, angle, counted = _pairings(grid)
     edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
     node_roles = np.asarray(grid.node_roles)
@@ -225,6 +246,7 @@ def diagonal_turning_angles(grid: Any, max_turn_deg: float = 60.0) -> np.ndarray
     -------
     (k,) float, one angle per continuation, in degrees; empty for a grid without diagonals.
     """
+    _require_grid(grid)
     if not (0 < max_turn_deg <= 180 and math.isfinite(max_turn_deg)):
         raise GridError(f"max_turn_deg must be a number of degrees in (0, 180], got "
                         f"{max_turn_deg!r}")
@@ -269,6 +291,7 @@ def member_chains(grid: Any) -> list[np.ndarray]:
     -------
     list of (k,) int arrays of node indices, in the order of the chains' first edges.
     """
+    _require_grid(grid)
     edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
     lines = np.asarray(grid.edge_lines, np.int64)
     edge_a, edge_b, at_node, _, _ = _pairings(grid)
@@ -338,6 +361,7 @@ def joint_types(grid: Any, angle_step_deg: float = 1.0) -> int:
     stars that differ by less than half a step in every angle are the same type unless a
     value sits on a rounding boundary. Nodes without members are not joints and not counted.
     """
+    _require_grid(grid)
     if not (angle_step_deg > 0 and math.isfinite(angle_step_deg)):
         raise GridError(f"angle_step_deg must be a positive number of degrees, got "
                         f"{angle_step_deg!r}")
@@ -411,6 +435,7 @@ def panel_planarity(grid: Any) -> float:
     """freeGrid panel planarity: 1 + mean over faces of >= 4 nodes of (mean node distance to
     the face's least-squares plane (SVD) / half the face perimeter). 1.0 is ideal (and the
     value when there are no such faces, e.g. a triangulated grid)."""
+    _require_grid(grid)
     xyz = np.asarray(grid.xyz, float)
     ratios = []
     by_size: dict[int, list[tuple[int, ...]]] = {}
@@ -453,6 +478,8 @@ def deviations(grid: Any, trimmed: Any) -> dict[str, float | int]:
     boundary curve in 3D, m) and ``outside_nodes`` (nodes whose closest surface point lies
     outside the outer loop or inside a hole by more than 1e-6 of the uv domain size).
     """
+    _require_grid(grid)
+    _require_trimmed(trimmed)
     surface = trimmed.surface
     xyz = np.asarray(grid.xyz, float)
     uv = np.asarray(grid.uv, float)
@@ -514,6 +541,14 @@ def measure(grid: Any, trimmed: Any = None, *, fabrication_step: float = 0.005,
         ``trimmed``: ``surface_deviation_max``, ``midpoint_deviation_max``,
         ``boundary_deviation_max`` (m), ``outside_nodes``.
     """
+    _require_grid(grid)
+    if trimmed is not None:
+        _require_trimmed(trimmed, optional=True)
+    if isinstance(joint_angle_step_deg, bool) or not (
+            isinstance(joint_angle_step_deg, (int, float, np.integer, np.floating))
+            and joint_angle_step_deg > 0 and math.isfinite(joint_angle_step_deg)):
+        raise GridError(f"joint_angle_step_deg must be a positive number of degrees, got "
+                        f"{joint_angle_step_deg!r}")
     result: dict[str, float | int] = {"delta": delta(grid)}
     result.update(length_stats(grid, fabrication_step=fabrication_step,
                                short_fraction=short_fraction))

@@ -39,12 +39,28 @@ _HALF_SQRT2 = math.sqrt(0.5)
 # ----------------------------------------------------------------------------------------
 # input conversion and validation
 # ----------------------------------------------------------------------------------------
+MAX_COUNT = 10_000_000
+"""Largest point or piece count a sampling method allocates (as ``divide_by_length``)."""
+
+
 def _float_array(value: Any, name: str, error: type[NurbsError] = ShapeError) -> np.ndarray:
-    """``np.asarray(value, float)`` raising ``error`` instead of a numpy error."""
+    """``np.asarray(value, float)`` raising ``error`` instead of a numpy error.
+
+    ``None`` and complex values are rejected (numpy would give NaN, or drop the imaginary
+    part with a ComplexWarning).
+    """
+    if value is None:
+        raise error(f"{name} must be an array of real numbers, got None")
     try:
-        arr = np.array(value, dtype=float)
+        if not isinstance(value, np.ndarray):
+            value = np.asarray(value)
+        complex_values = value.dtype.kind == "c"
+        if not complex_values:
+            arr = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
         raise error(f"{name} must be an array of real numbers ({exc})") from None
+    if complex_values:
+        raise error(f"{name} must be an array of real numbers, got complex values")
     return arr
 
 
@@ -61,11 +77,14 @@ def _as_degree(value: Any, name: str) -> int:
     return int(value)
 
 
-def _as_count(value: Any, name: str, minimum: int) -> int:
+def _as_count(value: Any, name: str, minimum: int, maximum: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise NurbsError(f"{name} must be an integer >= {minimum}, got {value!r}")
     if value < minimum:
         raise NurbsError(f"{name} must be an integer >= {minimum}, got {value}")
+    if maximum is not None and value > maximum:
+        raise NurbsError(f"{name} must be an integer in [{minimum}, {maximum}] "
+                         f"(at most 10 million), got {value}")
     return int(value)
 
 
@@ -544,7 +563,7 @@ class NurbsCurve:
 
     def sample(self, count: int) -> np.ndarray:
         """``(count, d)`` points at uniform parameters, ends included."""
-        count = _as_count(count, "count", 2)
+        count = _as_count(count, "count", 2, MAX_COUNT)
         t0, t1 = self.domain
         return self.evaluate(np.linspace(t0, t1, count))
 
@@ -717,7 +736,7 @@ class NurbsCurve:
         points : (count + 1, d) float
             Ends included.
         """
-        count = _as_count(count, "count", 1)
+        count = _as_count(count, "count", 1, MAX_COUNT)
         t = self.param_at_length(np.linspace(0.0, self.length(), count + 1))
         t[0], t[-1] = self.domain
         return t, self.evaluate(t)
@@ -736,7 +755,7 @@ class NurbsCurve:
         step = _as_positive(length, "length")
         total = self.length()
         steps = int(math.floor(total / step * (1 + 1e-12)))
-        if steps > 10_000_000:
+        if steps > MAX_COUNT:
             raise NurbsError(f"length {step} gives {steps} pieces on a curve of length "
                              f"{total}; at most 10 million are allowed")
         s = step * np.arange(steps + 1, dtype=float)

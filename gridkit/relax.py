@@ -557,6 +557,11 @@ def _as_points(a: Any, dim: int, name: str) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 # Parameters and result
 # --------------------------------------------------------------------------------------
+#: Upper bound of ``RelaxParams.iterations`` and ``initial_iterations``: the history arrays
+#: are allocated up front, one value per iteration.
+MAX_ITERATIONS = 10_000_000
+
+
 @dataclass(frozen=True)
 class RelaxParams:
     """Parameters of the particle-spring relaxation (defaults: the paper's case studies).
@@ -580,8 +585,8 @@ class RelaxParams:
         Time step (eqs 18-19).
     mass : float > 0
         Lumped mass of every particle (eq 17).
-    iterations : int >= 0
-        Iteration limit.
+    iterations : int, 0 <= iterations <= 10 million
+        Iteration limit (``MAX_ITERATIONS``; the history arrays are allocated up front).
     tolerance : float >= 0
         Stop when the largest residual force on a free node is below
         ``tolerance * k_spring * rod_length`` (a relative equilibrium test).
@@ -648,6 +653,10 @@ class RelaxParams:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
                 raise RelaxError(f"RelaxParams.{name} must be an integer >= 0, got {value!r}")
+            if value > MAX_ITERATIONS:
+                # the history arrays are allocated up front, one float per iteration
+                raise RelaxError(f"RelaxParams.{name} must be at most 10 million "
+                                 f"({MAX_ITERATIONS}), got {value!r}")
             object.__setattr__(self, name, int(value))
 
         for name in ("k_spring", "k_curve", "k_surface", "damping", "tolerance"):
@@ -728,6 +737,11 @@ def spring_schedule(params: RelaxParams, iterations: int | None = None) -> np.nd
     ``initial_iterations`` iterations, then a geometric decrease to ``k_spring`` over the
     next ``initial_iterations`` iterations, then ``k_spring``.
     """
+    if iterations is not None and (
+            isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer))
+            or not 0 <= iterations <= MAX_ITERATIONS + 1):  # relax asks for one extra
+        raise RelaxError(f"iterations must be an integer in [0, {MAX_ITERATIONS + 1}], got "
+                         f"{iterations!r}")
     n = params.iterations if iterations is None else int(iterations)
     k = np.full(n, params.k_spring)
     n0 = params.initial_iterations

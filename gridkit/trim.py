@@ -50,6 +50,9 @@ _AREA_GAUSS_TRIANGLE = 5
 _MAX_LEVELS = 40
 _MAX_SAMPLES = 2_000_000
 
+# largest explicit point count of loop_uv / loop_xyz (the cap of NurbsCurve.divide_by_length)
+MAX_LOOP_COUNT = 10_000_000
+
 
 def _loop_name(index: int) -> str:
     return "outer loop" if index == 0 else f"hole {index}"
@@ -457,7 +460,7 @@ class TrimmedSurface:
         index : int
             Loop index (0 outer, 1.. holes).
         count : int, optional
-            Number of points at uniform curve parameters (>= 3). ``None``: the adaptive
+            Number of points at uniform curve parameters (3 to 10 million). ``None``: the adaptive
             sampling (chord error at most ``CHORD_TOLERANCE`` times the domain size).
 
         Returns
@@ -470,6 +473,9 @@ class TrimmedSurface:
             return self._rings[i]
         if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 3:
             raise TrimError(f"count must be an integer >= 3 or None, got {count!r}")
+        if count > MAX_LOOP_COUNT:
+            raise TrimError(f"count must be at most 10 million ({MAX_LOOP_COUNT}) or None, "
+                            f"got {count!r}")
         curve = self.loops[i]
         t0, t1 = curve.domain
         return curve.evaluate(np.linspace(t0, t1, int(count) + 1)[:-1])

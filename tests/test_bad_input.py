@@ -630,8 +630,8 @@ def test_a_grid_survives_its_failed_checks_untouched():
     assert not GRID.xyz.flags.writeable
 
 
-# ---------------------------------------------------------------- API bugs (xfail, strict)
-API_BUGS = [
+# ------------------------------------------- API bugs fixed (ids name the bug that was fixed)
+API_FIXED = [
     ("measure(None) raises AttributeError",
      lambda: measure(None), GridError, "grid"),
     ("measure('g') raises AttributeError",
@@ -662,6 +662,21 @@ API_BUGS = [
      "checks 1 cm; the API does not check at all)",
      lambda: generate(TRIMMED, [Guide([[0, 0, 100], [10, 10, 100]], space="xyz"), G2], 1.0,
                       flattening=FLAT), GuideError, "from the surface"),
+]
+
+
+@pytest.mark.parametrize(("thunk", "error", "fragment"), [p[1:] for p in API_FIXED],
+                         ids=[p[0] for p in API_FIXED])
+def test_api_bad_input_fixed_bugs(thunk, error, fragment):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(error) as info:
+            thunk()
+    _check(info, fragment)
+
+
+# ---------------------------------------------------------------- API bugs (xfail, strict)
+API_BUGS = [
     ("cases.load_case(None) raises a raw TypeError",
      lambda: _cases().load_case(None), CaseError, "path"),
     ("cases.run_case('c', out) raises AttributeError",
@@ -686,8 +701,6 @@ def test_api_bad_input_bugs(thunk, error, fragment):
     _check(info, fragment)
 
 
-@pytest.mark.xfail(strict=True, reason="flatten of a degenerate surface leaks numpy's "
-                   "'RuntimeWarning: invalid value encountered in divide' before FlattenError")
 def test_flatten_degenerate_surface_no_numpy_warning():
     flat_surface = NurbsSurface(1, 1, KS, KS, np.zeros((2, 2, 3)))
     with warnings.catch_warnings():
