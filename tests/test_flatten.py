@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -386,6 +387,15 @@ def test_default_resolution_makes_roughly_square_cells():
 def test_bad_resolution_raises_flatten_error(bad):
     with pytest.raises(FlattenError, match="resolution"):
         flatten(saddle(), bad)
+
+
+def test_degenerate_surface_raises_without_numpy_warnings():
+    knots = [0, 0, 1, 1]
+    point = NurbsSurface(1, 1, knots, knots, np.zeros((2, 2, 3)))  # the whole patch is a point
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(FlattenError, match="degenerate lattice at the flattening centre"):
+            flatten(point, (4, 4))
 
 
 def test_bad_inputs_raise_flatten_error():

@@ -235,6 +235,41 @@ def test_guides_given_as_guide_objects_in_every_space() -> None:
     check_grid(grid, trimmed, 1.5)
 
 
+def test_xyz_guide_off_the_surface_is_checked_against_its_tolerance() -> None:
+    surface = height_surface(30.0, 20.0, a=-0.01, b=0.008)
+    trimmed = TrimmedSurface(surface)
+    fl = flatten(trimmed, (16, 16))
+    uv = np.column_stack([np.linspace(0.1, 0.9, 30), np.full(30, 0.3)])
+    xyz = surface.evaluate(uv)
+    normal = surface.normals(uv)
+    lifted = xyz.copy()
+    lifted[7] += 0.05 * normal[7]  # one sketched point 5 cm off the surface
+    other = np.array([[0.3, 0.1], [0.35, 0.9]])
+    with pytest.raises(GuideError, match=r"guide 0: Guide \(xyz\) point 7 .* is 0\.05 m from "
+                                         r"the surface; .*tolerance=0\.01 m"):
+        generate(trimmed, [Guide(lifted, space="xyz"), other], 1.5, flattening=fl)
+    # a looser tolerance accepts the same sketch, and gives the grid of the points on the
+    # surface up to the 5 cm bump
+    loose = generate(trimmed, [Guide(lifted, space="xyz", tolerance=0.1), other], 1.5,
+                     flattening=fl)
+    check_grid(loose, trimmed, 1.5)
+    assert Guide(lifted, space="xyz", tolerance=0.1) != Guide(lifted, space="xyz")
+    for bad in (0, -1.0, float("nan"), "1cm", True):
+        with pytest.raises(GuideError, match="tolerance must be a finite distance > 0"):
+            Guide(lifted, space="xyz", tolerance=bad)
+
+
+def test_flattening_must_be_a_flattening() -> None:
+    trimmed = TrimmedSurface(height_surface(30.0, 20.0, a=-0.01, b=0.008))
+    guides = [np.array([[0.1, 0.1], [0.9, 0.9]]), np.array([[0.1, 0.9], [0.9, 0.1]])]
+    for bad in ("x", 5, trimmed):
+        with pytest.raises(GenerateError, match=f"flattening must be a Flattening .* got "
+                                                f"{type(bad).__name__}"):
+            generate(trimmed, guides, 1.5, flattening=bad)
+    with pytest.raises(GuideError, match="flattening must be a Flattening"):
+        Guide(guides[0]).to_flat(trimmed)
+
+
 def test_round_hole_quad_and_triangle() -> None:
     surface = height_surface(40.0, 30.0, a=-0.004, b=-0.006)
     hole = NurbsCurve.circle([0.5, 0.5], 0.2)

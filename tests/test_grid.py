@@ -155,6 +155,8 @@ def test_equality():
     [
         ({"xyz": np.zeros((16, 2))}, r"xyz must have shape \(n, 3\)"),
         ({"uv": np.zeros((15, 2))}, r"uv must have shape \(16, 2\)"),
+        ({"xyz": np.zeros((15, 3))}, r"Grid.xyz and Grid.uv need one row per node, got 15 xyz "
+                                     r"rows and 16 uv rows"),
         ({"edges": [[0, 1, 2]]}, r"edges must have shape \(n, 2\)"),
         ({"edges": [[0, 16]]}, r"edges\[0\] = \[0, 16\] refers to a node out of range.*0\.\.15"),
         ({"edges": [[-1, 3]]}, "out of range"),

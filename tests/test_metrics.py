@@ -152,6 +152,24 @@ def test_member_chains_of_a_lattice_are_ordered_lines() -> None:
     assert len(member_chains(g.triangulate())) == len(chains)
 
 
+def test_measure_names_a_wrong_argument() -> None:
+    g = lattice_grid(_plane(), 3)
+    for bad in (None, "g", np.zeros((4, 3))):
+        with pytest.raises(GridError, match=f"grid must be a gridkit Grid, got "
+                                            f"{type(bad).__name__}"):
+            measure(bad)
+        with pytest.raises(GridError, match="grid must be a gridkit Grid"):
+            delta(bad)
+    with pytest.raises(GridError, match="trimmed must be a gridkit TrimmedSurface or None, "
+                                        "got str"):
+        measure(g, "t")
+    for bad in (0, -1.0, float("inf"), "1", True):
+        with pytest.raises(GridError, match="joint_angle_step_deg must be a positive number"):
+            measure(g, joint_angle_step_deg=bad)
+    with pytest.raises(GridError, match="angle_step_deg must be a positive"):
+        joint_types(g, 0)
+
+
 def test_regular_plane_lattice_is_fluent_and_diagonals_ignored() -> None:
     g = lattice_grid(_plane(), 5)
     m = measure(g)

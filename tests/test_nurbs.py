@@ -6,6 +6,7 @@ import dataclasses
 import math
 import subprocess
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -682,6 +683,32 @@ def test_surface_parameter_errors(bad):
         surface.evaluate(bad)
     with pytest.raises(ShapeError):
         surface.normals(bad)
+
+
+def test_none_and_complex_input_is_rejected_not_cast():
+    curve = random_curve(94)
+    with pytest.raises(ShapeError, match="t must be an array of real numbers, got None"):
+        curve.evaluate(None)
+    with pytest.raises(ShapeError, match="uv must be an array of real numbers, got None"):
+        random_surface(94).evaluate(None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no ComplexWarning: the input is refused before a cast
+        with pytest.raises(ShapeError, match="control_points must be an array of real "
+                                             "numbers, got complex values"):
+            NurbsCurve(1, [0, 0, 1, 1], [[0, 1j], [1, 1]])
+        with pytest.raises(WeightError, match="got complex values"):
+            NurbsCurve(1, [0, 0, 1, 1], [[0, 0], [1, 1]], weights=np.array([1, 1 + 0j]))
+        with pytest.raises(ShapeError, match="got complex values"):
+            curve.evaluate(np.array([0.5 + 0.5j]))
+
+
+def test_sampling_counts_are_capped_at_ten_million():
+    line = NurbsCurve(1, [0, 0, 1, 1], [[0, 0], [1, 1]])
+    with pytest.raises(NurbsError, match=r"count must be an integer in \[2, 10000000\]"):
+        line.sample(10_000_001)
+    with pytest.raises(NurbsError, match=r"count must be an integer in \[1, 10000000\]"):
+        line.divide_by_count(10**12)
+    assert line.sample(2).shape == (2, 2)
 
 
 def test_operation_argument_errors():

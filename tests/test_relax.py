@@ -145,6 +145,17 @@ def test_spring_schedule_starts_high_and_decreases() -> None:
     assert np.all(spring_schedule(RelaxParams(iterations=5)) == 64.0)
 
 
+def test_iteration_counts_are_bounded() -> None:
+    assert RelaxParams(iterations=10_000_000).iterations == 10_000_000
+    for name in ("iterations", "initial_iterations"):
+        with pytest.raises(RelaxError, match=rf"RelaxParams.{name} must be at most 10 million"):
+            RelaxParams(**{name: 10_000_001})
+    with pytest.raises(RelaxError, match=r"iterations must be an integer in \[0, 10000001\]"):
+        spring_schedule(RelaxParams(), 10**12)
+    with pytest.raises(RelaxError, match="got -1"):
+        spring_schedule(RelaxParams(), -1)
+
+
 def test_stability_limit_formula() -> None:
     p = RelaxParams(k_spring=64.0, damping=16.0)
     # valence 4: k_max = 2 * 4 * 64 = 512; dt < 2 c / k_max = 0.0625 and dt < 2 m / c = 0.125

@@ -148,6 +148,8 @@ def test_loop_index_and_count_errors():
         ts.loop_xyz(0.5)  # type: ignore[arg-type]
     with pytest.raises(TrimError, match="count must be an integer >= 3"):
         ts.loop_uv(0, count=2)
+    with pytest.raises(TrimError, match=r"count must be at most 10 million \(10000000\)"):
+        ts.loop_xyz(1, count=10_000_001)
     with pytest.raises(TrimError, match=r"uv must have shape \(k, 2\)"):
         ts.contains(np.zeros((3, 3)))
     with pytest.raises(TrimError, match="NaN or inf"):
