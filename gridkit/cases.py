@@ -526,6 +526,9 @@ _GRID_KEYS = ("rod_length", "pattern", "merge_tolerance", "resolution", "guide_s
 _RELAX_FLOAT_KEYS = ("k_spring", "k_curve", "k_surface", "e1", "e2", "damping", "dt", "mass",
                      "tolerance", "k_spring_initial")
 _RELAX_INT_KEYS = ("iterations", "initial_iterations")
+#: upper bound of relax.iterations and relax.initial_iterations (relax preallocates one history
+#: value per iteration; 10 million is hours of relaxation on any grid a case can describe)
+_MAX_RELAX_ITERATIONS = 10_000_000
 _RELAX_BOOL_KEYS = ("fix_corners", "project", "pull_cap")
 _RELAX_CHOICE_KEYS = ("diagonal_rest", "cut_rest")  # "rod" (the paper's) or "initial"
 _RELAX_KEYS = ("enabled", *_RELAX_FLOAT_KEYS, *_RELAX_INT_KEYS, *_RELAX_BOOL_KEYS,
@@ -642,11 +645,14 @@ def _number(ctx: _Ctx, value: Any, key: str, *, positive: bool = False,
     return x
 
 
-def _integer(ctx: _Ctx, value: Any, key: str, minimum: int) -> int:
+def _integer(ctx: _Ctx, value: Any, key: str, minimum: int,
+             maximum: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         raise ctx.error(key, f"must be an integer >= {minimum}, got {_type_name(value)}")
     if value < minimum:
         raise ctx.error(key, f"must be an integer >= {minimum}, got {value}")
+    if maximum is not None and value > maximum:
+        raise ctx.error(key, f"must be an integer in [{minimum}, {maximum}], got {value}")
     return int(value)
 
 
@@ -848,8 +854,6 @@ def _ring_polygon(uv: np.ndarray) -> Any:
 
 
 def _parse_boundary(ctx: _Ctx, value: Any, trimmed: TrimmedSurface) -> TrimmedSurface:
-    from gridkit.trim import TrimmedSurface
-
     table = _table(ctx, value, "boundary")
     _check_keys(ctx, table, _BOUNDARY_KEYS, "boundary")
     (u0, u1), (v0, v1) = trimmed.surface.domain
@@ -871,6 +875,12 @@ def _parse_boundary(ctx: _Ctx, value: Any, trimmed: TrimmedSurface) -> TrimmedSu
             raise ctx.error("boundary.outer.polyline", "needs at least 3 points")
         outer_uv = _curve_uv(outer)
         in_domain(outer_uv, "boundary.outer")
+        # the outer loop alone first, so its own fault (open, self-intersecting) is reported
+        # against boundary.outer, not as a hole "outside" a broken outline
+        try:
+            _trimmed_from(trimmed.surface, outer, ())
+        except GridkitError as exc:
+            raise _wrap(ctx, "boundary.outer", exc) from None
     holes: tuple[Any, ...] = tuple(trimmed.holes)
     if "holes" in table:
         raw = table["holes"]
@@ -898,11 +908,34 @@ def _parse_boundary(ctx: _Ctx, value: Any, trimmed: TrimmedSurface) -> TrimmedSu
             if hp.intersects(hole_polys[j]):
                 raise ctx.error(key, f"overlaps boundary.holes[{j}]; holes must be disjoint")
     try:
-        if isinstance(outer, np.ndarray) or any(isinstance(h, np.ndarray) for h in holes):
-            return TrimmedSurface.from_uv(trimmed.surface, outer=outer, holes=holes)
-        return TrimmedSurface(trimmed.surface, outer=outer, holes=holes)
+        return _trimmed_from(trimmed.surface, outer, holes)
     except GridkitError as exc:
-        raise _wrap(ctx, "boundary", exc) from None
+        raise _boundary_error(ctx, exc) from None
+
+
+def _trimmed_from(surface: NurbsSurface, outer: Any, holes: Sequence[Any]) -> TrimmedSurface:
+    """TrimmedSurface from parsed loops (NurbsCurve or (k, 2) polyline arrays)."""
+    from gridkit.trim import TrimmedSurface
+
+    if isinstance(outer, np.ndarray) or any(isinstance(h, np.ndarray) for h in holes):
+        return TrimmedSurface.from_uv(surface, outer=outer, holes=tuple(holes))
+    return TrimmedSurface(surface, outer=outer, holes=tuple(holes))
+
+
+def _boundary_error(ctx: _Ctx, exc: GridkitError) -> CaseError:
+    """A TrimError in the case file's words: TrimError's "hole k" (loop k, 1-based) is
+    ``boundary.holes[k-1]``, its "outer loop" ``boundary.outer``."""
+    import re
+
+    text = re.sub(r"\bhole (\d+)\b", lambda m: f"boundary.holes[{int(m.group(1)) - 1}]",
+                  str(exc))
+    first = re.search(r"boundary\.holes\[\d+\]|\bouter loop\b", text)
+    key = "boundary"
+    if first is not None:
+        key = first.group(0) if first.group(0).startswith("boundary") else "boundary.outer"
+        if text.startswith(key + " "):
+            text = text[len(key) + 1:]
+    return ctx.error(key, text)
 
 
 # --- guides ---------------------------------------------------------------------------
@@ -963,10 +996,11 @@ def _parse_grid(ctx: _Ctx, value: Any
         raise ctx.error("grid.pattern", f"must be \"quad\" or \"triangle\", got {pattern!r}")
     merge = 0.3
     if "merge_tolerance" in table:
-        merge = _number(ctx, table["merge_tolerance"], "grid.merge_tolerance", minimum=0.0)
-        if merge >= 1.0:
+        merge = _number(ctx, table["merge_tolerance"], "grid.merge_tolerance")
+        # generate's bound: at 0.5 or more two regular nodes (one rod length apart) would merge
+        if not 0.0 <= merge < 0.5:
             raise ctx.error("grid.merge_tolerance", f"is a fraction of rod_length and must be "
-                            f"in [0, 1), got {merge:g}")
+                            f"in [0, 0.5), got {merge:g}")
     resolution = None
     if "resolution" in table:
         res = table["resolution"]
@@ -998,7 +1032,8 @@ def _parse_relax(ctx: _Ctx, value: Any) -> tuple[bool, RelaxParams]:
             kwargs[k] = _number(ctx, table[k], f"relax.{k}")
     for k in _RELAX_INT_KEYS:
         if k in table:
-            kwargs[k] = _integer(ctx, table[k], f"relax.{k}", 1 if k == "iterations" else 0)
+            kwargs[k] = _integer(ctx, table[k], f"relax.{k}", 1 if k == "iterations" else 0,
+                                 _MAX_RELAX_ITERATIONS)
     for k in _RELAX_BOOL_KEYS:
         if k in table:
             kwargs[k] = _boolean(ctx, table[k], f"relax.{k}")
@@ -1057,6 +1092,9 @@ def case_from_dict(data: Mapping[str, Any], path: str | os.PathLike[str] | None 
         mistyped or invalid key, a hole outside the outline, a guide outside the domain, a
         non-positive rod length, or a surface that cannot be built.
     """
+    if path is not None and not isinstance(path, (str, os.PathLike)):
+        raise CaseError(f"case_from_dict: path must be None or the path (str or os.PathLike) "
+                        f"of the case file, got {type(path).__name__}")
     ctx = _Ctx(Path(path) if path is not None else None)
     if not isinstance(data, Mapping):
         raise ctx.error("", f"a case must be a table of keys, got {_type_name(data)}")
@@ -1064,8 +1102,15 @@ def case_from_dict(data: Mapping[str, Any], path: str | os.PathLike[str] | None 
     for k, required in _TOP_KEYS.items():
         if required and k not in data:
             hint = {"name": "name = \"...\"", "surface": "a [surface] table",
-                    "guides": "one or two [[guides]] tables",
+                    "guides": "guides as an array of tables: one or two [[guides]] tables",
                     "grid": "a [grid] table with rod_length"}[k]
+            # a top-level key written after a [table] header belongs to that table
+            where = next((t for t, v in data.items() if isinstance(v, Mapping) and k in v),
+                         None)
+            if where is not None:
+                raise ctx.error(k, f"missing at the top level; got {where}.{k} = "
+                                f"{_type_name(data[where][k])} instead (a key after the "
+                                f"[{where}] header belongs to that table); a case needs {hint}")
             raise ctx.error(k, f"missing; a case needs {hint}")
     name = _string(ctx, data["name"], "name")
     description = _string(ctx, data.get("description", ""), "description")
@@ -1101,6 +1146,9 @@ def load_case(path: str | os.PathLike[str]) -> Case:
     except ModuleNotFoundError:  # pragma: no cover - Python 3.10
         import tomli as tomllib  # type: ignore[no-redef]
 
+    if not isinstance(path, (str, os.PathLike)):
+        raise CaseError(f"load_case: path must be the path (str or os.PathLike) of a TOML case "
+                        f"file, got {type(path).__name__}")
     p = Path(path)
     try:
         raw = p.read_bytes()
@@ -1198,16 +1246,29 @@ def _html(grid: Grid, trimmed: TrimmedSurface, title: str) -> tuple[str, str]:
 
 
 def _write_outputs(out: Path, texts: Mapping[str, str],
-                   exports: Sequence[tuple[str, Callable[[Path], None]]]) -> dict[str, Path]:
+                   exports: Sequence[tuple[str, Callable[[Path], None]]],
+                   label: str = "<case dict>") -> dict[str, Path]:
     """Write every output into a temporary directory beside ``out``, then move it into place.
 
-    A new ``out`` is created by one ``rename`` of the finished temporary directory; into an
-    existing directory every file is moved with ``os.replace`` (atomic per file). On any failure
-    the temporary directory is removed and ``out`` is untouched.
+    All or nothing: every target is checked first (an output name that is a directory in
+    ``out`` is bad input); a new ``out`` is created by one ``rename`` of the finished temporary
+    directory; into an existing directory every file is moved with ``os.replace`` (atomic per
+    file) after its original was kept aside (a hard link, else a move, inside the temporary
+    directory), and if any move fails every file already moved is put back. On any failure the
+    temporary directory is removed and ``out`` holds exactly what it held before.
     """
     out = Path(out)
     if out.exists() and not out.is_dir():
-        raise CaseError(f"{out}: --out must be a directory, and this is a file")
+        raise CaseError(f"{out}: the output directory is a file; the outputs need a directory "
+                        "(an existing one, or a new path to create)")
+    names = sorted({*texts, *(name for name, _ in exports)})
+    if out.is_dir():
+        for name in names:
+            target = out / name
+            if target.is_dir() or (os.path.lexists(target) and not target.is_file()):
+                kind = "a directory" if target.is_dir() else "not a regular file"
+                raise CaseError(f"{target}: is {kind}, where the output file {name} goes; "
+                                "remove or rename it, or choose another output directory")
     parent = out.parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
@@ -1217,22 +1278,78 @@ def _write_outputs(out: Path, texts: Mapping[str, str],
     except OSError as exc:
         raise CaseError(f"{out}: cannot create the output directory "
                         f"({exc.strerror or exc})") from None
+    keep_tmp = False
     try:
         for name, text in texts.items():
             (tmp / name).write_text(text, encoding="utf-8")
         for name, write in exports:
-            write(tmp / name)
-        names = sorted(p.name for p in tmp.iterdir())
-        if not out.exists():
-            os.rename(tmp, out)
-        else:
-            for name in names:
-                os.replace(tmp / name, out / name)
-            tmp.rmdir()
+            try:
+                write(tmp / name)
+            except GridkitError as exc:
+                # name the final place, not the temporary directory
+                message = str(exc).replace(str(tmp / name), str(out / name))
+                raise type(exc)(f"{label}: output.formats: {message}") from exc
+        try:
+            if not out.exists():
+                os.rename(tmp, out)
+            else:
+                try:
+                    _move_into(tmp, out, names)
+                except CaseError:  # the rollback failed: the originals are kept in tmp
+                    keep_tmp = True
+                    raise
+                shutil.rmtree(tmp)
+        except OSError as exc:  # like "cannot create": the place, not the run, is at fault
+            raise CaseError(f"{out}: cannot move the outputs into the output directory "
+                            f"({exc.strerror or exc}); it is unchanged") from exc
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        if not keep_tmp:
+            shutil.rmtree(tmp, ignore_errors=True)
         raise
     return {name: out / name for name in names}
+
+
+def _move_into(tmp: Path, out: Path, names: Sequence[str]) -> None:
+    """Move ``tmp/<name>`` over ``out/<name>`` for every name, all or nothing.
+
+    Each original is first kept in ``tmp/.previous/`` (a hard link, so ``out/<name>`` never
+    goes missing; a move where hard links are not available). If a move fails, the files
+    already moved are taken back out and the originals put back, and the OSError is raised.
+
+    Raises
+    ------
+    CaseError
+        If the rollback itself failed: the message says where the originals are kept.
+    """
+    previous = tmp / ".previous"
+    previous.mkdir()
+    kept: dict[str, str] = {}   # name -> "link" (original still in out) or "moved"
+    moved: list[str] = []       # names whose new file is in out
+    try:
+        for name in names:
+            target = out / name
+            if os.path.lexists(target):
+                try:
+                    os.link(target, previous / name, follow_symlinks=False)
+                    kept[name] = "link"
+                except OSError:
+                    os.replace(target, previous / name)
+                    kept[name] = "moved"
+            os.replace(tmp / name, target)
+            moved.append(name)
+    except BaseException:
+        try:
+            for name in reversed(names):
+                target = out / name
+                if name in moved and name not in kept:
+                    os.unlink(target)
+                elif name in moved or kept.get(name) == "moved":
+                    os.replace(previous / name, target)
+        except OSError as exc:
+            raise CaseError(f"{out}: cannot put the previous outputs back after a failed "
+                            f"move ({exc.strerror or exc}); they are kept in {previous}"
+                            ) from exc
+        raise
 
 
 def _generate(case: Case, flattening: Any) -> tuple[Grid, dict[str, Any] | None]:
@@ -1284,9 +1401,16 @@ def run_case(case: Case, out_dir: str | os.PathLike[str],
         (output name -> Path), ``timings`` (stage -> seconds), ``html`` (``"viz"``,
         ``"fallback"`` or None).
     """
-    from gridkit.flatten import flatten
-    from gridkit.metrics import measure
-
+    if not isinstance(case, Case):
+        raise CaseError(f"run_case: case must be a gridkit.cases.Case (from load_case or "
+                        f"case_from_dict), got {type(case).__name__}")
+    if not isinstance(out_dir, (str, os.PathLike)):
+        raise CaseError(f"run_case: out_dir must be a path (str or os.PathLike) of the output "
+                        f"directory, got {type(out_dir).__name__}")
+    if progress is not None and not callable(progress):
+        raise CaseError(f"run_case: progress must be a callable (iteration, total) or None, "
+                        f"got {type(progress).__name__}")
+    label = str(case.path) if case.path is not None else "<case dict>"
     out = Path(out_dir)
     outputs = {*_CORE_FILES, "grid.html", "grid_unrelaxed.json",
                *("grid" + _EXCHANGE_FORMATS[f] for f in case.output_formats
@@ -1300,7 +1424,59 @@ def run_case(case: Case, out_dir: str | os.PathLike[str],
             clash = False
         if clash:
             raise CaseError(f"{source}: the outputs would overwrite the {what}; choose another "
-                            "--out directory")
+                            "output directory")
+    try:
+        return _run_pipeline(case, out, progress, label)
+    except GridkitError as exc:
+        if isinstance(exc, CaseError) or str(exc).startswith(label + ": "):
+            raise
+        raise _stage_error(exc, label) from exc
+
+
+def _stage_error(exc: GridkitError, label: str) -> GridkitError:
+    """A later stage's error in the case file's words: the file, and the key responsible.
+
+    The error keeps its class (a GenerateError stays a GenerateError). The key is chosen from
+    the stage and what its message is about; generate's advice to "raise max_nodes" is dropped
+    (a case file cannot set it).
+    """
+    import re
+
+    from gridkit.errors import FlattenError, GenerateError, GuideError, RelaxError
+
+    text = str(exc)
+    key = ""
+    if isinstance(exc, FlattenError):
+        key = "grid.resolution" if "resolution" in text else "surface"
+    elif isinstance(exc, GuideError):
+        m = re.match(r"guide (\d+):?\s+", text)  # generate's 0-based "guide k", as guides[k]
+        key = f"guides[{m.group(1)}]" if m is not None else "guides"
+        text = text[m.end():] if m is not None else text
+    elif isinstance(exc, GenerateError):
+        for words, k in ((("merge_tolerance",), "grid.merge_tolerance"),
+                         (("guide_smoothing", "smoothing"), "grid.guide_smoothing"),
+                         (("pattern",), "grid.pattern"),
+                         (("rod_length", "rod length", "nodes", "members"), "grid.rod_length")):
+            if any(w in text for w in words):
+                key = k
+                break
+        text = re.sub(r"\s*or raise max_nodes", "", text)
+        text = re.sub(r"more than max_nodes = (\d+)", r"more than the limit of \1 nodes", text)
+    elif isinstance(exc, RelaxError):
+        key = "relax"
+    message = f"{label}: {key}: {text}" if key else f"{label}: {text}"
+    try:
+        return type(exc)(message)
+    except Exception:  # noqa: BLE001 - a subclass with another signature
+        return CaseError(message)
+
+
+def _run_pipeline(case: Case, out: Path, progress: Callable[[int, int], None] | None,
+                  label: str) -> dict[str, Any]:
+    """run_case after its argument checks (see there)."""
+    from gridkit.flatten import flatten
+    from gridkit.metrics import measure
+
     timings: dict[str, float] = {}
     t = time.perf_counter()
     flattening = flatten(case.trimmed, resolution=case.resolution)
@@ -1362,7 +1538,7 @@ def run_case(case: Case, out_dir: str | os.PathLike[str],
         try:
             from gridkit import exchange
         except ImportError as exc:
-            raise CaseError(f"{case.path or '<case>'}: output.formats: CAD export is "
+            raise CaseError(f"{label}: output.formats: CAD export is "
                             f"unavailable ({exc}); valid without it: json, csv, html") from None
         for f in wanted:
             name = "grid" + _EXCHANGE_FORMATS[f]
@@ -1374,7 +1550,7 @@ def run_case(case: Case, out_dir: str | os.PathLike[str],
 
             exports.append((name, write))
     t = time.perf_counter()
-    paths = _write_outputs(out, texts, exports)
+    paths = _write_outputs(out, texts, exports, label)
     timings["write"] = time.perf_counter() - t
     return {"grid": grid, "grid_unrelaxed": grid0, "relax": result, "guide_smoothing": smoothing,
             "metrics": {"before": before, "after": after}, "flattening": flattening,

@@ -18,7 +18,7 @@ import time
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, NoReturn
 
 __all__ = ["DEMO_CASE", "case_study_dirs", "list_case_files", "main"]
 
@@ -169,8 +169,11 @@ def _summary(case: Any, result: dict[str, Any], out: Path, seconds: float) -> st
 
 def _run(case_path: Path | None, out: Path, quiet: bool, *, demo: bool = False) -> int:
     from gridkit.cases import case_from_dict, load_case, run_case
+    from gridkit.errors import CaseError
 
     started = time.perf_counter()
+    if out.exists() and not out.is_dir():
+        raise CaseError(f"{out}: --out must be a directory, and this is a file")
     if case_path is None:
         case = case_from_dict(DEMO_CASE)
     else:
@@ -217,14 +220,25 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return _run(path, Path(args.out), args.quiet, demo=True)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line usage error: ``gridkit: error: ...`` and a pointer to --help,
+    exit code 2 (argparse's own prints the usage block first)."""
+
+    def error(self, message: str) -> NoReturn:  # type: ignore[override]
+        text = " ".join(message.split())
+        command = self.prog.partition(" ")[2]  # "run" for the prog "gridkit run"
+        where = f"{command}: " if command else ""
+        self.exit(EXIT_BAD_INPUT, f"gridkit: error: {where}{text} (see '{self.prog} --help')\n")
+
+
 def _parser() -> argparse.ArgumentParser:
-    common = argparse.ArgumentParser(add_help=False)
+    common = _Parser(add_help=False)
     common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                         help="show the traceback of any failure")
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="gridkit", parents=[common],
         description="Structural grids for free-form gridshell roofs on trimmed NURBS surfaces.")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     run = sub.add_parser("run", parents=[common], help="run a case file",
                          description="Run a TOML case file and write its outputs into DIR.")

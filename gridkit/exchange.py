@@ -74,6 +74,7 @@ import contextlib
 import io
 import math
 import os
+import shutil
 import tempfile
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
@@ -311,6 +312,15 @@ class FaceInfo:
         return f"{self.index}: {self.kind}, area {self.area:.6g} m^2"
 
 
+def _as_path(path: Any, verb: str) -> Path:
+    # verb: the message's opening, e.g. "cannot read"
+    """``Path(path)``, or an ExchangeError naming the type when ``path`` is not a path."""
+    if not isinstance(path, (str, os.PathLike)) or (isinstance(path, str) and not path):
+        got = "an empty string" if isinstance(path, str) else type(path).__name__
+        raise ExchangeError(f"{verb}: path must be a file path (str or os.PathLike), got {got}")
+    return Path(path)
+
+
 def _format_of(path: Path, table: Mapping[str, str], verb: str) -> str:
     fmt = table.get(path.suffix.lower())
     if fmt is None:
@@ -390,7 +400,7 @@ def read_shape(path: str | os.PathLike[str]) -> Any:
     ExchangeError
         Unknown extension, missing, empty, truncated or unreadable file.
     """
-    path = Path(path)
+    path = _as_path(path, "cannot read")
     fmt = _format_of(path, READ_FORMATS, "read")
     _check_file(path, fmt)
     from OCP.IFSelect import IFSelect_ReturnStatus
@@ -938,7 +948,7 @@ def read_surface(path: str | os.PathLike[str], face: int | None = None) -> Trimm
         that cannot be converted to a B-spline within :data:`CONVERSION_TOLERANCE`, or loops
         that do not make a valid trimmed surface.
     """
-    path = Path(path)
+    path = _as_path(path, "cannot read")
     shape = read_shape(path)
     index, chosen = _choose_face(path, shape, face)
     try:
@@ -1319,22 +1329,52 @@ def _atomic(target: Path, produce: Callable[[str], None]) -> None:
     _atomic_many([(target, produce)])
 
 
+def _check_target(target: Path) -> None:
+    """A target a write can replace: its directory exists and it is not itself a directory."""
+    directory = target.parent
+    if not directory.is_dir():
+        # the nearest ancestor that exists says which problem it is
+        ancestor = directory
+        while not ancestor.exists() and ancestor != ancestor.parent:
+            ancestor = ancestor.parent
+        if ancestor.exists() and not ancestor.is_dir():
+            raise ExchangeError(f"cannot write '{target}': '{ancestor}' is not a directory "
+                                "(it is a file); write into a directory")
+        raise ExchangeError(f"cannot write '{target}': directory '{directory}' does not exist")
+    if target.is_dir():
+        raise ExchangeError(f"cannot write '{target}': it is a directory; give a file path, or "
+                            "remove or rename the directory")
+    if os.path.lexists(target) and not target.is_file():
+        raise ExchangeError(f"cannot write '{target}': it exists and is not a regular file")
+
+
+def _os_reason(err: BaseException) -> str:
+    """An OSError's reason without the (temporary) file names it quotes."""
+    if isinstance(err, OSError) and err.strerror:
+        return err.strerror
+    return f"{type(err).__name__}: {err}"
+
+
 def _atomic_many(jobs: Sequence[tuple[Path, Callable[[str], None]]]) -> None:
     """Write every ``(target, produce)`` job to a temporary file beside its target, and only
     when all are complete rename them over their targets.
 
-    The temporary files live in the targets' directories (so each rename is atomic on one
-    file system) and are removed on any failure, leaving every target untouched.
+    Both or neither: every target is checked first (directory exists, target not a directory),
+    the temporary files live in the targets' directories (so each rename is atomic on one
+    file system), and with several targets each original is kept (a hard link, else a copy)
+    before its rename, so that if a later rename fails the earlier targets are put back. On any
+    failure the temporary files are removed and every target is as it was.
     """
     temporaries: list[str] = []
+    backups: dict[Path, str] = {}     # target -> its original, kept aside
+    replaced: list[Path] = []
     target = jobs[0][0]
     try:
+        for target, _ in jobs:
+            _check_target(target)
         for target, produce in jobs:
-            directory = target.parent
-            if not directory.is_dir():
-                raise ExchangeError(f"directory '{directory}' does not exist")
             handle, temporary = tempfile.mkstemp(
-                dir=directory, prefix=f".{target.stem}.", suffix=f"{target.suffix}.tmp"
+                dir=target.parent, prefix=f".{target.stem}.", suffix=f"{target.suffix}.tmp"
             )
             os.close(handle)
             temporaries.append(temporary)
@@ -1342,17 +1382,38 @@ def _atomic_many(jobs: Sequence[tuple[Path, Callable[[str], None]]]) -> None:
             if not os.path.exists(temporary) or os.path.getsize(temporary) == 0:
                 raise ExchangeError("the writer produced an empty file")
             os.chmod(temporary, _file_mode(target))
+        several = len(jobs) > 1
         for (target, _), temporary in zip(jobs, temporaries, strict=True):
+            if several and os.path.lexists(target):
+                backup = f"{temporary}.previous"
+                try:
+                    os.link(target, backup, follow_symlinks=False)
+                except OSError:
+                    shutil.copy2(target, backup, follow_symlinks=False)
+                backups[target] = backup
             os.replace(temporary, target)
+            replaced.append(target)
     except BaseException as err:
-        for temporary in temporaries:
+        for done in reversed(replaced):  # put back what was already replaced
             with contextlib.suppress(OSError):
-                os.unlink(temporary)
-        if isinstance(err, GridkitError):
-            raise ExchangeError(f"cannot write '{target}': {err}") from err
+                if done in backups:
+                    os.replace(backups.pop(done), done)
+                else:
+                    os.unlink(done)
+        for leftover in (*temporaries, *backups.values()):
+            with contextlib.suppress(OSError):
+                os.unlink(leftover)
+        if isinstance(err, ExchangeError) and str(err).startswith("cannot write '"):
+            raise
         if isinstance(err, Exception):
-            raise ExchangeError(f"cannot write '{target}': {type(err).__name__}: {err}") from err
+            reason = str(err) if isinstance(err, GridkitError) else _os_reason(err)
+            for (job_target, _), temporary in zip(jobs, temporaries, strict=False):
+                reason = reason.replace(temporary, str(job_target))  # never the temporary name
+            raise ExchangeError(f"cannot write '{target}': {reason}") from err
         raise
+    for backup in backups.values():
+        with contextlib.suppress(OSError):
+            os.unlink(backup)
 
 
 def _text_writer(make_text: Callable[[], str]) -> Callable[[str], None]:
@@ -1380,7 +1441,7 @@ def _bytes_writer(make_data: Callable[[], bytes]) -> Callable[[str], None]:
 def csv_paths(path: str | os.PathLike[str]) -> tuple[Path, Path]:
     """The two files ``write(grid, "dir/name.csv")`` writes: ``dir/name_nodes.csv`` and
     ``dir/name_members.csv``."""
-    path = Path(path)
+    path = _as_path(path, "csv_paths")
     return (
         path.with_name(f"{path.stem}_nodes{path.suffix}"),
         path.with_name(f"{path.stem}_members{path.suffix}"),
@@ -1419,7 +1480,7 @@ def write(
     """
     from gridkit.grid import Grid
 
-    path = Path(path)
+    path = _as_path(path, "cannot write")
     fmt = _format_of(path, WRITE_FORMATS, "write")
     if not isinstance(grid, Grid):
         raise ExchangeError(

@@ -662,6 +662,10 @@ API_FIXED = [
      "checks 1 cm; the API does not check at all)",
      lambda: generate(TRIMMED, [Guide([[0, 0, 100], [10, 10, 100]], space="xyz"), G2], 1.0,
                       flattening=FLAT), GuideError, "from the surface"),
+    ("cases.load_case(None) raises a raw TypeError",
+     lambda: _cases().load_case(None), CaseError, "path"),
+    ("cases.run_case('c', out) raises AttributeError",
+     lambda: _cases().run_case("c", "unused-out"), CaseError, "Case"),
 ]
 
 
@@ -676,12 +680,7 @@ def test_api_bad_input_fixed_bugs(thunk, error, fragment):
 
 
 # ---------------------------------------------------------------- API bugs (xfail, strict)
-API_BUGS = [
-    ("cases.load_case(None) raises a raw TypeError",
-     lambda: _cases().load_case(None), CaseError, "path"),
-    ("cases.run_case('c', out) raises AttributeError",
-     lambda: _cases().run_case("c", "unused-out"), CaseError, "Case"),
-]
+API_BUGS: list = []
 
 
 def _cases():
@@ -768,7 +767,6 @@ def test_read_surface_bad_face_and_truncated_file(exchange, step_file, tmp_path)
         exchange.read_surface(tmp_path / "cut.step")
 
 
-@pytest.mark.xfail(strict=True, reason="exchange.read_surface(None) raises a raw TypeError")
 def test_read_surface_path_none(exchange):
     with pytest.raises(ExchangeError, match="path"):
         exchange.read_surface(None)
@@ -823,9 +821,6 @@ def test_failed_write_over_a_directory_leaves_no_temporary(exchange, tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["g.json", "h_nodes.csv"]
 
 
-@pytest.mark.xfail(strict=True, reason="exchange.write(.csv) is not 'both or neither': when "
-                   "<stem>_members.csv cannot be replaced, <stem>_nodes.csv has already been "
-                   "overwritten (the user's file is lost)")
 def test_csv_pair_failure_keeps_the_nodes_file(exchange, tmp_path):
     (tmp_path / "k_nodes.csv").write_text("ORIGINAL")
     (tmp_path / "k_members.csv").mkdir()
@@ -913,7 +908,7 @@ CLI_PROBES = [
            "points_xyz = [[0.0, 0.0, 100.0], [10.0, 10.0, 100.0]]"),
      "sketched points must lie within 0.01 m"),
     ("merge_tolerance 1.0", _edit("rod_length = 6.0", "rod_length = 6.0\nmerge_tolerance = 1.0"),
-     "grid.merge_tolerance: is a fraction of rod_length and must be in [0, 1)"),
+     "grid.merge_tolerance: is a fraction of rod_length and must be in [0, 0.5)"),
     ("formats string", _edit('formats = ["json"]', 'formats = "json"'),
      "output.formats: must be an array of format names"),
     ("surface face without file",
@@ -934,7 +929,8 @@ CLI_PROBES = [
      "boundary.holes[0].circle.radius: must be > 0"),
 ]
 
-CLI_BUGS = [
+# fixed bugs (formerly xfail): now ordinary probes
+CLI_PROBES += [
     ("merge_tolerance 0.7 is valid per docs/case-format.md ([0, 1)) but refused as outside "
      "[0, 0.5), and the message names neither the file nor grid.merge_tolerance",
      _edit("rod_length = 6.0", "rod_length = 6.0\nmerge_tolerance = 0.7"),
@@ -955,6 +951,8 @@ CLI_BUGS = [
      _edit("[[guides]]\npolyline = [[-44.0, -8.0], [44.0, 8.0]]\n[[guides]]\n"
            "polyline = [[-6.0, -34.0], [6.0, 34.0]]\n", "guides = 5\n"), "got"),
 ]
+
+CLI_BUGS: list = []
 
 
 def _run_cli(argv, capsys):
@@ -1030,10 +1028,6 @@ def test_cli_out_dir_equal_to_the_case_folder_keeps_the_case_file(tmp_path, caps
     assert Grid.from_json((tmp_path / "grid.json").read_text()).n_nodes > 50
 
 
-@pytest.mark.xfail(strict=True, reason="run_case's final move is not atomic: when one output "
-                   "(grid.stl) cannot be moved into an existing --out, the user's previous "
-                   "grid.json there has already been replaced, and the run exits 1 "
-                   "(internal error) with a half-updated output directory")
 def test_cli_failed_run_leaves_previous_outputs_intact(tmp_path, capsys):
     case = tmp_path / "case.toml"
     case.write_text(_edit('"json"', '"json", "stl"'))
@@ -1047,8 +1041,6 @@ def test_cli_failed_run_leaves_previous_outputs_intact(tmp_path, capsys):
     assert (out / "grid.json").read_text() == "PREVIOUS"
 
 
-@pytest.mark.xfail(strict=True, reason="argparse usage errors (missing arguments, unknown "
-                   "command or option) print two lines on stderr (usage + error), not one")
 def test_cli_usage_error_is_one_line(capsys):
     with pytest.raises(SystemExit) as info:
         cli.main(["run"])
