@@ -57,17 +57,31 @@ class Surface:
         return num / np.einsum("ni,nj,ij->n", bu, bv, self.w)[:, None]
 
     def distance(self, points: np.ndarray, n: int = 160) -> np.ndarray:
-        """Closest-point distance: nearest of an n x n sample, refined by bounded least squares."""
+        """Closest-point distance: nearest of an n x n sample, then box-constrained Gauss-Newton
+        steps for all points at once (finite-difference Jacobian), then bounded least squares
+        for any point that Gauss-Newton leaves above 1e-8 m."""
         s = np.linspace(0, 1, n)
         grid = np.stack(np.meshgrid(s, s, indexing="ij"), -1).reshape(-1, 2)
         scale = self.hi - self.lo
         d0, idx = cKDTree(self(self.lo + grid * scale)).query(points)
-        out = np.empty(len(points))
-        for k, (p, i) in enumerate(zip(points, idx, strict=True)):
-            res = least_squares(lambda t, p=p: self((self.lo + t * scale)[None])[0] - p, grid[i],
+        t = grid[idx].copy()
+        h = 1e-7
+        for _ in range(25):
+            f = self(self.lo + t * scale) - points
+            jac = np.stack([(self(self.lo + np.clip(t + h * e, 0, 1) * scale)
+                             - self(self.lo + np.clip(t - h * e, 0, 1) * scale))
+                            / (np.clip(t + h * e, 0, 1) - np.clip(t - h * e, 0, 1))[:, [k]]
+                            for k, e in enumerate(np.eye(2))], -1)  # (n, 3, 2)
+            jtj = np.einsum("nik,nil->nkl", jac, jac) + 1e-12 * np.eye(2)
+            step = np.linalg.solve(jtj, np.einsum("nik,ni->nk", jac, f)[..., None])[..., 0]
+            t = np.clip(t - step, 0, 1)
+        out = np.minimum(np.linalg.norm(self(self.lo + t * scale) - points, axis=1), d0)
+        for k in np.flatnonzero(out > 1e-8):
+            p = points[k]
+            res = least_squares(lambda x, p=p: self((self.lo + x * scale)[None])[0] - p, t[k],
                                 bounds=([0, 0], [1, 1]), xtol=1e-15, ftol=1e-15, gtol=1e-15,
                                 diff_step=1e-7)
-            out[k] = min(np.linalg.norm(res.fun), d0[k])
+            out[k] = min(np.linalg.norm(res.fun), out[k])
         return out
 
 
@@ -665,6 +679,91 @@ def test_mesh_and_table_exports_read_back(british_museum):
     np.testing.assert_allclose([float(r["length"]) for r in members],
                                np.linalg.norm(xyz[edges[:, 0]] - xyz[edges[:, 1]], axis=1),
                                rtol=1e-12)
+
+
+def _write_ocp_face(step: Path, iges: Path) -> tuple[Polygon, list[Polygon]]:
+    """The dome as a trimmed face built directly with OCP (non-convex polygon outline, a circle
+    hole and a triangle hole, all as uv pcurves), written by OCP's own STEP and IGES writers."""
+    pytest.importorskip("OCP")
+    from OCP.BRepBuilderAPI import (
+        BRepBuilderAPI_MakeEdge,
+        BRepBuilderAPI_MakeFace,
+        BRepBuilderAPI_MakeWire,
+    )
+    from OCP.BRepCheck import BRepCheck_Analyzer
+    from OCP.Geom import Geom_BSplineSurface
+    from OCP.Geom2d import Geom2d_Circle, Geom2d_Line
+    from OCP.gp import gp_Ax2d, gp_Dir2d, gp_Pnt, gp_Pnt2d
+    from OCP.IGESControl import IGESControl_Writer
+    from OCP.ShapeFix import ShapeFix_Shape
+    from OCP.STEPControl import STEPControl_AsIs, STEPControl_Writer
+
+    try:
+        from OCP.collections import Array1_double, Array1_int, Array2_gp_Pnt
+    except ImportError:  # OCP 7.x
+        from OCP.TColgp import TColgp_Array2OfPnt as Array2_gp_Pnt
+        from OCP.TColStd import TColStd_Array1OfInteger as Array1_int
+        from OCP.TColStd import TColStd_Array1OfReal as Array1_double
+
+    spec = dome_surface()
+    cp = np.asarray(spec["control_points"], float)
+    poles = Array2_gp_Pnt(1, cp.shape[0], 1, cp.shape[1])
+    for i in range(cp.shape[0]):
+        for j in range(cp.shape[1]):
+            # the writers of OCP 8 write millimetres: poles in mm, so the file means metres
+            poles.SetValue(i + 1, j + 1, gp_Pnt(*(1000.0 * cp[i, j])))
+
+    def knots(k):
+        values, mults = np.unique(k, return_counts=True)
+        kv, km = Array1_double(1, len(values)), Array1_int(1, len(values))
+        for n, (x, m) in enumerate(zip(values, mults, strict=True)):
+            kv.SetValue(n + 1, float(x))
+            km.SetValue(n + 1, int(m))
+        return kv, km
+
+    (ku, mu), (kv, mv) = knots(spec["knots_u"]), knots(spec["knots_v"])
+    surface = Geom_BSplineSurface(poles, ku, kv, mu, mv, 3, 3)
+
+    def polygon_wire(pts):
+        wire = BRepBuilderAPI_MakeWire()
+        for a, b in zip(pts, pts[1:] + pts[:1], strict=True):
+            d = np.subtract(b, a)
+            length = float(np.hypot(*d))
+            line = Geom2d_Line(gp_Pnt2d(*a), gp_Dir2d(*(d / length)))
+            wire.Add(BRepBuilderAPI_MakeEdge(line, surface, 0.0, length).Edge())
+        return wire.Wire()
+
+    outer = [(0.05, 0.05), (0.95, 0.05), (0.95, 0.95), (0.55, 0.95), (0.5, 0.6), (0.45, 0.95),
+             (0.05, 0.95)]
+    triangle = [(0.7, 0.3), (0.7, 0.2), (0.8, 0.25)]
+    maker = BRepBuilderAPI_MakeFace(surface, polygon_wire(outer), True)
+    circle = Geom2d_Circle(gp_Ax2d(gp_Pnt2d(0.25, 0.4), gp_Dir2d(1, 0)), 0.1, False)
+    maker.Add(BRepBuilderAPI_MakeWire(BRepBuilderAPI_MakeEdge(circle, surface).Edge()).Wire())
+    maker.Add(polygon_wire(triangle))
+    fix = ShapeFix_Shape(maker.Face())  # 3D curves, tolerances, wire orientation
+    fix.Perform()
+    face = fix.Shape()
+    assert BRepCheck_Analyzer(face).IsValid()
+    writer = STEPControl_Writer()
+    writer.Transfer(face, STEPControl_AsIs)
+    writer.Write(str(step))
+    iwriter = IGESControl_Writer("MM", 1)
+    iwriter.AddShape(face)
+    iwriter.ComputeModel()
+    assert iwriter.Write(str(iges))
+    return Polygon(outer), [Point(0.25, 0.4).buffer(0.1, quad_segs=4096), Polygon(triangle)]
+
+
+@pytest.mark.parametrize("ext", ["step", "iges"])
+def test_trimmed_face_written_by_ocp_imports_and_grids(ext, tmp_path):
+    outer, holes = _write_ocp_face(tmp_path / "face.step", tmp_path / "face.iges")
+    guides = [{"polyline": [[0.0, 0.0], [1.0, 1.0]]}, {"polyline": [[1.0, 0.0], [0.0, 1.0]]}]
+    text = case_text("ocp face", {"file": f"face.{ext}"}, guides=guides, rod_length=2.0,
+                     pattern="triangle")
+    out = run_ok(text, tmp_path)  # relative path, resolved against the case file
+    g = json.loads((out / "grid.json").read_text())
+    check_grid(g, Surface(dome_surface()), outer, holes, 2.0, relaxed=False)
+    assert len(g["xyz"]) > 250
 
 
 # ------------------------------------------------------------------ bad input
