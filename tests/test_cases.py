@@ -522,3 +522,157 @@ def test_run_case_guide_smoothing_key(tmp_path):
     assert result["guide_smoothing"] is None
     assert json.loads((tmp_path / "plain" / "metrics.json").read_text())["guide_smoothing"] \
         is None
+
+
+# --------------------------------------------------------------------------------------
+# bad input: all-or-nothing outputs, later-stage errors in the case file's words
+# --------------------------------------------------------------------------------------
+def _quick_case(**grid) -> Case:
+    return case_from_dict({
+        "name": "quick", "surface": {"builtin": "round_hole"},
+        "guides": [{"polyline": [[-30.0, -20.0], [30.0, 20.0]]},
+                   {"polyline": [[-30.0, 20.0], [30.0, -20.0]]}],
+        "grid": {"rod_length": 6.0, **grid}, "relax": {"enabled": False},
+        "output": {"formats": ["json", "csv"]}}, "quick.toml")
+
+
+def test_run_case_directory_in_the_way_changes_nothing(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "grid.json").write_text("PREVIOUS")
+    (out / "nodes.csv").mkdir()
+    with pytest.raises(CaseError) as info:
+        cases.run_case(_quick_case(), out)
+    message = str(info.value)
+    assert "nodes.csv: is a directory" in message and "\n" not in message
+    assert (out / "grid.json").read_text() == "PREVIOUS"
+    assert sorted(p.name for p in out.iterdir()) == ["grid.json", "nodes.csv"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no temporary left
+
+
+def test_run_case_failed_move_puts_every_original_back(tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "grid.json").write_text("PREVIOUS JSON")
+    (out / "members.csv").write_text("PREVIOUS MEMBERS")
+    (out / "keep.txt").write_text("mine")
+    real_replace = cases.os.replace
+    moves = []
+
+    def failing_replace(src, dst):
+        if ".tmp-" in str(src) and ".previous" not in str(src) and Path(dst).parent == out:
+            moves.append(Path(dst).name)
+            if len(moves) == 4:  # grid.json, members.csv, metrics.json (new) moved; then fail
+                raise OSError(28, "No space left on device")
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(cases.os, "replace", failing_replace)
+    with pytest.raises(CaseError, match="cannot move the outputs .*No space left on device"):
+        cases.run_case(_quick_case(), out)
+    assert moves == ["grid.json", "members.csv", "metrics.json", "nodes.csv"]
+    assert sorted(p.name for p in out.iterdir()) == ["grid.json", "keep.txt", "members.csv"]
+    assert (out / "grid.json").read_text() == "PREVIOUS JSON"
+    assert (out / "members.csv").read_text() == "PREVIOUS MEMBERS"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    monkeypatch.setattr(cases.os, "replace", real_replace)
+    result = cases.run_case(_quick_case(), out)  # and a good run replaces them all
+    assert sorted(result["paths"]) == ["grid.json", "members.csv", "metrics.json", "nodes.csv"]
+    assert (out / "grid.json").read_text().startswith("{")
+    assert (out / "keep.txt").read_text() == "mine"
+
+
+def test_run_case_api_errors_do_not_speak_cli(tmp_path):
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(CaseError) as info:
+        cases.run_case(_quick_case(), tmp_path / "afile")
+    assert "--out" not in str(info.value) and "output directory is a file" in str(info.value)
+    with pytest.raises(CaseError, match="out_dir must be a path"):
+        cases.run_case(_quick_case(), None)
+    with pytest.raises(CaseError, match="case must be a gridkit.cases.Case"):
+        cases.run_case({"name": "x"}, tmp_path / "o")
+    with pytest.raises(CaseError, match="path must be the path"):
+        load_case(None)
+    with pytest.raises(CaseError, match="path must be None or the path"):
+        case_from_dict(_data(), 5)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
+
+
+def test_later_stage_errors_name_the_file_and_the_key(tmp_path):
+    from gridkit.errors import FlattenError, GenerateError, GuideError
+
+    with pytest.raises(GenerateError) as info:
+        cases.run_case(_quick_case(rod_length=1e-6), tmp_path / "o")
+    message = str(info.value)
+    assert message.startswith("quick.toml: grid.rod_length: "), message
+    assert "max_nodes" not in message and "use a rod length of at least" in message
+    with pytest.raises(FlattenError, match=r"^quick\.toml: grid\.resolution: "):
+        cases.run_case(_quick_case(resolution=[100000, 100000]), tmp_path / "o")
+    parallel = case_from_dict({
+        "name": "parallel", "surface": {"builtin": "round_hole"},
+        "guides": [{"polyline": [[-30.0, -20.0], [30.0, 20.0]]},
+                   {"polyline": [[-30.0, -20.1], [30.0, 20.2]]}],
+        "grid": {"rod_length": 6.0}, "relax": {"enabled": False}}, "p.toml")
+    with pytest.raises(GuideError, match=r"^p\.toml: guides: the two guides are nearly parallel"):
+        cases.run_case(parallel, tmp_path / "o")
+    data = {"name": "o", "surface": {"builtin": "round_hole"},
+            "guides": [{"polyline": [[-30.0, -20.0], [30.0, 20.0]]},
+                       {"polyline": [[40.0, -35.0], [45.0, -35.0]]}],
+            "grid": {"rod_length": 6.0}, "relax": {"enabled": False}}
+    with pytest.raises(GuideError, match=r"^o\.toml: guides\[1\]: lies entirely outside"):
+        cases.run_case(case_from_dict(data, "o.toml"), tmp_path / "o")
+    flat = {"name": "flat", "surface": {"degree_u": 1, "degree_v": 1, "knots_u": [0, 0, 1, 1],
+                                        "knots_v": [0, 0, 1, 1],
+                                        "control_points": [[[0, 0, 0], [0, 0, 0]],
+                                                           [[0, 0, 0], [0, 0, 0]]]},
+            "guides": [{"polyline": [[0.1, 0.1], [0.9, 0.9]]}], "grid": {"rod_length": 0.1}}
+    with pytest.raises(FlattenError, match=r"^f\.toml: surface: surface is degenerate"):
+        cases.run_case(case_from_dict(flat, "f.toml"), tmp_path / "o")
+    assert not (tmp_path / "o").exists()
+
+
+def test_merge_tolerance_and_iterations_bounds():
+    data = _data()
+    data["grid"]["merge_tolerance"] = 0.5
+    assert "grid.merge_tolerance: is a fraction of rod_length and must be in [0, 0.5), got " \
+           "0.5" in _error(data)
+    data["grid"]["merge_tolerance"] = 0.49
+    assert case_from_dict(data).merge_tolerance == 0.49
+    data["grid"]["merge_tolerance"] = -0.1
+    assert "[0, 0.5)" in _error(data)
+    data = _data()
+    data["relax"] = {"iterations": 10_000_001}
+    assert "relax.iterations: must be an integer in [1, 10000000], got 10000001" in _error(data)
+    data["relax"] = {"initial_iterations": 10**12}
+    assert "relax.initial_iterations: must be an integer in [0, 10000000]" in _error(data)
+    data["relax"] = {"iterations": 10_000_000}
+    assert case_from_dict(data).relax_params.iterations == 10_000_000
+
+
+def test_broken_outer_loop_is_reported_against_boundary_outer():
+    data = _data()
+    data["boundary"]["outer"] = {"polyline": [[1, 1], [19, 9], [19, 1], [1, 9]]}  # a bow tie
+    message = _error(data)
+    assert "boundary.outer: outer loop is self-intersecting" in message, message
+
+
+def test_trim_error_hole_numbers_become_case_keys():
+    from gridkit.errors import TrimError
+
+    ctx = cases._Ctx(Path("c.toml"))
+    error = cases._boundary_error(ctx, TrimError("hole 2 overlaps hole 1; holes must be "
+                                                 "pairwise disjoint"))
+    assert str(error) == ("c.toml: boundary.holes[1]: overlaps boundary.holes[0]; holes must be "
+                          "pairwise disjoint")
+    error = cases._boundary_error(ctx, TrimError("outer loop is open"))
+    assert str(error) == "c.toml: boundary.outer: outer loop is open"
+
+
+def test_a_top_level_key_under_a_table_is_named():
+    data = _data()
+    data["boundary"]["guides"] = data.pop("guides")[0]["polyline"]  # written after [boundary]
+    message = _error(data)
+    assert ("guides: missing at the top level; got boundary.guides = an array instead (a key "
+            "after the [boundary] header belongs to that table)") in message, message
+    data = _data()
+    data["guides"] = 5
+    assert "guides: must be an array of tables ([[guides]]), got an integer" in _error(data)

@@ -255,6 +255,24 @@ def test_usage_errors_exit_2(capsys):
     assert info.value.code == 2
 
 
+@pytest.mark.parametrize(("argv", "expected"), [
+    (["run"], "gridkit: error: run: the following arguments are required: CASE.toml, --out "
+              "(see 'gridkit run --help')"),
+    (["frob"], "gridkit: error: argument COMMAND: invalid choice: 'frob'"),
+    (["demo", "--bogus"], "gridkit: error: unrecognized arguments: --bogus "
+                          "(see 'gridkit --help')"),
+    ([], "gridkit: error: the following arguments are required: COMMAND"),
+])
+def test_usage_errors_are_one_line(argv, expected, capsys):
+    with pytest.raises(SystemExit) as info:
+        cli.main(argv)
+    assert info.value.code == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    lines = captured.err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(expected), captured.err
+
+
 def test_the_command_exits_2_on_bad_input(tmp_path):
     path = tmp_path / "bad.toml"
     path.write_text(BAD["guide_outside"][0])

@@ -1070,3 +1070,58 @@ def test_join_pieces_is_exact_for_mixed_rational_pieces():
     with pytest.raises(ExchangeError, match="test wire is open in uv: edge 2"):
         far = Piece(2, line.knots, line.points + 0.1, line.weights)
         exchange._join_pieces([arc, far, tiny], 1e-6, "test wire")
+
+
+# ============================================================================ bad targets
+def test_csv_pair_second_rename_failure_puts_the_first_back(grid, tmp_path, monkeypatch):
+    (tmp_path / "k_nodes.csv").write_text("ORIGINAL NODES")
+    (tmp_path / "k_members.csv").write_text("ORIGINAL MEMBERS")
+    real_replace = exchange.os.replace
+    calls = []
+
+    def failing_replace(src, dst):
+        calls.append(Path(dst).name)
+        if Path(dst).name == "k_members.csv" and str(src).endswith(".tmp"):
+            raise OSError(28, "No space left on device", str(src))
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(exchange.os, "replace", failing_replace)
+    with pytest.raises(ExchangeError) as info:
+        exchange.write(grid, tmp_path / "k.csv")
+    message = str(info.value)
+    assert message == f"cannot write '{tmp_path / 'k_members.csv'}': No space left on device"
+    assert calls[:2] == ["k_nodes.csv", "k_members.csv"]  # the nodes file had been replaced
+    assert (tmp_path / "k_nodes.csv").read_text() == "ORIGINAL NODES"
+    assert (tmp_path / "k_members.csv").read_text() == "ORIGINAL MEMBERS"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["k_members.csv", "k_nodes.csv"]
+    monkeypatch.setattr(exchange.os, "replace", real_replace)
+    exchange.write(grid, tmp_path / "k.csv")
+    assert (tmp_path / "k_nodes.csv").read_text().startswith("node,x_m,")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["k_members.csv", "k_nodes.csv"]
+
+
+def test_bad_targets_are_named_plainly(grid, tmp_path):
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(ExchangeError) as info:
+        exchange.write(grid, tmp_path / "afile" / "sub" / "g.json")
+    assert str(info.value) == (f"cannot write '{tmp_path / 'afile' / 'sub' / 'g.json'}': "
+                               f"'{tmp_path / 'afile'}' is not a directory (it is a file); "
+                               "write into a directory")
+    (tmp_path / "d.stl").mkdir()
+    (tmp_path / "p_members.csv").mkdir()
+    (tmp_path / "p_nodes.csv").write_text("ORIGINAL")
+    for target, named in ((tmp_path / "d.stl", tmp_path / "d.stl"),
+                          (tmp_path / "p.csv", tmp_path / "p_members.csv")):
+        with pytest.raises(ExchangeError) as info:
+            exchange.write(grid, target)
+        assert str(info.value) == (f"cannot write '{named}': it is a directory; give a file "
+                                   "path, or remove or rename the directory")
+        assert ".tmp" not in str(info.value)
+    assert (tmp_path / "p_nodes.csv").read_text() == "ORIGINAL"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "d.stl", "p_members.csv",
+                                                          "p_nodes.csv"]
+    for call in (lambda: exchange.read_surface(None), lambda: exchange.list_faces(3),
+                 lambda: exchange.write(grid, None), lambda: exchange.csv_paths(None)):
+        with pytest.raises(ExchangeError, match=r"path must be a file path \(str or "
+                                                r"os.PathLike\), got (NoneType|int)"):
+            call()
