@@ -371,6 +371,31 @@ def check_grid(g: dict, surface: Surface, outer: Polygon, holes: list[Polygon],
     return {"n": len(xyz), "lengths": lengths}
 
 
+def check_faces_and_members(g: dict, text: str, outer: Polygon, holes: list[Polygon]) -> None:
+    """Faces tile the trimmed domain in uv without overlap, their sides are members, every
+    polyline corner of a loop is a node, and a/b members chain without branching."""
+    uv, edges = np.asarray(g["uv"]), np.asarray(g["edges"])
+    members = {tuple(sorted(e)) for e in edges.tolist()}
+    assert all(tuple(sorted((a, b))) in members
+               for f in g["faces"] for a, b in zip(f, f[1:] + f[:1], strict=True))
+    faces = [Polygon(uv[f]) for f in g["faces"]]
+    assert all(f.is_valid and f.area > 0 for f in faces)
+    union = shapely.union_all(faces)
+    assert sum(f.area for f in faces) == pytest.approx(union.area, rel=1e-7)  # no overlap
+    domain = outer.difference(shapely.union_all(holes)) if holes else outer
+    # the faces' outline is the chain of boundary members: chords, within a few % of the loops
+    assert union.area / domain.area == pytest.approx(1.0, abs=0.03)
+    loops = tomllib.loads(text).get("boundary", {})
+    for loop in [loops.get("outer"), *loops.get("holes", [])]:
+        if loop is not None and "polyline" in loop:
+            assert cKDTree(uv).query(np.asarray(loop["polyline"]))[0].max() < 1e-9
+    chains: dict[tuple[str, int], Counter] = {}
+    for (i, j), role, line in zip(edges.tolist(), g["edge_roles"], g["edge_lines"], strict=True):
+        if role in ("a", "b"):
+            chains.setdefault((role, line), Counter()).update((i, j))
+    assert all(max(c.values()) <= 2 for c in chains.values())
+
+
 # ------------------------------------------------------------------ own cases: invariants
 UNRELAXED = [
     ("dome-quad-2.0", dome_case, 2.0, "quad"),
@@ -393,6 +418,7 @@ def test_unrelaxed_grid_invariants_on_own_cases(make, rod_length, pattern, tmp_p
     g = json.loads((out / "grid.json").read_text())
     outer, holes = loops_of(text)
     res = check_grid(g, Surface(tomllib.loads(text)["surface"]), outer, holes, rod_length, False)
+    check_faces_and_members(g, text, outer, holes)
     assert res["n"] > 40
     assert abs(np.median(res["lengths"]) / rod_length - 1) < 0.2
     if pattern == "triangle":
