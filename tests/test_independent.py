@@ -463,6 +463,68 @@ def test_relaxed_grid_invariants_on_own_cases(make, rod_length, pattern, tmp_pat
         assert metrics[key]["length_mean"] == pytest.approx(lengths.mean(), rel=1e-9)
 
 
+def _interior_member_lengths(g: dict) -> np.ndarray:
+    xyz, edges = np.asarray(g["xyz"]), np.asarray(g["edges"])
+    roles, nodes = np.asarray(g["edge_roles"]), np.asarray(g["node_roles"])
+    inner = (roles != "boundary") & (nodes[edges[:, 0]] == "interior") & (
+        nodes[edges[:, 1]] == "interior")
+    return np.linalg.norm(xyz[edges[inner, 0]] - xyz[edges[inner, 1]], axis=1)
+
+
+def test_lines_are_l_apart_on_a_plane_with_a_non_uniform_parametrisation(tmp_path):
+    """On a plane the flat plane is the surface itself: two perpendicular straight guides (sketched
+    as 3D points, so curved in uv) must give a square lattice of side l, whatever the
+    parametrisation (here x(u) and y(v) strongly non-linear)."""
+    xs, ys = [0, 2, 10, 25, 40.0], [0, 5, 20, 30.0]
+    surface = dict(degree_u=3, degree_v=3, knots_u=[0, 0, 0, 0, 0.3, 1, 1, 1, 1],
+                   knots_v=[0, 0, 0, 0, 1, 1, 1, 1],
+                   control_points=[[[x, y, 0.0] for y in ys] for x in xs])
+    t = np.radians(30.0)
+    d1, d2 = np.array([np.cos(t), np.sin(t), 0]), np.array([-np.sin(t), np.cos(t), 0])
+    centre = np.array([20.0, 15.0, 0.0])
+
+    def sketch(d):
+        pts = centre + np.linspace(-60, 60, 2001)[:, None] * d
+        pts = pts[(pts[:, 0] > 0.5) & (pts[:, 0] < 39.5) & (pts[:, 1] > 0.5) & (pts[:, 1] < 29.5)]
+        return np.linspace(pts[0], pts[-1], 12).tolist()
+
+    text = case_text("plane", surface, None, [{"circle": {"center": [0.4, 0.6], "radius": 0.1}}],
+                     [{"points_xyz": sketch(d1)}, {"points_xyz": sketch(d2)}], 2.0, "quad")
+    g = json.loads((run_ok(text, tmp_path) / "grid.json").read_text())
+    lengths = _interior_member_lengths(g)
+    assert len(lengths) > 300
+    np.testing.assert_allclose(lengths, 2.0, rtol=0.01)
+    xyz, edges, nodes = np.asarray(g["xyz"]), np.asarray(g["edges"]), np.asarray(g["node_roles"])
+    inner = (nodes[edges[:, 0]] == "interior") & (nodes[edges[:, 1]] == "interior")
+    v = xyz[edges[inner, 1]] - xyz[edges[inner, 0]]
+    v /= np.linalg.norm(v, axis=1)[:, None]
+    # every member between interior nodes runs along a guide direction (within 1 degree); members
+    # to boundary nodes may be bent by the merging of short rods
+    assert np.maximum(np.abs(v @ d1), np.abs(v @ d2)).min() > np.cos(np.radians(1.0))
+
+
+def test_lines_are_l_apart_on_a_rational_cylinder(tmp_path):
+    """A quarter cylinder (exact rational quadratic) is developable: guides along a generator
+    and along the arc give members of chord length 2 R sin(l / 2R), within 1 %."""
+    radius, h = 20.0, float(np.sqrt(0.5))
+    arc = [[radius, 0], [radius, radius], [0, radius]]
+    surface = dict(degree_u=2, degree_v=1, knots_u=[0, 0, 0, 1, 1, 1], knots_v=[0, 0, 1, 1],
+                   control_points=[[[p[0], y, p[1]] for y in (0.0, 40.0)] for p in arc],
+                   weights=[[1, 1], [h, h], [1, 1]])
+    outer = {"polyline": [[0.02, 0.02], [0.98, 0.02], [0.98, 0.98], [0.02, 0.98]]}
+    guides = [{"polyline": [[0.5, 0.0], [0.5, 1.0]]}, {"polyline": [[0.0, 0.5], [1.0, 0.5]]}]
+    text = case_text("cylinder", surface, outer, [{"circle": {"center": [0.5, 0.5],
+                                                              "radius": 0.15}}], guides, 2.0)
+    g = json.loads((run_ok(text, tmp_path) / "grid.json").read_text())
+    xyz = np.asarray(g["xyz"])
+    np.testing.assert_allclose(np.hypot(xyz[:, 0], xyz[:, 2]), radius, atol=1e-6)
+    lengths = _interior_member_lengths(g)
+    assert len(lengths) > 300
+    np.testing.assert_allclose(lengths, 2 * radius * np.sin(1.0 / radius), rtol=0.01)
+    outer_poly, holes = loops_of(text)
+    check_grid(g, Surface(surface), outer_poly, holes, 2.0, relaxed=False)
+
+
 @pytest.mark.xfail(strict=True, reason="bug: relaxation pushes an interior node about 0.2 m "
                    "outside the outline (and its members across a boundary member); "
                    "metrics after.outside_nodes = 1, yet the run exits 0")
