@@ -769,6 +769,9 @@ def _parse_surface(ctx: _Ctx, value: Any) -> TrimmedSurface:
         if path.suffix.lower() not in _SURFACE_FILE_SUFFIXES:
             raise ctx.error("surface.file", f"{raw!r} is not a STEP, IGES or BREP file; valid "
                             "suffixes: " + ", ".join(_SURFACE_FILE_SUFFIXES))
+        if path.is_dir():
+            raise ctx.error("surface.file", f"{str(path)!r} is a directory; give the STEP, "
+                            "IGES or BREP file in it")
         if not path.is_file():
             raise ctx.error("surface.file", f"no such file {str(path)!r}")
         try:

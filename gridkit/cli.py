@@ -16,6 +16,7 @@ import argparse
 import sys
 import time
 import traceback
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import IO, Any, NoReturn
@@ -257,6 +258,13 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                  file: IO[str] | None = None, line: str | None = None) -> None:
+    """Warnings as one line on stderr, ``gridkit: warning: ...`` (no source line)."""
+    text = " ".join(str(message).split())
+    print(f"gridkit: warning: {text} ({category.__name__})", file=file or sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``gridkit`` command; returns the exit code."""
     parser = _parser()
@@ -265,7 +273,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from gridkit.errors import GridkitError
 
     try:
-        return int(args.func(args))
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            return int(args.func(args))
     except GridkitError as exc:
         if debug:
             traceback.print_exc()

@@ -676,3 +676,11 @@ def test_a_top_level_key_under_a_table_is_named():
     data = _data()
     data["guides"] = 5
     assert "guides: must be an array of tables ([[guides]]), got an integer" in _error(data)
+
+
+def test_surface_file_that_is_a_directory(tmp_path):
+    (tmp_path / "shape.step").mkdir()
+    data = _data()
+    data["surface"] = {"file": str(tmp_path / "shape.step")}
+    del data["boundary"]
+    assert "surface.file: '" in _error(data) and "shape.step' is a directory" in _error(data)

@@ -340,3 +340,25 @@ def test_relaxation_off(tmp_path, capsys):
     grid = Grid.from_json((out / "grid.json").read_text())
     assert metrics["before"]["delta"] == pytest.approx(  # eq (20), metres
         float(np.sqrt(np.mean((grid.edge_lengths() - 3.0) ** 2))), rel=1e-9)
+
+
+def test_warnings_are_one_line_each(tmp_path, monkeypatch, capsys):
+    import warnings
+
+    from gridkit import cases
+
+    real = cases.run_case
+
+    def warn_then_run(*args, **kwargs):
+        warnings.warn("relax: dt is not below the stability bound;\n  expect divergence",
+                      RuntimeWarning, stacklevel=1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(cases, "run_case", warn_then_run)
+    path = tmp_path / "good.toml"
+    path.write_text(GOOD)
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "o"), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert err == ("gridkit: warning: relax: dt is not below the stability bound; expect "
+                   "divergence (RuntimeWarning)\n")
+    assert warnings.showwarning is not cli._show_warning  # restored after the command
