@@ -977,7 +977,10 @@ def relax(
         raise RelaxError("progress must be a callable (iteration, total) -> None or None")
 
     setup = _setup(grid, trimmed, params)
-    return _run(grid, setup, params, progress)
+    # A blow-up (absurd dt or stiffness) is detected from non-finite values and reported in
+    # the result; numpy's overflow warnings on the way there would only be noise.
+    with np.errstate(over="ignore", invalid="ignore"):
+        return _run(grid, setup, params, progress)
 
 
 @dataclass

@@ -343,6 +343,15 @@ def test_divergence_detected_and_last_stable_state_returned(coarse: Grid,
     assert g.edge_lengths().max() < 5 * coarse.edge_lengths().max()
 
 
+def test_absurd_time_step_diverges_with_one_clear_warning(coarse: Grid,
+                                                          trimmed: TrimmedSurface) -> None:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        r = relax(coarse, trimmed, dt=1e308, iterations=20)
+    assert r.diverged and np.isfinite(r.grid.xyz).all()
+    assert [str(w.message) for w in caught if "stability bound" not in str(w.message)] == []
+
+
 def test_stable_parameters_do_not_warn(coarse: Grid, trimmed: TrimmedSurface) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
