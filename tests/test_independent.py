@@ -904,3 +904,29 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(make, tmp_path):
     assert "Traceback" not in proc.stderr and proc.stdout.strip() == ""
     assert not out.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]  # no temporary leftovers
+
+
+@pytest.mark.xfail(strict=True, reason="bug: a run into an existing --out directory leaves the "
+                   "previous run's files (grid_unrelaxed.json, grid.stl) beside the new grid.json")
+def test_rerun_into_the_same_directory_leaves_no_stale_outputs(tmp_path):
+    relaxed = dome_case(rod_length=2.0, relax=True).replace('formats = ["json", "csv"]',
+                                                            'formats = ["json", "csv", "stl"]')
+    run_ok(relaxed, tmp_path, "first")
+    out = tmp_path / "first_out"
+    case = tmp_path / "second.toml"
+    case.write_text(dome_case(rod_length=3.0, relax=False))
+    proc = subprocess.run([str(GRIDKIT), "run", str(case), "--out", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0
+    n = len(json.loads((out / "grid.json").read_text())["xyz"])
+    assert not (out / "grid_unrelaxed.json").exists() or len(
+        json.loads((out / "grid_unrelaxed.json").read_text())["xyz"]) == n
+    assert not (out / "grid.stl").exists()
+
+
+@pytest.mark.parametrize("make", [BAD["absurdly small rod length"], BAD["parallel guides"]],
+                         ids=["small rod length", "parallel guides"])
+def test_late_bad_input_errors_name_the_case_file(make, tmp_path):
+    proc, _ = run(make(), tmp_path, "bad")
+    assert proc.returncode == 2
+    assert "bad.toml" in proc.stderr
