@@ -525,15 +525,17 @@ def test_lines_are_l_apart_on_a_rational_cylinder(tmp_path):
     check_grid(g, Surface(surface), outer_poly, holes, 2.0, relaxed=False)
 
 
-@pytest.mark.xfail(strict=True, reason="bug: relaxation pushes an interior node about 0.2 m "
-                   "outside the outline (and its members across a boundary member); "
+@pytest.mark.xfail(strict=True, reason="bug: relaxation pushes an interior node out of the "
+                   "trimmed domain: about 0.2 m outside the outline at l = 2.5 m, about 1.5 m "
+                   "into the polygon hole at l = 3 m (members then cross boundary members); "
                    "metrics after.outside_nodes = 1, yet the run exits 0")
-def test_relaxed_saddle_quad_stays_inside_the_outline(tmp_path):
-    text = saddle_case(rod_length=2.5, pattern="quad", relax=True)
+@pytest.mark.parametrize("rod_length", [2.5, 3.0])
+def test_relaxed_saddle_quad_stays_in_the_trimmed_domain(rod_length, tmp_path):
+    text = saddle_case(rod_length=rod_length, pattern="quad", relax=True)
     out = run_ok(text, tmp_path)
     outer, holes = loops_of(text)
     g = json.loads((out / "grid.json").read_text())
-    check_grid(g, Surface(tomllib.loads(text)["surface"]), outer, holes, 2.5, relaxed=True)
+    check_grid(g, Surface(tomllib.loads(text)["surface"]), outer, holes, rod_length, relaxed=True)
 
 
 @pytest.mark.xfail(strict=True, reason="bug: at l = 4 m two nodes 0.54 m apart on the small "
