@@ -893,6 +893,13 @@ BAD = {
     "unknown output format": _replace('formats = ["json", "csv"]', 'formats = ["pdf"]'),
     "missing surface file": lambda: case_text("x", {"file": "nope.step"},
                                               guides=[{"polyline": [[0, 0], [1, 1]]}]),
+    "self-intersecting outline": lambda: case_text(
+        "x", dome_surface(), {"polyline": [[0.1, 0.1], [0.9, 0.9], [0.9, 0.1], [0.1, 0.9]]}, [],
+        [{"polyline": [[0, 0], [1, 1]]}, {"polyline": [[1, 0], [0, 1]]}]),
+    "self-intersecting hole": lambda: case_text(
+        "x", dome_surface(), None, [{"polyline": [[0.3, 0.3], [0.6, 0.6], [0.6, 0.3],
+                                                  [0.3, 0.6]]}],
+        [{"polyline": [[0, 0], [1, 1]]}, {"polyline": [[1, 0], [0, 1]]}]),
     "not TOML": lambda: 'name = "x"\n[surface\n',
 }
 
