@@ -529,7 +529,7 @@ _RELAX_INT_KEYS = ("iterations", "initial_iterations")
 #: upper bound of relax.iterations and relax.initial_iterations (relax preallocates one history
 #: value per iteration; 10 million is hours of relaxation on any grid a case can describe)
 _MAX_RELAX_ITERATIONS = 10_000_000
-_RELAX_BOOL_KEYS = ("fix_corners", "project", "pull_cap")
+_RELAX_BOOL_KEYS = ("fix_corners", "project", "pull_cap", "prevent_folds")
 _RELAX_CHOICE_KEYS = ("diagonal_rest", "cut_rest")  # "rod" (the paper's) or "initial"
 _RELAX_KEYS = ("enabled", *_RELAX_FLOAT_KEYS, *_RELAX_INT_KEYS, *_RELAX_BOOL_KEYS,
                *_RELAX_CHOICE_KEYS)

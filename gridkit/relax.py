@@ -618,6 +618,17 @@ class RelaxParams:
         only linearly beyond that point, as ``2c / (max(e, 2) dt) * d``, so it still pulls
         back but cannot blow up. Inside that distance (where every settled state lies) the
         force is exactly the paper's. ``False`` gives the uncapped forces of eqs 14-15.
+    prevent_folds : bool
+        Keep the grid a valid tiling of the trimmed domain. The paper's system has nothing
+        that stops a member from crossing another or an interior node from being pushed across
+        the boundary members into a hole or out of the outline (seen on coarse triangulated
+        and quad grids near corners and small holes). With this guard, every 5 iterations and
+        at the end, each face corner (``prev, node, next`` in uv) that turned the face's way in
+        the input grid must still do so; the nodes of a corner that flipped go back to their
+        position at the previous check with zero velocity (repeated until no corner is
+        flipped). A node that stays inside the kernel of the polygon of its faces cannot fold
+        a face nor leave the domain, so this keeps both. The history's ``guarded_nodes``
+        counts the nodes sent back. ``False`` gives the unconstrained motion of eqs 17-19.
     """
 
     k_spring: float = 64.0
@@ -637,6 +648,7 @@ class RelaxParams:
     diagonal_rest: str = "rod"
     cut_rest: str = "rod"
     pull_cap: bool = True
+    prevent_folds: bool = True
 
     def __post_init__(self) -> None:
         def number(name: str, low: float, strict: bool = False) -> None:
@@ -669,7 +681,7 @@ class RelaxParams:
             number("k_spring_initial", 0.0)
         integer("initial_iterations")
         integer("iterations")
-        for name in ("fix_corners", "project", "pull_cap"):
+        for name in ("fix_corners", "project", "pull_cap", "prevent_folds"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise RelaxError(
                     f"RelaxParams.{name} must be True or False, got {getattr(self, name)!r}"
@@ -999,6 +1011,8 @@ class _Setup:
     rod_length: float
     rest: np.ndarray  # (m,) slack length of every member (m)
     max_valence: int
+    corners: np.ndarray  # (3, k) permuted (prev, node, next) of the guarded face corners
+    corner_sign: np.ndarray  # (k,) +1 / -1: the turn each guarded corner must keep in uv
 
 
 def _rest_lengths(
@@ -1095,7 +1109,52 @@ def _setup(grid: Any, trimmed: Any, params: RelaxParams) -> _Setup:
         rest=_rest_lengths(xyz, edges.reshape(-1, 2), edge_roles.reshape(-1), roles,
                            rod_length, params),
         max_valence=int(valence.max()) if n else 0,
+        **_face_corners(getattr(grid, "faces", ()), position, uv[order]),
     )
+
+
+# prevent_folds checks the face corners every this many iterations (and at the end), and
+# sends the nodes of flipped corners back to the state of the previous check.
+_FOLD_CHECK_EVERY = 5
+# corners turning less than this (sine of the turn) in the input grid are not guarded
+_FOLD_MIN_SINE = 1e-6
+
+
+def _face_corners(faces: Any, position: np.ndarray, uv: np.ndarray) -> dict[str, np.ndarray]:
+    """The face corners guarded by ``RelaxParams.prevent_folds`` (permuted node positions).
+
+    Every corner ``(prev, node, next)`` of every face, one corner per triangle (its turn is
+    the triangle's orientation), kept when it turns the face's own way in the input uv (a
+    reflex corner of a non-convex boundary face, or a straight one, is not guarded).
+    """
+    empty = {"corners": np.zeros((3, 0), np.intp), "corner_sign": np.zeros(0)}
+    faces = [f for f in faces if len(f) >= 3]
+    if not faces:
+        return empty
+    lengths = np.fromiter((len(f) for f in faces), np.intp, len(faces))
+    flat = position[np.concatenate([np.asarray(f, np.intp) for f in faces])]
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    face_of = np.repeat(np.arange(lengths.size), lengths)
+    local = np.arange(flat.size) - starts[face_of]
+    size = lengths[face_of]
+    prev = flat[starts[face_of] + (local - 1) % size]
+    nxt = flat[starts[face_of] + (local + 1) % size]
+    a, b, c = uv[prev], uv[flat], uv[nxt]
+    # the face's orientation: its shoelace area, summed over its corners
+    shoelace = np.bincount(face_of, b[:, 0] * c[:, 1] - c[:, 0] * b[:, 1], minlength=lengths.size)
+    orient = np.sign(shoelace)[face_of]
+    turn = _corner_turn(a, b, c)
+    # only corners that really turn: nodes in a row along a straight loop (turn ~ 0) may
+    # slide past the line by round-off without folding anything
+    scale = np.hypot(*(b - a).T) * np.hypot(*(c - b).T)
+    keep = (turn * orient > _FOLD_MIN_SINE * scale) & ((size > 3) | (local == 0))
+    return {"corners": np.stack([prev[keep], flat[keep], nxt[keep]]),
+            "corner_sign": orient[keep]}
+
+
+def _corner_turn(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Signed turn ``(b - a) x (c - b)`` of corners ``a -> b -> c`` (each ``(k, 2)``)."""
+    return (b[:, 0] - a[:, 0]) * (c[:, 1] - b[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - b[:, 0])
 
 
 def _run(
@@ -1126,7 +1185,7 @@ def _run(
     hist = {
         key: np.full(total, np.nan)
         for key in ("delta", "max_force", "kinetic_energy", "max_step", "k_spring",
-                    "surface_distance_max", "curve_distance_max")
+                    "surface_distance_max", "curve_distance_max", "guarded_nodes")
     }
 
     cap_surface, cap_curve = _pull_cap(params, params.e2), _pull_cap(params, params.e1)
@@ -1174,6 +1233,55 @@ def _run(
     def snapshot() -> tuple[np.ndarray, ...]:
         return x[:, :nf].copy(), tracker.u.copy(), tracker.v.copy(), t.copy()
 
+    corners, corner_sign = st.corners, st.corner_sign
+    guard = params.prevent_folds and corners.shape[1] > 0
+    check_every = _FOLD_CHECK_EVERY
+
+    def current_uv() -> np.ndarray:
+        """uv (n, 2) of every permuted node in the current state."""
+        uv_now = st.uv.copy()  # fixed nodes keep theirs
+        uv_now[:ni, 0], uv_now[:ni, 1] = tracker.u, tracker.v
+        for index, a, b in st.loop_slices:
+            uv_now[a:b] = st.curves[index].evaluate(t[a:b], order=0)[0].T
+        return uv_now
+
+    def flipped_corners(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        a, b, cc = corners
+        ua, ub, uc = u[a], u[b], u[cc]
+        va, vb, vc = v[a], v[b], v[cc]
+        turn = (ub - ua) * (vc - vb) - (vb - va) * (uc - ub)
+        return turn * corner_sign <= 0
+
+    def undo_folds(uv_now: np.ndarray) -> int:
+        """Send the nodes of flipped corners back to the checkpoint (prevent_folds)."""
+        u, v = uv_now[:, 0].copy(), uv_now[:, 1].copy()
+        reverted = np.zeros(n, bool)
+        for _ in range(32):
+            flipped = flipped_corners(u, v)
+            if not flipped.any():
+                break
+            back = np.zeros(n, bool)
+            back[corners[:, flipped].ravel()] = True
+            back[nf:] = False
+            if not (back & ~reverted).any():  # only reverted nodes left: undo the whole step
+                back[:nf] = True
+            idx = np.flatnonzero(back & ~reverted)
+            x[:, idx] = chk["x"][:, idx]
+            vel[:, idx] = 0.0
+            inner = idx[idx < ni]
+            tracker.u[inner], tracker.v[inner] = chk["u"][inner], chk["v"][inner]
+            t[idx] = chk["t"][idx]
+            u[idx], v[idx] = chk["uv"][idx, 0], chk["uv"][idx, 1]
+            reverted |= back
+            if back[:nf].all():
+                break
+        return int(np.count_nonzero(reverted))
+
+    def checkpoint() -> dict[str, np.ndarray]:
+        return {"x": x[:, :nf].copy(), "u": tracker.u.copy(), "v": tracker.v.copy(),
+                "t": t.copy(), "uv": current_uv()}
+
+    chk = checkpoint() if guard else {}
     stable = snapshot()
     stable_iteration = 0
     converged = diverged = False
@@ -1183,6 +1291,12 @@ def _run(
     for it in range(total + 1):
         k_now = float(ks[min(it, total)])
         force, delta, fmax, surf_max, curve_max = forces(k_now)
+        if guard and it > 0 and (it % check_every == 0 or it == total):
+            guarded = undo_folds(current_uv())
+            if guarded:
+                force, delta, fmax, surf_max, curve_max = forces(k_now)
+            hist["guarded_nodes"][it - 1] = guarded
+            chk = checkpoint()
         if it > 0:
             hist["delta"][it - 1] = delta
             hist["max_force"][it - 1] = fmax
@@ -1229,6 +1343,8 @@ def _run(
         if progress is not None:
             progress(done, total)
 
+    if guard and not diverged:  # the final state is checked too (e.g. after convergence)
+        undo_folds(current_uv())
     if diverged:
         x[:, :nf], tracker.u, tracker.v, t[:] = stable
         d_surface, d_curve = pull_stable_distance(params)

@@ -525,12 +525,10 @@ def test_lines_are_l_apart_on_a_rational_cylinder(tmp_path):
     check_grid(g, Surface(surface), outer_poly, holes, 2.0, relaxed=False)
 
 
-@pytest.mark.xfail(strict=True, reason="bug: relaxation pushes an interior node out of the "
-                   "trimmed domain: about 0.2 m outside the outline at l = 2.5 m, about 1.5 m "
-                   "into the polygon hole at l = 3 m (members then cross boundary members); "
-                   "metrics after.outside_nodes = 1, yet the run exits 0")
 @pytest.mark.parametrize("rod_length", [2.5, 3.0])
 def test_relaxed_saddle_quad_stays_in_the_trimmed_domain(rod_length, tmp_path):
+    # Without RelaxParams.prevent_folds an interior node ended 0.2 m outside the outline at
+    # l = 2.5 m and 1.5 m inside the polygon hole at l = 3 m.
     text = saddle_case(rod_length=rod_length, pattern="quad", relax=True)
     out = run_ok(text, tmp_path)
     outer, holes = loops_of(text)
@@ -547,10 +545,9 @@ def test_no_member_shorter_than_the_merge_tolerance_at_a_small_hole(tmp_path):
     assert np.linalg.norm(xyz[e[:, 0]] - xyz[e[:, 1]], axis=1).min() >= 0.3 * 4.0
 
 
-@pytest.mark.xfail(strict=True, reason="bug: relaxation folds the grid near the domain corners "
-                   "of the rational saddle (an interior node moves about 2 m, members cross in uv, "
-                   "turning angle 12 -> 105 deg); no hole, a plain rectangle")
 def test_relaxation_does_not_fold_the_grid(tmp_path):
+    # Without RelaxParams.prevent_folds an interior node moved ~2 m near a domain corner and
+    # four member pairs crossed in uv.
     out = run_ok(saddle_full_case(rod_length=2.4, pattern="triangle", relax=True), tmp_path)
     g = json.loads((out / "grid.json").read_text())
     assert crossing_pairs(np.asarray(g["uv"]), np.asarray(g["edges"])) == []

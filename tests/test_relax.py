@@ -583,3 +583,54 @@ def test_diagonals_pulled_to_the_rod_length_kink_the_lines_where_they_flip() -> 
     kept = relax(g, tr, iterations=1500, diagonal_rest="initial")
     assert kept.converged and kept.iterations == 0
     assert turning_angles(kept.grid).max() < 1e-9
+
+
+# ------------------------------------------------------------------ prevent_folds
+SADDLE_CASE = """
+name = "rational saddle, whole domain"
+[surface]
+degree_u = 2
+degree_v = 2
+knots_u = [-1, -1, -1, 2, 2, 2]
+knots_v = [0, 0, 0, 4, 4, 4]
+control_points = [[[0.0, 0.0, 11], [0.0, 15.0, 5], [0.0, 30.0, -1]],
+                  [[15.0, 0.0, 5], [15.0, 15.0, 5], [15.0, 30.0, 5]],
+                  [[30.0, 0.0, -1], [30.0, 15.0, 5], [30.0, 30.0, 11.0]]]
+weights = [[1, 0.8, 1], [1.5, 2.0, 1.2], [1, 0.7, 1.0]]
+[[guides]]
+polyline = [[-1.0, 0.0], [2.0, 4.0]]
+[[guides]]
+polyline = [[2.0, 0.0], [-1.0, 4.0]]
+[grid]
+rod_length = 2.4
+pattern = "triangle"
+"""
+
+
+def _flipped_faces(grid: Grid) -> int:
+    count = 0
+    for face in grid.faces:
+        p = grid.uv[list(face)]
+        x, y = p[:, 0], p[:, 1]
+        count += 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)) <= 0
+    return count
+
+
+def test_prevent_folds_keeps_a_valid_tiling() -> None:
+    """A coarse triangulated grid on a rational saddle (found by the independent checker):
+    the paper's unconstrained motion folds cells near a domain corner; the guard does not."""
+    import tomllib
+
+    from gridkit.cases import case_from_dict
+    from gridkit.generate import generate
+
+    case = case_from_dict(tomllib.loads(SADDLE_CASE), path="saddle.toml")
+    grid = generate(case.trimmed, case.guides, case.rod_length, pattern="triangle")
+    assert _flipped_faces(grid) == 0
+    free = relax(grid, case.trimmed, prevent_folds=False)
+    assert _flipped_faces(free.grid) > 0
+    guarded = relax(grid, case.trimmed)
+    assert _flipped_faces(guarded.grid) == 0
+    assert np.nansum(guarded.history["guarded_nodes"]) > 0
+    assert case.trimmed.contains(guarded.grid.uv, tolerance=1e-9).all()
+    assert delta(guarded.grid) < 0.8 * delta(grid)
