@@ -1170,6 +1170,10 @@ def load_case(path: str | os.PathLike[str]) -> Case:
 # running a case
 # ======================================================================================
 _CORE_FILES = ("grid.json", "metrics.json", "nodes.csv", "members.csv")
+#: every file name a run can write into its output directory; a successful run removes those
+#: of them it did not write this time (left by an earlier run), and never any other file
+_OUTPUT_NAMES = frozenset({*_CORE_FILES, "grid_unrelaxed.json", "grid.html",
+                           *("grid" + ext for ext in _EXCHANGE_FORMATS.values())})
 
 
 def _jsonable(value: Any) -> Any:
@@ -1250,7 +1254,8 @@ def _html(grid: Grid, trimmed: TrimmedSurface, title: str) -> tuple[str, str]:
 
 def _write_outputs(out: Path, texts: Mapping[str, str],
                    exports: Sequence[tuple[str, Callable[[Path], None]]],
-                   label: str = "<case dict>") -> dict[str, Path]:
+                   label: str = "<case dict>",
+                   keep: frozenset[str] = frozenset()) -> dict[str, Path]:
     """Write every output into a temporary directory beside ``out``, then move it into place.
 
     All or nothing: every target is checked first (an output name that is a directory in
@@ -1259,6 +1264,13 @@ def _write_outputs(out: Path, texts: Mapping[str, str],
     file) after its original was kept aside (a hard link, else a move, inside the temporary
     directory), and if any move fails every file already moved is put back. On any failure the
     temporary directory is removed and ``out`` holds exactly what it held before.
+
+    Stale outputs: in an existing ``out``, the files of :data:`_OUTPUT_NAMES` that this run does
+    not write (``grid_unrelaxed.json`` of an earlier relaxed run, ``grid.stl`` of an earlier run
+    with more formats, ...) are removed as part of the same move (kept aside with the
+    originals and put back if anything fails), so ``out`` never mixes two runs. Only regular
+    files of those names are removed, and never a name in ``keep`` (the case file or surface
+    file when it lies in ``out`` under such a name); any other file is never touched.
     """
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -1296,8 +1308,10 @@ def _write_outputs(out: Path, texts: Mapping[str, str],
             if not out.exists():
                 os.rename(tmp, out)
             else:
+                stale = sorted(name for name in _OUTPUT_NAMES - set(names) - keep
+                               if (out / name).is_file() and not (out / name).is_symlink())
                 try:
-                    _move_into(tmp, out, names)
+                    _move_into(tmp, out, names, stale)
                 except CaseError:  # the rollback failed: the originals are kept in tmp
                     keep_tmp = True
                     raise
@@ -1312,12 +1326,23 @@ def _write_outputs(out: Path, texts: Mapping[str, str],
     return {name: out / name for name in names}
 
 
-def _move_into(tmp: Path, out: Path, names: Sequence[str]) -> None:
-    """Move ``tmp/<name>`` over ``out/<name>`` for every name, all or nothing.
+def _same_directory(source: Path, out: Path) -> bool:
+    """Whether the file ``source`` lies directly in the directory ``out`` (False if unknown)."""
+    try:
+        return source.resolve().parent == out.resolve()
+    except OSError:
+        return False
+
+
+def _move_into(tmp: Path, out: Path, names: Sequence[str],
+               stale: Sequence[str] = ()) -> None:
+    """Move ``tmp/<name>`` over ``out/<name>`` for every name, then remove ``out/<name>`` for
+    every stale name, all or nothing.
 
     Each original is first kept in ``tmp/.previous/`` (a hard link, so ``out/<name>`` never
-    goes missing; a move where hard links are not available). If a move fails, the files
-    already moved are taken back out and the originals put back, and the OSError is raised.
+    goes missing; a move where hard links are not available); a stale file is moved there. If
+    a move fails, the files already moved are taken back out and the originals (stale ones
+    too) put back, and the OSError is raised.
 
     Raises
     ------
@@ -1328,6 +1353,7 @@ def _move_into(tmp: Path, out: Path, names: Sequence[str]) -> None:
     previous.mkdir()
     kept: dict[str, str] = {}   # name -> "link" (original still in out) or "moved"
     moved: list[str] = []       # names whose new file is in out
+    removed: list[str] = []     # stale names moved out of out into previous
     try:
         for name in names:
             target = out / name
@@ -1340,8 +1366,13 @@ def _move_into(tmp: Path, out: Path, names: Sequence[str]) -> None:
                     kept[name] = "moved"
             os.replace(tmp / name, target)
             moved.append(name)
+        for name in stale:
+            os.replace(out / name, previous / name)
+            removed.append(name)
     except BaseException:
         try:
+            for name in reversed(removed):
+                os.replace(previous / name, out / name)
             for name in reversed(names):
                 target = out / name
                 if name in moved and name not in kept:
@@ -1392,7 +1423,9 @@ def run_case(case: Case, out_dir: str | os.PathLike[str],
     ----------
     case : Case
     out_dir : path-like
-        Output directory (created if missing; existing files of the same names are replaced).
+        Output directory (created if missing; existing files of the same names are replaced,
+        and outputs of an earlier run that this run does not write are removed; other files
+        are left alone).
     progress : callable ``(iteration, total) -> None``, optional
         Passed to :func:`gridkit.relax.relax`.
 
@@ -1553,7 +1586,11 @@ def _run_pipeline(case: Case, out: Path, progress: Callable[[int, int], None] | 
 
             exports.append((name, write))
     t = time.perf_counter()
-    paths = _write_outputs(out, texts, exports, label)
+    # the case or surface file may lie in out under an output name this run does not write
+    # (run_case refuses only the names it does write): never remove it as a stale output
+    keep = frozenset(source.name for source in (case.path, case.surface_file)
+                     if source is not None and _same_directory(source, out))
+    paths = _write_outputs(out, texts, exports, label, keep)
     timings["write"] = time.perf_counter() - t
     return {"grid": grid, "grid_unrelaxed": grid0, "relax": result, "guide_smoothing": smoothing,
             "metrics": {"before": before, "after": after}, "flattening": flattening,

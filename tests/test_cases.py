@@ -581,6 +581,74 @@ def test_run_case_failed_move_puts_every_original_back(tmp_path, monkeypatch):
     assert (out / "keep.txt").read_text() == "mine"
 
 
+def test_run_case_removes_stale_gridkit_outputs_and_keeps_the_users_files(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    stale = {"grid_unrelaxed.json": "OLD UNRELAXED", "grid.stl": "OLD STL",
+             "grid.html": "OLD HTML", "grid.step": "OLD STEP"}
+    mine = {"notes.txt": "mine", "grid.json.bak": "my backup", "grid_nodes.csv": "my nodes",
+            "grid.STL": "my upper-case name"}
+    for name, text in {**stale, **mine}.items():
+        (out / name).write_text(text)
+    (out / "grid.obj").mkdir()  # a directory of an output name is not a gridkit output
+    (out / "grid.obj" / "inside.txt").write_text("kept")
+    result = cases.run_case(_quick_case(), out)
+    written = ["grid.json", "members.csv", "metrics.json", "nodes.csv"]
+    assert sorted(result["paths"]) == written
+    names = {p.name for p in out.iterdir()}
+    if "grid.STL" not in names:  # a case-insensitive file system: one file for both names
+        mine.pop("grid.STL")
+    assert names == {*written, *mine, "grid.obj"}
+    for name, text in mine.items():
+        assert (out / name).read_text() == text
+    assert (out / "grid.obj" / "inside.txt").read_text() == "kept"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_run_case_failed_move_keeps_the_stale_outputs_too(tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "grid.json").write_text("PREVIOUS JSON")
+    (out / "grid_unrelaxed.json").write_text("PREVIOUS UNRELAXED")
+    (out / "grid.dxf").write_text("PREVIOUS DXF")
+    real_replace = cases.os.replace
+
+    def failing_replace(src, dst):
+        # the second stale file fails to move aside: everything must be put back
+        if Path(src) == out / "grid_unrelaxed.json":
+            raise OSError(13, "Permission denied")
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(cases.os, "replace", failing_replace)
+    with pytest.raises(CaseError, match="cannot move the outputs .*Permission denied"):
+        cases.run_case(_quick_case(), out)
+    assert sorted(p.name for p in out.iterdir()) == ["grid.dxf", "grid.json",
+                                                     "grid_unrelaxed.json"]
+    assert (out / "grid.json").read_text() == "PREVIOUS JSON"
+    assert (out / "grid.dxf").read_text() == "PREVIOUS DXF"
+    assert (out / "grid_unrelaxed.json").read_text() == "PREVIOUS UNRELAXED"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_run_case_never_removes_its_own_surface_file_as_stale(tmp_path):
+    from gridkit import exchange
+
+    out = tmp_path / "out"
+    out.mkdir()
+    quick = _quick_case()
+    grid = cases.run_case(quick, tmp_path / "first")["grid"]
+    exchange.write(grid, out / "grid.brep", surface=quick.trimmed)
+    data = {"name": "from_file", "surface": {"file": str(out / "grid.brep")},
+            "guides": [{"polyline": [[-30.0, -20.0], [30.0, 20.0]]}],
+            "grid": {"rod_length": 6.0}, "relax": {"enabled": False},
+            "output": {"formats": ["json"]}}
+    case = case_from_dict(data, tmp_path / "c.toml")
+    before = (out / "grid.brep").read_bytes()
+    cases.run_case(case, out)
+    assert (out / "grid.brep").read_bytes() == before
+    assert (out / "grid.json").is_file()
+
+
 def test_run_case_api_errors_do_not_speak_cli(tmp_path):
     (tmp_path / "afile").write_text("x")
     with pytest.raises(CaseError) as info:

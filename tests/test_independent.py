@@ -912,8 +912,6 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(make, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]  # no temporary leftovers
 
 
-@pytest.mark.xfail(strict=True, reason="bug: a run into an existing --out directory leaves the "
-                   "previous run's files (grid_unrelaxed.json, grid.stl) beside the new grid.json")
 def test_rerun_into_the_same_directory_leaves_no_stale_outputs(tmp_path):
     relaxed = dome_case(rod_length=2.0, relax=True).replace('formats = ["json", "csv"]',
                                                             'formats = ["json", "csv", "stl"]')
