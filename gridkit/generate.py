@@ -800,7 +800,12 @@ class _State:
         into a boundary node (which stays on its loop), a boundary node into a corner, two
         boundary nodes of one loop into one at the mid parameter, two interior nodes into
         their flat midpoint. Nodes on different loops and two corners are never merged, and
-        a loop keeps at least three nodes.
+        a loop keeps at least three nodes: when two nodes of a loop with only three merge,
+        the merged-away node stays on the loop free of lines (they go to the merged node)
+        and the loop's nodes free of lines are spread equally along the gaps between its
+        line ends and corners (:meth:`_spread_free_nodes`), provided every member of the
+        loop is then at least ``min_length`` long; otherwise (a loop too small for that) the
+        pair is left as it is.
         """
         if min_length <= 0:
             return
@@ -825,6 +830,7 @@ class _State:
             on_loop = self.alive & (self.role != NODE_INTERIOR)
             per_loop = np.bincount(self.loop[on_loop], minlength=len(self.loops))
             moved: list[int] = []
+            reframe: set[int] = set()
             for k in short:
                 i, j = int(e[k, 0]), int(e[k, 1])
                 if used[i] or used[j]:
@@ -834,15 +840,34 @@ class _State:
                     continue
                 if ri != NODE_INTERIOR and rj != NODE_INTERIOR:
                     li = int(self.loop[i])
-                    if li != int(self.loop[j]) or per_loop[li] <= 3 or not along[k]:
+                    if li != int(self.loop[j]) or li in reframe or not along[k]:
                         continue
-                    per_loop[li] -= 1
+                    lp = self.loops[li]
                     if ri == NODE_CORNER or rj == NODE_CORNER:
                         keep, drop = (i, j) if ri == NODE_CORNER else (j, i)
+                        t_keep = float(self.t[keep])
                     else:
                         keep, drop = i, j
-                        lp = self.loops[li]
-                        self.t[keep] = _circular_mid(self.t[i], self.t[j], lp.t[0], lp.period)
+                        t_keep = _circular_mid(self.t[i], self.t[j], lp.t[0], lp.period)
+                    if per_loop[li] <= 3:
+                        # a loop keeps three nodes: the dropped one, its lines moved to
+                        # ``keep``, stays as a node free of lines, and the loop's free nodes
+                        # are spread along it, if that frames the loop with members no
+                        # shorter than min_length
+                        target[drop] = keep
+                        plan = self._spread_free_nodes(li, keep, t_keep, target, min_length)
+                        if plan is None:
+                            target[drop] = drop
+                            continue
+                        reframe.add(li)
+                        used[i] = used[j] = True
+                        for node, value in plan.items():
+                            self.t[node] = value
+                            moved.append(node)
+                        continue
+                    per_loop[li] -= 1
+                    if t_keep != self.t[keep]:
+                        self.t[keep] = t_keep
                         moved.append(keep)
                 elif ri == NODE_INTERIOR and rj == NODE_INTERIOR:
                     keep, drop = i, j
@@ -858,6 +883,81 @@ class _State:
             self._place(np.array(moved, np.int64))
             self.edges, self.erole, self.eline = _dedupe_edges(target[self.edges], self.erole,
                                                                self.eline)
+            for li in sorted(reframe):
+                self._reframe(li)
+
+    def _loop_ring(self, li: int, t_of: dict[int, float] | None = None,
+                   skip: int = -1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Alive nodes of loop ``li`` in order along it: ``(ids, t, arc position)``.
+
+        ``t_of`` overrides the parameter of some nodes, ``skip`` leaves one node out.
+        """
+        lp = self.loops[li]
+        ids = np.flatnonzero(self.alive & (self.role != NODE_INTERIOR) & (self.loop == li))
+        ids = ids[ids != skip]
+        t = self.t[ids].copy()
+        for node, value in (t_of or {}).items():
+            t[ids == node] = value
+        pos = np.interp(t, lp.t, lp.arc)
+        order = np.argsort(pos, kind="stable")
+        return ids[order], t[order], pos[order]
+
+    def _spread_free_nodes(self, li: int, keep: int, t_keep: float, target: np.ndarray,
+                           min_length: float) -> dict[int, float] | None:
+        """New loop parameters for a loop of few nodes after one of them merged into ``keep``.
+
+        Nodes that end a line (after ``target``), corners and ``keep`` (at ``t_keep``) stay;
+        the loop's other nodes (free of lines, the merged-away node among them) are spread
+        along the gaps between those: each goes to the gap whose pieces are longest, and the
+        nodes of a gap divide it equally (flat arc length). The plan (node -> t, ``keep``
+        included) is returned if every member of the loop framed that way is at least
+        ``min_length`` long (3D chord), else None: the loop is too small (circumference under
+        about ``3 * min_length``), or its line ends too close together, to be framed by
+        members that long.
+        """
+        lp = self.loops[li]
+        ids = np.flatnonzero(self.alive & (self.role != NODE_INTERIOR) & (self.loop == li))
+        lines = target[self.edges[self.erole != EDGE_BOUNDARY]]
+        ends = np.zeros(self.flat.shape[0], bool)
+        ends[lines[lines[:, 0] != lines[:, 1]].ravel()] = True
+        t = np.where(ids == keep, t_keep, self.t[ids])
+        fixed = ends[ids] | (self.role[ids] == NODE_CORNER) | (ids == keep)
+        free = ids[~fixed]
+        anchor_t = t[fixed]
+        total = float(lp.arc[-1])
+        pos = np.sort(np.interp(anchor_t, lp.t, lp.arc))
+        gaps = np.diff(np.concatenate([pos, [pos[0] + total]]))
+        pieces = np.ones(gaps.size, np.int64)
+        for _ in range(free.size):
+            pieces[int(np.argmax(gaps / pieces))] += 1
+        reps = pieces - 1
+        k = np.concatenate([np.arange(1, r + 1) for r in reps]) if reps.sum() else np.zeros(0)
+        new_pos = np.mod(np.repeat(pos, reps) + k * np.repeat(gaps / pieces, reps), total)
+        new_t = np.interp(new_pos, lp.arc, lp.t)
+        new_t = np.where(new_t >= lp.t[-1], lp.t[0], new_t)
+        ring = np.concatenate([anchor_t, new_t])
+        ring = ring[np.argsort(np.interp(ring, lp.t, lp.arc), kind="stable")]
+        xyz = np.asarray(self.surface.evaluate(lp.curve.evaluate(ring)), float)
+        sides = np.linalg.norm(np.roll(xyz, -1, axis=0) - xyz, axis=1)
+        if ring.size < 3 or float(sides.min()) < min_length:
+            return None
+        plan = {int(node): float(value) for node, value in zip(free, new_t, strict=True)}
+        plan[int(keep)] = float(t_keep)
+        return plan
+
+    def _reframe(self, li: int) -> None:
+        """Replace the boundary members of loop ``li`` by members between consecutive alive
+        nodes along it (after a node of the loop moved to another place on it)."""
+        ids, _, _ = self._loop_ring(li)
+        mine = (self.erole == EDGE_BOUNDARY) & (self.eline == li)
+        pairs = np.stack([ids, np.roll(ids, -1)], axis=1)
+        pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+        self.edges = np.concatenate([self.edges[~mine], pairs])
+        self.erole = np.concatenate([self.erole[~mine],
+                                     np.full(pairs.shape[0], EDGE_BOUNDARY, self.erole.dtype)])
+        self.eline = np.concatenate([self.eline[~mine],
+                                     np.full(pairs.shape[0], li, self.eline.dtype)])
+        self.edges, self.erole, self.eline = _dedupe_edges(self.edges, self.erole, self.eline)
 
 
     def drop_short_lines(self, min_length: float) -> None:
@@ -1095,9 +1195,14 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
     - Short rods: nodes closer than ``merge_tolerance * l`` are merged (interior into boundary,
       boundary into corner, two boundary nodes of a loop at their mid parameter, two interior
       nodes at their midpoint); line members then lying on a boundary, crossing another
-      member, or still shorter than the tolerance are dropped. Boundary members are never
+      member, or still shorter than the tolerance are dropped. A loop keeps at least three
+      nodes: when two close nodes of a three-node loop merge, the node freed of its lines
+      (re-attached to the merged node) moves along the loop, and the loop's line-free nodes
+      are spread equally between its line ends and corners. Boundary members are never
       dropped: the only members left shorter than the tolerance are loop sides between two
-      corners (and loops too small for three nodes).
+      corners, and the sides of a loop too small to be framed by three members of at least
+      the tolerance (circumference under about 3 x the tolerance, e.g. a 0.8 m x 0.6 m hole
+      at l = 4 m), which keeps its three nodes however close.
     - Single-family pattern: dividing points are joined to the nearest dividing point of each
       neighbouring line (rungs, EDGE_B); points with no neighbouring line on one side (the
       strip along a boundary) are joined to the nearest boundary node on that side.

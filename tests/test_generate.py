@@ -623,3 +623,38 @@ def test_bad_guide_smoothing(roof) -> None:
     for bad in ("on", -1.0, np.nan, True, None):
         with pytest.raises(GenerateError, match="guide_smoothing must be"):
             generate(trimmed, [GU, GV], 2.0, flattening=fl, guide_smoothing=bad)
+
+
+# ----------------------------------------------------------------------------------------
+# short rods at a small hole
+# ----------------------------------------------------------------------------------------
+_DIAGONALS = [np.array([[0.0, 0.0], [1.0, 1.0]]), np.array([[1.0, 0.0], [0.0, 1.0]])]
+
+
+def test_two_close_nodes_of_a_three_node_hole_merge() -> None:
+    # A 4 m x 3 m hole at l = 4 m is crossed by lines at three places, two of them 0.9 m
+    # apart (under the merge tolerance 1.2 m). The loop may not drop to two nodes: the two
+    # merge into one node (its lines re-attached there) and the node freed of lines goes to
+    # the middle of the largest gap, so the hole stays framed by three members >= 1.2 m.
+    trimmed = TrimmedSurface(plane(40.0, 30.0), holes=(NurbsCurve.circle([0.45, 0.45], 0.05),))
+    raw = generate(trimmed, _DIAGONALS, 4.0, merge_tolerance=0.0)
+    assert raw.edge_lengths().min() < 1.0
+    grid = generate(trimmed, _DIAGONALS, 4.0)
+    check_grid(grid, trimmed, 4.0)
+    hole = np.flatnonzero(grid.node_loops == 1)
+    assert hole.size == 3
+    degree = np.bincount(grid.edges.ravel(), minlength=grid.n_nodes)
+    assert np.sum(degree[hole] == 2) == 1            # the free node: two boundary members only
+    sides = grid.edge_lengths()[(grid.edge_roles == EDGE_BOUNDARY) & (grid.edge_lines == 1)]
+    assert sides.size == 3 and sides.min() > 2.0
+
+
+def test_hole_too_small_for_three_members_of_the_tolerance_stays_framed() -> None:
+    # A 0.8 m x 0.6 m hole (circumference 2.2 m < 3 x 1.2 m) cannot be framed by members of at
+    # least 1.2 m: it keeps three nodes, and only its own boundary members are that short.
+    trimmed = TrimmedSurface(plane(40.0, 30.0), holes=(NurbsCurve.circle([0.45, 0.45], 0.01),))
+    grid = generate(trimmed, _DIAGONALS, 4.0)
+    assert np.sum(grid.node_loops == 1) == 3
+    short = grid.edge_lengths() < 1.2
+    assert np.all((grid.edge_roles[short] == EDGE_BOUNDARY) & (grid.edge_lines[short] == 1))
+    assert np.sum((grid.edge_roles == EDGE_BOUNDARY) & (grid.edge_lines == 1)) == 3

@@ -536,8 +536,6 @@ def test_relaxed_saddle_quad_stays_in_the_trimmed_domain(rod_length, tmp_path):
     check_grid(g, Surface(tomllib.loads(text)["surface"]), outer, holes, rod_length, relaxed=True)
 
 
-@pytest.mark.xfail(strict=True, reason="bug: at l = 4 m two nodes 0.54 m apart on the small "
-                   "hole near the outline (merge tolerance 0.3 l = 1.2 m) are not merged")
 def test_no_member_shorter_than_the_merge_tolerance_at_a_small_hole(tmp_path):
     out = run_ok(dome_case(rod_length=4.0, pattern="quad", relax=False), tmp_path)
     g = json.loads((out / "grid.json").read_text())
