@@ -39,13 +39,22 @@ Writing
 :func:`write` chooses the format by the extension (case-insensitive):
 
 =================  ==========================================================================
-``.step``/``.stp``  AP214 via XCAF: one named compound per member role (``family_a``,
-                    ``family_b``, ``boundary``, ``diagonal``) of line edges sharing vertices,
-                    ``nodes`` (a compound of vertices) and optionally ``surface`` (the trimmed
-                    design surface as a B-spline face). Unit: metre.
-``.iges``/``.igs``  the same items, named, through IGESCAFControl. Unit: metre (global section
-                    unit flag 6); numbers printed with 15 significant digits (Open CASCADE's
-                    default of ~10 would round coordinates to ~1e-10 relative).
+``.step``/``.stp``  AP214 via XCAF, with topology: a product ``members`` holding one
+                    ``EDGE_BASED_WIREFRAME_MODEL`` whose ``EDGE_CURVE`` s (on ``LINE`` s) end
+                    on one shared ``VERTEX_POINT`` per node, one ``CONNECTED_EDGE_SET`` per
+                    member, each edge and set named by its role (``family_a``, ``family_b``,
+                    ``boundary``, ``diagonal``; in that order); a product ``nodes`` listing
+                    the same vertex points; optionally ``surface`` (the trimmed design surface
+                    as a B-spline face). Unit: metre. See :func:`_write_step`.
+``.iges``/``.igs``  one named item per role (compound of lines), ``nodes`` and the optional
+                    surface, through IGESCAFControl. Unit: metre (global section unit flag 6);
+                    numbers printed with 15 significant digits (Open CASCADE's default of ~10
+                    would round coordinates to ~1e-10 relative). *No shared vertices*: IGES
+                    holds topology (vertex list 502, edge list 504) only inside faces and
+                    shells (MSBO 186, BRep mode ``write.iges.brep.mode = 1``), and Open
+                    CASCADE's writer writes free edges as lines (110) and vertices as points
+                    (116) in either mode, so read back every member has two vertices of its
+                    own (2 m + n vertices); use STEP or BREP for the topology.
 ``.brep``           one compound holding, in this order, the non-empty role compounds (family
                     a, family b, boundary, diagonal), the nodes compound and the optional
                     surface face. BREP has no units or names (metres by convention).
@@ -1131,10 +1140,18 @@ def _quiet() -> Iterator[None]:
             printer.SetTraceLevel(level)
 
 
-def _cad_items(grid: Grid, surface: TrimmedSurface | None) -> list[tuple[str, Any]]:
-    """(name, shape) in file order: role compounds, nodes, optional design surface."""
+def _cad_items(grid: Grid, surface: TrimmedSurface | None,
+               fmt: str = "brep") -> list[tuple[str, Any]]:
+    """(name, shape) in file order: role compounds, nodes, optional design surface.
+
+    For STEP the role compounds are one ``members`` compound (of the role compounds), whose
+    representation :func:`_write_step` replaces by the wireframe topology.
+    """
     compounds, nodes = wireframe_shapes(grid.xyz, grid.edges, grid.edge_roles)
-    items = [*compounds.items(), ("nodes", nodes)]
+    if fmt == "step":
+        items = [("members", _compound(list(compounds.values()))), ("nodes", nodes)]
+    else:
+        items = [*compounds.items(), ("nodes", nodes)]
     if surface is not None:
         items.append(("surface", trimmed_face(surface)))
     return items
@@ -1156,8 +1173,136 @@ def _xcaf_document(items: list[tuple[str, Any]]) -> Any:
     return document
 
 
-def _write_step(items: list[tuple[str, Any]], target: str) -> None:
+def _step_wireframe_items(grid: Grid) -> tuple[Any, list[Any]]:
+    """The grid as STEP topology: one ``EDGE_BASED_WIREFRAME_MODEL`` named ``members`` holding
+    one ``CONNECTED_EDGE_SET`` per member (in role order: family a, family b, boundary,
+    diagonal), each set and its ``EDGE_CURVE`` named by the role (:data:`ROLE_NAMES`); every
+    edge lies on a ``LINE`` from node i towards node j and ends on the shared
+    ``VERTEX_POINT`` s of its two nodes (one per node).
+
+    One set per member rather than per role: Open CASCADE's reader makes each set a wire and
+    heals a wire of unconnected edges by moving their ends and adding edges (a quad grid's
+    family set came back with 7 members fewer and dozens of invented ones).
+
+    Returns
+    -------
+    model : StepShape_EdgeBasedWireframeModel
+    vertices : list of StepShape_VertexPoint
+        One per node, in node order (the same entities the edges end on).
+    """
+    from OCP.StepGeom import (
+        StepGeom_CartesianPoint,
+        StepGeom_Direction,
+        StepGeom_Line,
+        StepGeom_Vector,
+    )
+    from OCP.StepShape import (
+        StepShape_ConnectedEdgeSet,
+        StepShape_EdgeBasedWireframeModel,
+        StepShape_EdgeCurve,
+        StepShape_VertexPoint,
+    )
+    from OCP.TCollection import TCollection_HAsciiString
+
+    try:
+        from OCP.collections import HArray1_StepShape_ConnectedEdgeSet as SetArray
+        from OCP.collections import HArray1_StepShape_Edge as EdgeArray
+    except ImportError:  # OCP 7.x
+        from OCP.StepShape import StepShape_HArray1OfConnectedEdgeSet as SetArray
+        from OCP.StepShape import StepShape_HArray1OfEdge as EdgeArray
+
+    no_name = TCollection_HAsciiString("")
+    xyz = np.asarray(grid.xyz, float)
+    edges = np.asarray(grid.edges, np.int64).reshape(-1, 2)
+    roles = np.asarray(grid.edge_roles).reshape(-1)
+    vertices = []
+    for x, y, z in xyz.tolist():
+        point = StepGeom_CartesianPoint()
+        point.Init3D(no_name, x, y, z)
+        vertex = StepShape_VertexPoint()
+        vertex.Init(no_name, point)
+        vertices.append(vertex)
+    direction = xyz[edges[:, 1]] - xyz[edges[:, 0]]
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)  # zero length refused before
+    role_names = {code: TCollection_HAsciiString(name) for code, name in ROLE_NAMES.items()}
+    sets = []
+    for code in ROLE_NAMES:
+        for k in np.flatnonzero(roles == code).tolist():
+            i, j = int(edges[k, 0]), int(edges[k, 1])
+            ratios = StepGeom_Direction()
+            ratios.Init3D(no_name, *direction[k].tolist())
+            vector = StepGeom_Vector()
+            vector.Init(no_name, ratios, 1.0)
+            line = StepGeom_Line()  # through node i (its own point entity), towards node j
+            line.Init(no_name, vertices[i].VertexGeometry(), vector)
+            edge = StepShape_EdgeCurve()
+            edge.Init(role_names[code], vertices[i], vertices[j], line, True)
+            member = EdgeArray(1, 1)
+            member.SetValue(1, edge)
+            # one set per member: a set is read as one wire, and Open CASCADE's reader heals
+            # a wire of unconnected edges by moving and adding edges
+            edge_set = StepShape_ConnectedEdgeSet()
+            edge_set.Init(role_names[code], member)
+            sets.append(edge_set)
+    boundary = SetArray(1, len(sets))
+    for slot, edge_set in enumerate(sets, start=1):
+        boundary.SetValue(slot, edge_set)
+    model = StepShape_EdgeBasedWireframeModel()
+    model.Init(TCollection_HAsciiString("members"), boundary)
+    return model, vertices
+
+
+def _step_representations(step_model: Any) -> dict[str, Any]:
+    """Product name -> its shape representation, for every product of a STEP model."""
+    from OCP.StepShape import StepShape_ShapeDefinitionRepresentation
+
+    found: dict[str, Any] = {}
+    for k in range(1, step_model.NbEntities() + 1):
+        entity = step_model.Value(k)
+        if isinstance(entity, StepShape_ShapeDefinitionRepresentation):
+            definition = entity.Definition().PropertyDefinition().Definition()
+            product = definition.ProductDefinition().Formation().OfProduct()
+            found[product.Name().ToCString()] = entity.UsedRepresentation()
+    return found
+
+
+def _set_items(representation: Any, new_items: Sequence[Any]) -> None:
+    """Replace a representation's geometric curve sets by ``new_items`` (its placement and
+    any other items stay)."""
+    from OCP.StepShape import StepShape_GeometricCurveSet
+
+    try:
+        from OCP.collections import HArray1_StepRepr_RepresentationItem as ItemArray
+    except ImportError:  # OCP 7.x
+        from OCP.StepRepr import StepRepr_HArray1OfRepresentationItem as ItemArray
+    kept = [representation.ItemsValue(k) for k in range(1, representation.NbItems() + 1)]
+    kept = [item for item in kept if not isinstance(item, StepShape_GeometricCurveSet)]
+    items = ItemArray(1, len(kept) + len(new_items))
+    for slot, item in enumerate([*kept, *new_items], start=1):
+        items.SetValue(slot, item)
+    representation.SetItems(items)
+
+
+def _write_step(items: list[tuple[str, Any]], target: str, grid: Grid) -> None:
+    """STEP AP214 with the members as topology (see the module notes).
+
+    Open CASCADE's STEP writer turns free edges and vertices into geometry only
+    (``GEOMETRIC_CURVE_SET`` s of trimmed lines and points: every member gets two vertices of
+    its own when read back). So the XCAF document is transferred for its products, names,
+    units and the design surface, and then the ``members`` and ``nodes`` representations get
+    their items replaced by :func:`_step_wireframe_items`: one edge-based wireframe model
+    whose edges share one ``VERTEX_POINT`` per node, and the nodes' representation lists those
+    same vertices. The model's entities are then rebuilt from its roots (the replaced curve
+    sets are dropped) and written.
+
+    Open CASCADE's reader shares vertices within one wireframe model only (its vertex map is
+    local to the model), hence one model for all roles, the roles named on the edges and edge
+    sets, rather than a product per role as before. It does not
+    translate a bare ``VERTEX_POINT`` item, so in OCP the ``nodes`` product reads as an empty
+    compound: the nodes are there as the members' vertices.
+    """
     from OCP.IFSelect import IFSelect_ReturnStatus
+    from OCP.Interface import Interface_ShareTool
     from OCP.STEPCAFControl import STEPCAFControl_Writer
     from OCP.STEPControl import STEPControl_Controller, STEPControl_StepModelType
 
@@ -1168,12 +1313,35 @@ def _write_step(items: list[tuple[str, Any]], target: str) -> None:
         writer.SetNameMode(True)
         if not writer.Transfer(document, STEPControl_StepModelType.STEPControl_AsIs):
             raise ExchangeError("Open CASCADE could not translate the grid to STEP")
+        step_model = writer.ChangeWriter().Model()
+        roots = Interface_ShareTool(step_model).RootEntities()
+        kept_roots = []
+        while roots.More():
+            kept_roots.append(roots.Value())
+            roots.Next()
+        representations = _step_representations(step_model)
+        if "members" not in representations or "nodes" not in representations:
+            raise ExchangeError("Open CASCADE's STEP model lacks the members or nodes product")
+        wireframe, vertices = _step_wireframe_items(grid)
+        _set_items(representations["members"], [wireframe])
+        _set_items(representations["nodes"], vertices)
+        step_model.ClearEntities()
+        for root in kept_roots:
+            step_model.AddWithRefs(root)
         status = writer.Write(target)
     if status != IFSelect_ReturnStatus.IFSelect_RetDone:
         raise ExchangeError(f"Open CASCADE could not write STEP ({status.name})")
 
 
 def _write_iges(items: list[tuple[str, Any]], target: str) -> None:
+    """IGES 5.3 of the named items (see the module notes).
+
+    The members keep no shared vertices: Open CASCADE's IGES writer writes a free edge as a
+    line (110) and a vertex as a point (116) in both its modes; BRep mode
+    (``write.iges.brep.mode = 1``) makes vertex and edge lists (502, 504) only for faces and
+    shells (MSBO 186), which a wireframe has none of (checked on OCCT 8.0: the same 110/116
+    entities, 2 m + n vertices read back).
+    """
     from OCP.IGESCAFControl import IGESCAFControl_Writer
     from OCP.IGESControl import IGESControl_Controller
     from OCP.IGESData import IGESData_IGESWriter
@@ -1497,13 +1665,16 @@ def write(
         )
     if fmt in ("step", "iges", "brep"):
         try:
-            items = _cad_items(grid, surface)
+            items = _cad_items(grid, surface, fmt)
         except GridkitError as err:
             raise ExchangeError(f"cannot write '{path}': {err}") from err
         except Exception as err:  # OCCT construction failures
             raise ExchangeError(f"cannot write '{path}': {type(err).__name__}: {err}") from err
-        writer = {"step": _write_step, "iges": _write_iges, "brep": _write_brep}[fmt]
-        _atomic(path, lambda temporary: writer(items, temporary))
+        if fmt == "step":
+            _atomic(path, lambda temporary: _write_step(items, temporary, grid))
+        else:
+            writer = {"iges": _write_iges, "brep": _write_brep}[fmt]
+            _atomic(path, lambda temporary: writer(items, temporary))
         return (path,)
     if fmt == "csv":
         nodes_path, members_path = csv_paths(path)

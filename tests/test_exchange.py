@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 import subprocess
 import sys
 from collections import Counter
@@ -344,8 +345,13 @@ def test_step_and_iges_name_roles_and_state_metres(grid, tmp_path):
     exchange.write(grid, iges)
     step_text, iges_text = step.read_text(), iges.read_text()
     for name in (*ROLE_CODES, "nodes"):
-        assert f"PRODUCT('{name}'" in step_text
+        # STEP: the roles are the named edge sets of the one "members" wireframe model (OCP's
+        # reader shares vertices only within one model), the nodes a product of their own
+        assert (f"CONNECTED_EDGE_SET('{name}'" if name in ROLE_CODES
+                else f"PRODUCT('{name}'") in step_text
         assert name in iges_text
+    assert "PRODUCT('members'" in step_text
+    assert "EDGE_BASED_WIREFRAME_MODEL('members'" in step_text
     assert "SI_UNIT($,.METRE.)" in step_text
     assert "MILLI" not in step_text
     # IGES global section: unit flag 6 and unit name "M"
@@ -374,6 +380,83 @@ def test_brep_groups_members_by_role(grid, tmp_path):
     np.testing.assert_allclose(nodes, grid.xyz, atol=1e-12)
     # members share the node vertices (one topology): 12 distinct vertices in the whole file
     assert len(subshapes(shape, "VERTEX")) == grid.n_nodes
+
+
+def distinct_vertices(shape) -> list:
+    """Every distinct TopoDS_Vertex of ``shape`` (TopTools_IndexedMapOfShape, IsSame)."""
+    from OCP.TopAbs import TopAbs_ShapeEnum
+    from OCP.TopExp import TopExp
+    try:
+        from OCP.TopTools import TopTools_IndexedMapOfShape
+    except ImportError:  # OCP 8: the collection classes moved
+        from OCP.collections import (
+            IndexedMap_TopoDS_Shape_TopTools_ShapeMapHasher as TopTools_IndexedMapOfShape,
+        )
+
+    found = TopTools_IndexedMapOfShape()
+    _static(TopExp, "MapShapes")(shape, TopAbs_ShapeEnum.TopAbs_VERTEX, found)
+    return [found.FindKey(k) for k in range(1, found.Extent() + 1)]
+
+
+def children(shape) -> list:
+    from OCP.TopoDS import TopoDS_Iterator
+
+    found, it = [], TopoDS_Iterator(shape)
+    while it.More():
+        found.append(it.Value())
+        it.Next()
+    return found
+
+
+@pytest.mark.parametrize("with_surface", [False, True])
+def test_step_members_share_one_vertex_per_node(grid, holed, tmp_path, with_surface):
+    """STEP keeps the topology: edges on shared vertices, one per node, grouped by role."""
+    from OCP.BRep import BRep_Tool
+
+    path = tmp_path / "g.step"
+    design = exchange.read_surface(holed[2]["step"])
+    exchange.write(grid, path, surface=design if with_surface else None)
+    shape = read_with_ocp(path)
+    members, nodes, *surface = children(shape)
+    assert len(surface) == int(with_surface)
+    # one single-edge wire per member, in role order (family a, family b, boundary, diagonal)
+    wires = children(members)
+    assert len(wires) == grid.n_edges
+    assert all(w.ShapeType().name == "TopAbs_WIRE" and len(subshapes(w, "EDGE")) == 1
+               for w in wires)
+    # every member's edge and edge set carry its role's name, in role order
+    text = path.read_text()
+    for code, name in enumerate(ROLE_CODES):
+        count = int(np.sum(grid.edge_roles == code))
+        assert text.count(f"CONNECTED_EDGE_SET('{name}'") == count
+        assert text.count(f"EDGE_CURVE('{name}'") == count
+    order = [name for name in re.findall(r"EDGE_CURVE\('(\w+)'", text)]
+    assert order == sorted(order, key=list(ROLE_CODES).index)
+    assert len(subshapes(shape, "EDGE")) == grid.n_edges + (
+        len(subshapes(surface[0], "EDGE")) if with_surface else 0)
+    # the members' vertices: exactly one TopoDS_Vertex per node, within 1e-6 m of it
+    vertices = distinct_vertices(members)
+    assert len(vertices) == grid.n_nodes
+    points = np.array([[p.X(), p.Y(), p.Z()] for p in
+                       (_static(BRep_Tool, "Pnt")(exchange._cast(v, "Vertex")) for v in vertices)])
+    index, distance = _nearest(points, grid.xyz)
+    assert distance.max() < 1e-6 and sorted(index) == list(range(grid.n_nodes))
+    # OCP does not translate bare VERTEX_POINT items: the nodes product reads as empty, and the
+    # file's only other vertices are the design face's own
+    assert len(distinct_vertices(nodes)) == 0
+    extra = len(distinct_vertices(surface[0])) if with_surface else 0
+    assert len(distinct_vertices(shape)) == grid.n_nodes + extra
+    # every edge joins its two nodes' shared vertices
+    vertex_node = {i: int(n) for i, n in enumerate(index)}
+    joined = set()
+    for edge in subshapes(members, "EDGE"):
+        ends = [next(k for k, v in enumerate(vertices) if v.IsSame(end)) for end in
+                distinct_vertices(edge)]
+        joined.add(frozenset(vertex_node[k] for k in ends))
+    assert joined == {frozenset(map(int, e)) for e in grid.edges}
+    # and the surface still reads back as the design surface
+    if with_surface:
+        assert exchange.read_surface(path).loops[0].degree == design.loops[0].degree
 
 
 @pytest.mark.parametrize("ext", ["step", "iges", "brep"])
@@ -942,7 +1025,7 @@ def test_writes_are_atomic(grid, tmp_path, monkeypatch):
     target = tmp_path / "grid.step"
     target.write_text("previous content")
 
-    def failing(items, temporary):
+    def failing(items, temporary, *grid):
         Path(temporary).write_text("ISO-10303-21; half written")
         raise RuntimeError("disk full")
 
