@@ -459,6 +459,31 @@ def test_step_members_share_one_vertex_per_node(grid, holed, tmp_path, with_surf
         assert exchange.read_surface(path).loops[0].degree == design.loops[0].degree
 
 
+def test_iges_members_keep_no_shared_vertices_as_documented(grid, tmp_path):
+    """The limit _write_iges documents: OCP's IGES writer has no wireframe topology, in
+    either mode; every member comes back with two vertices of its own."""
+    from OCP.IGESControl import IGESControl_Controller, IGESControl_Writer
+
+    path = tmp_path / "g.iges"
+    exchange.write(grid, path)
+    shape = read_with_ocp(path)
+    assert len(subshapes(shape, "EDGE")) == grid.n_edges
+    assert len(distinct_vertices(shape)) == 2 * grid.n_edges + grid.n_nodes
+    # BRep mode (write.iges.brep.mode = 1) writes the same lines (110) and points (116), and
+    # no vertex list (502), edge list (504) or MSBO (186)
+    _static(IGESControl_Controller, "Init")()
+    items = exchange._cad_items(grid, None)
+    writer = IGESControl_Writer("M", 1)
+    writer.AddShape(exchange._compound([shape for _, shape in items]))
+    writer.ComputeModel()
+    brep_mode = tmp_path / "brep_mode.iges"
+    assert writer.Write(str(brep_mode))
+    lines = [line for line in brep_mode.read_text().splitlines() if line[72:73] == "D"]
+    types = Counter(int(line[:8]) for line in lines[::2])
+    assert types[110] == grid.n_edges and types[116] == grid.n_nodes
+    assert not {502, 504, 186} & set(types)
+
+
 @pytest.mark.parametrize("ext", ["step", "iges", "brep"])
 def test_cad_export_with_design_surface(grid, holed, tmp_path, ext):
     trimmed = exchange.read_surface(holed[2]["brep"])
