@@ -679,25 +679,9 @@ def test_api_bad_input_fixed_bugs(thunk, error, fragment):
     _check(info, fragment)
 
 
-# ---------------------------------------------------------------- API bugs (xfail, strict)
-API_BUGS: list = []
-
-
 def _cases():
     from gridkit import cases
     return cases
-
-
-@pytest.mark.parametrize(
-    ("thunk", "error", "fragment"),
-    [pytest.param(*p[1:], marks=pytest.mark.xfail(strict=True, reason=p[0])) for p in API_BUGS],
-    ids=[p[0] for p in API_BUGS])
-def test_api_bad_input_bugs(thunk, error, fragment):
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        with pytest.raises(error) as info:
-            thunk()
-    _check(info, fragment)
 
 
 def test_flatten_degenerate_surface_no_numpy_warning():
@@ -952,8 +936,6 @@ CLI_PROBES += [
            "polyline = [[-6.0, -34.0], [6.0, 34.0]]\n", "guides = 5\n"), "got"),
 ]
 
-CLI_BUGS: list = []
-
 
 def _run_cli(argv, capsys):
     code = cli.main(argv)
@@ -980,16 +962,6 @@ def test_cli_bad_case_exits_2_with_one_line(text, fragment, tmp_path, capsys):
     _assert_one_line_error(code, err, fragment)
     assert not out.exists()
     assert sorted(os.listdir(tmp_path)) == ["case.toml"]  # no temporary directory left
-
-
-@pytest.mark.parametrize(("text", "fragment"),
-                         [pytest.param(*p[1:], marks=pytest.mark.xfail(strict=True, reason=p[0]))
-                          for p in CLI_BUGS], ids=[p[0][:40] for p in CLI_BUGS])
-def test_cli_bad_case_bugs(text, fragment, tmp_path, capsys):
-    case = tmp_path / "case.toml"
-    case.write_text(text)
-    code, _, err = _run_cli(["run", str(case), "--out", str(tmp_path / "out")], capsys)
-    _assert_one_line_error(code, err, fragment)
 
 
 def test_cli_bad_paths(tmp_path, capsys):
