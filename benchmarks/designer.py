@@ -33,7 +33,7 @@ def main(paths: list[str]) -> None:
         if designer.error:
             print(f"{Path(path).name}: the case does not generate: {designer.error}")
             continue
-        guides = designer.guides()
+        guides = designer.guides(designer.guide_smoothing)  # as the designer advanced them
         base, regen = [], []
         for k in range(REPEATS):
             t0 = time.perf_counter()
