@@ -131,6 +131,23 @@ def _gauss01(count: int) -> tuple[np.ndarray, np.ndarray]:
     return 0.5 * (x + 1.0), 0.5 * w
 
 
+def _loop_points(value: Any, name: str, dim: int) -> np.ndarray:
+    """A loop given as points: a finite ``(k, dim)`` array with k >= 3 (``dim`` 2: uv, 3: xyz)."""
+    what = "uv points" if dim == 2 else "points"
+    expected = f"a {dim}D NurbsCurve or a (k, {dim}) array of {what}"
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise TrimError(f"{name} must be {expected}, got {type(value).__name__}") from None
+    if arr.ndim != 2 or arr.shape[1] != dim:
+        raise TrimError(f"{name} must be {expected}, got an array of shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise TrimError(f"{name} has NaN or inf coordinates; {what} must be finite")
+    if arr.shape[0] < 3:
+        raise TrimError(f"{name} has {arr.shape[0]} points; a closed loop needs at least 3")
+    return arr
+
+
 def _as_loop_uv(value: Any, name: str) -> NurbsCurve:
     """A loop given as a 2D NurbsCurve or a ``(k, 2)`` polyline (closed implicitly)."""
     if isinstance(value, NurbsCurve):
@@ -138,18 +155,7 @@ def _as_loop_uv(value: Any, name: str) -> NurbsCurve:
             raise TrimError(f"{name} is a {value.dim}D curve; loops of a TrimmedSurface are 2D "
                             "curves in uv (use TrimmedSurface.from_xyz for curves in space)")
         return value
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise TrimError(f"{name} must be a 2D NurbsCurve or a (k, 2) array of uv points, got "
-                        f"{type(value).__name__}") from None
-    if arr.ndim != 2 or arr.shape[1] != 2:
-        raise TrimError(f"{name} must be a 2D NurbsCurve or a (k, 2) array of uv points, got an "
-                        f"array of shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise TrimError(f"{name} has NaN or inf coordinates; uv points must be finite")
-    if arr.shape[0] < 3:
-        raise TrimError(f"{name} has {arr.shape[0]} points; a closed loop needs at least 3")
+    arr = _loop_points(value, name, 2)
     try:
         return NurbsCurve.polyline(arr, closed=True)
     except NurbsError as exc:
@@ -411,19 +417,7 @@ class TrimmedSurface:
             t = _adaptive_params(loop, CHORD_TOLERANCE * max(extent, 1e-12))
             points = loop.evaluate(t[:-1])
         else:
-            try:
-                points = np.asarray(loop, dtype=float)
-            except (TypeError, ValueError):
-                raise TrimError(f"{name} must be a 3D NurbsCurve or a (k, 3) array of points, "
-                                f"got {type(loop).__name__}") from None
-            if points.ndim != 2 or points.shape[1] != 3:
-                raise TrimError(f"{name} must be a 3D NurbsCurve or a (k, 3) array of points, "
-                                f"got an array of shape {points.shape}")
-            if not np.all(np.isfinite(points)):
-                raise TrimError(f"{name} has NaN or inf coordinates; points must be finite")
-            if points.shape[0] < 3:
-                raise TrimError(f"{name} has {points.shape[0]} points; a closed loop needs at "
-                                "least 3")
+            points = _loop_points(loop, name, 3)
         uv, _, distance = surface.closest_points(points)
         far = distance > tol
         if np.any(far):
