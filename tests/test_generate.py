@@ -9,6 +9,7 @@ import pytest
 import shapely
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
+from plane_checks import polyline_distance
 from scipy.spatial import cKDTree
 
 from gridkit.errors import GenerateError, GuideError
@@ -519,20 +520,6 @@ def museum():
     return trimmed, flatten(trimmed), diagonals
 
 
-def _polyline_distance(points: np.ndarray, line: np.ndarray, k: int = 8) -> np.ndarray:
-    """Distance from each point to a dense polyline: exact over the segments at the ``k``
-    vertices nearest to the point (the nearest segment is among them for dense samples)."""
-    from scipy.spatial import cKDTree
-
-    _, near = cKDTree(line).query(points, k=k)
-    seg = np.concatenate([near, near - 1], axis=1).clip(0, line.shape[0] - 2)   # (n, 2k)
-    a, b = line[seg], line[seg + 1]
-    ab = b - a
-    t = np.clip(np.einsum("nkd,nkd->nk", points[:, None] - a, ab)
-                / np.maximum(np.einsum("nkd,nkd->nk", ab, ab), 1e-300), 0.0, 1.0)
-    return np.linalg.norm(a + t[..., None] * ab - points[:, None], axis=2).min(axis=1)
-
-
 #: Error of the measurement below: distances to polylines through 8001 samples of a 120 m
 #: curve (h = 1.5 cm) are off by at most the chord sagitta h^2 / (8 R) ~ 1.4e-6 m for radii of
 #: curvature R >= 20 m; 1e-5 m is allowed.
@@ -542,7 +529,7 @@ _CHORD = 1e-5
 def _distance_both_ways(a: NurbsCurve, b: NurbsCurve, count: int = 8001) -> float:
     pa = a.evaluate(np.linspace(*a.domain, count))
     pb = b.evaluate(np.linspace(*b.domain, count))
-    return float(max(_polyline_distance(pa, pb).max(), _polyline_distance(pb, pa).max()))
+    return float(max(polyline_distance(pa, pb).max(), polyline_distance(pb, pa).max()))
 
 
 def test_museum_diagonals_are_smoothed_by_default(museum) -> None:

@@ -9,6 +9,7 @@ import pytest
 import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from plane_checks import polyline_distance
 
 from gridkit.errors import GuideError
 from gridkit.guides import (
@@ -248,26 +249,12 @@ def _bumped_line(amplitude: float, width: float) -> NurbsCurve:
 _BUMP_REGION = (0.0, -40.0, 100.0, 40.0)
 
 
-def _polyline_distance(points: np.ndarray, line: np.ndarray, k: int = 8) -> np.ndarray:
-    """Distance from each point to a dense polyline: exact over the segments at the ``k``
-    vertices nearest to the point (the nearest segment is among them for dense samples)."""
-    from scipy.spatial import cKDTree
-
-    _, near = cKDTree(line).query(points, k=k)
-    seg = np.concatenate([near, near - 1], axis=1).clip(0, line.shape[0] - 2)   # (n, 2k)
-    a, b = line[seg], line[seg + 1]
-    ab = b - a
-    t = np.clip(np.einsum("nkd,nkd->nk", points[:, None] - a, ab)
-                / np.maximum(np.einsum("nkd,nkd->nk", ab, ab), 1e-300), 0.0, 1.0)
-    return np.linalg.norm(a + t[..., None] * ab - points[:, None], axis=2).min(axis=1)
-
-
 def _hausdorff(a: NurbsCurve, b: NurbsCurve, count: int = 8001) -> float:
     """Largest distance between two curves, both ways, measured on polylines through
     ``count`` samples (chord sagitta below 1e-5 m here: h = 1.25 cm, radii >= 8 m)."""
     pa = a.evaluate(np.linspace(*a.domain, count))
     pb = b.evaluate(np.linspace(*b.domain, count))
-    return float(max(_polyline_distance(pa, pb).max(), _polyline_distance(pb, pa).max()))
+    return float(max(polyline_distance(pa, pb).max(), polyline_distance(pb, pa).max()))
 
 
 def test_smooth_flat_keeps_a_straight_line_and_reports_its_spacing() -> None:
