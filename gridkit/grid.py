@@ -72,6 +72,8 @@ _JSON_KEYS = (
 
 # relative tolerance under which two diagonals of a quadrilateral count as equally long
 _TIE_RTOL = 1e-12
+# two triangulations whose smallest angles differ by less than this (radians) count as equal
+_ANGLE_TIE = 1e-9
 
 
 # --------------------------------------------------------------------------------------
@@ -428,19 +430,22 @@ class Grid:
         The rule:
 
         - A triangle is kept as it is.
-        - A quadrilateral ``(a, b, c, d)`` gets one diagonal, the shorter in 3D of ``a-c`` and
-          ``b-d`` among those whose two triangles both keep the face's orientation in uv (a
-          non-convex or degenerate quadrilateral has only one such diagonal). When both are
-          equally long (within a relative 1e-12) the diagonal through the lowest node index is
-          taken, so the choice does not depend on round-off or face order.
-          The two triangles keep the face's orientation: ``(a, b, c), (a, c, d)`` or
-          ``(b, c, d), (b, d, a)``.
-        - A face of more than four nodes is split by ear clipping in uv: among the current ears
-          (convex vertices, in the face's own orientation, whose triangle contains no other
-          vertex of the face) the one whose closing diagonal is shortest in 3D is clipped, ties
-          to the lower node indices. For four nodes this is exactly the quadrilateral rule.
-          If round-off leaves no valid ear (a degenerate, nearly collinear polygon), the most
-          convex vertex is clipped.
+        - A quadrilateral ``(a, b, c, d)`` gets one diagonal, ``a-c`` or ``b-d``, among those
+          whose two triangles both keep the face's orientation in uv (a non-convex or
+          degenerate quadrilateral has only one such diagonal): the one whose two triangles
+          have the larger smallest angle in 3D (no sliver where another split exists). When
+          both are as good (within 1e-9 rad) the shorter in 3D is taken, and when both are
+          equally long (within a relative 1e-12) the one through the lowest node index, so the
+          choice does not depend on round-off or face order. (On the rhombi of a guide-line
+          grid the shorter diagonal is also the better one.) The two triangles keep the face's
+          orientation: ``(a, b, c), (a, c, d)`` or ``(b, c, d), (b, d, a)``.
+        - A face of more than four nodes (a cell cut by a loop) gets the triangulation that
+          maximises its smallest angle in 3D, by dynamic programming over its sub-polygons,
+          among those whose triangles keep the face's orientation in uv and whose diagonals lie
+          inside the face. Three consecutive nodes of a loop therefore form a triangle only
+          where every other split is worse, which removes the slivers of 179 degrees that an
+          ear-clipping by the shortest diagonal left along nearly straight loops. A degenerate
+          polygon with no admissible triangulation is fanned from its first node.
 
         Each diagonal becomes an edge with role :data:`EDGE_DIAGONAL` and line index -1,
         appended after the existing edges in face order; a diagonal that already is an edge is
@@ -462,7 +467,14 @@ class Grid:
             d13 = np.linalg.norm(p[:, 1] - p[:, 3], axis=1)
             tie = np.abs(d02 - d13) <= _TIE_RTOL * np.maximum(d02, d13)
             low02 = np.minimum(q[:, 0], q[:, 2]) < np.minimum(q[:, 1], q[:, 3])
-            use02 = np.where(tie, low02, d02 < d13)
+            # the diagonal whose two triangles have the larger smallest angle (in 3D); equal
+            # within 1e-9 rad: the shorter; equally long: the one through the lowest node
+            worst02 = np.minimum(_min_angle(p[:, 0], p[:, 1], p[:, 2]),
+                                 _min_angle(p[:, 0], p[:, 2], p[:, 3]))
+            worst13 = np.minimum(_min_angle(p[:, 1], p[:, 2], p[:, 3]),
+                                 _min_angle(p[:, 1], p[:, 3], p[:, 0]))
+            shorter = np.where(tie, low02, d02 < d13)
+            use02 = np.where(np.abs(worst02 - worst13) <= _ANGLE_TIE, shorter, worst02 > worst13)
             # A diagonal is admissible only if both of its triangles keep the face's
             # orientation in uv (non-convex or degenerate quads, e.g. a boundary node lying
             # on the segment between two others): take the admissible one when only one is.
@@ -488,7 +500,7 @@ class Grid:
                     per_face.append([(b, c, d), (b, d, a)])
                     diag.append((b, d))
             else:
-                tris, dg = self._ear_clip(face)
+                tris, dg = self._polygon_triangles(face)
                 per_face.append(tris)
                 diag.extend(dg)
 
@@ -507,62 +519,64 @@ class Grid:
         return replace(self, edges=edges, faces=faces, edge_roles=edge_roles,
                        edge_lines=edge_lines)
 
-    def _ear_clip(self, face: tuple[int, ...]) -> tuple[list[tuple[int, int, int]],
-                                                        list[tuple[int, int]]]:
-        """Ear clipping of one polygonal face in uv (see :meth:`triangulate` for the rule)."""
-        ring = list(face)
-        uv = self.uv[np.array(ring)]
-        x, y = uv[:, 0], uv[:, 1]
-        signed = 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
-        orient = 1.0 if signed >= 0.0 else -1.0  # clip in the face's own orientation
+    def _polygon_triangles(self, face: tuple[int, ...]
+                           ) -> tuple[list[tuple[int, int, int]], list[tuple[int, int]]]:
+        """The triangulation of one polygonal face (five or more nodes) that maximises its
+        smallest triangle angle in 3D (see :meth:`triangulate`).
+
+        Dynamic programming over the sub-polygons ``ring[i..j]`` (the classic optimal polygon
+        triangulation): ``best[i, j]`` is the largest achievable smallest angle of a
+        triangulation of ``ring[i..j]`` closed by the chord ``i-j``; a triangle ``(i, k, j)``
+        is admissible when it keeps the face's orientation in uv and its chords lie inside the
+        face (cross no edge of it, contain no other node). Equal qualities keep the lower k.
+        """
+        ring = np.asarray(face, np.intp)
+        n = ring.size
+        uv, xyz = self.uv[ring], self.xyz[ring]
+        orient = 1.0 if float(_signed_area(uv[None])[0]) >= 0.0 else -1.0
         scale = float(np.ptp(uv, axis=0).max()) or 1.0
         eps = 1e-14 * scale * scale
-        pos = {node: self.uv[node] for node in ring}
+        inside = _chords_inside(uv, orient, eps)  # (n, n) chord i-j lies in the face
+        i_, k_, j_ = np.meshgrid(np.arange(n), np.arange(n), np.arange(n), indexing="ij")
+        turn = orient * 2.0 * _tri_area(uv[i_.ravel()], uv[k_.ravel()], uv[j_.ravel()])
+        quality = np.where(turn > eps, _min_angle(xyz[i_.ravel()], xyz[k_.ravel()],
+                                                  xyz[j_.ravel()]), -np.inf).reshape(n, n, n)
+        best = np.full((n, n), -np.inf)
+        choice = np.full((n, n), -1, np.intp)
+        for i in range(n - 1):
+            best[i, i + 1] = np.inf
+        for span in range(2, n):
+            for i in range(n - span):
+                j = i + span
+                if not inside[i, j]:
+                    continue
+                ks = np.arange(i + 1, j)
+                value = np.minimum(np.minimum(best[i, ks], best[ks, j]), quality[i, ks, j])
+                pick = int(np.argmax(value))
+                best[i, j], choice[i, j] = value[pick], ks[pick]
+        if not np.isfinite(best[0, n - 1]) or best[0, n - 1] <= 0:
+            return self._fan(face)  # no admissible triangulation: a degenerate polygon
         tris: list[tuple[int, int, int]] = []
         diags: list[tuple[int, int]] = []
-
-        def cross(a: int, b: int, c: int) -> float:
-            pa, pb, pc = pos[a], pos[b], pos[c]
-            return orient * float((pb[0] - pa[0]) * (pc[1] - pa[1])
-                                  - (pb[1] - pa[1]) * (pc[0] - pa[0]))
-
-        while len(ring) > 3:
-            count = len(ring)
-            best: tuple[float, int, int, int] | None = None
-            fallback: tuple[float, int] | None = None
-            for k in range(count):
-                a, b, c = ring[k - 1], ring[k], ring[(k + 1) % count]
-                turn = cross(a, b, c)
-                if fallback is None or turn > fallback[0]:
-                    fallback = (turn, k)
-                if turn <= eps:
-                    continue
-                inside = False
-                for other in ring:
-                    if other in (a, b, c):
-                        continue
-                    # strictly inside, or on the new diagonal a-c: not an ear
-                    if (cross(a, b, other) > eps and cross(b, c, other) > eps
-                            and cross(c, a, other) >= -eps):
-                        inside = True
-                        break
-                if inside:
-                    continue
-                length = float(np.linalg.norm(self.xyz[a] - self.xyz[c]))
-                cand = (length, min(a, c), max(a, c), k)
-                if best is None or cand < best:
-                    best = cand
-            if best is not None:
-                k = best[3]
-            else:
-                assert fallback is not None
-                k = fallback[1]
-            a, b, c = ring[k - 1], ring[k], ring[(k + 1) % count]
-            tris.append((a, b, c))
-            diags.append((a, c))
-            del ring[k]
-        tris.append((ring[0], ring[1], ring[2]))
+        stack = [(0, n - 1)]
+        while stack:
+            i, j = stack.pop()
+            if j - i < 2:
+                continue
+            k = int(choice[i, j])
+            tris.append((int(ring[i]), int(ring[k]), int(ring[j])))
+            for a, b in ((i, k), (k, j)):
+                if b - a >= 2:
+                    diags.append((int(ring[a]), int(ring[b])))
+                    stack.append((a, b))
         return tris, diags
+
+    def _fan(self, face: tuple[int, ...]
+             ) -> tuple[list[tuple[int, int, int]], list[tuple[int, int]]]:
+        """Fan triangulation from the face's first node (degenerate polygons only)."""
+        ring = list(face)
+        tris = [(ring[0], ring[k], ring[k + 1]) for k in range(1, len(ring) - 1)]
+        return tris, [(ring[0], ring[k]) for k in range(2, len(ring) - 1)]
 
     # ---------------------------------------------------------------- serialisation
     def to_dict(self) -> dict[str, Any]:
@@ -721,6 +735,63 @@ def _tri_area(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Signed areas of triangles ``(a, b, c)``; ``a, b, c`` are ``(k, 2)``."""
     return 0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
                   - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+
+
+def _min_angle(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Smallest angle (radians) of triangles ``(a, b, c)``; points are ``(k, 3)``."""
+    def angle(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+        e1, e2 = q - p, r - p
+        return np.arctan2(np.linalg.norm(np.cross(e1, e2), axis=1), np.einsum("ij,ij->i", e1, e2))
+
+    return np.minimum(np.minimum(angle(a, b, c), angle(b, c, a)), angle(c, a, b))
+
+
+def _chords_inside(uv: np.ndarray, orient: float, eps: float) -> np.ndarray:
+    """``(n, n)`` bool: the chord between ring nodes i and j lies inside the polygon ``uv``
+    (edges of the polygon count as inside). A chord is inside when it crosses no edge and
+    leaves node i into the polygon's interior angle."""
+    n = uv.shape[0]
+    idx = np.arange(n)
+    ok = np.zeros((n, n), bool)
+    ok[idx, (idx + 1) % n] = ok[(idx + 1) % n, idx] = True
+
+    def cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return (a[..., 0] - o[..., 0]) * (b[..., 1] - o[..., 1]) - (a[..., 1] - o[..., 1]) * (
+            b[..., 0] - o[..., 0])
+
+    ii, jj = np.triu_indices(n, 2)
+    keep = ~((ii == 0) & (jj == n - 1))
+    ii, jj = ii[keep], jj[keep]
+    if ii.size == 0:
+        return ok
+    p, q = uv[ii][:, None], uv[jj][:, None]  # (m, 1, 2)
+    e0, e1 = uv[None, idx], uv[None, (idx + 1) % n]  # (1, n, 2)
+    d1, d2 = cross(p, q, e0), cross(p, q, e1)
+    d3, d4 = cross(e0, e1, p), cross(e0, e1, q)
+    proper = (d1 * d2 < -eps) & (d3 * d4 < -eps)
+    # an edge end on the chord's interior also blocks it
+    touch = ((np.abs(d1) <= eps) & _between(p, q, e0)) | ((np.abs(d2) <= eps) & _between(p, q, e1))
+    shares = (idx[None] == ii[:, None]) | (idx[None] == jj[:, None]) | (
+        (idx[None] + 1) % n == ii[:, None]) | ((idx[None] + 1) % n == jj[:, None])
+    blocked = np.any((proper | touch) & ~shares, axis=1)
+    # leaving node i into the interior: the chord direction lies in the cone at i
+    prev, nxt = uv[(ii - 1) % n], uv[(ii + 1) % n]
+    at = uv[ii]
+    convex = orient * cross(prev, at, nxt) > 0
+    left_next = orient * cross(at, nxt, uv[jj]) > 0  # target left of at->nxt
+    left_prev = orient * cross(prev, at, uv[jj]) > 0  # target left of prev->at
+    in_cone = np.where(convex, left_next & left_prev, left_next | left_prev)
+    good = ~blocked & in_cone
+    ok[ii[good], jj[good]] = ok[jj[good], ii[good]] = True
+    return ok
+
+
+def _between(p: np.ndarray, q: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """x strictly between p and q along the segment p-q (x assumed on its line)."""
+    d = q - p
+    t = np.einsum("...i,...i->...", x - p, d) / np.maximum(np.einsum("...i,...i->...", d, d),
+                                                          1e-300)
+    return (t > 1e-12) & (t < 1 - 1e-12)
 
 
 def _signed_area(ring: np.ndarray) -> np.ndarray:

@@ -269,19 +269,69 @@ def test_triangulate_quad_patch_counts(k):
     assert t.triangulate() == t
 
 
-def test_every_diagonal_is_the_shorter_one():
+def _worst_angle(xyz, tri):
+    p = xyz[list(tri)]
+    out = []
+    for k in range(3):
+        e1, e2 = p[k - 1] - p[k], p[(k + 1) % 3] - p[k]
+        out.append(np.arctan2(np.linalg.norm(np.cross(e1, e2)), e1 @ e2))
+    return min(out)
+
+
+def test_every_quad_diagonal_gives_the_larger_smallest_angle():
     g = quad_patch(8, seed=11, jitter=0.8)
     t = g.triangulate()
     diag = {tuple(sorted(e)) for e in t.edges[t.edge_roles == EDGE_DIAGONAL].tolist()}
     assert len(diag) == 64
-    chose_02 = 0
+    chose_02 = shorter_not_best = 0
     for a, b, c, d in g.faces:
+        w02 = min(_worst_angle(g.xyz, (a, b, c)), _worst_angle(g.xyz, (a, c, d)))
+        w13 = min(_worst_angle(g.xyz, (b, c, d)), _worst_angle(g.xyz, (b, d, a)))
+        want = tuple(sorted((a, c))) if w02 > w13 else tuple(sorted((b, d)))
+        assert want in diag
+        chose_02 += w02 > w13
         l02 = np.linalg.norm(g.xyz[a] - g.xyz[c])
         l13 = np.linalg.norm(g.xyz[b] - g.xyz[d])
-        want = tuple(sorted((a, c))) if l02 < l13 else tuple(sorted((b, d)))
-        assert want in diag
-        chose_02 += l02 < l13
+        shorter_not_best += (l02 < l13) != (w02 > w13)
     assert 0 < chose_02 < 64  # both kinds occur, so the test can tell them apart
+    assert shorter_not_best > 0  # and the rule is not the shortest-diagonal rule
+
+
+def test_triangulated_rhombi_take_the_short_diagonal():
+    # a sheared lattice (rhombi of 70 degrees): the short diagonal is the better split
+    n = 4
+    ij = np.array([(i, j) for j in range(n + 1) for i in range(n + 1)], float)
+    c, s_ = np.cos(np.radians(70)), np.sin(np.radians(70))
+    uv = np.stack([ij[:, 0] + c * ij[:, 1], s_ * ij[:, 1]], axis=1)
+    xyz = np.column_stack([uv, np.zeros(len(uv))])
+    idx = lambda i, j: j * (n + 1) + i  # noqa: E731
+    faces = [(idx(i, j), idx(i + 1, j), idx(i + 1, j + 1), idx(i, j + 1))
+             for j in range(n) for i in range(n)]
+    edges = sorted({tuple(sorted((f[k], f[(k + 1) % 4]))) for f in faces for k in range(4)})
+    g = Grid(xyz=xyz, uv=uv, edges=edges, faces=faces, node_roles=np.zeros(len(uv), np.int8),
+             node_loops=np.full(len(uv), -1), boundary_t=np.full(len(uv), np.nan),
+             edge_roles=np.zeros(len(edges), np.int8), edge_lines=np.zeros(len(edges), int),
+             rod_length=1.0)
+    t = g.triangulate()
+    lengths = t.edge_lengths()[t.edge_roles == EDGE_DIAGONAL]
+    np.testing.assert_allclose(lengths, 2 * np.sin(np.radians(35)), rtol=1e-12)
+
+
+def test_polygon_faces_along_a_straight_loop_leave_no_sliver():
+    # a pentagon cut by a straight loop: nodes 0, 1, 2 lie almost on one line (the loop).
+    # The shortest closing chord 0-2 would make the 179.8 degree sliver (0, 1, 2).
+    uv = np.array([[0.0, 0.0], [1.0, 0.003], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]])
+    xyz = np.column_stack([uv, np.zeros(5)])
+    face = (0, 1, 2, 3, 4)
+    edges = [(k, (k + 1) % 5) for k in range(5)]
+    g = Grid(xyz=xyz, uv=uv, edges=edges, faces=[face], node_roles=np.ones(5, np.int8),
+             node_loops=np.zeros(5, int), boundary_t=np.linspace(0, 0.8, 5),
+             edge_roles=np.full(5, 2, np.int8), edge_lines=np.zeros(5, int), rod_length=1.0)
+    t = g.triangulate()
+    assert len(t.faces) == 3
+    worst = min(_worst_angle(t.xyz, f) for f in t.faces)
+    assert worst > np.radians(25)
+    assert (0, 2) not in {tuple(sorted(e)) for e in t.edges.tolist()}
 
 
 def test_triangulate_tie_broken_by_lowest_node():
@@ -356,14 +406,21 @@ def test_triangulate_clockwise_polygon_keeps_orientation():
     assert abs(areas.sum() - _shoelace(uv)) < 1e-12
 
 
-def test_triangulate_pentagon_prefers_short_diagonal_in_3d():
-    # a convex pentagon whose node 3 is lifted far up: diagonals ending at 3 are long
+def test_triangulate_pentagon_maximises_its_smallest_angle_in_3d():
+    # a convex pentagon whose node 3 is lifted far up: the angles are judged in 3D, and the
+    # chosen split is the best of the pentagon's five (each a fan from one node)
     uv = np.array([[np.cos(a), np.sin(a)] for a in np.linspace(0, 2 * np.pi, 6)[:-1]])
     z = np.array([0, 0, 0, 5.0, 0])
-    t = _polygon_grid(uv, z).triangulate()
-    new = t.edges[t.edge_roles == EDGE_DIAGONAL].tolist()
-    assert all(3 not in e for e in new)
-    assert sorted(map(sorted, new)) == [[0, 2], [2, 4]]
+    g = _polygon_grid(uv, z)
+    t = g.triangulate()
+    got = min(_worst_angle(t.xyz, f) for f in t.faces)
+    fans = [[(k, (k + i) % 5, (k + i + 1) % 5) for i in (1, 2, 3)] for k in range(5)]
+    best = max(min(_worst_angle(g.xyz, f) for f in fan) for fan in fans)
+    assert got == pytest.approx(best, abs=1e-12)
+    flat = _polygon_grid(uv, np.zeros(5)).triangulate()
+    lifted = {tuple(sorted(e)) for e in t.edges[t.edge_roles == EDGE_DIAGONAL].tolist()}
+    level = {tuple(sorted(e)) for e in flat.edges[flat.edge_roles == EDGE_DIAGONAL].tolist()}
+    assert lifted != level  # the lift changes the choice: it is made in 3D, not in uv
 
 
 # ------------------------------------------------------------------ serialisation
