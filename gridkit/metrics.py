@@ -22,6 +22,8 @@ __all__ = [
     "member_chains",
     "turning_sites",
     "diagonal_turning_angles",
+    "line_joints",
+    "diagonal_joints",
     "joint_types",
     "panel_planarity",
     "deviations",
@@ -232,19 +234,35 @@ def turning_sites(grid: Any) -> dict[str, np.ndarray]:
     }
 
 
-def diagonal_turning_angles(grid: Any, max_turn_deg: float = 60.0) -> np.ndarray:
-    """Turning angles (degrees) along the lines formed by the diagonals of a triangular grid.
+def line_joints(grid: Any, roles: tuple[int, ...] = (0, 1)) -> np.ndarray:
+    """The joints of the continuous members of the given edge roles, ``(k, 3)`` node indices.
+
+    Each row ``(before, node, after)`` is a chain-interior node of a member and its two chain
+    neighbours, paired as :func:`turning_angles` pairs them (straightest continuation where a
+    member has more than two edges at a node). ``roles`` defaults to the guide-line members
+    (``EDGE_A``, ``EDGE_B``).
+    """
+    _require_grid(grid)
+    edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
+    edge_roles = np.asarray(grid.edge_roles)
+    edge_a, edge_b, at_node, _, _ = _pairings(grid)
+    keep = np.isin(edge_roles[edge_a], roles)
+    edge_a, edge_b, at_node = edge_a[keep], edge_b[keep], at_node[keep]
+    ends_a, ends_b = edges[edge_a], edges[edge_b]
+    before = np.where(ends_a[:, 0] == at_node, ends_a[:, 1], ends_a[:, 0])
+    after = np.where(ends_b[:, 0] == at_node, ends_b[:, 1], ends_b[:, 0])
+    return np.stack([before, at_node, after], axis=1).reshape(-1, 3)
+
+
+def diagonal_joints(grid: Any, max_turn_deg: float = 60.0) -> np.ndarray:
+    """The joints of the lines formed by the diagonals of a triangular grid, ``(k, 3)``.
 
     The diagonals (``EDGE_DIAGONAL``) are no members of :func:`turning_angles`, yet they are
-    the third family of rods of a triangulated grid, the rods whose kinks the paper's
-    relaxation of triangular grids is said to remove. At each node the diagonal edges are
+    the third family of rods of a triangulated grid. At each node the diagonal edges are
     paired by straightest continuation (repeatedly the pair with the smallest turning angle);
     a pair turning by more than ``max_turn_deg`` is not a continuation (the diagonal
-    direction flips there, or the lines end), and those edges end their lines.
-
-    Returns
-    -------
-    (k,) float, one angle per continuation, in degrees; empty for a grid without diagonals.
+    direction flips there, or the lines end), and those edges end their lines. Each row is
+    ``(before, node, after)``; empty for a grid without diagonals.
     """
     _require_grid(grid)
     if not (0 < max_turn_deg <= 180 and math.isfinite(max_turn_deg)):
@@ -254,14 +272,15 @@ def diagonal_turning_angles(grid: Any, max_turn_deg: float = 60.0) -> np.ndarray
     edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
     diag = edges[np.asarray(grid.edge_roles) == _EDGE_DIAGONAL]
     if diag.shape[0] == 0:
-        return np.zeros(0)
+        return np.zeros((0, 3), np.intp)
     node = np.concatenate([diag[:, 0], diag[:, 1]])
     other = np.concatenate([diag[:, 1], diag[:, 0]])
     order = np.argsort(node, kind="stable")
     node, other = node[order], other[order]
     _, start, count = np.unique(node, return_index=True, return_counts=True)
     s2 = start[count == 2]
-    out = [_turn(xyz, other[s2], node[s2], other[s2 + 1])]
+    joints = [np.stack([other[s2], node[s2], other[s2 + 1]], axis=1)]
+    joints[0] = joints[0][_turn(xyz, *joints[0].T) <= max_turn_deg]
     for s, c in zip(start[count > 2], count[count > 2], strict=True):
         ends = other[s : s + c].tolist()
         centre = int(node[s])
@@ -272,11 +291,25 @@ def diagonal_turning_angles(grid: Any, max_turn_deg: float = 60.0) -> np.ndarray
             best = int(np.argmin(turn))
             if turn[best] > max_turn_deg:
                 break
-            out.append(turn[best : best + 1])
+            joints.append(np.array([[ends_arr[a_idx[best]], centre, ends_arr[b_idx[best]]]]))
             for i in sorted((a_idx[best], b_idx[best]), reverse=True):
                 ends.pop(i)
-    angles = np.concatenate(out)
-    return angles[angles <= max_turn_deg]
+    return np.concatenate(joints).astype(np.intp)
+
+
+def diagonal_turning_angles(grid: Any, max_turn_deg: float = 60.0) -> np.ndarray:
+    """Turning angles (degrees) along the lines formed by the diagonals of a triangular grid.
+
+    One angle per joint of :func:`diagonal_joints` (same pairing rule and ``max_turn_deg``),
+    the third family of rods of a triangulated grid, the rods whose kinks the paper's
+    relaxation of triangular grids is said to remove.
+
+    Returns
+    -------
+    (k,) float, one angle per continuation, in degrees; empty for a grid without diagonals.
+    """
+    joints = diagonal_joints(grid, max_turn_deg)
+    return _turn(np.asarray(grid.xyz, float), *joints.T) if joints.size else np.zeros(0)
 
 
 def member_chains(grid: Any) -> list[np.ndarray]:
