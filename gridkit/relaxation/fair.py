@@ -1,0 +1,887 @@
+"""Fair relaxation: a converged energy minimisation in the surface's own parameters.
+
+The grid's nodes move in the coordinates that keep them where they belong: every free interior
+node in the surface parameters ``(u, v)``, every free boundary node along its trimming loop by
+the loop parameter ``t``; corners (and the nodes in ``Grid.fixed``) stay. A state is therefore
+always exactly on the surface and on its loops, and the pulls of eqs 14-15 have nothing to do.
+
+The energy is a sum of squared, dimensionless residuals (lengths in units of the rod length l)::
+
+    E = sum_members     w_m^2 ((L_m - l) / l)^2                          length (eq 12's springs)
+      + sum_line_joints w_f^2 |P_n (d_out - d_in)|^2                     fairness
+      + sum_free_nodes  w_a^2 |x - x_0|^2 / l^2                          anchor
+      + sum_corners     w_b^2 max(0, theta_s / theta - 1)^2              angle barrier
+      + sum_members     w_b^2 max(0, s_l l / L - 1)^2                    length barrier
+      + sum_face_pairs  w_b^2 max(0, s_d l / D - 1)^2                    spacing barrier
+
+* **length**: every member towards the rod length l (the paper's slack length of eq 12), with a
+  weight per kind of member (:class:`FairParams`): members along the guide-lines, the cut pieces
+  where a line meets a loop, the loop members themselves, the diagonals of triangular grids.
+* **fairness**: at every joint of a continuous member (consecutive members of one a/b line, and of
+  one line of diagonals), the difference of the unit directions of the member leaving and the
+  member entering the joint (the second difference of the line, normalised by the member lengths),
+  projected onto the surface's tangent plane at the joint by ``P_n = I - n n^T``. Its length is
+  ``2 sin(turn / 2)`` for an in-surface turn, so the term penalises kinks (the turning angle of
+  the fluidity measure) and not the surface's own curvature, which no node can remove.
+* **anchor**: a weak pull of every free node towards its input position, so that the grid keeps
+  the layout the guide-lines gave it and the problem has no flat directions.
+* **barriers**: an inverse barrier that is zero above a soft limit and grows without bound as a
+  face corner angle, a member length or the distance of two nodes of one face goes to zero, so
+  that the minimum lies well inside the valid set.
+
+The solver is Levenberg-Marquardt on the sparse Jacobian (Nielsen's damping update, Marquardt
+scaling), each step solved by preconditioned conjugate gradients on the damped normal equations.
+A trial step is accepted only if it lowers the energy and leaves the grid valid (the guard): no
+guarded face corner flips in uv, no corner angle falls under ``min_angle_deg``, no member under
+``min_length`` l, no two nodes of a face closer than ``min_node_distance`` l (each limit, where
+the input grid already lies below it, is its input value instead), every interior node in the
+trimmed domain, every face with a reflex corner simple. The run stops when the scaled gradient
+(the largest cosine between the residual vector and a Jacobian column), the step or the relative
+energy decrease falls under its tolerance; :class:`FairReport` says which, after how many
+iterations, and gives every energy term before and after.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields, replace
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from gridkit.errors import RelaxError
+from gridkit.metrics import diagonal_joints, line_joints
+
+if TYPE_CHECKING:
+    from gridkit.grid import Grid
+    from gridkit.trim import TrimmedSurface
+
+__all__ = ["FairParams", "FairReport", "relax_fair", "ENERGY_TERMS"]
+
+# roles (the Grid contract, gridkit.grid)
+_NODE_INTERIOR = 0
+_NODE_CORNER = 2
+_EDGE_A, _EDGE_B, _EDGE_BOUNDARY, _EDGE_DIAGONAL = 0, 1, 2, 3
+
+#: the energy terms, in the order of the residual vector
+ENERGY_TERMS = ("length", "fairness", "anchor", "angle_barrier", "length_barrier",
+                "spacing_barrier")
+
+# diagonals continue one another across a node when they turn by at most this much
+_DIAGONAL_MAX_TURN_DEG = 60.0
+# face corners that turn less than this (sine of the turn, 15 degrees) in the input, nearly
+# straight corners where a loop member meets a cut piece that runs almost along the loop, are
+# not held to their turn: they may become slightly reflex, as long as their face stays simple
+_GUARD_MIN_SINE = math.sin(math.radians(15.0))
+# a barrier's floor lies this fraction below an input value that is already under its hard limit
+_FLOOR_MARGIN = 0.1
+# the inexact steps: conjugate-gradient relative residual and iteration cap
+_CG_RTOL = (1e-4, 1e-2)  # the forcing term's bounds (Eisenstat-Walker, choice 2)
+_CG_MAXITER = 2000
+# a step that breaks the guard or does not lower the energy is halved this many times before
+# the damping is raised
+_BACKTRACKS = 3
+# give up on a step when the damping grows beyond this factor of the Hessian diagonal
+_MU_MAX = 1e12
+
+MAX_ITERATIONS = 1_000_000
+
+# the per-step records of FairReport.history
+_HISTORY = ("energy", "max_step", "gradient", "damping", "cg_iterations")
+
+
+@dataclass(frozen=True)
+class FairParams:
+    """Weights, limits and stopping rule of the fair relaxation (see the module docstring).
+
+    Parameters
+    ----------
+    length_weight : float >= 0
+        Weight of the members along the guide-lines (roles a/b) in the length term.
+    cut_weight : float >= 0
+        Weight of the cut pieces: members along a guide-line or diagonals with an end on a loop.
+        Their rest length is l like every member's: measured on the case studies, the rest
+        length l with the same weight as the lines gave lower delta at equal fluency than the
+        cut pieces' input lengths (which leave every short piece short) or a larger weight
+        (which kinks the lines next to the loops).
+    loop_weight : float >= 0
+        Weight of the loop members (role boundary), rest length l. Their input lengths are set
+        by where the lines meet the loop (0.3 l to 1.7 l); pulling them to l slides the boundary
+        nodes along the loops, which fairness then spreads into smooth bends.
+    diagonal_weight : float >= 0
+        Weight of the diagonals of triangular grids, rest length l.
+    fairness_weight : float >= 0
+        Weight of the fairness term along the a/b lines: the designer's trade-off between even
+        lengths (low) and fluent lines (high). ``0`` gives pure length relaxation.
+    diagonal_fairness_weight : float >= 0
+        Weight of the fairness term along the lines of diagonals of triangular grids.
+    anchor_weight : float >= 0
+        Weight of the pull towards the input positions.
+    barrier_weight : float > 0
+        Weight of the three barriers.
+    soft_angle_deg, min_angle_deg : float, degrees, 0 < min_angle_deg < soft_angle_deg < 90
+        The angle barrier starts at ``soft_angle_deg``; no face corner may go below
+        ``min_angle_deg`` (or its input angle, if smaller).
+    soft_length, min_length : float, fractions of l, 0 < min_length < soft_length <= 1
+        The same for member lengths.
+    soft_node_distance, min_node_distance : float, fractions of l, 0 < min < soft <= 1
+        The same for the distance between two nodes of one face that are not joined by a member.
+    iterations : int, 1 <= iterations <= 1 million
+        Iteration budget (accepted or rejected Levenberg-Marquardt steps).
+    gtol : float >= 0
+        Stop when every ``|J_i^T r| / (|J_i| |r|) < gtol`` (the scaled gradient).
+    xtol : float >= 0
+        Stop when an accepted step moves no node by more than ``xtol * l``.
+    ftol : float >= 0
+        Stop when an accepted step lowers the energy by less than ``ftol`` times the energy.
+    fix_corners : bool
+        Keep the corner nodes fixed (their loops turn there). ``False`` lets them slide along
+        their loops like other boundary nodes. Nodes marked in ``grid.fixed`` always stay.
+    """
+
+    length_weight: float = 1.0
+    cut_weight: float = 1.0
+    loop_weight: float = 1.0
+    diagonal_weight: float = 1.0
+    fairness_weight: float = 2.5
+    diagonal_fairness_weight: float = 1.5
+    anchor_weight: float = 0.02
+    barrier_weight: float = 1.0
+    soft_angle_deg: float = 20.0
+    min_angle_deg: float = 10.0
+    soft_length: float = 0.6
+    min_length: float = 0.5
+    soft_node_distance: float = 0.45
+    min_node_distance: float = 0.3
+    iterations: int = 200
+    gtol: float = 1e-5
+    xtol: float = 1e-4
+    ftol: float = 1e-7
+    fix_corners: bool = True
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "fix_corners":
+                if not isinstance(value, (bool, np.bool_)):
+                    raise RelaxError(f"FairParams.fix_corners must be True or False, got "
+                                     f"{value!r}")
+                object.__setattr__(self, f.name, bool(value))
+                continue
+            if f.name == "iterations":
+                if (isinstance(value, bool) or not isinstance(value, (int, np.integer))
+                        or not 1 <= value <= MAX_ITERATIONS):
+                    raise RelaxError(f"FairParams.iterations must be an integer in "
+                                     f"[1, {MAX_ITERATIONS}], got {value!r}")
+                object.__setattr__(self, f.name, int(value))
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or \
+                    not math.isfinite(float(value)) or float(value) < 0:
+                raise RelaxError(f"FairParams.{f.name} must be a finite number >= 0, got "
+                                 f"{value!r}")
+            object.__setattr__(self, f.name, float(value))
+        if self.barrier_weight <= 0:
+            raise RelaxError(f"FairParams.barrier_weight must be > 0, got {self.barrier_weight!r}")
+        for soft, hard, top, unit in (("soft_angle_deg", "min_angle_deg", 90.0, "degrees"),
+                                      ("soft_length", "min_length", 1.0, "of l"),
+                                      ("soft_node_distance", "min_node_distance", 1.0, "of l")):
+            s, h = getattr(self, soft), getattr(self, hard)
+            if not 0 < h < s <= top:
+                raise RelaxError(f"FairParams needs 0 < {hard} < {soft} <= {top:g} ({unit}), "
+                                 f"got {hard}={h!r}, {soft}={s!r}")
+
+    def replace(self, **overrides: Any) -> FairParams:
+        """A copy with some parameters changed (unknown names raise RelaxError)."""
+        names = {f.name for f in fields(self)}
+        unknown = sorted(set(overrides) - names)
+        if unknown:
+            raise RelaxError(f"unknown fair relaxation parameter(s) {', '.join(unknown)}; "
+                             f"valid: {', '.join(sorted(names))}")
+        return replace(self, **overrides)
+
+
+@dataclass(frozen=True)
+class FairReport:
+    """How a fair relaxation ran.
+
+    Attributes
+    ----------
+    converged : bool
+        A stopping rule (gradient, step or energy decrease) was met within the budget.
+    iterations : int
+        Levenberg-Marquardt iterations used (accepted and rejected steps).
+    message : str
+        One line: which rule stopped the run.
+    energy_before, energy_after : dict of str -> float
+        Every energy term (:data:`ENERGY_TERMS`, dimensionless) of the input and of the result.
+    history : dict of str -> (k,) float arrays
+        Per accepted step: ``energy``, ``max_step`` (largest node move, m), ``gradient`` (the
+        scaled gradient before the step), ``damping`` (the Levenberg-Marquardt factor),
+        ``cg_iterations`` (conjugate-gradient iterations of the step).
+    params : FairParams
+    """
+
+    converged: bool
+    iterations: int
+    message: str
+    energy_before: dict[str, float]
+    energy_after: dict[str, float]
+    history: dict[str, np.ndarray] = field(repr=False)
+    params: FairParams
+
+    def __post_init__(self) -> None:
+        for value in self.history.values():
+            value.setflags(write=False)
+
+
+# ------------------------------------------------------------------------------ topology
+def _corners(faces: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every face corner as (prev, node, next, face, size), flat arrays."""
+    faces = [f for f in faces if len(f) >= 3]
+    if not faces:
+        empty = np.zeros(0, np.intp)
+        return empty, empty, empty, empty, empty
+    sizes = np.fromiter((len(f) for f in faces), np.intp, len(faces))
+    node = np.concatenate([np.asarray(f, np.intp) for f in faces])
+    face = np.repeat(np.arange(sizes.size), sizes)
+    start = np.concatenate([[0], np.cumsum(sizes)[:-1]])[face]
+    local = np.arange(node.size) - start
+    size = sizes[face]
+    prev = node[start + (local - 1) % size]
+    nxt = node[start + (local + 1) % size]
+    return prev, node, nxt, face, size
+
+
+def _face_pairs(faces: Any, edges: np.ndarray) -> np.ndarray:
+    """Pairs ``(k, 2)`` of nodes of one face that no member joins (quad diagonals, ...)."""
+    pairs = []
+    for f in faces:
+        k = len(f)
+        if k < 4:
+            continue
+        for a in range(k):
+            for b in range(a + 2, k if a else k - 1):
+                pairs.append((f[a], f[b]))
+    if not pairs:
+        return np.zeros((0, 2), np.intp)
+    arr = np.unique(np.sort(np.asarray(pairs, np.intp), axis=1), axis=0)
+    if edges.size:
+        n = int(max(arr.max(), edges.max())) + 1
+        key_e = np.sort(edges, axis=1) @ np.array([n, 1])
+        arr = arr[~np.isin(arr @ np.array([n, 1]), key_e)]
+    return arr
+
+
+def _floor(hard: float, start: np.ndarray) -> np.ndarray:
+    """Where a barrier becomes infinite: the hard limit, or ``_FLOOR_MARGIN`` below the input
+    value where the input already lies under (or at) the hard limit."""
+    return np.minimum(hard, (1.0 - _FLOOR_MARGIN) * start)
+
+
+def _band(value: np.ndarray, floor: np.ndarray, soft: float, weight: float
+          ) -> tuple[np.ndarray, np.ndarray]:
+    """The inverse barrier ``w ((s - f) / (v - f) - 1)`` (zero at the soft limit s, infinite at
+    the floor f) and its derivative in v, for values in (f, s)."""
+    gap = value - floor
+    r = weight * ((soft - floor) / gap - 1.0)
+    return r, -weight * (soft - floor) / gap**2
+
+
+def _turn_uv(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Signed turn ``(b - a) x (c - b)`` of uv corners a -> b -> c, each ``(k, 2)``."""
+    return (b[:, 0] - a[:, 0]) * (c[:, 1] - b[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - b[:, 0])
+
+
+def _angles(x: np.ndarray, prev: np.ndarray, node: np.ndarray, nxt: np.ndarray) -> np.ndarray:
+    """Angles (radians) at ``node`` of the corners ``prev - node - next``."""
+    e1 = x[prev] - x[node]
+    e2 = x[nxt] - x[node]
+    cx = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
+    cy = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
+    cz = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    return np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), np.einsum("ij,ij->i", e1, e2))
+
+
+class _Problem:
+    """Everything about one relaxation that does not change while nodes move."""
+
+    def __init__(self, grid: Grid, trimmed: TrimmedSurface, params: FairParams) -> None:
+        self.params = params
+        self.surface = trimmed.surface
+        self.loops = tuple(trimmed.loops)
+        self.trimmed = trimmed
+        l = float(grid.rod_length)
+        self.l = l
+        n = grid.n_nodes
+        self.n = n
+        roles = np.asarray(grid.node_roles)
+        loops_of = np.asarray(grid.node_loops, np.intp)
+        fixed = np.asarray(grid.fixed, bool).copy()
+        if params.fix_corners:
+            fixed |= roles == _NODE_CORNER
+        self.x0 = np.asarray(grid.xyz, float).copy()
+        self.uv0 = np.asarray(grid.uv, float).copy()
+        self.t0 = np.asarray(grid.boundary_t, float).copy()
+        boundary = roles != _NODE_INTERIOR
+        self.interior = np.flatnonzero(~boundary & ~fixed)
+        self.bnodes = np.flatnonzero(boundary & ~fixed)
+        self.bloop = loops_of[self.bnodes]
+        bad = (self.bloop < 0) | (self.bloop >= len(self.loops))
+        if bad.any():
+            i = int(self.bnodes[np.flatnonzero(bad)[0]])
+            raise RelaxError(f"boundary node {i} has loop {int(loops_of[i])}; valid loops are "
+                             f"0..{len(self.loops) - 1}")
+        self.loop_groups = [(k, np.flatnonzero(self.bloop == k)) for k in np.unique(self.bloop)]
+        for k, sel in self.loop_groups:  # a boundary node without a parameter: find it
+            missing = ~np.isfinite(self.t0[self.bnodes[sel]])
+            if missing.any():
+                nodes = self.bnodes[sel][missing]
+                self.t0[nodes] = self.loops[k].closest_points(self.uv0[nodes])[0]
+        self.movable = np.concatenate([self.interior, self.bnodes])
+        ni, nb = self.interior.size, self.bnodes.size
+        self.n_int, self.nvar = ni, 2 * ni + nb
+        # variable layout per node: interior -> columns (2a, 2a + 1); boundary -> 2 ni + b
+        self.node_col = np.full(n, -1, np.intp)
+        self.node_col[self.interior] = 2 * np.arange(ni)
+        self.node_col[self.bnodes] = 2 * ni + np.arange(nb)
+        self.node_kind = np.zeros(n, np.int8)  # 0 fixed, 1 interior, 2 boundary
+        self.node_kind[self.interior] = 1
+        self.node_kind[self.bnodes] = 2
+
+        edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
+        edge_roles = np.asarray(grid.edge_roles)
+        self.ei, self.ej = edges[:, 0], edges[:, 1]
+        cut = (edge_roles != _EDGE_BOUNDARY) & (boundary[self.ei] | boundary[self.ej])
+        w = np.full(edges.shape[0], params.length_weight)
+        w[edge_roles == _EDGE_DIAGONAL] = params.diagonal_weight
+        w[cut] = params.cut_weight
+        w[edge_roles == _EDGE_BOUNDARY] = params.loop_weight
+        self.w_length = w
+        length0 = np.linalg.norm(self.x0[self.ej] - self.x0[self.ei], axis=1)
+
+        line = line_joints(grid, (_EDGE_A, _EDGE_B))
+        diag = diagonal_joints(grid, _DIAGONAL_MAX_TURN_DEG)
+        self.joints = np.concatenate([line, diag]).reshape(-1, 3)
+        self.w_fair = np.concatenate([np.full(line.shape[0], params.fairness_weight),
+                                      np.full(diag.shape[0], params.diagonal_fairness_weight)])
+        keep = self.w_fair > 0
+        self.joints, self.w_fair = self.joints[keep], self.w_fair[keep]
+        self.n0 = self.surface.normals(self.uv0) if n else np.zeros((0, 3))
+
+        prev, node, nxt, face, size = _corners(grid.faces)
+        self.cprev, self.cnode, self.cnext = prev, node, nxt
+        uv = self.uv0
+        if node.size:
+            shoelace = np.bincount(face, uv[node, 0] * uv[nxt, 1] - uv[nxt, 0] * uv[node, 1])
+            orient = np.sign(shoelace)[face]
+            turn = _turn_uv(uv[prev], uv[node], uv[nxt])
+            scale = (np.linalg.norm(uv[node] - uv[prev], axis=1)
+                     * np.linalg.norm(uv[nxt] - uv[node], axis=1))
+            guarded = turn * orient > _GUARD_MIN_SINE * scale
+        else:
+            orient = turn = np.zeros(0)
+            guarded = np.zeros(0, bool)
+        self.guard = np.flatnonzero(guarded)
+        self.guard_sign = orient[guarded]
+        self.corner_face = face
+        self.face_sign = np.sign(shoelace) if node.size else np.zeros(0)
+        loose = np.unique(face[~guarded])
+        self.loose_faces = [tuple(grid.faces[i]) for i in loose.tolist()] if loose.size else []
+        angle0 = _angles(self.x0, prev, node, nxt)
+        # a corner of three nodes of one loop (a triangle cut off by the loop) has the angles
+        # the loop gives it; moving the nodes along the loop cannot open it, so it is only held
+        # to not getting worse (the guard), with no barrier pushing the rest of the grid
+        same_loop = ((loops_of[prev] >= 0) & (loops_of[prev] == loops_of[node])
+                     & (loops_of[node] == loops_of[nxt])) if node.size else np.zeros(0, bool)
+        self.low_corners = np.flatnonzero(~same_loop)
+        self.reflex_floor = _floor(math.radians(params.min_angle_deg), np.pi - angle0)
+        # the barriers' floors: the hard limit, or below the input value where it is lower
+        self.angle_soft = math.radians(params.soft_angle_deg)
+        self.angle_floor = _floor(math.radians(params.min_angle_deg), angle0)
+        self.length_soft = params.soft_length * l
+        self.length_floor = _floor(params.min_length * l, length0)
+        self.pairs = _face_pairs(grid.faces, edges)
+        d0 = np.linalg.norm(self.x0[self.pairs[:, 1]] - self.x0[self.pairs[:, 0]], axis=1)
+        self.pair_soft = params.soft_node_distance * l
+        self.pair_floor = _floor(params.min_node_distance * l, d0)
+        # fairness projects on the tangent plane at the joint's input position: a fixed
+        # projection keeps the energy an exact sum of squares (its Jacobian exact)
+        self.joint_normal = self.n0[self.joints[:, 1]]
+        self._pattern()
+
+    # ------------------------------------------------------------------ state
+    def start(self) -> np.ndarray:
+        return np.concatenate([self.uv0[self.interior].ravel(), self.t0[self.bnodes]])
+
+    def wrap(self, q: np.ndarray) -> np.ndarray:
+        """Loop parameters brought back into their (closed) loops' domains."""
+        q = q.copy()
+        tb = q[2 * self.n_int:]
+        for k, sel in self.loop_groups:
+            t0, t1 = self.loops[k].domain
+            tb[sel] = t0 + np.mod(tb[sel] - t0, t1 - t0)
+        (u0, u1), (v0, v1) = self.surface.domain
+        q[0:2 * self.n_int:2] = np.clip(q[0:2 * self.n_int:2], u0, u1)
+        q[1:2 * self.n_int:2] = np.clip(q[1:2 * self.n_int:2], v0, v1)
+        return q
+
+    def state(self, q: np.ndarray) -> _State:
+        ni = self.n_int
+        uv = self.uv0.copy()
+        uv[self.interior] = q[:2 * ni].reshape(-1, 2)
+        t = self.t0.copy()
+        tb = q[2 * ni:]
+        t[self.bnodes] = tb
+        dc = np.zeros((self.bnodes.size, 2))
+        for k, sel in self.loop_groups:
+            d = self.loops[k].derivatives(tb[sel], 1)
+            uv[self.bnodes[sel]] = d[:, 0]
+            dc[sel] = d[:, 1]
+        x = self.x0.copy()
+        normal = self.n0.copy()
+        tangent = np.zeros((self.n, 2, 3))
+        mov = self.movable
+        if mov.size:
+            d = self.surface.derivatives(uv[mov], 1)
+            x[mov] = d[:, 0, 0]
+            su, sv = d[:, 1, 0], d[:, 0, 1]
+            nrm = np.cross(su, sv)
+            length = np.linalg.norm(nrm, axis=1)
+            ok = length > 0
+            normal[mov[ok]] = nrm[ok] / length[ok, None]
+            tangent[self.interior, 0] = su[:ni]
+            tangent[self.interior, 1] = sv[:ni]
+            tangent[self.bnodes, 0] = su[ni:] * dc[:, :1] + sv[ni:] * dc[:, 1:]
+        return _State(q=q, x=x, uv=uv, t=t, normal=normal, tangent=tangent)
+
+    # ------------------------------------------------------------------ residuals
+    def _pattern(self) -> None:
+        """The fixed sparsity of the smooth blocks (length, fairness, anchor) of the Jacobian.
+
+        Every residual row of these blocks depends on the positions of a fixed set of nodes
+        (its *slots*); through the chain rule a slot gives two columns (u, v) for an interior
+        node, one (t) for a boundary node and none for a fixed node. The CSR pattern is built
+        once; each iteration only computes the values, in the order of ``self.slot_node``.
+        """
+        a, b, c = self.joints.T
+        mov = self.movable if self.params.anchor_weight > 0 else np.zeros(0, np.intp)
+        m, k, nm = self.ei.size, a.size, mov.size
+        self.n_smooth = m + 3 * k + 3 * nm
+        rows_f = m + 3 * np.arange(k)[:, None] + np.arange(3)  # (k, 3)
+        rows_a = m + 3 * k + 3 * np.arange(nm)[:, None] + np.arange(3)  # (nm, 3)
+        slot_row = [np.arange(m), np.arange(m)]
+        slot_node = [self.ej, self.ei]
+        for node in (a, b, c):
+            slot_row.append(rows_f.ravel())
+            slot_node.append(np.repeat(node, 3))
+        slot_row.append(rows_a.ravel())
+        slot_node.append(np.repeat(mov, 3))
+        self.anchor_nodes = mov
+        row = np.concatenate(slot_row)
+        node = np.concatenate(slot_node)
+        self.slot_node = node
+        kind = self.node_kind[node]
+        col = self.node_col[node]
+        self.slot_interior = np.flatnonzero(kind == 1)
+        self.slot_boundary = np.flatnonzero(kind == 2)
+        si, sb = self.slot_interior, self.slot_boundary
+        coo_row = np.concatenate([row[si], row[si], row[sb]])
+        coo_col = np.concatenate([col[si], col[si] + 1, col[sb]])
+        order = np.arange(coo_row.size, dtype=float)
+        pattern = sp.csr_matrix((order + 1.0, (coo_row, coo_col)),
+                                shape=(self.n_smooth, self.nvar))
+        pattern.sort_indices()
+        self.csr_indices = pattern.indices.copy()
+        self.csr_indptr = pattern.indptr.copy()
+        self.csr_perm = (pattern.data - 1.0).astype(np.intp)
+
+    def residuals(self, s: _State, jacobian: bool
+                  ) -> tuple[np.ndarray, sp.csr_matrix | None, dict[str, float]]:
+        """The residual vector, its Jacobian in the variables q (if asked) and the terms."""
+        p, l, x = self.params, self.l, s.x
+        terms: dict[str, float] = {}
+        tangent = s.tangent
+        vals_u: list[np.ndarray] = []  # smooth blocks: d r / d(u or t), d r / d v per slot,
+        vals_v: list[np.ndarray] = []  # in the slot order of _pattern
+
+        # length (eq 12's springs, slack length l)
+        d = x[self.ej] - x[self.ei]
+        length = np.sqrt(np.einsum("ij,ij->i", d, d))
+        unit = d / np.where(length > 0, length, 1.0)[:, None]
+        r_length = self.w_length * (length - l) / l
+        terms["length"] = _dot(r_length, r_length)
+        if jacobian:
+            g = (self.w_length / l)[:, None] * unit
+            for node, sign in ((self.ej, 1.0), (self.ei, -1.0)):
+                vals_u.append(sign * np.einsum("ij,ij->i", g, tangent[node, 0]))
+                vals_v.append(sign * np.einsum("ij,ij->i", g, tangent[node, 1]))
+
+        # fairness: projected difference of unit directions at every line joint
+        a, b, c = self.joints.T
+        if a.size:
+            e1, e2 = x[b] - x[a], x[c] - x[b]
+            n1, n2 = np.sqrt(np.einsum("ij,ij->i", e1, e1)), np.sqrt(np.einsum("ij,ij->i", e2, e2))
+            d1, d2 = e1 / n1[:, None], e2 / n2[:, None]
+            nrm = self.joint_normal
+            wf = self.w_fair
+            diff = d2 - d1
+            r_fair = (wf[:, None] * (diff - nrm * np.einsum("ij,ij->i", nrm, diff)[:, None]))
+            r_fair = r_fair.ravel()
+            if jacobian:
+                # d r / d x_a = wf P (I - d1 d1^T) / |e1|, d r / d x_c = wf P (I - d2 d2^T) / |e2|,
+                # d r / d x_b = -(both); applied to each node's tangent vectors
+                nd1 = np.einsum("ij,ij->i", nrm, d1)
+                nd2 = np.einsum("ij,ij->i", nrm, d2)
+
+                def apply(t: np.ndarray, dd: np.ndarray, nd: np.ndarray, scale: np.ndarray
+                          ) -> np.ndarray:
+                    dt = np.einsum("ij,ij->i", dd, t)
+                    nt = np.einsum("ij,ij->i", nrm, t)
+                    return scale[:, None] * (t - dd * dt[:, None]
+                                             + nrm * (nd * dt - nt)[:, None])
+
+                s1, s2 = wf / n1, wf / n2
+                for col, out in ((0, vals_u), (1, vals_v)):
+                    ta, tb, tc = tangent[a, col], tangent[b, col], tangent[c, col]
+                    out.append(apply(ta, d1, nd1, s1).ravel())
+                    out.append((-(apply(tb, d1, nd1, s1) + apply(tb, d2, nd2, s2))).ravel())
+                    out.append(apply(tc, d2, nd2, s2).ravel())
+        else:
+            r_fair = np.zeros(0)
+        terms["fairness"] = _dot(r_fair, r_fair)
+
+        # anchor
+        mov = self.anchor_nodes
+        if mov.size:
+            wa = p.anchor_weight / l
+            r_anchor = (wa * (x[mov] - self.x0[mov])).ravel()
+            if jacobian:
+                vals_u.append((wa * tangent[mov, 0]).ravel())
+                vals_v.append((wa * tangent[mov, 1]).ravel())
+        else:
+            r_anchor = np.zeros(0)
+        terms["anchor"] = _dot(r_anchor, r_anchor)
+
+        # the barriers: (residual, [(node, d r / d x_node (k, 3)), ...]) per block
+        barrier_r: list[np.ndarray] = []
+        barrier_entries: list[list[tuple[np.ndarray, np.ndarray]]] = []
+        wb = p.barrier_weight
+        # angles: away from 0 (every corner but those of three nodes of one loop) and away
+        # from 180 degrees (the guarded corners, which must not turn reflex)
+        prev, node, nxt = self.cprev, self.cnode, self.cnext
+        if node.size:
+            theta = _angles(x, prev, node, nxt)
+            low = self.low_corners[theta[self.low_corners] < self.angle_soft]
+            high = self.guard[np.pi - theta[self.guard] < self.angle_soft]
+            act = np.concatenate([low, high])
+        else:
+            act = np.zeros(0, np.intp)
+        if act.size:
+            sign = np.concatenate([np.ones(low.size), -np.ones(high.size)])
+            value = np.concatenate([theta[low], np.pi - theta[high]])
+            floor = np.concatenate([self.angle_floor[low], self.reflex_floor[high]])
+            r, dr = _band(value, floor, self.angle_soft, wb)
+            entries = []
+            if jacobian:
+                th = theta[act]
+                e1 = x[prev[act]] - x[node[act]]
+                e2 = x[nxt[act]] - x[node[act]]
+                n1, n2 = np.linalg.norm(e1, axis=1), np.linalg.norm(e2, axis=1)
+                u1, u2 = e1 / n1[:, None], e2 / n2[:, None]
+                cos, sin = np.cos(th)[:, None], np.sin(th)[:, None]
+                dth = (dr * sign)[:, None]
+                ga = dth * (-(u2 - cos * u1) / (n1[:, None] * sin))
+                gc = dth * (-(u1 - cos * u2) / (n2[:, None] * sin))
+                entries = [(prev[act], ga), (node[act], -(ga + gc)), (nxt[act], gc)]
+            barrier_r.append(r)
+            barrier_entries.append(entries)
+            terms["angle_barrier"] = _dot(r, r)
+        else:
+            terms["angle_barrier"] = 0.0
+        # member lengths
+        act = np.flatnonzero(length < self.length_soft)
+        if act.size:
+            r, dr = _band(length[act], self.length_floor[act], self.length_soft, wb)
+            g = dr[:, None] * unit[act]
+            barrier_r.append(r)
+            barrier_entries.append([(self.ej[act], g), (self.ei[act], -g)] if jacobian else [])
+            terms["length_barrier"] = _dot(r, r)
+        else:
+            terms["length_barrier"] = 0.0
+        # node pairs of a face that no member joins
+        if self.pairs.size:
+            pi, pj = self.pairs[:, 0], self.pairs[:, 1]
+            dp = x[pj] - x[pi]
+            dist = np.linalg.norm(dp, axis=1)
+            act = np.flatnonzero(dist < self.pair_soft)
+        else:
+            act = np.zeros(0, np.intp)
+        if act.size:
+            r, dr = _band(dist[act], self.pair_floor[act], self.pair_soft, wb)
+            g = dr[:, None] * (dp[act] / dist[act, None])
+            barrier_r.append(r)
+            barrier_entries.append([(pj[act], g), (pi[act], -g)] if jacobian else [])
+            terms["spacing_barrier"] = _dot(r, r)
+        else:
+            terms["spacing_barrier"] = 0.0
+
+        r = np.concatenate([r_length, r_fair, r_anchor, *barrier_r])
+        if not jacobian:
+            return r, None, terms
+        # smooth blocks through the fixed pattern
+        vu = np.concatenate(vals_u) if vals_u else np.zeros(0)
+        vv = np.concatenate(vals_v) if vals_v else np.zeros(0)
+        si, sb = self.slot_interior, self.slot_boundary
+        values = np.concatenate([vu[si], vv[si], vu[sb]])
+        smooth = sp.csr_matrix((values[self.csr_perm], self.csr_indices, self.csr_indptr),
+                               shape=(self.n_smooth, self.nvar))
+        if not barrier_r:
+            return r, smooth, terms
+        # barrier rows, few: assembled as they come
+        rows, cols, vals = [], [], []
+        base = 0
+        for rb, entries in zip(barrier_r, barrier_entries, strict=True):
+            idx = base + np.arange(rb.size)
+            for nodes, g in entries:
+                kind = self.node_kind[nodes]
+                col = self.node_col[nodes]
+                tn = tangent[nodes]
+                inner, outer = kind == 1, kind == 2
+                rows += [idx[inner], idx[inner], idx[outer]]
+                cols += [col[inner], col[inner] + 1, col[outer]]
+                vals += [np.einsum("ij,ij->i", g[inner], tn[inner, 0]),
+                         np.einsum("ij,ij->i", g[inner], tn[inner, 1]),
+                         np.einsum("ij,ij->i", g[outer], tn[outer, 0])]
+            base += rb.size
+        barrier = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows),
+                                                        np.concatenate(cols))),
+                                shape=(base, self.nvar))
+        return r, sp.vstack([smooth, barrier], format="csr"), terms
+
+    # ------------------------------------------------------------------ the guard
+    def violation(self, s: _State) -> str | None:
+        """What makes a state invalid, or None."""
+        uv, x = s.uv, s.x
+        g = self.guard
+        if g.size:
+            turn = _turn_uv(uv[self.cprev[g]], uv[self.cnode[g]], uv[self.cnext[g]])
+            if np.any(turn * self.guard_sign <= 0):
+                return "a face would fold"
+        if self.cnode.size:
+            node, nxt = self.cnode, self.cnext
+            area = np.bincount(self.corner_face,
+                               uv[node, 0] * uv[nxt, 1] - uv[nxt, 0] * uv[node, 1])
+            if np.any(area * self.face_sign <= 0):
+                return "a face would turn over"
+        if self.cnode.size:
+            theta = _angles(x, self.cprev, self.cnode, self.cnext)
+            if np.any(theta <= self.angle_floor):
+                return "a face corner would fall under the minimum angle"
+            if np.any(np.pi - theta[self.guard] <= self.reflex_floor[self.guard]):
+                return "a face corner would open to nearly 180 degrees"
+        length = np.linalg.norm(x[self.ej] - x[self.ei], axis=1)
+        if np.any(length <= self.length_floor):
+            return "a member would fall under the minimum length"
+        if self.pairs.size:
+            dist = np.linalg.norm(x[self.pairs[:, 1]] - x[self.pairs[:, 0]], axis=1)
+            if np.any(dist <= self.pair_floor):
+                return "two nodes of a face would come too close"
+        if self.interior.size and not np.all(self.trimmed.contains(uv[self.interior])):
+            return "an interior node would leave the trimmed domain"
+        if self.loose_faces:
+            import shapely
+
+            rings = [shapely.linearrings(uv[list(f)]) for f in self.loose_faces]
+            if not np.all(shapely.is_simple(rings)):
+                return "a face would cross itself"
+        return None
+
+
+@dataclass
+class _State:
+    q: np.ndarray
+    x: np.ndarray  # (n, 3)
+    uv: np.ndarray  # (n, 2)
+    t: np.ndarray  # (n,)
+    normal: np.ndarray  # (n, 3)
+    tangent: np.ndarray  # (n, 2, 3): d x / d(u, v) (interior), d x / d t in [:, 0] (boundary)
+
+
+# ------------------------------------------------------------------------------ solver
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """Inner product without BLAS: a threaded BLAS spins on idle cores and slows small
+    vector operations down on a busy machine (measured: the 23k-node stadium relaxation took
+    5 times more CPU time with numpy's dot than with this)."""
+    return float(np.einsum("i,i->", a, b))
+
+
+def _pcg(a_mat: sp.csr_matrix, b: np.ndarray, rtol: float, maxiter: int
+         ) -> tuple[np.ndarray, int]:
+    """Conjugate gradients on the symmetric positive definite ``a_mat x = b``, preconditioned
+    by the diagonal (Jacobi), from x = 0, until ``|b - A x| <= rtol |b|``."""
+    inv_diag = 1.0 / a_mat.diagonal()
+    x = np.zeros_like(b)
+    r = b.copy()
+    z = inv_diag * r
+    p = z.copy()
+    rz = _dot(r, z)
+    target = (rtol * rtol) * _dot(b, b)
+    for k in range(1, maxiter + 1):
+        ap = a_mat @ p
+        alpha = rz / _dot(p, ap)
+        x += alpha * p
+        r -= alpha * ap
+        if _dot(r, r) <= target:
+            return x, k
+        z = inv_diag * r
+        rz_new = _dot(r, z)
+        p *= rz_new / rz
+        p += z
+        rz = rz_new
+    return x, maxiter
+
+
+def _scaled_gradient(g: np.ndarray, diag: np.ndarray, energy: float) -> float:
+    if g.size == 0 or energy <= 0:
+        return 0.0
+    col = np.sqrt(np.maximum(diag, 1e-300))
+    return float(np.max(np.abs(g) / col) / math.sqrt(energy))
+
+
+def _max_move(pr: _Problem, a: _State, b: _State) -> float:
+    if pr.movable.size == 0:
+        return 0.0
+    d = b.x[pr.movable] - a.x[pr.movable]
+    return float(np.sqrt(np.einsum("ij,ij->i", d, d).max()))
+
+
+def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = None, *,
+               progress: Callable[[int, int], None] | None = None
+               ) -> tuple[Grid, FairReport]:
+    """Relax a grid by minimising the fair energy in the surface's own parameters.
+
+    Parameters
+    ----------
+    grid : Grid
+        Nodes on the surface with their ``uv``; boundary nodes with their loop and ``t``.
+    trimmed : TrimmedSurface
+        The surface and its loops.
+    params : FairParams, optional
+    progress : callable ``(iteration, budget) -> None``, optional
+
+    Returns
+    -------
+    grid : Grid
+        The relaxed grid: interior nodes at ``S(u, v)``, boundary nodes at ``S(C(t))``.
+    report : FairReport
+    """
+    params = FairParams() if params is None else params
+    pr = _Problem(grid, trimmed, params)
+    state = pr.state(pr.start())
+    if pr.nvar == 0:
+        r, _, terms = pr.residuals(state, False)
+        report = FairReport(True, 0, "nothing to move: every node is fixed", terms, terms,
+                            {key: np.zeros(0) for key in _HISTORY}, params)
+        return grid, report
+    r, jac, terms0 = pr.residuals(state, True)
+    energy = _dot(r, r)
+    terms = terms0
+    hist: dict[str, list[float]] = {key: [] for key in _HISTORY}
+    mu, nu = 1e-3, 2.0
+    forcing, previous_gnorm = _CG_RTOL[1], None
+    converged, message = False, ""
+    iteration = 0
+    budget = params.iterations
+    grad = diag = None
+    while iteration < budget:
+        if grad is None:
+            grad = jac.T @ r
+            hess = (jac.T @ jac).tocsr()
+            diag = hess.diagonal()
+            gscale = _scaled_gradient(grad, diag, energy)
+            if gscale < params.gtol:
+                converged, message = True, (f"converged: scaled gradient {gscale:.2e} < gtol "
+                                            f"{params.gtol:g}")
+                break
+        iteration += 1
+        damp = mu * np.maximum(diag, 1e-12 * max(float(diag.max()), 1e-300))
+        a_mat = hess + sp.diags(damp)
+        gnorm = math.sqrt(_dot(grad, grad))
+        if previous_gnorm is not None:  # solve as accurately as the gradient is falling
+            forcing = min(_CG_RTOL[1], max(_CG_RTOL[0], 0.9 * (gnorm / previous_gnorm) ** 2))
+        previous_gnorm = gnorm
+        step, cg_iterations = _pcg(a_mat, -grad, forcing, _CG_MAXITER)
+        hstep = _dot(step, hess @ step)
+        gstep = _dot(grad, step)
+        predicted = -(2.0 * gstep + hstep)
+        if 0 <= predicted < params.ftol * energy and mu <= 1.0:
+            converged, message = True, (f"converged: the best step predicts an energy decrease "
+                                        f"of {predicted / max(energy, 1e-300):.2e} of itself "
+                                        "(ftol)")
+            break
+        # the step, shortened (halved up to _BACKTRACKS times) while it would break the guard
+        # or fail to lower the energy: the quadratic model cannot see the barriers' walls
+        ok, fraction = False, 1.0
+        for _ in range(_BACKTRACKS + 1):
+            pred = -(2.0 * fraction * gstep + fraction * fraction * hstep)
+            if pred <= 0:
+                break
+            trial = pr.state(pr.wrap(state.q + fraction * step))
+            why = pr.violation(trial)
+            if why is None:
+                r_new, _, _ = pr.residuals(trial, False)
+                energy_new = _dot(r_new, r_new)
+                rho = (energy - energy_new) / pred
+                if rho > 1e-4 and math.isfinite(energy_new):
+                    ok = True
+                    break
+            fraction *= 0.5
+        if ok:
+            moved = _max_move(pr, state, trial)
+            decrease = (energy - energy_new) / max(energy, 1e-300)
+            hist["energy"].append(energy_new)
+            hist["max_step"].append(moved)
+            hist["gradient"].append(gscale)
+            hist["damping"].append(mu)
+            hist["cg_iterations"].append(cg_iterations)
+            state = trial
+            r, jac, terms = pr.residuals(state, True)
+            energy = _dot(r, r)
+            grad = None
+            if fraction == 1.0:  # a full step the model predicted well: trust it more
+                mu *= max(0.1, 1.0 - (2.0 * rho - 1.0) ** 3)
+            nu = 2.0
+            if progress is not None:
+                progress(iteration, budget)
+            if moved < params.xtol * pr.l and mu <= 1.0:
+                converged, message = True, (f"converged: the last step moved no node more "
+                                            f"than {moved:.2e} m (xtol)")
+                break
+            if decrease < params.ftol and mu <= 1.0:
+                converged, message = True, (f"converged: the last step lowered the energy by "
+                                            f"{decrease:.2e} of itself (ftol)")
+                break
+        else:
+            mu *= nu
+            nu *= 2.0
+            if mu > _MU_MAX:
+                gs = _scaled_gradient(grad, diag, energy)
+                message = (f"stopped after {iteration} iterations: no valid step lowers the "
+                           f"energy further (scaled gradient {gs:.2e}); the grid is at a limit "
+                           "of the guard")
+                break
+    else:
+        message = (f"stopped at the iteration budget ({budget}) before converging "
+                   f"(scaled gradient {gscale:.2e})")
+    bt = pr.t0.copy()
+    bt[pr.bnodes] = state.t[pr.bnodes]
+    roles = np.asarray(grid.node_roles)
+    bt[roles == _NODE_INTERIOR] = np.nan
+    relaxed = grid.with_positions(state.x, state.uv, boundary_t=bt)
+    report = FairReport(
+        converged=converged, iterations=iteration, message=message,
+        energy_before=terms0, energy_after=terms,
+        history={k: np.asarray(v, float) for k, v in hist.items()}, params=params)
+    return relaxed, report
