@@ -83,6 +83,8 @@ _CG_MAXITER = 2000
 # a step that breaks the guard or does not lower the energy is halved this many times before
 # the damping is raised
 _BACKTRACKS = 3
+# this many accepted steps in a row that lower the energy by less than ftol end the run
+_STALLED_STEPS = 3
 # give up on a step when the damping grows beyond this factor of the Hessian diagonal
 _MU_MAX = 1e12
 
@@ -792,6 +794,7 @@ def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = 
     mu, nu = 1e-3, 2.0
     forcing, previous_gnorm = _CG_RTOL[1], None
     converged, message = False, ""
+    stalled = 0
     iteration = 0
     budget = params.iterations
     grad = diag = None
@@ -859,9 +862,19 @@ def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = 
                 converged, message = True, (f"converged: the last step moved no node more "
                                             f"than {moved:.2e} m (xtol)")
                 break
+            stalled = stalled + 1 if decrease < params.ftol else 0
             if decrease < params.ftol and mu <= 1.0:
                 converged, message = True, (f"converged: the last step lowered the energy by "
                                             f"{decrease:.2e} of itself (ftol)")
+                break
+            if stalled >= _STALLED_STEPS:
+                # damped steps that no longer lower the energy: a minimum where the energy is
+                # not smooth (a boundary node at a corner of a polyline loop) or a wall of the
+                # guard; nothing is left to gain
+                converged, message = True, (
+                    f"converged: {_STALLED_STEPS} steps in a row lowered the energy by less "
+                    f"than ftol of itself (a stationary point at a kink of a loop or a limit "
+                    f"of the guard; scaled gradient {gscale:.2e})")
                 break
         else:
             mu *= nu
