@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from gridkit.cases import load_case
-from gridkit.generate import generate
+from gridkit.generation import generate
 from gridkit.widgets import Designer
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""Benchmark of gridkit.flatten on a 100 x 100 lattice: both methods, time and distortion.
+"""Benchmark of gridkit.flattening on a 100 x 100 lattice: both methods, time and distortion.
 
 Run: ``.venv/bin/python benchmarks/flatten.py``
 
@@ -17,7 +17,8 @@ import time
 
 import numpy as np
 
-from gridkit.flatten import _equal_area, _equal_area_sequential, flatten
+from gridkit.flattening import flatten
+from gridkit.flattening.equal_area import _equal_area, _equal_area_sequential
 from gridkit.nurbs import NurbsSurface
 
 

@@ -18,8 +18,8 @@ import time
 
 import numpy as np
 
-from gridkit.flatten import flatten
-from gridkit.generate import generate
+from gridkit.flattening import flatten
+from gridkit.generation import generate
 from gridkit.metrics import measure
 from gridkit.nurbs import NurbsCurve, NurbsSurface
 from gridkit.trim import TrimmedSurface

@@ -1,12 +1,25 @@
 """gridkit: structural grids for free-form gridshell roofs.
 
-The pipeline, each step a pure function::
+The pipeline, each stage a pure function returning a value::
 
-    TrimmedSurface -> flatten() -> guides -> generate() -> relax() -> measure()
+    TrimmedSurface -> flatten() -> Flattening
+                   -> generate() -> Grid          (grid.report: GenerateReport)
+                   -> relax()    -> RelaxResult   (to become a Grid with .report)
+                   -> measure()  -> dict
 
-``import gridkit`` is light: numpy and the core modules load on first use, and the
-heavy parts (OCP/build123d, plotly, ipywidgets) load only inside
-:mod:`gridkit.exchange`, :mod:`gridkit.viz` and :mod:`gridkit.widgets`.
+``import gridkit`` is light: the names below load on first use, and the heavy parts
+(OCP/build123d, plotly, ipywidgets) only inside :mod:`gridkit.exchange`, :mod:`gridkit.viz` and
+:mod:`gridkit.widgets`, each from its optional extra (``pip install "gridkit-shells[all]"``).
+
+Examples
+--------
+>>> import gridkit
+>>> trimmed = gridkit.builtin_surface("relaxation_example")
+>>> grid = gridkit.generate(trimmed, [[[-18, -13], [18, 13]], [[-18, 13], [18, -13]]], 4.0)
+>>> grid.n_nodes, grid.report.guide_smoothing
+(130, None)
+>>> round(gridkit.measure(grid, trimmed)["delta"], 3)
+0.251
 """
 
 from __future__ import annotations
@@ -24,6 +37,7 @@ from gridkit.errors import (
     GridkitError,
     GuideError,
     KnotVectorError,
+    MissingExtraError,
     NurbsError,
     RelaxError,
     ShapeError,
@@ -33,14 +47,12 @@ from gridkit.errors import (
 
 __version__ = "0.1.0"
 
-# Three pipeline functions share their name with the module that defines them. Python binds a
-# submodule to its package attribute when the submodule is first loaded, which would shadow a
-# lazily bound function of the same name (``gridkit.generate`` becoming the module). Loading
-# these three here, before binding the functions, keeps ``gridkit.flatten``,
-# ``gridkit.generate`` and ``gridkit.relax`` the functions whatever is imported later. They
-# need only numpy at import time (scipy and shapely load inside functions or are light).
-from gridkit.flatten import flatten  # noqa: E402
-from gridkit.generate import generate, generate_with_report  # noqa: E402
+# ``gridkit.relax`` (the function) shares its name with the module gridkit/relax.py: Python
+# binds a submodule to its package attribute when the submodule is first loaded, which would
+# shadow a lazily bound function. Binding the function here, eagerly, keeps ``gridkit.relax``
+# the function whatever is imported later (relax.py needs only numpy at import time). The
+# other stages live in modules named after what they hold (``gridkit.flattening``,
+# ``gridkit.generation``), so they load lazily; this goes once relax.py becomes relaxation.py.
 from gridkit.relax import relax  # noqa: E402
 
 # public name -> module that defines it (loaded on first attribute access)
@@ -48,10 +60,13 @@ _LAZY = {
     "NurbsCurve": "gridkit.nurbs",
     "NurbsSurface": "gridkit.nurbs",
     "TrimmedSurface": "gridkit.trim",
-    "Flattening": "gridkit.flatten",
+    "flatten": "gridkit.flattening",
+    "Flattening": "gridkit.flattening",
     "Guide": "gridkit.guides",
     "GuideFamily": "gridkit.guides",
     "advance": "gridkit.guides",
+    "generate": "gridkit.generation",
+    "GenerateReport": "gridkit.generation",
     "Grid": "gridkit.grid",
     "RelaxParams": "gridkit.relax",
     "RelaxResult": "gridkit.relax",
@@ -62,15 +77,15 @@ _LAZY = {
 }
 
 _SUBMODULES = {
-    "nurbs", "trim", "flatten", "guides", "generate", "grid", "relax", "metrics",
+    "nurbs", "trim", "flattening", "guides", "generation", "grid", "relax", "metrics",
     "cases", "exchange", "viz", "widgets", "cli", "errors",
 }
 
 __all__ = [
-    "flatten", "generate", "generate_with_report", "relax",
+    "relax",
     "GridkitError", "NurbsError", "KnotVectorError", "WeightError", "ShapeError",
     "DegreeError", "TrimError", "FlattenError", "GuideError", "GenerateError",
-    "GridError", "RelaxError", "CaseError", "ExchangeError", *_LAZY,
+    "GridError", "RelaxError", "CaseError", "ExchangeError", "MissingExtraError", *_LAZY,
 ]
 
 

@@ -162,8 +162,6 @@ def _summary(case: Any, result: dict[str, Any], out: Path, seconds: float) -> st
         lines.append(f"relaxation: {relax.iterations} iterations, {state} ({relax.message})")
     names = ", ".join(sorted(result["paths"]))
     lines.append(f"wrote {out}/: {names}")
-    if result.get("html") == "fallback":
-        lines.append("note: gridkit.viz unavailable; grid.html is a minimal plotly view")
     lines.append(f"time: {seconds:.2f} s")
     return "\n".join(lines)
 
@@ -279,7 +277,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except GridkitError as exc:
         if debug:
             traceback.print_exc()
-        message = " ".join(str(exc).split())
+        message = " ".join(str(exc).split()).removeprefix("gridkit: ")
         print(f"gridkit: error: {message}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

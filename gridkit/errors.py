@@ -64,3 +64,11 @@ class CaseError(GridkitError):
 
 class ExchangeError(GridkitError):
     """A CAD or data file cannot be read or written."""
+
+
+class MissingExtraError(GridkitError, ImportError):
+    """An optional part of gridkit needs a dependency that is not installed.
+
+    The message names the extra to install, e.g. ``gridkit: STEP export needs the 'cad'
+    extra: pip install "gridkit-shells[cad]"``. It is an :class:`ImportError` too.
+    """

@@ -25,6 +25,7 @@ Edge roles (``Grid.edge_roles``, ``int8``):
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 from dataclasses import dataclass, field, fields, replace
@@ -33,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from gridkit._validate import length, real_array
 from gridkit.errors import GridError
 
 __all__ = [
@@ -40,6 +42,7 @@ __all__ = [
     "EDGE_B",
     "EDGE_BOUNDARY",
     "EDGE_DIAGONAL",
+    "EDGE_ROLE_LABELS",
     "EDGE_ROLE_NAMES",
     "FORMAT",
     "Grid",
@@ -58,9 +61,12 @@ EDGE_B = 1
 EDGE_BOUNDARY = 2
 EDGE_DIAGONAL = 3
 
-#: role code -> name used in JSON
+#: role code -> name used in JSON (and in the CSV files of ``gridkit run``)
 NODE_ROLE_NAMES: tuple[str, ...] = ("interior", "boundary", "corner")
 EDGE_ROLE_NAMES: tuple[str, ...] = ("a", "b", "boundary", "diagonal")
+#: edge role code -> name in CAD and exchange files (STEP/IGES item names, BREP compounds, DXF
+#: layers in upper case, the ``.csv`` export's ``role`` column)
+EDGE_ROLE_LABELS: tuple[str, ...] = ("family_a", "family_b", "boundary", "diagonal")
 
 #: format tag of the JSON layout written by :meth:`Grid.to_json`
 FORMAT = "gridkit.grid/1"
@@ -80,10 +86,7 @@ _ANGLE_TIE = 1e-9
 # validation helpers
 # --------------------------------------------------------------------------------------
 def _float_array(value: Any, name: str, width: int | None, n: int | None) -> np.ndarray:
-    try:
-        arr = np.array(value, dtype=float)  # copy: the grid owns its arrays
-    except (TypeError, ValueError) as exc:
-        raise GridError(f"Grid.{name} must be an array of numbers ({exc})") from None
+    arr = real_array(value, f"Grid.{name}", GridError)  # a copy: the grid owns its arrays
     if width is not None and arr.size == 0 and arr.ndim == 1:
         arr = arr.reshape(0, width)
     want = f"({'n' if n is None else n}, {width})" if width is not None else f"({n},)"
@@ -165,6 +168,11 @@ class Grid:
         The target (slack) member length l (m), > 0.
     fixed : (n,) bool, optional
         Nodes relaxation must not move. Default: the corner nodes.
+    report : object, optional (keyword only)
+        The report of the stage that made the grid (:class:`gridkit.generation.GenerateReport`
+        for :func:`gridkit.generate`), read-only; None for a grid built otherwise. It is not
+        part of the value: equality, :meth:`to_dict` and :meth:`to_json` ignore it, and grids
+        derived from this one (:meth:`triangulate`, :meth:`with_positions`) have none.
 
     Raises
     ------
@@ -185,6 +193,7 @@ class Grid:
     edge_lines: np.ndarray
     rod_length: float
     fixed: np.ndarray | None = field(default=None)
+    report: Any = field(default=None, kw_only=True)
 
     # ---------------------------------------------------------------- construction
     def __post_init__(self) -> None:
@@ -275,12 +284,7 @@ class Grid:
                             f"{EDGE_ROLE_NAMES[edge_roles[k]]!r} edge; it must be the guide-line "
                             "or loop index (>= 0)")
 
-        try:
-            rod_length = float(self.rod_length)
-        except (TypeError, ValueError):
-            raise GridError(f"Grid.rod_length must be a number, got {self.rod_length!r}") from None
-        if not (math.isfinite(rod_length) and rod_length > 0.0):
-            raise GridError(f"Grid.rod_length must be finite and > 0 (m), got {rod_length}")
+        rod_length = length(self.rod_length, "Grid.rod_length", GridError)
 
         if self.fixed is None:
             fixed = node_roles == NODE_CORNER
@@ -400,13 +404,25 @@ class Grid:
         xyz = _float_array(xyz, "xyz", 3, self.n_nodes)
         uv = _float_array(uv, "uv", 2, self.n_nodes)
         bt = self.boundary_t if boundary_t is None else boundary_t
-        return replace(self, xyz=xyz, uv=uv, boundary_t=bt)
+        return replace(self, xyz=xyz, uv=uv, boundary_t=bt, report=None)
+
+    def with_report(self, report: Any) -> Grid:
+        """The same grid (sharing its read-only arrays, not validated again) with ``report``.
+
+        For the pipeline stages that return a Grid: the stage's report rides on the value it
+        describes (:attr:`report`). Equality and the file formats ignore it.
+        """
+        new = copy.copy(self)
+        object.__setattr__(new, "report", report)
+        return new
 
     def __eq__(self, other: object) -> bool:
         """Equal when every field is equal (NaN equal to NaN in ``boundary_t``)."""
         if not isinstance(other, Grid):
             return NotImplemented
         for f in fields(self):
+            if f.name == "report":  # not part of the value
+                continue
             a, b = getattr(self, f.name), getattr(other, f.name)
             if isinstance(a, np.ndarray):
                 if a.dtype != b.dtype or a.shape != b.shape:
@@ -516,7 +532,7 @@ class Grid:
         edges = np.concatenate([self.edges, np.array(new_edges, dtype=np.int64).reshape(k, 2)])
         edge_roles = np.concatenate([self.edge_roles, np.full(k, EDGE_DIAGONAL, np.int8)])
         edge_lines = np.concatenate([self.edge_lines, np.full(k, -1, np.int64)])
-        return replace(self, edges=edges, faces=faces, edge_roles=edge_roles,
+        return replace(self, report=None, edges=edges, faces=faces, edge_roles=edge_roles,
                        edge_lines=edge_lines)
 
     def _polygon_triangles(self, face: tuple[int, ...]

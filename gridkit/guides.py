@@ -3,16 +3,16 @@ guide-line method", Figs 14-16).
 
 A designer's guide-line (:class:`Guide`) is given in the surface's uv domain, as points sketched
 on the 3D surface, or directly in the flat plane. :meth:`Guide.to_flat` maps it into the flat
-plane of a :class:`gridkit.flatten.Flattening`; :func:`advance` then covers the flattened domain
+plane of a :class:`gridkit.flattening.Flattening`; :func:`advance` then covers the flattened domain
 with a :class:`GuideFamily` of lines that are the rod length ``l`` apart.
 
 Guide smoothing: a guide whose offsets fold (:class:`GuideFoldError`: the offset exceeds its
 radius of curvature, as for uv lines mapped across a doubly curved roof) can be replaced by a
 least-squares cubic (:func:`smooth_flat`); ``advance(..., guide_smoothing="auto")`` and
-:func:`gridkit.generate.generate` (by default) try :data:`SMOOTHING_LADDER` in turn and say so
+:func:`gridkit.generation.generate` (by default) try :data:`SMOOTHING_LADDER` in turn and say so
 with a :class:`GuideSmoothingWarning`.
 
-The plane geometry used by :mod:`gridkit.generate` (vectorised segment crossings) lives here too,
+The plane geometry used by :mod:`gridkit.generation` (vectorised segment crossings) lives here too,
 as plain functions on ``(n, 2)`` arrays.
 """
 
@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from gridkit import _validate as check
 from gridkit.errors import GuideError
 from gridkit.nurbs import NurbsCurve
 
@@ -92,19 +93,6 @@ class GuideSmoothingWarning(UserWarning):
 # ----------------------------------------------------------------------------------------
 # small array helpers
 # ----------------------------------------------------------------------------------------
-def _as_points(value: Any, dim: int, name: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise GuideError(f"{name} must be an array of {dim}D points, got {type(value).__name__}"
-                         ) from None
-    if arr.ndim != 2 or arr.shape[1] != dim:
-        raise GuideError(f"{name} must have shape (k, {dim}), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise GuideError(f"{name} contains NaN or inf; guide points must be finite")
-    return arr
-
-
 def _drop_repeats(points: np.ndarray, tol: float) -> np.ndarray:
     """Drop consecutive points closer than ``tol`` (keeps the first and the last)."""
     if points.shape[0] < 2:
@@ -209,14 +197,9 @@ class Guide:
     tolerance: float = field(default=XYZ_TOLERANCE, kw_only=True)
 
     def __post_init__(self) -> None:
-        if self.space not in _SPACES:
-            raise GuideError(f"Guide space {self.space!r} is unknown; valid: 'uv', 'flat', 'xyz'")
-        tol = self.tolerance
-        if (isinstance(tol, bool) or not isinstance(tol, (int, float, np.integer, np.floating))
-                or not (math.isfinite(tol) and tol > 0)):
-            raise GuideError(f"Guide tolerance must be a finite distance > 0 in metres, got "
-                             f"{tol!r}")
-        object.__setattr__(self, "tolerance", float(tol))
+        check.choice(self.space, "Guide space", _SPACES, GuideError)
+        tol = check.length(self.tolerance, "Guide tolerance", GuideError)
+        object.__setattr__(self, "tolerance", tol)
         dim = 3 if self.space == "xyz" else 2
         if isinstance(self.curve, NurbsCurve):
             if self.curve.dim != dim:
@@ -224,7 +207,7 @@ class Guide:
                                  f"{self.curve.dim}D NurbsCurve")
             pts = self.curve.evaluate(np.linspace(*self.curve.domain, 65))
         else:
-            pts = _as_points(self.curve, dim, f"Guide curve ({self.space})")
+            pts = check.points(self.curve, dim, f"Guide curve ({self.space})", GuideError)
             pts.setflags(write=False)
             object.__setattr__(self, "curve", pts)
         if pts.shape[0] < 2:
@@ -253,7 +236,7 @@ class Guide:
 
     def _check_flattening(self, flattening: Any) -> None:
         if not (hasattr(flattening, "surface") and hasattr(flattening, "to_flat")):
-            raise GuideError(f"flattening must be a Flattening (from gridkit.flatten.flatten), "
+            raise GuideError(f"flattening must be a Flattening (from gridkit.flattening.flatten), "
                              f"got {type(flattening).__name__}")
 
     # ------------------------------------------------------------------------------------
@@ -309,7 +292,7 @@ class Guide:
 
         Parameters
         ----------
-        flattening : gridkit.flatten.Flattening
+        flattening : gridkit.flattening.Flattening
 
         Returns
         -------
@@ -389,9 +372,7 @@ class GuideFamily:
                              f"{offsets.shape} {offsets.dtype}")
         if np.any(np.diff(offsets) <= 0):
             raise GuideError("GuideFamily.offsets must be strictly increasing")
-        rod = float(self.rod_length)
-        if not (math.isfinite(rod) and rod > 0):
-            raise GuideError(f"GuideFamily.rod_length must be finite and > 0, got {rod}")
+        rod = check.length(self.rod_length, "GuideFamily.rod_length", GuideError)
         offsets = np.array(offsets, dtype=np.int64)
         offsets.setflags(write=False)
         object.__setattr__(self, "lines", lines)
@@ -429,16 +410,6 @@ def _check_region(region: Any) -> tuple[float, float, float, float]:
         raise GuideError(f"region must be finite (xmin, ymin, xmax, ymax) with xmax > xmin and "
                          f"ymax > ymin, got {arr.tolist()}")
     return float(arr[0]), float(arr[1]), float(arr[2]), float(arr[3])
-
-
-def _check_rod_length(rod_length: Any) -> float:
-    try:
-        rod = float(rod_length)
-    except (TypeError, ValueError):
-        raise GuideError(f"rod_length must be a number (m), got {rod_length!r}") from None
-    if not (math.isfinite(rod) and rod > 0):
-        raise GuideError(f"rod_length must be finite and > 0 (m), got {rod}")
-    return rod
 
 
 def _sample_curve(curve: NurbsCurve, count: int
@@ -688,9 +659,7 @@ def smooth_flat(curve: NurbsCurve, knot_spacing: float) -> GuideSmoothing:
 
     if not isinstance(curve, NurbsCurve) or curve.dim != 2:
         raise GuideError("smooth_flat needs the guide as a 2D NurbsCurve in the flat plane")
-    spacing = float(knot_spacing)
-    if not (math.isfinite(spacing) and spacing > 0.0):
-        raise GuideError(f"knot_spacing must be a finite length > 0 (m), got {knot_spacing!r}")
+    spacing = check.length(knot_spacing, "knot_spacing", GuideError)
     pts, arc = _arc_sample(curve)
     length = float(arc[-1])
     if not length > 0.0 or np.any(np.diff(arc) <= 0.0):
@@ -787,7 +756,7 @@ def _advance_exact(guide_flat: NurbsCurve, rod_length: float,
                    region: tuple[float, float, float, float], *, domain: Any = None
                    ) -> GuideFamily:
     """:func:`advance` of the guide exactly as given (no smoothing)."""
-    rod = _check_rod_length(rod_length)
+    rod = check.length(rod_length, "rod_length", GuideError)
     box = _check_region(region)
     if not isinstance(guide_flat, NurbsCurve) or guide_flat.dim != 2:
         raise GuideError("advance needs the guide as a 2D NurbsCurve in the flat plane")
@@ -880,7 +849,7 @@ def _self_crossing(line: np.ndarray) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------------
-# plane geometry shared with gridkit.generate
+# plane geometry shared with gridkit.generation
 # ----------------------------------------------------------------------------------------
 def _cross(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray) -> np.ndarray:
     return ax * by - ay * bx

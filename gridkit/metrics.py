@@ -7,12 +7,20 @@ functions too (:func:`delta`, :func:`turning_angles`, :func:`joint_types`,
 
 from __future__ import annotations
 
-import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from gridkit import _validate as check
 from gridkit.errors import GridError
+from gridkit.grid import EDGE_BOUNDARY as _EDGE_BOUNDARY
+from gridkit.grid import EDGE_DIAGONAL as _EDGE_DIAGONAL
+from gridkit.grid import NODE_CORNER as _NODE_CORNER
+from gridkit.grid import NODE_INTERIOR as _NODE_INTERIOR
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from gridkit.grid import Grid
+    from gridkit.trim import TrimmedSurface
 
 __all__ = [
     "measure",
@@ -29,32 +37,24 @@ __all__ = [
     "deviations",
 ]
 
-# Grid role codes (gridkit.grid contract)
-_NODE_INTERIOR = 0
-_NODE_CORNER = 2
-_EDGE_BOUNDARY = 2
-_EDGE_DIAGONAL = 3
 
 
-def _lengths(grid: Any) -> np.ndarray:
+def _lengths(grid: Grid) -> np.ndarray:
     xyz = np.asarray(grid.xyz, float)
     edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
     d = xyz[edges[:, 1]] - xyz[edges[:, 0]]
     return np.sqrt(np.einsum("ij,ij->i", d, d))
 
 
-def _rod_length(grid: Any) -> float:
-    rod = float(grid.rod_length)
-    if not (rod > 0 and math.isfinite(rod)):
-        raise GridError(f"grid.rod_length must be a positive length in metres, got {rod}")
-    return rod
+def _rod_length(grid: Grid) -> float:
+    return check.length(grid.rod_length, "grid.rod_length", GridError)
 
 
 _GRID_ATTRIBUTES = ("xyz", "uv", "edges", "faces", "rod_length", "edge_roles", "node_roles")
 _TRIMMED_ATTRIBUTES = ("surface", "loops", "contains")
 
 
-def _require_grid(grid: Any) -> None:
+def _require_grid(grid: Grid) -> None:
     """Raise GridError unless ``grid`` has the attributes of a :class:`gridkit.grid.Grid`."""
     if not all(hasattr(grid, name) for name in _GRID_ATTRIBUTES):
         raise GridError(f"grid must be a gridkit Grid, got {type(grid).__name__}")
@@ -67,7 +67,7 @@ def _require_trimmed(trimmed: Any, *, optional: bool = False) -> None:
         raise GridError(f"trimmed must be {valid}, got {type(trimmed).__name__}")
 
 
-def delta(grid: Any) -> float:
+def delta(grid: Grid) -> float:
     """Length variation of eq (20), ``sqrt(sum_i (l_i - l)^2 / N)`` (m).
 
     ``l`` is the target (slack) rod length ``grid.rod_length``, not the mean length; ``N``
@@ -80,7 +80,7 @@ def delta(grid: Any) -> float:
     return float(np.sqrt(np.mean((lengths - _rod_length(grid)) ** 2)))  # eq (20)
 
 
-def length_stats(grid: Any, *, fabrication_step: float = 0.005,
+def length_stats(grid: Grid, *, fabrication_step: float = 0.005,
                  short_fraction: float = 0.5) -> dict[str, float | int]:
     """Member length spread: min, mean, max, CV, short rods, similarity, length classes.
 
@@ -90,11 +90,8 @@ def length_stats(grid: Any, *, fabrication_step: float = 0.005,
     ``fabrication_step`` metres.
     """
     _require_grid(grid)
-    if not (fabrication_step > 0 and math.isfinite(fabrication_step)):
-        raise GridError(f"fabrication_step must be a positive length in metres, got "
-                        f"{fabrication_step!r}")
-    if not (short_fraction >= 0 and math.isfinite(short_fraction)):
-        raise GridError(f"short_fraction must be a finite number >= 0, got {short_fraction!r}")
+    check.length(fabrication_step, "fabrication_step", GridError)
+    check.number(short_fraction, "short_fraction", GridError, minimum=0.0)
     lengths = _lengths(grid)
     rod = _rod_length(grid)
     if lengths.size == 0:
@@ -124,7 +121,7 @@ def _turn(xyz: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.nd
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
-def _pairings(grid: Any) -> tuple[np.ndarray, ...]:
+def _pairings(grid: Grid) -> tuple[np.ndarray, ...]:
     """Consecutive edge pairs of the continuous members, at each chain-interior node.
 
     Returns ``(edge_a, edge_b, node, angle_deg, counted)``, one entry per pair; edge indices
@@ -178,7 +175,7 @@ def _pairings(grid: Any) -> tuple[np.ndarray, ...]:
     return edge_a, edge_b, at_node, np.concatenate(ang), counted
 
 
-def turning_angles(grid: Any) -> np.ndarray:
+def turning_angles(grid: Grid) -> np.ndarray:
     """Turning angles (degrees) at the interior nodes of every continuous member.
 
     A continuous member is a chain of edges sharing ``(edge_roles, edge_lines)``; diagonals
@@ -198,7 +195,7 @@ def turning_angles(grid: Any) -> np.ndarray:
     return angle[counted]
 
 
-def turning_sites(grid: Any) -> dict[str, np.ndarray]:
+def turning_sites(grid: Grid) -> dict[str, np.ndarray]:
     """Where the turning angles of :func:`turning_angles` are, one entry per angle.
 
     Returns
@@ -234,7 +231,7 @@ def turning_sites(grid: Any) -> dict[str, np.ndarray]:
     }
 
 
-def line_joints(grid: Any, roles: tuple[int, ...] = (0, 1)) -> np.ndarray:
+def line_joints(grid: Grid, roles: tuple[int, ...] = (0, 1)) -> np.ndarray:
     """The joints of the continuous members of the given edge roles, ``(k, 3)`` node indices.
 
     Each row ``(before, node, after)`` is a chain-interior node of a member and its two chain
@@ -254,7 +251,7 @@ def line_joints(grid: Any, roles: tuple[int, ...] = (0, 1)) -> np.ndarray:
     return np.stack([before, at_node, after], axis=1).reshape(-1, 3)
 
 
-def diagonal_joints(grid: Any, max_turn_deg: float = 60.0) -> np.ndarray:
+def diagonal_joints(grid: Grid, max_turn_deg: float = 60.0) -> np.ndarray:
     """The joints of the lines formed by the diagonals of a triangular grid, ``(k, 3)``.
 
     The diagonals (``EDGE_DIAGONAL``) are no members of :func:`turning_angles`, yet they are
@@ -265,9 +262,9 @@ def diagonal_joints(grid: Any, max_turn_deg: float = 60.0) -> np.ndarray:
     ``(before, node, after)``; empty for a grid without diagonals.
     """
     _require_grid(grid)
-    if not (0 < max_turn_deg <= 180 and math.isfinite(max_turn_deg)):
-        raise GridError(f"max_turn_deg must be a number of degrees in (0, 180], got "
-                        f"{max_turn_deg!r}")
+    check.number(max_turn_deg, "max_turn_deg", GridError, minimum=0.0, strict=True, unit="deg")
+    if max_turn_deg > 180:
+        raise GridError(f"max_turn_deg must be in (0, 180] (deg), got {max_turn_deg!r}")
     xyz = np.asarray(grid.xyz, float)
     edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
     diag = edges[np.asarray(grid.edge_roles) == _EDGE_DIAGONAL]
@@ -297,7 +294,7 @@ def diagonal_joints(grid: Any, max_turn_deg: float = 60.0) -> np.ndarray:
     return np.concatenate(joints).astype(np.intp)
 
 
-def diagonal_turning_angles(grid: Any, max_turn_deg: float = 60.0) -> np.ndarray:
+def diagonal_turning_angles(grid: Grid, max_turn_deg: float = 60.0) -> np.ndarray:
     """Turning angles (degrees) along the lines formed by the diagonals of a triangular grid.
 
     One angle per joint of :func:`diagonal_joints` (same pairing rule and ``max_turn_deg``),
@@ -312,7 +309,7 @@ def diagonal_turning_angles(grid: Any, max_turn_deg: float = 60.0) -> np.ndarray
     return _turn(np.asarray(grid.xyz, float), *joints.T) if joints.size else np.zeros(0)
 
 
-def member_chains(grid: Any) -> list[np.ndarray]:
+def member_chains(grid: Grid) -> list[np.ndarray]:
     """The continuous members as node sequences ordered by connectivity.
 
     Edges sharing ``(edge_roles, edge_lines)`` are linked at each node by the pairing of
@@ -382,7 +379,7 @@ def _node_normals(xyz: np.ndarray, faces: Any, n: int) -> np.ndarray:
     return normals
 
 
-def joint_types(grid: Any, angle_step_deg: float = 1.0) -> int:
+def joint_types(grid: Grid, angle_step_deg: float = 1.0) -> int:
     """Number of distinct joint (node) types (freeGrid joint similarity).
 
     Each node's star of unit member directions is described in a local frame whose normal is
@@ -395,9 +392,8 @@ def joint_types(grid: Any, angle_step_deg: float = 1.0) -> int:
     value sits on a rounding boundary. Nodes without members are not joints and not counted.
     """
     _require_grid(grid)
-    if not (angle_step_deg > 0 and math.isfinite(angle_step_deg)):
-        raise GridError(f"angle_step_deg must be a positive number of degrees, got "
-                        f"{angle_step_deg!r}")
+    check.number(angle_step_deg, "angle_step_deg", GridError, minimum=0.0, strict=True,
+                 unit="deg")
     xyz = np.asarray(grid.xyz, float)
     edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
     n = xyz.shape[0]
@@ -464,7 +460,7 @@ def _canonical_rotation(feat: np.ndarray) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- planarity
-def panel_planarity(grid: Any) -> float:
+def panel_planarity(grid: Grid) -> float:
     """freeGrid panel planarity: 1 + mean over faces of >= 4 nodes of (mean node distance to
     the face's least-squares plane (SVD) / half the face perimeter). 1.0 is ideal (and the
     value when there are no such faces, e.g. a triangulated grid)."""
@@ -547,7 +543,7 @@ def deviations(grid: Any, trimmed: Any) -> dict[str, float | int]:
 
 
 # ----------------------------------------------------------------------------- all
-def measure(grid: Any, trimmed: Any = None, *, fabrication_step: float = 0.005,
+def measure(grid: Grid, trimmed: TrimmedSurface | None = None, *, fabrication_step: float = 0.005,
             short_fraction: float = 0.5, joint_angle_step_deg: float = 1.0
             ) -> dict[str, float | int]:
     """Every quality measure of shared/reference/metrics.md, as a plain dict of numbers.
@@ -577,11 +573,8 @@ def measure(grid: Any, trimmed: Any = None, *, fabrication_step: float = 0.005,
     _require_grid(grid)
     if trimmed is not None:
         _require_trimmed(trimmed, optional=True)
-    if isinstance(joint_angle_step_deg, bool) or not (
-            isinstance(joint_angle_step_deg, (int, float, np.integer, np.floating))
-            and joint_angle_step_deg > 0 and math.isfinite(joint_angle_step_deg)):
-        raise GridError(f"joint_angle_step_deg must be a positive number of degrees, got "
-                        f"{joint_angle_step_deg!r}")
+    check.number(joint_angle_step_deg, "joint_angle_step_deg", GridError, minimum=0.0,
+                 strict=True, unit="deg")
     result: dict[str, float | int] = {"delta": delta(grid)}
     result.update(length_stats(grid, fabrication_step=fabrication_step,
                                short_fraction=short_fraction))

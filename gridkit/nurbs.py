@@ -24,16 +24,32 @@ surface equivalents), never at module import time.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from gridkit._validate import (
+    check_finite,
+    data_array,
+    data_integer,
+    data_keys,
+    data_table,
+    integer,
+    number,
+    points,
+    real_array,
+)
 from gridkit.errors import DegreeError, KnotVectorError, NurbsError, ShapeError, WeightError
 
 __all__ = ["NurbsCurve", "NurbsSurface"]
 
 _HALF_SQRT2 = math.sqrt(0.5)
+
+# the keys of to_data / from_data (the optional one last)
+_CURVE_KEYS = ("degree", "knots", "control_points", "weights")
+_SURFACE_KEYS = ("degree_u", "degree_v", "knots_u", "knots_v", "control_points", "weights")
 
 
 # ----------------------------------------------------------------------------------------
@@ -44,65 +60,27 @@ MAX_COUNT = 10_000_000
 
 
 def _float_array(value: Any, name: str, error: type[NurbsError] = ShapeError) -> np.ndarray:
-    """``np.asarray(value, float)`` raising ``error`` instead of a numpy error.
-
-    ``None`` and complex values are rejected (numpy would give NaN, or drop the imaginary
-    part with a ComplexWarning).
-    """
-    if value is None:
-        raise error(f"{name} must be an array of real numbers, got None")
-    try:
-        if not isinstance(value, np.ndarray):
-            value = np.asarray(value)
-        complex_values = value.dtype.kind == "c"
-        if not complex_values:
-            arr = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise error(f"{name} must be an array of real numbers ({exc})") from None
-    if complex_values:
-        raise error(f"{name} must be an array of real numbers, got complex values")
-    return arr
+    return real_array(value, name, error)
 
 
 def _check_finite(arr: np.ndarray, name: str, error: type[NurbsError] = ShapeError) -> None:
-    if not np.all(np.isfinite(arr)):
-        raise error(f"{name} contains NaN or inf; all values must be finite")
+    check_finite(arr, name, error)
 
 
 def _as_degree(value: Any, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise DegreeError(f"{name} must be an integer >= 1, got {value!r}")
-    if value < 1:
-        raise DegreeError(f"{name} must be an integer >= 1, got {value}")
-    return int(value)
+    return integer(value, name, DegreeError, minimum=1)
 
 
 def _as_count(value: Any, name: str, minimum: int, maximum: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise NurbsError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    if value < minimum:
-        raise NurbsError(f"{name} must be an integer >= {minimum}, got {value}")
-    if maximum is not None and value > maximum:
-        raise NurbsError(f"{name} must be an integer in [{minimum}, {maximum}] "
-                         f"(at most 10 million), got {value}")
-    return int(value)
+    return integer(value, name, NurbsError, minimum=minimum, maximum=maximum)
 
 
 def _as_order(value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-        raise NurbsError(f"order must be an integer >= 0, got {value!r}")
-    return int(value)
+    return integer(value, "order", NurbsError, minimum=0)
 
 
 def _as_positive(value: Any, name: str, allow_zero: bool = False) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise NurbsError(f"{name} must be a real number, got {value!r}") from None
-    if not math.isfinite(x) or x < 0.0 or (x == 0.0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise NurbsError(f"{name} must be finite and {bound}, got {value!r}")
-    return x
+    return number(value, name, NurbsError, minimum=0.0, strict=not allow_zero)
 
 
 def _check_knots(knots: Any, degree: int, count: int, name: str) -> np.ndarray:
@@ -158,14 +136,8 @@ def _readonly(arr: np.ndarray) -> np.ndarray:
 
 
 def _points(value: Any, dim: int, name: str = "points") -> np.ndarray:
-    """Convert to a finite ``(k, dim)`` array; a single ``(dim,)`` point gives ``(1, dim)``."""
-    arr = _float_array(value, name)
-    if arr.ndim == 1 and arr.shape[0] == dim:
-        arr = arr[None, :]
-    if arr.ndim != 2 or arr.shape[1] != dim:
-        raise ShapeError(f"{name} must have shape (k, {dim}), got {arr.shape}")
-    _check_finite(arr, name)
-    return arr
+    """A finite ``(k, dim)`` array; a single ``(dim,)`` point gives ``(1, dim)``."""
+    return points(value, dim, name, ShapeError)
 
 
 # ----------------------------------------------------------------------------------------
@@ -970,6 +942,92 @@ class NurbsCurve:
         knots = np.array([0, 0, 0, 0.25, 0.25, 0.5, 0.5, 0.75, 0.75, 1, 1, 1], dtype=float)
         return cls(2, knots, points, weights)
 
+    # --- plain data -------------------------------------------------------------------
+    def to_data(self) -> dict[str, Any]:
+        """The curve as plain data (lists and numbers), the keys of :meth:`from_data`.
+
+        Returns
+        -------
+        dict
+            ``degree``, ``knots`` (full clamped), ``control_points`` (``(n, d)`` nested lists)
+            and, for a rational curve only, ``weights``. This is the layout of a case file's
+            ``nurbs = {...}`` loop or guide (``docs/case-format.md``).
+
+        Examples
+        --------
+        >>> line = NurbsCurve(1, [0, 0, 1, 1], [[0, 0], [2, 1]])
+        >>> line.to_data()
+        {'degree': 1, 'knots': [0.0, 0.0, 1.0, 1.0], 'control_points': [[0.0, 0.0], [2.0, 1.0]]}
+        >>> NurbsCurve.from_data(line.to_data()) == line
+        True
+        """
+        data: dict[str, Any] = {"degree": self.degree, "knots": self.knots.tolist(),
+                                "control_points": self.control_points.tolist()}
+        if self.weights is not None:
+            data["weights"] = self.weights.tolist()
+        return data
+
+    @classmethod
+    def from_data(cls, data: Mapping[str, Any], *, where: str = "",
+                  dim: int | None = None) -> NurbsCurve:
+        """Build a curve from plain data (:meth:`to_data`'s layout), checking every key.
+
+        Parameters
+        ----------
+        data : mapping
+            ``degree``, ``knots``, ``control_points`` and optionally ``weights``, as plain
+            numbers and lists (parsed TOML or JSON).
+        where : str
+            Where the data came from, the start of every key named in an error
+            (``"guides[0].nurbs"`` gives ``guides[0].nurbs.knots: ...``).
+        dim : {2, 3} or None
+            The dimension the caller needs (2: uv or the flat plane); None accepts both.
+
+        Raises
+        ------
+        NurbsError
+            A missing, unknown or mistyped key (named), or a curve the constructor refuses.
+
+        Examples
+        --------
+        >>> NurbsCurve.from_data({"degree": 1, "knots": [0, 0, 1, 1],
+        ...                       "control_points": [[0, 0], [1, 1]]})
+        NurbsCurve(degree 1, 2 control points in 2D, non-rational, domain [0, 1])
+        >>> try:
+        ...     NurbsCurve.from_data({"degree": 1, "knots": [0, 0, 1, 1]}, where="outer")
+        ... except NurbsError as exc:
+        ...     print(exc)
+        outer.control_points: missing; a NURBS curve needs degree, knots and control_points ...
+        """
+        prefix = f"{where}." if where else ""
+
+        def fail(key: str, problem: str) -> NurbsError:
+            return NurbsError(f"{prefix}{key}: {problem}")
+
+        table = data_table(data, where or "data", lambda key, problem: NurbsError(
+            f"{key}: {problem}"))
+        data_keys(table, _CURVE_KEYS, "", fail)
+        for key in _CURVE_KEYS[:-1]:
+            if key not in table:
+                raise fail(key, "missing; a NURBS curve needs degree, knots and control_points "
+                                "(weights optional)")
+        degree = data_integer(table["degree"], "degree", fail, 1)
+        knots = data_array(table["knots"], "knots", (None,),
+                           "an array of numbers (a full clamped knot vector)", fail)
+        points = {2: "an array of [u, v] points", 3: "an array of [x, y, z] points"}
+        cps = data_array(table["control_points"], "control_points", (None, dim),
+                         points.get(dim, "an array of 2D or 3D points"), fail)
+        weights = None
+        if "weights" in table:
+            weights = data_array(table["weights"], "weights", (None,),
+                                 "an array of positive numbers", fail)
+        try:
+            return cls(degree, knots, cps, weights)
+        except NurbsError as exc:
+            if not where:
+                raise
+            raise type(exc)(f"{where}: {exc}") from None
+
 
 # ----------------------------------------------------------------------------------------
 # NurbsSurface
@@ -1330,8 +1388,7 @@ class NurbsSurface:
         matrices = []
         for name, count, degree, size, arr in (("count_u", count_u, degree_u, a, params[0]),
                                                ("count_v", count_v, degree_v, b, params[1])):
-            if isinstance(count, bool) or not isinstance(count, (int, np.integer)):
-                raise NurbsError(f"{name} must be an integer, got {count!r}")
+            count = _as_count(count, name, 1)
             if count < degree + 1:
                 raise DegreeError(f"{name} = {count} is too small for degree {degree}; "
                                   f"need >= {degree + 1}")
@@ -1439,3 +1496,88 @@ class NurbsSurface:
         points = points + c
         weights = np.vstack([ring.weights, ring.weights])
         return cls(1, 2, np.array([0.0, 0.0, 1.0, 1.0]), ring.knots, points, weights)
+
+    # --- plain data -------------------------------------------------------------------
+    def to_data(self) -> dict[str, Any]:
+        """The surface as plain data (lists and numbers), the keys of :meth:`from_data`.
+
+        Returns
+        -------
+        dict
+            ``degree_u``, ``degree_v``, ``knots_u``, ``knots_v``, ``control_points``
+            (``nu`` lists of ``nv`` ``[x, y, z]``, m) and, for a rational surface only,
+            ``weights`` (``nu`` lists of ``nv``). This is the layout of a case file's explicit
+            ``[surface]`` (``docs/case-format.md``).
+
+        Examples
+        --------
+        >>> patch = NurbsSurface(1, 1, [0, 0, 1, 1], [0, 0, 1, 1],
+        ...                      [[[0, 0, 0], [0, 1, 0]], [[1, 0, 0], [1, 1, 1]]])
+        >>> sorted(patch.to_data())
+        ['control_points', 'degree_u', 'degree_v', 'knots_u', 'knots_v']
+        >>> NurbsSurface.from_data(patch.to_data()) == patch
+        True
+        """
+        data: dict[str, Any] = {"degree_u": self.degree_u, "degree_v": self.degree_v,
+                                "knots_u": self.knots_u.tolist(),
+                                "knots_v": self.knots_v.tolist(),
+                                "control_points": self.control_points.tolist()}
+        if self.weights is not None:
+            data["weights"] = self.weights.tolist()
+        return data
+
+    @classmethod
+    def from_data(cls, data: Mapping[str, Any], *, where: str = "") -> NurbsSurface:
+        """Build a surface from plain data (:meth:`to_data`'s layout), checking every key.
+
+        Parameters
+        ----------
+        data : mapping
+            ``degree_u``, ``degree_v``, ``knots_u``, ``knots_v``, ``control_points`` and
+            optionally ``weights``, as plain numbers and lists (parsed TOML or JSON).
+        where : str
+            Where the data came from, the start of every key named in an error
+            (``"surface"`` gives ``surface.knots_u: ...``).
+
+        Raises
+        ------
+        NurbsError
+            A missing, unknown or mistyped key (named), or a surface the constructor refuses.
+
+        Examples
+        --------
+        >>> NurbsSurface.from_data({"degree_u": 1, "degree_v": 1, "knots_u": [0, 0, 1, 1],
+        ...                         "knots_v": [0, 0, 1, 1], "control_points": [[1, 2]]})
+        Traceback (most recent call last):
+        ...
+        gridkit.errors.NurbsError: control_points: must be nu rows of nv [x, y, z] points (metres)
+        """
+        prefix = f"{where}." if where else ""
+
+        def fail(key: str, problem: str) -> NurbsError:
+            return NurbsError(f"{prefix}{key}: {problem}")
+
+        table = data_table(data, where or "data", lambda key, problem: NurbsError(
+            f"{key}: {problem}"))
+        data_keys(table, _SURFACE_KEYS, "", fail)
+        for key in _SURFACE_KEYS[:-1]:
+            if key not in table:
+                raise fail(key, "missing; a NURBS surface needs degree_u, degree_v, knots_u, "
+                                "knots_v and control_points (weights optional)")
+        du = data_integer(table["degree_u"], "degree_u", fail, 1)
+        dv = data_integer(table["degree_v"], "degree_v", fail, 1)
+        knots = "an array of numbers (a full clamped knot vector)"
+        ku = data_array(table["knots_u"], "knots_u", (None,), knots, fail)
+        kv = data_array(table["knots_v"], "knots_v", (None,), knots, fail)
+        cps = data_array(table["control_points"], "control_points", (None, None, 3),
+                         "nu rows of nv [x, y, z] points (metres)", fail)
+        weights = None
+        if "weights" in table:
+            weights = data_array(table["weights"], "weights", (None, None),
+                                 "nu rows of nv positive numbers", fail)
+        try:
+            return cls(du, dv, ku, kv, cps, weights)
+        except NurbsError as exc:
+            if not where:
+                raise
+            raise type(exc)(f"{where}: {exc}") from None

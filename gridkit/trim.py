@@ -22,12 +22,14 @@ thousand points per curved loop.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import shapely
 
+from gridkit._validate import data_keys, data_table, integer, number, points, type_name
 from gridkit.errors import NurbsError, TrimError
 from gridkit.nurbs import NurbsCurve, NurbsSurface
 
@@ -388,12 +390,7 @@ class TrimmedSurface:
         """
         if not isinstance(surface, NurbsSurface):
             raise TrimError(f"surface must be a NurbsSurface, got {type(surface).__name__}")
-        try:
-            tol = float(tolerance)
-        except (TypeError, ValueError):
-            raise TrimError(f"tolerance must be a number (m), got {tolerance!r}") from None
-        if not (math.isfinite(tol) and tol > 0):
-            raise TrimError(f"tolerance must be finite and > 0 (m), got {tol}")
+        tol = number(tolerance, "tolerance", TrimError, minimum=0.0, strict=True, unit="m")
         if isinstance(holes, (NurbsCurve, np.ndarray)):
             raise TrimError("holes must be a sequence of loops (a tuple or list), not a single "
                             "curve or array; wrap one hole as (hole,)")
@@ -401,6 +398,71 @@ class TrimmedSurface:
         holes_uv = tuple(cls._pull_back(surface, h, _loop_name(i + 1), tol)
                          for i, h in enumerate(holes))
         return cls(surface, outer_uv, holes_uv)
+
+    def to_data(self) -> dict[str, Any]:
+        """The trimmed surface as plain data: the keys of :meth:`from_data`.
+
+        Returns
+        -------
+        dict
+            ``surface`` (:meth:`NurbsSurface.to_data`), ``outer`` (:meth:`NurbsCurve.to_data`
+            of the outer loop, counter-clockwise in uv) and ``holes`` (a list of the holes'
+            curve data, clockwise), JSON-ready.
+
+        Examples
+        --------
+        >>> from gridkit.nurbs import NurbsSurface
+        >>> patch = NurbsSurface(1, 1, [0, 0, 1, 1], [0, 0, 1, 1],
+        ...                      [[[0, 0, 0], [0, 1, 0]], [[1, 0, 0], [1, 1, 0]]])
+        >>> trimmed = TrimmedSurface.from_uv(patch, holes=[[[.4, .4], [.6, .4], [.5, .6]]])
+        >>> data = trimmed.to_data()
+        >>> sorted(data), len(data["holes"])
+        (['holes', 'outer', 'surface'], 1)
+        >>> TrimmedSurface.from_data(data) == trimmed
+        True
+        """
+        return {"surface": self.surface.to_data(), "outer": self.outer.to_data(),
+                "holes": [hole.to_data() for hole in self.holes]}
+
+    @classmethod
+    def from_data(cls, data: Mapping[str, Any], *, where: str = "") -> TrimmedSurface:
+        """Build a trimmed surface from plain data (:meth:`to_data`'s layout).
+
+        Parameters
+        ----------
+        data : mapping
+            ``surface`` (NurbsSurface data), optionally ``outer`` (2D NurbsCurve data; default
+            the domain rectangle) and ``holes`` (a list of 2D NurbsCurve data).
+        where : str
+            Where the data came from, the start of every key named in an error.
+
+        Raises
+        ------
+        NurbsError
+            A missing, unknown or mistyped key of the surface or a loop (named).
+        TrimError
+            Loops the constructor refuses (open, crossing, outside the domain, ...).
+        """
+        prefix = f"{where}." if where else ""
+
+        def fail(key: str, problem: str) -> TrimError:
+            return TrimError(f"{prefix}{key}: {problem}")
+
+        table = data_table(data, where or "data", lambda key, problem: TrimError(
+            f"{key}: {problem}"))
+        data_keys(table, ("surface", "outer", "holes"), "", fail)
+        if "surface" not in table:
+            raise fail("surface", "missing; a trimmed surface needs its NURBS surface data")
+        surface = NurbsSurface.from_data(table["surface"], where=f"{prefix}surface")
+        outer = None
+        if "outer" in table:
+            outer = NurbsCurve.from_data(table["outer"], where=f"{prefix}outer", dim=2)
+        holes_data = table.get("holes", [])
+        if not isinstance(holes_data, list):
+            raise fail("holes", f"must be an array of loops, got {type_name(holes_data)}")
+        holes = tuple(NurbsCurve.from_data(h, where=f"{prefix}holes[{i}]", dim=2)
+                      for i, h in enumerate(holes_data))
+        return cls(surface, outer, holes)
 
     @staticmethod
     def _pull_back(surface: NurbsSurface, loop: Any, name: str, tol: float) -> np.ndarray:
@@ -439,8 +501,7 @@ class TrimmedSurface:
         return 1 + len(self.holes)
 
     def _index(self, index: Any) -> int:
-        if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
-            raise TrimError(f"loop index must be an integer, got {index!r}")
+        index = integer(index, "loop index", TrimError)
         if not 0 <= int(index) < self.n_loops:
             raise TrimError(f"loop index {index} is out of range; valid: 0 (outer loop) .. "
                             f"{self.n_loops - 1}")
@@ -465,8 +526,7 @@ class TrimmedSurface:
         i = self._index(index)
         if count is None:
             return self._rings[i]
-        if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 3:
-            raise TrimError(f"count must be an integer >= 3 or None, got {count!r}")
+        count = integer(count, "count", TrimError, minimum=3)
         if count > MAX_LOOP_COUNT:
             raise TrimError(f"count must be at most 10 million ({MAX_LOOP_COUNT}) or None, "
                             f"got {count!r}")
@@ -507,12 +567,7 @@ class TrimmedSurface:
             Inside the outer loop and outside every hole.
         """
         arr = self._points_uv(uv)
-        try:
-            tol = float(tolerance)
-        except (TypeError, ValueError):
-            raise TrimError(f"tolerance must be a number (uv units), got {tolerance!r}") from None
-        if not (math.isfinite(tol) and tol >= 0.0):
-            raise TrimError(f"tolerance must be finite and >= 0, got {tol}")
+        tol = number(tolerance, "tolerance", TrimError, minimum=0.0, unit="uv units")
         inside = shapely.intersects_xy(self._polygon, arr[:, 0], arr[:, 1])
         band = self._cache["band"]
         reach = max(tol, band)
@@ -556,17 +611,7 @@ class TrimmedSurface:
 
     @staticmethod
     def _points_uv(uv: Any) -> np.ndarray:
-        try:
-            arr = np.asarray(uv, dtype=float)
-        except (TypeError, ValueError):
-            raise TrimError("uv must be a (k, 2) array of numbers") from None
-        if arr.ndim == 1 and arr.shape[0] == 2:
-            arr = arr[None]
-        if arr.ndim != 2 or arr.shape[1] != 2:
-            raise TrimError(f"uv must have shape (k, 2), got {arr.shape}")
-        if not np.all(np.isfinite(arr)):
-            raise TrimError("uv has NaN or inf values; points must be finite")
-        return arr
+        return points(uv, 2, "uv", TrimError)
 
     def area(self) -> float:
         """Area of the trimmed surface (m^2).

@@ -21,13 +21,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from gridkit._extras import require
 from gridkit.errors import GridkitError
 from gridkit.grid import EDGE_A, EDGE_B, EDGE_BOUNDARY, EDGE_DIAGONAL
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers only
     import plotly.graph_objects as go
 
-    from gridkit.flatten import Flattening
+    from gridkit.flattening import Flattening
     from gridkit.grid import Grid
     from gridkit.guides import Guide, GuideFamily
     from gridkit.trim import TrimmedSurface
@@ -71,9 +72,8 @@ LOOP_COLOURS = ("#1b1b1b", "#8b1a9b")  # outer, holes
 
 
 def _go() -> Any:
-    import plotly.graph_objects as go
-
-    return go
+    """plotly.graph_objects, or one line naming the ``viz`` extra."""
+    return require("plotly.graph_objects", "viz", "gridkit.viz (plotly figures)")
 
 
 # --------------------------------------------------------------------------- helpers

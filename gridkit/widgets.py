@@ -37,14 +37,22 @@ import dataclasses
 import html
 import math
 import os
-import tempfile
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from gridkit._extras import require
 from gridkit.errors import GridkitError, GuideError
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from gridkit.cases import Case
+    from gridkit.flattening import Flattening
+    from gridkit.grid import Grid
+    from gridkit.guides import Guide
+    from gridkit.relax import RelaxParams
+    from gridkit.trim import TrimmedSurface
 
 __all__ = ["GUIDE_SAMPLES", "MEASURE_ROWS", "Designer", "bend_guide", "measures_html"]
 
@@ -66,8 +74,6 @@ MEASURE_ROWS: tuple[tuple[str, str, str], ...] = (
     ("turning_p95_deg", "p95 turning (deg)", "{:.2f}"),
 )
 """(key, label, format) of the measures shown beside the view, in order."""
-
-_SURFACE_FORMATS = (".step", ".stp", ".iges", ".igs", ".brep")
 
 RELAX_FIELDS = (("k_spring", "k_spring"), ("k_curve", "k_curve"), ("k_surface", "k_surface"),
                 ("damping", "c (damping)"), ("dt", "dt"), ("iterations", "iterations"))
@@ -187,7 +193,13 @@ class Designer:
         ``"single"`` (two guides only): guide 1 alone, the single-family pattern.
     relax_params : RelaxParams, optional
     flattening : Flattening, optional
-        Reuse a flattening of the same surface; default ``flatten(trimmed, resolution)``.
+        Reuse a flattening of the same surface; default ``flatten(trimmed, resolution,
+        method=flattening_method)``.
+    flattening_method : str, optional
+        The starting flattening method (a key of :data:`gridkit.flattening.METHODS`); default
+        the case's ``flattening_method``, the given flattening's method, or ``"equal_area"``.
+        The ``flattening`` dropdown changes it (the flat plane, and with it the guides, are
+        then those of the new method; the controls keep their values).
     resolution : (int, int), optional
         Flattening resolution when ``flattening`` is not given.
     export_path : str
@@ -205,8 +217,8 @@ class Designer:
         The last error message ("" when the last regeneration worked).
     controls : dict[str, ipywidgets.Widget]
         Every control by name (``cross_x``, ``cross_y``, ``rotate_1``, ``bend_1``, ...,
-        ``rod_length``, ``pattern``, ``k_spring``, ``k_curve``, ``k_surface``, ``damping``,
-        ``dt``, ``iterations``).
+        ``rod_length``, ``pattern``, ``flattening``, ``k_spring``, ``k_curve``,
+        ``k_surface``, ``damping``, ``dt``, ``iterations``).
     figure, flat_view : plotly.graph_objects.FigureWidget
     widget : ipywidgets.Box
         The whole designer (displaying the Designer displays it).
@@ -214,16 +226,19 @@ class Designer:
         Wall time of the last regeneration (generate + measure + view update).
     """
 
-    def __init__(self, source: Any, guides: Sequence[Any] | None = None, *,
+    def __init__(self, source: Case | TrimmedSurface,
+                 guides: Sequence[Guide | np.ndarray] | None = None, *,
                  rod_length: float | None = None, pattern: str | None = None,
-                 relax_params: Any = None, flattening: Any = None,
+                 relax_params: RelaxParams | None = None, flattening: Flattening | None = None,
+                 flattening_method: str | None = None,
                  resolution: tuple[int, int] | None = None,
                  export_path: str = "design.json", figure_height: int = 520) -> None:
-        import ipywidgets as w
-        import plotly.graph_objects as go
+        w = require("ipywidgets", "designer", "the designer (gridkit.widgets)")
+        require("anywidget", "designer", "the designer (gridkit.widgets)")
+        go = require("plotly.graph_objects", "designer", "the designer (gridkit.widgets)")
 
         from gridkit import viz
-        from gridkit.flatten import flatten
+        from gridkit.flattening import DEFAULT_METHOD, check_method, flatten
         from gridkit.relax import RelaxParams
         from gridkit.trim import TrimmedSurface
 
@@ -237,18 +252,28 @@ class Designer:
                                f"{type(source).__name__}")
         self.case = case
         self.trimmed = source if case is None else case.trimmed
+        if flattening_method is None:
+            flattening_method = (flattening.method if flattening is not None else
+                                 getattr(case, "flattening_method", None) or DEFAULT_METHOD)
+        check_method(flattening_method)
+        if flattening is not None and flattening.method != flattening_method:
+            raise GridkitError(f"flattening_method {flattening_method!r} differs from the "
+                               f"method of the flattening given ({flattening.method!r}); "
+                               "give one of the two")
+        self._resolution = resolution
         self.flattening = (flattening if flattening is not None
-                           else flatten(self.trimmed, resolution=resolution))
+                           else flatten(self.trimmed, resolution=resolution,
+                                        method=flattening_method))
         bounds = np.asarray(self.flattening.bounds(), float)
         self._extent = np.array([bounds[2] - bounds[0], bounds[3] - bounds[1]])
 
         if guides is None:
             guides = getattr(case, "guides", None) or ()
-        self._base = [self._guide_points(g) for g in guides] or self._diagonals()
-        if len(self._base) > 2:
-            raise GuideError(f"the designer takes one or two guides, got {len(self._base)}")
-        pivot = _crossing(*self._base) if len(self._base) == 2 else None
-        self._pivots = [pivot] * len(self._base)  # None: each guide turns about its middle
+        self._start_guides = list(guides)
+        if len(self._start_guides) > 2:
+            raise GuideError(f"the designer takes one or two guides, got "
+                             f"{len(self._start_guides)}")
+        self._set_base()
 
         if rod_length is None:
             rod_length = getattr(case, "rod_length", None) or float(self._extent.max() / 20)
@@ -257,8 +282,8 @@ class Designer:
             relax_params = getattr(case, "relax_params", None) or RelaxParams()
         self._relax_defaults = relax_params
 
-        self.grid: Any = None
-        self.unrelaxed: Any = None
+        self.grid: Grid | None = None
+        self.unrelaxed: Grid | None = None
         self.measures: dict[str, Any] = {}
         self.unrelaxed_measures: dict[str, Any] | None = None
         self.relax_result: Any = None
@@ -269,19 +294,26 @@ class Designer:
         self._deviation = 0.0
         self.controls: dict[str, Any] = {}
         self._default_export = export_path
-        self._build_controls(rod_length, pattern, relax_params)
+        self._build_controls(rod_length, pattern, relax_params, self.flattening.method)
         self._build_side()
         # first grid before the views: a FigureWidget shows the data it was built with, and
         # edits made before its first display would not reach the browser
         self.figure: Any = None
         self.flat_view: Any = None
         self.regenerate()
+        self._figure_height = figure_height
         self._build_views(figure_height)
         self._layout()
         for control in self.controls.values():
             control.observe(self._on_change, names="value")
 
     # ---------------------------------------------------------------- construction
+    def _set_base(self) -> None:
+        """The starting guides in the current flat plane, and the pivots they turn about."""
+        self._base = [self._guide_points(g) for g in self._start_guides] or self._diagonals()
+        pivot = _crossing(*self._base) if len(self._base) == 2 else None
+        self._pivots = [pivot] * len(self._base)  # None: each guide turns about its middle
+
     def _guide_points(self, guide: Any) -> np.ndarray:
         """Starting guide as a (GUIDE_SAMPLES, 2) flat-plane polyline."""
         from gridkit.guides import Guide
@@ -300,7 +332,10 @@ class Designer:
         d2 = np.array([u0, v1]) + s * np.array([u1 - u0, v0 - v1])
         return [np.asarray(self.flattening.to_flat(d), float) for d in (d1, d2)]
 
-    def _build_controls(self, rod_length: float, pattern: str, params: Any) -> None:
+    def _build_controls(self, rod_length: float, pattern: str, params: Any,
+                        method: str) -> None:
+        from gridkit.flattening import METHODS
+
         w = self._w
         style = {"description_width": "92px"}
         layout = w.Layout(width="300px")
@@ -331,6 +366,10 @@ class Designer:
                                               description="pattern", style=style,
                                               layout=layout)
         grid_rows.append(self.controls["pattern"])
+        self.controls["flattening"] = w.Dropdown(options=list(METHODS), value=method,
+                                                 description="flattening", style=style,
+                                                 layout=layout)
+        grid_rows.append(self.controls["flattening"])
 
         relax_rows = []
         for name, label in RELAX_FIELDS:
@@ -358,7 +397,13 @@ class Designer:
         names = [name for name, _, _ in viz.MEMBER_TRACES]
         self._member_traces = [t for t in self.figure.data if t.name in names]
         self._nodes_trace = next(t for t in self.figure.data if t.name == "fixed nodes")
+        self._build_flat_view(height)
 
+    def _build_flat_view(self, height: int) -> None:
+        """The flat-plane view of the current flattening, guides and grid."""
+        go, viz = self._go, self._viz
+        grid = self.grid if self.grid is not None else _empty_grid_like()
+        names = [name for name, _, _ in viz.MEMBER_TRACES]
         flat = viz.flat_figure(self.flattening, webgl=False)
         for trace in viz.flat_grid_traces(self.flattening, grid, webgl=False):
             flat.add_trace(trace)
@@ -392,10 +437,11 @@ class Designer:
         for i, title in enumerate(("guide-lines", "grid", "relaxation")):
             controls.set_title(i, title)
         controls.selected_index = 0
-        side = w.VBox([w.HTML("<b>measures</b>"), self.measures_view, self.error_label,
-                       self.relax_button, self.progress, self.export_path,
-                       self.export_button, self.status_label])
-        self.widget = w.HBox([controls, self.flat_view, self.figure, side],
+        self._controls_box = controls
+        self._side = w.VBox([w.HTML("<b>measures</b>"), self.measures_view, self.error_label,
+                             self.relax_button, self.progress, self.export_path,
+                             self.export_button, self.status_label])
+        self.widget = w.HBox([controls, self.flat_view, self.figure, self._side],
                              layout=w.Layout(flex_flow="row wrap"))
 
     # ---------------------------------------------------------------- current design
@@ -457,7 +503,31 @@ class Designer:
         if _change is not None and _change.get("name") == "value" and \
                 _change.get("owner") in [self.controls[n] for n in self._relax_names]:
             return  # relaxation parameters take effect on the next Relax
+        if self.controls["flattening"].value != self.flattening.method:
+            self.set_flattening(self.controls["flattening"].value)
+            return
         self.regenerate()
+
+    def set_flattening(self, method: str) -> bool:
+        """Flatten the surface with ``method`` (a key of :data:`gridkit.flattening.METHODS`),
+        map the starting guides into the new flat plane and regenerate (the guide controls keep
+        their values). Returns :meth:`regenerate`'s result; an error is shown in the widget."""
+        from gridkit.flattening import flatten
+
+        try:
+            flattening = flatten(self.trimmed, resolution=self._resolution, method=method)
+        except Exception as exc:  # noqa: BLE001 - shown to the designer, never raised
+            self._fail(exc)
+            return False
+        self.flattening = flattening
+        if self.controls["flattening"].value != method:
+            self.controls["flattening"].value = method  # observed: comes back here, a no-op
+        self._set_base()
+        if self.flat_view is not None:
+            self._build_flat_view(self._figure_height)
+            self.widget.children = (self._controls_box, self.flat_view, self.figure,
+                                    self._side)
+        return self.regenerate()
 
     def regenerate(self) -> bool:
         """Regenerate the grid from the controls (no relaxation) and refresh the views.
@@ -468,7 +538,7 @@ class Designer:
             False when the method failed; the error is then shown in the widget
             (:attr:`error`) and the previous grid stays on show.
         """
-        from gridkit.generate import generate
+        from gridkit.generation import generate
         from gridkit.guides import SMOOTHING_LADDER, GuideFoldError
 
         start = time.perf_counter()
@@ -564,27 +634,19 @@ class Designer:
     def export(self, path: str | os.PathLike[str] | None = None) -> str | None:
         """Write the grid on show; by extension through :func:`gridkit.exchange.write`.
 
-        Falls back to the grid's JSON (``Grid.to_json``) written atomically when the exchange
-        module is not available. Returns the path written, or None on failure (shown).
+        Returns the path written, or None on failure (shown; a format whose extra is not
+        installed says which extra to install).
         """
         if self.grid is None:
             self._fail(GridkitError("nothing to export: there is no grid yet"))
             return None
         path = os.fspath(path if path is not None else self.export_path.value)
+        from gridkit.exchange import CAD_SUFFIXES, write
+
         try:
-            try:
-                from gridkit.exchange import write
-            except ImportError:
-                write = None
-            if write is not None:
-                # the design surface goes along where the format can hold it (CAD B-reps)
-                cad = os.path.splitext(path)[1].lower() in _SURFACE_FORMATS
-                write(self.grid, path, surface=self.trimmed if cad else None)
-            else:
-                if not path.lower().endswith(".json"):
-                    raise GridkitError(f"without gridkit.exchange only .json export is "
-                                       f"available, got {path!r}")
-                _atomic_write_text(path, self.grid.to_json())
+            # the design surface goes along where the format can hold it (CAD B-reps)
+            cad = os.path.splitext(path)[1].lower() in CAD_SUFFIXES
+            write(self.grid, path, surface=self.trimmed if cad else None)
         except Exception as exc:  # noqa: BLE001 - shown to the designer, never raised
             self._fail(exc)
             return None
@@ -660,15 +722,3 @@ def _empty_grid_like() -> Any:
                 edge_roles=np.array([EDGE_BOUNDARY]), edge_lines=np.array([0]),
                 rod_length=1.0)
 
-
-def _atomic_write_text(path: str, text: str) -> None:
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".gridkit-", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise

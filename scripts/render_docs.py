@@ -33,8 +33,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gridkit.cases import load_case, run_case  # noqa: E402
-from gridkit.flatten import flatten  # noqa: E402
-from gridkit.generate import generate  # noqa: E402
+from gridkit.flattening import flatten  # noqa: E402
+from gridkit.generation import generate  # noqa: E402
 from gridkit.grid import EDGE_A, EDGE_B, EDGE_BOUNDARY, EDGE_DIAGONAL  # noqa: E402
 from gridkit.guides import advance  # noqa: E402
 

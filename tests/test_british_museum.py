@@ -172,7 +172,7 @@ def test_extension_inside_the_disc_is_smooth():
 
     def z(r):
         x, y = r * np.cos(th), r * np.sin(th)
-        return cases._british_museum_complete_height(x, y)
+        return cases.builtins._british_museum_complete_height(x, y)
 
     inner_slope = (z(BM_A) - z(BM_A - h)) / h
     outer_slope = (z(BM_A + h) - z(BM_A)) / h
@@ -180,19 +180,19 @@ def test_extension_inside_the_disc_is_smooth():
     inner_curv = (z(BM_A) - 2 * z(BM_A - h) + z(BM_A - 2 * h)) / h**2
     outer_curv = (z(BM_A + 2 * h) - 2 * z(BM_A + h) + z(BM_A)) / h**2
     np.testing.assert_allclose(inner_curv, outer_curv, atol=0.1)
-    centre = cases._british_museum_complete_height(np.array([0.0]), np.array([0.0]))
+    centre = cases.builtins._british_museum_complete_height(np.array([0.0]), np.array([0.0]))
     assert np.isfinite(centre).all()
 
 
 def test_fit_is_deterministic(bm):
-    again = cases._build_british_museum()
+    again = cases.builtins._build_british_museum()
     np.testing.assert_array_equal(again.surface.control_points, bm.surface.control_points)
     np.testing.assert_array_equal(again.surface.knots_u, bm.surface.knots_u)
 
 
 @pytest.mark.parametrize(("spacing", "edge"), [(1.0, 0.02), (2.0, 2.0), (1.0, 1.5)])
 def test_graded_breakpoints(spacing, edge):
-    t = cases._graded_breakpoints(-BM_B, BM_B, spacing, edge, 1.4)
+    t = cases.builtins._graded_breakpoints(-BM_B, BM_B, spacing, edge, 1.4)
     assert t[0] == -BM_B and t[-1] == BM_B
     steps = np.diff(t)
     assert np.all(steps > 0)

@@ -256,8 +256,8 @@ def test_round_hole_has_one_round_hole():
 
 
 def test_closed_bspline_is_closed_and_smooth():
-    pts = cases._ellipse_points((0.0, 0.0), 4.0, 2.0, 12)
-    curve = cases._closed_bspline(pts)
+    pts = cases.builtins._ellipse_points((0.0, 0.0), 4.0, 2.0, 12)
+    curve = cases.builtins._closed_bspline(pts)
     t0, t1 = curve.domain
     ends = curve.evaluate(np.array([t0, t1]))
     np.testing.assert_allclose(ends[0], ends[1], atol=1e-12)
@@ -471,8 +471,8 @@ def test_run_case_reports_the_smoothing_generate_did(tmp_path):
     import json
     import warnings
 
-    from gridkit.flatten import flatten
-    from gridkit.generate import generate_with_report
+    from gridkit.flattening import flatten
+    from gridkit.generation import generate
     from gridkit.guides import GuideSmoothingWarning
 
     case = _relaxation_case()
@@ -483,10 +483,11 @@ def test_run_case_reports_the_smoothing_generate_did(tmp_path):
     metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
     fl = flatten(case.trimmed, resolution=case.resolution)
     with pytest.warns(GuideSmoothingWarning, match="guide 1"):
-        grid, report = generate_with_report(case.trimmed, list(case.guides), case.rod_length,
-                                            flattening=fl)
+        grid = generate(case.trimmed, list(case.guides), case.rod_length,
+                        flattening=fl)
+        report = grid.report
     assert result["grid"] == grid
-    info = report["guide_smoothing"]
+    info = report.guide_smoothing
     assert set(info) == {"knot_spacing_m", "max_deviation_m"}
     assert result["guide_smoothing"] == info
     np.testing.assert_allclose(metrics["guide_smoothing"]["knot_spacing_m"],
@@ -556,7 +557,7 @@ def test_run_case_failed_move_puts_every_original_back(tmp_path, monkeypatch):
     (out / "grid.json").write_text("PREVIOUS JSON")
     (out / "members.csv").write_text("PREVIOUS MEMBERS")
     (out / "keep.txt").write_text("mine")
-    real_replace = cases.os.replace
+    real_replace = cases.runner.os.replace
     moves = []
 
     def failing_replace(src, dst):
@@ -566,7 +567,7 @@ def test_run_case_failed_move_puts_every_original_back(tmp_path, monkeypatch):
                 raise OSError(28, "No space left on device")
         return real_replace(src, dst)
 
-    monkeypatch.setattr(cases.os, "replace", failing_replace)
+    monkeypatch.setattr(cases.runner.os, "replace", failing_replace)
     with pytest.raises(CaseError, match="cannot move the outputs .*No space left on device"):
         cases.run_case(_quick_case(), out)
     assert moves == ["grid.json", "members.csv", "metrics.json", "nodes.csv"]
@@ -574,7 +575,7 @@ def test_run_case_failed_move_puts_every_original_back(tmp_path, monkeypatch):
     assert (out / "grid.json").read_text() == "PREVIOUS JSON"
     assert (out / "members.csv").read_text() == "PREVIOUS MEMBERS"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
-    monkeypatch.setattr(cases.os, "replace", real_replace)
+    monkeypatch.setattr(cases.runner.os, "replace", real_replace)
     result = cases.run_case(_quick_case(), out)  # and a good run replaces them all
     assert sorted(result["paths"]) == ["grid.json", "members.csv", "metrics.json", "nodes.csv"]
     assert (out / "grid.json").read_text().startswith("{")
@@ -611,7 +612,7 @@ def test_run_case_failed_move_keeps_the_stale_outputs_too(tmp_path, monkeypatch)
     (out / "grid.json").write_text("PREVIOUS JSON")
     (out / "grid_unrelaxed.json").write_text("PREVIOUS UNRELAXED")
     (out / "grid.dxf").write_text("PREVIOUS DXF")
-    real_replace = cases.os.replace
+    real_replace = cases.runner.os.replace
 
     def failing_replace(src, dst):
         # the second stale file fails to move aside: everything must be put back
@@ -619,7 +620,7 @@ def test_run_case_failed_move_keeps_the_stale_outputs_too(tmp_path, monkeypatch)
             raise OSError(13, "Permission denied")
         return real_replace(src, dst)
 
-    monkeypatch.setattr(cases.os, "replace", failing_replace)
+    monkeypatch.setattr(cases.runner.os, "replace", failing_replace)
     with pytest.raises(CaseError, match="cannot move the outputs .*Permission denied"):
         cases.run_case(_quick_case(), out)
     assert sorted(p.name for p in out.iterdir()) == ["grid.dxf", "grid.json",
@@ -726,12 +727,12 @@ def test_broken_outer_loop_is_reported_against_boundary_outer():
 def test_trim_error_hole_numbers_become_case_keys():
     from gridkit.errors import TrimError
 
-    ctx = cases._Ctx(Path("c.toml"))
-    error = cases._boundary_error(ctx, TrimError("hole 2 overlaps hole 1; holes must be "
+    ctx = cases.schema._Ctx(Path("c.toml"))
+    error = cases.schema._boundary_error(ctx, TrimError("hole 2 overlaps hole 1; holes must be "
                                                  "pairwise disjoint"))
     assert str(error) == ("c.toml: boundary.holes[1]: overlaps boundary.holes[0]; holes must be "
                           "pairwise disjoint")
-    error = cases._boundary_error(ctx, TrimError("outer loop is open"))
+    error = cases.schema._boundary_error(ctx, TrimError("outer loop is open"))
     assert str(error) == "c.toml: boundary.outer: outer loop is open"
 
 

@@ -206,7 +206,7 @@ def test_failure_while_writing_leaves_nothing(tmp_path, monkeypatch, capsys):
     def broken(*args, **kwargs):
         raise OSError("disk full")
 
-    monkeypatch.setattr(cases, "_members_csv", lambda grid: "id\n")
+    monkeypatch.setattr(cases.runner, "case_members_csv", lambda grid: "id\n")
     path = tmp_path / "good.toml"
     path.write_text(GOOD.replace("[relax]", "[output]\nformats = [\"json\", \"stl\"]\n[relax]"))
     from gridkit import exchange
@@ -284,19 +284,23 @@ def test_the_command_exits_2_on_bad_input(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-def test_html_falls_back_to_a_minimal_figure_without_viz(tmp_path, monkeypatch, capsys):
-    monkeypatch.setitem(sys.modules, "gridkit.viz", None)  # import gridkit.viz -> ImportError
-    import gridkit
-
-    if "viz" in vars(gridkit):  # a submodule attribute left by an earlier import
-        monkeypatch.delattr(gridkit, "viz")
+def test_html_without_the_viz_extra_is_one_line_naming_it(tmp_path, monkeypatch, capsys):
+    # plotly missing (a core install without the viz extra): refused before any work
+    monkeypatch.setitem(sys.modules, "plotly", None)
+    monkeypatch.setitem(sys.modules, "plotly.graph_objects", None)
     path = tmp_path / "good.toml"
     path.write_text(GOOD)
     out = tmp_path / "out"
-    assert cli.main(["run", str(path), "--out", str(out)]) == 0
-    assert "grid.html is a minimal plotly view" in capsys.readouterr().out
-    html = (out / "grid.html").read_text()
-    assert "members" in html and "plotly" in html.lower()
+    assert cli.main(["run", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err == ("gridkit: error: grid.html needs the 'viz' extra: "
+                   "pip install \"gridkit-shells[viz]\"\n")
+    assert not out.exists()
+    # without html in the formats the same case runs
+    path.write_text(GOOD.replace("[relax]", "[output]\nformats = [\"json\", \"csv\"]\n[relax]"))
+    assert cli.main(["run", str(path), "--out", str(out), "--quiet"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["grid.json", "grid_unrelaxed.json",
+                                                     "members.csv", "metrics.json", "nodes.csv"]
 
 
 def test_cad_round_trip_through_case_files(tmp_path):

@@ -102,7 +102,7 @@ def holed_face():
     for u, v, r in HOLES:
         circle = Geom2d_Circle(gp_Ax2d(gp_Pnt2d(u, v), gp_Dir2d(1, 0)), r)
         hole = BRepBuilderAPI_MakeWire(BRepBuilderAPI_MakeEdge(circle, surface).Edge()).Wire()
-        maker.Add(exchange._cast(hole.Reversed(), "Wire"))
+        maker.Add(exchange.occ._cast(hole.Reversed(), "Wire"))
     face = maker.Face()
     _static(BRepLib, "BuildCurves3d")(face)
     fixer = ShapeFix_Face(face)
@@ -193,7 +193,7 @@ def subshapes(shape, kind: str) -> list:
 def vertex_xyz(shape) -> np.ndarray:
     from OCP.BRep import BRep_Tool
 
-    points = [_static(BRep_Tool, "Pnt")(exchange._cast(v, "Vertex")) for v in
+    points = [_static(BRep_Tool, "Pnt")(exchange.occ._cast(v, "Vertex")) for v in
               subshapes(shape, "VERTEX")]
     return np.array([[p.X(), p.Y(), p.Z()] for p in points]).reshape(-1, 3)
 
@@ -205,7 +205,7 @@ def edge_ends(shape) -> np.ndarray:
 
     ends = []
     for e in subshapes(shape, "EDGE"):
-        edge = exchange._cast(e, "Edge")
+        edge = exchange.occ._cast(e, "Edge")
         a = _static(BRep_Tool, "Pnt")(_static(TopExp, "FirstVertex")(edge))
         b = _static(BRep_Tool, "Pnt")(_static(TopExp, "LastVertex")(edge))
         ends.append([[a.X(), a.Y(), a.Z()], [b.X(), b.Y(), b.Z()]])
@@ -222,7 +222,7 @@ def pcurve_samples(face, count: int = 60) -> list[np.ndarray]:
     result = []
     for wire in wires:
         points = []
-        explorer = BRepTools_WireExplorer(exchange._cast(wire, "Wire"), face)
+        explorer = BRepTools_WireExplorer(exchange.occ._cast(wire, "Wire"), face)
         while explorer.More():
             c = BRepAdaptor_Curve2d(explorer.Current(), face)
             for t in np.linspace(c.FirstParameter(), c.LastParameter(), count):
@@ -438,7 +438,7 @@ def test_step_members_share_one_vertex_per_node(grid, holed, tmp_path, with_surf
     vertices = distinct_vertices(members)
     assert len(vertices) == grid.n_nodes
     points = np.array([[p.X(), p.Y(), p.Z()] for p in
-                       (_static(BRep_Tool, "Pnt")(exchange._cast(v, "Vertex")) for v in vertices)])
+                       (_static(BRep_Tool, "Pnt")(exchange.occ._cast(v, "Vertex")) for v in vertices)])
     index, distance = _nearest(points, grid.xyz)
     assert distance.max() < 1e-6 and sorted(index) == list(range(grid.n_nodes))
     # OCP does not translate bare VERTEX_POINT items: the nodes product reads as empty, and the
@@ -472,9 +472,9 @@ def test_iges_members_keep_no_shared_vertices_as_documented(grid, tmp_path):
     # BRep mode (write.iges.brep.mode = 1) writes the same lines (110) and points (116), and
     # no vertex list (502), edge list (504) or MSBO (186)
     _static(IGESControl_Controller, "Init")()
-    items = exchange._cad_items(grid, None)
+    items = exchange.occ._cad_items(grid, None)
     writer = IGESControl_Writer("M", 1)
-    writer.AddShape(exchange._compound([shape for _, shape in items]))
+    writer.AddShape(exchange.occ._compound([shape for _, shape in items]))
     writer.ComputeModel()
     brep_mode = tmp_path / "brep_mode.iges"
     assert writer.Write(str(brep_mode))
@@ -582,7 +582,7 @@ def test_british_museum_design_surface_keeps_exact_loops(grid, tmp_path):
         path = tmp_path / f"bm.{ext}"
         exchange.write(grid, path, surface=trimmed)
         face = subshapes(read_with_ocp(path), "FACE")[0]
-        tolerances = [_static(BRep_Tool, "Tolerance")(exchange._cast(e, "Edge"))
+        tolerances = [_static(BRep_Tool, "Tolerance")(exchange.occ._cast(e, "Edge"))
                       for e in subshapes(face, "EDGE")]
         # IGES readers set at least the file's resolution (1e-5 m) as tolerance
         assert max(tolerances) < (1e-6 if ext == "step" else 1.01e-5)
@@ -674,7 +674,7 @@ def test_file_in_millimetres_is_read_in_metres(holed, tmp_path, ext):
 
 def test_generated_grid_on_imported_face(holed, tmp_path):
     """The guide-line invariants (issue 4) on a grid generated on the imported holed face."""
-    generate = pytest.importorskip("gridkit.generate").generate
+    generate = pytest.importorskip("gridkit.generation").generate
     trimmed = exchange.read_surface(holed[2]["step"])
     guides = [np.array([[0.3, 0.5], [0.7, 0.5]]), np.array([[0.5, 0.1], [0.5, 0.9]])]
     rod = 0.8
@@ -818,7 +818,7 @@ def test_swept_and_offset_faces(tmp_path, monkeypatch, kind):
     write_with_ocp(shape, path)
     assert [f.kind for f in exchange.list_faces(path)] == [kind]
     trimmed = exchange.read_surface(path)
-    original = _static(BRep_Tool, "Surface")(exchange._cast(subshapes(shape, "FACE")[0], "Face"))
+    original = _static(BRep_Tool, "Surface")(exchange.occ._cast(subshapes(shape, "FACE")[0], "Face"))
     (u0, u1), (v0, v1) = trimmed.surface.domain
     rng = np.random.default_rng(11)
     uv = np.column_stack([rng.uniform(u0, u1, 60), rng.uniform(v0, v1, 60)])
@@ -830,7 +830,7 @@ def test_swept_and_offset_faces(tmp_path, monkeypatch, kind):
     # area: the faces are whole uv rectangles of the original surfaces, so integrate
     # |S_u x S_v| of the original directly (Gauss-Legendre, 8 x 8 cells of 8 x 8 points;
     # OCP's own GProp is only about 1e-5 accurate on offset surfaces)
-    b0, b1, c0, c1 = _static(BRepTools, "UVBounds")(exchange._cast(subshapes(shape, "FACE")[0],
+    b0, b1, c0, c1 = _static(BRepTools, "UVBounds")(exchange.occ._cast(subshapes(shape, "FACE")[0],
                                                                    "Face"))
     x, w = np.polynomial.legendre.leggauss(8)
     cells = (np.arange(8)[:, None] + (x[None, :] + 1) / 2).ravel() / 8
@@ -847,7 +847,7 @@ def test_swept_and_offset_faces(tmp_path, monkeypatch, kind):
     assert area == pytest.approx(props.Mass(), rel=1e-4)  # the two references agree roughly
     assert trimmed.area() == pytest.approx(area, rel=1e-9)
     if kind == "OffsetSurface":  # an approximation is refused when the tolerance is tighter
-        monkeypatch.setattr(exchange, "CONVERSION_TOLERANCE", 1e-13)
+        monkeypatch.setattr(exchange.occ, "CONVERSION_TOLERANCE", 1e-13)
         with pytest.raises(ExchangeError, match=r"swept.brep.*OffsetSurface face converts to a "
                                                 r"B-spline surface only within .* m, more than"):
             exchange.read_surface(path)
@@ -860,7 +860,7 @@ def test_periodic_bspline_face_across_the_seam(tmp_path):
 
     cylinder = subshapes(BRepPrimAPI_MakeCylinder(2.0, 3.0).Shape(), "FACE")[0]
     converted = BRepBuilderAPI_NurbsConvert(cylinder, True).Shape()
-    surface = _static(BRep_Tool, "Surface")(exchange._cast(subshapes(converted, "FACE")[0],
+    surface = _static(BRep_Tool, "Surface")(exchange.occ._cast(subshapes(converted, "FACE")[0],
                                                            "Face")).Copy()
     surface.SetUPeriodic()
     assert surface.IsUPeriodic()
@@ -1054,7 +1054,7 @@ def test_writes_are_atomic(grid, tmp_path, monkeypatch):
         Path(temporary).write_text("ISO-10303-21; half written")
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(exchange, "_write_step", failing)
+    monkeypatch.setattr(exchange.occ, "_write_step", failing)
     with pytest.raises(ExchangeError, match="grid.step.*disk full"):
         exchange.write(grid, target)
     assert target.read_text() == "previous content"
@@ -1071,7 +1071,7 @@ def test_writes_are_atomic(grid, tmp_path, monkeypatch):
 
     from gridkit.errors import GridError
 
-    monkeypatch.setattr(exchange, "members_csv", broken)
+    monkeypatch.setattr(exchange.tables, "members_csv", broken)
     with pytest.raises(ExchangeError, match="no members today"):
         exchange.write(grid, tmp_path / "grid.csv")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["grid.step"]
@@ -1159,7 +1159,7 @@ def test_join_pieces_is_exact_for_mixed_rational_pieces():
     that is still the exact circle on the arc."""
     from gridkit.nurbs import NurbsCurve
 
-    Piece = exchange._CurveData
+    Piece = exchange.occ._CurveData
     s = math.sqrt(0.5)
     arc = Piece(2, np.array([0, 0, 0, 1, 1, 1.0]), np.array([[1, 0], [1, 1], [0, 1.0]]),
                 3.0 * np.array([1, s, 1]))
@@ -1167,7 +1167,7 @@ def test_join_pieces_is_exact_for_mixed_rational_pieces():
                  np.ones(3))
     tiny = Piece(2, np.array([0, 0, 0, 1e-12, 1e-12, 1e-12]),
                  np.array([[0, 0], [0.5, 0], [1, 0.0]]), np.ones(3))
-    joined = exchange._join_pieces([arc, line, tiny], 1e-6, "test wire")
+    joined = exchange.occ._join_pieces([arc, line, tiny], 1e-6, "test wire")
     curve = NurbsCurve(joined.degree, joined.knots, joined.points, joined.weights)
     points = curve.sample(2000)
     radius = np.hypot(points[:, 0], points[:, 1])
@@ -1177,7 +1177,7 @@ def test_join_pieces_is_exact_for_mixed_rational_pieces():
     assert len(joined.knots) == len(joined.points) + 3
     with pytest.raises(ExchangeError, match="test wire is open in uv: edge 2"):
         far = Piece(2, line.knots, line.points + 0.1, line.weights)
-        exchange._join_pieces([arc, far, tiny], 1e-6, "test wire")
+        exchange.occ._join_pieces([arc, far, tiny], 1e-6, "test wire")
 
 
 # ============================================================================ bad targets

@@ -1,4 +1,4 @@
-"""Tests of gridkit.flatten: the paper's equal-area flattening (eqs 6-11) and its maps."""
+"""Tests of gridkit.flattening: the paper's equal-area flattening (eqs 6-11) and its maps."""
 
 from __future__ import annotations
 
@@ -11,14 +11,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gridkit.errors import FlattenError, GridkitError
-from gridkit.flatten import (
-    Flattening,
+from gridkit.flattening import Flattening, default_resolution, flatten
+from gridkit.flattening.equal_area import (
     _equal_area,
     _equal_area_sequential,
     _sequential_order,
     _solve_nodes,
-    default_resolution,
-    flatten,
 )
 from gridkit.nurbs import NurbsSurface
 

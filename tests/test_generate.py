@@ -1,4 +1,4 @@
-"""Tests of gridkit.generate: invariants of generated grids, patterns, errors."""
+"""Tests of gridkit.generation: invariants of generated grids, patterns, errors."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ from plane_checks import polyline_distance
 from scipy.spatial import cKDTree
 
 from gridkit.errors import GenerateError, GuideError
-from gridkit.flatten import flatten
-from gridkit.generate import generate, generate_with_report
+from gridkit.flattening import flatten
+from gridkit.generation import generate
 from gridkit.grid import (
     EDGE_A,
     EDGE_B,
@@ -256,7 +256,8 @@ def test_xyz_guide_off_the_surface_is_checked_against_its_tolerance() -> None:
     check_grid(loose, trimmed, 1.5)
     assert Guide(lifted, space="xyz", tolerance=0.1) != Guide(lifted, space="xyz")
     for bad in (0, -1.0, float("nan"), "1cm", True):
-        with pytest.raises(GuideError, match="tolerance must be a finite distance > 0"):
+        with pytest.raises(GuideError,
+                           match=r"Guide tolerance must be (a number|finite and > 0) \(m\)"):
             Guide(lifted, space="xyz", tolerance=bad)
 
 
@@ -475,14 +476,15 @@ def test_random_scenes_satisfy_every_invariant(scene) -> None:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", GuideSmoothingWarning)
-            grid, report = generate_with_report(trimmed, guides, rod, flattening=fl)
+            grid = generate(trimmed, guides, rod, flattening=fl)
+            report = grid.report
     except GuideError as exc:
         # a bowed guide may legitimately fold over a large domain; that must be reported
         assert bow != 0.0 and "folds on itself" in str(exc)
         return
     check_grid(grid, trimmed, rod)
     # the family of the guide that was advanced (smoothed when it folded as mapped)
-    first = Guide(report["flat_guides"][0], space="flat")
+    first = Guide(report.flat_guides[0], space="flat")
     err = family_spacing(trimmed, fl, first, rod)
     assert err.size and np.max(err) < 0.01
     tri = generate(trimmed, guides, rod, pattern="triangle", flattening=fl)
@@ -503,7 +505,7 @@ def test_package_entry_point_is_the_function() -> None:
 
     surface = plane(20.0, 10.0)
     assert gridkit.generate is generate  # not the module, whatever was imported first
-    assert sys.modules["gridkit.generate"].generate is generate
+    assert sys.modules["gridkit.generation"].generate is generate
     assert gridkit.generate(surface, [GU, GV], 2.0) == generate(surface, [GU, GV], 2.0)
 
 
@@ -541,15 +543,16 @@ def test_museum_diagonals_are_smoothed_by_default(museum) -> None:
     assert record[0].filename == __file__            # attributed to the caller of generate
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", GuideSmoothingWarning)
-        again, report = generate_with_report(trimmed, diagonals, 2.0, flattening=fl)
+        again = generate(trimmed, diagonals, 2.0, flattening=fl)
+        report = again.report
     assert grid == again
     check_grid(grid, trimmed, 2.0)
-    info = report["guide_smoothing"]
+    info = report.guide_smoothing
     assert set(info) == {"knot_spacing_m", "max_deviation_m"}
     for k, diagonal in enumerate(diagonals):
         mapped = Guide(diagonal).to_flat(fl)
-        assert report["mapped_guides"][k] == mapped
-        smoothed = report["flat_guides"][k]
+        assert report.mapped_guides[k] == mapped
+        smoothed = report.flat_guides[k]
         # the first step of the ladder is enough for these (knots 1/8 of the length apart)
         assert info["knot_spacing_m"][k] == pytest.approx(SMOOTHING_LADDER[0]
                                                           * flat_length(mapped))
@@ -576,15 +579,16 @@ def test_museum_fixed_knot_spacing_smooths_every_guide_without_warning(museum) -
     trimmed, fl, diagonals = museum
     with warnings.catch_warnings():
         warnings.simplefilter("error", GuideSmoothingWarning)
-        grid, report = generate_with_report(trimmed, diagonals, 2.0, flattening=fl,
-                                            guide_smoothing=25.0)
+        grid = generate(trimmed, diagonals, 2.0, flattening=fl,
+                        guide_smoothing=25.0)
+        report = grid.report
     check_grid(grid, trimmed, 2.0)
-    info = report["guide_smoothing"]
+    info = report.guide_smoothing
     for k in range(2):
-        length = flat_length(report["mapped_guides"][k])
+        length = flat_length(report.mapped_guides[k])
         assert info["knot_spacing_m"][k] == pytest.approx(length / np.ceil(length / 25.0))
         assert info["knot_spacing_m"][k] <= 25.0
-        assert _distance_both_ways(report["flat_guides"][k], report["mapped_guides"][k]) \
+        assert _distance_both_ways(report.flat_guides[k], report.mapped_guides[k]) \
             <= info["max_deviation_m"][k] + _CHORD
 
 
@@ -599,9 +603,10 @@ def test_no_smoothing_and_no_warning_when_nothing_folds() -> None:
     surface = plane(20.0, 10.0)
     with warnings.catch_warnings():
         warnings.simplefilter("error", GuideSmoothingWarning)
-        grid, report = generate_with_report(surface, [GU, GV], 2.0)
-    assert report["guide_smoothing"] is None
-    assert report["flat_guides"] == report["mapped_guides"]
+        grid = generate(surface, [GU, GV], 2.0)
+        report = grid.report
+    assert report.guide_smoothing is None
+    assert report.flat_guides == report.mapped_guides
     assert grid == generate(surface, [GU, GV], 2.0, guide_smoothing=0)
 
 

@@ -164,9 +164,10 @@ def test_measure_names_a_wrong_argument() -> None:
                                         "got str"):
         measure(g, "t")
     for bad in (0, -1.0, float("inf"), "1", True):
-        with pytest.raises(GridError, match="joint_angle_step_deg must be a positive number"):
+        with pytest.raises(GridError, match=r"joint_angle_step_deg must be "
+                                            r"(a number|finite and > 0) \(deg\)"):
             measure(g, joint_angle_step_deg=bad)
-    with pytest.raises(GridError, match="angle_step_deg must be a positive"):
+    with pytest.raises(GridError, match=r"angle_step_deg must be finite and > 0 \(deg\)"):
         joint_types(g, 0)
 
 

@@ -27,7 +27,8 @@ def test_import_gridkit_loads_no_heavy_dependency():
 
 @pytest.mark.parametrize(
     "module",
-    ["nurbs", "trim", "flatten", "guides", "generate", "grid", "relax", "metrics", "cases"],
+    ["nurbs", "trim", "flattening", "guides", "generation", "grid", "relax", "metrics",
+     "cases", "exchange"],
 )
 def test_core_modules_load_no_heavy_dependency(module):
     assert _loaded_after(f"import gridkit.{module}") == set()
@@ -50,11 +51,13 @@ def test_errors_are_value_errors_with_one_base():
             assert issubclass(cls, ValueError)
 
 
-@pytest.mark.parametrize("name", ["flatten", "generate", "relax"])
-def test_pipeline_functions_are_not_shadowed_by_their_modules(name):
-    # Importing the submodule first used to rebind gridkit.<name> to the module.
+@pytest.mark.parametrize(("name", "module"), [("flatten", "flattening"),
+                                             ("generate", "generation"), ("relax", "relax")])
+def test_pipeline_functions_are_not_shadowed_by_their_modules(name, module):
+    # the functions live in modules of other names (relax: bound eagerly until relax.py is
+    # renamed), so importing any module first leaves gridkit.<name> the function
     code = (
-        f"import gridkit.{name}, gridkit.cases, gridkit\n"
+        f"import gridkit.{module}, gridkit.cases, gridkit\n"
         f"import types\nprint(isinstance(gridkit.{name}, types.FunctionType))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

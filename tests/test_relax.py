@@ -622,7 +622,7 @@ def test_prevent_folds_keeps_a_valid_tiling() -> None:
     import tomllib
 
     from gridkit.cases import case_from_dict
-    from gridkit.generate import generate
+    from gridkit.generation import generate
 
     case = case_from_dict(tomllib.loads(SADDLE_CASE), path="saddle.toml")
     grid = generate(case.trimmed, case.guides, case.rod_length, pattern="triangle")

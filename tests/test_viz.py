@@ -214,7 +214,7 @@ def crescent():
 
 @pytest.fixture(scope="module")
 def crescent_flat(crescent):
-    from gridkit.flatten import flatten
+    from gridkit.flattening import flatten
 
     return flatten(crescent, resolution=(24, 28))
 

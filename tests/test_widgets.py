@@ -239,7 +239,7 @@ def test_folding_guides_are_smoothed_like_a_case_file():
     assert f"{d.guide_smoothing:.3g} of their length" in d.status_label.value
     assert d.grid.n_nodes > 1000
     # unsmoothed, the same guides fold: the smoothing is what made this case work
-    from gridkit.generate import generate
+    from gridkit.generation import generate
     from gridkit.guides import GuideFoldError
 
     with pytest.raises(GuideFoldError):
@@ -254,7 +254,7 @@ def test_designer_refuses_other_sources():
 
 
 def test_single_pattern_uses_the_first_guide_alone(designer):
-    from gridkit.generate import generate
+    from gridkit.generation import generate
 
     assert "single" in designer.controls["pattern"].options
     quad_edges = designer.grid.edges.copy()

@@ -1,7 +1,8 @@
-"""CAD and data exchange: trimmed NURBS surfaces in, grids out.
+"""STEP, IGES and BREP through Open CASCADE (OCP, the ``cad`` extra): surfaces in, grids out.
 
-This is the only gridkit module that touches OCP (the Python binding of Open CASCADE) and
-ezdxf. Both are imported *inside* functions, so ``import gridkit.exchange`` stays light.
+This is the only gridkit module that touches OCP (the Python binding of Open CASCADE). It is
+imported *inside* functions, so ``import gridkit.exchange`` stays light; a missing ``cad``
+extra is one line naming it (:func:`gridkit._extras.require`).
 
 Reading
 -------
@@ -36,7 +37,8 @@ carry no units and are taken to be in metres.
 
 Writing
 -------
-:func:`write` chooses the format by the extension (case-insensitive):
+:func:`gridkit.exchange.write` writes these three through :func:`step_jobs`,
+:func:`iges_jobs` and :func:`brep_jobs`:
 
 =================  ==========================================================================
 ``.step``/``.stp``  AP214 via XCAF, with topology: a product ``members`` holding one
@@ -58,23 +60,12 @@ Writing
 ``.brep``           one compound holding, in this order, the non-empty role compounds (family
                     a, family b, boundary, diagonal), the nodes compound and the optional
                     surface face. BREP has no units or names (metres by convention).
-``.stl``            binary STL of ``grid.triangulate()``'s triangles (header states metres).
-``.obj``            vertices and polygonal faces (1-based), a comment states metres.
-``.dxf``            ezdxf R2010, ``$INSUNITS = 6`` (metres); members as 3D ``LINE`` entities on
-                    layers ``FAMILY_A``, ``FAMILY_B``, ``BOUNDARY``, ``DIAGONAL``; nodes as
-                    ``POINT`` entities on layer ``NODES``.
-``.csv``            two files beside each other: ``<stem>_nodes.csv`` and
-                    ``<stem>_members.csv`` (see :func:`nodes_csv`, :func:`members_csv`),
-                    both complete before either is renamed into place.
-``.json``           ``grid.to_json()`` (format ``gridkit.grid/1``).
 =================  ==========================================================================
 
 The trimmed design surface (``surface=``) is one B-spline face; its edges carry the loops as
 pcurves and 3D curves approximated to about 1e-9 m, so readers keep the exact pcurves.
 
-Every write is atomic: the data goes to a temporary file beside the target, which is renamed
-over the target with ``os.replace`` only when complete; on any failure the temporary file is
-removed and the target is left as it was.
+Writes are atomic (:func:`gridkit._atomic.write_files`).
 """
 
 from __future__ import annotations
@@ -83,19 +74,20 @@ import contextlib
 import io
 import math
 import os
-import shutil
-import tempfile
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from gridkit._extras import require
 from gridkit.errors import ExchangeError, GridkitError
+from gridkit.exchange._paths import as_path
+from gridkit.grid import EDGE_ROLE_LABELS
 
 if TYPE_CHECKING:  # pragma: no cover
+    from gridkit._atomic import Job
     from gridkit.grid import Grid
     from gridkit.nurbs import NurbsCurve, NurbsSurface
     from gridkit.trim import TrimmedSurface
@@ -104,20 +96,16 @@ __all__ = [
     "CONVERSION_TOLERANCE",
     "DOMAIN_SNAP_TOLERANCE",
     "LOOP_GAP_TOLERANCE",
-    "READ_FORMATS",
-    "WRITE_FORMATS",
-    "ROLE_NAMES",
     "FaceInfo",
-    "list_faces",
-    "read_surface",
-    "read_shape",
-    "write",
-    "nodes_csv",
-    "members_csv",
-    "obj_text",
-    "csv_paths",
-    "geom_surface",
+    "brep_jobs",
     "geom2d_curve",
+    "geom_surface",
+    "iges_jobs",
+    "list_faces",
+    "read_shape",
+    "read_surface",
+    "read_trimmed",
+    "step_jobs",
     "trimmed_face",
     "wireframe_shapes",
 ]
@@ -134,26 +122,13 @@ LOOP_GAP_TOLERANCE = 1e-4
 #: often have pcurves that overshoot a natural boundary by round-off or modelling tolerance.
 DOMAIN_SNAP_TOLERANCE = 1e-6
 
-#: extension -> format name, for reading
-READ_FORMATS: Mapping[str, str] = MappingProxyType(
-    {".step": "step", ".stp": "step", ".iges": "iges", ".igs": "iges", ".brep": "brep"}
-)
+#: the suffixes of the files Open CASCADE reads here -> format name
+_READ = {".step": "step", ".stp": "step", ".iges": "iges", ".igs": "iges", ".brep": "brep"}
 
-#: extension -> format name, for writing
-WRITE_FORMATS: Mapping[str, str] = MappingProxyType({
-    **READ_FORMATS,
-    ".stl": "stl",
-    ".obj": "obj",
-    ".dxf": "dxf",
-    ".csv": "csv",
-    ".json": "json",
-})
 
-#: edge role code (Grid.edge_roles) -> name used for compounds, labels, layers and CSV rows
-ROLE_NAMES: Mapping[int, str] = MappingProxyType(
-    {0: "family_a", 1: "family_b", 2: "boundary", 3: "diagonal"}
-)
-_NODE_ROLE_NAMES = MappingProxyType({0: "interior", 1: "boundary", 2: "corner"})
+def _ocp(what: str) -> None:
+    """OCP, or one line naming the ``cad`` extra."""
+    require("OCP", "cad", what)
 
 
 # ============================================================================================
@@ -321,26 +296,6 @@ class FaceInfo:
         return f"{self.index}: {self.kind}, area {self.area:.6g} m^2"
 
 
-def _as_path(path: Any, verb: str) -> Path:
-    # verb: the message's opening, e.g. "cannot read"
-    """``Path(path)``, or an ExchangeError naming the type when ``path`` is not a path."""
-    if not isinstance(path, (str, os.PathLike)) or (isinstance(path, str) and not path):
-        got = "an empty string" if isinstance(path, str) else type(path).__name__
-        raise ExchangeError(f"{verb}: path must be a file path (str or os.PathLike), got {got}")
-    return Path(path)
-
-
-def _format_of(path: Path, table: Mapping[str, str], verb: str) -> str:
-    fmt = table.get(path.suffix.lower())
-    if fmt is None:
-        valid = ", ".join(sorted(table))
-        raise ExchangeError(
-            f"cannot {verb} '{path}': unknown extension {path.suffix or '(none)'!r}; "
-            f"valid extensions are {valid}"
-        )
-    return fmt
-
-
 def _check_file(path: Path, fmt: str) -> None:
     """Cheap structural checks before OCCT parses the file (clear errors, no crashes)."""
     if not path.exists():
@@ -409,9 +364,12 @@ def read_shape(path: str | os.PathLike[str]) -> Any:
     ExchangeError
         Unknown extension, missing, empty, truncated or unreadable file.
     """
-    path = _as_path(path, "cannot read")
-    fmt = _format_of(path, READ_FORMATS, "read")
+    from gridkit.exchange.formats import format_for
+
+    path = as_path(path, "cannot read")
+    fmt = format_for(path, "read").name
     _check_file(path, fmt)
+    _ocp(f"{fmt.upper()} import")
     from OCP.IFSelect import IFSelect_ReturnStatus
 
     try:
@@ -957,7 +915,7 @@ def read_surface(path: str | os.PathLike[str], face: int | None = None) -> Trimm
         that cannot be converted to a B-spline within :data:`CONVERSION_TOLERANCE`, or loops
         that do not make a valid trimmed surface.
     """
-    path = _as_path(path, "cannot read")
+    path = as_path(path, "cannot read")
     shape = read_shape(path)
     index, chosen = _choose_face(path, shape, face)
     try:
@@ -1087,8 +1045,8 @@ def wireframe_shapes(
     Returns
     -------
     compounds : dict
-        Role name (:data:`ROLE_NAMES`) -> ``TopoDS_Compound`` of edges, non-empty roles only,
-        in role order.
+        Role name (:data:`gridkit.grid.EDGE_ROLE_LABELS`) -> ``TopoDS_Compound`` of edges,
+        non-empty roles only, in role order.
     nodes : TopoDS_Compound
         One vertex per node, in node order (the same vertices the edges use).
     """
@@ -1100,7 +1058,7 @@ def wireframe_shapes(
     edge_roles = np.asarray(edge_roles).reshape(-1)
     vertices = [BRepBuilderAPI_MakeVertex(gp_Pnt(*map(float, p))).Vertex() for p in xyz]
     compounds: dict[str, Any] = {}
-    for code, name in ROLE_NAMES.items():
+    for code, name in enumerate(EDGE_ROLE_LABELS):
         chosen = edges[edge_roles == code]
         if not len(chosen):
             continue
@@ -1176,7 +1134,8 @@ def _xcaf_document(items: list[tuple[str, Any]]) -> Any:
 def _step_wireframe_items(grid: Grid) -> tuple[Any, list[Any]]:
     """The grid as STEP topology: one ``EDGE_BASED_WIREFRAME_MODEL`` named ``members`` holding
     one ``CONNECTED_EDGE_SET`` per member (in role order: family a, family b, boundary,
-    diagonal), each set and its ``EDGE_CURVE`` named by the role (:data:`ROLE_NAMES`); every
+    diagonal), each set and its ``EDGE_CURVE`` named by the role
+    (:data:`gridkit.grid.EDGE_ROLE_LABELS`); every
     edge lies on a ``LINE`` from node i towards node j and ends on the shared
     ``VERTEX_POINT`` s of its two nodes (one per node).
 
@@ -1224,9 +1183,10 @@ def _step_wireframe_items(grid: Grid) -> tuple[Any, list[Any]]:
         vertices.append(vertex)
     direction = xyz[edges[:, 1]] - xyz[edges[:, 0]]
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)  # zero length refused before
-    role_names = {code: TCollection_HAsciiString(name) for code, name in ROLE_NAMES.items()}
+    role_names = {code: TCollection_HAsciiString(name)
+                  for code, name in enumerate(EDGE_ROLE_LABELS)}
     sets = []
-    for code in ROLE_NAMES:
+    for code in range(len(EDGE_ROLE_LABELS)):
         for k in np.flatnonzero(roles == code).tolist():
             i, j = int(edges[k, 0]), int(edges[k, 1])
             ratios = StepGeom_Direction()
@@ -1380,315 +1340,35 @@ def _write_brep(items: list[tuple[str, Any]], target: str) -> None:
 
 
 # ============================================================================================
-# mesh and data writers (text / bytes, no OCP)
+# the registry's reader and writers (gridkit.exchange.formats)
 # ============================================================================================
-def _role_name(code: int) -> str:
-    return ROLE_NAMES.get(int(code), f"role_{int(code)}")
+def read_trimmed(path: Path, face: int | None = None) -> TrimmedSurface:
+    """The STEP / IGES / BREP reader of the format registry: :func:`read_surface`."""
+    return read_surface(path, face=face)
 
 
-def nodes_csv(grid: Grid) -> str:
-    """The grid's nodes as CSV text.
-
-    Columns: ``node, x_m, y_m, z_m, u, v, role, loop, boundary_t, fixed`` (one row per node,
-    0-based ``node``; ``role`` is ``interior``/``boundary``/``corner``; ``boundary_t`` is empty
-    for interior nodes; ``fixed`` is 0/1). Coordinates in metres, written with ``repr``
-    precision (lossless).
-    """
-    fixed = np.zeros(grid.n_nodes, bool) if grid.fixed is None else np.asarray(grid.fixed)
-    lines = ["node,x_m,y_m,z_m,u,v,role,loop,boundary_t,fixed"]
-    for k in range(grid.n_nodes):
-        x, y, z = (repr(float(c)) for c in grid.xyz[k])
-        u, v = (repr(float(c)) for c in grid.uv[k])
-        t = float(grid.boundary_t[k])
-        lines.append(
-            f"{k},{x},{y},{z},{u},{v},{_NODE_ROLE_NAMES.get(int(grid.node_roles[k]), '?')},"
-            f"{int(grid.node_loops[k])},{'' if math.isnan(t) else repr(t)},{int(fixed[k])}"
-        )
-    return "\n".join(lines) + "\n"
-
-
-def members_csv(grid: Grid) -> str:
-    """The grid's members as CSV text.
-
-    Columns: ``member, node_i, node_j, role, line, length_m`` (``role`` is ``family_a``,
-    ``family_b``, ``boundary`` or ``diagonal``; ``line`` as ``Grid.edge_lines``; length in
-    metres).
-    """
-    lengths = grid.edge_lengths()
-    lines = ["member,node_i,node_j,role,line,length_m"]
-    for k, (i, j) in enumerate(np.asarray(grid.edges)):
-        lines.append(
-            f"{k},{int(i)},{int(j)},{_role_name(grid.edge_roles[k])},"
-            f"{int(grid.edge_lines[k])},{float(lengths[k])!r}"
-        )
-    return "\n".join(lines) + "\n"
-
-
-def obj_text(grid: Grid) -> str:
-    """Wavefront OBJ text: one ``v`` per node (metres), one ``f`` per grid face (1-based)."""
-    out = io.StringIO()
-    out.write("# gridkit grid (format gridkit.grid/1 as OBJ)\n# units: m\n")
-    out.write(f"# nodes {grid.n_nodes}, faces {len(grid.faces)}\n")
-    np.savetxt(out, np.asarray(grid.xyz, float), fmt="v %.17g %.17g %.17g")
-    for face in grid.faces:
-        out.write("f " + " ".join(str(int(i) + 1) for i in face) + "\n")
-    return out.getvalue()
-
-
-def _stl_bytes(grid: Grid) -> bytes:
-    """Binary STL of the triangulated grid faces (normals from the vertex order)."""
-    triangulated = grid.triangulate()
-    triangles = np.array([f for f in triangulated.faces if len(f) == 3], np.int64).reshape(-1, 3)
-    if len(triangles) != len(triangulated.faces):
-        raise ExchangeError("Grid.triangulate() returned faces that are not triangles")
-    xyz = np.asarray(triangulated.xyz, float)
-    corners = xyz[triangles]  # (t, 3, 3)
-    normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-    norm = np.linalg.norm(normals, axis=1, keepdims=True)
-    normals = np.divide(normals, norm, out=np.zeros_like(normals), where=norm > 0)
-    record = np.dtype([("normal", "<f4", 3), ("corners", "<f4", (3, 3)), ("attr", "<u2")])
-    data = np.zeros(len(triangles), record)
-    data["normal"] = normals
-    data["corners"] = corners
-    header = b"gridkit grid, binary STL, units: m".ljust(80, b" ")
-    return header + np.uint32(len(triangles)).tobytes() + data.tobytes()
-
-
-_DXF_COLOURS = MappingProxyType({0: 1, 1: 5, 2: 3, 3: 2})  # ACI: red, blue, green, yellow
-
-
-def _write_dxf(grid: Grid, target: str) -> None:
-    import ezdxf
-
-    document = ezdxf.new("R2010")
-    document.header["$INSUNITS"] = 6  # metres
-    document.header["$MEASUREMENT"] = 1  # metric
-    modelspace = document.modelspace()
-    xyz = np.asarray(grid.xyz, float)
-    for code, name in ROLE_NAMES.items():
-        chosen = np.asarray(grid.edges)[np.asarray(grid.edge_roles) == code]
-        if not len(chosen):
-            continue
-        layer = name.upper()
-        document.layers.add(layer, color=_DXF_COLOURS[code])
-        for i, j in chosen:
-            modelspace.add_line(tuple(xyz[i]), tuple(xyz[j]), dxfattribs={"layer": layer})
-    document.layers.add("NODES", color=7)
-    for p in xyz:
-        modelspace.add_point(tuple(p), dxfattribs={"layer": "NODES"})
-    document.saveas(target)
-
-
-# ============================================================================================
-# atomic writes and the public writer
-# ============================================================================================
-def _file_mode(target: Path) -> int:
-    """Permissions for a new file: the existing target's, else 0o666 less the umask
-    (``mkstemp`` creates files readable by the owner only)."""
-    with contextlib.suppress(OSError):
-        return target.stat().st_mode & 0o777
-    umask = os.umask(0o022)
-    os.umask(umask)
-    return 0o666 & ~umask
-
-
-def _atomic(target: Path, produce: Callable[[str], None]) -> None:
-    """Run ``produce(temporary_path)`` then rename the temporary file over ``target``."""
-    _atomic_many([(target, produce)])
-
-
-def _check_target(target: Path) -> None:
-    """A target a write can replace: its directory exists and it is not itself a directory."""
-    directory = target.parent
-    if not directory.is_dir():
-        # the nearest ancestor that exists says which problem it is
-        ancestor = directory
-        while not ancestor.exists() and ancestor != ancestor.parent:
-            ancestor = ancestor.parent
-        if ancestor.exists() and not ancestor.is_dir():
-            raise ExchangeError(f"cannot write '{target}': '{ancestor}' is not a directory "
-                                "(it is a file); write into a directory")
-        raise ExchangeError(f"cannot write '{target}': directory '{directory}' does not exist")
-    if target.is_dir():
-        raise ExchangeError(f"cannot write '{target}': it is a directory; give a file path, or "
-                            "remove or rename the directory")
-    if os.path.lexists(target) and not target.is_file():
-        raise ExchangeError(f"cannot write '{target}': it exists and is not a regular file")
-
-
-def _os_reason(err: BaseException) -> str:
-    """An OSError's reason without the (temporary) file names it quotes."""
-    if isinstance(err, OSError) and err.strerror:
-        return err.strerror
-    return f"{type(err).__name__}: {err}"
-
-
-def _atomic_many(jobs: Sequence[tuple[Path, Callable[[str], None]]]) -> None:
-    """Write every ``(target, produce)`` job to a temporary file beside its target, and only
-    when all are complete rename them over their targets.
-
-    Both or neither: every target is checked first (directory exists, target not a directory),
-    the temporary files live in the targets' directories (so each rename is atomic on one
-    file system), and with several targets each original is kept (a hard link, else a copy)
-    before its rename, so that if a later rename fails the earlier targets are put back. On any
-    failure the temporary files are removed and every target is as it was.
-    """
-    temporaries: list[str] = []
-    backups: dict[Path, str] = {}     # target -> its original, kept aside
-    replaced: list[Path] = []
-    target = jobs[0][0]
+def _cad_jobs(grid: Grid, path: Path, surface: TrimmedSurface | None, fmt: str,
+              writer: Callable[[list[tuple[str, Any]], str], None]) -> Sequence[Job]:
     try:
-        for target, _ in jobs:
-            _check_target(target)
-        for target, produce in jobs:
-            handle, temporary = tempfile.mkstemp(
-                dir=target.parent, prefix=f".{target.stem}.", suffix=f"{target.suffix}.tmp"
-            )
-            os.close(handle)
-            temporaries.append(temporary)
-            produce(temporary)
-            if not os.path.exists(temporary) or os.path.getsize(temporary) == 0:
-                raise ExchangeError("the writer produced an empty file")
-            os.chmod(temporary, _file_mode(target))
-        several = len(jobs) > 1
-        for (target, _), temporary in zip(jobs, temporaries, strict=True):
-            if several and os.path.lexists(target):
-                backup = f"{temporary}.previous"
-                try:
-                    os.link(target, backup, follow_symlinks=False)
-                except OSError:
-                    shutil.copy2(target, backup, follow_symlinks=False)
-                backups[target] = backup
-            os.replace(temporary, target)
-            replaced.append(target)
-    except BaseException as err:
-        for done in reversed(replaced):  # put back what was already replaced
-            with contextlib.suppress(OSError):
-                if done in backups:
-                    os.replace(backups.pop(done), done)
-                else:
-                    os.unlink(done)
-        for leftover in (*temporaries, *backups.values()):
-            with contextlib.suppress(OSError):
-                os.unlink(leftover)
-        if isinstance(err, ExchangeError) and str(err).startswith("cannot write '"):
-            raise
-        if isinstance(err, Exception):
-            reason = str(err) if isinstance(err, GridkitError) else _os_reason(err)
-            for (job_target, _), temporary in zip(jobs, temporaries, strict=False):
-                reason = reason.replace(temporary, str(job_target))  # never the temporary name
-            raise ExchangeError(f"cannot write '{target}': {reason}") from err
-        raise
-    for backup in backups.values():
-        with contextlib.suppress(OSError):
-            os.unlink(backup)
+        items = _cad_items(grid, surface, fmt)
+    except GridkitError as err:
+        raise ExchangeError(f"cannot write '{path}': {err}") from err
+    except Exception as err:  # OCCT construction failures
+        raise ExchangeError(f"cannot write '{path}': {type(err).__name__}: {err}") from err
+    return [(path, lambda temporary: writer(items, temporary))]
 
 
-def _text_writer(make_text: Callable[[], str]) -> Callable[[str], None]:
-    """A producer writing ``make_text()`` (called inside the atomic write) as UTF-8."""
-
-    def produce(temporary: str) -> None:
-        text = make_text()
-        with open(temporary, "w", encoding="utf-8", newline="\n") as handle:
-            handle.write(text)
-
-    return produce
+def step_jobs(grid: Grid, path: Path, surface: TrimmedSurface | None) -> Sequence[Job]:
+    """The ``.step`` writer (AP214 with topology, see the module notes)."""
+    return _cad_jobs(grid, path, surface, "step",
+                     lambda items, temporary: _write_step(items, temporary, grid))
 
 
-def _bytes_writer(make_data: Callable[[], bytes]) -> Callable[[str], None]:
-    """A producer writing ``make_data()`` (called inside the atomic write)."""
-
-    def produce(temporary: str) -> None:
-        data = make_data()
-        with open(temporary, "wb") as handle:
-            handle.write(data)
-
-    return produce
+def iges_jobs(grid: Grid, path: Path, surface: TrimmedSurface | None) -> Sequence[Job]:
+    """The ``.iges`` writer (no shared vertices, see the module notes)."""
+    return _cad_jobs(grid, path, surface, "iges", _write_iges)
 
 
-def csv_paths(path: str | os.PathLike[str]) -> tuple[Path, Path]:
-    """The two files ``write(grid, "dir/name.csv")`` writes: ``dir/name_nodes.csv`` and
-    ``dir/name_members.csv``."""
-    path = _as_path(path, "csv_paths")
-    return (
-        path.with_name(f"{path.stem}_nodes{path.suffix}"),
-        path.with_name(f"{path.stem}_members{path.suffix}"),
-    )
-
-
-def write(
-    grid: Grid, path: str | os.PathLike[str], *, surface: TrimmedSurface | None = None
-) -> tuple[Path, ...]:
-    """Write a grid to a file whose format is chosen by the extension.
-
-    Parameters
-    ----------
-    grid : Grid
-        The grid (coordinates in metres).
-    path : str or path-like
-        Target file; the extension (case-insensitive) picks the format: ``.step``/``.stp``,
-        ``.iges``/``.igs``, ``.brep`` (members as edges grouped by role, nodes as vertices,
-        optional design surface), ``.stl`` (triangulated faces), ``.obj`` (polygonal faces),
-        ``.dxf`` (3D lines on a layer per role), ``.csv`` (two files, see :func:`csv_paths`),
-        ``.json`` (``Grid.to_json()``). See the module notes for details.
-    surface : TrimmedSurface, optional
-        The design surface, added as a trimmed B-spline face (STEP, IGES, BREP only).
-
-    Returns
-    -------
-    tuple of Path
-        The files written (two for ``.csv``, one otherwise).
-
-    Raises
-    ------
-    ExchangeError
-        Unknown extension (listing the valid ones), a missing directory, ``surface`` given for
-        a format that cannot hold it, or a failure of the writer. Writes are atomic: on failure
-        no target file is created or changed.
-    """
-    from gridkit.grid import Grid
-
-    path = _as_path(path, "cannot write")
-    fmt = _format_of(path, WRITE_FORMATS, "write")
-    if not isinstance(grid, Grid):
-        raise ExchangeError(
-            f"cannot write '{path}': grid must be a gridkit.grid.Grid, got {type(grid).__name__}"
-        )
-    if surface is not None and not hasattr(surface, "loops"):
-        raise ExchangeError(
-            f"cannot write '{path}': surface must be a gridkit.trim.TrimmedSurface, "
-            f"got {type(surface).__name__}"
-        )
-    if surface is not None and fmt not in ("step", "iges", "brep"):
-        raise ExchangeError(
-            f"cannot write '{path}': a design surface can only be written to STEP, IGES or BREP"
-        )
-    if fmt in ("step", "iges", "brep"):
-        try:
-            items = _cad_items(grid, surface, fmt)
-        except GridkitError as err:
-            raise ExchangeError(f"cannot write '{path}': {err}") from err
-        except Exception as err:  # OCCT construction failures
-            raise ExchangeError(f"cannot write '{path}': {type(err).__name__}: {err}") from err
-        if fmt == "step":
-            _atomic(path, lambda temporary: _write_step(items, temporary, grid))
-        else:
-            writer = {"iges": _write_iges, "brep": _write_brep}[fmt]
-            _atomic(path, lambda temporary: writer(items, temporary))
-        return (path,)
-    if fmt == "csv":
-        nodes_path, members_path = csv_paths(path)
-        _atomic_many([
-            (nodes_path, _text_writer(lambda: nodes_csv(grid))),
-            (members_path, _text_writer(lambda: members_csv(grid))),
-        ])
-        return (nodes_path, members_path)
-    if fmt == "json":
-        _atomic(path, _text_writer(grid.to_json))
-    elif fmt == "obj":
-        _atomic(path, _text_writer(lambda: obj_text(grid)))
-    elif fmt == "stl":
-        _atomic(path, _bytes_writer(lambda: _stl_bytes(grid)))
-    elif fmt == "dxf":
-        _atomic(path, lambda temporary: _write_dxf(grid, temporary))
-    return (path,)
+def brep_jobs(grid: Grid, path: Path, surface: TrimmedSurface | None) -> Sequence[Job]:
+    """The ``.brep`` writer (one compound, see the module notes)."""
+    return _cad_jobs(grid, path, surface, "brep", _write_brep)

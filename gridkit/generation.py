@@ -21,12 +21,14 @@ import math
 import os
 import sys
 import warnings
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, Union
 
 import numpy as np
 
-from gridkit.errors import GenerateError, GuideError
+from gridkit._validate import choice, integer, length, number
+from gridkit.errors import FlattenError, GenerateError, GuideError
 from gridkit.grid import (
     EDGE_A,
     EDGE_B,
@@ -47,7 +49,18 @@ from gridkit.guides import (
 )
 from gridkit.nurbs import NurbsCurve
 
-__all__ = ["generate", "generate_with_report", "CORNER_ANGLE_DEG"]
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from numpy.typing import ArrayLike
+
+    from gridkit.flattening import Flattening
+    from gridkit.nurbs import NurbsSurface
+    from gridkit.trim import TrimmedSurface
+
+__all__ = ["CORNER_ANGLE_DEG", "GenerateReport", "GuideLike", "generate"]
+
+#: one guide-line as :func:`generate` takes it: a Guide, a 2D NurbsCurve in uv, or a
+#: ``(k, 2)`` uv polyline
+GuideLike = Union[Guide, NurbsCurve, "ArrayLike"]
 
 #: A loop vertex whose tangent turns by more than this (degrees, in the flat plane) is a
 #: corner: it becomes a NODE_CORNER node so the loop's shape is kept.
@@ -72,19 +85,6 @@ _NUDGE = 1e-5
 # ----------------------------------------------------------------------------------------
 # validation
 # ----------------------------------------------------------------------------------------
-def _check_rod_length(rod_length: Any) -> float:
-    if isinstance(rod_length, bool):
-        raise GenerateError(f"rod_length must be a number of metres, got {rod_length!r}")
-    try:
-        rod = float(rod_length)
-    except (TypeError, ValueError):
-        raise GenerateError(f"rod_length must be a number of metres, got {rod_length!r}"
-                            ) from None
-    if not (math.isfinite(rod) and rod > 0.0):
-        raise GenerateError(f"rod_length must be finite and > 0 (m), got {rod}")
-    return rod
-
-
 def _as_guides(guides: Any) -> list[Guide]:
     if isinstance(guides, (Guide, NurbsCurve)):
         items = [guides]
@@ -1117,9 +1117,12 @@ def _direction(curve: NurbsCurve) -> np.ndarray:
     return d / max(float(np.linalg.norm(d)), 1e-300)
 
 
-def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad", *,
-             flattening: Any = None, resolution: Any = None, merge_tolerance: float = 0.3,
-             max_nodes: int = 200_000, guide_smoothing: str | float = "auto") -> Grid:
+def generate(trimmed: TrimmedSurface | NurbsSurface,
+             guides: GuideLike | Sequence[GuideLike], rod_length: float,
+             pattern: str = "quad", *, flattening: Flattening | None = None,
+             flattening_method: str | None = None, resolution: tuple[int, int] | None = None,
+             merge_tolerance: float = 0.3, max_nodes: int = 200_000,
+             guide_smoothing: str | float = "auto") -> Grid:
     """Generate a structural grid on a trimmed surface from one or two guide-lines.
 
     Parameters
@@ -1136,10 +1139,15 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
         "triangle" returns the same grid with one diagonal per quadrilateral
         (:meth:`Grid.triangulate`; a quadrilateral that the shorter diagonal would split into a
         flat triangle gets the other one).
-    flattening : gridkit.flatten.Flattening, optional
-        Reuse a flattening of ``trimmed``; computed with ``resolution`` when omitted.
+    flattening : gridkit.flattening.Flattening, optional
+        Reuse a flattening of ``trimmed``; computed with ``resolution`` and
+        ``flattening_method`` when omitted.
+    flattening_method : str, optional
+        The flattening method, a key of :data:`gridkit.flattening.METHODS` (``"equal_area"``,
+        the paper's, by default, or ``"lscm"``). With ``flattening`` given it must name that
+        flattening's method (or be None).
     resolution : (N, M), optional
-        Lattice resolution for :func:`gridkit.flatten.flatten`.
+        Lattice resolution for :func:`gridkit.flattening.flatten`.
     merge_tolerance : float
         Members shorter than ``merge_tolerance * l`` (3D) are removed by merging their end
         nodes (the paper merges vertices near the boundary to avoid short rods). The default
@@ -1154,15 +1162,17 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
         least-squares cubics with knots 1/8, then 1/4, then 1/2 of their length apart
         (:data:`gridkit.guides.SMOOTHING_LADDER`), the first step at which none folds; a
         :class:`gridkit.guides.GuideSmoothingWarning` names each smoothed guide, its knot
-        spacing and its largest deviation (m) from the mapped guide
-        (:func:`generate_with_report` returns them). ``0``: never smooth (a fold raises).
+        spacing and its largest deviation (m) from the mapped guide (``grid.report`` holds
+        them). ``0``: never smooth (a fold raises).
         A knot spacing ``h > 0`` (m): every guide is smoothed with knots ``h`` apart.
 
     Returns
     -------
     Grid
         Nodes on the surface (``xyz = surface.evaluate(uv)``), boundary nodes exactly on their
-        loops (``uv = loop.evaluate(boundary_t)``), faces counter-clockwise in uv.
+        loops (``uv = loop.evaluate(boundary_t)``), faces counter-clockwise in uv. Its
+        ``report`` is a :class:`GenerateReport`: the flattening used, what smoothing was done
+        to the guides, and the guides as mapped and as advanced in the flat plane.
 
     Warns
     -----
@@ -1213,38 +1223,52 @@ def generate(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad"
       (mapped ones) are smoothed automatically: a guide given in the flat plane is the
       designer's exact curve and a fold of it is reported. When one mapped guide folds, every
       mapped guide takes the same step of the ladder, so the two families are treated alike.
+
+    Examples
+    --------
+    >>> from gridkit.cases import builtin_surface
+    >>> roof = builtin_surface("relaxation_example")          # 40 m x 30 m, uv = plan metres
+    >>> diagonals = [[[-18, -13], [18, 13]], [[-18, 13], [18, -13]]]
+    >>> grid = generate(roof, diagonals, 4.0)
+    >>> grid.n_nodes, grid.n_edges, grid.report.flattening.method
+    (130, 236, 'equal_area')
+    >>> generate(roof, diagonals, 4.0, flattening_method="lscm").n_nodes
+    130
+    >>> triangles = generate(roof, diagonals, 4.0, pattern="triangle")
+    >>> triangles.n_edges - grid.n_edges == len(grid.faces)    # one diagonal per quadrilateral
+    True
     """
-    grid, report, records = _generate(
-        trimmed, guides, rod_length, pattern, flattening=flattening, resolution=resolution,
+    grid, records = _generate(
+        trimmed, guides, rod_length, pattern, flattening=flattening,
+        flattening_method=flattening_method, resolution=resolution,
         merge_tolerance=merge_tolerance, max_nodes=max_nodes, guide_smoothing=guide_smoothing)
     _warn_smoothing(records, guide_smoothing)
     return grid
 
 
-def generate_with_report(trimmed: Any, guides: Any, rod_length: float, pattern: str = "quad",
-                         *, flattening: Any = None, resolution: Any = None,
-                         merge_tolerance: float = 0.3, max_nodes: int = 200_000,
-                         guide_smoothing: str | float = "auto") -> tuple[Grid, dict[str, Any]]:
-    """:func:`generate`, also returning what was done to the guides.
+@dataclass(frozen=True)
+class GenerateReport:
+    """What :func:`generate` did besides the grid: ``generate(...).report``.
 
-    Parameters are those of :func:`generate` (and the same GuideSmoothingWarning is issued).
-
-    Returns
-    -------
-    grid : Grid
-    report : dict
-        ``guide_smoothing``: None when no guide was smoothed, else ``{"knot_spacing_m": [...],
-        "max_deviation_m": [...]}``, one entry per guide (0.0 for a guide left as mapped), the
-        knot spacing used (m) and the largest distance (m) between the smoothed and the
-        mapped guide in the flat plane. ``mapped_guides``: the guides as mapped into the flat
-        plane (``Guide.to_flat``), ``flat_guides``: the curves actually advanced (tuples of 2D
-        NurbsCurve, m).
+    Attributes
+    ----------
+    flattening : Flattening
+        The flattening the grid was generated on (given, or computed).
+    guide_smoothing : mapping or None
+        None when no guide was smoothed, else ``{"knot_spacing_m": [...],
+        "max_deviation_m": [...]}``, one entry per guide (0.0 for a guide left as mapped): the
+        knot spacing used (m) and the largest distance (m) between the smoothed and the mapped
+        guide in the flat plane (what ``metrics.json`` records as ``guide_smoothing``).
+    mapped_guides : tuple of NurbsCurve
+        The guides as mapped into the flat plane (``Guide.to_flat``), 2D, m.
+    flat_guides : tuple of NurbsCurve
+        The curves actually advanced (smoothed or as mapped), 2D, m.
     """
-    grid, report, records = _generate(
-        trimmed, guides, rod_length, pattern, flattening=flattening, resolution=resolution,
-        merge_tolerance=merge_tolerance, max_nodes=max_nodes, guide_smoothing=guide_smoothing)
-    _warn_smoothing(records, guide_smoothing)
-    return grid, report
+
+    flattening: Flattening
+    guide_smoothing: Mapping[str, list[float]] | None
+    mapped_guides: tuple[NurbsCurve, ...]
+    flat_guides: tuple[NurbsCurve, ...]
 
 
 def _warn_smoothing(records: list[Any], smoothing: str | float) -> None:
@@ -1261,24 +1285,16 @@ def _warn_smoothing(records: list[Any], smoothing: str | float) -> None:
     warnings.warn(GuideSmoothingWarning(_smoothing_message(labels, records)), stacklevel=level)
 
 
-def _generate(trimmed: Any, guides: Any, rod_length: float, pattern: str, *,
-              flattening: Any, resolution: Any, merge_tolerance: float, max_nodes: int,
-              guide_smoothing: str | float) -> tuple[Grid, dict[str, Any], list[Any]]:
-    """The work of :func:`generate`: the grid, the report and the smoothing records."""
-    rod = _check_rod_length(rod_length)
-    if pattern not in _PATTERNS:
-        raise GenerateError(f"pattern {pattern!r} is unknown; valid: 'quad', 'triangle'")
-    try:
-        tol = float(merge_tolerance)
-    except (TypeError, ValueError):
-        raise GenerateError(f"merge_tolerance must be a number, got {merge_tolerance!r}"
-                            ) from None
-    if not (math.isfinite(tol) and 0.0 <= tol < 0.5):
-        raise GenerateError(f"merge_tolerance must be in [0, 0.5) (a fraction of the rod "
-                            f"length), got {tol}")
-    if isinstance(max_nodes, bool) or not isinstance(max_nodes, (int, np.integer)) \
-            or max_nodes < 1:
-        raise GenerateError(f"max_nodes must be a positive integer, got {max_nodes!r}")
+def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: float,
+              pattern: str, *, flattening: Flattening | None, flattening_method: str | None,
+              resolution: tuple[int, int] | None, merge_tolerance: float, max_nodes: int,
+              guide_smoothing: str | float) -> tuple[Grid, list[Any]]:
+    """The work of :func:`generate`: the grid (with its report) and the smoothing records."""
+    rod = length(rod_length, "rod_length", GenerateError)
+    choice(pattern, "pattern", _PATTERNS, GenerateError)
+    tol = number(merge_tolerance, "merge_tolerance", GenerateError, minimum=0.0, maximum=0.5,
+                 unit="a fraction of the rod length")
+    integer(max_nodes, "max_nodes", GenerateError, minimum=1)
     try:
         smoothing = check_guide_smoothing(guide_smoothing)
     except GuideError as exc:
@@ -1293,19 +1309,24 @@ def _generate(trimmed: Any, guides: Any, rod_length: float, pattern: str, *,
         raise GenerateError(f"generate needs a TrimmedSurface (or a NurbsSurface), got "
                             f"{type(trimmed).__name__}")
 
+    from gridkit.flattening import DEFAULT_METHOD, METHODS, Flattening, flatten
+
+    if flattening_method is not None:
+        choice(flattening_method, "flattening_method", METHODS, FlattenError)
     if flattening is None:
-        from gridkit.flatten import flatten
-
-        flattening = flatten(trimmed, resolution=resolution)
+        flattening = flatten(trimmed, resolution=resolution,
+                             method=flattening_method or DEFAULT_METHOD)
     else:
-        from gridkit.flatten import Flattening
-
         if not isinstance(flattening, Flattening):
-            raise GenerateError(f"flattening must be a Flattening (from gridkit.flatten.flatten) "
-                                f"or None, got {type(flattening).__name__}")
+            raise GenerateError(f"flattening must be a Flattening (from gridkit.flattening."
+                                f"flatten) or None, got {type(flattening).__name__}")
         if not (flattening.surface == trimmed.surface):
             raise GenerateError("the flattening given is of another surface; flatten this "
                                 "TrimmedSurface (or leave flattening=None)")
+        if flattening_method is not None and flattening_method != flattening.method:
+            raise GenerateError(f"flattening_method {flattening_method!r} differs from the "
+                                f"method of the flattening given ({flattening.method!r}); "
+                                "give one of the two")
     surface = trimmed.surface
     curves = list(trimmed.loops)
 
@@ -1379,15 +1400,16 @@ def _generate(trimmed: Any, guides: Any, rod_length: float, pattern: str, *,
     if grid.n_edges == 0:
         raise GenerateError("generation produced no members; the rod length is larger than "
                             "the trimmed domain")
-    report: dict[str, Any] = {
-        "guide_smoothing": None,
-        "mapped_guides": tuple(flat_guides),
-        "flat_guides": tuple(r.curve for r in records),
-    }
+    smoothing_report = None
     if any(r.smoothed for r in records):
-        report["guide_smoothing"] = {"knot_spacing_m": [r.knot_spacing for r in records],
-                                     "max_deviation_m": [r.max_deviation for r in records]}
-    return (_triangulate(grid) if pattern == "triangle" else grid), report, records
+        smoothing_report = {"knot_spacing_m": [r.knot_spacing for r in records],
+                            "max_deviation_m": [r.max_deviation for r in records]}
+    report = GenerateReport(flattening=flattening, guide_smoothing=smoothing_report,
+                            mapped_guides=tuple(flat_guides),
+                            flat_guides=tuple(r.curve for r in records))
+    if pattern == "triangle":
+        grid = _triangulate(grid)
+    return grid.with_report(report), records
 
 
 def _triangulate(grid: Grid) -> Grid:

@@ -1,0 +1,646 @@
+"""The case-file schema: TOML tables -> a validated :class:`Case` (``docs/case-format.md``).
+
+:func:`load_case` reads a TOML file and :func:`case_from_dict` validates the parsed document:
+every key is checked (unknown, missing, mistyped or invalid keys are reported as
+``<file>: <key>: <what is wrong; what would be valid>``), and the tables are mapped onto
+gridkit's own values: an explicit ``[surface]`` is :meth:`NurbsSurface.from_data`, a ``nurbs``
+loop or guide :meth:`NurbsCurve.from_data`, ``[relax]`` :class:`RelaxParams`, ``[output]
+formats`` the formats of :data:`gridkit.exchange.FORMATS`, ``[flattening] method`` a key of
+:data:`gridkit.flattening.METHODS`.
+
+Case files are data: they are parsed with :mod:`tomllib` and never evaluated.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from gridkit._validate import (
+    data_array,
+    data_boolean,
+    data_integer,
+    data_keys,
+    data_number,
+    data_string,
+    data_table,
+    type_name,
+)
+from gridkit.cases.builtins import _BUILTINS, builtin_surface
+from gridkit.errors import CaseError, GridkitError, MissingExtraError
+from gridkit.exchange.formats import FORMATS, SURFACE_SUFFIXES
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from gridkit.guides import Guide
+    from gridkit.nurbs import NurbsSurface
+    from gridkit.relax import RelaxParams
+    from gridkit.trim import TrimmedSurface
+
+__all__ = ["OUTPUT_FORMATS", "Case", "case_from_dict", "load_case"]
+
+#: the exchange formats a case can ask for (written as ``grid.<suffix>``): every registry format
+#: but json and csv, which a run always writes in its own layout
+_EXCHANGE = tuple(f for f in FORMATS if f.name not in ("json", "csv"))
+#: every output format a case may ask for; json, csv are always written, html on request
+OUTPUT_FORMATS: tuple[str, ...] = ("json", "csv", "html", *(f.name for f in _EXCHANGE))
+_EXCHANGE_FORMATS = {f.name: f.suffixes[0] for f in _EXCHANGE}
+#: other names accepted in ``[output] formats`` (the formats' other suffixes: stp, igs)
+_FORMAT_ALIASES = {s.lstrip("."): f.name for f in _EXCHANGE for s in f.suffixes[1:]}
+_SURFACE_FILE_SUFFIXES = SURFACE_SUFFIXES
+_PATTERNS = ("quad", "triangle")
+#: points of a ``points_xyz`` guide must lie this close to the surface (m)
+_XYZ_GUIDE_TOLERANCE = 0.01
+
+_TOP_KEYS = {"name": True, "description": False, "surface": True, "boundary": False,
+             "guides": True, "grid": True, "flattening": False, "relax": False,
+             "output": False}
+#: the keys of an explicit NURBS surface (NurbsSurface.to_data / from_data)
+_NURBS_SURFACE_KEYS = ("degree_u", "degree_v", "knots_u", "knots_v", "control_points",
+                       "weights")
+_SURFACE_KEYS = ("builtin", "file", "face", *_NURBS_SURFACE_KEYS)
+_FLATTENING_KEYS = ("method",)
+_BOUNDARY_KEYS = ("outer", "holes")
+_LOOP_KINDS = ("polyline", "circle", "nurbs")
+_GUIDE_KINDS = ("polyline", "nurbs", "points_xyz")
+_GRID_KEYS = ("rod_length", "pattern", "merge_tolerance", "resolution", "guide_smoothing")
+# relaxation keys: the issue's set plus the remaining RelaxParams fields
+_RELAX_FLOAT_KEYS = ("k_spring", "k_curve", "k_surface", "e1", "e2", "damping", "dt", "mass",
+                     "tolerance", "k_spring_initial")
+_RELAX_INT_KEYS = ("iterations", "initial_iterations")
+#: upper bound of relax.iterations and relax.initial_iterations (relax preallocates one history
+#: value per iteration; 10 million is hours of relaxation on any grid a case can describe)
+_MAX_RELAX_ITERATIONS = 10_000_000
+_RELAX_BOOL_KEYS = ("fix_corners", "project", "pull_cap", "prevent_folds")
+_RELAX_CHOICE_KEYS = ("diagonal_rest", "cut_rest")  # "rod" (the paper's) or "initial"
+_RELAX_KEYS = ("enabled", *_RELAX_FLOAT_KEYS, *_RELAX_INT_KEYS, *_RELAX_BOOL_KEYS,
+               *_RELAX_CHOICE_KEYS)
+_OUTPUT_KEYS = ("formats",)
+
+
+@dataclass(frozen=True)
+class Case:
+    """One validated run of the pipeline (what a case file describes).
+
+    Attributes
+    ----------
+    name : str
+        Human-readable name of the case.
+    path : pathlib.Path or None
+        The case file, or None for a case built from a dict.
+    trimmed : TrimmedSurface
+        The trimmed surface (uv loops).
+    guides : tuple of Guide
+        One or two guide-lines (one: single-family pattern; two: quadrilaterals).
+    rod_length : float
+        Target member length l (m).
+    pattern : str
+        ``"quad"`` or ``"triangle"``.
+    relax_enabled : bool
+        Whether :func:`gridkit.relax.relax` runs after generation.
+    relax_params : RelaxParams
+        Relaxation parameters.
+    output_formats : tuple of str
+        Requested formats (subset of :data:`OUTPUT_FORMATS`).
+    merge_tolerance : float
+        Node merge tolerance as a fraction of ``rod_length`` (passed to ``generate``).
+    resolution : tuple of int or None
+        Flattening lattice ``(N, M)``, or None for the flattening module's default.
+    description : str
+        Optional free text.
+    guide_smoothing : "auto" or float
+        Knot spacing (m) of the least-squares cubic that replaces each guide once mapped to the
+        flat plane (0: never); ``"auto"``: only if the guides as mapped fold when advanced
+        (passed to :func:`gridkit.generation.generate`).
+    surface_file : pathlib.Path or None
+        The CAD file the surface was read from (``surface.file``), if any.
+    flattening_method : str
+        The flattening method (``[flattening] method``), a key of
+        :data:`gridkit.flattening.METHODS`; ``"equal_area"`` (the paper's) by default.
+
+    Examples
+    --------
+    >>> case = case_from_dict({
+    ...     "name": "demo", "surface": {"builtin": "relaxation_example"},
+    ...     "guides": [{"polyline": [[-18, -13], [18, 13]]}], "grid": {"rod_length": 3.0},
+    ...     "flattening": {"method": "lscm"}})
+    >>> case.rod_length, case.pattern, case.flattening_method, case.output_formats
+    (3.0, 'quad', 'lscm', ('json', 'csv', 'html'))
+    """
+
+    name: str
+    path: Path | None
+    trimmed: TrimmedSurface
+    guides: tuple[Guide, ...]
+    rod_length: float
+    pattern: str
+    relax_enabled: bool
+    relax_params: RelaxParams
+    output_formats: tuple[str, ...]
+    merge_tolerance: float = 0.3
+    resolution: tuple[int, int] | None = None
+    description: str = field(default="")
+    guide_smoothing: str | float = "auto"
+    surface_file: Path | None = None
+    flattening_method: str = "equal_area"
+
+
+class _Ctx:
+    """Where a value came from, for error messages: ``<file>: <key>: <problem>``."""
+
+    def __init__(self, path: Path | None) -> None:
+        self.path = path
+        self.label = str(path) if path is not None else "<case dict>"
+        self.base = path.parent if path is not None else Path.cwd()
+
+    def error(self, key: str, message: str) -> CaseError:
+        return CaseError(f"{self.label}: {key}: {message}" if key else f"{self.label}: {message}")
+
+
+def _table(ctx: _Ctx, value: Any, key: str) -> Mapping[str, Any]:
+    return data_table(value, key, ctx.error)
+
+
+def _check_keys(ctx: _Ctx, table: Mapping[str, Any], allowed: Sequence[str], key: str) -> None:
+    data_keys(table, allowed, key, ctx.error)
+
+
+def _number(ctx: _Ctx, value: Any, key: str, *, positive: bool = False,
+            minimum: float | None = None) -> float:
+    return data_number(value, key, ctx.error, positive=positive, minimum=minimum)
+
+
+def _integer(ctx: _Ctx, value: Any, key: str, minimum: int,
+             maximum: int | None = None) -> int:
+    return data_integer(value, key, ctx.error, minimum, maximum)
+
+
+def _boolean(ctx: _Ctx, value: Any, key: str) -> bool:
+    return data_boolean(value, key, ctx.error)
+
+
+def _string(ctx: _Ctx, value: Any, key: str) -> str:
+    return data_string(value, key, ctx.error)
+
+
+def _numeric_array(ctx: _Ctx, value: Any, key: str, shape: tuple[int | None, ...],
+                   what: str) -> np.ndarray:
+    return data_array(value, key, shape, what, ctx.error)
+
+
+def _wrap(ctx: _Ctx, key: str, exc: GridkitError) -> CaseError:
+    return ctx.error(key, str(exc))
+
+
+# --- surface --------------------------------------------------------------------------
+def _parse_nurbs_surface(ctx: _Ctx, table: Mapping[str, Any]) -> NurbsSurface:
+    """An explicit ``[surface]``: its NURBS keys are :meth:`NurbsSurface.from_data`'s."""
+    from gridkit.nurbs import NurbsSurface
+
+    data = {k: v for k, v in table.items() if k in _NURBS_SURFACE_KEYS}
+    try:
+        return NurbsSurface.from_data(data, where="surface")
+    except GridkitError as exc:
+        raise ctx.error("", str(exc)) from None
+
+
+def _surface_file_path(ctx: _Ctx, table: Mapping[str, Any]) -> Path | None:
+    """The resolved ``surface.file`` of an already validated [surface] table, or None."""
+    if "file" not in table:
+        return None
+    path = Path(table["file"]).expanduser()
+    return path if path.is_absolute() else ctx.base / path
+
+
+def _parse_surface(ctx: _Ctx, value: Any) -> TrimmedSurface:
+    from gridkit.trim import TrimmedSurface
+
+    table = _table(ctx, value, "surface")
+    _check_keys(ctx, table, _SURFACE_KEYS, "surface")
+    modes = [m for m, present in (("builtin", "builtin" in table), ("file", "file" in table),
+                                  ("explicit NURBS", any(k in table for k in
+                                                         _NURBS_SURFACE_KEYS)))
+             if present]
+    if len(modes) != 1:
+        found = " and ".join(modes) if modes else "none of them"
+        raise ctx.error("surface", f"needs exactly one of builtin = \"NAME\", file = \"PATH\" "
+                        f"or an explicit NURBS (degree_u, degree_v, knots_u, knots_v, "
+                        f"control_points); found {found}")
+    if "face" in table and "file" not in table:
+        raise ctx.error("surface.face", "only valid together with surface.file")
+    if "builtin" in table:
+        name = _string(ctx, table["builtin"], "surface.builtin")
+        if name not in _BUILTINS:
+            raise ctx.error("surface.builtin", f"unknown built-in surface {name!r}; valid "
+                            "names: " + ", ".join(_BUILTINS))
+        return builtin_surface(name)
+    if "file" in table:
+        raw = _string(ctx, table["file"], "surface.file")
+        face = None
+        if "face" in table:
+            face = _integer(ctx, table["face"], "surface.face", 0)
+        path = _surface_file_path(ctx, table)
+        assert path is not None
+        if path.suffix.lower() not in _SURFACE_FILE_SUFFIXES:
+            raise ctx.error("surface.file", f"{raw!r} is not a STEP, IGES or BREP file; valid "
+                            "suffixes: " + ", ".join(_SURFACE_FILE_SUFFIXES))
+        if path.is_dir():
+            raise ctx.error("surface.file", f"{str(path)!r} is a directory; give the STEP, "
+                            "IGES or BREP file in it")
+        if not path.is_file():
+            raise ctx.error("surface.file", f"no such file {str(path)!r}")
+        from gridkit import exchange
+
+        try:
+            return exchange.read_surface(path, face=face)
+        except MissingExtraError:
+            raise
+        except GridkitError as exc:
+            raise _wrap(ctx, "surface.file", exc) from None
+    surface = _parse_nurbs_surface(ctx, table)
+    try:
+        return TrimmedSurface(surface)
+    except GridkitError as exc:
+        raise _wrap(ctx, "surface", exc) from None
+
+
+# --- trimming loops -------------------------------------------------------------------
+def _parse_curve(ctx: _Ctx, value: Any, key: str, kinds: Sequence[str]) -> Any:
+    """A 2D loop or guide: returns (kind, NurbsCurve or (k, 2) array)."""
+    from gridkit.nurbs import NurbsCurve
+
+    table = _table(ctx, value, key)
+    present = [k for k in table if k in kinds]
+    _check_keys(ctx, table, kinds, key)
+    if len(present) != 1:
+        raise ctx.error(key, "needs exactly one of " + ", ".join(kinds)
+                        + (f"; found {' and '.join(present)}" if present else ""))
+    kind = present[0]
+    sub = f"{key}.{kind}"
+    if kind == "polyline":
+        pts = _numeric_array(ctx, table[kind], sub, (None, 2), "an array of [u, v] points")
+        return kind, pts
+    if kind == "points_xyz":
+        pts = _numeric_array(ctx, table[kind], sub, (None, 3),
+                             "an array of [x, y, z] points (metres) on the surface")
+        if len(pts) < 2:
+            raise ctx.error(sub, "needs at least 2 points")
+        return kind, pts
+    if kind == "circle":
+        c = _table(ctx, table[kind], sub)
+        _check_keys(ctx, c, ("center", "radius"), sub)
+        for k in ("center", "radius"):
+            if k not in c:
+                raise ctx.error(f"{sub}.{k}", "missing; a circle needs center = [u, v] and "
+                                "radius = r")
+        center = _numeric_array(ctx, c["center"], f"{sub}.center", (2,), "[u, v]")
+        radius = _number(ctx, c["radius"], f"{sub}.radius", positive=True)
+        return kind, NurbsCurve.circle(center, radius)
+    # nurbs: the keys of NurbsCurve.from_data
+    try:
+        return kind, NurbsCurve.from_data(_table(ctx, table[kind], sub), where=sub, dim=2)
+    except GridkitError as exc:
+        raise ctx.error("", str(exc)) from None
+
+
+def _curve_uv(curve: Any, count: int = 400) -> np.ndarray:
+    if isinstance(curve, np.ndarray):
+        return curve
+    t0, t1 = curve.domain
+    return curve.evaluate(np.linspace(t0, t1, count))
+
+
+def _ring_polygon(uv: np.ndarray) -> Any:
+    import shapely
+
+    return shapely.Polygon(uv).buffer(0) if len(uv) >= 3 else shapely.Polygon()
+
+
+def _parse_boundary(ctx: _Ctx, value: Any, trimmed: TrimmedSurface) -> TrimmedSurface:
+    table = _table(ctx, value, "boundary")
+    _check_keys(ctx, table, _BOUNDARY_KEYS, "boundary")
+    (u0, u1), (v0, v1) = trimmed.surface.domain
+    tol = 1e-9 * max(u1 - u0, v1 - v0)
+
+    def in_domain(uv: np.ndarray, key: str) -> None:
+        bad = ((uv[:, 0] < u0 - tol) | (uv[:, 0] > u1 + tol)
+               | (uv[:, 1] < v0 - tol) | (uv[:, 1] > v1 + tol))
+        if bad.any():
+            p = uv[int(np.argmax(bad))]
+            raise ctx.error(key, f"leaves the surface's uv domain [{u0:g}, {u1:g}] x "
+                            f"[{v0:g}, {v1:g}] (at u = {p[0]:.6g}, v = {p[1]:.6g})")
+
+    outer: Any = trimmed.loops[0]
+    outer_uv = trimmed.loop_uv(0)
+    if "outer" in table:
+        _, outer = _parse_curve(ctx, table["outer"], "boundary.outer", _LOOP_KINDS)
+        if isinstance(outer, np.ndarray) and len(outer) < 3:
+            raise ctx.error("boundary.outer.polyline", "needs at least 3 points")
+        outer_uv = _curve_uv(outer)
+        in_domain(outer_uv, "boundary.outer")
+        # the outer loop alone first, so its own fault (open, self-intersecting) is reported
+        # against boundary.outer, not as a hole "outside" a broken outline
+        try:
+            _trimmed_from(trimmed.surface, outer, ())
+        except GridkitError as exc:
+            raise _wrap(ctx, "boundary.outer", exc) from None
+    holes: tuple[Any, ...] = tuple(trimmed.holes)
+    if "holes" in table:
+        raw = table["holes"]
+        if not isinstance(raw, list):
+            raise ctx.error("boundary.holes", f"must be an array of loop tables, got "
+                            f"{type_name(raw)}")
+        parsed = []
+        for i, item in enumerate(raw):
+            key = f"boundary.holes[{i}]"
+            _, hole = _parse_curve(ctx, item, key, _LOOP_KINDS)
+            if isinstance(hole, np.ndarray) and len(hole) < 3:
+                raise ctx.error(f"{key}.polyline", "needs at least 3 points")
+            in_domain(_curve_uv(hole), key)
+            parsed.append(hole)
+        holes = tuple(parsed)
+    # holes inside the outline and pairwise disjoint, named by their key
+    outer_poly = _ring_polygon(outer_uv)
+    hole_polys = [_ring_polygon(_curve_uv(h)) for h in holes]
+    for i, hp in enumerate(hole_polys):
+        key = f"boundary.holes[{i}]"
+        if not hp.within(outer_poly):
+            raise ctx.error(key, "is not inside the outer loop; every hole must lie strictly "
+                            "inside boundary.outer")
+        for j in range(i):
+            if hp.intersects(hole_polys[j]):
+                raise ctx.error(key, f"overlaps boundary.holes[{j}]; holes must be disjoint")
+    try:
+        return _trimmed_from(trimmed.surface, outer, holes)
+    except GridkitError as exc:
+        raise _boundary_error(ctx, exc) from None
+
+
+def _trimmed_from(surface: NurbsSurface, outer: Any, holes: Sequence[Any]) -> TrimmedSurface:
+    """TrimmedSurface from parsed loops (NurbsCurve or (k, 2) polyline arrays)."""
+    from gridkit.trim import TrimmedSurface
+
+    if isinstance(outer, np.ndarray) or any(isinstance(h, np.ndarray) for h in holes):
+        return TrimmedSurface.from_uv(surface, outer=outer, holes=tuple(holes))
+    return TrimmedSurface(surface, outer=outer, holes=tuple(holes))
+
+
+def _boundary_error(ctx: _Ctx, exc: GridkitError) -> CaseError:
+    """A TrimError in the case file's words: TrimError's "hole k" (loop k, 1-based) is
+    ``boundary.holes[k-1]``, its "outer loop" ``boundary.outer``."""
+    import re
+
+    text = re.sub(r"\bhole (\d+)\b", lambda m: f"boundary.holes[{int(m.group(1)) - 1}]",
+                  str(exc))
+    first = re.search(r"boundary\.holes\[\d+\]|\bouter loop\b", text)
+    key = "boundary"
+    if first is not None:
+        key = first.group(0) if first.group(0).startswith("boundary") else "boundary.outer"
+        if text.startswith(key + " "):
+            text = text[len(key) + 1:]
+    return ctx.error(key, text)
+
+
+# --- guides ---------------------------------------------------------------------------
+def _parse_guides(ctx: _Ctx, value: Any, trimmed: TrimmedSurface) -> tuple[Guide, ...]:
+    from gridkit.guides import Guide
+
+    if not isinstance(value, list):
+        raise ctx.error("guides", f"must be an array of tables ([[guides]]), got "
+                        f"{type_name(value)}")
+    if not 1 <= len(value) <= 2:
+        raise ctx.error("guides", f"needs one or two [[guides]] tables, got {len(value)}")
+    (u0, u1), (v0, v1) = trimmed.surface.domain
+    tol = 1e-9 * max(u1 - u0, v1 - v0)
+    guides = []
+    for i, item in enumerate(value):
+        key = f"guides[{i}]"
+        kind, curve = _parse_curve(ctx, item, key, _GUIDE_KINDS)
+        if kind == "polyline" and len(curve) < 2:
+            raise ctx.error(f"{key}.polyline", "needs at least 2 points")
+        if kind in ("polyline", "nurbs"):
+            uv = _curve_uv(curve)
+            bad = ((uv[:, 0] < u0 - tol) | (uv[:, 0] > u1 + tol)
+                   | (uv[:, 1] < v0 - tol) | (uv[:, 1] > v1 + tol))
+            if bad.any():
+                p = uv[int(np.argmax(bad))]
+                raise ctx.error(f"{key}.{kind}", f"leaves the surface's uv domain "
+                                f"[{u0:g}, {u1:g}] x [{v0:g}, {v1:g}] (at u = {p[0]:.6g}, "
+                                f"v = {p[1]:.6g}); guides must stay inside it")
+            space = "uv"
+        else:
+            space = "xyz"
+            _, _, dist = trimmed.surface.closest_points(curve)
+            if np.max(dist) > _XYZ_GUIDE_TOLERANCE:
+                i = int(np.argmax(dist))
+                raise ctx.error(f"{key}.points_xyz", f"point {i} is {dist[i]:.3g} m from the "
+                                f"surface; sketched points must lie within "
+                                f"{_XYZ_GUIDE_TOLERANCE:g} m of it")
+        try:
+            guides.append(Guide(curve, space=space))
+        except GridkitError as exc:
+            raise _wrap(ctx, f"{key}.{kind}", exc) from None
+    return tuple(guides)
+
+
+# --- grid, relax, output --------------------------------------------------------------
+def _parse_grid(ctx: _Ctx, value: Any
+                ) -> tuple[float, str, float, tuple[int, int] | None, str | float]:
+    table = _table(ctx, value, "grid")
+    _check_keys(ctx, table, _GRID_KEYS, "grid")
+    if "rod_length" not in table:
+        raise ctx.error("grid.rod_length", "missing; give the target member length in metres, "
+                        "e.g. rod_length = 2.0")
+    rod = _number(ctx, table["rod_length"], "grid.rod_length")
+    if rod <= 0:
+        raise ctx.error("grid.rod_length", f"must be a positive length in metres, got {rod:g}")
+    pattern = _string(ctx, table.get("pattern", "quad"), "grid.pattern")
+    if pattern not in _PATTERNS:
+        raise ctx.error("grid.pattern", f"must be \"quad\" or \"triangle\", got {pattern!r}")
+    merge = 0.3
+    if "merge_tolerance" in table:
+        merge = _number(ctx, table["merge_tolerance"], "grid.merge_tolerance")
+        # generate's bound: at 0.5 or more two regular nodes (one rod length apart) would merge
+        if not 0.0 <= merge < 0.5:
+            raise ctx.error("grid.merge_tolerance", f"is a fraction of rod_length and must be "
+                            f"in [0, 0.5), got {merge:g}")
+    resolution = None
+    if "resolution" in table:
+        res = table["resolution"]
+        if (not isinstance(res, list) or len(res) != 2
+                or any(isinstance(r, bool) or not isinstance(r, int) or r < 2 for r in res)):
+            raise ctx.error("grid.resolution", "must be [N, M], two integers >= 2 (flattening "
+                            "lattice cells)")
+        resolution = (int(res[0]), int(res[1]))
+    smoothing: str | float = "auto"
+    if "guide_smoothing" in table:
+        raw = table["guide_smoothing"]
+        if raw != "auto":
+            if isinstance(raw, str):
+                raise ctx.error("grid.guide_smoothing", f"must be \"auto\" or a length in "
+                                f"metres >= 0, got {raw!r}")
+            smoothing = _number(ctx, raw, "grid.guide_smoothing", minimum=0.0)
+    return rod, pattern, merge, resolution, smoothing
+
+
+def _parse_relax(ctx: _Ctx, value: Any) -> tuple[bool, RelaxParams]:
+    from gridkit.relax import RelaxParams
+
+    table = _table(ctx, value, "relax") if value is not None else {}
+    _check_keys(ctx, table, _RELAX_KEYS, "relax")
+    enabled = _boolean(ctx, table.get("enabled", True), "relax.enabled")
+    kwargs: dict[str, Any] = {}
+    for k in _RELAX_FLOAT_KEYS:
+        if k in table:
+            kwargs[k] = _number(ctx, table[k], f"relax.{k}")
+    for k in _RELAX_INT_KEYS:
+        if k in table:
+            kwargs[k] = _integer(ctx, table[k], f"relax.{k}", 1 if k == "iterations" else 0,
+                                 _MAX_RELAX_ITERATIONS)
+    for k in _RELAX_BOOL_KEYS:
+        if k in table:
+            kwargs[k] = _boolean(ctx, table[k], f"relax.{k}")
+    for k in _RELAX_CHOICE_KEYS:
+        if k in table:
+            kwargs[k] = _string(ctx, table[k], f"relax.{k}")
+            if kwargs[k] not in ("rod", "initial"):
+                raise ctx.error(f"relax.{k}", f'must be "rod" or "initial", got {kwargs[k]!r}')
+    try:
+        params = RelaxParams(**kwargs)
+    except GridkitError as exc:
+        import re
+
+        m = re.search(r"RelaxParams\.(\w+)", str(exc))
+        key = f"relax.{m.group(1)}" if m and m.group(1) in _RELAX_KEYS else "relax"
+        raise _wrap(ctx, key, exc) from None
+    return enabled, params
+
+
+def _parse_flattening(ctx: _Ctx, value: Any) -> str:
+    """``[flattening] method``: a key of :data:`gridkit.flattening.METHODS`."""
+    from gridkit.flattening import DEFAULT_METHOD, METHODS
+
+    if value is None:
+        return DEFAULT_METHOD
+    table = _table(ctx, value, "flattening")
+    _check_keys(ctx, table, _FLATTENING_KEYS, "flattening")
+    method = _string(ctx, table.get("method", DEFAULT_METHOD), "flattening.method")
+    if method not in METHODS:
+        raise ctx.error("flattening.method", f"unknown method {method!r}; valid: "
+                        + ", ".join(METHODS))
+    return method
+
+
+def _parse_output(ctx: _Ctx, value: Any) -> tuple[str, ...]:
+    if value is None:
+        return ("json", "csv", "html")
+    table = _table(ctx, value, "output")
+    _check_keys(ctx, table, _OUTPUT_KEYS, "output")
+    raw = table.get("formats", ["json", "csv", "html"])
+    if not isinstance(raw, list) or any(not isinstance(f, str) for f in raw):
+        raise ctx.error("output.formats", "must be an array of format names; valid: "
+                        + ", ".join(OUTPUT_FORMATS))
+    out: list[str] = []
+    for f in raw:
+        name = f.lower().lstrip(".")
+        name = _FORMAT_ALIASES.get(name, name)
+        if name not in OUTPUT_FORMATS:
+            raise ctx.error("output.formats", f"unknown format {f!r}; valid: "
+                            + ", ".join(OUTPUT_FORMATS))
+        if name not in out:
+            out.append(name)
+    return tuple(out)
+
+
+def case_from_dict(data: Mapping[str, Any], path: str | os.PathLike[str] | None = None) -> Case:
+    """Validate a parsed case (the TOML document as a dict) and build the :class:`Case`.
+
+    Parameters
+    ----------
+    data : mapping
+        The case document (see ``docs/case-format.md``).
+    path : path-like, optional
+        The file it came from: used in error messages and to resolve relative paths
+        (the current directory when None).
+
+    Raises
+    ------
+    CaseError
+        ``"<file>: <key>: <what is wrong; what would be valid>"`` for any missing, unknown,
+        mistyped or invalid key, a hole outside the outline, a guide outside the domain, a
+        non-positive rod length, or a surface that cannot be built.
+    """
+    if path is not None and not isinstance(path, (str, os.PathLike)):
+        raise CaseError(f"case_from_dict: path must be None or the path (str or os.PathLike) "
+                        f"of the case file, got {type(path).__name__}")
+    ctx = _Ctx(Path(path) if path is not None else None)
+    if not isinstance(data, Mapping):
+        raise ctx.error("", f"a case must be a table of keys, got {type_name(data)}")
+    _check_keys(ctx, data, tuple(_TOP_KEYS), "")
+    for k, required in _TOP_KEYS.items():
+        if required and k not in data:
+            hint = {"name": "name = \"...\"", "surface": "a [surface] table",
+                    "guides": "guides as an array of tables: one or two [[guides]] tables",
+                    "grid": "a [grid] table with rod_length"}[k]
+            # a top-level key written after a [table] header belongs to that table
+            where = next((t for t, v in data.items() if isinstance(v, Mapping) and k in v),
+                         None)
+            if where is not None:
+                raise ctx.error(k, f"missing at the top level; got {where}.{k} = "
+                                f"{type_name(data[where][k])} instead (a key after the "
+                                f"[{where}] header belongs to that table); a case needs {hint}")
+            raise ctx.error(k, f"missing; a case needs {hint}")
+    name = _string(ctx, data["name"], "name")
+    description = _string(ctx, data.get("description", ""), "description")
+    # cheap checks first, so an error in [grid] / [relax] / [output] costs no surface build
+    rod, pattern, merge, resolution, smoothing = _parse_grid(ctx, data["grid"])
+    flattening_method = _parse_flattening(ctx, data.get("flattening"))
+    relax_enabled, relax_params = _parse_relax(ctx, data.get("relax"))
+    formats = _parse_output(ctx, data.get("output"))
+    trimmed = _parse_surface(ctx, data["surface"])
+    surface_file = _surface_file_path(ctx, data["surface"])
+    if "boundary" in data:
+        trimmed = _parse_boundary(ctx, data["boundary"], trimmed)
+    guides = _parse_guides(ctx, data["guides"], trimmed)
+    return Case(name=name, path=ctx.path, trimmed=trimmed, guides=guides, rod_length=rod,
+                pattern=pattern, relax_enabled=relax_enabled, relax_params=relax_params,
+                output_formats=formats, merge_tolerance=merge, resolution=resolution,
+                description=description, guide_smoothing=smoothing,
+                surface_file=surface_file, flattening_method=flattening_method)
+
+
+def load_case(path: str | os.PathLike[str]) -> Case:
+    """Read and validate a TOML case file.
+
+    Relative paths inside the file (``surface.file``) resolve against the file's directory.
+
+    Raises
+    ------
+    CaseError
+        If the file cannot be read, is not valid TOML, or fails validation
+        (:func:`case_from_dict`); the message names the file and the key.
+    """
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+        import tomli as tomllib  # type: ignore[no-redef]
+
+    if not isinstance(path, (str, os.PathLike)):
+        raise CaseError(f"load_case: path must be the path (str or os.PathLike) of a TOML case "
+                        f"file, got {type(path).__name__}")
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise CaseError(f"{p}: cannot read the case file ({exc.strerror or exc})") from None
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise CaseError(f"{p}: not a UTF-8 text file; a case file is TOML text") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise CaseError(f"{p}: not valid TOML ({exc})") from None
+    return case_from_dict(data, p.resolve())

@@ -1,0 +1,205 @@
+"""Exchange: trimmed NURBS surfaces in, grids out, in the formats of one registry.
+
+:data:`FORMATS` (:mod:`gridkit.exchange.formats`) is the one table of formats: each suffix, what
+the file carries, its reader and writer, and the optional extra it needs. :func:`write` picks
+the format by the path's suffix (case-insensitive) and writes atomically; :func:`read_surface`
+reads a trimmed surface from STEP, IGES or BREP.
+
+=================  ===========================================  ==================================
+suffix             carries                                      written by
+=================  ===========================================  ==================================
+``.step``/``.stp``  members (one wireframe, shared vertices),    :mod:`gridkit.exchange.occ`
+                    nodes, optional design surface               (``cad`` extra)
+``.iges``/``.igs``  members as lines by role, nodes, surface     :mod:`gridkit.exchange.occ`
+``.brep``           members by role, nodes, surface              :mod:`gridkit.exchange.occ`
+``.stl``            triangulated faces (binary)                  :mod:`gridkit.exchange.mesh`
+``.obj``            nodes and polygonal faces                    :mod:`gridkit.exchange.mesh`
+``.dxf``            3D lines on a layer per role, points         :mod:`gridkit.exchange.dxf`
+                                                                 (``cad`` extra)
+``.csv``            ``<stem>_nodes.csv`` + ``<stem>_members.csv``  :mod:`gridkit.exchange.tables`
+``.json``           ``Grid.to_json()`` (``gridkit.grid/1``)      :mod:`gridkit.exchange.tables`
+=================  ===========================================  ==================================
+
+The details of each layout are in the writer's module. Importing this package is light (numpy
+only); OCP and ezdxf are imported when a CAD file is read or written, and a missing ``cad``
+extra is one line: ``gridkit: STEP export needs the 'cad' extra: pip install
+"gridkit-shells[cad]"``.
+
+Examples
+--------
+>>> import tempfile, pathlib
+>>> from gridkit import exchange
+>>> from gridkit.cases import builtin_surface
+>>> from gridkit.generation import generate
+>>> roof = builtin_surface("relaxation_example")
+>>> grid = generate(roof, [[[-18, -13], [18, 13]], [[-18, 13], [18, -13]]], 4.0)
+>>> folder = pathlib.Path(tempfile.mkdtemp())
+>>> [p.name for p in exchange.write(grid, folder / "roof.csv")]
+['roof_nodes.csv', 'roof_members.csv']
+>>> exchange.write(grid, folder / "roof.obj")[0].read_text().splitlines()[1]
+'# units: m'
+>>> exchange.write(grid, folder / "roof.xyz")
+Traceback (most recent call last):
+...
+gridkit.errors.ExchangeError: cannot write '...roof.xyz': unknown extension '.xyz'; valid ...
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from types import MappingProxyType
+from typing import TYPE_CHECKING
+
+from gridkit._atomic import write_files
+from gridkit._extras import require
+from gridkit.errors import ExchangeError
+from gridkit.exchange._paths import as_path
+from gridkit.exchange.formats import (
+    CAD_SUFFIXES,
+    FORMATS,
+    READ_FORMATS,
+    SURFACE_SUFFIXES,
+    WRITE_FORMATS,
+    Format,
+    format_for,
+)
+from gridkit.exchange.mesh import obj_text
+from gridkit.exchange.occ import (
+    CONVERSION_TOLERANCE,
+    DOMAIN_SNAP_TOLERANCE,
+    LOOP_GAP_TOLERANCE,
+    FaceInfo,
+    geom2d_curve,
+    geom_surface,
+    list_faces,
+    read_shape,
+    trimmed_face,
+    wireframe_shapes,
+)
+from gridkit.exchange.tables import csv_paths, members_csv, nodes_csv
+from gridkit.grid import EDGE_ROLE_LABELS
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from gridkit.grid import Grid
+    from gridkit.trim import TrimmedSurface
+
+__all__ = [
+    "CAD_SUFFIXES",
+    "CONVERSION_TOLERANCE",
+    "DOMAIN_SNAP_TOLERANCE",
+    "FORMATS",
+    "LOOP_GAP_TOLERANCE",
+    "READ_FORMATS",
+    "ROLE_NAMES",
+    "SURFACE_SUFFIXES",
+    "WRITE_FORMATS",
+    "FaceInfo",
+    "Format",
+    "csv_paths",
+    "geom2d_curve",
+    "geom_surface",
+    "list_faces",
+    "members_csv",
+    "nodes_csv",
+    "obj_text",
+    "read_shape",
+    "read_surface",
+    "trimmed_face",
+    "wireframe_shapes",
+    "write",
+]
+
+#: edge role code -> name used for compounds, labels, layers and CSV rows
+#: (:data:`gridkit.grid.EDGE_ROLE_LABELS`)
+ROLE_NAMES: Mapping[int, str] = MappingProxyType(dict(enumerate(EDGE_ROLE_LABELS)))
+
+
+def read_surface(path: str | os.PathLike[str], face: int | None = None) -> TrimmedSurface:
+    """Read a trimmed surface (one face) from a STEP, IGES or BREP file.
+
+    Parameters
+    ----------
+    path : str or path-like
+        ``.step``/``.stp``, ``.iges``/``.igs`` or ``.brep`` (case-insensitive).
+    face : int, optional
+        Which face (0-based, :func:`list_faces`); required when the file has several faces
+        of different areas, else the largest.
+
+    Returns
+    -------
+    TrimmedSurface
+        The face's B-spline surface (converted when the face is not one) with its outer and
+        inner wires as uv loops; see :mod:`gridkit.exchange.occ` for the details.
+
+    Raises
+    ------
+    ExchangeError
+        Naming the file: unknown extension, missing, empty, truncated or unreadable file, no
+        faces, an out-of-range or ambiguous face choice (with the list of faces), a surface
+        that cannot be converted to a B-spline within :data:`CONVERSION_TOLERANCE`, or loops
+        that do not make a valid trimmed surface.
+    MissingExtraError
+        Without the ``cad`` extra.
+    """
+    path = as_path(path, "cannot read")
+    fmt = format_for(path, "read")
+    assert fmt.read is not None
+    return fmt.read(path, face)
+
+
+def write(grid: Grid, path: str | os.PathLike[str], *,
+          surface: TrimmedSurface | None = None) -> tuple[Path, ...]:
+    """Write a grid to a file whose format is chosen by the extension (:data:`FORMATS`).
+
+    Parameters
+    ----------
+    grid : Grid
+        The grid (coordinates in metres).
+    path : str or path-like
+        Target file; the extension (case-insensitive) picks the format: ``.step``/``.stp``,
+        ``.iges``/``.igs``, ``.brep`` (members as edges grouped by role, nodes as vertices,
+        optional design surface), ``.stl`` (triangulated faces), ``.obj`` (polygonal faces),
+        ``.dxf`` (3D lines on a layer per role), ``.csv`` (two files, see :func:`csv_paths`),
+        ``.json`` (``Grid.to_json()``).
+    surface : TrimmedSurface, optional
+        The design surface, added as a trimmed B-spline face (STEP, IGES, BREP only).
+
+    Returns
+    -------
+    tuple of Path
+        The files written (two for ``.csv``, one otherwise).
+
+    Raises
+    ------
+    ExchangeError
+        Unknown extension (listing the valid ones), a missing directory, ``surface`` given for
+        a format that cannot hold it, or a failure of the writer. Writes are atomic: on failure
+        no target file is created or changed.
+    MissingExtraError
+        A format of an extra that is not installed (STEP, IGES, BREP and DXF need ``cad``).
+    """
+    from gridkit.grid import Grid
+
+    path = as_path(path, "cannot write")
+    fmt = format_for(path, "write")
+    if not isinstance(grid, Grid):
+        raise ExchangeError(
+            f"cannot write '{path}': grid must be a gridkit.grid.Grid, got {type(grid).__name__}"
+        )
+    if surface is not None and not hasattr(surface, "loops"):
+        raise ExchangeError(
+            f"cannot write '{path}': surface must be a gridkit.trim.TrimmedSurface, "
+            f"got {type(surface).__name__}"
+        )
+    if surface is not None and not fmt.surface:
+        labels = [f.label for f in FORMATS if f.surface]
+        raise ExchangeError(f"cannot write '{path}': a design surface can only be written to "
+                            f"{', '.join(labels[:-1])} or {labels[-1]}")
+    if fmt.module is not None:
+        require(fmt.module, fmt.extra or "all", f"{fmt.label} export")
+    assert fmt.write is not None
+    jobs = fmt.write(grid, path, surface)
+    write_files(jobs)
+    return tuple(target for target, _ in jobs)

@@ -1,0 +1,618 @@
+"""Flattening a NURBS surface's parameter lattice, and the maps between uv and the flat plane.
+
+The paper (section "Surface flattening", Figs 9-12) divides the full parameter domain into an
+``N x M`` lattice, maps it onto the surface and unfolds the resulting quad mesh into the plane.
+:func:`flatten` builds the lattice and hands its nodes to a *flattening method*, chosen by name
+from :data:`METHODS`:
+
+- ``"equal_area"`` (the default): the paper's rule of identical area, eqs 6-11
+  (:mod:`gridkit.flattening.equal_area`);
+- ``"lscm"``: a global least-squares conformal map, for comparison
+  (:mod:`gridkit.flattening.lscm`).
+
+The result is a :class:`Flattening`: the flat lattice plus exact, vectorised maps ``uv -> flat``
+(bilinear in a lattice cell) and ``flat -> uv`` (its inverse), the trimming loops in the plane,
+and the distortion measures of ``shared/reference/metrics.md``.
+
+Adding a method
+---------------
+A method is a function ``flatten_lattice(xyz, *, length_weight) -> flat`` taking the lattice
+nodes ``xyz (N + 1, M + 1, 3)`` (m) and returning their flat positions ``(N + 1, M + 1, 2)`` (m)
+(``length_weight`` is the identical-area regulariser; a method without one ignores it). Write it
+in a module of this package, add one line to :data:`METHODS`, and it can be chosen everywhere a
+method is named: ``flatten(method=...)``, ``generate(flattening_method=...)``, a case file's
+``[flattening] method`` and the designer's dropdown.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from functools import cached_property
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from gridkit._validate import choice, integer, number, points
+from gridkit.errors import FlattenError
+from gridkit.flattening import equal_area, lscm
+from gridkit.flattening._lattice import _cell_area_3d, _cell_area_flat, _cross2, _norm
+from gridkit.flattening.equal_area import LENGTH_WEIGHT
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from numpy.typing import ArrayLike, NDArray
+
+    from gridkit.nurbs import NurbsSurface
+    from gridkit.trim import TrimmedSurface
+
+__all__ = ["DEFAULT_METHOD", "METHODS", "Flattening", "default_resolution", "flatten"]
+
+#: A flattening method: lattice nodes ``xyz (N + 1, M + 1, 3)`` -> flat ``(N + 1, M + 1, 2)``.
+FlatteningMethod = Callable[..., "NDArray[np.float64]"]
+
+#: name -> flattening method; the one list of the methods gridkit knows
+METHODS: Mapping[str, FlatteningMethod] = MappingProxyType({
+    "equal_area": equal_area.flatten_lattice,
+    "lscm": lscm.flatten_lattice,
+})
+
+#: the method used when none is named (the paper's)
+DEFAULT_METHOD = "equal_area"
+
+#: smallest and largest accepted number of lattice cells per side
+MIN_CELLS = 2
+MAX_CELLS = 2000
+#: the default lattice has about DEFAULT_CELLS cells per side on a square-ish surface,
+#: each side clamped to DEFAULT_RANGE
+DEFAULT_CELLS = 64
+DEFAULT_RANGE = (10, 200)
+
+
+def check_method(method: Any) -> str:
+    """``method`` if it names a flattening method, else a one-line FlattenError listing them.
+
+    Examples
+    --------
+    >>> check_method("lscm")
+    'lscm'
+    >>> check_method("conformal")
+    Traceback (most recent call last):
+    ...
+    gridkit.errors.FlattenError: method 'conformal' is unknown; valid: 'equal_area', 'lscm'
+    """
+    return choice(method, "method", METHODS, FlattenError)
+
+
+# ----------------------------------------------------------------------------------------
+# input handling
+# ----------------------------------------------------------------------------------------
+def _split_surface(surface: Any) -> tuple[Any, Any]:
+    """Return ``(nurbs_surface, trimmed_or_None)`` for a NurbsSurface or TrimmedSurface."""
+    if hasattr(surface, "surface") and hasattr(surface, "loops") and hasattr(surface, "loop_uv"):
+        trimmed, base = surface, surface.surface
+    else:
+        trimmed, base = None, surface
+    if not (hasattr(base, "evaluate_grid") and hasattr(base, "domain")):
+        raise FlattenError(f"surface must be a NurbsSurface or a TrimmedSurface, got "
+                           f"{type(surface).__name__}")
+    return base, trimmed
+
+
+def _domain(surface: Any) -> tuple[float, float, float, float]:
+    try:
+        (u0, u1), (v0, v1) = surface.domain
+        u0, u1, v0, v1 = float(u0), float(u1), float(v0), float(v1)
+    except (TypeError, ValueError) as exc:
+        raise FlattenError(f"surface.domain must be ((u0, u1), (v0, v1)), got "
+                           f"{surface.domain!r}") from exc
+    if not (np.isfinite([u0, u1, v0, v1]).all() and u1 > u0 and v1 > v0):
+        raise FlattenError(f"surface domain must be finite with u0 < u1 and v0 < v1, got "
+                           f"(({u0}, {u1}), ({v0}, {v1}))")
+    return u0, u1, v0, v1
+
+
+def _grid(surface: Any, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    xyz = np.asarray(surface.evaluate_grid(u, v), dtype=float)
+    if xyz.shape != (u.size, v.size, 3):
+        raise FlattenError(f"surface.evaluate_grid returned shape {xyz.shape}, expected "
+                           f"{(u.size, v.size, 3)}")
+    if not np.isfinite(xyz).all():
+        raise FlattenError("the surface evaluates to NaN or inf on the flattening lattice")
+    return xyz
+
+
+def _polyline_length(points: np.ndarray) -> np.ndarray:
+    """Lengths of polylines ``(..., k, 3)`` along their second-last axis."""
+    return _norm(np.diff(points, axis=-2)).sum(axis=-1)
+
+
+def default_resolution(surface: NurbsSurface | TrimmedSurface) -> tuple[int, int]:
+    """The default lattice ``(N, M)`` for a surface: cells roughly square in 3D.
+
+    Following the paper ("on the basis of a relationship between surface adjacent boundary
+    lengths"), ``Lu`` is the mean length of the iso-curves ``v = v0``, ``v = v1`` and the middle
+    iso-curve ``v = (v0 + v1) / 2`` (the middle one keeps a collapsed edge, such as a pole, from
+    spoiling the ratio), ``Lv`` likewise along v. Then ``N / M = Lu / Lv`` with ``N * M`` about
+    ``DEFAULT_CELLS ** 2``, each side rounded and clamped to ``DEFAULT_RANGE`` (10..200).
+
+    Parameters
+    ----------
+    surface : NurbsSurface or TrimmedSurface
+
+    Returns
+    -------
+    (N, M) : tuple of int
+        Cells along u and along v.
+    """
+    base, _ = _split_surface(surface)
+    u0, u1, v0, v1 = _domain(base)
+    t = np.linspace(0.0, 1.0, 129)
+    u, v = u0 + t * (u1 - u0), v0 + t * (v1 - v0)
+    along_u = _grid(base, u, np.array([v0, 0.5 * (v0 + v1), v1]))  # (129, 3, 3)
+    along_v = _grid(base, np.array([u0, 0.5 * (u0 + u1), u1]), v)  # (3, 129, 3)
+    length_u = float(_polyline_length(np.swapaxes(along_u, 0, 1)).mean())
+    length_v = float(_polyline_length(along_v).mean())
+    if not (length_u > 0.0 and length_v > 0.0):
+        raise FlattenError(f"surface is degenerate: iso-curve lengths along u {length_u:g} m "
+                           f"and along v {length_v:g} m must both be positive")
+    ratio = math.sqrt(length_u / length_v)
+    lo, hi = DEFAULT_RANGE
+    n = int(min(max(round(DEFAULT_CELLS * ratio), lo), hi))
+    m = int(min(max(round(DEFAULT_CELLS / ratio), lo), hi))
+    return n, m
+
+
+def _as_resolution(resolution: Any) -> tuple[int, int]:
+    valid = f"a pair (N, M) of integers with {MIN_CELLS} <= N, M <= {MAX_CELLS} cells per side"
+    if isinstance(resolution, (int, np.integer)) and not isinstance(resolution, bool):
+        resolution = (resolution, resolution)
+    try:
+        pair = tuple(resolution)
+    except TypeError:
+        raise FlattenError(f"resolution must be {valid}, got {resolution!r}") from None
+    if len(pair) != 2 or any(isinstance(x, bool) for x in pair):
+        raise FlattenError(f"resolution must be {valid}, got {resolution!r}")
+    try:
+        n, m = (operator.index(x) for x in pair)
+    except TypeError:
+        raise FlattenError(f"resolution must be {valid}, got {resolution!r}") from None
+    if not (MIN_CELLS <= n <= MAX_CELLS and MIN_CELLS <= m <= MAX_CELLS):
+        raise FlattenError(f"resolution must be {valid}, got ({n}, {m})")
+    return int(n), int(m)
+
+
+def _as_points(xy: Any, name: str) -> np.ndarray:
+    return points(xy, 2, name, FlattenError)
+
+
+
+# ----------------------------------------------------------------------------------------
+# the inverse map: cell location + inverse bilinear
+# ----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _CellIndex:
+    """A uniform bucket grid over the flat cells' bounding boxes (CSR lists of cells)."""
+
+    origin: np.ndarray          # (2,) lower-left corner of the bucket grid
+    size: np.ndarray            # (2,) bucket width and height
+    shape: tuple[int, int]      # buckets along x and along y
+    start: np.ndarray           # (buckets + 1,) CSR offsets
+    cells: np.ndarray           # cell ids (flattened i * M + j), grouped by bucket
+
+
+def _build_index(corners: np.ndarray) -> _CellIndex:
+    """Index of cells ``corners (C, 4, 2)`` (00, 10, 11, 01)."""
+    lo, hi = corners.min(axis=1), corners.max(axis=1)
+    pad = 1e-9 * np.maximum(hi - lo, 1e-300).max(axis=1, keepdims=True)
+    lo, hi = lo - pad, hi + pad
+    origin, top = lo.min(axis=0), hi.max(axis=0)
+    extent = np.maximum(top - origin, 1e-300)
+    ncell = corners.shape[0]
+    gx = max(1, int(math.ceil(math.sqrt(ncell * extent[0] / extent[1]))))
+    gy = max(1, int(math.ceil(ncell / gx)))
+    gx, gy = min(gx, 4 * ncell), min(gy, 4 * ncell)
+    size = extent / np.array([gx, gy])
+    ix0, iy0 = _bucket(lo, origin, size, (gx, gy)).T
+    ix1, iy1 = _bucket(hi, origin, size, (gx, gy)).T
+    wx, wy = ix1 - ix0 + 1, iy1 - iy0 + 1
+    counts = wx * wy
+    owner = np.repeat(np.arange(ncell), counts)
+    local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    bucket = (iy0[owner] + local // wx[owner]) * gx + ix0[owner] + local % wx[owner]
+    order = np.argsort(bucket, kind="stable")
+    start = np.concatenate([[0], np.cumsum(np.bincount(bucket, minlength=gx * gy))])
+    return _CellIndex(origin, size, (gx, gy), start, owner[order])
+
+
+def _bucket(points: np.ndarray, origin: np.ndarray, size: np.ndarray,
+            shape: tuple[int, int]) -> np.ndarray:
+    cell = np.floor((points - origin) / size).astype(np.intp)
+    return np.clip(cell, 0, np.array(shape) - 1)
+
+
+def _inverse_bilinear(corners: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Solve ``bilinear(corners, s, t) = x`` for ``(s, t)``; corners ``(k, 4, 2)``, x ``(k, 2)``.
+
+    Closed form (a quadratic in s, the root nearest [0, 1]) followed by two Newton steps on
+    the full 2x2 system for full precision. Returns ``(st (k, 2), violation (k,))`` where
+    ``violation`` is how far ``(s, t)`` lies outside the unit square (inf if unsolved).
+    """
+    p00, p10, p11, p01 = corners[:, 0], corners[:, 1], corners[:, 2], corners[:, 3]
+    e, f, g, h = p10 - p00, p01 - p00, p11 - p10 - p01 + p00, x - p00
+    a2 = _cross2(e, g)
+    a1 = _cross2(e, f) - _cross2(h, g)
+    a0 = -_cross2(h, f)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        root = np.sqrt(np.maximum(a1 * a1 - 4.0 * a2 * a0, 0.0))
+        q = -0.5 * (a1 + np.where(a1 >= 0, root, -root))
+        r1 = np.where(a2 != 0, q / a2, np.inf)
+        r2 = np.where(q != 0, a0 / q, 0.0)
+        d1 = np.maximum(np.maximum(-r1, r1 - 1.0), 0.0)
+        d2 = np.maximum(np.maximum(-r2, r2 - 1.0), 0.0)
+        s = np.where(np.nan_to_num(d1, nan=np.inf) < np.nan_to_num(d2, nan=np.inf), r1, r2)
+        s = np.nan_to_num(s, nan=0.5, posinf=0.5, neginf=0.5)
+        col = f + s[:, None] * g
+        t = np.sum((h - s[:, None] * e) * col, axis=1) / np.sum(col * col, axis=1)
+        t = np.nan_to_num(t, nan=0.5, posinf=0.5, neginf=0.5)
+        for _ in range(2):
+            ju, jv = e + t[:, None] * g, f + s[:, None] * g
+            res = s[:, None] * e + t[:, None] * f + (s * t)[:, None] * g - h
+            det = _cross2(ju, jv)
+            ds = _cross2(res, jv) / det
+            dt = _cross2(ju, res) / det
+            ok = np.isfinite(ds) & np.isfinite(dt)
+            s, t = np.where(ok, s - ds, s), np.where(ok, t - dt, t)
+        res = s[:, None] * e + t[:, None] * f + (s * t)[:, None] * g - h
+        size = _norm(e) + _norm(f) + _norm(p11 - p10) + _norm(p11 - p01)
+        violation = np.maximum.reduce([-s, s - 1.0, -t, t - 1.0, np.zeros_like(s)])
+        violation = np.where(_norm(res) <= 1e-10 * size, violation, np.inf)
+    return np.column_stack([s, t]), violation
+
+
+# ----------------------------------------------------------------------------------------
+# the value
+# ----------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class Flattening:
+    """A surface's lattice flattened into the plane, with exact maps between uv and flat.
+
+    Parameters
+    ----------
+    surface : NurbsSurface
+        The (untrimmed) surface.
+    trimmed : TrimmedSurface or None
+        The trimmed surface this flattening was made for, if any.
+    u : (N + 1,) float
+        Lattice parameters along u, strictly increasing, spanning the domain.
+    v : (M + 1,) float
+        Lattice parameters along v.
+    xyz : (N + 1, M + 1, 3) float
+        Lattice nodes on the surface, metres; ``xyz[i, j] = S(u[i], v[j])``.
+    flat : (N + 1, M + 1, 2) float
+        The same nodes in the flat plane, metres.
+    method : str
+        The name of the method that flattened it, a key of :data:`METHODS`.
+
+    Examples
+    --------
+    >>> from gridkit.nurbs import NurbsSurface
+    >>> plane = NurbsSurface(1, 1, [0, 0, 2, 2], [0, 0, 1, 1],
+    ...                      [[[0, 0, 0], [0, 1, 0]], [[2, 0, 0], [2, 1, 0]]])
+    >>> f = flatten(plane, resolution=(4, 2))
+    >>> f.resolution, f.method
+    ((4, 2), 'equal_area')
+    >>> f.to_flat([[2.0, 0.5]])          # the centre of the lattice goes to the origin
+    array([[1., 0.]])
+    """
+
+    surface: NurbsSurface
+    trimmed: TrimmedSurface | None
+    u: NDArray[np.float64]
+    v: NDArray[np.float64]
+    xyz: NDArray[np.float64]
+    flat: NDArray[np.float64]
+    method: str
+
+    def __post_init__(self) -> None:
+        u = np.array(self.u, dtype=float)
+        v = np.array(self.v, dtype=float)
+        xyz = np.array(self.xyz, dtype=float)
+        flat = np.array(self.flat, dtype=float)
+        if u.ndim != 1 or v.ndim != 1 or u.size < MIN_CELLS + 1 or v.size < MIN_CELLS + 1:
+            raise FlattenError(f"u and v must be 1-D with at least {MIN_CELLS + 1} values, got "
+                               f"shapes {u.shape} and {v.shape}")
+        if not (np.isfinite(u).all() and np.isfinite(v).all()
+                and np.all(np.diff(u) > 0) and np.all(np.diff(v) > 0)):
+            raise FlattenError("u and v must be finite and strictly increasing")
+        shape = (u.size, v.size)
+        if xyz.shape != (*shape, 3) or flat.shape != (*shape, 2):
+            raise FlattenError(f"xyz must have shape {(*shape, 3)} and flat {(*shape, 2)}, got "
+                               f"{xyz.shape} and {flat.shape}")
+        if not (np.isfinite(xyz).all() and np.isfinite(flat).all()):
+            raise FlattenError("xyz and flat must be finite (no NaN or inf)")
+        check_method(self.method)
+        for name, arr in (("u", u), ("v", v), ("xyz", xyz), ("flat", flat)):
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    # --- basic facts ------------------------------------------------------------------
+    @property
+    def report(self) -> None:
+        """The stage report of :func:`flatten`: None (the value itself says everything:
+        :attr:`method`, :attr:`resolution`, :meth:`distortion`)."""
+        return None
+
+    @property
+    def resolution(self) -> tuple[int, int]:
+        """Cells ``(N, M)`` along u and v."""
+        return self.u.size - 1, self.v.size - 1
+
+    def bounds(self) -> tuple[float, float, float, float]:
+        """``(xmin, ymin, xmax, ymax)`` of the flat lattice, metres."""
+        lo = self.flat.reshape(-1, 2).min(axis=0)
+        hi = self.flat.reshape(-1, 2).max(axis=0)
+        return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+    @cached_property
+    def _corners(self) -> np.ndarray:
+        """Flat cell corners ``(N * M, 4, 2)`` in the order 00, 10, 11, 01."""
+        f = self.flat
+        c = np.stack([f[:-1, :-1], f[1:, :-1], f[1:, 1:], f[:-1, 1:]], axis=2)
+        return c.reshape(-1, 4, 2)
+
+    @cached_property
+    def _index(self) -> _CellIndex:
+        return _build_index(self._corners)
+
+    # --- maps -------------------------------------------------------------------------
+    def to_flat(self, uv: ArrayLike) -> NDArray[np.float64]:
+        """Map parameters to the flat plane, bilinearly in the lattice cell containing them.
+
+        Parameters
+        ----------
+        uv : (k, 2) float
+            Surface parameters (a single ``(2,)`` pair is accepted).
+
+        Returns
+        -------
+        (k, 2) float, metres
+            NaN rows for parameters outside the domain (beyond a rounding tolerance of
+            1e-12 of the domain size).
+        """
+        uv = _as_points(uv, "uv")
+        out = np.full(uv.shape, np.nan)
+        u, v = self.u, self.v
+        tol_u, tol_v = 1e-12 * (u[-1] - u[0]), 1e-12 * (v[-1] - v[0])
+        inside = ((uv[:, 0] >= u[0] - tol_u) & (uv[:, 0] <= u[-1] + tol_u)
+                  & (uv[:, 1] >= v[0] - tol_v) & (uv[:, 1] <= v[-1] + tol_v))
+        pu, pv = np.clip(uv[inside, 0], u[0], u[-1]), np.clip(uv[inside, 1], v[0], v[-1])
+        i = np.clip(np.searchsorted(u, pu, side="right") - 1, 0, u.size - 2)
+        j = np.clip(np.searchsorted(v, pv, side="right") - 1, 0, v.size - 2)
+        s = ((pu - u[i]) / (u[i + 1] - u[i]))[:, None]
+        t = ((pv - v[j]) / (v[j + 1] - v[j]))[:, None]
+        f = self.flat
+        out[inside] = ((1 - s) * (1 - t) * f[i, j] + s * (1 - t) * f[i + 1, j]
+                       + s * t * f[i + 1, j + 1] + (1 - s) * t * f[i, j + 1])
+        return out
+
+    def to_uv(self, xy: ArrayLike) -> NDArray[np.float64]:
+        """Map flat points back to parameters: the exact inverse of :meth:`to_flat`.
+
+        The containing cell is found with a bucket grid over the flat cells' bounding boxes,
+        then the bilinear map of that cell is inverted (closed form plus two Newton steps).
+
+        Parameters
+        ----------
+        xy : (k, 2) float, metres
+
+        Returns
+        -------
+        (k, 2) float
+            Surface parameters; NaN rows for points outside the flattened lattice.
+        """
+        xy = _as_points(xy, "xy")
+        out = np.full(xy.shape, np.nan)
+        if xy.shape[0] == 0:
+            return out
+        index = self._index
+        top = index.origin + index.size * np.array(index.shape)
+        inside = np.all((xy >= index.origin) & (xy <= top), axis=1)
+        point_ids = np.flatnonzero(inside)
+        cell_xy = _bucket(xy[point_ids], index.origin, index.size, index.shape)
+        bucket = cell_xy[:, 1] * index.shape[0] + cell_xy[:, 0]
+        first, last = index.start[bucket], index.start[bucket + 1]
+        counts = last - first
+        pair_point = np.repeat(np.arange(point_ids.size), counts)
+        local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+        pair_cell = index.cells[np.repeat(first, counts) + local]
+        if pair_cell.size == 0:
+            return out
+        st, violation = _inverse_bilinear(self._corners[pair_cell], xy[point_ids[pair_point]])
+        # best candidate per point: smallest violation (cells sharing an edge both contain it)
+        order = np.lexsort((violation, pair_point))
+        pair_point, pair_cell = pair_point[order], pair_cell[order]
+        st, violation = st[order], violation[order]
+        head = np.flatnonzero(np.r_[True, pair_point[1:] != pair_point[:-1]])
+        accept = violation[head] <= 1e-9
+        head = head[accept]
+        m = self.v.size - 1
+        ci, cj = pair_cell[head] // m, pair_cell[head] % m
+        s, t = np.clip(st[head, 0], 0.0, 1.0), np.clip(st[head, 1], 0.0, 1.0)
+        u, v = self.u, self.v
+        rows = point_ids[pair_point[head]]
+        out[rows, 0] = u[ci] + s * (u[ci + 1] - u[ci])
+        out[rows, 1] = v[cj] + t * (v[cj + 1] - v[cj])
+        return out
+
+    def loops_flat(self, count: int | None = None) -> list[np.ndarray]:
+        """The trimming loops mapped into the plane, outer first.
+
+        Parameters
+        ----------
+        count : int or None
+            Points per loop, passed to ``TrimmedSurface.loop_uv``. Without a trimmed surface
+            the outer loop is the domain rectangle: the lattice boundary nodes
+            (``count=None``) or ``count`` points evenly spaced along the rectangle in uv.
+
+        Returns
+        -------
+        list of (k, 2) float
+            Closed rings (the closing point not repeated), metres.
+        """
+        if count is not None:
+            count = integer(count, "count", FlattenError, minimum=3)
+        if self.trimmed is not None:
+            return [self.to_flat(self.trimmed.loop_uv(k, count))
+                    for k in range(len(self.trimmed.loops))]
+        n, m = self.resolution
+        if count is None:
+            ring = np.concatenate([self.flat[:, 0], self.flat[n, 1:], self.flat[n - 1::-1, m],
+                                   self.flat[0, m - 1:0:-1]])
+            return [ring.copy()]
+        u0, u1, v0, v1 = self.u[0], self.u[-1], self.v[0], self.v[-1]
+        du, dv = u1 - u0, v1 - v0
+        walk = np.arange(count) * (2 * (du + dv) / count)
+        corners_at = np.cumsum([0.0, du, dv, du, dv])
+        uv = np.column_stack([np.interp(walk, corners_at, [u0, u1, u1, u0, u0]),
+                              np.interp(walk, corners_at, [v0, v0, v1, v1, v0])])
+        return [self.to_flat(uv)]
+
+    # --- distortion -------------------------------------------------------------------
+    def cell_areas(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(area_flat, area_3d)``, each ``(N, M)`` m^2.
+
+        ``area_flat`` is the signed flat area of each cell (positive when not flipped);
+        ``area_3d`` the mean of the areas of the 3D cell's two triangulations.
+        """
+        return _cell_area_flat(self.flat), _cell_area_3d(self.xyz)
+
+    @cached_property
+    def _distortion(self) -> dict[str, Any]:
+        area_flat, area_3d = self.cell_areas()
+        total_3d = float(area_3d.sum())
+        ratio = area_flat / np.where(area_3d > 0, area_3d, np.nan)
+        log_ratio = np.abs(np.log(np.where(ratio > 0, ratio, np.nan)))
+        if np.all(np.isnan(log_ratio)):
+            worst = (0, 0)
+        else:
+            worst = np.unravel_index(np.nanargmax(np.where(ratio > 0, log_ratio, np.inf)),
+                                     ratio.shape)
+        f, x = self.flat, self.xyz
+        flat_len = np.concatenate([_norm(np.diff(f, axis=0)).ravel(),
+                                   _norm(np.diff(f, axis=1)).ravel()])
+        len_3d = np.concatenate([_norm(np.diff(x, axis=0)).ravel(),
+                                 _norm(np.diff(x, axis=1)).ravel()])
+        # bilinear Jacobian at the four corners of each cell; it is affine in (s, t), so
+        # positive at all four corners means orientation-preserving on the whole cell
+        p00, p10, p11, p01 = f[:-1, :-1], f[1:, :-1], f[1:, 1:], f[:-1, 1:]
+        jac = np.stack([_cross2(p10 - p00, p01 - p00), _cross2(p10 - p00, p11 - p10),
+                        _cross2(p11 - p01, p11 - p10), _cross2(p11 - p01, p01 - p00)])
+        # edges of (near) zero 3D length, e.g. along a pole, have no meaningful ratio
+        real = len_3d > 1e-9 * len_3d.mean()
+        length_ratio = flat_len[real] / len_3d[real]
+        return {
+            "area_error": float(np.abs(area_flat - area_3d).sum() / total_3d),
+            "total_area_error": float(abs(area_flat.sum() - total_3d) / total_3d),
+            "worst_area_ratio": float(ratio[worst]),
+            "worst_cell": (int(worst[0]), int(worst[1])),
+            "area_ratio_min": float(np.nanmin(ratio)),
+            "area_ratio_max": float(np.nanmax(ratio)),
+            "length_error": float(np.abs(flat_len - len_3d).sum() / len_3d.sum()),
+            "total_length_error": float(abs(flat_len.sum() - len_3d.sum()) / len_3d.sum()),
+            "length_ratio_min": float(length_ratio.min()),
+            "length_ratio_max": float(length_ratio.max()),
+            "foldovers": int(np.count_nonzero(np.any(jac <= 0.0, axis=0))),
+            "cells": int(area_3d.size),
+            "area_3d": total_3d,
+            "area_flat": float(area_flat.sum()),
+        }
+
+    def distortion(self) -> dict[str, Any]:
+        """Distortion of the flat lattice against the 3D lattice (metrics.md), a plain dict.
+
+        Keys
+        ----
+        area_error : float
+            ``sum |A_flat - A_3d| / sum A_3d`` over cells.
+        total_area_error : float
+            ``|sum A_flat - sum A_3d| / sum A_3d``.
+        worst_area_ratio : float
+            ``A_flat / A_3d`` of the cell farthest from 1 (in log scale); ``worst_cell`` is its
+            ``(i, j)``; ``area_ratio_min`` / ``area_ratio_max`` the extremes.
+        length_error : float
+            ``sum |l_flat - l_3d| / sum l_3d`` over lattice edges (3D chord lengths);
+            ``total_length_error`` the relative difference of the sums;
+            ``length_ratio_min`` / ``length_ratio_max`` the extremes of ``l_flat / l_3d``.
+        foldovers : int
+            Cells whose bilinear map is not orientation-preserving everywhere (a flipped or
+            non-convex flat cell). Must be zero for :meth:`to_uv` to be single-valued.
+        cells, area_3d, area_flat
+            Cell count and total areas (m^2).
+        """
+        return dict(self._distortion)
+
+
+# ----------------------------------------------------------------------------------------
+# entry point
+# ----------------------------------------------------------------------------------------
+def flatten(surface: NurbsSurface | TrimmedSurface,
+            resolution: int | tuple[int, int] | None = None, method: str = DEFAULT_METHOD, *,
+            length_weight: float = LENGTH_WEIGHT) -> Flattening:
+    """Flatten a surface's ``N x M`` parameter lattice into the plane.
+
+    Parameters
+    ----------
+    surface : NurbsSurface or TrimmedSurface
+        The full parameter domain is flattened (holes and trimming ignored, as in the paper);
+        a TrimmedSurface is kept for :meth:`Flattening.loops_flat`.
+    resolution : (N, M) or int or None
+        Cells along u and v (2..2000 each); ``None`` picks :func:`default_resolution`.
+        The lattice is uniform in the parameters.
+    method : str
+        A key of :data:`METHODS`: ``"equal_area"`` (the default), the paper's identical-area
+        unfolding (eqs 6-11); ``"lscm"``, a global least-squares conformal map scaled to the
+        same total area.
+    length_weight : float
+        Weight (>= 0, keyword only) of the small length-preserving regulariser in the
+        identical-area solve (see :func:`gridkit.flattening.equal_area._solve_nodes`);
+        ignored by ``"lscm"``.
+
+    Returns
+    -------
+    Flattening
+
+    Raises
+    ------
+    FlattenError
+        For a bad surface, resolution or method (an unknown name lists the valid ones), or a
+        degenerate lattice.
+
+    Examples
+    --------
+    >>> from gridkit.cases import builtin_surface
+    >>> f = flatten(builtin_surface("relaxation_example"), resolution=(20, 15))
+    >>> f.flat.shape
+    (21, 16, 2)
+    >>> round(f.distortion()["area_error"], 4)
+    0.0001
+    >>> flatten(builtin_surface("relaxation_example"), method="mercator")
+    Traceback (most recent call last):
+    ...
+    gridkit.errors.FlattenError: method 'mercator' is unknown; valid: 'equal_area', 'lscm'
+    """
+    base, trimmed = _split_surface(surface)
+    method = check_method(method)
+    length_weight = number(length_weight, "length_weight", FlattenError, minimum=0.0)
+    n, m = default_resolution(base) if resolution is None else _as_resolution(resolution)
+    u0, u1, v0, v1 = _domain(base)
+    u = np.linspace(u0, u1, n + 1)
+    v = np.linspace(v0, v1, m + 1)
+    xyz = _grid(base, u, v)
+    flat = METHODS[method](xyz, length_weight=length_weight)
+    if not np.isfinite(flat).all():
+        raise FlattenError("flattening produced non-finite points; the lattice is degenerate "
+                           "(collapsed cells), try another resolution")
+    return Flattening(base, trimmed, u, v, xyz, flat, method)

@@ -1,0 +1,384 @@
+"""The paper's equal-area flattening of a lattice (eqs 6-11, Figs 9-12).
+
+:func:`flatten_lattice` divides nothing itself: it takes the lattice nodes on the surface,
+``xyz (N + 1, M + 1, 3)``, and unfolds them into the plane by the *rule of identical area*,
+sweeping outwards from a flattening centre at the middle of the lattice. It is the
+``"equal_area"`` entry of :data:`gridkit.flattening.METHODS`.
+
+Lattice indices
+---------------
+``xyz[i, j]`` and ``flat[i, j]`` belong to ``(u[i], v[j])``, ``i = 0..N``, ``j = 0..M``. The
+flattening centre is ``(i0, j0) = (N // 2, M // 2)``. For a node ``(i, j)`` write
+``a = |i - i0|``, ``b = |j - j0|`` and ``(si, sj)`` for the signs of ``i - i0`` and ``j - j0``:
+the node's region is the quadrant ``(si, sj)``, and its *inner neighbours* are
+``Ni = (i - si, j)``, ``Nj = (i, j - sj)`` and the inner diagonal ``D = (i - si, j - sj)``.
+
+Where the paper is vague (which triangles a later node uses, how a degenerate solve is
+resolved, where the four regions meet) the choices are documented at the code that makes
+them; the short version is in :func:`_equal_area`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from gridkit.errors import FlattenError
+from gridkit.flattening._lattice import _angle_3d, _cross2, _norm, _triangle_area_3d
+
+__all__ = ["LENGTH_WEIGHT", "flatten_lattice"]
+
+#: weight of the length-preserving regulariser in the identical-area solve (see _solve_nodes)
+LENGTH_WEIGHT = 1e-2
+
+_TWO_PI = 2.0 * math.pi
+
+
+# ----------------------------------------------------------------------------------------
+def _place_centre(xyz: np.ndarray, flat: np.ndarray, i0: int, j0: int) -> None:
+    """Flatten the centre A0 and its edge neighbours A1..A4 (eqs 6-9), in place.
+
+    ``A1 = (i0+1, j0)``, ``A2 = (i0, j0+1)``, ``A3 = (i0-1, j0)``, ``A4 = (i0, j0-1)``, i.e.
+    counter-clockwise in uv. ``a0`` is the origin and ``a1`` lies on the +x axis, so +u maps
+    to +x and the flat lattice has the orientation of uv.
+    """
+    ring = [(i0 + 1, j0), (i0, j0 + 1), (i0 - 1, j0), (i0, j0 - 1)]
+    a0_3d = xyz[i0, j0]
+    points = np.array([xyz[p] for p in ring])                   # A1..A4, (4, 3)
+    following = np.roll(points, -1, axis=0)                     # A2, A3, A4, A1
+    length = _norm(points - a0_3d)                              # |A0 Ai|
+    alpha = _angle_3d(a0_3d, points, following)                 # angle A_i A0 A_(i+1)
+    gamma = _TWO_PI - alpha.sum()                               # eq (6)
+    # a degenerate ring (all angles 0) gives NaN here; it is detected and reported just below
+    with np.errstate(divide="ignore", invalid="ignore"):
+        beta = alpha + gamma * alpha / alpha.sum()              # eq (7)
+        pair = length * np.roll(length, -1)                     # |A0 Ai| |A0 A(i+1)|
+        area_3d = np.sum(pair * np.sin(alpha))                  # eq (9), left side
+        area_flat = np.sum(pair * np.sin(beta))                 # eq (9), right side / t^2
+    if not (np.all(length > 0.0) and area_3d > 0.0 and area_flat > 0.0):
+        raise FlattenError(f"degenerate lattice at the flattening centre (node ({i0}, {j0})): "
+                           f"its four neighbours must be distinct points spanning an area; "
+                           f"try another resolution")
+    t = math.sqrt(area_3d / area_flat)                          # eq (9) solved for t
+    direction = np.concatenate([[0.0], np.cumsum(beta[:3])])    # a1 on +x, then beta_1..3
+    radius = t * length                                         # eq (8): |a0 ai| = t |A0 Ai|
+    flat[i0, j0] = 0.0
+    for (i, j), r, phi in zip(ring, radius, direction, strict=True):
+        flat[i, j] = (r * math.cos(phi), r * math.sin(phi))
+
+
+def _place_axis_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, centre: np.ndarray,
+                      back: np.ndarray, side1: np.ndarray, side2: np.ndarray) -> None:
+    """Place nodes on the four half-axes through A0 beyond the first ring (vectorised).
+
+    Choice (the paper says only that A1 "can then be used as a center to flatten its
+    surrounding points according to the same principle"): the new node R is the outward edge
+    neighbour of an already flattened axis node C, whose other three edge neighbours (``back``
+    towards A0 and the two ``side`` nodes across the axis) are flat. As at A0, R is placed from
+    C by an angle and a length:
+
+    - the flat angle around c left over by the two fixed angles (side1-c-back, back-c-side2) is
+      shared between the two new angles side1-c-r and r-c-side2 in proportion to their 3D
+      angles: eq (7) applied to the angles that are still free;
+    - ``|cr| = t |CR|`` with ``t`` such that the two new triangles c-side1-r and c-r-side2 keep
+      the sum of their 3D areas: eqs (8)-(9) with one free edge. If that is degenerate (a new
+      angle of pi or more) the 3D length ``|CR|`` is kept.
+
+    All index arguments are ``(k, 2)`` integer arrays.
+    """
+    def at(grid: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        return grid[idx[:, 0], idx[:, 1]]
+
+    c3, r3, s13, s23 = at(xyz, centre), at(xyz, node), at(xyz, side1), at(xyz, side2)
+    c, b, s1, s2 = at(flat, centre), at(flat, back), at(flat, side1), at(flat, side2)
+    alpha1 = _angle_3d(c3, s13, r3)                              # 3D angle side1-C-R
+    alpha2 = _angle_3d(c3, r3, s23)                              # 3D angle R-C-side2
+    psi1 = np.arctan2(s1[:, 1] - c[:, 1], s1[:, 0] - c[:, 0])
+    psi2 = np.arctan2(s2[:, 1] - c[:, 1], s2[:, 0] - c[:, 0])
+    psib = np.arctan2(b[:, 1] - c[:, 1], b[:, 0] - c[:, 0])
+    ccw_2 = np.mod(psi2 - psi1, _TWO_PI)                         # side1 -> side2 counter-clockwise
+    ccw_b = np.mod(psib - psi1, _TWO_PI)
+    # the free arc is the one from side1 to side2 that does not contain 'back'
+    turn = np.where(ccw_b > ccw_2, 1.0, -1.0)
+    free = np.where(turn > 0, ccw_2, _TWO_PI - ccw_2)            # flat angle left for R
+    share = alpha1 / np.maximum(alpha1 + alpha2, 1e-300)
+    beta1, beta2 = free * share, free * (1.0 - share)  # rule of eq 7, free angles only
+    phi = psi1 + turn * beta1
+    area_3d = _triangle_area_3d(c3, s13, r3) + _triangle_area_3d(c3, r3, s23)
+    per_length = 0.5 * (_norm(s1 - c) * np.sin(beta1) + _norm(s2 - c) * np.sin(beta2))
+    length_3d = _norm(r3 - c3)
+    ok = (per_length > 1e-12 * np.maximum(_norm(s1 - c) + _norm(s2 - c), 1e-300)) & (area_3d > 0)
+    radius = np.where(ok, area_3d / np.where(ok, per_length, 1.0), length_3d)  # as eqs 8-9
+    flat[node[:, 0], node[:, 1]] = c + radius[:, None] * np.column_stack([np.cos(phi),
+                                                                          np.sin(phi)])
+
+
+def _solve_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, inner_i: np.ndarray,
+                 inner_j: np.ndarray, diag: np.ndarray,
+                 length_weight: float = LENGTH_WEIGHT) -> np.ndarray:
+    """Identical-area placement of nodes from their three flat inner neighbours (eqs 10-11).
+
+    For a node P with flat inner neighbours ``Ni``, ``Nj`` and inner diagonal ``D`` the three
+    triangles are D-Ni-P, D-Nj-P and Ni-Nj-P: for a5 these are exactly the paper's
+    A0A2A5, A0A1A5 and A1A2A5 (A0 = D, A1 = Nj, A2 = Ni), and every later node uses the same
+    three triangles of the quad it closes (choice: the paper leaves the later triangles open).
+
+    Choices that make the 2x2 solve well posed and fold-free:
+
+    - **signed areas.** ``S_i`` is the signed flat area with the sign the triangle has in the
+      (unfolded) uv lattice, so ``S_i = E_i`` can only be met on the correct side: the
+      minimiser never mirrors P across a base line. Each ``S_i`` is then linear in P and
+      eq (11) is a 2x2 linear system.
+    - **a small length-preserving regulariser.** ``length_weight * A * (|p - q| - L) / L'``
+      for the two edges P-Ni, P-Nj (``L`` the 3D edge length, ``A = E_1 + E_2`` the 3D cell
+      area, ``L' = max(L, sqrt(A))``: a relative length error in units of area for a long
+      edge, so a needle cell is not dominated by it, and an absolute one for a short or
+      collapsed edge) is added to the least squares. It does not matter where the area rows
+      determine P (for a developable surface both terms vanish together) and makes the
+      solve regular where they do not (a collapsed cell, or base lines D-Ni and D-Nj that
+      are parallel). Gauss-Newton from the parallelogram completion ``ni + nj - d``.
+    - **convexity guard.** If the new flat cell D-Nj-P-Ni is not strictly convex (its bilinear
+      map would fold), P is moved back towards the parallelogram completion (halving the
+      step) until it is (where the parallelogram itself is convex, see _convexity_guard).
+
+    All index arguments are ``(k, 2)`` integer arrays. Returns the flat points ``(k, 2)``
+    (also written into ``flat``).
+    """
+    def at(grid: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        return grid[idx[:, 0], idx[:, 1]]
+
+    p3, ni3, nj3, d3 = at(xyz, node), at(xyz, inner_i), at(xyz, inner_j), at(xyz, diag)
+    ni, nj, d = at(flat, inner_i), at(flat, inner_j), at(flat, diag)
+    # triangle (q1, q2, P): E from 3D, sign from the uv lattice (index space)
+    q1 = np.stack([d, d, ni], axis=1)                            # (k, 3, 2)
+    q2 = np.stack([ni, nj, nj], axis=1)
+    area_3d = np.stack([_triangle_area_3d(d3, ni3, p3), _triangle_area_3d(d3, nj3, p3),
+                        _triangle_area_3d(ni3, nj3, p3)], axis=1)  # E_1..E_3
+    idx_q1 = np.stack([diag, diag, inner_i], axis=1).astype(float)
+    idx_q2 = np.stack([inner_i, inner_j, inner_j], axis=1).astype(float)
+    sign = np.sign(_cross2(idx_q2 - idx_q1, node[:, None, :].astype(float) - idx_q1))
+    target = sign * area_3d
+    # S_i = 0.5 cross(q2 - q1, p - q1) = grad_i . p + offset_i  (linear in p)
+    edge = q2 - q1
+    grad = 0.5 * np.stack([-edge[..., 1], edge[..., 0]], axis=-1)  # (k, 3, 2)
+    offset = -np.sum(grad * q1, axis=-1)                         # (k, 3)
+    length_3d = np.stack([_norm(p3 - ni3), _norm(p3 - nj3)], axis=1)  # (k, 2)
+    cell_size = np.sqrt(area_3d[:, 0] + area_3d[:, 1])[:, None]
+    safe_length = np.maximum(np.maximum(length_3d, cell_size), 1e-300)
+    cell_area = cell_size * cell_size                               # (k, 1)
+    ends = np.stack([ni, nj], axis=1)                            # (k, 2, 2)
+    guess = ni + nj - d
+    p = guess.copy()
+    scale = np.maximum(_norm(ni - d) + _norm(nj - d), 1e-300)
+    for _ in range(8):
+        area_res = np.sum(grad * p[:, None, :], axis=-1) + offset - target   # S_i - E_i
+        diff = p[:, None, :] - ends                              # (k, 2, 2)
+        dist = np.maximum(_norm(diff), 1e-300)
+        weight = length_weight * cell_area / safe_length
+        len_res = weight * (dist - length_3d)
+        len_jac = (weight / dist)[..., None] * diff              # (k, 2, 2)
+        jac = np.concatenate([grad, len_jac], axis=1)            # (k, 5, 2)
+        res = np.concatenate([area_res, len_res], axis=1)        # (k, 5)
+        # eq (10): Delta S = sum (S_i - E_i)^2 (+ regulariser); eq (11): grad Delta S = 0,
+        # solved by Gauss-Newton (exact in one step when length_weight == 0)
+        jtj = np.einsum("kra,krb->kab", jac, jac)
+        jtr = np.einsum("kra,kr->ka", jac, res)
+        det = jtj[:, 0, 0] * jtj[:, 1, 1] - jtj[:, 0, 1] * jtj[:, 1, 0]
+        good = np.abs(det) > 1e-30 * np.maximum(jtj[:, 0, 0] * jtj[:, 1, 1], 1e-300)
+        det = np.where(good, det, 1.0)
+        step_x = -(jtj[:, 1, 1] * jtr[:, 0] - jtj[:, 0, 1] * jtr[:, 1]) / det
+        step_y = -(jtj[:, 0, 0] * jtr[:, 1] - jtj[:, 1, 0] * jtr[:, 0]) / det
+        step = np.where(good[:, None], np.column_stack([step_x, step_y]), 0.0)
+        p = p + step
+        if np.all(_norm(step) <= 1e-13 * scale):
+            break
+    p = _convexity_guard(p, guess, d, ni, nj, sign[:, 1])
+    flat[node[:, 0], node[:, 1]] = p
+    return p
+
+
+def _convex(p: np.ndarray, d: np.ndarray, ni: np.ndarray, nj: np.ndarray,
+            orientation: np.ndarray) -> np.ndarray:
+    """True where the cell D-Nj-P-Ni (orientation sign ``orientation``) is strictly convex."""
+    ring = [d, nj, p, ni]
+    size = (_norm(nj - d) + _norm(ni - d)) ** 2
+    ok = np.ones(len(p), dtype=bool)
+    for k in range(4):
+        turn = _cross2(ring[k] - ring[k - 1], ring[(k + 1) % 4] - ring[k])
+        ok &= orientation * turn > 1e-12 * size
+    return ok
+
+
+def _convexity_guard(p: np.ndarray, guess: np.ndarray, d: np.ndarray, ni: np.ndarray,
+                     nj: np.ndarray, orientation: np.ndarray) -> np.ndarray:
+    """Move non-convex solutions back towards the parallelogram completion ``guess``.
+
+    Only where that helps: if the guess itself is not convex (the inner neighbours are
+    already degenerate, e.g. collinear) no position of P makes the cell convex, and the
+    solve's answer is kept.
+    """
+    bad = ~_convex(p, d, ni, nj, orientation)
+    if bad.any():
+        bad &= _convex(guess, d, ni, nj, orientation)
+    if not bad.any():
+        return p
+    p = p.copy()
+    for _ in range(40):
+        p[bad] = guess[bad] + 0.5 * (p[bad] - guess[bad])
+        bad &= ~_convex(p, d, ni, nj, orientation)
+        if not bad.any():
+            break
+    p[bad] = guess[bad]
+    return p
+
+
+def _schedule(n: int, m: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Fronts of the outward sweep: per step ``(axis_nodes (k, 2), area_nodes (l, 2))``.
+
+    Step ``s`` (2, 3, ...) first places the half-axis nodes at distance ``a = s - 1 >= 2`` from
+    A0, then every node with ``a + b = s``, ``a, b >= 1``. Each node depends only on nodes of
+    earlier steps (or, for area nodes, on the axis nodes of its own step), so a whole front is
+    solved at once. The result is identical to the paper's sequential order (Fig 11: each
+    region row by row and column by column outward from A0), which
+    :func:`_sequential_order` produces and the tests compare against.
+    """
+    i0, j0 = n // 2, m // 2
+    steps = []
+    for s in range(2, n + m + 1):
+        a = s - 1
+        axis = [(i0 + a, j0), (i0 - a, j0), (i0, j0 + a), (i0, j0 - a)] if a >= 2 else []
+        axis = [(i, j) for i, j in axis if 0 <= i <= n and 0 <= j <= m]
+        a_vals = np.arange(1, s)
+        b_vals = s - a_vals
+        nodes = []
+        for si in (1, -1):
+            for sj in (1, -1):
+                i, j = i0 + si * a_vals, j0 + sj * b_vals
+                keep = (i >= 0) & (i <= n) & (j >= 0) & (j <= m)
+                nodes.append(np.column_stack([i[keep], j[keep]]))
+        area = np.concatenate(nodes).astype(np.intp)
+        if not axis and area.size == 0:
+            continue
+        steps.append((np.array(axis, dtype=np.intp).reshape(-1, 2), area))
+    return steps
+
+
+def _axis_neighbours(node: np.ndarray, i0: int, j0: int) -> tuple[np.ndarray, ...]:
+    """``(centre, back, side1, side2)`` for half-axis nodes ``(k, 2)``."""
+    out = []
+    for i, j in node:
+        if j == j0:                        # on the u axis through A0
+            si = 1 if i > i0 else -1
+            out.append(((i - si, j), (i - 2 * si, j), (i - si, j + 1), (i - si, j - 1)))
+        else:                              # on the v axis through A0
+            sj = 1 if j > j0 else -1
+            out.append(((i, j - sj), (i, j - 2 * sj), (i + 1, j - sj), (i - 1, j - sj)))
+    arr = np.array(out, dtype=np.intp).reshape(-1, 4, 2)
+    return arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3]
+
+
+def _area_neighbours(node: np.ndarray, i0: int, j0: int) -> tuple[np.ndarray, ...]:
+    """``(inner_i, inner_j, diag)`` for off-axis nodes ``(k, 2)``."""
+    si = np.sign(node[:, 0] - i0)[:, None] * np.array([1, 0])
+    sj = np.sign(node[:, 1] - j0)[:, None] * np.array([0, 1])
+    return node - si, node - sj, node - si - sj
+
+
+def _equal_area(xyz: np.ndarray, length_weight: float = LENGTH_WEIGHT) -> np.ndarray:
+    """The paper's flattening of a lattice ``xyz (N+1, M+1, 3)`` -> ``flat (N+1, M+1, 2)``.
+
+    1. A0 = ``(N // 2, M // 2)`` goes to the origin, A1..A4 by eqs (6)-(9)
+       (:func:`_place_centre`).
+    2. Nodes on the four half-axes through A0 are placed from their inner axis neighbour used
+       as a centre, by the same angle-sharing and area rule (:func:`_place_axis_nodes`).
+    3. Every other node (a5..a8 first) by minimising the squared area change of its three
+       triangles with its flat inner neighbours, eqs (10)-(11) (:func:`_solve_nodes`).
+
+    The four regions are swept outwards together, one front at a time (:func:`_schedule`).
+    """
+    n, m = xyz.shape[0] - 1, xyz.shape[1] - 1
+    i0, j0 = n // 2, m // 2
+    flat = np.full((n + 1, m + 1, 2), np.nan)
+    _place_centre(xyz, flat, i0, j0)
+    for axis, area in _schedule(n, m):
+        if len(axis):
+            _place_axis_nodes(xyz, flat, axis, *_axis_neighbours(axis, i0, j0))
+        if len(area):
+            _solve_nodes(xyz, flat, area, *_area_neighbours(area, i0, j0), length_weight)
+    return flat
+
+
+def _sequential_order(n: int, m: int) -> list[tuple[int, int]]:
+    """The paper's node order (Fig 11), one node at a time, for checking the fronts.
+
+    After A0..A8: the half-axes grow one node at a time, each followed by its two diagonal
+    neighbours across the axis (A1 used as a centre flattens its surrounding points); then each
+    region (+u+v, -u+v, -u-v, +u-v) is filled row by row outward from A0, each row traversed
+    along u away from the v axis.
+    """
+    i0, j0 = n // 2, m // 2
+    order = [(i0 + si, j0 + sj) for si, sj in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
+    for a in range(2, max(n, m) + 1):
+        for si, sj, along_u in ((1, 0, True), (0, 1, False), (-1, 0, True), (0, -1, False)):
+            i, j = i0 + si * a, j0 + sj * a
+            if not (0 <= i <= n and 0 <= j <= m):
+                continue
+            order.append((i, j))
+            order.extend([(i, j0 + 1), (i, j0 - 1)] if along_u else [(i0 + 1, j), (i0 - 1, j)])
+    for si, sj in ((1, 1), (-1, 1), (-1, -1), (1, -1)):
+        b = 2
+        while 0 <= j0 + sj * b <= m:
+            a = 2
+            while 0 <= i0 + si * a <= n:
+                order.append((i0 + si * a, j0 + sj * b))
+                a += 1
+            b += 1
+    return order
+
+
+def _equal_area_sequential(xyz: np.ndarray, length_weight: float = LENGTH_WEIGHT) -> np.ndarray:
+    """Reference: :func:`_equal_area` one node at a time in the paper's order (slow)."""
+    n, m = xyz.shape[0] - 1, xyz.shape[1] - 1
+    i0, j0 = n // 2, m // 2
+    flat = np.full((n + 1, m + 1, 2), np.nan)
+    _place_centre(xyz, flat, i0, j0)
+    for node in _sequential_order(n, m):
+        one = np.array([node], dtype=np.intp)
+        if node[0] == i0 or node[1] == j0:
+            _place_axis_nodes(xyz, flat, one, *_axis_neighbours(one, i0, j0))
+        else:
+            _solve_nodes(xyz, flat, one, *_area_neighbours(one, i0, j0), length_weight)
+    return flat
+
+
+# ----------------------------------------------------------------------------------------
+# the global comparison: least-squares conformal map
+# ----------------------------------------------------------------------------------------
+
+
+def flatten_lattice(xyz: np.ndarray, *, length_weight: float = LENGTH_WEIGHT) -> np.ndarray:
+    """Flatten a lattice by the paper's rule of identical area (eqs 6-11).
+
+    Parameters
+    ----------
+    xyz : (N + 1, M + 1, 3) float
+        Lattice nodes on the surface (m), ``xyz[i, j] = S(u[i], v[j])``.
+    length_weight : float
+        Weight (>= 0) of the small length-preserving regulariser of the node solve.
+
+    Returns
+    -------
+    (N + 1, M + 1, 2) float
+        The nodes in the flat plane (m): the centre node at the origin, +u along +x.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> u, v = np.meshgrid(np.linspace(0, 2, 5), np.linspace(0, 1, 3), indexing="ij")
+    >>> plane = np.stack([u, v, np.zeros_like(u)], axis=-1)    # a flat 4 x 2 lattice
+    >>> flat = flatten_lattice(plane)
+    >>> bool(np.allclose(flat, plane[..., :2] - plane[2, 1, :2]))   # already flat: unchanged
+    True
+    """
+    return _equal_area(xyz, length_weight)
