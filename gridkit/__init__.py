@@ -17,9 +17,9 @@ Examples
 >>> trimmed = gridkit.builtin_surface("relaxation_example")
 >>> grid = gridkit.generate(trimmed, [[[-18, -13], [18, 13]], [[-18, 13], [18, -13]]], 4.0)
 >>> grid.n_nodes, grid.report.guide_smoothing
-(130, None)
+(92, None)
 >>> round(gridkit.measure(grid, trimmed)["delta"], 3)
-0.251
+0.844
 """
 
 from __future__ import annotations

@@ -264,7 +264,27 @@ def _show_warning(message: Warning | str, category: type[Warning], filename: str
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``gridkit`` command; returns the exit code."""
+    """Entry point of the ``gridkit`` command; returns the exit code.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        The arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        0 success, 2 bad input (one line on stderr), 1 internal failure.
+
+    Examples
+    --------
+    >>> main(["cases"])
+    built-in surfaces (surface.builtin = "NAME"):
+      british_museum       British Museum Great Court roof ...
+    0
+    >>> main(["run", "no-such-case.toml", "--out", "out"])  # one line on stderr, exit 2
+    2
+    """
     parser = _parser()
     args = parser.parse_args(list(argv) if argv is not None else None)
     debug = getattr(args, "debug", False)

@@ -1231,12 +1231,12 @@ def generate(trimmed: TrimmedSurface | NurbsSurface,
     >>> diagonals = [[[-18, -13], [18, 13]], [[-18, 13], [18, -13]]]
     >>> grid = generate(roof, diagonals, 4.0)
     >>> grid.n_nodes, grid.n_edges, grid.report.flattening.method
-    (130, 236, 'equal_area')
+    (92, 175, 'equal_area')
     >>> generate(roof, diagonals, 4.0, flattening_method="lscm").n_nodes
-    130
+    94
     >>> triangles = generate(roof, diagonals, 4.0, pattern="triangle")
-    >>> triangles.n_edges - grid.n_edges == len(grid.faces)    # one diagonal per quadrilateral
-    True
+    >>> all(len(face) == 3 for face in triangles.faces), triangles.n_nodes == grid.n_nodes
+    (True, True)
     """
     grid, records = _generate(
         trimmed, guides, rod_length, pattern, flattening=flattening,

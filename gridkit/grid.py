@@ -180,6 +180,21 @@ class Grid:
         On a wrong shape, a non-finite coordinate, an index out of range, an unknown role code,
         role data that disagree (an interior node with a loop index, a diagonal with a line
         index, ...), a duplicate edge or a degenerate face.
+
+    Examples
+    --------
+    >>> square = Grid(xyz=[[0, 0, 0], [2, 0, 0], [2, 2, 0], [0, 2, 0]],
+    ...               uv=[[0, 0], [1, 0], [1, 1], [0, 1]],
+    ...               edges=[[0, 1], [1, 2], [2, 3], [3, 0]], faces=((0, 1, 2, 3),),
+    ...               node_roles=[NODE_CORNER] * 4, node_loops=[0, 0, 0, 0],
+    ...               boundary_t=[0.0, 1.0, 2.0, 3.0], edge_roles=[EDGE_BOUNDARY] * 4,
+    ...               edge_lines=[0, 0, 0, 0], rod_length=2.0)
+    >>> square.edge_lengths()
+    array([2., 2., 2., 2.])
+    >>> square.triangulate().n_edges                          # one diagonal added
+    5
+    >>> Grid.from_json(square.to_json()) == square            # a lossless round trip
+    True
     """
 
     xyz: np.ndarray

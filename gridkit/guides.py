@@ -190,6 +190,16 @@ class Guide:
     GuideError
         Unknown space, wrong shape, NaN/inf, a bad tolerance, or a degenerate (zero-length)
         guide.
+
+    Examples
+    --------
+    >>> from gridkit.cases import builtin_surface
+    >>> from gridkit.flattening import flatten
+    >>> roof = builtin_surface("relaxation_example")
+    >>> guide = Guide([[-18.0, -13.0], [18.0, 13.0]])          # a uv polyline (plan metres)
+    >>> curve = guide.to_flat(flatten(roof, resolution=(20, 15)))
+    >>> curve.dim, round(float(curve.length()), 1)            # the diagonal in the flat plane (m)
+    (2, 44.0)
     """
 
     curve: Any
@@ -548,6 +558,14 @@ def advance(guide_flat: NurbsCurve, rod_length: float,
     GuideError
         Bad rod length, region or guide_smoothing; a line that crosses itself inside the
         region.
+
+    Examples
+    --------
+    >>> from gridkit.nurbs import NurbsCurve
+    >>> line = NurbsCurve.polyline([[0.0, 5.0], [10.0, 5.0]])    # a straight guide, flat plane (m)
+    >>> family = advance(line, 2.0, (0.0, 0.0, 10.0, 10.0))
+    >>> family.offsets.tolist()                  # lines 2 m apart, y = 1 .. 9, cover the box
+    [-2, -1, 0, 1, 2]
     """
     smoothing = check_guide_smoothing(guide_smoothing)
     families, records = _advance_guides([guide_flat], rod_length, region, domain=domain,

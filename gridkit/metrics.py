@@ -72,6 +72,15 @@ def delta(grid: Grid) -> float:
 
     ``l`` is the target (slack) rod length ``grid.rod_length``, not the mean length; ``N``
     the number of members. 0.0 for a grid without members.
+
+    Examples
+    --------
+    >>> from gridkit.cases import builtin_surface
+    >>> from gridkit.generation import generate
+    >>> roof = builtin_surface("relaxation_example")
+    >>> grid = generate(roof, [[[-18, -13], [18, 13]], [[-18, 13], [18, -13]]], 4.0)
+    >>> round(delta(grid), 3)                                   # m, against l = 4 m
+    0.844
     """
     _require_grid(grid)
     lengths = _lengths(grid)
@@ -569,6 +578,16 @@ def measure(grid: Grid, trimmed: TrimmedSurface | None = None, *, fabrication_st
         ``faces``, ``turning_max_deg``, ``turning_mean_deg``, ``turning_p95_deg`` and with
         ``trimmed``: ``surface_deviation_max``, ``midpoint_deviation_max``,
         ``boundary_deviation_max`` (m), ``outside_nodes``.
+
+    Examples
+    --------
+    >>> from gridkit.cases import builtin_surface
+    >>> from gridkit.generation import generate
+    >>> roof = builtin_surface("relaxation_example")
+    >>> grid = generate(roof, [[[-18, -13], [18, 13]], [[-18, 13], [18, -13]]], 4.0)
+    >>> m = measure(grid, roof)
+    >>> m["members"], m["outside_nodes"], round(m["delta"], 3)
+    (175, 0, 0.844)
     """
     _require_grid(grid)
     if trimmed is not None:

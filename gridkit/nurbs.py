@@ -410,6 +410,17 @@ class NurbsCurve:
     ------
     DegreeError, KnotVectorError, WeightError, ShapeError
         On invalid input (all :class:`gridkit.errors.NurbsError`).
+
+    Examples
+    --------
+    >>> quarter = NurbsCurve(2, [0, 0, 0, 1, 1, 1], [[1, 0], [1, 1], [0, 1]],
+    ...                      weights=[1, 0.5 ** 0.5, 1])          # a quarter circle, r = 1
+    >>> quarter.evaluate([0.0, 0.5, 1.0]).round(6)
+    array([[1.      , 0.      ],
+           [0.707107, 0.707107],
+           [0.      , 1.      ]])
+    >>> round(quarter.length(), 9)                               # pi / 2
+    1.570796327
     """
 
     degree: int
@@ -1052,6 +1063,16 @@ class NurbsSurface:
     ------
     DegreeError, KnotVectorError, WeightError, ShapeError
         On invalid input (all :class:`gridkit.errors.NurbsError`).
+
+    Examples
+    --------
+    >>> saddle = NurbsSurface(1, 1, [0, 0, 1, 1], [0, 0, 1, 1],
+    ...                       [[[0, 0, 0], [0, 1, 1]], [[1, 0, 1], [1, 1, 0]]])
+    >>> saddle.evaluate([[0.5, 0.5]])
+    array([[0.5, 0.5, 0.5]])
+    >>> uv, xyz, distance = saddle.closest_points(saddle.evaluate([[0.3, 0.6]]))
+    >>> uv.round(9), distance.round(9)
+    (array([[0.3, 0.6]]), array([0.]))
     """
 
     degree_u: int

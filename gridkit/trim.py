@@ -191,6 +191,17 @@ class TrimmedSurface:
         If a loop is not closed, not simple (self-intersecting or touching itself), encloses no
         area, leaves the domain, if a hole crosses, touches or lies outside the outer loop, or
         if two holes overlap or touch. The message names the loop ("outer loop", "hole 2").
+
+    Examples
+    --------
+    >>> from gridkit.nurbs import NurbsCurve, NurbsSurface
+    >>> plate = NurbsSurface(1, 1, [0, 0, 10, 10], [0, 0, 6, 6],
+    ...                      [[[0, 0, 0], [0, 6, 0]], [[10, 0, 0], [10, 6, 0]]])   # 10 m x 6 m
+    >>> trimmed = TrimmedSurface(plate, holes=(NurbsCurve.circle([5, 3], 1.0),))
+    >>> trimmed.contains([[1, 1], [5, 3]])                   # the plate; the hole
+    array([ True, False])
+    >>> round(trimmed.area(), 3)          # 60 - pi m^2, to the hole's sampling
+    56.858
     """
 
     surface: NurbsSurface

@@ -277,6 +277,17 @@ def grid_figure(grid: Grid, trimmed: TrimmedSurface | None = None, *,
         Traces: ``surface``, ``outer loop``, ``holes`` (when ``trimmed`` is given), then the
         member traces of :func:`grid_traces` and the fixed nodes. Members are coloured by
         deviation from the rod length, in percent of l, on a symmetric diverging scale.
+
+    Examples
+    --------
+    >>> from gridkit.cases import builtin_surface
+    >>> from gridkit.generation import generate
+    >>> roof = builtin_surface("relaxation_example")
+    >>> grid = generate(roof, [[[-18, -13], [18, 13]], [[-18, 13], [18, -13]]], 4.0)
+    >>> figure = grid_figure(grid, roof)
+    >>> [trace.name for trace in figure.data]               # one trace per role
+    ['surface', 'outer loop', 'holes', 'members A', 'members B', 'diagonals',
+     'boundary (outer)', 'boundary (holes)', 'fixed nodes']
     """
     go = _go()
     traces: list[Any] = []
@@ -421,6 +432,14 @@ def flat_figure(flattening: Flattening, families: Sequence[GuideFamily] = (),
     -------
     plotly.graph_objects.Figure
         Equal axis scales, metres.
+
+    Examples
+    --------
+    >>> from gridkit.cases import builtin_surface
+    >>> from gridkit.flattening import flatten
+    >>> figure = flat_figure(flatten(builtin_surface("round_hole"), resolution=(16, 12)))
+    >>> figure.layout.yaxis.scaleanchor                     # metres the same along x and y
+    'x'
     """
     go = _go()
     scatter = go.Scattergl if webgl else go.Scatter

@@ -224,6 +224,17 @@ class Designer:
         The whole designer (displaying the Designer displays it).
     regeneration_seconds : float
         Wall time of the last regeneration (generate + measure + view update).
+
+    Examples
+    --------
+    >>> from gridkit.cases import builtin_surface
+    >>> designer = Designer(builtin_surface("relaxation_example"), rod_length=4.0)
+    >>> designer.grid.n_nodes, designer.error
+    (93, '')
+    >>> designer.controls["flattening"].options
+    ('equal_area', 'lscm')
+    >>> designer.set_flattening("lscm"), designer.flattening.method
+    (True, 'lscm')
     """
 
     def __init__(self, source: Case | TrimmedSurface,

@@ -438,7 +438,8 @@ def test_step_members_share_one_vertex_per_node(grid, holed, tmp_path, with_surf
     vertices = distinct_vertices(members)
     assert len(vertices) == grid.n_nodes
     points = np.array([[p.X(), p.Y(), p.Z()] for p in
-                       (_static(BRep_Tool, "Pnt")(exchange.occ._cast(v, "Vertex")) for v in vertices)])
+                       (_static(BRep_Tool, "Pnt")(exchange.occ._cast(v, "Vertex"))
+                        for v in vertices)])
     index, distance = _nearest(points, grid.xyz)
     assert distance.max() < 1e-6 and sorted(index) == list(range(grid.n_nodes))
     # OCP does not translate bare VERTEX_POINT items: the nodes product reads as empty, and the
@@ -818,7 +819,8 @@ def test_swept_and_offset_faces(tmp_path, monkeypatch, kind):
     write_with_ocp(shape, path)
     assert [f.kind for f in exchange.list_faces(path)] == [kind]
     trimmed = exchange.read_surface(path)
-    original = _static(BRep_Tool, "Surface")(exchange.occ._cast(subshapes(shape, "FACE")[0], "Face"))
+    face = exchange.occ._cast(subshapes(shape, "FACE")[0], "Face")
+    original = _static(BRep_Tool, "Surface")(face)
     (u0, u1), (v0, v1) = trimmed.surface.domain
     rng = np.random.default_rng(11)
     uv = np.column_stack([rng.uniform(u0, u1, 60), rng.uniform(v0, v1, 60)])

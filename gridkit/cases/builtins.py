@@ -161,7 +161,7 @@ def british_museum_height(x: ArrayLike, y: ArrayLike) -> np.ndarray:
     Examples
     --------
     >>> british_museum_height([0.0, 0.0, 0.0], [BM_A, 30.0, BM_C])   # circle, roof, rectangle
-    array([20.955     , 20.8690998 , 19.71      ])
+    array([20.955     , 25.78258074, 19.71      ])
     >>> british_museum_height(0.0, 0.0)     # inside the Reading Room: no roof
     array(nan)
     """

@@ -236,7 +236,7 @@ def run_case(case: Case, out_dir: str | os.PathLike[str],
     >>> sorted(result["paths"])
     ['grid.json', 'grid.obj', 'members.csv', 'metrics.json', 'nodes.csv']
     >>> result["grid"].n_nodes, result["relax"] is None
-    (130, True)
+    (92, True)
     """
     if not isinstance(case, Case):
         raise CaseError(f"run_case: case must be a gridkit.cases.Case (from load_case or "

@@ -573,6 +573,14 @@ def case_from_dict(data: Mapping[str, Any], path: str | os.PathLike[str] | None 
         ``"<file>: <key>: <what is wrong; what would be valid>"`` for any missing, unknown,
         mistyped or invalid key, a hole outside the outline, a guide outside the domain, a
         non-positive rod length, or a surface that cannot be built.
+
+    Examples
+    --------
+    >>> case_from_dict({"name": "x", "surface": {"builtin": "stadium"}, "guides": [],
+    ...                 "grid": {"rod_length": 4.0}}, path="my.toml")
+    Traceback (most recent call last):
+    ...
+    gridkit.errors.CaseError: my.toml: guides: needs one or two [[guides]] tables, got 0
     """
     if path is not None and not isinstance(path, (str, os.PathLike)):
         raise CaseError(f"case_from_dict: path must be None or the path (str or os.PathLike) "
@@ -623,6 +631,16 @@ def load_case(path: str | os.PathLike[str]) -> Case:
     CaseError
         If the file cannot be read, is not valid TOML, or fails validation
         (:func:`case_from_dict`); the message names the file and the key.
+
+    Examples
+    --------
+    >>> case = load_case("case_studies/british_museum/case1_quad.toml")
+    >>> case.name, case.rod_length, len(case.guides)
+    ('British Museum Great Court, case 1 (quad)', 2.0, 2)
+    >>> load_case("no/such/case.toml")
+    Traceback (most recent call last):
+    ...
+    gridkit.errors.CaseError: no/such/case.toml: cannot read the case file (...)
     """
     try:
         import tomllib

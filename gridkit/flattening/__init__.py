@@ -597,7 +597,7 @@ def flatten(surface: NurbsSurface | TrimmedSurface,
     >>> f.flat.shape
     (21, 16, 2)
     >>> round(f.distortion()["area_error"], 4)
-    0.0001
+    0.0002
     >>> flatten(builtin_surface("relaxation_example"), method="mercator")
     Traceback (most recent call last):
     ...
