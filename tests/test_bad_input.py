@@ -5,9 +5,7 @@ wrong and what would be valid, as a :class:`gridkit.errors.GridkitError` subclas
 exit code 2 with exactly one line on stderr (CLI); no raw numpy/scipy/shapely/OCP exception,
 no traceback, and nothing a user had is lost or half-written.
 
-Each probe asserts the exception class and a fragment of the message. Probes that expose a
-bug are ``xfail(strict=True)`` with the bug in ``reason``; when the bug is fixed they XPASS,
-the strict marker fails, and the marker should be removed.
+Each probe asserts the exception class and a fragment of the message; its id says what holds.
 """
 
 from __future__ import annotations
@@ -21,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from surfaces import dome
 
 from gridkit import cli
 from gridkit.errors import (
@@ -53,16 +52,7 @@ NAN, INF = float("nan"), float("inf")
 
 
 # ====================================================================== shared fixtures
-def _dome(size: float = 10.0, rise: float = 1.0) -> NurbsSurface:
-    """A bicubic 4 x 4 patch over [0, size]^2 m with a gentle bump, uv domain [0, 1]^2."""
-    x = np.linspace(0.0, size, 4)
-    xx, yy = np.meshgrid(x, x, indexing="ij")
-    zz = rise * np.sin(xx / size * np.pi) * np.sin(yy / size * np.pi)
-    knots = [0, 0, 0, 0, 1, 1, 1, 1]
-    return NurbsSurface(3, 3, knots, knots, np.stack([xx, yy, zz], -1))
-
-
-SURFACE = _dome()
+SURFACE = dome()
 TRIMMED = TrimmedSurface(SURFACE)
 FLAT = flatten(TRIMMED, (8, 8))
 G1 = [[0.05, 0.05], [0.95, 0.95]]
@@ -502,7 +492,7 @@ API_PROBES = [
      lambda: generate(TRIMMED, [G1, G2], 1.0, flattening=FLAT, max_nodes=10), GenerateError,
      "raise max_nodes"),
     ("generate flattening of another surface",
-     lambda: generate(TRIMMED, [G1, G2], 1.0, flattening=flatten(_dome(rise=3.0), (8, 8))),
+     lambda: generate(TRIMMED, [G1, G2], 1.0, flattening=flatten(dome(rise=3.0), (8, 8))),
      GenerateError, "of another surface"),
     ("generate resolution (0, 0)", lambda: generate(TRIMMED, [G1, G2], 1.0, resolution=(0, 0)),
      FlattenError, "resolution"),
@@ -632,48 +622,48 @@ def test_a_grid_survives_its_failed_checks_untouched():
     assert not GRID.xyz.flags.writeable
 
 
-# ------------------------------------------- API bugs fixed (ids name the bug that was fixed)
+# ------------------------------------------- API misuse: named errors, and no warning on the way
 API_FIXED = [
-    ("measure(None) raises AttributeError",
+    ("measure(None) is a GridError naming the grid",
      lambda: measure(None), GridError, "grid"),
-    ("measure('g') raises AttributeError",
+    ("measure('g') is a GridError naming the grid",
      lambda: measure("g"), GridError, "grid"),
-    ("measure(grid, 'trimmed') raises AttributeError",
+    ("measure(grid, 't') is a GridError naming TrimmedSurface",
      lambda: measure(GRID, "t"), GridError, "TrimmedSurface"),
-    ("Guide.to_flat('x') raises AttributeError",
+    ("Guide.to_flat('x') is a GuideError naming Flattening",
      lambda: Guide(G1).to_flat("x"), GuideError, "Flattening"),
-    ("NurbsCurve.sample(10**12) raises MemoryError",
+    ("NurbsCurve.sample(10**12) is refused before allocating",
      lambda: LINE.sample(10**12), NurbsError, "count"),
-    ("NurbsCurve.divide_by_count(10**12) raises MemoryError",
+    ("NurbsCurve.divide_by_count(10**12) is refused before allocating",
      lambda: LINE.divide_by_count(10**12), NurbsError, "count"),
-    ("TrimmedSurface.loop_uv(0, count=10**12) raises MemoryError",
+    ("TrimmedSurface.loop_uv(0, count=10**12) is refused before allocating",
      lambda: TRIMMED.loop_uv(0, count=10**12), TrimError, "count"),
-    ("relax(iterations=10**12) raises MemoryError (history preallocated)",
+    ("relax(iterations=10**12) is refused before the history is allocated",
      lambda: relax(GRID, TRIMMED, iterations=10**12), RelaxError, "iterations"),
-    ("generate(flattening='x') says 'of another surface' instead of naming the type",
+    ("generate(flattening='x') names the type it needs (Flattening)",
      lambda: generate(TRIMMED, [G1, G2], 1.0, flattening="x"), GenerateError, "Flattening"),
-    ("Grid.from_json with one xyz row short blames uv, not xyz",
+    ("Grid.from_json with one xyz row short blames xyz",
      lambda: Grid.from_json(_grid_json(xyz=GRID.xyz[:-1].tolist())), GridError, "xyz"),
-    ("measure(joint_angle_step_deg=0) names 'angle_step_deg', not the keyword given",
+    ("measure(joint_angle_step_deg=0) names the keyword given",
      lambda: measure(GRID, joint_angle_step_deg=0), GridError, "joint_angle_step_deg"),
-    ("NurbsCurve with complex control points drops the imaginary part (ComplexWarning)",
+    ("NurbsCurve with complex control points is refused (real numbers only, no warning)",
      lambda: _curve(control_points=np.array([[0, 1j], [1, 1]])), ShapeError, "real"),
-    ("NurbsCurve.evaluate(None) says 'contains NaN or inf'",
+    ("NurbsCurve.evaluate(None) names None",
      lambda: LINE.evaluate(None), ShapeError, "None"),
-    ("Guide(points, space='xyz') 100 m off the surface is accepted silently (the case file "
-     "checks 1 cm; the API does not check at all)",
+    ("Guide(points, space='xyz') 100 m off the surface is refused by generate, as by a case "
+     "file",
      lambda: generate(TRIMMED, [Guide([[0, 0, 100], [10, 10, 100]], space="xyz"), G2], 1.0,
                       flattening=FLAT), GuideError, "from the surface"),
-    ("cases.load_case(None) raises a raw TypeError",
+    ("cases.load_case(None) is a CaseError naming the path",
      lambda: _cases().load_case(None), CaseError, "path"),
-    ("cases.run_case('c', out) raises AttributeError",
+    ("cases.run_case('c', out) is a CaseError naming Case",
      lambda: _cases().run_case("c", "unused-out"), CaseError, "Case"),
 ]
 
 
 @pytest.mark.parametrize(("thunk", "error", "fragment"), [p[1:] for p in API_FIXED],
                          ids=[p[0] for p in API_FIXED])
-def test_api_bad_input_fixed_bugs(thunk, error, fragment):
+def test_api_misuse_is_a_named_error_without_warnings(thunk, error, fragment):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         with pytest.raises(error) as info:
@@ -915,25 +905,21 @@ CLI_PROBES = [
      "boundary.holes[0].circle.radius: must be > 0"),
 ]
 
-# fixed bugs (formerly xfail): now ordinary probes
 CLI_PROBES += [
-    ("merge_tolerance 0.7 is valid per docs/case-format.md ([0, 1)) but refused as outside "
-     "[0, 0.5), and the message names neither the file nor grid.merge_tolerance",
+    ("merge_tolerance 0.7 (outside [0, 0.5)) is refused against grid.merge_tolerance",
      _edit("rod_length = 6.0", "rod_length = 6.0\nmerge_tolerance = 0.7"),
      "grid.merge_tolerance"),
-    ("an absurdly small rod_length is refused by generate with a message that names neither "
-     "the case file nor grid.rod_length, and suggests 'raise max_nodes', which a case file "
-     "cannot do",
+    ("an absurdly small rod_length is refused against grid.rod_length (no advice to raise "
+     "max_nodes, which a case file cannot set)",
      _edit("rod_length = 6.0", "rod_length = 1e-6"), "grid.rod_length"),
-    ("relax.iterations = 10**12 passes the case validator, then relax raises MemoryError: "
-     "exit 1 'internal error: MemoryError' instead of exit 2",
+    ("relax.iterations = 10**12 is refused by the case validator (exit 2)",
      _edit("enabled = false", "enabled = true\niterations = 1000000000000"), "relax.iterations"),
-    ("a figure-eight outer loop with the built-in's hole kept is reported as "
-     "'boundary.holes[0]: is not inside the outer loop' instead of naming the broken outer loop",
+    ("a figure-eight outer loop with the built-in's hole kept is reported against the outer "
+     "loop (self-intersecting), not the hole",
      _edit('builtin = "round_hole"', 'builtin = "round_hole"\n[boundary]\nouter = '
            '{ polyline = [[-40.0, -30.0], [40.0, 30.0], [40.0, -30.0], [-40.0, 30.0]] }'),
      "outer loop is self-intersecting"),
-    ("'guides = 5' (wrong type) is reported as 'guides: missing'",
+    ("'guides = 5' (wrong type) is reported as a wrong type, got an integer",
      _edit("[[guides]]\npolyline = [[-44.0, -8.0], [44.0, 8.0]]\n[[guides]]\n"
            "polyline = [[-6.0, -34.0], [6.0, 34.0]]\n", "guides = 5\n"), "got"),
 ]

@@ -577,8 +577,9 @@ def test_british_museum_design_surface_keeps_exact_loops(grid, tmp_path):
     accurate (small tolerances), so STEP readers keep the exact pcurves."""
     from OCP.BRep import BRep_Tool
 
-    cases = pytest.importorskip("gridkit.cases")
-    trimmed = cases.builtin_surface("british_museum")
+    from gridkit.cases import builtin_surface
+
+    trimmed = builtin_surface("british_museum")
     for ext in ("step", "iges"):
         path = tmp_path / f"bm.{ext}"
         exchange.write(grid, path, surface=trimmed)
@@ -675,7 +676,8 @@ def test_file_in_millimetres_is_read_in_metres(holed, tmp_path, ext):
 
 def test_generated_grid_on_imported_face(holed, tmp_path):
     """The guide-line invariants (issue 4) on a grid generated on the imported holed face."""
-    generate = pytest.importorskip("gridkit.generation").generate
+    from gridkit.generation import generate
+
     trimmed = exchange.read_surface(holed[2]["step"])
     guides = [np.array([[0.3, 0.5], [0.7, 0.5]]), np.array([[0.5, 0.1], [0.5, 0.9]])]
     rod = 0.8
@@ -1081,7 +1083,7 @@ def test_writes_are_atomic(grid, tmp_path, monkeypatch):
 
 # ============================================================ grids out: meshes and data
 def test_stl_read_back_with_trimesh(grid, tmp_path):
-    trimesh = pytest.importorskip("trimesh")
+    import trimesh
     path = tmp_path / "grid.stl"
     exchange.write(grid, path)
     assert path.read_bytes()[:80].rstrip().endswith(b"units: m")
@@ -1099,7 +1101,7 @@ def test_stl_read_back_with_trimesh(grid, tmp_path):
 
 
 def test_obj_read_back_with_trimesh(grid, tmp_path):
-    trimesh = pytest.importorskip("trimesh")
+    import trimesh
     path = tmp_path / "grid.obj"
     exchange.write(grid, path)
     text = path.read_text()

@@ -9,6 +9,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from surfaces import (
+    clustered_dome,
+    cone_patch,
+    cylinder_patch,
+    oblique_cylinder,
+    saddle,
+    sphere_patch,
+)
 
 from gridkit.errors import FlattenError, GridkitError
 from gridkit.flattening import Flattening, default_resolution, flatten
@@ -24,73 +32,6 @@ from gridkit.nurbs import NurbsSurface
 # ----------------------------------------------------------------------------------------
 # test surfaces (exact NURBS where possible)
 # ----------------------------------------------------------------------------------------
-def _arc(angle: float, radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """Rational quadratic arc from -angle/2 to angle/2 (angle < pi): points (3, 2), weights."""
-    half = angle / 2
-    points = radius * np.array([[math.cos(half), -math.sin(half)], [1.0 / math.cos(half), 0.0],
-                                [math.cos(half), math.sin(half)]])
-    return points, np.array([1.0, math.cos(half), 1.0])
-
-
-def cylinder_patch(angle: float = math.pi / 2, radius: float = 2.0,
-                   height: float = 3.0) -> NurbsSurface:
-    arc, w = _arc(angle, radius)
-    net = np.zeros((3, 2, 3))
-    net[:, :, :2] = arc[:, None]
-    net[:, 1, 2] = height
-    return NurbsSurface(2, 1, [0, 0, 0, 1, 1, 1], [0, 0, 1, 1], net, np.repeat(w[:, None], 2, 1))
-
-
-def cone_patch(angle: float = math.pi / 2, r0: float = 1.0, r1: float = 3.0,
-               height: float = 2.0) -> NurbsSurface:
-    arc, w = _arc(angle)
-    net = np.zeros((3, 2, 3))
-    net[:, 0, :2], net[:, 1, :2] = r0 * arc, r1 * arc
-    net[:, 1, 2] = height
-    return NurbsSurface(2, 1, [0, 0, 0, 1, 1, 1], [0, 0, 1, 1], net, np.repeat(w[:, None], 2, 1))
-
-
-def oblique_cylinder(radius: float = 3.0) -> NurbsSurface:
-    """A developable cylinder whose lattice is oblique to the rulings (non-planar cells)."""
-    a, b = np.meshgrid(np.linspace(0, 1, 40), np.linspace(0, 1, 40), indexing="ij")
-    theta, z = 0.9 * a + 0.5 * b, 2.0 * a - 3.0 * b
-    points = np.stack([radius * np.cos(theta), radius * np.sin(theta), z], axis=-1)
-    return NurbsSurface.fit(points, 12, 12)
-
-
-def sphere_patch(angle: float = math.pi / 3, radius: float = 5.0) -> NurbsSurface:
-    """The spherical patch of 60 x 60 degrees (latitude x longitude), exact rational."""
-    profile, wp = _arc(angle)          # (rho, z) from latitude -angle/2 to angle/2
-    ring, wr = _arc(angle)             # longitude from -angle/2 to angle/2
-    net = np.zeros((3, 3, 3))
-    net[..., 0] = profile[:, None, 0] * ring[None, :, 0]
-    net[..., 1] = profile[:, None, 0] * ring[None, :, 1]
-    net[..., 2] = profile[:, None, 1]
-    return NurbsSurface(2, 2, [0, 0, 0, 1, 1, 1], [0, 0, 0, 1, 1, 1], radius * net,
-                        wp[:, None] * wr[None, :])
-
-
-def saddle(size: float = 4.0, depth: float = 1.0) -> NurbsSurface:
-    """z = depth (x^2 - y^2) / (size / 2)^2 on a size x size square (exact biquadratic)."""
-    c = np.array([-size / 2, 0.0, size / 2])
-    square = np.array([1.0, -1.0, 1.0])            # Bernstein coefficients of (x / half)^2
-    net = np.zeros((3, 3, 3))
-    net[..., 0], net[..., 1] = c[:, None], c[None, :]
-    net[..., 2] = depth * (square[:, None] - square[None, :])
-    return NurbsSurface(2, 2, [0, 0, 0, 1, 1, 1], [0, 0, 0, 1, 1, 1], net)
-
-
-def clustered_dome() -> NurbsSurface:
-    """A bicubic dome whose u knots cluster at u = 0 (most of the surface in 30% of u)."""
-    knots_u = np.r_[[0.0] * 4, [0.001, 0.003, 0.01, 0.03, 0.1, 0.3], [1.0] * 4]
-    knots_v = np.r_[[0.0] * 4, [0.5], [1.0] * 4]
-    x, y = np.linspace(0, 10, 10), np.linspace(0, 6, 5)
-    net = np.zeros((10, 5, 3))
-    net[..., 0], net[..., 1] = x[:, None], y[None, :]
-    net[..., 2] = 3 * np.sin(np.pi * x[:, None] / 10) * np.sin(np.pi * y[None, :] / 6)
-    return NurbsSurface(3, 3, knots_u, knots_v, net)
-
-
 def _random_uv(flattening: Flattening, count: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     (u0, u1), (v0, v1) = flattening.surface.domain
@@ -346,8 +287,10 @@ def test_loops_flat_without_trimming_is_the_lattice_boundary():
 
 
 def test_loops_flat_of_a_trimmed_surface_keeps_the_trimmed_area():
-    trim = pytest.importorskip("gridkit.trim")
-    shapely = pytest.importorskip("shapely")
+    import shapely
+
+    from gridkit import trim
+
     surface = sphere_patch()
     angle = np.linspace(0, 2 * np.pi, 200, endpoint=False)
     outer = np.column_stack([0.5 + 0.45 * np.cos(angle), 0.5 + 0.4 * np.sin(angle)])

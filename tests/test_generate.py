@@ -11,6 +11,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from plane_checks import polyline_distance
 from scipy.spatial import cKDTree
+from surfaces import height_surface
 
 from gridkit.errors import GenerateError, GuideError
 from gridkit.flattening import flatten
@@ -32,28 +33,13 @@ from gridkit.guides import (
     advance,
     flat_length,
 )
-from gridkit.nurbs import NurbsCurve, NurbsSurface
+from gridkit.nurbs import NurbsCurve
 from gridkit.trim import TrimmedSurface
 
 
 # ----------------------------------------------------------------------------------------
 # fixtures
 # ----------------------------------------------------------------------------------------
-def height_surface(width: float, depth: float, a: float = 0.0, b: float = 0.0, c: float = 0.0,
-                   n: int = 9) -> NurbsSurface:
-    """A bicubic fit of z = a x^2 + b y^2 + c x y over [0, width] x [0, depth] (centred)."""
-    x = np.linspace(0.0, width, n)
-    y = np.linspace(0.0, depth, n)
-    gx, gy = np.meshgrid(x, y, indexing="ij")
-    xc, yc = gx - width / 2, gy - depth / 2
-    z = a * xc ** 2 + b * yc ** 2 + c * xc * yc
-    return NurbsSurface.fit(np.stack([gx, gy, z], axis=-1), 6, 6)
-
-
-def plane(width: float = 20.0, depth: float = 10.0) -> NurbsSurface:
-    return height_surface(width, depth)
-
-
 # ----------------------------------------------------------------------------------------
 # the invariant checker
 # ----------------------------------------------------------------------------------------
@@ -160,7 +146,7 @@ def family_spacing(trimmed: TrimmedSurface, flattening, guide, rod: float) -> np
 # exact small cases
 # ----------------------------------------------------------------------------------------
 def test_quad_on_a_plane_is_the_regular_lattice() -> None:
-    trimmed = TrimmedSurface(plane(20.0, 10.0))
+    trimmed = TrimmedSurface(height_surface(20.0, 10.0))
     # guides through x = 9 m and y = 5 m: lines x = 1, 3, .., 19 and y = 1, 3, .., 9
     gu = np.array([[0.45, 0.1], [0.45, 0.9]])
     gv = np.array([[0.1, 0.5], [0.9, 0.5]])
@@ -181,14 +167,14 @@ def test_quad_on_a_plane_is_the_regular_lattice() -> None:
 
 def test_line_on_the_boundary_is_not_doubled() -> None:
     # guide x = 10 m with l = 2: lines x = 0 and x = 20 run along the boundary
-    trimmed = TrimmedSurface(plane(20.0, 10.0))
+    trimmed = TrimmedSurface(height_surface(20.0, 10.0))
     grid = generate(trimmed, [np.array([[0.5, 0.1], [0.5, 0.9]]),
                               np.array([[0.1, 0.5], [0.9, 0.5]])], 2.0)
     check_grid(grid, trimmed, 2.0)
 
 
 def test_single_family_on_a_plane() -> None:
-    trimmed = TrimmedSurface(plane(20.0, 10.0))
+    trimmed = TrimmedSurface(height_surface(20.0, 10.0))
     grid = generate(trimmed, np.array([[0.1, 0.5], [0.9, 0.5]]), 2.0)
     check_grid(grid, trimmed, 2.0)
     a = grid.edge_roles == EDGE_A
@@ -210,7 +196,8 @@ def test_tangency_is_not_a_crossing() -> None:
     # a 4 m hole centred in a 20 m plane; lines y = 10 +- 2k touch it at (10, 14), (10, 6).
     # Single family without merging, so that the trimming alone is seen: the tangent lines
     # are not cut at the hole and are divided into 10 equal members from x = 0 to x = 20.
-    trimmed = TrimmedSurface(plane(20.0, 20.0), holes=(NurbsCurve.circle([0.5, 0.5], 0.2),))
+    trimmed = TrimmedSurface(height_surface(20.0, 20.0),
+                             holes=(NurbsCurve.circle([0.5, 0.5], 0.2),))
     grid = generate(trimmed, [np.array([[0.1, 0.5], [0.9, 0.5]])], 2.0, merge_tolerance=0.0)
     check_grid(grid, trimmed, 2.0, tol=0.0)
     xyz = grid.xyz
@@ -310,7 +297,7 @@ def test_guide_spaces_agree() -> None:
 
 
 def test_corners_of_a_polygon_outline_are_corner_nodes() -> None:
-    trimmed = TrimmedSurface.from_uv(plane(30.0, 30.0),
+    trimmed = TrimmedSurface.from_uv(height_surface(30.0, 30.0),
                                      outer=np.array([[0.1, 0.1], [0.9, 0.2], [0.7, 0.9],
                                                      [0.2, 0.7]]))
     grid = generate(trimmed, [np.array([[0.3, 0.5], [0.7, 0.5]]),
@@ -384,7 +371,7 @@ def test_bad_options(roof) -> None:
 
 def test_bare_surface_and_foreign_flattening(roof) -> None:
     trimmed, fl = roof
-    surface = plane(20.0, 10.0)
+    surface = height_surface(20.0, 10.0)
     grid = generate(surface, [GU, GV], 2.0)
     check_grid(grid, TrimmedSurface(surface), 2.0)
     with pytest.raises(GenerateError, match="another surface"):
@@ -503,7 +490,7 @@ def test_package_entry_point_is_the_function() -> None:
 
     import gridkit
 
-    surface = plane(20.0, 10.0)
+    surface = height_surface(20.0, 10.0)
     assert gridkit.generate is generate  # not the module, whatever was imported first
     assert sys.modules["gridkit.generation"].generate is generate
     assert gridkit.generate(surface, [GU, GV], 2.0) == generate(surface, [GU, GV], 2.0)
@@ -600,7 +587,7 @@ def test_flat_guides_are_never_smoothed_automatically(museum) -> None:
 
 
 def test_no_smoothing_and_no_warning_when_nothing_folds() -> None:
-    surface = plane(20.0, 10.0)
+    surface = height_surface(20.0, 10.0)
     with warnings.catch_warnings():
         warnings.simplefilter("error", GuideSmoothingWarning)
         grid = generate(surface, [GU, GV], 2.0)
@@ -628,7 +615,8 @@ def test_two_close_nodes_of_a_three_node_hole_merge() -> None:
     # apart (under the merge tolerance 1.2 m). The loop may not drop to two nodes: the two
     # merge into one node (its lines re-attached there) and the node freed of lines goes to
     # the middle of the largest gap, so the hole stays framed by three members >= 1.2 m.
-    trimmed = TrimmedSurface(plane(40.0, 30.0), holes=(NurbsCurve.circle([0.45, 0.45], 0.05),))
+    trimmed = TrimmedSurface(height_surface(40.0, 30.0),
+                             holes=(NurbsCurve.circle([0.45, 0.45], 0.05),))
     raw = generate(trimmed, _DIAGONALS, 4.0, merge_tolerance=0.0)
     assert raw.edge_lengths().min() < 1.0
     grid = generate(trimmed, _DIAGONALS, 4.0)
@@ -644,7 +632,8 @@ def test_two_close_nodes_of_a_three_node_hole_merge() -> None:
 def test_hole_too_small_for_three_members_of_the_tolerance_stays_framed() -> None:
     # A 0.8 m x 0.6 m hole (circumference 2.2 m < 3 x 1.2 m) cannot be framed by members of at
     # least 1.2 m: it keeps three nodes, and only its own boundary members are that short.
-    trimmed = TrimmedSurface(plane(40.0, 30.0), holes=(NurbsCurve.circle([0.45, 0.45], 0.01),))
+    trimmed = TrimmedSurface(height_surface(40.0, 30.0),
+                             holes=(NurbsCurve.circle([0.45, 0.45], 0.01),))
     grid = generate(trimmed, _DIAGONALS, 4.0)
     assert np.sum(grid.node_loops == 1) == 3
     short = grid.edge_lengths() < 1.2

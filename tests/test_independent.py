@@ -725,7 +725,7 @@ def test_cad_exports_read_back_with_ocp(british_museum, ext):
 
 
 def test_mesh_and_table_exports_read_back(british_museum):
-    trimesh = pytest.importorskip("trimesh")
+    import trimesh
     ezdxf = pytest.importorskip("ezdxf")
     g = json.loads((british_museum / "grid.json").read_text())
     xyz, edges, faces = np.asarray(g["xyz"]), np.asarray(g["edges"]), g["faces"]

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from lattice import freeform_surface, lattice_grid, rectangle_trimmed
+from lattice import lattice_grid
+from surfaces import freeform_surface, plane, rectangle_trimmed
 
 from gridkit.errors import GridError
 from gridkit.grid import EDGE_A, NODE_BOUNDARY, NODE_INTERIOR, Grid
@@ -29,11 +30,6 @@ CONTRACT_KEYS = {
 }
 FIDELITY_KEYS = {"surface_deviation_max", "midpoint_deviation_max", "boundary_deviation_max",
                  "outside_nodes"}
-
-
-def _plane(size: float = 6.0) -> NurbsSurface:
-    pts = np.array([[[0, 0, 0], [0, size, 0]], [[size, 0, 0], [size, size, 0]]], float)
-    return NurbsSurface(1, 1, [0, 0, 1, 1], [0, 0, 1, 1], pts)
 
 
 def _chain_grid(xyz: np.ndarray, edges: list[tuple[int, int]], rod_length: float = 1.0,
@@ -96,7 +92,7 @@ def test_triangulated_grid_is_planar() -> None:
 
 # ------------------------------------------------------------------ joints
 def test_joint_types_of_a_regular_lattice() -> None:
-    g = lattice_grid(_plane(), 6)
+    g = lattice_grid(plane(6.0, 6.0), 6)
     # interior (valence 4), side (valence 3) and corner (valence 2) nodes: three types,
     # whatever their orientation in the plane
     assert joint_types(g) == 3
@@ -105,7 +101,7 @@ def test_joint_types_of_a_regular_lattice() -> None:
     rot = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
     assert joint_types(g.with_positions(g.xyz @ rot.T, g.uv)) == 3
     # a jittered lattice has (almost) as many types as joints
-    j = lattice_grid(_plane(), 6, jitter=0.3, seed=1)
+    j = lattice_grid(plane(6.0, 6.0), 6, jitter=0.3, seed=1)
     assert joint_types(j) > 30
     assert joint_types(j, angle_step_deg=90.0) < joint_types(j)
     with pytest.raises(GridError):
@@ -135,7 +131,7 @@ def test_turning_pairs_by_straightest_continuation() -> None:
 
 def test_member_chains_of_a_lattice_are_ordered_lines() -> None:
     k = 5
-    g = lattice_grid(_plane(), k)
+    g = lattice_grid(plane(6.0, 6.0), k)
     chains = member_chains(g)
     edge_set = {frozenset(map(int, e)) for e in g.edges}
     # k - 1 interior lines per family of k + 1 nodes, and one closed boundary loop
@@ -153,7 +149,7 @@ def test_member_chains_of_a_lattice_are_ordered_lines() -> None:
 
 
 def test_measure_names_a_wrong_argument() -> None:
-    g = lattice_grid(_plane(), 3)
+    g = lattice_grid(plane(6.0, 6.0), 3)
     for bad in (None, "g", np.zeros((4, 3))):
         with pytest.raises(GridError, match=f"grid must be a gridkit Grid, got "
                                             f"{type(bad).__name__}"):
@@ -172,7 +168,7 @@ def test_measure_names_a_wrong_argument() -> None:
 
 
 def test_regular_plane_lattice_is_fluent_and_diagonals_ignored() -> None:
-    g = lattice_grid(_plane(), 5)
+    g = lattice_grid(plane(6.0, 6.0), 5)
     m = measure(g)
     assert m["turning_max_deg"] == pytest.approx(0.0, abs=1e-9)  # boundary corners excluded
     t = g.triangulate()
@@ -208,8 +204,8 @@ def test_turning_sites_locate_the_angles() -> None:
 
 def test_diagonal_lines_of_a_triangulated_lattice() -> None:
     k, size = 5, 6.0
-    t = lattice_grid(_plane(size), k).triangulate()
-    assert diagonal_turning_angles(lattice_grid(_plane(size), k)).size == 0
+    t = lattice_grid(plane(size, size), k).triangulate()
+    assert diagonal_turning_angles(lattice_grid(plane(size, size), k)).size == 0
     straight = diagonal_turning_angles(t)
     # all diagonals run one way (u - v = const): 2k - 1 lines, k^2 diagonals
     assert straight.size == k * k - (2 * k - 1)

@@ -65,7 +65,8 @@ def test_sanitiser_keeps_the_measures():
 
 
 def test_editing_a_stored_measure_makes_nbval_fail(tmp_path):
-    pytest.importorskip("nbval")
+    import nbval  # noqa: F401 - the notebooks' runner must be installed (the dev extra)
+
     book = json.loads((ROOT / "notebooks" / "00_quickstart.ipynb").read_text())
     target = next(c for c in book["cells"]
                   if c["cell_type"] == "code" and source(c).startswith(MARK))

@@ -10,6 +10,7 @@ import warnings
 
 import numpy as np
 import pytest
+from geomdl import NURBS as geomdl_nurbs
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -21,8 +22,6 @@ from gridkit.errors import (
     WeightError,
 )
 from gridkit.nurbs import NurbsCurve, NurbsSurface
-
-geomdl_nurbs = pytest.importorskip("geomdl.NURBS")
 
 
 # ----------------------------------------------------------------------------------------

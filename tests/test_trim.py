@@ -9,31 +9,11 @@ import pytest
 import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from surfaces import bumpy, plane
 
 from gridkit.errors import TrimError
 from gridkit.nurbs import NurbsCurve, NurbsSurface
 from gridkit.trim import CHORD_TOLERANCE, TrimmedSurface
-
-
-def plane(width: float = 3.0, depth: float = 2.0, z: float = 0.0) -> NurbsSurface:
-    """The rectangle [0, width] x [0, depth] at height z, uv domain [0, 1]^2."""
-    cp = np.zeros((2, 2, 3))
-    cp[1, :, 0] = width
-    cp[:, 1, 1] = depth
-    cp[..., 2] = z
-    return NurbsSurface(1, 1, [0, 0, 1, 1], [0, 0, 1, 1], cp)
-
-
-def bumpy(seed: int = 0) -> NurbsSurface:
-    """A doubly curved bicubic rational patch over about 10 m x 8 m."""
-    rng = np.random.default_rng(seed)
-    n = 6
-    x, y = np.meshgrid(np.linspace(0, 10, n), np.linspace(0, 8, n), indexing="ij")
-    z = 2.0 * np.sin(x / 4.0) * np.cos(y / 5.0) + 0.3 * rng.standard_normal((n, n))
-    cp = np.stack([x, y, z], axis=-1)
-    knots = np.array([0, 0, 0, 0, 1 / 3, 2 / 3, 1, 1, 1, 1], float)
-    weights = rng.uniform(0.7, 1.4, (n, n))
-    return NurbsSurface(3, 3, knots, knots, cp, weights)
 
 
 def signed_area(ring: np.ndarray) -> float:

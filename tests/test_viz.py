@@ -189,10 +189,9 @@ def test_length_histogram_counts_every_member_once():
     assert any(shape.x0 == grid.rod_length for shape in fig.layout.shapes)
 
 
-def test_turning_histogram_uses_metrics():
-    metrics = pytest.importorskip("gridkit.metrics")
-    if not hasattr(metrics, "turning_angles"):
-        pytest.skip("gridkit.metrics.turning_angles not there yet")
+def test_turning_histogram_shows_the_turning_angles_of_metrics():
+    from gridkit import metrics
+
     grid = lattice_grid(6)
     fig = viz.turning_histogram(grid)
     np.testing.assert_allclose(np.sort(fig.data[0].x), np.sort(metrics.turning_angles(grid)))
@@ -208,8 +207,9 @@ def test_importing_viz_does_not_import_plotly():
 # --------------------------------------------------------------------------- with a real surface
 @pytest.fixture(scope="module")
 def crescent():
-    cases = pytest.importorskip("gridkit.cases")
-    return cases.builtin_surface("crescent")
+    from gridkit.cases import builtin_surface
+
+    return builtin_surface("crescent")
 
 
 @pytest.fixture(scope="module")

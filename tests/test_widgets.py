@@ -184,7 +184,6 @@ def test_module_constants():
 
 
 def test_export_through_exchange_by_extension(designer, tmp_path):
-    pytest.importorskip("gridkit.exchange")
     path = designer.export(tmp_path / "design.obj")
     assert path is not None, designer.error
     lines = (tmp_path / "design.obj").read_text().splitlines()
@@ -226,8 +225,9 @@ def test_more_than_two_guides_is_refused(surface):
 
 def test_folding_guides_are_smoothed_like_a_case_file():
     """British Museum case 2: the mapped curved diagonals fold unless smoothed."""
-    cases = pytest.importorskip("gridkit.cases")
     from pathlib import Path
+
+    from gridkit import cases
 
     path = Path(__file__).resolve().parents[1] / "case_studies/british_museum/case2_quad.toml"
     d = Designer(cases.load_case(path))
@@ -266,3 +266,37 @@ def test_single_pattern_uses_the_first_guide_alone(designer):
     np.testing.assert_allclose(designer.grid.xyz, expected.xyz)
     assert designer.grid.edges.shape != quad_edges.shape or \
         not np.array_equal(designer.grid.edges, quad_edges)
+
+
+def test_flattening_dropdown_lists_the_registry_and_regenerates_on_the_new_plane(designer):
+    from gridkit.flattening import METHODS, flatten
+    from gridkit.generation import generate
+
+    control = designer.controls["flattening"]
+    assert tuple(control.options) == tuple(METHODS)
+    assert control.value == designer.flattening.method == "equal_area"
+    before = designer.grid
+    control.value = "lscm"                     # as the user picks it
+    assert designer.error == "", designer.error
+    assert designer.flattening.method == "lscm"
+    assert designer.grid is not before
+    # the grid is generate's on the new flattening, from the controls' guides
+    expected = generate(designer.trimmed, designer.guides(designer.guide_smoothing),
+                        designer.controls["rod_length"].value,
+                        flattening=flatten(designer.trimmed, method="lscm"))
+    assert designer.grid == expected
+    assert designer.flat_view in designer.widget.children       # the flat view was rebuilt
+    control.value = "equal_area"
+    assert designer.grid == before
+
+
+def test_flattening_method_of_a_case_is_the_designers_start():
+    from gridkit.cases import case_from_dict
+
+    case = case_from_dict({"name": "c", "surface": {"builtin": "relaxation_example"},
+                           "guides": [{"polyline": [[-18, -13], [18, 13]]},
+                                      {"polyline": [[-18, 13], [18, -13]]}],
+                           "grid": {"rod_length": 4.0}, "flattening": {"method": "lscm"}})
+    d = Designer(case)
+    assert d.controls["flattening"].value == d.flattening.method == "lscm"
+    assert d.error == ""

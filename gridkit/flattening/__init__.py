@@ -19,9 +19,10 @@ Adding a method
 A method is a function ``flatten_lattice(xyz, *, length_weight) -> flat`` taking the lattice
 nodes ``xyz (N + 1, M + 1, 3)`` (m) and returning their flat positions ``(N + 1, M + 1, 2)`` (m)
 (``length_weight`` is the identical-area regulariser; a method without one ignores it). Write it
-in a module of this package, add one line to :data:`METHODS`, and it can be chosen everywhere a
-method is named: ``flatten(method=...)``, ``generate(flattening_method=...)``, a case file's
-``[flattening] method`` and the designer's dropdown.
+in a module of this package and add one line to the registry (``_METHODS`` below, read as
+:data:`METHODS`); it can then be chosen everywhere a method is named: ``flatten(method=...)``,
+``generate(flattening_method=...)``, a case file's ``[flattening] method`` and the designer's
+dropdown.
 """
 
 from __future__ import annotations
@@ -53,11 +54,13 @@ __all__ = ["DEFAULT_METHOD", "METHODS", "Flattening", "default_resolution", "fla
 #: A flattening method: lattice nodes ``xyz (N + 1, M + 1, 3)`` -> flat ``(N + 1, M + 1, 2)``.
 FlatteningMethod = Callable[..., "NDArray[np.float64]"]
 
-#: name -> flattening method; the one list of the methods gridkit knows
-METHODS: Mapping[str, FlatteningMethod] = MappingProxyType({
+# the registry: one line per method
+_METHODS: dict[str, FlatteningMethod] = {
     "equal_area": equal_area.flatten_lattice,
     "lscm": lscm.flatten_lattice,
-})
+}
+#: name -> flattening method, read-only: the one list of the methods gridkit knows
+METHODS: Mapping[str, FlatteningMethod] = MappingProxyType(_METHODS)
 
 #: the method used when none is named (the paper's)
 DEFAULT_METHOD = "equal_area"
