@@ -183,21 +183,16 @@ def choice(value: Any, name: str, choices: Iterable[str],
 Fail = Callable[[str, str], Exception]
 
 
+# plain data kinds in words, the first that matches (bool before int: a bool is an int)
+_KINDS: tuple[tuple[type, str], ...] = ((bool, "a boolean"), (int, "an integer"),
+                                        (float, "a number"), (str, "a string"),
+                                        (list, "an array"), (Mapping, "a table"))
+
+
 def type_name(value: Any) -> str:
     """The kind of a plain data value in words: ``"a string"``, ``"an array"``, ``"a table"``."""
-    if isinstance(value, bool):
-        return "a boolean"
-    if isinstance(value, int):
-        return "an integer"
-    if isinstance(value, float):
-        return "a number"
-    if isinstance(value, str):
-        return "a string"
-    if isinstance(value, list):
-        return "an array"
-    if isinstance(value, Mapping):
-        return "a table"
-    return type(value).__name__
+    return next((words for kind, words in _KINDS if isinstance(value, kind)),
+                type(value).__name__)
 
 
 def data_table(value: Any, key: str, fail: Fail) -> Mapping[str, Any]:
@@ -244,15 +239,17 @@ def data_number(value: Any, key: str, fail: Fail, *, positive: bool = False,
 
 def data_boolean(value: Any, key: str, fail: Fail) -> bool:
     """``true`` or ``false`` only."""
-    if not isinstance(value, bool):
-        raise fail(key, f"must be true or false, got {type_name(value)}")
-    return value
+    return _data_kind(value, key, fail, bool, "true or false")
 
 
 def data_string(value: Any, key: str, fail: Fail) -> str:
     """A string."""
-    if not isinstance(value, str):
-        raise fail(key, f"must be a string, got {type_name(value)}")
+    return _data_kind(value, key, fail, str, "a string")
+
+
+def _data_kind(value: Any, key: str, fail: Fail, kind: type, words: str) -> Any:
+    if not isinstance(value, kind):
+        raise fail(key, f"must be {words}, got {type_name(value)}")
     return value
 
 

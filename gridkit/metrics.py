@@ -75,12 +75,14 @@ def delta(grid: Grid) -> float:
 
     Examples
     --------
-    >>> from gridkit.cases import builtin_surface
-    >>> from gridkit.generation import generate
-    >>> roof = builtin_surface("relaxation_example")
-    >>> grid = generate(roof, [[[-18, -13], [18, 13]], [[-18, 13], [18, -13]]], 4.0)
-    >>> round(delta(grid), 3)                                   # m, against l = 4 m
-    0.844
+    >>> from gridkit.grid import Grid
+    >>> square = Grid(xyz=[[0, 0, 0], [2, 0, 0], [2, 2, 0], [0, 2, 0]],
+    ...               uv=[[0, 0], [1, 0], [1, 1], [0, 1]], edges=[[0, 1], [1, 2], [2, 3], [3, 0]],
+    ...               faces=((0, 1, 2, 3),), node_roles=[2] * 4, node_loops=[0] * 4,
+    ...               boundary_t=[0.0, 1.0, 2.0, 3.0], edge_roles=[2] * 4, edge_lines=[0] * 4,
+    ...               rod_length=2.5)
+    >>> delta(square)                           # every member 2 m against l = 2.5 m
+    0.5
     """
     _require_grid(grid)
     lengths = _lengths(grid)

@@ -24,9 +24,9 @@ surface equivalents), never at module import time.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -46,6 +46,7 @@ from gridkit.errors import DegreeError, KnotVectorError, NurbsError, ShapeError,
 __all__ = ["NurbsCurve", "NurbsSurface"]
 
 _HALF_SQRT2 = math.sqrt(0.5)
+_T = TypeVar("_T")
 
 # the keys of to_data / from_data (the optional one last)
 _CURVE_KEYS = ("degree", "knots", "control_points", "weights")
@@ -127,6 +128,35 @@ def _check_weights(weights: Any, shape: tuple[int, ...], name: str = "weights") 
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
         raise WeightError(f"{name} must be finite and > 0")
     return arr
+
+
+def _data_of(data: Any, where: str, keys: tuple[str, ...], what: str
+             ) -> tuple[Mapping[str, Any], Callable[[str, str], NurbsError]]:
+    """The table of a ``from_data`` call, its keys checked (the last, weights, optional), and
+    its ``fail(key, problem)``, which names the key after ``where``."""
+    prefix = f"{where}." if where else ""
+
+    def fail(key: str, problem: str) -> NurbsError:
+        return NurbsError(f"{prefix}{key}: {problem}")
+
+    table = data_table(data, where or "data",
+                       lambda key, problem: NurbsError(f"{key}: {problem}"))
+    data_keys(table, keys, "", fail)
+    for key in keys[:-1]:
+        if key not in table:
+            raise fail(key, f"missing; {what} needs {', '.join(keys[:-2])} and {keys[-2]} "
+                            "(weights optional)")
+    return table, fail
+
+
+def _built(make: Callable[[], _T], where: str) -> _T:
+    """``make()``, its NurbsError prefixed with ``where`` the data came from."""
+    try:
+        return make()
+    except NurbsError as exc:
+        if not where:
+            raise
+        raise type(exc)(f"{where}: {exc}") from None
 
 
 def _readonly(arr: np.ndarray) -> np.ndarray:
@@ -1010,18 +1040,7 @@ class NurbsCurve:
         ...     print(exc)
         outer.control_points: missing; a NURBS curve needs degree, knots and control_points ...
         """
-        prefix = f"{where}." if where else ""
-
-        def fail(key: str, problem: str) -> NurbsError:
-            return NurbsError(f"{prefix}{key}: {problem}")
-
-        table = data_table(data, where or "data", lambda key, problem: NurbsError(
-            f"{key}: {problem}"))
-        data_keys(table, _CURVE_KEYS, "", fail)
-        for key in _CURVE_KEYS[:-1]:
-            if key not in table:
-                raise fail(key, "missing; a NURBS curve needs degree, knots and control_points "
-                                "(weights optional)")
+        table, fail = _data_of(data, where, _CURVE_KEYS, "a NURBS curve")
         degree = data_integer(table["degree"], "degree", fail, 1)
         knots = data_array(table["knots"], "knots", (None,),
                            "an array of numbers (a full clamped knot vector)", fail)
@@ -1032,12 +1051,7 @@ class NurbsCurve:
         if "weights" in table:
             weights = data_array(table["weights"], "weights", (None,),
                                  "an array of positive numbers", fail)
-        try:
-            return cls(degree, knots, cps, weights)
-        except NurbsError as exc:
-            if not where:
-                raise
-            raise type(exc)(f"{where}: {exc}") from None
+        return _built(lambda: cls(degree, knots, cps, weights), where)
 
 
 # ----------------------------------------------------------------------------------------
@@ -1573,18 +1587,7 @@ class NurbsSurface:
         ...
         gridkit.errors.NurbsError: control_points: must be nu rows of nv [x, y, z] points (metres)
         """
-        prefix = f"{where}." if where else ""
-
-        def fail(key: str, problem: str) -> NurbsError:
-            return NurbsError(f"{prefix}{key}: {problem}")
-
-        table = data_table(data, where or "data", lambda key, problem: NurbsError(
-            f"{key}: {problem}"))
-        data_keys(table, _SURFACE_KEYS, "", fail)
-        for key in _SURFACE_KEYS[:-1]:
-            if key not in table:
-                raise fail(key, "missing; a NURBS surface needs degree_u, degree_v, knots_u, "
-                                "knots_v and control_points (weights optional)")
+        table, fail = _data_of(data, where, _SURFACE_KEYS, "a NURBS surface")
         du = data_integer(table["degree_u"], "degree_u", fail, 1)
         dv = data_integer(table["degree_v"], "degree_v", fail, 1)
         knots = "an array of numbers (a full clamped knot vector)"
@@ -1596,9 +1599,4 @@ class NurbsSurface:
         if "weights" in table:
             weights = data_array(table["weights"], "weights", (None, None),
                                  "nu rows of nv positive numbers", fail)
-        try:
-            return cls(du, dv, ku, kv, cps, weights)
-        except NurbsError as exc:
-            if not where:
-                raise
-            raise type(exc)(f"{where}: {exc}") from None
+        return _built(lambda: cls(du, dv, ku, kv, cps, weights), where)

@@ -280,11 +280,10 @@ def grid_figure(grid: Grid, trimmed: TrimmedSurface | None = None, *,
 
     Examples
     --------
-    >>> from gridkit.cases import builtin_surface
+    >>> from gridkit.cases import load_case
     >>> from gridkit.generation import generate
-    >>> roof = builtin_surface("relaxation_example")
-    >>> grid = generate(roof, [[[-18, -13], [18, 13]], [[-18, 13], [18, -13]]], 4.0)
-    >>> figure = grid_figure(grid, roof)
+    >>> case = load_case("case_studies/round_hole/round_hole_quad.toml")
+    >>> figure = grid_figure(generate(case.trimmed, case.guides, 6.0), case.trimmed)
     >>> [trace.name for trace in figure.data]               # one trace per role
     ['surface', 'outer loop', 'holes', 'members A', 'members B', 'diagonals',
      'boundary (outer)', 'boundary (holes)', 'fixed nodes']

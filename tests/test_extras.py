@@ -66,7 +66,8 @@ def test_the_core_runs_the_pipeline_and_the_case_runner_without_extras(tmp_path)
      "gridkit: STEP export needs the 'cad' extra: pip install \"gridkit-shells[cad]\""),
     ("from gridkit import exchange; exchange.write(grid, 'g.dxf')",
      "gridkit: DXF export needs the 'cad' extra: pip install \"gridkit-shells[cad]\""),
-    ("from gridkit import exchange; open('s.step', 'w').write('ISO-10303-21;\\nEND-ISO-10303-21;'); "
+    ("from gridkit import exchange; "
+     "open('s.step', 'w').write('ISO-10303-21;\\nEND-ISO-10303-21;'); "
      "exchange.read_surface('s.step')",
      "gridkit: STEP import needs the 'cad' extra: pip install \"gridkit-shells[cad]\""),
     ("from gridkit.widgets import Designer; Designer(roof)",

@@ -17,8 +17,8 @@ from gridkit.errors import (
 )
 from gridkit.flattening import flatten
 from gridkit.generation import generate
-from gridkit.guides import Guide, GuideFamily, advance
 from gridkit.grid import Grid
+from gridkit.guides import Guide, GuideFamily, advance
 from gridkit.nurbs import NurbsCurve
 
 

@@ -19,35 +19,10 @@ Examples
 
 from __future__ import annotations
 
-from gridkit.cases.builtins import (
-    BM_A,
-    BM_B,
-    BM_C,
-    BM_D,
-    BM_H_CEN,
-    BM_H_EDG,
-    british_museum_height,
-    builtin_description,
-    builtin_names,
-    builtin_surface,
-)
+from gridkit.cases import builtins as _builtins
+from gridkit.cases import schema as _schema
+from gridkit.cases.builtins import *  # noqa: F403 - the names of builtins.__all__
 from gridkit.cases.runner import run_case
-from gridkit.cases.schema import OUTPUT_FORMATS, Case, case_from_dict, load_case
+from gridkit.cases.schema import *  # noqa: F403 - the names of schema.__all__
 
-__all__ = [
-    "BM_A",
-    "BM_B",
-    "BM_C",
-    "BM_D",
-    "BM_H_CEN",
-    "BM_H_EDG",
-    "OUTPUT_FORMATS",
-    "Case",
-    "british_museum_height",
-    "builtin_description",
-    "builtin_names",
-    "builtin_surface",
-    "case_from_dict",
-    "load_case",
-    "run_case",
-]
+__all__ = [*_builtins.__all__, *_schema.__all__, "run_case"]

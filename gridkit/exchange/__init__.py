@@ -117,31 +117,23 @@ ROLE_NAMES: Mapping[int, str] = MappingProxyType(dict(enumerate(EDGE_ROLE_LABELS
 
 
 def read_surface(path: str | os.PathLike[str], face: int | None = None) -> TrimmedSurface:
-    """Read a trimmed surface (one face) from a STEP, IGES or BREP file.
+    """Read a trimmed surface (one face) from a file, by the reader of its format.
 
-    Parameters
-    ----------
-    path : str or path-like
-        ``.step``/``.stp``, ``.iges``/``.igs`` or ``.brep`` (case-insensitive).
-    face : int, optional
-        Which face (0-based, :func:`list_faces`); required when the file has several faces
-        of different areas, else the largest.
+    STEP, IGES and BREP are read by :func:`gridkit.exchange.occ.read_surface` (``cad``
+    extra): ``face`` is the 0-based face index (:func:`list_faces`), by default the largest;
+    every error is an :class:`ExchangeError` naming the file, or a :class:`MissingExtraError`.
 
-    Returns
-    -------
-    TrimmedSurface
-        The face's B-spline surface (converted when the face is not one) with its outer and
-        inner wires as uv loops; see :mod:`gridkit.exchange.occ` for the details.
-
-    Raises
-    ------
-    ExchangeError
-        Naming the file: unknown extension, missing, empty, truncated or unreadable file, no
-        faces, an out-of-range or ambiguous face choice (with the list of faces), a surface
-        that cannot be converted to a B-spline within :data:`CONVERSION_TOLERANCE`, or loops
-        that do not make a valid trimmed surface.
-    MissingExtraError
-        Without the ``cad`` extra.
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> from gridkit.cases import builtin_surface
+    >>> from gridkit.generation import generate
+    >>> roof = builtin_surface("round_hole")
+    >>> step = pathlib.Path(tempfile.mkdtemp()) / "roof.step"
+    >>> _ = write(generate(roof, [[[-40, -30], [40, 30]], [[-40, 30], [40, -30]]], 8.0), step,
+    ...           surface=roof)
+    >>> read_surface(step).n_loops                      # the outline and the round hole
+    2
     """
     path = as_path(path, "cannot read")
     fmt = format_for(path, "read")

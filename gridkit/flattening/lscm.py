@@ -142,10 +142,10 @@ def flatten_lattice(xyz: np.ndarray, *, length_weight: float = 0.0) -> np.ndarra
     Examples
     --------
     >>> import numpy as np
-    >>> u, v = np.meshgrid(np.linspace(0, 2, 5), np.linspace(0, 1, 3), indexing="ij")
-    >>> plane = np.stack([u, v, np.zeros_like(u)], axis=-1)    # a flat 4 x 2 lattice
-    >>> flat = flatten_lattice(plane)
-    >>> bool(np.allclose(flat, plane[..., :2] - plane[2, 1, :2]))   # already flat: unchanged
-    True
+    >>> x, y = np.mgrid[0:3, 0:3].astype(float)                    # a 2 x 2 lattice, 1 m cells
+    >>> tilted = np.stack([x, y, 0.5 * x], axis=-1)                # on a plane tilted in x
+    >>> flat = flatten_lattice(tilted)
+    >>> (flat[2, 1] - flat[1, 1]).round(6), (flat[1, 2] - flat[1, 1]).round(6)   # unfolds exactly
+    (array([1.118034, 0.      ]), array([0., 1.]))
     """
     return _lscm(xyz)
