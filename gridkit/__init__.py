@@ -77,8 +77,8 @@ _LAZY = {
 }
 
 _SUBMODULES = {
-    "nurbs", "trim", "flattening", "guides", "generation", "grid", "relax", "metrics",
-    "cases", "exchange", "viz", "widgets", "cli", "errors",
+    "nurbs", "trim", "flattening", "guides", "generation", "grid", "relax", "relaxation",
+    "metrics", "cases", "exchange", "viz", "widgets", "cli", "errors",
 }
 
 __all__ = [

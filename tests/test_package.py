@@ -27,8 +27,8 @@ def test_import_gridkit_loads_no_heavy_dependency():
 
 @pytest.mark.parametrize(
     "module",
-    ["nurbs", "trim", "flattening", "guides", "generation", "grid", "relax", "metrics",
-     "cases", "exchange"],
+    ["nurbs", "trim", "flattening", "guides", "generation", "grid", "relax", "relaxation",
+     "metrics", "cases", "exchange"],
 )
 def test_core_modules_load_no_heavy_dependency(module):
     assert _loaded_after(f"import gridkit.{module}") == set()
