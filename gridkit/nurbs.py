@@ -287,134 +287,782 @@ def _uniform_clamped_knots(degree: int, count: int, start: float, end: float) ->
 
 
 # ----------------------------------------------------------------------------------------
-# closest points: projected, safeguarded Newton iteration (shared by curves and surfaces)
+# the evaluation kernel: knot-span patches in power form, evaluated by vectorised Horner
 # ----------------------------------------------------------------------------------------
-def _curve_step(d: np.ndarray, target: np.ndarray, t: np.ndarray, lo: np.ndarray,
-                hi: np.ndarray) -> np.ndarray:
-    """Projected Newton step ``(k, 1)`` for min |C(t) - target|^2 from derivatives ``d``."""
-    r = d[:, 0] - target
-    c1, c2 = d[:, 1], d[:, 2]
-    g = np.einsum("kd,kd->k", c1, r)
-    gauss = np.einsum("kd,kd->k", c1, c1)
-    h = gauss + np.einsum("kd,kd->k", c2, r)
+# Every knot span of a curve (every pair of spans of a surface) holds one polynomial. It is
+# stored once per object, lazily, as its Taylor coefficients at the span start in the local
+# parameter s = (t - t_i) / h_i in [0, 1]:  c_a = h_i^a / a! * C^(a)(t_i)  (homogeneous
+# coordinates for rational objects; P&T 2.5 and 4.2 for the derivatives they come from).
+# The coefficients of all spans form one table with one column per span ("structure of
+# arrays"): evaluating k points gathers k columns with one ``take`` and runs Horner's scheme
+# (with its derivative recurrence) on whole rows, each step one numpy operation over all
+# points; derivatives are scaled by 1 / h_i^a and rational ones divided by the quotient
+# rule. Span location is a uniform look-up table plus an exact comparison with the next
+# break, instead of a binary search per point.
+#
+# Rounding: the Taylor coefficients are computed from control points relative to the first
+# control point of each span's window (added back to c_0, or kept as an origin row of
+# rational tables), so tiny spans far from the origin keep their derivatives exact to
+# rounding of the local coordinates.
+#
+# Internally points are "structure of arrays": parameters are rows (u and v separately),
+# results are (dim, k) arrays; the public methods convert to (k, dim) at the end.
+
+_CHUNK = 8192
+"""Points per block in the kernels: the gathered coefficients of a block stay in cache."""
+
+
+def _factorials(n: int) -> np.ndarray:
+    return np.array([math.factorial(a) for a in range(n)], dtype=float)
+
+
+def _store(out: np.ndarray, rows: np.ndarray) -> None:
+    """``out[:, c] = rows[c]`` for each component: ``(k, d)`` <- ``(d, k)``, one column at a
+    time (several times faster in numpy than one transposing copy)."""
+    for c in range(out.shape[1]):
+        out[:, c] = rows[c]
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Column-wise dot products of ``(d, k)`` arrays, ``(k,)``."""
+    out = a[0] * b[0]
+    for c in range(1, a.shape[0]):
+        out += a[c] * b[c]
+    return out
+
+
+class _Spans:
+    """Knot-span location on one parameter axis.
+
+    A uniform table of bins over the domain, fine enough that a bin holds at most about one
+    span break, gives the span of each bin's left edge (minus a margin, so it never
+    overshoots); ``corrections`` comparisons with the next break make the result exact: the
+    span ``i`` with ``breaks[i] <= t < breaks[i + 1]``, the last span closed (the convention
+    of :func:`_spans`).
+    """
+
+    __slots__ = ("scale", "shift", "lut", "starts", "inv_h", "h", "following",
+                 "corrections", "count")
+
+    def __init__(self, knots: np.ndarray) -> None:
+        breaks = np.unique(knots)
+        n = breaks.size - 1
+        t0, t1 = float(breaks[0]), float(breaks[-1])
+        width = t1 - t0
+        h = np.diff(breaks)
+        bins = int(min(max(n, math.ceil(2.0 * width / float(h.min()))), 1 << 16))
+        edges = t0 + width * (np.arange(bins + 1) / bins)
+        # covers the rounding of the bin index computed as t * scale + shift
+        margin = 1e-9 * width + 8 * np.finfo(float).eps * max(abs(t0), abs(t1))
+        first = np.clip(np.searchsorted(breaks, edges[:-1] - margin, side="right") - 1,
+                        0, n - 1)
+        last = np.clip(np.searchsorted(breaks, edges[1:] + margin, side="right") - 1, 0, n - 1)
+        self.corrections = int(np.max(last - first))
+        # one padding entry on each side absorbs a bin index rounded out of range
+        self.lut = np.concatenate([first[:1], first, first[-1:]]).astype(np.intp)
+        self.scale = bins / width
+        self.shift = 1.0 - t0 * self.scale
+        self.starts = np.ascontiguousarray(breaks[:-1])
+        self.h = h
+        self.inv_h = 1.0 / h
+        following = breaks[1:].copy()
+        following[-1] = np.inf  # the last span is closed
+        self.following = following
+        self.count = n
+
+    def locate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Span indices ``(k,)`` and local parameters ``(t - start) / h`` of ``t (k,)``
+        inside the domain."""
+        b = t * self.scale
+        b += self.shift
+        i = self.lut.take(b.astype(np.intp), mode="clip")
+        for _ in range(self.corrections):
+            i += t >= self.following.take(i)
+        s = t - self.starts.take(i)
+        s *= self.inv_h.take(i)
+        return i, s
+
+
+def _horner(coefficients: list[np.ndarray], x: np.ndarray, order: int) -> list[np.ndarray]:
+    """Horner's scheme with derivatives, on whole arrays.
+
+    ``coefficients[a]`` multiplies ``x^a`` (arrays ``(..., k)``, views allowed), ``x (k,)``.
+    Returns ``[f, f' / 1!, f'' / 2!, ...]`` up to ``min(order, degree)``, new arrays.
+    """
+    p = len(coefficients) - 1
+    if p == 0:
+        return [np.array(coefficients[0])]
+    d = [coefficients[p] * x]
+    if order >= 1:
+        d.append(np.array(coefficients[p]))
+    d[0] += coefficients[p - 1]
+    for a in range(p - 2, -1, -1):
+        top = min(order, p - a)
+        if top == len(d):  # an accumulator that was zero so far
+            d.append(d[top - 1].copy())
+            top -= 1
+        for j in range(top, 0, -1):
+            d[j] *= x
+            d[j] += d[j - 1]
+        d[0] *= x
+        d[0] += coefficients[a]
+    return d
+
+
+def _taylor_rows(knots: np.ndarray, degree: int, count: int, starts: np.ndarray,
+                 h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per span: first control index ``(n,)`` and ``h^a / a! N^(a)_r(start)`` ``(n, a, r)``."""
+    span = _spans(knots, degree, count, starts)
+    basis = _basis(knots, degree, starts, span, degree)  # (n, a, r)
+    scale = h[:, None] ** np.arange(degree + 1)[None, :] / _factorials(degree + 1)[None, :]
+    return span - degree, basis * scale[:, :, None]
+
+
+def _quotient_curve(h: list[np.ndarray], dim: int) -> list[np.ndarray]:
+    """Quotient rule (P&T eq 4.8) for order <= 2: homogeneous ``(dim + 1, k)`` -> ``(dim, k)``."""
+    inv_w = 1.0 / h[0][dim]
+    out = [h[0][:dim] * inv_w]
+    if len(h) > 1:
+        out.append((h[1][:dim] - h[1][dim] * out[0]) * inv_w)
+    if len(h) > 2:
+        v = h[2][:dim] - h[2][dim] * out[0]
+        v -= 2.0 * h[1][dim] * out[1]
+        out.append(v * inv_w)
+    return out
+
+
+def _quotient_surface(h: dict[tuple[int, int], np.ndarray]) -> dict[tuple[int, int], np.ndarray]:
+    """Quotient rule (P&T eq 4.20) for order <= 2 on homogeneous ``h[(i, j)] (4, k)``
+    (every ``i + j <= order`` present) -> ``(3, k)``."""
+    inv_w = 1.0 / h[(0, 0)][3]
+    s = h[(0, 0)][:3] * inv_w
+    out = {(0, 0): s}
+    for key in ((1, 0), (0, 1)):
+        if key in h:
+            out[key] = (h[key][:3] - h[key][3] * s) * inv_w
+    for key, a, b in (((2, 0), (1, 0), (1, 0)), ((1, 1), (1, 0), (0, 1)),
+                      ((0, 2), (0, 1), (0, 1))):
+        if key in h:
+            v = h[key][:3] - h[key][3] * s
+            v -= h[a][3] * out[b]
+            v -= h[b][3] * out[a]
+            out[key] = v * inv_w
+    return out
+
+
+class _CurvePatches:
+    """Power-form pieces of a curve: ``table (rows, spans)``, rows ``(a, component)``
+    (homogeneous for rational curves, then the ``dim`` rows of each span's origin)."""
+
+    def __init__(self, curve: NurbsCurve) -> None:
+        p, n = curve.degree, curve.count
+        self.degree = p
+        self.dim = curve.dim
+        self.rational = curve.weights is not None
+        self.spans = _Spans(curve.knots)
+        first, rows = _taylor_rows(curve.knots, p, n, self.spans.starts, self.spans.h)
+        window = first[:, None] + np.arange(p + 1)  # (spans, p + 1)
+        points = np.asarray(curve.control_points)
+        origin = points[first]  # (spans, dim)
+        local = points[window] - origin[:, None, :]
+        if self.rational:
+            w = np.asarray(curve.weights)[window]
+            local = np.concatenate([local * w[..., None], w[..., None]], axis=2)
+        coef = np.einsum("iar,irc->aci", rows, local)  # (p + 1, width, spans)
+        if not self.rational:
+            coef[0] += origin.T
+        self.width = coef.shape[1]
+        self.rows = (p + 1) * self.width
+        table = coef.reshape(self.rows, -1)
+        if self.rational:
+            table = np.concatenate([table, origin.T])
+        self.table = np.ascontiguousarray(table)
+        self.fact = _factorials(p + 1)
+        self.lo, self.hi = float(curve.knots[0]), float(curve.knots[-1])
+
+    def values(self, t: np.ndarray) -> np.ndarray:
+        """``(dim, k)`` points at ``t (k,)`` inside the domain."""
+        p = self.degree
+        i, s = self.spans.locate(t)
+        g = self.table.take(i, axis=1)
+        coef = g[: self.rows].reshape(p + 1, self.width, -1)
+        value = _horner([coef[a] for a in range(p + 1)], s, 0)[0]
+        if self.rational:
+            value = value[: self.dim] / value[self.dim]
+            value += g[self.rows :]
+        return value
+
+    def derivatives(self, t: np.ndarray, order: int) -> list[np.ndarray]:
+        """``[C, C', ..., C^(order)]``, each ``(dim, k)``, at ``t (k,)`` inside the domain."""
+        p = self.degree
+        i, s = self.spans.locate(t)
+        g = self.table.take(i, axis=1)
+        coef = g[: self.rows].reshape(p + 1, self.width, -1)
+        d = _horner([coef[a] for a in range(p + 1)], s, order)
+        if len(d) > 1:
+            inv_h = self.spans.inv_h.take(i)
+            scale = inv_h
+            for j in range(1, len(d)):
+                d[j] *= scale * self.fact[j] if j > 1 else scale
+                if j + 1 < len(d):
+                    scale = scale * inv_h
+        while len(d) <= order:  # derivatives above the degree
+            d.append(np.zeros_like(d[0]))
+        if not self.rational:
+            return d
+        if order <= 2:
+            out = _quotient_curve(d, self.dim)
+        else:
+            homogeneous = np.stack(d, axis=0).transpose(2, 0, 1)  # (k, order + 1, width)
+            out = list(_rational_curve(homogeneous).transpose(1, 2, 0))
+        out[0] = out[0] + g[self.rows :]
+        return out
+
+    # public-shape wrappers, in blocks of _CHUNK points
+    def points(self, t: np.ndarray) -> np.ndarray:
+        """``(k, dim)`` points at ``t (k,)`` inside the domain."""
+        out = np.empty((t.shape[0], self.dim))
+        for start in range(0, t.shape[0], _CHUNK):
+            _store(out[start : start + _CHUNK], self.values(t[start : start + _CHUNK]))
+        return out
+
+    def evaluate(self, t: np.ndarray, order: int) -> np.ndarray:
+        """``(k, order + 1, dim)`` derivatives at ``t (k,)`` inside the domain."""
+        out = np.empty((t.shape[0], order + 1, self.dim))
+        for start in range(0, t.shape[0], _CHUNK):
+            block = out[start : start + _CHUNK]
+            for j, value in enumerate(self.derivatives(t[start : start + _CHUNK], order)):
+                _store(block[:, j], value)
+        return out
+
+
+class _SurfacePatches:
+    """Power-form patches of a surface: ``table (rows, patches)`` with rows ``(b, a,
+    component)`` (b: power of the local v, a: of the local u, so that each power of v is
+    one contiguous block; homogeneous for rational surfaces, then 3 rows of each patch's
+    origin); patch ``iu * nv_spans + iv``."""
+
+    def __init__(self, surface: NurbsSurface) -> None:
+        pu, pv = surface.degree_u, surface.degree_v
+        nu, nv = surface.count
+        self.degrees = (pu, pv)
+        self.rational = surface.weights is not None
+        self.spans_u = su = _Spans(surface.knots_u)
+        self.spans_v = sv = _Spans(surface.knots_v)
+        nsu, nsv = su.count, sv.count
+        first_u, rows_u = _taylor_rows(surface.knots_u, pu, nu, su.starts, su.h)
+        first_v, rows_v = _taylor_rows(surface.knots_v, pv, nv, sv.starts, sv.h)
+        wu = first_u[:, None] + np.arange(pu + 1)  # (nsu, pu + 1)
+        wv = first_v[:, None] + np.arange(pv + 1)
+        points = np.asarray(surface.control_points)
+        origin = points[first_u[:, None], first_v[None, :]]  # (nsu, nsv, 3)
+        local = points[wu[:, None, :, None], wv[None, :, None, :]]  # (nsu, nsv, r, s, 3)
+        local = local - origin[:, :, None, None, :]
+        if self.rational:
+            w = np.asarray(surface.weights)[wu[:, None, :, None], wv[None, :, None, :]]
+            local = np.concatenate([local * w[..., None], w[..., None]], axis=-1)
+        coef = np.einsum("iar,ijrsc,jbs->bacij", rows_u, local, rows_v, optimize=True)
+        if not self.rational:
+            coef[0, 0] += origin.transpose(2, 0, 1)
+        self.width = coef.shape[2]
+        self.rows = (pu + 1) * (pv + 1) * self.width
+        table = coef.reshape(self.rows, nsu * nsv)
+        if self.rational:
+            table = np.concatenate([table, origin.reshape(-1, 3).T])
+        self.table = np.ascontiguousarray(table)
+        self.nsv = nsv
+        self.fact = _factorials(max(pu, pv) + 1)
+        self.lo = np.array([surface.knots_u[0], surface.knots_v[0]], dtype=float)
+        self.hi = np.array([surface.knots_u[-1], surface.knots_v[-1]], dtype=float)
+        # sides whose control points collapse to one point (a sphere's poles): there the
+        # other parameter is degenerate, which the closest-point search must step off
+        size = float(np.linalg.norm(np.ptp(points.reshape(-1, 3), axis=0))) + 1e-300
+        sides = (points[0], points[-1], points[:, 0], points[:, -1])
+        self.collapsed = tuple(bool(np.all(np.abs(side - side[0]) <= 1e-12 * size))
+                               for side in sides)  # u = lo, u = hi, v = lo, v = hi
+
+    def _gather(self, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
+        iu, s = self.spans_u.locate(u)
+        iv, t = self.spans_v.locate(v)
+        patch = iu * self.nsv
+        patch += iv
+        g = self.table.take(patch, axis=1)
+        pu, pv = self.degrees
+        coef = g[: self.rows].reshape(pv + 1, pu + 1, self.width, -1)
+        return coef, g[self.rows :], iu, iv, s, t
+
+    def values(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``(3, k)`` points at ``(u, v)`` (each ``(k,)``) inside the domain."""
+        pu, pv = self.degrees
+        coef, origin, _, _, s, t = self._gather(u, v)
+        along_v = _horner([coef[b] for b in range(pv + 1)], t, 0)[0]
+        value = _horner([along_v[a] for a in range(pu + 1)], s, 0)[0]
+        if self.rational:
+            value = value[:3] / value[3]
+            value += origin
+        return value
+
+    def derivatives(self, u: np.ndarray, v: np.ndarray, order: int
+                    ) -> dict[tuple[int, int], np.ndarray]:
+        """``{(i, j): d^(i+j) S / du^i dv^j}`` for every ``i + j <= order``, each ``(3, k)``,
+        at ``(u, v)`` (each ``(k,)``) inside the domain."""
+        pu, pv = self.degrees
+        coef, origin, iu, iv, s, t = self._gather(u, v)
+        along_v = _horner([coef[b] for b in range(pv + 1)], t, order)
+        d: dict[tuple[int, int], np.ndarray] = {}
+        for j, block in enumerate(along_v):
+            for a, value in enumerate(_horner([block[a] for a in range(pu + 1)], s,
+                                              order - j)):
+                d[(a, j)] = value
+        if order > 0:
+            inv_u = self.spans_u.inv_h.take(iu)
+            inv_v = self.spans_v.inv_h.take(iv)
+            for (a, b), value in d.items():
+                if a == 0 and b == 0:
+                    continue
+                scale = inv_u ** a if b == 0 else (inv_v ** b if a == 0
+                                                   else inv_u ** a * inv_v ** b)
+                factor = self.fact[a] * self.fact[b]
+                value *= scale * factor if factor != 1.0 else scale
+        zero = None
+        for a in range(order + 1):  # derivatives above the degrees
+            for b in range(order + 1 - a):
+                if (a, b) not in d:
+                    if zero is None:
+                        zero = np.zeros_like(d[(0, 0)])
+                    d[(a, b)] = zero
+        if not self.rational:
+            return d
+        if order <= 2:
+            out = _quotient_surface(d)
+        else:
+            homogeneous = np.zeros((u.shape[0], order + 1, order + 1, self.width))
+            for (a, b), value in d.items():
+                _store(homogeneous[:, a, b], value)
+            full = _rational_surface(homogeneous, order)
+            out = {key: np.ascontiguousarray(full[:, key[0], key[1]].T) for key in d}
+        out[(0, 0)] = out[(0, 0)] + origin
+        return out
+
+    # public-shape wrappers, in blocks of _CHUNK points
+    def points(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``(k, 3)`` points at ``(u, v)`` (each ``(k,)``) inside the domain."""
+        out = np.empty((u.shape[0], 3))
+        for start in range(0, u.shape[0], _CHUNK):
+            block = slice(start, start + _CHUNK)
+            _store(out[block], self.values(u[block], v[block]))
+        return out
+
+    def evaluate(self, u: np.ndarray, v: np.ndarray, order: int) -> np.ndarray:
+        """``(k, order + 1, order + 1, 3)`` derivatives at ``(u, v)`` inside the domain;
+        entries with ``i + j > order`` are zero."""
+        out = np.zeros((u.shape[0], order + 1, order + 1, 3))
+        for start in range(0, u.shape[0], _CHUNK):
+            block = slice(start, start + _CHUNK)
+            part = out[block]
+            for (a, b), value in self.derivatives(u[block], v[block], order).items():
+                _store(part[:, a, b], value)
+        return out
+
+
+# ----------------------------------------------------------------------------------------
+# closest points: projected, safeguarded Newton iteration, structure of arrays
+# ----------------------------------------------------------------------------------------
+# A "model" is what one closest-point problem needs: ``lo``/``hi`` bounds ``(m,)`` of its
+# parameters (m = 1 for curves, 2 for surfaces), ``periodic`` (closed curves wrap instead
+# of clamping), ``derivatives(x (m, k)) -> [P, ...]`` (what ``step`` needs, P first, each
+# ``(dim, k)``), ``values(x) -> (dim, k)`` and ``step(ders, target, x) -> (step (m, k),
+# newton (k,))`` where ``newton`` marks full Newton steps (positive definite Hessian, no
+# bound active) whose quadratic convergence the minimiser may rely on.
+
+def _curve_newton_step(ders: list[np.ndarray], target: np.ndarray, x: np.ndarray,
+                       lo: float, hi: float, periodic: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Projected Newton step for min |P(t) - target|^2 from ``[P, P', P'']`` ``(dim, k)``."""
+    r = ders[0] - target
+    g = _dot(ders[1], r)
+    gauss = _dot(ders[1], ders[1])
+    h = gauss + _dot(ders[2], r)
     # Newton where the second derivative of the squared distance is positive, otherwise
     # Gauss-Newton (always a descent direction); the line search guards both.
-    h = np.where(h > 1e-12 * gauss, h, gauss * (1 + 1e-12) + 1e-300)
-    x = t[:, 0]
-    fixed = ((x <= lo[0]) & (g > 0)) | ((x >= hi[0]) & (g < 0))
+    newton = h > 1e-12 * gauss
+    h = np.where(newton, h, gauss * (1 + 1e-12) + 1e-300)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        step = np.where(fixed, 0.0, -g / h)
-    return np.where(np.isfinite(step), step, 0.0)[:, None]
+        step = -g / h
+    if not periodic:
+        t = x[0]
+        fixed = ((t <= lo) & (g > 0)) | ((t >= hi) & (g < 0))
+        step[fixed] = 0.0
+    good = np.isfinite(step)
+    return np.where(good, step, 0.0)[None], newton & good
 
 
-def _surface_step(d: np.ndarray, target: np.ndarray, uv: np.ndarray, lo: np.ndarray,
-                  hi: np.ndarray) -> np.ndarray:
-    """Projected Newton step ``(k, 2)`` for min |S(u, v) - target|^2 from derivatives ``d``."""
-    r = d[:, 0, 0] - target
-    su, sv = d[:, 1, 0], d[:, 0, 1]
-    suu, suv, svv = d[:, 2, 0], d[:, 1, 1], d[:, 0, 2]
-
-    def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        return np.einsum("kd,kd->k", a, b)
-
-    g0, g1 = dot(su, r), dot(sv, r)
-    ga, gb, gc = dot(su, su), dot(su, sv), dot(sv, sv)
-    a, b, c = ga + dot(suu, r), gb + dot(suv, r), gc + dot(svv, r)
+def _surface_newton_step(d: list[np.ndarray], target: np.ndarray, uv: np.ndarray,
+                         lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Projected Newton step for min |S(u, v) - target|^2 from ``[S, Su, Sv, Suu, Suv,
+    Svv]`` ``(3, k)``."""
+    s, su, sv, suu, suv, svv = d
+    r = s - target
+    g0, g1 = _dot(su, r), _dot(sv, r)
+    ga, gb, gc = _dot(su, su), _dot(su, sv), _dot(sv, sv)
+    a, b, c = ga + _dot(suu, r), gb + _dot(suv, r), gc + _dot(svv, r)
     # Newton where the Hessian of the squared distance is positive definite, otherwise
     # Levenberg-damped Gauss-Newton (a descent direction); the line search guards both.
     definite = (a > 0) & (c > 0) & (a * c - b * b > 1e-12 * np.abs(a * c))
-    damping = 1e-12 * (ga + gc) + 1e-300
-    a = np.where(definite, a, ga + damping)
-    b = np.where(definite, b, gb)
-    c = np.where(definite, c, gc + damping)
+    if not definite.all():
+        damping = 1e-12 * (ga + gc) + 1e-300
+        a = np.where(definite, a, ga + damping)
+        b = np.where(definite, b, gb)
+        c = np.where(definite, c, gc + damping)
     # active set: a coordinate on a bound whose descent direction points outwards stays
-    fix_u = ((uv[:, 0] <= lo[0]) & (g0 > 0)) | ((uv[:, 0] >= hi[0]) & (g0 < 0))
-    fix_v = ((uv[:, 1] <= lo[1]) & (g1 > 0)) | ((uv[:, 1] >= hi[1]) & (g1 < 0))
+    u, v = uv[0], uv[1]
+    fix_u = ((u <= lo[0]) & (g0 > 0)) | ((u >= hi[0]) & (g0 < 0))
+    fix_v = ((v <= lo[1]) & (g1 > 0)) | ((v >= hi[1]) & (g1 < 0))
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         det = a * c - b * b
-        both_u = -(c * g0 - b * g1) / det
-        both_v = -(a * g1 - b * g0) / det
-        step_u = np.where(fix_u, 0.0, np.where(fix_v, -g0 / a, both_u))
-        step_v = np.where(fix_v, 0.0, np.where(fix_u, -g1 / c, both_v))
-    step = np.column_stack([step_u, step_v])
-    return np.where(np.isfinite(step), step, 0.0)
+        step = np.empty((2, u.shape[0]))
+        np.divide(b * g1 - c * g0, det, out=step[0])
+        np.divide(b * g0 - a * g1, det, out=step[1])
+        fixed = fix_u | fix_v
+        if fixed.any():
+            step[0] = np.where(fix_u, 0.0, np.where(fix_v, -g0 / a, step[0]))
+            step[1] = np.where(fix_v, 0.0, np.where(fix_u, -g1 / c, step[1]))
+    good = np.isfinite(step)
+    if not good.all():
+        step = np.where(good, step, 0.0)
+    return step, definite & ~fixed & good[0] & good[1]
 
 
-def _minimise(step_fn: Any, value_fn: Any, target: np.ndarray, x: np.ndarray,
-              lo: np.ndarray, hi: np.ndarray, iterations: int) -> tuple[np.ndarray, np.ndarray]:
-    """Projected Newton with backtracking, vectorised over points.
+class _SurfaceModel:
+    def __init__(self, patches: _SurfacePatches) -> None:
+        self.patches = patches
+        self.lo, self.hi = patches.lo, patches.hi
+        self.periodic = False
+        self.collapsed = patches.collapsed
 
-    ``step_fn(x, target) -> step`` and ``value_fn(x) -> points``. Every accepted step
-    decreases (or keeps) the squared distance, so the result is never worse than the
-    start. Returns ``(x, squared_distance)``.
+    def derivatives(self, x: np.ndarray) -> list[np.ndarray]:
+        d = self.patches.derivatives(x[0], x[1], 2)
+        return [d[(0, 0)], d[(1, 0)], d[(0, 1)], d[(2, 0)], d[(1, 1)], d[(0, 2)]]
+
+    def values(self, x: np.ndarray) -> np.ndarray:
+        return self.patches.values(x[0], x[1])
+
+    def step(self, ders: list[np.ndarray], target: np.ndarray, x: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+        return _surface_newton_step(ders, target, x, self.lo, self.hi)
+
+
+class _CurveModel:
+    def __init__(self, patches: _CurvePatches, periodic: bool = False) -> None:
+        self.patches = patches
+        self.lo, self.hi = np.array([patches.lo]), np.array([patches.hi])
+        self.periodic = periodic
+
+    def derivatives(self, x: np.ndarray) -> list[np.ndarray]:
+        return self.patches.derivatives(x[0], 2)
+
+    def values(self, x: np.ndarray) -> np.ndarray:
+        return self.patches.values(x[0])
+
+    def step(self, ders: list[np.ndarray], target: np.ndarray, x: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+        return _curve_newton_step(ders, target, x, self.lo[0], self.hi[0], self.periodic)
+
+
+class _SurfaceCurveModel(_CurveModel):
+    """The space curve ``S(C(t))`` of a 2D curve ``C`` in a surface's parameter domain."""
+
+    def __init__(self, surface: _SurfacePatches, curve: _CurvePatches, periodic: bool) -> None:
+        super().__init__(curve, periodic)
+        self.surface = surface
+
+    def _uv(self, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = self.surface.lo, self.surface.hi
+        return (np.minimum(np.maximum(c[0], lo[0]), hi[0]),
+                np.minimum(np.maximum(c[1], lo[1]), hi[1]))
+
+    def derivatives(self, x: np.ndarray) -> list[np.ndarray]:
+        c, c1, c2 = self.patches.derivatives(x[0], 2)
+        d = self.surface.derivatives(*self._uv(c), 2)
+        du, dv = c1[0], c1[1]
+        first = d[(1, 0)] * du
+        first += d[(0, 1)] * dv
+        second = d[(2, 0)] * (du * du)
+        second += d[(1, 1)] * (2.0 * du * dv)
+        second += d[(0, 2)] * (dv * dv)
+        second += d[(1, 0)] * c2[0]
+        second += d[(0, 1)] * c2[1]
+        return [d[(0, 0)], first, second]
+
+    def values(self, x: np.ndarray) -> np.ndarray:
+        return self.surface.values(*self._uv(self.patches.values(x[0])))
+
+
+def _wrap(model: Any, x: np.ndarray) -> np.ndarray:
+    """Parameters ``(m, k)`` clamped into the domain (or wrapped, for a periodic model)."""
+    lo, hi = model.lo, model.hi
+    if model.periodic:
+        return lo[0] + np.mod(x - lo[0], hi[0] - lo[0])
+    out = np.empty_like(x)
+    for c in range(x.shape[0]):
+        np.maximum(x[c], lo[c], out=out[c])
+        np.minimum(out[c], hi[c], out=out[c])
+    return out
+
+
+def _minimise(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
+              strict: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Projected Newton with backtracking, vectorised over points (structure of arrays).
+
+    Parameters
+    ----------
+    model : a closest-point model (see above).
+    target : (dim, k) float, the query points.
+    x : (m, k) float, start parameters.
+    iterations : int, maximum Newton steps.
+    strict : bool
+        Accept only steps that do not increase the distance (beyond 1e-15 relative); the
+        default also accepts increases at the rounding level of the coordinates, so that
+        the last steps, which sharpen the parameters once the distance has converged, are
+        not refused (at most two such steps in a row).
+
+    Each step is evaluated with the derivatives the next step needs, so an iteration costs
+    one kernel evaluation; once a full Newton step moves by less than 1e-8 of the domain
+    (quadratic convergence: the next would be ~1e-16), only its point is evaluated and the
+    iteration ends there. Returns ``(x (m, k), squared distance (k,), points (dim, k))``;
+    the result is never farther than the start.
     """
-    extent = hi - lo
-    x = np.clip(x, lo, hi)
-    diff = value_fn(x) - target
-    f = np.einsum("kd,kd->k", diff, diff)
-    active = np.arange(x.shape[0])
-    for _ in range(iterations):
-        if active.size == 0:
-            break
-        xa, ta, fa = x[active], target[active], f[active]
-        step = step_fn(xa, ta)
+    k = x.shape[1]
+    extent = (model.hi - model.lo)[:, None]
+    x = _wrap(model, x)
+    ders = model.derivatives(x)
+    points = ders[0].copy()
+    r = points - target
+    f = _dot(r, r)
+    if strict:
+        slack = None
+    else:
+        slack = 8 * np.finfo(float).eps * (np.max(np.abs(target), axis=0) + 1.0)
+    active = np.arange(k)
+    xa, fa, ta, sa = x, f.copy(), target, slack
+    stall = np.zeros(k, dtype=np.int8)
+    for iteration in range(iterations):
+        last = iteration == iterations - 1
+        step, newton = model.step(ders, ta, xa)
         # at most a quarter of the domain per step and coordinate (clipping each coordinate,
         # not scaling the whole step, so a wild step along a degenerate direction, e.g. v at
         # a sphere's pole, does not stall progress along the other)
         step = np.clip(step, -0.25 * extent, 0.25 * extent)
-        x_new, f_new = xa.copy(), fa.copy()
-        accepted = np.zeros(active.size, dtype=bool)
-        pending = np.arange(active.size)
-        alpha = 1.0
-        for _ in range(10):
-            trial = np.clip(xa[pending] + alpha * step[pending], lo, hi)
-            diff = value_fn(trial) - ta[pending]
-            ft = np.einsum("kd,kd->k", diff, diff)
-            # accept rounding-level increases so the last Newton step, which sharpens the
-            # parameters after the distance itself has converged, is not refused
-            ok = ft <= fa[pending] * (1 + 1e-15) + 1e-300
-            chosen = pending[ok]
-            x_new[chosen], f_new[chosen] = trial[ok], ft[ok]
-            accepted[chosen] = True
-            pending = pending[~ok]
-            if pending.size == 0:
-                break
-            alpha *= 0.5
-        moved = np.max(np.abs(x_new - xa) / extent, axis=1)
-        # converged: the step is negligible, or no longer strictly decreases the distance
-        done = ~accepted | (moved <= 1e-15) | (f_new >= fa)
-        x[active], f[active] = x_new, f_new
-        active = active[~done]
-    if iterations > 1:
-        # polish: once the distance has converged to rounding, the parameters may still be
-        # off by ~sqrt(eps); two plain Newton steps, kept unless they lose more than rounding
-        # (rounding of the distance itself is ~eps times the coordinates' magnitude)
-        slack = 8 * np.finfo(float).eps * (np.max(np.abs(target), axis=1) + 1.0)
-        for _ in range(2):
-            trial = np.clip(x + step_fn(x, target), lo, hi)
-            diff = value_fn(trial) - target
-            ft = np.einsum("kd,kd->k", diff, diff)
-            keep = np.sqrt(ft) <= np.sqrt(f) + slack
-            x[keep], f[keep] = trial[keep], ft[keep]
-    return x, f
+        trial = _wrap(model, xa + step)
+        moved = np.max(np.abs(step) / extent, axis=0)
+        if model.periodic:
+            quick = newton & (moved < 1e-8)
+        else:
+            quick = newton & (moved < 1e-8) & np.all(trial == xa + step, axis=0)
+        # points that continue need the derivatives at the trial; the others its value
+        full = np.zeros(xa.shape[1], dtype=bool) if last else ~quick
+        values = np.empty_like(ta)
+        trial_ders = None
+        if full.all():
+            trial_ders = model.derivatives(trial)
+            values = trial_ders[0]
+        else:
+            if full.any():
+                trial_ders = model.derivatives(trial[:, full])
+                values[:, full] = trial_ders[0]
+            rest = ~full
+            values[:, rest] = model.values(trial[:, rest])
+        r = values - ta
+        ft = _dot(r, r)
+        if strict:
+            ok = ft <= fa * (1 + 1e-15) + 1e-300
+        else:
+            ok = np.sqrt(ft) <= np.sqrt(fa) + sa
+        decreased = ft < fa
+        searched = np.zeros(xa.shape[1], dtype=bool)
+        found = ok.copy()
+        if not ok.all():  # backtracking on the points whose step increased the distance
+            trial = trial.copy()
+            pending = np.flatnonzero(~ok)
+            searched[pending] = True
+            alpha = 0.5
+            for _ in range(10):
+                t = _wrap(model, xa[:, pending] + alpha * step[:, pending])
+                v = model.values(t)
+                rr = v - ta[:, pending]
+                fp = _dot(rr, rr)
+                good = fp <= fa[pending] * (1 + 1e-15) + 1e-300
+                chosen = pending[good]
+                trial[:, chosen], values[:, chosen], ft[chosen] = t[:, good], v[:, good], fp[good]
+                found[chosen] = True
+                pending = pending[~good]
+                if pending.size == 0:
+                    break
+                alpha *= 0.5
+            if pending.size:  # no descent along the step: stay (converged to rounding)
+                trial[:, pending] = xa[:, pending]
+                values[:, pending] = points[:, active[pending]]
+                ft[pending] = fa[pending]
+                decreased[pending] = False
+        x[:, active] = trial
+        f[active] = ft
+        points[:, active] = values
+        stall_a = np.where(decreased, 0, stall[active] + 1)
+        stall[active] = stall_a
+        done = ~found | (moved <= 1e-15) | (quick & ok) | (stall_a >= 2)
+        if last or done.all():
+            break
+        keep = np.flatnonzero(~done)
+        # derivatives for the next step: from the trial evaluation where it was accepted as
+        # is, evaluated afresh where the line search moved the point
+        fresh = searched[keep] | ~full[keep]
+        if trial_ders is not None and not fresh.any():
+            if full.all():
+                ders = [a[:, keep] for a in trial_ders] if keep.size < full.size else trial_ders
+            else:
+                position = np.cumsum(full) - 1  # index of each full point in trial_ders
+                ders = [a[:, position[keep]] for a in trial_ders]
+        else:
+            ders = model.derivatives(trial[:, keep])
+        active = active[keep]
+        xa, fa, ta = trial[:, keep], ft[keep], ta[:, keep]
+        if sa is not None:
+            sa = sa[keep]
+    return x, f, points
 
 
-def _seeded_minimise(step_fn: Any, value_fn: Any, target: np.ndarray, tree: Any,
-                     samples: np.ndarray, lo: np.ndarray, hi: np.ndarray, seeds: int,
-                     iterations: int) -> tuple[np.ndarray, np.ndarray]:
-    """Run :func:`_minimise` from the ``seeds`` nearest samples of each target; keep the best."""
-    seeds = min(seeds, samples.shape[0])
-    if target.shape[0] == 0:
-        return np.zeros((0, samples.shape[1])), np.zeros(0)
-    _, nearest = tree.query(target, k=seeds)
-    nearest = np.asarray(nearest).reshape(target.shape[0], seeds)
-    start = samples[nearest.ravel()]
-    repeated = np.repeat(target, seeds, axis=0)
-    x, f = _minimise(step_fn, value_fn, repeated, start, lo, hi, iterations)
-    f = f.reshape(target.shape[0], seeds)
-    best = np.argmin(f, axis=1)
-    x = x.reshape(target.shape[0], seeds, -1)[np.arange(target.shape[0]), best]
-    return x, f[np.arange(target.shape[0]), best]
+def _seed_indices(nearest: np.ndarray, shape: tuple[int, ...], periodic: bool) -> np.ndarray:
+    """Which of the ``seeds`` nearest samples ``(k, seeds)`` (flat indices into a sample
+    grid of ``shape``) are worth a Newton run: the first always; a further one unless it is
+    a grid neighbour of the first, whose run it would repeat. Returns ``(k, seeds)`` bool."""
+    use = np.ones(nearest.shape, dtype=bool)
+    if nearest.shape[1] == 1:
+        return use
+    grid = np.unravel_index(nearest, shape)
+    for axis, size in enumerate(shape):
+        gap = np.abs(grid[axis] - grid[axis][:, :1])
+        if periodic:
+            gap = np.minimum(gap, size - gap)
+        if axis == 0:
+            near = gap <= 1
+        else:
+            near &= gap <= 1
+    use[:, 1:] = ~near[:, 1:]
+    return use
+
+
+def _solve(model: Any, target: np.ndarray, start: np.ndarray | None, samples: Any,
+           seeds: int, iterations: int, verify: bool, strict: bool = False
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closest points ``(x (m, k), squared distance (k,), points (dim, k))`` of
+    ``target (dim, k)``, in blocks of _CHUNK points.
+
+    ``start (m, k)``: warm start (Newton from there); ``None``: Newton from the nearest of
+    the dense ``samples`` (and from further seeds, see :func:`_seed_indices`). ``verify``
+    with a warm start: also from the nearest sample where it is no grid neighbour of the
+    warm-started result; the nearer result is kept. ``samples`` is a callable returning
+    ``(params (m, n), grid shape, KD-tree of the sample points)``.
+    """
+    m, k = model.lo.shape[0], target.shape[1]
+    x, f, points = np.empty((m, k)), np.empty(k), np.empty_like(target)
+    for begin in range(0, k, _CHUNK):
+        block = slice(begin, begin + _CHUNK)
+        t = target[:, block]
+        if start is not None:
+            xb, fb, pb = _minimise(model, t, start[:, block], iterations, strict)
+            if verify:
+                xb, fb, pb = _verify(model, t, xb, fb, pb, samples, iterations)
+        else:
+            xb, fb, pb = _seeded(model, t, samples, seeds, iterations)
+        if any(getattr(model, "collapsed", ())) and not strict:
+            xb, fb, pb = _off_collapsed_sides(model, t, xb, fb, pb, iterations)
+        x[:, block], f[block], points[:, block] = xb, fb, pb
+    return x, f, points
+
+
+def _off_collapsed_sides(model: Any, target: np.ndarray, x: np.ndarray, f: np.ndarray,
+                         points: np.ndarray, iterations: int
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Retry points that ended on a collapsed side of a surface (a pole).
+
+    There every value of the other parameter gives the same point, its derivative is zero
+    and Newton cannot turn towards the query's side of the pole. Newton is restarted just
+    off the side at 8 evenly spaced values of the other parameter; the best result is kept.
+    """
+    lo, hi = model.lo, model.hi
+    extent = hi - lo
+    stuck = np.zeros(x.shape[1], dtype=bool)
+    for side, (axis, bound) in enumerate(((0, lo[0]), (0, hi[0]), (1, lo[1]), (1, hi[1]))):
+        if model.collapsed[side]:
+            stuck |= x[axis] == bound
+    rows = np.flatnonzero(stuck)
+    if rows.size == 0:
+        return x, f, points
+    count = 8
+    starts = np.repeat(x[:, rows], count, axis=1)
+    turn = (np.arange(count) + 0.5) / count
+    for side, (axis, bound) in enumerate(((0, lo[0]), (0, hi[0]), (1, lo[1]), (1, hi[1]))):
+        if not model.collapsed[side]:
+            continue
+        on = np.repeat(x[axis, rows] == bound, count)
+        other = 1 - axis
+        inward = 1e-3 * extent[axis] * (1.0 if side % 2 == 0 else -1.0)
+        starts[axis, on] = bound + inward
+        starts[other, on] = lo[other] + extent[other] * np.tile(turn, rows.size)[on]
+    xs, fs, ps = _minimise(model, np.repeat(target[:, rows], count, axis=1), starts,
+                           iterations)
+    best = np.argmin(fs.reshape(rows.size, count), axis=1)
+    pick = np.arange(rows.size) * count + best
+    better = fs[pick] < f[rows]
+    chosen = rows[better]
+    x[:, chosen], f[chosen], points[:, chosen] = (xs[:, pick[better]], fs[pick[better]],
+                                                  ps[:, pick[better]])
+    return x, f, points
+
+
+def _seeded(model: Any, target: np.ndarray, samples: Any, seeds: int, iterations: int
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    params, shape, tree = samples()
+    k = target.shape[1]
+    seeds = min(seeds, params.shape[1])
+    _, nearest = tree.query(target.T, k=seeds)
+    nearest = np.asarray(nearest).reshape(k, seeds)
+    x, f, points = _minimise(model, target, params[:, nearest[:, 0]], iterations)
+    use = _seed_indices(nearest, shape, model.periodic)
+    rows, cols = np.nonzero(use[:, 1:])
+    if rows.size:
+        xs, fs, ps = _minimise(model, target[:, rows], params[:, nearest[rows, cols + 1]],
+                               iterations)
+        # keep the best per point: the extra runs in order, each replacing a worse one
+        for j in range(seeds - 1):
+            pick = cols == j
+            better = fs[pick] < f[rows[pick]]
+            chosen = rows[pick][better]
+            x[:, chosen] = xs[:, pick][:, better]
+            f[chosen] = fs[pick][better]
+            points[:, chosen] = ps[:, pick][:, better]
+    return x, f, points
+
+
+def _verify(model: Any, target: np.ndarray, x: np.ndarray, f: np.ndarray,
+            points: np.ndarray, samples: Any, iterations: int
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    params, shape, tree = samples()
+    _, nearest = tree.query(target.T)
+    nearest = np.asarray(nearest).reshape(-1)
+    seed = params[:, nearest]
+    # the sample grid step along each axis, in parameter units (grids are uniform)
+    extent = (model.hi - model.lo)[:, None]
+    step = extent / np.array([max(n - 1, 1) for n in shape], dtype=float)[:, None]
+    gap = np.abs(seed - x)
+    if model.periodic:
+        gap = np.minimum(gap, extent - gap)
+    far = np.flatnonzero(np.any(gap > 1.5 * step, axis=0))
+    if far.size:
+        xs, fs, ps = _minimise(model, target[:, far], seed[:, far], iterations)
+        better = fs < f[far]
+        chosen = far[better]
+        x[:, chosen], f[chosen], points[:, chosen] = xs[:, better], fs[better], ps[:, better]
+    return x, f, points
 
 
 # ----------------------------------------------------------------------------------------
@@ -531,18 +1179,17 @@ class NurbsCurve:
             raise ShapeError(f"{name} must be a scalar or have shape (k,), got {arr.shape}")
         _check_finite(arr, name)
         t0, t1 = self.domain
-        return np.clip(arr, t0, t1)
+        np.maximum(arr, t0, out=arr)  # arr is a private copy: clamped in place
+        return np.minimum(arr, t1, out=arr)
+
+    def _patches(self) -> _CurvePatches:
+        patches = self._cache.get("patches")
+        if patches is None:
+            patches = self._cache["patches"] = _CurvePatches(self)
+        return patches
 
     def _derivatives(self, t: np.ndarray, order: int) -> np.ndarray:
-        span = _spans(self.knots, self.degree, self.count, t)
-        basis = _basis(self.knots, self.degree, t, span, order)
-        index = span[:, None] - self.degree + np.arange(self.degree + 1)
-        net = self.control_points if self.weights is None else self._homogeneous
-        patch = np.take(net, index, axis=0)  # (k, p + 1, width)
-        ders = np.matmul(basis, patch)  # (k, order + 1, width)
-        if self.weights is None:
-            return ders
-        return _rational_curve(ders)
+        return self._patches().evaluate(t, order)
 
     def evaluate(self, t: Any) -> np.ndarray:
         """Points on the curve.
@@ -556,7 +1203,7 @@ class NurbsCurve:
         -------
         (k, d) float
         """
-        return self._derivatives(self._params(t), 0)[:, 0]
+        return self._patches().points(self._params(t))
 
     def derivatives(self, t: Any, order: int = 1) -> np.ndarray:
         """Point and derivatives with respect to t.
@@ -581,23 +1228,24 @@ class NurbsCurve:
         return self.evaluate(np.linspace(t0, t1, count))
 
     # --- closest points ---------------------------------------------------------------
-    def _samples(self) -> tuple[np.ndarray, Any]:
-        if "samples" not in self._cache:
+    def _samples(self) -> tuple[np.ndarray, tuple[int, ...], Any]:
+        """Dense uniform samples for global seeds: ``(t (1, n), (n,), KD-tree)``, cached."""
+        samples = self._cache.get("samples")
+        if samples is None:
             from scipy.spatial import cKDTree
 
             t0, t1 = self.domain
             count = int(np.clip(16 * self.count, 64, 4000))
             t = np.linspace(t0, t1, count)
-            self._cache["samples"] = (t[:, None], cKDTree(self.evaluate(t)))
-        return self._cache["samples"]
+            samples = (t[None, :], (count,), cKDTree(self.evaluate(t)))
+            self._cache["samples"] = samples
+        return samples
 
-    def _step(self, t: np.ndarray, target: np.ndarray) -> np.ndarray:
-        t0, t1 = self.domain
-        d = self._derivatives(t[:, 0], 2)
-        return _curve_step(d, target, t, np.array([t0]), np.array([t1]))
-
-    def _value(self, t: np.ndarray) -> np.ndarray:
-        return self._derivatives(t[:, 0], 0)[:, 0]
+    def _model(self) -> _CurveModel:
+        model = self._cache.get("model")
+        if model is None:
+            model = self._cache["model"] = _CurveModel(self._patches())
+        return model
 
     def closest_points(self, points: Any, t0: Any = None, *, iterations: int = 50,
                        seeds: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -612,8 +1260,10 @@ class NurbsCurve:
         iterations : int
             Maximum Newton iterations.
         seeds : int
-            Without ``t0``: Newton runs from this many nearest samples of a dense sampling
-            (KD-tree) and the best result is kept.
+            Without ``t0``: Newton runs from the nearest of a dense uniform sampling
+            (KD-tree) and from those of the ``seeds`` nearest samples that are not
+            neighbours of the nearest one (neighbours would repeat its run); the best
+            result is kept.
 
         Returns
         -------
@@ -624,37 +1274,34 @@ class NurbsCurve:
         distance : (k,) float
         """
         target = _points(points, self.dim, "points")
-        lo, hi = (np.array([x]) for x in self.domain)
         iterations = _as_count(iterations, "iterations", 1)
-        if t0 is None:
-            samples, tree = self._samples()
-            t, _ = _seeded_minimise(self._step, self._value, target, tree, samples, lo, hi,
-                                    _as_count(seeds, "seeds", 1), iterations)
-        else:
+        seeds = _as_count(seeds, "seeds", 1)
+        start = None
+        if t0 is not None:
             start = self._params(t0, "t0")
             if start.shape[0] != target.shape[0]:
                 raise ShapeError(f"t0 must have shape ({target.shape[0]},) to match points, "
                                  f"got {start.shape}")
-            t, _ = _minimise(self._step, self._value, target, start[:, None], lo, hi,
-                             iterations)
-        t = t[:, 0]
-        closest = self.evaluate(t)
-        return t, closest, np.linalg.norm(closest - target, axis=1)
+            start = start[None, :]
+        x, _, closest = _solve(self._model(), np.ascontiguousarray(target.T), start,
+                               self._samples, seeds, iterations, False)
+        closest = closest.T
+        return x[0], np.ascontiguousarray(closest), np.linalg.norm(closest - target, axis=1)
 
     def project_step(self, points: Any, t: Any) -> np.ndarray:
         """One clamped, safeguarded Newton step of the closest-point problem from ``t``.
 
         Returns ``(k,)`` parameters whose points are no farther from ``points`` than
-        those at ``t``.
+        those at ``t`` (the step is halved until it does not increase the distance).
         """
         target = _points(points, self.dim, "points")
         start = self._params(t, "t")
         if start.shape[0] != target.shape[0]:
             raise ShapeError(f"t must have shape ({target.shape[0]},) to match points, "
                              f"got {start.shape}")
-        lo, hi = (np.array([x]) for x in self.domain)
-        out, _ = _minimise(self._step, self._value, target, start[:, None], lo, hi, 1)
-        return out[:, 0]
+        x, _, _ = _solve(self._model(), np.ascontiguousarray(target.T), start[None, :],
+                         self._samples, 1, 1, False, strict=True)
+        return x[0]
 
     # --- length -----------------------------------------------------------------------
     _GAUSS_ORDER = 16
@@ -1168,9 +1815,12 @@ class NurbsSurface:
 
     # --- evaluation -------------------------------------------------------------------
     def _uv(self, uv: Any, name: str = "uv") -> np.ndarray:
-        arr = _points(uv, 2, name)
+        arr = _points(uv, 2, name)  # a new array: clamped in place
         (u0, u1), (v0, v1) = self.domain
-        return np.column_stack([np.clip(arr[:, 0], u0, u1), np.clip(arr[:, 1], v0, v1)])
+        for column, lo, hi in ((arr[:, 0], u0, u1), (arr[:, 1], v0, v1)):
+            np.maximum(column, lo, out=column)
+            np.minimum(column, hi, out=column)
+        return arr
 
     def _axis(self, values: Any, name: str, lo: float, hi: float) -> np.ndarray:
         arr = _float_array(values, name)
@@ -1181,33 +1831,14 @@ class NurbsSurface:
         _check_finite(arr, name)
         return np.clip(arr, lo, hi)
 
+    def _patches(self) -> _SurfacePatches:
+        patches = self._cache.get("patches")
+        if patches is None:
+            patches = self._cache["patches"] = _SurfacePatches(self)
+        return patches
+
     def _derivatives(self, uv: np.ndarray, order: int) -> np.ndarray:
-        pu, pv = self.degree_u, self.degree_v
-        nu, nv = self.count
-        u, v = uv[:, 0], uv[:, 1]
-        span_u = _spans(self.knots_u, pu, nu, u)
-        span_v = _spans(self.knots_v, pv, nv, v)
-        basis_u = _basis(self.knots_u, pu, u, span_u, order)
-        basis_v = _basis(self.knots_v, pv, v, span_v, order)
-        k = uv.shape[0]
-        index_u = span_u[:, None] - pu + np.arange(pu + 1)
-        index_v = span_v[:, None] - pv + np.arange(pv + 1)
-        flat_index = (index_u[:, :, None] * nv + index_v[:, None, :]).reshape(-1)
-        net = self.control_points if self.weights is None else self._homogeneous
-        width = net.shape[2]
-        patch = np.take(net.reshape(nu * nv, width), flat_index, axis=0)
-        patch = patch.reshape(k, (pu + 1) * (pv + 1), width)
-        # tensor-product basis weights for every (i, j) derivative pair, then one batched
-        # contraction with the control patch
-        tensor = basis_u[:, :, None, :, None] * basis_v[:, None, :, None, :]
-        tensor = tensor.reshape(k, (order + 1) ** 2, (pu + 1) * (pv + 1))
-        out = np.matmul(tensor, patch).reshape(k, order + 1, order + 1, width)
-        if order > 0:
-            mask = np.add.outer(np.arange(order + 1), np.arange(order + 1)) > order
-            out[:, mask] = 0.0
-        if self.weights is None:
-            return out
-        return _rational_surface(out, order)
+        return self._patches().evaluate(uv[:, 0], uv[:, 1], order)
 
     def evaluate(self, uv: Any) -> np.ndarray:
         """Points on the surface.
@@ -1221,7 +1852,8 @@ class NurbsSurface:
         -------
         (k, 3) float, metres
         """
-        return self._derivatives(self._uv(uv), 0)[:, 0, 0]
+        uv = self._uv(uv)
+        return self._patches().points(uv[:, 0], uv[:, 1])
 
     def evaluate_grid(self, u: Any, v: Any) -> np.ndarray:
         """Points on the tensor grid ``u x v`` (fast path by design matrices).
@@ -1285,8 +1917,10 @@ class NurbsSurface:
         return np.divide(n, size[:, None], out=np.zeros_like(n), where=size[:, None] > 0)
 
     # --- closest points ---------------------------------------------------------------
-    def _samples(self) -> tuple[np.ndarray, Any]:
-        if "samples" not in self._cache:
+    def _samples(self) -> tuple[np.ndarray, tuple[int, ...], Any]:
+        """Dense uniform grid for global seeds: ``(uv (2, n), (nu_s, nv_s), KD-tree)``."""
+        samples = self._cache.get("samples")
+        if samples is None:
             from scipy.spatial import cKDTree
 
             (u0, u1), (v0, v1) = self.domain
@@ -1294,24 +1928,28 @@ class NurbsSurface:
             # dense enough for strongly rational or wavy nets; built once per surface
             u = np.linspace(u0, u1, int(np.clip(16 * nu, 64, 256)))
             v = np.linspace(v0, v1, int(np.clip(16 * nv, 64, 256)))
-            grid = np.stack(np.meshgrid(u, v, indexing="ij"), axis=-1).reshape(-1, 2)
+            grid = np.stack(np.meshgrid(u, v, indexing="ij"), axis=0).reshape(2, -1)
             xyz = self.evaluate_grid(u, v).reshape(-1, 3)
-            self._cache["samples"] = (grid, cKDTree(xyz))
-        return self._cache["samples"]
+            samples = (grid, (u.size, v.size), cKDTree(xyz))
+            self._cache["samples"] = samples
+        return samples
 
-    def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        (u0, u1), (v0, v1) = self.domain
-        return np.array([u0, v0]), np.array([u1, v1])
+    def _model(self) -> _SurfaceModel:
+        model = self._cache.get("model")
+        if model is None:
+            model = self._cache["model"] = _SurfaceModel(self._patches())
+        return model
 
-    def _step(self, uv: np.ndarray, target: np.ndarray) -> np.ndarray:
-        lo, hi = self._bounds()
-        return _surface_step(self._derivatives(uv, 2), target, uv, lo, hi)
-
-    def _value(self, uv: np.ndarray) -> np.ndarray:
-        return self._derivatives(uv, 0)[:, 0, 0]
+    def _start(self, uv: Any, name: str, count: int) -> np.ndarray:
+        start = self._uv(uv, name)
+        if start.shape[0] != count:
+            raise ShapeError(f"{name} must have shape ({count}, 2) to match xyz, "
+                             f"got {start.shape}")
+        return np.ascontiguousarray(start.T)
 
     def closest_points(self, xyz: Any, uv0: Any = None, *, iterations: int = 50,
-                       seeds: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                       seeds: int = 3, verify: bool = False
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Closest points on the surface, by seeded projected Newton iteration.
 
         Parameters
@@ -1319,12 +1957,21 @@ class NurbsSurface:
         xyz : (k, 3) float
             Query points, metres.
         uv0 : (k, 2) float, optional
-            Warm start: Newton from these parameters only (no global search).
+            Warm start: Newton from these parameters only (no global search unless
+            ``verify``). From parameters near the answer this is the fast path (a few
+            Newton steps, no KD-tree query).
         iterations : int
             Maximum Newton iterations.
         seeds : int
-            Without ``uv0``: Newton runs from this many nearest samples of a dense grid
-            (KD-tree) and the best result is kept.
+            Without ``uv0``: Newton runs from the nearest sample of a dense uniform grid
+            (KD-tree) and from those of the ``seeds`` nearest samples that are not grid
+            neighbours of the nearest one (neighbours would repeat its run); the best
+            result is kept.
+        verify : bool
+            With ``uv0``: also look up the nearest grid sample of each point and, where it
+            is not a grid neighbour of the warm-started result (another basin of the
+            distance), run Newton from it too; the nearer result is kept. Guards a warm
+            start against a wrong local minimum for the price of one KD-tree query.
 
         Returns
         -------
@@ -1336,20 +1983,14 @@ class NurbsSurface:
             Distances, metres.
         """
         target = _points(xyz, 3, "xyz")
-        lo, hi = self._bounds()
         iterations = _as_count(iterations, "iterations", 1)
-        if uv0 is None:
-            samples, tree = self._samples()
-            uv, _ = _seeded_minimise(self._step, self._value, target, tree, samples, lo, hi,
-                                     _as_count(seeds, "seeds", 1), iterations)
-        else:
-            start = self._uv(uv0, "uv0")
-            if start.shape[0] != target.shape[0]:
-                raise ShapeError(f"uv0 must have shape ({target.shape[0]}, 2) to match xyz, "
-                                 f"got {start.shape}")
-            uv, _ = _minimise(self._step, self._value, target, start, lo, hi, iterations)
-        closest = self.evaluate(uv)
-        return uv, closest, np.linalg.norm(closest - target, axis=1)
+        seeds = _as_count(seeds, "seeds", 1)
+        start = None if uv0 is None else self._start(uv0, "uv0", target.shape[0])
+        x, _, closest = _solve(self._model(), np.ascontiguousarray(target.T), start,
+                               self._samples, seeds, iterations, bool(verify))
+        closest = closest.T
+        return (np.ascontiguousarray(x.T), np.ascontiguousarray(closest),
+                np.linalg.norm(closest - target, axis=1))
 
     def project_step(self, xyz: Any, uv: Any) -> np.ndarray:
         """One clamped, safeguarded Newton step of the closest-point problem from ``uv``.
@@ -1368,13 +2009,10 @@ class NurbsSurface:
             ``S(uv)`` (the step is halved until it does not increase the distance).
         """
         target = _points(xyz, 3, "xyz")
-        start = self._uv(uv, "uv")
-        if start.shape[0] != target.shape[0]:
-            raise ShapeError(f"uv must have shape ({target.shape[0]}, 2) to match xyz, "
-                             f"got {start.shape}")
-        lo, hi = self._bounds()
-        out, _ = _minimise(self._step, self._value, target, start, lo, hi, 1)
-        return out
+        start = self._start(uv, "uv", target.shape[0])
+        x, _, _ = _solve(self._model(), np.ascontiguousarray(target.T), start, self._samples,
+                         1, 1, False, strict=True)
+        return np.ascontiguousarray(x.T)
 
     # --- fitting and conversion -------------------------------------------------------
     @classmethod
