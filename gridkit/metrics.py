@@ -7,6 +7,8 @@ functions too (:func:`delta`, :func:`turning_angles`, :func:`joint_types`,
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from itertools import chain
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -17,6 +19,7 @@ from gridkit.grid import EDGE_BOUNDARY as _EDGE_BOUNDARY
 from gridkit.grid import EDGE_DIAGONAL as _EDGE_DIAGONAL
 from gridkit.grid import NODE_CORNER as _NODE_CORNER
 from gridkit.grid import NODE_INTERIOR as _NODE_INTERIOR
+from gridkit.nurbs import closest_points_on_surface_curve
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from gridkit.grid import Grid
@@ -147,10 +150,11 @@ def _pairings(grid: Grid) -> tuple[np.ndarray, ...]:
     empty = np.zeros(0, np.intp)
     if keep.size == 0:
         return empty, empty, empty, np.zeros(0), np.zeros(0, bool)
-    pairs, group = np.unique(np.stack([roles[keep], lines[keep]], axis=1), axis=0,
-                             return_inverse=True)
+    # continuous members: one group per (role, line), numbered in lexicographic order
+    width = int(lines[keep].max()) + 1
+    member, group = np.unique(roles[keep] * width + lines[keep], return_inverse=True)
     group = group.reshape(-1)
-    boundary_group = pairs[:, 0] == _EDGE_BOUNDARY
+    boundary_group = member // width == _EDGE_BOUNDARY
     n = xyz.shape[0]
     eid = np.concatenate([keep, keep])
     node = np.concatenate([edges[keep, 0], edges[keep, 1]])
@@ -158,8 +162,9 @@ def _pairings(grid: Grid) -> tuple[np.ndarray, ...]:
     grp = np.concatenate([group, group])
     order = np.argsort(grp.astype(np.int64) * n + node, kind="stable")
     eid, node, other, grp = eid[order], node[order], other[order], grp[order]
-    key = grp.astype(np.int64) * n + node
-    _, start, count = np.unique(key, return_index=True, return_counts=True)
+    key = grp.astype(np.int64) * n + node  # sorted: runs of equal keys are one node's ends
+    start = np.flatnonzero(np.concatenate([[True], key[1:] != key[:-1]]))
+    count = np.diff(np.append(start, key.size))
     s2 = start[count == 2]
     ea, eb, at = [eid[s2]], [eid[s2 + 1]], [node[s2]]
     ang = [_turn(xyz, other[s2], node[s2], other[s2 + 1])]
@@ -372,21 +377,28 @@ def member_chains(grid: Grid) -> list[np.ndarray]:
 
 
 # ----------------------------------------------------------------------------- joints
+def _flat_faces(faces: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Faces as ``(nodes (N,) int, sizes (nf,) int)``: the node cycles end to end."""
+    sizes = np.fromiter(map(len, faces), np.intp, len(faces))
+    return np.fromiter(chain.from_iterable(faces), np.intp, int(sizes.sum())), sizes
+
+
 def _node_normals(xyz: np.ndarray, faces: Any, n: int) -> np.ndarray:
     """Area-weighted node normals from the faces (Newell's method), (n, 3), unnormalised."""
     normals = np.zeros((n, 3))
-    by_size: dict[int, list[tuple[int, ...]]] = {}
-    for face in faces:
-        by_size.setdefault(len(face), []).append(tuple(face))
-    for size, group in by_size.items():
-        f = np.asarray(group, np.intp)
-        p = xyz[f]
-        q = np.roll(p, -1, axis=1)
-        face_normal = np.cross(p, q).sum(axis=1)  # (nf, 3), 2 * area * unit normal
-        for axis in range(3):
-            normals[:, axis] += np.bincount(
-                f.ravel(), np.repeat(face_normal[:, axis], size), minlength=n
-            )
+    flat, sizes = _flat_faces(faces)
+    if sizes.size == 0:
+        return normals
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    following = np.arange(1, flat.size + 1)
+    following[starts[1:] - 1] = starts[:-1]  # each face's last node closes on its first
+    following[-1] = starts[-1]
+    p = xyz[flat]
+    # sum over each face of p_i x p_(i+1): 2 * area * unit normal
+    face_normal = np.add.reduceat(np.cross(p, p[following]), starts, axis=0)
+    for axis in range(3):
+        normals[:, axis] = np.bincount(flat, np.repeat(face_normal[:, axis], sizes),
+                                       minlength=n)
     return normals
 
 
@@ -401,6 +413,9 @@ def joint_types(grid: Grid, angle_step_deg: float = 1.0) -> int:
     of the members, coincide are one type. The tolerance is therefore the rounding step:
     stars that differ by less than half a step in every angle are the same type unless a
     value sits on a rounding boundary. Nodes without members are not joints and not counted.
+
+    All joints are handled at once: stars are padded to the largest valence and the padding
+    is kept out of the sorting, the gaps and the rotations.
     """
     _require_grid(grid)
     check.number(angle_step_deg, "angle_step_deg", GridError, minimum=0.0, strict=True,
@@ -419,36 +434,51 @@ def joint_types(grid: Grid, angle_step_deg: float = 1.0) -> int:
     direction = xyz[other] - xyz[node]
     direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-300)
     normals = _node_normals(xyz, grid.faces, n)
-    types = 0
-    for k in np.unique(valence[valence > 0]):
-        nodes = np.flatnonzero(valence == k)
-        star = direction[offset[nodes][:, None] + np.arange(k)]  # (nk, k, 3)
-        nrm = normals[nodes]
-        weak = np.linalg.norm(nrm, axis=1) < 1e-12 * (1.0 + np.abs(xyz[nodes]).max())
-        if weak.any():  # no faces: the normal of the best-fit plane through the star
-            _, _, vh = np.linalg.svd(star[weak])
-            nrm[weak] = vh[:, -1]
-        nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
-        along = np.einsum("nkj,nj->nk", star, nrm)
-        elevation = np.degrees(np.arcsin(np.clip(along, -1.0, 1.0)))
-        tangent = star - along[..., None] * nrm[:, None, :]
-        ref = tangent[:, 0]
-        ref_len = np.linalg.norm(ref, axis=1, keepdims=True)
-        ref = np.where(ref_len > 1e-12, ref / np.maximum(ref_len, 1e-300), _any_perp(nrm))
-        side = np.cross(nrm, ref)
-        azimuth = np.degrees(np.arctan2(np.einsum("nkj,nj->nk", tangent, side),
-                                        np.einsum("nkj,nj->nk", tangent, ref))) % 360.0
-        sort = np.argsort(azimuth, axis=1, kind="stable")
-        azimuth = np.take_along_axis(azimuth, sort, axis=1)
-        elevation = np.take_along_axis(elevation, sort, axis=1)
-        gap = (np.roll(azimuth, -1, axis=1) - azimuth) % 360.0
-        if k == 1:
-            gap = np.zeros_like(gap)
-        feat = np.stack([np.round(gap / angle_step_deg), np.round(elevation / angle_step_deg)],
-                        axis=2).astype(np.int64)  # (nk, k, 2)
-        canon = _canonical_rotation(feat)
-        types += np.unique(canon, axis=0).shape[0]
-    return int(types)
+    joints = np.flatnonzero(valence > 0)
+    k = valence[joints]  # (nj,)
+    top = int(k.max())
+    slot = np.arange(top)
+    valid = slot[None, :] < k[:, None]  # (nj, top)
+    last = (k - 1)[:, None]
+    star = direction[offset[joints][:, None] + np.minimum(slot[None, :], last)]  # (nj, top, 3)
+    nrm = normals[joints]
+    # "no faces" is judged against the coordinates of the nodes of the same valence
+    size = np.zeros(top + 1)
+    np.maximum.at(size, k, np.abs(xyz[joints]).max(axis=1))
+    weak = np.linalg.norm(nrm, axis=1) < 1e-12 * (1.0 + size[k])
+    for kw in np.unique(k[weak]):  # no faces: the normal of the best-fit plane of the star
+        rows = np.flatnonzero(weak & (k == kw))
+        _, _, vh = np.linalg.svd(star[rows, :kw])
+        nrm[rows] = vh[:, -1]
+    nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+    along = np.einsum("nkj,nj->nk", star, nrm)
+    elevation = np.degrees(np.arcsin(np.clip(along, -1.0, 1.0)))
+    tangent = star - along[..., None] * nrm[:, None, :]
+    ref = tangent[:, 0]
+    ref_len = np.linalg.norm(ref, axis=1, keepdims=True)
+    ref = np.where(ref_len > 1e-12, ref / np.maximum(ref_len, 1e-300), _any_perp(nrm))
+    side = np.cross(nrm, ref)
+    azimuth = np.degrees(np.arctan2(np.einsum("nkj,nj->nk", tangent, side),
+                                    np.einsum("nkj,nj->nk", tangent, ref))) % 360.0
+    azimuth[~valid] = np.inf  # padding sorts last
+    row = (np.arange(joints.size) * top)[:, None]
+    sort = np.argsort(azimuth, axis=1, kind="stable") + row  # flat indices
+    azimuth = azimuth.take(sort)
+    elevation = elevation.take(sort)
+    azimuth[~valid] = 0.0  # the padding, now last in every row
+    following = np.where(slot[None, :] + 1 < k[:, None], slot[None, :] + 1, 0) + row
+    gap = (azimuth.take(following) - azimuth) % 360.0  # 0 for k = 1
+    gap[~valid] = 0.0
+    elevation[~valid] = 0.0
+    gap = np.round(gap / angle_step_deg).astype(np.int64)  # >= 0
+    elevation = np.round(elevation / angle_step_deg).astype(np.int64)
+    # each member's (gap, elevation) as one integer ordered as the pairs lexicographically
+    low = int(elevation.min())
+    feat = gap * (int(elevation.max()) - low + 1) + (elevation - low)  # (nj, top)
+    keys = np.ascontiguousarray(np.concatenate([k[:, None], _canonical_rotation(feat, k)],
+                                               axis=1))
+    # distinct rows, compared as byte strings
+    return int(np.unique(keys.view(np.dtype((np.void, keys.itemsize * keys.shape[1])))).size)
 
 
 def _any_perp(nrm: np.ndarray) -> np.ndarray:
@@ -457,13 +487,19 @@ def _any_perp(nrm: np.ndarray) -> np.ndarray:
     return perp / np.linalg.norm(perp, axis=1, keepdims=True)
 
 
-def _canonical_rotation(feat: np.ndarray) -> np.ndarray:
-    """Lexicographically smallest cyclic rotation of each row of ``feat (n, k, f)``, (n, k*f)."""
-    n, k, f = feat.shape
-    rots = np.stack([np.roll(feat, -r, axis=1).reshape(n, k * f) for r in range(k)], axis=1)
-    alive = np.ones((n, k), bool)
+def _canonical_rotation(feat: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """Lexicographically smallest cyclic rotation of the first ``count[i]`` entries of each
+    row of ``feat (n, k)`` int (the rest, padding, stays in place), ``(n, k)``."""
+    n, k = feat.shape
+    slot = np.arange(k)
+    c = count[:, None, None]
+    shifted = (slot[None, None, :] + slot[None, :, None]) % c  # [i, r, j] = (j + r) % count
+    index = np.where(slot[None, None, :] < c, shifted, slot[None, None, :])
+    index += (np.arange(n) * k)[:, None, None]
+    rots = feat.take(index)  # (n, k, k): [i, r] is rotation r
+    alive = slot[None, :] < count[:, None]  # rotations r < count
     big = np.iinfo(np.int64).max
-    for col in range(k * f):
+    for col in range(k):
         vals = np.where(alive, rots[:, :, col], big)
         alive &= vals == vals.min(axis=1, keepdims=True)
     first = np.argmax(alive, axis=1)
@@ -497,14 +533,43 @@ def panel_planarity(grid: Grid) -> float:
 
 
 # ----------------------------------------------------------------------------- fidelity
-def _closest_on_surface(surface: Any, xyz: np.ndarray, uv0: np.ndarray
-                        ) -> tuple[np.ndarray, np.ndarray]:
-    """(uv, distance) of the closest surface points: the better of Newton from a global
-    KD-tree seed and Newton from ``uv0`` (:func:`gridkit.relax.project_to_surface`)."""
-    from gridkit.relax import project_to_surface
+# Closest points come from gridkit.nurbs: Newton warm-started from the grid's own parameters
+# (a node's uv, a member's mean uv, a boundary node's loop parameter), each result checked
+# against a global seed (``verify``: Newton also from the nearest sample of a dense sampling
+# wherever that lies in another basin of the distance; the nearer result is kept).
 
-    uv, _, dist = project_to_surface(surface, xyz, uv0)
-    return uv, dist
+def _verified_max(local: np.ndarray, verify: Callable[[np.ndarray], np.ndarray]) -> float:
+    """Largest verified distance, verifying as few points as the maximum needs.
+
+    ``local (k,)`` are warm-started closest-point distances, upper bounds of the verified
+    ones; ``verify(indices)`` returns the verified distances of those points. Points are
+    verified in decreasing order of ``local`` until the largest verified distance is at
+    least the next bound: the result is the maximum over all points of the verified
+    distance, as if every point had been verified.
+    """
+    order = np.argsort(local)[::-1]
+    best, start, batch = -np.inf, 0, 8
+    while start < order.size:
+        best = max(best, float(np.max(verify(order[start : start + batch]))))
+        start += batch
+        if start >= order.size or best >= local[order[start]]:
+            break
+        batch *= 4
+    return best
+
+
+def _loop_distances(surface: Any, loop: Any, xyz: np.ndarray, t0: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Warm-started ``(t, distance)`` of ``xyz`` on the loop's 3D curve ``S(C(t))``, from
+    the nodes' own loop parameters ``t0`` (a global search where one is not finite)."""
+    t, dist = np.empty(xyz.shape[0]), np.empty(xyz.shape[0])
+    warm = np.isfinite(t0)
+    if warm.any():
+        t[warm], _, dist[warm] = closest_points_on_surface_curve(surface, loop, xyz[warm],
+                                                                 t0[warm])
+    if not warm.all():
+        t[~warm], _, dist[~warm] = closest_points_on_surface_curve(surface, loop, xyz[~warm])
+    return t, dist
 
 
 def deviations(grid: Any, trimmed: Any) -> dict[str, float | int]:
@@ -528,24 +593,26 @@ def deviations(grid: Any, trimmed: Any) -> dict[str, float | int]:
     if xyz.shape[0] == 0:
         return {"surface_deviation_max": 0.0, "midpoint_deviation_max": 0.0,
                 "boundary_deviation_max": 0.0, "outside_nodes": 0}
-    uv_c, dist = _closest_on_surface(surface, xyz, uv)
+    # every node verified: outside_nodes needs each node's closest point
+    uv_c, _, dist = surface.closest_points(xyz, uv, verify=True)
     out["surface_deviation_max"] = float(dist.max())
     if edges.shape[0]:
         mid = 0.5 * (xyz[edges[:, 0]] + xyz[edges[:, 1]])
-        _, mdist = _closest_on_surface(surface, mid, 0.5 * (uv[edges[:, 0]] + uv[edges[:, 1]]))
-        out["midpoint_deviation_max"] = float(mdist.max())
+        uv_m, _, mdist = surface.closest_points(mid, 0.5 * (uv[edges[:, 0]] + uv[edges[:, 1]]))
+        out["midpoint_deviation_max"] = _verified_max(
+            mdist, lambda i: surface.closest_points(mid[i], uv_m[i], verify=True)[2])
     else:
         out["midpoint_deviation_max"] = 0.0
-    from gridkit.relax import project_to_loop
-
     loops_of = np.asarray(grid.node_loops, np.intp)
     bt = np.asarray(grid.boundary_t, float)
     worst = 0.0
-    for index in range(len(trimmed.loops)):
+    for index, loop in enumerate(trimmed.loops):
         nodes = np.flatnonzero(loops_of == index)
         if nodes.size:
-            _, _, bdist = project_to_loop(trimmed, index, xyz[nodes], bt[nodes])
-            worst = max(worst, float(bdist.max()))
+            on = xyz[nodes]
+            t, bdist = _loop_distances(surface, loop, on, bt[nodes])
+            worst = max(worst, _verified_max(bdist, lambda i, loop=loop, on=on, t=t: (
+                closest_points_on_surface_curve(surface, loop, on[i], t[i], verify=True)[2])))
     out["boundary_deviation_max"] = worst
     (u0, u1), (v0, v1) = surface.domain
     tol = 1e-6 * max(u1 - u0, v1 - v0)

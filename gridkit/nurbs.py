@@ -2,11 +2,19 @@
 
 :class:`NurbsCurve` (2D curves in uv or in the flat plane, 3D space curves) and
 :class:`NurbsSurface` are frozen, validated values holding read-only arrays. Every
-evaluation is vectorised over the parameters: knot spans are found with
-``np.searchsorted`` and the non-zero B-spline basis functions and their derivatives
-are computed for all points at once (Piegl & Tiller, *The NURBS Book*, A2.2 with the
-derivative recurrence of eq 2.9, vectorised over points). Rational curves and surfaces are
-evaluated in homogeneous coordinates and divided by the quotient rule (P&T A4.2, A4.4).
+evaluation is vectorised over the parameters. The first evaluation of an object converts
+it once (cached on the object) into one polynomial per knot span (curves) or pair of spans
+(surfaces), in power form in the span's local parameter; an evaluation then locates the
+spans of all points at once (a uniform look-up table), gathers their coefficients with one
+``take`` and runs Horner's scheme with its derivative recurrence over all points (the B-spline
+basis of Piegl & Tiller, *The NURBS Book*, A2.2 with eq 2.9, is used to build the pieces).
+Rational curves and surfaces are evaluated in homogeneous coordinates and divided by the
+quotient rule (P&T eqs 4.8, 4.20).
+
+Closest points (:meth:`NurbsCurve.closest_points`, :meth:`NurbsSurface.closest_points`,
+:func:`closest_points_on_surface_curve` for a trimming loop's 3D curve ``S(C(t))``) use the
+same pieces: a projected, safeguarded Newton iteration vectorised over points, warm-started
+or seeded from a dense sample (KD-tree).
 
 Conventions
 -----------
@@ -43,7 +51,7 @@ from gridkit._validate import (
 )
 from gridkit.errors import DegreeError, KnotVectorError, NurbsError, ShapeError, WeightError
 
-__all__ = ["NurbsCurve", "NurbsSurface"]
+__all__ = ["NurbsCurve", "NurbsSurface", "closest_points_on_surface_curve"]
 
 _HALF_SQRT2 = math.sqrt(0.5)
 _T = TypeVar("_T")
@@ -469,6 +477,7 @@ class _CurvePatches:
             w = np.asarray(curve.weights)[window]
             local = np.concatenate([local * w[..., None], w[..., None]], axis=2)
         coef = np.einsum("iar,irc->aci", rows, local)  # (p + 1, width, spans)
+        self.kinks, self.seam_kink = self._kinks(coef)
         if not self.rational:
             coef[0] += origin.T
         self.width = coef.shape[1]
@@ -479,6 +488,26 @@ class _CurvePatches:
         self.table = np.ascontiguousarray(table)
         self.fact = _factorials(p + 1)
         self.lo, self.hi = float(curve.knots[0]), float(curve.knots[-1])
+
+    def _kinks(self, coef: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Interior breaks where the tangent direction jumps (or vanishes), and whether the
+        end and start tangents differ (a kink at the seam of a closed curve)."""
+        p, dim = self.degree, self.dim
+        powers = np.arange(p + 1, dtype=float)
+        inv_h = self.spans.inv_h
+
+        def tangent(value: np.ndarray, slope: np.ndarray) -> np.ndarray:
+            if self.rational:  # direction of (A' w - w' A) / w^2
+                slope = slope[:dim] * value[dim] - slope[dim] * value[:dim]
+            norm = np.linalg.norm(slope, axis=0)
+            return np.divide(slope, norm, out=np.zeros_like(slope), where=norm > 0)
+
+        start = tangent(coef[0], coef[1] * inv_h if p >= 1 else coef[0] * 0)
+        end = tangent(coef.sum(axis=0), np.einsum("a,aci->ci", powers, coef) * inv_h)
+        cosine = np.einsum("ci,ci->i", end[:, :-1], start[:, 1:])
+        kinks = self.spans.starts[1:][cosine < 1 - 1e-12]
+        seam = bool(np.dot(end[:, -1], start[:, 0]) < 1 - 1e-12)
+        return kinks, seam
 
     def values(self, t: np.ndarray) -> np.ndarray:
         """``(dim, k)`` points at ``t (k,)`` inside the domain."""
@@ -671,12 +700,15 @@ class _SurfacePatches:
 # A "model" is what one closest-point problem needs: ``lo``/``hi`` bounds ``(m,)`` of its
 # parameters (m = 1 for curves, 2 for surfaces), ``periodic`` (closed curves wrap instead
 # of clamping), ``derivatives(x (m, k)) -> [P, ...]`` (what ``step`` needs, P first, each
-# ``(dim, k)``), ``values(x) -> (dim, k)`` and ``step(ders, target, x) -> (step (m, k),
-# newton (k,))`` where ``newton`` marks full Newton steps (positive definite Hessian, no
-# bound active) whose quadratic convergence the minimiser may rely on.
+# ``(dim, k)``), ``values(x) -> (dim, k)`` and ``step(ders, target, x, lo, hi, periodic)
+# -> (step (m, k), newton (k,))`` where ``newton`` marks full Newton steps (positive
+# definite Hessian, no bound active) whose quadratic convergence the minimiser may rely on.
+# A curve model may also have ``pieces``: the parameters of its kinks (joints where the
+# tangent direction jumps, as at the corners of a polyline) with the domain ends, or None;
+# Newton then runs inside one piece at a time (see :func:`_run`).
 
 def _curve_newton_step(ders: list[np.ndarray], target: np.ndarray, x: np.ndarray,
-                       lo: float, hi: float, periodic: bool) -> tuple[np.ndarray, np.ndarray]:
+                       lo: Any, hi: Any, periodic: bool) -> tuple[np.ndarray, np.ndarray]:
     """Projected Newton step for min |P(t) - target|^2 from ``[P, P', P'']`` ``(dim, k)``."""
     r = ders[0] - target
     g = _dot(ders[1], r)
@@ -697,7 +729,7 @@ def _curve_newton_step(ders: list[np.ndarray], target: np.ndarray, x: np.ndarray
 
 
 def _surface_newton_step(d: list[np.ndarray], target: np.ndarray, uv: np.ndarray,
-                         lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                         lo: Any, hi: Any) -> tuple[np.ndarray, np.ndarray]:
     """Projected Newton step for min |S(u, v) - target|^2 from ``[S, Su, Sv, Suu, Suv,
     Svv]`` ``(3, k)``."""
     s, su, sv, suu, suv, svv = d
@@ -746,9 +778,9 @@ class _SurfaceModel:
     def values(self, x: np.ndarray) -> np.ndarray:
         return self.patches.values(x[0], x[1])
 
-    def step(self, ders: list[np.ndarray], target: np.ndarray, x: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray]:
-        return _surface_newton_step(ders, target, x, self.lo, self.hi)
+    def step(self, ders: list[np.ndarray], target: np.ndarray, x: np.ndarray, lo: Any,
+             hi: Any, periodic: bool) -> tuple[np.ndarray, np.ndarray]:
+        return _surface_newton_step(ders, target, x, lo, hi)
 
 
 class _CurveModel:
@@ -756,6 +788,9 @@ class _CurveModel:
         self.patches = patches
         self.lo, self.hi = np.array([patches.lo]), np.array([patches.hi])
         self.periodic = periodic
+        self.pieces = None
+        if patches.kinks.size or (periodic and patches.seam_kink):
+            self.pieces = np.concatenate([[patches.lo], patches.kinks, [patches.hi]])
 
     def derivatives(self, x: np.ndarray) -> list[np.ndarray]:
         return self.patches.derivatives(x[0], 2)
@@ -763,9 +798,9 @@ class _CurveModel:
     def values(self, x: np.ndarray) -> np.ndarray:
         return self.patches.values(x[0])
 
-    def step(self, ders: list[np.ndarray], target: np.ndarray, x: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray]:
-        return _curve_newton_step(ders, target, x, self.lo[0], self.hi[0], self.periodic)
+    def step(self, ders: list[np.ndarray], target: np.ndarray, x: np.ndarray, lo: Any,
+             hi: Any, periodic: bool) -> tuple[np.ndarray, np.ndarray]:
+        return _curve_newton_step(ders, target, x, lo[0], hi[0], periodic)
 
 
 class _SurfaceCurveModel(_CurveModel):
@@ -797,10 +832,10 @@ class _SurfaceCurveModel(_CurveModel):
         return self.surface.values(*self._uv(self.patches.values(x[0])))
 
 
-def _wrap(model: Any, x: np.ndarray) -> np.ndarray:
-    """Parameters ``(m, k)`` clamped into the domain (or wrapped, for a periodic model)."""
-    lo, hi = model.lo, model.hi
-    if model.periodic:
+def _wrap(x: np.ndarray, lo: Any, hi: Any, periodic: bool) -> np.ndarray:
+    """Parameters ``(m, k)`` clamped into ``[lo, hi]`` (rows of scalars or ``(k,)``
+    arrays), or wrapped into ``[lo, hi)`` when ``periodic``."""
+    if periodic:
         return lo[0] + np.mod(x - lo[0], hi[0] - lo[0])
     out = np.empty_like(x)
     for c in range(x.shape[0]):
@@ -810,7 +845,8 @@ def _wrap(model: Any, x: np.ndarray) -> np.ndarray:
 
 
 def _minimise(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
-              strict: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              strict: bool = False, bounds: tuple[np.ndarray, np.ndarray] | None = None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Projected Newton with backtracking, vectorised over points (structure of arrays).
 
     Parameters
@@ -824,6 +860,8 @@ def _minimise(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
         default also accepts increases at the rounding level of the coordinates, so that
         the last steps, which sharpen the parameters once the distance has converged, are
         not refused (at most two such steps in a row).
+    bounds : ((m, k), (m, k)) float, optional
+        Per-point bounds (pieces of a curve) instead of the model's domain; no wrapping.
 
     Each step is evaluated with the derivatives the next step needs, so an iteration costs
     one kernel evaluation; once a full Newton step moves by less than 1e-8 of the domain
@@ -833,7 +871,12 @@ def _minimise(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
     """
     k = x.shape[1]
     extent = (model.hi - model.lo)[:, None]
-    x = _wrap(model, x)
+    if bounds is None:
+        lo, hi, periodic = model.lo, model.hi, model.periodic
+    else:
+        lo, hi = bounds
+        periodic = False
+    x = _wrap(x, lo, hi, periodic)
     ders = model.derivatives(x)
     points = ders[0].copy()
     r = points - target
@@ -843,18 +886,18 @@ def _minimise(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
     else:
         slack = 8 * np.finfo(float).eps * (np.max(np.abs(target), axis=0) + 1.0)
     active = np.arange(k)
-    xa, fa, ta, sa = x, f.copy(), target, slack
+    xa, fa, ta, sa, la, ha = x, f.copy(), target, slack, lo, hi
     stall = np.zeros(k, dtype=np.int8)
     for iteration in range(iterations):
         last = iteration == iterations - 1
-        step, newton = model.step(ders, ta, xa)
+        step, newton = model.step(ders, ta, xa, la, ha, periodic)
         # at most a quarter of the domain per step and coordinate (clipping each coordinate,
         # not scaling the whole step, so a wild step along a degenerate direction, e.g. v at
         # a sphere's pole, does not stall progress along the other)
         step = np.clip(step, -0.25 * extent, 0.25 * extent)
-        trial = _wrap(model, xa + step)
+        trial = _wrap(xa + step, la, ha, periodic)
         moved = np.max(np.abs(step) / extent, axis=0)
-        if model.periodic:
+        if periodic:
             quick = newton & (moved < 1e-8)
         else:
             quick = newton & (moved < 1e-8) & np.all(trial == xa + step, axis=0)
@@ -886,7 +929,9 @@ def _minimise(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
             searched[pending] = True
             alpha = 0.5
             for _ in range(10):
-                t = _wrap(model, xa[:, pending] + alpha * step[:, pending])
+                t = _wrap(xa[:, pending] + alpha * step[:, pending],
+                          la if bounds is None else la[:, pending],
+                          ha if bounds is None else ha[:, pending], periodic)
                 v = model.values(t)
                 rr = v - ta[:, pending]
                 fp = _dot(rr, rr)
@@ -927,13 +972,70 @@ def _minimise(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
         xa, fa, ta = trial[:, keep], ft[keep], ta[:, keep]
         if sa is not None:
             sa = sa[keep]
+        if bounds is not None:
+            la, ha = la[:, keep], ha[:, keep]
     return x, f, points
 
 
-def _seed_indices(nearest: np.ndarray, shape: tuple[int, ...], periodic: bool) -> np.ndarray:
+def _run(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
+         strict: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_minimise`, piece by piece for a curve with kinks.
+
+    Inside a piece the curve is smooth, so Newton converges; it is clamped to the piece,
+    because a step across a kink follows the wrong polynomial (and from a corner, where
+    the one-sided derivative is perpendicular to the way on, Newton would not move at
+    all). A point that ends on a piece's end then tries the neighbouring piece from there
+    (across the seam of a closed curve too), keeping what is nearer, until it stops
+    improving (at most 8 hops).
+    """
+    pieces = getattr(model, "pieces", None)
+    if pieces is None:
+        return _minimise(model, target, x, iterations, strict)
+    count = pieces.size - 1
+    t = _wrap(x, model.lo, model.hi, model.periodic)
+    index = np.clip(np.searchsorted(pieces, t[0], side="right") - 1, 0, count - 1)
+    x, f, points = _minimise(model, target, t, iterations, strict,
+                             (pieces[index][None], pieces[index + 1][None]))
+    # hop direction per point: -1 towards the previous piece, +1 the next, 0 done
+    direction = np.where(x[0] == pieces[index], -1, np.where(x[0] == pieces[index + 1], 1, 0))
+    for _ in range(8):
+        nxt = index + direction
+        if model.periodic:
+            nxt = np.mod(nxt, count)
+        movable = (direction != 0) & (nxt >= 0) & (nxt < count)
+        rows = np.flatnonzero(movable)
+        if rows.size == 0:
+            break
+        j = nxt[rows]
+        start = np.where(direction[rows] < 0, pieces[j + 1], pieces[j])[None]
+        xs, fs, ps = _minimise(model, target[:, rows], start, iterations, strict,
+                               (pieces[j][None], pieces[j + 1][None]))
+        better = fs < f[rows]
+        chosen = rows[better]
+        x[:, chosen], f[chosen], points[:, chosen] = xs[:, better], fs[better], ps[:, better]
+        index[chosen] = j[better]
+        # go on only where the new piece was better and its far end was reached
+        far = np.where(direction[rows] < 0, xs[0] == pieces[j], xs[0] == pieces[j + 1])
+        direction[rows[~(better & far)]] = 0
+    if model.periodic:
+        x = _wrap(x, model.lo, model.hi, True)
+    return x, f, points
+
+
+def _piece_of(model: Any, t: np.ndarray) -> np.ndarray | None:
+    """Index of the piece (between kinks) holding each parameter ``t (k,)``, or None."""
+    pieces = getattr(model, "pieces", None)
+    if pieces is None:
+        return None
+    return np.clip(np.searchsorted(pieces, t, side="right") - 1, 0, pieces.size - 2)
+
+
+def _seed_indices(nearest: np.ndarray, shape: tuple[int, ...], periodic: bool,
+                  piece: np.ndarray | None = None) -> np.ndarray:
     """Which of the ``seeds`` nearest samples ``(k, seeds)`` (flat indices into a sample
     grid of ``shape``) are worth a Newton run: the first always; a further one unless it is
-    a grid neighbour of the first, whose run it would repeat. Returns ``(k, seeds)`` bool."""
+    a grid neighbour of the first, whose run it would repeat (samples in different pieces
+    ``piece (n,)`` of a curve with kinks are no neighbours). Returns ``(k, seeds)`` bool."""
     use = np.ones(nearest.shape, dtype=bool)
     if nearest.shape[1] == 1:
         return use
@@ -946,6 +1048,8 @@ def _seed_indices(nearest: np.ndarray, shape: tuple[int, ...], periodic: bool) -
             near = gap <= 1
         else:
             near &= gap <= 1
+    if piece is not None:
+        near &= piece[nearest] == piece[nearest[:, :1]]
     use[:, 1:] = ~near[:, 1:]
     return use
 
@@ -968,7 +1072,7 @@ def _solve(model: Any, target: np.ndarray, start: np.ndarray | None, samples: An
         block = slice(begin, begin + _CHUNK)
         t = target[:, block]
         if start is not None:
-            xb, fb, pb = _minimise(model, t, start[:, block], iterations, strict)
+            xb, fb, pb = _run(model, t, start[:, block], iterations, strict)
             if verify:
                 xb, fb, pb = _verify(model, t, xb, fb, pb, samples, iterations)
         else:
@@ -1026,12 +1130,12 @@ def _seeded(model: Any, target: np.ndarray, samples: Any, seeds: int, iterations
     seeds = min(seeds, params.shape[1])
     _, nearest = tree.query(target.T, k=seeds)
     nearest = np.asarray(nearest).reshape(k, seeds)
-    x, f, points = _minimise(model, target, params[:, nearest[:, 0]], iterations)
-    use = _seed_indices(nearest, shape, model.periodic)
+    x, f, points = _run(model, target, params[:, nearest[:, 0]], iterations)
+    use = _seed_indices(nearest, shape, model.periodic, _piece_of(model, params[0]))
     rows, cols = np.nonzero(use[:, 1:])
     if rows.size:
-        xs, fs, ps = _minimise(model, target[:, rows], params[:, nearest[rows, cols + 1]],
-                               iterations)
+        xs, fs, ps = _run(model, target[:, rows], params[:, nearest[rows, cols + 1]],
+                          iterations)
         # keep the best per point: the extra runs in order, each replacing a worse one
         for j in range(seeds - 1):
             pick = cols == j
@@ -1056,9 +1160,13 @@ def _verify(model: Any, target: np.ndarray, x: np.ndarray, f: np.ndarray,
     gap = np.abs(seed - x)
     if model.periodic:
         gap = np.minimum(gap, extent - gap)
-    far = np.flatnonzero(np.any(gap > 1.5 * step, axis=0))
+    far = np.any(gap > 1.5 * step, axis=0)
+    piece = _piece_of(model, seed[0])
+    if piece is not None:  # across a kink: another basin however near
+        far |= piece != _piece_of(model, x[0])
+    far = np.flatnonzero(far)
     if far.size:
-        xs, fs, ps = _minimise(model, target[:, far], seed[:, far], iterations)
+        xs, fs, ps = _run(model, target[:, far], seed[:, far], iterations)
         better = fs < f[far]
         chosen = far[better]
         x[:, chosen], f[chosen], points[:, chosen] = xs[:, better], fs[better], ps[:, better]
@@ -2238,3 +2346,127 @@ class NurbsSurface:
             weights = data_array(table["weights"], "weights", (None, None),
                                  "nu rows of nv positive numbers", fail)
         return _built(lambda: cls(du, dv, ku, kv, cps, weights), where)
+
+# ----------------------------------------------------------------------------------------
+# closest points on a curve in a surface's parameter domain, in 3D
+# ----------------------------------------------------------------------------------------
+def _surface_curve_samples(surface: NurbsSurface, curve: NurbsCurve, periodic: bool
+                           ) -> tuple[np.ndarray, tuple[int, ...], Any]:
+    """Dense uniform samples of ``S(C(t))``: ``(t (1, n), (n,), KD-tree)``, cached on the
+    curve per surface (a few surfaces at most)."""
+    cache = curve._cache.setdefault("on_surface", {})
+    entry = cache.get(id(surface))
+    if entry is not None and entry[0] is surface:
+        return entry[1]
+    from scipy.spatial import cKDTree
+
+    patches = surface._patches()
+    # fine enough for the curve's own spans and for the surface spans it may cross
+    count = int(np.clip(max(16 * curve.count,
+                            4 * (patches.spans_u.count + patches.spans_v.count)), 64, 8192))
+    t0, t1 = curve.domain
+    t = np.linspace(t0, t1, count, endpoint=not periodic)
+    uv = curve.evaluate(t)
+    samples = (t[None, :], (count,), cKDTree(surface.evaluate(uv)))
+    if len(cache) >= 4:
+        cache.clear()
+    cache[id(surface)] = (surface, samples)  # holding the surface keeps its id unique
+    return samples
+
+
+def closest_points_on_surface_curve(surface: NurbsSurface, curve: NurbsCurve, xyz: Any,
+                                    t0: Any = None, *, iterations: int = 50, seeds: int = 3,
+                                    verify: bool = False
+                                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closest points on the 3D curve ``S(C(t))`` of a 2D curve in a surface's domain.
+
+    This is the distance to a trimming loop in space: ``C`` is the loop in uv (for example
+    ``TrimmedSurface.loops[i]``), ``S`` the surface. Newton on ``t`` with the chain rule
+    ``(S o C)' = Su u' + Sv v'`` and ``(S o C)'' = Suu u'^2 + 2 Suv u' v' + Svv v'^2 + Su u''
+    + Sv v''``, vectorised over points, safeguarded as :meth:`NurbsSurface.closest_points`.
+    A closed curve (``curve.is_closed()``) is treated as periodic: parameters wrap around
+    its seam instead of being clamped, and are returned in ``[t_start, t_end)``; an open
+    curve's parameters are clamped to its domain. Values of ``C`` outside the surface
+    domain are clamped to it.
+
+    Parameters
+    ----------
+    surface : NurbsSurface
+    curve : NurbsCurve
+        A 2D curve, in ``surface``'s uv.
+    xyz : (k, 3) float
+        Query points, metres.
+    t0 : (k,) float, optional
+        Warm start: Newton from these curve parameters (wrapped or clamped as above), no
+        global search unless ``verify``.
+    iterations : int
+        Maximum Newton iterations.
+    seeds : int
+        Without ``t0``: Newton runs from the nearest of a dense uniform sampling of the
+        space curve (KD-tree, built once per curve and surface) and from those of the
+        ``seeds`` nearest samples that are not neighbours of the nearest; the best is kept.
+    verify : bool
+        With ``t0``: also run from the nearest sample where it is not a neighbour of the
+        warm-started result, keeping the nearer result (one KD-tree query).
+
+    Returns
+    -------
+    t : (k,) float
+        Curve parameters.
+    xyz : (k, 3) float
+        Closest points ``S(C(t))``, metres.
+    distance : (k,) float
+        Distances, metres.
+
+    Raises
+    ------
+    NurbsError
+        When ``surface`` is not a :class:`NurbsSurface` or ``curve`` not a 2D
+        :class:`NurbsCurve`; :class:`ShapeError` for bad ``xyz`` or ``t0``.
+
+    Examples
+    --------
+    The equator of a unit sphere is the curve ``u = 0.5`` of its domain; a point 2 m from
+    the centre in the equatorial plane is 1 m from it:
+
+    >>> import numpy as np
+    >>> from gridkit.nurbs import NurbsCurve, NurbsSurface, closest_points_on_surface_curve
+    >>> sphere = NurbsSurface.sphere((0.0, 0.0, 0.0), 1.0)
+    >>> equator = NurbsCurve.polyline([[0.5, 0.0], [0.5, 1.0]])
+    >>> t, points, distance = closest_points_on_surface_curve(
+    ...     sphere, equator, [[2.0, 0.0, 0.0], [0.0, 0.0, 3.0]])
+    >>> np.round(distance, 9).tolist()
+    [1.0, 3.16227766]
+    >>> np.round(points[0], 12).tolist()
+    [1.0, 0.0, 0.0]
+    """
+    if not isinstance(surface, NurbsSurface):
+        raise NurbsError(f"surface must be a NurbsSurface, got {type(surface).__name__}")
+    if not isinstance(curve, NurbsCurve) or curve.dim != 2:
+        kind = (f"a {curve.dim}D NurbsCurve" if isinstance(curve, NurbsCurve)
+                else type(curve).__name__)
+        raise NurbsError(f"curve must be a 2D NurbsCurve in the surface's uv, got {kind}")
+    target = _points(xyz, 3, "xyz")
+    iterations = _as_count(iterations, "iterations", 1)
+    seeds = _as_count(seeds, "seeds", 1)
+    periodic = curve.is_closed()
+    key = ("on_surface_model", id(surface))
+    model = curve._cache.get(key)
+    if model is None or model.surface is not surface._patches():
+        model = _SurfaceCurveModel(surface._patches(), curve._patches(), periodic)
+        curve._cache[key] = model
+    start = None
+    if t0 is not None:
+        arr = _float_array(t0, "t0")
+        if arr.ndim == 0:
+            arr = arr[None]
+        if arr.shape != (target.shape[0],):
+            raise ShapeError(f"t0 must have shape ({target.shape[0]},) to match xyz, "
+                             f"got {arr.shape}")
+        _check_finite(arr, "t0")
+        start = arr[None, :]
+    x, _, closest = _solve(model, np.ascontiguousarray(target.T), start,
+                           lambda: _surface_curve_samples(surface, curve, periodic),
+                           seeds, iterations, bool(verify))
+    closest = closest.T
+    return x[0], np.ascontiguousarray(closest), np.linalg.norm(closest - target, axis=1)
