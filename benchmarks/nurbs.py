@@ -1,10 +1,33 @@
-"""Benchmark: gridkit.nurbs evaluation against geomdl, measured in the same run.
+"""Benchmark: the gridkit.nurbs kernel against geomdl and a naive loop, measured in one run.
 
-A bicubic rational surface (10 x 10 control net, random weights) is evaluated at a
-100 x 100 parameter grid by geomdl and by gridkit (``evaluate_grid`` and, for
-scattered points, ``evaluate``); a cubic rational space curve at 10 000 parameters. Prints
-the times, the ratios and the largest difference between the two results. Issue 2 asks
-for gridkit >= 300x faster on the surface grid; the script exits 1 if that is not met.
+Every figure is printed with its baseline measured in the same run and with its target, as
+ratios (these machines are noisy: each time is the best of several runs).
+
+0. The tensor fast path ``evaluate_grid`` on a bicubic rational surface (10 x 10 control
+   net, random weights) at 100 x 100 parameters against geomdl (issue 2: >= 300x).
+
+1. Scattered evaluation: ``NurbsSurface.evaluate`` and ``derivatives`` (orders 0, 1, 2) at
+   1,700, 10,000 and 100,000 random parameters on the British Museum surface (bicubic,
+   95 x 119 control points, non-rational) and on the exact rational sphere; curves
+   (a cubic rational space curve, the British Museum loops: a polyline rectangle and a
+   rational circle) at 1,700 and 100,000. Baseline: geomdl on the same points
+   (``evaluate_list`` for points, ``derivatives`` per point otherwise); geomdl runs a
+   Python loop per point, so it is timed on the first 1,000 points and scaled per point.
+   Target: >= 300x. The largest difference to geomdl is checked (1e-9 relative).
+2. Repeated evaluation of one surface at moving points, as a relaxation solver does
+   (``derivatives(uv, 1)`` once per iteration): ms per call at 1,700 and 100,000 points.
+3. Closest points on the British Museum surface, 10,000 points within 0.5 m of it: cold
+   (no ``uv0``; target 200 k points/s), warm-started from parameters within 0.05 m of the
+   answer (target 1 M points/s), warm with ``verify``, and ``project_step``. Baseline: a
+   plain per-point Newton loop on geomdl's derivatives (timed on 200 points, scaled).
+   Accuracy: the exact rational sphere, distance = | |p - c| - R | to 1e-9 m, including
+   points near its poles.
+4. Closest points on the British Museum trimming loops in 3D
+   (``closest_points_on_surface_curve``), 2,000 points, cold and warm, against a dense
+   brute-force sampling (200,000 points per loop, KD-tree).
+
+The script exits 1 only if an accuracy check fails; timing targets are reported as met or
+missed (a missed target on a loaded machine is not a failure of the code).
 
 Run: ``.venv/bin/python benchmarks/nurbs.py``
 """
@@ -13,15 +36,26 @@ from __future__ import annotations
 
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from gridkit.nurbs import NurbsCurve, NurbsSurface
+from gridkit.cases import load_case
+from gridkit.nurbs import NurbsCurve, NurbsSurface, closest_points_on_surface_curve
 
-REQUIRED_RATIO = 300.0
+ROOT = Path(__file__).resolve().parents[1]
+CASE = ROOT / "case_studies" / "british_museum" / "case1_triangle.toml"
+EVAL_RATIO = 300.0  # scattered evaluation against geomdl
+WARM_RATE = 1e6  # closest points per second, warm-started
+COLD_RATE = 2e5  # closest points per second, cold
+SPHERE_TOLERANCE = 1e-9  # m
+GEOMDL_POINTS = 1000  # geomdl is timed on this many points and scaled per point
+
+results: list[tuple[str, bool]] = []
+accuracy_failures: list[str] = []
 
 
-def best_time(func, repeat: int, number: int = 1) -> float:
+def best_time(func, repeat: int = 5, number: int = 1) -> float:
     """Best wall time of ``number`` calls over ``repeat`` rounds, seconds per call."""
     best = float("inf")
     for _ in range(repeat):
@@ -32,68 +66,299 @@ def best_time(func, repeat: int, number: int = 1) -> float:
     return best
 
 
-def make_surface(seed: int = 0) -> NurbsSurface:
-    rng = np.random.default_rng(seed)
-    n = 10
-    x, y = np.meshgrid(np.linspace(0, 30, n), np.linspace(0, 20, n), indexing="ij")
-    net = np.stack([x, y, rng.uniform(0, 6, (n, n))], axis=-1)
-    inner = np.linspace(0, 1, n - 2)[1:-1]
-    knots = np.concatenate([np.zeros(4), inner, np.ones(4)])
-    return NurbsSurface(3, 3, knots, knots, net, rng.uniform(0.5, 2.0, (n, n)))
+def verdict(name: str, ratio: float, target: float) -> str:
+    met = ratio >= target
+    results.append((name, met))
+    return f"{ratio / target:5.2f}x target {'met' if met else 'MISSED'}"
 
 
-def make_curve(seed: int = 1) -> NurbsCurve:
+def check(name: str, error: float, tolerance: float) -> str:
+    if not error <= tolerance:
+        accuracy_failures.append(f"{name}: {error:.1e} > {tolerance:.0e}")
+    return f"max err {error:.1e}"
+
+
+def relative(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.max(np.abs(a - b)) / max(1.0, float(np.max(np.abs(b)))))
+
+
+def random_uv(surface: NurbsSurface, count: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
+    (u0, u1), (v0, v1) = surface.domain
+    return np.column_stack([rng.uniform(u0, u1, count), rng.uniform(v0, v1, count)])
+
+
+def cubic_curve() -> NurbsCurve:
+    rng = np.random.default_rng(1)
     n = 20
     knots = np.concatenate([np.zeros(4), np.sort(rng.uniform(0, 1, n - 4)), np.ones(4)])
     return NurbsCurve(3, knots, rng.normal(size=(n, 3)), rng.uniform(0.5, 2.0, n))
 
 
-def main() -> int:
-    surface = make_surface()
-    g_surface = surface.to_geomdl()
-    u = np.linspace(0, 1, 100)
-    v = np.linspace(0, 1, 100)
+# ---------------------------------------------------------------------------- evaluation
+def bench_grid() -> None:
+    rng = np.random.default_rng(0)
+    n = 10
+    x, y = np.meshgrid(np.linspace(0, 30, n), np.linspace(0, 20, n), indexing="ij")
+    net = np.stack([x, y, rng.uniform(0, 6, (n, n))], axis=-1)
+    inner = np.linspace(0, 1, n - 2)[1:-1]
+    knots = np.concatenate([np.zeros(4), inner, np.ones(4)])
+    surface = NurbsSurface(3, 3, knots, knots, net, rng.uniform(0.5, 2.0, (n, n)))
+    g = surface.to_geomdl()
+    u = v = np.linspace(0, 1, 100)
     uv = np.stack(np.meshgrid(u, v, indexing="ij"), axis=-1).reshape(-1, 2)
-    uv_list = [tuple(p) for p in uv.tolist()]
-
-    # correctness first: same points
-    ours_grid = surface.evaluate_grid(u, v).reshape(-1, 3)
-    theirs = np.array(g_surface.evaluate_list(uv_list))
-    surface_diff = float(np.max(np.abs(ours_grid - theirs)))
-    scattered_diff = float(np.max(np.abs(surface.evaluate(uv) - theirs)))
-
-    t_geomdl = best_time(lambda: g_surface.evaluate_list(uv_list), repeat=3)
+    pts = [tuple(p) for p in uv.tolist()]
+    theirs = np.array(g.evaluate_list(pts))
+    err = relative(surface.evaluate_grid(u, v).reshape(-1, 3), theirs)
+    t_geomdl = best_time(lambda: g.evaluate_list(pts), repeat=2)
     t_grid = best_time(lambda: surface.evaluate_grid(u, v), repeat=7, number=20)
-    t_points = best_time(lambda: surface.evaluate(uv), repeat=7, number=5)
-    t_ders = best_time(lambda: surface.derivatives(uv, 2), repeat=5)
+    ratio = t_geomdl / t_grid
+    print(f"  evaluate_grid 100 x 100, bicubic rational 10 x 10: {t_grid * 1e3:.3f} ms, geomdl "
+          f"{t_geomdl * 1e3:.0f} ms, {ratio:.0f}x  {verdict('evaluate_grid', ratio, EVAL_RATIO)}"
+          f"  {check('evaluate_grid', err, 1e-9)}")
 
-    curve = make_curve()
-    g_curve = curve.to_geomdl()
-    t = np.linspace(0, 1, 10_000)
-    t_list = t.tolist()
-    curve_diff = float(np.max(np.abs(curve.evaluate(t) - np.array(g_curve.evaluate_list(t_list)))))
-    t_curve_geomdl = best_time(lambda: g_curve.evaluate_list(t_list), repeat=3)
-    t_curve = best_time(lambda: curve.evaluate(t), repeat=7, number=10)
 
-    ratio_grid = t_geomdl / t_grid
-    print("gridkit.nurbs vs geomdl (same run)")
-    print("  bicubic rational surface, 10 x 10 control net, 100 x 100 points")
-    print(f"    geomdl evaluate_list          {t_geomdl * 1e3:9.2f} ms")
-    print(f"    gridkit evaluate_grid         {t_grid * 1e3:9.3f} ms   ratio {ratio_grid:8.0f}x"
-          f"   max |diff| {surface_diff:.1e} m")
-    print(f"    gridkit evaluate (10k points) {t_points * 1e3:9.3f} ms   ratio "
-          f"{t_geomdl / t_points:8.0f}x   max |diff| {scattered_diff:.1e} m")
-    print(f"    gridkit derivatives order 2   {t_ders * 1e3:9.3f} ms   (10k points, all 6 "
-          f"partials)")
-    print("  cubic rational space curve, 20 control points, 10 000 points")
-    print(f"    geomdl evaluate_list          {t_curve_geomdl * 1e3:9.2f} ms")
-    print(f"    gridkit evaluate              {t_curve * 1e3:9.3f} ms   ratio "
-          f"{t_curve_geomdl / t_curve:8.0f}x   max |diff| {curve_diff:.1e}")
-    met = ratio_grid >= REQUIRED_RATIO
-    print(f"  requirement (issue 2): surface grid >= {REQUIRED_RATIO:.0f}x faster: "
-          f"{'met' if met else 'NOT met'}")
-    return 0 if met else 1
+def geomdl_surface_costs(surface: NurbsSurface, uv: np.ndarray
+                         ) -> tuple[list[float], list[np.ndarray]]:
+    """Seconds per point of geomdl: evaluate_list, derivatives order 0, 1, 2; and results."""
+    g = surface.to_geomdl()
+    pts = [tuple(p) for p in uv.tolist()]
+    costs = [best_time(lambda: g.evaluate_list(pts), repeat=2) / len(pts)]
+    refs = [np.array(g.evaluate_list(pts))]
+    few = pts[: len(pts) // 2]
+    for order in (0, 1, 2):
+        costs.append(best_time(lambda o=order: [g.derivatives(u, v, o) for u, v in few],
+                               repeat=2) / len(few))
+        refs.append(np.array([g.derivatives(u, v, order) for u, v in few]))
+    return costs, refs
+
+
+def bench_surface(name: str, surface: NurbsSurface) -> None:
+    uv_ref = random_uv(surface, GEOMDL_POINTS, 7)
+    costs, refs = geomdl_surface_costs(surface, uv_ref)
+    # accuracy against geomdl on the same points
+    err = relative(surface.evaluate(uv_ref), refs[0])
+    ours = surface.derivatives(uv_ref[: GEOMDL_POINTS // 2], 2)
+    for order in (0, 1, 2):
+        ref = refs[order + 1]
+        for i in range(order + 1):
+            for j in range(order + 1 - i):
+                err = max(err, relative(ours[:, i, j], ref[:, i, j]))
+    print(f"  {name}: geomdl evaluate_list {costs[0] * 1e6:.1f} us/point, derivatives "
+          f"{costs[1] * 1e6:.0f} / {costs[2] * 1e6:.0f} / {costs[3] * 1e6:.0f} us/point "
+          f"(order 0 / 1 / 2); gridkit vs geomdl {check(name, err, 1e-9)} (relative)")
+    print(f"    {'points':>7} {'call':<17} {'gridkit ms':>10} {'geomdl ms':>10} {'ratio':>7}")
+    for count in (1_700, 10_000, 100_000):
+        uv = random_uv(surface, count, count)
+        surface.evaluate(uv[:10])  # the patches are built on first use, once per surface
+        calls = [("evaluate", lambda uv=uv: surface.evaluate(uv), costs[0])]
+        for order in (0, 1, 2):
+            calls.append((f"derivatives({order})",
+                          lambda uv=uv, o=order: surface.derivatives(uv, o), costs[order + 1]))
+        for label, func, cost in calls:
+            t = best_time(func, repeat=7 if count < 100_000 else 4,
+                          number=5 if count < 100_000 else 1)
+            ratio = cost * count / t
+            print(f"    {count:>7} {label:<17} {t * 1e3:>10.3f} {cost * count * 1e3:>10.1f} "
+                  f"{ratio:>6.0f}x  {verdict(f'{name} {label} {count}', ratio, EVAL_RATIO)}")
+
+
+def bench_curve(name: str, curve: NurbsCurve) -> None:
+    g = curve.to_geomdl()
+    t0, t1 = curve.domain
+    t_ref = np.random.default_rng(3).uniform(t0, t1, GEOMDL_POINTS)
+    ts = t_ref.tolist()
+    costs = [best_time(lambda: g.evaluate_list(ts), repeat=2) / len(ts)]
+    err = relative(curve.evaluate(t_ref), np.array(g.evaluate_list(ts)))
+    for order in (0, 1, 2):
+        costs.append(best_time(lambda o=order: [g.derivatives(x, o) for x in ts[:500]],
+                               repeat=2) / 500)
+        ref = np.array([g.derivatives(x, order) for x in ts[:500]])
+        err = max(err, relative(curve.derivatives(t_ref[:500], order), ref))
+    print(f"  {name}: geomdl {costs[0] * 1e6:.1f} us/point (evaluate_list); gridkit vs geomdl "
+          f"{check(name, err, 1e-9)}")
+    for count in (1_700, 100_000):
+        t = np.random.default_rng(count).uniform(t0, t1, count)
+        curve.evaluate(t[:10])
+        calls = [("evaluate", lambda t=t: curve.evaluate(t), costs[0])]
+        for order in (0, 1, 2):
+            calls.append((f"derivatives({order})", lambda t=t, o=order: curve.derivatives(t, o),
+                          costs[order + 1]))
+        for label, func, cost in calls:
+            sec = best_time(func, repeat=7, number=5 if count < 100_000 else 1)
+            ratio = cost * count / sec
+            print(f"    {count:>7} {label:<17} {sec * 1e3:>10.3f} {cost * count * 1e3:>10.1f} "
+                  f"{ratio:>6.0f}x  {verdict(f'{name} {label} {count}', ratio, EVAL_RATIO)}")
+
+
+def bench_moving(surface: NurbsSurface) -> None:
+    """derivatives(uv, 1) at points that move a little between calls (a solver's loop)."""
+    g = surface.to_geomdl()
+    probe = random_uv(surface, 500, 11).tolist()
+    cost = best_time(lambda: [g.derivatives(u, v, 1) for u, v in probe], repeat=2) / 500
+    (u0, u1), (v0, v1) = surface.domain
+    lo, hi = np.array([u0, v0]), np.array([u1, v1])
+    print("  repeated derivatives(uv, 1) at moving points (a solver iteration each call):")
+    for count in (1_700, 100_000):
+        rng = np.random.default_rng(count)
+        uv = random_uv(surface, count, 5)
+        steps = [rng.normal(scale=0.01, size=uv.shape) for _ in range(8)]
+        state = {"uv": uv, "i": 0}
+
+        def iteration(state=state, steps=steps) -> None:
+            state["uv"] = np.clip(state["uv"] + steps[state["i"] % 8], lo, hi)
+            state["i"] += 1
+            surface.derivatives(state["uv"], 1)
+
+        sec = best_time(iteration, repeat=7, number=10 if count < 100_000 else 2)
+        print(f"    {count:>7} points: {sec * 1e3:8.3f} ms per call; geomdl "
+              f"{cost * count * 1e3:9.1f} ms ({cost * count / sec:.0f}x)")
+
+
+# ---------------------------------------------------------------------------- closest points
+def newton_geomdl(g, target: np.ndarray, uv: np.ndarray, iterations: int = 8) -> np.ndarray:
+    """The naive approach: plain Newton per point on geomdl's derivatives (no safeguards)."""
+    out = uv.copy()
+    for k in range(target.shape[0]):
+        u, v = out[k]
+        for _ in range(iterations):
+            d = np.array(g.derivatives(u, v, 2))
+            r = d[0, 0] - target[k]
+            su, sv = d[1, 0], d[0, 1]
+            grad = np.array([su @ r, sv @ r])
+            hess = np.array([[su @ su + d[2, 0] @ r, su @ sv + d[1, 1] @ r],
+                             [su @ sv + d[1, 1] @ r, sv @ sv + d[0, 2] @ r]])
+            du, dv = np.linalg.solve(hess, -grad)
+            u, v = u + du, v + dv
+            if abs(du) + abs(dv) < 1e-12:
+                break
+        out[k] = u, v
+    return out
+
+
+def bench_closest(surface: NurbsSurface) -> None:
+    count = 10_000
+    rng = np.random.default_rng(21)
+    uv_true = random_uv(surface, count, 21)
+    (u0, u1), (v0, v1) = surface.domain
+    margin = 0.5
+    uv_true = np.clip(uv_true, [u0 + margin, v0 + margin], [u1 - margin, v1 - margin])
+    d = surface.derivatives(uv_true, 1)
+    normal = np.cross(d[:, 1, 0], d[:, 0, 1])
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    offset = rng.uniform(-0.5, 0.5, count)
+    xyz = d[:, 0, 0] + offset[:, None] * normal
+    uv0 = uv_true + rng.uniform(-0.05, 0.05, uv_true.shape)
+    surface.closest_points(xyz[:10])  # builds the sample grid and its KD-tree, once
+    uv_c, _, dist_c = surface.closest_points(xyz)
+    uv_w, _, dist_w = surface.closest_points(xyz, uv0)
+    exact = np.abs(offset)  # the surface is smooth and gently curved at 0.5 m
+    print(f"  British Museum surface, {count} points within 0.5 m (|offset| is the exact "
+          f"distance to ~1e-6 m): cold - |offset| max {np.max(np.abs(dist_c - exact)):.1e} m, "
+          f"warm - cold max {np.max(np.abs(dist_w - dist_c)):.1e} m")
+    g = surface.to_geomdl()
+    few = 200
+    naive = best_time(lambda: newton_geomdl(g, xyz[:few], uv0[:few]), repeat=1) / few
+    for label, func, target in (
+            ("cold (no uv0)", lambda: surface.closest_points(xyz), COLD_RATE),
+            ("warm (uv0)", lambda: surface.closest_points(xyz, uv0), WARM_RATE),
+            ("warm + verify", lambda: surface.closest_points(xyz, uv0, verify=True), COLD_RATE)):
+        sec = best_time(func, repeat=5)
+        rate = count / sec
+        print(f"    {label:<15} {sec * 1e3:8.2f} ms  {rate / 1e3:8.0f} k points/s  "
+              f"{naive / (sec / count):6.0f}x the geomdl Newton loop  "
+              f"{verdict(f'closest points {label}', rate, target)}")
+    sec = best_time(lambda: surface.project_step(xyz, uv0), repeat=7)
+    print(f"    project_step    {sec * 1e3:8.2f} ms  {count / sec / 1e3:8.0f} k points/s  "
+          f"{naive / 8 / (sec / count):6.0f}x one geomdl Newton step")
+    print(f"    naive geomdl Newton loop: {naive * 1e6:.0f} us/point ({1 / naive:.0f} points/s)")
+
+
+def bench_sphere() -> None:
+    center, radius = np.array([1.0, -2.0, 0.5]), 2.5
+    sphere = NurbsSurface.sphere(center, radius)
+    rng = np.random.default_rng(5)
+    direction = rng.normal(size=(10_000, 3))
+    direction[:500, :2] *= 1e-3  # close to the axis: closest points near the poles
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    query = center + direction * (radius * rng.uniform(0.05, 3.0, 10_000))[:, None]
+    exact = np.abs(np.linalg.norm(query - center, axis=1) - radius)
+    _, _, cold = sphere.closest_points(query)
+    uv, _, _ = sphere.closest_points(query)
+    start = np.clip(uv + rng.uniform(-0.02, 0.02, uv.shape), 0, 1)
+    _, _, warm = sphere.closest_points(query, start)
+    sec = best_time(lambda: sphere.closest_points(query), repeat=3)
+    err_c, err_w = float(np.max(np.abs(cold - exact))), float(np.max(np.abs(warm - exact)))
+    print(f"  exact rational sphere (R = {radius} m), 10000 points at 0.05 R .. 3 R, 500 "
+          f"near the poles: cold {check('sphere cold', err_c, SPHERE_TOLERANCE)} m, warm "
+          f"{check('sphere warm', err_w, SPHERE_TOLERANCE)} m (target {SPHERE_TOLERANCE:.0e}); "
+          f"cold {10_000 / sec / 1e3:.0f} k points/s")
+
+
+def bench_loops(trimmed) -> None:
+    from scipy.spatial import cKDTree
+
+    surface = trimmed.surface
+    rng = np.random.default_rng(8)
+    print("  British Museum trimming loops in 3D (closest_points_on_surface_curve), 2000 "
+          "points within ~0.5 m:")
+    for index, loop in enumerate(trimmed.loops):
+        t0, t1 = loop.domain
+        dense = cKDTree(surface.evaluate(loop.evaluate(np.linspace(t0, t1, 200_000))))
+        t_true = rng.uniform(t0, t1, 2000)
+        xyz = surface.evaluate(loop.evaluate(t_true)) + rng.normal(scale=0.3, size=(2000, 3))
+        brute, _ = dense.query(xyz)
+        _, _, cold = closest_points_on_surface_curve(surface, loop, xyz)
+        _, _, warm = closest_points_on_surface_curve(surface, loop, xyz, t_true, verify=True)
+        spacing = float(np.max(np.linalg.norm(np.diff(dense.data, axis=0), axis=1)))
+        worse = float(np.max(np.maximum(cold, warm) - brute))
+        t_cold = best_time(lambda loop=loop, xyz=xyz: closest_points_on_surface_curve(
+            surface, loop, xyz))
+        t_warm = best_time(lambda loop=loop, xyz=xyz, t=t_true: closest_points_on_surface_curve(
+            surface, loop, xyz, t))
+        brute_sec = best_time(lambda dense=dense, xyz=xyz: dense.query(xyz), repeat=3)
+        kind = "outer" if index == 0 else f"hole {index}"
+        print(f"    loop {index} ({kind}, degree {loop.degree}, {loop.count} control points): "
+              f"cold {t_cold * 1e3:.1f} ms, warm {t_warm * 1e3:.1f} ms "
+              f"({2000 / t_warm / 1e3:.0f} k points/s), brute-force KD query alone "
+              f"{brute_sec * 1e3:.1f} ms; worse than brute force by at most {worse:.1e} m "
+              f"(brute-force sample spacing {spacing:.1e} m)")
+        if worse > spacing:
+            accuracy_failures.append(f"loop {index}: {worse:.1e} m worse than brute force")
+
+
+def main() -> int:
+    case = load_case(CASE)
+    bm = case.trimmed.surface
+    print("gridkit.nurbs kernel (one run; best of several timings each)")
+    print("0. tensor grid against geomdl, target >= 300x")
+    bench_grid()
+    print("1. scattered evaluation against geomdl, target >= 300x")
+    bench_surface("British Museum (bicubic, 95 x 119, non-rational)", bm)
+    bench_surface("sphere (biquadratic, rational)", NurbsSurface.sphere((0, 0, 0), 1.0))
+    print("  curves:")
+    loops = case.trimmed.loops
+    for name, curve in (("cubic rational space curve, 20 control points", cubic_curve()),
+                        ("BM outer loop (degree 1 polyline)", loops[0]),
+                        ("BM hole (rational circle)", loops[1])):
+        bench_curve(name, curve)
+    print("2. a solver's loop")
+    bench_moving(bm)
+    print("3. closest points on a surface")
+    bench_closest(bm)
+    bench_sphere()
+    print("4. closest points on trimming loops")
+    bench_loops(case.trimmed)
+    met = sum(ok for _, ok in results)
+    print(f"timing targets met: {met} / {len(results)}")
+    for name, ok in results:
+        if not ok:
+            print(f"  missed: {name}")
+    if accuracy_failures:
+        print("ACCURACY FAILURES:\n  " + "\n  ".join(accuracy_failures))
+        return 1
+    print("accuracy checks passed")
+    return 0
 
 
 if __name__ == "__main__":

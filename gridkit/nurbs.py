@@ -609,6 +609,14 @@ class _SurfacePatches:
         sides = (points[0], points[-1], points[:, 0], points[:, -1])
         self.collapsed = tuple(bool(np.all(np.abs(side - side[0]) <= 1e-12 * size))
                                for side in sides)  # u = lo, u = hi, v = lo, v = hi
+        # closed directions (a sphere's or cylinder's v): opposite sides coincide, so that
+        # the closest-point search wraps that parameter across the seam
+        weights = (np.ones(points.shape[:2]) if surface.weights is None
+                   else np.asarray(surface.weights))
+        self.closed = tuple(
+            bool(np.all(np.abs(a - b) <= 1e-12 * size) and np.allclose(wa, wb, rtol=1e-12))
+            for a, b, wa, wb in ((points[0], points[-1], weights[0], weights[-1]),
+                                 (points[:, 0], points[:, -1], weights[:, 0], weights[:, -1])))
 
     def _gather(self, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
         iu, s = self.spans_u.locate(u)
@@ -698,8 +706,9 @@ class _SurfacePatches:
 # closest points: projected, safeguarded Newton iteration, structure of arrays
 # ----------------------------------------------------------------------------------------
 # A "model" is what one closest-point problem needs: ``lo``/``hi`` bounds ``(m,)`` of its
-# parameters (m = 1 for curves, 2 for surfaces), ``periodic`` (closed curves wrap instead
-# of clamping), ``derivatives(x (m, k)) -> [P, ...]`` (what ``step`` needs, P first, each
+# parameters (m = 1 for curves, 2 for surfaces), ``periodic`` (a bool per parameter: those
+# of closed curves, and of the closed directions of surfaces, wrap instead of clamping),
+# ``derivatives(x (m, k)) -> [P, ...]`` (what ``step`` needs, P first, each
 # ``(dim, k)``), ``values(x) -> (dim, k)`` and ``step(ders, target, x, lo, hi, periodic)
 # -> (step (m, k), newton (k,))`` where ``newton`` marks full Newton steps (positive
 # definite Hessian, no bound active) whose quadratic convergence the minimiser may rely on.
@@ -724,12 +733,14 @@ def _curve_newton_step(ders: list[np.ndarray], target: np.ndarray, x: np.ndarray
         t = x[0]
         fixed = ((t <= lo) & (g > 0)) | ((t >= hi) & (g < 0))
         step[fixed] = 0.0
+        newton &= ~fixed
     good = np.isfinite(step)
     return np.where(good, step, 0.0)[None], newton & good
 
 
 def _surface_newton_step(d: list[np.ndarray], target: np.ndarray, uv: np.ndarray,
-                         lo: Any, hi: Any) -> tuple[np.ndarray, np.ndarray]:
+                         lo: Any, hi: Any, periodic: tuple[bool, ...] = (False, False)
+                         ) -> tuple[np.ndarray, np.ndarray]:
     """Projected Newton step for min |S(u, v) - target|^2 from ``[S, Su, Sv, Suu, Suv,
     Svv]`` ``(3, k)``."""
     s, su, sv, suu, suv, svv = d
@@ -746,9 +757,11 @@ def _surface_newton_step(d: list[np.ndarray], target: np.ndarray, uv: np.ndarray
         b = np.where(definite, b, gb)
         c = np.where(definite, c, gc + damping)
     # active set: a coordinate on a bound whose descent direction points outwards stays
+    # (periodic coordinates have no bounds)
     u, v = uv[0], uv[1]
-    fix_u = ((u <= lo[0]) & (g0 > 0)) | ((u >= hi[0]) & (g0 < 0))
-    fix_v = ((v <= lo[1]) & (g1 > 0)) | ((v >= hi[1]) & (g1 < 0))
+    no = np.zeros(u.shape[0], dtype=bool)
+    fix_u = no if periodic[0] else ((u <= lo[0]) & (g0 > 0)) | ((u >= hi[0]) & (g0 < 0))
+    fix_v = no if periodic[1] else ((v <= lo[1]) & (g1 > 0)) | ((v >= hi[1]) & (g1 < 0))
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         det = a * c - b * b
         step = np.empty((2, u.shape[0]))
@@ -768,7 +781,7 @@ class _SurfaceModel:
     def __init__(self, patches: _SurfacePatches) -> None:
         self.patches = patches
         self.lo, self.hi = patches.lo, patches.hi
-        self.periodic = False
+        self.periodic = patches.closed
         self.collapsed = patches.collapsed
 
     def derivatives(self, x: np.ndarray) -> list[np.ndarray]:
@@ -779,15 +792,15 @@ class _SurfaceModel:
         return self.patches.values(x[0], x[1])
 
     def step(self, ders: list[np.ndarray], target: np.ndarray, x: np.ndarray, lo: Any,
-             hi: Any, periodic: bool) -> tuple[np.ndarray, np.ndarray]:
-        return _surface_newton_step(ders, target, x, lo, hi)
+             hi: Any, periodic: tuple[bool, ...]) -> tuple[np.ndarray, np.ndarray]:
+        return _surface_newton_step(ders, target, x, lo, hi, periodic)
 
 
 class _CurveModel:
     def __init__(self, patches: _CurvePatches, periodic: bool = False) -> None:
         self.patches = patches
         self.lo, self.hi = np.array([patches.lo]), np.array([patches.hi])
-        self.periodic = periodic
+        self.periodic = (bool(periodic),)
         self.pieces = None
         if patches.kinks.size or (periodic and patches.seam_kink):
             self.pieces = np.concatenate([[patches.lo], patches.kinks, [patches.hi]])
@@ -799,8 +812,8 @@ class _CurveModel:
         return self.patches.values(x[0])
 
     def step(self, ders: list[np.ndarray], target: np.ndarray, x: np.ndarray, lo: Any,
-             hi: Any, periodic: bool) -> tuple[np.ndarray, np.ndarray]:
-        return _curve_newton_step(ders, target, x, lo[0], hi[0], periodic)
+             hi: Any, periodic: tuple[bool, ...]) -> tuple[np.ndarray, np.ndarray]:
+        return _curve_newton_step(ders, target, x, lo[0], hi[0], periodic[0])
 
 
 class _SurfaceCurveModel(_CurveModel):
@@ -832,15 +845,17 @@ class _SurfaceCurveModel(_CurveModel):
         return self.surface.values(*self._uv(self.patches.values(x[0])))
 
 
-def _wrap(x: np.ndarray, lo: Any, hi: Any, periodic: bool) -> np.ndarray:
+def _wrap(x: np.ndarray, lo: Any, hi: Any, periodic: tuple[bool, ...]) -> np.ndarray:
     """Parameters ``(m, k)`` clamped into ``[lo, hi]`` (rows of scalars or ``(k,)``
-    arrays), or wrapped into ``[lo, hi)`` when ``periodic``."""
-    if periodic:
-        return lo[0] + np.mod(x - lo[0], hi[0] - lo[0])
+    arrays), or wrapped into ``[lo, hi)`` along the ``periodic`` rows."""
     out = np.empty_like(x)
     for c in range(x.shape[0]):
-        np.maximum(x[c], lo[c], out=out[c])
-        np.minimum(out[c], hi[c], out=out[c])
+        if periodic[c]:
+            np.mod(x[c] - lo[c], hi[c] - lo[c], out=out[c])
+            out[c] += lo[c]
+        else:
+            np.maximum(x[c], lo[c], out=out[c])
+            np.minimum(out[c], hi[c], out=out[c])
     return out
 
 
@@ -875,7 +890,7 @@ def _minimise(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
         lo, hi, periodic = model.lo, model.hi, model.periodic
     else:
         lo, hi = bounds
-        periodic = False
+        periodic = (False,) * x.shape[0]
     x = _wrap(x, lo, hi, periodic)
     ders = model.derivatives(x)
     points = ders[0].copy()
@@ -897,10 +912,10 @@ def _minimise(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
         step = np.clip(step, -0.25 * extent, 0.25 * extent)
         trial = _wrap(xa + step, la, ha, periodic)
         moved = np.max(np.abs(step) / extent, axis=0)
-        if periodic:
-            quick = newton & (moved < 1e-8)
-        else:
-            quick = newton & (moved < 1e-8) & np.all(trial == xa + step, axis=0)
+        quick = newton & (moved < 1e-8)
+        for c in range(xa.shape[0]):  # not stopped by a bound
+            if not periodic[c]:
+                quick &= trial[c] == xa[c] + step[c]
         # points that continue need the derivatives at the trial; the others its value
         full = np.zeros(xa.shape[1], dtype=bool) if last else ~quick
         values = np.empty_like(ta)
@@ -993,6 +1008,7 @@ def _run(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
         return _minimise(model, target, x, iterations, strict)
     count = pieces.size - 1
     t = _wrap(x, model.lo, model.hi, model.periodic)
+    periodic = model.periodic[0]
     index = np.clip(np.searchsorted(pieces, t[0], side="right") - 1, 0, count - 1)
     x, f, points = _minimise(model, target, t, iterations, strict,
                              (pieces[index][None], pieces[index + 1][None]))
@@ -1000,7 +1016,7 @@ def _run(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
     direction = np.where(x[0] == pieces[index], -1, np.where(x[0] == pieces[index + 1], 1, 0))
     for _ in range(8):
         nxt = index + direction
-        if model.periodic:
+        if periodic:
             nxt = np.mod(nxt, count)
         movable = (direction != 0) & (nxt >= 0) & (nxt < count)
         rows = np.flatnonzero(movable)
@@ -1017,8 +1033,8 @@ def _run(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
         # go on only where the new piece was better and its far end was reached
         far = np.where(direction[rows] < 0, xs[0] == pieces[j], xs[0] == pieces[j + 1])
         direction[rows[~(better & far)]] = 0
-    if model.periodic:
-        x = _wrap(x, model.lo, model.hi, True)
+    if periodic:
+        x = _wrap(x, model.lo, model.hi, model.periodic)
     return x, f, points
 
 
@@ -1030,7 +1046,7 @@ def _piece_of(model: Any, t: np.ndarray) -> np.ndarray | None:
     return np.clip(np.searchsorted(pieces, t, side="right") - 1, 0, pieces.size - 2)
 
 
-def _seed_indices(nearest: np.ndarray, shape: tuple[int, ...], periodic: bool,
+def _seed_indices(nearest: np.ndarray, shape: tuple[int, ...], periodic: tuple[bool, ...],
                   piece: np.ndarray | None = None) -> np.ndarray:
     """Which of the ``seeds`` nearest samples ``(k, seeds)`` (flat indices into a sample
     grid of ``shape``) are worth a Newton run: the first always; a further one unless it is
@@ -1042,8 +1058,8 @@ def _seed_indices(nearest: np.ndarray, shape: tuple[int, ...], periodic: bool,
     grid = np.unravel_index(nearest, shape)
     for axis, size in enumerate(shape):
         gap = np.abs(grid[axis] - grid[axis][:, :1])
-        if periodic:
-            gap = np.minimum(gap, size - gap)
+        if periodic[axis]:  # the samples include both ends of a periodic parameter
+            gap = np.minimum(gap, size - 1 - gap) if size > 1 else gap
         if axis == 0:
             near = gap <= 1
         else:
@@ -1086,18 +1102,21 @@ def _solve(model: Any, target: np.ndarray, start: np.ndarray | None, samples: An
 def _off_collapsed_sides(model: Any, target: np.ndarray, x: np.ndarray, f: np.ndarray,
                          points: np.ndarray, iterations: int
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Retry points that ended on a collapsed side of a surface (a pole).
+    """Retry points that ended on or near a collapsed side of a surface (a pole).
 
-    There every value of the other parameter gives the same point, its derivative is zero
-    and Newton cannot turn towards the query's side of the pole. Newton is restarted just
-    off the side at 8 evenly spaced values of the other parameter; the best result is kept.
+    On the side every value of the other parameter gives the same point, its derivative is
+    zero and Newton cannot turn towards the query's side of the pole; near it the
+    parametrisation is polar, and Newton's quadratic model so poor in the angle that it may
+    stop short. Newton is restarted just off the side (1e-3 of the domain) at 8 evenly spaced
+    values of the other parameter, for points within 1e-2 of the domain of the side; the
+    best result is kept.
     """
     lo, hi = model.lo, model.hi
     extent = hi - lo
     stuck = np.zeros(x.shape[1], dtype=bool)
     for side, (axis, bound) in enumerate(((0, lo[0]), (0, hi[0]), (1, lo[1]), (1, hi[1]))):
         if model.collapsed[side]:
-            stuck |= x[axis] == bound
+            stuck |= np.abs(x[axis] - bound) <= 1e-2 * extent[axis]
     rows = np.flatnonzero(stuck)
     if rows.size == 0:
         return x, f, points
@@ -1107,7 +1126,7 @@ def _off_collapsed_sides(model: Any, target: np.ndarray, x: np.ndarray, f: np.nd
     for side, (axis, bound) in enumerate(((0, lo[0]), (0, hi[0]), (1, lo[1]), (1, hi[1]))):
         if not model.collapsed[side]:
             continue
-        on = np.repeat(x[axis, rows] == bound, count)
+        on = np.repeat(np.abs(x[axis, rows] - bound) <= 1e-2 * extent[axis], count)
         other = 1 - axis
         inward = 1e-3 * extent[axis] * (1.0 if side % 2 == 0 else -1.0)
         starts[axis, on] = bound + inward
@@ -1121,6 +1140,52 @@ def _off_collapsed_sides(model: Any, target: np.ndarray, x: np.ndarray, f: np.nd
     x[:, chosen], f[chosen], points[:, chosen] = (xs[:, pick[better]], fs[pick[better]],
                                                   ps[:, pick[better]])
     return x, f, points
+
+
+def _keep_nearer(x: np.ndarray, f: np.ndarray, points: np.ndarray, rows: np.ndarray,
+                 result: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+    """Replace the results of ``rows`` by ``result`` (for those rows) where it is nearer."""
+    xs, fs, ps = result
+    better = fs < f[rows]
+    chosen = rows[better]
+    x[:, chosen], f[chosen], points[:, chosen] = xs[:, better], fs[better], ps[:, better]
+
+
+def _sample_step(model: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """The step of a uniform sample grid of ``shape`` along each parameter, ``(m, 1)``."""
+    extent = (model.hi - model.lo)[:, None]
+    return extent / np.array([max(n - 1, 1) for n in shape], dtype=float)[:, None]
+
+
+def _both_sides_of_kinks(model: Any, target: np.ndarray, x: np.ndarray, f: np.ndarray,
+                         points: np.ndarray, seed: np.ndarray, step: float, iterations: int
+                         ) -> None:
+    """Where a seed ``(k,)`` lies within 1.5 sample steps of a kink of a curve, also run
+    Newton from the kink into each of its two pieces (the sample cannot tell which side's
+    basin holds the closest point); in place."""
+    pieces = getattr(model, "pieces", None)
+    if pieces is None:
+        return
+    periodic = model.periodic[0]
+    kinks = pieces if periodic else pieces[1:-1]  # the seam of a closed curve is one
+    if kinks.size == 0:
+        return
+    near = np.abs(kinks[None, :] - seed[:, None])  # (k, kinks); kinks are few
+    nearest = np.argmin(near, axis=1)
+    rows = np.flatnonzero(near[np.arange(seed.size), nearest] <= 1.5 * step)
+    if rows.size == 0:
+        return
+    kink = kinks[nearest[rows]]
+    lo, hi = model.lo[0], model.hi[0]
+    tiny = 1e-12 * (hi - lo)
+    before = np.where(kink <= lo, hi - tiny, kink - tiny)  # the seam: the end of the last
+    after = np.where(kink >= hi, lo, kink)
+    for start in (before, after):
+        ok = (start >= lo) & (start <= hi)
+        sub = rows[ok]
+        if sub.size:
+            _keep_nearer(x, f, points, sub, _run(model, target[:, sub], start[ok][None],
+                                                 iterations))
 
 
 def _seeded(model: Any, target: np.ndarray, samples: Any, seeds: int, iterations: int
@@ -1144,6 +1209,8 @@ def _seeded(model: Any, target: np.ndarray, samples: Any, seeds: int, iterations
             x[:, chosen] = xs[:, pick][:, better]
             f[chosen] = fs[pick][better]
             points[:, chosen] = ps[:, pick][:, better]
+    _both_sides_of_kinks(model, target, x, f, points, params[0, nearest[:, 0]],
+                         float(_sample_step(model, shape)[0, 0]), iterations)
     return x, f, points
 
 
@@ -1154,22 +1221,20 @@ def _verify(model: Any, target: np.ndarray, x: np.ndarray, f: np.ndarray,
     _, nearest = tree.query(target.T)
     nearest = np.asarray(nearest).reshape(-1)
     seed = params[:, nearest]
-    # the sample grid step along each axis, in parameter units (grids are uniform)
     extent = (model.hi - model.lo)[:, None]
-    step = extent / np.array([max(n - 1, 1) for n in shape], dtype=float)[:, None]
+    step = _sample_step(model, shape)
     gap = np.abs(seed - x)
-    if model.periodic:
-        gap = np.minimum(gap, extent - gap)
+    for c in range(gap.shape[0]):
+        if model.periodic[c]:
+            gap[c] = np.minimum(gap[c], extent[c] - gap[c])
     far = np.any(gap > 1.5 * step, axis=0)
     piece = _piece_of(model, seed[0])
     if piece is not None:  # across a kink: another basin however near
         far |= piece != _piece_of(model, x[0])
     far = np.flatnonzero(far)
     if far.size:
-        xs, fs, ps = _run(model, target[:, far], seed[:, far], iterations)
-        better = fs < f[far]
-        chosen = far[better]
-        x[:, chosen], f[chosen], points[:, chosen] = xs[:, better], fs[better], ps[:, better]
+        _keep_nearer(x, f, points, far, _run(model, target[:, far], seed[:, far], iterations))
+    _both_sides_of_kinks(model, target, x, f, points, seed[0], float(step[0, 0]), iterations)
     return x, f, points
 
 
@@ -2365,7 +2430,7 @@ def _surface_curve_samples(surface: NurbsSurface, curve: NurbsCurve, periodic: b
     count = int(np.clip(max(16 * curve.count,
                             4 * (patches.spans_u.count + patches.spans_v.count)), 64, 8192))
     t0, t1 = curve.domain
-    t = np.linspace(t0, t1, count, endpoint=not periodic)
+    t = np.linspace(t0, t1, count)  # both ends, also of a closed curve (one point twice)
     uv = curve.evaluate(t)
     samples = (t[None, :], (count,), cKDTree(surface.evaluate(uv)))
     if len(cache) >= 4:
