@@ -319,6 +319,9 @@ def _uniform_clamped_knots(degree: int, count: int, start: float, end: float) ->
 _CHUNK = 8192
 """Points per block in the kernels: the gathered coefficients of a block stay in cache."""
 
+_SOLVE_CHUNK = 32768
+"""Points per block of the closest-point iteration (larger: its per-call overhead weighs)."""
+
 
 def _factorials(n: int) -> np.ndarray:
     return np.array([math.factorial(a) for a in range(n)], dtype=float)
@@ -784,6 +787,13 @@ class _SurfaceModel:
         self.periodic = patches.closed
         self.collapsed = patches.collapsed
 
+    def cells(self, x: np.ndarray) -> np.ndarray:
+        """The patch of each parameter pair ``(2, k)``, ``(k,)`` (the table column)."""
+        patches = self.patches
+        iu, _ = patches.spans_u.locate(np.minimum(np.maximum(x[0], self.lo[0]), self.hi[0]))
+        iv, _ = patches.spans_v.locate(np.minimum(np.maximum(x[1], self.lo[1]), self.hi[1]))
+        return iu * patches.nsv + iv
+
     def derivatives(self, x: np.ndarray) -> list[np.ndarray]:
         d = self.patches.derivatives(x[0], x[1], 2)
         return [d[(0, 0)], d[(1, 0)], d[(0, 1)], d[(2, 0)], d[(1, 1)], d[(0, 2)]]
@@ -804,6 +814,11 @@ class _CurveModel:
         self.pieces = None
         if patches.kinks.size or (periodic and patches.seam_kink):
             self.pieces = np.concatenate([[patches.lo], patches.kinks, [patches.hi]])
+
+    def cells(self, x: np.ndarray) -> np.ndarray:
+        """The knot span of each parameter ``(1, k)``, ``(k,)`` (the table column)."""
+        return self.patches.spans.locate(np.minimum(np.maximum(x[0], self.lo[0]),
+                                                    self.hi[0]))[0]
 
     def derivatives(self, x: np.ndarray) -> list[np.ndarray]:
         return self.patches.derivatives(x[0], 2)
@@ -879,10 +894,11 @@ def _minimise(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
         Per-point bounds (pieces of a curve) instead of the model's domain; no wrapping.
 
     Each step is evaluated with the derivatives the next step needs, so an iteration costs
-    one kernel evaluation; once a full Newton step moves by less than 1e-8 of the domain
-    (quadratic convergence: the next would be ~1e-16), only its point is evaluated and the
-    iteration ends there. Returns ``(x (m, k), squared distance (k,), points (dim, k))``;
-    the result is never farther than the start.
+    one kernel evaluation. Once a full Newton step is so small that the next would be
+    negligible (below 1e-8 of the domain, whose square is below rounding; or, from the
+    contraction of the last two steps, ``|s_k|^3 / |s_(k-1)|^2``, predicted below 1e-15 of
+    the domain), only its point is evaluated and the iteration ends there. Returns ``(x
+    (m, k), squared distance (k,), points (dim, k))``; never farther than the start.
     """
     k = x.shape[1]
     extent = (model.hi - model.lo)[:, None]
@@ -903,6 +919,7 @@ def _minimise(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
     active = np.arange(k)
     xa, fa, ta, sa, la, ha = x, f.copy(), target, slack, lo, hi
     stall = np.zeros(k, dtype=np.int8)
+    previous = np.full(k, np.inf)  # relative size of the last step of each active point
     for iteration in range(iterations):
         last = iteration == iterations - 1
         step, newton = model.step(ders, ta, xa, la, ha, periodic)
@@ -912,7 +929,11 @@ def _minimise(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
         step = np.clip(step, -0.25 * extent, 0.25 * extent)
         trial = _wrap(xa + step, la, ha, periodic)
         moved = np.max(np.abs(step) / extent, axis=0)
-        quick = newton & (moved < 1e-8)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            predicted = moved * (moved / previous) ** 2  # the next step, if contracting
+        quick = newton & ((moved < 1e-8)  # (previous is inf before the first step)
+                          | ((moved < 1e-4) & (moved < 0.5 * previous) & (predicted < 1e-17)
+                             & (previous < np.inf)))
         for c in range(xa.shape[0]):  # not stopped by a bound
             if not periodic[c]:
                 quick &= trial[c] == xa[c] + step[c]
@@ -962,29 +983,47 @@ def _minimise(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
                 trial[:, pending] = xa[:, pending]
                 values[:, pending] = points[:, active[pending]]
                 ft[pending] = fa[pending]
-                decreased[pending] = False
-        x[:, active] = trial
-        f[active] = ft
-        points[:, active] = values
-        stall_a = np.where(decreased, 0, stall[active] + 1)
-        stall[active] = stall_a
+            decreased = ft < fa
+        if active.size == k:  # every point still active: plain copies
+            x[...], f[...], points[...] = trial, ft, values
+            stall = stall_a = np.where(decreased, 0, stall + 1).astype(np.int8)
+        else:
+            x[:, active] = trial
+            f[active] = ft
+            points[:, active] = values
+            stall_a = np.where(decreased, 0, stall[active] + 1)
+            stall[active] = stall_a
         done = ~found | (moved <= 1e-15) | (quick & ok) | (stall_a >= 2)
         if last or done.all():
             break
+        # the contraction estimate needs a full Newton step taken as it was
+        moved = np.where(newton & ~searched, moved, np.inf)
+        if not done.any() and trial_ders is not None and not searched.any():
+            ders = trial_ders  # every point goes on from its trial evaluation
+            xa, fa, previous = trial, ft, moved
+            continue
         keep = np.flatnonzero(~done)
         # derivatives for the next step: from the trial evaluation where it was accepted as
-        # is, evaluated afresh where the line search moved the point
+        # is, evaluated afresh where the line search moved the point (or only its value was
+        # evaluated)
         fresh = searched[keep] | ~full[keep]
-        if trial_ders is not None and not fresh.any():
-            if full.all():
-                ders = [a[:, keep] for a in trial_ders] if keep.size < full.size else trial_ders
-            else:
-                position = np.cumsum(full) - 1  # index of each full point in trial_ders
-                ders = [a[:, position[keep]] for a in trial_ders]
-        else:
+        if trial_ders is None or fresh.all():
             ders = model.derivatives(trial[:, keep])
+        else:
+            position = np.cumsum(full) - 1  # index of each full point in trial_ders
+            reuse = position[keep[~fresh]]
+            if fresh.any():
+                again = model.derivatives(trial[:, keep[fresh]])
+                ders = []
+                for old, new in zip(trial_ders, again, strict=True):
+                    merged = np.empty((old.shape[0], keep.size))
+                    merged[:, ~fresh] = old[:, reuse]
+                    merged[:, fresh] = new
+                    ders.append(merged)
+            else:
+                ders = [a[:, reuse] for a in trial_ders]
         active = active[keep]
-        xa, fa, ta = trial[:, keep], ft[keep], ta[:, keep]
+        xa, fa, ta, previous = trial[:, keep], ft[keep], ta[:, keep], moved[keep]
         if sa is not None:
             sa = sa[keep]
         if bounds is not None:
@@ -994,6 +1033,26 @@ def _minimise(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
 
 def _run(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
          strict: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_piecewise` on the points sorted by the table column of their start.
+
+    The kernel gathers each point's coefficients from one column per span (patch) of a
+    table row by row; in that order the gathers walk each row forwards, which the memory
+    system serves several times faster than random columns once the table is out of cache.
+    The points of a closest-point problem are independent, so the order changes nothing
+    else; the results come back in the input order.
+    """
+    k = x.shape[1]
+    if k < 512:
+        return _piecewise(model, target, x, iterations, strict)
+    order = np.argsort(model.cells(x))
+    xs, fs, ps = _piecewise(model, target[:, order], x[:, order], iterations, strict)
+    out_x, out_f, out_p = np.empty_like(xs), np.empty_like(fs), np.empty_like(ps)
+    out_x[:, order], out_f[order], out_p[:, order] = xs, fs, ps
+    return out_x, out_f, out_p
+
+
+def _piecewise(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
+               strict: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`_minimise`, piece by piece for a curve with kinks.
 
     Inside a piece the curve is smooth, so Newton converges; it is clamped to the piece,
@@ -1084,8 +1143,9 @@ def _solve(model: Any, target: np.ndarray, start: np.ndarray | None, samples: An
     """
     m, k = model.lo.shape[0], target.shape[1]
     x, f, points = np.empty((m, k)), np.empty(k), np.empty_like(target)
-    for begin in range(0, k, _CHUNK):
-        block = slice(begin, begin + _CHUNK)
+    size = -(-k // max(-(-k // _SOLVE_CHUNK), 1))  # blocks of equal size
+    for begin in range(0, k, max(size, 1)):
+        block = slice(begin, begin + size)
         t = target[:, block]
         if start is not None:
             xb, fb, pb = _run(model, t, start[:, block], iterations, strict)
