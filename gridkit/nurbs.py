@@ -519,8 +519,8 @@ class _CurvePatches:
         g = self.table.take(i, axis=1)
         coef = g[: self.rows].reshape(p + 1, self.width, -1)
         value = _horner([coef[a] for a in range(p + 1)], s, 0)[0]
-        if self.rational:
-            value = value[: self.dim] / value[self.dim]
+        if self.rational:  # as _quotient_curve, so that values equal derivatives[0]
+            value = value[: self.dim] * (1.0 / value[self.dim])
             value += g[self.rows :]
         return value
 
@@ -637,8 +637,8 @@ class _SurfacePatches:
         coef, origin, _, _, s, t = self._gather(u, v)
         along_v = _horner([coef[b] for b in range(pv + 1)], t, 0)[0]
         value = _horner([along_v[a] for a in range(pu + 1)], s, 0)[0]
-        if self.rational:
-            value = value[:3] / value[3]
+        if self.rational:  # as _quotient_surface, so that values equal derivatives[(0, 0)]
+            value = value[:3] * (1.0 / value[3])
             value += origin
         return value
 

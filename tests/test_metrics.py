@@ -282,3 +282,57 @@ def test_measure_returns_every_measure_as_plain_numbers() -> None:
     assert m["turning_max_deg"] >= m["turning_p95_deg"] >= m["turning_mean_deg"] > 0
     bare = measure(g)
     assert CONTRACT_KEYS <= set(bare) and not (FIDELITY_KEYS & set(bare))
+
+
+def test_fidelity_needs_no_relaxation_module(monkeypatch) -> None:
+    """The closest points of measure() come from gridkit.nurbs alone: with relax's
+    closest-point helpers made to fail, the fidelity measures are still computed."""
+    import gridkit.relax
+
+    def unavailable(*args, **kwargs):
+        raise AssertionError("metrics must not use gridkit.relax")
+
+    for name in ("project_to_surface", "project_to_loop"):
+        monkeypatch.setattr(gridkit.relax, name, unavailable, raising=False)
+    s = freeform_surface()
+    m = measure(lattice_grid(s, 4), rectangle_trimmed(s))
+    assert m["surface_deviation_max"] < 1e-9 and m["boundary_deviation_max"] < 1e-9
+    assert m["midpoint_deviation_max"] > 1e-4
+
+
+def test_verified_maximum_equals_verifying_every_point() -> None:
+    """_verified_max verifies points in decreasing order of their local bound and stops
+    early; whatever the verification lowers, its result is the maximum of the verified
+    distances over all points (and it verified only a few points when bounds are tight)."""
+    from gridkit.metrics import _verified_max
+
+    rng = np.random.default_rng(5)
+    for trial in range(50):
+        local = rng.uniform(0, 1, 300)
+        factor = np.where(rng.uniform(size=300) < 0.3 * (trial % 3),
+                          rng.uniform(0, 1, 300), 1.0)
+        verified = local * factor  # never above the local bound
+        seen: list[int] = []
+
+        def verify(i, verified=verified, seen=seen):
+            seen.extend(np.atleast_1d(i).tolist())
+            return verified[i]
+
+        assert _verified_max(local, verify) == verified.max()
+        if trial % 3 == 0:  # nothing lowered: the first batch settles it
+            assert len(seen) == 8
+
+
+def test_boundary_deviation_at_a_polyline_corner() -> None:
+    """A boundary node moved off its loop near a corner of the rectangle loop: its distance
+    to the loop's 3D curve is to the corner, on the other side of the loop's seam."""
+    s = freeform_surface()
+    tr = rectangle_trimmed(s)
+    g = lattice_grid(s, 6)
+    corner = int(np.flatnonzero(np.all(np.isclose(g.uv, 0.0), axis=1))[0])
+    uv = g.uv.copy()
+    xyz = g.xyz.copy()
+    xyz[corner] += np.array([-0.3, -0.4, 0.0])  # outside the corner, in plan
+    moved = g.with_positions(xyz, uv)
+    m = measure(moved, tr)
+    assert m["boundary_deviation_max"] == pytest.approx(0.5, rel=1e-9)

@@ -916,3 +916,331 @@ def test_tangents_and_normals_are_unit_and_consistent():
     assert np.all(np.einsum("kd,kd->k", normal, np.cross(d[:, 1, 0], d[:, 0, 1])) > 0)
     assert surface.is_rational and not dataclasses.replace(surface, weights=None).is_rational
     assert curve.dim == 2 and surface.count == (7, 6)
+
+
+# ----------------------------------------------------------------------------------------
+# the power-form kernel: span boundaries, clamped ends, cancellation, blocks, high orders
+# ----------------------------------------------------------------------------------------
+def _geomdl_ders(oracle, uv: np.ndarray, order: int) -> np.ndarray:
+    return np.array([oracle.derivatives(u, v, order=order) for u, v in uv])
+
+
+def _assert_surface_matches(surface: NurbsSurface, oracle, uv: np.ndarray, order: int,
+                            tolerance: float = 1e-9) -> None:
+    ours = surface.derivatives(uv, order)
+    ref = _geomdl_ders(oracle, uv, order)
+    for i in range(order + 1):
+        for j in range(order + 1 - i):
+            if not surface.is_rational and (i > surface.degree_u or j > surface.degree_v):
+                # a polynomial's derivatives above its degree are zero (geomdl returns
+                # rounding noise there, amplified by tiny spans)
+                assert np.all(ours[:, i, j] == 0.0), (i, j)
+                continue
+            assert relative_error(ours[:, i, j], ref[:, i, j]) < tolerance, (i, j)
+    # above the order, exact zeros
+    above = np.add.outer(np.arange(order + 1), np.arange(order + 1)) > order
+    assert np.all(ours[:, above] == 0.0)
+
+
+def test_surface_on_every_knot_and_at_every_corner_matches_geomdl():
+    """Points exactly on every interior knot line (in u, in v, both), the domain corners and
+    edges: the span convention (a knot belongs to the span on its right, the end to the
+    last span) must agree with geomdl for orders 0, 1, 2 (a double knot included)."""
+    surface = random_surface(201, 3, 3, 9, 8)
+    oracle = geomdl_surface(surface)
+    ku = np.unique(surface.knots_u)
+    kv = np.unique(surface.knots_v)
+    uv = np.stack(np.meshgrid(ku, kv, indexing="ij"), axis=-1).reshape(-1, 2)
+    mids = np.stack(np.meshgrid(ku, 0.5 * (kv[1:] + kv[:-1]), indexing="ij"), axis=-1)
+    uv = np.vstack([uv, mids.reshape(-1, 2), mids.reshape(-1, 2)[:, ::-1].clip(0, 1)])
+    assert np.any(np.diff(surface.knots_u[4:-4]) == 0)  # the double knot is there
+    _assert_surface_matches(surface, oracle, uv, 2)
+    np.testing.assert_array_equal(surface.evaluate(uv), surface.derivatives(uv, 0)[:, 0, 0])
+
+
+def test_curve_on_every_knot_matches_geomdl():
+    for seed, degree, count in ((202, 3, 12), (203, 2, 9), (204, 5, 11), (205, 1, 6)):
+        curve = random_curve(seed, dim=3, degree=degree, count=count)
+        oracle = geomdl_curve(curve)
+        t = np.unique(curve.knots)
+        ours = curve.derivatives(t, 2)
+        ref = np.array([oracle.derivatives(x, order=2) for x in t])
+        assert relative_error(ours, ref) < 1e-9, seed
+        np.testing.assert_array_equal(curve.evaluate(t), ours[:, 0])
+
+
+def test_clamping_outside_the_domain_is_exact_for_derivatives_too():
+    surface = random_surface(206)
+    inside = np.array([[0.0, 0.3], [1.0, 0.7], [0.2, 0.0], [0.6, 1.0], [0.0, 1.0]])
+    outside = np.array([[-3.0, 0.3], [7.0, 0.7], [0.2, -1e-3], [0.6, 1e9], [-1e-300, 2.0]])
+    np.testing.assert_array_equal(surface.derivatives(outside, 2),
+                                  surface.derivatives(inside, 2))
+    curve = random_curve(206)
+    np.testing.assert_array_equal(curve.derivatives([-5.0, 1.0 + 1e-12], 2),
+                                  curve.derivatives([0.0, 1.0], 2))
+
+
+@pytest.mark.parametrize("degrees, counts", [((3, 3), (40, 30)), ((2, 4), (25, 33))])
+def test_many_spans_match_geomdl_for_orders_up_to_three(degrees, counts):
+    """Many non-uniform spans (the look-up-table span location with its corrections) and
+    order 3 (the generic derivative and rational quotient paths)."""
+    rng = np.random.default_rng(207)
+    nu, nv = counts
+    knots_u = np.concatenate([[0.0] * (degrees[0] + 1),
+                              np.sort(rng.uniform(0, 1, nu - degrees[0] - 1)) ** 3,
+                              [1.0] * (degrees[0] + 1)])
+    knots_v = random_knots(rng, degrees[1], nv, -2.0, 5.0)
+    surface = NurbsSurface(*degrees, knots_u, knots_v, rng.normal(size=(nu, nv, 3)),
+                           rng.uniform(0.3, 3.0, (nu, nv)))
+    oracle = geomdl_surface(surface)
+    uv = np.column_stack([rng.uniform(0, 1, 150), rng.uniform(-2, 5, 150)])
+    on_knots = knots_u[degrees[0]:nu + 1]
+    uv[: on_knots.size, 0] = on_knots  # on every knot in u
+    _assert_surface_matches(surface, oracle, uv, 3, tolerance=1e-8)
+    plain = dataclasses.replace(surface, weights=None)
+    _assert_surface_matches(plain, geomdl_surface(dataclasses.replace(
+        surface, weights=np.ones((nu, nv)))), uv, 3, tolerance=1e-8)
+
+
+def test_derivatives_do_not_depend_on_where_the_surface_is():
+    """Tiny spans (2 cm) far from the origin (10 km): the pieces are built from control
+    points relative to each span's own window, so translating the surface changes the
+    point by the translation and no derivative by more than rounding of local
+    coordinates (without that, 1e4 m coordinates over h^2 = 4e-4 m^2 spans lose ~1e-8)."""
+    rng = np.random.default_rng(208)
+    n = 60
+    knots = np.concatenate([[0.0] * 4, np.linspace(0, 1.16, n - 2)[1:-1], [1.16] * 4])
+    grid = np.linspace(0, 1.16, n)
+    x, y = np.meshgrid(grid, grid, indexing="ij")
+    net = np.stack([x, y, 0.05 * np.sin(7 * x) * np.cos(5 * y)], axis=-1)
+    near = NurbsSurface(3, 3, knots, knots, net)
+    shift = np.array([1.0e4, -2.0e4, 3.0e3])
+    far = NurbsSurface(3, 3, knots, knots, net + shift)
+    uv = rng.uniform(0, 1.16, (500, 2))
+    a, b = near.derivatives(uv, 2), far.derivatives(uv, 2)
+    np.testing.assert_allclose(b[:, 0, 0] - shift, a[:, 0, 0], atol=1e-11)
+    for i, j in ((1, 0), (0, 1), (2, 0), (1, 1), (0, 2)):
+        scale = np.max(np.abs(a[:, i, j]))
+        assert np.max(np.abs(b[:, i, j] - a[:, i, j])) < 1e-12 * max(scale, 1.0) * 1e3, (i, j)
+    # and the rational path
+    w = rng.uniform(0.5, 2.0, (n, n))
+    near_w = NurbsSurface(3, 3, knots, knots, net, w)
+    far_w = NurbsSurface(3, 3, knots, knots, net + shift, w)
+    a, b = near_w.derivatives(uv, 2), far_w.derivatives(uv, 2)
+    np.testing.assert_allclose(b[:, 0, 0] - shift, a[:, 0, 0], atol=1e-11)
+    for i, j in ((1, 0), (0, 1), (2, 0), (1, 1), (0, 2)):
+        scale = np.max(np.abs(a[:, i, j]))
+        assert np.max(np.abs(b[:, i, j] - a[:, i, j])) < 1e-9 * max(scale, 1.0), (i, j)
+
+
+def test_large_inputs_are_evaluated_in_blocks_with_the_same_result():
+    """More points than one kernel block: the same values as one point at a time would
+    give (each block is independent), in the input order."""
+    surface = random_surface(209, 3, 3, 12, 10)
+    rng = np.random.default_rng(209)
+    uv = rng.uniform(-0.1, 1.1, (20_001, 2))
+    whole = surface.derivatives(uv, 2)
+    for start in (0, 8191, 8192, 16383, 20_000):
+        np.testing.assert_array_equal(whole[start], surface.derivatives(uv[start], 2)[0])
+    np.testing.assert_array_equal(surface.evaluate(uv), whole[:, 0, 0])
+    curve = random_curve(209)
+    t = rng.uniform(0, 1, 20_001)
+    whole = curve.derivatives(t, 2)
+    for start in (0, 8192, 20_000):
+        np.testing.assert_array_equal(whole[start], curve.derivatives(t[start], 2)[0])
+    assert surface.evaluate(np.zeros((0, 2))).shape == (0, 3)
+    assert curve.derivatives(np.zeros(0), 1).shape == (0, 2, 3)
+
+
+def test_span_location_is_exact_on_hard_knot_vectors():
+    """The look-up-table span location equals the binary search for knots crowded within
+    1e-9, far from the origin, and for parameters exactly on and next to every knot."""
+    from gridkit.nurbs import _Spans, _spans
+
+    rng = np.random.default_rng(210)
+    for offset, spread in ((0.0, 1.0), (1e6, 3.0), (-50.0, 1e-3)):
+        inner = np.sort(np.concatenate([rng.uniform(0.1, 0.9, 30), 0.5 + 1e-9 * np.arange(3)]))
+        knots = offset + spread * np.concatenate([[0.0] * 4, inner, [1.0] * 4])
+        count = knots.size - 4
+        spans = _Spans(knots)
+        breaks = np.unique(knots)
+        t = np.concatenate([breaks, np.nextafter(breaks, -np.inf), np.nextafter(breaks, np.inf),
+                            rng.uniform(breaks[0], breaks[-1], 2000)])
+        t = np.clip(t, breaks[0], breaks[-1])
+        index, local = spans.locate(t)
+        expected = _spans(knots, 3, count, t)
+        # span indices of the unique breaks: the knot span index minus the leading knots
+        np.testing.assert_array_equal(breaks[index], knots[expected])
+        assert np.all((local >= -1e-12) & (local <= 1 + 1e-12))
+
+
+# ----------------------------------------------------------------------------------------
+# closest points: bad seeds, poles, seams, kinks, verify
+# ----------------------------------------------------------------------------------------
+def test_warm_start_from_a_bad_seed_converges_to_the_true_closest_point():
+    """uv0 a quarter of the domain off: the safeguarded Newton still reaches the foot point
+    (on a gently curved roof the only local minimum), exact to rounding."""
+    rng = np.random.default_rng(211)
+    nu, nv = 9, 8
+    grid = np.stack(np.meshgrid(np.linspace(0, 30, nu), np.linspace(0, 20, nv),
+                                indexing="ij"), axis=-1)
+    net = np.concatenate([grid, 2.0 * np.sin(grid[..., :1] / 9.0)], axis=2)
+    surface = NurbsSurface(3, 3, random_knots(rng, 3, nu), random_knots(rng, 3, nv), net)
+    uv = rng.uniform(0.1, 0.9, (400, 2))
+    d = surface.derivatives(uv, 1)
+    normal = np.cross(d[:, 1, 0], d[:, 0, 1])
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    offset = rng.uniform(-1.0, 1.0, 400)
+    query = d[:, 0, 0] + offset[:, None] * normal
+    bad = np.clip(uv + rng.choice([-0.25, 0.25], size=uv.shape), 0, 1)
+    found, points, distance = surface.closest_points(query, bad)
+    np.testing.assert_allclose(distance, np.abs(offset), atol=1e-10)
+    np.testing.assert_allclose(found, uv, atol=1e-9)
+
+
+def test_sphere_closest_points_near_the_poles_and_across_the_seam():
+    """Points within 1e-3 rad of the axis (closest points next to the collapsed sides,
+    where the azimuth is a degenerate parameter) and at azimuths next to the v seam: cold,
+    warm from a seed across the seam, and project_step, all to 1e-9 m."""
+    sphere = NurbsSurface.sphere(CENTER, RADIUS)
+    rng = np.random.default_rng(212)
+    direction = rng.normal(size=(1200, 3))
+    direction[:600, :2] *= 1e-3
+    azimuth = rng.uniform(-0.02, 0.02, 600)  # both sides of the seam at azimuth 0
+    polar = rng.uniform(0.2, 2.9, 600)
+    direction[600:] = np.column_stack([np.sin(polar) * np.cos(azimuth),
+                                       np.sin(polar) * np.sin(azimuth), np.cos(polar)])
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    query = CENTER + direction * (RADIUS * rng.uniform(0.1, 2.5, 1200))[:, None]
+    exact = np.abs(np.linalg.norm(query - CENTER, axis=1) - RADIUS)
+    uv, _, distance = sphere.closest_points(query)
+    assert np.max(np.abs(distance - exact)) < 1e-9
+    assert np.all((uv >= 0) & (uv <= 1))
+    across = uv.copy()
+    across[600:, 1] = np.where(azimuth > 0, 0.999, 0.001)  # seeded on the other side
+    _, _, warm = sphere.closest_points(query, across)
+    assert np.max(np.abs(warm - exact)) < 1e-9
+    x = across
+    for _ in range(8):
+        nxt = sphere.project_step(query, x)
+        before = np.linalg.norm(sphere.evaluate(x) - query, axis=1)
+        after = np.linalg.norm(sphere.evaluate(nxt) - query, axis=1)
+        assert np.all(after <= before * (1 + 1e-15) + 1e-300)
+        x = nxt
+    assert np.max(np.abs(after[600:] - exact[600:])) < 1e-9
+
+
+def test_verify_rescues_a_warm_start_in_the_wrong_basin():
+    """A U-shaped channel: between its walls a point has a local closest point on each
+    wall. Warm-started on the far wall, Newton stays there; ``verify`` checks the nearest
+    dense sample, finds it on the near wall and keeps the nearer point."""
+    profile = np.array([[-2.0, 4.0], [-2.0, -2.0], [2.0, -2.0], [2.0, 4.0]])  # (x, z)
+    net = np.stack([np.column_stack([profile[:, 0], np.full(4, y), profile[:, 1]])
+                    for y in (0.0, 5.0)], axis=1)
+    channel = NurbsSurface(2, 1, [0, 0, 0, 0.5, 1, 1, 1], [0, 0, 1, 1], net)
+    query = np.array([[0.9, 2.5, 2.0], [1.2, 1.0, 1.5]])  # nearer the x = +2 wall
+    far_wall = np.array([[0.1, 0.5], [0.1, 0.2]])  # u = 0.1 is on the x = -2 wall
+    cold_uv, _, cold = channel.closest_points(query)
+    assert np.all(cold_uv[:, 0] > 0.5)  # the near wall
+    _, _, stuck = channel.closest_points(query, far_wall)
+    assert np.all(stuck > cold + 1.0)  # a local minimum on the far wall
+    uv, _, distance = channel.closest_points(query, far_wall, verify=True)
+    np.testing.assert_allclose(distance, cold, atol=1e-12)
+    np.testing.assert_allclose(uv, cold_uv, atol=1e-10)
+
+
+def test_curve_closest_points_at_polyline_corners():
+    """A polyline's corners are kinks: Newton runs piece by piece and hops across a corner;
+    points near a corner, inside and outside the angle, match a dense brute force, cold and
+    warm-started from the wrong side of the corner."""
+    from scipy.spatial import cKDTree
+
+    zigzag = NurbsCurve.polyline([[0, 0], [4, 0], [4, 3], [7, 7], [2, 6]])
+    rng = np.random.default_rng(213)
+    corners = zigzag.control_points[1:-1]
+    query = np.repeat(corners, 200, axis=0) + rng.normal(scale=0.4, size=(600, 2))
+    t_dense = np.linspace(*zigzag.domain, 400_001)
+    brute, index = cKDTree(zigzag.evaluate(t_dense)).query(query)
+    t, points, distance = zigzag.closest_points(query)
+    assert np.all(distance <= brute + 1e-12)
+    assert np.all(distance >= brute - 2e-4)  # the brute force's own sampling error
+    np.testing.assert_allclose(np.linalg.norm(points - query, axis=1), distance, atol=1e-15)
+    # warm from the other side of each corner
+    knots = np.unique(zigzag.knots)[1:-1]
+    wrong = np.where(t_dense[index] < np.repeat(knots, 200), np.repeat(knots, 200) + 0.3,
+                     np.repeat(knots, 200) - 0.3)
+    _, _, warm = zigzag.closest_points(query, wrong)
+    # a warm start may stop in the local minimum of its own side, never nearer than the
+    # closest point; where the corner itself is the closest point it gets there
+    assert np.all(warm >= brute - 2e-4)
+    at_corner = np.min(np.abs(t_dense[index][:, None] - knots[None, :]), axis=1) < 1e-4
+    assert at_corner.sum() > 50
+    np.testing.assert_allclose(warm[at_corner], brute[at_corner], atol=2e-4)
+
+
+def test_closest_points_on_a_trimming_loop_in_space():
+    """closest_points_on_surface_curve on a closed polyline loop (corners, a seam at a
+    corner) and on a rational circle (a smooth seam) of a free-form roof, against a dense
+    brute-force sampling of S(C(t)); cold, warm, warm from half a loop away with verify;
+    parameters of the closed loops wrap into the domain."""
+    from scipy.spatial import cKDTree
+
+    from gridkit.nurbs import closest_points_on_surface_curve
+
+    rng = np.random.default_rng(214)
+    surface = NurbsSurface(3, 3, random_knots(rng, 3, 7), random_knots(rng, 3, 7),
+                           np.concatenate([np.stack(np.meshgrid(np.linspace(0, 12, 7),
+                                                                np.linspace(0, 12, 7),
+                                                                indexing="ij"), axis=-1),
+                                           rng.uniform(0, 3, (7, 7, 1))], axis=2))
+    loops = [NurbsCurve.polyline([[0.1, 0.1], [0.9, 0.15], [0.8, 0.9], [0.2, 0.8]],
+                                 closed=True),
+             NurbsCurve.circle((0.5, 0.5), 0.3)]
+    for loop in loops:
+        assert loop.is_closed()
+        t0, t1 = loop.domain
+        t_true = rng.uniform(t0, t1, 800)
+        t_true[:40] = rng.uniform(t0, t0 + 1e-3 * (t1 - t0), 40)  # next to the seam
+        query = surface.evaluate(loop.evaluate(t_true)) + rng.normal(scale=0.4,
+                                                                     size=(800, 3))
+        dense_t = np.linspace(t0, t1, 300_001)
+        dense = surface.evaluate(loop.evaluate(dense_t))
+        brute, _ = cKDTree(dense).query(query)
+        spacing = np.max(np.linalg.norm(np.diff(dense, axis=0), axis=1))
+        t, points, distance = closest_points_on_surface_curve(surface, loop, query)
+        assert np.all(distance <= brute + 1e-12)
+        assert np.all(distance >= brute - spacing)
+        assert np.all((t >= t0) & (t < t1))
+        np.testing.assert_allclose(points, surface.evaluate(loop.evaluate(t)), atol=1e-12)
+        far = t0 + np.mod(t_true + 0.5 * (t1 - t0) - t0, t1 - t0)
+        _, _, verified = closest_points_on_surface_curve(surface, loop, query, far,
+                                                         verify=True)
+        np.testing.assert_allclose(verified, distance, atol=1e-12)
+        _, _, warm = closest_points_on_surface_curve(surface, loop, query, t_true)
+        assert np.all(warm >= distance - 1e-12)
+        assert np.mean(warm <= distance + 1e-12) > 0.9
+    # an open curve is clamped at its ends
+    segment = NurbsCurve.polyline([[0.2, 0.5], [0.8, 0.5]])
+    beyond = surface.evaluate([[0.95, 0.5]]) + [0.0, 0.0, 1.0]
+    t, points, _ = closest_points_on_surface_curve(surface, segment, beyond)
+    assert t[0] == segment.domain[1]
+    np.testing.assert_allclose(points, surface.evaluate([[0.8, 0.5]]), atol=1e-12)
+    with pytest.raises(NurbsError, match="curve must be a 2D NurbsCurve"):
+        closest_points_on_surface_curve(surface, NurbsCurve.polyline([[0, 0, 0], [1, 1, 1]]),
+                                        beyond)
+    with pytest.raises(NurbsError, match="surface must be a NurbsSurface"):
+        closest_points_on_surface_curve("s", segment, beyond)
+    with pytest.raises(ShapeError, match=r"t0 must have shape \(1,\)"):
+        closest_points_on_surface_curve(surface, segment, beyond, t0=[0.1, 0.2])
+    with pytest.raises(ShapeError):
+        closest_points_on_surface_curve(surface, segment, [[0.0, 1.0]])
+
+
+def test_closest_points_on_surface_curve_example_runs():
+    """The docstring example is runnable and right."""
+    import doctest
+
+    import gridkit.nurbs
+
+    failures, tried = doctest.testmod(gridkit.nurbs, optionflags=doctest.ELLIPSIS)
+    assert tried >= 5 and failures == 0
