@@ -491,16 +491,28 @@ def _canonical_rotation(feat: np.ndarray, count: np.ndarray) -> np.ndarray:
     """Lexicographically smallest cyclic rotation of the first ``count[i]`` entries of each
     row of ``feat (n, k)`` int (the rest, padding, stays in place), ``(n, k)``."""
     n, k = feat.shape
+    # rotation r of a row of c entries: entry j is (j + r) mod c (j < c), j itself after
     slot = np.arange(k)
-    c = count[:, None, None]
-    shifted = (slot[None, None, :] + slot[None, :, None]) % c  # [i, r, j] = (j + r) % count
-    index = np.where(slot[None, None, :] < c, shifted, slot[None, None, :])
-    index += (np.arange(n) * k)[:, None, None]
-    rots = feat.take(index)  # (n, k, k): [i, r] is rotation r
+    c = np.arange(k + 1)[:, None, None]
+    table = np.where(slot[None, None, :] < c, (slot[None, None, :] + slot[None, :, None])
+                     % np.maximum(c, 1), slot[None, None, :])  # (k + 1, r, j)
+    rots = feat.take(table[count] + (np.arange(n) * k)[:, None, None])  # (n, r, j)
     alive = slot[None, :] < count[:, None]  # rotations r < count
-    big = np.iinfo(np.int64).max
-    for col in range(k):
-        vals = np.where(alive, rots[:, :, col], big)
+    # compare whole rotations column by column; values that fit in 16 bits are packed four
+    # to an unsigned 64-bit word first (the lexicographic order is the same)
+    if feat.size and feat.min() >= 0 and feat.max() < 1 << 16:
+        width = -(-k // 4) * 4
+        padded = np.zeros((n, k, width), dtype=np.uint64)
+        padded[:, :, :k] = rots
+        words = padded.reshape(n, k, width // 4, 4)
+        columns = ((words[..., 0] << np.uint64(48)) | (words[..., 1] << np.uint64(32))
+                   | (words[..., 2] << np.uint64(16)) | words[..., 3])
+        big = np.iinfo(np.uint64).max
+    else:
+        columns = rots
+        big = np.iinfo(np.int64).max
+    for col in range(columns.shape[2]):
+        vals = np.where(alive, columns[:, :, col], big)
         alive &= vals == vals.min(axis=1, keepdims=True)
     first = np.argmax(alive, axis=1)
     return rots[np.arange(n), first]
@@ -538,15 +550,20 @@ def panel_planarity(grid: Grid) -> float:
 # against a global seed (``verify``: Newton also from the nearest sample of a dense sampling
 # wherever that lies in another basin of the distance; the nearer result is kept).
 
-def _verified_max(local: np.ndarray, verify: Callable[[np.ndarray], np.ndarray]) -> float:
+def _verified_max(local: np.ndarray, verify: Callable[[np.ndarray], np.ndarray],
+                  rounding: float = 0.0) -> float:
     """Largest verified distance, verifying as few points as the maximum needs.
 
     ``local (k,)`` are warm-started closest-point distances, upper bounds of the verified
     ones; ``verify(indices)`` returns the verified distances of those points. Points are
     verified in decreasing order of ``local`` until the largest verified distance is at
     least the next bound: the result is the maximum over all points of the verified
-    distance, as if every point had been verified.
+    distance, as if every point had been verified. When every bound is at most
+    ``rounding`` (m) the maximum is zero to rounding whatever verification would give, and
+    the largest bound is returned as it is.
     """
+    if local.size and float(local.max()) <= rounding:
+        return float(local.max())
     order = np.argsort(local)[::-1]
     best, start, batch = -np.inf, 0, 8
     while start < order.size:
@@ -590,6 +607,7 @@ def deviations(grid: Any, trimmed: Any) -> dict[str, float | int]:
     uv = np.asarray(grid.uv, float)
     edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
     out: dict[str, float | int] = {}
+    rounding = 1e-12 * (float(np.abs(xyz).max(initial=0.0)) + 1.0)  # of distances, m
     if xyz.shape[0] == 0:
         return {"surface_deviation_max": 0.0, "midpoint_deviation_max": 0.0,
                 "boundary_deviation_max": 0.0, "outside_nodes": 0}
@@ -600,7 +618,8 @@ def deviations(grid: Any, trimmed: Any) -> dict[str, float | int]:
         mid = 0.5 * (xyz[edges[:, 0]] + xyz[edges[:, 1]])
         uv_m, _, mdist = surface.closest_points(mid, 0.5 * (uv[edges[:, 0]] + uv[edges[:, 1]]))
         out["midpoint_deviation_max"] = _verified_max(
-            mdist, lambda i: surface.closest_points(mid[i], uv_m[i], verify=True)[2])
+            mdist, lambda i: surface.closest_points(mid[i], uv_m[i], verify=True)[2],
+            rounding)
     else:
         out["midpoint_deviation_max"] = 0.0
     loops_of = np.asarray(grid.node_loops, np.intp)
@@ -612,7 +631,8 @@ def deviations(grid: Any, trimmed: Any) -> dict[str, float | int]:
             on = xyz[nodes]
             t, bdist = _loop_distances(surface, loop, on, bt[nodes])
             worst = max(worst, _verified_max(bdist, lambda i, loop=loop, on=on, t=t: (
-                closest_points_on_surface_curve(surface, loop, on[i], t[i], verify=True)[2])))
+                closest_points_on_surface_curve(surface, loop, on[i], t[i], verify=True)[2]),
+                rounding))
     out["boundary_deviation_max"] = worst
     (u0, u1), (v0, v1) = surface.domain
     tol = 1e-6 * max(u1 - u0, v1 - v0)
