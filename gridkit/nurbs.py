@@ -309,9 +309,10 @@ def _uniform_clamped_knots(degree: int, count: int, start: float, end: float) ->
 # break, instead of a binary search per point.
 #
 # Rounding: the Taylor coefficients are computed from control points relative to the first
-# control point of each span's window (added back to c_0, or kept as an origin row of
-# rational tables), so tiny spans far from the origin keep their derivatives exact to
-# rounding of the local coordinates.
+# control point of each span's window (added back to c_0), so tiny spans far from the origin
+# keep their derivatives exact to rounding of the local coordinates. Rational tables keep
+# such an origin as extra rows when spans are small against the whole net (more than 8 times
+# smaller); otherwise they use one origin, the centre of the net (cheaper to add back).
 #
 # Internally points are "structure of arrays": parameters are rows (u and v separately),
 # results are (dim, k) arrays; the public methods convert to (k, dim) at the end.
@@ -349,7 +350,9 @@ class _Spans:
     span break, gives the span of each bin's left edge (minus a margin, so it never
     overshoots); ``corrections`` comparisons with the next break make the result exact: the
     span ``i`` with ``breaks[i] <= t < breaks[i + 1]``, the last span closed (the convention
-    of :func:`_spans`).
+    of :func:`_spans`). Equal spans whose breaks the bin computation itself separates
+    exactly (checked at every break and the float below it; the computation is monotone in
+    ``t``) need no correction: one bin per span.
     """
 
     __slots__ = ("scale", "shift", "lut", "starts", "inv_h", "h", "following",
@@ -361,18 +364,6 @@ class _Spans:
         t0, t1 = float(breaks[0]), float(breaks[-1])
         width = t1 - t0
         h = np.diff(breaks)
-        bins = int(min(max(n, math.ceil(2.0 * width / float(h.min()))), 1 << 16))
-        edges = t0 + width * (np.arange(bins + 1) / bins)
-        # covers the rounding of the bin index computed as t * scale + shift
-        margin = 1e-9 * width + 8 * np.finfo(float).eps * max(abs(t0), abs(t1))
-        first = np.clip(np.searchsorted(breaks, edges[:-1] - margin, side="right") - 1,
-                        0, n - 1)
-        last = np.clip(np.searchsorted(breaks, edges[1:] + margin, side="right") - 1, 0, n - 1)
-        self.corrections = int(np.max(last - first))
-        # one padding entry on each side absorbs a bin index rounded out of range
-        self.lut = np.concatenate([first[:1], first, first[-1:]]).astype(np.intp)
-        self.scale = bins / width
-        self.shift = 1.0 - t0 * self.scale
         self.starts = np.ascontiguousarray(breaks[:-1])
         self.h = h
         self.inv_h = 1.0 / h
@@ -380,15 +371,52 @@ class _Spans:
         following[-1] = np.inf  # the last span is closed
         self.following = following
         self.count = n
+        if self._exact(breaks):
+            return
+        bins = int(min(max(n, math.ceil(2.0 * width / float(h.min()))), 1 << 16))
+        edges = t0 + width * (np.arange(bins + 1) / bins)
+        # covers the rounding of the bin index computed as (t - t0) * scale
+        margin = 1e-9 * width + 8 * np.finfo(float).eps * max(abs(t0), abs(t1))
+        first = np.clip(np.searchsorted(breaks, edges[:-1] - margin, side="right") - 1,
+                        0, n - 1)
+        last = np.clip(np.searchsorted(breaks, edges[1:] + margin, side="right") - 1, 0, n - 1)
+        self.corrections = int(np.max(last - first))
+        # a padding entry absorbs the bin index of t1 (and one rounded above it)
+        self.lut = np.concatenate([first, first[-1:]]).astype(np.intp)
+        self.scale = bins / width
+        self.shift = t0
+
+    def _exact(self, breaks: np.ndarray) -> bool:
+        """Try one bin per span without corrections; True (and set up) if exact: every
+        interior break falls in its own span's bin and the float below it in the previous
+        one (the ends may land in the padding, which maps to the end spans)."""
+        n = breaks.size - 1
+        t0, t1 = float(breaks[0]), float(breaks[-1])
+        scale = n / (t1 - t0)
+        inner = breaks[1:-1]
+        span = ((breaks - t0) * scale).astype(np.intp)
+        below = ((np.nextafter(inner, -np.inf) - t0) * scale).astype(np.intp)
+        if not (span[0] == 0 and span[n] in (n - 1, n)
+                and np.array_equal(span[1:n], np.arange(1, n))
+                and np.array_equal(below, np.arange(n - 1))):
+            return False
+        self.lut = np.concatenate([np.arange(n), [n - 1]]).astype(np.intp)
+        self.scale, self.shift, self.corrections = scale, t0, 0
+        return True
+
+    def index(self, t: np.ndarray) -> np.ndarray:
+        """Span indices ``(k,)`` of parameters ``t (k,)`` inside the domain."""
+        b = t - self.shift
+        b *= self.scale
+        i = self.lut.take(b.astype(np.intp), mode="clip")
+        for _ in range(self.corrections):
+            i += t >= self.following.take(i)
+        return i
 
     def locate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Span indices ``(k,)`` and local parameters ``(t - start) / h`` of ``t (k,)``
         inside the domain."""
-        b = t * self.scale
-        b += self.shift
-        i = self.lut.take(b.astype(np.intp), mode="clip")
-        for _ in range(self.corrections):
-            i += t >= self.following.take(i)
+        i = self.index(t)
         s = t - self.starts.take(i)
         s *= self.inv_h.take(i)
         return i, s
@@ -461,9 +489,29 @@ def _quotient_surface(h: dict[tuple[int, int], np.ndarray]) -> dict[tuple[int, i
     return out
 
 
+def _origins(points: np.ndarray, first: np.ndarray, windows: np.ndarray, rational: bool
+             ) -> tuple[np.ndarray, bool]:
+    """Origin of each span's local coordinates ``(spans..., dim)`` and whether it differs
+    per span. ``points (n..., dim)`` control points, ``first`` the index (tuple) of each
+    span's first control point, ``windows`` the index (tuple) of each span's window."""
+    flat = points.reshape(-1, points.shape[-1])
+    net = float(np.linalg.norm(np.ptp(flat, axis=0)))
+    local = points[first]
+    if not rational:
+        return local, True
+    window = points[windows]
+    axes = tuple(range(local.ndim - 1, window.ndim - 1))
+    spans = float(np.max(np.linalg.norm(np.ptp(window, axis=axes), axis=-1)))
+    if net > 8.0 * spans:
+        return local, True
+    centre = 0.5 * (flat.min(axis=0) + flat.max(axis=0))
+    return np.broadcast_to(centre, local.shape), False
+
+
 class _CurvePatches:
     """Power-form pieces of a curve: ``table (rows, spans)``, rows ``(a, component)``
-    (homogeneous for rational curves, then the ``dim`` rows of each span's origin)."""
+    (homogeneous for rational curves, then possibly the ``dim`` rows of each span's
+    origin)."""
 
     def __init__(self, curve: NurbsCurve) -> None:
         p, n = curve.degree, curve.count
@@ -474,7 +522,7 @@ class _CurvePatches:
         first, rows = _taylor_rows(curve.knots, p, n, self.spans.starts, self.spans.h)
         window = first[:, None] + np.arange(p + 1)  # (spans, p + 1)
         points = np.asarray(curve.control_points)
-        origin = points[first]  # (spans, dim)
+        origin, per_span = _origins(points, (first,), (window,), self.rational)  # (spans, dim)
         local = points[window] - origin[:, None, :]
         if self.rational:
             w = np.asarray(curve.weights)[window]
@@ -486,8 +534,12 @@ class _CurvePatches:
         self.width = coef.shape[1]
         self.rows = (p + 1) * self.width
         table = coef.reshape(self.rows, -1)
-        if self.rational:
+        # the origin to add back to rational points: rows of the table, or one column
+        self.origin = None if per_span or not self.rational else np.array(origin[0])[:, None]
+        if self.rational and per_span:
             table = np.concatenate([table, origin.T])
+        # last rows: each span's start and 1 / length, gathered with the coefficients
+        table = np.concatenate([table, self.spans.starts[None], self.spans.inv_h[None]])
         self.table = np.ascontiguousarray(table)
         self.fact = _factorials(p + 1)
         self.lo, self.hi = float(curve.knots[0]), float(curve.knots[-1])
@@ -512,27 +564,30 @@ class _CurvePatches:
         seam = bool(np.dot(end[:, -1], start[:, 0]) < 1 - 1e-12)
         return kinks, seam
 
+    def _gather(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Coefficients ``(p + 1, width, k)``, origin, local parameters and ``1 / h``."""
+        g = self.table.take(self.spans.index(t), axis=1)
+        s = t - g[-2]
+        s *= g[-1]
+        coef = g[: self.rows].reshape(self.degree + 1, self.width, -1)
+        origin = g[self.rows : -2] if self.origin is None else self.origin
+        return coef, origin, s, g[-1]
+
     def values(self, t: np.ndarray) -> np.ndarray:
         """``(dim, k)`` points at ``t (k,)`` inside the domain."""
-        p = self.degree
-        i, s = self.spans.locate(t)
-        g = self.table.take(i, axis=1)
-        coef = g[: self.rows].reshape(p + 1, self.width, -1)
-        value = _horner([coef[a] for a in range(p + 1)], s, 0)[0]
+        coef, origin, s, _ = self._gather(t)
+        value = _horner([coef[a] for a in range(self.degree + 1)], s, 0)[0]
         if self.rational:  # as _quotient_curve, so that values equal derivatives[0]
             value = value[: self.dim] * (1.0 / value[self.dim])
-            value += g[self.rows :]
+            value += origin
         return value
 
     def derivatives(self, t: np.ndarray, order: int) -> list[np.ndarray]:
         """``[C, C', ..., C^(order)]``, each ``(dim, k)``, at ``t (k,)`` inside the domain."""
         p = self.degree
-        i, s = self.spans.locate(t)
-        g = self.table.take(i, axis=1)
-        coef = g[: self.rows].reshape(p + 1, self.width, -1)
+        coef, origin, s, inv_h = self._gather(t)
         d = _horner([coef[a] for a in range(p + 1)], s, order)
         if len(d) > 1:
-            inv_h = self.spans.inv_h.take(i)
             scale = inv_h
             for j in range(1, len(d)):
                 d[j] *= scale * self.fact[j] if j > 1 else scale
@@ -547,7 +602,7 @@ class _CurvePatches:
         else:
             homogeneous = np.stack(d, axis=0).transpose(2, 0, 1)  # (k, order + 1, width)
             out = list(_rational_curve(homogeneous).transpose(1, 2, 0))
-        out[0] = out[0] + g[self.rows :]
+        out[0] = out[0] + origin
         return out
 
     # public-shape wrappers, in blocks of _CHUNK points
@@ -587,9 +642,10 @@ class _SurfacePatches:
         wu = first_u[:, None] + np.arange(pu + 1)  # (nsu, pu + 1)
         wv = first_v[:, None] + np.arange(pv + 1)
         points = np.asarray(surface.control_points)
-        origin = points[first_u[:, None], first_v[None, :]]  # (nsu, nsv, 3)
-        local = points[wu[:, None, :, None], wv[None, :, None, :]]  # (nsu, nsv, r, s, 3)
-        local = local - origin[:, :, None, None, :]
+        window = (wu[:, None, :, None], wv[None, :, None, :])
+        origin, per_patch = _origins(points, (first_u[:, None], first_v[None, :]), window,
+                                     self.rational)  # (nsu, nsv, 3)
+        local = points[window] - origin[:, :, None, None, :]  # (nsu, nsv, r, s, 3)
         if self.rational:
             w = np.asarray(surface.weights)[wu[:, None, :, None], wv[None, :, None, :]]
             local = np.concatenate([local * w[..., None], w[..., None]], axis=-1)
@@ -599,8 +655,15 @@ class _SurfacePatches:
         self.width = coef.shape[2]
         self.rows = (pu + 1) * (pv + 1) * self.width
         table = coef.reshape(self.rows, nsu * nsv)
-        if self.rational:
+        # the origin to add back to rational points: rows of the table, or one column
+        self.origin = (None if per_patch or not self.rational
+                       else np.array(origin[0, 0])[:, None])
+        if self.rational and per_patch:
             table = np.concatenate([table, origin.reshape(-1, 3).T])
+        # last rows: each patch's u start, 1 / u length, v start, 1 / v length
+        table = np.concatenate([table, np.repeat(su.starts, nsv)[None],
+                                np.repeat(su.inv_h, nsv)[None], np.tile(sv.starts, nsu)[None],
+                                np.tile(sv.inv_h, nsu)[None]])
         self.table = np.ascontiguousarray(table)
         self.nsv = nsv
         self.fact = _factorials(max(pu, pv) + 1)
@@ -622,14 +685,19 @@ class _SurfacePatches:
                                  (points[:, 0], points[:, -1], weights[:, 0], weights[:, -1])))
 
     def _gather(self, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
-        iu, s = self.spans_u.locate(u)
-        iv, t = self.spans_v.locate(v)
-        patch = iu * self.nsv
-        patch += iv
+        """Coefficients ``(q + 1, p + 1, width, k)``, origin, ``1 / h`` in u and v, local
+        parameters in u and v."""
+        patch = self.spans_u.index(u) * self.nsv
+        patch += self.spans_v.index(v)
         g = self.table.take(patch, axis=1)
+        s = u - g[-4]
+        s *= g[-3]
+        t = v - g[-2]
+        t *= g[-1]
         pu, pv = self.degrees
         coef = g[: self.rows].reshape(pv + 1, pu + 1, self.width, -1)
-        return coef, g[self.rows :], iu, iv, s, t
+        origin = g[self.rows : -4] if self.origin is None else self.origin
+        return coef, origin, g[-3], g[-1], s, t
 
     def values(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``(3, k)`` points at ``(u, v)`` (each ``(k,)``) inside the domain."""
@@ -655,8 +723,7 @@ class _SurfacePatches:
                                               order - j)):
                 d[(a, j)] = value
         if order > 0:
-            inv_u = self.spans_u.inv_h.take(iu)
-            inv_v = self.spans_v.inv_h.take(iv)
+            inv_u, inv_v = iu, iv  # 1 / h of each point's patch
             for (a, b), value in d.items():
                 if a == 0 and b == 0:
                     continue
@@ -790,8 +857,8 @@ class _SurfaceModel:
     def cells(self, x: np.ndarray) -> np.ndarray:
         """The patch of each parameter pair ``(2, k)``, ``(k,)`` (the table column)."""
         patches = self.patches
-        iu, _ = patches.spans_u.locate(np.minimum(np.maximum(x[0], self.lo[0]), self.hi[0]))
-        iv, _ = patches.spans_v.locate(np.minimum(np.maximum(x[1], self.lo[1]), self.hi[1]))
+        iu = patches.spans_u.index(np.minimum(np.maximum(x[0], self.lo[0]), self.hi[0]))
+        iv = patches.spans_v.index(np.minimum(np.maximum(x[1], self.lo[1]), self.hi[1]))
         return iu * patches.nsv + iv
 
     def derivatives(self, x: np.ndarray) -> list[np.ndarray]:
@@ -817,8 +884,8 @@ class _CurveModel:
 
     def cells(self, x: np.ndarray) -> np.ndarray:
         """The knot span of each parameter ``(1, k)``, ``(k,)`` (the table column)."""
-        return self.patches.spans.locate(np.minimum(np.maximum(x[0], self.lo[0]),
-                                                    self.hi[0]))[0]
+        return self.patches.spans.index(np.minimum(np.maximum(x[0], self.lo[0]),
+                                                   self.hi[0]))
 
     def derivatives(self, x: np.ndarray) -> list[np.ndarray]:
         return self.patches.derivatives(x[0], 2)
@@ -1405,13 +1472,18 @@ class NurbsCurve:
 
     # --- evaluation -------------------------------------------------------------------
     def _params(self, t: Any, name: str = "t") -> np.ndarray:
+        """Parameters as a ``(k,)`` float array clamped to the domain (the caller's own
+        array when it is one already inside the domain: the kernels only read it)."""
+        t0, t1 = self.domain
+        if isinstance(t, np.ndarray) and t.dtype == np.float64 and t.ndim == 1 and t.size:
+            if t.min() >= t0 and t.max() <= t1:  # (False for NaN)
+                return t
         arr = _float_array(t, name)
         if arr.ndim == 0:
             arr = arr[None]
         if arr.ndim != 1:
             raise ShapeError(f"{name} must be a scalar or have shape (k,), got {arr.shape}")
         _check_finite(arr, name)
-        t0, t1 = self.domain
         np.maximum(arr, t0, out=arr)  # arr is a private copy: clamped in place
         return np.minimum(arr, t1, out=arr)
 
@@ -2048,8 +2120,16 @@ class NurbsSurface:
 
     # --- evaluation -------------------------------------------------------------------
     def _uv(self, uv: Any, name: str = "uv") -> np.ndarray:
-        arr = _points(uv, 2, name)  # a new array: clamped in place
+        """Parameters as a ``(k, 2)`` float array clamped to the domain (the caller's own
+        array when it is one already inside the domain: the kernels only read it)."""
         (u0, u1), (v0, v1) = self.domain
+        if (isinstance(uv, np.ndarray) and uv.dtype == np.float64 and uv.ndim == 2
+                and uv.shape[1] == 2 and uv.shape[0]):
+            u, v = uv[:, 0], uv[:, 1]  # (column by column: a reduction over axis 0 of a
+            # (k, 2) array is slow in numpy; NaN fails the tests)
+            if u.min() >= u0 and u.max() <= u1 and v.min() >= v0 and v.max() <= v1:
+                return uv
+        arr = _points(uv, 2, name)  # a new array: clamped in place
         for column, lo, hi in ((arr[:, 0], u0, u1), (arr[:, 1], v0, v1)):
             np.maximum(column, lo, out=column)
             np.minimum(column, hi, out=column)

@@ -1058,11 +1058,18 @@ def test_span_location_is_exact_on_hard_knot_vectors():
     from gridkit.nurbs import _Spans, _spans
 
     rng = np.random.default_rng(210)
-    for offset, spread in ((0.0, 1.0), (1e6, 3.0), (-50.0, 1e-3)):
-        inner = np.sort(np.concatenate([rng.uniform(0.1, 0.9, 30), 0.5 + 1e-9 * np.arange(3)]))
+    cases = [(0.0, 1.0, None), (1e6, 3.0, None), (-50.0, 1e-3, None),
+             (0.0, 1.0, np.arange(1, 8) / 8), (1.0, 4.0, np.arange(1, 64) / 64)]
+    for offset, spread, uniform in cases:
+        if uniform is None:
+            inner = np.sort(np.concatenate([rng.uniform(0.1, 0.9, 30),
+                                            0.5 + 1e-9 * np.arange(3)]))
+        else:  # equal spans the bin computation separates exactly: no corrections
+            inner = uniform
         knots = offset + spread * np.concatenate([[0.0] * 4, inner, [1.0] * 4])
         count = knots.size - 4
         spans = _Spans(knots)
+        assert (spans.corrections == 0) == (uniform is not None)
         breaks = np.unique(knots)
         t = np.concatenate([breaks, np.nextafter(breaks, -np.inf), np.nextafter(breaks, np.inf),
                             rng.uniform(breaks[0], breaks[-1], 2000)])
