@@ -335,6 +335,13 @@ def _store(out: np.ndarray, rows: np.ndarray) -> None:
         out[:, c] = rows[c]
 
 
+def _aos(rows: np.ndarray) -> np.ndarray:
+    """``(k, d)`` C-contiguous copy of ``rows (d, k)`` (column by column, see _store)."""
+    out = np.empty((rows.shape[1], rows.shape[0]))
+    _store(out, rows)
+    return out
+
+
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Column-wise dot products of ``(d, k)`` arrays, ``(k,)``."""
     out = a[0] * b[0]
@@ -715,20 +722,23 @@ class _SurfacePatches:
         """``{(i, j): d^(i+j) S / du^i dv^j}`` for every ``i + j <= order``, each ``(3, k)``,
         at ``(u, v)`` (each ``(k,)``) inside the domain."""
         pu, pv = self.degrees
-        coef, origin, iu, iv, s, t = self._gather(u, v)
+        coef, origin, inv_u, inv_v, s, t = self._gather(u, v)
         along_v = _horner([coef[b] for b in range(pv + 1)], t, order)
         d: dict[tuple[int, int], np.ndarray] = {}
         for j, block in enumerate(along_v):
             for a, value in enumerate(_horner([block[a] for a in range(pu + 1)], s,
                                               order - j)):
                 d[(a, j)] = value
-        if order > 0:
-            inv_u, inv_v = iu, iv  # 1 / h of each point's patch
+        if order > 0:  # d/du = (1 / h_u) d/ds, and Horner's a-th term is f^(a) / a!
+            power_u, power_v = [None, inv_u], [None, inv_v]
+            for _ in range(2, order + 1):
+                power_u.append(power_u[-1] * inv_u)
+                power_v.append(power_v[-1] * inv_v)
             for (a, b), value in d.items():
                 if a == 0 and b == 0:
                     continue
-                scale = inv_u ** a if b == 0 else (inv_v ** b if a == 0
-                                                   else inv_u ** a * inv_v ** b)
+                scale = (power_u[a] if b == 0 else power_v[b] if a == 0
+                         else power_u[a] * power_v[b])
                 factor = self.fact[a] * self.fact[b]
                 value *= scale * factor if factor != 1.0 else scale
         zero = None
@@ -750,6 +760,34 @@ class _SurfacePatches:
             out = {key: np.ascontiguousarray(full[:, key[0], key[1]].T) for key in d}
         out[(0, 0)] = out[(0, 0)] + origin
         return out
+
+    def local_derivatives(self, u: np.ndarray, v: np.ndarray) -> list[np.ndarray]:
+        """``[S, Ss, St, Sss, Sst, Stt, 1 / h_u, 1 / h_v]`` at ``(u, v)`` inside the domain:
+        point and derivatives up to order 2 with respect to the local parameters ``s, t``
+        of each point's patch (each ``(3, k)``; d/du = d/ds / h_u), then ``(1, k)`` rows of
+        the reciprocal patch lengths. The closest-point iteration works in these units and
+        scales its steps, which spares the scaling of every derivative."""
+        pu, pv = self.degrees
+        coef, origin, inv_u, inv_v, s, t = self._gather(u, v)
+        along_v = _horner([coef[b] for b in range(pv + 1)], t, 2)
+        d: dict[tuple[int, int], np.ndarray] = {}
+        for j, block in enumerate(along_v):
+            for a, value in enumerate(_horner([block[a] for a in range(pu + 1)], s, 2 - j)):
+                d[(a, j)] = value
+        for key in ((2, 0), (0, 2)):  # Horner's second term is f'' / 2
+            if key in d:
+                d[key] *= 2.0
+        zero = None
+        for key in ((1, 0), (0, 1), (2, 0), (1, 1), (0, 2)):
+            if key not in d:
+                if zero is None:
+                    zero = np.zeros_like(d[(0, 0)])
+                d[key] = zero
+        if self.rational:
+            d = _quotient_surface(d)
+            d[(0, 0)] = d[(0, 0)] + origin
+        return [d[(0, 0)], d[(1, 0)], d[(0, 1)], d[(2, 0)], d[(1, 1)], d[(0, 2)],
+                inv_u[None], inv_v[None]]
 
     # public-shape wrappers, in blocks of _CHUNK points
     def points(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -862,15 +900,19 @@ class _SurfaceModel:
         return iu * patches.nsv + iv
 
     def derivatives(self, x: np.ndarray) -> list[np.ndarray]:
-        d = self.patches.derivatives(x[0], x[1], 2)
-        return [d[(0, 0)], d[(1, 0)], d[(0, 1)], d[(2, 0)], d[(1, 1)], d[(0, 2)]]
+        return self.patches.local_derivatives(x[0], x[1])
 
     def values(self, x: np.ndarray) -> np.ndarray:
         return self.patches.values(x[0], x[1])
 
     def step(self, ders: list[np.ndarray], target: np.ndarray, x: np.ndarray, lo: Any,
              hi: Any, periodic: tuple[bool, ...]) -> tuple[np.ndarray, np.ndarray]:
-        return _surface_newton_step(ders, target, x, lo, hi, periodic)
+        # Newton in each patch's local parameters (the step is invariant under the
+        # rescaling, up to the tiny damping of degenerate cases), then back to u, v
+        step, newton = _surface_newton_step(ders[:6], target, x, lo, hi, periodic)
+        step[0] /= ders[6][0]
+        step[1] /= ders[7][0]
+        return step, newton
 
 
 class _CurveModel:
@@ -969,6 +1011,7 @@ def _minimise(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
     """
     k = x.shape[1]
     extent = (model.hi - model.lo)[:, None]
+    limit, inv_extent = 0.25 * extent, 1.0 / extent
     if bounds is None:
         lo, hi, periodic = model.lo, model.hi, model.periodic
     else:
@@ -993,9 +1036,12 @@ def _minimise(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
         # at most a quarter of the domain per step and coordinate (clipping each coordinate,
         # not scaling the whole step, so a wild step along a degenerate direction, e.g. v at
         # a sphere's pole, does not stall progress along the other)
-        step = np.clip(step, -0.25 * extent, 0.25 * extent)
-        trial = _wrap(xa + step, la, ha, periodic)
-        moved = np.max(np.abs(step) / extent, axis=0)
+        np.clip(step, -limit, limit, out=step)
+        raw = xa + step
+        trial = _wrap(raw, la, ha, periodic)
+        moved = np.abs(step)
+        moved *= inv_extent
+        moved = moved.max(axis=0)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             predicted = moved * (moved / previous) ** 2  # the next step, if contracting
         quick = newton & ((moved < 1e-8)  # (previous is inf before the first step)
@@ -1003,7 +1049,7 @@ def _minimise(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
                              & (previous < np.inf)))
         for c in range(xa.shape[0]):  # not stopped by a bound
             if not periodic[c]:
-                quick &= trial[c] == xa[c] + step[c]
+                quick &= trial[c] == raw[c]
         # points that continue need the derivatives at the trial; the others its value
         full = np.zeros(xa.shape[1], dtype=bool) if last else ~quick
         values = np.empty_like(ta)
@@ -1111,11 +1157,15 @@ def _run(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
     k = x.shape[1]
     if k < 512:
         return _piecewise(model, target, x, iterations, strict)
-    order = np.argsort(model.cells(x))
-    xs, fs, ps = _piecewise(model, target[:, order], x[:, order], iterations, strict)
-    out_x, out_f, out_p = np.empty_like(xs), np.empty_like(fs), np.empty_like(ps)
-    out_x[:, order], out_f[order], out_p[:, order] = xs, fs, ps
-    return out_x, out_f, out_p
+    cells = model.cells(x)
+    if cells.size and cells.max() < 1 << 16:  # a radix sort of 16-bit keys: linear time
+        cells = cells.astype(np.uint16)
+    order = np.argsort(cells, kind="stable")
+    xs, fs, ps = _piecewise(model, target.take(order, axis=1), x.take(order, axis=1),
+                            iterations, strict)
+    back = np.empty_like(order)
+    back[order] = np.arange(k)
+    return xs.take(back, axis=1), fs.take(back), ps.take(back, axis=1)
 
 
 def _piecewise(model: Any, target: np.ndarray, x: np.ndarray, iterations: int,
@@ -1588,10 +1638,9 @@ class NurbsCurve:
                 raise ShapeError(f"t0 must have shape ({target.shape[0]},) to match points, "
                                  f"got {start.shape}")
             start = start[None, :]
-        x, _, closest = _solve(self._model(), np.ascontiguousarray(target.T), start,
+        x, f, closest = _solve(self._model(), np.ascontiguousarray(target.T), start,
                                self._samples, seeds, iterations, False)
-        closest = closest.T
-        return x[0], np.ascontiguousarray(closest), np.linalg.norm(closest - target, axis=1)
+        return x[0], _aos(closest), np.sqrt(f)
 
     def project_step(self, points: Any, t: Any) -> np.ndarray:
         """One clamped, safeguarded Newton step of the closest-point problem from ``t``.
@@ -2299,11 +2348,9 @@ class NurbsSurface:
         iterations = _as_count(iterations, "iterations", 1)
         seeds = _as_count(seeds, "seeds", 1)
         start = None if uv0 is None else self._start(uv0, "uv0", target.shape[0])
-        x, _, closest = _solve(self._model(), np.ascontiguousarray(target.T), start,
+        x, f, closest = _solve(self._model(), np.ascontiguousarray(target.T), start,
                                self._samples, seeds, iterations, bool(verify))
-        closest = closest.T
-        return (np.ascontiguousarray(x.T), np.ascontiguousarray(closest),
-                np.linalg.norm(closest - target, axis=1))
+        return _aos(x), _aos(closest), np.sqrt(f)
 
     def project_step(self, xyz: Any, uv: Any) -> np.ndarray:
         """One clamped, safeguarded Newton step of the closest-point problem from ``uv``.
@@ -2325,7 +2372,7 @@ class NurbsSurface:
         start = self._start(uv, "uv", target.shape[0])
         x, _, _ = _solve(self._model(), np.ascontiguousarray(target.T), start, self._samples,
                          1, 1, False, strict=True)
-        return np.ascontiguousarray(x.T)
+        return _aos(x)
 
     # --- fitting and conversion -------------------------------------------------------
     @classmethod
@@ -2670,8 +2717,7 @@ def closest_points_on_surface_curve(surface: NurbsSurface, curve: NurbsCurve, xy
                              f"got {arr.shape}")
         _check_finite(arr, "t0")
         start = arr[None, :]
-    x, _, closest = _solve(model, np.ascontiguousarray(target.T), start,
+    x, f, closest = _solve(model, np.ascontiguousarray(target.T), start,
                            lambda: _surface_curve_samples(surface, curve, periodic),
                            seeds, iterations, bool(verify))
-    closest = closest.T
-    return x[0], np.ascontiguousarray(closest), np.linalg.norm(closest - target, axis=1)
+    return x[0], _aos(closest), np.sqrt(f)
