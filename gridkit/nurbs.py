@@ -433,22 +433,31 @@ def _horner(coefficients: list[np.ndarray], x: np.ndarray, order: int) -> list[n
     """Horner's scheme with derivatives, on whole arrays.
 
     ``coefficients[a]`` multiplies ``x^a`` (arrays ``(..., k)``, views allowed), ``x (k,)``.
-    Returns ``[f, f' / 1!, f'' / 2!, ...]`` up to ``min(order, degree)``, new arrays.
+    Returns ``[f, f' / 1!, f'' / 2!, ...]`` up to ``min(order, degree)``. The coefficient
+    arrays are consumed: the highest one becomes the first derivative's accumulator and
+    is updated in place (no copies: an accumulator that starts as another's value shares
+    its memory until that other one is next updated, which then allocates).
     """
     p = len(coefficients) - 1
     if p == 0:
         return [np.array(coefficients[0])]
     d = [coefficients[p] * x]
-    if order >= 1:
-        d.append(np.array(coefficients[p]))
     d[0] += coefficients[p - 1]
+    if order >= 1:
+        d.append(coefficients[p])  # d' starts as c_p: consumed in place from here on
+    shared = -1  # the accumulator that another one still aliases
     for a in range(p - 2, -1, -1):
         top = min(order, p - a)
-        if top == len(d):  # an accumulator that was zero so far
-            d.append(d[top - 1].copy())
+        if top == len(d):  # an accumulator that was zero so far starts as the one below
+            d.append(d[top - 1])
+            shared = top - 1
             top -= 1
         for j in range(top, 0, -1):
-            d[j] *= x
+            if j == shared:
+                d[j] = d[j] * x
+                shared = -1
+            else:
+                d[j] *= x
             d[j] += d[j - 1]
         d[0] *= x
         d[0] += coefficients[a]
