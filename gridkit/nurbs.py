@@ -359,11 +359,12 @@ class _Spans:
     span ``i`` with ``breaks[i] <= t < breaks[i + 1]``, the last span closed (the convention
     of :func:`_spans`). Equal spans whose breaks the bin computation itself separates
     exactly (checked at every break and the float below it; the computation is monotone in
-    ``t``) need no correction: one bin per span.
+    ``t``) need no correction: one bin per span. When moreover the spans are exactly
+    equal (``uniform``), the local parameter is the bin coordinate's fraction.
     """
 
     __slots__ = ("scale", "shift", "lut", "starts", "inv_h", "h", "following",
-                 "corrections", "count")
+                 "corrections", "count", "uniform")
 
     def __init__(self, knots: np.ndarray) -> None:
         breaks = np.unique(knots)
@@ -378,6 +379,7 @@ class _Spans:
         following[-1] = np.inf  # the last span is closed
         self.following = following
         self.count = n
+        self.uniform = False
         if self._exact(breaks):
             return
         bins = int(min(max(n, math.ceil(2.0 * width / float(h.min()))), 1 << 16))
@@ -409,6 +411,8 @@ class _Spans:
             return False
         self.lut = np.concatenate([np.arange(n), [n - 1]]).astype(np.intp)
         self.scale, self.shift, self.corrections = scale, t0, 0
+        self.uniform = bool(np.all(self.h == self.h[0])
+                            and np.array_equal((breaks - t0) * scale, np.arange(n + 1)))
         return True
 
     def index(self, t: np.ndarray) -> np.ndarray:
@@ -420,9 +424,20 @@ class _Spans:
             i += t >= self.following.take(i)
         return i
 
+    def index_local(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Span indices and local parameters of ``t (k,)`` for ``uniform`` spans: the bin
+        coordinate ``(t - t0) / h`` minus its span."""
+        b = t - self.shift
+        b *= self.scale
+        i = self.lut.take(b.astype(np.intp), mode="clip")
+        b -= i
+        return i, b
+
     def locate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Span indices ``(k,)`` and local parameters ``(t - start) / h`` of ``t (k,)``
         inside the domain."""
+        if self.uniform:
+            return self.index_local(t)
         i = self.index(t)
         s = t - self.starts.take(i)
         s *= self.inv_h.take(i)
@@ -551,11 +566,18 @@ class _CurvePatches:
         self.rows = (p + 1) * self.width
         table = coef.reshape(self.rows, -1)
         # the origin to add back to rational points: rows of the table, or one column
-        self.origin = None if per_span or not self.rational else np.array(origin[0])[:, None]
-        if self.rational and per_span:
+        # what to add back to rational points: per-span rows of the table, or one column
+        # (None when there is nothing to add: non-rational, or an origin at 0)
+        self.origin_rows = self.rational and per_span
+        self.origin = None
+        if self.rational and not per_span and np.any(origin[0]):
+            self.origin = np.array(origin[0])[:, None]
+        if self.origin_rows:
             table = np.concatenate([table, origin.T])
-        # last rows: each span's start and 1 / length, gathered with the coefficients
-        table = np.concatenate([table, self.spans.starts[None], self.spans.inv_h[None]])
+        # last rows (unless the spans are uniform): each span's start and 1 / length,
+        # gathered with the coefficients
+        if not self.spans.uniform:
+            table = np.concatenate([table, self.spans.starts[None], self.spans.inv_h[None]])
         self.table = np.ascontiguousarray(table)
         self.fact = _factorials(p + 1)
         self.lo, self.hi = float(curve.knots[0]), float(curve.knots[-1])
@@ -582,12 +604,19 @@ class _CurvePatches:
 
     def _gather(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
         """Coefficients ``(p + 1, width, k)``, origin, local parameters and ``1 / h``."""
-        g = self.table.take(self.spans.index(t), axis=1)
-        s = t - g[-2]
-        s *= g[-1]
+        spans = self.spans
+        if spans.uniform:
+            i, s = spans.index_local(t)
+            g = self.table.take(i, axis=1)
+            inv_h, end = spans.scale, g.shape[0]
+        else:
+            g = self.table.take(spans.index(t), axis=1)
+            s = t - g[-2]
+            s *= g[-1]
+            inv_h, end = g[-1], -2
         coef = g[: self.rows].reshape(self.degree + 1, self.width, -1)
-        origin = g[self.rows : -2] if self.origin is None else self.origin
-        return coef, origin, s, g[-1]
+        origin = g[self.rows : end] if self.origin_rows else self.origin
+        return coef, origin, s, inv_h
 
     def values(self, t: np.ndarray) -> np.ndarray:
         """``(dim, k)`` points at ``t (k,)`` inside the domain."""
@@ -595,7 +624,8 @@ class _CurvePatches:
         value = _horner([coef[a] for a in range(self.degree + 1)], s, 0)[0]
         if self.rational:  # as _quotient_curve, so that values equal derivatives[0]
             value = value[: self.dim] * (1.0 / value[self.dim])
-            value += origin
+            if origin is not None:
+                value += origin
         return value
 
     def derivatives(self, t: np.ndarray, order: int) -> list[np.ndarray]:
@@ -618,7 +648,8 @@ class _CurvePatches:
         else:
             homogeneous = np.stack(d, axis=0).transpose(2, 0, 1)  # (k, order + 1, width)
             out = list(_rational_curve(homogeneous).transpose(1, 2, 0))
-        out[0] = out[0] + origin
+        if origin is not None:
+            out[0] = out[0] + origin
         return out
 
     # public-shape wrappers, in blocks of _CHUNK points
@@ -672,14 +703,23 @@ class _SurfacePatches:
         self.rows = (pu + 1) * (pv + 1) * self.width
         table = coef.reshape(self.rows, nsu * nsv)
         # the origin to add back to rational points: rows of the table, or one column
-        self.origin = (None if per_patch or not self.rational
-                       else np.array(origin[0, 0])[:, None])
-        if self.rational and per_patch:
+        # what to add back to rational points: per-patch rows of the table, or one column
+        # (None when there is nothing to add: non-rational, or an origin at 0)
+        self.origin_rows = self.rational and per_patch
+        self.origin = None
+        if self.rational and not per_patch and np.any(origin[0, 0]):
+            self.origin = np.array(origin[0, 0])[:, None]
+        if self.origin_rows:
             table = np.concatenate([table, origin.reshape(-1, 3).T])
-        # last rows: each patch's u start, 1 / u length, v start, 1 / v length
-        table = np.concatenate([table, np.repeat(su.starts, nsv)[None],
-                                np.repeat(su.inv_h, nsv)[None], np.tile(sv.starts, nsu)[None],
-                                np.tile(sv.inv_h, nsu)[None]])
+        # last rows: each patch's u start and 1 / u length (unless the u spans are
+        # uniform), then the same in v
+        self.origin_end = table.shape[0]
+        extra = []
+        if not su.uniform:
+            extra += [np.repeat(su.starts, nsv)[None], np.repeat(su.inv_h, nsv)[None]]
+        if not sv.uniform:
+            extra += [np.tile(sv.starts, nsu)[None], np.tile(sv.inv_h, nsu)[None]]
+        table = np.concatenate([table] + extra)
         self.table = np.ascontiguousarray(table)
         self.nsv = nsv
         self.fact = _factorials(max(pu, pv) + 1)
@@ -703,17 +743,36 @@ class _SurfacePatches:
     def _gather(self, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, ...]:
         """Coefficients ``(q + 1, p + 1, width, k)``, origin, ``1 / h`` in u and v, local
         parameters in u and v."""
-        patch = self.spans_u.index(u) * self.nsv
-        patch += self.spans_v.index(v)
-        g = self.table.take(patch, axis=1)
-        s = u - g[-4]
-        s *= g[-3]
-        t = v - g[-2]
-        t *= g[-1]
+        su, sv = self.spans_u, self.spans_v
+        if su.uniform:
+            iu, s = su.index_local(u)
+        else:
+            iu, s = su.index(u), None
+        if sv.uniform:
+            iv, t = sv.index_local(v)
+        else:
+            iv, t = sv.index(v), None
+        iu *= self.nsv
+        iu += iv
+        g = self.table.take(iu, axis=1)
+        row = self.origin_end
+        if s is None:
+            s = u - g[row]
+            s *= g[row + 1]
+            inv_u = g[row + 1]
+            row += 2
+        else:
+            inv_u = su.scale
+        if t is None:
+            t = v - g[row]
+            t *= g[row + 1]
+            inv_v = g[row + 1]
+        else:
+            inv_v = sv.scale
         pu, pv = self.degrees
         coef = g[: self.rows].reshape(pv + 1, pu + 1, self.width, -1)
-        origin = g[self.rows : -4] if self.origin is None else self.origin
-        return coef, origin, g[-3], g[-1], s, t
+        origin = g[self.rows : self.origin_end] if self.origin_rows else self.origin
+        return coef, origin, inv_u, inv_v, s, t
 
     def values(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``(3, k)`` points at ``(u, v)`` (each ``(k,)``) inside the domain."""
@@ -723,7 +782,8 @@ class _SurfacePatches:
         value = _horner([along_v[a] for a in range(pu + 1)], s, 0)[0]
         if self.rational:  # as _quotient_surface, so that values equal derivatives[(0, 0)]
             value = value[:3] * (1.0 / value[3])
-            value += origin
+            if origin is not None:
+                value += origin
         return value
 
     def derivatives(self, u: np.ndarray, v: np.ndarray, order: int
@@ -767,7 +827,8 @@ class _SurfacePatches:
                 _store(homogeneous[:, a, b], value)
             full = _rational_surface(homogeneous, order)
             out = {key: np.ascontiguousarray(full[:, key[0], key[1]].T) for key in d}
-        out[(0, 0)] = out[(0, 0)] + origin
+        if origin is not None:
+            out[(0, 0)] = out[(0, 0)] + origin
         return out
 
     def local_derivatives(self, u: np.ndarray, v: np.ndarray) -> list[np.ndarray]:
@@ -794,9 +855,12 @@ class _SurfacePatches:
                 d[key] = zero
         if self.rational:
             d = _quotient_surface(d)
-            d[(0, 0)] = d[(0, 0)] + origin
+            if origin is not None:
+                d[(0, 0)] = d[(0, 0)] + origin
+        k = u.shape[0]
         return [d[(0, 0)], d[(1, 0)], d[(0, 1)], d[(2, 0)], d[(1, 1)], d[(0, 2)],
-                inv_u[None], inv_v[None]]
+                np.full((1, k), inv_u) if np.isscalar(inv_u) else inv_u[None],
+                np.full((1, k), inv_v) if np.isscalar(inv_v) else inv_v[None]]
 
     # public-shape wrappers, in blocks of _CHUNK points
     def points(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
