@@ -4,7 +4,7 @@ The pipeline, each stage a pure function returning a value::
 
     TrimmedSurface -> flatten() -> Flattening
                    -> generate() -> Grid          (grid.report: GenerateReport)
-                   -> relax()    -> RelaxResult   (to become a Grid with .report)
+                   -> relax()    -> Grid          (grid.report: RelaxReport)
                    -> measure()  -> dict
 
 ``import gridkit`` is light: the names below load on first use, and the heavy parts
@@ -47,14 +47,6 @@ from gridkit.errors import (
 
 __version__ = "0.1.0"
 
-# ``gridkit.relax`` (the function) shares its name with the module gridkit/relax.py: Python
-# binds a submodule to its package attribute when the submodule is first loaded, which would
-# shadow a lazily bound function. Binding the function here, eagerly, keeps ``gridkit.relax``
-# the function whatever is imported later (relax.py needs only numpy at import time). The
-# other stages live in modules named after what they hold (``gridkit.flattening``,
-# ``gridkit.generation``), so they load lazily; this goes once relax.py becomes relaxation.py.
-from gridkit.relax import relax  # noqa: E402
-
 # public name -> module that defines it (loaded on first attribute access)
 _LAZY = {
     "NurbsCurve": "gridkit.nurbs",
@@ -68,8 +60,10 @@ _LAZY = {
     "generate": "gridkit.generation",
     "GenerateReport": "gridkit.generation",
     "Grid": "gridkit.grid",
-    "RelaxParams": "gridkit.relax",
-    "RelaxResult": "gridkit.relax",
+    "relax": "gridkit.relaxation",
+    "RelaxReport": "gridkit.relaxation",
+    "FairParams": "gridkit.relaxation",
+    "ParticleSpringParams": "gridkit.relaxation",
     "measure": "gridkit.metrics",
     "load_case": "gridkit.cases",
     "builtin_surface": "gridkit.cases",
@@ -77,12 +71,11 @@ _LAZY = {
 }
 
 _SUBMODULES = {
-    "nurbs", "trim", "flattening", "guides", "generation", "grid", "relax", "relaxation",
+    "nurbs", "trim", "flattening", "guides", "generation", "grid", "relaxation",
     "metrics", "cases", "exchange", "viz", "widgets", "cli", "errors",
 }
 
 __all__ = [
-    "relax",
     "GridkitError", "NurbsError", "KnotVectorError", "WeightError", "ShapeError",
     "DegreeError", "TrimError", "FlattenError", "GuideError", "GenerateError",
     "GridError", "RelaxError", "CaseError", "ExchangeError", "MissingExtraError", *_LAZY,

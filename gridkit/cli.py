@@ -159,7 +159,8 @@ def _summary(case: Any, result: dict[str, Any], out: Path, seconds: float) -> st
     relax = result.get("relax")
     if relax is not None:
         state = "converged" if relax.converged else ("diverged" if relax.diverged else "stopped")
-        lines.append(f"relaxation: {relax.iterations} iterations, {state} ({relax.message})")
+        lines.append(f"relaxation ({relax.method}): {relax.iterations} iterations, {state} "
+                     f"({relax.message})")
     names = ", ".join(sorted(result["paths"]))
     lines.append(f"wrote {out}/: {names}")
     lines.append(f"time: {seconds:.2f} s")

@@ -28,6 +28,7 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
 __all__ = [
     "measure",
     "delta",
+    "delta_of_lengths",
     "length_stats",
     "turning_angles",
     "member_chains",
@@ -88,10 +89,23 @@ def delta(grid: Grid) -> float:
     0.5
     """
     _require_grid(grid)
-    lengths = _lengths(grid)
+    return delta_of_lengths(_lengths(grid), _rod_length(grid))
+
+
+def delta_of_lengths(lengths: np.ndarray, rod_length: float) -> float:
+    """Eq (20) from member lengths: ``sqrt(mean((lengths - rod_length)^2))`` (m), 0.0 for none.
+
+    The one implementation of eq 20 (:func:`delta` and the relaxation's history use it).
+
+    Examples
+    --------
+    >>> delta_of_lengths(np.array([1.0, 3.0]), 2.0)
+    1.0
+    """
     if lengths.size == 0:
         return 0.0
-    return float(np.sqrt(np.mean((lengths - _rod_length(grid)) ** 2)))  # eq (20)
+    dev = lengths - rod_length
+    return float(np.sqrt(np.mean(dev * dev)))  # eq (20)
 
 
 def length_stats(grid: Grid, *, fabrication_step: float = 0.005,

@@ -507,18 +507,21 @@ def flat_grid_traces(flattening: Flattening, grid: Grid, *, webgl: bool = True) 
 
 # --------------------------------------------------------------------------- charts
 HISTORY_SERIES = (("delta", "delta (m), eq (20)", False),
+                  ("energy", "energy (fair relaxation)", True),
                   ("max_force", "max force", True),
                   ("kinetic_energy", "kinetic energy", True))
 
 
 def history_figure(history: Mapping[str, Any], *, title: str | None = None) -> go.Figure:
-    """Relaxation history: delta, maximum force and kinetic energy against iteration.
+    """Relaxation history: delta and the energy (fair) or the maximum force and the kinetic
+    energy (particle spring) against iteration.
 
     Parameters
     ----------
     history : mapping
-        ``RelaxResult.history``: arrays ``delta``, ``max_force``, ``kinetic_energy``, one
-        value per iteration (missing series are skipped). A ``RelaxResult`` is accepted too.
+        ``RelaxReport.history``: arrays ``delta``, ``energy``, ``max_force``,
+        ``kinetic_energy``, one value per iteration (missing series are skipped). A
+        ``RelaxReport``, or a relaxed Grid carrying one, is accepted too.
 
     Returns
     -------
@@ -528,10 +531,12 @@ def history_figure(history: Mapping[str, Any], *, title: str | None = None) -> g
     from plotly.subplots import make_subplots
 
     go = _go()
+    history = getattr(history, "report", history)
     history = getattr(history, "history", history)
     series = [(key, label, log) for key, label, log in HISTORY_SERIES if key in history]
     if not series:
-        raise GridkitError("history_figure: history has none of delta, max_force, kinetic_energy")
+        raise GridkitError("history_figure: history has none of "
+                           + ", ".join(key for key, _, _ in HISTORY_SERIES))
     fig = make_subplots(rows=len(series), cols=1, shared_xaxes=True, vertical_spacing=0.06,
                         subplot_titles=[label for _, label, _ in series])
     for row, (key, _label, log) in enumerate(series, start=1):

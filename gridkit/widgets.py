@@ -33,7 +33,6 @@ gives the largest deviation from the unsmoothed guide.
 
 from __future__ import annotations
 
-import dataclasses
 import html
 import math
 import os
@@ -51,7 +50,7 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from gridkit.flattening import Flattening
     from gridkit.grid import Grid
     from gridkit.guides import Guide
-    from gridkit.relax import RelaxParams
+    from gridkit.relaxation import FairParams, ParticleSpringParams
     from gridkit.trim import TrimmedSurface
 
 __all__ = ["GUIDE_SAMPLES", "MEASURE_ROWS", "Designer", "bend_guide", "measures_html"]
@@ -75,8 +74,11 @@ MEASURE_ROWS: tuple[tuple[str, str, str], ...] = (
 )
 """(key, label, format) of the measures shown beside the view, in order."""
 
+FAIR_FIELDS = (("fairness_weight", "fairness"),)
+"""The fair method's controls: the fairness weight, the designer's length/fluency trade-off."""
 RELAX_FIELDS = (("k_spring", "k_spring"), ("k_curve", "k_curve"), ("k_surface", "k_surface"),
                 ("damping", "c (damping)"), ("dt", "dt"), ("iterations", "iterations"))
+"""The particle-spring method's controls (the paper's parameters)."""
 
 
 # --------------------------------------------------------------------------- pure helpers
@@ -240,7 +242,8 @@ class Designer:
     def __init__(self, source: Case | TrimmedSurface,
                  guides: Sequence[Guide | np.ndarray] | None = None, *,
                  rod_length: float | None = None, pattern: str | None = None,
-                 relax_params: RelaxParams | None = None, flattening: Flattening | None = None,
+                 relax_params: FairParams | ParticleSpringParams | None = None,
+                 flattening: Flattening | None = None,
                  flattening_method: str | None = None,
                  resolution: tuple[int, int] | None = None,
                  export_path: str = "design.json", figure_height: int = 520) -> None:
@@ -250,7 +253,7 @@ class Designer:
 
         from gridkit import viz
         from gridkit.flattening import DEFAULT_METHOD, check_method, flatten
-        from gridkit.relax import RelaxParams
+        from gridkit.relaxation import FairParams
         from gridkit.trim import TrimmedSurface
 
         self._w, self._go, self._viz = w, go, viz
@@ -290,8 +293,7 @@ class Designer:
             rod_length = getattr(case, "rod_length", None) or float(self._extent.max() / 20)
         pattern = pattern or getattr(case, "pattern", None) or "quad"
         if relax_params is None:
-            relax_params = getattr(case, "relax_params", None) or RelaxParams()
-        self._relax_defaults = relax_params
+            relax_params = getattr(case, "relax_params", None) or FairParams()
 
         self.grid: Grid | None = None
         self.unrelaxed: Grid | None = None
@@ -382,18 +384,43 @@ class Designer:
                                                  layout=layout)
         grid_rows.append(self.controls["flattening"])
 
-        relax_rows = []
-        for name, label in RELAX_FIELDS:
-            value = getattr(params, name)
-            if name == "iterations":
-                ctrl = w.BoundedIntText(value=int(value), min=1, max=100_000, description=label,
-                                        style=style, layout=layout)
-            else:
-                ctrl = w.BoundedFloatText(value=float(value), min=0.0, max=1e12, step=None,
-                                          description=label, style=style, layout=layout)
-            self.controls[name] = ctrl
-            relax_rows.append(ctrl)
-        self._relax_names = [name for name, _ in RELAX_FIELDS]
+        from gridkit.relaxation import METHODS
+
+        method_name = next(name for name, (cls, _) in METHODS.items() if type(params) is cls)
+        self.controls["relax_method"] = w.Dropdown(options=list(METHODS), value=method_name,
+                                                   description="method", style=style,
+                                                   layout=layout)
+        # every method's controls, from its defaults or from the parameters given
+        self._relax_fields: dict[str, list[str]] = {}
+        rows_of: dict[str, list[Any]] = {}
+        for name, (cls, _) in METHODS.items():
+            source = params if type(params) is cls else cls()
+            fields = FAIR_FIELDS if name == "fair" else RELAX_FIELDS
+            rows_of[name] = []
+            for field, label in fields:
+                value = getattr(source, field)
+                own = w.Layout(width="300px")  # its own: the rows are shown per method
+                if field == "fairness_weight":
+                    ctrl = w.FloatSlider(value=float(value), min=0.0, max=10.0, step=0.1,
+                                         description=label, continuous_update=False,
+                                         readout_format=".1f", style=style, layout=own)
+                elif field == "iterations":
+                    ctrl = w.BoundedIntText(value=int(value), min=1, max=100_000,
+                                            description=label, style=style, layout=own)
+                else:
+                    ctrl = w.BoundedFloatText(value=float(value), min=0.0, max=1e12, step=None,
+                                              description=label, style=style, layout=own)
+                self.controls[field] = ctrl
+                rows_of[name].append(ctrl)
+            self._relax_fields[name] = [field for field, _ in fields]
+        self._relax_rows = rows_of
+        self._relax_names = ["relax_method"] + [n for f in self._relax_fields.values()
+                                                for n in f]
+        self._relax_params_given = params
+        self.controls["relax_method"].observe(lambda _c: self._show_relax_rows(), "value")
+        relax_rows = [self.controls["relax_method"]] + [c for rows in rows_of.values()
+                                                        for c in rows]
+        self._show_relax_rows()
         self._guide_box = w.VBox(guide_rows)
         self._grid_box = w.VBox(grid_rows)
         self._relax_box = w.VBox(relax_rows)
@@ -503,11 +530,30 @@ class Designer:
             guides.append(Guide(curve, space="flat"))
         return guides
 
-    def relax_params(self) -> Any:
-        """The relaxation parameters from the controls (validated by RelaxParams)."""
-        values = {name: self.controls[name].value for name in self._relax_names}
-        values["iterations"] = int(values["iterations"])
-        return dataclasses.replace(self._relax_defaults, **values)
+    def _show_relax_rows(self) -> None:
+        """Show the controls of the chosen relaxation method only."""
+        chosen = self.controls["relax_method"].value
+        for name, rows in self._relax_rows.items():
+            for ctrl in rows:
+                ctrl.layout.display = None if name == chosen else "none"
+
+    def relax_params(self) -> FairParams | ParticleSpringParams:
+        """The relaxation parameters of the chosen method, from the controls.
+
+        The parameters given to the designer (or the case's) are the starting point when they
+        are of the chosen method, the method's defaults otherwise; the controls replace the
+        fields they show.
+        """
+        from gridkit.relaxation import METHODS
+
+        method = self.controls["relax_method"].value
+        cls = METHODS[method][0]
+        given = self._relax_params_given
+        base = given if type(given) is cls else cls()
+        values = {name: self.controls[name].value for name in self._relax_fields[method]}
+        if "iterations" in values:
+            values["iterations"] = int(values["iterations"])
+        return base.replace(**values)
 
     # ---------------------------------------------------------------- actions
     def _on_change(self, _change: Any = None) -> None:
@@ -602,7 +648,7 @@ class Designer:
         bool
             False when there was no grid or relaxation failed (error shown in the widget).
         """
-        from gridkit.relax import relax
+        from gridkit.relaxation import relax
 
         if self.unrelaxed is None:
             self._fail(GridkitError("nothing to relax: the last regeneration failed"))
@@ -621,8 +667,9 @@ class Designer:
                 if progress is not None:
                     progress(iteration, total_)
 
-            result = relax(self.unrelaxed, self.trimmed, params, progress=report)
-            measures = self._measure(result.grid)
+            relaxed = relax(self.unrelaxed, self.trimmed, params, progress=report)
+            result = relaxed.report
+            measures = self._measure(relaxed)
         except Exception as exc:  # noqa: BLE001 - shown to the designer, never raised
             self._fail(exc)
             return False
@@ -632,11 +679,11 @@ class Designer:
         self.relax_result = result
         self.unrelaxed_measures = self.measures if self.grid is self.unrelaxed else \
             self.unrelaxed_measures
-        self.grid = result.grid
+        self.grid = relaxed
         self.measures = measures
         self.error = ""
         self.error_label.value = ""
-        self._show_grid(result.grid)
+        self._show_grid(relaxed)
         self.measures_view.value = measures_html(measures, self.unrelaxed_measures)
         self.status_label.value = f"<small>{html.escape(str(result.message))} " \
                                   f"({result.iterations} iterations)</small>"

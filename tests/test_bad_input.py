@@ -44,7 +44,7 @@ from gridkit.grid import Grid
 from gridkit.guides import Guide, advance
 from gridkit.metrics import measure
 from gridkit.nurbs import NurbsCurve, NurbsSurface
-from gridkit.relax import RelaxParams, relax
+from gridkit.relaxation import FairParams, ParticleSpringParams, relax
 from gridkit.trim import TrimmedSurface
 
 GRIDKIT = Path(sys.executable).parent / "gridkit"
@@ -57,6 +57,7 @@ TRIMMED = TrimmedSurface(SURFACE)
 FLAT = flatten(TRIMMED, (8, 8))
 G1 = [[0.05, 0.05], [0.95, 0.95]]
 G2 = [[0.05, 0.95], [0.95, 0.05]]
+PS = "particle_spring"  # the paper's method, by name
 GRID = generate(TRIMMED, [G1, G2], 1.0, flattening=FLAT)
 LINE = NurbsCurve(1, [0, 0, 1, 1], [[0, 0], [1, 1]])
 KS = [0, 0, 1, 1]
@@ -504,38 +505,57 @@ API_PROBES = [
     ("generate guide_smoothing typo",
      lambda: generate(TRIMMED, [G1, G2], 1.0, flattening=FLAT, guide_smoothing="aut"),
      GenerateError, "'aut'"),
-    # ---- relax
-    ("relax dt negative", lambda: relax(GRID, TRIMMED, dt=-0.01), RelaxError,
-     "RelaxParams.dt must be finite and > 0"),
-    ("relax dt 0", lambda: relax(GRID, TRIMMED, dt=0), RelaxError, "dt"),
-    ("relax dt nan", lambda: relax(GRID, TRIMMED, dt=NAN), RelaxError, "got nan"),
-    ("relax dt inf", lambda: relax(GRID, TRIMMED, dt=INF), RelaxError, "got inf"),
-    ("relax k_spring nan", lambda: relax(GRID, TRIMMED, k_spring=NAN), RelaxError,
+    # ---- relax: the paper's particle spring
+    ("relax dt negative", lambda: relax(GRID, TRIMMED, method=PS, dt=-0.01), RelaxError,
+     "ParticleSpringParams.dt must be finite and > 0"),
+    ("relax dt 0", lambda: relax(GRID, TRIMMED, method=PS, dt=0), RelaxError, "dt"),
+    ("relax dt nan", lambda: relax(GRID, TRIMMED, method=PS, dt=NAN), RelaxError, "got nan"),
+    ("relax dt inf", lambda: relax(GRID, TRIMMED, method=PS, dt=INF), RelaxError, "got inf"),
+    ("relax k_spring nan", lambda: relax(GRID, TRIMMED, method=PS, k_spring=NAN), RelaxError,
      "k_spring must be finite"),
-    ("relax k_spring negative", lambda: relax(GRID, TRIMMED, k_spring=-1), RelaxError, ">= 0"),
-    ("relax k_spring str", lambda: relax(GRID, TRIMMED, k_spring="64"), RelaxError,
+    ("relax k_spring negative", lambda: relax(GRID, TRIMMED, method=PS, k_spring=-1),
+     RelaxError, ">= 0"),
+    ("relax k_spring str", lambda: relax(GRID, TRIMMED, method=PS, k_spring="64"), RelaxError,
      "must be a number"),
-    ("relax iterations negative", lambda: relax(GRID, TRIMMED, iterations=-1), RelaxError,
-     "integer >= 0"),
-    ("relax iterations float", lambda: relax(GRID, TRIMMED, iterations=2.5), RelaxError,
-     "got 2.5"),
-    ("relax iterations bool", lambda: relax(GRID, TRIMMED, iterations=True), RelaxError,
-     "got True"),
-    ("relax unknown override", lambda: relax(GRID, TRIMMED, iteratons=5), RelaxError,
-     "unknown relaxation parameter(s) iteratons; valid:"),
-    ("relax damping negative", lambda: relax(GRID, TRIMMED, damping=-1), RelaxError,
+    ("relax iterations negative", lambda: relax(GRID, TRIMMED, method=PS, iterations=-1),
+     RelaxError, "integer >= 0"),
+    ("relax iterations float", lambda: relax(GRID, TRIMMED, method=PS, iterations=2.5),
+     RelaxError, "got 2.5"),
+    ("relax iterations bool", lambda: relax(GRID, TRIMMED, method=PS, iterations=True),
+     RelaxError, "got True"),
+    ("relax unknown override", lambda: relax(GRID, TRIMMED, method=PS, iteratons=5),
+     RelaxError, "unknown relaxation parameter(s) iteratons; valid:"),
+    ("relax damping negative", lambda: relax(GRID, TRIMMED, method=PS, damping=-1), RelaxError,
      "damping"),
-    ("relax mass 0", lambda: relax(GRID, TRIMMED, mass=0), RelaxError, "mass"),
-    ("relax e1 0", lambda: relax(GRID, TRIMMED, e1=0), RelaxError, ">= 1"),
-    ("relax fix_corners str", lambda: relax(GRID, TRIMMED, fix_corners="no"), RelaxError,
-     "True or False"),
+    ("relax mass 0", lambda: relax(GRID, TRIMMED, method=PS, mass=0), RelaxError, "mass"),
+    ("relax e1 0", lambda: relax(GRID, TRIMMED, method=PS, e1=0), RelaxError, ">= 1"),
+    ("relax fix_corners str", lambda: relax(GRID, TRIMMED, method=PS, fix_corners="no"),
+     RelaxError, "True or False"),
+    ("ParticleSpringParams dt negative", lambda: ParticleSpringParams(dt=-1), RelaxError, "dt"),
+    # ---- relax: the fair default, and what both share
+    ("relax a spring parameter for the fair method", lambda: relax(GRID, TRIMMED, dt=0.01),
+     RelaxError, "unknown fair relaxation parameter(s) dt; valid:"),
+    ("relax fairness_weight negative", lambda: relax(GRID, TRIMMED, fairness_weight=-1),
+     RelaxError, "FairParams.fairness_weight must be finite and >= 0"),
+    ("relax fairness_weight str", lambda: relax(GRID, TRIMMED, fairness_weight="2"),
+     RelaxError, "must be a number"),
+    ("relax barrier_weight 0", lambda: relax(GRID, TRIMMED, barrier_weight=0), RelaxError,
+     "barrier_weight must be finite and > 0"),
+    ("relax iterations 0 (fair)", lambda: relax(GRID, TRIMMED, iterations=0), RelaxError,
+     "FairParams.iterations must be an integer >= 1, got 0"),
+    ("relax soft angle under the minimum", lambda: FairParams(soft_angle_deg=5.0), RelaxError,
+     "0 < min_angle_deg < soft_angle_deg <= 90"),
+    ("relax method typo", lambda: relax(GRID, TRIMMED, method="fiar"), RelaxError,
+     "relaxation method 'fiar' is unknown; valid: 'fair', 'particle_spring'"),
+    ("relax method and params disagree",
+     lambda: relax(GRID, TRIMMED, FairParams(), method=PS), RelaxError,
+     "does not match params of type FairParams"),
     ("relax params dict", lambda: relax(GRID, TRIMMED, params={"dt": .01}), RelaxError,
-     "must be a RelaxParams"),
+     "params must be one of FairParams, ParticleSpringParams, got a table"),
     ("relax grid str", lambda: relax("g", TRIMMED), RelaxError, "grid must be a gridkit Grid"),
     ("relax trimmed str", lambda: relax(GRID, "t"), RelaxError, "TrimmedSurface"),
     ("relax progress not callable", lambda: relax(GRID, TRIMMED, progress=5, iterations=2),
      RelaxError, "progress must be a callable"),
-    ("RelaxParams dt negative", lambda: RelaxParams(dt=-1), RelaxError, "dt"),
     # ---- measure
     ("measure fabrication_step -1", lambda: measure(GRID, fabrication_step=-1), GridError,
      "fabrication_step must be finite and > 0 (m)"),
@@ -617,7 +637,7 @@ def test_a_grid_survives_its_failed_checks_untouched():
     with pytest.raises(GridError):
         GRID.with_positions(np.full_like(GRID.xyz, NAN), GRID.uv)
     with pytest.raises(RelaxError):
-        relax(GRID, TRIMMED, dt=-1)
+        relax(GRID, TRIMMED, method=PS, dt=-1)
     np.testing.assert_array_equal(GRID.xyz, before)
     assert not GRID.xyz.flags.writeable
 
@@ -639,6 +659,8 @@ API_FIXED = [
     ("TrimmedSurface.loop_uv(0, count=10**12) is refused before allocating",
      lambda: TRIMMED.loop_uv(0, count=10**12), TrimError, "count"),
     ("relax(iterations=10**12) is refused before the history is allocated",
+     lambda: relax(GRID, TRIMMED, method=PS, iterations=10**12), RelaxError, "iterations"),
+    ("relax(iterations=10**12) is refused by the fair method too",
      lambda: relax(GRID, TRIMMED, iterations=10**12), RelaxError, "iterations"),
     ("generate(flattening='x') names the type it needs (Flattening)",
      lambda: generate(TRIMMED, [G1, G2], 1.0, flattening="x"), GenerateError, "Flattening"),
@@ -859,13 +881,22 @@ CLI_PROBES = [
     ("format typo", _edit('"json"', '"jsn"'), "output.formats: unknown format 'jsn'; valid:"),
     ("guide outside domain", _edit("[-44.0, -8.0]", "[-440.0, -8.0]"),
      "guides[0].polyline: leaves the surface's uv domain"),
-    ("relax dt negative", _edit("enabled = false", "enabled = true\ndt = -1"),
-     "relax.dt: RelaxParams.dt must be finite and > 0"),
+    ("relax dt negative",
+     _edit("enabled = false", 'enabled = true\nmethod = "particle_spring"\ndt = -1'),
+     "relax.dt: ParticleSpringParams.dt must be finite and > 0"),
+    ("relax a spring key under the fair method", _edit("enabled = false", "enabled = true\ndt = 1"),
+     "relax.dt: is a parameter of method 'particle_spring', not of 'fair'"),
+    ("relax method typo", _edit("enabled = false", 'enabled = true\nmethod = "spring"'),
+     "relax.method: must be one of 'fair', 'particle_spring', got 'spring'"),
+    ("relax fairness_weight negative",
+     _edit("enabled = false", "enabled = true\nfairness_weight = -2"),
+     "relax.fairness_weight: FairParams.fairness_weight must be finite and >= 0"),
     ("relax iterations 0", _edit("enabled = false", "enabled = true\niterations = 0"),
      "relax.iterations: must be an integer >= 1"),
     ("relax iterations float", _edit("enabled = false", "enabled = true\niterations = 2.5"),
      "relax.iterations: must be an integer >= 1"),
-    ("relax k_spring nan", _edit("enabled = false", "enabled = true\nk_spring = nan"),
+    ("relax k_spring nan",
+     _edit("enabled = false", 'enabled = true\nmethod = "particle_spring"\nk_spring = nan'),
      "relax.k_spring: must be finite"),
     ("relax enabled string", _edit("enabled = false", 'enabled = "yes"'),
      "relax.enabled: must be true or false"),

@@ -51,6 +51,7 @@ pattern = "triangle"
 
 [relax]
 enabled = false
+method = "particle_spring"
 iterations = 50
 k_spring = 10
 
@@ -427,7 +428,27 @@ def test_relax_rest_length_modes_are_read_and_checked():
     assert "relax.pull_cap" in _error(data)
     data["relax"]["pull_cap"] = True
     data["relax"]["cut_rest"] = "free"
-    assert 'relax.cut_rest: must be "rod" or "initial"' in _error(data)
+    assert ("relax.cut_rest: ParticleSpringParams.cut_rest 'free' is unknown; valid: 'rod', "
+            "'initial'") in _error(data)
+
+
+def test_relax_defaults_to_the_fair_method_and_reads_its_weights():
+    from gridkit.cases import case_from_dict
+    from gridkit.relaxation import FairParams
+
+    data = _data()
+    data["relax"] = {"enabled": True, "fairness_weight": 4.0, "iterations": 80}
+    params = case_from_dict(data, path="my.toml").relax_params
+    assert params == FairParams(fairness_weight=4.0, iterations=80)
+    data["relax"] = {"enabled": True}
+    assert case_from_dict(data, path="my.toml").relax_params == FairParams()
+    data["relax"] = {"enabled": True, "k_spring": 5.0}
+    assert ("relax.k_spring: is a parameter of method 'particle_spring', not of 'fair' (set "
+            "relax.method = 'particle_spring' to use it)") in _error(data)
+    data["relax"] = {"enabled": True, "method": "particle_spring", "fairness_weight": 1.0}
+    assert "relax.fairness_weight: is a parameter of method 'fair'" in _error(data)
+    data["relax"] = {"enabled": True, "method": 3}
+    assert "relax.method: must be a string" in _error(data)
 
 
 def test_unreadable_files(tmp_path):
@@ -711,7 +732,7 @@ def test_merge_tolerance_and_iterations_bounds():
     data = _data()
     data["relax"] = {"iterations": 10_000_001}
     assert "relax.iterations: must be an integer in [1, 10000000], got 10000001" in _error(data)
-    data["relax"] = {"initial_iterations": 10**12}
+    data["relax"] = {"method": "particle_spring", "initial_iterations": 10**12}
     assert "relax.initial_iterations: must be an integer in [0, 10000000]" in _error(data)
     data["relax"] = {"iterations": 10_000_000}
     assert case_from_dict(data).relax_params.iterations == 10_000_000

@@ -43,7 +43,7 @@ def test_the_core_runs_the_pipeline_and_the_case_runner_without_extras(tmp_path)
         roof = gridkit.builtin_surface("relaxation_example")
         guides = [[[-18, -13], [18, 13]], [[-18, 13], [18, -13]]]
         grid = gridkit.generate(roof, guides, 4.0)
-        relaxed = gridkit.relax(grid, roof, iterations=20).grid
+        relaxed = gridkit.relax(grid, roof, iterations=20)
         print(grid.n_nodes, relaxed.n_nodes, gridkit.measure(relaxed, roof)["outside_nodes"])
         case = case_from_dict({"name": "core", "surface": {"builtin": "relaxation_example"},
                                "guides": [{"polyline": g} for g in guides],

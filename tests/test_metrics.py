@@ -284,20 +284,27 @@ def test_measure_returns_every_measure_as_plain_numbers() -> None:
     assert CONTRACT_KEYS <= set(bare) and not (FIDELITY_KEYS & set(bare))
 
 
-def test_fidelity_needs_no_relaxation_module(monkeypatch) -> None:
-    """The closest points of measure() come from gridkit.nurbs alone: with relax's
-    closest-point helpers made to fail, the fidelity measures are still computed."""
-    import gridkit.relax
+def test_fidelity_needs_no_relaxation_module() -> None:
+    """The closest points of measure() come from gridkit.nurbs alone: measuring a grid with
+    its fidelity measures loads no relaxation code (checked in a fresh interpreter)."""
+    import subprocess
+    import sys
+    from pathlib import Path
 
-    def unavailable(*args, **kwargs):
-        raise AssertionError("metrics must not use gridkit.relax")
-
-    for name in ("project_to_surface", "project_to_loop"):
-        monkeypatch.setattr(gridkit.relax, name, unavailable, raising=False)
-    s = freeform_surface()
-    m = measure(lattice_grid(s, 4), rectangle_trimmed(s))
-    assert m["surface_deviation_max"] < 1e-9 and m["boundary_deviation_max"] < 1e-9
-    assert m["midpoint_deviation_max"] > 1e-4
+    code = (
+        "import sys\n"
+        "sys.path.insert(0, %r)\n"
+        "from lattice import freeform_surface, lattice_grid, rectangle_trimmed\n"
+        "from gridkit.metrics import measure\n"
+        "s = freeform_surface()\n"
+        "m = measure(lattice_grid(s, 4), rectangle_trimmed(s))\n"
+        "assert m['surface_deviation_max'] < 1e-9 and m['boundary_deviation_max'] < 1e-9\n"
+        "assert m['midpoint_deviation_max'] > 1e-4\n"
+        "print(sorted(k for k in sys.modules if k.startswith('gridkit.relax')))\n"
+    ) % str(Path(__file__).parent)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "[]"
 
 
 def test_verified_maximum_equals_verifying_every_point() -> None:

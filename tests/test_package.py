@@ -27,7 +27,7 @@ def test_import_gridkit_loads_no_heavy_dependency():
 
 @pytest.mark.parametrize(
     "module",
-    ["nurbs", "trim", "flattening", "guides", "generation", "grid", "relax", "relaxation",
+    ["nurbs", "trim", "flattening", "guides", "generation", "grid", "relaxation",
      "metrics", "cases", "exchange"],
 )
 def test_core_modules_load_no_heavy_dependency(module):
@@ -52,10 +52,11 @@ def test_errors_are_value_errors_with_one_base():
 
 
 @pytest.mark.parametrize(("name", "module"), [("flatten", "flattening"),
-                                             ("generate", "generation"), ("relax", "relax")])
+                                             ("generate", "generation"),
+                                             ("relax", "relaxation")])
 def test_pipeline_functions_are_not_shadowed_by_their_modules(name, module):
-    # the functions live in modules of other names (relax: bound eagerly until relax.py is
-    # renamed), so importing any module first leaves gridkit.<name> the function
+    # the functions live in modules of other names, so importing any module first leaves
+    # gridkit.<name> the function
     code = (
         f"import gridkit.{module}, gridkit.cases, gridkit\n"
         f"import types\nprint(isinstance(gridkit.{name}, types.FunctionType))"

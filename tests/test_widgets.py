@@ -142,26 +142,54 @@ def test_triangle_pattern_fills_diagonals(designer):
     assert len(diag.x) == 3 * int(np.sum(np.asarray(designer.grid.edge_roles) == 3)) > 0
 
 
-def test_relax_button_runs_with_progress(designer):
+def test_relax_button_runs_the_paper_method_with_progress(designer):
+    designer.controls["relax_method"].value = "particle_spring"
     designer.controls["iterations"].value = 30
     seen = []
     assert designer.relax(progress=lambda i, n: seen.append((i, n)))
     assert designer.relax_result is not None
+    assert designer.relax_result.method == "particle_spring"
     assert seen and seen[-1][1] == 30
     assert designer.progress.value == designer.progress.max == 30
     assert "before relax" in designer.measures_view.value
-    assert designer.grid is designer.relax_result.grid
+    assert designer.grid.report is designer.relax_result
     from gridkit.metrics import delta
 
-    assert designer.measures["delta"] == pytest.approx(delta(designer.relax_result.grid))
+    assert designer.measures["delta"] == pytest.approx(delta(designer.grid))
     assert designer.unrelaxed_measures["delta"] == pytest.approx(delta(designer.unrelaxed))
     # relaxation parameters alone do not regenerate
     grid = designer.grid
     designer.controls["k_spring"].value = 10.0
+    designer.controls["fairness_weight"].value = 1.0
+    designer.controls["relax_method"].value = "fair"
     assert designer.grid is grid
 
 
+def test_relax_is_fair_by_default_and_follows_the_fairness_slider(designer):
+    from gridkit.metrics import delta
+
+    assert designer.controls["relax_method"].value == "fair"
+    assert designer.controls["k_spring"].layout.display == "none"  # the other method's rows
+    assert designer.controls["fairness_weight"].layout.display is None
+    designer.controls["fairness_weight"].value = 0.5
+    assert designer.relax_params().fairness_weight == 0.5
+    assert designer.relax()
+    loose = designer.grid
+    assert loose.report.method == "fair" and loose.report.converged
+    assert designer.progress.value == designer.progress.max
+    assert delta(loose) < delta(designer.unrelaxed)
+    designer.controls["fairness_weight"].value = 8.0
+    assert designer.relax()
+    stiff = designer.grid
+    assert stiff.report.params.fairness_weight == 8.0
+    # a stiffer fairness keeps lines straighter at the cost of lengths
+    assert delta(stiff) > delta(loose)
+    assert stiff.report.energy_after["fairness"] / 64.0 < \
+        loose.report.energy_after["fairness"] / 0.25
+
+
 def test_invalid_relax_parameter_is_shown(designer):
+    designer.controls["relax_method"].value = "particle_spring"
     designer.controls["dt"].value = 0.0
     assert designer.relax() is False
     assert designer.error != ""
@@ -197,6 +225,7 @@ def test_export_bad_extension_is_shown(designer, tmp_path):
 
 
 def test_buttons_are_wired(designer):
+    designer.controls["relax_method"].value = "particle_spring"
     designer.controls["iterations"].value = 5
     designer.relax_button.click()
     assert designer.relax_result is not None and designer.relax_result.iterations <= 5

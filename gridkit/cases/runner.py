@@ -203,12 +203,12 @@ def run_case(case: Case, out_dir: str | os.PathLike[str],
         and outputs of an earlier run that this run does not write are removed; other files
         are left alone).
     progress : callable ``(iteration, total) -> None``, optional
-        Passed to :func:`gridkit.relax.relax`.
+        Passed to :func:`gridkit.relax`.
 
     Returns
     -------
     dict
-        ``grid`` (final Grid), ``grid_unrelaxed``, ``relax`` (RelaxResult or None),
+        ``grid`` (final Grid), ``grid_unrelaxed``, ``relax`` (the RelaxReport, or None),
         ``metrics`` (``{"before": ..., "after": ...}``), ``flattening``, ``paths``
         (output name -> Path), ``timings`` (stage -> seconds), ``guide_smoothing`` (the
         ``guide_smoothing`` of ``metrics.json``), ``html`` (``"viz"`` when ``grid.html`` was
@@ -331,12 +331,12 @@ def _run_pipeline(case: Case, out: Path, progress: Callable[[int, int], None] | 
     grid = grid0
     after = None
     if case.relax_enabled:
-        from gridkit.relax import relax
+        from gridkit.relaxation import relax
 
         t = time.perf_counter()
-        result = relax(grid0, case.trimmed, case.relax_params, progress=progress)
+        grid = relax(grid0, case.trimmed, case.relax_params, progress=progress)
+        result = grid.report
         timings["relax"] = time.perf_counter() - t
-        grid = result.grid
         t = time.perf_counter()
         after = measure(grid, case.trimmed)
         timings["measure"] += time.perf_counter() - t
@@ -351,8 +351,11 @@ def _run_pipeline(case: Case, out: Path, progress: Callable[[int, int], None] | 
         "before": before,
         "after": after,
         "relax": None if result is None else {
+            "method": result.method,
             "iterations": result.iterations, "converged": result.converged,
             "diverged": result.diverged, "message": result.message,
+            "energy_before": dict(result.energy_before),
+            "energy_after": dict(result.energy_after),
             "delta_history_first": (float(result.history["delta"][0])
                                     if len(result.history.get("delta", ())) else None),
             "delta_history_last": (float(result.history["delta"][-1])

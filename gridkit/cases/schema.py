@@ -4,8 +4,9 @@
 every key is checked (unknown, missing, mistyped or invalid keys are reported as
 ``<file>: <key>: <what is wrong; what would be valid>``), and the tables are mapped onto
 gridkit's own values: an explicit ``[surface]`` is :meth:`NurbsSurface.from_data`, a ``nurbs``
-loop or guide :meth:`NurbsCurve.from_data`, ``[relax]`` :class:`RelaxParams`, ``[output]
-formats`` the formats of :data:`gridkit.exchange.FORMATS`, ``[flattening] method`` a key of
+loop or guide :meth:`NurbsCurve.from_data`, ``[relax]`` the parameters of a method of
+:data:`gridkit.relaxation.METHODS` (:class:`FairParams` by default), ``[output] formats`` the
+formats of :data:`gridkit.exchange.FORMATS`, ``[flattening] method`` a key of
 :data:`gridkit.flattening.METHODS`.
 
 Case files are data: they are parsed with :mod:`tomllib` and never evaluated.
@@ -38,7 +39,7 @@ from gridkit.exchange.formats import FORMATS, SURFACE_SUFFIXES
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from gridkit.guides import Guide
     from gridkit.nurbs import NurbsSurface
-    from gridkit.relax import RelaxParams
+    from gridkit.relaxation import FairParams, ParticleSpringParams
     from gridkit.trim import TrimmedSurface
 
 __all__ = ["OUTPUT_FORMATS", "Case", "case_from_dict", "load_case"]
@@ -68,17 +69,12 @@ _BOUNDARY_KEYS = ("outer", "holes")
 _LOOP_KINDS = ("polyline", "circle", "nurbs")
 _GUIDE_KINDS = ("polyline", "nurbs", "points_xyz")
 _GRID_KEYS = ("rod_length", "pattern", "merge_tolerance", "resolution", "guide_smoothing")
-# relaxation keys: the issue's set plus the remaining RelaxParams fields
-_RELAX_FLOAT_KEYS = ("k_spring", "k_curve", "k_surface", "e1", "e2", "damping", "dt", "mass",
-                     "tolerance", "k_spring_initial")
-_RELAX_INT_KEYS = ("iterations", "initial_iterations")
-#: upper bound of relax.iterations and relax.initial_iterations (relax preallocates one history
-#: value per iteration; 10 million is hours of relaxation on any grid a case can describe)
+# [relax]: "enabled", "method" and the fields of the method's parameter class
+# (gridkit.relaxation.METHODS), each read by the kind of its default value
+_RELAX_COMMON_KEYS = ("enabled", "method")
+#: upper bound of relax.iterations and relax.initial_iterations (the particle spring preallocates
+#: one history value per iteration; 10 million is hours of relaxation on any grid)
 _MAX_RELAX_ITERATIONS = 10_000_000
-_RELAX_BOOL_KEYS = ("fix_corners", "project", "pull_cap", "prevent_folds")
-_RELAX_CHOICE_KEYS = ("diagonal_rest", "cut_rest")  # "rod" (the paper's) or "initial"
-_RELAX_KEYS = ("enabled", *_RELAX_FLOAT_KEYS, *_RELAX_INT_KEYS, *_RELAX_BOOL_KEYS,
-               *_RELAX_CHOICE_KEYS)
 _OUTPUT_KEYS = ("formats",)
 
 
@@ -101,8 +97,8 @@ class Case:
     pattern : str
         ``"quad"`` or ``"triangle"``.
     relax_enabled : bool
-        Whether :func:`gridkit.relax.relax` runs after generation.
-    relax_params : RelaxParams
+        Whether :func:`gridkit.relax` runs after generation.
+    relax_params : FairParams or ParticleSpringParams
         Relaxation parameters.
     output_formats : tuple of str
         Requested formats (subset of :data:`OUTPUT_FORMATS`).
@@ -139,7 +135,7 @@ class Case:
     rod_length: float
     pattern: str
     relax_enabled: bool
-    relax_params: RelaxParams
+    relax_params: FairParams | ParticleSpringParams
     output_formats: tuple[str, ...]
     merge_tolerance: float = 0.3
     resolution: tuple[int, int] | None = None
@@ -487,35 +483,57 @@ def _parse_grid(ctx: _Ctx, value: Any
     return rod, pattern, merge, resolution, smoothing
 
 
-def _parse_relax(ctx: _Ctx, value: Any) -> tuple[bool, RelaxParams]:
-    from gridkit.relax import RelaxParams
+def _parse_relax(ctx: _Ctx, value: Any) -> tuple[bool, FairParams | ParticleSpringParams]:
+    """``[relax]``: ``enabled``, ``method`` (default ``"fair"``) and the method's parameters.
+
+    A parameter of the other method is refused with a line that says so; each value is read as
+    the kind of its default (number, integer, boolean, string), then the parameter class
+    checks its range.
+    """
+    import dataclasses
+
+    from gridkit.relaxation import DEFAULT_METHOD, METHODS
 
     table = _table(ctx, value, "relax") if value is not None else {}
-    _check_keys(ctx, table, _RELAX_KEYS, "relax")
     enabled = _boolean(ctx, table.get("enabled", True), "relax.enabled")
+    method = DEFAULT_METHOD
+    if "method" in table:
+        method = _string(ctx, table["method"], "relax.method")
+        if method not in METHODS:
+            raise ctx.error("relax.method", f"must be one of "
+                            f"{', '.join(map(repr, METHODS))}, got {method!r}")
+    cls = METHODS[method][0]
+    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+    for key in table:
+        if key in _RELAX_COMMON_KEYS or key in defaults:
+            continue
+        owner = [name for name, (other, _) in METHODS.items()
+                 if key in {f.name for f in dataclasses.fields(other)}]
+        if owner:
+            raise ctx.error(f"relax.{key}", f"is a parameter of method {owner[0]!r}, not of "
+                            f"{method!r} (set relax.method = {owner[0]!r} to use it)")
+        _check_keys(ctx, table, (*_RELAX_COMMON_KEYS, *defaults), "relax")
     kwargs: dict[str, Any] = {}
-    for k in _RELAX_FLOAT_KEYS:
-        if k in table:
-            kwargs[k] = _number(ctx, table[k], f"relax.{k}")
-    for k in _RELAX_INT_KEYS:
-        if k in table:
-            kwargs[k] = _integer(ctx, table[k], f"relax.{k}", 1 if k == "iterations" else 0,
-                                 _MAX_RELAX_ITERATIONS)
-    for k in _RELAX_BOOL_KEYS:
-        if k in table:
-            kwargs[k] = _boolean(ctx, table[k], f"relax.{k}")
-    for k in _RELAX_CHOICE_KEYS:
-        if k in table:
-            kwargs[k] = _string(ctx, table[k], f"relax.{k}")
-            if kwargs[k] not in ("rod", "initial"):
-                raise ctx.error(f"relax.{k}", f'must be "rod" or "initial", got {kwargs[k]!r}')
+    for key, default in defaults.items():
+        if key not in table:
+            continue
+        raw, name = table[key], f"relax.{key}"
+        if isinstance(default, bool):
+            kwargs[key] = _boolean(ctx, raw, name)
+        elif isinstance(default, int):  # iteration counts, capped as both methods cap them
+            kwargs[key] = _integer(ctx, raw, name, 1 if key == "iterations" else 0,
+                                   _MAX_RELAX_ITERATIONS)
+        elif isinstance(default, str):
+            kwargs[key] = _string(ctx, raw, name)
+        else:  # float, or None for an optional number
+            kwargs[key] = _number(ctx, raw, name)
     try:
-        params = RelaxParams(**kwargs)
+        params = cls(**kwargs)
     except GridkitError as exc:
         import re
 
-        m = re.search(r"RelaxParams\.(\w+)", str(exc))
-        key = f"relax.{m.group(1)}" if m and m.group(1) in _RELAX_KEYS else "relax"
+        m = re.search(rf"{cls.__name__}\.(\w+)", str(exc))
+        key = f"relax.{m.group(1)}" if m and m.group(1) in defaults else "relax"
         raise _wrap(ctx, key, exc) from None
     return enabled, params
 

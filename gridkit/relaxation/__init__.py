@@ -1,1 +1,144 @@
-"""Relaxation of a grid on its trimmed surface (work in progress: see fair.py)."""
+"""Relaxation of a grid on its trimmed surface: ``relax(grid, trimmed) -> Grid``.
+
+Two methods, chosen by name or by the type of the parameters:
+
+- ``"fair"`` (the default, :mod:`gridkit.relaxation.fair`): a converged minimisation of one
+  energy (member lengths towards the rod length, fairness along every continuous member,
+  barriers that keep every face valid) in the surface's own parameters, so every state is
+  exactly on the surface and on its loops;
+- ``"particle_spring"`` (:mod:`gridkit.relaxation.particle_spring`): the paper's particle-spring
+  system of eqs 12-19, explicit damped dynamics with pulls to the surface and the loops.
+
+The relaxed grid carries a :class:`RelaxReport` as ``grid.report``.
+
+Examples
+--------
+>>> import gridkit
+>>> trimmed = gridkit.builtin_surface("relaxation_example")
+>>> grid = gridkit.generate(trimmed, [[[-18, -13], [18, 13]], [[-18, 13], [18, -13]]], 4.0)
+>>> relaxed = gridkit.relax(grid, trimmed)
+>>> relaxed.report.method, relaxed.report.converged
+('fair', True)
+>>> gridkit.measure(relaxed)["delta"] < gridkit.measure(grid)["delta"]
+True
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+from gridkit import _validate as check
+from gridkit.errors import RelaxError
+from gridkit.relaxation._report import RelaxReport
+from gridkit.relaxation.fair import ENERGY_TERMS, FairParams, relax_fair
+from gridkit.relaxation.particle_spring import (
+    ParticleSpringParams,
+    pull_stable_distance,
+    relax_particle_spring,
+    spring_schedule,
+    stability_limit,
+)
+
+if TYPE_CHECKING:
+    from gridkit.grid import Grid
+    from gridkit.trim import TrimmedSurface
+
+__all__ = [
+    "relax",
+    "METHODS",
+    "DEFAULT_METHOD",
+    "RelaxReport",
+    "FairParams",
+    "ParticleSpringParams",
+    "ENERGY_TERMS",
+    "params_for",
+    "spring_schedule",
+    "stability_limit",
+    "pull_stable_distance",
+]
+
+#: method name -> (parameter class, implementation ``(grid, trimmed, params, *, progress)``)
+METHODS: dict[str, tuple[type, Callable[..., tuple[Any, RelaxReport]]]] = {
+    "fair": (FairParams, relax_fair),
+    "particle_spring": (ParticleSpringParams, relax_particle_spring),
+}
+DEFAULT_METHOD = "fair"
+
+
+def params_for(method: str, **values: Any) -> FairParams | ParticleSpringParams:
+    """The parameters of a method by name, with some values set (unknown names refused).
+
+    Examples
+    --------
+    >>> params_for("fair", fairness_weight=4.0).fairness_weight
+    4.0
+    """
+    method = check.choice(method, "relaxation method", METHODS, RelaxError)
+    return METHODS[method][0]().replace(**values)
+
+
+def relax(grid: Grid, trimmed: TrimmedSurface,
+          params: FairParams | ParticleSpringParams | None = None, *,
+          method: str | None = None, progress: Callable[[int, int], None] | None = None,
+          **overrides: Any) -> Grid:
+    """Relax a grid on its trimmed surface.
+
+    Parameters
+    ----------
+    grid : Grid
+        The grid to relax, its nodes on ``trimmed``'s surface (as :func:`gridkit.generate`
+        makes them).
+    trimmed : TrimmedSurface
+        The surface and its loops.
+    params : FairParams or ParticleSpringParams, optional
+        The method's parameters; their type chooses the method. Default: the defaults of
+        ``method``.
+    method : {"fair", "particle_spring"}, optional
+        The method, when ``params`` is not given (default ``"fair"``); given with ``params``
+        it must agree with their type.
+    progress : callable ``(iteration, budget) -> None``, optional
+        Called as the run advances.
+    **overrides
+        Single parameters replacing those of ``params`` (for example ``fairness_weight=4``).
+
+    Returns
+    -------
+    Grid
+        The relaxed grid (same topology and roles), with its :class:`RelaxReport` as
+        ``.report``.
+
+    Raises
+    ------
+    RelaxError
+        On a grid or surface of the wrong type, an unknown method or parameter, parameters of
+        another method than ``method``, or a progress that is not callable.
+    """
+    from gridkit.grid import Grid
+    from gridkit.trim import TrimmedSurface
+
+    if not isinstance(grid, Grid):
+        raise RelaxError(f"grid must be a gridkit Grid, got {check.type_name(grid)}")
+    if not isinstance(trimmed, TrimmedSurface):
+        raise RelaxError(f"trimmed must be a gridkit TrimmedSurface, got "
+                         f"{check.type_name(trimmed)}")
+    if params is None:
+        name = DEFAULT_METHOD if method is None else check.choice(
+            method, "relaxation method", METHODS, RelaxError)
+        params = METHODS[name][0]()
+    else:
+        by_type = [key for key, (cls, _) in METHODS.items() if type(params) is cls]
+        if not by_type:
+            kinds = ", ".join(cls.__name__ for cls, _ in METHODS.values())
+            raise RelaxError(f"params must be one of {kinds}, got {check.type_name(params)}")
+        name = by_type[0]
+        if method is not None and check.choice(method, "relaxation method", METHODS,
+                                               RelaxError) != name:
+            raise RelaxError(f"method {method!r} does not match params of type "
+                             f"{type(params).__name__} (method {name!r})")
+    if overrides:
+        params = params.replace(**overrides)
+    if progress is not None and not callable(progress):
+        raise RelaxError("progress must be a callable (iteration, total) -> None or None")
+    relaxed, report = METHODS[name][1](grid, trimmed, params, progress=progress)
+    return relaxed.with_report(report)

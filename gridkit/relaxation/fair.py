@@ -37,7 +37,7 @@ guarded face corner flips in uv, no corner angle falls under ``min_angle_deg``, 
 the input grid already lies below it, is its input value instead), every interior node in the
 trimmed domain, every face with a reflex corner simple. The run stops when the scaled gradient
 (the largest cosine between the residual vector and a Jacobian column), the step or the relative
-energy decrease falls under its tolerance; :class:`FairReport` says which, after how many
+energy decrease falls under its tolerance; the :class:`RelaxReport` says which, after how many
 iterations, and gives every energy term before and after.
 """
 
@@ -45,20 +45,22 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.sparse as sp
 
+from gridkit import _validate as check
 from gridkit.errors import RelaxError
-from gridkit.metrics import diagonal_joints, line_joints
+from gridkit.metrics import delta_of_lengths, diagonal_joints, line_joints
+from gridkit.relaxation._report import RelaxReport
 
 if TYPE_CHECKING:
     from gridkit.grid import Grid
     from gridkit.trim import TrimmedSurface
 
-__all__ = ["FairParams", "FairReport", "relax_fair", "ENERGY_TERMS"]
+__all__ = ["FairParams", "relax_fair", "ENERGY_TERMS"]
 
 # roles (the Grid contract, gridkit.grid)
 _NODE_INTERIOR = 0
@@ -88,10 +90,10 @@ _STALLED_STEPS = 3
 # give up on a step when the damping grows beyond this factor of the Hessian diagonal
 _MU_MAX = 1e12
 
-MAX_ITERATIONS = 1_000_000
+MAX_ITERATIONS = 10_000_000  # as the particle spring's (ParticleSpringParams)
 
-# the per-step records of FairReport.history
-_HISTORY = ("energy", "max_step", "gradient", "damping", "cg_iterations")
+# the per-step records of RelaxReport.history
+_HISTORY = ("energy", "delta", "max_step", "gradient", "damping", "cg_iterations")
 
 
 @dataclass(frozen=True)
@@ -130,7 +132,7 @@ class FairParams:
         The same for member lengths.
     soft_node_distance, min_node_distance : float, fractions of l, 0 < min < soft <= 1
         The same for the distance between two nodes of one face that are not joined by a member.
-    iterations : int, 1 <= iterations <= 1 million
+    iterations : int, 1 <= iterations <= 10 million
         Iteration budget (accepted or rejected Levenberg-Marquardt steps).
     gtol : float >= 0
         Stop when every ``|J_i^T r| / (|J_i| |r|) < gtol`` (the scaled gradient).
@@ -165,27 +167,17 @@ class FairParams:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name == "fix_corners":
-                if not isinstance(value, (bool, np.bool_)):
-                    raise RelaxError(f"FairParams.fix_corners must be True or False, got "
-                                     f"{value!r}")
-                object.__setattr__(self, f.name, bool(value))
-                continue
-            if f.name == "iterations":
-                if (isinstance(value, bool) or not isinstance(value, (int, np.integer))
-                        or not 1 <= value <= MAX_ITERATIONS):
-                    raise RelaxError(f"FairParams.iterations must be an integer in "
-                                     f"[1, {MAX_ITERATIONS}], got {value!r}")
-                object.__setattr__(self, f.name, int(value))
-                continue
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or \
-                    not math.isfinite(float(value)) or float(value) < 0:
-                raise RelaxError(f"FairParams.{f.name} must be a finite number >= 0, got "
-                                 f"{value!r}")
-            object.__setattr__(self, f.name, float(value))
-        if self.barrier_weight <= 0:
-            raise RelaxError(f"FairParams.barrier_weight must be > 0, got {self.barrier_weight!r}")
+            name, value = f.name, getattr(self, f.name)
+            label = f"FairParams.{name}"
+            if name == "fix_corners":
+                value = check.boolean(value, label, RelaxError)
+            elif name == "iterations":
+                value = check.integer(value, label, RelaxError, minimum=1,
+                                      maximum=MAX_ITERATIONS)
+            else:
+                value = check.number(value, label, RelaxError, minimum=0.0,
+                                     strict=name == "barrier_weight")
+            object.__setattr__(self, name, value)
         for soft, hard, top, unit in (("soft_angle_deg", "min_angle_deg", 90.0, "degrees"),
                                       ("soft_length", "min_length", 1.0, "of l"),
                                       ("soft_node_distance", "min_node_distance", 1.0, "of l")):
@@ -202,40 +194,6 @@ class FairParams:
             raise RelaxError(f"unknown fair relaxation parameter(s) {', '.join(unknown)}; "
                              f"valid: {', '.join(sorted(names))}")
         return replace(self, **overrides)
-
-
-@dataclass(frozen=True)
-class FairReport:
-    """How a fair relaxation ran.
-
-    Attributes
-    ----------
-    converged : bool
-        A stopping rule (gradient, step or energy decrease) was met within the budget.
-    iterations : int
-        Levenberg-Marquardt iterations used (accepted and rejected steps).
-    message : str
-        One line: which rule stopped the run.
-    energy_before, energy_after : dict of str -> float
-        Every energy term (:data:`ENERGY_TERMS`, dimensionless) of the input and of the result.
-    history : dict of str -> (k,) float arrays
-        Per accepted step: ``energy``, ``max_step`` (largest node move, m), ``gradient`` (the
-        scaled gradient before the step), ``damping`` (the Levenberg-Marquardt factor),
-        ``cg_iterations`` (conjugate-gradient iterations of the step).
-    params : FairParams
-    """
-
-    converged: bool
-    iterations: int
-    message: str
-    energy_before: dict[str, float]
-    energy_after: dict[str, float]
-    history: dict[str, np.ndarray] = field(repr=False)
-    params: FairParams
-
-    def __post_init__(self) -> None:
-        for value in self.history.values():
-            value.setflags(write=False)
 
 
 # ------------------------------------------------------------------------------ topology
@@ -457,6 +415,11 @@ class _Problem:
             tangent[self.interior, 1] = sv[:ni]
             tangent[self.bnodes, 0] = su[ni:] * dc[:, :1] + sv[ni:] * dc[:, 1:]
         return _State(q=q, x=x, uv=uv, t=t, normal=normal, tangent=tangent)
+
+    def delta(self, s: _State) -> float:
+        """Eq 20 of a state (m)."""
+        d = s.x[self.ej] - s.x[self.ei]
+        return delta_of_lengths(np.sqrt(np.einsum("ij,ij->i", d, d)), self.l)
 
     # ------------------------------------------------------------------ residuals
     def _pattern(self) -> None:
@@ -761,7 +724,7 @@ def _max_move(pr: _Problem, a: _State, b: _State) -> float:
 
 def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = None, *,
                progress: Callable[[int, int], None] | None = None
-               ) -> tuple[Grid, FairReport]:
+               ) -> tuple[Grid, RelaxReport]:
     """Relax a grid by minimising the fair energy in the surface's own parameters.
 
     Parameters
@@ -777,15 +740,19 @@ def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = 
     -------
     grid : Grid
         The relaxed grid: interior nodes at ``S(u, v)``, boundary nodes at ``S(C(t))``.
-    report : FairReport
+    report : RelaxReport
+        ``history``: per accepted step, ``energy``, ``delta`` (eq 20, m), ``max_step``
+        (largest node move, m),
+        ``gradient`` (the scaled gradient before the step), ``damping`` (the
+        Levenberg-Marquardt factor), ``cg_iterations``.
     """
     params = FairParams() if params is None else params
     pr = _Problem(grid, trimmed, params)
     state = pr.state(pr.start())
     if pr.nvar == 0:
         r, _, terms = pr.residuals(state, False)
-        report = FairReport(True, 0, "nothing to move: every node is fixed", terms, terms,
-                            {key: np.zeros(0) for key in _HISTORY}, params)
+        report = RelaxReport("fair", True, False, 0, "nothing to move: every node is fixed",
+                             terms, terms, {key: np.zeros(0) for key in _HISTORY}, params)
         return grid, report
     r, jac, terms0 = pr.residuals(state, True)
     energy = _dot(r, r)
@@ -845,6 +812,7 @@ def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = 
             moved = _max_move(pr, state, trial)
             decrease = (energy - energy_new) / max(energy, 1e-300)
             hist["energy"].append(energy_new)
+            hist["delta"].append(pr.delta(trial))
             hist["max_step"].append(moved)
             hist["gradient"].append(gscale)
             hist["damping"].append(mu)
@@ -893,8 +861,9 @@ def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = 
     roles = np.asarray(grid.node_roles)
     bt[roles == _NODE_INTERIOR] = np.nan
     relaxed = grid.with_positions(state.x, state.uv, boundary_t=bt)
-    report = FairReport(
-        converged=converged, iterations=iteration, message=message,
+    report = RelaxReport(
+        method="fair", converged=converged, diverged=False, iterations=iteration,
+        message=message,
         energy_before=terms0, energy_after=terms,
         history={k: np.asarray(v, float) for k, v in hist.items()}, params=params)
     return relaxed, report

@@ -1,4 +1,5 @@
-"""Tests of gridkit.relax: the particle-spring relaxation (paper eqs 12-19, Figs 20-22)."""
+"""Tests of the paper's particle-spring relaxation (eqs 12-19, Figs 20-22):
+``gridkit.relax(..., method="particle_spring")``."""
 
 from __future__ import annotations
 
@@ -16,18 +17,13 @@ from gridkit.errors import RelaxError
 from gridkit.grid import EDGE_A, EDGE_B, EDGE_BOUNDARY, NODE_BOUNDARY, NODE_INTERIOR, Grid
 from gridkit.metrics import delta
 from gridkit.nurbs import NurbsCurve, NurbsSurface
-from gridkit.relax import (
-    RelaxParams,
-    RelaxResult,
-    _PatchCurve,
-    _PatchSurface,
-    project_to_loop,
-    project_to_surface,
+from gridkit.relaxation import (
+    ParticleSpringParams,
     pull_stable_distance,
-    relax,
     spring_schedule,
     stability_limit,
 )
+from gridkit.relaxation import relax as _relax
 from gridkit.trim import TrimmedSurface
 
 PAPER_EXAMPLE = dict(k_curve=1000.0, k_surface=1000.0, k_spring=0.01, damping=30.0, dt=0.01,
@@ -53,8 +49,15 @@ def coarse(surface: NurbsSurface) -> Grid:
 
 
 @pytest.fixture(scope="module")
-def relaxed_case(coarse: Grid, trimmed: TrimmedSurface) -> RelaxResult:
+def relaxed_case(coarse: Grid, trimmed: TrimmedSurface) -> Grid:
     return relax(coarse, trimmed, iterations=1500, **CASE_STUDY)
+
+
+def relax(grid: Grid, trimmed: TrimmedSurface, params: Any = None, **overrides: Any) -> Grid:
+    """Every test here is about the paper's method: gridkit.relax with method="particle_spring"."""
+    if params is None:
+        return _relax(grid, trimmed, method="particle_spring", **overrides)
+    return _relax(grid, trimmed, params, **overrides)
 
 
 def _boundary_curve_distance(trimmed: TrimmedSurface, xyz: np.ndarray) -> np.ndarray:
@@ -65,52 +68,9 @@ def _boundary_curve_distance(trimmed: TrimmedSurface, xyz: np.ndarray) -> np.nda
     return cKDTree(dense).query(xyz)[0]
 
 
-# ------------------------------------------------------------------ evaluator
-def test_patch_surface_matches_nurbs_derivatives() -> None:
-    rng = np.random.default_rng(3)
-    for surf in (freeform_surface(), NurbsSurface.sphere((1.0, 2.0, 3.0), 2.5)):
-        ps = _PatchSurface(surf)
-        uv = rng.uniform(0.02, 0.98, (200, 2))
-        uv[:2] = [[0.0, 0.0], [1.0, 1.0]]
-        ours = ps.evaluate(uv, order=2)
-        ref = surf.derivatives(uv, order=2)
-        scale = np.abs(ref).max()
-        for key, (i, j) in {"S": (0, 0), "Su": (1, 0), "Sv": (0, 1), "Suu": (2, 0),
-                            "Suv": (1, 1), "Svv": (0, 2)}.items():
-            np.testing.assert_allclose(ours[key].T, ref[:, i, j], atol=1e-10 * scale, err_msg=key)
-
-
-def test_patch_curve_matches_nurbs_derivatives() -> None:
-    circle = NurbsCurve.circle((0.5, 0.5), 0.3)
-    t = np.linspace(0.0, 1.0, 77)
-    ours = _PatchCurve(circle).evaluate(t, order=2)
-    ref = circle.derivatives(t, order=2)
-    for j in range(3):
-        np.testing.assert_allclose(ours[j].T, ref[:, j], atol=1e-10 * np.abs(ref[:, j]).max())
-
-
-def test_project_to_surface_agrees_with_nurbs_closest_points(surface: NurbsSurface) -> None:
-    rng = np.random.default_rng(5)
-    uv = rng.uniform(0.05, 0.95, (300, 2))
-    pts = surface.evaluate(uv) + surface.normals(uv) * rng.uniform(-0.3, 0.3, (300, 1))
-    uv_ours, xyz_ours, d_ours = project_to_surface(surface, pts)
-    _, _, d_ref = surface.closest_points(pts)
-    np.testing.assert_allclose(d_ours, d_ref, atol=1e-9)
-    np.testing.assert_allclose(surface.evaluate(uv_ours), xyz_ours, atol=1e-12)
-
-
-def test_project_to_loop_on_rectangle(trimmed: TrimmedSurface) -> None:
-    rng = np.random.default_rng(6)
-    t = rng.uniform(0.0, 4.0, 100)
-    on = trimmed.surface.evaluate(trimmed.loops[0].evaluate(t))
-    t_found, xyz, dist = project_to_loop(trimmed, 0, on)
-    assert dist.max() < 1e-9
-    np.testing.assert_allclose(xyz, on, atol=1e-9)
-
-
 # ------------------------------------------------------------------ parameters
 def test_defaults_are_the_case_study_values() -> None:
-    p = RelaxParams()
+    p = ParticleSpringParams()
     assert (p.k_curve, p.k_surface, p.k_spring, p.e1, p.e2, p.damping, p.dt, p.mass) == (
         15000.0, 15000.0, 64.0, 2.0, 2.0, 16.0, 0.01, 1.0)
     assert p.fix_corners and p.project
@@ -122,7 +82,7 @@ def test_defaults_are_the_case_study_values() -> None:
                                  dict(k_spring_initial=-2.0), dict(tolerance=float("inf"))])
 def test_bad_parameters_raise(bad: dict) -> None:
     with pytest.raises(RelaxError):
-        RelaxParams(**bad)
+        ParticleSpringParams(**bad)
 
 
 def test_unknown_override_raises(coarse: Grid, trimmed: TrimmedSurface) -> None:
@@ -135,34 +95,38 @@ def test_unknown_override_raises(coarse: Grid, trimmed: TrimmedSurface) -> None:
 
 
 def test_spring_schedule_starts_high_and_decreases() -> None:
-    p = RelaxParams(k_spring=64.0, k_spring_initial=640.0, initial_iterations=10, iterations=40)
+    p = ParticleSpringParams(k_spring=64.0, k_spring_initial=640.0, initial_iterations=10,
+                             iterations=40)
     k = spring_schedule(p)
     assert k.shape == (40,)
     assert np.all(k[:10] == 640.0)
     assert np.all(np.diff(k) <= 0)
     assert k[19] == pytest.approx(64.0)
     assert np.all(k[20:] == 64.0)
-    assert np.all(spring_schedule(RelaxParams(iterations=5)) == 64.0)
+    assert np.all(spring_schedule(ParticleSpringParams(iterations=5)) == 64.0)
 
 
 def test_iteration_counts_are_bounded() -> None:
-    assert RelaxParams(iterations=10_000_000).iterations == 10_000_000
+    assert ParticleSpringParams(iterations=10_000_000).iterations == 10_000_000
     for name in ("iterations", "initial_iterations"):
-        with pytest.raises(RelaxError, match=rf"RelaxParams.{name} must be at most 10 million"):
-            RelaxParams(**{name: 10_000_001})
+        bound = r"must be an integer in \[0, 10000000\]"
+        with pytest.raises(RelaxError, match=rf"ParticleSpringParams.{name} {bound}"):
+            ParticleSpringParams(**{name: 10_000_001})
     with pytest.raises(RelaxError, match=r"iterations must be an integer in \[0, 10000001\]"):
-        spring_schedule(RelaxParams(), 10**12)
+        spring_schedule(ParticleSpringParams(), 10**12)
     with pytest.raises(RelaxError, match="got -1"):
-        spring_schedule(RelaxParams(), -1)
+        spring_schedule(ParticleSpringParams(), -1)
 
 
 def test_stability_limit_formula() -> None:
-    p = RelaxParams(k_spring=64.0, damping=16.0)
+    p = ParticleSpringParams(k_spring=64.0, damping=16.0)
     # valence 4: k_max = 2 * 4 * 64 = 512; dt < 2 c / k_max = 0.0625 and dt < 2 m / c = 0.125
     assert stability_limit(p, 4) == pytest.approx(0.0625)
-    assert stability_limit(RelaxParams(k_spring=1.0, damping=40.0), 4) == pytest.approx(0.05)
+    assert stability_limit(ParticleSpringParams(k_spring=1.0, damping=40.0), 4) == \
+        pytest.approx(0.05)
     # pulls k d^2: stiffness 2 k d, stable while 2 k d dt < 2 c: d < c / (k dt)
-    d_surface, d_curve = pull_stable_distance(RelaxParams(k_surface=15000.0, k_curve=1000.0))
+    d_surface, d_curve = pull_stable_distance(ParticleSpringParams(k_surface=15000.0,
+                                                                   k_curve=1000.0))
     assert d_surface == pytest.approx(16.0 / 150.0)
     assert d_curve == pytest.approx(16.0 / 10.0)
 
@@ -174,32 +138,33 @@ def test_strong_initial_springs_push_nodes_past_the_pull_stability_distance(
     pulls this diverges (detected, not returned); the default capped pull brings them back."""
     r = relax(coarse, trimmed, iterations=300, k_spring_initial=256.0, initial_iterations=50,
               pull_cap=False)
-    assert r.diverged
-    assert "0.107 m" in r.message
-    assert np.isfinite(r.grid.xyz).all()
+    assert r.report.diverged
+    assert "0.107 m" in r.report.message
+    assert np.isfinite(r.xyz).all()
     capped = relax(coarse, trimmed, iterations=300, k_spring_initial=256.0,
                    initial_iterations=50)
-    assert not capped.diverged
-    assert capped.history["curve_distance_max"][:60].max() > pull_stable_distance(RelaxParams())[1]
-    assert capped.history["curve_distance_max"][-1] < pull_stable_distance(RelaxParams())[1]
-    assert delta(capped.grid) < delta(coarse)
+    assert not capped.report.diverged
+    limit = pull_stable_distance(ParticleSpringParams())[1]
+    assert capped.report.history["curve_distance_max"][:60].max() > limit
+    assert capped.report.history["curve_distance_max"][-1] < limit
+    assert delta(capped) < delta(coarse)
     ok = relax(coarse, trimmed, iterations=300, k_spring_initial=128.0, initial_iterations=50)
-    assert not ok.diverged
-    assert ok.history["k_spring"][0] == 128.0 and ok.history["k_spring"][-1] == 64.0
+    assert not ok.report.diverged
+    assert ok.report.history["k_spring"][0] == 128.0 and ok.report.history["k_spring"][-1] == 64.0
 
 
 # ------------------------------------------------------------------ Figs 20-22
 def test_figs_20_22_case_study_values_cut_delta(coarse: Grid, trimmed: TrimmedSurface,
-                                                relaxed_case: RelaxResult) -> None:
+                                                relaxed_case: Grid) -> None:
     """The case-study parameters reach the cut: delta falls to a plateau, >= 70% lower."""
     r = relaxed_case
-    assert not r.diverged
+    assert not r.report.diverged
     d0 = delta(coarse)
-    hist = r.history["delta"]
-    assert hist.shape == (r.iterations,)
+    hist = r.report.history["delta"]
+    assert hist.shape == (r.report.iterations,)
     assert hist[0] < d0
-    cut = 1.0 - delta(r.grid) / d0
-    assert cut >= 0.70, f"delta {d0:.4f} -> {delta(r.grid):.4f}: cut {cut:.1%}"
+    cut = 1.0 - delta(r) / d0
+    assert cut >= 0.70, f"delta {d0:.4f} -> {delta(r):.4f}: cut {cut:.1%}"
     # plateau: over the last 30% of the run delta moves by less than 0.5% of its start
     tail = hist[int(0.7 * hist.size):]
     assert np.ptp(tail) < 0.005 * d0
@@ -208,8 +173,8 @@ def test_figs_20_22_case_study_values_cut_delta(coarse: Grid, trimmed: TrimmedSu
 
 
 def test_figs_20_22_relaxed_grid_stays_on_surface_and_curves(
-        relaxed_case: RelaxResult, trimmed: TrimmedSurface) -> None:
-    g = relaxed_case.grid
+        relaxed_case: Grid, trimmed: TrimmedSurface) -> None:
+    g = relaxed_case
     _, _, dist = trimmed.surface.closest_points(g.xyz)
     assert dist.max() < 1e-3
     np.testing.assert_allclose(trimmed.surface.evaluate(g.uv), g.xyz, atol=1e-9)
@@ -229,32 +194,33 @@ def test_figs_20_22_paper_example_values_are_far_too_slow(coarse: Grid,
     dt * k_spring / c = 3.3e-6 per iteration (0.04 with the case-study values): after 1500
     iterations delta has hardly moved, while the grid stays on the surface."""
     r = relax(coarse, trimmed, iterations=1500, **PAPER_EXAMPLE)
-    assert not r.diverged
+    assert not r.report.diverged
     d0 = delta(coarse)
-    cut = 1.0 - r.history["delta"][-1] / d0
+    cut = 1.0 - r.report.history["delta"][-1] / d0
     assert 0.0 < cut < 0.05
-    assert r.history["surface_distance_max"].max() < 1e-3
-    _, _, dist = trimmed.surface.closest_points(r.grid.xyz)
+    assert r.report.history["surface_distance_max"].max() < 1e-3
+    _, _, dist = trimmed.surface.closest_points(r.xyz)
     assert dist.max() < 1e-9
 
 
 def test_without_projection_nodes_track_the_surface(coarse: Grid,
                                                     trimmed: TrimmedSurface) -> None:
     r = relax(coarse, trimmed, iterations=400, project=False)
-    g = r.grid
+    g = r
     uv_ref, _, dist = trimmed.surface.closest_points(g.xyz)
     interior = g.node_roles == NODE_INTERIOR
     # the tracked (u, v) is the closest point of the final position, to first order
     np.testing.assert_allclose(g.uv[interior], uv_ref[interior], atol=1e-4)
     # the pull equilibrium leaves nodes a little off the surface (k d^2 balances the springs)
     assert dist.max() < 0.05
-    assert r.history["surface_distance_max"][-1] == pytest.approx(dist[interior].max(), rel=0.05)
+    assert r.report.history["surface_distance_max"][-1] == pytest.approx(dist[interior].max(),
+                                                                          rel=0.05)
 
 
-def test_history_fields(relaxed_case: RelaxResult) -> None:
-    h = relaxed_case.history
+def test_history_fields(relaxed_case: Grid) -> None:
+    h = relaxed_case.report.history
     for key in ("delta", "max_force", "kinetic_energy", "max_step", "k_spring"):
-        assert h[key].shape == (relaxed_case.iterations,)
+        assert h[key].shape == (relaxed_case.report.iterations,)
         assert np.isfinite(h[key]).all()
     assert h["kinetic_energy"][-1] < 1e-3 * h["kinetic_energy"].max()
     assert h["max_force"][-1] < 0.05 * h["max_force"][0]
@@ -270,21 +236,21 @@ def test_converges_on_a_plane_to_the_regular_lattice() -> None:
     regular = lattice_grid(plane, 6, jitter=0.0)
     jittered = lattice_grid(plane, 6, jitter=0.3, seed=2, rod_length=regular.rod_length)
     r = relax(jittered, tr, iterations=4000, tolerance=1e-7)
-    assert not r.diverged
+    assert not r.report.diverged
     # quadrilaterals shear almost freely (lengths change to second order), so the last
     # approach is slow; the e = 2 pulls leave boundary nodes ~sqrt(F / k) off their lines
-    np.testing.assert_allclose(r.grid.xyz, regular.xyz, atol=3e-4)
-    assert delta(r.grid) < 1e-3 * delta(jittered)
+    np.testing.assert_allclose(r.xyz, regular.xyz, atol=3e-4)
+    assert delta(r) < 1e-3 * delta(jittered)
     # a looser tolerance is reached, and the stop is at the first state below it
     r1 = relax(jittered, tr, iterations=4000, tolerance=1e-4)
-    assert r1.converged and 0 < r1.iterations < 4000
-    assert r1.history["max_force"][-1] <= 1e-4 * 64.0 * regular.rod_length
-    assert r1.history["max_force"][-2] > 1e-4 * 64.0 * regular.rod_length
-    assert "converged" in r1.message
+    assert r1.report.converged and 0 < r1.report.iterations < 4000
+    assert r1.report.history["max_force"][-1] <= 1e-4 * 64.0 * regular.rod_length
+    assert r1.report.history["max_force"][-2] > 1e-4 * 64.0 * regular.rod_length
+    assert "converged" in r1.report.message
     # a grid already in equilibrium stops at once
     r0 = relax(regular, tr)
-    assert r0.converged and r0.iterations == 0
-    np.testing.assert_allclose(r0.grid.xyz, regular.xyz, atol=1e-12)
+    assert r0.report.converged and r0.report.iterations == 0
+    np.testing.assert_allclose(r0.xyz, regular.xyz, atol=1e-12)
 
 
 def test_fixed_nodes_do_not_move(surface: NurbsSurface, trimmed: TrimmedSurface) -> None:
@@ -295,30 +261,30 @@ def test_fixed_nodes_do_not_move(surface: NurbsSurface, trimmed: TrimmedSurface)
              node_loops=g.node_loops, boundary_t=g.boundary_t, edge_roles=g.edge_roles,
              edge_lines=g.edge_lines, rod_length=g.rod_length, fixed=fixed)
     r = relax(g, trimmed, iterations=200)
-    np.testing.assert_array_equal(r.grid.xyz[fixed], g.xyz[fixed])
-    assert np.abs(r.grid.xyz[~fixed] - g.xyz[~fixed]).max() > 0.01
+    np.testing.assert_array_equal(r.xyz[fixed], g.xyz[fixed])
+    assert np.abs(r.xyz[~fixed] - g.xyz[~fixed]).max() > 0.01
     # freeing the corners lets them slide along the boundary curve
     r2 = relax(g, trimmed, iterations=200, fix_corners=False)
     corner = g.node_roles == 2
-    assert np.abs(r2.grid.xyz[corner] - g.xyz[corner]).max() > 1e-4
-    assert _boundary_curve_distance(trimmed, r2.grid.xyz[corner]).max() < 1e-3
+    assert np.abs(r2.xyz[corner] - g.xyz[corner]).max() > 1e-4
+    assert _boundary_curve_distance(trimmed, r2.xyz[corner]).max() < 1e-3
 
 
 def test_triangular_grid_relaxes(surface: NurbsSurface, trimmed: TrimmedSurface) -> None:
     tri = lattice_grid(surface, 6, jitter=0.3, seed=7, triangulate=True)
     assert tri.n_edges > 2 * 6 * 7
     r = relax(tri, trimmed, iterations=800)
-    assert not r.diverged
-    assert delta(r.grid) < 0.6 * delta(tri)
-    _, _, dist = trimmed.surface.closest_points(r.grid.xyz)
+    assert not r.report.diverged
+    assert delta(r) < 0.6 * delta(tri)
+    _, _, dist = trimmed.surface.closest_points(r.xyz)
     assert dist.max() < 1e-9
 
 
 def test_deterministic(coarse: Grid, trimmed: TrimmedSurface) -> None:
     a = relax(coarse, trimmed, iterations=50)
     b = relax(coarse, trimmed, iterations=50)
-    np.testing.assert_array_equal(a.grid.xyz, b.grid.xyz)
-    np.testing.assert_array_equal(a.history["delta"], b.history["delta"])
+    np.testing.assert_array_equal(a.xyz, b.xyz)
+    np.testing.assert_array_equal(a.report.history["delta"], b.report.history["delta"])
 
 
 def test_progress_callback(coarse: Grid, trimmed: TrimmedSurface) -> None:
@@ -332,10 +298,10 @@ def test_divergence_detected_and_last_stable_state_returned(coarse: Grid,
     # dt = 0.2 > 2c/k_max = 0.0625 for valence 4 and k_spring 64, c 16
     with pytest.warns(RuntimeWarning, match="stability bound"):
         r = relax(coarse, trimmed, dt=0.2, iterations=300)
-    assert r.diverged and not r.converged
-    assert "diverged" in r.message
-    assert r.iterations < 300
-    g = r.grid
+    assert r.report.diverged and not r.report.converged
+    assert "diverged" in r.report.message
+    assert r.report.iterations < 300
+    g = r
     assert np.isfinite(g.xyz).all()
     _, _, dist = trimmed.surface.closest_points(g.xyz)
     assert dist.max() < 1e-9
@@ -348,7 +314,7 @@ def test_absurd_time_step_diverges_with_one_clear_warning(coarse: Grid,
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         r = relax(coarse, trimmed, dt=1e308, iterations=20)
-    assert r.diverged and np.isfinite(r.grid.xyz).all()
+    assert r.report.diverged and np.isfinite(r.xyz).all()
     assert [str(w.message) for w in caught if "stability bound" not in str(w.message)] == []
 
 
@@ -407,8 +373,8 @@ def test_boundary_nodes_stay_on_a_circular_loop(surface: NurbsSurface) -> None:
     tr = TrimmedSurface.from_uv(surface, outer=circle)
     g = _spider_grid(surface, tr.loops[0], rings=4, spokes=16, jitter=0.3, seed=8)
     r = relax(g, tr, iterations=600)
-    assert not r.diverged
-    out = r.grid
+    assert not r.report.diverged
+    out = r
     b = out.node_roles == NODE_BOUNDARY
     # analytic check in uv: on the circle of radius 0.4, and xyz = S(uv)
     radius = np.linalg.norm(out.uv[b] - 0.5, axis=1)
@@ -432,8 +398,8 @@ def test_relaxation_property(surface: NurbsSurface, trimmed: TrimmedSurface, see
     default capped pull keeps every one stable."""
     g = lattice_grid(surface, cells, jitter=jitter, seed=seed, triangulate=triangulate)
     r = relax(g, trimmed, iterations=250)
-    assert not r.diverged
-    out = r.grid
+    assert not r.report.diverged
+    out = r
     assert delta(out) < delta(g)
     np.testing.assert_allclose(surface.evaluate(out.uv), out.xyz, atol=1e-9)
     b = out.node_roles != NODE_INTERIOR
@@ -452,17 +418,17 @@ def test_coarse_triangles_overshoot_the_pull_at_the_default_step(
     same run settles."""
     g = lattice_grid(surface, 4, jitter=0.25, seed=4, triangulate=True)
     r = relax(g, trimmed, iterations=250, pull_cap=False)
-    assert r.diverged and "0.107 m" in r.message
+    assert r.report.diverged and "0.107 m" in r.report.message
     capped = relax(g, trimmed, iterations=250)  # the default: the pull cannot overshoot
-    assert not capped.diverged and delta(capped.grid) < delta(g)
-    _, _, dist = trimmed.surface.closest_points(r.grid.xyz)
-    assert np.isfinite(r.grid.xyz).all() and dist.max() < 1e-9
+    assert not capped.report.diverged and delta(capped) < delta(g)
+    _, _, dist = trimmed.surface.closest_points(r.xyz)
+    assert np.isfinite(r.xyz).all() and dist.max() < 1e-9
     slow = relax(g, trimmed, iterations=1500, dt=0.005)
-    assert not slow.diverged
-    curve = slow.history["curve_distance_max"]
-    assert curve[:20].max() > pull_stable_distance(RelaxParams())[1]
-    assert curve[-1] < pull_stable_distance(RelaxParams())[1]
-    assert delta(slow.grid) < 0.6 * delta(g)
+    assert not slow.report.diverged
+    curve = slow.report.history["curve_distance_max"]
+    assert curve[:20].max() > pull_stable_distance(ParticleSpringParams())[1]
+    assert curve[-1] < pull_stable_distance(ParticleSpringParams())[1]
+    assert delta(slow) < 0.6 * delta(g)
 
 
 # ------------------------------------------------------------------ slack lengths (opt-in)
@@ -494,11 +460,11 @@ def _cut_lattice(cells: int, rod: float, cut: float, fix_boundary: bool) -> tupl
 
 
 def test_rest_modes_default_to_the_paper_and_are_validated() -> None:
-    p = RelaxParams()
+    p = ParticleSpringParams()
     assert (p.diagonal_rest, p.cut_rest) == ("rod", "rod")
     for bad in (dict(diagonal_rest="initally"), dict(cut_rest=1), dict(diagonal_rest=None)):
-        with pytest.raises(RelaxError, match="rest must be one of"):
-            RelaxParams(**bad)
+        with pytest.raises(RelaxError, match=r"_rest .* is unknown; valid: .rod., .initial."):
+            ParticleSpringParams(**bad)
 
 
 def test_short_cut_pieces_pulled_to_the_rod_length_kink_the_members() -> None:
@@ -510,17 +476,17 @@ def test_short_cut_pieces_pulled_to_the_rod_length_kink_the_members() -> None:
     g, tr = _cut_lattice(6, 1.0, 0.3, fix_boundary=True)
     assert turning_angles(g).max() < 1e-9
     rod = relax(g, tr, iterations=800)
-    assert not rod.diverged
+    assert not rod.report.diverged
     inner = g.node_roles == NODE_INTERIOR
-    assert np.abs(rod.grid.xyz[inner] - g.xyz[inner]).max() > 0.1
-    assert turning_angles(rod.grid).max() > 5.0  # kinked at the last interior nodes
+    assert np.abs(rod.xyz[inner] - g.xyz[inner]).max() > 0.1
+    assert turning_angles(rod).max() > 5.0  # kinked at the last interior nodes
     kept = relax(g, tr, iterations=800, cut_rest="initial")
-    assert kept.converged and kept.iterations == 0
-    np.testing.assert_allclose(kept.grid.xyz, g.xyz, atol=1e-12)
-    assert turning_angles(kept.grid).max() < 1e-9
+    assert kept.report.converged and kept.report.iterations == 0
+    np.testing.assert_allclose(kept.xyz, g.xyz, atol=1e-12)
+    assert turning_angles(kept).max() < 1e-9
     # the diagonal option alone changes nothing on a quadrilateral grid
     quad = relax(g, tr, iterations=800, diagonal_rest="initial")
-    np.testing.assert_array_equal(quad.grid.xyz, rod.grid.xyz)
+    np.testing.assert_array_equal(quad.xyz, rod.xyz)
 
 
 def test_diagonal_rest_initial_keeps_a_square_triangulated_lattice() -> None:
@@ -533,12 +499,12 @@ def test_diagonal_rest_initial_keeps_a_square_triangulated_lattice() -> None:
     diagonal = tri.edge_roles == 3
     np.testing.assert_allclose(tri.edge_lengths()[diagonal], np.sqrt(2.0))
     rod = relax(tri, tr, iterations=600)
-    assert not rod.diverged
-    assert rod.grid.edge_lengths()[diagonal].mean() < np.sqrt(2.0) - 0.05
-    assert np.abs(rod.grid.xyz - tri.xyz).max() > 0.05
+    assert not rod.report.diverged
+    assert rod.edge_lengths()[diagonal].mean() < np.sqrt(2.0) - 0.05
+    assert np.abs(rod.xyz - tri.xyz).max() > 0.05
     kept = relax(tri, tr, iterations=5, tolerance=0.0, diagonal_rest="initial")
-    np.testing.assert_allclose(kept.grid.xyz, tri.xyz, atol=1e-12)
-    np.testing.assert_allclose(kept.history["delta"], delta(tri), rtol=1e-12)
+    np.testing.assert_allclose(kept.xyz, tri.xyz, atol=1e-12)
+    np.testing.assert_allclose(kept.report.history["delta"], delta(tri), rtol=1e-12)
     assert delta(tri) == pytest.approx(np.sqrt(diagonal.mean()) * (np.sqrt(2.0) - 1.0))
 
 
@@ -572,8 +538,8 @@ def test_diagonals_pulled_to_the_rod_length_kink_the_lines_where_they_flip() -> 
              edge_lines=np.concatenate([quad.edge_lines, np.full(m, -1)]), rod_length=1.0)
     assert turning_angles(g).max() < 1e-9
     rod = relax(g, tr, iterations=1500)
-    assert not rod.diverged
-    sites = turning_sites(rod.grid)
+    assert not rod.report.diverged
+    sites = turning_sites(rod)
     crossing = sites["role"] == EDGE_A  # the lines of constant v cross the switch u = 0.5
     on_switch = crossing & np.isclose(g.uv[sites["node"], 0], 0.5) & ~sites["boundary_node"]
     elsewhere = ~on_switch & ~sites["boundary_node"] & ~sites["next_to_boundary"]
@@ -581,8 +547,8 @@ def test_diagonals_pulled_to_the_rod_length_kink_the_lines_where_they_flip() -> 
     assert sites["angle_deg"][on_switch].min() > 20.0
     assert sites["angle_deg"][on_switch].min() > sites["angle_deg"][elsewhere].max()
     kept = relax(g, tr, iterations=1500, diagonal_rest="initial")
-    assert kept.converged and kept.iterations == 0
-    assert turning_angles(kept.grid).max() < 1e-9
+    assert kept.report.converged and kept.report.iterations == 0
+    assert turning_angles(kept).max() < 1e-9
 
 
 # ------------------------------------------------------------------ prevent_folds
@@ -628,9 +594,9 @@ def test_prevent_folds_keeps_a_valid_tiling() -> None:
     grid = generate(case.trimmed, case.guides, case.rod_length, pattern="triangle")
     assert _flipped_faces(grid) == 0
     free = relax(grid, case.trimmed, prevent_folds=False)
-    assert _flipped_faces(free.grid) > 0
+    assert _flipped_faces(free) > 0
     guarded = relax(grid, case.trimmed)
-    assert _flipped_faces(guarded.grid) == 0
-    assert np.nansum(guarded.history["guarded_nodes"]) > 0
-    assert case.trimmed.contains(guarded.grid.uv, tolerance=1e-9).all()
-    assert delta(guarded.grid) < 0.8 * delta(grid)
+    assert _flipped_faces(guarded) == 0
+    assert np.nansum(guarded.report.history["guarded_nodes"]) > 0
+    assert case.trimmed.contains(guarded.uv, tolerance=1e-9).all()
+    assert delta(guarded) < 0.8 * delta(grid)
