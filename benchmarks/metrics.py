@@ -21,7 +21,7 @@ import numpy as np
 
 from gridkit import metrics
 from gridkit.cases import load_case
-from gridkit.generate import generate
+from gridkit.generation import generate
 from gridkit.nurbs import closest_points_on_surface_curve
 
 ROOT = Path(__file__).resolve().parents[1]
