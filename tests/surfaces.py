@@ -10,6 +10,7 @@ Every function builds a fresh, exact NURBS where one exists:
   (rational) quadrics, the oracles of the flattening tests; :func:`oblique_cylinder` a
   developable cylinder fitted on a lattice oblique to its rulings; :func:`clustered_dome` a
   dome whose knots cluster at one side;
+- :func:`random_trimmed_case`: a random roof with holes, guides and a rod length (seeded);
 - :func:`freeform_surface`, :func:`rectangle_trimmed` (from ``lattice.py``, which also builds
   the jittered lattice grids of the relaxation tests).
 """
@@ -17,6 +18,7 @@ Every function builds a fresh, exact NURBS where one exists:
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from lattice import freeform_surface, rectangle_trimmed
@@ -24,8 +26,8 @@ from lattice import freeform_surface, rectangle_trimmed
 from gridkit.nurbs import NurbsSurface
 
 __all__ = ["bumpy", "clustered_dome", "cone_patch", "cylinder_patch", "dome", "freeform_surface",
-           "height_surface", "oblique_cylinder", "plane", "rational_arc", "rectangle_trimmed",
-           "saddle", "sphere_patch"]
+           "height_surface", "oblique_cylinder", "plane", "random_trimmed_case", "rational_arc",
+           "rectangle_trimmed", "saddle", "sphere_patch"]
 
 
 def plane(width: float = 3.0, depth: float = 2.0, z: float = 0.0) -> NurbsSurface:
@@ -134,3 +136,61 @@ def clustered_dome() -> NurbsSurface:
     net[..., 0], net[..., 1] = x[:, None], y[None, :]
     net[..., 2] = 3 * np.sin(np.pi * x[:, None] / 10) * np.sin(np.pi * y[None, :] / 6)
     return NurbsSurface(3, 3, knots_u, knots_v, net)
+
+
+def random_trimmed_case(seed: int) -> tuple[Any, list[np.ndarray], float, str]:
+    """A random roof: a trimmed height-field NURBS with holes, two crossing guides, a rod length.
+
+    Dome, saddle or wave heights (4-12 m) over 30-60 m, fitted by an 8 x 8 bicubic; a smooth
+    star-shaped polygon outline; 0-3 circular holes apart from each other; two straight guides
+    through the centre crossing at 60-90 degrees; a rod length giving about 300-700 cells;
+    a quad or triangle pattern.
+
+    Returns
+    -------
+    (trimmed, guides, rod_length, pattern)
+    """
+    from gridkit.nurbs import NurbsCurve
+    from gridkit.trim import TrimmedSurface
+
+    rng = np.random.default_rng(seed)
+    width, depth = rng.uniform(30, 60), rng.uniform(30, 60)
+    kind = rng.choice(["dome", "saddle", "wave"])
+    u = np.linspace(-width / 2, width / 2, 25)
+    v = np.linspace(-depth / 2, depth / 2, 25)
+    uu, vv = np.meshgrid(u, v, indexing="ij")
+    rise = rng.uniform(4, 12)
+    su, sv = 2 * uu / width, 2 * vv / depth
+    if kind == "dome":
+        z = rise * (1 - 0.5 * su**2 - 0.5 * sv**2)
+    elif kind == "saddle":
+        z = 0.5 * rise * (su**2 - sv**2)
+    else:
+        z = 0.3 * rise * np.sin(2 * np.pi * uu / width * rng.uniform(0.5, 1.5)) * np.cos(
+            np.pi * vv / depth)
+    surface = NurbsSurface.fit(np.stack([uu, vv, z], axis=-1), 8, 8, u=u, v=v)
+    n = 24
+    angle = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    radius = 1 + rng.uniform(-0.15, 0.15, n)
+    radius = np.convolve(np.r_[radius[-2:], radius, radius[:2]], np.ones(5) / 5, "valid")
+    outer = np.stack([0.45 * width * radius * np.cos(angle),
+                      0.45 * depth * radius * np.sin(angle)], axis=1)
+    holes: list[tuple[np.ndarray, float]] = []
+    for _ in range(int(rng.integers(0, 4))):
+        for _attempt in range(30):
+            centre = rng.uniform(-0.25, 0.25, 2) * [width, depth]
+            r = rng.uniform(0.04, 0.12) * min(width, depth)
+            if all(np.linalg.norm(centre - c) > r + rc + 3 for c, rc in holes):
+                holes.append((centre, r))
+                break
+    trimmed = TrimmedSurface.from_uv(surface, outer,
+                                     [NurbsCurve.circle(c, r) for c, r in holes])
+    a0 = rng.uniform(0, np.pi)
+    cross = np.radians(rng.uniform(60, 90))
+    guides = []
+    for a in (a0, a0 + cross):
+        d = np.array([np.cos(a), np.sin(a)]) * 0.4 * min(width, depth)
+        guides.append(np.array([-d, d]))
+    rod_length = float(np.sqrt(width * depth / rng.uniform(300, 700)))
+    pattern = str(rng.choice(["quad", "triangle"]))
+    return trimmed, guides, rod_length, pattern

@@ -77,7 +77,9 @@ _DIAGONAL_MAX_TURN_DEG = 60.0
 # straight corners where a loop member meets a cut piece that runs almost along the loop, are
 # not held to their turn: they may become slightly reflex, as long as their face stays simple
 _GUARD_MIN_SINE = math.sin(math.radians(15.0))
-# a barrier's floor lies this fraction below an input value that is already under its hard limit
+# a barrier's floor: this fraction of its hard limit, or this margin below an input value
+# that is already under that
+_FLOOR_FRACTION = 0.5
 _FLOOR_MARGIN = 0.1
 # the inexact steps: conjugate-gradient relative residual and iteration cap
 _CG_RTOL = (1e-4, 1e-2)  # the forcing term's bounds (Eisenstat-Walker, choice 2)
@@ -87,6 +89,9 @@ _CG_MAXITER = 2000
 _BACKTRACKS = 3
 # this many accepted steps in a row that lower the energy by less than ftol end the run
 _STALLED_STEPS = 3
+# penalty continuation: rounds, and the factor on the barrier of a missed hard target
+_BOOST_ROUNDS = 4
+_BOOST_FACTOR = 4.0
 # give up on a step when the damping grows beyond this factor of the Hessian diagonal
 _MU_MAX = 1e12
 
@@ -142,7 +147,8 @@ class FairParams:
         Stop when an accepted step lowers the energy by less than ``ftol`` times the energy.
     fix_corners : bool
         Keep the corner nodes fixed (their loops turn there). ``False`` lets them slide along
-        their loops like other boundary nodes. Nodes marked in ``grid.fixed`` always stay.
+        their loops like other boundary nodes, even where ``grid.fixed`` marks them (its
+        default); the other nodes marked in ``grid.fixed`` always stay.
     """
 
     length_weight: float = 1.0
@@ -235,12 +241,15 @@ def _face_pairs(faces: Any, edges: np.ndarray) -> np.ndarray:
 
 
 def _floor(hard: float, start: np.ndarray) -> np.ndarray:
-    """Where a barrier becomes infinite: the hard limit, or ``_FLOOR_MARGIN`` below the input
-    value where the input already lies under (or at) the hard limit."""
-    return np.minimum(hard, (1.0 - _FLOOR_MARGIN) * start)
+    """Where a barrier becomes infinite: half the hard limit, or ``_FLOOR_MARGIN`` below the
+    input value where the input lies under that. The band between the floor and the soft
+    limit is wide enough for a gentle barrier at the hard limit itself (a member of 0.52 l
+    feels about the same push whether the input had it at 0.3 l or at 0.8 l), and the hard
+    limit is then met by raising the barriers that missed it (see ``relax_fair``)."""
+    return np.minimum(_FLOOR_FRACTION * hard, (1.0 - _FLOOR_MARGIN) * start)
 
 
-def _band(value: np.ndarray, floor: np.ndarray, soft: float, weight: float
+def _band(value: np.ndarray, floor: np.ndarray, soft: float, weight: float | np.ndarray
           ) -> tuple[np.ndarray, np.ndarray]:
     """The inverse barrier ``w ((s - f) / (v - f) - 1)`` (zero at the soft limit s, infinite at
     the floor f) and its derivative in v, for values in (f, s)."""
@@ -281,6 +290,8 @@ class _Problem:
         fixed = np.asarray(grid.fixed, bool).copy()
         if params.fix_corners:
             fixed |= roles == _NODE_CORNER
+        else:  # as the particle spring does: corners slide even where grid.fixed marks them
+            fixed &= roles != _NODE_CORNER
         self.x0 = np.asarray(grid.xyz, float).copy()
         self.uv0 = np.asarray(grid.uv, float).copy()
         self.t0 = np.asarray(grid.boundary_t, float).copy()
@@ -369,6 +380,10 @@ class _Problem:
         # fairness projects on the tangent plane at the joint's input position: a fixed
         # projection keeps the energy an exact sum of squares (its Jacobian exact)
         self.joint_normal = self.n0[self.joints[:, 1]]
+        # barrier weight factors, raised where a hard target is still missed (see boost)
+        self.boost_angle = np.ones(self.cnode.size)
+        self.boost_length = np.ones(self.ei.size)
+        self.boost_pair = np.ones(self.pairs.shape[0])
         self._pattern()
 
     # ------------------------------------------------------------------ state
@@ -415,6 +430,20 @@ class _Problem:
             tangent[self.interior, 1] = sv[:ni]
             tangent[self.bnodes, 0] = su[ni:] * dc[:, :1] + sv[ni:] * dc[:, 1:]
         return _State(q=q, x=x, uv=uv, t=t, normal=normal, tangent=tangent)
+
+    def missed_targets(self, s: _State) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Corners under ``min_angle_deg``, members under ``min_length`` l and face node pairs
+        under ``min_node_distance`` l (index arrays): hard targets the barriers have not met,
+        which happens only where the input was below them."""
+        p, x = self.params, s.x
+        theta = _angles(x, self.cprev, self.cnode, self.cnext)
+        corners = self.low_corners[theta[self.low_corners] < math.radians(p.min_angle_deg)]
+        members = np.flatnonzero(np.linalg.norm(x[self.ej] - x[self.ei], axis=1)
+                                 < p.min_length * self.l)
+        pairs = np.flatnonzero(np.linalg.norm(x[self.pairs[:, 1]] - x[self.pairs[:, 0]], axis=1)
+                               < p.min_node_distance * self.l) if self.pairs.size else \
+            np.zeros(0, np.intp)
+        return corners, members, pairs
 
     def delta(self, s: _State) -> float:
         """Eq 20 of a state (m)."""
@@ -547,7 +576,7 @@ class _Problem:
             sign = np.concatenate([np.ones(low.size), -np.ones(high.size)])
             value = np.concatenate([theta[low], np.pi - theta[high]])
             floor = np.concatenate([self.angle_floor[low], self.reflex_floor[high]])
-            r, dr = _band(value, floor, self.angle_soft, wb)
+            r, dr = _band(value, floor, self.angle_soft, wb * self.boost_angle[act])
             entries = []
             if jacobian:
                 th = theta[act]
@@ -568,7 +597,8 @@ class _Problem:
         # member lengths
         act = np.flatnonzero(length < self.length_soft)
         if act.size:
-            r, dr = _band(length[act], self.length_floor[act], self.length_soft, wb)
+            r, dr = _band(length[act], self.length_floor[act], self.length_soft,
+                          wb * self.boost_length[act])
             g = dr[:, None] * unit[act]
             barrier_r.append(r)
             barrier_entries.append([(self.ej[act], g), (self.ei[act], -g)] if jacobian else [])
@@ -584,7 +614,8 @@ class _Problem:
         else:
             act = np.zeros(0, np.intp)
         if act.size:
-            r, dr = _band(dist[act], self.pair_floor[act], self.pair_soft, wb)
+            r, dr = _band(dist[act], self.pair_floor[act], self.pair_soft,
+                          wb * self.boost_pair[act])
             g = dr[:, None] * (dp[act] / dist[act, None])
             barrier_r.append(r)
             barrier_entries.append([(pj[act], g), (pi[act], -g)] if jacobian else [])
@@ -722,49 +753,22 @@ def _max_move(pr: _Problem, a: _State, b: _State) -> float:
     return float(np.sqrt(np.einsum("ij,ij->i", d, d).max()))
 
 
-def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = None, *,
-               progress: Callable[[int, int], None] | None = None
-               ) -> tuple[Grid, RelaxReport]:
-    """Relax a grid by minimising the fair energy in the surface's own parameters.
-
-    Parameters
-    ----------
-    grid : Grid
-        Nodes on the surface with their ``uv``; boundary nodes with their loop and ``t``.
-    trimmed : TrimmedSurface
-        The surface and its loops.
-    params : FairParams, optional
-    progress : callable ``(iteration, budget) -> None``, optional
-
-    Returns
-    -------
-    grid : Grid
-        The relaxed grid: interior nodes at ``S(u, v)``, boundary nodes at ``S(C(t))``.
-    report : RelaxReport
-        ``history``: per accepted step, ``energy``, ``delta`` (eq 20, m), ``max_step``
-        (largest node move, m),
-        ``gradient`` (the scaled gradient before the step), ``damping`` (the
-        Levenberg-Marquardt factor), ``cg_iterations``.
-    """
-    params = FairParams() if params is None else params
-    pr = _Problem(grid, trimmed, params)
-    state = pr.state(pr.start())
-    if pr.nvar == 0:
-        r, _, terms = pr.residuals(state, False)
-        report = RelaxReport("fair", True, False, 0, "nothing to move: every node is fixed",
-                             terms, terms, {key: np.zeros(0) for key in _HISTORY}, params)
-        return grid, report
-    r, jac, terms0 = pr.residuals(state, True)
+def _minimise(pr: _Problem, state: _State, budget: int, hist: dict[str, list[float]],
+              progress: Callable[[int, int], None] | None, start: int
+              ) -> tuple[_State, bool, str, int]:
+    """Levenberg-Marquardt from ``state`` until a stopping rule or ``budget`` iterations
+    (counted from ``start``); appends to ``hist``. Returns (state, converged, message,
+    iterations used so far)."""
+    r, jac, _ = pr.residuals(state, True)
     energy = _dot(r, r)
-    terms = terms0
-    hist: dict[str, list[float]] = {key: [] for key in _HISTORY}
     mu, nu = 1e-3, 2.0
     forcing, previous_gnorm = _CG_RTOL[1], None
+    params = pr.params
     converged, message = False, ""
     stalled = 0
-    iteration = 0
-    budget = params.iterations
+    iteration = start
     grad = diag = None
+    gscale = math.inf
     while iteration < budget:
         if grad is None:
             grad = jac.T @ r
@@ -818,7 +822,7 @@ def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = 
             hist["damping"].append(mu)
             hist["cg_iterations"].append(cg_iterations)
             state = trial
-            r, jac, terms = pr.residuals(state, True)
+            r, jac, _ = pr.residuals(state, True)
             energy = _dot(r, r)
             grad = None
             if fraction == 1.0:  # a full step the model predicted well: trust it more
@@ -856,6 +860,66 @@ def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = 
     else:
         message = (f"stopped at the iteration budget ({budget}) before converging "
                    f"(scaled gradient {gscale:.2e})")
+    return state, converged, message, iteration
+
+
+def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = None, *,
+               progress: Callable[[int, int], None] | None = None
+               ) -> tuple[Grid, RelaxReport]:
+    """Relax a grid by minimising the fair energy in the surface's own parameters.
+
+    Parameters
+    ----------
+    grid : Grid
+        Nodes on the surface with their ``uv``; boundary nodes with their loop and ``t``.
+    trimmed : TrimmedSurface
+        The surface and its loops.
+    params : FairParams, optional
+    progress : callable ``(iteration, budget) -> None``, optional
+
+    Returns
+    -------
+    grid : Grid
+        The relaxed grid: interior nodes at ``S(u, v)``, boundary nodes at ``S(C(t))``.
+    report : RelaxReport
+        ``history``: per accepted step, ``energy``, ``delta`` (eq 20, m), ``max_step``
+        (largest node move, m),
+        ``gradient`` (the scaled gradient before the step), ``damping`` (the
+        Levenberg-Marquardt factor), ``cg_iterations``.
+    """
+    params = FairParams() if params is None else params
+    pr = _Problem(grid, trimmed, params)
+    state = pr.state(pr.start())
+    if pr.nvar == 0:
+        r, _, terms = pr.residuals(state, False)
+        report = RelaxReport("fair", True, False, 0, "nothing to move: every node is fixed",
+                             terms, terms, {key: np.zeros(0) for key in _HISTORY}, params)
+        return grid, report
+    _, _, terms0 = pr.residuals(state, False)
+    hist: dict[str, list[float]] = {key: [] for key in _HISTORY}
+    budget = params.iterations
+    state, converged, message, used = _minimise(pr, state, budget, hist, progress, 0)
+    # Penalty continuation: a stub the input had shorter than min_length (or a corner under
+    # min_angle, a pair of nodes nearer than min_node_distance) can end just short of the
+    # target where its barrier and the fairness balance; its barrier is raised and the
+    # minimisation resumed, a few times at most.
+    raised = 0
+    for _ in range(_BOOST_ROUNDS):
+        corners, members, pairs = pr.missed_targets(state)
+        if not (corners.size or members.size or pairs.size) or used >= budget:
+            break
+        pr.boost_angle[corners] *= _BOOST_FACTOR
+        pr.boost_length[members] *= _BOOST_FACTOR
+        pr.boost_pair[pairs] *= _BOOST_FACTOR
+        raised += corners.size + members.size + pairs.size
+        state, converged, message, used = _minimise(pr, state, budget, hist, progress, used)
+    if raised:
+        message += (f"; barriers raised {raised} times where the input was below a hard "
+                    "target")
+    # the terms with the barriers as defined, comparable with those of the input
+    pr.boost_angle[:], pr.boost_length[:], pr.boost_pair[:] = 1.0, 1.0, 1.0
+    _, _, terms = pr.residuals(state, False)
+    iteration = used
     bt = pr.t0.copy()
     bt[pr.bnodes] = state.t[pr.bnodes]
     roles = np.asarray(grid.node_roles)
