@@ -291,9 +291,10 @@ def test_fidelity_needs_no_relaxation_module() -> None:
     import sys
     from pathlib import Path
 
+    here = str(Path(__file__).parent)
     code = (
         "import sys\n"
-        "sys.path.insert(0, %r)\n"
+        f"sys.path.insert(0, {here!r})\n"
         "from lattice import freeform_surface, lattice_grid, rectangle_trimmed\n"
         "from gridkit.metrics import measure\n"
         "s = freeform_surface()\n"
@@ -301,7 +302,7 @@ def test_fidelity_needs_no_relaxation_module() -> None:
         "assert m['surface_deviation_max'] < 1e-9 and m['boundary_deviation_max'] < 1e-9\n"
         "assert m['midpoint_deviation_max'] > 1e-4\n"
         "print(sorted(k for k in sys.modules if k.startswith('gridkit.relax')))\n"
-    ) % str(Path(__file__).parent)
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout
     assert out.strip() == "[]"
