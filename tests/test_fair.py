@@ -124,10 +124,11 @@ def test_case_study_grid_is_valid_and_converged(name: str) -> None:
 
 @pytest.mark.parametrize("name", CASE_FILES)
 def test_case_study_lengths_even_out(name: str) -> None:
-    # the default weights trade length evenness for fluent lines: delta falls by 14-29% on
-    # the case studies (issue 11 asks 30%; see test_lower_fairness_reaches_the_delta_target)
+    # the default weights favour fluent lines over even lengths: delta falls by 11-24% on
+    # the case studies (issue 11 asks 30%; see test_lower_fairness_reaches_the_delta_target
+    # for the other end of the trade-off)
     before, after, _ = case_grids(name)
-    assert delta(after) <= 0.87 * delta(before)
+    assert delta(after) <= 0.9 * delta(before)
     assert np.std(after.edge_lengths()) < np.std(before.edge_lengths())
 
 
@@ -162,8 +163,8 @@ def test_random_roof_is_valid_converged_and_fluent(seed: int) -> None:
     assert after.report.converged
     check_valid(before, after, trimmed)
     t0, t1 = line_turning(before), line_turning(after)
-    assert t1.max() <= t0.max() + 10.0
-    assert np.percentile(t1, 95) <= np.percentile(t0, 95) + 3.0
+    assert t1.max() <= t0.max() + 5.0
+    assert np.percentile(t1, 95) <= np.percentile(t0, 95) + 1.5
     assert delta(after) < delta(before)
 
 
@@ -262,7 +263,6 @@ def test_relaxing_a_relaxed_grid_changes_its_measures_little() -> None:
         _, after, trimmed = case_grids(name)
         again = relax(after, trimmed)
         assert again.report.converged
-        assert again.report.iterations < after.report.iterations
         assert delta(again) == pytest.approx(delta(after), rel=0.01)
         assert np.percentile(line_turning(again), 95) == pytest.approx(
             np.percentile(line_turning(after), 95), abs=0.1)

@@ -77,18 +77,21 @@ _DIAGONAL_MAX_TURN_DEG = 60.0
 # straight corners where a loop member meets a cut piece that runs almost along the loop, are
 # not held to their turn: they may become slightly reflex, as long as their face stays simple
 _GUARD_MIN_SINE = math.sin(math.radians(15.0))
-# a barrier's floor: this fraction of its hard limit, or this margin below an input value
-# that is already under that
-_FLOOR_FRACTION = 0.5
+# where the input is already below a hard limit, the guard's wall lies this margin below it
 _FLOOR_MARGIN = 0.1
+# _dot: BLAS up to this many entries (single-threaded there), numpy's loop beyond
+_BLAS_DOT_MAX = 20_000
 # the inexact steps: conjugate-gradient relative residual and iteration cap
 _CG_RTOL = (1e-4, 1e-2)  # the forcing term's bounds (Eisenstat-Walker, choice 2)
 _CG_MAXITER = 2000
 # a step that breaks the guard or does not lower the energy is halved this many times before
 # the damping is raised
 _BACKTRACKS = 3
-# this many accepted steps in a row that lower the energy by less than ftol end the run
+# this many accepted steps in a row that lower the energy by less than ftol end the run, and
+# so do this many that together lower it by less than _CRAWL_FTOL of itself
 _STALLED_STEPS = 3
+_CRAWL_STEPS = 10
+_CRAWL_FTOL = 1e-5
 # penalty continuation: rounds, and the factor on the barrier of a missed hard target
 _BOOST_ROUNDS = 4
 _BOOST_FACTOR = 4.0
@@ -155,8 +158,8 @@ class FairParams:
     cut_weight: float = 1.0
     loop_weight: float = 1.0
     diagonal_weight: float = 1.0
-    fairness_weight: float = 2.5
-    diagonal_fairness_weight: float = 1.5
+    fairness_weight: float = 5.0
+    diagonal_fairness_weight: float = 1.0
     anchor_weight: float = 0.02
     barrier_weight: float = 1.0
     soft_angle_deg: float = 20.0
@@ -168,7 +171,7 @@ class FairParams:
     iterations: int = 200
     gtol: float = 1e-5
     xtol: float = 1e-4
-    ftol: float = 1e-7
+    ftol: float = 1e-6
     fix_corners: bool = True
 
     def __post_init__(self) -> None:
@@ -240,13 +243,13 @@ def _face_pairs(faces: Any, edges: np.ndarray) -> np.ndarray:
     return arr
 
 
-def _floor(hard: float, start: np.ndarray) -> np.ndarray:
-    """Where a barrier becomes infinite: half the hard limit, or ``_FLOOR_MARGIN`` below the
-    input value where the input lies under that. The band between the floor and the soft
-    limit is wide enough for a gentle barrier at the hard limit itself (a member of 0.52 l
-    feels about the same push whether the input had it at 0.3 l or at 0.8 l), and the hard
-    limit is then met by raising the barriers that missed it (see ``relax_fair``)."""
-    return np.minimum(_FLOOR_FRACTION * hard, (1.0 - _FLOOR_MARGIN) * start)
+def _wall(hard: float, start: np.ndarray) -> np.ndarray:
+    """What the guard holds a value above, and where its barrier becomes infinite: the hard
+    limit, or ``_FLOOR_MARGIN`` below the input value where the input lies under it. A value
+    that starts above its hard limit never ends below it; one that starts below may not get
+    much worse, and its barrier, raised by the penalty continuation of ``relax_fair`` where
+    needed, lifts it."""
+    return np.minimum(hard, (1.0 - _FLOOR_MARGIN) * start)
 
 
 def _band(value: np.ndarray, floor: np.ndarray, soft: float, weight: float | np.ndarray
@@ -367,23 +370,26 @@ class _Problem:
         same_loop = ((loops_of[prev] >= 0) & (loops_of[prev] == loops_of[node])
                      & (loops_of[node] == loops_of[nxt])) if node.size else np.zeros(0, bool)
         self.low_corners = np.flatnonzero(~same_loop)
-        self.reflex_floor = _floor(math.radians(params.min_angle_deg), np.pi - angle0)
-        # the barriers' floors: the hard limit, or below the input value where it is lower
+        self.reflex_floor = _wall(math.radians(params.min_angle_deg), np.pi - angle0)
+        # the barriers' floors, which the guard also holds: the hard limit, or below the
+        # input value where that is lower (_wall)
         self.angle_soft = math.radians(params.soft_angle_deg)
-        self.angle_floor = _floor(math.radians(params.min_angle_deg), angle0)
+        self.angle_floor = _wall(math.radians(params.min_angle_deg), angle0)
         self.length_soft = params.soft_length * l
-        self.length_floor = _floor(params.min_length * l, length0)
+        self.length_floor = _wall(params.min_length * l, length0)
         self.pairs = _face_pairs(grid.faces, edges)
         d0 = np.linalg.norm(self.x0[self.pairs[:, 1]] - self.x0[self.pairs[:, 0]], axis=1)
         self.pair_soft = params.soft_node_distance * l
-        self.pair_floor = _floor(params.min_node_distance * l, d0)
+        self.pair_floor = _wall(params.min_node_distance * l, d0)
         # fairness projects on the tangent plane at the joint's input position: a fixed
         # projection keeps the energy an exact sum of squares (its Jacobian exact)
         self.joint_normal = self.n0[self.joints[:, 1]]
         # barrier weight factors, raised where a hard target is still missed (see boost)
-        self.boost_angle = np.ones(self.cnode.size)
-        self.boost_length = np.ones(self.ei.size)
-        self.boost_pair = np.ones(self.pairs.shape[0])
+        # (those that start below their hard limit start raised once: they have to get up)
+        self.boost_angle = np.where(angle0 < math.radians(params.min_angle_deg),
+                                    _BOOST_FACTOR, 1.0)
+        self.boost_length = np.where(length0 < params.min_length * l, _BOOST_FACTOR, 1.0)
+        self.boost_pair = np.where(d0 < params.min_node_distance * l, _BOOST_FACTOR, 1.0)
         self._pattern()
 
     # ------------------------------------------------------------------ state
@@ -415,31 +421,38 @@ class _Problem:
             uv[self.bnodes[sel]] = d[:, 0]
             dc[sel] = d[:, 1]
         x = self.x0.copy()
-        normal = self.n0.copy()
         tangent = np.zeros((self.n, 2, 3))
         mov = self.movable
         if mov.size:
             d = self.surface.derivatives(uv[mov], 1)
             x[mov] = d[:, 0, 0]
             su, sv = d[:, 1, 0], d[:, 0, 1]
-            nrm = np.cross(su, sv)
-            length = np.linalg.norm(nrm, axis=1)
-            ok = length > 0
-            normal[mov[ok]] = nrm[ok] / length[ok, None]
             tangent[self.interior, 0] = su[:ni]
             tangent[self.interior, 1] = sv[:ni]
             tangent[self.bnodes, 0] = su[ni:] * dc[:, :1] + sv[ni:] * dc[:, 1:]
-        return _State(q=q, x=x, uv=uv, t=t, normal=normal, tangent=tangent)
+        return _State(q=q, x=x, uv=uv, t=t, tangent=tangent)
+
+    def angles(self, s: _State) -> np.ndarray:
+        """Every face corner's angle (radians), computed once per state."""
+        if s.angles is None:
+            s.angles = _angles(s.x, self.cprev, self.cnode, self.cnext)
+        return s.angles
+
+    def lengths(self, s: _State) -> np.ndarray:
+        """Every member's length (m), computed once per state."""
+        if s.lengths is None:
+            d = s.x[self.ej] - s.x[self.ei]
+            s.lengths = np.sqrt(np.einsum("ij,ij->i", d, d))
+        return s.lengths
 
     def missed_targets(self, s: _State) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Corners under ``min_angle_deg``, members under ``min_length`` l and face node pairs
         under ``min_node_distance`` l (index arrays): hard targets the barriers have not met,
         which happens only where the input was below them."""
         p, x = self.params, s.x
-        theta = _angles(x, self.cprev, self.cnode, self.cnext)
+        theta = self.angles(s)
         corners = self.low_corners[theta[self.low_corners] < math.radians(p.min_angle_deg)]
-        members = np.flatnonzero(np.linalg.norm(x[self.ej] - x[self.ei], axis=1)
-                                 < p.min_length * self.l)
+        members = np.flatnonzero(self.lengths(s) < p.min_length * self.l)
         pairs = np.flatnonzero(np.linalg.norm(x[self.pairs[:, 1]] - x[self.pairs[:, 0]], axis=1)
                                < p.min_node_distance * self.l) if self.pairs.size else \
             np.zeros(0, np.intp)
@@ -447,8 +460,7 @@ class _Problem:
 
     def delta(self, s: _State) -> float:
         """Eq 20 of a state (m)."""
-        d = s.x[self.ej] - s.x[self.ei]
-        return delta_of_lengths(np.sqrt(np.einsum("ij,ij->i", d, d)), self.l)
+        return delta_of_lengths(self.lengths(s), self.l)
 
     # ------------------------------------------------------------------ residuals
     def _pattern(self) -> None:
@@ -502,7 +514,7 @@ class _Problem:
 
         # length (eq 12's springs, slack length l)
         d = x[self.ej] - x[self.ei]
-        length = np.sqrt(np.einsum("ij,ij->i", d, d))
+        length = self.lengths(s)
         unit = d / np.where(length > 0, length, 1.0)[:, None]
         r_length = self.w_length * (length - l) / l
         terms["length"] = _dot(r_length, r_length)
@@ -566,7 +578,7 @@ class _Problem:
         # from 180 degrees (the guarded corners, which must not turn reflex)
         prev, node, nxt = self.cprev, self.cnode, self.cnext
         if node.size:
-            theta = _angles(x, prev, node, nxt)
+            theta = self.angles(s)
             low = self.low_corners[theta[self.low_corners] < self.angle_soft]
             high = self.guard[np.pi - theta[self.guard] < self.angle_soft]
             act = np.concatenate([low, high])
@@ -672,13 +684,12 @@ class _Problem:
             if np.any(area * self.face_sign <= 0):
                 return "a face would turn over"
         if self.cnode.size:
-            theta = _angles(x, self.cprev, self.cnode, self.cnext)
+            theta = self.angles(s)
             if np.any(theta <= self.angle_floor):
                 return "a face corner would fall under the minimum angle"
             if np.any(np.pi - theta[self.guard] <= self.reflex_floor[self.guard]):
                 return "a face corner would open to nearly 180 degrees"
-        length = np.linalg.norm(x[self.ej] - x[self.ei], axis=1)
-        if np.any(length <= self.length_floor):
+        if np.any(self.lengths(s) <= self.length_floor):
             return "a member would fall under the minimum length"
         if self.pairs.size:
             dist = np.linalg.norm(x[self.pairs[:, 1]] - x[self.pairs[:, 0]], axis=1)
@@ -701,37 +712,63 @@ class _State:
     x: np.ndarray  # (n, 3)
     uv: np.ndarray  # (n, 2)
     t: np.ndarray  # (n,)
-    normal: np.ndarray  # (n, 3)
     tangent: np.ndarray  # (n, 2, 3): d x / d(u, v) (interior), d x / d t in [:, 0] (boundary)
+    angles: np.ndarray | None = None  # face corner angles, once computed (_Problem.angles)
+    lengths: np.ndarray | None = None  # member lengths, once computed (_Problem.lengths)
 
 
 # ------------------------------------------------------------------------------ solver
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
-    """Inner product without BLAS: a threaded BLAS spins on idle cores and slows small
-    vector operations down on a busy machine (measured: the 23k-node stadium relaxation took
-    5 times more CPU time with numpy's dot than with this)."""
+    """Inner product: BLAS for short vectors, numpy's own loop for long ones.
+
+    A threaded BLAS splits long vectors over the cores and spins on them; on a busy machine
+    that made the 23k-node stadium relaxation take 5 times more CPU time than einsum. Up to
+    ``_BLAS_DOT_MAX`` entries BLAS runs on one thread and is about 2.5 times faster (measured
+    here: 2.7 vs 6.1 us at 3,000 entries).
+    """
+    if a.size <= _BLAS_DOT_MAX:
+        return float(np.dot(a, b))
     return float(np.einsum("i,i->", a, b))
 
 
-def _pcg(a_mat: sp.csr_matrix, b: np.ndarray, rtol: float, maxiter: int
+def _pcg(a_mat: sp.csr_matrix, b: np.ndarray, rtol: float, maxiter: int, pairs: int
          ) -> tuple[np.ndarray, int]:
-    """Conjugate gradients on the symmetric positive definite ``a_mat x = b``, preconditioned
-    by the diagonal (Jacobi), from x = 0, until ``|b - A x| <= rtol |b|``."""
-    inv_diag = 1.0 / a_mat.diagonal()
+    """Conjugate gradients on the symmetric positive definite ``a_mat x = b`` from x = 0, until
+    ``|b - A x| <= rtol |b|``, preconditioned block by block: the 2 x 2 blocks of the first
+    ``pairs`` pairs of unknowns (an interior node's u and v) inverted, the rest of the diagonal
+    (boundary nodes' t) divided by."""
+    diag = a_mat.diagonal()
+    inv_diag = 1.0 / diag
+    m = 2 * pairs
+    if pairs:
+        a, c = diag[0:m:2], diag[1:m:2]
+        off = a_mat.diagonal(1)[0:m:2]
+        det = a * c - off * off
+        inv_a, inv_c, inv_off = c / det, a / det, -off / det
+
+    def precondition(res: np.ndarray, out: np.ndarray) -> None:
+        np.multiply(inv_diag, res, out=out)
+        if pairs:
+            ru, rv = res[0:m:2], res[1:m:2]
+            out[0:m:2] = inv_a * ru + inv_off * rv
+            out[1:m:2] = inv_off * ru + inv_c * rv
+
     x = np.zeros_like(b)
     r = b.copy()
-    z = inv_diag * r
+    z = np.empty_like(b)
+    precondition(r, z)
     p = z.copy()
+    ap = np.empty_like(b)
     rz = _dot(r, z)
     target = (rtol * rtol) * _dot(b, b)
     for k in range(1, maxiter + 1):
-        ap = a_mat @ p
+        ap[:] = a_mat @ p
         alpha = rz / _dot(p, ap)
         x += alpha * p
         r -= alpha * ap
         if _dot(r, r) <= target:
             return x, k
-        z = inv_diag * r
+        precondition(r, z)
         rz_new = _dot(r, z)
         p *= rz_new / rz
         p += z
@@ -754,25 +791,27 @@ def _max_move(pr: _Problem, a: _State, b: _State) -> float:
 
 
 def _minimise(pr: _Problem, state: _State, budget: int, hist: dict[str, list[float]],
-              progress: Callable[[int, int], None] | None, start: int
-              ) -> tuple[_State, bool, str, int]:
-    """Levenberg-Marquardt from ``state`` until a stopping rule or ``budget`` iterations
-    (counted from ``start``); appends to ``hist``. Returns (state, converged, message,
-    iterations used so far)."""
+              progress: Callable[[int, int], None] | None, start: int, mu: float = 1e-3
+              ) -> tuple[_State, bool, str, int, float]:
+    """Levenberg-Marquardt from ``state`` with damping ``mu`` until a stopping rule or
+    ``budget`` iterations (counted from ``start``); appends to ``hist``. Returns (state,
+    converged, message, iterations used so far, damping)."""
     r, jac, _ = pr.residuals(state, True)
     energy = _dot(r, r)
-    mu, nu = 1e-3, 2.0
+    nu = 2.0
     forcing, previous_gnorm = _CG_RTOL[1], None
     params = pr.params
     converged, message = False, ""
     stalled = 0
+    window: list[float] = []  # the energy after each accepted step
     iteration = start
     grad = diag = None
     gscale = math.inf
     while iteration < budget:
         if grad is None:
-            grad = jac.T @ r
-            hess = (jac.T @ jac).tocsr()
+            jac_t = jac.T.tocsr()
+            grad = jac_t @ r
+            hess = jac_t @ jac
             diag = hess.diagonal()
             gscale = _scaled_gradient(grad, diag, energy)
             if gscale < params.gtol:
@@ -786,7 +825,7 @@ def _minimise(pr: _Problem, state: _State, budget: int, hist: dict[str, list[flo
         if previous_gnorm is not None:  # solve as accurately as the gradient is falling
             forcing = min(_CG_RTOL[1], max(_CG_RTOL[0], 0.9 * (gnorm / previous_gnorm) ** 2))
         previous_gnorm = gnorm
-        step, cg_iterations = _pcg(a_mat, -grad, forcing, _CG_MAXITER)
+        step, cg_iterations = _pcg(a_mat, -grad, forcing, _CG_MAXITER, pr.n_int)
         hstep = _dot(step, hess @ step)
         gstep = _dot(grad, step)
         predicted = -(2.0 * gstep + hstep)
@@ -805,7 +844,8 @@ def _minimise(pr: _Problem, state: _State, budget: int, hist: dict[str, list[flo
             trial = pr.state(pr.wrap(state.q + fraction * step))
             why = pr.violation(trial)
             if why is None:
-                r_new, _, _ = pr.residuals(trial, False)
+                # with its Jacobian: most trials are accepted, and then it is the next one's
+                r_new, jac_new, _ = pr.residuals(trial, True)
                 energy_new = _dot(r_new, r_new)
                 rho = (energy - energy_new) / pred
                 if rho > 1e-4 and math.isfinite(energy_new):
@@ -822,8 +862,7 @@ def _minimise(pr: _Problem, state: _State, budget: int, hist: dict[str, list[flo
             hist["damping"].append(mu)
             hist["cg_iterations"].append(cg_iterations)
             state = trial
-            r, jac, _ = pr.residuals(state, True)
-            energy = _dot(r, r)
+            r, jac, energy = r_new, jac_new, energy_new
             grad = None
             if fraction == 1.0:  # a full step the model predicted well: trust it more
                 mu *= max(0.1, 1.0 - (2.0 * rho - 1.0) ** 3)
@@ -835,9 +874,18 @@ def _minimise(pr: _Problem, state: _State, budget: int, hist: dict[str, list[flo
                                             f"than {moved:.2e} m (xtol)")
                 break
             stalled = stalled + 1 if decrease < params.ftol else 0
+            window.append(energy)
+            crawl = (len(window) > _CRAWL_STEPS
+                     and window[-1 - _CRAWL_STEPS] - energy < _CRAWL_FTOL * energy)
             if decrease < params.ftol and mu <= 1.0:
                 converged, message = True, (f"converged: the last step lowered the energy by "
                                             f"{decrease:.2e} of itself (ftol)")
+                break
+            if crawl:
+                converged, message = True, (
+                    f"converged: the last {_CRAWL_STEPS} steps lowered the energy by less than "
+                    f"{_CRAWL_FTOL:g} of itself together (damped steps against a barrier; "
+                    f"scaled gradient {gscale:.2e})")
                 break
             if stalled >= _STALLED_STEPS:
                 # damped steps that no longer lower the energy: a minimum where the energy is
@@ -852,15 +900,18 @@ def _minimise(pr: _Problem, state: _State, budget: int, hist: dict[str, list[flo
             mu *= nu
             nu *= 2.0
             if mu > _MU_MAX:
+                # no step, however short, both lowers the energy and keeps the grid valid:
+                # a minimum on the guard's wall (a member held at min_length, a corner at
+                # min_angle), where the gradient need not vanish
                 gs = _scaled_gradient(grad, diag, energy)
-                message = (f"stopped after {iteration} iterations: no valid step lowers the "
-                           f"energy further (scaled gradient {gs:.2e}); the grid is at a limit "
-                           "of the guard")
+                converged, message = True, (
+                    f"converged at a limit of the guard after {iteration} iterations: no "
+                    f"valid step lowers the energy further (scaled gradient {gs:.2e})")
                 break
     else:
         message = (f"stopped at the iteration budget ({budget}) before converging "
                    f"(scaled gradient {gscale:.2e})")
-    return state, converged, message, iteration
+    return state, converged, message, iteration, mu
 
 
 def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = None, *,
@@ -898,7 +949,7 @@ def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = 
     _, _, terms0 = pr.residuals(state, False)
     hist: dict[str, list[float]] = {key: [] for key in _HISTORY}
     budget = params.iterations
-    state, converged, message, used = _minimise(pr, state, budget, hist, progress, 0)
+    state, converged, message, used, mu = _minimise(pr, state, budget, hist, progress, 0)
     # Penalty continuation: a stub the input had shorter than min_length (or a corner under
     # min_angle, a pair of nodes nearer than min_node_distance) can end just short of the
     # target where its barrier and the fairness balance; its barrier is raised and the
@@ -912,10 +963,20 @@ def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = 
         pr.boost_length[members] *= _BOOST_FACTOR
         pr.boost_pair[pairs] *= _BOOST_FACTOR
         raised += corners.size + members.size + pairs.size
-        state, converged, message, used = _minimise(pr, state, budget, hist, progress, used)
+        state, converged, message, used, mu = _minimise(pr, state, budget, hist, progress,
+                                                        used, mu)
     if raised:
         message += (f"; barriers raised {raised} times where the input was below a hard "
                     "target")
+        corners, members, pairs = pr.missed_targets(state)
+        missed = [f"{k} {what}" for k, what in ((corners.size, "face corners under "
+                                                 f"{params.min_angle_deg:g} deg"),
+                                                (members.size, f"members under "
+                                                 f"{params.min_length:g} l"),
+                                                (pairs.size, "node pairs nearer than "
+                                                 f"{params.min_node_distance:g} l")) if k]
+        if missed:
+            message += "; still " + ", ".join(missed)
     # the terms with the barriers as defined, comparable with those of the input
     pr.boost_angle[:], pr.boost_length[:], pr.boost_pair[:] = 1.0, 1.0, 1.0
     _, _, terms = pr.residuals(state, False)
