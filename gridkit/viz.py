@@ -520,8 +520,9 @@ def history_figure(history: Mapping[str, Any], *, title: str | None = None) -> g
     ----------
     history : mapping
         ``RelaxReport.history``: arrays ``delta``, ``energy``, ``max_force``,
-        ``kinetic_energy``, one value per iteration (missing series are skipped). A
-        ``RelaxReport``, or a relaxed Grid carrying one, is accepted too.
+        ``kinetic_energy``, one value per iteration of the particle spring or per accepted step
+        of the fair method (missing series are skipped). A ``RelaxReport``, or a relaxed Grid
+        carrying one, is accepted too.
 
     Returns
     -------

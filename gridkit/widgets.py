@@ -193,7 +193,8 @@ class Designer:
         Starting rod length (m); default the case's, or 1/20 of the flat plane's larger side.
     pattern : {"quad", "triangle", "single"}, optional
         ``"single"`` (two guides only): guide 1 alone, the single-family pattern.
-    relax_params : RelaxParams, optional
+    relax_params : FairParams or ParticleSpringParams, optional
+        The starting relaxation method and parameters; default the case's, or ``FairParams()``.
     flattening : Flattening, optional
         Reuse a flattening of the same surface; default ``flatten(trimmed, resolution,
         method=flattening_method)``.

@@ -527,8 +527,8 @@ def test_lines_are_l_apart_on_a_rational_cylinder(tmp_path):
 
 @pytest.mark.parametrize("rod_length", [2.5, 3.0])
 def test_relaxed_saddle_quad_stays_in_the_trimmed_domain(rod_length, tmp_path):
-    # Without RelaxParams.prevent_folds an interior node ended 0.2 m outside the outline at
-    # l = 2.5 m and 1.5 m inside the polygon hole at l = 3 m.
+    # The paper's relaxation without a guard moved an interior node 0.2 m outside the outline
+    # at l = 2.5 m and 1.5 m into the polygon hole at l = 3 m (now the default fair method runs).
     text = saddle_case(rod_length=rod_length, pattern="quad", relax=True)
     out = run_ok(text, tmp_path)
     outer, holes = loops_of(text)
@@ -544,8 +544,8 @@ def test_no_member_shorter_than_the_merge_tolerance_at_a_small_hole(tmp_path):
 
 
 def test_relaxation_does_not_fold_the_grid(tmp_path):
-    # Without RelaxParams.prevent_folds an interior node moved ~2 m near a domain corner and
-    # four member pairs crossed in uv.
+    # The paper's relaxation without a guard moved an interior node ~2 m near a domain corner
+    # and four member pairs crossed in uv (now the default fair method runs).
     out = run_ok(saddle_full_case(rod_length=2.4, pattern="triangle", relax=True), tmp_path)
     g = json.loads((out / "grid.json").read_text())
     assert crossing_pairs(np.asarray(g["uv"]), np.asarray(g["edges"])) == []

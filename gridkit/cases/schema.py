@@ -512,7 +512,7 @@ def _parse_relax(ctx: _Ctx, value: Any) -> tuple[bool, FairParams | ParticleSpri
         if owner:
             raise ctx.error(f"relax.{key}", f"is a parameter of method {owner[0]!r}, not of "
                             f"{method!r} (set relax.method = {owner[0]!r} to use it)")
-        _check_keys(ctx, table, (*_RELAX_COMMON_KEYS, *defaults), "relax")
+    _check_keys(ctx, table, (*_RELAX_COMMON_KEYS, *defaults), "relax")
     kwargs: dict[str, Any] = {}
     for key, default in defaults.items():
         if key not in table:

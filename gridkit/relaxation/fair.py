@@ -10,9 +10,12 @@ The energy is a sum of squared, dimensionless residuals (lengths in units of the
     E = sum_members     w_m^2 ((L_m - l) / l)^2                          length (eq 12's springs)
       + sum_line_joints w_f^2 |P_n (d_out - d_in)|^2                     fairness
       + sum_free_nodes  w_a^2 |x - x_0|^2 / l^2                          anchor
-      + sum_corners     w_b^2 max(0, theta_s / theta - 1)^2              angle barrier
-      + sum_members     w_b^2 max(0, s_l l / L - 1)^2                    length barrier
-      + sum_face_pairs  w_b^2 max(0, s_d l / D - 1)^2                    spacing barrier
+      + sum_corners     w_b^2 b(theta; f, s)^2                           angle barrier
+      + sum_members     w_b^2 b(L / l; f, s)^2                           length barrier
+      + sum_face_pairs  w_b^2 b(D / l; f, s)^2                           spacing barrier
+
+    b(v; f, s) = (s - f) / (v - f) - 1 for f < v < s, else 0 (zero at the soft limit s,
+                 infinite at the floor f)
 
 * **length**: every member towards the rod length l (the paper's slack length of eq 12), with a
   weight per kind of member (:class:`FairParams`): members along the guide-lines, the cut pieces
@@ -20,25 +23,31 @@ The energy is a sum of squared, dimensionless residuals (lengths in units of the
 * **fairness**: at every joint of a continuous member (consecutive members of one a/b line, and of
   one line of diagonals), the difference of the unit directions of the member leaving and the
   member entering the joint (the second difference of the line, normalised by the member lengths),
-  projected onto the surface's tangent plane at the joint by ``P_n = I - n n^T``. Its length is
-  ``2 sin(turn / 2)`` for an in-surface turn, so the term penalises kinks (the turning angle of
-  the fluidity measure) and not the surface's own curvature, which no node can remove.
+  projected onto the surface's tangent plane at the joint's input position by ``P_n = I - n n^T``.
+  Its length is ``2 sin(turn / 2)`` for an in-surface turn, so the term penalises kinks (the
+  turning angle of the fluidity measure) and not the surface's own curvature, which no node can
+  remove.
 * **anchor**: a weak pull of every free node towards its input position, so that the grid keeps
   the layout the guide-lines gave it and the problem has no flat directions.
-* **barriers**: an inverse barrier that is zero above a soft limit and grows without bound as a
-  face corner angle, a member length or the distance of two nodes of one face goes to zero, so
-  that the minimum lies well inside the valid set.
+* **barriers**: on every face corner angle (away from 0, and for corners that turn the face's way,
+  from 180 degrees), every member length and the distance of every two nodes of a face that no
+  member joins. The floor ``f`` is the hard limit (``min_angle_deg``, ``min_length``,
+  ``min_node_distance``), or 10% below the input value where the input already lies under it (a
+  short cut piece at a loop); such barriers start raised, and are raised again while the value
+  stays under its hard limit (penalty continuation, a few rounds), so the target is met wherever
+  the geometry allows.
 
 The solver is Levenberg-Marquardt on the sparse Jacobian (Nielsen's damping update, Marquardt
-scaling), each step solved by preconditioned conjugate gradients on the damped normal equations.
-A trial step is accepted only if it lowers the energy and leaves the grid valid (the guard): no
-guarded face corner flips in uv, no corner angle falls under ``min_angle_deg``, no member under
-``min_length`` l, no two nodes of a face closer than ``min_node_distance`` l (each limit, where
-the input grid already lies below it, is its input value instead), every interior node in the
-trimmed domain, every face with a reflex corner simple. The run stops when the scaled gradient
-(the largest cosine between the residual vector and a Jacobian column), the step or the relative
-energy decrease falls under its tolerance; the :class:`RelaxReport` says which, after how many
-iterations, and gives every energy term before and after.
+scaling), each step solved by block-Jacobi preconditioned conjugate gradients on the damped
+normal equations. A trial step is accepted only if it lowers the energy and leaves the grid valid
+(the guard): no guarded face corner flips in uv and no face turns over, no corner angle, member
+or node pair falls to its floor, every interior node stays in the trimmed domain, every face with
+a nearly straight corner stays simple; a step that fails is halved a few times before the damping
+is raised. The run stops when the scaled gradient (the largest cosine between the residual vector
+and a Jacobian column), the step, or the relative energy decrease achieved or predicted falls
+under its tolerance, or when no valid step lowers the energy (a minimum on the guard's wall); the
+:class:`~gridkit.relaxation.RelaxReport` says which, after how many iterations, and gives every
+energy term before and after. Nothing can diverge: every accepted state is valid and lower.
 """
 
 from __future__ import annotations
@@ -126,18 +135,25 @@ class FairParams:
         Weight of the diagonals of triangular grids, rest length l.
     fairness_weight : float >= 0
         Weight of the fairness term along the a/b lines: the designer's trade-off between even
-        lengths (low) and fluent lines (high). ``0`` gives pure length relaxation.
+        lengths (low) and fluent lines (high). ``0`` gives pure length relaxation. The default
+        5 kept the p95 turning along the a/b lines within 1 degree of the generated grid on
+        every case study and on 78 of 80 random roofs with holes (2.5: on 53 of 80), and
+        lowers delta by 11-24% on the case studies (2.5: 14-29%).
     diagonal_fairness_weight : float >= 0
-        Weight of the fairness term along the lines of diagonals of triangular grids.
+        Weight of the fairness term along the lines of diagonals of triangular grids (higher
+        values straighten the diagonals at the a/b lines' expense).
     anchor_weight : float >= 0
         Weight of the pull towards the input positions.
     barrier_weight : float > 0
         Weight of the three barriers.
     soft_angle_deg, min_angle_deg : float, degrees, 0 < min_angle_deg < soft_angle_deg < 90
-        The angle barrier starts at ``soft_angle_deg``; no face corner may go below
-        ``min_angle_deg`` (or its input angle, if smaller).
+        The angle barrier starts at ``soft_angle_deg``; no face corner that starts at or above
+        ``min_angle_deg`` ends below it, and one that starts below is lifted to it where the
+        geometry allows (it may not fall under 90% of its input angle). The same limits hold
+        a guarded corner away from 180 degrees.
     soft_length, min_length : float, fractions of l, 0 < min_length < soft_length <= 1
-        The same for member lengths.
+        The same for member lengths (measured on 80 random roofs: a soft limit above 0.6 l
+        pushed the many cut pieces of 0.6-0.7 l and bent more lines near the loops).
     soft_node_distance, min_node_distance : float, fractions of l, 0 < min < soft <= 1
         The same for the distance between two nodes of one face that are not joined by a member.
     iterations : int, 1 <= iterations <= 10 million
@@ -147,7 +163,8 @@ class FairParams:
     xtol : float >= 0
         Stop when an accepted step moves no node by more than ``xtol * l``.
     ftol : float >= 0
-        Stop when an accepted step lowers the energy by less than ``ftol`` times the energy.
+        Stop when an accepted step lowers the energy by less than ``ftol`` times the energy
+        (or the next is predicted to).
     fix_corners : bool
         Keep the corner nodes fixed (their loops turn there). ``False`` lets them slide along
         their loops like other boundary nodes, even where ``grid.fixed`` marks them (its
