@@ -215,8 +215,9 @@ def test_report_says_how_the_run_went() -> None:
     assert len(history["energy"]) == len(history["delta"]) > 0
     assert np.all(np.diff(history["energy"]) < 0)  # every accepted step lowers the energy
     assert history["delta"][-1] == pytest.approx(delta(relaxed))
-    assert calls and all(n == report.params.iterations for _, n in calls)
-    assert calls[-1][0] <= report.iterations
+    assert len(calls) >= 2 and all(n == report.params.iterations for _, n in calls[:-1])
+    assert all(i <= report.iterations for i, _ in calls[:-1])
+    assert calls[-1] == (report.iterations, report.iterations)  # the end: a bar shows it full
     with pytest.raises(ValueError):
         history["energy"][0] = 0.0  # read-only
 

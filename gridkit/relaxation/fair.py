@@ -943,7 +943,9 @@ def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = 
     trimmed : TrimmedSurface
         The surface and its loops.
     params : FairParams, optional
-    progress : callable ``(iteration, budget) -> None``, optional
+    progress : callable ``(iteration, total) -> None``, optional
+        Called after every accepted step with the iteration budget as ``total``, and once at
+        the end with ``(iterations, iterations)``.
 
     Returns
     -------
@@ -1003,6 +1005,8 @@ def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = 
     roles = np.asarray(grid.node_roles)
     bt[roles == _NODE_INTERIOR] = np.nan
     relaxed = grid.with_positions(state.x, state.uv, boundary_t=bt)
+    if progress is not None:  # the run is over: a progress bar shows it complete
+        progress(iteration, iteration)
     report = RelaxReport(
         method="fair", converged=converged, diverged=False, iterations=iteration,
         message=message,
