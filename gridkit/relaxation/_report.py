@@ -1,14 +1,31 @@
-"""The report every relaxation method leaves on the grid it returns (``relax(...).report``)."""
+"""What the relaxation methods share: the report they leave on the grid they return
+(``relax(...).report``), and the copy-with-changes of their parameter classes."""
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
-__all__ = ["RelaxReport"]
+from gridkit.errors import RelaxError
+
+__all__ = ["RelaxReport", "replaced"]
+
+P = TypeVar("P")
+
+
+def replaced(params: P, kind: str, overrides: Mapping[str, Any]) -> P:
+    """A copy of a frozen parameter dataclass with some fields changed; an unknown name raises
+    ``RelaxError`` listing the valid ones (``kind`` names the method in the message)."""
+    names = {f.name for f in dataclasses.fields(params)}
+    unknown = sorted(set(overrides) - names)
+    if unknown:
+        raise RelaxError(f"unknown {kind}parameter(s) {', '.join(unknown)}; valid: "
+                         f"{', '.join(sorted(names))}")
+    return dataclasses.replace(params, **overrides)
 
 
 @dataclass(frozen=True)

@@ -54,7 +54,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -63,7 +63,7 @@ import scipy.sparse as sp
 from gridkit import _validate as check
 from gridkit.errors import RelaxError
 from gridkit.metrics import delta_of_lengths, diagonal_joints, line_joints
-from gridkit.relaxation._report import RelaxReport
+from gridkit.relaxation._report import RelaxReport, replaced
 
 if TYPE_CHECKING:
     from gridkit.grid import Grid
@@ -214,12 +214,7 @@ class FairParams:
 
     def replace(self, **overrides: Any) -> FairParams:
         """A copy with some parameters changed (unknown names raise RelaxError)."""
-        names = {f.name for f in fields(self)}
-        unknown = sorted(set(overrides) - names)
-        if unknown:
-            raise RelaxError(f"unknown fair relaxation parameter(s) {', '.join(unknown)}; "
-                             f"valid: {', '.join(sorted(names))}")
-        return replace(self, **overrides)
+        return replaced(self, "fair relaxation ", overrides)
 
 
 # ------------------------------------------------------------------------------ topology

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -28,7 +28,7 @@ from gridkit import _validate as check
 from gridkit.errors import RelaxError
 from gridkit.metrics import delta_of_lengths
 from gridkit.nurbs import closest_points_on_surface_curve
-from gridkit.relaxation._report import RelaxReport
+from gridkit.relaxation._report import RelaxReport, replaced
 
 if TYPE_CHECKING:
     from gridkit.grid import Grid
@@ -173,14 +173,7 @@ class ParticleSpringParams:
 
     def replace(self, **overrides: Any) -> ParticleSpringParams:
         """A copy with some parameters changed (unknown names raise RelaxError)."""
-        names = {f.name for f in fields(self)}
-        unknown = sorted(set(overrides) - names)
-        if unknown:
-            raise RelaxError(
-                f"unknown relaxation parameter(s) {', '.join(unknown)}; "
-                f"valid: {', '.join(sorted(names))}"
-            )
-        return replace(self, **overrides)
+        return replaced(self, "relaxation ", overrides)
 
 
 def spring_schedule(params: ParticleSpringParams, iterations: int | None = None) -> np.ndarray:
