@@ -7,8 +7,10 @@ heavy parts come with extras (``pyproject.toml``):
 extra     brings                                      for
 ========  ==========================================  =====================================
 cad       build123d (with OCP), ezdxf                 STEP / IGES / BREP in and out, DXF out
-viz       plotly                                      :mod:`gridkit.viz`, ``grid.html``
+viz       plotly, matplotlib                          :mod:`gridkit.viz`, ``grid.html``,
+                                                      :mod:`gridkit.pictures`
 designer  ipywidgets, anywidget, plotly               :mod:`gridkit.widgets`
+app       the designer's, voila                       ``gridkit app``
 all       all of the above
 ========  ==========================================  =====================================
 
@@ -31,8 +33,9 @@ DISTRIBUTION = "gridkit-shells"
 #: extra -> the top-level modules it brings
 EXTRAS: dict[str, tuple[str, ...]] = {
     "cad": ("OCP", "build123d", "ezdxf"),
-    "viz": ("plotly",),
+    "viz": ("plotly", "matplotlib"),
     "designer": ("ipywidgets", "anywidget", "plotly"),
+    "app": ("voila", "ipywidgets", "anywidget", "plotly"),
 }
 
 

@@ -25,9 +25,6 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
-from matplotlib.colors import LinearSegmentedColormap, TwoSlopeNorm  # noqa: E402
-from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -35,133 +32,16 @@ sys.path.insert(0, str(ROOT))
 from gridkit.cases import load_case, run_case  # noqa: E402
 from gridkit.flattening import flatten  # noqa: E402
 from gridkit.generation import generate  # noqa: E402
-from gridkit.grid import EDGE_A, EDGE_B, EDGE_BOUNDARY, EDGE_DIAGONAL  # noqa: E402
 from gridkit.guides import advance  # noqa: E402
+from gridkit.pictures import (  # noqa: E402 - the drawing, shared with the notebooks
+    _equal_3d,
+    draw_flat,
+    draw_grid_3d,
+    draw_history,
+    draw_surface,
+)
 
-ROLE_COLOURS = {EDGE_A: "#1f77b4", EDGE_B: "#2ca02c", EDGE_DIAGONAL: "#ff7f0e"}
-OUTER, HOLES = "#1b1b1b", "#8b1a9b"
 DPI = 130
-# the plotly views' deviation scale (gridkit.viz.DEVIATION_COLORSCALE): blue short, dark exact,
-# red long
-DEVIATION_CMAP = LinearSegmentedColormap.from_list(
-    "deviation", [(0.0, "#2166ac"), (0.25, "#5e8fc4"), (0.5, "#3a3a3a"), (0.75, "#d6604d"),
-                  (1.0, "#b2182b")])
-
-
-# --------------------------------------------------------------------------- drawing
-def _surface_triangles(trimmed, count=60):
-    (u0, u1), (v0, v1) = trimmed.surface.domain
-    u = np.linspace(u0, u1, count + 1)
-    v = np.linspace(v0, v1, count + 1)
-    xyz = np.asarray(trimmed.surface.evaluate_grid(u, v)).reshape(-1, 3)
-    idx = np.arange((count + 1) ** 2).reshape(count + 1, count + 1)
-    a, b, c, d = (idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(),
-                  idx[:-1, 1:].ravel())
-    tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-    uu, vv = np.meshgrid(u, v, indexing="ij")
-    uv = np.stack([uu.ravel(), vv.ravel()], 1)
-    keep = np.asarray(trimmed.contains(uv[tris].mean(axis=1)), bool)
-    return xyz[tris[keep]]
-
-
-def _equal_3d(ax, pts, z_exaggeration=1.0):
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    span = hi - lo
-    ax.set_box_aspect((span[0], span[1], max(span[2] * z_exaggeration, 0.05 * span.max())),
-                      zoom=1.0)
-    ax.set_xlim(lo[0], hi[0])
-    ax.set_ylim(lo[1], hi[1])
-    ax.set_zlim(lo[2], hi[2])
-
-
-def draw_surface(ax, trimmed, *, alpha=0.35, loops=True):
-    tris = _surface_triangles(trimmed)
-    normal = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
-    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
-    light = np.array([-0.4, -0.5, 0.77])
-    shade = 0.55 + 0.45 * np.abs(normal @ (light / np.linalg.norm(light)))
-    colours = np.column_stack([shade[:, None] * np.array([0.73, 0.80, 0.88]),
-                               np.full(len(tris), alpha)])
-    ax.add_collection3d(Poly3DCollection(tris, facecolors=colours, edgecolors="none"))
-    if loops:
-        for index in range(len(trimmed.loops)):
-            ring = np.asarray(trimmed.loop_xyz(index))
-            ring = np.vstack([ring, ring[:1]])
-            ax.plot(ring[:, 0], ring[:, 1], ring[:, 2], color=OUTER if index == 0 else HOLES,
-                    lw=1.2, ls="--")
-    return tris.reshape(-1, 3)
-
-
-def draw_grid_3d(ax, grid, trimmed=None, *, colour_by_deviation=True, z_exaggeration=1.0,
-                 lw=0.8, span=None):
-    """Members in 3D; A/B/diagonals coloured by deviation from l (percent), boundary dark."""
-    pts = np.asarray(grid.xyz)
-    if trimmed is not None:
-        pts = np.vstack([pts, draw_surface(ax, trimmed)])
-    edges = np.asarray(grid.edges)
-    roles = np.asarray(grid.edge_roles)
-    lines = np.asarray(grid.edge_lines)
-    seg = np.asarray(grid.xyz)[edges]
-    dev = 100 * (grid.edge_lengths() - grid.rod_length) / grid.rod_length
-    inner = roles != EDGE_BOUNDARY
-    mappable = None
-    if colour_by_deviation:
-        span = span or max(1.0, float(np.percentile(np.abs(dev[inner]), 98)))
-        norm = TwoSlopeNorm(vcenter=0.0, vmin=-span, vmax=span)
-        coll = Line3DCollection(seg[inner], cmap=DEVIATION_CMAP, norm=norm, linewidths=lw)
-        coll.set_array(dev[inner])
-        ax.add_collection3d(coll)
-        mappable = coll
-    else:
-        colours = [ROLE_COLOURS[r] for r in roles[inner]]
-        ax.add_collection3d(Line3DCollection(seg[inner], colors=colours, linewidths=lw))
-    for mask, colour in ((roles == EDGE_BOUNDARY) & (lines <= 0), OUTER), \
-                        ((roles == EDGE_BOUNDARY) & (lines > 0), HOLES):
-        if mask.any():
-            ax.add_collection3d(Line3DCollection(seg[mask], colors=colour, linewidths=lw * 1.8))
-    _equal_3d(ax, pts, z_exaggeration)
-    ax.set_axis_off()
-    return mappable
-
-
-def draw_flat(ax, flattening, families=(), grid=None, *, lattice=True, guides=True):
-    if lattice:
-        flat = np.asarray(flattening.flat)
-        segs = [flat[i] for i in range(flat.shape[0])] + [flat[:, j] for j in
-                                                          range(flat.shape[1])]
-        ax.add_collection(LineCollection(segs, colors="#b8b8b8", linewidths=0.4))
-    for index, loop in enumerate(flattening.loops_flat()):
-        loop = np.vstack([loop, loop[:1]])
-        ax.plot(loop[:, 0], loop[:, 1], color=OUTER if index == 0 else HOLES, lw=1.4)
-    colours = ("#1f77b4", "#2ca02c")
-    for index, family in enumerate(families):
-        for line, offset in zip(family.lines, np.asarray(family.offsets), strict=True):
-            pts = np.asarray(line.sample(200))
-            if offset == 0 and guides:
-                ax.plot(pts[:, 0], pts[:, 1], color="#d62728", lw=2.2, zorder=5)
-            else:
-                ax.plot(pts[:, 0], pts[:, 1], color=colours[index % 2], lw=0.6)
-    if grid is not None:
-        flat_nodes = np.asarray(flattening.to_flat(np.asarray(grid.uv)))
-        edges = np.asarray(grid.edges)
-        roles = np.asarray(grid.edge_roles)
-        lines = np.asarray(grid.edge_lines)
-        colours = [ROLE_COLOURS.get(r, OUTER) for r in roles]
-        colours = [HOLES if (r == EDGE_BOUNDARY and k > 0) else c
-                   for r, k, c in zip(roles, lines, colours, strict=True)]
-        ax.add_collection(LineCollection(flat_nodes[edges], colors=colours, linewidths=0.7))
-    ax.set_aspect("equal")
-    ax.autoscale_view()
-    ax.set_xlabel("x (m, flat)")
-    ax.set_ylabel("y (m, flat)")
-
-
-def draw_history(ax, history, label=None):
-    delta = np.asarray(history["delta"])
-    ax.plot(np.arange(1, len(delta) + 1), delta, lw=1.8, label=label)
-    ax.set_xlabel("iteration")
-    ax.set_ylabel("delta (m), eq (20)")
-    ax.grid(alpha=0.3)
 
 
 def save(fig, out, name):

@@ -16,7 +16,8 @@ from gridkit.exchange.formats import FORMATS, format_for
 from gridkit.generation import generate
 
 #: the top-level packages of the extras (pyproject.toml): blocked to stand for a core install
-EXTRA_PACKAGES = ("OCP", "build123d", "ezdxf", "plotly", "ipywidgets", "anywidget")
+EXTRA_PACKAGES = ("OCP", "build123d", "ezdxf", "plotly", "matplotlib", "ipywidgets", "anywidget",
+                  "voila")
 
 _BLOCKER = f"""
 import importlib.abc, sys
@@ -61,6 +62,9 @@ def test_the_core_runs_the_pipeline_and_the_case_runner_without_extras(tmp_path)
 @pytest.mark.parametrize(("code", "message"), [
     ("from gridkit import viz; viz.grid_figure(grid)",
      "gridkit: gridkit.viz (plotly figures) needs the 'viz' extra: "
+     "pip install \"gridkit-shells[viz]\""),
+    ("from gridkit import pictures; pictures.grid_picture(grid)",
+     "gridkit: gridkit.pictures (static pictures) needs the 'viz' extra: "
      "pip install \"gridkit-shells[viz]\""),
     ("from gridkit import exchange; exchange.write(grid, 'g.step')",
      "gridkit: STEP export needs the 'cad' extra: pip install \"gridkit-shells[cad]\""),

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-HEAVY = ("OCP", "build123d", "plotly", "ipywidgets", "ezdxf")
+HEAVY = ("OCP", "build123d", "plotly", "matplotlib", "ipywidgets", "ezdxf", "voila")
 
 
 def _loaded_after(statement: str) -> set[str]:
@@ -28,7 +28,7 @@ def test_import_gridkit_loads_no_heavy_dependency():
 @pytest.mark.parametrize(
     "module",
     ["nurbs", "trim", "flattening", "guides", "generation", "grid", "relaxation",
-     "metrics", "cases", "exchange"],
+     "metrics", "cases", "exchange", "viz", "pictures", "widgets", "cli"],
 )
 def test_core_modules_load_no_heavy_dependency(module):
     assert _loaded_after(f"import gridkit.{module}") == set()
