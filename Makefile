@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench docs clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,8 +23,14 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check gridkit tests benchmarks scripts conftest.py
 
+# the documentation site: docs/*.md, the API reference and the notebooks (executed here), into
+# build/docs/index.html; any warning, broken reference or notebook cell error fails it
+docs: $(STAMP)
+	rm -rf build/docs build/docs-doctrees
+	$(BIN)/sphinx-build -W --keep-going -n -q -b html -d build/docs-doctrees docs build/docs
+
 bench: $(STAMP)
 	for b in benchmarks/*.py; do $(BIN)/python $$b || exit 1; done
 
 clean:
-	rm -rf $(VENV) out .pytest_cache
+	rm -rf $(VENV) out build .pytest_cache

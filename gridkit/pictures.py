@@ -42,8 +42,9 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from gridkit.guides import GuideFamily
     from gridkit.trim import TrimmedSurface
 
-__all__ = ["DPI", "Picture", "draw_flat", "draw_grid_3d", "draw_history", "draw_surface",
-           "flat_picture", "grid_picture", "history_picture", "new_figure", "surface_picture"]
+__all__ = ["DPI", "Picture", "draw_flat", "draw_grid_3d", "draw_history", "draw_plan",
+           "draw_surface", "flat_picture", "grid_picture", "history_picture", "new_figure",
+           "surface_picture"]
 
 DPI = 100
 """Resolution of :meth:`Picture.png` (dots per inch); the notebooks' images use it."""
@@ -202,8 +203,8 @@ def draw_grid_3d(ax: Axes, grid: Grid, trimmed: TrimmedSurface | None = None, *,
     lw : float
         Line width (points); boundary members are 1.8 times wider.
     span : float, optional
-        Half-range of the colour scale (percent); default the 98th percentile of |deviation|,
-        at least 1 %.
+        Half-range of the colour scale (percent); default the 98th percentile of the absolute
+        deviations, at least 1 %.
 
     Returns
     -------
@@ -290,6 +291,38 @@ def draw_flat(ax: Axes, flattening: Flattening, families: Sequence[GuideFamily] 
     ax.autoscale_view()
     ax.set_xlabel("x (m, flat)")
     ax.set_ylabel("y (m, flat)")
+
+
+def draw_plan(ax: Axes, grid: Grid, *, marked: np.ndarray | None = None,
+              lw: float = 0.6) -> None:
+    """The grid in plan (x, y, m) on 2D axes, members by role, ``marked`` nodes in red.
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+    grid : Grid
+    marked : (k,) int, optional
+        Node indices to mark (for example the kinked joints of a line).
+    lw : float
+        Member line width (points); boundary members are 1.5 times wider.
+    """
+    from matplotlib.collections import LineCollection
+
+    xy = np.asarray(grid.xyz, float)[:, :2]
+    edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
+    roles = np.asarray(grid.edge_roles)
+    lines = np.asarray(grid.edge_lines)
+    colours = [_HOLES if (r == EDGE_BOUNDARY and k > 0) else _ROLE_COLOURS.get(r, _OUTER)
+               for r, k in zip(roles, lines, strict=True)]
+    widths = np.where(roles == EDGE_BOUNDARY, 1.5 * lw, lw)
+    ax.add_collection(LineCollection(xy[edges], colors=colours, linewidths=widths))
+    if marked is not None and len(marked):
+        marked = np.asarray(marked, np.intp)
+        ax.plot(xy[marked, 0], xy[marked, 1], "o", color="#d62728", ms=2.5, zorder=5)
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
 
 
 def draw_history(ax: Axes, history: Mapping[str, Any], label: str | None = None) -> None:

@@ -594,7 +594,7 @@ class Designer:
         -------
         bool
             False when the method failed; the error is then shown in the widget
-            (:attr:`error`) and the previous grid stays on show.
+            (``error``) and the previous grid stays on show.
         """
         from gridkit.generation import generate
         from gridkit.guides import SMOOTHING_LADDER, GuideFoldError

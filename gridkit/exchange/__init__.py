@@ -5,20 +5,20 @@ the file carries, its reader and writer, and the optional extra it needs. :func:
 the format by the path's suffix (case-insensitive) and writes atomically; :func:`read_surface`
 reads a trimmed surface from STEP, IGES or BREP.
 
-=================  ===========================================  ==================================
-suffix             carries                                      written by
-=================  ===========================================  ==================================
-``.step``/``.stp``  members (one wireframe, shared vertices),    :mod:`gridkit.exchange.occ`
-                    nodes, optional design surface               (``cad`` extra)
-``.iges``/``.igs``  members as lines by role, nodes, surface     :mod:`gridkit.exchange.occ`
-``.brep``           members by role, nodes, surface              :mod:`gridkit.exchange.occ`
-``.stl``            triangulated faces (binary)                  :mod:`gridkit.exchange.mesh`
-``.obj``            nodes and polygonal faces                    :mod:`gridkit.exchange.mesh`
-``.dxf``            3D lines on a layer per role, points         :mod:`gridkit.exchange.dxf`
-                                                                 (``cad`` extra)
-``.csv``            ``<stem>_nodes.csv`` + ``<stem>_members.csv``  :mod:`gridkit.exchange.tables`
-``.json``           ``Grid.to_json()`` (``gridkit.grid/1``)      :mod:`gridkit.exchange.tables`
-=================  ===========================================  ==================================
+==================  =============================================  ============================
+suffix              carries                                        written by
+==================  =============================================  ============================
+``.step``/``.stp``  members (one wireframe, shared vertices),      ``gridkit.exchange.occ``
+                    nodes, optional design surface                 (``cad`` extra)
+``.iges``/``.igs``  members as lines by role, nodes, surface       ``gridkit.exchange.occ``
+``.brep``           members by role, nodes, surface                ``gridkit.exchange.occ``
+``.stl``            triangulated faces (binary)                    ``gridkit.exchange.mesh``
+``.obj``            nodes and polygonal faces                      ``gridkit.exchange.mesh``
+``.dxf``            3D lines on a layer per role, points           ``gridkit.exchange.dxf``
+                                                                   (``cad`` extra)
+``.csv``            ``<stem>_nodes.csv`` + ``<stem>_members.csv``  ``gridkit.exchange.tables``
+``.json``           ``Grid.to_json()`` (``gridkit.grid/1``)        ``gridkit.exchange.tables``
+==================  =============================================  ============================
 
 The details of each layout are in the writer's module. Importing this package is light (numpy
 only); OCP and ezdxf are imported when a CAD file is read or written, and a missing ``cad``

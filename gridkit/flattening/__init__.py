@@ -345,7 +345,7 @@ class Flattening:
     @property
     def report(self) -> None:
         """The stage report of :func:`flatten`: None (the value itself says everything:
-        :attr:`method`, :attr:`resolution`, :meth:`distortion`)."""
+        ``method``, ``resolution``, :meth:`distortion`)."""
         return None
 
     @property
@@ -536,8 +536,8 @@ class Flattening:
     def distortion(self) -> dict[str, Any]:
         """Distortion of the flat lattice against the 3D lattice (metrics.md), a plain dict.
 
-        Keys
-        ----
+        Returns
+        -------
         area_error : float
             ``sum |A_flat - A_3d| / sum A_3d`` over cells.
         total_area_error : float
