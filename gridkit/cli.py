@@ -5,6 +5,7 @@
     gridkit run CASE.toml --out DIR     run a case file, write grid.json, metrics.json, CSVs, HTML
     gridkit cases                       list the built-in surfaces and the case files
     gridkit demo [--out out]            run British Museum case 1 (triangle grid) into out/
+    gridkit app CASE_OR_BUILTIN         serve the designer as a web app on localhost (Voila)
 
 Exit codes: 0 success, 2 bad input (one line on stderr, nothing written), 1 internal failure.
 ``--debug`` shows the traceback of any failure.
@@ -220,6 +221,18 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return _run(path, Path(args.out), args.quiet, demo=True)
 
 
+def _cmd_app(args: argparse.Namespace) -> int:
+    from gridkit.app import serve
+
+    def ready(url: str) -> None:
+        print(f"gridkit: the designer of {args.source} is at {url} (Ctrl-C stops it)",
+              flush=True)
+
+    code = serve(args.source, port=args.port, open_browser=not args.no_browser, ready=ready)
+    print("gridkit: app stopped", file=sys.stderr)
+    return code
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with a one-line usage error: ``gridkit: error: ...`` and a pointer to --help,
     exit code 2 (argparse's own prints the usage block first)."""
@@ -254,6 +267,15 @@ def _parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="out", metavar="DIR", help="output directory (out)")
     demo.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     demo.set_defaults(func=_cmd_demo)
+    app = sub.add_parser("app", parents=[common],
+                         help="serve the designer as a web app on localhost (Voila)",
+                         description="Serve the interactive designer of a case file or a "
+                                     "built-in surface at http://127.0.0.1:PORT/ until Ctrl-C.")
+    app.add_argument("source", metavar="CASE_OR_BUILTIN",
+                     help="a case file (.toml) or a built-in surface (gridkit cases)")
+    app.add_argument("--port", type=int, default=8866, help="port on 127.0.0.1 (8866)")
+    app.add_argument("--no-browser", action="store_true", help="do not open a browser")
+    app.set_defaults(func=_cmd_app)
     return parser
 
 

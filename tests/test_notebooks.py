@@ -85,3 +85,20 @@ def test_editing_a_stored_measure_makes_nbval_fail(tmp_path):
     assert run.returncode == 1, run.stdout[-2000:]
     assert re.search(r"\b1 failed\b", run.stdout), run.stdout[-2000:]
     assert "nodes" in run.stdout and "reference_output == test_output" in run.stdout
+
+
+PICTURE = "# the figure above as a static picture, for viewers without a kernel"
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_every_picture_cell_stores_its_png_for_a_viewer_without_a_kernel(path):
+    pictures = [c for c in cells(path) if source(c).startswith(PICTURE)]
+    assert pictures, f"{path.name} stores no static picture of its figures"
+    for cell in pictures:
+        images = [o for o in cell["outputs"] if "image/png" in o.get("data", {})]
+        assert len(images) == 1, f"{path.name}: a picture cell has {len(images)} PNGs"
+        png = images[0]["data"]["image/png"]
+        assert "".join(png).startswith("iVBORw0KGgo")   # base64 of the PNG signature
+        # the site shows the live figure instead (the designer's page has no live widget)
+        tags = cell.get("metadata", {}).get("tags", [])
+        assert ("remove-cell" in tags) == (path.stem != "06_designer")

@@ -11,17 +11,26 @@ from plotly.io.base_renderers import MimetypeRenderer
 
 class _SiteRenderer(MimetypeRenderer):
     def to_mimebundle(self, fig_dict):
-        html = pio.to_html(fig_dict, include_plotlyjs=False, include_mathjax=False,
-                           full_html=False, default_width="100%", default_height=525,
-                           validate=False, config={"responsive": True})
-        opening = '<script type="text/javascript">'
-        head, _, rest = html.partition(opening)
-        body, _, tail = rest.partition("</script>")
-        html = (f"{head}{opening}document.addEventListener('DOMContentLoaded', function () "
-                f"{{{body}}});</script>{tail}")
+        import re  # here: the start-up's own names are deleted from the kernel's namespace
+
+        from plotly.io import to_html
+
+        html = to_html(fig_dict, include_plotlyjs=False, include_mathjax=False,
+                       full_html=False, default_width="100%", default_height=525,
+                       validate=False, config={"responsive": True})
+
+        def wait_for_the_page(match):
+            body = match.group(2)
+            if "Plotly." not in body:
+                return match.group(0)
+            return (f"{match.group(1)}document.addEventListener('DOMContentLoaded', "
+                    f"function () {{{body}}});</script>")
+
+        html = re.sub(r'(<script type="text/javascript">)(.*?)</script>', wait_for_the_page,
+                      html, flags=re.S)
         return {"text/html": html}
 
 
 pio.renderers["gridkit_site"] = _SiteRenderer()
 pio.renderers.default = "gridkit_site"
-del _SiteRenderer, MimetypeRenderer, pio
+del _SiteRenderer, MimetypeRenderer, pio  # the kernel's namespace stays the notebook's
