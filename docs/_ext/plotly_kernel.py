@@ -26,7 +26,7 @@ class _SiteRenderer(MimetypeRenderer):
             return (f"{match.group(1)}document.addEventListener('DOMContentLoaded', "
                     f"function () {{{body}}});</script>")
 
-        html = re.sub(r'(<script type="text/javascript">)(.*?)</script>', wait_for_the_page,
+        html = re.sub(r'(<script[^>]*>)(.*?)</script>', wait_for_the_page,
                       html, flags=re.S)
         return {"text/html": html}
 
