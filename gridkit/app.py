@@ -57,7 +57,7 @@ def check_source(source: str | os.PathLike[str]) -> tuple[str, str]:
     >>> check_source("no_such_roof")
     Traceback (most recent call last):
     ...
-    gridkit.errors.CaseError: 'no_such_roof' is neither a built-in surface (...) nor a case ...)
+    gridkit.errors.CaseError: 'no_such_roof' is neither a built-in surface (...) that exists
     """
     from gridkit.cases import builtin_names, load_case
 
