@@ -24,7 +24,7 @@ from gridkit._extras import require
 from gridkit.cases.schema import _EXCHANGE_FORMATS, Case
 from gridkit.errors import CaseError, GridkitError
 from gridkit.exchange.formats import FORMATS
-from gridkit.exchange.tables import case_members_csv, case_nodes_csv
+from gridkit.exchange.tables import members_csv, nodes_csv
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from gridkit.flattening import Flattening
@@ -365,8 +365,8 @@ def _run_pipeline(case: Case, out: Path, progress: Callable[[int, int], None] | 
     texts: dict[str, str] = {
         "grid.json": grid.to_json(),
         "metrics.json": json.dumps(_jsonable(metrics), indent=2, allow_nan=False) + "\n",
-        "nodes.csv": case_nodes_csv(grid),
-        "members.csv": case_members_csv(grid),
+        "nodes.csv": nodes_csv(grid),
+        "members.csv": members_csv(grid),
     }
     if result is not None:
         texts["grid_unrelaxed.json"] = grid0.to_json()

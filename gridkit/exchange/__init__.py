@@ -1,9 +1,10 @@
 """Exchange: trimmed NURBS surfaces in, grids out, in the formats of one registry.
 
 :data:`FORMATS` (:mod:`gridkit.exchange.formats`) is the one table of formats: each suffix, what
-the file carries, its reader and writer, and the optional extra it needs. :func:`write` picks
-the format by the path's suffix (case-insensitive) and writes atomically; :func:`read_surface`
-reads a trimmed surface from STEP, IGES or BREP.
+the file carries, its reader and writer, the writer's options and the optional extra it needs.
+:func:`write` picks the format by the path's suffix (case-insensitive) and writes atomically;
+:func:`read_surface` reads a trimmed surface from STEP, IGES, BREP or Rhino .3dm.
+``gridkit formats`` prints the table.
 
 ==================  =============================================  ============================
 suffix              carries                                        written by
@@ -12,6 +13,10 @@ suffix              carries                                        written by
                     nodes, optional design surface                 (``cad`` extra)
 ``.iges``/``.igs``  members as lines by role, nodes, surface       ``gridkit.exchange.occ``
 ``.brep``           members by role, nodes, surface                ``gridkit.exchange.occ``
+``.3dm``            a layer per role (lines with user strings),    ``gridkit.exchange.rhino``
+                    nodes as points, surface as a Brep             (``cad`` extra)
+``.ifc``            IFC4 members (axis, hollow section), an        ``gridkit.exchange.ifc``
+                    analysis model of nodes and members            (``cad`` extra)
 ``.stl``            triangulated faces (binary)                    ``gridkit.exchange.mesh``
 ``.obj``            nodes and polygonal faces                      ``gridkit.exchange.mesh``
 ``.dxf``            3D lines on a layer per role, points           ``gridkit.exchange.dxf``
@@ -21,9 +26,9 @@ suffix              carries                                        written by
 ==================  =============================================  ============================
 
 The details of each layout are in the writer's module. Importing this package is light (numpy
-only); OCP and ezdxf are imported when a CAD file is read or written, and a missing ``cad``
-extra is one line: ``gridkit: STEP export needs the 'cad' extra: pip install
-"gridkit-shells[cad]"``.
+only); OCP, rhino3dm, ifcopenshell and ezdxf are imported when a file needing them is read or
+written, and a missing ``cad`` extra is one line: ``gridkit: STEP export needs the 'cad'
+extra: pip install "gridkit-shells[cad]"``.
 
 Examples
 --------
@@ -50,7 +55,7 @@ import os
 from collections.abc import Mapping
 from pathlib import Path
 from types import MappingProxyType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from gridkit._atomic import write_files
 from gridkit._extras import require
@@ -58,6 +63,7 @@ from gridkit.errors import ExchangeError
 from gridkit.exchange._paths import as_path
 from gridkit.exchange.formats import (
     CAD_SUFFIXES,
+    CONTENTS,
     FORMATS,
     READ_FORMATS,
     SURFACE_SUFFIXES,
@@ -87,6 +93,7 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
 
 __all__ = [
     "CAD_SUFFIXES",
+    "CONTENTS",
     "CONVERSION_TOLERANCE",
     "DOMAIN_SNAP_TOLERANCE",
     "FORMATS",
@@ -116,12 +123,15 @@ __all__ = [
 ROLE_NAMES: Mapping[int, str] = MappingProxyType(dict(enumerate(EDGE_ROLE_LABELS)))
 
 
-def read_surface(path: str | os.PathLike[str], face: int | None = None) -> TrimmedSurface:
+def read_surface(path: str | os.PathLike[str], face: int | None = None,
+                 **selection: str | None) -> TrimmedSurface:
     """Read a trimmed surface (one face) from a file, by the reader of its format.
 
-    STEP, IGES and BREP are read by :func:`gridkit.exchange.occ.read_surface` (``cad``
-    extra): ``face`` is the 0-based face index (:func:`list_faces`), by default the largest;
-    every error is an :class:`ExchangeError` naming the file, or a :class:`MissingExtraError`.
+    STEP, IGES and BREP are read by :func:`gridkit.exchange.occ.read_surface`, .3dm by
+    :func:`gridkit.exchange.rhino.read_surface` (``cad`` extra): ``face`` is the 0-based face
+    index (``list_faces`` of either module), by default the largest face; a .3dm file also
+    takes ``layer=`` and ``name=`` (the object's layer and name, :attr:`Format.selects`).
+    Every error is an :class:`ExchangeError` naming the file, or a :class:`MissingExtraError`.
 
     Examples
     --------
@@ -137,12 +147,18 @@ def read_surface(path: str | os.PathLike[str], face: int | None = None) -> Trimm
     """
     path = as_path(path, "cannot read")
     fmt = format_for(path, "read")
+    chosen = {key: value for key, value in selection.items() if value is not None}
+    unknown = sorted(set(chosen) - set(fmt.selects))
+    if unknown:
+        valid = ", ".join(("face", *fmt.selects))
+        raise ExchangeError(f"cannot read '{path}': {fmt.label} files choose a face by "
+                            f"{valid} only, not by {', '.join(unknown)}")
     assert fmt.read is not None
-    return fmt.read(path, face)
+    return fmt.read(path, face, **chosen)
 
 
 def write(grid: Grid, path: str | os.PathLike[str], *,
-          surface: TrimmedSurface | None = None) -> tuple[Path, ...]:
+          surface: TrimmedSurface | None = None, **options: Any) -> tuple[Path, ...]:
     """Write a grid to a file whose format is chosen by the extension (:data:`FORMATS`).
 
     Parameters
@@ -152,11 +168,15 @@ def write(grid: Grid, path: str | os.PathLike[str], *,
     path : str or path-like
         Target file; the extension (case-insensitive) picks the format: ``.step``/``.stp``,
         ``.iges``/``.igs``, ``.brep`` (members as edges grouped by role, nodes as vertices,
-        optional design surface), ``.stl`` (triangulated faces), ``.obj`` (polygonal faces),
-        ``.dxf`` (3D lines on a layer per role), ``.csv`` (two files, see :func:`csv_paths`),
-        ``.json`` (``Grid.to_json()``).
+        optional design surface), ``.3dm`` (a layer per role, nodes, optional surface as a
+        Brep), ``.ifc`` (IFC4 members and an analysis model), ``.stl`` (triangulated faces),
+        ``.obj`` (polygonal faces), ``.dxf`` (3D lines on a layer per role), ``.csv`` (two
+        files, see :func:`csv_paths`), ``.json`` (``Grid.to_json()``).
     surface : TrimmedSurface, optional
-        The design surface, added as a trimmed B-spline face (STEP, IGES, BREP only).
+        The design surface, added as a trimmed NURBS face (STEP, IGES, BREP, .3dm only).
+    **options
+        The format's own options (:attr:`Format.options`): for ``.ifc`` ``member_diameter``
+        and ``wall_thickness`` (m) of the circular hollow section.
 
     Returns
     -------
@@ -167,10 +187,11 @@ def write(grid: Grid, path: str | os.PathLike[str], *,
     ------
     ExchangeError
         Unknown extension (listing the valid ones), a missing directory, ``surface`` given for
-        a format that cannot hold it, or a failure of the writer. Writes are atomic: on failure
-        no target file is created or changed.
+        a format that cannot hold it, an option the format does not have, or a failure of the
+        writer. Writes are atomic: on failure no target file is created or changed.
     MissingExtraError
-        A format of an extra that is not installed (STEP, IGES, BREP and DXF need ``cad``).
+        A format of an extra that is not installed (STEP, IGES, BREP, .3dm, IFC and DXF need
+        ``cad``).
     """
     from gridkit.grid import Grid
 
@@ -189,9 +210,14 @@ def write(grid: Grid, path: str | os.PathLike[str], *,
         labels = [f.label for f in FORMATS if f.surface]
         raise ExchangeError(f"cannot write '{path}': a design surface can only be written to "
                             f"{', '.join(labels[:-1])} or {labels[-1]}")
+    unknown = sorted(set(options) - set(fmt.options))
+    if unknown:
+        valid = ", ".join(fmt.options) or "none"
+        raise ExchangeError(f"cannot write '{path}': {fmt.label} has no option "
+                            f"{', '.join(unknown)}; its options: {valid}")
     if fmt.module is not None:
         require(fmt.module, fmt.extra or "all", f"{fmt.label} export")
     assert fmt.write is not None
-    jobs = fmt.write(grid, path, surface)
+    jobs = fmt.write(grid, path, surface, **options)
     write_files(jobs)
     return tuple(target for target, _ in jobs)

@@ -2,47 +2,55 @@
 
 Every other list of formats in gridkit is derived from :data:`FORMATS`: the suffixes
 :func:`gridkit.exchange.write` and :func:`gridkit.exchange.read_surface` accept, the
-``[output] formats`` and ``surface.file`` suffixes of a case file, the designer's Export.
+``[output] formats`` and ``surface.file`` suffixes of a case file, the designer's Export and
+``gridkit formats``.
 
 Adding an export format is one writer and one :class:`Format` entry here. A writer is a
-function ``writer(grid, path, surface) -> jobs``: it returns the files to write as
+function ``writer(grid, path, surface, **options) -> jobs``: it returns the files to write as
 ``(target, produce)`` pairs, ``produce(temporary_path)`` writing one file's content, and
-:func:`gridkit._atomic.write_files` writes them all or none.
+:func:`gridkit._atomic.write_files` writes them all or none. ``options`` are the format's own
+keyword arguments (:attr:`Format.options`, with their defaults), passed through
+:func:`gridkit.exchange.write` and a case file's ``[output.<name>]`` table.
 
 Examples
 --------
 >>> from gridkit.exchange.formats import FORMATS, format_for
 >>> [f.name for f in FORMATS]
-['step', 'iges', 'brep', 'stl', 'obj', 'dxf', 'csv', 'json']
+['step', 'iges', 'brep', '3dm', 'ifc', 'stl', 'obj', 'dxf', 'csv', 'json']
 >>> format_for("roof.STP", "write").name, format_for("roof.stp", "write").extra
 ('step', 'cad')
+>>> sorted(format_for("roof.3dm", "read").carries)
+['members', 'nodes', 'surface']
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from os import PathLike
 from pathlib import Path
 from types import MappingProxyType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from gridkit.errors import ExchangeError
-from gridkit.exchange import dxf, mesh, occ, tables
+from gridkit.exchange import dxf, ifc, mesh, occ, rhino, tables
 from gridkit.exchange._paths import as_path
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from gridkit._atomic import Job
-    from gridkit.grid import Grid
     from gridkit.trim import TrimmedSurface
 
-__all__ = ["CAD_SUFFIXES", "FORMATS", "READ_FORMATS", "SURFACE_SUFFIXES", "WRITE_FORMATS",
-           "Format", "as_path", "format_for"]
+__all__ = ["CAD_SUFFIXES", "CONTENTS", "FORMATS", "READ_FORMATS", "SURFACE_SUFFIXES",
+           "WRITE_FORMATS", "Format", "as_path", "format_for"]
 
-#: ``writer(grid, path, surface) -> [(target, produce), ...]``
-Writer = Callable[["Grid", Path, "TrimmedSurface | None"], "Sequence[Job]"]
-#: ``reader(path, face) -> TrimmedSurface``
-Reader = Callable[[Path, "int | None"], "TrimmedSurface"]
+#: what an exchange file can carry: the design surface (a trimmed NURBS face), the members,
+#: the nodes, the faces (panels) of the grid
+CONTENTS: tuple[str, ...] = ("surface", "members", "nodes", "faces")
+
+#: ``writer(grid, path, surface, **options) -> [(target, produce), ...]``
+Writer = Callable[..., "Sequence[Job]"]
+#: ``reader(path, face, **selection) -> TrimmedSurface``
+Reader = Callable[..., "TrimmedSurface"]
 
 
 @dataclass(frozen=True)
@@ -57,14 +65,21 @@ class Format:
         File suffixes, lower case, the usual one first (``(".step", ".stp")``).
     label : str
         Name in messages (``"STEP"``).
-    carries : str
-        What a file of this format holds, in words.
+    carries : frozenset of str
+        What a file gridkit writes holds, a subset of :data:`CONTENTS` (``"surface"`` when
+        the design surface is given, ``write(..., surface=)``).
+    description : str
+        The layout in words.
     write : callable or None
         The writer (see the module notes), None for a format gridkit only reads.
     read : callable or None
-        ``read(path, face) -> TrimmedSurface``, None for a format gridkit only writes.
-    surface : bool
-        Whether the file can carry the design surface (``write(..., surface=)``).
+        ``read(path, face, **selection) -> TrimmedSurface``, None for a format gridkit only
+        writes.
+    selects : tuple of str
+        The keyword choices of a face the reader takes besides ``face`` (``("layer",
+        "name")`` for .3dm).
+    options : mapping
+        The writer's keyword options and their defaults.
     extra : str or None
         The optional extra whose package the format needs (``"cad"``), None for the core.
     module : str or None
@@ -75,43 +90,65 @@ class Format:
     name: str
     suffixes: tuple[str, ...]
     label: str
-    carries: str
+    carries: frozenset[str]
+    description: str
     write: Writer | None = None
     read: Reader | None = None
-    surface: bool = False
+    selects: tuple[str, ...] = ()
+    options: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
     extra: str | None = None
     module: str | None = None
 
+    @property
+    def surface(self) -> bool:
+        """Whether a written file can carry the design surface (``write(..., surface=)``)."""
+        return "surface" in self.carries
+
+
+_WIREFRAME = frozenset({"surface", "members", "nodes"})
 
 #: every exchange format, in the order of the docs
 FORMATS: tuple[Format, ...] = (
-    Format("step", (".step", ".stp"), "STEP",
-           "members as one wireframe of edges on shared vertices (named by role), the nodes, "
-           "optionally the design surface as a trimmed B-spline face; read: a trimmed face",
-           write=occ.step_jobs, read=occ.read_trimmed, surface=True, extra="cad",
-           module="OCP"),
-    Format("iges", (".iges", ".igs"), "IGES",
-           "members as lines grouped by role (no shared vertices), the nodes, optionally the "
-           "design surface; read: a trimmed face",
-           write=occ.iges_jobs, read=occ.read_trimmed, surface=True, extra="cad",
-           module="OCP"),
-    Format("brep", (".brep",), "BREP",
-           "one compound: members by role with shared vertices, the nodes, optionally the "
-           "design surface; read: a trimmed face",
-           write=occ.brep_jobs, read=occ.read_trimmed, surface=True, extra="cad",
-           module="OCP"),
-    Format("stl", (".stl",), "STL", "binary STL of the triangulated faces (metres)",
-           write=mesh.stl_jobs),
-    Format("obj", (".obj",), "OBJ", "nodes and polygonal faces (1-based, metres)",
+    Format("step", (".step", ".stp"), "STEP", _WIREFRAME,
+           "AP214: the members as one wireframe of edges on shared vertices (named by role), "
+           "the nodes, the design surface as a trimmed B-spline face",
+           write=occ.step_jobs, read=occ.read_trimmed, extra="cad", module="OCP"),
+    Format("iges", (".iges", ".igs"), "IGES", _WIREFRAME,
+           "the members as lines grouped by role (no shared vertices), the nodes, the design "
+           "surface as a trimmed B-spline face",
+           write=occ.iges_jobs, read=occ.read_trimmed, extra="cad", module="OCP"),
+    Format("brep", (".brep",), "BREP", _WIREFRAME,
+           "one Open CASCADE compound: the members by role with shared vertices, the nodes, "
+           "the design surface as a trimmed B-spline face",
+           write=occ.brep_jobs, read=occ.read_trimmed, extra="cad", module="OCP"),
+    Format("3dm", (".3dm",), "Rhino .3dm", _WIREFRAME,
+           "Rhino 7 model in metres: a layer per role with one line per member (user strings "
+           "member, node_i, node_j, role, line, length), the nodes as points, the design "
+           "surface as a trimmed Brep face",
+           write=rhino.rhino_jobs, read=rhino.read_trimmed, selects=("layer", "name"),
+           extra="cad", module="rhino3dm"),
+    Format("ifc", (".ifc",), "IFC", frozenset({"members", "nodes"}),
+           "IFC4 in metres: project, site, building; one IfcMember per member (axis and a "
+           "circular hollow section swept along it); an IfcStructuralAnalysisModel with an "
+           "IfcStructuralPointConnection per node and an IfcStructuralCurveMember per member",
+           write=ifc.ifc_jobs,
+           options=MappingProxyType({"member_diameter": ifc.MEMBER_DIAMETER,
+                                     "wall_thickness": ifc.WALL_THICKNESS}),
+           extra="cad", module="ifcopenshell"),
+    Format("stl", (".stl",), "STL", frozenset({"faces"}),
+           "binary STL of the triangulated faces (metres)", write=mesh.stl_jobs),
+    Format("obj", (".obj",), "OBJ", frozenset({"nodes", "faces"}),
+           "the nodes as vertices and the faces as polygons (1-based, metres)",
            write=mesh.obj_jobs),
-    Format("dxf", (".dxf",), "DXF",
-           "members as 3D lines on a layer per role, nodes as points (R2010, metres)",
+    Format("dxf", (".dxf",), "DXF", frozenset({"members", "nodes"}),
+           "R2010: the members as 3D lines on a layer per role, the nodes as points (metres)",
            write=dxf.dxf_jobs, extra="cad", module="ezdxf"),
-    Format("csv", (".csv",), "CSV",
-           "two tables beside each other: <stem>_nodes.csv and <stem>_members.csv",
+    Format("csv", (".csv",), "CSV", frozenset({"members", "nodes"}),
+           "two tables beside each other: <stem>_nodes.csv (gridkit.nodes/1) and "
+           "<stem>_members.csv (gridkit.members/1)",
            write=tables.csv_jobs),
-    Format("json", (".json",), "JSON", "the grid as gridkit.grid/1 JSON (lossless)",
-           write=tables.json_jobs),
+    Format("json", (".json",), "JSON", frozenset({"members", "nodes", "faces"}),
+           "the grid as gridkit.grid/1 JSON (lossless)", write=tables.json_jobs),
 )
 
 _BY_SUFFIX: Mapping[str, Format] = MappingProxyType(

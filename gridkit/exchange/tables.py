@@ -1,10 +1,34 @@
-"""Table and data writers: the two CSV layouts and JSON (numpy only).
+"""Table and data writers: the one node/member CSV schema and JSON (numpy only).
 
-- :func:`nodes_csv`, :func:`members_csv`: the ``.csv`` export of :func:`gridkit.exchange.write`
-  (``<stem>_nodes.csv`` and ``<stem>_members.csv``, see :func:`csv_paths`);
-- :func:`case_nodes_csv`, :func:`case_members_csv`: ``nodes.csv`` and ``members.csv`` of
-  ``gridkit run`` (another layout; the two are to be unified later);
-- JSON: :meth:`gridkit.grid.Grid.to_json`.
+One CSV schema serves both ``gridkit run`` (``nodes.csv``, ``members.csv``) and
+:func:`gridkit.exchange.write` (``<stem>_nodes.csv``, ``<stem>_members.csv``, see
+:func:`csv_paths`). Each file starts with one line naming its schema and version, then the
+column names:
+
+``nodes.csv`` (:data:`NODES_SCHEMA`, ``gridkit.nodes/1``)::
+
+    # gridkit.nodes/1; units m
+    id,x,y,z,u,v,role,loop,fixed,boundary_t
+
+one row per node, 0-based ``id``; ``x, y, z`` in metres; ``u, v`` the surface parameters;
+``role`` ``interior``, ``boundary`` or ``corner`` (:data:`gridkit.grid.NODE_ROLE_NAMES`);
+``loop`` the loop of a boundary node (0 outer, 1.. holes; -1 interior); ``fixed`` 0/1;
+``boundary_t`` the node's parameter on its loop curve (empty for interior nodes).
+
+``members.csv`` (:data:`MEMBERS_SCHEMA`, ``gridkit.members/1``)::
+
+    # gridkit.members/1; units m
+    id,node_i,node_j,length,role,line
+
+one row per member (grid edge), 0-based ``id``; ``node_i, node_j`` node ids; ``length`` in
+metres; ``role`` ``a``, ``b``, ``boundary`` or ``diagonal`` (:data:`gridkit.grid.EDGE_ROLE_NAMES`,
+as in the JSON); ``line`` as ``Grid.edge_lines`` (the guide-line or loop of the member, -1 for
+diagonals).
+
+Floats are written at ``repr`` precision (the shortest text that reads back to the same
+double): the files are lossless. Readers skip the first line as a comment (``#``) or check it.
+
+JSON: :meth:`gridkit.grid.Grid.to_json` (``gridkit.grid/1``).
 
 Examples
 --------
@@ -13,17 +37,15 @@ Examples
 ...             node_roles=[2, 2], node_loops=[0, 0], boundary_t=[0.0, 1.0],
 ...             edge_roles=[2], edge_lines=[0], rod_length=1.0)
 >>> print(members_csv(grid), end="")
-member,node_i,node_j,role,line,length_m
-0,0,1,boundary,0,1.0
->>> print(case_members_csv(grid), end="")
+# gridkit.members/1; units m
 id,node_i,node_j,length,role,line
 0,0,1,1.0,boundary,0
+>>> print(nodes_csv(grid).splitlines()[2])
+0,0.0,0.0,0.0,0.0,0.0,corner,0,1,0.0
 """
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 import os
 from collections.abc import Sequence
@@ -34,52 +56,58 @@ import numpy as np
 
 from gridkit._atomic import text_producer
 from gridkit.exchange._paths import as_path
-from gridkit.grid import EDGE_ROLE_LABELS, EDGE_ROLE_NAMES, NODE_ROLE_NAMES
+from gridkit.grid import EDGE_ROLE_NAMES, NODE_ROLE_NAMES
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from gridkit._atomic import Job
     from gridkit.grid import Grid
     from gridkit.trim import TrimmedSurface
 
-__all__ = ["case_members_csv", "case_nodes_csv", "csv_jobs", "csv_paths", "json_jobs",
-           "members_csv", "nodes_csv"]
+__all__ = ["MEMBERS_COLUMNS", "MEMBERS_SCHEMA", "NODES_COLUMNS", "NODES_SCHEMA", "csv_jobs",
+           "csv_paths", "json_jobs", "members_csv", "nodes_csv"]
+
+#: the schema and version of the node table (its first line: ``# gridkit.nodes/1; units m``)
+NODES_SCHEMA = "gridkit.nodes/1"
+#: the schema and version of the member table (``# gridkit.members/1; units m``)
+MEMBERS_SCHEMA = "gridkit.members/1"
+#: the columns of the node table, in order
+NODES_COLUMNS: tuple[str, ...] = ("id", "x", "y", "z", "u", "v", "role", "loop", "fixed",
+                                  "boundary_t")
+#: the columns of the member table, in order
+MEMBERS_COLUMNS: tuple[str, ...] = ("id", "node_i", "node_j", "length", "role", "line")
+
+
+def _head(schema: str, columns: Sequence[str]) -> list[str]:
+    return [f"# {schema}; units m", ",".join(columns)]
 
 
 def nodes_csv(grid: Grid) -> str:
-    """The grid's nodes as CSV text.
-
-    Columns: ``node, x_m, y_m, z_m, u, v, role, loop, boundary_t, fixed`` (one row per node,
-    0-based ``node``; ``role`` is ``interior``/``boundary``/``corner``; ``boundary_t`` is empty
-    for interior nodes; ``fixed`` is 0/1). Coordinates in metres, written with ``repr``
-    precision (lossless).
-    """
-    fixed = np.zeros(grid.n_nodes, bool) if grid.fixed is None else np.asarray(grid.fixed)
-    lines = ["node,x_m,y_m,z_m,u,v,role,loop,boundary_t,fixed"]
-    for k in range(grid.n_nodes):
-        x, y, z = (repr(float(c)) for c in grid.xyz[k])
-        u, v = (repr(float(c)) for c in grid.uv[k])
-        t = float(grid.boundary_t[k])
-        lines.append(
-            f"{k},{x},{y},{z},{u},{v},{NODE_ROLE_NAMES[int(grid.node_roles[k])]},"
-            f"{int(grid.node_loops[k])},{'' if math.isnan(t) else repr(t)},{int(fixed[k])}"
-        )
+    """The grid's nodes as CSV text in the schema ``gridkit.nodes/1`` (module notes)."""
+    fixed = (np.zeros(grid.n_nodes, bool) if grid.fixed is None
+             else np.asarray(grid.fixed, bool))
+    xyz = np.asarray(grid.xyz, float).tolist()
+    uv = np.asarray(grid.uv, float).tolist()
+    roles = [NODE_ROLE_NAMES[r] for r in np.asarray(grid.node_roles).tolist()]
+    loops = np.asarray(grid.node_loops).tolist()
+    ts = np.asarray(grid.boundary_t, float).tolist()
+    lines = _head(NODES_SCHEMA, NODES_COLUMNS)
+    for k, ((x, y, z), (u, v), role, loop, fix, t) in enumerate(
+            zip(xyz, uv, roles, loops, fixed.tolist(), ts, strict=True)):
+        lines.append(f"{k},{x!r},{y!r},{z!r},{u!r},{v!r},{role},{loop},{int(fix)},"
+                     f"{'' if math.isnan(t) else repr(t)}")
     return "\n".join(lines) + "\n"
 
 
 def members_csv(grid: Grid) -> str:
-    """The grid's members as CSV text.
-
-    Columns: ``member, node_i, node_j, role, line, length_m`` (``role`` is ``family_a``,
-    ``family_b``, ``boundary`` or ``diagonal``, :data:`gridkit.grid.EDGE_ROLE_LABELS`; ``line``
-    as ``Grid.edge_lines``; length in metres).
-    """
-    lengths = grid.edge_lengths()
-    lines = ["member,node_i,node_j,role,line,length_m"]
-    for k, (i, j) in enumerate(np.asarray(grid.edges)):
-        lines.append(
-            f"{k},{int(i)},{int(j)},{EDGE_ROLE_LABELS[int(grid.edge_roles[k])]},"
-            f"{int(grid.edge_lines[k])},{float(lengths[k])!r}"
-        )
+    """The grid's members as CSV text in the schema ``gridkit.members/1`` (module notes)."""
+    lengths = grid.edge_lengths().tolist()
+    edges = np.asarray(grid.edges).tolist()
+    roles = [EDGE_ROLE_NAMES[r] for r in np.asarray(grid.edge_roles).tolist()]
+    line_of = np.asarray(grid.edge_lines).tolist()
+    lines = _head(MEMBERS_SCHEMA, MEMBERS_COLUMNS)
+    for k, ((i, j), length, role, line) in enumerate(
+            zip(edges, lengths, roles, line_of, strict=True)):
+        lines.append(f"{k},{i},{j},{length!r},{role},{line}")
     return "\n".join(lines) + "\n"
 
 
@@ -103,38 +131,3 @@ def csv_jobs(grid: Grid, path: Path, surface: TrimmedSurface | None) -> Sequence
 def json_jobs(grid: Grid, path: Path, surface: TrimmedSurface | None) -> Sequence[Job]:
     """The ``.json`` writer: :meth:`Grid.to_json` (format ``gridkit.grid/1``)."""
     return [(path, text_producer(grid.to_json))]
-
-
-def case_nodes_csv(grid: Grid) -> str:
-    """``nodes.csv`` of ``gridkit run``: ``id, x, y, z, u, v, role, loop, fixed``.
-
-    One row per node; ``role`` as :data:`gridkit.grid.NODE_ROLE_NAMES`; floats at ``repr``
-    precision. (A layout of its own, not :func:`nodes_csv`'s: to be unified in one schema.)
-    """
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["id", "x", "y", "z", "u", "v", "role", "loop", "fixed"])
-    for i in range(grid.n_nodes):
-        x, y, z = grid.xyz[i]
-        u, v = grid.uv[i]
-        w.writerow([i, repr(float(x)), repr(float(y)), repr(float(z)), repr(float(u)),
-                    repr(float(v)), NODE_ROLE_NAMES[int(grid.node_roles[i])],
-                    int(grid.node_loops[i]), int(bool(grid.fixed[i]))])
-    return buf.getvalue()
-
-
-def case_members_csv(grid: Grid) -> str:
-    """``members.csv`` of ``gridkit run``: ``id, node_i, node_j, length, role, line``.
-
-    ``length`` in m; ``role`` as :data:`gridkit.grid.EDGE_ROLE_NAMES` (``a``, ``b``,
-    ``boundary``, ``diagonal``). (A layout of its own, not :func:`members_csv`'s.)
-    """
-    lengths = grid.edge_lengths()
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["id", "node_i", "node_j", "length", "role", "line"])
-    for k in range(grid.n_edges):
-        i, j = grid.edges[k]
-        w.writerow([k, int(i), int(j), repr(float(lengths[k])),
-                    EDGE_ROLE_NAMES[int(grid.edge_roles[k])], int(grid.edge_lines[k])])
-    return buf.getvalue()
