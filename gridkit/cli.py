@@ -4,6 +4,7 @@
 
     gridkit run CASE.toml --out DIR     run a case file, write grid.json, metrics.json, CSVs, HTML
     gridkit cases                       list the built-in surfaces and the case files
+    gridkit formats                     list the file formats gridkit reads and writes
     gridkit demo [--out out]            run British Museum case 1 (triangle grid) into out/
     gridkit app CASE_OR_BUILTIN         serve the designer as a web app on localhost (Voila)
 
@@ -22,7 +23,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import IO, Any, NoReturn
 
-__all__ = ["DEMO_CASE", "case_study_dirs", "list_case_files", "main"]
+__all__ = ["DEMO_CASE", "case_study_dirs", "formats_table", "list_case_files", "main"]
 
 EXIT_OK = 0
 EXIT_INTERNAL = 1
@@ -208,6 +209,41 @@ def _cmd_cases(_: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def formats_table() -> str:
+    """What ``gridkit formats`` prints: every format of :data:`gridkit.exchange.FORMATS`, what
+    gridkit reads from it and writes to it, its extra (and whether it is installed) and the
+    writer's options with their defaults."""
+    import importlib.util
+
+    from gridkit.exchange.formats import CONTENTS, FORMATS
+
+    rows = [("format", "suffixes", "reads", "writes", "needs")]
+    for f in FORMATS:
+        needs = "core"
+        if f.extra is not None:
+            found = importlib.util.find_spec(f.module or f.extra) is not None
+            needs = f"{f.extra} extra ({'installed' if found else 'not installed'})"
+        rows.append((f.name, " ".join(f.suffixes), "surface" if f.read is not None else "-",
+                     ", ".join(c for c in CONTENTS if c in f.carries) if f.write else "-",
+                     needs))
+    widths = [max(len(r[k]) for r in rows) for k in range(len(rows[0]))]
+    lines = ["formats (read: surface.file of a case, gridkit.exchange.read_surface; "
+             "write: output.formats, gridkit.exchange.write):"]
+    lines += ["  " + "  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip()
+              for r in rows]
+    options = [f"{f.name}: " + ", ".join(f"{k} = {v:g} m" for k, v in f.options.items())
+               for f in FORMATS if f.options]
+    if options:
+        lines.append("writer options ([output.<format>] of a case, keywords of write): "
+                     + "; ".join(options))
+    return "\n".join(lines)
+
+
+def _cmd_formats(_: argparse.Namespace) -> int:
+    print(formats_table())
+    return EXIT_OK
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     return _run(Path(args.case), Path(args.out), args.quiet)
 
@@ -262,6 +298,9 @@ def _parser() -> argparse.ArgumentParser:
     cases = sub.add_parser("cases", parents=[common],
                            help="list built-in surfaces and case files")
     cases.set_defaults(func=_cmd_cases)
+    formats = sub.add_parser("formats", parents=[common],
+                             help="list the file formats gridkit reads and writes")
+    formats.set_defaults(func=_cmd_formats)
     demo = sub.add_parser("demo", parents=[common],
                           help="run British Museum case 1 (triangle grid) into out/")
     demo.add_argument("--out", default="out", metavar="DIR", help="output directory (out)")

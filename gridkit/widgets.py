@@ -206,7 +206,10 @@ class Designer:
     resolution : (int, int), optional
         Flattening resolution when ``flattening`` is not given.
     export_path : str
-        Default path of the Export button.
+        Default path of the Export button. The ``export_format`` dropdown offers every format
+        of :data:`gridkit.exchange.FORMATS` that gridkit writes (STEP, IGES, BREP, .3dm, IFC,
+        STL, OBJ, DXF, CSV, JSON); choosing one sets the path's suffix. The design surface goes
+        along to the formats that can carry it.
     figure_height : int
         Height of each view in pixels.
 
@@ -466,6 +469,18 @@ class Designer:
                                       layout=w.Layout(width="260px"))
         self.export_path = w.Text(value=self._default_export, description="export to",
                                   layout=w.Layout(width="260px"))
+        # every format gridkit writes (gridkit.exchange.FORMATS); choosing one sets the suffix
+        from gridkit.exchange.formats import FORMATS
+
+        choices = [(f"{f.label} ({f.suffixes[0]})", f.suffixes[0]) for f in FORMATS
+                   if f.write is not None]
+        suffix = os.path.splitext(self._default_export)[1].lower()
+        known = [value for _, value in choices]
+        self.export_format = w.Dropdown(options=choices,
+                                        value=suffix if suffix in known else known[0],
+                                        description="format", layout=w.Layout(width="260px"))
+        self.export_format.observe(lambda change: self._set_export_suffix(change["new"]),
+                                   "value")
         self.export_button = w.Button(description="Export", icon="download")
         self.relax_button.on_click(lambda _b: self.relax())
         self.export_button.on_click(lambda _b: self.export())
@@ -478,8 +493,8 @@ class Designer:
         controls.selected_index = 0
         self._controls_box = controls
         self._side = w.VBox([w.HTML("<b>measures</b>"), self.measures_view, self.error_label,
-                             self.relax_button, self.progress, self.export_path,
-                             self.export_button, self.status_label])
+                             self.relax_button, self.progress, self.export_format,
+                             self.export_path, self.export_button, self.status_label])
         self.widget = w.HBox([controls, self.flat_view, self.figure, self._side],
                              layout=w.Layout(flex_flow="row wrap"))
 
@@ -689,6 +704,11 @@ class Designer:
         self.status_label.value = f"<small>{html.escape(str(result.message))} " \
                                   f"({result.iterations} iterations)</small>"
         return True
+
+    def _set_export_suffix(self, suffix: str) -> None:
+        """The export path with the suffix of the format chosen in ``export_format``."""
+        stem, _ = os.path.splitext(self.export_path.value or "design")
+        self.export_path.value = stem + suffix
 
     def export(self, path: str | os.PathLike[str] | None = None) -> str | None:
         """Write the grid on show; by extension through :func:`gridkit.exchange.write`.

@@ -729,7 +729,7 @@ def test_read_surface_bad_files(exchange, tmp_path):
         "junk.step": ("hello world\n" * 10, "not a STEP file"),
         "junk.igs": ("hello world\n" * 10, "not an IGES file"),
         "junk.brep": ("hello world\n" * 10, "not an Open CASCADE BREP file"),
-        "x.txt": ("x", "unknown extension '.txt'; valid extensions are .brep"),
+        "x.txt": ("x", "unknown extension '.txt'; valid extensions are .3dm, .brep"),
         "noext": ("x", "unknown extension '(none)'"),
     }
     for name, (text, fragment) in cases.items():
@@ -778,7 +778,7 @@ def test_write_bad_arguments(exchange, tmp_path):
         (lambda: exchange.write(GRID, tmp_path / "g.step", surface="s"),
          "surface must be a gridkit.trim.TrimmedSurface"),
         (lambda: exchange.write(GRID, tmp_path / "g.stl", surface=TRIMMED),
-         "can only be written to STEP, IGES or BREP"),
+         "can only be written to STEP, IGES, BREP or Rhino .3dm"),
         (lambda: exchange.write(GRID, tmp_path / "nodir" / "g.json"), "does not exist"),
     ]
     for thunk, fragment in probes:

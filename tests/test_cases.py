@@ -396,7 +396,8 @@ def test_surface_forms_are_exclusive():
 def test_surface_file_problems(tmp_path):
     data = {"name": "x", "surface": {"file": "roof.pdf"},
             "guides": [{"polyline": [[0, 0], [1, 1]]}], "grid": {"rod_length": 1.0}}
-    assert "surface.file: 'roof.pdf' is not a STEP, IGES or BREP file" in _error(data)
+    assert ("surface.file: 'roof.pdf' is not a STEP, IGES, BREP or Rhino .3dm file; valid "
+            "suffixes: .step, .stp, .iges, .igs, .brep, .3dm") in _error(data)
     data["surface"] = {"file": str(tmp_path / "missing.step")}
     assert "surface.file: no such file" in _error(data)
 

@@ -57,11 +57,13 @@ def _check_outputs(out: Path, case_path: Path) -> tuple[Grid, dict]:
     assert unrelaxed.n_nodes == grid.n_nodes
     # CSVs agree with the grid
     with open(out / "nodes.csv", newline="") as f:
+        assert f.readline() == "# gridkit.nodes/1; units m\n"  # the schema's version line
         rows = list(csv.DictReader(f))
     assert len(rows) == grid.n_nodes
     np.testing.assert_allclose([[float(r["x"]), float(r["y"]), float(r["z"])] for r in rows],
                                grid.xyz)
     with open(out / "members.csv", newline="") as f:
+        assert f.readline() == "# gridkit.members/1; units m\n"
         rows = list(csv.DictReader(f))
     assert len(rows) == grid.n_edges
     np.testing.assert_allclose([float(r["length"]) for r in rows], lengths)
@@ -206,7 +208,7 @@ def test_failure_while_writing_leaves_nothing(tmp_path, monkeypatch, capsys):
     def broken(*args, **kwargs):
         raise OSError("disk full")
 
-    monkeypatch.setattr(cases.runner, "case_members_csv", lambda grid: "id\n")
+    monkeypatch.setattr(cases.runner, "members_csv", lambda grid: "id\n")
     path = tmp_path / "good.toml"
     path.write_text(GOOD.replace("[relax]", "[output]\nformats = [\"json\", \"stl\"]\n[relax]"))
     from gridkit import exchange

@@ -1028,7 +1028,7 @@ def test_read_errors_name_the_file(tmp_path, grid):
     exchange.write(grid, wire)
     cases[wire] = "no faces"
     cases[tmp_path / "missing.step"] = "no such file"
-    cases[tmp_path / "surface.3dm"] = r"unknown extension '\.3dm'.*\.brep, \.iges, \.igs"
+    cases[tmp_path / "surface.sat"] = r"unknown extension '\.sat'.*\.3dm, \.brep, \.iges, \.igs"
     for path, expected in cases.items():
         with pytest.raises(ExchangeError, match=expected) as err:
             exchange.read_surface(path)
@@ -1039,7 +1039,7 @@ def test_read_errors_name_the_file(tmp_path, grid):
 def test_unknown_write_extension_lists_valid_ones(grid, holed, tmp_path):
     with pytest.raises(ExchangeError, match=r"unknown extension '\.xlsx'.*\.dxf.*\.obj.*\.stl"):
         exchange.write(grid, tmp_path / "grid.xlsx")
-    with pytest.raises(ExchangeError, match="only be written to STEP, IGES or BREP"):
+    with pytest.raises(ExchangeError, match="only be written to STEP, IGES, BREP or Rhino .3dm"):
         exchange.write(grid, tmp_path / "grid.stl", surface=exchange.read_surface(holed[2]["brep"]))
     with pytest.raises(ExchangeError, match="surface must be a gridkit.trim.TrimmedSurface"):
         exchange.write(grid, tmp_path / "grid.step", surface="roof.step")
@@ -1130,22 +1130,45 @@ def test_dxf_read_back_with_ezdxf(grid, tmp_path):
         assert _nearest(ends, grid.xyz)[1].max() < 1e-9
 
 
+def _table(path: Path) -> tuple[str, list[dict[str, str]], list[str]]:
+    """(schema line, rows, columns) of a gridkit CSV table."""
+    with path.open(newline="") as handle:
+        first = handle.readline()
+        reader = csv.DictReader(handle)
+        rows = list(reader)
+    return first.rstrip("\n"), rows, list(reader.fieldnames or [])
+
+
 def test_csv_files(grid, tmp_path):
     nodes_path, members_path = exchange.write(grid, tmp_path / "grid.csv")
     assert (nodes_path.name, members_path.name) == ("grid_nodes.csv", "grid_members.csv")
-    nodes = list(csv.DictReader(nodes_path.open()))
-    members = list(csv.DictReader(members_path.open()))
+    schema, nodes, columns = _table(nodes_path)
+    assert schema == "# gridkit.nodes/1; units m"
+    assert columns == ["id", "x", "y", "z", "u", "v", "role", "loop", "fixed", "boundary_t"]
+    schema, members, columns = _table(members_path)
+    assert schema == "# gridkit.members/1; units m"
+    assert columns == ["id", "node_i", "node_j", "length", "role", "line"]
     assert len(nodes) == grid.n_nodes and len(members) == grid.n_edges
-    xyz = np.array([[float(r["x_m"]), float(r["y_m"]), float(r["z_m"])] for r in nodes])
+    assert [int(r["id"]) for r in nodes] == list(range(grid.n_nodes))
+    xyz = np.array([[float(r["x"]), float(r["y"]), float(r["z"])] for r in nodes])
     np.testing.assert_array_equal(xyz, grid.xyz)  # lossless
-    roles = Counter(r["role"] for r in members)
-    assert roles == {name: int(np.sum(grid.edge_roles == c)) for name, c in ROLE_CODES.items()}
-    lengths = np.array([float(r["length_m"]) for r in members])
+    uv = np.array([[float(r["u"]), float(r["v"])] for r in nodes])
+    np.testing.assert_array_equal(uv, grid.uv)
+    roles = Counter(r["role"] for r in members)  # the JSON's role names
+    assert roles == {name: int(np.sum(grid.edge_roles == c))
+                     for c, name in enumerate(("a", "b", "boundary", "diagonal"))
+                     if np.any(grid.edge_roles == c)}
+    lengths = np.array([float(r["length"]) for r in members])
     np.testing.assert_allclose(lengths, grid.edge_lengths(), rtol=0, atol=0)
     pairs = np.array([[int(r["node_i"]), int(r["node_j"])] for r in members])
     np.testing.assert_array_equal(pairs, grid.edges)
+    assert [int(r["line"]) for r in members] == grid.edge_lines.tolist()
     interior = [r for r in nodes if r["role"] == "interior"]
     assert interior and all(r["boundary_t"] == "" and r["loop"] == "-1" for r in interior)
+    boundary = [k for k, r in enumerate(nodes) if r["role"] != "interior"]
+    np.testing.assert_array_equal([float(nodes[k]["boundary_t"]) for k in boundary],
+                                  grid.boundary_t[boundary])
+    assert [int(r["fixed"]) for r in nodes] == grid.fixed.astype(int).tolist()
 
 
 def test_json_round_trip(grid, tmp_path):
@@ -1208,7 +1231,7 @@ def test_csv_pair_second_rename_failure_puts_the_first_back(grid, tmp_path, monk
     assert sorted(p.name for p in tmp_path.iterdir()) == ["k_members.csv", "k_nodes.csv"]
     monkeypatch.setattr(exchange.os, "replace", real_replace)
     exchange.write(grid, tmp_path / "k.csv")
-    assert (tmp_path / "k_nodes.csv").read_text().startswith("node,x_m,")
+    assert (tmp_path / "k_nodes.csv").read_text().startswith("# gridkit.nodes/1; units m\nid,x,")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["k_members.csv", "k_nodes.csv"]
 
 

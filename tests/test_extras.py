@@ -120,22 +120,27 @@ def test_every_format_list_comes_from_the_registry():
     suffixes = [s for f in FORMATS for s in f.suffixes]
     assert len(suffixes) == len(set(suffixes))
     assert dict(exchange.WRITE_FORMATS) == {s: f.name for f in FORMATS for s in f.suffixes}
-    assert set(exchange.READ_FORMATS) == {".step", ".stp", ".iges", ".igs", ".brep"}
+    assert set(exchange.READ_FORMATS) == {".step", ".stp", ".iges", ".igs", ".brep", ".3dm"}
     assert exchange.CAD_SUFFIXES == exchange.SURFACE_SUFFIXES == tuple(exchange.READ_FORMATS)
-    assert OUTPUT_FORMATS == ("json", "csv", "html", "step", "iges", "brep", "stl", "obj",
-                              "dxf")
+    assert OUTPUT_FORMATS == ("json", "csv", "html", "step", "iges", "brep", "3dm", "ifc",
+                              "stl", "obj", "dxf")
     assert dict(exchange.ROLE_NAMES) == {0: "family_a", 1: "family_b", 2: "boundary",
                                          3: "diagonal"}
     for f in FORMATS:
-        assert f.write is not None and f.carries
+        assert f.write is not None and f.carries and f.description
+        assert f.carries <= set(exchange.CONTENTS)
         assert (f.extra is None) == (f.module is None)
+    carries = {f.name: sorted(f.carries) for f in FORMATS}
+    assert carries["3dm"] == carries["step"] == ["members", "nodes", "surface"]
+    assert carries["ifc"] == ["members", "nodes"] and carries["stl"] == ["faces"]
+    assert [f.name for f in FORMATS if f.options] == ["ifc"]
 
 
 def test_format_lookup_is_case_insensitive_and_names_the_valid_suffixes():
     assert format_for("A.STP", "write").name == "step"
     assert format_for("a.Json", "write").name == "json"
     with pytest.raises(ExchangeError, match=r"cannot read 'a\.obj': unknown extension '\.obj'; "
-                                            r"valid extensions are \.brep, \.iges"):
+                                            r"valid extensions are \.3dm, \.brep, \.iges"):
         format_for("a.obj", "read")
 
 
@@ -149,8 +154,8 @@ def test_an_export_format_is_a_writer_and_one_registry_entry(monkeypatch, tmp_pa
         return [(path, text_producer(lambda: "".join(f"{x!r} {y!r} {z!r}\n"
                                                      for x, y, z in grid.xyz.tolist())))]
 
-    entry = formats.Format("xyz", (".xyz",), "XYZ", "node coordinates, one per line",
-                           write=xyz_jobs)
+    entry = formats.Format("xyz", (".xyz",), "XYZ", frozenset({"nodes"}),
+                           "node coordinates, one per line", write=xyz_jobs)
     # the entry; the lookups derived from FORMATS at import are derived again here
     monkeypatch.setattr(formats, "FORMATS", (*formats.FORMATS, entry))
     monkeypatch.setattr(formats, "_BY_SUFFIX", {**formats._BY_SUFFIX, ".xyz": entry})

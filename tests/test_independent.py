@@ -752,8 +752,10 @@ def test_mesh_and_table_exports_read_back(british_museum):
     assert sorted(layer_counts.values()) == sorted(role_counts.values())
     # CSV
     with open(british_museum / "nodes.csv", newline="") as f:
+        assert f.readline() == "# gridkit.nodes/1; units m\n"  # schema and version
         nodes = list(csv.DictReader(f))
     with open(british_museum / "members.csv", newline="") as f:
+        assert f.readline() == "# gridkit.members/1; units m\n"
         members = list(csv.DictReader(f))
     np.testing.assert_allclose([[float(r[k]) for k in "xyz"] for r in nodes], xyz, atol=1e-12)
     np.testing.assert_allclose([[float(r["u"]), float(r["v"])] for r in nodes], g["uv"],

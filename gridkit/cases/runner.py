@@ -221,7 +221,7 @@ def run_case(case: Case, out_dir: str | os.PathLike[str],
         restated against the case file's key (the error keeps its class, e.g. GenerateError).
     MissingExtraError
         An output that needs an extra that is not installed (``html``: ``viz``; STEP, IGES,
-        BREP, DXF: ``cad``), before any work.
+        BREP, .3dm, IFC, DXF: ``cad``), before any work.
 
     Examples
     --------
@@ -385,9 +385,10 @@ def _run_pipeline(case: Case, out: Path, progress: Callable[[int, int], None] | 
             name = "grid" + _EXCHANGE_FORMATS[f]
 
             def write(path: Path, _grid: Grid = grid, _fmt: str = f) -> None:
-                # CAD formats carry the design surface too (a trimmed B-spline face)
+                # CAD formats carry the design surface too (a trimmed NURBS face)
                 surface = case.trimmed if _fmt in _SURFACE_FORMATS else None
-                exchange.write(_grid, path, surface=surface)
+                exchange.write(_grid, path, surface=surface,
+                               **case.output_options.get(_fmt, {}))
 
             exports.append((name, write))
     t = time.perf_counter()

@@ -18,6 +18,7 @@ import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -34,7 +35,7 @@ from gridkit._validate import (
 )
 from gridkit.cases.builtins import _BUILTINS, builtin_surface
 from gridkit.errors import CaseError, GridkitError, MissingExtraError
-from gridkit.exchange.formats import FORMATS, SURFACE_SUFFIXES
+from gridkit.exchange.formats import FORMATS, SURFACE_SUFFIXES, format_for
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from gridkit.guides import Guide
@@ -53,6 +54,11 @@ _EXCHANGE_FORMATS = {f.name: f.suffixes[0] for f in _EXCHANGE}
 #: other names accepted in ``[output] formats`` (the formats' other suffixes: stp, igs)
 _FORMAT_ALIASES = {s.lstrip("."): f.name for f in _EXCHANGE for s in f.suffixes[1:]}
 _SURFACE_FILE_SUFFIXES = SURFACE_SUFFIXES
+#: the labels of the formats a surface is read from ("STEP, IGES, BREP or Rhino .3dm")
+_SURFACE_LABELS = [f.label for f in FORMATS if f.read is not None]
+_SURFACE_WORDS = ", ".join(_SURFACE_LABELS[:-1]) + " or " + _SURFACE_LABELS[-1]
+#: the keys of [surface] that choose a face of a file, besides face (Format.selects)
+_FACE_SELECTIONS = tuple(dict.fromkeys(k for f in FORMATS for k in f.selects))
 _PATTERNS = ("quad", "triangle")
 #: points of a ``points_xyz`` guide must lie this close to the surface (m)
 _XYZ_GUIDE_TOLERANCE = 0.01
@@ -63,7 +69,7 @@ _TOP_KEYS = {"name": True, "description": False, "surface": True, "boundary": Fa
 #: the keys of an explicit NURBS surface (NurbsSurface.to_data / from_data)
 _NURBS_SURFACE_KEYS = ("degree_u", "degree_v", "knots_u", "knots_v", "control_points",
                        "weights")
-_SURFACE_KEYS = ("builtin", "file", "face", *_NURBS_SURFACE_KEYS)
+_SURFACE_KEYS = ("builtin", "file", "face", *_FACE_SELECTIONS, *_NURBS_SURFACE_KEYS)
 _FLATTENING_KEYS = ("method",)
 _BOUNDARY_KEYS = ("outer", "holes")
 _LOOP_KINDS = ("polyline", "circle", "nurbs")
@@ -75,7 +81,7 @@ _RELAX_COMMON_KEYS = ("enabled", "method")
 #: upper bound of relax.iterations and relax.initial_iterations (the particle spring preallocates
 #: one history value per iteration; 10 million is hours of relaxation on any grid)
 _MAX_RELAX_ITERATIONS = 10_000_000
-_OUTPUT_KEYS = ("formats",)
+_OUTPUT_KEYS = ("formats", *(f.name for f in _EXCHANGE if f.options))
 
 
 @dataclass(frozen=True)
@@ -102,6 +108,9 @@ class Case:
         Relaxation parameters.
     output_formats : tuple of str
         Requested formats (subset of :data:`OUTPUT_FORMATS`).
+    output_options : mapping
+        Format name -> the writer's options given in ``[output.<name>]`` (e.g. ``ifc``:
+        ``member_diameter``, ``wall_thickness``); formats without a table are absent.
     merge_tolerance : float
         Node merge tolerance as a fraction of ``rod_length`` (passed to ``generate``).
     resolution : tuple of int or None
@@ -143,6 +152,8 @@ class Case:
     guide_smoothing: str | float = "auto"
     surface_file: Path | None = None
     flattening_method: str = "equal_area"
+    output_options: Mapping[str, Mapping[str, float]] = field(
+        default_factory=lambda: MappingProxyType({}))
 
 
 class _Ctx:
@@ -226,8 +237,9 @@ def _parse_surface(ctx: _Ctx, value: Any) -> TrimmedSurface:
         raise ctx.error("surface", f"needs exactly one of builtin = \"NAME\", file = \"PATH\" "
                         f"or an explicit NURBS (degree_u, degree_v, knots_u, knots_v, "
                         f"control_points); found {found}")
-    if "face" in table and "file" not in table:
-        raise ctx.error("surface.face", "only valid together with surface.file")
+    for key in ("face", *_FACE_SELECTIONS):
+        if key in table and "file" not in table:
+            raise ctx.error(f"surface.{key}", "only valid together with surface.file")
     if "builtin" in table:
         name = _string(ctx, table["builtin"], "surface.builtin")
         if name not in _BUILTINS:
@@ -242,17 +254,27 @@ def _parse_surface(ctx: _Ctx, value: Any) -> TrimmedSurface:
         path = _surface_file_path(ctx, table)
         assert path is not None
         if path.suffix.lower() not in _SURFACE_FILE_SUFFIXES:
-            raise ctx.error("surface.file", f"{raw!r} is not a STEP, IGES or BREP file; valid "
+            raise ctx.error("surface.file", f"{raw!r} is not a {_SURFACE_WORDS} file; valid "
                             "suffixes: " + ", ".join(_SURFACE_FILE_SUFFIXES))
+        fmt = format_for(path, "read")
+        selection = {}
+        for key in _FACE_SELECTIONS:
+            if key not in table:
+                continue
+            if key not in fmt.selects:
+                valid = ", ".join(f.label for f in FORMATS if key in f.selects)
+                raise ctx.error(f"surface.{key}", f"chooses a face of {valid} files only; "
+                                f"for {fmt.label} use surface.face")
+            selection[key] = _string(ctx, table[key], f"surface.{key}")
         if path.is_dir():
-            raise ctx.error("surface.file", f"{str(path)!r} is a directory; give the STEP, "
-                            "IGES or BREP file in it")
+            raise ctx.error("surface.file", f"{str(path)!r} is a directory; give the "
+                            f"{_SURFACE_WORDS} file in it")
         if not path.is_file():
             raise ctx.error("surface.file", f"no such file {str(path)!r}")
         from gridkit import exchange
 
         try:
-            return exchange.read_surface(path, face=face)
+            return exchange.read_surface(path, face=face, **selection)
         except MissingExtraError:
             raise
         except GridkitError as exc:
@@ -553,11 +575,22 @@ def _parse_flattening(ctx: _Ctx, value: Any) -> str:
     return method
 
 
-def _parse_output(ctx: _Ctx, value: Any) -> tuple[str, ...]:
+def _parse_output(ctx: _Ctx, value: Any) -> tuple[tuple[str, ...],
+                                               Mapping[str, Mapping[str, float]]]:
+    """``[output]``: the formats, and the options of the ``[output.<format>]`` tables."""
     if value is None:
-        return ("json", "csv", "html")
+        return ("json", "csv", "html"), MappingProxyType({})
     table = _table(ctx, value, "output")
     _check_keys(ctx, table, _OUTPUT_KEYS, "output")
+    options: dict[str, Mapping[str, float]] = {}
+    for fmt in _EXCHANGE:
+        if fmt.name not in table:
+            continue
+        key = f"output.{fmt.name}"
+        given = _table(ctx, table[fmt.name], key)
+        _check_keys(ctx, given, tuple(fmt.options), key)
+        options[fmt.name] = MappingProxyType(
+            {k: _number(ctx, v, f"{key}.{k}", positive=True) for k, v in given.items()})
     raw = table.get("formats", ["json", "csv", "html"])
     if not isinstance(raw, list) or any(not isinstance(f, str) for f in raw):
         raise ctx.error("output.formats", "must be an array of format names; valid: "
@@ -571,7 +604,11 @@ def _parse_output(ctx: _Ctx, value: Any) -> tuple[str, ...]:
                             + ", ".join(OUTPUT_FORMATS))
         if name not in out:
             out.append(name)
-    return tuple(out)
+    for name in options:
+        if name not in out:
+            raise ctx.error(f"output.{name}", f"options of a format that is not written; add "
+                            f"{name!r} to output.formats")
+    return tuple(out), MappingProxyType(options)
 
 
 def case_from_dict(data: Mapping[str, Any], path: str | os.PathLike[str] | None = None) -> Case:
@@ -626,7 +663,7 @@ def case_from_dict(data: Mapping[str, Any], path: str | os.PathLike[str] | None 
     rod, pattern, merge, resolution, smoothing = _parse_grid(ctx, data["grid"])
     flattening_method = _parse_flattening(ctx, data.get("flattening"))
     relax_enabled, relax_params = _parse_relax(ctx, data.get("relax"))
-    formats = _parse_output(ctx, data.get("output"))
+    formats, output_options = _parse_output(ctx, data.get("output"))
     trimmed = _parse_surface(ctx, data["surface"])
     surface_file = _surface_file_path(ctx, data["surface"])
     if "boundary" in data:
@@ -636,7 +673,8 @@ def case_from_dict(data: Mapping[str, Any], path: str | os.PathLike[str] | None 
                 pattern=pattern, relax_enabled=relax_enabled, relax_params=relax_params,
                 output_formats=formats, merge_tolerance=merge, resolution=resolution,
                 description=description, guide_smoothing=smoothing,
-                surface_file=surface_file, flattening_method=flattening_method)
+                surface_file=surface_file, flattening_method=flattening_method,
+                output_options=output_options)
 
 
 def load_case(path: str | os.PathLike[str]) -> Case:

@@ -25,7 +25,7 @@ from gridkit.errors import ExchangeError
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from gridkit.nurbs import NurbsCurve, NurbsSurface
 
-__all__ = ["adaptive_hermite", "clamp", "pull_back", "surface_curve_3d"]
+__all__ = ["adaptive_hermite", "clamp", "mapped_curve", "pull_back", "surface_curve_3d"]
 
 #: a piece is halved at most this often (2**-40 of a span is below any tolerance of interest)
 _MAX_DEPTH = 40
@@ -210,6 +210,9 @@ def pull_back(surface: NurbsSurface, edge: NurbsCurve, tolerance: float,
         s = surface.derivatives(uv, 1)
         jac = np.stack([s[:, 1, 0], s[:, 0, 1]], axis=2)  # (k, 3, 2)
         normal = np.einsum("kai,kaj->kij", jac, jac)
+        # regularised where the surface collapses (a pole): the halving copes with the rest
+        normal += 1e-14 * np.trace(normal, axis1=1, axis2=2)[:, None, None] * np.eye(2)
+        normal[np.trace(normal, axis1=1, axis2=2) == 0] = np.eye(2)
         rhs = np.einsum("kai,ka->ki", jac, e[:, 1])
         return uv, np.linalg.solve(normal, rhs[:, :, None])[:, :, 0]
 
@@ -220,6 +223,37 @@ def pull_back(surface: NurbsSurface, edge: NurbsCurve, tolerance: float,
         return np.linalg.norm(surface.evaluate(fit) - target, axis=1)
 
     breaks, kinks = _curve_breaks(edge)
+    degree, knots, points, worst = adaptive_hermite(evaluate, error_of, breaks, kinks,
+                                                    tolerance, f"the uv curve of {what}")
+    return NurbsCurve(degree, knots, points), worst
+
+
+def mapped_curve(surface: NurbsSurface, curve: NurbsCurve,
+                 mapping: Callable[[np.ndarray], np.ndarray], tolerance: float,
+                 what: str = "a trim") -> tuple[NurbsCurve, float]:
+    """The uv curve ``mapping(C(t))`` (``mapping``: uv ``(k, 2)`` -> uv ``(k, 2)``, smooth, for
+    a surface's own parameters to those of its NURBS form) as a cubic B-spline in ``t``, within
+    ``tolerance`` (m) on ``surface``: values exact, derivatives by one-sided 4th-order
+    differences in the direction of ``side``."""
+    from gridkit.nurbs import NurbsCurve
+
+    t0, t1 = curve.domain
+    step = 1e-4 * (t1 - t0)
+
+    def values(t: np.ndarray) -> np.ndarray:
+        return mapping(curve.evaluate(np.clip(t, t0, t1)))
+
+    def evaluate(t: np.ndarray, side: int) -> tuple[np.ndarray, np.ndarray]:
+        h = side * np.minimum(step, np.maximum(np.where(side > 0, t1 - t, t - t0), 0) / 4)
+        h = np.where(h == 0, side * step * 1e-3, h)
+        f = [values(t + k * h) for k in range(5)]
+        d = (-25 * f[0] + 48 * f[1] - 36 * f[2] + 16 * f[3] - 3 * f[4]) / (12 * h[:, None])
+        return f[0], d
+
+    def error_of(t: np.ndarray, fit: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(surface.evaluate(fit) - surface.evaluate(values(t)), axis=1)
+
+    breaks, kinks = _curve_breaks(curve)
     degree, knots, points, worst = adaptive_hermite(evaluate, error_of, breaks, kinks,
                                                     tolerance, f"the uv curve of {what}")
     return NurbsCurve(degree, knots, points), worst

@@ -38,7 +38,8 @@ import numpy as np
 from gridkit.errors import ExchangeError
 
 __all__ = ["BREP_CLASS", "NURBS_CURVE_CLASS", "NURBS_SURFACE_CLASS", "BrepData", "Edge", "Face",
-           "Loop", "Nurbs", "Trim", "Vertex", "brep_data", "object_data", "read_brep"]
+           "Loop", "Nurbs", "Trim", "Vertex", "brep_data", "nurbs_data", "nurbs_of", "object_data",
+           "read_brep"]
 
 _CRC = 0x8000
 _SHORT = 0x80000000
@@ -348,6 +349,14 @@ def brep_data(brep: BrepData, like: Mapping[str, Any]) -> dict[str, Any]:
     """
     w = _Writer()
     _write_object(w, BREP_CLASS, lambda w: _write_brep_body(w, brep))
+    return object_data(w.getvalue(), like)
+
+
+def nurbs_data(value: Nurbs, like: Mapping[str, Any]) -> dict[str, Any]:
+    """The ``Decode`` dict of a NURBS curve or surface (see :func:`brep_data`)."""
+    w = _Writer()
+    cls = NURBS_CURVE_CLASS if len(value.order) == 1 else NURBS_SURFACE_CLASS
+    _write_object(w, cls, lambda w: _write_nurbs(w, value))
     return object_data(w.getvalue(), like)
 
 

@@ -314,28 +314,37 @@ def _nurbs_form_keeps_parameters(surface: Any) -> bool:
     return True
 
 
-def _trim_piece(rhino3dm: Any, parts: on.BrepData, trim: on.Trim, like: Mapping[str, Any]
-                ) -> Any:
-    """A trim's 2D curve as a rhino3dm NurbsCurve, cut to the trim and in its direction."""
-    chunk = parts.curves_2d[trim.curve] if 0 <= trim.curve < len(parts.curves_2d) else None
-    if chunk is None:
-        raise ExchangeError("a trim has no 2D curve")
-    curve = rhino3dm.CommonObject.Decode(on.object_data(chunk, like))
-    if curve is None:
-        raise ExchangeError("rhino3dm cannot decode a trim's 2D curve")
-    lo, hi = trim.proxy_domain
-    domain = curve.Domain
-    if lo > domain.T0 or hi < domain.T1:
+def _decoded(rhino3dm: Any, chunk: bytes | None, like: Mapping[str, Any], what: str) -> Any:
+    obj = None if chunk is None else rhino3dm.CommonObject.Decode(on.object_data(chunk, like))
+    if obj is None:
+        raise ExchangeError(f"rhino3dm cannot decode {what}")
+    return obj
+
+
+def _cut(curve: Any, domain: tuple[float, float], what: str) -> Any:
+    """A rhino3dm curve cut to ``domain`` (a sub-interval of its own), as a NurbsCurve."""
+    lo, hi = domain
+    own = curve.Domain
+    if lo > own.T0 or hi < own.T1:
         cut = curve.Trim(lo, hi)
         if cut is None:
-            raise ExchangeError(f"a trim's 2D curve cannot be cut to [{lo:.6g}, {hi:.6g}]")
+            raise ExchangeError(f"{what} cannot be cut to [{lo:.6g}, {hi:.6g}]")
         curve = cut
     nurbs = curve.ToNurbsCurve()
     if nurbs is None:
-        raise ExchangeError(f"a trim's 2D curve ({type(curve).__name__}) has no NURBS form")
+        raise ExchangeError(f"{what} ({type(curve).__name__}) has no NURBS form")
+    return nurbs
+
+
+def _trim_curve(rhino3dm: Any, parts: on.BrepData, trim: on.Trim, like: Mapping[str, Any]
+                ) -> NurbsCurve:
+    """A trim's 2D curve, cut to the trim and in its direction, in the surface's parameters."""
+    chunk = parts.curves_2d[trim.curve] if 0 <= trim.curve < len(parts.curves_2d) else None
+    nurbs = _cut(_decoded(rhino3dm, chunk, like, "a trim's 2D curve"), trim.proxy_domain,
+                 "a trim's 2D curve")
     if trim.proxy_reversed:
         nurbs.Reverse()
-    return nurbs
+    return _curve(_encoded_nurbs(nurbs))
 
 
 def _edge_curve(rhino3dm: Any, parts: on.BrepData, trim: on.Trim, like: Mapping[str, Any],
@@ -343,80 +352,104 @@ def _edge_curve(rhino3dm: Any, parts: on.BrepData, trim: on.Trim, like: Mapping[
     """A trim's 3D edge as a gridkit curve in metres, in the trim's direction."""
     edge = parts.edges[trim.edge]
     chunk = parts.curves_3d[edge.curve] if 0 <= edge.curve < len(parts.curves_3d) else None
-    if chunk is None:
-        raise ExchangeError(f"edge {trim.edge} has no 3D curve")
-    curve = rhino3dm.CommonObject.Decode(on.object_data(chunk, like))
-    lo, hi = edge.proxy_domain
-    domain = curve.Domain
-    if lo > domain.T0 or hi < domain.T1:
-        curve = curve.Trim(lo, hi)
-    nurbs = curve.ToNurbsCurve()
+    nurbs = _cut(_decoded(rhino3dm, chunk, like, f"the 3D curve of edge {trim.edge}"),
+                 edge.proxy_domain, f"the 3D curve of edge {trim.edge}")
     if edge.reversed != trim.reversed_3d:
         nurbs.Reverse()
     return _curve(_encoded_nurbs(nurbs), scale)
 
 
-def _joined(pieces: list[Any], gap_limit: float, what: str) -> NurbsCurve:
-    """rhino3dm NurbsCurves end to end -> one closed clamped gridkit curve (C0 joints)."""
-    from gridkit.exchange.occ import _CurveData, _join_pieces
+def _nurbs_form_mapping(underlying: Any) -> Any:
+    """``uv (k, 2) -> (k, 2)``: a surface's own parameters to those of its NURBS form."""
 
-    degree = max(piece.Degree for piece in pieces)
-    data = []
-    for piece in pieces:
-        if piece.Degree < degree:
-            piece.IncreaseDegree(degree)
-        curve = _curve(_encoded_nurbs(piece))
-        weights = (np.ones(curve.count) if curve.weights is None
-                   else np.asarray(curve.weights, float))
-        data.append(_CurveData(degree, np.asarray(curve.knots, float),
-                               np.asarray(curve.control_points, float), weights))
-    return _nurbs_from(_join_pieces(data, gap_limit, what))
+    def mapping(uv: np.ndarray) -> np.ndarray:
+        out = np.empty_like(uv)
+        for k, (u, v) in enumerate(uv.tolist()):
+            ok, out[k, 0], out[k, 1] = underlying.GetNurbsFormParameterFromSurfaceParameter(u, v)
+            if not ok:
+                raise ExchangeError(f"rhino3dm cannot map the surface parameters ({u:.6g}, "
+                                    f"{v:.6g}) to its NURBS form")
+        return out
+
+    return mapping
 
 
-def _nurbs_from(data: Any) -> NurbsCurve:
-    from gridkit.nurbs import NurbsCurve
-
-    uniform = np.allclose(data.weights, data.weights[0], rtol=0, atol=1e-15)
-    return NurbsCurve(data.degree, data.knots, data.points, None if uniform else data.weights)
-
-
-def _pulled_back_loop(rhino3dm: Any, parts: on.BrepData, trims: Sequence[on.Trim],
-                      like: Mapping[str, Any], surface: NurbsSurface, scale: float,
-                      gap_limit: float, what: str) -> NurbsCurve:
-    """A loop from its trims' 3D edges pulled back onto ``surface`` (module notes)."""
-    from gridkit.exchange.occ import _CurveData, _join_pieces
-
+def _loop_pieces(rhino3dm: Any, parts: on.BrepData, trims: Sequence[on.Trim],
+                 like: Mapping[str, Any], surface: NurbsSurface, underlying: Any,
+                 exact: bool, scale: float, what: str) -> list[NurbsCurve | None]:
+    """The uv pieces of a loop, one per trim (module notes): the trim's 2D curve (``exact``:
+    the NURBS form has the surface's parameters), or mapped into the NURBS form's parameters;
+    where the 2D curve cannot be decoded, the trim's 3D edge pulled back; None for a trim with
+    neither (a singular trim, with no edge)."""
     tolerance = _tolerance(PULL_BACK_TOLERANCE, surface)
-    pieces: list[Any] = []
-    for trim in trims:
-        if trim.edge < 0:  # a singular trim: bridged by a straight uv segment below
+    mapping = None if exact else _nurbs_form_mapping(underlying)
+    pieces: list[NurbsCurve | None] = []
+    for number, trim in enumerate(trims):
+        try:
+            piece = _trim_curve(rhino3dm, parts, trim, like)
+        except ExchangeError:
+            piece = None
+        if piece is not None:
+            if mapping is not None:
+                piece, _ = _fit.mapped_curve(surface, piece, mapping, tolerance,
+                                             f"trim {number} of {what}")
+            pieces.append(piece)
+            continue
+        if trim.edge < 0:
             pieces.append(None)
             continue
         edge = _edge_curve(rhino3dm, parts, trim, like, scale)
-        t = np.linspace(*edge.domain, 65)
-        _, _, distance = surface.closest_points(edge.evaluate(t))
-        offset = float(distance.max())
-        if offset > EDGE_SURFACE_LIMIT:
-            raise ExchangeError(f"{what}: edge {trim.edge} lies up to {offset:.3g} m off the "
-                                f"face's surface (limit {EDGE_SURFACE_LIMIT:g} m)")
-        uv, _ = _fit.pull_back(surface, edge, tolerance, f"edge {trim.edge}")
-        pieces.append(uv)
+        _, _, distance = surface.closest_points(edge.evaluate(np.linspace(*edge.domain, 65)))
+        if float(distance.max()) > EDGE_SURFACE_LIMIT:
+            raise ExchangeError(f"{what}: edge {trim.edge} lies up to {float(distance.max()):.3g}"
+                                f" m off the face's surface (limit {EDGE_SURFACE_LIMIT:g} m)")
+        pieces.append(_fit.pull_back(surface, edge, tolerance, f"edge {trim.edge}")[0])
+    return pieces
+
+
+def _rhino_curve(rhino3dm: Any, curve: NurbsCurve, like: Mapping[str, Any]) -> Any:
+    """A gridkit curve as a rhino3dm NurbsCurve (through its OpenNURBS bytes)."""
+    return rhino3dm.CommonObject.Decode(on.nurbs_data(_nurbs_record(curve), like))
+
+
+def _joined(rhino3dm: Any, pieces: list[NurbsCurve | None], like: Mapping[str, Any],
+            gap_limit: float, what: str) -> NurbsCurve:
+    """uv pieces end to end -> one closed clamped curve: raised to the highest degree
+    (rhino3dm's exact degree elevation) and joined exactly (C0 joints,
+    :func:`gridkit.exchange.occ._join_pieces`); a missing piece (a singular trim) is the
+    straight segment between its neighbours' ends."""
+    from gridkit.exchange.occ import _CurveData, _join_pieces
+    from gridkit.nurbs import NurbsCurve
+
     known = [p for p in pieces if p is not None]
     if not known:
-        raise ExchangeError(f"{what} has no edges")
-    data = []
+        raise ExchangeError(f"{what} has no trims with a curve")
+    filled: list[NurbsCurve] = []
     for k, piece in enumerate(pieces):
-        if piece is None:  # a straight cubic from the previous end to the next start
-            before = next(p for p in (pieces[k - 1::-1] + pieces[:k - 1:-1]) if p is not None)
-            after = next(p for p in (pieces[k + 1:] + pieces[:k]) if p is not None)
+        if piece is None:
+            before = next(p for p in reversed(pieces[:k]) if p is not None) if any(
+                p is not None for p in pieces[:k]) else known[-1]
+            after = next((p for p in pieces[k + 1:] if p is not None), known[0])
             a = before.evaluate([before.domain[1]])[0]
             b = after.evaluate([after.domain[0]])[0]
-            points = a + np.linspace(0.0, 1.0, 4)[:, None] * (b - a)
-            data.append(_CurveData(3, np.array([0, 0, 0, 0, 1, 1, 1, 1.0]), points, np.ones(4)))
-            continue
-        data.append(_CurveData(piece.degree, np.asarray(piece.knots, float),
-                               np.asarray(piece.control_points, float), np.ones(piece.count)))
-    return _nurbs_from(_join_pieces(data, gap_limit, what))
+            piece = NurbsCurve(1, [0.0, 0.0, 1.0, 1.0], np.stack([a, b]))
+        filled.append(piece)
+    degree = max(p.degree for p in filled)
+    data = []
+    for piece in filled:
+        if piece.degree < degree:
+            raised = _rhino_curve(rhino3dm, piece, like)
+            if not raised.IncreaseDegree(degree):
+                raise ExchangeError(f"{what}: a trim's degree cannot be raised to {degree}")
+            piece = _curve(_encoded_nurbs(raised))
+        weights = (np.ones(piece.count) if piece.weights is None
+                   else np.asarray(piece.weights, float))
+        data.append(_CurveData(degree, np.asarray(piece.knots, float),
+                               np.asarray(piece.control_points, float), weights))
+    joined = _join_pieces(data, gap_limit, what)
+    uniform = np.allclose(joined.weights, joined.weights[0], rtol=0, atol=1e-15)
+    return NurbsCurve(joined.degree, joined.knots, joined.points,
+                      None if uniform else joined.weights)
 
 
 def _face_trimmed(rhino3dm: Any, candidate: _Candidate, scale: float) -> TrimmedSurface:
@@ -427,9 +460,11 @@ def _face_trimmed(rhino3dm: Any, candidate: _Candidate, scale: float) -> Trimmed
     brep_face = candidate.brep.Faces[candidate.face]
     underlying = brep_face.UnderlyingSurface()
     nurbs_form = underlying.ToNurbsSurface() if underlying is not None else None
-    if nurbs_form is None:
-        raise ExchangeError(f"its surface ({type(underlying).__name__}) has no NURBS form")
-    surface = _surface(_encoded_nurbs(nurbs_form), scale)
+    record = None if nurbs_form is None else _encoded_nurbs(nurbs_form)
+    if record is None or min(record.order) < 2 or record.cvs.size == 0:
+        raise ExchangeError(f"the face has no NURBS surface (its surface, a "
+                            f"{type(underlying).__name__}, gives no NURBS form)")
+    surface = _surface(record, scale)
     exact = _nurbs_form_keeps_parameters(underlying)
     like = candidate.brep.Encode()
     parts = on.read_brep(like)
@@ -442,14 +477,9 @@ def _face_trimmed(rhino3dm: Any, candidate: _Candidate, scale: float) -> Trimmed
         if loop.kind not in (on.LOOP_OUTER, on.LOOP_INNER):
             continue  # slits, curves and points on the surface bound nothing
         what = "its outer loop" if loop.kind == on.LOOP_OUTER else f"its inner loop {number}"
-        trims = [parts.trims[ti] for ti in loop.trims]
-        if exact:
-            curve = _joined([_trim_piece(rhino3dm, parts, t, like) for t in trims], gap_limit,
-                            what)
-        else:
-            curve = _pulled_back_loop(rhino3dm, parts, trims, like, surface, scale, gap_limit,
-                                      what)
-        curve = _snap_into_domain(curve, surface)
+        pieces = _loop_pieces(rhino3dm, parts, [parts.trims[ti] for ti in loop.trims], like,
+                              surface, underlying, exact, scale, what)
+        curve = _snap_into_domain(_joined(rhino3dm, pieces, like, gap_limit, what), surface)
         if loop.kind == on.LOOP_OUTER:
             outer = curve
         else:
