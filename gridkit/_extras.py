@@ -6,7 +6,8 @@ heavy parts come with extras (``pyproject.toml``):
 ========  ==========================================  =====================================
 extra     brings                                      for
 ========  ==========================================  =====================================
-cad       build123d (with OCP), ezdxf                 STEP / IGES / BREP in and out, DXF out
+cad       build123d (with OCP), rhino3dm,             STEP / IGES / BREP / .3dm in and out,
+          ifcopenshell, ezdxf                         IFC and DXF out
 viz       plotly, matplotlib                          :mod:`gridkit.viz`, ``grid.html``,
                                                       :mod:`gridkit.pictures`
 designer  ipywidgets, anywidget, plotly               :mod:`gridkit.widgets`
@@ -32,7 +33,7 @@ DISTRIBUTION = "gridkit-shells"
 
 #: extra -> the top-level modules it brings
 EXTRAS: dict[str, tuple[str, ...]] = {
-    "cad": ("OCP", "build123d", "ezdxf"),
+    "cad": ("OCP", "build123d", "rhino3dm", "ifcopenshell", "ezdxf"),
     "viz": ("plotly", "matplotlib"),
     "designer": ("ipywidgets", "anywidget", "plotly"),
     "app": ("voila", "ipywidgets", "anywidget", "plotly"),

@@ -775,3 +775,51 @@ def test_surface_file_that_is_a_directory(tmp_path):
     data["surface"] = {"file": str(tmp_path / "shape.step")}
     del data["boundary"]
     assert "surface.file: '" in _error(data) and "shape.step' is a directory" in _error(data)
+
+
+def test_surface_layer_and_name_choose_a_face_of_a_3dm_file_only(tmp_path):
+    pytest.importorskip("rhino3dm")
+    from gridkit import exchange
+    from gridkit.cases import builtin_surface
+    from gridkit.generation import generate
+
+    roof = builtin_surface("round_hole")
+    grid = generate(roof, [[[-40, -30], [40, 30]], [[-40, 30], [40, -30]]], 10.0)
+    exchange.write(grid, tmp_path / "roof.3dm", surface=roof)
+    exchange.write(grid, tmp_path / "roof.step", surface=roof)
+    data = {"name": "x", "surface": {"file": str(tmp_path / "roof.3dm"), "layer": "surface",
+                                     "name": "design surface"},
+            "guides": [{"polyline": [[-40, -30], [40, 30]]}], "grid": {"rod_length": 10.0}}
+    assert case_from_dict(data).trimmed.surface == roof.surface
+    data["surface"]["name"] = "roof"
+    assert ("surface.file: '" + str(tmp_path / "roof.3dm") + "' has no face with layer "
+            "'surface', name 'roof'") in _error(data)
+    data["surface"] = {"file": str(tmp_path / "roof.step"), "layer": "surface"}
+    assert ("surface.layer: chooses a face of Rhino .3dm files only; for STEP use "
+            "surface.face") in _error(data)
+    data["surface"] = {"builtin": "stadium", "name": "x"}
+    assert "surface.name: only valid together with surface.file" in _error(data)
+    data["surface"] = {"file": str(tmp_path / "roof.3dm"), "layer": 3}
+    assert "surface.layer: must be a string" in _error(data)
+
+
+def test_output_format_options_are_read_and_checked():
+    data = _data()
+    data["output"] = {"formats": ["json", "ifc"],
+                      "ifc": {"member_diameter": 0.2, "wall_thickness": 0.008}}
+    case = case_from_dict(data, "my.toml")
+    assert dict(case.output_options["ifc"]) == {"member_diameter": 0.2, "wall_thickness": 0.008}
+    assert dict(case_from_dict(_data()).output_options) == {}
+    data["output"]["ifc"] = {"diameter": 0.2}
+    assert ("output.ifc.diameter: unknown key; valid keys here: member_diameter, "
+            "wall_thickness") in _error(data)
+    data["output"]["ifc"] = {"member_diameter": -1}
+    assert "output.ifc.member_diameter: must be > 0, got -1" in _error(data)
+    data["output"]["ifc"] = {"member_diameter": 0.1, "wall_thickness": 0.06}
+    assert ("output.ifc: wall_thickness must be less than half the member_diameter (0.05 m), "
+            "got 0.06 m") in _error(data)
+    data["output"] = {"formats": ["json"], "ifc": {"member_diameter": 0.2}}
+    assert ("output.ifc: options of a format that is not written; add 'ifc' to "
+            "output.formats") in _error(data)
+    data["output"] = {"formats": ["json"], "stl": {"x": 1}}
+    assert "output.stl: unknown key; valid keys here: formats, ifc" in _error(data)

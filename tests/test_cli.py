@@ -368,3 +368,32 @@ def test_warnings_are_one_line_each(tmp_path, monkeypatch, capsys):
     assert err == ("gridkit: warning: relax: dt is not below the stability bound; expect "
                    "divergence (RuntimeWarning)\n")
     assert warnings.showwarning is not cli._show_warning  # restored after the command
+
+
+def test_formats_lists_what_is_read_and_written(capsys):
+    from gridkit.exchange import FORMATS
+
+    assert cli.main(["formats"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    rows = {line.split()[0]: line for line in lines[2:] if line.startswith("  ")}
+    assert list(rows) == [f.name for f in FORMATS]
+    assert rows["3dm"].split()[1:4] == [".3dm", "surface", "surface,"]
+    assert "surface, members, nodes" in rows["3dm"] and "cad extra (installed)" in rows["3dm"]
+    assert rows["ifc"].split()[1:3] == [".ifc", "-"] and "members, nodes" in rows["ifc"]
+    assert rows["stl"].split()[1:] == [".stl", "-", "faces", "core"]
+    assert lines[-1] == ("writer options ([output.<format>] of a case, keywords of write): "
+                         "ifc: member_diameter = 0.1143 m, wall_thickness = 0.0063 m")
+
+
+def test_run_and_exchange_write_one_csv_schema(tmp_path):
+    """nodes.csv and members.csv of `gridkit run` are exchange.write's tables of the grid."""
+    from gridkit import exchange
+    from gridkit.grid import Grid
+
+    path = tmp_path / "good.toml"
+    path.write_text(GOOD)
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    grid = Grid.from_json((tmp_path / "out" / "grid.json").read_text())
+    nodes, members = exchange.write(grid, tmp_path / "again.csv")
+    assert nodes.read_text() == (tmp_path / "out" / "nodes.csv").read_text()
+    assert members.read_text() == (tmp_path / "out" / "members.csv").read_text()

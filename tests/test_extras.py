@@ -16,8 +16,8 @@ from gridkit.exchange.formats import FORMATS, format_for
 from gridkit.generation import generate
 
 #: the top-level packages of the extras (pyproject.toml): blocked to stand for a core install
-EXTRA_PACKAGES = ("OCP", "build123d", "ezdxf", "plotly", "matplotlib", "ipywidgets", "anywidget",
-                  "voila")
+EXTRA_PACKAGES = ("OCP", "build123d", "rhino3dm", "ifcopenshell", "ezdxf", "plotly",
+                  "matplotlib", "ipywidgets", "anywidget", "voila")
 
 _BLOCKER = f"""
 import importlib.abc, sys
@@ -70,6 +70,13 @@ def test_the_core_runs_the_pipeline_and_the_case_runner_without_extras(tmp_path)
      "gridkit: STEP export needs the 'cad' extra: pip install \"gridkit-shells[cad]\""),
     ("from gridkit import exchange; exchange.write(grid, 'g.dxf')",
      "gridkit: DXF export needs the 'cad' extra: pip install \"gridkit-shells[cad]\""),
+    ("from gridkit import exchange; exchange.write(grid, 'g.3dm', surface=roof)",
+     "gridkit: Rhino .3dm export needs the 'cad' extra: pip install \"gridkit-shells[cad]\""),
+    ("from gridkit import exchange; exchange.write(grid, 'g.ifc')",
+     "gridkit: IFC export needs the 'cad' extra: pip install \"gridkit-shells[cad]\""),
+    ("from gridkit import exchange; open('s.3dm', 'w').write('3D Geometry File Format  x'); "
+     "exchange.read_surface('s.3dm')",
+     "gridkit: Rhino .3dm import needs the 'cad' extra: pip install \"gridkit-shells[cad]\""),
     ("from gridkit import exchange; "
      "open('s.step', 'w').write('ISO-10303-21;\\nEND-ISO-10303-21;'); "
      "exchange.read_surface('s.step')",

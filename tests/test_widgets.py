@@ -329,3 +329,24 @@ def test_flattening_method_of_a_case_is_the_designers_start():
     d = Designer(case)
     assert d.controls["flattening"].value == d.flattening.method == "lscm"
     assert d.error == ""
+
+
+def test_export_offers_every_format_and_writes_3dm_and_ifc(designer, tmp_path):
+    from gridkit.exchange import FORMATS
+
+    offered = [value for _, value in designer.export_format.options]
+    assert offered == [f.suffixes[0] for f in FORMATS if f.write is not None]
+    assert {".3dm", ".ifc", ".step", ".csv"} <= set(offered)
+    designer.export_path.value = str(tmp_path / "roof.json")
+    designer.export_format.value = ".3dm"
+    assert designer.export_path.value == str(tmp_path / "roof.3dm")
+    assert designer.export() == str(tmp_path / "roof.3dm"), designer.error
+    rhino3dm = pytest.importorskip("rhino3dm")
+    model = rhino3dm.File3dm.Read(str(tmp_path / "roof.3dm"))
+    kinds = [type(o.Geometry).__name__ for o in model.Objects]
+    assert kinds.count("LineCurve") == designer.grid.n_edges
+    assert kinds.count("Point") == designer.grid.n_nodes
+    assert kinds.count("Brep") == 1  # the design surface goes along
+    designer.export_format.value = ".ifc"
+    assert designer.export() == str(tmp_path / "roof.ifc"), designer.error
+    assert (tmp_path / "roof.ifc").read_text().startswith("ISO-10303-21;")

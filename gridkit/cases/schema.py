@@ -589,8 +589,13 @@ def _parse_output(ctx: _Ctx, value: Any) -> tuple[tuple[str, ...],
         key = f"output.{fmt.name}"
         given = _table(ctx, table[fmt.name], key)
         _check_keys(ctx, given, tuple(fmt.options), key)
-        options[fmt.name] = MappingProxyType(
-            {k: _number(ctx, v, f"{key}.{k}", positive=True) for k, v in given.items()})
+        values = {k: _number(ctx, v, f"{key}.{k}", positive=True) for k, v in given.items()}
+        if fmt.check_options is not None:
+            try:
+                fmt.check_options(**values)
+            except GridkitError as exc:
+                raise ctx.error(key, str(exc)) from None
+        options[fmt.name] = MappingProxyType(values)
     raw = table.get("formats", ["json", "csv", "html"])
     if not isinstance(raw, list) or any(not isinstance(f, str) for f in raw):
         raise ctx.error("output.formats", "must be an array of format names; valid: "

@@ -287,10 +287,10 @@ def clamp(degree: int, knots: np.ndarray, points: np.ndarray
     >>> knots, points = clamp(2, np.array([-2.0, -1.0, 0.0, 1.0, 2.0, 3.0]),
     ...                       np.array([[0.0, 1.0], [1.0, 1.0], [2.0, 1.0], [3.0, 1.0],
     ...                                 [4.0, 1.0]]))
-    >>> knots.tolist()
-    [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]
-    >>> points[:, 0].tolist()            # a uniform quadratic: the line x = t + 1.5 on [0, 1]
-    [1.5, 2.0, 2.5]
+    >>> knots.tolist()                   # the domain [-1, 2], clamped
+    [-1.0, -1.0, -1.0, 0.0, 1.0, 2.0, 2.0, 2.0]
+    >>> points[:, 0].tolist()            # a uniform quadratic: the line x = t + 1.5
+    [0.5, 1.0, 2.0, 3.0, 3.5]
     """
     p = degree
     knots = np.asarray(knots, float)

@@ -80,6 +80,10 @@ class Format:
         "name")`` for .3dm).
     options : mapping
         The writer's keyword options and their defaults.
+    check_options : callable or None
+        ``check_options(**options)`` raises an ExchangeError (one line, no file named) for
+        values the writer would refuse; a case file's ``[output.<name>]`` is checked with it
+        before any work.
     extra : str or None
         The optional extra whose package the format needs (``"cad"``), None for the core.
     module : str or None
@@ -96,6 +100,7 @@ class Format:
     read: Reader | None = None
     selects: tuple[str, ...] = ()
     options: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+    check_options: Callable[..., Any] | None = None
     extra: str | None = None
     module: str | None = None
 
@@ -134,6 +139,7 @@ FORMATS: tuple[Format, ...] = (
            write=ifc.ifc_jobs,
            options=MappingProxyType({"member_diameter": ifc.MEMBER_DIAMETER,
                                      "wall_thickness": ifc.WALL_THICKNESS}),
+           check_options=ifc.check_section,
            extra="cad", module="ifcopenshell"),
     Format("stl", (".stl",), "STL", frozenset({"faces"}),
            "binary STL of the triangulated faces (metres)", write=mesh.stl_jobs),

@@ -50,7 +50,7 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from gridkit.grid import Grid
     from gridkit.trim import TrimmedSurface
 
-__all__ = ["MEMBER_DIAMETER", "WALL_THICKNESS", "ifc_jobs"]
+__all__ = ["MEMBER_DIAMETER", "WALL_THICKNESS", "check_section", "ifc_jobs"]
 
 #: default outer diameter of the members' circular hollow section (m)
 MEMBER_DIAMETER = 0.1143
@@ -58,8 +58,24 @@ MEMBER_DIAMETER = 0.1143
 WALL_THICKNESS = 0.0063
 
 
-def _section(member_diameter: Any, wall_thickness: Any) -> tuple[float, float]:
-    """Validated (outer diameter, wall thickness) in metres."""
+def check_section(member_diameter: Any = MEMBER_DIAMETER,
+                  wall_thickness: Any = WALL_THICKNESS) -> tuple[float, float]:
+    """Validated (outer diameter, wall thickness) of the members' section, in metres.
+
+    Raises
+    ------
+    ExchangeError
+        A value that is not a positive length, or a wall of half the diameter or more.
+
+    Examples
+    --------
+    >>> check_section(0.2, 0.01)
+    (0.2, 0.01)
+    >>> check_section(0.1, 0.05)
+    Traceback (most recent call last):
+    ...
+    gridkit.errors.ExchangeError: wall_thickness must be less than half the member_diameter (0.05 m), got 0.05 m
+    """
     values = []
     for name, value in (("member_diameter", member_diameter),
                         ("wall_thickness", wall_thickness)):
@@ -233,7 +249,7 @@ def ifc_jobs(grid: Grid, path: Path, surface: TrimmedSurface | None, *,
     """The ``.ifc`` writer (module notes); ``member_diameter`` and ``wall_thickness`` (m) set
     the circular hollow section."""
     try:
-        diameter, thickness = _section(member_diameter, wall_thickness)
+        diameter, thickness = check_section(member_diameter, wall_thickness)
     except ExchangeError as err:
         raise ExchangeError(f"cannot write '{path}': {err}") from err
     return [(path, lambda temporary: _write_ifc(grid, temporary, diameter, thickness))]

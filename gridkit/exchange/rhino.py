@@ -243,8 +243,8 @@ def _check_file(path: Path) -> None:
 
 
 def _read_model(path: Path) -> Any:
-    rhino3dm = _rhino(".3dm import")
-    _check_file(path)
+    _check_file(path)  # first: a missing file is the same error with or without rhino3dm
+    rhino3dm = _rhino("Rhino .3dm import")
     model = rhino3dm.File3dm.Read(str(path))
     if model is None:
         raise ExchangeError(f"cannot read '{path}': rhino3dm could not read the .3dm file "
@@ -271,7 +271,7 @@ def _layer_paths(model: Any) -> list[str]:
 
 def _candidates(path: Path, model: Any) -> list[_Candidate]:
     """Every face of the file (module notes); no faces: an error saying what was found."""
-    rhino3dm = _rhino(".3dm import")
+    rhino3dm = _rhino("Rhino .3dm import")
     layers = _layer_paths(model)
     found: dict[str, int] = {}
     out: list[_Candidate] = []
@@ -492,7 +492,7 @@ def _face_trimmed(rhino3dm: Any, candidate: _Candidate, scale: float) -> Trimmed
 def _described(path: Path, model: Any, candidates: list[_Candidate], scale: float
                ) -> list[RhinoFace]:
     """The candidates with their areas (or why they cannot be read)."""
-    rhino3dm = _rhino(".3dm import")
+    rhino3dm = _rhino("Rhino .3dm import")
     out = []
     for c in candidates:
         try:
@@ -568,7 +568,6 @@ def read_surface(path: str | os.PathLike[str], face: int | None = None, *,
     >>> again.n_loops, again.surface == roof.surface    # the outline and the hole, exactly
     (2, True)
     """
-    rhino3dm = _rhino(".3dm import")
     path = as_path(path, "cannot read")
     if face is not None and (isinstance(face, bool) or not isinstance(face, (int, np.integer))):
         raise ExchangeError(f"cannot read '{path}': face must be an int index or None, got "
@@ -578,6 +577,7 @@ def read_surface(path: str | os.PathLike[str], face: int | None = None, *,
             raise ExchangeError(f"cannot read '{path}': {key} must be a string or None, got "
                                 f"{type(value).__name__}")
     model = _read_model(path)
+    rhino3dm = _rhino("Rhino .3dm import")
     scale = _unit_scale(path, model)
     candidates = _candidates(path, model)
     chosen = [c for c in candidates
@@ -633,7 +633,7 @@ def brep_of(trimmed: TrimmedSurface) -> Any:
         rhino3dm finds the Brep invalid (its log in the message), or a 3D edge cannot be
         fitted within :data:`EDGE_TOLERANCE`.
     """
-    rhino3dm = _rhino(".3dm export")
+    rhino3dm = _rhino("Rhino .3dm export")
     surface = trimmed.surface
     tolerance = _tolerance(EDGE_TOLERANCE, surface)
     curves_2d, curves_3d = [], []
@@ -673,7 +673,7 @@ def _attributes(rhino3dm: Any, layer: int, name: str, strings: Mapping[str, str]
 
 
 def _write_3dm(grid: Grid, brep: Any, target: str) -> None:
-    rhino3dm = _rhino(".3dm export")
+    rhino3dm = _rhino("Rhino .3dm export")
     model = rhino3dm.File3dm()
     model.Settings.ModelUnitSystem = rhino3dm.UnitSystem.Meters
     xyz = np.asarray(grid.xyz, float)
