@@ -169,3 +169,18 @@ def test_bad_ifc_options_are_one_line_and_write_nothing(grid, tmp_path, options,
     with pytest.raises(ExchangeError, match="STL has no option member_diameter; its options: "
                                             "none"):
         exchange.write(grid, tmp_path / "grid.stl", member_diameter=0.1)
+
+
+def test_ifc_is_valid_ifc4_with_its_express_rules(tmp_path):
+    """ifcopenshell's validator: every entity's attributes and the schema's WHERE rules."""
+    import ifcopenshell.validate
+
+    small = generate(builtin_surface("relaxation_example"),
+                     [[[-18, -13], [18, 13]], [[-18, 13], [18, -13]]], 6.0, pattern="triangle")
+    (path,) = exchange.write(small, tmp_path / "small.ifc", member_diameter=0.05,
+                             wall_thickness=0.004)
+    f = ifcopenshell.open(str(path))
+    logger = ifcopenshell.validate.json_logger()
+    ifcopenshell.validate.validate(f, logger, express_rules=True)
+    assert logger.statements == []
+    assert len(f.by_type("IfcMember")) == small.n_edges > 50

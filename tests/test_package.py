@@ -7,7 +7,8 @@ import sys
 
 import pytest
 
-HEAVY = ("OCP", "build123d", "plotly", "matplotlib", "ipywidgets", "ezdxf", "voila")
+HEAVY = ("OCP", "build123d", "plotly", "matplotlib", "ipywidgets", "ezdxf", "voila", "rhino3dm",
+         "ifcopenshell")
 
 
 def _loaded_after(statement: str) -> set[str]:

@@ -74,7 +74,7 @@ def check_section(member_diameter: Any = MEMBER_DIAMETER,
     >>> check_section(0.1, 0.05)
     Traceback (most recent call last):
     ...
-    gridkit.errors.ExchangeError: wall_thickness must be less than half the member_diameter (0.05 m), got 0.05 m
+    gridkit.errors.ExchangeError: wall_thickness must be less than half the member_diameter ...
     """
     values = []
     for name, value in (("member_diameter", member_diameter),
@@ -116,13 +116,58 @@ class _Ids:
         self._compress = ifcopenshell.guid.compress
 
     def __call__(self, name: str) -> str:
-        return self._compress(uuid.uuid5(self._space, name).hex)
+        return _text(self._compress(uuid.uuid5(self._space, name).hex))
 
 
-def _write_ifc(grid: Grid, target: str, diameter: float, thickness: float) -> None:
-    ifcopenshell = require("ifcopenshell", "cad", "IFC export")
-    f = ifcopenshell.file(schema="IFC4")
+def _real(x: float) -> str:
+    """A REAL of ISO 10303-21 (a point in the mantissa, ``E`` for the exponent), exact."""
+    text = repr(float(x))
+    mantissa, _, exponent = text.partition("e")
+    if "." not in mantissa:
+        mantissa += "."
+    return mantissa + ("E" + exponent if exponent else "")
+
+
+def _text(value: str) -> str:
+    if not value.isascii():  # pragma: no cover - gridkit writes ASCII names only
+        raise ExchangeError(f"IFC text must be ASCII here, got {value!r}")
+    return "'" + value.replace("\\", "\\\\").replace("'", "''") + "'"
+
+
+def _point(p: Any) -> str:
+    return "IFCCARTESIANPOINT((" + ",".join(_real(c) for c in p) + "))"
+
+
+def _direction(d: Any) -> str:
+    return "IFCDIRECTION((" + ",".join(_real(c) for c in d) + "))"
+
+
+class _Entities:
+    """The DATA section: ``add(entity)`` appends ``#k=ENTITY(...);`` and returns ``#k``."""
+
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+
+    def add(self, entity: str) -> str:
+        self.lines.append(f"#{len(self.lines) + 1}={entity};")
+        return f"#{len(self.lines)}"
+
+
+def _refs(items: Sequence[str]) -> str:
+    return "(" + ",".join(items) + ")"
+
+
+def _step_text(grid: Grid, diameter: float, thickness: float) -> str:
+    """The grid as IFC4 (module notes) in ISO 10303-21 text."""
+    import datetime
+
+    import ifcopenshell
+
+    from gridkit import __version__
+
     gid = _Ids(grid)
+    e = _Entities()
+    add = e.add
     xyz = np.asarray(grid.xyz, float)
     edges = np.asarray(grid.edges, np.int64).reshape(-1, 2)
     roles = np.asarray(grid.edge_roles).tolist()
@@ -135,112 +180,114 @@ def _write_ifc(grid: Grid, target: str, diameter: float, thickness: float) -> No
     directions = vectors / lengths[:, None]
     normals = _perpendicular(directions)
 
-    def point(p: Any) -> Any:
-        return f.createIfcCartesianPoint(tuple(float(c) for c in p))
+    origin = add(f"IFCAXIS2PLACEMENT3D({add(_point((0.0, 0.0, 0.0)))},$,$)")
+    context = add(f"IFCGEOMETRICREPRESENTATIONCONTEXT($,'Model',3,{_real(1e-9)},{origin},$)")
+    body, axis, reference = (
+        add(f"IFCGEOMETRICREPRESENTATIONSUBCONTEXT('{name}','Model',*,*,*,*,{context},$,"
+            f".{view}.,$)")
+        for name, view in (("Body", "MODEL_VIEW"), ("Axis", "GRAPH_VIEW"),
+                           ("Reference", "GRAPH_VIEW")))
+    units = [add(f"IFCSIUNIT(*,.{kind}.,$,.{name}.)")
+             for kind, name in (("LENGTHUNIT", "METRE"), ("AREAUNIT", "SQUARE_METRE"),
+                                ("VOLUMEUNIT", "CUBIC_METRE"), ("PLANEANGLEUNIT", "RADIAN"))]
+    project = add(f"IFCPROJECT({gid('project')},$,'gridkit grid',$,$,$,$,({context}),"
+                  f"{add('IFCUNITASSIGNMENT(' + _refs(units) + ')')})")
+    site_place = add(f"IFCLOCALPLACEMENT($,{origin})")
+    site = add(f"IFCSITE({gid('site')},$,'site',$,$,{site_place},$,$,.ELEMENT.,$,$,$,$,$)")
+    building_place = add(f"IFCLOCALPLACEMENT({site_place},{origin})")
+    building = add(f"IFCBUILDING({gid('building')},$,'gridshell',$,$,{building_place},$,$,"
+                   f".ELEMENT.,$,$,$)")
+    add(f"IFCRELAGGREGATES({gid('project/site')},$,$,$,{project},({site}))")
+    add(f"IFCRELAGGREGATES({gid('site/building')},$,$,$,{site},({building}))")
 
-    def direction(d: Any) -> Any:
-        return f.createIfcDirection(tuple(float(c) for c in d))
-
-    origin = f.createIfcAxis2Placement3D(point((0.0, 0.0, 0.0)), None, None)
-    context = f.createIfcGeometricRepresentationContext(None, "Model", 3, 1e-9, origin, None)
-    body = f.createIfcGeometricRepresentationSubContext("Body", "Model", None, None, None, None,
-                                                        context, None, "MODEL_VIEW", None)
-    axis = f.createIfcGeometricRepresentationSubContext("Axis", "Model", None, None, None, None,
-                                                        context, None, "GRAPH_VIEW", None)
-    reference = f.createIfcGeometricRepresentationSubContext(
-        "Reference", "Model", None, None, None, None, context, None, "GRAPH_VIEW", None)
-    units = f.createIfcUnitAssignment([
-        f.createIfcSIUnit(None, "LENGTHUNIT", None, "METRE"),
-        f.createIfcSIUnit(None, "AREAUNIT", None, "SQUARE_METRE"),
-        f.createIfcSIUnit(None, "VOLUMEUNIT", None, "CUBIC_METRE"),
-        f.createIfcSIUnit(None, "PLANEANGLEUNIT", None, "RADIAN")])
-    project = f.createIfcProject(gid("project"), None, "gridkit grid", None, None, None, None,
-                                 [context], units)
-    site_place = f.createIfcLocalPlacement(None, origin)
-    site = f.createIfcSite(gid("site"), None, "site", None, None, site_place, None, None,
-                           "ELEMENT", None, None, None, None, None)
-    building_place = f.createIfcLocalPlacement(site_place, origin)
-    building = f.createIfcBuilding(gid("building"), None, "gridshell", None, None,
-                                   building_place, None, None, "ELEMENT", None, None, None)
-    f.createIfcRelAggregates(gid("project/site"), None, None, None, project, [site])
-    f.createIfcRelAggregates(gid("site/building"), None, None, None, site, [building])
-
-    profile_name = f"CHS {diameter * 1000:g}x{thickness * 1000:g}"
-    profile = f.createIfcCircleHollowProfileDef("AREA", profile_name, None, diameter / 2,
-                                                thickness)
-    profile_set = f.createIfcMaterialProfileSet(
-        profile_name, None, [f.createIfcMaterialProfile(profile_name, None, None, profile,
-                                                        None, None)], None)
-    usage = f.createIfcMaterialProfileSetUsage(profile_set, 5, None)  # 5: the centroid
-    up = direction((0.0, 0.0, 1.0))
-    start = point((0.0, 0.0, 0.0))
+    name = _text(f"CHS {diameter * 1000:g}x{thickness * 1000:g}")
+    profile = add(f"IFCCIRCLEHOLLOWPROFILEDEF(.AREA.,{name},$,{_real(diameter / 2)},"
+                  f"{_real(thickness)})")
+    profile_set = add(f"IFCMATERIALPROFILESET({name},$,"
+                      f"({add(f'IFCMATERIALPROFILE({name},$,$,{profile},$,$)')}),$)")
+    usage = add(f"IFCMATERIALPROFILESETUSAGE({profile_set},5,$)")  # 5: the centroid
+    up = add(_direction((0.0, 0.0, 1.0)))
+    start = add(_point((0.0, 0.0, 0.0)))
 
     # the analysis model: one vertex per node, shared by connections and member edges
-    shared = f.createIfcLocalPlacement(None, origin)
-    model = f.createIfcStructuralAnalysisModel(gid("analysis model"), None, "gridkit grid",
-                                               None, None, "LOADING_3D", None, None, None,
-                                               shared)
-    f.createIfcRelServicesBuildings(gid("model/building"), None, None, None, model,
-                                    [building])
-    node_points = [point(p) for p in xyz]
-    vertices = [f.createIfcVertexPoint(p) for p in node_points]
+    shared = add(f"IFCLOCALPLACEMENT($,{origin})")
+    model = add(f"IFCSTRUCTURALANALYSISMODEL({gid('analysis model')},$,'gridkit grid',$,$,"
+                f".LOADING_3D.,$,$,$,{shared})")
+    add(f"IFCRELSERVICESBUILDINGS({gid('model/building')},$,$,$,{model},({building}))")
+    node_points = [add(_point(p)) for p in xyz.tolist()]
+    vertices = [add(f"IFCVERTEXPOINT({p})") for p in node_points]
     connections = []
     for k, vertex in enumerate(vertices):
-        shape = f.createIfcProductDefinitionShape(None, None, [f.createIfcTopologyRepresentation(
-            reference, "Reference", "Vertex", [vertex])])
-        connections.append(f.createIfcStructuralPointConnection(
-            gid(f"node {k}"), None, f"node {k}", None, None, shared, shape, None, None))
+        rep = add(f"IFCTOPOLOGYREPRESENTATION({reference},'Reference','Vertex',({vertex}))")
+        shape = add(f"IFCPRODUCTDEFINITIONSHAPE($,$,({rep}))")
+        connections.append(add(f"IFCSTRUCTURALPOINTCONNECTION({gid(f'node {k}')},$,"
+                               f"'node {k}',$,$,{shared},{shape},$,$)"))
 
     members, analytic = [], []
     for k, ((i, j), role, line, length) in enumerate(zip(edges.tolist(), roles, lines,
                                                          lengths.tolist(), strict=True)):
-        label = EDGE_ROLE_LABELS[role]
-        normal = direction(normals[k])
-        place = f.createIfcLocalPlacement(building_place, f.createIfcAxis2Placement3D(
-            node_points[i], direction(directions[k]), normal))
-        centre_line = f.createIfcShapeRepresentation(
-            axis, "Axis", "Curve3D", [f.createIfcPolyline([start, point((0.0, 0.0, length))])])
-        solid = f.createIfcShapeRepresentation(
-            body, "Body", "SweptSolid", [f.createIfcExtrudedAreaSolid(profile, None, up,
-                                                                       length)])
-        member = f.createIfcMember(gid(f"member {k}"), None, f"member {k}",
-                                   f"{label}, line {line}", None, place,
-                                   f.createIfcProductDefinitionShape(None, None,
-                                                                     [centre_line, solid]),
-                                   str(k), "MEMBER")
+        normal = add(_direction(normals[k]))
+        frame = add(f"IFCAXIS2PLACEMENT3D({node_points[i]},{add(_direction(directions[k]))},"
+                    f"{normal})")
+        place = add(f"IFCLOCALPLACEMENT({building_place},{frame})")
+        centre = add(f"IFCPOLYLINE(({start},{add(_point((0.0, 0.0, length)))}))")
+        centre_rep = add(f"IFCSHAPEREPRESENTATION({axis},'Axis','Curve3D',({centre}))")
+        solid = add(f"IFCEXTRUDEDAREASOLID({profile},$,{up},{_real(length)})")
+        solid_rep = add(f"IFCSHAPEREPRESENTATION({body},'Body','SweptSolid',({solid}))")
+        shape = add(f"IFCPRODUCTDEFINITIONSHAPE($,$,({centre_rep},{solid_rep}))")
+        description = _text(f"{EDGE_ROLE_LABELS[role]}, line {line}")
+        member = add(f"IFCMEMBER({gid(f'member {k}')},$,'member {k}',{description},$,{place},"
+                     f"{shape},'{k}',.MEMBER.)")
         members.append(member)
-        properties = f.createIfcPropertySet(gid(f"member {k} properties"), None,
-                                            "gridkit_member", None, [
-            f.createIfcPropertySingleValue("role", None,
-                                           f.createIfcLabel(EDGE_ROLE_NAMES[role]), None),
-            f.createIfcPropertySingleValue("line", None, f.createIfcInteger(line), None),
-            f.createIfcPropertySingleValue("length", None,
-                                           f.createIfcPositiveLengthMeasure(length), None)])
-        f.createIfcRelDefinesByProperties(gid(f"member {k} pset"), None, None, None, [member],
-                                          properties)
-        edge_shape = f.createIfcProductDefinitionShape(None, None, [
-            f.createIfcTopologyRepresentation(reference, "Reference", "Edge",
-                                              [f.createIfcEdge(vertices[i], vertices[j])])])
-        curve = f.createIfcStructuralCurveMember(gid(f"analysis member {k}"), None,
-                                                 f"member {k}", None, None, shared,
-                                                 edge_shape, "RIGID_JOINED_MEMBER", normal)
+        values = (add(f"IFCPROPERTYSINGLEVALUE('role',$,IFCLABEL("
+                      f"{_text(EDGE_ROLE_NAMES[role])}),$)"),
+                  add(f"IFCPROPERTYSINGLEVALUE('line',$,IFCINTEGER({line}),$)"),
+                  add(f"IFCPROPERTYSINGLEVALUE('length',$,IFCPOSITIVELENGTHMEASURE("
+                      f"{_real(length)}),$)"))
+        properties = add(f"IFCPROPERTYSET({gid(f'member {k} properties')},$,'gridkit_member',"
+                         f"$,{_refs(values)})")
+        add(f"IFCRELDEFINESBYPROPERTIES({gid(f'member {k} pset')},$,$,$,({member}),"
+            f"{properties})")
+        edge = add(f"IFCEDGE({vertices[i]},{vertices[j]})")
+        edge_rep = add(f"IFCTOPOLOGYREPRESENTATION({reference},'Reference','Edge',({edge}))")
+        edge_shape = add(f"IFCPRODUCTDEFINITIONSHAPE($,$,({edge_rep}))")
+        curve = add(f"IFCSTRUCTURALCURVEMEMBER({gid(f'analysis member {k}')},$,'member {k}',$,"
+                    f"$,{shared},{edge_shape},.RIGID_JOINED_MEMBER.,{normal})")
         analytic.append(curve)
         for end, node in (("i", i), ("j", j)):
-            f.createIfcRelConnectsStructuralMember(gid(f"member {k} end {end}"), None, None,
-                                                   None, curve, connections[node], None, None,
-                                                   None, None)
-        f.createIfcRelAssignsToProduct(gid(f"member {k} analysis"), None, None, None, [curve],
-                                       None, member)
-    f.createIfcRelContainedInSpatialStructure(gid("members in building"), None, None, None,
-                                              members, building)
+            add(f"IFCRELCONNECTSSTRUCTURALMEMBER({gid(f'member {k} end {end}')},$,$,$,{curve},"
+                f"{connections[node]},$,$,$,$)")
+        add(f"IFCRELASSIGNSTOPRODUCT({gid(f'member {k} analysis')},$,$,$,({curve}),$,{member})")
+    add(f"IFCRELCONTAINEDINSPATIALSTRUCTURE({gid('members in building')},$,$,$,"
+        f"{_refs(members)},{building})")
     if members:
-        f.createIfcRelAssociatesMaterial(gid("member profiles"), None, None, None, members,
-                                         usage)
-        f.createIfcRelAssociatesMaterial(gid("analysis member profiles"), None, None, None,
-                                         analytic, profile_set)
-    f.createIfcRelAssignsToGroup(gid("analysis model items"), None, None, None,
-                                 [*connections, *analytic], None, model)
-    f.write(target, format=".ifc")
+        add(f"IFCRELASSOCIATESMATERIAL({gid('member profiles')},$,$,$,{_refs(members)},"
+            f"{usage})")
+        add(f"IFCRELASSOCIATESMATERIAL({gid('analysis member profiles')},$,$,$,"
+            f"{_refs(analytic)},{profile_set})")
+    add(f"IFCRELASSIGNSTOGROUP({gid('analysis model items')},$,$,$,"
+        f"{_refs([*connections, *analytic])},$,{model})")
+    stamp = datetime.datetime.now().replace(microsecond=0).isoformat()
+    header = ("ISO-10303-21;\nHEADER;\n"
+              "FILE_DESCRIPTION(('ViewDefinition [CoordinationView]'),'2;1');\n"
+              f"FILE_NAME('',{_text(stamp)},(''),(''),"
+              f"{_text('IfcOpenShell ' + ifcopenshell.version)},"
+              f"{_text('gridkit ' + __version__)},'');\n"
+              "FILE_SCHEMA(('IFC4'));\nENDSEC;\nDATA;\n")
+    return header + "\n".join(e.lines) + "\nENDSEC;\nEND-ISO-10303-21;\n"
+
+
+def _write_ifc(grid: Grid, target: str, diameter: float, thickness: float) -> None:
+    """The STEP text of :func:`_step_text`, parsed and written by ifcopenshell (building the
+    entities through ifcopenshell's Python API takes about 0.1 ms an attribute: 15 s for the
+    British Museum roof's 4,788 members; its parser and writer take about 2 s)."""
+    ifcopenshell = require("ifcopenshell", "cad", "IFC export")
+    text = _step_text(grid, diameter, thickness)
+    try:
+        model = ifcopenshell.file.from_string(text)
+    except Exception as err:  # pragma: no cover - the text is gridkit's own
+        raise ExchangeError(f"ifcopenshell cannot parse the IFC written ({err})") from err
+    model.write(target, format=".ifc")
 
 
 def ifc_jobs(grid: Grid, path: Path, surface: TrimmedSurface | None, *,

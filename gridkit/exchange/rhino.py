@@ -275,8 +275,7 @@ def _candidates(path: Path, model: Any) -> list[_Candidate]:
     layers = _layer_paths(model)
     found: dict[str, int] = {}
     out: list[_Candidate] = []
-    for number in range(len(model.Objects)):
-        obj = model.Objects[number]
+    for number, obj in enumerate(model.Objects):  # iterated: indexing walks the table each time
         geometry, attributes = obj.Geometry, obj.Attributes
         layer = layers[attributes.LayerIndex] if 0 <= attributes.LayerIndex < len(layers) else ""
         kind = type(geometry).__name__
