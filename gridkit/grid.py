@@ -61,11 +61,12 @@ EDGE_B = 1
 EDGE_BOUNDARY = 2
 EDGE_DIAGONAL = 3
 
-#: role code -> name used in JSON (and in the CSV files of ``gridkit run``)
+#: role code -> name used in JSON, the CSV tables (``gridkit.nodes/1``, ``gridkit.members/1``),
+#: the ``role`` user string of .3dm members and property of IFC members
 NODE_ROLE_NAMES: tuple[str, ...] = ("interior", "boundary", "corner")
 EDGE_ROLE_NAMES: tuple[str, ...] = ("a", "b", "boundary", "diagonal")
 #: edge role code -> name in CAD and exchange files (STEP/IGES item names, BREP compounds, DXF
-#: layers in upper case, the ``.csv`` export's ``role`` column)
+#: layers in upper case, .3dm layers, IFC member descriptions)
 EDGE_ROLE_LABELS: tuple[str, ...] = ("family_a", "family_b", "boundary", "diagonal")
 
 #: format tag of the JSON layout written by :meth:`Grid.to_json`
