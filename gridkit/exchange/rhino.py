@@ -451,8 +451,11 @@ def _joined(rhino3dm: Any, pieces: list[NurbsCurve | None], like: Mapping[str, A
                       None if uniform else joined.weights)
 
 
-def _face_trimmed(rhino3dm: Any, candidate: _Candidate, scale: float) -> TrimmedSurface:
-    """The candidate face as a TrimmedSurface (module notes). GridkitErrors name no file."""
+def _face_trimmed(rhino3dm: Any, candidate: _Candidate, scale: float,
+                  cache: dict[int, tuple[Mapping[str, Any], on.BrepData]] | None = None
+                  ) -> TrimmedSurface:
+    """The candidate face as a TrimmedSurface (module notes). GridkitErrors name no file.
+    ``cache`` keeps each Brep's bytes and parts for its other faces."""
     from gridkit.exchange.occ import LOOP_GAP_TOLERANCE, _snap_into_domain
     from gridkit.trim import TrimmedSurface
 
@@ -465,8 +468,11 @@ def _face_trimmed(rhino3dm: Any, candidate: _Candidate, scale: float) -> Trimmed
                             f"{type(underlying).__name__}, gives no NURBS form)")
     surface = _surface(record, scale)
     exact = _nurbs_form_keeps_parameters(underlying)
-    like = candidate.brep.Encode()
-    parts = on.read_brep(like)
+    cache = {} if cache is None else cache
+    if id(candidate.brep) not in cache:
+        like = candidate.brep.Encode()
+        cache[id(candidate.brep)] = (like, on.read_brep(like))
+    like, parts = cache[id(candidate.brep)]
     face = parts.faces[candidate.face]
     (u0, u1), (v0, v1) = surface.domain
     gap_limit = LOOP_GAP_TOLERANCE * float(np.hypot(u1 - u0, v1 - v0))
@@ -493,9 +499,10 @@ def _described(path: Path, model: Any, candidates: list[_Candidate], scale: floa
     """The candidates with their areas (or why they cannot be read)."""
     rhino3dm = _rhino("Rhino .3dm import")
     out = []
+    cache: dict[int, tuple[Mapping[str, Any], on.BrepData]] = {}
     for c in candidates:
         try:
-            area, problem = _face_trimmed(rhino3dm, c, scale).area(), ""
+            area, problem = _face_trimmed(rhino3dm, c, scale, cache).area(), ""
         except GridkitError as err:
             area, problem = None, str(err)
         out.append(RhinoFace(c.info.index, c.info.object_index, c.info.object_name,
