@@ -184,3 +184,18 @@ def test_ifc_is_valid_ifc4_with_its_express_rules(tmp_path):
     ifcopenshell.validate.validate(f, logger, express_rules=True)
     assert logger.statements == []
     assert len(f.by_type("IfcMember")) == small.n_edges > 50
+
+
+def test_global_ids_are_buildingsmarts_compression_of_the_hashes():
+    """Against ifcopenshell.guid.compress of the same 128-bit hashes, and its expand."""
+    import hashlib
+
+    import ifcopenshell.guid
+
+    names = [f"member {k}" for k in range(300)] + ["project", "site"]
+    ids = ifc.global_ids(b"seed", names)
+    for name in names:
+        digest = hashlib.blake2b(name.encode(), digest_size=16, key=b"seed").hexdigest()
+        assert ids[name] == ifcopenshell.guid.compress(digest)
+        assert ifcopenshell.guid.expand(ids[name]) == digest
+    assert len(set(ids.values())) == len(names)

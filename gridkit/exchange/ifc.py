@@ -26,15 +26,17 @@ missing ``cad`` extra is one line naming it.
   connections by ``IfcRelConnectsStructuralMember`` and assigned to its ``IfcMember`` by
   ``IfcRelAssignsToProduct``.
 
-GlobalIds are derived from the grid's coordinates and topology (name-based UUIDs), so writing
-the same grid twice gives the same ids; the file's header has the time of writing.
-Coordinates are written at full double precision.
+GlobalIds are derived from the grid's coordinates and topology (keyed hashes of each entity's
+name, :func:`global_ids`), so writing the same grid twice gives the same ids; the file's
+header has the time of writing. The file is ISO 10303-21 text written here, checked by parsing
+it with ifcopenshell (``ifcopenshell.file.from_string``) before it is written; the tests read
+it back and run ifcopenshell's validator (attributes and the schema's WHERE rules) on it.
+Coordinates are written at full double precision (``repr``).
 """
 
 from __future__ import annotations
 
 import hashlib
-import uuid
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -50,7 +52,7 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from gridkit.grid import Grid
     from gridkit.trim import TrimmedSurface
 
-__all__ = ["MEMBER_DIAMETER", "WALL_THICKNESS", "check_section", "ifc_jobs"]
+__all__ = ["MEMBER_DIAMETER", "WALL_THICKNESS", "check_section", "global_ids", "ifc_jobs"]
 
 #: default outer diameter of the members' circular hollow section (m)
 MEMBER_DIAMETER = 0.1143
@@ -103,20 +105,46 @@ def _perpendicular(direction: np.ndarray) -> np.ndarray:
     return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
-class _Ids:
-    """Name-based GlobalIds from the grid's content (the same grid gives the same ids)."""
+#: the standard base-64 alphabet -> the IFC GlobalId alphabet ("0-9A-Za-z_$")
+_IFC_BASE64 = str.maketrans(
+    "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/",
+    "0123456789ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz_$")
 
-    def __init__(self, grid: Grid) -> None:
-        import ifcopenshell.guid
 
-        digest = hashlib.sha256()
-        for arr in (grid.xyz, grid.edges, grid.edge_roles):
-            digest.update(np.ascontiguousarray(arr).tobytes())
-        self._space = uuid.UUID(bytes=digest.digest()[:16])
-        self._compress = ifcopenshell.guid.compress
+def global_ids(seed: bytes, names: Sequence[str]) -> dict[str, str]:
+    """Name -> IFC GlobalId (22 characters): the 128-bit keyed BLAKE2b hash of the name,
+    in the IFC's base-64 (buildingSMART's GUID compression, as ``ifcopenshell.guid.compress``,
+    for all names at once: two zero bytes before each hash make 24 base-64 characters of which
+    the last 22 are the id).
 
-    def __call__(self, name: str) -> str:
-        return _text(self._compress(uuid.uuid5(self._space, name).hex))
+    Examples
+    --------
+    >>> ids = global_ids(b"grid", ["member 0", "member 1"])
+    >>> [len(v) for v in ids.values()], ids["member 0"] != ids["member 1"]
+    ([22, 22], True)
+    """
+    import base64
+
+    raw = b"".join(b"\0\0" + hashlib.blake2b(name.encode(), digest_size=16, key=seed).digest()
+                   for name in names)
+    text = base64.b64encode(raw).decode("ascii").translate(_IFC_BASE64)
+    return {name: text[24 * k + 2:24 * k + 24] for k, name in enumerate(names)}
+
+
+def _grid_seed(grid: Grid) -> bytes:
+    """A key from the grid's coordinates and topology (the same grid gives the same ids)."""
+    digest = hashlib.sha256()
+    for arr in (grid.xyz, grid.edges, grid.edge_roles):
+        digest.update(np.ascontiguousarray(arr).tobytes())
+    return digest.digest()[:32]
+
+
+_FIXED_NAMES = ("project", "site", "building", "project/site", "site/building",
+                "analysis model", "model/building", "members in building", "member profiles",
+                "analysis member profiles", "analysis model items")
+_MEMBER_NAMES = ("member {k}", "member {k} properties", "member {k} pset",
+                 "analysis member {k}", "member {k} end i", "member {k} end j",
+                 "member {k} analysis")
 
 
 def _real(x: float) -> str:
@@ -165,7 +193,13 @@ def _step_text(grid: Grid, diameter: float, thickness: float) -> str:
 
     from gridkit import __version__
 
-    gid = _Ids(grid)
+    names = [*_FIXED_NAMES, *(f"node {k}" for k in range(grid.n_nodes)),
+             *(form.format(k=k) for k in range(grid.n_edges) for form in _MEMBER_NAMES)]
+    ids = global_ids(_grid_seed(grid), names)
+
+    def gid(name: str) -> str:
+        return "'" + ids[name] + "'"
+
     e = _Entities()
     add = e.add
     xyz = np.asarray(grid.xyz, float)
@@ -278,16 +312,18 @@ def _step_text(grid: Grid, diameter: float, thickness: float) -> str:
 
 
 def _write_ifc(grid: Grid, target: str, diameter: float, thickness: float) -> None:
-    """The STEP text of :func:`_step_text`, parsed and written by ifcopenshell (building the
-    entities through ifcopenshell's Python API takes about 0.1 ms an attribute: 15 s for the
-    British Museum roof's 4,788 members; its parser and writer take about 2 s)."""
+    """The ISO 10303-21 text of :func:`_step_text`, checked by parsing it with ifcopenshell,
+    then written (building the entities through ifcopenshell's Python API took about 0.1 ms an
+    attribute, 15 s for British Museum case 1's 4,788 members; parsing the text takes about a
+    tenth of that, and ifcopenshell's own writer would add three times as much again)."""
     ifcopenshell = require("ifcopenshell", "cad", "IFC export")
     text = _step_text(grid, diameter, thickness)
     try:
-        model = ifcopenshell.file.from_string(text)
+        ifcopenshell.file.from_string(text)
     except Exception as err:  # pragma: no cover - the text is gridkit's own
         raise ExchangeError(f"ifcopenshell cannot parse the IFC written ({err})") from err
-    model.write(target, format=".ifc")
+    with open(target, "w", encoding="ascii", newline="\n") as handle:
+        handle.write(text)
 
 
 def ifc_jobs(grid: Grid, path: Path, surface: TrimmedSurface | None, *,
