@@ -358,7 +358,11 @@ def test_faces_are_chosen_by_index_layer_and_name_the_largest_by_default(tmp_pat
         (rhino.brep_of(big), "roof::big", "shell"),
         (plain, "plain", "patch"),
     ])
-    faces = rhino.list_faces(path)
+    faces = exchange.list_faces(path)  # the registry's lister of .3dm faces
+    assert faces == rhino.list_faces(path)
+    with pytest.raises(ExchangeError, match="Open CASCADE reads STEP, IGES and BREP here; a "
+                                            "Rhino .3dm file is read by gridkit.exchange"):
+        exchange.read_shape(path)
     assert [(f.index, f.object_index, f.object_name, f.layer, f.kind) for f in faces] == [
         (0, 1, "shell", "roof::small", "Brep face 0"), (1, 2, "disc", "other", "Brep face 0"),
         (2, 3, "shell", "roof::big", "Brep face 0"), (3, 4, "patch", "plain", "surface")]

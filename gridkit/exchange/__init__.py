@@ -79,7 +79,6 @@ from gridkit.exchange.occ import (
     FaceInfo,
     geom2d_curve,
     geom_surface,
-    list_faces,
     read_shape,
     trimmed_face,
     wireframe_shapes,
@@ -129,7 +128,7 @@ def read_surface(path: str | os.PathLike[str], face: int | None = None,
 
     STEP, IGES and BREP are read by :func:`gridkit.exchange.occ.read_surface`, .3dm by
     :func:`gridkit.exchange.rhino.read_surface` (``cad`` extra): ``face`` is the 0-based face
-    index (``list_faces`` of either module), by default the largest face; a .3dm file also
+    index (:func:`list_faces`), by default the largest face; a .3dm file also
     takes ``layer=`` and ``name=`` (the object's layer and name, :attr:`Format.selects`).
     Every error is an :class:`ExchangeError` naming the file, or a :class:`MissingExtraError`.
 
@@ -155,6 +154,49 @@ def read_surface(path: str | os.PathLike[str], face: int | None = None,
                             f"{valid} only, not by {', '.join(unknown)}")
     assert fmt.read is not None
     return fmt.read(path, face, **chosen)
+
+
+def list_faces(path: str | os.PathLike[str]) -> list[Any]:
+    """The faces of a surface file that ``face=`` of :func:`read_surface` chooses from.
+
+    Dispatched by the suffix to the lister of the file's format (:attr:`Format.faces`).
+
+    Parameters
+    ----------
+    path : str or path-like
+        A STEP, IGES, BREP or .3dm file.
+
+    Returns
+    -------
+    list of FaceInfo or list of RhinoFace
+        For STEP, IGES and BREP :class:`gridkit.exchange.occ.FaceInfo` (index, surface kind,
+        area in m^2), for .3dm :class:`gridkit.exchange.rhino.RhinoFace` (index, object index,
+        object name, layer, kind, area in m^2, the problem of a face that cannot be read);
+        ``index`` is ``face`` of :func:`read_surface`.
+
+    Raises
+    ------
+    ExchangeError
+        A missing, empty or corrupt file, or a suffix that is not read (listing those that are).
+    MissingExtraError
+        Without the ``cad`` extra.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> from gridkit.cases import builtin_surface
+    >>> from gridkit.generation import generate
+    >>> roof = builtin_surface("round_hole")
+    >>> model = pathlib.Path(tempfile.mkdtemp()) / "roof.3dm"
+    >>> _ = write(generate(roof, [[[-40, -30], [40, 30]], [[-40, 30], [40, -30]]], 8.0), model,
+    ...           surface=roof)
+    >>> [(f.index, f.layer, f.kind) for f in list_faces(model)]
+    [(0, 'surface', 'Brep face 0')]
+    """
+    path = as_path(path, "cannot read")
+    fmt = format_for(path, "read")
+    assert fmt.faces is not None
+    return fmt.faces(path)
 
 
 def write(grid: Grid, path: str | os.PathLike[str], *,

@@ -78,6 +78,9 @@ class Format:
     selects : tuple of str
         The keyword choices of a face the reader takes besides ``face`` (``("layer",
         "name")`` for .3dm).
+    faces : callable or None
+        ``faces(path) -> list`` of the file's faces (index, kind, area, ...), for readable
+        formats: what ``face=`` chooses from.
     options : mapping
         The writer's keyword options and their defaults.
     check_options : callable or None
@@ -99,6 +102,7 @@ class Format:
     write: Writer | None = None
     read: Reader | None = None
     selects: tuple[str, ...] = ()
+    faces: Callable[..., Any] | None = None
     options: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
     check_options: Callable[..., Any] | None = None
     extra: str | None = None
@@ -117,21 +121,24 @@ FORMATS: tuple[Format, ...] = (
     Format("step", (".step", ".stp"), "STEP", _WIREFRAME,
            "AP214: the members as one wireframe of edges on shared vertices (named by role), "
            "the nodes, the design surface as a trimmed B-spline face",
-           write=occ.step_jobs, read=occ.read_trimmed, extra="cad", module="OCP"),
+           write=occ.step_jobs, read=occ.read_trimmed, faces=occ.list_faces, extra="cad",
+           module="OCP"),
     Format("iges", (".iges", ".igs"), "IGES", _WIREFRAME,
            "the members as lines grouped by role (no shared vertices), the nodes, the design "
            "surface as a trimmed B-spline face",
-           write=occ.iges_jobs, read=occ.read_trimmed, extra="cad", module="OCP"),
+           write=occ.iges_jobs, read=occ.read_trimmed, faces=occ.list_faces, extra="cad",
+           module="OCP"),
     Format("brep", (".brep",), "BREP", _WIREFRAME,
            "one Open CASCADE compound: the members by role with shared vertices, the nodes, "
            "the design surface as a trimmed B-spline face",
-           write=occ.brep_jobs, read=occ.read_trimmed, extra="cad", module="OCP"),
+           write=occ.brep_jobs, read=occ.read_trimmed, faces=occ.list_faces, extra="cad",
+           module="OCP"),
     Format("3dm", (".3dm",), "Rhino .3dm", _WIREFRAME,
            "Rhino 7 model in metres: a layer per role with one line per member (user strings "
            "member, node_i, node_j, role, line, length), the nodes as points, the design "
            "surface as a trimmed Brep face",
            write=rhino.rhino_jobs, read=rhino.read_trimmed, selects=("layer", "name"),
-           extra="cad", module="rhino3dm"),
+           faces=rhino.list_faces, extra="cad", module="rhino3dm"),
     Format("ifc", (".ifc",), "IFC", frozenset({"members", "nodes"}),
            "IFC4 in metres: project, site, building; one IfcMember per member (axis and a "
            "circular hollow section swept along it); an IfcStructuralAnalysisModel with an "

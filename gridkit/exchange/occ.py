@@ -122,9 +122,6 @@ LOOP_GAP_TOLERANCE = 1e-4
 #: often have pcurves that overshoot a natural boundary by round-off or modelling tolerance.
 DOMAIN_SNAP_TOLERANCE = 1e-6
 
-#: the suffixes of the files Open CASCADE reads here -> format name
-_READ = {".step": "step", ".stp": "step", ".iges": "iges", ".igs": "iges", ".brep": "brep"}
-
 
 def _ocp(what: str) -> None:
     """OCP, or one line naming the ``cad`` extra."""
@@ -367,7 +364,12 @@ def read_shape(path: str | os.PathLike[str]) -> Any:
     from gridkit.exchange.formats import format_for
 
     path = as_path(path, "cannot read")
-    fmt = format_for(path, "read").name
+    entry = format_for(path, "read")
+    if entry.module != "OCP":
+        raise ExchangeError(f"cannot read '{path}': Open CASCADE reads STEP, IGES and BREP "
+                            f"here; a {entry.label} file is read by "
+                            "gridkit.exchange.read_surface")
+    fmt = entry.name
     _check_file(path, fmt)
     _ocp(f"{fmt.upper()} import")
     from OCP.IFSelect import IFSelect_ReturnStatus

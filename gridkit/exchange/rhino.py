@@ -528,7 +528,7 @@ def _listing(faces: Sequence[RhinoFace]) -> str:
     text = "; ".join(str(f) for f in sorted(shown, key=lambda f: f.index))
     if len(faces) > len(shown):
         text += (f"; and {len(faces) - len(shown)} smaller faces "
-                 "(gridkit.exchange.rhino.list_faces lists all)")
+                 "(gridkit.exchange.list_faces lists all)")
     return text
 
 
