@@ -217,8 +217,8 @@ def write(grid: Grid, path: str | os.PathLike[str], *,
     surface : TrimmedSurface, optional
         The design surface, added as a trimmed NURBS face (STEP, IGES, BREP, .3dm only).
     **options
-        The format's own options (:attr:`Format.options`): for ``.ifc`` ``member_diameter``
-        and ``wall_thickness`` (m) of the circular hollow section.
+        The format's own options (the ``options`` of :class:`Format`): for ``.ifc``
+        ``member_diameter`` and ``wall_thickness`` (m) of the circular hollow section.
 
     Returns
     -------

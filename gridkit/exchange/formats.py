@@ -9,7 +9,7 @@ Adding an export format is one writer and one :class:`Format` entry here. A writ
 function ``writer(grid, path, surface, **options) -> jobs``: it returns the files to write as
 ``(target, produce)`` pairs, ``produce(temporary_path)`` writing one file's content, and
 :func:`gridkit._atomic.write_files` writes them all or none. ``options`` are the format's own
-keyword arguments (:attr:`Format.options`, with their defaults), passed through
+keyword arguments (the ``options`` of :class:`Format`, with their defaults), passed through
 :func:`gridkit.exchange.write` and a case file's ``[output.<name>]`` table.
 
 Examples
