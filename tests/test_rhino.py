@@ -326,6 +326,138 @@ def test_a_rational_face_round_trips(tmp_path):
     assert [loop.count for loop in back.loops] == [loop.count for loop in trimmed.loops]
 
 
+def _rhino_face_mm():
+    """A rational, non-uniform degree 3 x 2 surface (7 x 5 net, 42 m x 24 m, in millimetres)
+    and four closed uv curves, all built by rhino3dm: a periodic cubic made piecewise Bezier
+    (the outline), its circle, an affine image of its circle (an ellipse) and a polyline."""
+    surface = rhino3dm.NurbsSurface.Create(3, True, 4, 3, 7, 5)
+    for k, x in enumerate([0, 0, 0, 0.7, 1.9, 2.6, 4, 4, 4]):  # OpenNURBS: no end knots
+        surface.KnotsU[k] = x
+    for k, x in enumerate([0, 0, 1.2, 2.1, 3, 3]):
+        surface.KnotsV[k] = x
+    for i in range(7):
+        for j in range(5):
+            x, y = 7000.0 * i + 400 * np.sin(j), 6000.0 * j + 500 * np.cos(1.7 * i)
+            z = 6000 + 3500 * np.sin(0.9 * i) * np.cos(0.8 * j) + 800 * ((i * j) % 3)
+            w = 1 + 0.1 * ((3 * i + 5 * j) % 4)
+            surface.Points[i, j] = rhino3dm.Point4d(x * w, y * w, z * w, w)  # homogeneous
+    ring = [(0.3, 0.4), (1.5, 0.15), (2.8, 0.3), (3.75, 0.9), (3.6, 2.3), (2.4, 2.85),
+            (1.9, 2.2), (1.2, 2.8), (0.25, 2.5)]
+    outer = rhino3dm.NurbsCurve.Create(True, 3, [rhino3dm.Point3d(a, b, 0) for a, b in ring])
+    assert outer.MakePiecewiseBezier(True)
+    circle = rhino3dm.NurbsCurve.CreateFromCircle(rhino3dm.Circle(rhino3dm.Point3d(0.9, 1.4, 0),
+                                                                  0.3))
+    ellipse = rhino3dm.NurbsCurve.CreateFromCircle(rhino3dm.Circle(rhino3dm.Point3d(0, 0, 0), 1))
+    turn = rhino3dm.Transform(1.0)
+    turn.M00, turn.M01, turn.M03 = 0.45 * np.cos(0.3), -0.22 * np.sin(0.3), 2.6
+    turn.M10, turn.M11, turn.M13 = 0.45 * np.sin(0.3), 0.22 * np.cos(0.3), 1.4
+    assert ellipse.Transform(turn)
+    polygon = rhino3dm.NurbsCurve.Create(False, 1, [rhino3dm.Point3d(a, b, 0) for a, b in [
+        (1.6, 0.8), (2.0, 0.75), (2.1, 1.1), (1.75, 1.25), (1.6, 0.8)]])
+    loops = [outer, circle, ellipse, polygon]
+    assert surface.IsValid and all(c.IsValid and c.IsClosed for c in loops)
+    return surface, loops
+
+
+def _gridkit_value(obj):
+    """A rhino3dm NURBS curve (2D, in its xy) or surface as gridkit's (full knot vectors,
+    Euclidean points: rhino3dm's are homogeneous)."""
+    def full(knots):
+        knots = [knots[k] for k in range(len(knots))]
+        return [knots[0], *knots, knots[-1]]
+
+    if isinstance(obj, rhino3dm.NurbsSurface):
+        shape = (obj.Points.CountU, obj.Points.CountV)
+        points = [[obj.Points[i, j] for j in range(shape[1])] for i in range(shape[0])]
+        w = np.array([[p.W for p in row] for row in points])
+        xyz = np.array([[[p.X, p.Y, p.Z] for p in row] for row in points]) / w[..., None]
+        return NurbsSurface(obj.OrderU - 1, obj.OrderV - 1, full(obj.KnotsU), full(obj.KnotsV),
+                            xyz, w)
+    points = [obj.Points[k] for k in range(len(obj.Points))]
+    w = np.array([p.W for p in points])
+    return NurbsCurve(obj.Degree, full(obj.Knots),
+                      np.array([[p.X, p.Y] for p in points]) / w[:, None], w)
+
+
+def test_a_face_rhino3dm_builds_in_millimetres_reads_back_at_rhino3dms_evaluation(tmp_path):
+    """The oracle is rhino3dm's evaluation of the surface and curves it built (the Brep's
+    topology is assembled by brep_of, rhino3dm having no call that adds trims): the face read
+    from the millimetre file is that surface in metres within 1e-9 m, its loops are those
+    curves on it within 1e-9 m, and a grid on it has its nodes on the surface at their uv,
+    inside the outline and outside the holes."""
+    from scipy.spatial import cKDTree
+
+    surface, curves = _rhino_face_mm()
+
+    def on_surface(uv):  # rhino3dm's evaluation, metres
+        return np.array([[p.X, p.Y, p.Z] for p in (surface.PointAt(float(u), float(v))
+                                                  for u, v in uv)]) * 1e-3
+
+    def uv_of(curve, t):
+        return np.array([[p.X, p.Y] for p in (curve.PointAt(float(x)) for x in t)])
+
+    def distance_to_curve(points, curve):
+        """Distance (m) of points (k, 3) from the curve on the surface: the nearest of 4001
+        samples, then a golden-section search between its neighbours."""
+        t = np.linspace(curve.Domain.T0, curve.Domain.T1, 4001)
+        nearest = cKDTree(on_surface(uv_of(curve, t))).query(points)[1]
+        lo, hi = t[np.maximum(nearest - 1, 0)], t[np.minimum(nearest + 1, t.size - 1)]
+
+        def gap(x):
+            return np.linalg.norm(on_surface(uv_of(curve, x)) - points, axis=1)
+
+        ratio = (np.sqrt(5) - 1) / 2
+        for _ in range(45):
+            a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+            left = gap(a) < gap(b)
+            hi, lo = np.where(left, b, hi), np.where(left, lo, a)
+        return gap(0.5 * (lo + hi))
+
+    metres = _gridkit_value(surface)
+    metres = NurbsSurface(metres.degree_u, metres.degree_v, metres.knots_u, metres.knots_v,
+                          np.asarray(metres.control_points) * 1e-3, metres.weights)
+    loops = [_gridkit_value(c) for c in curves]
+    trimmed = TrimmedSurface.from_uv(metres, loops[0], holes=loops[1:])
+    brep = rhino.brep_of(trimmed)
+    assert brep.Scale(1000.0)  # rhino3dm makes it millimetres
+    path = write_model(tmp_path / "roof_mm.3dm", [(brep, "Roof", "shell")], "Millimeters")
+
+    back = exchange.read_surface(path)
+    assert back.n_loops == 4
+    rng = np.random.default_rng(15)
+    uv = np.column_stack([rng.uniform(0, 4, 300), rng.uniform(0, 3, 300)])
+    assert np.abs(back.surface.evaluate(uv) - on_surface(uv)).max() < 1e-9
+    for loop, curve in zip(back.loops, curves, strict=True):  # the file's order of loops
+        points = back.surface.evaluate(loop.evaluate(np.linspace(*loop.domain, 150)))
+        assert distance_to_curve(points, curve).max() < 1e-9
+    # and every curve's points on the loops read (no loop lost or shrunk)
+    for curve in curves:
+        t = np.linspace(curve.Domain.T0, curve.Domain.T1, 97)
+        points = on_surface(uv_of(curve, t))
+        gaps = [closest_points_on_surface_curve(back.surface, loop, points)[2]
+                for loop in back.loops]
+        assert np.min(gaps, axis=0).max() < 1e-9
+
+    grid = generate(back, [np.array([[0.2, 1.7], [2.0, 1.65], [3.9, 1.75]]),
+                           np.array([[1.45, 0.1], [1.5, 2.9]])], 1.5)
+    g = json.loads(grid.to_json())
+    xyz, nodes_uv = np.asarray(g["xyz"]), np.asarray(g["uv"])
+    assert len(xyz) > 150
+    assert np.abs(on_surface(nodes_uv) - xyz).max() < 1e-9
+    outline = shapely.Polygon(uv_of(curves[0], np.linspace(curves[0].Domain.T0,
+                                                           curves[0].Domain.T1, 4000)))
+    holes = [shapely.Polygon(uv_of(c, np.linspace(c.Domain.T0, c.Domain.T1, 4000)))
+             for c in curves[1:]]
+    points = shapely.points(nodes_uv)  # 1e-5: above the chords' sagitta (2e-6) in uv
+    assert shapely.contains(outline.buffer(1e-5), points).all()
+    assert not any(shapely.contains(h.buffer(-1e-5), points).any() for h in holes)
+    node_loops = np.asarray(g["node_loops"])
+    assert (node_loops >= 0).sum() > 50
+    for k, curve in enumerate(curves):  # the boundary nodes on their loops
+        assert (node_loops == k).any()
+        assert distance_to_curve(xyz[node_loops == k], curve).max() < 1e-9
+
+
 def test_model_units_are_converted_to_metres(tmp_path):
     trimmed = wave_trimmed()
     for units, factor in (("Millimeters", 1000.0), ("Feet", 1 / 0.3048),
