@@ -208,8 +208,9 @@ class Designer:
     export_path : str
         Default path of the Export button. The ``export_format`` dropdown offers every format
         of :data:`gridkit.exchange.FORMATS` that gridkit writes (STEP, IGES, BREP, .3dm, IFC,
-        STL, OBJ, DXF, CSV, JSON); choosing one sets the path's suffix. The design surface goes
-        along to the formats that can carry it.
+        STL, OBJ, DXF, CSV, JSON); choosing one sets the path's suffix, and a path typed with
+        one of their suffixes shows its format. The design surface goes along to the formats
+        that can carry it.
     figure_height : int
         Height of each view in pixels.
 
@@ -474,6 +475,9 @@ class Designer:
 
         choices = [(f"{f.label} ({f.suffixes[0]})", f.suffixes[0]) for f in FORMATS
                    if f.write is not None]
+        #: every suffix gridkit writes -> its format's first suffix (the dropdown's value)
+        self._export_suffixes = {s: f.suffixes[0] for f in FORMATS if f.write is not None
+                                 for s in f.suffixes}
         suffix = os.path.splitext(self._default_export)[1].lower()
         known = [value for _, value in choices]
         self.export_format = w.Dropdown(options=choices,
@@ -481,6 +485,9 @@ class Designer:
                                         description="format", layout=w.Layout(width="260px"))
         self.export_format.observe(lambda change: self._set_export_suffix(change["new"]),
                                    "value")
+        # and a path typed with a suffix gridkit writes shows that format
+        self.export_path.observe(lambda change: self._show_export_format(change["new"]),
+                                 "value")
         self.export_button = w.Button(description="Export", icon="download")
         self.relax_button.on_click(lambda _b: self.relax())
         self.export_button.on_click(lambda _b: self.export())
@@ -707,8 +714,15 @@ class Designer:
 
     def _set_export_suffix(self, suffix: str) -> None:
         """The export path with the suffix of the format chosen in ``export_format``."""
-        stem, _ = os.path.splitext(self.export_path.value or "design")
-        self.export_path.value = stem + suffix
+        stem, current = os.path.splitext(self.export_path.value or "design")
+        if self._export_suffixes.get(current.lower()) != suffix:  # keep .STP for STEP
+            self.export_path.value = stem + suffix
+
+    def _show_export_format(self, path: str) -> None:
+        """``export_format`` set to the format of a typed path's suffix, if gridkit writes it."""
+        suffix = self._export_suffixes.get(os.path.splitext(path)[1].lower())
+        if suffix is not None:
+            self.export_format.value = suffix
 
     def export(self, path: str | os.PathLike[str] | None = None) -> str | None:
         """Write the grid on show; by extension through :func:`gridkit.exchange.write`.

@@ -350,3 +350,9 @@ def test_export_offers_every_format_and_writes_3dm_and_ifc(designer, tmp_path):
     designer.export_format.value = ".ifc"
     assert designer.export() == str(tmp_path / "roof.ifc"), designer.error
     assert (tmp_path / "roof.ifc").read_text().startswith("ISO-10303-21;")
+    # a typed path shows its format; one gridkit does not write leaves the choice alone
+    designer.export_path.value = str(tmp_path / "plan.STP")
+    assert designer.export_format.value == ".step"
+    assert designer.export_path.value == str(tmp_path / "plan.STP")
+    designer.export_path.value = str(tmp_path / "plan.txt")
+    assert designer.export_format.value == ".step"
