@@ -269,6 +269,9 @@ def test_gridkit_app_serves_the_designer(browser):
         assert "340" in measures(browser)   # relaxation_example at its default rod length
         shot(browser, "gridkit_app")
     finally:
+        # leave the page first: a Voila page whose server stops keeps logging its failed
+        # reconnections, which the next test would read as its own console errors
+        browser.get("about:blank")
         app.terminate()
         app.wait(timeout=30)
     assert app.returncode == 0
@@ -286,6 +289,7 @@ def test_the_built_notebook_pages_draw_their_figures_with_no_kernel(browser, pag
     path = SITE / "notebooks" / f"{page}.html"
     expected = path.read_text(encoding="utf-8").count("Plotly.newPlot(")
     assert expected >= 1
+    browser.get("about:blank")  # no earlier page left to log into this one
     errors(browser)
     browser.get(path.as_uri())
     drawn = wait_for(lambda: (browser.execute_script(
