@@ -88,8 +88,10 @@ _DIAGONAL_MAX_TURN_DEG = 60.0
 _GUARD_MIN_SINE = math.sin(math.radians(15.0))
 # where the input is already below a hard limit, the guard's wall lies this margin below it
 _FLOOR_MARGIN = 0.1
-# _dot: BLAS up to this many entries (single-threaded there), numpy's loop beyond
-_BLAS_DOT_MAX = 20_000
+# _dot: OpenBLAS runs a dot product of more than this many entries on several threads, which
+# on a busy machine costs 100 times the work (measured here: 3.8 us at 10,000 entries, 360 us
+# at 10,001); longer vectors are summed in chunks of this size
+_BLAS_DOT_MAX = 10_000
 # the inexact steps: conjugate-gradient relative residual and iteration cap
 _CG_RTOL = (1e-4, 1e-2)  # the forcing term's bounds (Eisenstat-Walker, choice 2)
 _CG_MAXITER = 2000
@@ -731,16 +733,18 @@ class _State:
 
 # ------------------------------------------------------------------------------ solver
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
-    """Inner product: BLAS for short vectors, numpy's own loop for long ones.
+    """Inner product by single-threaded BLAS calls: in chunks of ``_BLAS_DOT_MAX`` entries.
 
-    A threaded BLAS splits long vectors over the cores and spins on them; on a busy machine
-    that made the 23k-node stadium relaxation take 5 times more CPU time than einsum. Up to
-    ``_BLAS_DOT_MAX`` entries BLAS runs on one thread and is about 2.5 times faster (measured
-    here: 2.7 vs 6.1 us at 3,000 entries).
+    OpenBLAS splits a dot product of more than 10,000 entries over the cores and spins on
+    them; on a busy machine that made one dot of 18,000 entries take 1.2 ms instead of 7 us
+    and more than half the relaxation's time. Up to ``_BLAS_DOT_MAX`` entries BLAS runs on one
+    thread (3.8 us at 10,000 entries, three times einsum's loop).
     """
-    if a.size <= _BLAS_DOT_MAX:
+    n = a.size
+    if n <= _BLAS_DOT_MAX:
         return float(np.dot(a, b))
-    return float(np.einsum("i,i->", a, b))
+    return float(sum(np.dot(a[k:k + _BLAS_DOT_MAX], b[k:k + _BLAS_DOT_MAX])
+                     for k in range(0, n, _BLAS_DOT_MAX)))
 
 
 def _pcg(a_mat: sp.csr_matrix, b: np.ndarray, rtol: float, maxiter: int, pairs: int
