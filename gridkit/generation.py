@@ -44,6 +44,7 @@ from gridkit.guides import (
     GuideSmoothingWarning,
     _advance_guides,
     _smoothing_message,
+    box_pairs,
     check_guide_smoothing,
     segment_crossings,
 )
@@ -259,9 +260,17 @@ def _clear_loops(polylines: tuple, loops: list[_Loop], polygon: Any, rod: float)
     b0 = verts
     b1 = np.concatenate([lp.flat[1:] for lp in loops])
     built = _Lines.build(polylines)
-    segs = shapely.linestrings(np.stack([built.a0, built.a1], axis=1))
-    vi, si = shapely.STRtree(segs).query(shapely.points(verts), predicate="dwithin",
-                                         distance=1e-7 * rod)
+    near = 1e-7 * rod
+    si, vi = box_pairs(built.a0, built.a1, verts, verts, pad=near)
+    if si.size:  # within ``near`` of the segment (the distance to its nearest point)
+        a, d = built.a0[si], built.a1[si] - built.a0[si]
+        dd = np.einsum("ij,ij->i", d, d)
+        f = np.clip(np.einsum("ij,ij->i", verts[vi] - a, d) / np.where(dd > 0, dd, 1.0), 0, 1)
+        gap = verts[vi] - (a + f[:, None] * d)
+        close = np.einsum("ij,ij->i", gap, gap) <= near * near
+        si, vi = si[close], vi[close]
+        order = np.lexsort((si, vi))
+        si, vi = si[order], vi[order]
     if vi.size == 0:
         return tuple(polylines)
     out = list(polylines)

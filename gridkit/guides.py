@@ -42,6 +42,7 @@ __all__ = [
     "check_guide_smoothing",
     "flat_length",
     "offset_points",
+    "box_pairs",
     "segment_crossings",
     "smooth_flat",
 ]
@@ -839,13 +840,22 @@ def _advance_exact(guide_flat: NurbsCurve, rod_length: float,
                 f"guide-line offset {int(ks[k]):+d} ({abs(dist[k]):.4g} m) folds on itself near "
                 f"flat ({x:.4g}, {y:.4g}): the guide's radius of curvature there is "
                 f"{1 / abs(fine_kappa[j]):.4g} m, less than the offset; use a less curved guide")
+    # a line whose segments all point into one open half-plane (positive along their mean
+    # direction) is monotone along it, so simple, and so is every piece of it: only the other
+    # lines are clipped to the region and checked by shapely
+    seg = np.diff(lines[keep], axis=1)                            # (k, n - 1, 2)
+    seg_len = np.sqrt(np.einsum("knd,knd->kn", seg, seg))
+    mean = np.einsum("knd,kn->kd", seg, 1.0 / np.maximum(seg_len, 1e-300))
+    mean /= np.maximum(np.linalg.norm(mean, axis=1), 1e-300)[:, None]
+    monotone = np.all(np.einsum("knd,kd->kn", seg, mean) > 1e-9 * seg_len, axis=1)
+    check_idx = keep[~monotone]
     if near is not None:
-        clipped = shapely.intersection(geoms[keep], near)
+        clipped = shapely.intersection(geoms[check_idx], near)
     else:
-        clipped = shapely.clip_by_rect(geoms[keep], *grown)
+        clipped = shapely.clip_by_rect(geoms[check_idx], *grown)
     simple = shapely.is_simple(clipped)
     if not np.all(simple):
-        k = int(keep[np.flatnonzero(~simple)[0]])
+        k = int(check_idx[np.flatnonzero(~simple)[0]])
         where = _self_crossing(lines[k])
         name = "the initial guide" if ks[k] == 0 else f"guide-line offset {int(ks[k]):+d}"
         raise GuideError(f"{name} crosses itself near flat ({where[0]:.4g}, {where[1]:.4g}) "
@@ -873,15 +883,108 @@ def _cross(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray) -> np
     return ax * by - ay * bx
 
 
+def box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
+              pad: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs of segments ``a0[i]-a1[i]``, ``b0[j]-b1[j]`` whose bounding boxes, grown by
+    ``pad`` (m), touch or overlap: a superset of the pairs that cross or come within ``pad``.
+
+    A uniform grid in numpy (no geometry objects): the cell size is twice the median segment
+    extent of both sets, every segment is cut for this search into pieces no longer than a
+    cell (so a long segment covers a thin band of cells, not its whole box), each piece's
+    grown box is entered in the cells it covers, and the entries of the two sets are joined
+    by cell. Pairs are unique, sorted by ``(i, j)``. Time and memory grow with the number of
+    segments and of candidate pairs, as a sort of them.
+
+    Parameters
+    ----------
+    a0, a1 : (p, 2) float
+    b0, b1 : (q, 2) float
+    pad : float >= 0
+
+    Returns
+    -------
+    ia, ib : (c,) int64
+        Indices into the ``a`` and ``b`` segments.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> a0, a1 = np.array([[0.0, 0.0], [5.0, 5.0]]), np.array([[1.0, 1.0], [6.0, 6.0]])
+    >>> b0, b1 = np.array([[0.0, 1.0]]), np.array([[1.0, 0.0]])
+    >>> box_pairs(a0, a1, b0, b1)
+    (array([0]), array([0]))
+    """
+    empty = np.zeros(0, np.int64)
+    p, q = a0.shape[0], b0.shape[0]
+    if p == 0 or q == 0:
+        return empty, empty
+    ext_a = np.abs(a1 - a0).max(axis=1)
+    ext_b = np.abs(b1 - b0).max(axis=1)
+    lo = np.minimum(np.minimum(a0, a1).min(axis=0), np.minimum(b0, b1).min(axis=0)) - pad
+    hi = np.maximum(np.maximum(a0, a1).max(axis=0), np.maximum(b0, b1).max(axis=0)) + pad
+    span = float(np.max(hi - lo))
+    if not (np.isfinite(span) and span > 0):
+        return (np.repeat(np.arange(p, dtype=np.int64), q),
+                np.tile(np.arange(q, dtype=np.int64), p))
+    cell = 2.0 * float(np.median(np.concatenate([ext_a, ext_b]))) + 2.0 * pad
+    # at most about 4 (p + q) cells per side pair of the domain: a cell no smaller than the
+    # span over 2 sqrt(p + q) keeps the table near the number of segments
+    cell = max(cell, span / (2.0 * math.sqrt(p + q)), 1e-12 * span)
+    grow = pad + 1e-9 * cell  # a crossing on a cell wall is seen from both sides
+
+    def entries(s0: np.ndarray, s1: np.ndarray, ext: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+        pieces = np.maximum(np.ceil(ext / cell), 1).astype(np.int64)
+        owner = np.repeat(np.arange(s0.shape[0], dtype=np.int64), pieces)
+        if s0.shape[0] == owner.size:  # every segment is one piece
+            c0, c1 = s0, s1
+        else:
+            first = np.cumsum(pieces) - pieces
+            k = np.arange(owner.size) - first[owner]
+            step = (s1 - s0) / pieces[:, None]
+            c0 = s0[owner] + k[:, None] * step[owner]
+            c1 = np.where((k + 1 == pieces[owner])[:, None], s1[owner],
+                          s0[owner] + (k + 1)[:, None] * step[owner])
+        cmin = np.floor((np.minimum(c0, c1) - grow - lo) / cell).astype(np.int64)
+        cmax = np.floor((np.maximum(c0, c1) + grow - lo) / cell).astype(np.int64)
+        nx = cmax[:, 0] - cmin[:, 0] + 1
+        ny = cmax[:, 1] - cmin[:, 1] + 1
+        count = nx * ny
+        who = np.repeat(np.arange(owner.size), count)
+        local = np.arange(who.size) - np.repeat(np.cumsum(count) - count, count)
+        cx = cmin[who, 0] + local % nx[who]
+        cy = cmin[who, 1] + local // nx[who]
+        return cx * (int(np.ceil(span / cell)) + 3) + cy, owner[who]
+
+    key_a, own_a = entries(a0, a1, ext_a)
+    key_b, own_b = entries(b0, b1, ext_b)
+    order = np.argsort(key_b, kind="stable")
+    key_b, own_b = key_b[order], own_b[order]
+    start = np.searchsorted(key_b, key_a, "left")
+    count = np.searchsorted(key_b, key_a, "right") - start
+    total = int(count.sum())
+    if total == 0:
+        return empty, empty
+    ia = np.repeat(own_a, count)
+    ib = own_b[np.repeat(start - (np.cumsum(count) - count), count) + np.arange(total)]
+    # boxes of the whole segments must meet (pieces of two long segments may share a cell
+    # where the segments' boxes do not)
+    box_a_lo, box_a_hi = np.minimum(a0, a1) - pad, np.maximum(a0, a1) + pad
+    box_b_lo, box_b_hi = np.minimum(b0, b1), np.maximum(b0, b1)
+    meet = np.all((box_a_lo[ia] <= box_b_hi[ib]) & (box_b_lo[ib] <= box_a_hi[ia]), axis=1)
+    pair = np.unique(ia[meet] * q + ib[meet])
+    return pair // q, pair % q
+
+
 def segment_crossings(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """All crossings between segments ``a0[i]-a1[i]`` and ``b0[j]-b1[j]`` (vectorised).
 
-    Candidate pairs come from a shapely ``STRtree`` of bounding boxes; each pair is then
-    tested exactly with orientation signs under a half-open rule (a point on a line counts as
-    being on its non-positive side). With that rule a chain that crosses another chain at a
-    shared vertex is counted exactly once, and a chain that only touches another (a tangency)
-    is counted zero or two times at the same point, never once.
+    Candidate pairs are those whose bounding boxes meet (:func:`box_pairs`, a uniform grid);
+    each pair is then tested exactly with orientation signs under a half-open rule (a point on
+    a line counts as being on its non-positive side). With that rule a chain that crosses
+    another chain at a shared vertex is counted exactly once, and a chain that only touches
+    another (a tangency) is counted zero or two times at the same point, never once.
 
     Parameters
     ----------
@@ -893,20 +996,17 @@ def segment_crossings(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.nda
     Returns
     -------
     ia, ib : (c,) int
-        Indices of the crossing segment pairs.
+        Indices of the crossing segment pairs, sorted by ``(ia, ib)``.
     points : (c, 2) float
         Crossing points (computed on the ``a`` segments).
     fa, fb : (c,) float
         Fractions along ``a`` and ``b`` segments, in [0, 1].
     """
-    import shapely
-
     empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0),
              np.zeros(0))
     if a0.shape[0] == 0 or b0.shape[0] == 0:
         return empty
-    tree = shapely.STRtree(shapely.linestrings(np.stack([b0, b1], axis=1)))
-    ia, ib = tree.query(shapely.linestrings(np.stack([a0, a1], axis=1)))
+    ia, ib = box_pairs(a0, a1, b0, b1)
     if ia.size == 0:
         return empty
     p0, p1, q0, q1 = a0[ia], a1[ia], b0[ib], b1[ib]
@@ -922,5 +1022,4 @@ def segment_crossings(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.nda
     fa = np.clip(r0 / (r0 - r1), 0.0, 1.0)
     fb = np.clip(s0 / (s0 - s1), 0.0, 1.0)
     points = a0[ia] + fa[:, None] * (a1[ia] - a0[ia])
-    order = np.lexsort((ib, ia))
-    return ia[order], ib[order], points[order], fa[order], fb[order]
+    return ia, ib, points, fa, fb
