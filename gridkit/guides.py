@@ -841,13 +841,14 @@ def _advance_exact(guide_flat: NurbsCurve, rod_length: float,
                 f"flat ({x:.4g}, {y:.4g}): the guide's radius of curvature there is "
                 f"{1 / abs(fine_kappa[j]):.4g} m, less than the offset; use a less curved guide")
     # a line whose segments all point into one open half-plane (positive along their mean
-    # direction) is monotone along it, so simple, and so is every piece of it: only the other
-    # lines are clipped to the region and checked by shapely
+    # direction; repeated points aside) is monotone along it, so simple, and so is every piece
+    # of it: only the other lines are clipped to the region and checked by shapely
     seg = np.diff(lines[keep], axis=1)                            # (k, n - 1, 2)
     seg_len = np.sqrt(np.einsum("knd,knd->kn", seg, seg))
     mean = np.einsum("knd,kn->kd", seg, 1.0 / np.maximum(seg_len, 1e-300))
     mean /= np.maximum(np.linalg.norm(mean, axis=1), 1e-300)[:, None]
-    monotone = np.all(np.einsum("knd,kd->kn", seg, mean) > 1e-9 * seg_len, axis=1)
+    monotone = np.all((np.einsum("knd,kd->kn", seg, mean) > 1e-9 * seg_len)
+                      | (seg_len == 0), axis=1)
     check_idx = keep[~monotone]
     if near is not None:
         clipped = shapely.intersection(geoms[check_idx], near)
@@ -888,11 +889,12 @@ def box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
     """Pairs of segments ``a0[i]-a1[i]``, ``b0[j]-b1[j]`` whose bounding boxes, grown by
     ``pad`` (m), touch or overlap: a superset of the pairs that cross or come within ``pad``.
 
-    A uniform grid in numpy (no geometry objects): the cell size is twice the median segment
-    extent of both sets, every segment is cut for this search into pieces no longer than a
-    cell (so a long segment covers a thin band of cells, not its whole box), each piece's
-    grown box is entered in the cells it covers, and the entries of the two sets are joined
-    by cell. Pairs are unique, sorted by ``(i, j)``. Time and memory grow with the number of
+    A uniform grid in numpy (no geometry objects): the cell size is the median segment extent
+    of both sets, every segment is cut for this search into pieces no longer than a cell (so
+    a long segment covers a thin band of cells, not its whole box), each piece's grown box is
+    entered in the cells it covers, the entries of the two sets are joined by cell, and two
+    piece boxes that meet are kept in one cell only (the one holding the low corner of their
+    overlap). Pairs are unique, sorted by ``(i, j)``. Time and memory grow with the number of
     segments and of candidate pairs, as a sort of them.
 
     Parameters
@@ -920,59 +922,67 @@ def box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
         return empty, empty
     ext_a = np.abs(a1 - a0).max(axis=1)
     ext_b = np.abs(b1 - b0).max(axis=1)
-    lo = np.minimum(np.minimum(a0, a1).min(axis=0), np.minimum(b0, b1).min(axis=0)) - pad
-    hi = np.maximum(np.maximum(a0, a1).max(axis=0), np.maximum(b0, b1).max(axis=0)) + pad
+    lo = np.minimum(np.minimum(a0, a1).min(axis=0), np.minimum(b0, b1).min(axis=0)) - 2 * pad
+    hi = np.maximum(np.maximum(a0, a1).max(axis=0), np.maximum(b0, b1).max(axis=0)) + 2 * pad
     span = float(np.max(hi - lo))
     if not (np.isfinite(span) and span > 0):
         return (np.repeat(np.arange(p, dtype=np.int64), q),
                 np.tile(np.arange(q, dtype=np.int64), p))
-    cell = 2.0 * float(np.median(np.concatenate([ext_a, ext_b]))) + 2.0 * pad
-    # at most about 4 (p + q) cells per side pair of the domain: a cell no smaller than the
-    # span over 2 sqrt(p + q) keeps the table near the number of segments
+    # the cell size that minimises the pairs of entries per cell is about the segments' extent
+    cell = float(np.median(np.concatenate([ext_a, ext_b]))) + 2.0 * pad
+    # and no more cells than about 4 (p + q), nor cells below rounding of the span
     cell = max(cell, span / (2.0 * math.sqrt(p + q)), 1e-12 * span)
-    grow = pad + 1e-9 * cell  # a crossing on a cell wall is seen from both sides
+    grow = pad + 1e-9 * cell  # a point on a cell wall is seen from both sides
+    width = int(math.ceil(span / cell)) + 3
 
-    def entries(s0: np.ndarray, s1: np.ndarray, ext: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray]:
+    def entries(s0: np.ndarray, s1: np.ndarray, ext: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(cell key, segment, piece box low, piece box high, cell x, cell y) per entry."""
         pieces = np.maximum(np.ceil(ext / cell), 1).astype(np.int64)
-        owner = np.repeat(np.arange(s0.shape[0], dtype=np.int64), pieces)
-        if s0.shape[0] == owner.size:  # every segment is one piece
+        split = s0.shape[0] != int(pieces.sum())
+        if not split:  # every segment is one piece
+            owner = np.arange(s0.shape[0], dtype=np.int64)
             c0, c1 = s0, s1
         else:
+            owner = np.repeat(np.arange(s0.shape[0], dtype=np.int64), pieces)
             first = np.cumsum(pieces) - pieces
             k = np.arange(owner.size) - first[owner]
             step = (s1 - s0) / pieces[:, None]
             c0 = s0[owner] + k[:, None] * step[owner]
             c1 = np.where((k + 1 == pieces[owner])[:, None], s1[owner],
                           s0[owner] + (k + 1)[:, None] * step[owner])
-        cmin = np.floor((np.minimum(c0, c1) - grow - lo) / cell).astype(np.int64)
-        cmax = np.floor((np.maximum(c0, c1) + grow - lo) / cell).astype(np.int64)
+        box_lo = np.minimum(c0, c1) - grow
+        box_hi = np.maximum(c0, c1) + grow
+        cmin = np.floor((box_lo - lo) / cell).astype(np.int64)
+        cmax = np.floor((box_hi - lo) / cell).astype(np.int64)
         nx = cmax[:, 0] - cmin[:, 0] + 1
-        ny = cmax[:, 1] - cmin[:, 1] + 1
-        count = nx * ny
+        count = nx * (cmax[:, 1] - cmin[:, 1] + 1)
         who = np.repeat(np.arange(owner.size), count)
         local = np.arange(who.size) - np.repeat(np.cumsum(count) - count, count)
         cx = cmin[who, 0] + local % nx[who]
         cy = cmin[who, 1] + local // nx[who]
-        return cx * (int(np.ceil(span / cell)) + 3) + cy, owner[who]
+        return cx * width + cy, owner[who], box_lo[who], box_hi[who], cx, cy, split
 
-    key_a, own_a = entries(a0, a1, ext_a)
-    key_b, own_b = entries(b0, b1, ext_b)
+    key_a, own_a, lo_a, hi_a, cx_a, cy_a, split_a = entries(a0, a1, ext_a)
+    key_b, own_b, lo_b, hi_b, _, _, split_b = entries(b0, b1, ext_b)
     order = np.argsort(key_b, kind="stable")
-    key_b, own_b = key_b[order], own_b[order]
+    key_b = key_b[order]
     start = np.searchsorted(key_b, key_a, "left")
     count = np.searchsorted(key_b, key_a, "right") - start
     total = int(count.sum())
     if total == 0:
         return empty, empty
-    ia = np.repeat(own_a, count)
-    ib = own_b[np.repeat(start - (np.cumsum(count) - count), count) + np.arange(total)]
-    # boxes of the whole segments must meet (pieces of two long segments may share a cell
-    # where the segments' boxes do not)
-    box_a_lo, box_a_hi = np.minimum(a0, a1) - pad, np.maximum(a0, a1) + pad
-    box_b_lo, box_b_hi = np.minimum(b0, b1), np.maximum(b0, b1)
-    meet = np.all((box_a_lo[ia] <= box_b_hi[ib]) & (box_b_lo[ib] <= box_a_hi[ia]), axis=1)
-    pair = np.unique(ia[meet] * q + ib[meet])
+    ea = np.repeat(np.arange(key_a.size), count)
+    eb = order[np.repeat(start - (np.cumsum(count) - count), count) + np.arange(total)]
+    # each pair of piece boxes that meet is kept once: in the cell holding the low corner of
+    # their overlap
+    low = np.maximum(lo_a[ea], lo_b[eb])
+    meet = np.all(low <= np.minimum(hi_a[ea], hi_b[eb]), axis=1)
+    corner = np.floor((low - lo) / cell).astype(np.int64)
+    meet &= (corner[:, 0] == cx_a[ea]) & (corner[:, 1] == cy_a[ea])
+    pair = own_a[ea[meet]] * q + own_b[eb[meet]]
+    pair.sort()
+    if (split_a or split_b) and pair.size:  # pieces of two segments may pair more than once
+        pair = pair[np.concatenate([[True], pair[1:] != pair[:-1]])]
     return pair // q, pair % q
 
 

@@ -733,58 +733,72 @@ class _State:
 
 # ------------------------------------------------------------------------------ solver
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
-    """Inner product by single-threaded BLAS calls: in chunks of ``_BLAS_DOT_MAX`` entries.
+    """Inner product by single-threaded BLAS calls: in blocks of ``_BLAS_DOT_MAX`` entries.
 
     OpenBLAS splits a dot product of more than 10,000 entries over the cores and spins on
     them; on a busy machine that made one dot of 18,000 entries take 1.2 ms instead of 7 us
     and more than half the relaxation's time. Up to ``_BLAS_DOT_MAX`` entries BLAS runs on one
-    thread (3.8 us at 10,000 entries, three times einsum's loop).
+    thread (3.8 us at 10,000 entries, three times einsum's loop); a longer vector is one
+    batched product of its blocks (48 us at 180,000 entries, einsum 98 us).
     """
     n = a.size
     if n <= _BLAS_DOT_MAX:
         return float(np.dot(a, b))
-    return float(sum(np.dot(a[k:k + _BLAS_DOT_MAX], b[k:k + _BLAS_DOT_MAX])
-                     for k in range(0, n, _BLAS_DOT_MAX)))
+    k = n // _BLAS_DOT_MAX
+    m = k * _BLAS_DOT_MAX
+    blocks = a[:m].reshape(k, 1, _BLAS_DOT_MAX) @ b[:m].reshape(k, _BLAS_DOT_MAX, 1)
+    return float(blocks.sum()) + float(np.dot(a[m:], b[m:]))
+
+
+def _block_jacobi(a_mat: sp.csr_matrix, pairs: int) -> sp.csr_matrix:
+    """The preconditioner of :func:`_pcg` as one sparse matrix: the inverted 2 x 2 blocks of
+    the first ``pairs`` pairs of unknowns (an interior node's u and v), then the inverted
+    diagonal (boundary nodes' t). Row ``2i`` holds ``(c, -b) / det`` and row ``2i + 1``
+    ``(-b, a) / det`` of the block ``[[a, b], [b, c]]``."""
+    diag = a_mat.diagonal()
+    n = diag.size
+    m = 2 * pairs
+    a, c = diag[0:m:2], diag[1:m:2]
+    off = a_mat.diagonal(1)[0:m:2]
+    det = a * c - off * off
+    inv_a, inv_c, inv_off = c / det, a / det, -off / det
+    data = np.empty(2 * m + (n - m))
+    data[0:2 * m:4], data[1:2 * m:4] = inv_a, inv_off      # row 2i: columns 2i, 2i + 1
+    data[2:2 * m:4], data[3:2 * m:4] = inv_off, inv_c      # row 2i + 1: the same columns
+    data[2 * m:] = 1.0 / diag[m:]
+    cols = np.empty(data.size, np.int32)
+    base = np.arange(0, m, 2, dtype=np.int32)
+    cols[0:2 * m:4], cols[1:2 * m:4] = base, base + 1
+    cols[2:2 * m:4], cols[3:2 * m:4] = base, base + 1
+    cols[2 * m:] = np.arange(m, n, dtype=np.int32)
+    indptr = np.concatenate([np.arange(0, 2 * m + 1, 2), 2 * m + np.arange(1, n - m + 1)])
+    return sp.csr_matrix((data, cols, indptr.astype(np.int32)), shape=(n, n))
 
 
 def _pcg(a_mat: sp.csr_matrix, b: np.ndarray, rtol: float, maxiter: int, pairs: int
          ) -> tuple[np.ndarray, int]:
     """Conjugate gradients on the symmetric positive definite ``a_mat x = b`` from x = 0, until
-    ``|b - A x| <= rtol |b|``, preconditioned block by block: the 2 x 2 blocks of the first
-    ``pairs`` pairs of unknowns (an interior node's u and v) inverted, the rest of the diagonal
-    (boundary nodes' t) divided by."""
-    diag = a_mat.diagonal()
-    inv_diag = 1.0 / diag
-    m = 2 * pairs
-    if pairs:
-        a, c = diag[0:m:2], diag[1:m:2]
-        off = a_mat.diagonal(1)[0:m:2]
-        det = a * c - off * off
-        inv_a, inv_c, inv_off = c / det, a / det, -off / det
-
-    def precondition(res: np.ndarray, out: np.ndarray) -> None:
-        np.multiply(inv_diag, res, out=out)
-        if pairs:
-            ru, rv = res[0:m:2], res[1:m:2]
-            out[0:m:2] = inv_a * ru + inv_off * rv
-            out[1:m:2] = inv_off * ru + inv_c * rv
-
+    ``|b - A x| <= rtol |b|``, preconditioned block by block (:func:`_block_jacobi`): the 2 x 2
+    blocks of the first ``pairs`` pairs of unknowns (an interior node's u and v) inverted, the
+    rest of the diagonal (boundary nodes' t) divided by. Vector updates run in place."""
+    precondition = _block_jacobi(a_mat, pairs)
     x = np.zeros_like(b)
     r = b.copy()
-    z = np.empty_like(b)
-    precondition(r, z)
+    z = precondition @ r
     p = z.copy()
-    ap = np.empty_like(b)
+    work = np.empty_like(b)
     rz = _dot(r, z)
     target = (rtol * rtol) * _dot(b, b)
     for k in range(1, maxiter + 1):
-        ap[:] = a_mat @ p
+        ap = a_mat @ p
         alpha = rz / _dot(p, ap)
-        x += alpha * p
-        r -= alpha * ap
+        np.multiply(p, alpha, out=work)
+        x += work
+        np.multiply(ap, alpha, out=work)
+        r -= work
         if _dot(r, r) <= target:
             return x, k
-        precondition(r, z)
+        z = precondition @ r
         rz_new = _dot(r, z)
         p *= rz_new / rz
         p += z
