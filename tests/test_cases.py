@@ -823,3 +823,65 @@ def test_output_format_options_are_read_and_checked():
             "output.formats") in _error(data)
     data["output"] = {"formats": ["json"], "stl": {"x": 1}}
     assert "output.stl: unknown key; valid keys here: formats, ifc" in _error(data)
+
+
+# --------------------------------------------------------------------------------------
+# the disk cache of fitted built-in surfaces
+# --------------------------------------------------------------------------------------
+def _fit(knots_u=None):
+    from gridkit.cases import builtins as B
+
+    ku = B._uniform_knots(-20.0, 20.0, 6) if knots_u is None else knots_u
+    kv = B._uniform_knots(-15.0, 15.0, 5)
+    return B._fit_height_surface(B._relaxation_height, ku, kv, cache_name="relaxation_example")
+
+
+def test_fitted_surface_cache_round_trip(tmp_path, monkeypatch):
+    from gridkit.cases import builtins as B
+
+    monkeypatch.setenv("GRIDKIT_CACHE_DIR", str(tmp_path))
+    fitted = _fit()
+    files = list(tmp_path.glob("fit-relaxation_example-*.npy"))
+    assert len(files) == 1
+    # the file holds exactly the fitted net, and a later fit reads it instead of fitting
+    np.testing.assert_array_equal(np.load(files[0]), fitted.control_points)
+    monkeypatch.setattr(B, "_fit_control_net", lambda *a: pytest.fail("fitted again"))
+    again = _fit()
+    assert again == fitted
+    np.testing.assert_array_equal(again.control_points, fitted.control_points)
+    # the cached net is the one the uncached fit gives, bit for bit
+    monkeypatch.undo()
+    monkeypatch.setenv("GRIDKIT_CACHE_DIR", "")
+    np.testing.assert_array_equal(_fit().control_points, fitted.control_points)
+
+
+def test_fitted_surface_cache_rebuilds_when_inputs_change(tmp_path, monkeypatch):
+    from gridkit.cases import builtins as B
+
+    monkeypatch.setenv("GRIDKIT_CACHE_DIR", str(tmp_path))
+    _fit()
+    other = _fit(B._uniform_knots(-20.0, 20.0, 7))  # other knots: another key, a new fit
+    assert len(list(tmp_path.glob("fit-*.npy"))) == 2
+    assert other.control_points.shape[0] == 10
+    # a damaged file is fitted anew (and replaced)
+    first = _fit()
+    for path in tmp_path.glob("fit-*.npy"):
+        path.write_bytes(b"not an array")
+    np.testing.assert_array_equal(_fit().control_points, first.control_points)
+    readable = []
+    for path in tmp_path.glob("fit-*.npy"):
+        try:
+            readable.append(np.load(path).shape)
+        except ValueError:
+            pass
+    assert readable == [first.control_points.shape]  # the other key's file is still damaged
+
+
+def test_fitted_surface_cache_off_or_unwritable(tmp_path, monkeypatch):
+    monkeypatch.setenv("GRIDKIT_CACHE_DIR", "")
+    _fit()
+    assert not list(tmp_path.iterdir())
+    blocked = tmp_path / "file"
+    blocked.write_text("a file where the cache directory would go")
+    monkeypatch.setenv("GRIDKIT_CACHE_DIR", str(blocked / "cache"))
+    assert _fit().control_points.shape == (9, 8, 3)  # fitted, nothing written, no error

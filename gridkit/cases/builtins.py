@@ -25,9 +25,12 @@ Examples
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
 from collections.abc import Callable, Sequence
 from functools import cache
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -231,18 +234,93 @@ def _greville(knots: np.ndarray, degree: int) -> np.ndarray:
     return np.array([knots[i + 1:i + degree + 1].mean() for i in range(n)])
 
 
+#: environment variable naming the directory of fitted built-in surfaces (see _cache_dir)
+CACHE_ENV = "GRIDKIT_CACHE_DIR"
+
+
+def _cache_dir() -> Path | None:
+    """Where fitted built-in surfaces are kept: ``$GRIDKIT_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/gridkit``, else ``~/.cache/gridkit``; None when the variable is set to
+    an empty string (no cache)."""
+    given = os.environ.get(CACHE_ENV)
+    if given is not None:
+        return Path(given) if given else None
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "gridkit"
+
+
+def _fit_key(name: str, knots_u: np.ndarray, knots_v: np.ndarray, degree: int,
+             samples_per_span: int) -> str:
+    """The cache key of one fit: everything its result depends on (this module's source,
+    which holds the height functions, the knots, degree and sampling, and the versions of
+    numpy and scipy that solve it)."""
+    import scipy
+
+    digest = hashlib.sha256()
+    digest.update(Path(__file__).read_bytes())
+    for part in (name, str(degree), str(samples_per_span), np.__version__, scipy.__version__):
+        digest.update(part.encode() + b"\0")
+    digest.update(np.ascontiguousarray(knots_u, float).tobytes() + b"\0")
+    digest.update(np.ascontiguousarray(knots_v, float).tobytes())
+    return digest.hexdigest()[:32]
+
+
 def _fit_height_surface(height: Callable[[np.ndarray, np.ndarray], np.ndarray],
                         knots_u: np.ndarray, knots_v: np.ndarray, degree: int = 3,
-                        samples_per_span: int = 3) -> NurbsSurface:
+                        samples_per_span: int = 3, *, cache_name: str | None = None
+                        ) -> NurbsSurface:
     """Least-squares bicubic fit of ``z = height(x, y)`` with ``uv = xy`` (separable LS).
 
     The sample grid is a tensor product of ``samples_per_span`` points per knot span in each
     direction, so the least-squares problem ``min |Bu P Bv^T - Z|`` separates into two small
     solves (``P = Bu^+ Z Bv^+T``). Control points are ``(greville_u, greville_v, P)``.
-    """
-    from scipy.interpolate import BSpline
 
+    With ``cache_name``, the fitted control net is kept on disk (:func:`_cache_dir`) under
+    a key of all its inputs (:func:`_fit_key`) and read back by later processes: the same
+    surface bit for bit, without the fit or the import of scipy.interpolate (about 0.5-1.5 s
+    here together). A cache that cannot be read or written is ignored (the fit is run).
+    """
     from gridkit.nurbs import NurbsSurface
+
+    folder = _cache_dir() if cache_name is not None else None
+    path = None
+    if folder is not None:
+        key = _fit_key(cache_name, knots_u, knots_v, degree, samples_per_span)
+        path = folder / f"fit-{cache_name}-{key}.npy"
+        try:
+            cps = np.load(path, allow_pickle=False)
+        except (OSError, ValueError):
+            pass
+        else:
+            return NurbsSurface(degree, degree, knots_u, knots_v, cps)
+    cps = _fit_control_net(height, knots_u, knots_v, degree, samples_per_span)
+    if path is not None:
+        _store(path, cps)
+    return NurbsSurface(degree, degree, knots_u, knots_v, cps)
+
+
+def _store(path: Path, array: np.ndarray) -> None:
+    """Write ``array`` to ``path`` atomically (a temporary file beside it, then a rename);
+    any failure leaves no file and is ignored (a cache is an optimisation)."""
+    from gridkit._atomic import write_file
+    from gridkit.errors import GridkitError
+
+    def produce(temporary: str) -> None:
+        with open(temporary, "wb") as handle:
+            np.save(handle, array, allow_pickle=False)
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_file(path, produce)
+    except (OSError, GridkitError):
+        pass
+
+
+def _fit_control_net(height: Callable[[np.ndarray, np.ndarray], np.ndarray],
+                     knots_u: np.ndarray, knots_v: np.ndarray, degree: int,
+                     samples_per_span: int) -> np.ndarray:
+    """The control net ``(nu, nv, 3)`` of :func:`_fit_height_surface` (the fit itself)."""
+    from scipy.interpolate import BSpline
 
     def samples(knots: np.ndarray) -> np.ndarray:
         br = np.unique(knots)
@@ -261,7 +339,7 @@ def _fit_height_surface(height: Callable[[np.ndarray, np.ndarray], np.ndarray],
     cps[..., 0] = gu[:, None]
     cps[..., 1] = gv[None, :]
     cps[..., 2] = p
-    return NurbsSurface(degree, degree, knots_u, knots_v, cps)
+    return cps
 
 
 def _uniform_knots(lo: float, hi: float, spans: int, degree: int = 3) -> np.ndarray:
@@ -324,7 +402,8 @@ def _build_british_museum() -> TrimmedSurface:
 
     ku = _clamped(_graded_breakpoints(-BM_B, BM_B, _BM_SPACING, _BM_EDGE_SPACING, _BM_RATIO))
     kv = _clamped(_graded_breakpoints(-BM_D, BM_C, _BM_SPACING, _BM_EDGE_SPACING, _BM_RATIO))
-    surface = _fit_height_surface(_british_museum_complete_height, ku, kv)
+    surface = _fit_height_surface(_british_museum_complete_height, ku, kv,
+                                  cache_name="british_museum")
     reading_room = NurbsCurve.circle(np.array([0.0, 0.0]), BM_A)
     return TrimmedSurface(surface, outer=None, holes=(reading_room,))
 
@@ -353,7 +432,7 @@ def _build_crescent() -> TrimmedSurface:
 
     ku = _uniform_knots(-33.0, 23.0, 8)
     kv = _uniform_knots(-33.0, 33.0, 9)
-    surface = _fit_height_surface(_crescent_height, ku, kv)
+    surface = _fit_height_surface(_crescent_height, ku, kv, cache_name="crescent")
     outer = _closed_bspline(_crescent_outline())
     holes = (
         NurbsCurve.circle(np.array([-21.0, 0.0]), 3.5),
@@ -382,7 +461,7 @@ def _build_stadium() -> TrimmedSurface:
 
     ku = _uniform_knots(-125.0, 125.0, 10)
     kv = _uniform_knots(-100.0, 100.0, 8)
-    surface = _fit_height_surface(_stadium_height, ku, kv)
+    surface = _fit_height_surface(_stadium_height, ku, kv, cache_name="stadium")
     outer = _closed_bspline(_stadium_outline())
     holes = (
         # the opening over the pitch: a rounded rectangle 124 m x 86 m
@@ -415,7 +494,7 @@ def _build_round_hole() -> TrimmedSurface:
 
     ku = _uniform_knots(-46.0, 46.0, 8)
     kv = _uniform_knots(-36.0, 36.0, 6)
-    surface = _fit_height_surface(_round_hole_height, ku, kv)
+    surface = _fit_height_surface(_round_hole_height, ku, kv, cache_name="round_hole")
     outer = _closed_bspline(_round_hole_outline())
     holes = (NurbsCurve.circle(np.array([9.0, 4.0]), 8.0),)
     return TrimmedSurface(surface, outer=outer, holes=holes)
@@ -432,7 +511,7 @@ def _build_relaxation_example() -> TrimmedSurface:
 
     ku = _uniform_knots(-20.0, 20.0, 6)
     kv = _uniform_knots(-15.0, 15.0, 5)
-    surface = _fit_height_surface(_relaxation_height, ku, kv)
+    surface = _fit_height_surface(_relaxation_height, ku, kv, cache_name="relaxation_example")
     return TrimmedSurface(surface, outer=None, holes=())
 
 
@@ -481,8 +560,13 @@ def _builtin_cached(name: str) -> TrimmedSurface:
 def builtin_surface(name: str) -> TrimmedSurface:
     """The built-in trimmed surface ``name`` (see :func:`builtin_names`).
 
-    The surfaces are built once per process (the British Museum fit takes a few hundredths of a
-    second) and shared: they are immutable values.
+    The surfaces are built once per process and shared: they are immutable values. Their
+    fitted control nets are kept on disk between processes, in ``$GRIDKIT_CACHE_DIR`` (else
+    ``$XDG_CACHE_HOME/gridkit`` or ``~/.cache/gridkit``; an empty ``GRIDKIT_CACHE_DIR`` turns
+    the cache off), under a key of everything a fit depends on (this module's source, the
+    knots, the numpy and scipy versions): a later process reads the same net bit for bit
+    instead of fitting (the British Museum fit with its scipy import takes 0.5-1.5 s), and a
+    change of any input fits anew.
 
     Raises
     ------
