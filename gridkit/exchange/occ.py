@@ -122,6 +122,9 @@ LOOP_GAP_TOLERANCE = 1e-4
 #: often have pcurves that overshoot a natural boundary by round-off or modelling tolerance.
 DOMAIN_SNAP_TOLERANCE = 1e-6
 
+#: Open CASCADE's Precision::Confusion (m): a member shorter than this cannot be an edge
+_EDGE_CONFUSION = 1e-7
+
 
 def _ocp(what: str) -> None:
     """OCP, or one line naming the ``cad`` extra."""
@@ -1104,13 +1107,29 @@ def _cad_items(grid: Grid, surface: TrimmedSurface | None,
                fmt: str = "brep") -> list[tuple[str, Any]]:
     """(name, shape) in file order: role compounds, nodes, optional design surface.
 
-    For STEP the role compounds are one ``members`` compound (of the role compounds), whose
-    representation :func:`_write_step` replaces by the wireframe topology.
+    For STEP the ``members`` and ``nodes`` items are placeholders (a compound of one vertex
+    each) whose representations :func:`_write_step` replaces by the wireframe topology: Open
+    CASCADE's translation of every member and node, thrown away there, took half the time of
+    a STEP export (2.5 s of 5.6 s at 9,315 nodes).
     """
-    compounds, nodes = wireframe_shapes(grid.xyz, grid.edges, grid.edge_roles)
     if fmt == "step":
-        items = [("members", _compound(list(compounds.values()))), ("nodes", nodes)]
+        xyz = np.asarray(grid.xyz, float)
+        edges = np.asarray(grid.edges, np.int64).reshape(-1, 2)
+        length = np.linalg.norm(xyz[edges[:, 1]] - xyz[edges[:, 0]], axis=1)
+        short = np.flatnonzero(~(length > _EDGE_CONFUSION))
+        if short.size:  # what BRepBuilderAPI_MakeEdge refuses (wireframe_shapes)
+            i, j = (int(k) for k in edges[short[0]])
+            raise ExchangeError(f"member ({i}, {j}) cannot be made into an edge (zero length?)")
+        from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeEdge, BRepBuilderAPI_MakeVertex
+        from OCP.gp import gp_Pnt
+
+        # shaped as the real items (a compound of role compounds of edges, a compound of
+        # vertices), so the file's representations are of the same types
+        ends = [BRepBuilderAPI_MakeVertex(gp_Pnt(x, 0.0, 0.0)).Vertex() for x in (0, 1, 2)]
+        pair = [BRepBuilderAPI_MakeEdge(a, b).Edge() for a, b in zip(ends, ends[1:], strict=False)]
+        items = [("members", _compound([_compound(pair)])), ("nodes", _compound(ends))]
     else:
+        compounds, nodes = wireframe_shapes(grid.xyz, grid.edges, grid.edge_roles)
         items = [*compounds.items(), ("nodes", nodes)]
     if surface is not None:
         items.append(("surface", trimmed_face(surface)))
