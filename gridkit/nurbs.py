@@ -252,6 +252,28 @@ def _design(knots: np.ndarray, degree: int, count: int, t: np.ndarray,
     return matrix
 
 
+#: OpenBLAS multiplies on one thread up to this m * n * k (65536 times its default
+#: GEMM_MULTITHREAD_THRESHOLD of 4) and on every core beyond, which on a busy machine made a
+#: 101 x 101 grid of the British Museum surface take 25 ms instead of 1 ms
+_GEMM_ONE_THREAD = 262_144
+
+
+def _small_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` for ``a (m, k)`` or ``(..., m, k)`` and ``b (..., k, n)``, by products of row
+    blocks of ``a`` small enough for BLAS to run each on one thread (the same sums in the
+    same order: blocks split the rows, never the inner dimension)."""
+    m, k = a.shape[-2:]
+    n = b.shape[-1]
+    rows = max(1, _GEMM_ONE_THREAD // max(k * n, 1))
+    if m <= rows:
+        return np.matmul(a, b)
+    shape = np.broadcast_shapes(a.shape[:-2], b.shape[:-2]) + (m, n)
+    out = np.empty(shape)
+    for start in range(0, m, rows):
+        out[..., start:start + rows, :] = np.matmul(a[..., start:start + rows, :], b)
+    return out
+
+
 def _binomial(n: int, k: int) -> float:
     return float(math.comb(n, k))
 
@@ -2312,7 +2334,7 @@ class NurbsSurface:
             net = self._homogeneous if self.weights is not None else self.control_points
             self._cache["net_by_component"] = np.ascontiguousarray(np.moveaxis(net, 2, 0))
         net = self._cache["net_by_component"]
-        grid = np.matmul(np.matmul(matrix_u, net), matrix_v.T)  # (width, a, b)
+        grid = _small_matmul(_small_matmul(matrix_u, net), matrix_v.T)  # (width, a, b)
         if self.weights is not None:
             grid = grid[:3] / grid[3]
         return np.ascontiguousarray(np.moveaxis(grid, 0, 2))

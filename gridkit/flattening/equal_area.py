@@ -151,8 +151,7 @@ def _solve_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, inner_i: n
     p3, ni3, nj3, d3 = at(xyz, node), at(xyz, inner_i), at(xyz, inner_j), at(xyz, diag)
     ni, nj, d = at(flat, inner_i), at(flat, inner_j), at(flat, diag)
     # triangle (q1, q2, P): E from 3D, sign from the uv lattice (index space)
-    q1 = np.stack([d, d, ni], axis=1)                            # (k, 3, 2)
-    q2 = np.stack([ni, nj, nj], axis=1)
+    # (the three triangles D-Ni-P, D-Nj-P, Ni-Nj-P, component by component)
     area_3d = np.stack([_triangle_area_3d(d3, ni3, p3), _triangle_area_3d(d3, nj3, p3),
                         _triangle_area_3d(ni3, nj3, p3)], axis=1)  # E_1..E_3
     idx_q1 = np.stack([diag, diag, inner_i], axis=1).astype(float)
@@ -160,39 +159,55 @@ def _solve_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, inner_i: n
     sign = np.sign(_cross2(idx_q2 - idx_q1, node[:, None, :].astype(float) - idx_q1))
     target = sign * area_3d
     # S_i = 0.5 cross(q2 - q1, p - q1) = grad_i . p + offset_i  (linear in p)
-    edge = q2 - q1
-    grad = 0.5 * np.stack([-edge[..., 1], edge[..., 0]], axis=-1)  # (k, 3, 2)
-    offset = -np.sum(grad * q1, axis=-1)                         # (k, 3)
-    length_3d = np.stack([_norm(p3 - ni3), _norm(p3 - nj3)], axis=1)  # (k, 2)
-    cell_size = np.sqrt(area_3d[:, 0] + area_3d[:, 1])[:, None]
-    safe_length = np.maximum(np.maximum(length_3d, cell_size), 1e-300)
-    cell_area = cell_size * cell_size                               # (k, 1)
-    ends = np.stack([ni, nj], axis=1)                            # (k, 2, 2)
+    q1 = (d, d, ni)
+    q2 = (ni, nj, nj)
+    gx = [0.5 * -(b[:, 1] - a[:, 1]) for a, b in zip(q1, q2, strict=True)]  # d S_i / d p_x
+    gy = [0.5 * (b[:, 0] - a[:, 0]) for a, b in zip(q1, q2, strict=True)]   # d S_i / d p_y
+    offset = [-(gx[r] * q1[r][:, 0] + gy[r] * q1[r][:, 1]) for r in range(3)]
+    goal = [target[:, r] for r in range(3)]
+    length_3d = (_norm(p3 - ni3), _norm(p3 - nj3))
+    cell_size = np.sqrt(area_3d[:, 0] + area_3d[:, 1])
+    cell_area = cell_size * cell_size
+    # the regulariser's weights (constant over the iterations)
+    weight = [length_weight * cell_area / np.maximum(np.maximum(length_3d[e], cell_size),
+                                                     1e-300) for e in range(2)]
+    # the area rows' part of J^T J (constant): sums in the order of the rows, as below
+    a00 = gx[0] * gx[0] + gx[1] * gx[1] + gx[2] * gx[2]
+    a01 = gx[0] * gy[0] + gx[1] * gy[1] + gx[2] * gy[2]
+    a11 = gy[0] * gy[0] + gy[1] * gy[1] + gy[2] * gy[2]
+    ends = (ni, nj)
     guess = ni + nj - d
-    p = guess.copy()
+    px, py = guess[:, 0].copy(), guess[:, 1].copy()
     scale = np.maximum(_norm(ni - d) + _norm(nj - d), 1e-300)
+    limit = 1e-13 * scale
     for _ in range(8):
-        area_res = np.sum(grad * p[:, None, :], axis=-1) + offset - target   # S_i - E_i
-        diff = p[:, None, :] - ends                              # (k, 2, 2)
-        dist = np.maximum(_norm(diff), 1e-300)
-        weight = length_weight * cell_area / safe_length
-        len_res = weight * (dist - length_3d)
-        len_jac = (weight / dist)[..., None] * diff              # (k, 2, 2)
-        jac = np.concatenate([grad, len_jac], axis=1)            # (k, 5, 2)
-        res = np.concatenate([area_res, len_res], axis=1)        # (k, 5)
+        # residuals: S_i - E_i (three area rows), then the two length rows
+        area_res = [gx[r] * px + gy[r] * py + offset[r] - goal[r] for r in range(3)]
+        lx = [px - e[:, 0] for e in ends]
+        ly = [py - e[:, 1] for e in ends]
+        dist = [np.maximum(np.sqrt(lx[e] * lx[e] + ly[e] * ly[e]), 1e-300) for e in range(2)]
+        len_res = [weight[e] * (dist[e] - length_3d[e]) for e in range(2)]
+        jx = [weight[e] / dist[e] * lx[e] for e in range(2)]
+        jy = [weight[e] / dist[e] * ly[e] for e in range(2)]
         # eq (10): Delta S = sum (S_i - E_i)^2 (+ regulariser); eq (11): grad Delta S = 0,
         # solved by Gauss-Newton (exact in one step when length_weight == 0)
-        jtj = np.einsum("kra,krb->kab", jac, jac)
-        jtr = np.einsum("kra,kr->ka", jac, res)
-        det = jtj[:, 0, 0] * jtj[:, 1, 1] - jtj[:, 0, 1] * jtj[:, 1, 0]
-        good = np.abs(det) > 1e-30 * np.maximum(jtj[:, 0, 0] * jtj[:, 1, 1], 1e-300)
+        j00 = a00 + jx[0] * jx[0] + jx[1] * jx[1]
+        j01 = a01 + jx[0] * jy[0] + jx[1] * jy[1]
+        j11 = a11 + jy[0] * jy[0] + jy[1] * jy[1]
+        r0 = (gx[0] * area_res[0] + gx[1] * area_res[1] + gx[2] * area_res[2]
+              + jx[0] * len_res[0] + jx[1] * len_res[1])
+        r1 = (gy[0] * area_res[0] + gy[1] * area_res[1] + gy[2] * area_res[2]
+              + jy[0] * len_res[0] + jy[1] * len_res[1])
+        det = j00 * j11 - j01 * j01
+        good = np.abs(det) > 1e-30 * np.maximum(j00 * j11, 1e-300)
         det = np.where(good, det, 1.0)
-        step_x = -(jtj[:, 1, 1] * jtr[:, 0] - jtj[:, 0, 1] * jtr[:, 1]) / det
-        step_y = -(jtj[:, 0, 0] * jtr[:, 1] - jtj[:, 1, 0] * jtr[:, 0]) / det
-        step = np.where(good[:, None], np.column_stack([step_x, step_y]), 0.0)
-        p = p + step
-        if np.all(_norm(step) <= 1e-13 * scale):
+        step_x = np.where(good, -(j11 * r0 - j01 * r1) / det, 0.0)
+        step_y = np.where(good, -(j00 * r1 - j01 * r0) / det, 0.0)
+        px = px + step_x
+        py = py + step_y
+        if np.all(np.sqrt(step_x * step_x + step_y * step_y) <= limit):
             break
+    p = np.column_stack([px, py])
     p = _convexity_guard(p, guess, d, ni, nj, sign[:, 1])
     flat[node[:, 0], node[:, 1]] = p
     return p
