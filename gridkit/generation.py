@@ -198,16 +198,31 @@ class _Lines:
     cum: tuple                 # per line (n_i,) cumulative arc length
 
     @classmethod
-    def build(cls, polylines: tuple) -> _Lines:
+    def build(cls, polylines: tuple, box: tuple[float, ...] | None = None) -> _Lines:
+        """The segment soup of ``polylines``; with ``box`` (xmin, ymin, xmax, ymax) only the
+        segments whose bounding boxes meet it (the lines run far beyond the trimmed region,
+        three quarters of their length on the stadium; nothing outside it crosses a loop or
+        another line inside it). Arc lengths stay those along the whole lines."""
         a0, a1, line, s0, seg, cums = [], [], [], [], [], []
         for i, p in enumerate(polylines):
             d = np.linalg.norm(np.diff(p, axis=0), axis=1)
             c = np.concatenate([[0.0], np.cumsum(d)])
-            a0.append(p[:-1])
-            a1.append(p[1:])
-            line.append(np.full(d.size, i, np.int64))
-            s0.append(c[:-1])
-            seg.append(d)
+            start, end = p[:-1], p[1:]
+            if box is not None:
+                lo, hi = np.minimum(start, end), np.maximum(start, end)
+                near = np.flatnonzero((lo[:, 0] <= box[2]) & (hi[:, 0] >= box[0])
+                                      & (lo[:, 1] <= box[3]) & (hi[:, 1] >= box[1]))
+                if near.size < d.size:
+                    start, end, d_kept, c_kept = start[near], end[near], d[near], c[near]
+                else:
+                    d_kept, c_kept = d, c[:-1]
+            else:
+                d_kept, c_kept = d, c[:-1]
+            a0.append(start)
+            a1.append(end)
+            line.append(np.full(d_kept.size, i, np.int64))
+            s0.append(c_kept)
+            seg.append(d_kept)
             cums.append(c)
         lengths = np.array([c[-1] for c in cums])
         base = np.concatenate([[0.0], np.cumsum(lengths + 1.0)[:-1]])
@@ -259,7 +274,7 @@ def _clear_loops(polylines: tuple, loops: list[_Loop], polygon: Any, rod: float)
     verts = np.concatenate([lp.flat[:-1] for lp in loops])
     b0 = verts
     b1 = np.concatenate([lp.flat[1:] for lp in loops])
-    built = _Lines.build(polylines)
+    built = _Lines.build(polylines, _grown_box(verts, rod))
     near = 1e-7 * rod
     si, vi = box_pairs(built.a0, built.a1, verts, verts, pad=near)
     if si.size:  # within ``near`` of the segment (the distance to its nearest point)
@@ -293,6 +308,12 @@ def _clear_loops(polylines: tuple, loops: list[_Loop], polygon: Any, rod: float)
                 best = (count, moved)
         out[k] = best[1]
     return tuple(out)
+
+
+def _grown_box(points: np.ndarray, rod: float) -> tuple[float, float, float, float]:
+    """The bounding box of ``points (k, 2)`` grown by ``rod`` on every side."""
+    lo, hi = points.min(axis=0) - rod, points.max(axis=0) + rod
+    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
 
 
 def _trim(lines: _Lines, loops: list[_Loop], polygon: Any, flattening: Any, rod: float
@@ -1388,7 +1409,9 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
         flat_guides, rod, region, domain=polygon, guide_smoothing=smoothing,
         smoothable=[g.space != "flat" for g in guide_list],
         labels=[f"guide {k}" for k in range(len(flat_guides))])
-    lines = [_Lines.build(_clear_loops(f.polylines(), loops, polygon, rod)) for f in families]
+    near = _grown_box(allpts, rod)
+    lines = [_Lines.build(_clear_loops(f.polylines(), loops, polygon, rod), near)
+             for f in families]
     crossings = [_trim(ln, loops, polygon, flattening, rod) for ln in lines]
 
     builder = _Builder()
