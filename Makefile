@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench docs clean
+.PHONY: demo test lint bench bench-each docs clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -29,7 +29,13 @@ docs: $(STAMP)
 	rm -rf build/docs build/docs-doctrees
 	$(BIN)/sphinx-build -W --keep-going -n -q -b html -d build/docs-doctrees docs build/docs
 
+# one table with every figure of issue 14 and its target (the anchors need the bench extra)
 bench: $(STAMP)
+	$(BIN)/python -m pip install -q -e ".[bench]"
+	$(BIN)/python benchmarks/summary.py
+
+# every benchmark script on its own, with its detail
+bench-each: $(STAMP)
 	for b in benchmarks/*.py; do $(BIN)/python $$b || exit 1; done
 
 clean:
