@@ -14,15 +14,25 @@ def _norm(a: np.ndarray) -> np.ndarray:
     return np.sqrt(np.sum(a * a, axis=-1))
 
 
+def _cross3(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Components of the cross product of 3D vectors ``(..., 3)`` (as ``np.cross`` forms
+    them, without its axis handling)."""
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+
+
 def _triangle_area_3d(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Unsigned area of 3D triangles ``(..., 3)`` -> ``(...)``, m^2."""
-    return 0.5 * _norm(np.cross(b - a, c - a))
+    x, y, z = _cross3(b - a, c - a)
+    return 0.5 * np.sqrt(x * x + y * y + z * z)
 
 
 def _angle_3d(centre: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angle ``a - centre - b`` in radians, ``(..., 3)`` -> ``(...)`` (robust atan2 form)."""
     ca, cb = a - centre, b - centre
-    return np.arctan2(_norm(np.cross(ca, cb)), np.sum(ca * cb, axis=-1))
+    x, y, z = _cross3(ca, cb)
+    return np.arctan2(np.sqrt(x * x + y * y + z * z), np.sum(ca * cb, axis=-1))
 
 
 def _cell_area_3d(xyz: np.ndarray) -> np.ndarray:

@@ -21,6 +21,7 @@ them; the short version is in :func:`_equal_area`.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 
@@ -316,12 +317,28 @@ def _equal_area(xyz: np.ndarray, length_weight: float = LENGTH_WEIGHT) -> np.nda
     i0, j0 = n // 2, m // 2
     flat = np.full((n + 1, m + 1, 2), np.nan)
     _place_centre(xyz, flat, i0, j0)
-    for axis, area in _schedule(n, m):
+    for axis, axis_near, area, area_near in _fronts(n, m):
         if len(axis):
-            _place_axis_nodes(xyz, flat, axis, *_axis_neighbours(axis, i0, j0))
+            _place_axis_nodes(xyz, flat, axis, *axis_near)
         if len(area):
-            _solve_nodes(xyz, flat, area, *_area_neighbours(area, i0, j0), length_weight)
+            _solve_nodes(xyz, flat, area, *area_near, length_weight)
     return flat
+
+
+@lru_cache(maxsize=8)
+def _fronts(n: int, m: int) -> tuple[tuple[np.ndarray, tuple[np.ndarray, ...], np.ndarray,
+                                          tuple[np.ndarray, ...]], ...]:
+    """:func:`_schedule` with each front's neighbours, built once per lattice shape (read-only
+    arrays; the same lattice shape is flattened again for every surface and resolution)."""
+    i0, j0 = n // 2, m // 2
+    out = []
+    for axis, area in _schedule(n, m):
+        axis_near = _axis_neighbours(axis, i0, j0) if len(axis) else ()
+        area_near = _area_neighbours(area, i0, j0) if len(area) else ()
+        for arr in (axis, area, *axis_near, *area_near):
+            arr.setflags(write=False)
+        out.append((axis, axis_near, area, area_near))
+    return tuple(out)
 
 
 def _sequential_order(n: int, m: int) -> list[tuple[int, int]]:
