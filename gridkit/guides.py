@@ -28,7 +28,7 @@ import numpy as np
 
 from gridkit import _validate as check
 from gridkit.errors import GuideError
-from gridkit.nurbs import NurbsCurve
+from gridkit.nurbs import NurbsCurve, _lsq_spline
 
 __all__ = [
     "SMOOTHING_LADDER",
@@ -132,8 +132,6 @@ def _cell_size(flattening: Any) -> float:
 
 def _smooth_fit(points: np.ndarray, cell: float, name: str) -> NurbsCurve:
     """Least-squares cubic through a dense sample, knots ``_FIT_CELLS * cell`` apart."""
-    from scipy.interpolate import make_lsq_spline
-
     pts = _drop_repeats(points, 1e-12 * max(float(np.max(np.ptp(points, axis=0))), 1e-300))
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
     length = float(s[-1]) if s.size else 0.0
@@ -144,10 +142,10 @@ def _smooth_fit(points: np.ndarray, cell: float, name: str) -> NurbsCurve:
     inner = np.linspace(0.0, length, spans + 1)[1:-1]
     knots = np.concatenate([[0.0] * 4, inner, [length] * 4])
     try:
-        spline = make_lsq_spline(s, pts, knots, 3)
+        control = _lsq_spline(s, pts, knots, 3)
     except (ValueError, np.linalg.LinAlgError):
         return _interpolate(points, name)
-    return NurbsCurve(3, knots, np.asarray(spline.c, float))
+    return NurbsCurve(3, knots, control)
 
 
 def _curve_sample(curve: NurbsCurve, count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -674,8 +672,6 @@ def smooth_flat(curve: NurbsCurve, knot_spacing: float) -> GuideSmoothing:
     GuideError
         Not a 2D curve, a spacing that is not positive, or a degenerate guide.
     """
-    from scipy.interpolate import make_lsq_spline
-
     if not isinstance(curve, NurbsCurve) or curve.dim != 2:
         raise GuideError("smooth_flat needs the guide as a 2D NurbsCurve in the flat plane")
     spacing = check.length(knot_spacing, "knot_spacing", GuideError)
@@ -688,11 +684,11 @@ def smooth_flat(curve: NurbsCurve, knot_spacing: float) -> GuideSmoothing:
     inner = np.linspace(0.0, length, spans + 1)[1:-1]
     knots = np.concatenate([[0.0] * 4, inner, [length] * 4])
     try:
-        spline = make_lsq_spline(arc, pts, knots, 3)
+        control = _lsq_spline(arc, pts, knots, 3)
     except (ValueError, np.linalg.LinAlgError):
         raise GuideError(f"the guide could not be smoothed with knots {spacing:.4g} m apart; "
                          "use a larger knot spacing") from None
-    smooth = NurbsCurve(3, knots, np.asarray(spline.c, float))
+    smooth = NurbsCurve(3, knots, control)
     # deviation on a sample 8 times finer than the fit's, at matching arc lengths:
     # |smooth(s(t)) - curve(t)| bounds the distance from curve(t) to the smoothed curve and
     # from smooth(s(t)) to the guide, and s(t) runs over the whole smoothed curve

@@ -252,6 +252,73 @@ def _design(knots: np.ndarray, degree: int, count: int, t: np.ndarray,
     return matrix
 
 
+def _lsq_spline(x: np.ndarray, y: np.ndarray, knots: np.ndarray, degree: int = 3
+               ) -> np.ndarray:
+    """Control points of the least-squares B-spline through samples ``(x, y)``.
+
+    Minimises ``sum_i |y_i - sum_j c_j N_j(x_i)|^2`` over the control points ``c`` for the full
+    clamped ``knots``: the banded normal equations (bandwidth ``degree``) by a banded Cholesky
+    factorisation, as scipy's ``make_lsq_spline`` solves them by default, in a few plain loops
+    over the control points (no import of scipy.interpolate, which takes 0.5-1.5 s here).
+
+    Parameters
+    ----------
+    x : (k,) float
+        Sample parameters within the knots' domain.
+    y : (k, d) float
+        Sample values.
+    knots : (n + degree + 1,) float
+    degree : int
+
+    Returns
+    -------
+    (n, d) float
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        When the normal matrix is not positive definite (the samples do not determine every
+        control point: the Schoenberg-Whitney conditions fail).
+    """
+    x = np.asarray(x, float)
+    y = np.asarray(y, float).reshape(x.size, -1)
+    knots = np.asarray(knots, float)
+    p = int(degree)
+    count = knots.size - p - 1
+    span = _spans(knots, p, count, x)
+    basis = _basis(knots, p, x, span, 0)[:, 0]  # (k, p + 1): N_{span - p + a}(x)
+    first = span - p
+    # lower band of the normal matrix: band[d, c] = A[c + d, c]; right-hand side B^T y
+    band = np.zeros((p + 1, count))
+    rhs = np.zeros((count, y.shape[1]))
+    for a in range(p + 1):
+        for dim in range(y.shape[1]):
+            rhs[:, dim] += np.bincount(first + a, basis[:, a] * y[:, dim], minlength=count)
+        for b in range(a, p + 1):
+            band[b - a] += np.bincount(first + a, basis[:, a] * basis[:, b], minlength=count)
+    low = [[0.0] * count for _ in range(p + 1)]  # the Cholesky factor, banded like ``band``
+    a_band = band.tolist()
+    for j in range(count):
+        acc = a_band[0][j] - sum(low[j - k][k] ** 2 for k in range(max(0, j - p), j))
+        if not acc > 1e-14 * max(a_band[0][j], 1e-300):
+            raise np.linalg.LinAlgError("the least-squares spline's normal matrix is singular")
+        low[0][j] = math.sqrt(acc)
+        for i in range(j + 1, min(j + p, count - 1) + 1):
+            acc = a_band[i - j][j] - sum(low[i - k][k] * low[j - k][k]
+                                         for k in range(max(0, i - p), j))
+            low[i - j][j] = acc / low[0][j]
+    z = rhs.tolist()
+    for i in range(count):  # L z = B^T y
+        for k in range(max(0, i - p), i):
+            z[i] = [zi - low[i - k][k] * zk for zi, zk in zip(z[i], z[k], strict=True)]
+        z[i] = [zi / low[0][i] for zi in z[i]]
+    for i in range(count - 1, -1, -1):  # L^T c = z
+        for k in range(i + 1, min(i + p, count - 1) + 1):
+            z[i] = [zi - low[k - i][i] * zk for zi, zk in zip(z[i], z[k], strict=True)]
+        z[i] = [zi / low[0][i] for zi in z[i]]
+    return np.array(z, float)
+
+
 #: OpenBLAS multiplies on one thread up to this m * n * k (65536 times its default
 #: GEMM_MULTITHREAD_THRESHOLD of 4) and on every core beyond, which on a busy machine made a
 #: 101 x 101 grid of the British Museum surface take 25 ms instead of 1 ms

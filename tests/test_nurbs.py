@@ -1251,3 +1251,33 @@ def test_closest_points_on_surface_curve_example_runs():
 
     failures, tried = doctest.testmod(gridkit.nurbs, optionflags=doctest.ELLIPSIS)
     assert tried >= 5 and failures == 0
+
+
+# --------------------------------------------------------------------------------------
+# least-squares B-spline (the guides' smoothing fit)
+# --------------------------------------------------------------------------------------
+@pytest.mark.parametrize(("samples", "spans"), [(50, 5), (300, 10), (3000, 100), (2000, 200)])
+def test_lsq_spline_matches_scipy(samples, spans):
+    from scipy.interpolate import make_lsq_spline
+
+    from gridkit.nurbs import _lsq_spline
+
+    rng = np.random.default_rng(samples)
+    x = np.sort(rng.uniform(0.0, 50.0, samples))
+    x[0], x[-1] = 0.0, 50.0
+    y = np.column_stack([np.sin(x / 7) * 5 + x, np.cos(x / 5) * 3])
+    knots = np.concatenate([[0.0] * 4, np.linspace(0.0, 50.0, spans + 1)[1:-1], [50.0] * 4])
+    ours = _lsq_spline(x, y, knots, 3)
+    np.testing.assert_allclose(ours, make_lsq_spline(x, y, knots, 3).c, rtol=0, atol=1e-11)
+    # the fit reproduces a spline of its own space exactly
+    curve = NurbsCurve(3, knots, ours)
+    np.testing.assert_allclose(_lsq_spline(x, curve.evaluate(x), knots, 3), ours, atol=1e-10)
+
+
+def test_lsq_spline_refuses_undetermined_control_points():
+    from gridkit.nurbs import _lsq_spline
+
+    x = np.linspace(0.0, 1.0, 10)  # 10 samples cannot fix 32 control points
+    knots = np.concatenate([[0.0] * 4, np.linspace(0.0, 1.0, 30)[1:-1], [1.0] * 4])
+    with pytest.raises(np.linalg.LinAlgError, match="singular"):
+        _lsq_spline(x, np.column_stack([x, x]), knots, 3)
