@@ -415,3 +415,35 @@ def test_saddles_of_any_depth_and_resolution(depth, n, m, seed):
     assert d["total_area_error"] < 0.1
     uv = _random_uv(f, 200, seed)
     np.testing.assert_allclose(f.to_uv(f.to_flat(uv)), uv, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["british_museum", "crescent"])
+def test_to_uv_walk_agrees_with_the_search_of_every_cell(name):
+    """to_uv's walk from a first guess gives what solving every candidate cell gives: on
+    random points, on every lattice node (each on four cells' corners), on points along cell
+    edges, and NaN outside the lattice."""
+    from gridkit.cases import builtin_surface
+    from gridkit.flattening import _bucket
+
+    trimmed = builtin_surface(name)
+    f = flatten(trimmed, (40, 30))
+    rng = np.random.default_rng(4)
+    (u0, u1), (v0, v1) = trimmed.surface.domain
+    nodes = np.stack(np.meshgrid(f.u, f.v, indexing="ij"), axis=-1).reshape(-1, 2)
+    on_edges = np.column_stack([rng.choice(f.u, 500), rng.uniform(v0, v1, 500)])
+    uv = np.vstack([np.column_stack([rng.uniform(u0, u1, 3000), rng.uniform(v0, v1, 3000)]),
+                    nodes, on_edges])
+    xy = np.vstack([f.to_flat(uv), [[1e6, 1e6], [-1e6, 0.0]]])
+    back = f.to_uv(xy)
+    assert np.isnan(back[-2:]).all() and not np.isnan(back[:-2]).any()
+    np.testing.assert_allclose(back[:-2], uv, rtol=0, atol=1e-12 * (u1 - u0))
+    index = f._index
+    cell_xy = _bucket(xy[:-2], index.origin, index.size, index.shape)
+    found, cells, st = f._search_cells(xy[:-2], cell_xy[:, 1] * index.shape[0] + cell_xy[:, 0])
+    assert found.size == uv.shape[0]
+    m = f.v.size - 1
+    s, t = np.clip(st[:, 0], 0, 1), np.clip(st[:, 1], 0, 1)
+    ci, cj = cells // m, cells % m
+    searched = np.column_stack([f.u[ci] + s * (f.u[ci + 1] - f.u[ci]),
+                                f.v[cj] + t * (f.v[cj + 1] - f.v[cj])])
+    np.testing.assert_allclose(back[:-2][found], searched, rtol=0, atol=1e-13 * (u1 - u0))

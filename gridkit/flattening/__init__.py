@@ -230,6 +230,10 @@ def _build_index(corners: np.ndarray) -> _CellIndex:
     return _CellIndex(origin, size, (gx, gy), start, owner[order])
 
 
+#: cells :meth:`Flattening.to_uv` walks through from its first guess before it searches
+_WALK_STEPS = 4
+
+
 def _bucket(points: np.ndarray, origin: np.ndarray, size: np.ndarray,
             shape: tuple[int, int]) -> np.ndarray:
     cell = np.floor((points - origin) / size).astype(np.intp)
@@ -401,11 +405,33 @@ class Flattening:
                        + s * t * f[i + 1, j + 1] + (1 - s) * t * f[i, j + 1])
         return out
 
+    @cached_property
+    def _guess(self) -> np.ndarray:
+        """Per bucket of :attr:`_index`, the cell whose corners' centre is nearest the bucket's
+        centre (-1 for a bucket no cell overlaps): where :meth:`to_uv` starts its walk."""
+        index = self._index
+        gx, gy = index.shape
+        counts = np.diff(index.start)
+        bucket = np.repeat(np.arange(gx * gy), counts)
+        centre = index.origin + index.size * np.column_stack([bucket % gx + 0.5,
+                                                              bucket // gx + 0.5])
+        gap = self._corners[index.cells].mean(axis=1) - centre
+        order = np.lexsort((np.einsum("ij,ij->i", gap, gap), bucket))
+        guess = np.full(gx * gy, -1, np.intp)
+        first = np.flatnonzero(np.r_[True, bucket[order][1:] != bucket[order][:-1]])
+        guess[bucket[order][first]] = index.cells[order][first]
+        return guess
+
     def to_uv(self, xy: ArrayLike) -> NDArray[np.float64]:
         """Map flat points back to parameters: the exact inverse of :meth:`to_flat`.
 
-        The containing cell is found with a bucket grid over the flat cells' bounding boxes,
-        then the bilinear map of that cell is inverted (closed form plus two Newton steps).
+        The containing cell is found by a walk over the lattice: from the cell nearest the
+        point's bucket (a bucket grid over the flat cells' bounding boxes), the bilinear map
+        of the current cell is inverted (closed form plus two Newton steps) and the walk moves
+        to the neighbouring cell on the side where the local coordinates leave ``[0, 1]``, a
+        few steps at most. A point that does not land strictly inside a cell that way (one on
+        or within 1e-9 of a cell edge, or beyond the walk) is solved in every cell whose box
+        holds it, and the cell it lies in most nearly is taken.
 
         Parameters
         ----------
@@ -426,29 +452,70 @@ class Flattening:
         point_ids = np.flatnonzero(inside)
         cell_xy = _bucket(xy[point_ids], index.origin, index.size, index.shape)
         bucket = cell_xy[:, 1] * index.shape[0] + cell_xy[:, 0]
+        n, m = self.u.size - 1, self.v.size - 1
+        cell = self._guess[bucket]
+        todo = np.flatnonzero(cell >= 0)
+        done_rows, done_cell, done_st = [], [], []
+        for _ in range(_WALK_STEPS):
+            if todo.size == 0:
+                break
+            st, violation = _inverse_bilinear(self._corners[cell[todo]], xy[point_ids[todo]])
+            hit = violation == 0.0
+            done_rows.append(todo[hit])
+            done_cell.append(cell[todo[hit]])
+            done_st.append(st[hit])
+            todo, st = todo[~hit], st[~hit]
+            s, t = st[:, 0], st[:, 1]
+            ci, cj = cell[todo] // m, cell[todo] % m
+            ni = np.clip(ci + (s > 1.0) - (s < 0.0), 0, n - 1)
+            nj = np.clip(cj + (t > 1.0) - (t < 0.0), 0, m - 1)
+            moves = np.isfinite(s) & np.isfinite(t) & ((ni != ci) | (nj != cj))
+            todo = todo[moves]
+            cell[todo] = ni[moves] * m + nj[moves]
+        walked = np.concatenate(done_rows) if done_rows else np.zeros(0, np.intp)
+        rest = np.ones(point_ids.size, bool)
+        rest[walked] = False
+        rows = [walked]
+        cells = [np.concatenate(done_cell) if done_cell else np.zeros(0, np.intp)]
+        sts = [np.concatenate(done_st) if done_st else np.zeros((0, 2))]
+        others = np.flatnonzero(rest)
+        if others.size:
+            found, found_cell, found_st = self._search_cells(xy[point_ids[others]],
+                                                             bucket[others])
+            rows.append(others[found])
+            cells.append(found_cell)
+            sts.append(found_st)
+        rows_all = point_ids[np.concatenate(rows)]
+        cell_all = np.concatenate(cells)
+        st_all = np.concatenate(sts)
+        ci, cj = cell_all // m, cell_all % m
+        s, t = np.clip(st_all[:, 0], 0.0, 1.0), np.clip(st_all[:, 1], 0.0, 1.0)
+        u, v = self.u, self.v
+        out[rows_all, 0] = u[ci] + s * (u[ci + 1] - u[ci])
+        out[rows_all, 1] = v[cj] + t * (v[cj + 1] - v[cj])
+        return out
+
+    def _search_cells(self, xy: np.ndarray, bucket: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`to_uv` for points ``xy (k, 2)`` in buckets ``bucket (k,)`` by solving every
+        cell of the bucket: ``(points found (j,), their cells (j,), local (s, t) (j, 2))``,
+        the cell of smallest violation, accepted within 1e-9."""
+        index = self._index
         first, last = index.start[bucket], index.start[bucket + 1]
         counts = last - first
-        pair_point = np.repeat(np.arange(point_ids.size), counts)
+        pair_point = np.repeat(np.arange(xy.shape[0]), counts)
         local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
         pair_cell = index.cells[np.repeat(first, counts) + local]
         if pair_cell.size == 0:
-            return out
-        st, violation = _inverse_bilinear(self._corners[pair_cell], xy[point_ids[pair_point]])
+            return np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros((0, 2))
+        st, violation = _inverse_bilinear(self._corners[pair_cell], xy[pair_point])
         # best candidate per point: smallest violation (cells sharing an edge both contain it)
         order = np.lexsort((violation, pair_point))
         pair_point, pair_cell = pair_point[order], pair_cell[order]
         st, violation = st[order], violation[order]
         head = np.flatnonzero(np.r_[True, pair_point[1:] != pair_point[:-1]])
-        accept = violation[head] <= 1e-9
-        head = head[accept]
-        m = self.v.size - 1
-        ci, cj = pair_cell[head] // m, pair_cell[head] % m
-        s, t = np.clip(st[head, 0], 0.0, 1.0), np.clip(st[head, 1], 0.0, 1.0)
-        u, v = self.u, self.v
-        rows = point_ids[pair_point[head]]
-        out[rows, 0] = u[ci] + s * (u[ci + 1] - u[ci])
-        out[rows, 1] = v[cj] + t * (v[cj + 1] - v[cj])
-        return out
+        head = head[violation[head] <= 1e-9]
+        return pair_point[head], pair_cell[head], st[head]
 
     def loops_flat(self, count: int | None = None) -> list[np.ndarray]:
         """The trimming loops mapped into the plane, outer first.
