@@ -43,7 +43,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from flatten import oblique_cylinder, saddle, sphere_patch  # noqa: E402
+from flatten import _best, oblique_cylinder, saddle, sphere_patch  # noqa: E402
 
 from gridkit.flattening import Flattening, flatten  # noqa: E402
 from gridkit.flattening.lscm import _normalise_similarity  # noqa: E402
@@ -53,15 +53,6 @@ LSCM_SPEED_TARGET = 1.0  # gridkit's time / libigl LSCM's at most this
 RELAX_SPEED_TARGET = 10.0  # compas_dr's time / gridkit's at least this
 LATTICES = (30, 60, 100)
 PRESTRESSED = 30  # the prestressed lattice (rest 0.9 m), reported without target
-
-
-def _best(fn, repeat: int = 3) -> tuple[float, object]:
-    best, out = math.inf, None
-    for _ in range(repeat):
-        start = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - start)
-    return best, out
 
 
 def _available(module: str) -> bool:

@@ -248,10 +248,12 @@ def newton_geomdl(g, target: np.ndarray, uv: np.ndarray, iterations: int = 8) ->
     return out
 
 
-def bench_closest(surface: NurbsSurface) -> None:
-    count = 10_000
-    rng = np.random.default_rng(21)
-    uv_true = random_uv(surface, count, 21)
+def closest_queries(surface: NurbsSurface, count: int = 10_000, seed: int = 21
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.random.Generator]:
+    """``count`` points within 0.5 m of the surface along its normal: ``(xyz, uv of their
+    feet, offsets (the exact distances' signs and sizes), the generator for more)``."""
+    rng = np.random.default_rng(seed)
+    uv_true = random_uv(surface, count, seed)
     (u0, u1), (v0, v1) = surface.domain
     margin = 0.5
     uv_true = np.clip(uv_true, [u0 + margin, v0 + margin], [u1 - margin, v1 - margin])
@@ -259,7 +261,12 @@ def bench_closest(surface: NurbsSurface) -> None:
     normal = np.cross(d[:, 1, 0], d[:, 0, 1])
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)
     offset = rng.uniform(-0.5, 0.5, count)
-    xyz = d[:, 0, 0] + offset[:, None] * normal
+    return d[:, 0, 0] + offset[:, None] * normal, uv_true, offset, rng
+
+
+def bench_closest(surface: NurbsSurface) -> None:
+    count = 10_000
+    xyz, uv_true, offset, rng = closest_queries(surface, count)
     # warm starts as a tracking solver has them: the last answer, the point having moved
     # by up to 1 cm (uv of the British Museum surface are plan metres); also 5 cm and a
     # bad seed 2 m off, reported without target

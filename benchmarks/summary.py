@@ -93,15 +93,7 @@ def item1() -> None:
     case = load_case(CASE1)
     surface = case.trimmed.surface
     count = 10_000
-    rng = np.random.default_rng(21)
-    (u0, u1), (v0, v1) = surface.domain
-    uv_true = np.clip(bn.random_uv(surface, count, 21), [u0 + 0.5, v0 + 0.5],
-                      [u1 - 0.5, v1 - 0.5])
-    d = surface.derivatives(uv_true, 1)
-    normal = np.cross(d[:, 1, 0], d[:, 0, 1])
-    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-    offset = rng.uniform(-0.5, 0.5, count)
-    xyz = d[:, 0, 0] + offset[:, None] * normal
+    xyz, uv_true, offset, rng = bn.closest_queries(surface, count)
     uv0 = uv_true + rng.uniform(-0.01, 0.01, uv_true.shape)
     surface.closest_points(xyz[:10])
     cold = count / bn.best_time(lambda: surface.closest_points(xyz), repeat=9)
