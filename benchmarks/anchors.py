@@ -106,9 +106,9 @@ def libigl_arap(xyz: np.ndarray, start: np.ndarray) -> np.ndarray:
     return uv.reshape(n1, m1, 2)
 
 
-def flattening_rows(echo: bool = True) -> list[tuple[str, str, float, str, bool]]:
+def flattening_rows(echo: bool = True) -> list[tuple[str, str, float, str, bool | None]]:
     """Per surface: times and errors; returns summary rows (figure, value text, ratio,
-    target text, met)."""
+    target text, met; met is None for a row reported without target)."""
     rows = []
     if not _available("igl"):
         print("libigl is not installed (pip install 'gridkit-shells[bench]'): flattening "
@@ -139,13 +139,19 @@ def flattening_rows(echo: bool = True) -> list[tuple[str, str, float, str, bool]
             if echo:
                 print(f"  {name:<22}{label:<22}{sec * 1e3:8.1f}{d['area_error']:10.2e}"
                       f"{d['length_error']:11.2e}{d['foldovers']:6d}")
-        ea_err = ea.distortion()["area_error"]
-        il_err = results[2][2].distortion()["area_error"]
+        ea_d, il_d, ia_d = (results[k][2].distortion() for k in (0, 2, 3))
         ratio = t_ea / t_il
-        ok = ratio <= LSCM_SPEED_TARGET and ea_err < il_err
+        ok = ratio <= LSCM_SPEED_TARGET and ea_d["area_error"] < il_d["area_error"]
         rows.append((f"flatten 100x100 {name}: equal_area vs libigl LSCM",
-                     f"{t_ea * 1e3:.0f} vs {t_il * 1e3:.0f} ms, area err {ea_err:.1e} vs "
-                     f"{il_err:.1e}", ratio, "time <= 1x, lower area error", ok))
+                     f"{t_ea * 1e3:.0f} vs {t_il * 1e3:.0f} ms, area err "
+                     f"{ea_d['area_error']:.1e} vs {il_d['area_error']:.1e}, length err "
+                     f"{ea_d['length_error']:.1e} vs {il_d['length_error']:.1e}", ratio,
+                     "time <= 1x, lower area error", ok))
+        rows.append((f"flatten 100x100 {name}: equal_area vs libigl ARAP (+LSCM)",
+                     f"{t_ea * 1e3:.0f} vs {(t_ia + t_il) * 1e3:.0f} ms, area err "
+                     f"{ea_d['area_error']:.1e} vs {ia_d['area_error']:.1e}, length err "
+                     f"{ea_d['length_error']:.1e} vs {ia_d['length_error']:.1e}",
+                     t_ea / (t_ia + t_il), "(reported, no target)", None))
     return rows
 
 
@@ -232,7 +238,7 @@ def run_compas_dr(grid, border: np.ndarray, tol: float) -> tuple[float, np.ndarr
     return seconds, np.asarray(result.xyz), len(steps)
 
 
-def relaxation_rows(echo: bool = True) -> list[tuple[str, str, float, str, bool]]:
+def relaxation_rows(echo: bool = True) -> list[tuple[str, str, float, str, bool | None]]:
     from gridkit.relaxation import FairParams, relax
 
     rows = []
@@ -267,14 +273,15 @@ def relaxation_rows(echo: bool = True) -> list[tuple[str, str, float, str, bool]
         else:  # no target: what a least-squares method does on a prestressed net
             rows.append((f"(no target) relax {count}x{count}, prestressed (rest 0.9 m): "
                          "gridkit vs compas_dr", f"{t_gk:.2f} vs {t_dr:.2f} s at residual "
-                         f"{res_gk[0]:.1e} / {res_dr[0]:.1e}", ratio, "(none)", True))
+                         f"{res_gk[0]:.1e} / {res_dr[0]:.1e}", ratio, "(reported, no target)",
+                         None))
     return rows
 
 
 def main() -> int:
     rows = flattening_rows() + relaxation_rows()
     print("\nanchors: " + ", ".join(f"{name}: {'met' if ok else 'MISSED'}"
-                                    for name, _, _, _, ok in rows))
+                                    for name, _, _, _, ok in rows if ok is not None))
     return 0
 
 

@@ -154,18 +154,21 @@ def print_size(size: dict) -> None:
           f"{size['peak_gb']:.2f} GB")
 
 
-def print_growth(sizes: list[dict]) -> list[tuple[str, float, float]]:
-    """Each stage's growth exponent between consecutive sizes against n log n's; returns
+def print_growth(sizes: list[dict], key: str = "seconds") -> list[tuple[str, float, float]]:
+    """Each stage's growth exponent between consecutive sizes against n log n's, of its time
+    (``key="seconds"``) or of the process's peak memory after it (``key="peak_gb"``); returns
     (stage, worst exponent, n log n exponent) per stage measured at two sizes or more."""
     out = []
-    print("growth of each stage's time (exponent p of n^p between sizes; n log n in brackets)")
+    what = "time" if key == "seconds" else "peak memory after it"
+    print(f"growth of each stage's {what} (exponent p of n^p between sizes; n log n in "
+          "brackets)")
     for name in STAGES:
         parts, worst, ref = [], -math.inf, 0.0
         for a, b in zip(sizes, sizes[1:], strict=False):
             ra, rb = a["stages"].get(name, {}), b["stages"].get(name, {})
             if "seconds" not in ra or "seconds" not in rb:
                 continue
-            p, q = growth(a["nodes"], ra["seconds"], b["nodes"], rb["seconds"])
+            p, q = growth(a["nodes"], ra[key], b["nodes"], rb[key])
             parts.append(f"{a['nodes'] // 1000}k->{b['nodes'] // 1000}k: n^{p:.2f} "
                          f"(n^{q:.2f})")
             if p - q > worst - ref:
@@ -187,6 +190,7 @@ def main() -> int:
         return 0
     sizes = measure_scale(tuple(args.rods), args.budget)
     print_growth(sizes)
+    print_growth(sizes, "peak_gb")
     big = sizes[-1]
     ok = big["total"] < TOTAL_TARGET_S and big["peak_gb"] < MEMORY_TARGET_GB
     shown = f"{big['total']:.0f} s" if math.isfinite(big["total"]) else "over the budget"

@@ -42,12 +42,22 @@ sys.path.insert(0, str(HERE))
 CASE1 = ROOT / "case_studies" / "british_museum" / "case1_triangle.toml"
 CASE1_QUAD = ROOT / "case_studies" / "british_museum" / "case1_quad.toml"
 
-rows: list[tuple[str, str, str, str, bool]] = []  # item, figure, measured, target, met
+#: item, figure, measured, target, met (None: reported without a target of its own)
+rows: list[tuple[str, str, str, str, bool | None]] = []
 
 
-def row(item: str, figure: str, measured: str, target: str, met: bool) -> None:
+def verdict(met: bool | None) -> str:
+    return "-" if met is None else "met" if met else "MISSED"
+
+
+def row(item: str, figure: str, measured: str, target: str, met: bool | None) -> None:
     rows.append((item, figure, measured, target, met))
-    print(f"  [{'met' if met else 'MISSED'}] {figure}: {measured} (target {target})", flush=True)
+    print(f"  [{verdict(met)}] {figure}: {measured} (target {target})", flush=True)
+
+
+def load() -> str:
+    """The machine's load average (1, 5, 15 min): every time here is measured under it."""
+    return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
 def best(fn, repeat: int = 7) -> float:
@@ -89,7 +99,7 @@ def item1() -> None:
     from gridkit.metrics import measure
     from gridkit.nurbs import NurbsSurface
 
-    print("1. closest points, scattered evaluation, measure", flush=True)
+    print(f"1. closest points, scattered evaluation, measure ({load()})", flush=True)
     case = load_case(CASE1)
     surface = case.trimmed.surface
     count = 10_000
@@ -140,7 +150,7 @@ def item2() -> None:
     from gridkit.generation import generate
     from gridkit.guides import GuideSmoothingWarning
 
-    print("2. the design loop", flush=True)
+    print(f"2. the design loop ({load()})", flush=True)
     case = load_case(CASE1)
     warnings.simplefilter("ignore", GuideSmoothingWarning)
     run = lambda **k: generate(case.trimmed, case.guides, case.rod_length, case.pattern, **k)  # noqa: E731
@@ -209,18 +219,28 @@ def item3(rods: tuple[float, ...], budget: float) -> None:
     from gridkit.cases import builtin_surface
     from gridkit.flattening import flatten
 
-    print("3. scale", flush=True)
+    print(f"3. scale ({load()})", flush=True)
     sizes = scale.measure_scale(rods, budget)
+    for size in sizes:
+        for name in scale.STAGES:
+            stage = size["stages"].get(name, {})
+            measured = (f"{stage['seconds']:.2f} s, peak {stage['peak_gb']:.2f} GB"
+                        if "seconds" in stage else "skipped (budget)" if stage else "not run")
+            row("3", f"stadium l = {size['rod']} m ({size['nodes']} nodes): {name}", measured,
+                "(growth below)", None)
     big = sizes[-1]
     finite = math.isfinite(big["total"])
     row("3", f"stadium at l = {big['rod']} m ({big['nodes']} nodes): generate, relax, "
         "measure, grid.json, STEP", (f"{big['total']:.0f} s" if finite else
                                      "over the budget") + f", peak {big['peak_gb']:.2f} GB",
         "< 300 s, < 8 GB", finite and big["total"] < 300 and big["peak_gb"] < 8)
+    span = f"{sizes[0]['nodes'] // 1000}k to {sizes[-1]['nodes'] // 1000}k nodes"
     for name, worst, ref in scale.print_growth(sizes):
-        row("3", f"growth of {name}, {sizes[0]['nodes'] // 1000}k to "
-            f"{sizes[-1]['nodes'] // 1000}k nodes (worst step)", f"n^{worst:.2f}",
+        row("3", f"growth of {name}'s time, {span} (worst step)", f"n^{worst:.2f}",
             f"<= n log n (n^{ref:.2f})", worst <= ref + 0.05)
+    for name, worst, ref in scale.print_growth(sizes, "peak_gb"):
+        row("3", f"growth of the peak memory after {name}, {span} (worst step)",
+            f"n^{worst:.2f}", f"<= n log n (n^{ref:.2f})", worst <= ref + 0.05)
     surface = builtin_surface("british_museum")
     start = time.perf_counter()
     flatten(surface, (1000, 1000))
@@ -244,7 +264,7 @@ def item3(rods: tuple[float, ...], budget: float) -> None:
 def item4() -> None:
     import anchors
 
-    print("4. anchors", flush=True)
+    print(f"4. anchors ({load()})", flush=True)
     for figure, measured, ratio, target, ok in (anchors.flattening_rows(echo=False)
                                                 + anchors.relaxation_rows(echo=False)):
         row("4", figure, f"{measured} ({ratio:.2f}x)", target, ok)
@@ -268,14 +288,17 @@ def main() -> int:
         item3(tuple(args.rods) if args.rods else scale.RODS, args.budget)
     if "4" in args.items:
         item4()
-    width = max(len(r[1]) for r in rows) if rows else 10
+    width = max((len(r[1]) for r in rows), default=6) + 2
+    wide = max((len(r[2]) for r in rows), default=8) + 2
+    aim = max((len(r[3]) for r in rows), default=6) + 2
     print(f"\nissue 14, every figure against its target (one run, "
-          f"{time.perf_counter() - started:.0f} s)")
-    print(f"{'item':<5}{'figure':<{width + 2}}{'measured':<60}{'target':<28}result")
+          f"{time.perf_counter() - started:.0f} s; at the end {load()} on "
+          f"{os.cpu_count()} cores)")
+    print(f"{'item':<5}{'figure':<{width}}{'measured':<{wide}}{'target':<{aim}}result")
     for item, figure, measured, target, ok in rows:
-        print(f"{item:<5}{figure:<{width + 2}}{measured:<60}{target:<28}"
-              f"{'met' if ok else 'MISSED'}")
-    print(f"{sum(r[4] for r in rows)} of {len(rows)} targets met")
+        print(f"{item:<5}{figure:<{width}}{measured:<{wide}}{target:<{aim}}{verdict(ok)}")
+    targets = [r[4] for r in rows if r[4] is not None]
+    print(f"{sum(targets)} of {len(targets)} targets met ('-': reported without a target)")
     return 0
 
 
