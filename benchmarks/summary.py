@@ -160,7 +160,8 @@ def item2() -> None:
     given = best(lambda: run(flattening=flattening)) * 1e3
     flat_ms = best(lambda: flatten(case.trimmed)) * 1e3
     row("2", "generate, BM case 1 (flattening included)", f"{full:.0f} ms "
-        f"(flatten {flat_ms:.0f} ms, the rest {given:.0f} ms)", "< 150 ms", full < 150)
+        f"(flatten alone {flat_ms:.0f} ms; generate given the flattening {given:.0f} ms)",
+        "< 150 ms", full < 150)
     try:
         from gridkit.widgets import Designer
     except ImportError:
