@@ -8,7 +8,8 @@ guide-lines). ipywidgets and plotly are imported when a Designer is built, never
 Guide-line controls
 -------------------
 The designer starts from the case's guides (or, for a bare surface, the two diagonals of the
-uv domain) and reshapes them in the flat plane, in metres:
+uv domain) and reshapes them in the flat plane, in metres, with the pure geometry of
+:mod:`gridkit.design` (the one a case file's ``[design]`` table and a sweep use):
 
 - ``cross x`` / ``cross y`` move both guides together, so their crossing point moves;
 - ``rotate i`` turns guide i about the crossing point of the two guides (about its own
@@ -17,7 +18,8 @@ uv domain) and reshapes them in the flat plane, in metres:
   of its chord, ``s`` the arc-length fraction (0 at either end, ``bend`` metres at the middle).
 
 With every control at zero the guides are the starting ones (sampled at :data:`GUIDE_SAMPLES`
-points and interpolated by a cubic). The flattening is computed once per surface and passed to
+points and interpolated by a cubic). A case with a ``[design]`` table starts with the controls
+at its values. The flattening is computed once per surface and passed to
 every regeneration (``generate(..., flattening=...)``).
 
 Guide smoothing
@@ -27,8 +29,9 @@ The flattening is piecewise bilinear, so a guide mapped into the flat plane can 
 fold (``generate`` refuses with a ``GuideFoldError``). As ``generate(guide_smoothing="auto")``
 does for uv guides, the designer then replaces each of its flat-plane guides by
 :func:`gridkit.guides.smooth_flat` with knots 1/8, then 1/4, then 1/2 of its length apart
-(:data:`gridkit.guides.SMOOTHING_LADDER`), the first step at which none folds; the status line
-gives the largest deviation from the unsmoothed guide.
+(:data:`gridkit.guides.SMOOTHING_LADDER`), the first step at which none folds
+(:func:`gridkit.design.generate_designed`); the status line gives the largest deviation from
+the unsmoothed guide.
 """
 
 from __future__ import annotations
@@ -43,6 +46,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from gridkit._extras import require
+from gridkit.design import (
+    GUIDE_SAMPLES,
+    GuideDesign,
+    _generate_designed,
+    _pivot,
+    bend_guide,
+    designed_guides,
+    reshape,
+    start_points,
+)
 from gridkit.errors import GridkitError, GuideError
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
@@ -54,9 +67,6 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from gridkit.trim import TrimmedSurface
 
 __all__ = ["GUIDE_SAMPLES", "MEASURE_ROWS", "Designer", "bend_guide", "measures_html"]
-
-GUIDE_SAMPLES = 65
-"""Points at which a starting guide is sampled before being reshaped and re-interpolated."""
 
 MEASURE_ROWS: tuple[tuple[str, str, str], ...] = (
     ("nodes", "nodes", "{:d}"),
@@ -82,64 +92,6 @@ RELAX_FIELDS = (("k_spring", "k_spring"), ("k_curve", "k_curve"), ("k_surface", 
 
 
 # --------------------------------------------------------------------------- pure helpers
-def bend_guide(points: np.ndarray, *, shift: Sequence[float] = (0.0, 0.0),
-               rotate_deg: float = 0.0, bend: float = 0.0,
-               pivot: Sequence[float] | None = None) -> np.ndarray:
-    """Reshape a flat-plane guide polyline: rotate about ``pivot``, bow, then shift.
-
-    Parameters
-    ----------
-    points : (k, 2) float
-        Guide polyline in the flat plane (m), k >= 2.
-    shift : (2,) float
-        Translation (m).
-    rotate_deg : float
-        Counter-clockwise rotation about ``pivot`` (degrees).
-    bend : float
-        Sideways bow at the middle of the guide (m), along the left normal of its chord;
-        the offset is ``4 s (1 - s) bend`` with ``s`` the arc-length fraction.
-    pivot : (2,) float, optional
-        Centre of rotation; default the polyline's arc-length midpoint.
-
-    Returns
-    -------
-    (k, 2) float
-    """
-    pts = np.asarray(points, dtype=float)
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    total = s[-1]
-    if not total > 0:
-        raise GuideError("a guide-line has zero length; give at least two distinct points")
-    s = s / total
-    if pivot is None:
-        pivot = np.array([np.interp(0.5, s, pts[:, 0]), np.interp(0.5, s, pts[:, 1])])
-    pivot = np.asarray(pivot, float)
-    chord = pts[-1] - pts[0]
-    chord_len = np.linalg.norm(chord)
-    normal = (np.array([-chord[1], chord[0]]) / chord_len if chord_len > 0
-              else np.array([0.0, 1.0]))
-    pts = pts + np.outer(4.0 * s * (1.0 - s) * bend, normal)
-    angle = math.radians(rotate_deg)
-    rot = np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
-    pts = (pts - pivot) @ rot.T + pivot
-    return pts + np.asarray(shift, float)
-
-
-def _crossing(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
-    """First intersection point of two polylines, or None."""
-    from shapely import LineString, Point
-
-    inter = LineString(a).intersection(LineString(b))
-    if inter.is_empty:
-        return None
-    if isinstance(inter, Point):
-        return np.array([inter.x, inter.y])
-    geoms = getattr(inter, "geoms", [inter])
-    first = geoms[0]
-    return np.asarray(first.coords[0], float)
-
-
 def _fmt(value: Any, fmt: str) -> str:
     if value is None:
         return "-"
@@ -204,7 +156,11 @@ class Designer:
         The ``flattening`` dropdown changes it (the flat plane, and with it the guides, are
         then those of the new method; the controls keep their values).
     resolution : (int, int), optional
-        Flattening resolution when ``flattening`` is not given.
+        Flattening resolution when ``flattening`` is not given; default the case's.
+    design : GuideDesign, optional
+        Starting values of the guide-line controls; default the case's ``[design]`` (all zero
+        without one). A case's merge tolerance is used too, so a case with a ``[design]``
+        table shows the grid ``gridkit run`` generates for it.
     export_path : str
         Default path of the Export button. The ``export_format`` dropdown offers every format
         of :data:`gridkit.exchange.FORMATS` that gridkit writes (STEP, IGES, BREP, .3dm, IFC,
@@ -251,6 +207,7 @@ class Designer:
                  flattening: Flattening | None = None,
                  flattening_method: str | None = None,
                  resolution: tuple[int, int] | None = None,
+                 design: GuideDesign | None = None,
                  export_path: str = "design.json", figure_height: int = 520) -> None:
         w = require("ipywidgets", "designer", "the designer (gridkit.widgets)")
         require("anywidget", "designer", "the designer (gridkit.widgets)")
@@ -279,7 +236,10 @@ class Designer:
             raise GridkitError(f"flattening_method {flattening_method!r} differs from the "
                                f"method of the flattening given ({flattening.method!r}); "
                                "give one of the two")
+        if resolution is None:
+            resolution = getattr(case, "resolution", None)
         self._resolution = resolution
+        self._merge_tolerance = float(getattr(case, "merge_tolerance", 0.3))
         self.flattening = (flattening if flattening is not None
                            else flatten(self.trimmed, resolution=resolution,
                                         method=flattening_method))
@@ -293,6 +253,12 @@ class Designer:
             raise GuideError(f"the designer takes one or two guides, got "
                              f"{len(self._start_guides)}")
         self._set_base()
+        if design is None:
+            design = getattr(case, "design", None) or GuideDesign()
+        if not isinstance(design, GuideDesign):
+            raise GridkitError(f"design must be a gridkit.design.GuideDesign or None, got "
+                               f"{type(design).__name__}")
+        reshape(self._base, design)  # a second guide's values with one guide: refused here
 
         if rod_length is None:
             rod_length = getattr(case, "rod_length", None) or float(self._extent.max() / 20)
@@ -309,10 +275,10 @@ class Designer:
         self.regeneration_seconds = float("nan")
         self.guide_smoothing: float | None = None
         self.guide_deviation = 0.0
-        self._deviation = 0.0
         self.controls: dict[str, Any] = {}
         self._default_export = export_path
-        self._build_controls(rod_length, pattern, relax_params, self.flattening.method)
+        self._build_controls(rod_length, pattern, relax_params, self.flattening.method,
+                             design)
         self._build_side()
         # first grid before the views: a FigureWidget shows the data it was built with, and
         # edits made before its first display would not reach the browser
@@ -327,31 +293,12 @@ class Designer:
 
     # ---------------------------------------------------------------- construction
     def _set_base(self) -> None:
-        """The starting guides in the current flat plane, and the pivots they turn about."""
-        self._base = [self._guide_points(g) for g in self._start_guides] or self._diagonals()
-        pivot = _crossing(*self._base) if len(self._base) == 2 else None
-        self._pivots = [pivot] * len(self._base)  # None: each guide turns about its middle
-
-    def _guide_points(self, guide: Any) -> np.ndarray:
-        """Starting guide as a (GUIDE_SAMPLES, 2) flat-plane polyline."""
-        from gridkit.guides import Guide
-        from gridkit.nurbs import NurbsCurve
-
-        if not isinstance(guide, Guide):
-            guide = Guide(guide if isinstance(guide, NurbsCurve) else np.asarray(guide, float),
-                          space="uv")
-        curve = guide.to_flat(self.flattening)
-        return np.asarray(curve.sample(GUIDE_SAMPLES), float)
-
-    def _diagonals(self) -> list[np.ndarray]:
-        (u0, u1), (v0, v1) = self.trimmed.surface.domain
-        s = np.linspace(0.0, 1.0, GUIDE_SAMPLES)[:, None]
-        d1 = np.array([u0, v0]) + s * np.array([u1 - u0, v1 - v0])
-        d2 = np.array([u0, v1]) + s * np.array([u1 - u0, v0 - v1])
-        return [np.asarray(self.flattening.to_flat(d), float) for d in (d1, d2)]
+        """The starting guides in the current flat plane, and the point they turn about."""
+        self._base = start_points(self.flattening, self._start_guides)
+        self._pivot = _pivot(self._base)  # None: each guide turns about its middle
 
     def _build_controls(self, rod_length: float, pattern: str, params: Any,
-                        method: str) -> None:
+                        method: str, design: GuideDesign) -> None:
         from gridkit.flattening import METHODS
 
         w = self._w
@@ -360,19 +307,21 @@ class Designer:
 
         def slider(name: str, description: str, value: float, lo: float, hi: float,
                    step: float) -> Any:
-            ctrl = w.FloatSlider(value=value, min=lo, max=hi, step=step,
+            # the range always holds the starting value (a case's [design] may lie outside it)
+            ctrl = w.FloatSlider(value=value, min=min(lo, value), max=max(hi, value), step=step,
                                  description=description, continuous_update=False,
                                  readout_format=".2f", style=style, layout=layout)
             self.controls[name] = ctrl
             return ctrl
 
         ex, ey = self._extent
-        guide_rows = [slider("cross_x", "cross x (m)", 0.0, -ex, ex, ex / 200),
-                      slider("cross_y", "cross y (m)", 0.0, -ey, ey, ey / 200)]
+        guide_rows = [slider("cross_x", "cross x (m)", design.cross_x, -ex, ex, ex / 200),
+                      slider("cross_y", "cross y (m)", design.cross_y, -ey, ey, ey / 200)]
         for i, base in enumerate(self._base, start=1):
             chord = float(np.linalg.norm(base[-1] - base[0]))
-            guide_rows.append(slider(f"rotate_{i}", f"rotate {i} (deg)", 0.0, -60, 60, 0.5))
-            guide_rows.append(slider(f"bend_{i}", f"bend {i} (m)", 0.0, -chord / 3,
+            guide_rows.append(slider(f"rotate_{i}", f"rotate {i} (deg)", design.rotate(i), -60,
+                                     60, 0.5))
+            guide_rows.append(slider(f"bend_{i}", f"bend {i} (m)", design.bend(i), -chord / 3,
                                      chord / 3, chord / 300))
         lo = max(rod_length / 4, 1e-3)
         grid_rows = [slider("rod_length", "rod length (m)", rod_length, lo, rod_length * 4,
@@ -506,15 +455,19 @@ class Designer:
                              layout=w.Layout(flex_flow="row wrap"))
 
     # ---------------------------------------------------------------- current design
+    def design(self) -> GuideDesign:
+        """The guide-line controls as a :class:`gridkit.design.GuideDesign` (a case file's
+        ``[design]`` table)."""
+        c = self.controls
+        values = {name: float(c[name].value) for name in ("cross_x", "cross_y")}
+        for i in range(1, len(self._base) + 1):
+            values[f"rotate_{i}"] = float(c[f"rotate_{i}"].value)
+            values[f"bend_{i}"] = float(c[f"bend_{i}"].value)
+        return GuideDesign(**values)
+
     def guide_points(self) -> list[np.ndarray]:
         """The current guides as flat-plane polylines ``(GUIDE_SAMPLES, 2)`` (m)."""
-        c = self.controls
-        shift = (c["cross_x"].value, c["cross_y"].value)
-        out = []
-        for i, (base, pivot) in enumerate(zip(self._base, self._pivots, strict=True), start=1):
-            out.append(bend_guide(base, shift=shift, rotate_deg=c[f"rotate_{i}"].value,
-                                  bend=c[f"bend_{i}"].value, pivot=pivot))
-        return out
+        return reshape(self._base, self.design(), pivot=self._pivot)
 
     def guides(self, smoothing: float | None = None) -> list[Any]:
         """The current guides as flat-plane :class:`gridkit.guides.Guide` values.
@@ -531,26 +484,8 @@ class Designer:
         GuideError
             When a guide has no point inside the trimmed surface (pushed off it).
         """
-        from gridkit.guides import Guide, smooth_flat
-        from gridkit.nurbs import NurbsCurve
-
-        guides = []
-        self._deviation = 0.0
-        for i, pts in enumerate(self.guide_points(), start=1):
-            uv = np.asarray(self.flattening.to_uv(pts), float)
-            ok = np.all(np.isfinite(uv), axis=1)
-            inside = np.zeros(len(pts), bool)
-            if ok.any():
-                inside[ok] = np.asarray(self.trimmed.contains(uv[ok]), bool)
-            if not inside.any():
-                raise GuideError(f"guide {i} lies entirely off the surface; move it back so "
-                                 "that it crosses the trimmed surface")
-            curve = NurbsCurve.interpolate(pts, degree=3)
-            if smoothing is not None:
-                fit = smooth_flat(curve, smoothing * curve.length())
-                curve = fit.curve
-                self._deviation = max(self._deviation, float(fit.max_deviation))
-            guides.append(Guide(curve, space="flat"))
+        guides, _ = designed_guides(self.guide_points(), self.flattening, self.trimmed,
+                                    smoothing)
         return guides
 
     def _show_relax_rows(self) -> None:
@@ -618,29 +553,18 @@ class Designer:
             False when the method failed; the error is then shown in the widget
             (``error``) and the previous grid stays on show.
         """
-        from gridkit.generation import generate
-        from gridkit.guides import SMOOTHING_LADDER, GuideFoldError
-
         start = time.perf_counter()
-        ladder = (None, *SMOOTHING_LADDER)
         single = self.controls["pattern"].value == "single"
         pattern = "quad" if single else self.controls["pattern"].value
         try:
-            for attempt, smoothing in enumerate(ladder):
-                guides = self.guides(smoothing)
-                if single:
-                    guides = guides[:1]
-                try:
-                    grid = generate(self.trimmed, guides,
-                                    float(self.controls["rod_length"].value),
-                                    pattern=pattern, flattening=self.flattening)
-                except GuideFoldError:
-                    if attempt == len(ladder) - 1:
-                        raise
-                    continue
-                self.guide_smoothing = smoothing
-                self.guide_deviation = self._deviation
-                break
+            points = self.guide_points()
+            grid, fraction, records = _generate_designed(
+                self.trimmed, points[:1] if single else points,
+                float(self.controls["rod_length"].value), pattern,
+                flattening=self.flattening, merge_tolerance=self._merge_tolerance,
+                guide_smoothing="auto")
+            self.guide_smoothing = fraction
+            self.guide_deviation = max(float(r.max_deviation) for r in records)
             measures = self._measure(grid)
         except Exception as exc:  # noqa: BLE001 - shown to the designer, never raised
             self._fail(exc)
