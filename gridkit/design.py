@@ -268,7 +268,8 @@ def reshape(base: Sequence[np.ndarray], design: GuideDesign,
     >>> import numpy as np
     >>> a = np.array([[-1.0, 0.0], [1.0, 0.0]])
     >>> b = np.array([[0.0, -1.0], [0.0, 1.0]])
-    >>> [(p.round(6) + 0.0).tolist() for p in reshape([a, b], GuideDesign(cross_x=1.0, rotate_2=90.0))]
+    >>> moved = reshape([a, b], GuideDesign(cross_x=1.0, rotate_2=90.0))
+    >>> [(p.round(6) + 0.0).tolist() for p in moved]
     [[[0.0, 0.0], [2.0, 0.0]], [[2.0, 0.0], [0.0, 0.0]]]
     """
     if not isinstance(design, GuideDesign):
