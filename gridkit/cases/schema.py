@@ -7,7 +7,8 @@ gridkit's own values: an explicit ``[surface]`` is :meth:`NurbsSurface.from_data
 loop or guide :meth:`NurbsCurve.from_data`, ``[relax]`` the parameters of a method of
 :data:`gridkit.relaxation.METHODS` (:class:`FairParams` by default), ``[output] formats`` the
 formats of :data:`gridkit.exchange.FORMATS`, ``[flattening] method`` a key of
-:data:`gridkit.flattening.METHODS`.
+:data:`gridkit.flattening.METHODS`, ``[design]`` a :class:`gridkit.design.GuideDesign` (the
+designer's guide-line parameters).
 
 Case files are data: they are parsed with :mod:`tomllib` and never evaluated.
 """
@@ -34,6 +35,7 @@ from gridkit._validate import (
     type_name,
 )
 from gridkit.cases.builtins import _BUILTINS, builtin_surface
+from gridkit.design import DESIGN_KEYS, GuideDesign
 from gridkit.errors import CaseError, GridkitError, MissingExtraError
 from gridkit.exchange.formats import FORMATS, SURFACE_SUFFIXES, format_for
 
@@ -43,7 +45,7 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from gridkit.relaxation import FairParams, ParticleSpringParams
     from gridkit.trim import TrimmedSurface
 
-__all__ = ["OUTPUT_FORMATS", "Case", "case_from_dict", "load_case"]
+__all__ = ["OUTPUT_FORMATS", "Case", "case_from_dict", "load_case", "read_toml"]
 
 #: the exchange formats a case can ask for (written as ``grid.<suffix>``): every registry format
 #: but json and csv, which a run always writes in its own layout
@@ -65,7 +67,7 @@ _XYZ_GUIDE_TOLERANCE = 0.01
 
 _TOP_KEYS = {"name": True, "description": False, "surface": True, "boundary": False,
              "guides": True, "grid": True, "flattening": False, "relax": False,
-             "output": False}
+             "design": False, "output": False}
 #: the keys of an explicit NURBS surface (NurbsSurface.to_data / from_data)
 _NURBS_SURFACE_KEYS = ("degree_u", "degree_v", "knots_u", "knots_v", "control_points",
                        "weights")
@@ -126,6 +128,10 @@ class Case:
     flattening_method : str
         The flattening method (``[flattening] method``), a key of
         :data:`gridkit.flattening.METHODS`; ``"equal_area"`` (the paper's) by default.
+    design : GuideDesign or None
+        The designer's guide-line parameters (``[design]``): when given, the guides are
+        reshaped in the flat plane as the designer does (:mod:`gridkit.design`), even with
+        every value 0; None: the guides as given.
 
     Examples
     --------
@@ -154,6 +160,7 @@ class Case:
     flattening_method: str = "equal_area"
     output_options: Mapping[str, Mapping[str, float]] = field(
         default_factory=lambda: MappingProxyType({}))
+    design: GuideDesign | None = None
 
 
 class _Ctx:
@@ -575,6 +582,25 @@ def _parse_flattening(ctx: _Ctx, value: Any) -> str:
     return method
 
 
+def _parse_design(ctx: _Ctx, value: Any) -> GuideDesign | None:
+    """``[design]``: the designer's guide-line parameters (:class:`GuideDesign`), or None."""
+    if value is None:
+        return None
+    table = _table(ctx, value, "design")
+    _check_keys(ctx, table, DESIGN_KEYS, "design")
+    return GuideDesign(**{key: _number(ctx, table[key], f"design.{key}") for key in table})
+
+
+def _check_design(ctx: _Ctx, design: GuideDesign | None, guides: Sequence[Any]) -> None:
+    """A second guide's parameters need a second guide."""
+    if design is None or len(guides) != 1:
+        return
+    for key in ("rotate_2", "bend_2"):
+        if getattr(design, key) != 0.0:
+            raise ctx.error(f"design.{key}", "shapes a second guide and the case has one "
+                            "[[guides]] table; set it to 0 or add a second guide")
+
+
 def _parse_output(ctx: _Ctx, value: Any) -> tuple[tuple[str, ...],
                                                Mapping[str, Mapping[str, float]]]:
     """``[output]``: the formats, and the options of the ``[output.<format>]`` tables."""
@@ -668,18 +694,93 @@ def case_from_dict(data: Mapping[str, Any], path: str | os.PathLike[str] | None 
     rod, pattern, merge, resolution, smoothing = _parse_grid(ctx, data["grid"])
     flattening_method = _parse_flattening(ctx, data.get("flattening"))
     relax_enabled, relax_params = _parse_relax(ctx, data.get("relax"))
+    design = _parse_design(ctx, data.get("design"))
     formats, output_options = _parse_output(ctx, data.get("output"))
     trimmed = _parse_surface(ctx, data["surface"])
     surface_file = _surface_file_path(ctx, data["surface"])
     if "boundary" in data:
         trimmed = _parse_boundary(ctx, data["boundary"], trimmed)
     guides = _parse_guides(ctx, data["guides"], trimmed)
+    _check_design(ctx, design, guides)
     return Case(name=name, path=ctx.path, trimmed=trimmed, guides=guides, rod_length=rod,
                 pattern=pattern, relax_enabled=relax_enabled, relax_params=relax_params,
                 output_formats=formats, merge_tolerance=merge, resolution=resolution,
                 description=description, guide_smoothing=smoothing,
                 surface_file=surface_file, flattening_method=flattening_method,
-                output_options=output_options)
+                output_options=output_options, design=design)
+
+
+#: the tables :func:`_vary_case` parses again (those a sweep may change); the others (surface,
+#: boundary, guides) are the base case's
+VARIABLE_TABLES = ("name", "description", "grid", "flattening", "relax", "design", "output")
+
+
+def _vary_case(case: Case, data: Mapping[str, Any], label: str | None = None) -> Case:
+    """``case`` with the keys of :data:`VARIABLE_TABLES` read from ``data``, a case document
+    whose ``[surface]``, ``[boundary]`` and ``[[guides]]`` are those ``case`` was read from.
+
+    Every table is validated as :func:`case_from_dict` validates it, so the result equals
+    ``case_from_dict(data, case.path)`` without building the surface again (how a sweep makes
+    its variants, :mod:`gridkit.exploration`). Errors are ``<label>: <key>: <problem>``
+    (``label`` defaults to the case file).
+    """
+    ctx = _Ctx(case.path)
+    if label is not None:
+        ctx.label = label
+    if not isinstance(data, Mapping):
+        raise ctx.error("", f"a case must be a table of keys, got {type_name(data)}")
+    _check_keys(ctx, data, tuple(_TOP_KEYS), "")
+    for key in ("name", "grid"):
+        if key not in data:
+            raise ctx.error(key, "missing")
+    rod, pattern, merge, resolution, smoothing = _parse_grid(ctx, data["grid"])
+    relax_enabled, relax_params = _parse_relax(ctx, data.get("relax"))
+    design = _parse_design(ctx, data.get("design"))
+    _check_design(ctx, design, case.guides)
+    formats, output_options = _parse_output(ctx, data.get("output"))
+    import dataclasses
+
+    return dataclasses.replace(
+        case, name=_string(ctx, data["name"], "name"),
+        description=_string(ctx, data.get("description", ""), "description"),
+        rod_length=rod, pattern=pattern, merge_tolerance=merge, resolution=resolution,
+        guide_smoothing=smoothing, flattening_method=_parse_flattening(ctx,
+                                                                      data.get("flattening")),
+        relax_enabled=relax_enabled, relax_params=relax_params, design=design,
+        output_formats=formats, output_options=output_options)
+
+
+def read_toml(path: str | os.PathLike[str], what: str = "case file",
+              error: type[GridkitError] = CaseError) -> dict[str, Any]:
+    """Read a TOML document (a case file, a sweep file) as plain data.
+
+    Raises
+    ------
+    error
+        ``<path>: cannot read the <what> (...)``, ``<path>: not a UTF-8 text file; ...`` or
+        ``<path>: not valid TOML (...)``, one line.
+
+    Examples
+    --------
+    >>> read_toml("case_studies/stadium/stadium.toml")["grid"]
+    {'rod_length': 4.0, 'pattern': 'quad'}
+    """
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+        import tomli as tomllib  # type: ignore[no-redef]
+
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise error(f"{p}: cannot read the {what} ({exc.strerror or exc})") from None
+    try:
+        return tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise error(f"{p}: not a UTF-8 text file; a {what} is TOML text") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{p}: not valid TOML ({exc})") from None
 
 
 def load_case(path: str | os.PathLike[str]) -> Case:
@@ -703,23 +804,8 @@ def load_case(path: str | os.PathLike[str]) -> Case:
     ...
     gridkit.errors.CaseError: no/such/case.toml: cannot read the case file (...)
     """
-    try:
-        import tomllib
-    except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-        import tomli as tomllib  # type: ignore[no-redef]
-
     if not isinstance(path, (str, os.PathLike)):
         raise CaseError(f"load_case: path must be the path (str or os.PathLike) of a TOML case "
                         f"file, got {type(path).__name__}")
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise CaseError(f"{p}: cannot read the case file ({exc.strerror or exc})") from None
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise CaseError(f"{p}: not a UTF-8 text file; a case file is TOML text") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CaseError(f"{p}: not valid TOML ({exc})") from None
-    return case_from_dict(data, p.resolve())
+    return case_from_dict(read_toml(p), p.resolve())
