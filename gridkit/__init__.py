@@ -8,8 +8,10 @@ The pipeline, each stage a pure function returning a value::
                    -> measure()  -> dict
 
 ``import gridkit`` is light: the names below load on first use, and the heavy parts
-(OCP/build123d, plotly, ipywidgets) only inside :mod:`gridkit.exchange`, :mod:`gridkit.viz` and
-:mod:`gridkit.widgets`, each from its optional extra (``pip install "gridkit-shells[all]"``).
+(OCP/build123d, plotly, ipywidgets, dask/distributed/pandas/pyarrow) only inside
+:mod:`gridkit.exchange`, :mod:`gridkit.viz`, :mod:`gridkit.widgets` and
+:mod:`gridkit.exploration` (``gridkit.sweep``), each from its optional extra
+(``pip install "gridkit-shells[all]"``).
 
 Examples
 --------
@@ -41,6 +43,7 @@ from gridkit.errors import (
     NurbsError,
     RelaxError,
     ShapeError,
+    SweepError,
     TrimError,
     WeightError,
 )
@@ -68,17 +71,23 @@ _LAZY = {
     "load_case": "gridkit.cases",
     "builtin_surface": "gridkit.cases",
     "run_case": "gridkit.cases",
+    "GuideDesign": "gridkit.design",
+    "load_sweep": "gridkit.exploration",
+    "sweep": "gridkit.exploration",
+    "pareto": "gridkit.exploration",
 }
 
 _SUBMODULES = {
     "nurbs", "trim", "flattening", "guides", "generation", "grid", "relaxation",
-    "metrics", "cases", "exchange", "viz", "widgets", "cli", "errors",
+    "metrics", "cases", "exchange", "viz", "widgets", "cli", "errors", "design",
+    "exploration",
 }
 
 __all__ = [
     "GridkitError", "NurbsError", "KnotVectorError", "WeightError", "ShapeError",
     "DegreeError", "TrimError", "FlattenError", "GuideError", "GenerateError",
-    "GridError", "RelaxError", "CaseError", "ExchangeError", "MissingExtraError", *_LAZY,
+    "GridError", "RelaxError", "CaseError", "ExchangeError", "SweepError", "MissingExtraError",
+    *_LAZY,
 ]
 
 

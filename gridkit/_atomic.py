@@ -7,7 +7,9 @@
   outputs);
 - :func:`move_into`: move finished files from a temporary directory into an existing output
   directory, all or nothing, putting back what was there if a move fails (``gridkit run``'s
-  outputs, see :func:`gridkit.cases.run_case`).
+  outputs, see :func:`gridkit.cases.run_case`);
+- :func:`write_directory`: a whole new directory of files appears at once, by one rename of a
+  finished temporary directory (a sweep's variants, :mod:`gridkit.exploration`).
 
 An interrupted or failed write never leaves a half-written target.
 """
@@ -18,13 +20,13 @@ import contextlib
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 from gridkit.errors import ExchangeError, GridkitError
 
-__all__ = ["Job", "Producer", "bytes_producer", "move_into", "text_producer", "write_file",
-           "write_files"]
+__all__ = ["Job", "Producer", "bytes_producer", "move_into", "text_producer",
+           "write_directory", "write_file", "write_files"]
 
 #: writes the content of one file to the temporary path it is given
 Producer = Callable[[str], None]
@@ -205,4 +207,60 @@ def move_into(tmp: Path, out: Path, names: Sequence[str], stale: Sequence[str] =
             raise error(f"{out}: cannot put the previous outputs back after a failed "
                             f"move ({exc.strerror or exc}); they are kept in {previous}"
                             ) from exc
+        raise
+
+
+def write_directory(target: Path, files: Mapping[str, str | bytes], *,
+                    replace: bool = False) -> bool:
+    """Make the directory ``target`` holding ``files`` (name -> text or bytes), all at once.
+
+    The files are written into a temporary directory beside ``target``, which is then renamed
+    to ``target``: ``target`` is either absent or complete, whatever interrupts the write.
+    An existing ``target`` is left as it is (returns False) unless ``replace``, when it is
+    renamed aside, the new one renamed into place and the old one removed (if the second
+    rename fails the old one is put back).
+
+    Returns
+    -------
+    bool
+        Whether ``target`` now holds ``files``.
+
+    Raises
+    ------
+    OSError
+        The temporary directory cannot be written or renamed (nothing is left behind).
+    """
+    import secrets
+
+    target = Path(target)
+    if target.exists() and not replace:
+        return False
+    tmp = target.parent / f".{target.name}.tmp-{secrets.token_hex(6)}"
+    tmp.mkdir()
+    try:
+        for name, content in files.items():
+            mode = "wb" if isinstance(content, bytes) else "w"
+            with open(tmp / name, mode, **({} if mode == "wb" else
+                                          {"encoding": "utf-8", "newline": "\n"})) as handle:
+                handle.write(content)
+        if not target.exists():
+            try:
+                os.rename(tmp, target)
+                return True
+            except OSError:
+                if not target.is_dir() or replace:
+                    raise
+                shutil.rmtree(tmp, ignore_errors=True)   # another writer finished it first
+                return False
+        old = target.parent / f".{target.name}.old-{secrets.token_hex(6)}"
+        os.rename(target, old)
+        try:
+            os.rename(tmp, target)
+        except OSError:
+            os.rename(old, target)
+            raise
+        shutil.rmtree(old, ignore_errors=True)
+        return True
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -12,6 +12,7 @@ viz       plotly, matplotlib                          :mod:`gridkit.viz`, ``grid
                                                       :mod:`gridkit.pictures`
 designer  ipywidgets, anywidget, plotly               :mod:`gridkit.widgets`
 app       the designer's, voila                       ``gridkit app``
+sweep     dask, distributed, pandas, pyarrow          :func:`gridkit.sweep` (Dask), its table
 all       all of the above
 ========  ==========================================  =====================================
 
@@ -37,6 +38,7 @@ EXTRAS: dict[str, tuple[str, ...]] = {
     "viz": ("plotly", "matplotlib"),
     "designer": ("ipywidgets", "anywidget", "plotly"),
     "app": ("voila", "ipywidgets", "anywidget", "plotly"),
+    "sweep": ("dask", "distributed", "pandas", "pyarrow"),
 }
 
 

@@ -3,6 +3,7 @@
 ::
 
     gridkit run CASE.toml --out DIR     run a case file, write grid.json, metrics.json, CSVs, HTML
+    gridkit sweep SWEEP.toml --out DIR  run every variant of a sweep file on Dask (resumable)
     gridkit cases                       list the built-in surfaces and the case files
     gridkit formats                     list the file formats gridkit reads and writes
     gridkit demo [--out out]            run British Museum case 1 (triangle grid) into out/
@@ -191,6 +192,77 @@ def _run(case_path: Path | None, out: Path, quiet: bool, *, demo: bool = False) 
     return EXIT_OK
 
 
+class _SweepBar:
+    """The progress bar of ``gridkit sweep`` on a stream (one redraw per finished variant)."""
+
+    def __init__(self, stream: IO[str], width: int = 30) -> None:
+        self.stream = stream
+        self.width = width
+        self.drawn = False
+        self.announced = False
+
+    def __call__(self, status: Any) -> None:
+        if not self.announced:
+            self.announced = True
+            todo = status.total - status.reused
+            where = (f"on {status.workers} Dask workers" if status.workers else
+                     "nothing to compute")
+            self.stream.write(f"sweep: {status.total} variants, {status.reused} done before, "
+                              f"{todo} to compute {where}\n")
+            if status.dashboard:
+                self.stream.write(f"Dask dashboard: {status.dashboard}\n")
+            if todo == 0:
+                return
+        frac = status.done / max(status.total, 1)
+        filled = int(round(frac * self.width))
+        bar = "#" * filled + "-" * (self.width - filled)
+        rate = status.computed / status.seconds if status.seconds > 0 else 0.0
+        left = status.total - status.done - status.lost
+        eta = f", {left / rate:4.0f} s left" if rate > 0 and left else ""
+        extra = "".join(f", {n} {what}" for n, what in ((status.failed, "failed"),
+                                                         (status.lost, "lost")) if n)
+        self.stream.write(f"\rsweep [{bar}] {status.done:>4d}/{status.total}{extra} "
+                          f"{status.seconds:6.1f} s{eta}   ")
+        self.stream.flush()
+        self.drawn = True
+
+    def finish(self) -> None:
+        if self.drawn:
+            self.stream.write("\n")
+            self.stream.flush()
+            self.drawn = False
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from gridkit.errors import SweepError
+    from gridkit.exploration import load_sweep, sweep
+    from gridkit.exploration.engine import summary_lines
+
+    if args.workers is not None and args.workers < 1:
+        raise SweepError(f"--workers must be an integer >= 1, got {args.workers}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise SweepError(f"{out}: --out must be a directory, and this is a file")
+    spec = load_sweep(args.sweep)   # every bad key is found before anything runs or is written
+    bar = _SweepBar(sys.stderr) if not args.quiet else None
+    try:
+        table = sweep(spec, out, scheduler=args.scheduler, workers=args.workers,
+                      progress=bar, retry_failed=args.retry_failed)
+    except KeyboardInterrupt:
+        if bar is not None:
+            bar.finish()
+        print(f"gridkit: sweep interrupted; the finished variants are kept in {out}/variants and "
+              f"{out}/sweep.parquet: run the same command again to go on", file=sys.stderr)
+        return 130
+    finally:
+        if bar is not None:
+            bar.finish()
+    if not args.quiet:
+        print(f"sweep: {spec.name}")
+        print("\n".join(summary_lines(table)))
+    return EXIT_OK
+
+
 def _cmd_cases(_: argparse.Namespace) -> int:
     from gridkit.cases import builtin_description, builtin_names
 
@@ -295,6 +367,23 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--out", required=True, metavar="DIR", help="output directory")
     run.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     run.set_defaults(func=_cmd_run)
+    sweep = sub.add_parser(
+        "sweep", parents=[common], help="run every variant of a sweep file on Dask",
+        description="Run every variant of a TOML sweep file (docs/sweep-format.md) through the "
+                    "pipeline of gridkit run on Dask, write DIR/sweep.parquet (one row per "
+                    "variant) and DIR/variants/ID/. Running it again skips what is done.")
+    sweep.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file")
+    sweep.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    sweep.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                       help="address of a running distributed scheduler (tcp://host:8786); "
+                            "default: a local cluster sized to the machine")
+    sweep.add_argument("--workers", metavar="N", type=int, default=None,
+                       help="worker processes of the local cluster (default one per core); "
+                            "with --scheduler, the workers to wait for")
+    sweep.add_argument("--retry-failed", action="store_true",
+                       help="run again the variants recorded as failed")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    sweep.set_defaults(func=_cmd_sweep)
     cases = sub.add_parser("cases", parents=[common],
                            help="list built-in surfaces and case files")
     cases.set_defaults(func=_cmd_cases)

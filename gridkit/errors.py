@@ -66,6 +66,10 @@ class ExchangeError(GridkitError):
     """A CAD or data file cannot be read or written."""
 
 
+class SweepError(GridkitError):
+    """A sweep file is unreadable or has a bad key, or a sweep cannot write its results."""
+
+
 class MissingExtraError(GridkitError, ImportError):
     """An optional part of gridkit needs a dependency that is not installed.
 

@@ -66,8 +66,8 @@ _PATTERNS = ("quad", "triangle")
 _XYZ_GUIDE_TOLERANCE = 0.01
 
 _TOP_KEYS = {"name": True, "description": False, "surface": True, "boundary": False,
-             "guides": True, "grid": True, "flattening": False, "relax": False,
-             "design": False, "output": False}
+             "guides": True, "grid": True, "flattening": False, "design": False,
+             "relax": False, "output": False}
 #: the keys of an explicit NURBS surface (NurbsSurface.to_data / from_data)
 _NURBS_SURFACE_KEYS = ("degree_u", "degree_v", "knots_u", "knots_v", "control_points",
                        "weights")
