@@ -17,7 +17,8 @@ from gridkit.generation import generate
 
 #: the top-level packages of the extras (pyproject.toml): blocked to stand for a core install
 EXTRA_PACKAGES = ("OCP", "build123d", "rhino3dm", "ifcopenshell", "ezdxf", "plotly",
-                  "matplotlib", "ipywidgets", "anywidget", "voila")
+                  "matplotlib", "ipywidgets", "anywidget", "voila", "dask", "distributed",
+                  "pandas", "pyarrow")
 
 _BLOCKER = f"""
 import importlib.abc, sys
@@ -84,6 +85,9 @@ def test_the_core_runs_the_pipeline_and_the_case_runner_without_extras(tmp_path)
     ("from gridkit.widgets import Designer; Designer(roof)",
      "gridkit: the designer (gridkit.widgets) needs the 'designer' extra: "
      "pip install \"gridkit-shells[designer]\""),
+    ("gridkit.sweep('no-such-sweep.toml', 'out')",
+     "gridkit: gridkit.sweep (design-space sweeps) needs the 'sweep' extra: "
+     "pip install \"gridkit-shells[sweep]\""),
 ])
 def test_a_missing_extra_is_one_line_naming_it(tmp_path, code, message):
     done = _core_only(f"""
@@ -120,6 +124,20 @@ def test_gridkit_run_without_viz_says_so_before_any_work(tmp_path):
     assert done.stderr == ("gridkit: error: grid.html needs the 'viz' extra: "
                            "pip install \"gridkit-shells[viz]\"\n")
     assert not (tmp_path / "out").exists()
+
+
+def test_a_sweep_file_is_read_without_the_sweep_extra(tmp_path):
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    done = _core_only(f"""
+        import sys
+        from gridkit.exploration import load_sweep
+        spec = load_sweep({str(root / "case_studies/stadium/sweep.toml")!r})
+        print(len(spec.variants), sorted(m for m in {EXTRA_PACKAGES!r} if m in sys.modules))
+        """, tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == "36 []\n"
 
 
 # ------------------------------------------------------------------ the format registry

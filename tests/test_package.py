@@ -8,7 +8,7 @@ import sys
 import pytest
 
 HEAVY = ("OCP", "build123d", "plotly", "matplotlib", "ipywidgets", "ezdxf", "voila", "rhino3dm",
-         "ifcopenshell")
+         "ifcopenshell", "dask", "distributed", "pandas", "pyarrow")
 
 
 def _loaded_after(statement: str) -> set[str]:
@@ -29,7 +29,8 @@ def test_import_gridkit_loads_no_heavy_dependency():
 @pytest.mark.parametrize(
     "module",
     ["nurbs", "trim", "flattening", "guides", "generation", "grid", "relaxation",
-     "metrics", "cases", "exchange", "viz", "pictures", "widgets", "cli"],
+     "metrics", "cases", "exchange", "viz", "pictures", "widgets", "cli", "design",
+     "exploration"],
 )
 def test_core_modules_load_no_heavy_dependency(module):
     assert _loaded_after(f"import gridkit.{module}") == set()
@@ -54,7 +55,9 @@ def test_errors_are_value_errors_with_one_base():
 
 @pytest.mark.parametrize(("name", "module"), [("flatten", "flattening"),
                                              ("generate", "generation"),
-                                             ("relax", "relaxation")])
+                                             ("relax", "relaxation"),
+                                             ("sweep", "exploration"),
+                                             ("pareto", "exploration")])
 def test_pipeline_functions_are_not_shadowed_by_their_modules(name, module):
     # the functions live in modules of other names, so importing any module first leaves
     # gridkit.<name> the function
