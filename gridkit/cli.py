@@ -24,7 +24,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import IO, Any, NoReturn
 
-__all__ = ["DEMO_CASE", "case_study_dirs", "formats_table", "list_case_files", "main"]
+__all__ = ["DEMO_CASE", "SWEEP_SUFFIX", "case_study_dirs", "formats_table", "list_case_files",
+           "list_sweep_files", "main"]
 
 EXIT_OK = 0
 EXIT_INTERNAL = 1
@@ -45,6 +46,8 @@ DEMO_CASE: dict[str, Any] = {
     "output": {"formats": ["json", "csv", "html"]},
 }
 DEMO_FILE = Path("british_museum") / "case1_triangle.toml"
+#: how a sweep file's name ends (docs/sweep-format.md); every other ``*.toml`` is a case file
+SWEEP_SUFFIX = ".sweep.toml"
 
 
 def case_study_dirs() -> list[Path]:
@@ -58,8 +61,9 @@ def case_study_dirs() -> list[Path]:
     return found
 
 
-def list_case_files() -> list[tuple[Path, str]]:
-    """Every ``*.toml`` under the case-study directories, with its ``name`` (or a note)."""
+def list_case_files(sweeps: bool = False) -> list[tuple[Path, str]]:
+    """Every case file (``*.toml`` but ``*.sweep.toml``) under the case-study directories,
+    with its ``name`` (or a note); ``sweeps=True``: the sweep files instead."""
     try:
         import tomllib
     except ModuleNotFoundError:  # pragma: no cover - Python 3.10
@@ -68,6 +72,8 @@ def list_case_files() -> list[tuple[Path, str]]:
     out = []
     for d in case_study_dirs():
         for path in sorted(d.rglob("*.toml")):
+            if path.name.endswith(SWEEP_SUFFIX) != sweeps:
+                continue
             try:
                 name = tomllib.loads(path.read_text(encoding="utf-8")).get("name", "")
                 name = name if isinstance(name, str) and name else "(no name)"
@@ -263,6 +269,11 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def list_sweep_files() -> list[tuple[Path, str]]:
+    """Every sweep file (``*.sweep.toml``) under the case-study directories, with its name."""
+    return list_case_files(sweeps=True)
+
+
 def _cmd_cases(_: argparse.Namespace) -> int:
     from gridkit.cases import builtin_description, builtin_names
 
@@ -273,6 +284,15 @@ def _cmd_cases(_: argparse.Namespace) -> int:
     print("case files:" if files else "case files: none found (no case_studies/ directory)")
     cwd = Path.cwd()
     for path, name in files:
+        try:
+            shown = path.relative_to(cwd)
+        except ValueError:
+            shown = path
+        print(f"  {str(shown):<56} {name}")
+    sweeps = list_sweep_files()
+    if sweeps:
+        print("sweep files (gridkit sweep):")
+    for path, name in sweeps:
         try:
             shown = path.relative_to(cwd)
         except ValueError:

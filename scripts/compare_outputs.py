@@ -74,7 +74,8 @@ def _run_ref(repo: Path, ref: str, work: Path, exports: bool) -> Path:
     if Path(where.stdout.strip()).resolve().parent != (src / "gridkit").resolve():
         raise SystemExit(f"compare_outputs: {ref}: imported gridkit from "
                          f"{where.stdout.strip() or where.stderr.strip()}, not from {src}")
-    cases = sorted((src / "case_studies").rglob("*.toml"))
+    cases = sorted(p for p in (src / "case_studies").rglob("*.toml")
+                   if not p.name.endswith(".sweep.toml"))   # sweep files are not case files
     if not cases:
         raise SystemExit(f"compare_outputs: {ref}: no case files under case_studies/")
     for case in cases:

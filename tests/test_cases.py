@@ -14,7 +14,8 @@ from gridkit.cases import Case, builtin_names, builtin_surface, case_from_dict, 
 from gridkit.errors import CaseError
 
 ROOT = Path(__file__).resolve().parent.parent
-CASE_FILES = sorted((ROOT / "case_studies").rglob("*.toml"))
+CASE_FILES = sorted(p for p in (ROOT / "case_studies").rglob("*.toml")
+                    if not p.name.endswith(".sweep.toml"))
 
 # a 20 m x 10 m bilinear-ish patch: degree 1 x 1 with a raised middle row (3 x 2 points)
 EXPLICIT = """

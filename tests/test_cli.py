@@ -17,7 +17,8 @@ from gridkit.cases import BM_A, BM_B, BM_C, BM_D, british_museum_height, load_ca
 from gridkit.grid import Grid
 
 ROOT = Path(__file__).resolve().parent.parent
-CASE_FILES = sorted((ROOT / "case_studies").rglob("*.toml"))
+CASE_FILES = sorted(p for p in (ROOT / "case_studies").rglob("*.toml")
+                    if not p.name.endswith(".sweep.toml"))
 GRIDKIT = Path(sys.executable).parent / "gridkit"
 
 

@@ -133,7 +133,7 @@ def test_a_sweep_file_is_read_without_the_sweep_extra(tmp_path):
     done = _core_only(f"""
         import sys
         from gridkit.exploration import load_sweep
-        spec = load_sweep({str(root / "case_studies/stadium/sweep.toml")!r})
+        spec = load_sweep({str(root / "case_studies/stadium/stadium.sweep.toml")!r})
         print(len(spec.variants), sorted(m for m in {EXTRA_PACKAGES!r} if m in sys.modules))
         """, tmp_path)
     assert done.returncode == 0, done.stderr

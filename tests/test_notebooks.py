@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 MARK = "# NBVAL_CHECK_OUTPUT"
 EXPECTED = ("00_quickstart", "01_method", "02_relaxation", "03_british_museum", "04_stadium",
-            "05_round_hole", "06_designer")
+            "05_round_hole", "06_designer", "07_exploration")
 
 
 def cells(path: Path) -> list[dict]:

@@ -184,6 +184,52 @@ fairness_weight = [2.0, 5.0]
     pd.testing.assert_frame_equal(resumed[cols], whole[cols])
 
 
+def test_ctrl_c_on_the_command_line_keeps_the_finished_variants(tmp_path, case_file):
+    """A real SIGINT to ``gridkit sweep`` and its local cluster's processes (a terminal's
+    Ctrl-C reaches the whole process group): exit 130, every finished variant kept whole, the
+    next run computes only the others."""
+    import subprocess
+    import sys
+
+    path = write_sweep(tmp_path, """
+[axes.grid]
+rod_length = [4.0, 4.25, 4.5, 4.75, 5.0, 5.25, 5.5, 5.75, 6.0]
+[axes.relax]
+fairness_weight = [1.0, 3.0]
+""")
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "gridkit.cli", "sweep", str(path), "--out", str(out),
+               "--workers", "2"]
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and proc.poll() is None:
+            if len(list(out.glob("variants/*/row.json"))) >= 3:
+                break
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert "sweep interrupted; the finished variants are kept" in err
+    finished = {p.parent.name: p.stat().st_mtime_ns for p in out.glob("variants/*/row.json")}
+    assert 3 <= len(finished) < 18
+    for vid in finished:
+        assert sorted(p.name for p in variant_dir(out, vid).iterdir()) == sorted(
+            [*OUTPUTS, "case.toml", "row.json"])
+    assert set(read_table(out)["id"]) == set(finished)
+    resumed = sweep(path, out, workers=2)
+    assert resumed.attrs["reused"] == len(finished)
+    assert resumed.attrs["computed"] == 18 - len(finished)
+    assert len(resumed) == 18 and resumed["id"].is_unique
+    assert {vid: (variant_dir(out, vid) / "row.json").stat().st_mtime_ns
+            for vid in finished} == finished
+
+
 # --------------------------------------------------------------------------- failures
 def test_failing_variant_is_recorded_and_does_not_stop_the_others(tmp_path, case_file,
                                                                   client):
@@ -334,6 +380,21 @@ fairness_weight = [5.0, 1.0]
 fairness_weight = [1.0]
 """, "other.toml"))
     assert other.variants[0].id == spec.variants[1].id
+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize(("name", "count"), [("british_museum/case1.sweep.toml", 96),
+                                             ("british_museum/case1_random.sweep.toml", 100),
+                                             ("stadium/stadium.sweep.toml", 36)])
+def test_the_example_sweeps(name, count, capsys):
+    spec = load_sweep(ROOT / "case_studies" / name)
+    assert len(spec.variants) == count
+    assert len({v.id for v in spec.variants}) == count
+    assert main(["cases"]) == 0
+    listed = capsys.readouterr().out.split("sweep files (gridkit sweep):")
+    assert name in listed[1] and name not in listed[0]
 
 
 def test_sweep_from_dict_names_its_keys():

@@ -19,7 +19,7 @@ dask, distributed, pandas and pyarrow come with the ``sweep`` extra
 Examples
 --------
 >>> from gridkit.exploration import load_sweep
->>> spec = load_sweep("case_studies/stadium/sweep.toml")
+>>> spec = load_sweep("case_studies/stadium/stadium.sweep.toml")
 >>> spec.keys
 ('grid.rod_length', 'design.rotate_1', 'design.rotate_2', 'relax.fairness_weight')
 """

@@ -564,7 +564,7 @@ def load_sweep(path: str | os.PathLike[str]) -> Sweep:
 
     Examples
     --------
-    >>> sweep = load_sweep("case_studies/british_museum/sweep_case1.toml")
+    >>> sweep = load_sweep("case_studies/british_museum/case1.sweep.toml")
     >>> sweep.mode, len(sweep.variants), sweep.base.name
     ('grid', 96, 'British Museum Great Court, case 1 (triangle)')
     """
