@@ -7,8 +7,16 @@ guide 1, fairness weight).
 1. Baseline: the 100 variants run one after the other with ``gridkit run`` (``cli.main`` in
    this process, so no interpreter start-up is counted against it), each on the variant's own
    case file.
-2. The sweep on a new ``LocalCluster`` of 2 worker processes (one thread each), cluster
-   start-up included. Target: at least 1.7x the baseline's throughput.
+2. The sweep on a ``LocalCluster`` of 2 worker processes (one thread each), its start-up
+   included. Target: at least 1.7x the baseline's throughput.
+
+   The machine is shared, and its load drifts over minutes; so the variants are taken in four
+   batches of 25, each batch run one by one and then swept (the order swapped every other
+   batch), and the ratio is of the totals: a slow minute costs both sides alike. The load
+   average is printed before and after, and so is a control: a numpy kernel (arrays of 200k
+   points: norms, sorts, gathers) run 8 times one after the other and on 2 processes, what
+   the machine gives two processes of array code at that moment (about 2x on an idle 2-core
+   machine; far less while other jobs share it).
 3. The same sweep interrupted half way (a Ctrl-C after 50 finished variants), then run again on
    a new cluster, as a user would: every variant must be present once, none of the finished
    ones recomputed, and every output byte-equal to the one-by-one ``gridkit run``.
@@ -21,13 +29,17 @@ Run: ``.venv/bin/python benchmarks/sweep.py``
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
+import os
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+
+from distributed import Client, LocalCluster  # noqa: E402
 
 from gridkit._toml import dumps  # noqa: E402
 from gridkit.cli import main  # noqa: E402
@@ -38,10 +50,41 @@ OUTPUTS = ("grid.json", "grid_unrelaxed.json", "metrics.json", "nodes.csv", "mem
 TARGET = 1.7
 
 
+def kernel(seed: int) -> float:
+    """The control's array work: about a second of norms, sorts and gathers."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    points = rng.random((200_000, 3))
+    total = 0.0
+    for _ in range(60):
+        norms = np.sqrt((points * points).sum(axis=1))
+        order = np.argsort(norms)
+        total += float(norms[order[:10]].sum())
+        points = points[order] * 1.0000001
+    return total
+
+
+def control() -> float:
+    """Speed-up of the kernel on 2 processes over one after the other, now."""
+    import multiprocessing
+
+    started = time.perf_counter()
+    for seed in range(8):
+        kernel(seed)
+    serial = time.perf_counter() - started
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        pool.map(kernel, [0, 1])
+        started = time.perf_counter()
+        pool.map(kernel, range(8), chunksize=1)
+        parallel = time.perf_counter() - started
+    return serial / parallel
+
+
 def one_by_one(spec, root: Path) -> float:
     """Every variant through ``gridkit run`` on its own case file; seconds."""
     cases = root / "cases"
-    cases.mkdir(parents=True)
+    cases.mkdir(parents=True, exist_ok=True)
     for v in spec.variants:  # the case files are written first, not timed
         (cases / f"{v.id}.toml").write_text(dumps(v.data), encoding="utf-8")
     started = time.perf_counter()
@@ -60,17 +103,45 @@ def main_() -> bool:
     print(f"{spec.name}: {n} variants of {spec.combinations} combinations")
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        serial = one_by_one(spec, root / "serial")
-        print(f"  one by one (gridkit run)      {serial:7.1f} s   {n / serial:5.2f} variants/s")
-
+        print(f"  load average at the start: {os.getloadavg()[0]:.1f} (2 cores); control: "
+              f"a numpy kernel on 2 processes {control():.2f}x")
+        serial = parallel = 0.0
+        tables = []
         started = time.perf_counter()
-        table = sweep(spec, root / "sweep", workers=2)
-        parallel = time.perf_counter() - started
+        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+        client = Client(cluster)
+        parallel += time.perf_counter() - started
+        try:
+            batches = [spec.variants[i:i + 25] for i in range(0, n, 25)]
+            for k, batch in enumerate(batches):
+                part = dataclasses.replace(spec, variants=tuple(batch))
+
+                def swept(part=part):
+                    started = time.perf_counter()
+                    tables.append(sweep(part, root / "sweep", client=client))
+                    return time.perf_counter() - started
+
+                def alone(part=part):
+                    return one_by_one(part, root / "serial")
+
+                first, second = (alone, swept) if k % 2 == 0 else (swept, alone)
+                a, b = first(), second()
+                serial += a if first is alone else b
+                parallel += b if first is alone else a
+        finally:
+            started = time.perf_counter()
+            client.close()
+            cluster.close()
+            parallel += time.perf_counter() - started
         ratio = serial / parallel
-        ok_parallel = ratio >= TARGET and (table["status"] == "ok").all()
+        ok_parallel = ratio >= TARGET and all((t["status"] == "ok").all() for t in tables)
+        print(f"  one by one (gridkit run)      {serial:7.1f} s   {n / serial:5.2f} variants/s")
         print(f"  sweep, 2 worker processes     {parallel:7.1f} s   {n / parallel:5.2f} "
               f"variants/s   {ratio:.2f}x (target {TARGET}x): "
               f"{'ok' if ok_parallel else 'MISSED'}")
+        print(f"  load average after: {os.getloadavg()[0]:.1f}; control: a numpy kernel on 2 "
+              f"processes {control():.2f}x")
 
         out = root / "resumed"
 

@@ -282,22 +282,17 @@ def _cmd_cases(_: argparse.Namespace) -> int:
         print(f"  {name:<20} {builtin_description(name)}")
     files = list_case_files()
     print("case files:" if files else "case files: none found (no case_studies/ directory)")
-    cwd = Path.cwd()
-    for path, name in files:
-        try:
-            shown = path.relative_to(cwd)
-        except ValueError:
-            shown = path
-        print(f"  {str(shown):<56} {name}")
     sweeps = list_sweep_files()
-    if sweeps:
-        print("sweep files (gridkit sweep):")
-    for path, name in sweeps:
-        try:
-            shown = path.relative_to(cwd)
-        except ValueError:
-            shown = path
-        print(f"  {str(shown):<56} {name}")
+    cwd = Path.cwd()
+    for heading, listed in ((None, files), ("sweep files (gridkit sweep):", sweeps)):
+        if heading and listed:
+            print(heading)
+        for path, name in listed:
+            try:
+                shown = path.relative_to(cwd)
+            except ValueError:
+                shown = path
+            print(f"  {str(shown):<56} {name}")
     return EXIT_OK
 
 

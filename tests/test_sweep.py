@@ -329,6 +329,13 @@ def test_second_guide_parameter_on_a_single_guide_case(tmp_path, capsys):
     assert "axes.design.rotate_2[1]: shapes a second guide and the case has one" in err
 
 
+def test_bad_workers_on_the_command_line(tmp_path, case_file, capsys):
+    path = write_sweep(tmp_path, "[axes.grid]\nrod_length = [4.0]\n")
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out"), "--workers", "0"]) == 2
+    assert capsys.readouterr().err == "gridkit: error: --workers must be an integer >= 1, got 0\n"
+    assert not (tmp_path / "out").exists()
+
+
 def test_unreachable_scheduler_writes_nothing(tmp_path, case_file):
     path = write_sweep(tmp_path, "[axes.grid]\nrod_length = [4.0]\n")
     with pytest.raises(SweepError, match="cannot connect to the Dask scheduler"):

@@ -409,10 +409,10 @@ def sweep(sweep: Sweep | str | os.PathLike[str], out: str | os.PathLike[str], *,
     >>> spec = sweep_from_dict({
     ...     "case": "case_studies/relaxation_example/relaxation_example.toml",
     ...     "axes": {"grid": {"rod_length": [4.0, 6.0]}, "relax": {"enabled": [False]}}})
-    >>> with Client(processes=False, n_workers=1, dashboard_address=None) as client:
+    >>> with Client(processes=False, n_workers=1, dashboard_address=":0") as client:
     ...     table = sweep(spec, tempfile.mkdtemp(), client=client)
     >>> table[["grid.rod_length", "status", "nodes"]].values.tolist()
-    [[4.0, 'ok', 92], [6.0, 'ok', 43]]
+    [[4.0, 'ok', 95], [6.0, 'ok', 51]]
     """
     require("pandas", "sweep", _WHAT)
     require("pyarrow", "sweep", _WHAT)

@@ -462,9 +462,14 @@ def _build_variants(ctx: _Ctx, base: Case, base_data: Mapping[str, Any],
         if vid in variants:
             continue
         name = f"{base.name}, variant {vid}"
-        data["name"] = name
+        values = ", ".join(f"{k} = {v!r}" for k, v in applied.items() if v is not None)
+        description = f"a sweep variant ({values})" + (
+            f" of: {base.description}" if base.description else "")
+        data["name"], data["description"] = name, description
+        data = {k: data[k] for k in ("name", "description", *data)}
         variants[vid] = Variant(id=vid, params=applied, data=data,
-                                case=dataclasses.replace(case, name=name, path=None))
+                                case=dataclasses.replace(case, name=name,
+                                                         description=description, path=None))
     return tuple(variants.values())
 
 
