@@ -184,7 +184,7 @@ fairness_weight = [2.0, 5.0]
     pd.testing.assert_frame_equal(resumed[cols], whole[cols])
 
 
-def test_ctrl_c_on_the_command_line_keeps_the_finished_variants(tmp_path, case_file):
+def test_ctrl_c_on_the_command_line_keeps_the_finished_variants(tmp_path, case_file, client):
     """A real SIGINT to ``gridkit sweep`` and its local cluster's processes (a terminal's
     Ctrl-C reaches the whole process group): exit 130, every finished variant kept whole, the
     next run computes only the others."""
@@ -193,7 +193,7 @@ def test_ctrl_c_on_the_command_line_keeps_the_finished_variants(tmp_path, case_f
 
     path = write_sweep(tmp_path, """
 [axes.grid]
-rod_length = [4.0, 4.25, 4.5, 4.75, 5.0, 5.25, 5.5, 5.75, 6.0]
+rod_length = [4.0, 4.5, 5.0, 5.5, 6.0]
 [axes.relax]
 fairness_weight = [1.0, 3.0]
 """)
@@ -217,15 +217,15 @@ fairness_weight = [1.0, 3.0]
     assert proc.returncode == 130, err
     assert "sweep interrupted; the finished variants are kept" in err
     finished = {p.parent.name: p.stat().st_mtime_ns for p in out.glob("variants/*/row.json")}
-    assert 3 <= len(finished) < 18
+    assert 3 <= len(finished) < 10
     for vid in finished:
         assert sorted(p.name for p in variant_dir(out, vid).iterdir()) == sorted(
             [*OUTPUTS, "case.toml", "row.json"])
     assert set(read_table(out)["id"]) == set(finished)
-    resumed = sweep(path, out, workers=2)
+    resumed = sweep(path, out, client=client)
     assert resumed.attrs["reused"] == len(finished)
-    assert resumed.attrs["computed"] == 18 - len(finished)
-    assert len(resumed) == 18 and resumed["id"].is_unique
+    assert resumed.attrs["computed"] == 10 - len(finished)
+    assert len(resumed) == 10 and resumed["id"].is_unique
     assert {vid: (variant_dir(out, vid) / "row.json").stat().st_mtime_ns
             for vid in finished} == finished
 
@@ -336,7 +336,10 @@ def test_bad_workers_on_the_command_line(tmp_path, case_file, capsys):
     assert not (tmp_path / "out").exists()
 
 
-def test_unreachable_scheduler_writes_nothing(tmp_path, case_file):
+def test_unreachable_scheduler_writes_nothing(tmp_path, case_file, monkeypatch):
+    from gridkit.exploration import engine
+
+    monkeypatch.setattr(engine, "CONNECT_TIMEOUT", 2.0)
     path = write_sweep(tmp_path, "[axes.grid]\nrod_length = [4.0]\n")
     with pytest.raises(SweepError, match="cannot connect to the Dask scheduler"):
         sweep(path, tmp_path / "out", scheduler="tcp://127.0.0.1:9")

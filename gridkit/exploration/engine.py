@@ -53,6 +53,8 @@ MANIFEST_NAME = "sweep.json"
 #: other measure follows them)
 _COUNT_COLUMNS = ("nodes", "members", "faces")
 _WHAT = "gridkit.sweep (design-space sweeps)"
+#: seconds to wait for a connection to the scheduler of ``--scheduler``
+CONNECT_TIMEOUT = 30.0
 
 
 @dataclass(frozen=True)
@@ -291,7 +293,7 @@ def _connect(scheduler: str | None, workers: int | None, client: Any) -> Iterato
         return
     if scheduler is not None:
         try:
-            made = distributed.Client(scheduler, timeout=30)
+            made = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT)
         except (OSError, TimeoutError, ValueError) as exc:
             raise SweepError(f"cannot connect to the Dask scheduler at {scheduler!r} ({exc}); "
                              "start one (dask scheduler) or leave out --scheduler for a "
