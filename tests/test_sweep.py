@@ -117,9 +117,12 @@ method = ["fair", "particle_spring"]
 def test_rerun_skips_every_variant(tmp_path, case_file, client):
     path = write_sweep(tmp_path, "[axes.grid]\nrod_length = [4.0, 6.0]\n")
     out = tmp_path / "out"
-    first = sweep(path, out, client=client)
+    # through the scheduler's address, as --scheduler does (an existing cluster)
+    address = client.scheduler.address
+    first = sweep(path, out, scheduler=address, workers=2)
+    assert first.attrs["workers"] == 2
     stamps = {p: p.stat().st_mtime_ns for p in (out / "variants").glob("*/row.json")}
-    again = sweep(path, out, client=client)
+    again = sweep(path, out, scheduler=address)
     assert first.attrs["computed"] == 2 and again.attrs["computed"] == 0
     assert again.attrs["reused"] == 2
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
@@ -343,6 +346,12 @@ def test_unreachable_scheduler_writes_nothing(tmp_path, case_file, monkeypatch):
     path = write_sweep(tmp_path, "[axes.grid]\nrod_length = [4.0]\n")
     with pytest.raises(SweepError, match="cannot connect to the Dask scheduler"):
         sweep(path, tmp_path / "out", scheduler="tcp://127.0.0.1:9")
+    with pytest.raises(SweepError, match="not both"):
+        sweep(path, tmp_path / "out", scheduler="tcp://127.0.0.1:9", client=object())
+    with pytest.raises(SweepError, match="a client given brings its own workers"):
+        sweep(path, tmp_path / "out", workers=2, client=object())
+    with pytest.raises(SweepError, match="workers must be an integer >= 1"):
+        sweep(path, tmp_path / "out", workers=0)
     assert not (tmp_path / "out").exists()
 
 

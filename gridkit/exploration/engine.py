@@ -432,6 +432,9 @@ def sweep(sweep: Sweep | str | os.PathLike[str], out: str | os.PathLike[str], *,
     check.number(table_every, "table_every", SweepError, minimum=0.0)
     if scheduler is not None and client is not None:
         raise SweepError("sweep: give a scheduler address or a client, not both")
+    if workers is not None and client is not None:
+        raise SweepError("sweep: workers sizes the local cluster (or is waited for on a "
+                         "scheduler); a client given brings its own workers")
     if scheduler is not None and not isinstance(scheduler, str):
         raise SweepError(f"sweep: scheduler must be the address of a Dask scheduler, e.g. "
                          f"'tcp://127.0.0.1:8786', got {type(scheduler).__name__}")
@@ -511,7 +514,8 @@ def _compute(connected: Any, distributed: Any, spec: Sweep, out: Path, todo: Seq
     last_table = time.perf_counter()
     try:
         for future in distributed.as_completed(futures):
-            variant = futures[future]
+            # dropped once stored, so the cluster frees its result
+            variant = futures.pop(future)
             try:
                 result = future.result()
             except Exception as exc:  # noqa: BLE001 - KilledWorker and the like
@@ -528,7 +532,7 @@ def _compute(connected: Any, distributed: Any, spec: Sweep, out: Path, todo: Seq
             if progress is not None:
                 progress(status(variant.id))
     finally:
-        pending = [f for f in futures if not f.done()]
+        pending = list(futures)
         if pending:
             with contextlib.suppress(Exception):
                 connected.cancel(pending)
