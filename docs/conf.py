@@ -36,6 +36,7 @@ nitpicky = True
 nitpick_ignore_regex = [
     # third-party and typing names the reference mentions without an inventory to link to
     (r"py:.*", r"(numpy|np|npt|matplotlib|plotly|go|ipywidgets|scipy|shapely|geomdl|OCP)\b.*"),
+    (r"py:.*", r"(pandas|pd|dask|distributed|pyarrow|DataFrame|Client)\b.*"),
     (r"py:.*", r"(optional|default.*|array_like|callable|sequence|mapping|iterable)"),
     (r"py:.*", r"(int|float|str|bool|dict|list|tuple|bytes|object|None|Any)\b.*"),
     (r"py:.*", r"(collections\.abc|typing|os|pathlib|json|tomllib|tomli|io)(\..*)?"),
