@@ -340,7 +340,8 @@ def _surface_digest(trimmed: Any) -> str:
 
 #: Case fields that do not change a variant's results (its name, where it came from, the
 #: outputs written)
-_NOT_INPUTS = frozenset({"name", "description", "path", "output_formats", "surface_file"})
+_NOT_INPUTS = frozenset({"name", "description", "path", "output_formats", "output_options",
+                         "surface_file"})
 
 
 def variant_id(case: Case) -> str:
