@@ -14,7 +14,7 @@ Run: ``.venv/bin/python benchmarks/generate.py``
 from __future__ import annotations
 
 import sys
-import time
+from pathlib import Path
 
 import numpy as np
 
@@ -23,6 +23,9 @@ from gridkit.generation import generate
 from gridkit.metrics import measure
 from gridkit.nurbs import NurbsCurve, NurbsSurface
 from gridkit.trim import TrimmedSurface
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from flatten import _best  # noqa: E402  (the benchmarks' one best-of timer)
 
 WIDTH, DEPTH, RISE, HOLE_DIAMETER, ROD = 70.0, 100.0, 8.0, 44.0, 2.0
 LIMIT_SECONDS = 1.0
@@ -43,23 +46,14 @@ def roof() -> TrimmedSurface:
     return TrimmedSurface(surface, holes=(hole,))
 
 
-def best_of(func, repeat: int) -> tuple[float, object]:
-    best, out = float("inf"), None
-    for _ in range(repeat):
-        start = time.perf_counter()
-        out = func()
-        best = min(best, time.perf_counter() - start)
-    return best, out
-
-
 def main() -> int:
     trimmed = roof()
     guides = [np.array([[0.1, 0.1], [0.9, 0.9]]), np.array([[0.1, 0.9], [0.9, 0.1]])]
-    t_flat, fl = best_of(lambda: flatten(trimmed), 5)
+    t_flat, fl = _best(lambda: flatten(trimmed), 5)
     generate(trimmed, guides, ROD, flattening=fl)                      # warm-up (imports)
-    t_gen, grid = best_of(lambda: generate(trimmed, guides, ROD, flattening=fl), 7)
-    t_all, _ = best_of(lambda: generate(trimmed, guides, ROD), 3)
-    t_single, single = best_of(lambda: generate(trimmed, guides[:1], ROD, flattening=fl), 3)
+    t_gen, grid = _best(lambda: generate(trimmed, guides, ROD, flattening=fl), 7)
+    t_all, _ = _best(lambda: generate(trimmed, guides, ROD), 3)
+    t_single, single = _best(lambda: generate(trimmed, guides[:1], ROD, flattening=fl), 3)
     roles = np.bincount(grid.node_roles, minlength=3)
     lengths = grid.edge_lengths()
     print(f"roof {WIDTH:.0f} m x {DEPTH:.0f} m, hole {HOLE_DIAMETER:.0f} m, l = {ROD} m, "

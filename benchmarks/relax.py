@@ -16,6 +16,7 @@ Run: ``.venv/bin/python benchmarks/relax.py``
 from __future__ import annotations
 
 import math
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -30,19 +31,13 @@ from gridkit.guides import GuideSmoothingWarning  # noqa: E402
 from gridkit.metrics import delta, turning_sites  # noqa: E402
 from gridkit.relaxation import relax  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from flatten import _best  # noqa: E402  (the benchmarks' one best-of timer)
+
 
 def p95_lines(grid) -> float:
     sites = turning_sites(grid)
     return float(np.percentile(sites["angle_deg"][sites["role"] < 2], 95))
-
-
-def best_of(runs: int, fn):
-    best, out = math.inf, None
-    for _ in range(runs):
-        t = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t)
-    return best, out
 
 
 def case_study() -> bool:
@@ -56,7 +51,7 @@ def case_study() -> bool:
     print(f"  {'(unrelaxed)':<16}{'':>9}{'':>11}{'':>10}{delta(grid):>9.3f}{p95_lines(grid):>9.1f}")
     seconds = {}
     for method in ("fair", "particle_spring"):
-        sec, out = best_of(3, lambda m=method: relax(grid, case.trimmed, method=m))
+        sec, out = _best(lambda m=method: relax(grid, case.trimmed, method=m), 3)
         seconds[method] = sec
         r = out.report
         print(f"  {method:<16}{sec:>9.3f}{r.iterations:>11d}{str(r.converged):>10}"
