@@ -119,24 +119,33 @@ def write_model(path: Path, objects: list[tuple], units: str = "Meters") -> Path
     return path
 
 
-def distance_to_loop(points: np.ndarray, loop: NurbsCurve, own: Surface) -> np.ndarray:
-    """Distance (m) of ``points (k, 3)`` from the loop on the surface ``own`` evaluates: the
-    nearest of 200 001 samples, then a golden-section search between its neighbours."""
+def distance_to_curve(points: np.ndarray, position, t0: float, t1: float, samples: int,
+                      steps: int) -> np.ndarray:
+    """Distance (m) of ``points (k, 3)`` from the curve ``position(t (n,)) -> (n, 3)`` on
+    ``[t0, t1]``: the nearest of ``samples`` samples, then ``steps`` golden-section steps
+    between its neighbours."""
     from scipy.spatial import cKDTree
 
-    t = np.linspace(*loop.domain, 200_001)
-    nearest = cKDTree(own(loop.evaluate(t))).query(points)[1]
+    t = np.linspace(t0, t1, samples)
+    nearest = cKDTree(position(t)).query(points)[1]
     lo, hi = t[np.maximum(nearest - 1, 0)], t[np.minimum(nearest + 1, t.size - 1)]
 
     def gap(x: np.ndarray) -> np.ndarray:
-        return np.linalg.norm(own(loop.evaluate(x)) - points, axis=1)
+        return np.linalg.norm(position(x) - points, axis=1)
 
     ratio = (np.sqrt(5) - 1) / 2
-    for _ in range(60):
+    for _ in range(steps):
         a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
         left = gap(a) < gap(b)
         hi, lo = np.where(left, b, hi), np.where(left, lo, a)
     return gap(0.5 * (lo + hi))
+
+
+def distance_to_loop(points: np.ndarray, loop: NurbsCurve, own: Surface) -> np.ndarray:
+    """Distance (m) of ``points (k, 3)`` from the loop on the surface ``own`` evaluates: the
+    nearest of 200 001 samples, then a golden-section search between its neighbours."""
+    return distance_to_curve(points, lambda t: own(loop.evaluate(t)), *loop.domain, 200_001,
+                             60)
 
 
 def rhino_points(curve, t: np.ndarray) -> np.ndarray:
@@ -385,8 +394,6 @@ def test_a_face_rhino3dm_builds_in_millimetres_reads_back_at_rhino3dms_evaluatio
     from the millimetre file is that surface in metres within 1e-9 m, its loops are those
     curves on it within 1e-9 m, and a grid on it has its nodes on the surface at their uv,
     inside the outline and outside the holes."""
-    from scipy.spatial import cKDTree
-
     surface, curves = _rhino_face_mm()
 
     def on_surface(uv):  # rhino3dm's evaluation, metres
@@ -396,22 +403,11 @@ def test_a_face_rhino3dm_builds_in_millimetres_reads_back_at_rhino3dms_evaluatio
     def uv_of(curve, t):
         return np.array([[p.X, p.Y] for p in (curve.PointAt(float(x)) for x in t)])
 
-    def distance_to_curve(points, curve):
+    def distance_to(points, curve):
         """Distance (m) of points (k, 3) from the curve on the surface: the nearest of 4001
         samples, then a golden-section search between its neighbours."""
-        t = np.linspace(curve.Domain.T0, curve.Domain.T1, 4001)
-        nearest = cKDTree(on_surface(uv_of(curve, t))).query(points)[1]
-        lo, hi = t[np.maximum(nearest - 1, 0)], t[np.minimum(nearest + 1, t.size - 1)]
-
-        def gap(x):
-            return np.linalg.norm(on_surface(uv_of(curve, x)) - points, axis=1)
-
-        ratio = (np.sqrt(5) - 1) / 2
-        for _ in range(45):
-            a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
-            left = gap(a) < gap(b)
-            hi, lo = np.where(left, b, hi), np.where(left, lo, a)
-        return gap(0.5 * (lo + hi))
+        return distance_to_curve(points, lambda t: on_surface(uv_of(curve, t)),
+                                 curve.Domain.T0, curve.Domain.T1, 4001, 45)
 
     metres = _gridkit_value(surface)
     metres = NurbsSurface(metres.degree_u, metres.degree_v, metres.knots_u, metres.knots_v,
@@ -429,7 +425,7 @@ def test_a_face_rhino3dm_builds_in_millimetres_reads_back_at_rhino3dms_evaluatio
     assert np.abs(back.surface.evaluate(uv) - on_surface(uv)).max() < 1e-9
     for loop, curve in zip(back.loops, curves, strict=True):  # the file's order of loops
         points = back.surface.evaluate(loop.evaluate(np.linspace(*loop.domain, 150)))
-        assert distance_to_curve(points, curve).max() < 1e-9
+        assert distance_to(points, curve).max() < 1e-9
     # and every curve's points on the loops read (no loop lost or shrunk)
     for curve in curves:
         t = np.linspace(curve.Domain.T0, curve.Domain.T1, 97)
@@ -455,7 +451,7 @@ def test_a_face_rhino3dm_builds_in_millimetres_reads_back_at_rhino3dms_evaluatio
     assert (node_loops >= 0).sum() > 50
     for k, curve in enumerate(curves):  # the boundary nodes on their loops
         assert (node_loops == k).any()
-        assert distance_to_curve(xyz[node_loops == k], curve).max() < 1e-9
+        assert distance_to(xyz[node_loops == k], curve).max() < 1e-9
 
 
 def test_model_units_are_converted_to_metres(tmp_path):
