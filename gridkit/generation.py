@@ -17,12 +17,13 @@ neighbouring lines connected).
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import sys
 import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, Union
 
 import numpy as np
@@ -33,6 +34,7 @@ from gridkit.grid import (
     EDGE_A,
     EDGE_B,
     EDGE_BOUNDARY,
+    EDGE_DIAGONAL,
     NODE_BOUNDARY,
     NODE_CORNER,
     NODE_INTERIOR,
@@ -48,6 +50,7 @@ from gridkit.guides import (
     check_guide_smoothing,
     segment_crossings,
 )
+from gridkit.metrics import GridValidity, GridValidityWarning, ValidityLimits, Violation, validity
 from gridkit.nurbs import NurbsCurve
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
@@ -57,7 +60,8 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from gridkit.nurbs import NurbsSurface
     from gridkit.trim import TrimmedSurface
 
-__all__ = ["CORNER_ANGLE_DEG", "GenerateReport", "GuideLike", "generate"]
+__all__ = ["CORNER_ANGLE_DEG", "SHALLOW_CROSSING_DEG", "GenerateReport", "GuideCrossingWarning",
+           "GuideLike", "crossing_angles", "generate"]
 
 #: one guide-line as :func:`generate` takes it: a Guide, a 2D NurbsCurve in uv, or a
 #: ``(k, 2)`` uv polyline
@@ -74,8 +78,22 @@ _LOOP_DENSITY = 16
 #: divided equally by extra boundary nodes (boundary members stay near l).
 _GAP_FACTOR = 1.5
 
-#: Two guides closer than this angle (degrees) cannot make a quadrilateral pattern.
+#: Two guides closer than this angle (degrees, in the flat plane, where they cross) cannot
+#: make a quadrilateral pattern (checked before any line is advanced).
 _MIN_GUIDE_ANGLE_DEG = 10.0
+
+#: Guide-lines crossing at less than this angle (degrees, on the surface) give a
+#: :class:`GuideCrossingWarning`: members along them run up to l / sin(angle) (2 l at 30 deg).
+#: Under the smallest face angle of the validity contract for the pattern
+#: (:class:`gridkit.metrics.ValidityLimits`: 20 deg for quads, 10 for triangles) the design is
+#: refused.
+SHALLOW_CROSSING_DEG = 30.0
+
+
+class GuideCrossingWarning(UserWarning):
+    """The two families of guide-lines cross at a shallow angle (under
+    :data:`SHALLOW_CROSSING_DEG`): the message names the angle, where, and the longest member
+    it implies."""
 
 _PATTERNS = ("quad", "triangle")
 
@@ -168,17 +186,24 @@ def _corner_params(loop: _Loop, flattening: Any) -> np.ndarray:
     t0, t1 = curve.domain
     values, counts = np.unique(knots[(knots > t0) & (knots < t1)], return_counts=True)
     cand = np.concatenate([[t0], values[counts >= curve.degree]])
+    angle = _turning(loop, flattening, cand)
+    return cand[angle > CORNER_ANGLE_DEG]
+
+
+def _turning(loop: _Loop, flattening: Any, t: np.ndarray) -> np.ndarray:
+    """How much the loop turns at parameters ``t`` (degrees, in the flat plane), between
+    one-sided chords of 1e-6 of its domain; 0 where a chord has no length."""
+    t0, t1 = loop.curve.domain
     h = 1e-6 * (t1 - t0)
-    before = np.where(cand == t0, t1 - h, cand - h)
-    after = np.minimum(cand + h, t1)
-    pm, pc, pp = (loop.flat_at(flattening, x) for x in (before, cand, after))
+    before = np.where(t == t0, t1 - h, t - h)
+    after = np.minimum(t + h, t1)
+    pm, pc, pp = (loop.flat_at(flattening, x) for x in (before, t, after))
     pc_end = loop.flat_at(flattening, np.array([t1]))[0]
-    d_in = np.where((cand == t0)[:, None], pc_end - pm, pc - pm)
+    d_in = np.where((t == t0)[:, None], pc_end - pm, pc - pm)
     d_out = pp - pc
     norm = np.linalg.norm(d_in, axis=1) * np.linalg.norm(d_out, axis=1)
     cosang = np.einsum("kd,kd->k", d_in, d_out) / np.maximum(norm, 1e-300)
-    angle = np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
-    return cand[(angle > CORNER_ANGLE_DEG) & (norm > 0)]
+    return np.where(norm > 0, np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0))), 0.0)
 
 
 # ----------------------------------------------------------------------------------------
@@ -867,6 +892,17 @@ class _State:
                     continue
                 ri, rj = int(self.role[i]), int(self.role[j])
                 if ri == NODE_CORNER and rj == NODE_CORNER:
+                    # two corners of one loop along a short side: the sharper one stays
+                    li = int(self.loop[i])
+                    if li != int(self.loop[j]) or li in reframe or not along[k] \
+                            or per_loop[li] <= 3:
+                        continue
+                    turn = _turning(self.loops[li], self.flattening, self.t[[i, j]])
+                    keep, drop = (i, j) if turn[0] >= turn[1] else (j, i)
+                    per_loop[li] -= 1
+                    target[drop] = keep
+                    used[i] = used[j] = True
+                    self.alive[drop] = False
                     continue
                 if ri != NODE_INTERIOR and rj != NODE_INTERIOR:
                     li = int(self.loop[i])
@@ -1068,6 +1104,546 @@ class _State:
         self.edges, self.erole, self.eline = e[keep], self.erole[keep], self.eline[keep]
 
 
+# ----------------------------------------------------------------------------------------
+# validity repairs (the validity contract, gridkit.metrics.validity)
+# ----------------------------------------------------------------------------------------
+#: rounds of repairs (check, mend, check again) before the grid is returned as it is
+_REPAIR_ROUNDS = 12
+#: a free loop node is taken out of its loop only if the member that then joins its two
+#: neighbours is at most this many rod lengths long (else it slides along the loop instead)
+_DISSOLVE_MAX = 2.0
+#: ... and only if the loop between those neighbours strays at most this many rod lengths
+#: from that member (the frame of a curved loop keeps its nodes)
+_DISSOLVE_SAGITTA = 0.1
+
+
+class _Mender:
+    """Mends a merged state where its grid breaks the validity contract.
+
+    Each round assembles the grid, checks it (:func:`gridkit.metrics.validity`) and acts on
+    what the check names, in the state's own node and member numbers:
+
+    - a face corner, a face or a pair of members at a node under its limit: a line member
+      there goes (a cut piece, a member with an end on a loop, first: where a line meets a
+      loop at a grazing angle, the faces on both sides of its last piece become one);
+    - a line member that crosses a loop or another member, or runs outside the domain:
+      it goes;
+    - two nodes closer than the merge tolerance that may not merge (on two loops, or two
+      stretches of one loop): a free loop node (only its two loop members, not a corner) is
+      taken out of the loop (its neighbours joined) or slid along it, away from the other;
+    - a hole ring joined to nothing (a hole inside one cell): it is joined to the nodes of
+      the face around it (:meth:`connect`).
+
+    After each round, what the removals left is tidied: an interior node with one member
+    goes with it, and an interior node on one line between two of its members only is taken
+    out (the two members become one). Boundary members are never removed, only joined.
+    """
+
+    def __init__(self, state: _State, rod: float, limits: ValidityLimits,
+                 trimmed: TrimmedSurface) -> None:
+        self.state, self.rod, self.limits, self.trimmed = state, rod, limits, trimmed
+
+    # ------------------------------------------------------------------ bookkeeping
+    def degree(self) -> np.ndarray:
+        return np.bincount(self.state.edges.ravel(), minlength=self.state.flat.shape[0])
+
+    def _line_degree(self) -> np.ndarray:
+        st = self.state
+        line = st.edges[st.erole != EDGE_BOUNDARY]
+        return np.bincount(line.ravel(), minlength=st.flat.shape[0])
+
+    def _drop(self, members: set[int]) -> None:
+        st = self.state
+        keep = np.ones(st.edges.shape[0], bool)
+        keep[list(members)] = False
+        keep |= st.erole == EDGE_BOUNDARY  # loops stay framed
+        st.edges, st.erole, st.eline = st.edges[keep], st.erole[keep], st.eline[keep]
+
+    def _pick(self, candidates: list[int]) -> int | None:
+        """The member to remove among ``candidates`` (state member indices): not a loop
+        member; a cut piece (an end on a loop) first, then the one whose far ends have more
+        members (no dangling node left), then the longer."""
+        st = self.state
+        cand = [k for k in candidates if st.erole[k] != EDGE_BOUNDARY]
+        if not cand:
+            return None
+        degree = self.degree()
+        on_loop = st.role != NODE_INTERIOR
+
+        def key(k: int) -> tuple[float, float, float]:
+            i, j = st.edges[k]
+            cut = bool(on_loop[i] or on_loop[j])
+            length = float(np.linalg.norm(st.xyz[i] - st.xyz[j]))
+            return (0.0 if cut else 1.0, -float(min(degree[i], degree[j])), -length)
+
+        return min(cand, key=key)
+
+    # ------------------------------------------------------------------ the rounds
+    def run(self, state_grid: Any) -> Grid:
+        """Mend until the grid meets the contract or no rule applies; returns the grid."""
+        grid, keep = state_grid()
+        for _ in range(_REPAIR_ROUNDS):
+            checked = validity(grid, self.trimmed, self.limits)
+            if checked.valid or not self.mend(grid, keep, checked):
+                break
+            self.tidy()
+            grid, keep = state_grid()
+        return grid
+
+    def run_triangles(self, state_grid: Any) -> Grid:
+        """The triangle pattern: triangulate the (mended) quadrilateral grid and mend what
+        the triangles break, in the quadrilateral grid, until they meet the contract or no
+        rule applies; returns the triangulated grid.
+
+        A bad triangle (a small angle or area, a diagonal leaving the domain) comes from one
+        face of the quadrilateral grid: a free loop node of that face (the third of three
+        nodes in a row along a loop, where the sliver of 179 degrees was) is taken out of
+        its loop; where the face has none, the face's cut piece at the bad corner goes
+        (:meth:`mend` rules on the quadrilateral grid's members).
+        """
+        for _ in range(_REPAIR_ROUNDS):
+            grid, keep = state_grid()
+            tri = _triangulate(grid, self.trimmed)
+            checked = validity(tri, self.trimmed, self.limits)
+            if checked.valid or not self._mend_triangles(grid, keep, tri, checked):
+                return tri
+            self.tidy()
+        grid, keep = state_grid()
+        return _triangulate(grid, self.trimmed)
+
+    def _mend_triangles(self, grid: Grid, keep: np.ndarray, tri: Grid,
+                        checked: GridValidity) -> bool:
+        st = self.state
+        owner = np.repeat(np.arange(grid.n_faces), [len(f) - 2 for f in grid.faces])
+        m = grid.n_edges
+        free = np.zeros(st.flat.shape[0], bool)
+        free[(st.role == NODE_BOUNDARY) & (self._line_degree() == 0)] = True
+        done_faces: set[int] = set()
+        dissolve: list[int] = []
+        drop: set[int] = set()
+        quad: list[Violation] = []
+        split = False
+        for v in checked.violations:
+            faces = list(v.faces)
+            if not faces and v.members:
+                diagonals = [k for k in v.members if k >= m]
+                if not diagonals:
+                    if not v.faces:
+                        quad.append(v)
+                    continue
+                if v.kind in ("loop_crossing", "outside") and v.loop >= 0:
+                    a, b = (int(keep[x]) for x in tri.edges[diagonals[0]])
+                    if self._split_frame(a, b, v.loop):
+                        split = True
+                        continue
+                # a diagonal: the faces on its two sides
+                a, b = tri.edges[diagonals[0]]
+                faces = [f for f, face in enumerate(tri.faces) if a in face and b in face]
+            for f in faces:
+                polygon = int(owner[f])
+                if polygon in done_faces:
+                    continue
+                done_faces.add(polygon)
+                nodes = keep[np.asarray(grid.faces[polygon], np.intp)]
+                hit = [int(keep[i]) for i in v.nodes if free[int(keep[i])]]
+                rest = [int(x) for x in nodes if free[x]]
+                if hit + rest:
+                    dissolve.extend(hit + rest)
+                    continue
+                # no free loop node to take out: the face's cut piece at the spot goes
+                corner = {int(keep[i]) for i in v.nodes}
+                inside = set(nodes.tolist())
+                pick = self._pick([k for k in range(m)
+                                   if (st.edges[k, 0] in corner or st.edges[k, 1] in corner)
+                                   and st.edges[k, 0] in inside and st.edges[k, 1] in inside])
+                if pick is not None:
+                    drop.add(pick)
+        changed = split
+        if split:  # the frame changed: the members' numbers are those of before
+            return True
+        if quad:  # the quadrilateral grid's own members: the rules of mend
+            changed |= self.mend(grid, keep, replace(checked, violations=tuple(quad)))
+        elif drop:
+            self._drop(drop)
+            changed = True
+        taken: set[int] = set()
+        for x in dissolve:
+            if x not in taken and self._dissolve_free(x):
+                taken.add(x)
+                changed = True
+        return changed
+
+    def _dissolve_free(self, i: int) -> bool:
+        """Take free loop node ``i`` out of its loop (if the loop keeps four nodes and the
+        member joining its neighbours is at most ``_DISSOLVE_MAX`` l)."""
+        st = self.state
+        if not st.alive[i]:
+            return False
+        li = int(st.loop[i])
+        ids, _, _ = st._loop_ring(li)
+        if ids.size <= 3:
+            return False
+        k = int(np.flatnonzero(ids == i)[0])
+        prev, nxt = int(ids[k - 1]), int(ids[(k + 1) % ids.size])
+        if not self._may_dissolve(i, prev, nxt, li):
+            return False
+        self._dissolve(i, prev, nxt, li)
+        return True
+
+    def mend(self, grid: Grid, keep: np.ndarray, checked: GridValidity) -> bool:
+        """Act on the violations of one check; whether anything changed."""
+        st = self.state
+        # grid members are the state's members in the same order; grid nodes are keep[...]
+        key = {}
+        for k, (i, j) in enumerate(st.edges.tolist()):
+            key[(min(i, j), max(i, j))] = k
+
+        def member(a: int, b: int) -> int | None:
+            i, j = int(keep[a]), int(keep[b])
+            return key.get((min(i, j), max(i, j)))
+
+        drop: set[int] = set()
+        free: list[tuple[int, int]] = []
+        rings: list[np.ndarray] = []
+        for v in checked.violations:
+            if v.kind in ("face_angle",):
+                a, x, c = v.nodes
+                pick = self._pick([k for k in (member(x, a), member(x, c)) if k is not None])
+            elif v.kind == "member_angle":
+                pick = self._pick(list(v.members))
+            elif v.kind == "face_area":
+                ring = list(v.nodes)
+                sides = [member(ring[i], ring[(i + 1) % len(ring)]) for i in range(len(ring))]
+                pick = self._pick([k for k in sides if k is not None])
+            elif v.kind in ("loop_crossing", "outside") and v.members:
+                # where a loop bulges past its frame (a chord of a tight bend), the frame gets
+                # a node at the bulge; else the member goes
+                k = member(*v.nodes[:2])
+                ends = (int(keep[v.nodes[0]]), int(keep[v.nodes[1]]))
+                if v.loop >= 0 and self._split_frame(*ends, v.loop):
+                    pick = None
+                else:
+                    pick = self._pick(list(v.members))
+                if pick is None and v.kind == "loop_crossing" and k is not None \
+                        and st.erole[k] == EDGE_BOUNDARY:
+                    # a loop member of one loop crossing another: free its nodes' spots
+                    free.extend((int(keep[a]), -1) for a in v.nodes)
+            elif v.kind == "member_crossing" and v.members:
+                pick = self._pick(list(v.members))
+            elif v.kind == "node_distance":
+                a, b = (int(keep[i]) for i in v.nodes)
+                free.append((a, b))
+                pick = None
+            elif v.kind == "disconnected":
+                rings.append(keep[np.asarray(v.nodes, np.intp)])
+                pick = None
+            else:
+                pick = None
+            if pick is not None:
+                drop.add(pick)
+        changed = False
+        if drop:
+            self._drop(drop)
+            changed = True
+        for a, b in free:
+            changed |= self.free_spot(a, b)
+        for ring in rings:
+            changed |= self.connect(ring)
+        return changed
+
+    def tidy(self) -> None:
+        """After removals: close nodes merged and stray members dropped as at first
+        (:meth:`_State.merge_short` and the rest); interior nodes left with one member go;
+        interior nodes between two members of one line only are taken out of it (the two
+        members joined)."""
+        st = self.state
+        tol = self.limits.merge_tolerance * self.rod
+        st.merge_short(tol)
+        st.drop_crossings()
+        st.drop_short_lines(tol)
+        for _ in range(50):
+            degree = self.degree()
+            interior = (st.role == NODE_INTERIOR) & st.alive
+            dangling = np.flatnonzero(interior & (degree == 1))
+            if dangling.size:
+                gone = np.isin(st.edges, dangling).any(axis=1)
+                st.edges, st.erole, st.eline = st.edges[~gone], st.erole[~gone], st.eline[~gone]
+                st.alive[dangling] = False
+                continue
+            st.alive[np.flatnonzero(interior & (degree == 0))] = False
+            two = np.flatnonzero(interior & (degree == 2))
+            joined = False
+            for x in two.tolist():
+                ends = np.flatnonzero((st.edges == x).any(axis=1))
+                if ends.size != 2:
+                    continue
+                e1, e2 = ends
+                if st.erole[e1] != st.erole[e2] or st.eline[e1] != st.eline[e2]:
+                    continue
+                a = st.edges[e1][st.edges[e1] != x][0]
+                b = st.edges[e2][st.edges[e2] != x][0]
+                if a == b:
+                    continue
+                st.edges[e1] = (a, b)
+                gone = np.ones(st.edges.shape[0], bool)
+                gone[e2] = False
+                st.edges, st.erole, st.eline = st.edges[gone], st.erole[gone], st.eline[gone]
+                st.alive[x] = False
+                joined = True
+                break  # member numbers changed: count again
+            if not joined:
+                st.edges, st.erole, st.eline = _dedupe_edges(st.edges, st.erole, st.eline)
+                return
+
+    # ------------------------------------------------------------------ loop nodes
+    def _free_loop_node(self, i: int) -> bool:
+        st = self.state
+        return bool(st.role[i] == NODE_BOUNDARY and self._line_degree()[i] == 0)
+
+    def free_spot(self, a: int, b: int) -> bool:
+        """Two nodes too close that may not merge (``b`` -1: only ``a``'s spot): a free loop
+        node among them is taken out of its loop, or slid along it away from the other; if
+        neither is free, the cut pieces of the one that is not a corner go (it is free next
+        round)."""
+        st = self.state
+        if self._unpin(a, b):
+            return True
+        for i in (a, b):
+            if i < 0 or not st.alive[i] or st.role[i] != NODE_BOUNDARY:
+                continue
+            mine = np.flatnonzero((st.edges == i).any(axis=1) & (st.erole != EDGE_BOUNDARY))
+            if mine.size:
+                self._drop(set(mine.tolist()))
+                return True
+        return False
+
+    def _unpin(self, a: int, b: int) -> bool:
+        """:meth:`free_spot` for a free loop node among ``a``, ``b``."""
+        st = self.state
+        for i, other in ((a, b), (b, a)):
+            if i < 0 or not st.alive[i] or not self._free_loop_node(i):
+                continue
+            li = int(st.loop[i])
+            ids, t, pos = st._loop_ring(li)
+            if ids.size <= 3:
+                continue
+            k = int(np.flatnonzero(ids == i)[0])
+            prev, nxt = int(ids[k - 1]), int(ids[(k + 1) % ids.size])
+            if self._may_dissolve(i, prev, nxt, li):
+                self._dissolve(i, prev, nxt, li)
+                return True
+            if other >= 0 and self._slide(i, other, li, t[k - 1], t[(k + 1) % ids.size]):
+                return True
+        return False
+
+    def _split_frame(self, i: int, j: int, li: int) -> bool:
+        """A member between nodes ``i`` and ``j`` crossing loop ``li``: if the loop there
+        bulges past the loop member
+        that frames it by more than ``LOOP_CROSSING_DEPTH`` l, that loop member is split by a
+        new loop node at the bulge (where the loop strays farthest from it), provided both
+        halves keep the merge tolerance. Whether it was split."""
+        import shapely
+
+        from gridkit.metrics import LOOP_CROSSING_DEPTH
+
+        st = self.state
+        lp = st.loops[li]
+        a, b = st.flat[i], st.flat[j]
+        ring = shapely.LineString(lp.flat)
+        # the loop's point nearest the middle of the part of the member past it
+        along = (np.linspace(0.0, 1.0, 33)[:, None] * (b - a)) + a
+        near = shapely.distance(shapely.points(along), ring)
+        spot = along[int(np.argmin(near))]
+        t_spot = float(np.interp(shapely.line_locate_point(ring, shapely.Point(*spot)),
+                                 lp.arc, lp.t))
+        ids, t, pos = st._loop_ring(li)
+        if ids.size < 2:
+            return False
+        s_spot = float(np.interp(t_spot, lp.t, lp.arc))
+        j = int(np.searchsorted(pos, s_spot, side="right")) - 1   # the frame member's start
+        first, second = int(ids[j % ids.size]), int(ids[(j + 1) % ids.size])
+        period = lp.period
+        span = (st.t[second] - st.t[first]) % period
+        if span <= 0:
+            return False
+        ts = lp.t[0] + (st.t[first] + span * np.linspace(0.0, 1.0, 65)[1:-1] - lp.t[0]) % period
+        arc = lp.flat_at(st.flattening, ts)
+        p, q = st.flat[first], st.flat[second]
+        d = q - p
+        foot = np.clip(((arc - p) @ d) / max(float(d @ d), 1e-300), 0.0, 1.0)
+        stray = np.linalg.norm(arc - (p + foot[:, None] * d), axis=1)
+        m = int(np.argmax(stray))
+        if stray[m] <= LOOP_CROSSING_DEPTH * self.rod:
+            return False
+        xyz = np.asarray(st.surface.evaluate(lp.curve.evaluate(ts[m:m + 1])), float)[0]
+        tol = self.limits.merge_tolerance * self.rod
+        if min(np.linalg.norm(xyz - st.xyz[first]), np.linalg.norm(xyz - st.xyz[second])) < tol:
+            return False
+        self._add_loop_node(li, float(ts[m]), first, second)
+        return True
+
+    def _add_loop_node(self, li: int, t: float, first: int, second: int) -> int:
+        """A new free node of loop ``li`` at parameter ``t``, between loop nodes ``first`` and
+        ``second`` (their loop member replaced by two)."""
+        st = self.state
+        lp = st.loops[li]
+        node = st.flat.shape[0]
+        st.flat = np.concatenate([st.flat, lp.flat_at(st.flattening, np.array([t]))])
+        st.uv = np.concatenate([st.uv, np.zeros((1, 2))])
+        st.xyz = np.concatenate([st.xyz, np.zeros((1, 3))])
+        st.role = np.concatenate([st.role, [NODE_BOUNDARY]]).astype(np.int8)
+        st.loop = np.concatenate([st.loop, [li]])
+        st.t = np.concatenate([st.t, [t]])
+        st.alive = np.concatenate([st.alive, [True]])
+        st._place(np.array([node]))
+        gone = (np.sort(st.edges, axis=1) == sorted((first, second))).all(axis=1) & (
+            st.erole == EDGE_BOUNDARY)
+        st.edges, st.erole, st.eline = st.edges[~gone], st.erole[~gone], st.eline[~gone]
+        st.edges = np.concatenate([st.edges, [[first, node], [node, second]]])
+        st.erole = np.concatenate([st.erole, [EDGE_BOUNDARY, EDGE_BOUNDARY]]).astype(np.int8)
+        st.eline = np.concatenate([st.eline, [li, li]])
+        return node
+
+    def _may_dissolve(self, i: int, prev: int, nxt: int, li: int) -> bool:
+        """Whether free loop node ``i`` may be taken out: the member joining its neighbours is
+        at most ``_DISSOLVE_MAX`` l long and the loop between them strays at most
+        ``_DISSOLVE_SAGITTA`` l from it (flat plane)."""
+        st = self.state
+        if float(np.linalg.norm(st.xyz[prev] - st.xyz[nxt])) > _DISSOLVE_MAX * self.rod:
+            return False
+        lp = st.loops[li]
+        t0, period = lp.t[0], lp.period
+        span = (st.t[nxt] - st.t[prev]) % period
+        if span <= 0:
+            return False
+        ts = t0 + (st.t[prev] + span * np.linspace(0.0, 1.0, 33) - t0) % period
+        arc = lp.flat_at(st.flattening, ts)
+        a, b = st.flat[prev], st.flat[nxt]
+        d = b - a
+        along = np.clip(((arc - a) @ d) / max(float(d @ d), 1e-300), 0.0, 1.0)
+        stray = np.linalg.norm(arc - (a + along[:, None] * d), axis=1).max()
+        return bool(stray <= _DISSOLVE_SAGITTA * self.rod)
+
+    def _dissolve(self, i: int, prev: int, nxt: int, li: int) -> None:
+        st = self.state
+        gone = (st.edges == i).any(axis=1)
+        st.edges, st.erole, st.eline = st.edges[~gone], st.erole[~gone], st.eline[~gone]
+        st.edges = np.concatenate([st.edges, [[prev, nxt]]])
+        st.erole = np.concatenate([st.erole, [EDGE_BOUNDARY]]).astype(np.int8)
+        st.eline = np.concatenate([st.eline, [li]])
+        st.alive[i] = False
+        st.edges, st.erole, st.eline = _dedupe_edges(st.edges, st.erole, st.eline)
+
+    def _slide(self, i: int, other: int, li: int, t_prev: float, t_next: float) -> bool:
+        """Move free loop node ``i`` along its loop, between its neighbours, to where it is
+        farthest from node ``other`` (keeping at least the tolerance from its neighbours)."""
+        st = self.state
+        lp = st.loops[li]
+        period = lp.period
+        span = (t_next - t_prev) % period
+        ts = lp.t[0] + (t_prev + span * np.linspace(0.15, 0.85, 15) - lp.t[0]) % period
+        xyz = np.asarray(st.surface.evaluate(lp.curve.evaluate(ts)), float)
+        far = np.linalg.norm(xyz - st.xyz[other], axis=1)
+        best = int(np.argmax(far))
+        if far[best] <= float(np.linalg.norm(st.xyz[i] - st.xyz[other])) + 1e-9 * self.rod:
+            return False
+        st.t[i] = ts[best]
+        st._place(np.array([i]))
+        return True
+
+    # ------------------------------------------------------------------ small holes
+    def connect(self, ring: np.ndarray) -> bool:
+        """Join a loop ring that nothing joins (a hole inside one face) to the face around
+        it: the face is split into triangles between its nodes and the ring's, the
+        triangulation of the annulus between them with the largest smallest angle (3D); the
+        new members are diagonals (role ``diagonal``)."""
+        st = self.state
+        ring = np.asarray(ring, np.intp)
+        li = int(st.loop[ring[0]])
+        if li < 1 or not np.all(st.loop[ring] == li):
+            return False
+        ids, _, _ = st._loop_ring(li)
+        grid_faces, face_keep = self._faces_around(ids)
+        if grid_faces is None:
+            return False
+        outer = face_keep
+        pairs = _annulus_diagonals(st.xyz, st.flat, outer, ids)
+        if pairs is None:
+            return False
+        st.edges = np.concatenate([st.edges, pairs])
+        st.erole = np.concatenate([st.erole, np.full(pairs.shape[0], EDGE_DIAGONAL,
+                                                     np.int8)])
+        st.eline = np.concatenate([st.eline, np.full(pairs.shape[0], -1, np.int64)])
+        st.edges, st.erole, st.eline = _dedupe_edges(st.edges, st.erole, st.eline)
+        return True
+
+    def _faces_around(self, ring: np.ndarray) -> tuple[Any, np.ndarray]:
+        """The face of the rest of the grid (its node cycle, state numbers) that holds the
+        ring, found in the flat plane."""
+        import shapely
+
+        st = self.state
+        grid, keep = _assemble_state(st, self.rod)
+        inside = shapely.Polygon(st.flat[ring]).representative_point()
+        point = np.array([inside.x, inside.y])
+        best = None
+        for face in grid.faces:
+            nodes = keep[np.asarray(face, np.intp)]
+            if np.isin(nodes, ring).any():
+                continue
+            poly = shapely.Polygon(st.flat[nodes])
+            if poly.is_valid and poly.contains(shapely.Point(*point)):
+                if best is None or poly.area < best[0]:
+                    best = (poly.area, nodes)
+        if best is None:
+            return None, np.zeros(0, np.intp)
+        return True, best[1]
+
+
+def _annulus_diagonals(xyz: np.ndarray, flat: np.ndarray, outer: np.ndarray,
+                       inner: np.ndarray) -> np.ndarray | None:
+    """Members ``(k, 2)`` that split the annulus between the cycle ``outer`` and the cycle
+    ``inner`` (inside it) into triangles, maximising the smallest triangle angle (3D).
+
+    The annulus is cut open along a bridge from an outer node to an inner node (every pair
+    is tried); the polygon that makes (outer once round, the bridge, inner once round the
+    other way, the bridge back) is triangulated by the dynamic programme of
+    :meth:`gridkit.grid.Grid.triangulate` on its flat positions; the best over bridges wins.
+    """
+    from gridkit.grid import _best_triangulation
+
+    outer = np.asarray(outer, np.intp)
+    inner = np.asarray(inner, np.intp)
+
+    def area(ids: np.ndarray) -> float:
+        p = flat[ids]
+        return 0.5 * float(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
+
+    if area(outer) < 0:
+        outer = outer[::-1]
+    if area(inner) > 0:
+        inner = inner[::-1]  # the hole's ring runs the other way round the annulus
+    best: tuple[float, list[tuple[int, int]]] | None = None
+    for a in range(outer.size):
+        for b in range(inner.size):
+            o = np.roll(outer, -a)
+            h = np.roll(inner, -b)
+            ring = np.concatenate([o, [o[0]], h, [h[0]]])
+            found = _best_triangulation(flat[ring], xyz[ring])
+            if found is None:
+                continue
+            quality, _, chords = found
+            pairs = {(min(int(ring[i]), int(ring[j])), max(int(ring[i]), int(ring[j])))
+                     for i, j in chords}
+            pairs.add((min(int(o[0]), int(h[0])), max(int(o[0]), int(h[0]))))
+            pairs = {p for p in pairs if p[0] != p[1]}
+            if best is None or quality > best[0]:
+                best = (quality, sorted(pairs))
+    if best is None:
+        return None
+    return np.array(best[1], np.int64).reshape(-1, 2)
+
+
 def _faces(flat: np.ndarray, uv: np.ndarray, edges: np.ndarray, erole: np.ndarray,
            eline: np.ndarray) -> list[tuple[int, ...]]:
     """Bounded faces of the planar graph in the flat plane, returned counter-clockwise in uv.
@@ -1141,10 +1717,107 @@ def _faces(flat: np.ndarray, uv: np.ndarray, edges: np.ndarray, erole: np.ndarra
 # ----------------------------------------------------------------------------------------
 # the entry point
 # ----------------------------------------------------------------------------------------
-def _direction(curve: NurbsCurve) -> np.ndarray:
-    p = curve.evaluate(np.array(curve.domain))
-    d = p[1] - p[0]
-    return d / max(float(np.linalg.norm(d)), 1e-300)
+def _guides_apart(a: NurbsCurve, b: NurbsCurve) -> float:
+    """The angle (degrees, 0-90) between two flat guides where they cross: the angle between
+    their tangents there (their end-to-end chords would misjudge curved guides); between their
+    chords when they do not cross."""
+    import shapely
+
+    pa = a.evaluate(np.linspace(*a.domain, 513))
+    pb = b.evaluate(np.linspace(*b.domain, 513))
+    la, lb = shapely.LineString(pa), shapely.LineString(pb)
+    meet = np.asarray(shapely.get_coordinates(shapely.intersection(la, lb)), float)
+
+    def unit(d: np.ndarray) -> np.ndarray:
+        return d / max(float(np.linalg.norm(d)), 1e-300)
+
+    def tangent(points: np.ndarray, at: Any) -> np.ndarray:
+        k = int(np.argmin(np.linalg.norm(points - np.asarray(at, float), axis=1)))
+        k = min(max(k, 1), points.shape[0] - 2)
+        return unit(points[k + 1] - points[k - 1])
+
+    if meet.shape[0] == 0:  # they cross beyond their ends: their chords' directions
+        cos = abs(float(np.dot(unit(pa[-1] - pa[0]), unit(pb[-1] - pb[0]))))
+    else:
+        cos = abs(float(np.dot(tangent(pa, meet[0]), tangent(pb, meet[0]))))
+    return math.degrees(math.acos(min(cos, 1.0)))
+
+
+def crossing_angles(grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    """Where the two families of a quadrilateral grid cross, and at what angle (3D).
+
+    At every interior node with two members of each family, each at least half the rod
+    length long (a regular crossing), the smallest angle between one of its a members and one
+    of its b members, folded into [0, 90] degrees: the corner of the rhombi there.
+
+    Returns
+    -------
+    angle_deg : (k,) float
+    node : (k,) int
+        The nodes (regular crossings only; empty for a single-family grid).
+    """
+    edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
+    roles = np.asarray(grid.edge_roles)
+    xyz = np.asarray(grid.xyz, float)
+    n = xyz.shape[0]
+    dirs = []
+    long_enough = grid.edge_lengths() >= 0.5 * grid.rod_length
+    for role in (EDGE_A, EDGE_B):
+        e = edges[(roles == role) & long_enough]
+        node = np.concatenate([e[:, 0], e[:, 1]])
+        other = np.concatenate([e[:, 1], e[:, 0]])
+        order = np.argsort(node, kind="stable")
+        node, other = node[order], other[order]
+        count = np.bincount(node, minlength=n)
+        rank = np.arange(node.size) - np.searchsorted(node, node)
+        d = xyz[other] - xyz[node]
+        d /= np.maximum(np.linalg.norm(d, axis=1), 1e-300)[:, None]
+        padded = np.full((n, 2, 3), np.nan)
+        keep = rank < 2
+        padded[node[keep], rank[keep]] = d[keep]
+        dirs.append((padded, count))
+    (da, ca), (db, cb) = dirs
+    regular = np.flatnonzero((ca == 2) & (cb == 2)
+                             & (np.asarray(grid.node_roles) == NODE_INTERIOR))
+    if regular.size == 0:
+        return np.zeros(0), np.zeros(0, np.intp)
+    cos = np.abs(np.einsum("nid,njd->nij", da[regular], db[regular]))
+    angle = np.degrees(np.arccos(np.clip(cos.max(axis=(1, 2)), 0.0, 1.0)))
+    return angle, regular
+
+
+def _check_crossing(grid: Grid, pattern: str, limits: Any) -> dict[str, Any] | None:
+    """The shallowest crossing of the two families: refused under the pattern's smallest
+    face angle (its faces could not meet the validity contract), a
+    :class:`GuideCrossingWarning` under :data:`SHALLOW_CROSSING_DEG`. Returns the record of
+    ``GenerateReport.crossing`` (None for a single family)."""
+    angle, node = crossing_angles(grid)
+    if angle.size == 0:
+        return None
+    k = int(np.argmin(angle))
+    theta, at = float(angle[k]), grid.xyz[node[k]]
+    rod = grid.rod_length
+    implied = rod / max(math.sin(math.radians(theta)), 1e-300)
+    lines = np.isin(np.asarray(grid.edge_roles), (EDGE_A, EDGE_B))
+    longest = float(grid.edge_lengths()[lines].max(initial=0.0))
+    where = "(" + ", ".join(f"{x:.4g}" for x in at) + ")"
+    hard = (limits.min_triangle_angle_deg if pattern == "triangle"
+            else limits.min_quad_angle_deg)
+    if theta < hard:
+        raise GuideError(
+            f"the guide-lines cross at {theta:.1f} deg on the surface near {where}, under the "
+            f"{hard:g} deg that a {pattern} grid's faces need; members along them would run "
+            f"up to {implied:.3g} m ({implied / rod:.2g} l): draw the two guides further apart "
+            f"in direction (at least {SHALLOW_CROSSING_DEG:g} deg for even members)")
+    record = {"min_deg": theta, "node": int(node[k]), "implied_member_m": implied,
+              "longest_member_m": longest, "shallow": theta < SHALLOW_CROSSING_DEG}
+    if theta < SHALLOW_CROSSING_DEG:
+        _warn(GuideCrossingWarning(
+            f"the guide-lines cross at {theta:.1f} deg on the surface near {where} (under "
+            f"{SHALLOW_CROSSING_DEG:g} deg): members along them run up to {implied:.3g} m "
+            f"({implied / rod:.2g} l) there, l / sin(angle); the longest a/b member is "
+            f"{longest:.3g} m"))
+    return record
 
 
 def generate(trimmed: TrimmedSurface | NurbsSurface,
@@ -1152,7 +1825,8 @@ def generate(trimmed: TrimmedSurface | NurbsSurface,
              pattern: str = "quad", *, flattening: Flattening | None = None,
              flattening_method: str | None = None, resolution: tuple[int, int] | None = None,
              merge_tolerance: float = 0.3, max_nodes: int = 200_000,
-             guide_smoothing: str | float = "auto") -> Grid:
+             guide_smoothing: str | float = "auto",
+             validity_limits: ValidityLimits | None = None) -> Grid:
     """Generate a structural grid on a trimmed surface from one or two guide-lines.
 
     Parameters
@@ -1271,7 +1945,8 @@ def generate(trimmed: TrimmedSurface | NurbsSurface,
     grid, records = _generate(
         trimmed, guides, rod_length, pattern, flattening=flattening,
         flattening_method=flattening_method, resolution=resolution,
-        merge_tolerance=merge_tolerance, max_nodes=max_nodes, guide_smoothing=guide_smoothing)
+        merge_tolerance=merge_tolerance, max_nodes=max_nodes, guide_smoothing=guide_smoothing,
+        validity_limits=validity_limits)
     _warn_smoothing(records, guide_smoothing)
     return grid
 
@@ -1293,37 +1968,59 @@ class GenerateReport:
         The guides as mapped into the flat plane (``Guide.to_flat``), 2D, m.
     flat_guides : tuple of NurbsCurve
         The curves actually advanced (smoothed or as mapped), 2D, m.
+    crossing : mapping or None
+        Two guides: the shallowest crossing of the two families on the surface
+        (:func:`crossing_angles`): ``min_deg``, ``node``, ``implied_member_m`` (l / sin of it),
+        ``longest_member_m`` (the longest a/b member), ``shallow`` (under
+        :data:`SHALLOW_CROSSING_DEG`, warned); None for one guide.
+    validity : GridValidity
+        The grid checked against the validity contract (:func:`gridkit.metrics.validity`,
+        with ``validity_limits``).
     """
 
     flattening: Flattening
     guide_smoothing: Mapping[str, list[float]] | None
     mapped_guides: tuple[NurbsCurve, ...]
     flat_guides: tuple[NurbsCurve, ...]
+    crossing: Mapping[str, Any] | None = None
+    validity: GridValidity | None = None
 
 
-def _warn_smoothing(records: list[Any], smoothing: str | float) -> None:
-    """The GuideSmoothingWarning of an "auto" smoothing, attributed to the first caller
-    outside the gridkit package (``gridkit.generate(...)`` may go through the module's
-    ``__call__``)."""
-    if smoothing != "auto" or not any(r.smoothed for r in records):
-        return
-    labels = [f"guide {k}" for k in range(len(records))]
+def _warn(warning: Warning) -> None:
+    """Issue ``warning`` attributed to the first caller outside the gridkit package
+    (``gridkit.generate(...)`` may go through the module's ``__call__``)."""
     package = os.path.dirname(os.path.abspath(__file__)) + os.sep
     level, frame = 1, sys._getframe(0)
     while frame is not None and frame.f_code.co_filename.startswith(package):
         frame, level = frame.f_back, level + 1
-    warnings.warn(GuideSmoothingWarning(_smoothing_message(labels, records)), stacklevel=level)
+    warnings.warn(warning, stacklevel=level)
+
+
+def _warn_smoothing(records: list[Any], smoothing: str | float) -> None:
+    """The GuideSmoothingWarning of an "auto" smoothing."""
+    if smoothing != "auto" or not any(r.smoothed for r in records):
+        return
+    labels = [f"guide {k}" for k in range(len(records))]
+    _warn(GuideSmoothingWarning(_smoothing_message(labels, records)))
 
 
 def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: float,
               pattern: str, *, flattening: Flattening | None, flattening_method: str | None,
               resolution: tuple[int, int] | None, merge_tolerance: float, max_nodes: int,
-              guide_smoothing: str | float) -> tuple[Grid, list[Any]]:
+              guide_smoothing: str | float, validity_limits: ValidityLimits | None = None
+              ) -> tuple[Grid, list[Any]]:
     """The work of :func:`generate`: the grid (with its report) and the smoothing records."""
     rod = length(rod_length, "rod_length", GenerateError)
     choice(pattern, "pattern", _PATTERNS, GenerateError)
     tol = number(merge_tolerance, "merge_tolerance", GenerateError, minimum=0.0, maximum=0.5,
                  unit="a fraction of the rod length")
+    if validity_limits is None:
+        limits = ValidityLimits(merge_tolerance=tol) if 0.0 < tol < 0.5 else ValidityLimits()
+    elif isinstance(validity_limits, ValidityLimits):
+        limits = validity_limits
+    else:
+        raise GenerateError(f"validity_limits must be a gridkit.metrics.ValidityLimits or None, "
+                            f"got {type(validity_limits).__name__}")
     integer(max_nodes, "max_nodes", GenerateError, minimum=1)
     try:
         smoothing = check_guide_smoothing(guide_smoothing)
@@ -1379,6 +2076,7 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
     for c, lp in zip(curves, coarse, strict=True):
         count = int(min(max(math.ceil(_LOOP_DENSITY * lp.arc[-1] / rod), 64), 200_000))
         loops.append(_sample_loop(c, flattening, count))
+    _check_frameable(surface, curves, limits.merge_tolerance * rod, rod)
     import shapely
 
     polygon = shapely.Polygon(loops[0].flat, [lp.flat for lp in loops[1:]])
@@ -1397,9 +2095,8 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
                              "outer boundary or inside a hole); draw it across the surface")
         flat_guides.append(gf)
     if len(flat_guides) == 2:
-        cos = abs(float(np.dot(_direction(flat_guides[0]), _direction(flat_guides[1]))))
-        if cos > math.cos(math.radians(_MIN_GUIDE_ANGLE_DEG)):
-            apart = math.degrees(math.acos(min(cos, 1.0)))
+        apart = _guides_apart(flat_guides[0], flat_guides[1])
+        if apart < _MIN_GUIDE_ANGLE_DEG:
             raise GuideError(f"the two guides are nearly parallel ({apart:.1f} deg "
                              "apart); the quadrilateral pattern needs two directions at "
                              f"least {_MIN_GUIDE_ANGLE_DEG:.0f} deg apart")
@@ -1408,7 +2105,8 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
     families, records = _advance_guides(
         flat_guides, rod, region, domain=polygon, guide_smoothing=smoothing,
         smoothable=[g.space != "flat" for g in guide_list],
-        labels=[f"guide {k}" for k in range(len(flat_guides))])
+        labels=[f"guide {k}" for k in range(len(flat_guides))],
+        design=[functools.partial(g.surface_curvature, flattening) for g in guide_list])
     near = _grown_box(allpts, rod)
     lines = [_Lines.build(_clear_loops(f.polylines(), loops, polygon, rod), near)
              for f in families]
@@ -1428,23 +2126,68 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
     state.drop_slivers(max(0.5 * tol, 1e-3) * rod)
     state.drop_crossings()
     state.drop_short_lines(tol * rod)
-    grid = _assemble(state, rod)
+    mender = _Mender(state, rod, limits, trimmed) if tol > 0 else None
+    grid = (mender.run(lambda: _assemble_state(state, rod)) if mender is not None
+            else _assemble(state, rod))
     if grid.n_edges == 0:
         raise GenerateError("generation produced no members; the rod length is larger than "
                             "the trimmed domain")
+    crossing = _check_crossing(grid, pattern, limits) if len(families) == 2 else None
     smoothing_report = None
     if any(r.smoothed for r in records):
         smoothing_report = {"knot_spacing_m": [r.knot_spacing for r in records],
                             "max_deviation_m": [r.max_deviation for r in records]}
+    if pattern == "triangle":
+        grid = (mender.run_triangles(lambda: _assemble_state(state, rod))
+                if mender is not None else _triangulate(grid, trimmed))
+    checked = validity(grid, trimmed, limits)
     report = GenerateReport(flattening=flattening, guide_smoothing=smoothing_report,
                             mapped_guides=tuple(flat_guides),
-                            flat_guides=tuple(r.curve for r in records))
-    if pattern == "triangle":
-        grid = _triangulate(grid)
+                            flat_guides=tuple(r.curve for r in records),
+                            crossing=crossing, validity=checked)
+    if not checked.valid:
+        _warn(GridValidityWarning(f"generate: {checked.summary()}"))
     return grid.with_report(report), records
 
 
-def _triangulate(grid: Grid) -> Grid:
+def _frame_spacing(surface: NurbsSurface, curve: NurbsCurve, count: int = 600
+                   ) -> tuple[float, float]:
+    """``(spacing, length)`` (m, 3D): the largest distance that three nodes on a loop can
+    keep from one another (the best of 60 placements a third of the loop's length apart),
+    and the loop's length."""
+    t = np.linspace(*curve.domain, count + 1)
+    xyz = np.asarray(surface.evaluate(curve.evaluate(t)), float)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xyz, axis=0), axis=1))])
+    total = float(arc[-1])
+    if not total > 0:
+        return 0.0, 0.0
+    start = np.linspace(0.0, total / 3.0, 60, endpoint=False)
+    at = np.mod(start[:, None] + total * np.array([0.0, 1 / 3, 2 / 3])[None, :], total)
+    p = np.stack([np.column_stack([np.interp(at[:, k], arc, xyz[:, d]) for d in range(3)])
+                  for k in range(3)], axis=1)                                  # (60, 3, 3)
+    gaps = np.stack([np.linalg.norm(p[:, 0] - p[:, 1], axis=1),
+                     np.linalg.norm(p[:, 1] - p[:, 2], axis=1),
+                     np.linalg.norm(p[:, 2] - p[:, 0], axis=1)], axis=1)
+    return float(gaps.min(axis=1).max()), total
+
+
+def _check_frameable(surface: NurbsSurface, curves: list[NurbsCurve], tolerance: float,
+                     rod: float) -> None:
+    """Refuse a hole too small to be framed: three nodes on it (the fewest a loop has) could
+    not keep the merge tolerance from one another, so its members would be shorter than
+    the tolerance and its nodes closer than it (the validity contract)."""
+    for k, curve in enumerate(curves[1:], start=1):
+        spacing, size = _frame_spacing(surface, curve)
+        if spacing < tolerance:
+            raise GenerateError(
+                f"hole {k} is too small to be framed: three nodes on it can be at most "
+                f"{spacing:.3g} m apart, less than the merge tolerance {tolerance:.3g} m "
+                f"({tolerance / rod:.3g} of the rod length {rod:.4g} m), about {size:.3g} m "
+                f"round; enlarge or remove the hole, or lower merge_tolerance to "
+                f"{math.floor(100 * spacing / rod) / 100:g} or less")
+
+
+def _triangulate(grid: Grid, trimmed: TrimmedSurface | None = None) -> Grid:
     """``grid.triangulate()``, with any quadrilateral split into a triangle of no area swapped
     for the other diagonal.
 
@@ -1457,7 +2200,7 @@ def _triangulate(grid: Grid) -> Grid:
 
     from gridkit.grid import EDGE_DIAGONAL
 
-    tri = grid.triangulate()
+    tri = grid.triangulate(trimmed)
     counts = [len(f) - 2 for f in grid.faces]
     starts = np.concatenate([[0], np.cumsum(counts)]).astype(int)
     quads = [k for k, f in enumerate(grid.faces) if len(f) == 4]
@@ -1515,6 +2258,12 @@ def _triangulate(grid: Grid) -> Grid:
 
 def _assemble(state: _State, rod: float) -> Grid:
     """Compact the merged state into a Grid with faces counter-clockwise in uv."""
+    return _assemble_state(state, rod)[0]
+
+
+def _assemble_state(state: _State, rod: float) -> tuple[Grid, np.ndarray]:
+    """:func:`_assemble`, and the state node of each grid node ``(n,)`` (grid members are
+    the state's, in the same order)."""
     used = np.zeros(state.flat.shape[0], bool)
     used[state.edges.ravel()] = True
     keep = np.flatnonzero(state.alive & used)
@@ -1526,7 +2275,8 @@ def _assemble(state: _State, rod: float) -> Grid:
     faces = _faces(flat, uv, edges, state.erole, state.eline)
     role = state.role[keep]
     interior = role == NODE_INTERIOR
-    return Grid(xyz=state.xyz[keep], uv=uv, edges=edges, faces=tuple(faces),
+    grid = Grid(xyz=state.xyz[keep], uv=uv, edges=edges, faces=tuple(faces),
                 node_roles=role, node_loops=np.where(interior, -1, state.loop[keep]),
                 boundary_t=np.where(interior, np.nan, state.t[keep]),
                 edge_roles=state.erole, edge_lines=state.eline, rod_length=rod)
+    return grid, keep

@@ -456,7 +456,7 @@ class Grid:
                 f"rod_length={self.rod_length!r})")
 
     # ---------------------------------------------------------------- triangulation
-    def triangulate(self) -> Grid:
+    def triangulate(self, trimmed: Any = None) -> Grid:
         """Split every face into triangles by adding diagonal members (the paper's Fig 29).
 
         The rule:
@@ -478,6 +478,11 @@ class Grid:
           where every other split is worse, which removes the slivers of 179 degrees that an
           ear-clipping by the shortest diagonal left along nearly straight loops. A degenerate
           polygon with no admissible triangulation is fanned from its first node.
+
+        With ``trimmed`` (the :class:`gridkit.trim.TrimmedSurface` the grid lies on), a
+        diagonal of a face with a node on a loop that would leave the trimmed domain by more
+        than ``gridkit.metrics.LOOP_CROSSING_DEPTH`` l (where a loop curves into the face
+        past its chord, the face's loop member) is taken only where no other split exists.
 
         Each diagonal becomes an edge with role :data:`EDGE_DIAGONAL` and line index -1,
         appended after the existing edges in face order; a diagonal that already is an edge is
@@ -516,6 +521,11 @@ class Grid:
                 _tri_area(w[:, 0], w[:, 2], w[:, 3]) * quad_area > 0)
             ok13 = (_tri_area(w[:, 1], w[:, 2], w[:, 3]) * quad_area > 0) & (
                 _tri_area(w[:, 1], w[:, 3], w[:, 0]) * quad_area > 0)
+            if trimmed is not None:
+                leave02 = self._leaves(trimmed, q[:, 0], q[:, 2])
+                leave13 = self._leaves(trimmed, q[:, 1], q[:, 3])
+                use02 = np.where(leave02 & ~leave13, False,
+                                 np.where(leave13 & ~leave02, True, use02))
             use02 = np.where(ok02 & ~ok13, True, np.where(ok13 & ~ok02, False, use02))
         # triangles per face, in face order (quads handled from the arrays above)
         per_face: list[list[tuple[int, int, int]]] = []
@@ -532,7 +542,7 @@ class Grid:
                     per_face.append([(b, c, d), (b, d, a)])
                     diag.append((b, d))
             else:
-                tris, dg = self._polygon_triangles(face)
+                tris, dg = self._polygon_triangles(face, trimmed)
                 per_face.append(tris)
                 diag.extend(dg)
 
@@ -551,57 +561,44 @@ class Grid:
         return replace(self, report=None, edges=edges, faces=faces, edge_roles=edge_roles,
                        edge_lines=edge_lines)
 
-    def _polygon_triangles(self, face: tuple[int, ...]
+    def _leaves(self, trimmed: Any, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Whether the chords between nodes ``a (k,)`` and ``b (k,)`` leave the trimmed domain
+        (in uv) by more than ``LOOP_CROSSING_DEPTH`` l; only chords with an end on a loop are
+        looked at (the others cannot reach a loop past a face's loop members)."""
+        from gridkit.metrics import LOOP_CROSSING_DEPTH, leave_depth
+
+        a, b = np.asarray(a, np.intp), np.asarray(b, np.intp)
+        out = np.zeros(a.size, bool)
+        near = (self.node_roles[a] != NODE_INTERIOR) | (self.node_roles[b] != NODE_INTERIOR)
+        if near.any():
+            depth = leave_depth(trimmed, self.uv[a[near]], self.uv[b[near]],
+                                self.xyz[a[near]], self.xyz[b[near]])
+            out[near] = depth > LOOP_CROSSING_DEPTH * self.rod_length
+        return out
+
+    def _polygon_triangles(self, face: tuple[int, ...], trimmed: Any = None
                            ) -> tuple[list[tuple[int, int, int]], list[tuple[int, int]]]:
         """The triangulation of one polygonal face (five or more nodes) that maximises its
-        smallest triangle angle in 3D (see :meth:`triangulate`).
-
-        Dynamic programming over the sub-polygons ``ring[i..j]`` (the classic optimal polygon
-        triangulation): ``best[i, j]`` is the largest achievable smallest angle of a
-        triangulation of ``ring[i..j]`` closed by the chord ``i-j``; a triangle ``(i, k, j)``
-        is admissible when it keeps the face's orientation in uv and its chords lie inside the
-        face (cross no edge of it, contain no other node). Equal qualities keep the lower k.
-        """
+        smallest triangle angle in 3D (see :meth:`triangulate` and
+        :func:`_best_triangulation`), without chords that leave ``trimmed`` where one exists;
+        a degenerate polygon is fanned."""
         ring = np.asarray(face, np.intp)
-        n = ring.size
-        uv, xyz = self.uv[ring], self.xyz[ring]
-        orient = 1.0 if float(_signed_area(uv[None])[0]) >= 0.0 else -1.0
-        scale = float(np.ptp(uv, axis=0).max()) or 1.0
-        eps = 1e-14 * scale * scale
-        inside = _chords_inside(uv, orient, eps)  # (n, n) chord i-j lies in the face
-        i_, k_, j_ = np.meshgrid(np.arange(n), np.arange(n), np.arange(n), indexing="ij")
-        turn = orient * 2.0 * _tri_area(uv[i_.ravel()], uv[k_.ravel()], uv[j_.ravel()])
-        quality = np.where(turn > eps, _min_angle(xyz[i_.ravel()], xyz[k_.ravel()],
-                                                  xyz[j_.ravel()]), -np.inf).reshape(n, n, n)
-        best = np.full((n, n), -np.inf)
-        choice = np.full((n, n), -1, np.intp)
-        for i in range(n - 1):
-            best[i, i + 1] = np.inf
-        for span in range(2, n):
-            for i in range(n - span):
-                j = i + span
-                if not inside[i, j]:
-                    continue
-                ks = np.arange(i + 1, j)
-                value = np.minimum(np.minimum(best[i, ks], best[ks, j]), quality[i, ks, j])
-                pick = int(np.argmax(value))
-                best[i, j], choice[i, j] = value[pick], ks[pick]
-        if not np.isfinite(best[0, n - 1]) or best[0, n - 1] <= 0:
+        found = None
+        if trimmed is not None:
+            n = ring.size
+            ii, jj = np.triu_indices(n, 2)
+            leaves = self._leaves(trimmed, ring[ii], ring[jj])
+            if leaves.any():
+                forbidden = np.zeros((n, n), bool)
+                forbidden[ii[leaves], jj[leaves]] = forbidden[jj[leaves], ii[leaves]] = True
+                found = _best_triangulation(self.uv[ring], self.xyz[ring], forbidden)
+        if found is None:
+            found = _best_triangulation(self.uv[ring], self.xyz[ring])
+        if found is None:
             return self._fan(face)  # no admissible triangulation: a degenerate polygon
-        tris: list[tuple[int, int, int]] = []
-        diags: list[tuple[int, int]] = []
-        stack = [(0, n - 1)]
-        while stack:
-            i, j = stack.pop()
-            if j - i < 2:
-                continue
-            k = int(choice[i, j])
-            tris.append((int(ring[i]), int(ring[k]), int(ring[j])))
-            for a, b in ((i, k), (k, j)):
-                if b - a >= 2:
-                    diags.append((int(ring[a]), int(ring[b])))
-                    stack.append((a, b))
-        return tris, diags
+        _, tris, chords = found
+        return ([(int(ring[i]), int(ring[k]), int(ring[j])) for i, k, j in tris],
+                [(int(ring[i]), int(ring[j])) for i, j in chords])
 
     def _fan(self, face: tuple[int, ...]
              ) -> tuple[list[tuple[int, int, int]], list[tuple[int, int]]]:
@@ -761,6 +758,71 @@ class Grid:
         except (TypeError, UnicodeDecodeError) as exc:
             raise GridError(f"grid JSON must be text: {exc}") from None
         return cls.from_dict(data)
+
+
+def _best_triangulation(uv: np.ndarray, xyz: np.ndarray, forbidden: np.ndarray | None = None
+                        ) -> tuple[float, list[tuple[int, int, int]], list[tuple[int, int]]] | None:
+    """The triangulation of the polygon ``uv (n, 2)`` (its nodes at ``xyz (n, 3)``) that
+    maximises its smallest triangle angle in 3D, without new nodes.
+
+    Dynamic programming over the sub-polygons ``ring[i..j]`` (the classic optimal polygon
+    triangulation): ``best[i, j]`` is the largest achievable smallest angle of a
+    triangulation of ``ring[i..j]`` closed by the chord ``i-j``; a triangle ``(i, k, j)`` is
+    admissible when it keeps the polygon's orientation in uv and its chords lie inside the
+    polygon (cross no side of it, contain no other node) and are not ``forbidden`` (an
+    ``(n, n)`` bool, optional). Equal qualities keep the lower k.
+    A polygon that touches itself at a node (a keyhole: the same point twice) is allowed.
+
+    Returns
+    -------
+    (quality, triangles, chords) or None
+        The smallest angle (radians), the triangles as ring positions ``(i, k, j)`` and the
+        chords (diagonals) as ring positions ``(i, j)``; None when no triangulation is
+        admissible (a degenerate polygon).
+    """
+    n = uv.shape[0]
+    orient = 1.0 if float(_signed_area(uv[None])[0]) >= 0.0 else -1.0
+    scale = float(np.ptp(uv, axis=0).max()) or 1.0
+    eps = 1e-14 * scale * scale
+    inside = _chords_inside(uv, orient, eps)  # (n, n) chord i-j lies in the polygon
+    if forbidden is not None:  # chords that must not be used (sides always may)
+        side = np.zeros((n, n), bool)
+        idx = np.arange(n)
+        side[idx, (idx + 1) % n] = side[(idx + 1) % n, idx] = True
+        inside &= ~forbidden | side
+    i_, k_, j_ = np.meshgrid(np.arange(n), np.arange(n), np.arange(n), indexing="ij")
+    turn = orient * 2.0 * _tri_area(uv[i_.ravel()], uv[k_.ravel()], uv[j_.ravel()])
+    quality = np.where(turn > eps, _min_angle(xyz[i_.ravel()], xyz[k_.ravel()],
+                                              xyz[j_.ravel()]), -np.inf).reshape(n, n, n)
+    best = np.full((n, n), -np.inf)
+    choice = np.full((n, n), -1, np.intp)
+    for i in range(n - 1):
+        best[i, i + 1] = np.inf
+    for span in range(2, n):
+        for i in range(n - span):
+            j = i + span
+            if not inside[i, j]:
+                continue
+            ks = np.arange(i + 1, j)
+            value = np.minimum(np.minimum(best[i, ks], best[ks, j]), quality[i, ks, j])
+            pick = int(np.argmax(value))
+            best[i, j], choice[i, j] = value[pick], ks[pick]
+    if not np.isfinite(best[0, n - 1]) or best[0, n - 1] <= 0:
+        return None
+    tris: list[tuple[int, int, int]] = []
+    chords: list[tuple[int, int]] = []
+    stack = [(0, n - 1)]
+    while stack:
+        i, j = stack.pop()
+        if j - i < 2:
+            continue
+        k = int(choice[i, j])
+        tris.append((i, k, j))
+        for a, b in ((i, k), (k, j)):
+            if b - a >= 2:
+                chords.append((a, b))
+                stack.append((a, b))
+    return float(best[0, n - 1]), tris, chords
 
 
 def _tri_area(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:

@@ -31,6 +31,7 @@ from gridkit.errors import GuideError
 from gridkit.nurbs import NurbsCurve, _lsq_spline
 
 __all__ = [
+    "SMOOTHING_FALLBACK",
     "SMOOTHING_LADDER",
     "XYZ_TOLERANCE",
     "Guide",
@@ -45,6 +46,7 @@ __all__ = [
     "box_pairs",
     "segment_crossings",
     "smooth_flat",
+    "straighten_flat",
 ]
 
 _SPACES = ("uv", "flat", "xyz")
@@ -61,9 +63,19 @@ _MAP_SAMPLES = 129
 #: Knot spacing of the least-squares fit of a mapped guide, in lattice cells.
 _FIT_CELLS = 3.0
 
+#: A mapped sample whose largest step is this many times its mean step is taken again at
+#: equal flat arc length (a very uneven parametrisation bunches the points up).
+_UNEVEN_STEPS = 4.0
+
 #: ``guide_smoothing="auto"``: knot spacings tried in turn, as fractions of each guide's flat
 #: length (least smoothing first), when the guide as given folds when advanced.
 SMOOTHING_LADDER: tuple[float, ...] = (1 / 8, 1 / 4, 1 / 2)
+
+#: ``guide_smoothing="auto"``, after :data:`SMOOTHING_LADDER`, for guides drawn on the
+#: surface whose own offsets do not fold there (the flattening bent them): one cubic span
+#: (1, of the guide's length), then the least-squares straight line (``"line"``), which
+#: never folds. Such a fold is absorbed, never refused.
+SMOOTHING_FALLBACK: tuple[float | str, ...] = (1.0, "line")
 
 #: Samples of a flat guide that a smoothing cubic is fitted to (and its deviation measured on).
 _SMOOTH_SAMPLES = 2001
@@ -122,11 +134,13 @@ def _interpolate(points: np.ndarray, name: str) -> NurbsCurve:
 def _cell_size(flattening: Any) -> float:
     """Mean edge length (m) of the flattened lattice; 0 when unknown."""
     flat = getattr(flattening, "flat", None)
-    if flat is None:
-        return 0.0
-    flat = np.asarray(flat, float)
-    du = np.linalg.norm(np.diff(flat, axis=0), axis=-1)
-    dv = np.linalg.norm(np.diff(flat, axis=1), axis=-1)
+    return 0.0 if flat is None else _mean_edge(np.asarray(flat, float))
+
+
+def _mean_edge(lattice: np.ndarray) -> float:
+    """Mean edge length of a lattice of points ``(N + 1, M + 1, d)``."""
+    du = np.linalg.norm(np.diff(lattice, axis=0), axis=-1)
+    dv = np.linalg.norm(np.diff(lattice, axis=1), axis=-1)
     return float(0.5 * (du.mean() + dv.mean()))
 
 
@@ -137,15 +151,29 @@ def _smooth_fit(points: np.ndarray, cell: float, name: str) -> NurbsCurve:
     length = float(s[-1]) if s.size else 0.0
     if pts.shape[0] < 16 or not cell > 0 or not length > 0:
         return _interpolate(points, name)
-    spans = int(min(max(round(length / (_FIT_CELLS * cell)), 1), (pts.shape[0] - 1) // 8))
-    spans = max(spans, 1)
-    inner = np.linspace(0.0, length, spans + 1)[1:-1]
-    knots = np.concatenate([[0.0] * 4, inner, [length] * 4])
-    try:
-        control = _lsq_spline(s, pts, knots, 3)
-    except (ValueError, np.linalg.LinAlgError):
-        return _interpolate(points, name)
-    return NurbsCurve(3, knots, control)
+    fit = _smooth_fit_param(s, pts, cell)
+    return fit if fit is not None else _interpolate(points, name)
+
+
+def _smooth_fit_param(s: np.ndarray, pts: np.ndarray, cell: float) -> NurbsCurve | None:
+    """Least-squares cubic ``C(s)`` through ``pts (k, d)`` at increasing parameters ``s``,
+    knots about ``_FIT_CELLS * cell`` apart (fewer spans where the fit is ill-posed: spans
+    without enough data give no finite solution); None when no fit is finite."""
+    length = float(s[-1] - s[0])
+    spans = int(min(max(round(length / (_FIT_CELLS * cell)) if cell > 0 else 1, 1),
+                    max((pts.shape[0] - 1) // 8, 1)))
+    while spans >= 1:
+        inner = np.linspace(s[0], s[-1], spans + 1)[1:-1]
+        knots = np.concatenate([[s[0]] * 4, inner, [s[-1]] * 4])
+        try:
+            with np.errstate(all="ignore"):
+                coefficients = np.asarray(_lsq_spline(s, pts, knots, 3), float)
+        except (ValueError, np.linalg.LinAlgError):
+            coefficients = np.full((1,), np.nan)
+        if np.all(np.isfinite(coefficients)):
+            return NurbsCurve(3, knots, coefficients)
+        spans //= 2
+    return None
 
 
 def _curve_sample(curve: NurbsCurve, count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -317,16 +345,50 @@ class Guide:
             if isinstance(self.curve, NurbsCurve):
                 return self.curve
             return _interpolate(np.asarray(self.curve), "Guide (flat)")
+        _, flat = self._mapped(flattening)
+        return _smooth_fit(flat, _cell_size(flattening), "Guide (mapped to the flat plane)")
+
+    def _mapped(self, flattening: Any) -> tuple[np.ndarray, np.ndarray]:
+        """``(uv (k, 2), flat (k, 2))``: the dense sample of :meth:`to_flat`, the longest run
+        of the guide inside the surface's uv domain, in uv and mapped into the flat plane.
+
+        About 8 points per lattice cell crossed (at least ``_MAP_SAMPLES``). Where the
+        parametrisation is so uneven that the mapped points bunch up (a step more than
+        ``_UNEVEN_STEPS`` times the mean), the guide is sampled again at equal flat arc
+        length, so that a fit to the sample sees the whole guide.
+        """
         self._check_flattening(flattening)
         (u0, u1), (v0, v1) = flattening.surface.domain
         # sample density: about 8 points per lattice cell crossed
         coarse = self.uv_points(flattening)
-        n_u = max(len(getattr(flattening, "u", ())) - 1, 1)
-        n_v = max(len(getattr(flattening, "v", ())) - 1, 1)
-        crossed = (np.sum(np.abs(np.diff(coarse[:, 0]))) * n_u / (u1 - u0)
-                   + np.sum(np.abs(np.diff(coarse[:, 1]))) * n_v / (v1 - v0))
+        lattice_u = np.asarray(getattr(flattening, "u", [u0, u1]), float)
+        lattice_v = np.asarray(getattr(flattening, "v", [v0, v1]), float)
+        # in lattice coordinates (cell index plus the fraction across the cell)
+        cu = np.interp(coarse[:, 0], lattice_u, np.arange(lattice_u.size))
+        cv = np.interp(coarse[:, 1], lattice_v, np.arange(lattice_v.size))
+        crossed = np.sum(np.abs(np.diff(cu))) + np.sum(np.abs(np.diff(cv)))
         count = int(min(max(8 * crossed + 1, _MAP_SAMPLES), 20_001))
         uv = coarse if count <= _MAP_SAMPLES else self.uv_points(flattening, count)
+        fraction = np.linspace(0.0, 1.0, uv.shape[0])
+        uv, fraction = self._inside_run(uv, fraction, flattening)
+        flat = np.asarray(flattening.to_flat(uv), float)
+        if not np.all(np.isfinite(flat)):
+            raise GuideError("Guide could not be mapped into the flat plane (the flattening "
+                             "returned NaN); keep the guide inside the surface's uv domain")
+        step = np.linalg.norm(np.diff(flat, axis=0), axis=1)
+        if step.size and step.max() > _UNEVEN_STEPS * max(step.mean(), 1e-300):
+            arc = np.concatenate([[0.0], np.cumsum(step)])
+            even = np.interp(np.linspace(0.0, arc[-1], flat.shape[0]), arc, fraction)
+            uv = self._uv_at(flattening, even, uv.shape[0])
+            (u0, u1), (v0, v1) = flattening.surface.domain
+            uv = np.clip(uv, [u0, v0], [u1, v1])
+            flat = np.asarray(flattening.to_flat(uv), float)
+        return uv, flat
+
+    def _inside_run(self, uv: np.ndarray, fraction: np.ndarray, flattening: Any
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """The longest run of consecutive samples inside the uv domain (clipped into it)."""
+        (u0, u1), (v0, v1) = flattening.surface.domain
         tol = 1e-12 * max(u1 - u0, v1 - v0)
         inside = ((uv[:, 0] >= u0 - tol) & (uv[:, 0] <= u1 + tol)
                   & (uv[:, 1] >= v0 - tol) & (uv[:, 1] <= v1 + tol))
@@ -340,12 +402,81 @@ class Guide:
         ends = np.concatenate([breaks, [idx.size - 1]])
         best = int(np.argmax(ends - starts))
         run = idx[starts[best]: ends[best] + 1]
-        uv_in = np.clip(uv[run], [u0, v0], [u1, v1])
-        flat = np.asarray(flattening.to_flat(uv_in), float)
-        if not np.all(np.isfinite(flat)):
-            raise GuideError("Guide could not be mapped into the flat plane (the flattening "
-                             "returned NaN); keep the guide inside the surface's uv domain")
-        return _smooth_fit(flat, _cell_size(flattening), "Guide (mapped to the flat plane)")
+        return np.clip(uv[run], [u0, v0], [u1, v1]), fraction[run]
+
+    def _uv_at(self, flattening: Any, fraction: np.ndarray, count: int) -> np.ndarray:
+        """uv points at fractions ``(k,)`` in [0, 1] of the sample of :meth:`uv_points`
+        with ``count`` points (linear between its samples)."""
+        dense = self.uv_points(flattening, max(count, _MAP_SAMPLES))
+        where = np.linspace(0.0, 1.0, dense.shape[0])
+        return np.column_stack([np.interp(fraction, where, dense[:, 0]),
+                                np.interp(fraction, where, dense[:, 1])])
+
+    def surface_curvature(self, flattening: Any, count: int = 2049
+                          ) -> tuple[np.ndarray, np.ndarray] | None:
+        """The guide's geodesic curvature on the surface, as :meth:`to_flat` smooths it.
+
+        What the designer drew, judged on the surface and not in the flat plane: the part
+        of the guide that :meth:`to_flat` maps, fitted in uv by a least-squares cubic with
+        knots about ``_FIT_CELLS`` lattice cells apart (3D arc length; the same smoothing as
+        the flat fit), and its geodesic curvature
+        ``kappa_g = (C' x C'') . n / |C'|^3`` on the surface (``n`` the unit normal
+        ``Su x Sv``; positive where the guide turns left, as seen from the normal's side).
+        An offset of the guide at distance ``d`` on the surface folds where
+        ``d kappa_g >= 1``.
+
+        Parameters
+        ----------
+        flattening : gridkit.flattening.Flattening
+        count : int
+            Number of points.
+
+        Returns
+        -------
+        (fraction (count,), kappa (count,)) or None
+            Fractions of the guide's 3D arc length and the curvature there (1/m; 0 where
+            the normal is undefined, at a pole); None for a guide given in the flat plane.
+
+        Examples
+        --------
+        >>> from gridkit.cases import builtin_surface
+        >>> from gridkit.flattening import flatten
+        >>> roof = builtin_surface("relaxation_example")
+        >>> arc = NurbsCurve.circle([0.0, 0.0], 10.0)                # 10 m round, in plan
+        >>> _, kappa = Guide(arc).surface_curvature(flatten(roof, resolution=(20, 15)))
+        >>> 0.08 < float(np.median(kappa)) < 0.1                      # about 1 / 10 m
+        True
+        """
+        if self.space == "flat":
+            return None
+        surface = flattening.surface
+        uv, _ = self._mapped(flattening)
+        xyz = np.asarray(surface.evaluate(uv), float)
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xyz, axis=0), axis=1))])
+        length = float(arc[-1])
+        cell = _mean_edge(np.asarray(flattening.xyz, float))
+        keep = np.concatenate([[True], np.diff(arc) > 1e-12 * max(length, 1e-300)])
+        uv, arc = uv[keep], arc[keep]
+        if uv.shape[0] < 4 or not length > 0:
+            return np.linspace(0.0, 1.0, count), np.zeros(count)
+        fit = _smooth_fit_param(arc, uv, cell)
+        s = np.linspace(0.0, arc[-1], count)
+        d = fit.derivatives(s, order=2)
+        c, dc, ddc = d[:, 0], d[:, 1], d[:, 2]
+        sd = surface.derivatives(c, order=2)
+        su, sv = sd[:, 1, 0], sd[:, 0, 1]
+        suu, suv, svv = sd[:, 2, 0], sd[:, 1, 1], sd[:, 0, 2]
+        first = su * dc[:, :1] + sv * dc[:, 1:]
+        second = (suu * dc[:, :1] ** 2 + 2.0 * suv * dc[:, :1] * dc[:, 1:]
+                  + svv * dc[:, 1:] ** 2 + su * ddc[:, :1] + sv * ddc[:, 1:])
+        normal = np.cross(su, sv)
+        size = np.linalg.norm(normal, axis=1)
+        speed = np.linalg.norm(first, axis=1)
+        good = (size > 1e-12 * max(float(size.max(initial=0.0)), 1e-300)) & (speed > 0)
+        kappa = np.zeros(count)
+        kappa[good] = (np.einsum("ij,ij->i", np.cross(first[good], second[good]), normal[good])
+                       / size[good] / speed[good] ** 3)
+        return s / arc[-1], kappa
 
 
 # ----------------------------------------------------------------------------------------
@@ -592,12 +723,16 @@ class GuideSmoothing:
         Largest distance (m) between the smoothed and the given guide; 0 when not smoothed.
     reason : str
         With ``"auto"``: the fold of the guides as given that made smoothing necessary.
+    straight : bool
+        The guide was replaced by a straight line (:func:`straighten_flat`, the last step of
+        :data:`SMOOTHING_FALLBACK`; ``knot_spacing`` is then the line's length).
     """
 
     curve: NurbsCurve
     knot_spacing: float = 0.0
     max_deviation: float = 0.0
     reason: str = ""
+    straight: bool = False
 
     @property
     def smoothed(self) -> bool:
@@ -704,8 +839,9 @@ def _smoothing_message(labels: Sequence[str], records: Sequence[GuideSmoothing],
                        given: str = "as mapped") -> str:
     """One line: why the guides were smoothed, then each smoothed guide's knot spacing and
     largest deviation."""
-    parts = [f"{label} with knots {r.knot_spacing:.3g} m apart (within {r.max_deviation:.3g} m "
-             f"of the guide {given})"
+    parts = [(f"{label} by a straight line" if r.straight else
+              f"{label} with knots {r.knot_spacing:.3g} m apart")
+             + f" (within {r.max_deviation:.3g} m of the guide {given})"
              for label, r in zip(labels, records, strict=True) if r.smoothed]
     reason = next((r.reason for r in records if r.smoothed), "")
     reason = reason.removesuffix("; use a less curved guide")
@@ -717,7 +853,8 @@ def _smoothing_message(labels: Sequence[str], records: Sequence[GuideSmoothing],
 def _advance_guides(guides_flat: Sequence[NurbsCurve], rod_length: float,
                     region: tuple[float, float, float, float], *, domain: Any = None,
                     guide_smoothing: str | float = 0.0,
-                    smoothable: Sequence[bool] | None = None, labels: Sequence[str] | None = None
+                    smoothable: Sequence[bool] | None = None, labels: Sequence[str] | None = None,
+                    design: Sequence[Any] | None = None
                     ) -> tuple[list[GuideFamily], list[GuideSmoothing]]:
     """Advance every guide, with guide smoothing (no warning; see :func:`advance`).
 
@@ -726,11 +863,20 @@ def _advance_guides(guides_flat: Sequence[NurbsCurve], rod_length: float,
     for ``f`` in :data:`SMOOTHING_LADDER` in turn, until none folds. All smoothable guides take
     the same step of the ladder (both families of a grid are treated alike). A knot spacing
     ``h > 0`` smooths every guide with knots ``h`` apart. Errors name ``labels[k]`` when given.
+
+    ``design`` (per guide, :meth:`Guide.surface_curvature`, a callable giving it, or None)
+    judges a fold on the surface when even the ladder's coarsest step folds: a guide whose own
+    offsets fold on the surface where the domain needs them is refused
+    (:class:`GuideFoldError`, naming its radius on the surface); when no smoothable guide
+    does (each has a design), the fold is the flattening's doing and the ladder goes on to
+    :data:`SMOOTHING_FALLBACK` (one cubic span, then a straight line), so it is absorbed,
+    never refused.
     """
     smoothing = check_guide_smoothing(guide_smoothing)
     curves = list(guides_flat)
     names = list(labels) if labels is not None else [""] * len(curves)
     can_smooth = [True] * len(curves) if smoothable is None else list(smoothable)
+    designs = list(design) if design is not None else [None] * len(curves)
 
     def run(records: list[GuideSmoothing]) -> list[GuideFamily]:
         out = []
@@ -756,21 +902,112 @@ def _advance_guides(guides_flat: Sequence[NurbsCurve], rod_length: float,
             raise
         first = exc
     lengths = [flat_length(c) for c in curves]
-    for fraction in SMOOTHING_LADDER:
-        records = [replace(smooth_flat(c, fraction * n), reason=str(first)) if ok
-                   else GuideSmoothing(curve=c)
+
+    def attempt(step: float | str) -> tuple[list[GuideFamily], list[GuideSmoothing]] | None:
+        records = [(replace(straighten_flat(c) if step == "line" else
+                            smooth_flat(c, float(step) * n), reason=str(first))
+                    if ok else GuideSmoothing(curve=c))
                    for c, n, ok in zip(curves, lengths, can_smooth, strict=True)]
         try:
             return run(records), records
         except GuideFoldError:
-            continue
+            return None
+
+    for step in SMOOTHING_LADDER:
+        done = attempt(step)
+        if done is not None:
+            return done
+    # judged on the design: a guide whose own offsets fold on the surface is refused; if
+    # none does, the fold is the flattening's and the fallback absorbs it
+    designs = [shape() if callable(shape) else shape for shape in designs]
+    for name, curve, ok, shape in zip(names, curves, can_smooth, designs, strict=True):
+        if ok and shape is not None:
+            fold = _design_fold(curve, shape, rod_length, region, domain)
+            if fold is not None:
+                raise GuideFoldError(f"{name}: {fold}" if name else fold)
+    if all(shape is not None for ok, shape in zip(can_smooth, designs, strict=True) if ok):
+        for step in SMOOTHING_FALLBACK:
+            done = attempt(step)
+            if done is not None:
+                return done
     raise first
 
 
-def _advance_exact(guide_flat: NurbsCurve, rod_length: float,
-                   region: tuple[float, float, float, float], *, domain: Any = None
-                   ) -> GuideFamily:
-    """:func:`advance` of the guide exactly as given (no smoothing)."""
+def straighten_flat(curve: NurbsCurve) -> GuideSmoothing:
+    """Replace a flat guide by the straight line that fits it best (least squares).
+
+    The last resort of guide smoothing (:data:`SMOOTHING_FALLBACK`): a straight guide never
+    folds. The line runs through the centroid of ``_SMOOTH_SAMPLES`` arc-length samples of
+    the guide along their principal direction, from the projection of the guide's start to
+    that of its end. The deviation is the largest distance between the guide's samples and
+    the line segment, both ways.
+
+    Parameters
+    ----------
+    curve : NurbsCurve
+        2D guide in the flat plane (m).
+
+    Returns
+    -------
+    GuideSmoothing
+        ``straight`` True, ``knot_spacing`` the line's length (one span).
+
+    Examples
+    --------
+    >>> arc = NurbsCurve.interpolate(np.array([[0.0, 0.0], [5.0, 1.0], [10.0, 0.0]]))
+    >>> line = straighten_flat(arc)
+    >>> line.straight, round(line.max_deviation, 2)
+    (True, 0.66)
+    """
+    import shapely
+
+    if not isinstance(curve, NurbsCurve) or curve.dim != 2:
+        raise GuideError("straighten_flat needs the guide as a 2D NurbsCurve in the flat plane")
+    pts, arc = _arc_sample(curve)
+    if not arc[-1] > 0.0:
+        raise GuideError("the guide has zero length; it cannot be straightened")
+    even = np.column_stack([np.interp(np.linspace(0, arc[-1], pts.shape[0]), arc, pts[:, k])
+                            for k in range(2)])
+    centre = even.mean(axis=0)
+    _, _, vt = np.linalg.svd(even - centre, full_matrices=False)
+    direction = vt[0] if np.dot(vt[0], pts[-1] - pts[0]) >= 0 else -vt[0]
+    a = centre + np.dot(pts[0] - centre, direction) * direction
+    b = centre + np.dot(pts[-1] - centre, direction) * direction
+    line = NurbsCurve.polyline(np.stack([a, b]))
+    segment = shapely.LineString([a, b])
+    path = shapely.LineString(pts)
+    along = np.column_stack([np.linspace(a[0], b[0], 257), np.linspace(a[1], b[1], 257)])
+    deviation = float(max(shapely.distance(shapely.points(pts), segment).max(),
+                          shapely.distance(shapely.points(along), path).max()))
+    return GuideSmoothing(curve=line, knot_spacing=float(np.linalg.norm(b - a)),
+                          max_deviation=deviation, straight=True)
+
+
+@dataclass(frozen=True, eq=False)
+class _Offsets:
+    """A guide sampled and offset by every multiple of the rod length that may be needed."""
+
+    rod: float
+    points: np.ndarray          # (n, 2) the polyline sample of the guide
+    tangents: np.ndarray        # (n, 2)
+    fine_pts: np.ndarray        # (f, 2) the fine sample of the fold test
+    fine_tan: np.ndarray        # (f, 2)
+    fine_kappa: np.ndarray      # (f,) signed curvature in the flat plane
+    ks: np.ndarray              # (K,) offset indices
+    dist: np.ndarray            # (K,) offset distances
+    side: int                   # index of offset 0 in ks
+    keep: np.ndarray            # indices into ks of the lines that meet the region
+    lines: np.ndarray           # (K, n + 2, 2) the offset lines with their end extensions
+    geoms: Any                  # their shapely linestrings
+    near: Any                   # the domain grown by l (or None)
+    grown: tuple[float, float, float, float]
+    diameter: float
+
+
+def _offsets(guide_flat: NurbsCurve, rod_length: float,
+             region: tuple[float, float, float, float], domain: Any) -> _Offsets:
+    """Sample a flat guide and offset it to cover ``region`` (the work of :func:`advance`
+    before its fold and self-crossing tests)."""
     rod = check.length(rod_length, "rod_length", GuideError)
     box = _check_region(region)
     if not isinstance(guide_flat, NurbsCurve) or guide_flat.dim != 2:
@@ -810,57 +1047,113 @@ def _advance_exact(guide_flat: NurbsCurve, rod_length: float,
     hits[side] = True                                            # the initial guide stays
     sel = np.flatnonzero(hits)
     keep = np.arange(sel.min(), sel.max() + 1)
+    near = shapely.buffer(domain, rod) if domain is not None else None
+    return _Offsets(rod=rod, points=points, tangents=tangents, fine_pts=fine_pts,
+                    fine_tan=fine_tan, fine_kappa=fine_kappa, ks=ks, dist=dist, side=side,
+                    keep=keep, lines=lines, geoms=geoms, near=near, grown=grown,
+                    diameter=diameter)
 
-    # folds: the parallel curve C + d N has speed |C'| (1 - d kappa); it cusps where
-    # d kappa >= 1 (offset beyond the radius of curvature on the concave side)
-    # (tested on the fine sample, so a short tight bend between polyline vertices counts)
-    fold = dist[:, None] * fine_kappa[None, :] >= 1.0 - 1e-9
-    fold[side] = False
-    fold[~np.isin(np.arange(ks.size), keep)] = False
-    near = None
-    if domain is not None:
-        near = shapely.buffer(domain, rod)
+
+def _first_fold(off: _Offsets, kappa: np.ndarray) -> tuple[int, int, np.ndarray] | None:
+    """The first offset that folds where the domain needs it, judged with the curvature
+    ``kappa`` at the fine samples: ``(k, j, point)`` (offset index into ``ks``, fine sample,
+    flat point of the cusp) or None.
+
+    The parallel curve C + d N has speed |C'| (1 - d kappa); it cusps where d kappa >= 1
+    (offset beyond the radius of curvature on the concave side). Only cusps within l of the
+    domain (or of the region, without a domain) count.
+    """
+    import shapely
+
+    fold = off.dist[:, None] * kappa[None, :] >= 1.0 - 1e-9
+    fold[off.side] = False
+    fold[~np.isin(np.arange(off.ks.size), off.keep)] = False
     cand = np.argwhere(fold)
-    if cand.size:
-        fine_normal = np.stack([-fine_tan[:, 1], fine_tan[:, 0]], axis=1)
-        at = fine_pts[cand[:, 1]] + dist[cand[:, 0], None] * fine_normal[cand[:, 1]]
-        if near is not None:
-            hit = shapely.contains_xy(near, at[:, 0], at[:, 1])
-        else:
-            hit = np.all((at >= np.array(grown[:2])) & (at <= np.array(grown[2:])), axis=1)
-        if np.any(hit):
-            first = int(np.flatnonzero(hit)[0])
-            k, j = (int(x) for x in cand[first])
-            x, y = at[first]
-            raise GuideFoldError(
-                f"guide-line offset {int(ks[k]):+d} ({abs(dist[k]):.4g} m) folds on itself near "
-                f"flat ({x:.4g}, {y:.4g}): the guide's radius of curvature there is "
-                f"{1 / abs(fine_kappa[j]):.4g} m, less than the offset; use a less curved guide")
+    if not cand.size:
+        return None
+    fine_normal = np.stack([-off.fine_tan[:, 1], off.fine_tan[:, 0]], axis=1)
+    at = off.fine_pts[cand[:, 1]] + off.dist[cand[:, 0], None] * fine_normal[cand[:, 1]]
+    if off.near is not None:
+        hit = shapely.contains_xy(off.near, at[:, 0], at[:, 1])
+    else:
+        hit = np.all((at >= np.array(off.grown[:2])) & (at <= np.array(off.grown[2:])), axis=1)
+    if not np.any(hit):
+        return None
+    first = int(np.flatnonzero(hit)[0])
+    k, j = (int(x) for x in cand[first])
+    return k, j, at[first]
+
+
+def _fine_fractions(off: _Offsets) -> np.ndarray:
+    """Fractions of the flat arc length at the fine samples of the fold test."""
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(off.fine_pts, axis=0),
+                                                          axis=1))])
+    return arc / max(float(arc[-1]), 1e-300)
+
+
+def _design_fold(guide_flat: NurbsCurve, design: tuple[np.ndarray, np.ndarray],
+                 rod_length: float, region: tuple[float, float, float, float],
+                 domain: Any) -> str | None:
+    """Whether the guide's own offsets fold on the surface where the domain needs them.
+
+    ``design`` is :meth:`Guide.surface_curvature` (fractions of the guide's length and its
+    geodesic curvature); the offsets needed and where they lie come from the flat guide, the
+    curvature that makes them fold from the surface. Returns the fold's message, or None.
+    """
+    off = _offsets(guide_flat, rod_length, region, domain)
+    fraction, kappa = design
+    on_surface = np.interp(_fine_fractions(off), fraction, kappa)
+    found = _first_fold(off, on_surface)
+    if found is None:
+        return None
+    k, j, (x, y) = found
+    return (f"guide-line offset {int(off.ks[k]):+d} ({abs(off.dist[k]):.4g} m) folds on "
+            f"itself near flat ({x:.4g}, {y:.4g}): the guide's radius of curvature on the "
+            f"surface there is {1 / abs(on_surface[j]):.4g} m, less than the offset; use a "
+            "less curved guide")
+
+
+def _advance_exact(guide_flat: NurbsCurve, rod_length: float,
+                   region: tuple[float, float, float, float], *, domain: Any = None
+                   ) -> GuideFamily:
+    """:func:`advance` of the guide exactly as given (no smoothing)."""
+    import shapely
+
+    off = _offsets(guide_flat, rod_length, region, domain)
+    found = _first_fold(off, off.fine_kappa)
+    if found is not None:
+        k, j, (x, y) = found
+        raise GuideFoldError(
+            f"guide-line offset {int(off.ks[k]):+d} ({abs(off.dist[k]):.4g} m) folds on itself "
+            f"near flat ({x:.4g}, {y:.4g}): the guide's radius of curvature there is "
+            f"{1 / abs(off.fine_kappa[j]):.4g} m, less than the offset; use a less curved guide")
+    keep = off.keep
     # a line whose segments all point into one open half-plane (positive along their mean
     # direction; repeated points aside) is monotone along it, so simple, and so is every piece
     # of it: only the other lines are clipped to the region and checked by shapely
-    seg = np.diff(lines[keep], axis=1)                            # (k, n - 1, 2)
+    seg = np.diff(off.lines[keep], axis=1)                        # (k, n - 1, 2)
     seg_len = np.sqrt(np.einsum("knd,knd->kn", seg, seg))
     mean = np.einsum("knd,kn->kd", seg, 1.0 / np.maximum(seg_len, 1e-300))
     mean /= np.maximum(np.linalg.norm(mean, axis=1), 1e-300)[:, None]
     monotone = np.all((np.einsum("knd,kd->kn", seg, mean) > 1e-9 * seg_len)
                       | (seg_len == 0), axis=1)
     check_idx = keep[~monotone]
-    if near is not None:
-        clipped = shapely.intersection(geoms[check_idx], near)
+    if off.near is not None:
+        clipped = shapely.intersection(off.geoms[check_idx], off.near)
     else:
-        clipped = shapely.clip_by_rect(geoms[check_idx], *grown)
+        clipped = shapely.clip_by_rect(off.geoms[check_idx], *off.grown)
     simple = shapely.is_simple(clipped)
     if not np.all(simple):
         k = int(check_idx[np.flatnonzero(~simple)[0]])
-        where = _self_crossing(lines[k])
-        name = "the initial guide" if ks[k] == 0 else f"guide-line offset {int(ks[k]):+d}"
+        where = _self_crossing(off.lines[k])
+        name = "the initial guide" if off.ks[k] == 0 else f"guide-line offset {int(off.ks[k]):+d}"
         raise GuideError(f"{name} crosses itself near flat ({where[0]:.4g}, {where[1]:.4g}) "
                          "inside the region; use a guide without loops")
 
-    scale = diameter
-    curves = tuple(NurbsCurve.polyline(_drop_repeats(lines[k], 1e-12 * scale)) for k in keep)
-    return GuideFamily(lines=curves, offsets=ks[keep].astype(np.int64), rod_length=rod)
+    scale = off.diameter
+    curves = tuple(NurbsCurve.polyline(_drop_repeats(off.lines[k], 1e-12 * scale))
+                   for k in keep)
+    return GuideFamily(lines=curves, offsets=off.ks[keep].astype(np.int64), rod_length=off.rod)
 
 
 def _self_crossing(line: np.ndarray) -> np.ndarray:

@@ -7,7 +7,9 @@ functions too (:func:`delta`, :func:`turning_angles`, :func:`joint_types`,
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
+from dataclasses import dataclass, fields, replace
 from itertools import chain
 from typing import TYPE_CHECKING, Any
 
@@ -39,6 +41,13 @@ __all__ = [
     "joint_types",
     "panel_planarity",
     "deviations",
+    "leave_depth",
+    "validity",
+    "GridValidity",
+    "GridValidityWarning",
+    "ValidityLimits",
+    "Violation",
+    "VALIDITY_KINDS",
 ]
 
 
@@ -716,3 +725,598 @@ def measure(grid: Grid, trimmed: TrimmedSurface | None = None, *, fabrication_st
     if trimmed is not None:
         result.update(deviations(grid, trimmed))
     return result
+
+
+# ----------------------------------------------------------------------------- validity
+#: a member that is not a loop member may leave the domain by up to this fraction of the rod
+#: length where it crosses a loop (the loops' own chords, the boundary members, lie off a
+#: curved loop by their sagitta); farther is a ``loop_crossing``
+LOOP_CROSSING_DEPTH = 0.01
+#: samples along a member for the depth of a loop crossing
+_CROSSING_SAMPLES = 33
+
+#: the kinds of breach of the validity contract, in the order :func:`validity` reports them
+VALIDITY_KINDS = ("face_angle", "face_area", "member_angle", "node_distance", "disconnected",
+                  "member_crossing", "loop_crossing", "loop_order", "outside")
+
+
+@dataclass(frozen=True)
+class ValidityLimits:
+    """The limits of the grid validity contract (:func:`validity`).
+
+    Parameters
+    ----------
+    min_triangle_angle_deg : float, degrees, in (0, 60)
+        No corner of a triangular face under this angle (3D). Default 10.
+    min_quad_angle_deg : float, degrees, in (0, 90)
+        No corner of a face of four or more nodes under this angle (3D). Default 20.
+    min_face_area : float > 0, fraction of l^2
+        No face whose area (3D vector area) is under this fraction of ``rod_length ** 2``.
+        Default 0.01.
+    min_member_angle_deg : float, degrees, in (0, 90)
+        No two members at a node closer than this angle (3D). Default 10.
+    merge_tolerance : float, fraction of l, in (0, 0.5)
+        No two nodes closer than this fraction of the rod length (3D); the default 0.3 is
+        :func:`gridkit.generation.generate`'s default ``merge_tolerance``.
+
+    Examples
+    --------
+    >>> ValidityLimits().min_quad_angle_deg
+    20.0
+    >>> ValidityLimits(min_quad_angle_deg=95)
+    Traceback (most recent call last):
+    ...
+    gridkit.errors.GridError: ValidityLimits.min_quad_angle_deg must be in (0, 90) degrees, got 95
+    """
+
+    min_triangle_angle_deg: float = 10.0
+    min_quad_angle_deg: float = 20.0
+    min_face_area: float = 0.01
+    min_member_angle_deg: float = 10.0
+    merge_tolerance: float = 0.3
+
+    def __post_init__(self) -> None:
+        bounds = {"min_triangle_angle_deg": (60.0, "degrees"), "min_quad_angle_deg":
+                  (90.0, "degrees"), "min_face_area": (math.inf, "of l^2"),
+                  "min_member_angle_deg": (90.0, "degrees"),
+                  "merge_tolerance": (0.5, "of the rod length")}
+        for f in fields(self):
+            top, unit = bounds[f.name]
+            name = f"ValidityLimits.{f.name}"
+            value = check.number(getattr(self, f.name), name, GridError)
+            if not 0.0 < value < top:
+                span = f"> 0 ({unit})" if math.isinf(top) else f"in (0, {top:g}) {unit}"
+                raise GridError(f"{name} must be {span}, got {getattr(self, f.name)!r}")
+            object.__setattr__(self, f.name, value)
+
+    def replace(self, **changes: Any) -> ValidityLimits:
+        """A copy with some limits changed (an unknown name raises GridError)."""
+        names = {f.name for f in fields(self)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise GridError(f"unknown validity limit(s) {', '.join(unknown)}; valid: "
+                            f"{', '.join(sorted(names))}")
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict[str, float]:
+        """The limits as plain numbers (``metrics.json``)."""
+        return {f.name: float(getattr(self, f.name)) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class Violation:
+    """One spot where a grid breaks the validity contract (see :func:`validity`).
+
+    Attributes
+    ----------
+    kind : str
+        One of :data:`VALIDITY_KINDS`.
+    message : str
+        One line saying what is wrong where, and the limit.
+    xyz : (3,) tuple of float
+        Where (m): the node, the face's centre, the crossing point.
+    value, limit : float
+        The measured value and the contract's limit (degrees for angles, fractions of l for
+        distances, of l^2 for areas; 0 where a count or a yes/no is meant).
+    nodes, members, faces : tuple of int
+        The node, member (edge) and face indices involved (0-based).
+    loop : int
+        The loop involved (0 outer, 1.. holes), -1 for none.
+    """
+
+    kind: str
+    message: str
+    xyz: tuple[float, float, float]
+    value: float
+    limit: float
+    nodes: tuple[int, ...] = ()
+    members: tuple[int, ...] = ()
+    faces: tuple[int, ...] = ()
+    loop: int = -1
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (``metrics.json``)."""
+        return {"kind": self.kind, "message": self.message, "xyz": list(self.xyz),
+                "value": self.value, "limit": self.limit, "nodes": list(self.nodes),
+                "members": list(self.members), "faces": list(self.faces), "loop": self.loop}
+
+
+@dataclass(frozen=True)
+class GridValidity:
+    """The result of :func:`validity`: whether a grid meets the contract, and where not.
+
+    Attributes
+    ----------
+    valid : bool
+        No violation.
+    violations : tuple of Violation
+        Every breach, in the order of :data:`VALIDITY_KINDS`, the worst first within a kind.
+    design_limits : tuple of Violation
+        Corners where a loop itself turns more sharply than the angle limits (a spike of the
+        outline): the two boundary members there meet at the loop's own angle, which no grid
+        on that outline can open. Listed, not violations.
+    limits : ValidityLimits
+        The limits checked.
+    """
+
+    valid: bool
+    violations: tuple[Violation, ...]
+    design_limits: tuple[Violation, ...]
+    limits: ValidityLimits
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Violations per kind (every kind of :data:`VALIDITY_KINDS`, zeros included)."""
+        out = dict.fromkeys(VALIDITY_KINDS, 0)
+        for v in self.violations:
+            out[v.kind] += 1
+        return out
+
+    def summary(self, max_items: int = 3) -> str:
+        """One line: valid, or the counts per kind and the first ``max_items`` messages."""
+        if self.valid:
+            return "valid grid (the validity contract holds)"
+        counts = ", ".join(f"{k} {c}" for k, c in self.counts.items() if c)
+        first = "; ".join(v.message for v in self.violations[:max_items])
+        more = len(self.violations) - max_items
+        tail = f"; and {more} more" if more > 0 else ""
+        return f"{len(self.violations)} validity violation(s) ({counts}): {first}{tail}"
+
+    def to_dict(self, max_items: int = 100) -> dict[str, Any]:
+        """Plain data for ``metrics.json``: ``valid``, ``counts``, ``limits``, the first
+        ``max_items`` ``violations`` and ``design_limits`` (each :meth:`Violation.to_dict`) and
+        ``truncated`` (how many violations were left out)."""
+        return {"valid": self.valid, "counts": self.counts, "limits": self.limits.to_dict(),
+                "violations": [v.to_dict() for v in self.violations[:max_items]],
+                "truncated": max(0, len(self.violations) - max_items),
+                "design_limits": [v.to_dict() for v in self.design_limits[:max_items]]}
+
+
+class GridValidityWarning(UserWarning):
+    """A grid was returned that breaks the validity contract somewhere (the message names
+    the spots; ``validity(grid, trimmed)`` lists them all)."""
+
+
+def _point(p: np.ndarray) -> tuple[float, float, float]:
+    return (float(p[0]), float(p[1]), float(p[2]))
+
+
+def _at(p: np.ndarray) -> str:
+    return "(" + ", ".join(f"{float(x):.4g}" for x in p) + ")"
+
+
+def _corner_angles(xyz: np.ndarray, prev: np.ndarray, node: np.ndarray, nxt: np.ndarray
+                   ) -> np.ndarray:
+    """Angles (degrees) at ``node`` between the directions to ``prev`` and ``next`` (3D)."""
+    e1, e2 = xyz[prev] - xyz[node], xyz[nxt] - xyz[node]
+    cross = np.linalg.norm(np.cross(e1, e2), axis=1)
+    return np.degrees(np.arctan2(cross, np.einsum("ij,ij->i", e1, e2)))
+
+
+def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
+             limits: ValidityLimits | None = None, **changes: Any) -> GridValidity:
+    """Check a grid against the validity contract: a grid an engineer can use.
+
+    The contract (limits from :class:`ValidityLimits`, ``l`` the rod length):
+
+    - ``face_angle``: no face corner under ``min_triangle_angle_deg`` (triangles) or
+      ``min_quad_angle_deg`` (faces of four or more nodes), measured in 3D;
+    - ``face_area``: no face of area under ``min_face_area * l**2`` (3D vector area);
+    - ``member_angle``: no two members leaving a node less than ``min_member_angle_deg``
+      apart (3D);
+    - ``node_distance``: no two nodes closer than ``merge_tolerance * l`` (3D);
+    - ``disconnected``: every node, and so every loop, connected to the rest of the grid
+      by members;
+    - ``member_crossing``: no two members crossing or overlapping, and no node lying on a
+      member it is not an end of (in uv, the grid's planar embedding);
+    - ``loop_crossing`` (with ``trimmed``): no member crossing a loop away from its own ends
+      and running more than ``LOOP_CROSSING_DEPTH`` (0.01) l outside the domain there
+      (:func:`leave_depth`; a loop member is only held to the other loops: it is a chord of
+      its own);
+    - ``loop_order`` (with ``trimmed``): the boundary members of each loop join its nodes in
+      their order along the loop, all the way round;
+    - ``outside`` (with ``trimmed``): no node outside the outer loop or inside a hole (beyond
+      1e-6 of the uv domain size), and no member that is not a loop member running outside
+      from end to end (more than ``LOOP_CROSSING_DEPTH`` l out: a member between two nodes of
+      a hole, across it).
+
+    The corner of a loop sharper than the angle limits (a spike of the outline, its two
+    boundary members meeting at the loop's own angle) breaks no rule: it is listed in
+    ``design_limits``.
+
+    Parameters
+    ----------
+    grid : Grid
+    trimmed : TrimmedSurface, optional
+        The trimmed surface the grid was made on; without it the checks that need the loops
+        (``loop_crossing``, ``loop_order``, ``outside``) are skipped.
+    limits : ValidityLimits, optional
+        Default: ``ValidityLimits()``.
+    **changes
+        Single limits replacing those of ``limits`` (for example ``merge_tolerance=0.2``).
+
+    Returns
+    -------
+    GridValidity
+
+    Raises
+    ------
+    GridError
+        A grid or trimmed surface of the wrong type, or a bad limit.
+
+    Examples
+    --------
+    >>> from gridkit.cases import builtin_surface
+    >>> from gridkit.generation import generate
+    >>> roof = builtin_surface("relaxation_example")
+    >>> grid = generate(roof, [[[-18, -13], [18, 13]], [[-18, 13], [18, -13]]], 4.0)
+    >>> report = validity(grid, roof)
+    >>> report.valid, report.counts["face_angle"]
+    (True, 0)
+    >>> validity(grid, roof, min_quad_angle_deg=89).summary()  # doctest: +ELLIPSIS
+    '... validity violation(s) (face_angle ...): face ... has a corner of ... deg at node ...'
+    """
+    _require_grid(grid)
+    if trimmed is not None:
+        _require_trimmed(trimmed, optional=True)
+    if limits is None:
+        limits = ValidityLimits()
+    elif not isinstance(limits, ValidityLimits):
+        raise GridError(f"limits must be a ValidityLimits or None, got {type(limits).__name__}")
+    if changes:
+        limits = limits.replace(**changes)
+    found: dict[str, list[tuple[float, Violation]]] = {k: [] for k in VALIDITY_KINDS}
+    design: list[Violation] = []
+    xyz = np.asarray(grid.xyz, float)
+    uv = np.asarray(grid.uv, float)
+    edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
+    edge_roles = np.asarray(grid.edge_roles)
+    edge_lines = np.asarray(grid.edge_lines)
+    node_roles = np.asarray(grid.node_roles)
+    node_loops = np.asarray(grid.node_loops)
+    rod = _rod_length(grid)
+    n, m = xyz.shape[0], edges.shape[0]
+
+    def add(kind: str, severity: float, violation: Violation) -> None:
+        found[kind].append((severity, violation))
+
+    boundary_edge = edge_roles == _EDGE_BOUNDARY
+    key_of = {}
+    for k, (i, j) in enumerate(edges.tolist()):
+        key_of[(min(i, j), max(i, j))] = k
+
+    def loop_side(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Whether each pair (a, b) is joined by a boundary member."""
+        out = np.zeros(a.size, bool)
+        for s, (i, j) in enumerate(zip(a.tolist(), b.tolist(), strict=True)):
+            k = key_of.get((min(i, j), max(i, j)))
+            out[s] = k is not None and bool(boundary_edge[k])
+        return out
+
+    # --- faces: corner angles and areas ---------------------------------------------
+    faces = [f for f in grid.faces if len(f) >= 3]
+    if faces:
+        flat, sizes = _flat_faces(faces)
+        face_id = np.repeat(np.arange(sizes.size), sizes)
+        start = np.concatenate([[0], np.cumsum(sizes)[:-1]])[face_id]
+        local = np.arange(flat.size) - start
+        prev = flat[start + (local - 1) % sizes[face_id]]
+        nxt = flat[start + (local + 1) % sizes[face_id]]
+        angle = _corner_angles(xyz, prev, flat, nxt)
+        limit = np.where(sizes[face_id] == 3, limits.min_triangle_angle_deg,
+                         limits.min_quad_angle_deg)
+        low = np.flatnonzero(angle < limit)
+        if low.size:
+            sharp_loop = (node_roles[flat[low]] == _NODE_CORNER) & loop_side(prev[low], flat[low]) \
+                & loop_side(flat[low], nxt[low])
+            for c, own in zip(low.tolist(), sharp_loop.tolist(), strict=True):
+                f, i = int(face_id[c]), int(flat[c])
+                v = Violation(
+                    "face_angle", f"face {f} has a corner of {angle[c]:.3g} deg at node {i} "
+                    f"{_at(xyz[i])}, under {limit[c]:g} deg", _point(xyz[i]), float(angle[c]),
+                    float(limit[c]), nodes=(int(prev[c]), i, int(nxt[c])), faces=(f,),
+                    loop=int(node_loops[i]))
+                if own:
+                    design.append(replace(v, message=v.message + " (the loop's own corner)"))
+                else:
+                    add("face_angle", -float(angle[c]), v)
+        # vector areas: 1/2 |sum (p_i - c) x (p_(i+1) - c)| about each face's centroid
+        centre = np.stack([np.bincount(face_id, xyz[flat, a]) / sizes for a in range(3)], 1)
+        p, q = xyz[flat] - centre[face_id], xyz[nxt] - centre[face_id]
+        vec = np.stack([np.bincount(face_id, c, minlength=sizes.size)
+                        for c in np.cross(p, q).T], axis=1)
+        area = 0.5 * np.linalg.norm(vec, axis=1) / (rod * rod)
+        for f in np.flatnonzero(area < limits.min_face_area).tolist():
+            add("face_area", float(area[f]), Violation(
+                "face_area", f"face {f} near {_at(centre[f])} has an area of {area[f]:.3g} "
+                f"l^2, under {limits.min_face_area:g} l^2", _point(centre[f]), float(area[f]),
+                limits.min_face_area, nodes=tuple(int(i) for i in faces[f]), faces=(f,)))
+
+    # --- members at each node ---------------------------------------------------------
+    if m:
+        node = np.concatenate([edges[:, 0], edges[:, 1]])
+        other = np.concatenate([edges[:, 1], edges[:, 0]])
+        member = np.concatenate([np.arange(m), np.arange(m)])
+        order = np.argsort(node, kind="stable")
+        node, other, member = node[order], other[order], member[order]
+        first = np.searchsorted(node, np.arange(n))
+        valence = np.bincount(node, minlength=n)
+        width = int(valence.max())
+        # padded stars: (n, width) member directions
+        slot = np.arange(node.size) - first[node]
+        direction = np.full((n, width, 3), np.nan)
+        d = xyz[other] - xyz[node]
+        length = np.linalg.norm(d, axis=1)
+        direction[node, slot] = d / np.where(length > 0, length, 1.0)[:, None]
+        ids = np.full((n, width), -1)
+        ids[node, slot] = member
+        ends = np.full((n, width), -1)
+        ends[node, slot] = other
+        a_idx, b_idx = np.triu_indices(width, 1)
+        cos = np.einsum("nkd,nkd->nk", direction[:, a_idx], direction[:, b_idx])
+        with np.errstate(invalid="ignore"):
+            pair_angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+        close = np.argwhere(pair_angle < limits.min_member_angle_deg)
+        for i, k in close.tolist():
+            ea, eb = int(ids[i, a_idx[k]]), int(ids[i, b_idx[k]])
+            v = Violation(
+                "member_angle", f"members {ea} and {eb} leave node {i} {_at(xyz[i])} "
+                f"{pair_angle[i, k]:.3g} deg apart, under {limits.min_member_angle_deg:g} deg",
+                _point(xyz[i]), float(pair_angle[i, k]), limits.min_member_angle_deg,
+                nodes=(i, int(ends[i, a_idx[k]]), int(ends[i, b_idx[k]])), members=(ea, eb),
+                loop=int(node_loops[i]))
+            own = (node_roles[i] == _NODE_CORNER and boundary_edge[ea] and boundary_edge[eb])
+            if own:
+                design.append(replace(v, message=v.message + " (the loop's own corner)"))
+            else:
+                add("member_angle", float(pair_angle[i, k]), v)
+
+    # --- node spacing -----------------------------------------------------------------
+    if n > 1:
+        from scipy.spatial import cKDTree
+
+        tol = limits.merge_tolerance * rod
+        pairs = cKDTree(xyz).query_pairs(tol, output_type="ndarray")
+        if pairs.size:
+            dist = np.linalg.norm(xyz[pairs[:, 0]] - xyz[pairs[:, 1]], axis=1) / rod
+            for (i, j), dd in zip(pairs.tolist(), dist.tolist(), strict=True):
+                mid = 0.5 * (xyz[i] + xyz[j])
+                add("node_distance", dd, Violation(
+                    "node_distance", f"nodes {i} and {j} near {_at(mid)} are {dd:.3g} l apart, "
+                    f"closer than the merge tolerance {limits.merge_tolerance:g} l",
+                    _point(mid), dd, limits.merge_tolerance, nodes=(i, j)))
+
+    # --- connectivity -----------------------------------------------------------------
+    if n > 1:
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        graph = coo_matrix((np.ones(m), (edges[:, 0], edges[:, 1])), shape=(n, n))
+        count, label = connected_components(graph, directed=False)
+        if count > 1:
+            sizes_c = np.bincount(label, minlength=count)
+            main = int(np.argmax(sizes_c))
+            for c in range(count):
+                if c == main:
+                    continue
+                members_c = np.flatnonzero(label == c)
+                loops_c = np.unique(node_loops[members_c])
+                where = xyz[members_c].mean(axis=0)
+                if loops_c.size == 1 and loops_c[0] >= 0:
+                    name = "the outer loop" if loops_c[0] == 0 else f"hole {int(loops_c[0])}"
+                    what = f"{name} ({members_c.size} nodes)"
+                else:
+                    what = f"{members_c.size} nodes"
+                add("disconnected", -float(members_c.size), Violation(
+                    "disconnected", f"{what} near {_at(where)} not connected to the rest of "
+                    "the grid by any member", _point(where), float(members_c.size), 0.0,
+                    nodes=tuple(int(i) for i in members_c[:50]),
+                    loop=int(loops_c[0]) if loops_c.size == 1 else -1))
+
+    # --- crossings in uv --------------------------------------------------------------
+    scale = float(np.ptp(uv, axis=0).max()) if n else 0.0
+    if trimmed is not None:
+        (u0, u1), (v0, v1) = trimmed.surface.domain
+        scale = max(u1 - u0, v1 - v0)
+    if m > 1:
+        import shapely
+
+        from gridkit.guides import segment_crossings
+
+        a0, a1 = uv[edges[:, 0]], uv[edges[:, 1]]
+        ia, ib, pts, _, _ = segment_crossings(a0, a1, a0, a1)
+        sel = ia < ib
+        ia, ib, pts = ia[sel], ib[sel], pts[sel]
+        shared = ((edges[ia, 0] == edges[ib, 0]) | (edges[ia, 0] == edges[ib, 1])
+                  | (edges[ia, 1] == edges[ib, 0]) | (edges[ia, 1] == edges[ib, 1]))
+        seen: set[tuple[int, int]] = set()
+        for a, b in zip(ia[~shared].tolist(), ib[~shared].tolist(), strict=True):
+            seen.add((a, b))
+            where = 0.25 * (xyz[edges[a, 0]] + xyz[edges[a, 1]] + xyz[edges[b, 0]]
+                            + xyz[edges[b, 1]])
+            add("member_crossing", 0.0, Violation(
+                "member_crossing", f"members {a} and {b} cross near {_at(where)}",
+                _point(where), 0.0, 0.0, nodes=(*map(int, edges[a]), *map(int, edges[b])),
+                members=(a, b)))
+        # a node on a member it is not an end of (overlapping members, T-junctions)
+        eps = 1e-9 * max(scale, 1e-300)
+        tree = shapely.STRtree(shapely.linestrings(np.stack([a0, a1], axis=1)))
+        pi, mi = tree.query(shapely.points(uv), predicate="dwithin", distance=eps)
+        off = (edges[mi, 0] != pi) & (edges[mi, 1] != pi)
+        for i, k in zip(pi[off].tolist(), mi[off].tolist(), strict=True):
+            add("member_crossing", 0.0, Violation(
+                "member_crossing", f"node {i} {_at(xyz[i])} lies on member {k} "
+                f"({int(edges[k, 0])}-{int(edges[k, 1])}), which it is not an end of",
+                _point(xyz[i]), 0.0, 0.0, nodes=(i, *map(int, edges[k])), members=(k,)))
+
+    if trimmed is not None:
+        _loop_checks(grid, trimmed, add, xyz, uv, edges, boundary_edge, edge_lines,
+                     node_roles, node_loops, scale)
+
+    violations = tuple(v for kind in VALIDITY_KINDS
+                       for _, v in sorted(found[kind], key=lambda item: item[0]))
+    return GridValidity(valid=not violations, violations=violations,
+                        design_limits=tuple(design), limits=limits)
+
+
+def leave_depth(trimmed: TrimmedSurface, uv_a: np.ndarray, uv_b: np.ndarray,
+                xyz_a: np.ndarray, xyz_b: np.ndarray) -> np.ndarray:
+    """How far straight members leave the trimmed domain (m, about; 0 inside).
+
+    Each member, from ``uv_a`` to ``uv_b`` (``(k, 2)``, ends at ``xyz_a``, ``xyz_b``
+    ``(k, 3)``), is sampled at 33 points in uv; the largest uv distance of a sample outside the
+    domain (its sampled polygon) from the domain is turned into metres by the member's own
+    scale (its 3D length over its uv length).
+
+    Returns
+    -------
+    (k,) float, m
+    """
+    import shapely
+
+    k = uv_a.shape[0]
+    if k == 0:
+        return np.zeros(0)
+    t = np.linspace(0.0, 1.0, _CROSSING_SAMPLES)[None, :, None]
+    samples = ((1.0 - t) * uv_a[:, None] + t * uv_b[:, None]).reshape(-1, 2)
+    polygon = trimmed.polygon()
+    shapely.prepare(polygon)
+    gap = shapely.distance(shapely.points(samples), polygon).reshape(k, -1).max(axis=1)
+    metres = np.linalg.norm(xyz_b - xyz_a, axis=1)
+    per_metre = np.linalg.norm(uv_b - uv_a, axis=1) / np.maximum(metres, 1e-300)
+    return gap / np.maximum(per_metre, 1e-300)
+
+
+def _loop_checks(grid: Any, trimmed: Any, add: Callable[[str, float, Violation], None],
+                 xyz: np.ndarray, uv: np.ndarray, edges: np.ndarray, boundary_edge: np.ndarray,
+                 edge_lines: np.ndarray, node_roles: np.ndarray, node_loops: np.ndarray,
+                 scale: float) -> None:
+    """The checks of :func:`validity` that need the loops: loop crossings, loop order and
+    containment."""
+    from gridkit.guides import segment_crossings
+
+    tol = 1e-6 * scale
+    n_loops = len(trimmed.loops)
+    # --- members leaving the domain ---------------------------------------------------
+    rings = [np.asarray(trimmed.loop_uv(k), float) for k in range(n_loops)]
+    b0 = np.concatenate([r for r in rings])
+    b1 = np.concatenate([np.roll(r, -1, axis=0) for r in rings])
+    bloop = np.concatenate([np.full(r.shape[0], k) for k, r in enumerate(rings)])
+    rod = float(grid.rod_length)
+    limit = LOOP_CROSSING_DEPTH * rod
+    if edges.shape[0]:
+        a0, a1 = uv[edges[:, 0]], uv[edges[:, 1]]
+        ia, ib, _, fa, _ = segment_crossings(a0, a1, b0, b1)
+        loop = bloop[ib]
+        own = boundary_edge[ia] & (edge_lines[ia] == loop)
+        seg = np.linalg.norm(a1[ia] - a0[ia], axis=1)
+        # crossings within 1e-3 of a member's length of its ends are where it meets a loop
+        inner = (fa * seg > 1e-3 * seg + tol) & ((1.0 - fa) * seg > 1e-3 * seg + tol)
+        crossed = {}
+        for k, lp in zip(ia[~own & inner].tolist(), loop[~own & inner].tolist(),
+                         strict=True):
+            crossed.setdefault(k, lp)
+        # line members (and diagonals): how far they leave the domain, if they meet a loop
+        on_loop = node_roles != _NODE_INTERIOR
+        cand = np.flatnonzero(~boundary_edge & (on_loop[edges[:, 0]] | on_loop[edges[:, 1]]
+                                                | np.isin(np.arange(edges.shape[0]),
+                                                          list(crossed))))
+        depth = leave_depth(trimmed, a0[cand], a1[cand], xyz[edges[cand, 0]],
+                            xyz[edges[cand, 1]])
+        for k, d in zip(cand[depth > limit].tolist(), depth[depth > limit].tolist(),
+                        strict=True):
+            i, j = int(edges[k, 0]), int(edges[k, 1])
+            where = 0.5 * (xyz[i] + xyz[j])
+            lp = crossed.get(k)
+            if lp is None:  # no loop crossed: it runs outside from end to end
+                add("outside", -d / rod, Violation(
+                    "outside", f"member {k} ({i}-{j}) runs outside the trimmed domain near "
+                    f"{_at(where)} ({d / rod:.3g} l out)", _point(where), d / rod,
+                    LOOP_CROSSING_DEPTH, nodes=(i, j), members=(k,)))
+                continue
+            name = "the outer loop" if lp == 0 else f"hole {lp}"
+            add("loop_crossing", -d / rod, Violation(
+                "loop_crossing", f"member {k} ({i}-{j}) crosses {name} near {_at(where)}, "
+                f"running {d / rod:.3g} l outside the domain (more than "
+                f"{LOOP_CROSSING_DEPTH:g} l)", _point(where), d / rod, LOOP_CROSSING_DEPTH,
+                nodes=(i, j), members=(k,), loop=int(lp)))
+        # loop members: only into the other loops (a loop member is a chord of its own)
+        import shapely
+
+        for k, lp in crossed.items():
+            if not boundary_edge[k]:
+                continue
+            i, j = int(edges[k, 0]), int(edges[k, 1])
+            t = np.linspace(0.0, 1.0, _CROSSING_SAMPLES)[:, None]
+            samples = (1.0 - t) * uv[i] + t * uv[j]
+            ring = shapely.LinearRing(rings[lp])
+            inside_ring = shapely.contains_xy(shapely.Polygon(rings[lp]), samples[:, 0],
+                                              samples[:, 1])
+            wrong = inside_ring if lp >= 1 else ~inside_ring
+            if not wrong.any():
+                continue
+            metres = float(np.linalg.norm(xyz[j] - xyz[i]))
+            per_metre = float(np.linalg.norm(uv[j] - uv[i])) / max(metres, 1e-300)
+            d = float(shapely.distance(shapely.points(samples[wrong]), ring).max())
+            d /= max(per_metre, 1e-300)
+            if d <= limit:
+                continue
+            where = 0.5 * (xyz[i] + xyz[j])
+            name = "the outer loop" if lp == 0 else f"hole {lp}"
+            add("loop_crossing", -d / rod, Violation(
+                "loop_crossing", f"member {k} ({i}-{j}) of loop {int(edge_lines[k])} crosses "
+                f"{name} near {_at(where)}, {d / rod:.3g} l into it", _point(where), d / rod,
+                LOOP_CROSSING_DEPTH, nodes=(i, j), members=(k,), loop=int(lp)))
+    # --- loop order -------------------------------------------------------------------
+    bt = np.asarray(grid.boundary_t, float)
+    on_loop = node_roles != _NODE_INTERIOR
+    for k, curve in enumerate(trimmed.loops):
+        ids = np.flatnonzero(on_loop & (node_loops == k))
+        name = "the outer loop" if k == 0 else f"hole {k}"
+        if ids.size == 0:
+            where = np.asarray(trimmed.loop_xyz(k, 16), float).mean(axis=0)
+            add("loop_order", 0.0, Violation(
+                "loop_order", f"{name} has no nodes: it is not framed by the grid",
+                _point(where), 0.0, 0.0, loop=k))
+            continue
+        t0, t1 = curve.domain
+        ids = ids[np.argsort(np.mod(bt[ids] - t0, t1 - t0), kind="stable")]
+        mine = np.flatnonzero(boundary_edge & (edge_lines == k))
+        want = {(min(a, b), max(a, b)) for a, b in zip(ids.tolist(), np.roll(ids, -1).tolist(),
+                                                      strict=True) if a != b}
+        have = {(min(a, b), max(a, b)) for a, b in edges[mine].tolist()}
+        wrong = sorted(have - want) + sorted(want - have)
+        for a, b in wrong[:20]:
+            mid = 0.5 * (xyz[a] + xyz[b])
+            verb = "joins" if (a, b) in have else "has no boundary member between"
+            add("loop_order", 0.0, Violation(
+                "loop_order", f"{name} {verb} nodes {a} and {b} near {_at(mid)}, "
+                + ("which are not next to each other along it" if (a, b) in have
+                   else "which are next to each other along it"), _point(mid), 0.0, 0.0,
+                nodes=(a, b), loop=k))
+    # --- containment ------------------------------------------------------------------
+    inside = trimmed.contains(uv, tolerance=tol)
+    for i in np.flatnonzero(~inside).tolist():
+        add("outside", 0.0, Violation(
+            "outside", f"node {i} {_at(xyz[i])} lies outside the trimmed domain",
+            _point(xyz[i]), 0.0, 0.0, nodes=(i,), loop=int(node_loops[i])))

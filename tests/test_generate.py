@@ -629,13 +629,19 @@ def test_two_close_nodes_of_a_three_node_hole_merge() -> None:
     assert sides.size == 3 and sides.min() > 2.0
 
 
-def test_hole_too_small_for_three_members_of_the_tolerance_stays_framed() -> None:
-    # A 0.8 m x 0.6 m hole (circumference 2.2 m < 3 x 1.2 m) cannot be framed by members of at
-    # least 1.2 m: it keeps three nodes, and only its own boundary members are that short.
+def test_hole_too_small_for_three_members_of_the_tolerance_is_refused() -> None:
+    # A 0.8 m x 0.6 m hole (2.2 m round) cannot be framed by three nodes the merge tolerance
+    # (0.3 x 4 m = 1.2 m) apart: three nodes on it keep at most 0.57 m from one another. It is
+    # refused, naming the hole, that spacing and the tolerance that would frame it.
     trimmed = TrimmedSurface(height_surface(40.0, 30.0),
                              holes=(NurbsCurve.circle([0.45, 0.45], 0.01),))
-    grid = generate(trimmed, _DIAGONALS, 4.0)
+    with pytest.raises(GenerateError, match=r"^hole 1 is too small to be framed: three nodes on "
+                       r"it can be at most 0\.573 m apart, less than the merge tolerance 1\.2 m "
+                       r".* about 2\.21 m round; .* lower merge_tolerance to 0\.14 or less$"):
+        generate(trimmed, _DIAGONALS, 4.0)
+    # with that tolerance the hole is framed by three nodes, and the grid meets the contract
+    grid = generate(trimmed, _DIAGONALS, 4.0, merge_tolerance=0.14)
     assert np.sum(grid.node_loops == 1) == 3
-    short = grid.edge_lengths() < 1.2
-    assert np.all((grid.edge_roles[short] == EDGE_BOUNDARY) & (grid.edge_lines[short] == 1))
-    assert np.sum((grid.edge_roles == EDGE_BOUNDARY) & (grid.edge_lines == 1)) == 3
+    assert grid.report.validity.valid
+    sides = grid.edge_lengths()[(grid.edge_roles == EDGE_BOUNDARY) & (grid.edge_lines == 1)]
+    assert sides.size == 3 and sides.min() >= 0.14 * 4.0
