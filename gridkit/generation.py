@@ -1108,7 +1108,7 @@ class _State:
 # validity repairs (the validity contract, gridkit.metrics.validity)
 # ----------------------------------------------------------------------------------------
 #: rounds of repairs (check, mend, check again) before the grid is returned as it is
-_REPAIR_ROUNDS = 12
+_REPAIR_ROUNDS = 20
 #: a free loop node is taken out of its loop only if the member that then joins its two
 #: neighbours is at most this many rod lengths long (else it slides along the loop instead)
 _DISSOLVE_MAX = 2.0
@@ -1321,7 +1321,7 @@ class _Mender:
                 k = member(*v.nodes[:2])
                 ends = (int(keep[v.nodes[0]]), int(keep[v.nodes[1]]))
                 if v.loop >= 0 and self._split_frame(*ends, v.loop):
-                    pick = None
+                    return True  # the frame changed: check again before anything else
                 else:
                     pick = self._pick(list(v.members))
                 if pick is None and v.kind == "loop_crossing" and k is not None \

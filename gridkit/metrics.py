@@ -1180,13 +1180,14 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
 
 
 def leave_depth(trimmed: TrimmedSurface, uv_a: np.ndarray, uv_b: np.ndarray,
-                xyz_a: np.ndarray, xyz_b: np.ndarray) -> np.ndarray:
+                xyz_a: np.ndarray, xyz_b: np.ndarray, samples: int = _CROSSING_SAMPLES
+                ) -> np.ndarray:
     """How far straight members leave the trimmed domain (m, about; 0 inside).
 
     Each member, from ``uv_a`` to ``uv_b`` (``(k, 2)``, ends at ``xyz_a``, ``xyz_b``
-    ``(k, 3)``), is sampled at 33 points in uv; the largest uv distance of a sample outside the
-    domain (its sampled polygon) from the domain is turned into metres by the member's own
-    scale (its 3D length over its uv length).
+    ``(k, 3)``), is sampled at ``samples`` points in uv; the largest uv distance of a sample
+    outside the domain (its sampled polygon) from the domain is turned into metres by the
+    member's own scale (its 3D length over its uv length).
 
     Returns
     -------
@@ -1197,11 +1198,13 @@ def leave_depth(trimmed: TrimmedSurface, uv_a: np.ndarray, uv_b: np.ndarray,
     k = uv_a.shape[0]
     if k == 0:
         return np.zeros(0)
-    t = np.linspace(0.0, 1.0, _CROSSING_SAMPLES)[None, :, None]
-    samples = ((1.0 - t) * uv_a[:, None] + t * uv_b[:, None]).reshape(-1, 2)
-    polygon = trimmed.polygon()
-    shapely.prepare(polygon)
-    gap = shapely.distance(shapely.points(samples), polygon).reshape(k, -1).max(axis=1)
+    t = np.linspace(0.0, 1.0, samples)[None, :, None]
+    points = ((1.0 - t) * uv_a[:, None] + t * uv_b[:, None]).reshape(-1, 2)
+    gap = np.zeros(points.shape[0])
+    out = ~trimmed.contains(points)  # prepared and fast; distances only for what is out
+    if out.any():
+        gap[out] = shapely.distance(shapely.points(points[out]), trimmed.polygon())
+    gap = gap.reshape(k, -1).max(axis=1)
     metres = np.linalg.norm(xyz_b - xyz_a, axis=1)
     per_metre = np.linalg.norm(uv_b - uv_a, axis=1) / np.maximum(metres, 1e-300)
     return gap / np.maximum(per_metre, 1e-300)
