@@ -9,7 +9,10 @@
     gridkit demo [--out out]            run British Museum case 1 (triangle grid) into out/
     gridkit app CASE_OR_BUILTIN         serve the designer as a web app on localhost (Voila)
 
-Exit codes: 0 success, 2 bad input (one line on stderr, nothing written), 1 internal failure.
+Exit codes: 0 success, 2 bad input (one line on stderr, nothing written), 1 internal failure,
+3 a grid that breaks the validity contract (:func:`gridkit.metrics.validity`; every output is
+written, metrics.json says where, stderr names the first spots) unless the case file sets
+``[validity] accept_invalid = true``.
 ``--debug`` shows the traceback of any failure.
 """
 
@@ -30,6 +33,8 @@ __all__ = ["DEMO_CASE", "SWEEP_SUFFIX", "case_study_dirs", "formats_table", "lis
 EXIT_OK = 0
 EXIT_INTERNAL = 1
 EXIT_BAD_INPUT = 2
+#: the final grid breaks the validity contract (and the case does not accept it)
+EXIT_INVALID_GRID = 3
 
 #: the case ``gridkit demo`` runs when case_studies/ is not next to the package (an installed
 #: wheel); identical to case_studies/british_museum/case1_triangle.toml (a test checks)
@@ -170,6 +175,10 @@ def _summary(case: Any, result: dict[str, Any], out: Path, seconds: float) -> st
         state = "converged" if relax.converged else ("diverged" if relax.diverged else "stopped")
         lines.append(f"relaxation ({relax.method}): {relax.iterations} iterations, {state} "
                      f"({relax.message})")
+    checked = result.get("validity")
+    if checked is not None:
+        lines.append("validity: " + ("valid (the validity contract holds)" if checked.valid
+                                     else f"INVALID, {len(checked.violations)} violation(s)"))
     names = ", ".join(sorted(result["paths"]))
     lines.append(f"wrote {out}/: {names}")
     lines.append(f"time: {seconds:.2f} s")
@@ -195,6 +204,18 @@ def _run(case_path: Path | None, out: Path, quiet: bool, *, demo: bool = False) 
             bar.finish()
     if not quiet:
         print(_summary(case, result, out, time.perf_counter() - started))
+    relax = result.get("relax")
+    if relax is not None and relax.diverged:
+        print(f"gridkit: warning: relaxation ({relax.method}) diverged: {relax.message}",
+              file=sys.stderr)
+    checked = result["validity"]
+    if not checked.valid:
+        accepted = " (accepted: [validity] accept_invalid = true)" if case.accept_invalid \
+            else ""
+        print(f"gridkit: invalid grid{accepted}: {checked.summary()}; every spot in "
+              f"{out / 'metrics.json'} (validity)", file=sys.stderr)
+        if not case.accept_invalid:
+            return EXIT_INVALID_GRID
     return EXIT_OK
 
 
@@ -440,7 +461,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns
     -------
     int
-        0 success, 2 bad input (one line on stderr), 1 internal failure.
+        0 success, 2 bad input (one line on stderr), 1 internal failure, 3 a grid that breaks
+        the validity contract (written, reported on stderr and in metrics.json) unless the
+        case accepts it (``[validity] accept_invalid = true``).
 
     Examples
     --------

@@ -47,6 +47,7 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from gridkit.flattening import Flattening
     from gridkit.grid import Grid
     from gridkit.guides import Guide, GuideSmoothing
+    from gridkit.metrics import ValidityLimits
     from gridkit.nurbs import NurbsCurve
     from gridkit.trim import TrimmedSurface
 
@@ -345,7 +346,8 @@ def _smoothing_report(records: Sequence[GuideSmoothing]) -> Mapping[str, list[fl
 def generate_designed(trimmed: TrimmedSurface, points: Sequence[np.ndarray],
                       rod_length: float, pattern: str = "quad", *, flattening: Flattening,
                       merge_tolerance: float = 0.3,
-                      guide_smoothing: str | float = "auto") -> Grid:
+                      guide_smoothing: str | float = "auto",
+                      validity_limits: ValidityLimits | None = None) -> Grid:
     """Generate the grid of reshaped guides, as the designer does.
 
     Parameters
@@ -365,6 +367,8 @@ def generate_designed(trimmed: TrimmedSurface, points: Sequence[np.ndarray],
         smoothing cubics of :data:`gridkit.guides.SMOOTHING_LADDER` (fractions of each guide's
         length) in turn, the first at which none folds; ``0``: never smooth (a fold raises);
         ``h > 0``: every guide smoothed with knots ``h`` m apart (``generate``'s smoothing).
+    validity_limits : ValidityLimits or None
+        As :func:`gridkit.generation.generate`'s.
 
     Returns
     -------
@@ -393,13 +397,15 @@ def generate_designed(trimmed: TrimmedSurface, points: Sequence[np.ndarray],
     """
     grid, _, _ = _generate_designed(trimmed, points, rod_length, pattern,
                                     flattening=flattening, merge_tolerance=merge_tolerance,
-                                    guide_smoothing=guide_smoothing)
+                                    guide_smoothing=guide_smoothing,
+                                    validity_limits=validity_limits)
     return grid
 
 
 def _generate_designed(trimmed: TrimmedSurface, points: Sequence[np.ndarray],
                        rod_length: float, pattern: str, *, flattening: Flattening,
-                       merge_tolerance: float, guide_smoothing: str | float
+                       merge_tolerance: float, guide_smoothing: str | float,
+                       validity_limits: ValidityLimits | None = None
                        ) -> tuple[Grid, float | None, list[GuideSmoothing]]:
     """:func:`generate_designed`, also returning the ladder's fraction used (None: none) and
     the smoothing records (the designer's status line)."""
@@ -410,7 +416,8 @@ def _generate_designed(trimmed: TrimmedSurface, points: Sequence[np.ndarray],
     if smoothing != "auto":
         guides, records = designed_guides(points, flattening, trimmed)
         grid = generate(trimmed, guides, rod_length, pattern=pattern, flattening=flattening,
-                        merge_tolerance=merge_tolerance, guide_smoothing=smoothing)
+                        merge_tolerance=merge_tolerance, guide_smoothing=smoothing,
+                        validity_limits=validity_limits)
         return grid, None, records
     ladder = (None, *SMOOTHING_LADDER)
     for attempt, fraction in enumerate(ladder):
@@ -418,7 +425,7 @@ def _generate_designed(trimmed: TrimmedSurface, points: Sequence[np.ndarray],
         try:
             grid = generate(trimmed, guides, rod_length, pattern=pattern,
                             flattening=flattening, merge_tolerance=merge_tolerance,
-                            guide_smoothing=0.0)
+                            guide_smoothing=0.0, validity_limits=validity_limits)
         except GuideFoldError:
             if attempt == len(ladder) - 1:
                 raise

@@ -1159,16 +1159,19 @@ class _Mender:
         keep |= st.erole == EDGE_BOUNDARY  # loops stay framed
         st.edges, st.erole, st.eline = st.edges[keep], st.erole[keep], st.eline[keep]
 
-    def _pick(self, candidates: list[int]) -> int | None:
+    def _pick(self, candidates: list[int], cut_only: bool = False) -> int | None:
         """The member to remove among ``candidates`` (state member indices): not a loop
         member; a cut piece (an end on a loop) first, then the one whose far ends have more
-        members (no dangling node left), then the longer."""
+        members (no dangling node left), then the longer. ``cut_only``: only cut pieces (a
+        corner, face or pair of members that is bad away from the loops is the design's:
+        its members stay and the spot is reported)."""
         st = self.state
-        cand = [k for k in candidates if st.erole[k] != EDGE_BOUNDARY]
+        on_loop = st.role != NODE_INTERIOR
+        cand = [k for k in candidates if st.erole[k] != EDGE_BOUNDARY
+                and (not cut_only or bool(on_loop[st.edges[k, 0]] or on_loop[st.edges[k, 1]]))]
         if not cand:
             return None
         degree = self.degree()
-        on_loop = st.role != NODE_INTERIOR
 
         def key(k: int) -> tuple[float, float, float]:
             i, j = st.edges[k]
@@ -1308,13 +1311,14 @@ class _Mender:
         for v in checked.violations:
             if v.kind in ("face_angle",):
                 a, x, c = v.nodes
-                pick = self._pick([k for k in (member(x, a), member(x, c)) if k is not None])
+                pick = self._pick([k for k in (member(x, a), member(x, c)) if k is not None],
+                                  cut_only=True)
             elif v.kind == "member_angle":
-                pick = self._pick(list(v.members))
+                pick = self._pick(list(v.members), cut_only=True)
             elif v.kind == "face_area":
                 ring = list(v.nodes)
                 sides = [member(ring[i], ring[(i + 1) % len(ring)]) for i in range(len(ring))]
-                pick = self._pick([k for k in sides if k is not None])
+                pick = self._pick([k for k in sides if k is not None], cut_only=True)
             elif v.kind in ("loop_crossing", "outside") and v.members:
                 # where a loop bulges past its frame (a chord of a tight bend), the frame gets
                 # a node at the bulge; else the member goes

@@ -398,3 +398,66 @@ def test_run_and_exchange_write_one_csv_schema(tmp_path):
     nodes, members = exchange.write(grid, tmp_path / "again.csv")
     assert nodes.read_text() == (tmp_path / "out" / "nodes.csv").read_text()
     assert members.read_text() == (tmp_path / "out" / "members.csv").read_text()
+
+
+# ------------------------------------------------------------------ the validity contract
+def _strict_case(tmp_path: Path, accept: str = "") -> Path:
+    """GOOD without relaxation and with a face area limit (1.5 l^2) its cells cannot meet."""
+    path = tmp_path / "strict.toml"
+    path.write_text(GOOD.replace("enabled = true", "enabled = false")
+                    + f"[validity]\nmin_face_area = 1.5\n{accept}")
+    return path
+
+
+def test_an_invalid_grid_exits_3_written_and_reported(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert cli.main(["run", str(_strict_case(tmp_path)), "--out", str(out)]) == \
+        cli.EXIT_INVALID_GRID == 3
+    captured = capsys.readouterr()
+    err = [line for line in captured.err.splitlines() if line.startswith("gridkit: invalid")]
+    assert len(err) == 1 and "face_area" in err[0] and " l^2, under 1.5 l^2" in err[0]
+    assert "validity: INVALID" in captured.out
+    metrics = json.loads((out / "metrics.json").read_text())
+    check = metrics["validity"]
+    assert check["valid"] is False and check["accepted_invalid"] is False
+    assert check["before"]["counts"]["face_area"] > 0
+    assert check["before"]["limits"]["min_face_area"] == 1.5
+    first = check["before"]["violations"][0]
+    assert first["kind"] == "face_area" and first["value"] < 1.5 and len(first["xyz"]) == 3
+    grid = Grid.from_json((out / "grid.json").read_text())  # written all the same
+    assert grid.n_nodes == metrics["counts"]["nodes"]
+
+
+def test_an_invalid_grid_accepted_by_the_case_exits_0_and_says_so(tmp_path, capsys):
+    out = tmp_path / "out"
+    path = _strict_case(tmp_path, "accept_invalid = true\n")
+    assert cli.main(["run", str(path), "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "gridkit: invalid grid (accepted: [validity] accept_invalid = true)" in err
+    check = json.loads((out / "metrics.json").read_text())["validity"]
+    assert check["valid"] is False and check["accepted_invalid"] is True
+
+
+def test_a_valid_run_reports_the_contract_before_and_after(tmp_path, capsys):
+    path = tmp_path / "good.toml"
+    path.write_text(GOOD)
+    out = tmp_path / "out"
+    assert cli.main(["run", str(path), "--out", str(out)]) == 0
+    assert "validity: valid" in capsys.readouterr().out
+    check = json.loads((out / "metrics.json").read_text())["validity"]
+    assert check["valid"] and check["before"]["valid"] and check["after"]["valid"]
+    assert check["after"]["limits"]["merge_tolerance"] == 0.3
+    assert not any(check["after"]["counts"].values())
+
+
+@pytest.mark.parametrize(("text", "expect"), [
+    ("accept_invalid = 1", "validity.accept_invalid: must be true or false"),
+    ("min_quad_angle_deg = 95", "validity.min_quad_angle_deg must be in (0, 90) degrees"),
+    ("merge_tolerance = 0.2", "validity.merge_tolerance: unknown key"),
+])
+def test_bad_validity_keys_exit_2(text, expect, tmp_path, capsys):
+    path = tmp_path / "bad.toml"
+    path.write_text(GOOD + f"[validity]\n{text}\n")
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert expect in err and len(err.splitlines()) == 1

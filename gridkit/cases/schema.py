@@ -41,6 +41,7 @@ from gridkit.exchange.formats import FORMATS, SURFACE_SUFFIXES, format_for
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from gridkit.guides import Guide
+    from gridkit.metrics import ValidityLimits
     from gridkit.nurbs import NurbsSurface
     from gridkit.relaxation import FairParams, ParticleSpringParams
     from gridkit.trim import TrimmedSurface
@@ -67,7 +68,7 @@ _XYZ_GUIDE_TOLERANCE = 0.01
 
 _TOP_KEYS = {"name": True, "description": False, "surface": True, "boundary": False,
              "guides": True, "grid": True, "flattening": False, "design": False,
-             "relax": False, "output": False}
+             "relax": False, "output": False, "validity": False}
 #: the keys of an explicit NURBS surface (NurbsSurface.to_data / from_data)
 _NURBS_SURFACE_KEYS = ("degree_u", "degree_v", "knots_u", "knots_v", "control_points",
                        "weights")
@@ -84,6 +85,11 @@ _RELAX_COMMON_KEYS = ("enabled", "method")
 #: one history value per iteration; 10 million is hours of relaxation on any grid)
 _MAX_RELAX_ITERATIONS = 10_000_000
 _OUTPUT_KEYS = ("formats", *(f.name for f in _EXCHANGE if f.options))
+# [validity]: accept_invalid, and the limits of gridkit.metrics.ValidityLimits but the merge
+# tolerance (that is grid.merge_tolerance)
+_VALIDITY_LIMIT_KEYS = ("min_triangle_angle_deg", "min_quad_angle_deg", "min_face_area",
+                        "min_member_angle_deg")
+_VALIDITY_KEYS = ("accept_invalid", *_VALIDITY_LIMIT_KEYS)
 
 
 @dataclass(frozen=True)
@@ -132,6 +138,12 @@ class Case:
         The designer's guide-line parameters (``[design]``): when given, the guides are
         reshaped in the flat plane as the designer does (:mod:`gridkit.design`), even with
         every value 0; None: the guides as given.
+    validity_limits : ValidityLimits or None
+        The limits of the validity contract (``[validity]``, with ``grid.merge_tolerance``);
+        None: :func:`gridkit.generation.generate`'s defaults.
+    accept_invalid : bool
+        ``[validity] accept_invalid``: a final grid that breaks the validity contract is
+        accepted (``gridkit run`` still reports it, and exits 0); default False (exit 3).
 
     Examples
     --------
@@ -161,6 +173,8 @@ class Case:
     output_options: Mapping[str, Mapping[str, float]] = field(
         default_factory=lambda: MappingProxyType({}))
     design: GuideDesign | None = None
+    validity_limits: ValidityLimits | None = None
+    accept_invalid: bool = False
 
 
 class _Ctx:
@@ -642,6 +656,30 @@ def _parse_output(ctx: _Ctx, value: Any) -> tuple[tuple[str, ...],
     return tuple(out), MappingProxyType(options)
 
 
+def _parse_validity(ctx: _Ctx, value: Any, merge: float) -> tuple[ValidityLimits | None, bool]:
+    if value is None:
+        return None, False
+    table = _table(ctx, value, "validity")
+    _check_keys(ctx, table, _VALIDITY_KEYS, "validity")
+    accept = table.get("accept_invalid", False)
+    if not isinstance(accept, bool):
+        raise ctx.error("validity.accept_invalid", f"must be true or false, got "
+                        f"{type_name(accept)}")
+    given = {k: _number(ctx, table[k], f"validity.{k}") for k in _VALIDITY_LIMIT_KEYS
+             if k in table}
+    if not given:
+        return None, accept
+    from gridkit.metrics import ValidityLimits
+
+    tolerance = merge if 0.0 < merge < 0.5 else ValidityLimits().merge_tolerance
+    try:
+        limits = ValidityLimits(merge_tolerance=tolerance, **given)
+    except GridkitError as exc:
+        text = str(exc).replace("ValidityLimits.", "validity.")
+        raise CaseError(f"{ctx.label}: {text}") from None
+    return limits, accept
+
+
 def case_from_dict(data: Mapping[str, Any], path: str | os.PathLike[str] | None = None) -> Case:
     """Validate a parsed case (the TOML document as a dict) and build the :class:`Case`.
 
@@ -696,6 +734,7 @@ def case_from_dict(data: Mapping[str, Any], path: str | os.PathLike[str] | None 
     relax_enabled, relax_params = _parse_relax(ctx, data.get("relax"))
     design = _parse_design(ctx, data.get("design"))
     formats, output_options = _parse_output(ctx, data.get("output"))
+    validity_limits, accept_invalid = _parse_validity(ctx, data.get("validity"), merge)
     trimmed = _parse_surface(ctx, data["surface"])
     surface_file = _surface_file_path(ctx, data["surface"])
     if "boundary" in data:
@@ -707,12 +746,14 @@ def case_from_dict(data: Mapping[str, Any], path: str | os.PathLike[str] | None 
                 output_formats=formats, merge_tolerance=merge, resolution=resolution,
                 description=description, guide_smoothing=smoothing,
                 surface_file=surface_file, flattening_method=flattening_method,
-                output_options=output_options, design=design)
+                output_options=output_options, design=design,
+                validity_limits=validity_limits, accept_invalid=accept_invalid)
 
 
 #: the tables :func:`_vary_case` parses again (those a sweep may change); the others (surface,
 #: boundary, guides) are the base case's
-VARIABLE_TABLES = ("name", "description", "grid", "flattening", "relax", "design", "output")
+VARIABLE_TABLES = ("name", "description", "grid", "flattening", "relax", "design", "output",
+                   "validity")
 
 
 def _vary_case(case: Case, data: Mapping[str, Any], label: str | None = None) -> Case:
@@ -738,6 +779,7 @@ def _vary_case(case: Case, data: Mapping[str, Any], label: str | None = None) ->
     design = _parse_design(ctx, data.get("design"))
     _check_design(ctx, design, case.guides)
     formats, output_options = _parse_output(ctx, data.get("output"))
+    validity_limits, accept_invalid = _parse_validity(ctx, data.get("validity"), merge)
     import dataclasses
 
     return dataclasses.replace(
@@ -747,7 +789,8 @@ def _vary_case(case: Case, data: Mapping[str, Any], label: str | None = None) ->
         guide_smoothing=smoothing, flattening_method=_parse_flattening(ctx,
                                                                       data.get("flattening")),
         relax_enabled=relax_enabled, relax_params=relax_params, design=design,
-        output_formats=formats, output_options=output_options)
+        output_formats=formats, output_options=output_options,
+        validity_limits=validity_limits, accept_invalid=accept_invalid)
 
 
 def read_toml(path: str | os.PathLike[str], what: str = "case file",

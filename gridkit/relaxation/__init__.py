@@ -25,6 +25,7 @@ True
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
@@ -49,6 +50,7 @@ __all__ = [
     "METHODS",
     "DEFAULT_METHOD",
     "RelaxReport",
+    "RelaxWarning",
     "FairParams",
     "ParticleSpringParams",
     "ENERGY_TERMS",
@@ -106,7 +108,15 @@ def relax(grid: Grid, trimmed: TrimmedSurface,
     -------
     Grid
         The relaxed grid (same topology and roles), with its :class:`RelaxReport` as
-        ``.report``.
+        ``.report``; ``.report.validity`` is the grid checked against the validity contract
+        (:func:`gridkit.metrics.validity`).
+
+    Warns
+    -----
+    GridValidityWarning
+        The relaxed grid breaks the validity contract (the message names the spots).
+    RelaxWarning
+        The run diverged and the last stable state was returned (particle spring only).
 
     Raises
     ------
@@ -141,4 +151,19 @@ def relax(grid: Grid, trimmed: TrimmedSurface,
     if progress is not None and not callable(progress):
         raise RelaxError("progress must be a callable (iteration, total) -> None or None")
     relaxed, report = METHODS[name][1](grid, trimmed, params, progress=progress)
+    from gridkit.generation import _warn
+    from gridkit.metrics import GridValidityWarning, ValidityLimits, validity
+
+    before = getattr(grid.report, "validity", None)
+    limits = before.limits if before is not None else ValidityLimits()
+    checked = validity(relaxed, trimmed, limits)
+    report = dataclasses.replace(report, validity=checked)
+    if report.diverged:
+        _warn(RelaxWarning(f"relax ({name}): {report.message}"))
+    if not checked.valid:
+        _warn(GridValidityWarning(f"relax ({name}): {checked.summary()}"))
     return relaxed.with_report(report)
+
+
+class RelaxWarning(UserWarning):
+    """A relaxation fell back to an earlier state (it diverged); the report says where."""

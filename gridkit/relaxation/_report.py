@@ -56,6 +56,11 @@ class RelaxReport:
         method's documentation.
     params : FairParams or ParticleSpringParams
         The parameters used.
+    validity : GridValidity or None
+        The relaxed grid checked against the validity contract
+        (:func:`gridkit.metrics.validity`, with the limits ``generate`` used when the input
+        grid carries its report, else the defaults); :func:`gridkit.relax` sets it and warns
+        (:class:`gridkit.metrics.GridValidityWarning`) when it does not hold.
     """
 
     method: str
@@ -67,6 +72,7 @@ class RelaxReport:
     energy_after: Mapping[str, float]
     history: Mapping[str, np.ndarray] = field(repr=False)
     params: Any
+    validity: Any = None
 
     def __post_init__(self) -> None:
         for value in self.history.values():
