@@ -1206,13 +1206,15 @@ class _Mender:
         """
         for _ in range(_REPAIR_ROUNDS):
             grid, keep = state_grid()
-            tri = _keep_sliver_faces(grid, _triangulate(grid, self.trimmed), self.limits)
+            tri = _keep_sliver_faces(grid, _triangulate(grid, self.trimmed), self.limits,
+                                     self.trimmed)
             checked = validity(tri, self.trimmed, self.limits)
             if checked.valid or not self._mend_triangles(grid, keep, tri, checked):
                 return tri
             self.tidy()
         grid, keep = state_grid()
-        return _keep_sliver_faces(grid, _triangulate(grid, self.trimmed), self.limits)
+        return _keep_sliver_faces(grid, _triangulate(grid, self.trimmed), self.limits,
+                                     self.trimmed)
 
     def _mend_triangles(self, grid: Grid, keep: np.ndarray, tri: Grid,
                         checked: GridValidity) -> bool:
@@ -2144,7 +2146,7 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
     if pattern == "triangle":
         grid = (mender.run_triangles(lambda: _assemble_state(state, rod))
                 if mender is not None else
-                _keep_sliver_faces(grid, _triangulate(grid, trimmed), limits))
+                _keep_sliver_faces(grid, _triangulate(grid, trimmed), limits, trimmed))
     checked = validity(grid, trimmed, limits)
     report = GenerateReport(flattening=flattening, guide_smoothing=smoothing_report,
                             mapped_guides=tuple(flat_guides),
@@ -2180,7 +2182,36 @@ def _check_frameable(surface: NurbsSurface, curves: list[NurbsCurve], tolerance:
                      rod: float) -> None:
     """Refuse a hole too small to be framed: three nodes on it (the fewest a loop has) could
     not keep the merge tolerance from one another, so its members would be shorter than
-    the tolerance and its nodes closer than it (the validity contract)."""
+    the tolerance and its nodes closer than it (the validity contract); and a loop with two
+    sharp corners (turning more than ``CORNER_ANGLE_DEG``, each a node of the grid) closer
+    than the tolerance, for the same reason."""
+    for k, curve in enumerate(curves):
+        knots = np.asarray(curve.knots)
+        t0, t1 = curve.domain
+        values, counts = np.unique(knots[(knots > t0) & (knots < t1)], return_counts=True)
+        cand = np.concatenate([[t0], values[counts >= curve.degree]])
+        if cand.size < 2:
+            continue
+        h = 1e-6 * (t1 - t0)
+        pm, pc, pp = (np.asarray(surface.evaluate(curve.evaluate(x)), float) for x in
+                      (np.where(cand == t0, t1 - h, cand - h), cand, np.minimum(cand + h, t1)))
+        d1, d2 = pc - pm, pp - pc
+        turn = np.degrees(np.arctan2(np.linalg.norm(np.cross(d1, d2), axis=1),
+                                     np.einsum("ij,ij->i", d1, d2)))
+        corners = pc[turn > CORNER_ANGLE_DEG]
+        if corners.shape[0] < 2:
+            continue
+        gaps = np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1)
+        i = int(np.argmin(gaps))
+        if gaps[i] < tolerance:
+            name = "the outline" if k == 0 else f"hole {k}"
+            raise GenerateError(
+                f"{name} has two sharp corners {gaps[i]:.3g} m apart near "
+                f"({', '.join(f'{x:.4g}' for x in corners[i])}), less than the merge "
+                f"tolerance {tolerance:.3g} m ({tolerance / rod:.3g} of the rod length "
+                f"{rod:.4g} m): each corner is a node, and the member between them would be "
+                f"shorter; redraw that side longer, or lower merge_tolerance to "
+                f"{math.floor(100 * gaps[i] / rod) / 100:g} or less")
     for k, curve in enumerate(curves[1:], start=1):
         spacing, size = _frame_spacing(surface, curve)
         if spacing < tolerance:
@@ -2192,7 +2223,8 @@ def _check_frameable(surface: NurbsSurface, curves: list[NurbsCurve], tolerance:
                 f"{math.floor(100 * spacing / rod) / 100:g} or less")
 
 
-def _keep_sliver_faces(grid: Grid, tri: Grid, limits: ValidityLimits) -> Grid:
+def _keep_sliver_faces(grid: Grid, tri: Grid, limits: ValidityLimits,
+                       trimmed: TrimmedSurface | None = None) -> Grid:
     """The triangulated grid ``tri`` of ``grid`` with the faces that no split can make into
     triangles the validity contract accepts left whole (the triangle pattern's rule for
     near-degenerate cells at the loops).
@@ -2201,8 +2233,10 @@ def _keep_sliver_faces(grid: Grid, tri: Grid, limits: ValidityLimits) -> Grid:
     :meth:`Grid.triangulate`) have a corner under ``limits.min_triangle_angle_deg`` (3D) --
     a cut cell with a grazing loop, two long sides and one short -- while its own corners are
     all at least ``limits.min_quad_angle_deg``, keeps its polygon instead of the triangles:
-    a quadrilateral or pentagon among the triangles at the loop rather than a sliver. Its
-    diagonals go (those that no other face uses).
+    a quadrilateral or pentagon among the triangles at the loop rather than a sliver. So does
+    one (with ``trimmed``) whose split has a diagonal leaving the domain by more than
+    ``LOOP_CROSSING_DEPTH`` l (a loop bulging into the cell). Its diagonals go (those that no
+    other face uses).
     """
     from dataclasses import replace
 
@@ -2221,6 +2255,26 @@ def _keep_sliver_faces(grid: Grid, tri: Grid, limits: ValidityLimits) -> Grid:
     owner = np.repeat(np.arange(sizes.size), counts)
     worst = np.full(sizes.size, 180.0)
     np.minimum.at(worst, owner, angle)
+    if trimmed is not None:  # diagonals that leave the domain (a loop bulging into the cell)
+        from gridkit.metrics import LOOP_CROSSING_DEPTH, leave_depth
+
+        starts0 = np.concatenate([[0], np.cumsum(counts)])
+        pairs, where = [], []
+        for k in np.flatnonzero(sizes >= 4).tolist():
+            f = grid.faces[k]
+            own = {frozenset((f[i], f[(i + 1) % len(f)])) for i in range(len(f))}
+            for t in tri.faces[starts0[k]:starts0[k + 1]]:
+                for i in range(3):
+                    side = frozenset((t[i], t[(i + 1) % 3]))
+                    if side not in own:
+                        pairs.append(tuple(side))
+                        where.append(k)
+        if pairs:
+            a, b = np.array(pairs, np.intp).T
+            uv = np.asarray(tri.uv, float)
+            depth = leave_depth(trimmed, uv[a], uv[b], xyz[a], xyz[b])
+            out = np.array(where)[depth > LOOP_CROSSING_DEPTH * float(grid.rod_length)]
+            worst[out] = 0.0
     whole: list[int] = []
     for k in np.flatnonzero((sizes >= 4) & (worst < limits.min_triangle_angle_deg)).tolist():
         f = np.asarray(grid.faces[k], np.intp)

@@ -1,0 +1,135 @@
+"""Property tests of the grid validity contract (issue 13): random trimmed roofs
+(:mod:`roofs`: polynomial and rational surfaces, uneven parametrisations, holes near each
+other, near the outline and smaller than a cell, quad and triangle, one or two guides) through
+``generate`` and, for some, ``relax``.
+
+Every grid that comes back is checked against the contract (:func:`gridkit.metrics.validity`)
+by the test itself, not by trusting the report: the report must equal the check, a grid that
+breaks it must come with a GridValidityWarning naming the first spot (never silent), and these
+kinds of breach must not occur at all: slivers and flat faces (``face_angle``, ``face_area``,
+``member_angle``), loops or nodes joined to nothing (``disconnected``), loops framed out of
+order (``loop_order``) and nodes or members outside the domain (``outside``). Three kinds are
+still met on some roofs and are only required to be reported (``node_distance``: loops or
+loop corners closer than the merge tolerance that generation neither merges nor refuses;
+``member_crossing``, ``loop_crossing``: a line member across a tight loop bend) -- measured by
+``scripts/validity_campaign.py``. Hypothesis draws the roofs (derandomized, so CI
+sees the same examples every run); each example is small (25-50 cells) to keep the 500+
+examples to a few minutes on two cores.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from roofs import HOLE_MODES, OUTLINES, SHAPES, random_roof
+
+from gridkit.errors import GridkitError
+from gridkit.generation import generate
+from gridkit.grid import NODE_INTERIOR
+from gridkit.metrics import GridValidityWarning, validity
+from gridkit.relaxation import relax
+
+_SETTINGS = {"deadline": None, "derandomize": True, "database": None,
+             "suppress_health_check": [HealthCheck.too_slow]}
+
+#: the kinds of breach the tests require to be reported but do not yet forbid (see above)
+_REPORTED_ONLY = frozenset({"node_distance", "member_crossing", "loop_crossing"})
+
+roofs = st.builds(
+    dict,
+    seed=st.integers(0, 2**31 - 1),
+    shape=st.sampled_from(SHAPES),
+    rational=st.sampled_from(["", "weights", "reparam"]),
+    outline=st.sampled_from(OUTLINES),
+    holes=st.lists(st.sampled_from(HOLE_MODES), max_size=4).map(tuple),
+    guides=st.sampled_from([1, 2, 2]),
+    pattern=st.sampled_from(["quad", "triangle"]),
+    curved=st.booleans(),
+    sketched=st.booleans(),
+    cells=st.floats(25.0, 50.0),
+)
+
+
+def _run(knobs: dict, relaxed: bool):
+    """(roof, generated grid, relaxed grid or None, validity warnings) or None for a roof
+    refused (as input, or by generate / relax with one clear line)."""
+    try:
+        roof = random_roof(**knobs)
+    except GridkitError:
+        return None  # the random outline or hole itself is not a valid trimmed surface
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        try:
+            grid = generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+            after = relax(grid, roof.trimmed) if relaxed else None
+        except GridkitError as exc:  # a refusal: one clear line, naming no internal key
+            text = str(exc)
+            assert "\n" not in text and text.strip()
+            assert "control_points" not in text and "contains NaN" not in text
+            return None
+    return roof, grid, after, [w for w in seen if issubclass(w.category, GridValidityWarning)]
+
+
+def _strict(checked) -> dict[str, int]:
+    return {k: n for k, n in checked.counts.items() if n and k not in _REPORTED_ONLY}
+
+
+def _check_contract(roof, grid, validity_warnings) -> dict[str, int]:
+    """Check one grid (see the module docstring); returns its forbidden breaches."""
+    checked = validity(grid, roof.trimmed)
+    # the report is the contract, checked again here; never silent
+    assert grid.report.validity.valid == checked.valid
+    assert [v.message for v in grid.report.validity.violations] == \
+        [v.message for v in checked.violations]
+    if not checked.valid:
+        assert any(checked.violations[0].message in str(w.message) for w in validity_warnings)
+    # the parts of the contract a user sees first, spelled out: on the surface, inside
+    xyz, uv = np.asarray(grid.xyz), np.asarray(grid.uv)
+    np.testing.assert_allclose(roof.trimmed.surface.evaluate(uv), xyz, atol=1e-6)
+    interior = np.asarray(grid.node_roles) == NODE_INTERIOR
+    assert roof.trimmed.contains(uv[interior]).all()
+    return _strict(checked)
+
+
+@settings(max_examples=400, **_SETTINGS)
+@given(knobs=roofs)
+def test_generated_grids_meet_the_contract(knobs):
+    out = _run(knobs, relaxed=False)
+    if out is not None:
+        roof, grid, _, seen = out
+        strict = _check_contract(roof, grid, seen)
+        assert not strict, f"{roof.description}: {grid.report.validity.summary()}"
+
+
+@settings(max_examples=100, **_SETTINGS)
+@given(knobs=roofs)
+def test_relaxed_grids_meet_the_contract(knobs):
+    """The relaxed grid: reported as the contract says, and no forbidden breach where the
+    generated grid had none (the fair relaxation's guard holds the contract)."""
+    out = _run(knobs, relaxed=True)
+    if out is not None:
+        roof, grid, after, seen = out
+        before = _check_contract(roof, grid, seen)
+        strict = _check_contract(roof, after, seen)
+        assert before or not strict, f"{roof.description}: {after.report.validity.summary()}"
+
+
+@pytest.mark.parametrize("pattern", ["quad", "triangle"])
+def test_a_hole_inside_one_cell_is_joined_to_the_grid(pattern):
+    """The hole smaller than a cell: its ring is framed and joined to the face around it
+    (members run to its nodes), and no member crosses it."""
+    roof = random_roof(7, shape="dome", rational="", outline="domain", holes=("tiny",),
+                       guides=2, pattern=pattern, curved=False, sketched=False, cells=50)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        grid = generate(roof.trimmed, list(roof.guides), roof.rod_length, pattern)
+    hole = np.flatnonzero(np.asarray(grid.node_loops) == 1)
+    assert hole.size >= 3
+    edges = np.asarray(grid.edges)
+    joined = np.isin(edges[:, 0], hole) ^ np.isin(edges[:, 1], hole)
+    assert joined.sum() >= 2  # members from the grid to the hole's nodes
+    assert validity(grid, roof.trimmed).valid
