@@ -1206,15 +1206,13 @@ class _Mender:
         """
         for _ in range(_REPAIR_ROUNDS):
             grid, keep = state_grid()
-            tri = _keep_sliver_faces(grid, _triangulate(grid, self.trimmed), self.limits,
-                                     self.trimmed)
+            tri = _triangulate(grid, self.trimmed)
             checked = validity(tri, self.trimmed, self.limits)
             if checked.valid or not self._mend_triangles(grid, keep, tri, checked):
                 return tri
             self.tidy()
         grid, keep = state_grid()
-        return _keep_sliver_faces(grid, _triangulate(grid, self.trimmed), self.limits,
-                                     self.trimmed)
+        return _triangulate(grid, self.trimmed)
 
     def _mend_triangles(self, grid: Grid, keep: np.ndarray, tri: Grid,
                         checked: GridValidity) -> bool:
@@ -2145,8 +2143,7 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
                             "max_deviation_m": [r.max_deviation for r in records]}
     if pattern == "triangle":
         grid = (mender.run_triangles(lambda: _assemble_state(state, rod))
-                if mender is not None else
-                _keep_sliver_faces(grid, _triangulate(grid, trimmed), limits, trimmed))
+                if mender is not None else _triangulate(grid, trimmed))
     checked = validity(grid, trimmed, limits)
     report = GenerateReport(flattening=flattening, guide_smoothing=smoothing_report,
                             mapped_guides=tuple(flat_guides),
@@ -2221,82 +2218,6 @@ def _check_frameable(surface: NurbsSurface, curves: list[NurbsCurve], tolerance:
                 f"({tolerance / rod:.3g} of the rod length {rod:.4g} m), about {size:.3g} m "
                 f"round; enlarge or remove the hole, or lower merge_tolerance to "
                 f"{math.floor(100 * spacing / rod) / 100:g} or less")
-
-
-def _keep_sliver_faces(grid: Grid, tri: Grid, limits: ValidityLimits,
-                       trimmed: TrimmedSurface | None = None) -> Grid:
-    """The triangulated grid ``tri`` of ``grid`` with the faces that no split can make into
-    triangles the validity contract accepts left whole (the triangle pattern's rule for
-    near-degenerate cells at the loops).
-
-    A face of ``grid`` of four or more nodes whose best triangles (those of
-    :meth:`Grid.triangulate`) have a corner under ``limits.min_triangle_angle_deg`` (3D) --
-    a cut cell with a grazing loop, two long sides and one short -- while its own corners are
-    all at least ``limits.min_quad_angle_deg``, keeps its polygon instead of the triangles:
-    a quadrilateral or pentagon among the triangles at the loop rather than a sliver. So does
-    one (with ``trimmed``) whose split has a diagonal leaving the domain by more than
-    ``LOOP_CROSSING_DEPTH`` l (a loop bulging into the cell). Its diagonals go (those that no
-    other face uses).
-    """
-    from dataclasses import replace
-
-    from gridkit.metrics import _corner_angles
-
-    sizes = np.array([len(f) for f in grid.faces], np.intp)
-    if sizes.size == 0 or not np.any(sizes >= 4):
-        return tri
-    counts = np.maximum(sizes - 2, 0)
-    if int(counts.sum()) != len(tri.faces):
-        return tri  # not the face-by-face split this rule reads
-    xyz = np.asarray(tri.xyz, float)
-    tris = np.array(tri.faces, np.intp).reshape(-1, 3)
-    angle = np.minimum.reduce([_corner_angles(xyz, tris[:, (k - 1) % 3], tris[:, k],
-                                              tris[:, (k + 1) % 3]) for k in range(3)])
-    owner = np.repeat(np.arange(sizes.size), counts)
-    worst = np.full(sizes.size, 180.0)
-    np.minimum.at(worst, owner, angle)
-    if trimmed is not None:  # diagonals that leave the domain (a loop bulging into the cell)
-        from gridkit.metrics import LOOP_CROSSING_DEPTH, leave_depth
-
-        starts0 = np.concatenate([[0], np.cumsum(counts)])
-        pairs, where = [], []
-        for k in np.flatnonzero(sizes >= 4).tolist():
-            f = grid.faces[k]
-            own = {frozenset((f[i], f[(i + 1) % len(f)])) for i in range(len(f))}
-            for t in tri.faces[starts0[k]:starts0[k + 1]]:
-                for i in range(3):
-                    side = frozenset((t[i], t[(i + 1) % 3]))
-                    if side not in own:
-                        pairs.append(tuple(side))
-                        where.append(k)
-        if pairs:
-            a, b = np.array(pairs, np.intp).T
-            uv = np.asarray(tri.uv, float)
-            depth = leave_depth(trimmed, uv[a], uv[b], xyz[a], xyz[b])
-            out = np.array(where)[depth > LOOP_CROSSING_DEPTH * float(grid.rod_length)]
-            worst[out] = 0.0
-    whole: list[int] = []
-    for k in np.flatnonzero((sizes >= 4) & (worst < limits.min_triangle_angle_deg)).tolist():
-        f = np.asarray(grid.faces[k], np.intp)
-        own = _corner_angles(xyz, np.roll(f, 1), f, np.roll(f, -1))
-        if own.min() >= limits.min_quad_angle_deg:
-            whole.append(k)
-    if not whole:
-        return tri
-    starts = np.concatenate([[0], np.cumsum(counts)])
-    kept = set(whole)
-    faces: list[tuple[int, ...]] = []
-    for k in range(sizes.size):
-        if k in kept:
-            faces.append(tuple(int(x) for x in grid.faces[k]))
-        else:
-            faces.extend(tri.faces[starts[k]:starts[k + 1]])
-    sides = {frozenset((f[i], f[(i + 1) % len(f)])) for f in faces for i in range(len(f))}
-    edges = np.asarray(tri.edges, np.intp)
-    keep = np.array([i < grid.n_edges or frozenset((int(a), int(b))) in sides
-                     for i, (a, b) in enumerate(edges.tolist())], bool)
-    return replace(tri, edges=tri.edges[keep], edge_roles=tri.edge_roles[keep],
-                   edge_lines=tri.edge_lines[keep], faces=tuple(faces))
 
 
 def _triangulate(grid: Grid, trimmed: TrimmedSurface | None = None) -> Grid:

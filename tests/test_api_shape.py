@@ -122,7 +122,7 @@ def test_a_case_file_selects_the_method_and_the_outputs_keep_their_format(tmp_pa
                                       flattening_method="lscm")
     metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert set(metrics) == {"format", "case", "rod_length", "pattern", "counts",
-                            "guide_smoothing", "before", "after", "relax"}
+                            "guide_smoothing", "before", "after", "relax", "validity"}
 
 
 def test_a_method_added_to_the_registry_is_selectable_everywhere(monkeypatch, tmp_path,

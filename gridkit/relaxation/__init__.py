@@ -50,7 +50,6 @@ __all__ = [
     "METHODS",
     "DEFAULT_METHOD",
     "RelaxReport",
-    "RelaxWarning",
     "FairParams",
     "ParticleSpringParams",
     "ENERGY_TERMS",
@@ -115,8 +114,6 @@ def relax(grid: Grid, trimmed: TrimmedSurface,
     -----
     GridValidityWarning
         The relaxed grid breaks the validity contract (the message names the spots).
-    RelaxWarning
-        The run diverged and the last stable state was returned (particle spring only).
 
     Raises
     ------
@@ -158,12 +155,7 @@ def relax(grid: Grid, trimmed: TrimmedSurface,
     limits = before.limits if before is not None else ValidityLimits()
     checked = validity(relaxed, trimmed, limits)
     report = dataclasses.replace(report, validity=checked)
-    if report.diverged:
-        _warn(RelaxWarning(f"relax ({name}): {report.message}"))
     if not checked.valid:
         _warn(GridValidityWarning(f"relax ({name}): {checked.summary()}"))
     return relaxed.with_report(report)
 
-
-class RelaxWarning(UserWarning):
-    """A relaxation fell back to an earlier state (it diverged); the report says where."""

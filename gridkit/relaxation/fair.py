@@ -62,13 +62,7 @@ import scipy.sparse as sp
 
 from gridkit import _validate as check
 from gridkit.errors import RelaxError
-from gridkit.metrics import (
-    LOOP_CROSSING_DEPTH,
-    delta_of_lengths,
-    diagonal_joints,
-    leave_depth,
-    line_joints,
-)
+from gridkit.metrics import delta_of_lengths, diagonal_joints, line_joints
 from gridkit.relaxation._report import RelaxReport, replaced
 
 if TYPE_CHECKING:
@@ -117,11 +111,6 @@ _MU_MAX = 1e12
 
 MAX_ITERATIONS = 10_000_000  # as the particle spring's (ParticleSpringParams)
 
-# samples along a member when the guard checks that it stays in the domain, and the guard's
-# share of the validity contract's depth (samples this sparse can miss a little of it)
-_LEAVE_SAMPLES = 17
-_LEAVE_MARGIN = 0.8
-
 # the per-step records of RelaxReport.history
 _HISTORY = ("energy", "delta", "max_step", "gradient", "damping", "cg_iterations")
 
@@ -160,13 +149,10 @@ class FairParams:
     barrier_weight : float > 0
         Weight of the three barriers.
     soft_angle_deg, min_angle_deg : float, degrees, 0 < min_angle_deg < soft_angle_deg < 90
-        The angle barrier of the corners of triangles starts at ``soft_angle_deg``; no such
-        corner that starts at or above ``min_angle_deg`` ends below it, and one that starts
-        below is lifted to it where the geometry allows (it may not fall under 90% of its
-        input angle). The same limits hold a guarded corner away from 180 degrees.
-    soft_quad_angle_deg, min_quad_angle_deg : float, degrees, 0 < min < soft <= 90
-        The same for the corners of faces of four or more nodes (the validity contract's 20
-        degrees for quadrilaterals, :class:`gridkit.metrics.ValidityLimits`).
+        The angle barrier starts at ``soft_angle_deg``; no face corner that starts at or above
+        ``min_angle_deg`` ends below it, and one that starts below is lifted to it where the
+        geometry allows (it may not fall under 90% of its input angle). The same limits hold
+        a guarded corner away from 180 degrees.
     soft_length, min_length : float, fractions of l, 0 < min_length < soft_length <= 1
         The same for member lengths (measured on 80 random roofs: a soft limit above 0.6 l
         pushed the many cut pieces of 0.6-0.7 l and bent more lines near the loops).
@@ -197,8 +183,6 @@ class FairParams:
     barrier_weight: float = 1.0
     soft_angle_deg: float = 20.0
     min_angle_deg: float = 10.0
-    soft_quad_angle_deg: float = 30.0
-    min_quad_angle_deg: float = 20.0
     soft_length: float = 0.6
     min_length: float = 0.5
     soft_node_distance: float = 0.45
@@ -223,8 +207,6 @@ class FairParams:
                                      strict=name == "barrier_weight")
             object.__setattr__(self, name, value)
         for soft, hard, top, unit in (("soft_angle_deg", "min_angle_deg", 90.0, "degrees"),
-                                      ("soft_quad_angle_deg", "min_quad_angle_deg", 90.0,
-                                       "degrees"),
                                       ("soft_length", "min_length", 1.0, "of l"),
                                       ("soft_node_distance", "min_node_distance", 1.0, "of l")):
             s, h = getattr(self, soft), getattr(self, hard)
@@ -404,40 +386,11 @@ class _Problem:
         self.low_corners = np.flatnonzero(~same_loop)
         self.reflex_floor = _wall(math.radians(params.min_angle_deg), np.pi - angle0)
         # the barriers' floors, which the guard also holds: the hard limit, or below the
-        # input value where that is lower (_wall); triangles and larger faces have their own
-        triangle = size == 3
-        self.angle_hard = np.radians(np.where(triangle, params.min_angle_deg,
-                                              params.min_quad_angle_deg))
-        self.angle_soft = np.radians(np.where(triangle, params.soft_angle_deg,
-                                              params.soft_quad_angle_deg))
-        self.reflex_soft = math.radians(params.soft_angle_deg)
-        self.angle_floor = _wall(self.angle_hard, angle0)
+        # input value where that is lower (_wall)
+        self.angle_soft = math.radians(params.soft_angle_deg)
+        self.angle_floor = _wall(math.radians(params.min_angle_deg), angle0)
         self.length_soft = params.soft_length * l
         self.length_floor = _wall(params.min_length * l, length0)
-        # members that could leave the domain (an end on a loop or near one), held inside it
-        # (the validity contract's loop crossings); and every pair of nodes kept at least
-        # min_node_distance l apart, faces or not (or not much closer, if it starts closer)
-        from scipy.spatial import cKDTree
-
-        on_loop = roles != _NODE_INTERIOR
-        near = np.zeros(n, bool)
-        if on_loop.any() and n:
-            tree = cKDTree(self.x0[on_loop])
-            near = tree.query(self.x0, distance_upper_bound=1.5 * l)[0] <= 1.5 * l
-        self.leave_members = np.flatnonzero(
-            (edge_roles != _EDGE_BOUNDARY) & (near[self.ei] | near[self.ej]))
-        lm = self.leave_members
-        depth0 = leave_depth(trimmed, self.uv0[self.ei[lm]], self.uv0[self.ej[lm]],
-                             self.x0[self.ei[lm]], self.x0[self.ej[lm]], _LEAVE_SAMPLES)
-        self.leave_allowed = np.maximum(_LEAVE_MARGIN * LOOP_CROSSING_DEPTH * l, depth0)
-        # members near loops (and the loops' own) must not cross one another either
-        self.cross_members = np.union1d(lm, np.flatnonzero(edge_roles == _EDGE_BOUNDARY))
-        self.cross_start = self._crossings(self.uv0)
-        self.spacing = params.min_node_distance * l
-        close = cKDTree(self.x0).query_pairs(self.spacing, output_type="ndarray") if n > 1 \
-            else np.zeros((0, 2), np.intp)
-        self.close_start = {(int(a), int(b)): float(np.linalg.norm(self.x0[a] - self.x0[b]))
-                            for a, b in close.tolist()}
         self.pairs = _face_pairs(grid.faces, edges)
         d0 = np.linalg.norm(self.x0[self.pairs[:, 1]] - self.x0[self.pairs[:, 0]], axis=1)
         self.pair_soft = params.soft_node_distance * l
@@ -447,7 +400,8 @@ class _Problem:
         self.joint_normal = self.n0[self.joints[:, 1]]
         # barrier weight factors, raised where a hard target is still missed (see boost)
         # (those that start below their hard limit start raised once: they have to get up)
-        self.boost_angle = np.where(angle0 < self.angle_hard, _BOOST_FACTOR, 1.0)
+        self.boost_angle = np.where(angle0 < math.radians(params.min_angle_deg),
+                                    _BOOST_FACTOR, 1.0)
         self.boost_length = np.where(length0 < params.min_length * l, _BOOST_FACTOR, 1.0)
         self.boost_pair = np.where(d0 < params.min_node_distance * l, _BOOST_FACTOR, 1.0)
         self._pattern()
@@ -511,8 +465,7 @@ class _Problem:
         which happens only where the input was below them."""
         p, x = self.params, s.x
         theta = self.angles(s)
-        low = self.low_corners
-        corners = low[theta[low] < self.angle_hard[low]]
+        corners = self.low_corners[theta[self.low_corners] < math.radians(p.min_angle_deg)]
         members = np.flatnonzero(self.lengths(s) < p.min_length * self.l)
         pairs = np.flatnonzero(np.linalg.norm(x[self.pairs[:, 1]] - x[self.pairs[:, 0]], axis=1)
                                < p.min_node_distance * self.l) if self.pairs.size else \
@@ -640,8 +593,8 @@ class _Problem:
         prev, node, nxt = self.cprev, self.cnode, self.cnext
         if node.size:
             theta = self.angles(s)
-            low = self.low_corners[theta[self.low_corners] < self.angle_soft[self.low_corners]]
-            high = self.guard[np.pi - theta[self.guard] < self.reflex_soft]
+            low = self.low_corners[theta[self.low_corners] < self.angle_soft]
+            high = self.guard[np.pi - theta[self.guard] < self.angle_soft]
             act = np.concatenate([low, high])
         else:
             act = np.zeros(0, np.intp)
@@ -649,8 +602,7 @@ class _Problem:
             sign = np.concatenate([np.ones(low.size), -np.ones(high.size)])
             value = np.concatenate([theta[low], np.pi - theta[high]])
             floor = np.concatenate([self.angle_floor[low], self.reflex_floor[high]])
-            soft = np.concatenate([self.angle_soft[low], np.full(high.size, self.reflex_soft)])
-            r, dr = _band(value, floor, soft, wb * self.boost_angle[act])
+            r, dr = _band(value, floor, self.angle_soft, wb * self.boost_angle[act])
             entries = []
             if jacobian:
                 th = theta[act]
@@ -731,20 +683,6 @@ class _Problem:
         return r, sp.vstack([smooth, barrier], format="csr"), terms
 
     # ------------------------------------------------------------------ the guard
-    def _crossings(self, uv: np.ndarray) -> set[tuple[int, int]]:
-        """Pairs of the members near the loops (``cross_members``) that cross in uv away
-        from a shared node, or where a node of one lies on the other."""
-        from gridkit.guides import segment_crossings
-
-        k = self.cross_members
-        if k.size < 2:
-            return set()
-        i, j = self.ei[k], self.ej[k]
-        ia, ib, _, fa, fb = segment_crossings(uv[i], uv[j], uv[i], uv[j])
-        keep = (ia < ib) & (i[ia] != i[ib]) & (i[ia] != j[ib]) & (j[ia] != i[ib]) \
-            & (j[ia] != j[ib])
-        return {(int(a), int(b)) for a, b in zip(k[ia[keep]], k[ib[keep]], strict=True)}
-
     def violation(self, s: _State) -> str | None:
         """What makes a state invalid, or None."""
         uv, x = s.uv, s.x
@@ -773,22 +711,6 @@ class _Problem:
                 return "two nodes of a face would come too close"
         if self.interior.size and not np.all(self.trimmed.contains(uv[self.interior])):
             return "an interior node would leave the trimmed domain"
-        lm = self.leave_members
-        if lm.size:
-            a, b = self.ei[lm], self.ej[lm]
-            depth = leave_depth(self.trimmed, uv[a], uv[b], x[a], x[b], _LEAVE_SAMPLES)
-            if np.any(depth > self.leave_allowed):
-                return "a member would leave the trimmed domain"
-        if self.cross_members.size and len(self._crossings(uv) - self.cross_start):
-            return "two members would cross"
-        if self.n > 1:
-            from scipy.spatial import cKDTree
-
-            close = cKDTree(x).query_pairs(self.spacing, output_type="ndarray")
-            for a, b in close.tolist():
-                start = self.close_start.get((min(a, b), max(a, b)))
-                if start is None or np.linalg.norm(x[a] - x[b]) < (1 - _FLOOR_MARGIN) * start:
-                    return "two nodes would come closer than the minimum node distance"
         if self.loose_faces:
             import shapely
 
@@ -1080,8 +1002,7 @@ def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = 
                     "target")
         corners, members, pairs = pr.missed_targets(state)
         missed = [f"{k} {what}" for k, what in ((corners.size, "face corners under "
-                                                 f"{params.min_angle_deg:g} deg (triangles) "
-                                                 f"or {params.min_quad_angle_deg:g} deg"),
+                                                 f"{params.min_angle_deg:g} deg"),
                                                 (members.size, f"members under "
                                                  f"{params.min_length:g} l"),
                                                 (pairs.size, "node pairs nearer than "
