@@ -62,7 +62,13 @@ import scipy.sparse as sp
 
 from gridkit import _validate as check
 from gridkit.errors import RelaxError
-from gridkit.metrics import delta_of_lengths, diagonal_joints, line_joints
+from gridkit.metrics import (
+    LOOP_CROSSING_DEPTH,
+    delta_of_lengths,
+    diagonal_joints,
+    leave_depth,
+    line_joints,
+)
 from gridkit.relaxation._report import RelaxReport, replaced
 
 if TYPE_CHECKING:
@@ -110,6 +116,11 @@ _BOOST_FACTOR = 4.0
 _MU_MAX = 1e12
 
 MAX_ITERATIONS = 10_000_000  # as the particle spring's (ParticleSpringParams)
+
+# the cut pieces (members with an end on a loop) are held inside the domain: samples along
+# each, and the guard's share of the validity contract's depth (sparse samples miss a little)
+_LEAVE_SAMPLES = 17
+_LEAVE_MARGIN = 0.8
 
 # the per-step records of RelaxReport.history
 _HISTORY = ("energy", "delta", "max_step", "gradient", "damping", "cg_iterations")
@@ -348,6 +359,19 @@ class _Problem:
         w[edge_roles == _EDGE_BOUNDARY] = params.loop_weight
         self.w_length = w
         length0 = np.linalg.norm(self.x0[self.ej] - self.x0[self.ei], axis=1)
+        # a boundary node sliding along a convex stretch of its loop (the round end of a
+        # hole) swings its cut pieces: one that meets the loop at a grazing angle then runs
+        # through the hole; the guard holds each to the validity contract's depth, or to where
+        # it started if it starts deeper
+        self.leave_members = np.flatnonzero(cut)
+        lm = self.leave_members
+        depth0 = leave_depth(trimmed, self.uv0[self.ei[lm]], self.uv0[self.ej[lm]],
+                             self.x0[self.ei[lm]], self.x0[self.ej[lm]], _LEAVE_SAMPLES)
+        self.leave_allowed = np.maximum(_LEAVE_MARGIN * LOOP_CROSSING_DEPTH * l,
+                                        (1.0 + _FLOOR_MARGIN) * depth0)
+        self.leave_ring = None
+        if lm.size:
+            self.leave_ring = trimmed.polygon().boundary
 
         line = line_joints(grid, (_EDGE_A, _EDGE_B))
         diag = diagonal_joints(grid, _DIAGONAL_MAX_TURN_DEG)
@@ -444,7 +468,46 @@ class _Problem:
             tangent[self.interior, 0] = su[:ni]
             tangent[self.interior, 1] = sv[:ni]
             tangent[self.bnodes, 0] = su[ni:] * dc[:, :1] + sv[ni:] * dc[:, 1:]
-        return _State(q=q, x=x, uv=uv, t=t, tangent=tangent)
+        uv_tangent = np.zeros((self.n, 2))
+        uv_tangent[self.bnodes] = dc
+        return _State(q=q, x=x, uv=uv, t=t, tangent=tangent, uv_tangent=uv_tangent)
+
+    def leave(self, s: _State, members: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """How far (m, about) the cut pieces ``members`` (indices into ``leave_members``) run
+        outside the domain, as :func:`gridkit.metrics.leave_depth` measures it, and the
+        derivative of that depth in the uv of each end (``(k, 2)`` twice; the deepest sample
+        moved straight away from the nearest point of the domain's boundary)."""
+        import shapely
+
+        k = self.leave_members[members]
+        a, b = self.ei[k], self.ej[k]
+        uv_a, uv_b = s.uv[a], s.uv[b]
+        frac = np.linspace(0.0, 1.0, _LEAVE_SAMPLES)
+        pts = (1.0 - frac)[None, :, None] * uv_a[:, None] + frac[None, :, None] * uv_b[:, None]
+        flat = pts.reshape(-1, 2)
+        gap = np.zeros(flat.shape[0])
+        away = np.zeros_like(flat)
+        out = ~self.trimmed.contains(flat)
+        if out.any():
+            lines = shapely.shortest_line(shapely.points(flat[out]), self.leave_ring)
+            coords = shapely.get_coordinates(lines).reshape(-1, 2, 2)
+            vec = coords[:, 0] - coords[:, 1]  # from the nearest boundary point to the sample
+            dist = np.linalg.norm(vec, axis=1)
+            gap[out] = dist
+            away[out] = vec / np.where(dist > 0, dist, 1.0)[:, None]
+        gap = gap.reshape(k.size, -1)
+        deepest = np.argmax(gap, axis=1)
+        rows = np.arange(k.size)
+        depth_uv = gap[rows, deepest]
+        direction = away.reshape(k.size, -1, 2)[rows, deepest]
+        metres = np.linalg.norm(s.x[b] - s.x[a], axis=1)
+        per_metre = np.maximum(np.linalg.norm(uv_b - uv_a, axis=1)
+                               / np.maximum(metres, 1e-300), 1e-300)
+        depth = depth_uv / per_metre
+        f = frac[deepest][:, None]
+        g = direction / per_metre[:, None]
+        return depth, (1.0 - f) * g, f * g
 
     def angles(self, s: _State) -> np.ndarray:
         """Every face corner's angle (radians), computed once per state."""
@@ -648,6 +711,20 @@ class _Problem:
             terms["spacing_barrier"] = _dot(r, r)
         else:
             terms["spacing_barrier"] = 0.0
+        # cut pieces outside the domain (the guard's leave_allowed is the floor): zero while
+        # inside, rising to infinity at the validity contract's depth; entries in uv; a
+        # barrier on members, counted in length_barrier (ENERGY_TERMS)
+        if self.leave_members.size:
+            depth, ga, gb = self.leave(s, np.arange(self.leave_members.size))
+            act = np.flatnonzero(depth > 0)
+            if act.size:
+                r, dr = _band(-depth[act], -self.leave_allowed[act], 0.0, wb)
+                k = self.leave_members[act]
+                barrier_r.append(r)
+                barrier_entries.append([(self.ei[k], -dr[:, None] * ga[act]),
+                                        (self.ej[k], -dr[:, None] * gb[act])]
+                                       if jacobian else [])
+                terms["length_barrier"] += _dot(r, r)
 
         r = np.concatenate([r_length, r_fair, r_anchor, *barrier_r])
         if not jacobian:
@@ -669,10 +746,15 @@ class _Problem:
             for nodes, g in entries:
                 kind = self.node_kind[nodes]
                 col = self.node_col[nodes]
-                tn = tangent[nodes]
                 inner, outer = kind == 1, kind == 2
                 rows += [idx[inner], idx[inner], idx[outer]]
                 cols += [col[inner], col[inner] + 1, col[outer]]
+                if g.shape[1] == 2:  # d r / d uv (the leave barrier)
+                    dc = s.uv_tangent[nodes]
+                    vals += [g[inner, 0], g[inner, 1],
+                             np.einsum("ij,ij->i", g[outer], dc[outer])]
+                    continue
+                tn = tangent[nodes]
                 vals += [np.einsum("ij,ij->i", g[inner], tn[inner, 0]),
                          np.einsum("ij,ij->i", g[inner], tn[inner, 1]),
                          np.einsum("ij,ij->i", g[outer], tn[outer, 0])]
@@ -711,6 +793,12 @@ class _Problem:
                 return "two nodes of a face would come too close"
         if self.interior.size and not np.all(self.trimmed.contains(uv[self.interior])):
             return "an interior node would leave the trimmed domain"
+        lm = self.leave_members
+        if lm.size:
+            a, b = self.ei[lm], self.ej[lm]
+            if np.any(leave_depth(self.trimmed, uv[a], uv[b], x[a], x[b], _LEAVE_SAMPLES)
+                      >= self.leave_allowed):
+                return "a member at a loop would leave the trimmed domain"
         if self.loose_faces:
             import shapely
 
@@ -728,6 +816,7 @@ class _State:
     t: np.ndarray  # (n,)
     tangent: np.ndarray  # (n, 2, 3): d x / d(u, v) (interior), d x / d t in [:, 0] (boundary)
     angles: np.ndarray | None = None  # face corner angles, once computed (_Problem.angles)
+    uv_tangent: np.ndarray | None = None  # (n, 2): d uv / d t (boundary nodes), else 0
     lengths: np.ndarray | None = None  # member lengths, once computed (_Problem.lengths)
 
 
