@@ -1483,6 +1483,13 @@ class _Mender:
         tol = self.limits.merge_tolerance * self.rod
         if min(np.linalg.norm(xyz - st.xyz[first]), np.linalg.norm(xyz - st.xyz[second])) < tol:
             return False
+        # nor within it of a node of another loop: where two loops nearly touch, the bulge is
+        # next to the other loop's node, and the new node there makes the sliver face (and the node
+        # pair) that taking a node out of this frame had just removed: the two rules undid
+        # each other until the rounds ran out
+        other = np.flatnonzero(st.alive & (st.role != NODE_INTERIOR) & (st.loop != li))
+        if other.size and float(np.linalg.norm(st.xyz[other] - xyz, axis=1).min()) < tol:
+            return False
         self._add_loop_node(li, float(ts[m]), first, second)
         return True
 
