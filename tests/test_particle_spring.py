@@ -600,3 +600,34 @@ def test_prevent_folds_keeps_a_valid_tiling() -> None:
     assert np.nansum(guarded.report.history["guarded_nodes"]) > 0
     assert case.trimmed.contains(guarded.uv, tolerance=1e-9).all()
     assert delta(guarded) < 0.8 * delta(grid)
+
+
+def test_final_projection_keeps_boundary_nodes_in_order_along_their_loop() -> None:
+    """The final projection of a boundary node on its loop is held to a quarter of the gap
+    to each neighbour (issue 13: nodes left off the loop projected past a neighbour or onto
+    its foot, collapsing boundary members to 2e-6 l): a node projected past its neighbour
+    stops a quarter of the way there, across the seam too, and a node projected near its
+    own place is left where it is."""
+    from gridkit.relaxation.particle_spring import _keep_loop_order
+
+    circle = NurbsCurve.circle((0.5, 0.5), 0.4)
+    t0, t1 = circle.domain
+    period = t1 - t0
+    # eight nodes at even parameters; positions 2..5 are the free ones of the slice
+    t = t0 + period * np.array([0.0, 0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875])
+    on_loop = np.ones(t.size, bool)
+    gap = period / 8
+    projected = np.array([t[2] + 0.01 * gap,    # its own place, a little on: kept
+                          t[4] + 0.1 * gap,     # past its next neighbour: held at +gap / 4
+                          t[4] - 0.9 * gap,     # onto the previous neighbour's foot
+                          t[5]])                # unmoved
+    held = _keep_loop_order(circle, t, on_loop, 2, 6, projected)
+    np.testing.assert_allclose(held, [t[2] + 0.01 * gap, t[3] + 0.25 * gap,
+                                      t[4] - 0.25 * gap, t[5]], atol=1e-12)
+    # across the seam: the last node projected beyond the first one wraps and is held
+    held = _keep_loop_order(circle, t, on_loop, 7, 8, np.array([t0 + 0.2 * gap]))
+    np.testing.assert_allclose(held, [t[7] + 0.25 * gap], atol=1e-12)
+    # order and spacing kept: no two nodes closer than half their gap
+    every = t.copy()
+    every[2:6] = _keep_loop_order(circle, t, on_loop, 2, 6, projected)
+    assert np.diff(every).min() >= 0.5 * gap - 1e-12

@@ -412,6 +412,7 @@ class _Setup:
     max_valence: int
     corners: np.ndarray  # (3, k) permuted (prev, node, next) of the guarded face corners
     corner_sign: np.ndarray  # (k,) +1 / -1: the turn each guarded corner must keep in uv
+    loop_of: np.ndarray  # (n,) permuted loop index of every node (-1 interior)
 
 
 def _rest_lengths(
@@ -509,6 +510,7 @@ def _setup(grid: Any, trimmed: Any, params: ParticleSpringParams) -> _Setup:
         rest=_rest_lengths(xyz, edges.reshape(-1, 2), edge_roles.reshape(-1), roles,
                            rod_length, params),
         max_valence=int(valence.max()) if n else 0,
+        loop_of=np.where(boundary, loops_of, -1)[order],
         **_face_corners(getattr(grid, "faces", ()), position, uv[order]),
     )
 
@@ -805,7 +807,45 @@ def _finish(
     for index, a, b in st.loop_slices:
         curve = st.curves[index]
         if project:
-            t[a:b], xyz[a:b], _ = closest_points_on_surface_curve(st.surface, curve, xyz[a:b],
-                                                                  t[a:b])
+            tracked = t[a:b].copy()
+            t_p = closest_points_on_surface_curve(st.surface, curve, xyz[a:b], tracked)[0]
+            t[a:b] = _keep_loop_order(curve, t, st.loop_of == index, a, b, t_p)
+            xyz[a:b] = st.surface.evaluate(curve.evaluate(t[a:b]))
         uv[a:b] = curve.evaluate(t[a:b])
     return xyz, uv, t.copy()
+
+
+#: the final projection may move a boundary node along its loop by at most this fraction of
+#: the parameter gap to its neighbour on that side (so two neighbours keep at least half
+#: their gap and their order)
+_PROJECTION_REACH = 0.25
+
+
+def _keep_loop_order(curve: NurbsCurve, t: np.ndarray, on_loop: np.ndarray, a: int, b: int,
+                     t_projected: np.ndarray) -> np.ndarray:
+    """The projected loop parameters ``t_projected`` (b - a,) of the free boundary nodes at
+    permuted positions ``[a, b)``, held within :data:`_PROJECTION_REACH` of the gaps to their
+    neighbours along the loop (``on_loop`` (n,) bool: every node of the loop, fixed ones
+    too, at their tracked parameters ``t``).
+
+    The closest point on the loop in 3D of a node that the springs left off the loop can lie
+    on the far side of its neighbour, or on a neighbour's foot: unheld, the projection swapped
+    nodes along a loop (members overlapping it) and collapsed boundary members to 2e-6 l.
+    """
+    t0, t1 = curve.domain
+    period = t1 - t0
+    members = np.flatnonzero(on_loop)
+    if members.size < 2:
+        return t_projected
+    tracked = t[a:b]
+    order = np.argsort(t[members], kind="stable")
+    sorted_t = t[members][order]
+    rank = np.empty(members.size, np.intp)
+    rank[order] = np.arange(members.size)
+    where = rank[np.searchsorted(members, np.arange(a, b))]
+    gaps = np.diff(np.concatenate([sorted_t, [sorted_t[0] + period]]))  # to the next one
+    ahead = gaps[where]
+    behind = gaps[(where - 1) % members.size]
+    offset = np.mod(t_projected - tracked + period / 2, period) - period / 2
+    offset = np.clip(offset, -_PROJECTION_REACH * behind, _PROJECTION_REACH * ahead)
+    return _wrap(curve, tracked + offset)
