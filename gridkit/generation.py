@@ -2188,13 +2188,16 @@ def _check_frameable(surface: NurbsSurface, curves: list[NurbsCurve], tolerance:
     not keep the merge tolerance from one another, so its members would be shorter than
     the tolerance and its nodes closer than it (the validity contract); and a loop with two
     sharp corners (turning more than ``CORNER_ANGLE_DEG``, each a node of the grid) closer
-    than the tolerance, for the same reason."""
+    than the tolerance, for the same reason; and a sharp corner of one loop closer than the
+    tolerance to another loop (:func:`_check_corners_apart`)."""
+    loop_corners: list[np.ndarray] = []
     for k, curve in enumerate(curves):
         knots = np.asarray(curve.knots)
         t0, t1 = curve.domain
         values, counts = np.unique(knots[(knots > t0) & (knots < t1)], return_counts=True)
         cand = np.concatenate([[t0], values[counts >= curve.degree]])
         if cand.size < 2:
+            loop_corners.append(np.zeros((0, 3)))
             continue
         h = 1e-6 * (t1 - t0)
         pm, pc, pp = (np.asarray(surface.evaluate(curve.evaluate(x)), float) for x in
@@ -2203,6 +2206,7 @@ def _check_frameable(surface: NurbsSurface, curves: list[NurbsCurve], tolerance:
         turn = np.degrees(np.arctan2(np.linalg.norm(np.cross(d1, d2), axis=1),
                                      np.einsum("ij,ij->i", d1, d2)))
         corners = pc[turn > CORNER_ANGLE_DEG]
+        loop_corners.append(corners)
         if corners.shape[0] < 2:
             continue
         gaps = np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1)
@@ -2216,6 +2220,7 @@ def _check_frameable(surface: NurbsSurface, curves: list[NurbsCurve], tolerance:
                 f"{rod:.4g} m): each corner is a node, and the member between them would be "
                 f"shorter; redraw that side longer, or lower merge_tolerance to "
                 f"{math.floor(100 * gaps[i] / rod) / 100:g} or less")
+    _check_corners_apart(surface, curves, loop_corners, tolerance, rod)
     for k, curve in enumerate(curves[1:], start=1):
         spacing, size = _frame_spacing(surface, curve)
         if spacing < tolerance:
@@ -2225,6 +2230,40 @@ def _check_frameable(surface: NurbsSurface, curves: list[NurbsCurve], tolerance:
                 f"({tolerance / rod:.3g} of the rod length {rod:.4g} m), about {size:.3g} m "
                 f"round; enlarge or remove the hole, or lower merge_tolerance to "
                 f"{math.floor(100 * spacing / rod) / 100:g} or less")
+
+
+def _check_corners_apart(surface: NurbsSurface, curves: list[NurbsCurve],
+                         loop_corners: list[np.ndarray], tolerance: float, rod: float) -> None:
+    """Refuse a sharp corner of one loop (``loop_corners[k]``, (n_k, 3) m, on the surface)
+    closer than the merge tolerance to another loop (``curves``, uv, sampled densely on
+    ``surface``): the corner is a node of its loop's frame and nodes of two loops never
+    merge, so the other loop's frame would either put a node closer than the tolerance to it
+    (the validity contract's ``node_distance``) or run a member past it through the gap,
+    leaving a sliver face between the two loops (random roofs: a square hole's corner 0.04 l
+    from the outline gave a triangle of 0.8 deg)."""
+    from gridkit.trim import _segment_distance
+
+    samples = [np.asarray(surface.evaluate(c.evaluate(np.linspace(*c.domain, 2001))), float)
+               for c in curves]
+    for a, corners in enumerate(loop_corners):
+        for b, ring in enumerate(samples):
+            if a == b or not corners.shape[0]:
+                continue
+            p = np.repeat(corners, ring.shape[0] - 1, axis=0)
+            s0 = np.tile(ring[:-1], (corners.shape[0], 1))
+            s1 = np.tile(ring[1:], (corners.shape[0], 1))
+            gaps = _segment_distance(p, s0, s1).reshape(corners.shape[0], -1).min(axis=1)
+            i = int(np.argmin(gaps))
+            if gaps[i] < tolerance:
+                names = ["the outline" if k == 0 else f"hole {k}" for k in (a, b)]
+                raise GenerateError(
+                    f"{names[0]} has a sharp corner at "
+                    f"({', '.join(f'{x:.4g}' for x in corners[i])}) {gaps[i]:.3g} m from "
+                    f"{names[1]}, less than the merge tolerance {tolerance:.3g} m "
+                    f"({tolerance / rod:.3g} of the rod length {rod:.4g} m): the corner is a "
+                    f"node, nodes of two loops are not merged, and the gap cannot hold "
+                    f"members that long; move the loops apart, or lower merge_tolerance to "
+                    f"{math.floor(100 * gaps[i] / rod) / 100:g} or less")
 
 
 def _triangulate(grid: Grid, trimmed: TrimmedSurface | None = None) -> Grid:

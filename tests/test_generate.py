@@ -645,3 +645,23 @@ def test_hole_too_small_for_three_members_of_the_tolerance_is_refused() -> None:
     assert grid.report.validity.valid
     sides = grid.edge_lengths()[(grid.edge_roles == EDGE_BOUNDARY) & (grid.edge_lines == 1)]
     assert sides.size == 3 and sides.min() >= 0.14 * 4.0
+
+
+def test_a_sharp_corner_closer_than_the_tolerance_to_another_loop_is_refused() -> None:
+    # A square hole (a diamond in uv) whose right corner comes 0.02 of the span (0.8 m) from
+    # the outline: the corner is a node of the hole's frame, and the outline's frame would
+    # put a node closer than the merge tolerance (1.2 m) to it or a sliver face between the
+    # two loops. It is refused, naming the corner, the gap and the tolerance that would do.
+    def diamond(cu: float) -> np.ndarray:
+        ang = np.linspace(0, 2 * np.pi, 4, endpoint=False)
+        return np.column_stack([cu + 0.13 * np.cos(ang), 0.5 + 0.13 * np.sin(ang)])
+
+    near = TrimmedSurface(height_surface(40.0, 30.0), holes=(diamond(0.85),))
+    with pytest.raises(GenerateError, match=r"^hole 1 has a sharp corner at \(39\.2, 15, .*\) "
+                       r"0\.8\d* m from the outline, less than the merge tolerance 1\.2 m "
+                       r".* lower merge_tolerance to 0\.2 or less$"):
+        generate(near, _DIAGONALS, 4.0)
+    # 4 m from the outline (a rod length): generated, the contract met
+    apart = TrimmedSurface(height_surface(40.0, 30.0), holes=(diamond(0.77),))
+    grid = generate(apart, _DIAGONALS, 4.0)
+    assert grid.report.validity.valid
