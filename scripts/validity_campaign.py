@@ -1,7 +1,7 @@
 """The validity campaign: random roofs through generate and relax, checked by the contract.
 
     .venv/bin/python scripts/validity_campaign.py [--seeds 0:200] [--relax fair|none|both]
-        [--out results.jsonl]
+        [--paired] [--out results.jsonl]
 
 For every seed, :func:`roofs.random_roof` (tests/roofs.py) makes a roof; the script generates
 its grid, checks it with :func:`gridkit.metrics.validity`, relaxes it (the fair method, and or
@@ -14,6 +14,7 @@ A table of the counts is printed; ``--out`` writes one JSON line per run.
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import sys
 import time
@@ -32,11 +33,17 @@ from gridkit.metrics import validity  # noqa: E402
 from gridkit.relaxation import relax  # noqa: E402
 
 
-def run(seed: int, methods: list[str]) -> dict:
+def run(seed: int, methods: list[str], rational: str | None = None) -> dict:
+    """One run; ``rational`` given: the seed's knobs, all given, with that surface kind (the
+    same design, polynomial or rational)."""
     out: dict = {"seed": seed}
     started = time.perf_counter()
     try:
         roof = random_roof(seed)
+        if rational is not None:
+            accepted = inspect.signature(random_roof).parameters
+            knobs = {k: v for k, v in roof.knobs.items() if k in accepted and k != "seed"}
+            roof = random_roof(seed, **{**knobs, "rational": rational})
     except GridkitError as exc:  # the random roof itself is invalid input: skip
         return {"seed": seed, "status": "skipped", "message": str(exc)}
     out["knobs"] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in roof.knobs.items()}
@@ -74,6 +81,8 @@ def main() -> None:
     parser.add_argument("--seeds", default="0:200", help="a:b (range) or a,b,c")
     parser.add_argument("--relax", default="fair", choices=["fair", "particle_spring", "both",
                                                             "none"])
+    parser.add_argument("--paired", action="store_true",
+                        help="each seed's knobs three times: polynomial, weights, reparam")
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     if ":" in args.seeds:
@@ -85,8 +94,9 @@ def main() -> None:
                "both": ["fair", "particle_spring"], "none": []}[args.relax]
     results = []
     sink = open(args.out, "w") if args.out else None  # noqa: SIM115
-    for seed in seeds:
-        r = run(seed, methods)
+    kinds = ["", "weights", "reparam"] if args.paired else [None]
+    for seed, rational in ((s, k) for s in seeds for k in kinds):
+        r = run(seed, methods, rational)
         results.append(r)
         if sink:
             sink.write(json.dumps(r) + "\n")
@@ -95,7 +105,9 @@ def main() -> None:
         detail = r.get("message", "")[:110] if status in ("refused", "crash") else (
             "; ".join(f"{k}: {v['counts']}" for k, v in r.get("checks", {}).items()
                       if not v["valid"]))
-        print(f"{seed:5d} {status:8s} {r.get('seconds', 0):6.2f}s {detail}", flush=True)
+        kind = r.get("knobs", {}).get("rational", "?") or "poly"
+        print(f"{seed:5d} {kind:7s} {status:8s} {r.get('seconds', 0):6.2f}s {detail}",
+              flush=True)
     status = Counter(r["status"] for r in results)
     print("\nruns:", dict(status))
     for stage in ["generated", *methods]:
