@@ -2087,7 +2087,7 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
     for c, lp in zip(curves, coarse, strict=True):
         count = int(min(max(math.ceil(_LOOP_DENSITY * lp.arc[-1] / rod), 64), 200_000))
         loops.append(_sample_loop(c, flattening, count))
-    _check_frameable(surface, curves, limits.merge_tolerance * rod, rod)
+    tight = _check_frameable(surface, curves, limits.merge_tolerance * rod, rod)
     import shapely
 
     polygon = shapely.Polygon(loops[0].flat, [lp.flat for lp in loops[1:]])
@@ -2152,6 +2152,7 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
         grid = (mender.run_triangles(lambda: _assemble_state(state, rod))
                 if mender is not None else _triangulate(grid, trimmed))
     checked = validity(grid, trimmed, limits)
+    _refuse_tight_corner(grid, checked, tight, rod)
     report = GenerateReport(flattening=flattening, guide_smoothing=smoothing_report,
                             mapped_guides=tuple(flat_guides),
                             flat_guides=tuple(r.curve for r in records),
@@ -2183,13 +2184,14 @@ def _frame_spacing(surface: NurbsSurface, curve: NurbsCurve, count: int = 600
 
 
 def _check_frameable(surface: NurbsSurface, curves: list[NurbsCurve], tolerance: float,
-                     rod: float) -> None:
+                     rod: float) -> list[tuple[np.ndarray, float, str]]:
     """Refuse a hole too small to be framed: three nodes on it (the fewest a loop has) could
     not keep the merge tolerance from one another, so its members would be shorter than
     the tolerance and its nodes closer than it (the validity contract); and a loop with two
     sharp corners (turning more than ``CORNER_ANGLE_DEG``, each a node of the grid) closer
-    than the tolerance, for the same reason; and a sharp corner of one loop closer than the
-    tolerance to another loop (:func:`_check_corners_apart`)."""
+    than the tolerance, for the same reason. Returns the sharp corners of one loop closer
+    than the tolerance to another loop (:func:`_tight_corners`), refused by
+    :func:`generate` where the grid breaks the contract near them."""
     loop_corners: list[np.ndarray] = []
     for k, curve in enumerate(curves):
         knots = np.asarray(curve.knots)
@@ -2220,7 +2222,7 @@ def _check_frameable(surface: NurbsSurface, curves: list[NurbsCurve], tolerance:
                 f"{rod:.4g} m): each corner is a node, and the member between them would be "
                 f"shorter; redraw that side longer, or lower merge_tolerance to "
                 f"{math.floor(100 * gaps[i] / rod) / 100:g} or less")
-    _check_corners_apart(surface, curves, loop_corners, tolerance, rod)
+    tight = _tight_corners(surface, curves, loop_corners, tolerance, rod)
     for k, curve in enumerate(curves[1:], start=1):
         spacing, size = _frame_spacing(surface, curve)
         if spacing < tolerance:
@@ -2230,21 +2232,27 @@ def _check_frameable(surface: NurbsSurface, curves: list[NurbsCurve], tolerance:
                 f"({tolerance / rod:.3g} of the rod length {rod:.4g} m), about {size:.3g} m "
                 f"round; enlarge or remove the hole, or lower merge_tolerance to "
                 f"{math.floor(100 * spacing / rod) / 100:g} or less")
+    return tight
 
 
-def _check_corners_apart(surface: NurbsSurface, curves: list[NurbsCurve],
-                         loop_corners: list[np.ndarray], tolerance: float, rod: float) -> None:
-    """Refuse a sharp corner of one loop (``loop_corners[k]``, (n_k, 3) m, on the surface)
-    closer than the merge tolerance to another loop (``curves``, uv, sampled densely on
-    ``surface``): the corner is a node of its loop's frame and nodes of two loops never
-    merge, so the other loop's frame would either put a node closer than the tolerance to it
-    (the validity contract's ``node_distance``) or run a member past it through the gap,
-    leaving a sliver face between the two loops (random roofs: a square hole's corner 0.04 l
-    from the outline gave a triangle of 0.8 deg)."""
+def _tight_corners(surface: NurbsSurface, curves: list[NurbsCurve],
+                   loop_corners: list[np.ndarray], tolerance: float, rod: float
+                   ) -> list[tuple[np.ndarray, float, str]]:
+    """The sharp corners of one loop (``loop_corners[k]``, (n_k, 3) m, on the surface) closer
+    than the merge tolerance to another loop (``curves``, uv, sampled densely on
+    ``surface``), each as ``(corner (3,) m, gap m, the refusal's message)``.
+
+    The corner is a node of its loop's frame and nodes of two loops never merge, so the
+    other loop's frame may put a node closer than the tolerance to it (the validity
+    contract's ``node_distance``) or run a member past it through the gap, leaving a sliver
+    face between the two loops (random roofs: a square hole's corner 0.05 m from the outline
+    gave a triangle of 0.8 deg). Often the mender frames the gap anyway; :func:`generate`
+    refuses the design only when the grid breaks the contract near such a corner."""
     from gridkit.trim import _segment_distance
 
     samples = [np.asarray(surface.evaluate(c.evaluate(np.linspace(*c.domain, 2001))), float)
                for c in curves]
+    tight = []
     for a, corners in enumerate(loop_corners):
         for b, ring in enumerate(samples):
             if a == b or not corners.shape[0]:
@@ -2253,17 +2261,33 @@ def _check_corners_apart(surface: NurbsSurface, curves: list[NurbsCurve],
             s0 = np.tile(ring[:-1], (corners.shape[0], 1))
             s1 = np.tile(ring[1:], (corners.shape[0], 1))
             gaps = _segment_distance(p, s0, s1).reshape(corners.shape[0], -1).min(axis=1)
-            i = int(np.argmin(gaps))
-            if gaps[i] < tolerance:
+            for i in np.flatnonzero(gaps < tolerance):
                 names = ["the outline" if k == 0 else f"hole {k}" for k in (a, b)]
-                raise GenerateError(
+                tight.append((corners[i], float(gaps[i]), (
                     f"{names[0]} has a sharp corner at "
                     f"({', '.join(f'{x:.4g}' for x in corners[i])}) {gaps[i]:.3g} m from "
                     f"{names[1]}, less than the merge tolerance {tolerance:.3g} m "
-                    f"({tolerance / rod:.3g} of the rod length {rod:.4g} m): the corner is a "
-                    f"node, nodes of two loops are not merged, and the gap cannot hold "
-                    f"members that long; move the loops apart, or lower merge_tolerance to "
-                    f"{math.floor(100 * gaps[i] / rod) / 100:g} or less")
+                    f"({tolerance / rod:.3g} of the rod length {rod:.4g} m), and the grid "
+                    f"cannot frame the gap")))
+    return tight
+
+
+def _refuse_tight_corner(grid: Grid, checked: GridValidity,
+                         tight: list[tuple[np.ndarray, float, str]], rod: float) -> None:
+    """Raise the refusal of the first tight corner (:func:`_tight_corners`) within a rod
+    length of a spot where ``grid`` breaks the contract (``checked``); else nothing."""
+    if checked.valid or not tight:
+        return
+    xyz = np.asarray(grid.xyz, float)
+    for v in checked.violations:
+        if not v.nodes:
+            continue
+        spot = xyz[np.asarray(v.nodes, np.intp)]
+        for corner, gap, message in tight:
+            if np.linalg.norm(spot - corner, axis=1).min() <= rod:
+                raise GenerateError(
+                    f"{message} ({v.message}): move the loops apart, or lower "
+                    f"merge_tolerance to {math.floor(100 * gap / rod) / 100:g} or less")
 
 
 def _triangulate(grid: Grid, trimmed: TrimmedSurface | None = None) -> Grid:

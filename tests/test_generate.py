@@ -647,21 +647,29 @@ def test_hole_too_small_for_three_members_of_the_tolerance_is_refused() -> None:
     assert sides.size == 3 and sides.min() >= 0.14 * 4.0
 
 
-def test_a_sharp_corner_closer_than_the_tolerance_to_another_loop_is_refused() -> None:
-    # A square hole (a diamond in uv) whose right corner comes 0.02 of the span (0.8 m) from
-    # the outline: the corner is a node of the hole's frame, and the outline's frame would
-    # put a node closer than the merge tolerance (1.2 m) to it or a sliver face between the
-    # two loops. It is refused, naming the corner, the gap and the tolerance that would do.
-    def diamond(cu: float) -> np.ndarray:
-        ang = np.linspace(0, 2 * np.pi, 4, endpoint=False)
-        return np.column_stack([cu + 0.13 * np.cos(ang), 0.5 + 0.13 * np.sin(ang)])
+def test_a_sharp_corner_closer_than_the_tolerance_to_another_loop() -> None:
+    """A sharp corner of one loop closer than the merge tolerance to another loop is a node
+    the other loop's frame must pass within the tolerance. Where the grid still meets the
+    contract, it is kept; where it breaks the contract near such a corner, the design is
+    refused in one line naming the corner, the gap and a tolerance that would do."""
+    from roofs import random_roof
 
-    near = TrimmedSurface(height_surface(40.0, 30.0), holes=(diamond(0.85),))
-    with pytest.raises(GenerateError, match=r"^hole 1 has a sharp corner at \(39\.2, 15, .*\) "
-                       r"0\.8\d* m from the outline, less than the merge tolerance 1\.2 m "
-                       r".* lower merge_tolerance to 0\.2 or less$"):
-        generate(near, _DIAGONALS, 4.0)
-    # 4 m from the outline (a rod length): generated, the contract met
-    apart = TrimmedSurface(height_surface(40.0, 30.0), holes=(diamond(0.77),))
-    grid = generate(apart, _DIAGONALS, 4.0)
+    # a square hole (a diamond in uv) whose right corner comes 0.5 m (0.13 l) from the
+    # outline: framed, and the contract met
+    ang = np.linspace(0, 2 * np.pi, 4, endpoint=False)
+    diamond = np.column_stack([0.862 + 0.13 * np.cos(ang), 0.5 + 0.13 * np.sin(ang)])
+    near = TrimmedSurface(height_surface(40.0, 30.0), holes=(diamond,))
+    grid = generate(near, _DIAGONALS, 4.0)
     assert grid.report.validity.valid
+    # a random roof (bumpy, rational weights, a U outline, two holes next to each other):
+    # the outline's corner 0.19 m from hole 2 leaves spots the mender cannot fix
+    roof = random_roof(7024, shape="bumpy", rational="weights", outline="u",
+                       holes=("near_hole", "near_hole"), guides=2, pattern="triangle",
+                       curved=False, sketched=False, cells=74)
+    with pytest.raises(GenerateError, match=r"^the outline has a sharp corner at \(.*\) "
+                       r"0\.19\d* m from hole 2, less than the merge tolerance .* and the grid "
+                       r"cannot frame the gap \(.*\): move the loops apart, or lower "
+                       r"merge_tolerance to 0\.0\d or less$"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
