@@ -98,9 +98,12 @@ _FLOOR_MARGIN = 0.1
 # on a busy machine costs 100 times the work (measured here: 3.8 us at 10,000 entries, 360 us
 # at 10,001); longer vectors are summed in chunks of this size
 _BLAS_DOT_MAX = 10_000
-# the inexact steps: conjugate-gradient relative residual and iteration cap
+# the inexact steps: conjugate-gradient relative residual and iteration cap. The cap truncates
+# the last, nearly flat steps (measured on the stadium at 27k nodes: two of 21 steps took 1,643
+# and 2,000 iterations, 90% of all, for 0.1% of the energy); a truncated step is still a descent
+# step, and the run converged to the same energy (293.95) and delta in 2,589 iterations
 _CG_RTOL = (1e-4, 1e-2)  # the forcing term's bounds (Eisenstat-Walker, choice 2)
-_CG_MAXITER = 2000
+_CG_MAXITER = 250
 # a step that breaks the guard or does not lower the energy is halved this many times before
 # the damping is raised
 _BACKTRACKS = 3
@@ -839,41 +842,44 @@ def _dot(a: np.ndarray, b: np.ndarray) -> float:
     return float(blocks.sum()) + float(np.dot(a[m:], b[m:]))
 
 
-def _block_jacobi(a_mat: sp.csr_matrix, pairs: int) -> sp.csr_matrix:
-    """The preconditioner of :func:`_pcg` as one sparse matrix: the inverted 2 x 2 blocks of
-    the first ``pairs`` pairs of unknowns (an interior node's u and v), then the inverted
-    diagonal (boundary nodes' t). Row ``2i`` holds ``(c, -b) / det`` and row ``2i + 1``
-    ``(-b, a) / det`` of the block ``[[a, b], [b, c]]``."""
+def _block_jacobi(a_mat: sp.csr_matrix, pairs: int) -> Callable[[np.ndarray], np.ndarray]:
+    """The preconditioner of :func:`_pcg`: ``r -> z`` with the inverted 2 x 2 blocks of the
+    first ``pairs`` pairs of unknowns (an interior node's u and v), then the inverted diagonal
+    (boundary nodes' t), applied entry by entry (no sparse product: the blocks of the block
+    ``[[a, b], [b, c]]`` give ``z_2i = (c r_2i - b r_2i+1) / det``,
+    ``z_2i+1 = (a r_2i+1 - b r_2i) / det``)."""
     diag = a_mat.diagonal()
-    n = diag.size
     m = 2 * pairs
     a, c = diag[0:m:2], diag[1:m:2]
     off = a_mat.diagonal(1)[0:m:2]
     det = a * c - off * off
     inv_a, inv_c, inv_off = c / det, a / det, -off / det
-    data = np.empty(2 * m + (n - m))
-    data[0:2 * m:4], data[1:2 * m:4] = inv_a, inv_off      # row 2i: columns 2i, 2i + 1
-    data[2:2 * m:4], data[3:2 * m:4] = inv_off, inv_c      # row 2i + 1: the same columns
-    data[2 * m:] = 1.0 / diag[m:]
-    cols = np.empty(data.size, np.int32)
-    base = np.arange(0, m, 2, dtype=np.int32)
-    cols[0:2 * m:4], cols[1:2 * m:4] = base, base + 1
-    cols[2:2 * m:4], cols[3:2 * m:4] = base, base + 1
-    cols[2 * m:] = np.arange(m, n, dtype=np.int32)
-    indptr = np.concatenate([np.arange(0, 2 * m + 1, 2), 2 * m + np.arange(1, n - m + 1)])
-    return sp.csr_matrix((data, cols, indptr.astype(np.int32)), shape=(n, n))
+    inv_t = 1.0 / diag[m:]
+
+    def apply(r: np.ndarray) -> np.ndarray:
+        z = np.empty_like(r)
+        ru, rv = r[0:m:2], r[1:m:2]
+        z[0:m:2] = inv_a * ru + inv_off * rv
+        z[1:m:2] = inv_off * ru + inv_c * rv
+        np.multiply(inv_t, r[m:], out=z[m:])
+        return z
+
+    return apply
 
 
 def _pcg(a_mat: sp.csr_matrix, b: np.ndarray, rtol: float, maxiter: int, pairs: int
          ) -> tuple[np.ndarray, int]:
     """Conjugate gradients on the symmetric positive definite ``a_mat x = b`` from x = 0, until
-    ``|b - A x| <= rtol |b|``, preconditioned block by block (:func:`_block_jacobi`): the 2 x 2
-    blocks of the first ``pairs`` pairs of unknowns (an interior node's u and v) inverted, the
-    rest of the diagonal (boundary nodes' t) divided by. Vector updates run in place."""
+    ``|b - A x| <= rtol |b|`` or ``maxiter`` iterations, preconditioned block by block
+    (:func:`_block_jacobi`): the 2 x 2 blocks of the first ``pairs`` pairs of unknowns (an
+    interior node's u and v) inverted, the rest of the diagonal (boundary nodes' t) divided by.
+    Stopped early, the iterate is still a descent direction of the quadratic model (a truncated
+    Newton step), which the Levenberg-Marquardt loop accepts or shortens like any other.
+    Vector updates run in place."""
     precondition = _block_jacobi(a_mat, pairs)
     x = np.zeros_like(b)
     r = b.copy()
-    z = precondition @ r
+    z = precondition(r)
     p = z.copy()
     work = np.empty_like(b)
     rz = _dot(r, z)
@@ -887,7 +893,7 @@ def _pcg(a_mat: sp.csr_matrix, b: np.ndarray, rtol: float, maxiter: int, pairs: 
         r -= work
         if _dot(r, r) <= target:
             return x, k
-        z = precondition @ r
+        z = precondition(r)
         rz_new = _dot(r, z)
         p *= rz_new / rz
         p += z
