@@ -16,6 +16,7 @@ Run: ``.venv/bin/python benchmarks/relax.py``
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 import warnings
@@ -40,6 +41,11 @@ def p95_lines(grid) -> float:
     return float(np.percentile(sites["angle_deg"][sites["role"] < 2], 95))
 
 
+def load() -> str:
+    """The machine's 1-minute load average (2 cores): every time here is measured under it."""
+    return f"load {os.getloadavg()[0]:.1f}"
+
+
 def case_study() -> bool:
     case = load_case(ROOT / "case_studies/british_museum/case1_triangle.toml")
     with warnings.catch_warnings():
@@ -58,7 +64,8 @@ def case_study() -> bool:
               f"{delta(out):>9.3f}{p95_lines(out):>9.1f}")
     ok = seconds["fair"] < 0.3
     print(f"  fair / particle spring time: {seconds['fair'] / seconds['particle_spring']:.2f}; "
-          f"target fair < 0.3 s: {'met' if ok else 'MISSED'} ({seconds['fair']:.3f} s)")
+          f"target fair < 0.3 s: {'met' if ok else 'MISSED'} ({seconds['fair']:.3f} s; "
+          f"{load()})")
     return ok
 
 
@@ -82,7 +89,7 @@ def lattices() -> bool:
         rows.append((n, sec))
         print(f"  {n:>8}{rod:>6.2f}{sec:>9.2f}{out.report.iterations:>7d}"
               f"{str(out.report.converged):>6}{sec / (n * math.log(n)) * 1e6:>20.2f}"
-              f"{spring:>17.2f}")
+              f"{spring:>17.2f}   {load()}")
     (n0, s0), (n1, s1) = rows[0], rows[-1]
     exponent = math.log(s1 / s0) / math.log(n1 / n0)
     nlogn = math.log((n1 * math.log(n1)) / (n0 * math.log(n0))) / math.log(n1 / n0)

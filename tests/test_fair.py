@@ -203,6 +203,38 @@ def test_jacobian_matches_the_energy_gradient() -> None:
         assert numeric == pytest.approx(grad[i], rel=1e-4, abs=1e-6 * np.abs(grad).max())
 
 
+def test_preconditioner_inverts_the_node_blocks_and_truncated_steps_descend() -> None:
+    # the block-Jacobi preconditioner of the CG solves: the exact inverse of the 2 x 2 (u, v)
+    # blocks of the interior nodes and of the diagonal of the boundary nodes' t
+    rng = np.random.default_rng(3)
+    pairs, singles = 6, 3
+    n = 2 * pairs + singles
+    root = rng.normal(size=(n, n)) * (rng.random((n, n)) < 0.3)
+    a_dense = root @ root.T + n * np.eye(n)
+    a_mat = fair_module.sp.csr_matrix(a_dense)
+    blocks = np.zeros((n, n))
+    for i in range(pairs):
+        s = slice(2 * i, 2 * i + 2)
+        blocks[s, s] = np.linalg.inv(a_dense[s, s])
+    for j in range(2 * pairs, n):
+        blocks[j, j] = 1.0 / a_dense[j, j]
+    r = rng.normal(size=n)
+    apply = fair_module._block_jacobi(a_mat, pairs)
+    np.testing.assert_allclose(apply(r), blocks @ r, rtol=1e-12)
+    # CG stopped after a few iterations gives a step that lowers the quadratic model
+    # 1/2 x^T A x - b^T x, and more iterations lower it further, down to the solution
+    b = rng.normal(size=n)
+    model = [0.0]
+    for k in (1, 2, 3):
+        x, used = fair_module._pcg(a_mat, b, 1e-14, k, pairs)
+        assert used == k
+        model.append(0.5 * x @ a_dense @ x - b @ x)
+    x, _ = fair_module._pcg(a_mat, b, 1e-12, 100, pairs)
+    model.append(0.5 * x @ a_dense @ x - b @ x)
+    assert np.all(np.diff(model) < 0)
+    np.testing.assert_allclose(x, np.linalg.solve(a_dense, b), rtol=1e-8)
+
+
 def test_report_says_how_the_run_went() -> None:
     grid, trimmed = small_case()
     calls: list[tuple[int, int]] = []
