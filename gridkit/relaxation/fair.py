@@ -23,10 +23,10 @@ The energy is a sum of squared, dimensionless residuals (lengths in units of the
 * **fairness**: at every joint of a continuous member (consecutive members of one a/b line, and of
   one line of diagonals), the difference of the unit directions of the member leaving and the
   member entering the joint (the second difference of the line, normalised by the member lengths),
-  projected onto the surface's tangent plane at the joint's input position by ``P_n = I - n n^T``.
-  Its length is ``2 sin(turn / 2)`` for an in-surface turn, so the term penalises kinks (the
-  turning angle of the fluidity measure) and not the surface's own curvature, which no node can
-  remove.
+  projected onto the surface's tangent plane at the joint's input position by ``P_n = I - n n^T``
+  (two residuals per joint: the components on an orthonormal basis of that plane). Its length is
+  ``2 sin(turn / 2)`` for an in-surface turn, so the term penalises kinks (the turning angle of
+  the fluidity measure) and not the surface's own curvature, which no node can remove.
 * **anchor**: a weak pull of every free node towards its input position, so that the grid keeps
   the layout the guide-lines gave it and the problem has no flat directions.
 * **barriers**: on every face corner angle (away from 0, and for corners that turn the face's way,
@@ -294,6 +294,17 @@ def _turn_uv(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     return (b[:, 0] - a[:, 0]) * (c[:, 1] - b[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - b[:, 0])
 
 
+def _tangent_basis(normal: np.ndarray) -> np.ndarray:
+    """Orthonormal bases ``(k, 2, 3)`` of the planes normal to ``normal`` ``(k, 3)``: rows
+    ``t1, t2`` with ``t1 x t2`` along the normal, so that ``I - n n^T = t1 t1^T + t2 t2^T``."""
+    n = normal / np.linalg.norm(normal, axis=1, keepdims=True)
+    helper = np.zeros_like(n)
+    helper[np.arange(n.shape[0]), np.argmin(np.abs(n), axis=1)] = 1.0
+    t1 = np.cross(n, helper)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    return np.stack([t1, np.cross(n, t1)], axis=1)
+
+
 def _angles(x: np.ndarray, prev: np.ndarray, node: np.ndarray, nxt: np.ndarray) -> np.ndarray:
     """Angles (radians) at ``node`` of the corners ``prev - node - next``."""
     e1 = x[prev] - x[node]
@@ -424,7 +435,9 @@ class _Problem:
         self.pair_floor = _wall(params.min_node_distance * l, d0)
         # fairness projects on the tangent plane at the joint's input position: a fixed
         # projection keeps the energy an exact sum of squares (its Jacobian exact)
-        self.joint_normal = self.n0[self.joints[:, 1]]
+        # (as the two components on an orthonormal basis of that plane, rows of (k, 2, 3): the
+        # same squares as the projected 3-vector, in two residuals instead of three)
+        self.joint_plane = _tangent_basis(self.n0[self.joints[:, 1]])
         # barrier weight factors, raised where a hard target is still missed (see boost)
         # (those that start below their hard limit start raised once: they have to get up)
         self.boost_angle = np.where(angle0 < math.radians(params.min_angle_deg),
@@ -554,14 +567,14 @@ class _Problem:
         a, b, c = self.joints.T
         mov = self.movable if self.params.anchor_weight > 0 else np.zeros(0, np.intp)
         m, k, nm = self.ei.size, a.size, mov.size
-        self.n_smooth = m + 3 * k + 3 * nm
-        rows_f = m + 3 * np.arange(k)[:, None] + np.arange(3)  # (k, 3)
-        rows_a = m + 3 * k + 3 * np.arange(nm)[:, None] + np.arange(3)  # (nm, 3)
+        self.n_smooth = m + 2 * k + 3 * nm
+        rows_f = m + 2 * np.arange(k)[:, None] + np.arange(2)  # (k, 2)
+        rows_a = m + 2 * k + 3 * np.arange(nm)[:, None] + np.arange(3)  # (nm, 3)
         slot_row = [np.arange(m), np.arange(m)]
         slot_node = [self.ej, self.ei]
         for node in (a, b, c):
             slot_row.append(rows_f.ravel())
-            slot_node.append(np.repeat(node, 3))
+            slot_node.append(np.repeat(node, 2))
         slot_row.append(rows_a.ravel())
         slot_node.append(np.repeat(mov, 3))
         self.anchor_nodes = mov
@@ -610,30 +623,27 @@ class _Problem:
             e1, e2 = x[b] - x[a], x[c] - x[b]
             n1, n2 = np.sqrt(np.einsum("ij,ij->i", e1, e1)), np.sqrt(np.einsum("ij,ij->i", e2, e2))
             d1, d2 = e1 / n1[:, None], e2 / n2[:, None]
-            nrm = self.joint_normal
+            plane = self.joint_plane  # (k, 2, 3): B, with P_n = B^T B
             wf = self.w_fair
-            diff = d2 - d1
-            r_fair = (wf[:, None] * (diff - nrm * np.einsum("ij,ij->i", nrm, diff)[:, None]))
-            r_fair = r_fair.ravel()
+            r_fair = (wf[:, None] * np.einsum("kij,kj->ki", plane, d2 - d1)).ravel()
             if jacobian:
-                # d r / d x_a = wf P (I - d1 d1^T) / |e1|, d r / d x_c = wf P (I - d2 d2^T) / |e2|,
+                # d r / d x_a = wf B (I - d1 d1^T) / |e1|, d r / d x_c = wf B (I - d2 d2^T) / |e2|,
                 # d r / d x_b = -(both); applied to each node's tangent vectors
-                nd1 = np.einsum("ij,ij->i", nrm, d1)
-                nd2 = np.einsum("ij,ij->i", nrm, d2)
+                bd1 = np.einsum("kij,kj->ki", plane, d1)
+                bd2 = np.einsum("kij,kj->ki", plane, d2)
 
-                def apply(t: np.ndarray, dd: np.ndarray, nd: np.ndarray, scale: np.ndarray
+                def apply(t: np.ndarray, dd: np.ndarray, bdd: np.ndarray, scale: np.ndarray
                           ) -> np.ndarray:
                     dt = np.einsum("ij,ij->i", dd, t)
-                    nt = np.einsum("ij,ij->i", nrm, t)
-                    return scale[:, None] * (t - dd * dt[:, None]
-                                             + nrm * (nd * dt - nt)[:, None])
+                    return scale[:, None] * (np.einsum("kij,kj->ki", plane, t)
+                                             - bdd * dt[:, None])
 
                 s1, s2 = wf / n1, wf / n2
                 for col, out in ((0, vals_u), (1, vals_v)):
                     ta, tb, tc = tangent[a, col], tangent[b, col], tangent[c, col]
-                    out.append(apply(ta, d1, nd1, s1).ravel())
-                    out.append((-(apply(tb, d1, nd1, s1) + apply(tb, d2, nd2, s2))).ravel())
-                    out.append(apply(tc, d2, nd2, s2).ravel())
+                    out.append(apply(ta, d1, bd1, s1).ravel())
+                    out.append((-(apply(tb, d1, bd1, s1) + apply(tb, d2, bd2, s2))).ravel())
+                    out.append(apply(tc, d2, bd2, s2).ravel())
         else:
             r_fair = np.zeros(0)
         terms["fairness"] = _dot(r_fair, r_fair)
