@@ -101,9 +101,11 @@ _BLAS_DOT_MAX = 10_000
 # the inexact steps: conjugate-gradient relative residual and iteration cap. The cap truncates
 # the last, nearly flat steps (measured on the stadium at 27k nodes: two of 21 steps took 1,643
 # and 2,000 iterations, 90% of all, for 0.1% of the energy); a truncated step is still a descent
-# step, and the run converged to the same energy (293.95) and delta in 2,589 iterations
+# step. Capped at 500, the stadium converges to the same energy and delta in 22 steps and 2,389
+# iterations at 27k nodes (uncapped 21 and 4,048), 21 and 2,674 at 99k (21 and 4,848); at 250
+# it took more steps (27), each of which costs more than the iterations saved at 99k nodes
 _CG_RTOL = (1e-4, 1e-2)  # the forcing term's bounds (Eisenstat-Walker, choice 2)
-_CG_MAXITER = 250
+_CG_MAXITER = 500
 # a step that breaks the guard or does not lower the energy is halved this many times before
 # the damping is raised
 _BACKTRACKS = 3
