@@ -144,6 +144,16 @@ def _mean_edge(lattice: np.ndarray) -> float:
     return float(0.5 * (du.mean() + dv.mean()))
 
 
+def _finite_fit(s: np.ndarray, pts: np.ndarray, knots: np.ndarray) -> np.ndarray:
+    """The least-squares cubic's control points, or LinAlgError when the fit is not finite (a
+    nearly singular normal matrix gives NaN or inf, which must fail here as the fit, not later
+    as a curve's "control_points", a key no user wrote)."""
+    control = _lsq_spline(s, pts, knots, 3)
+    if not np.isfinite(control).all():
+        raise np.linalg.LinAlgError("the least-squares fit is not finite")
+    return control
+
+
 def _smooth_fit(points: np.ndarray, cell: float, name: str) -> NurbsCurve:
     """Least-squares cubic through a dense sample, knots ``_FIT_CELLS * cell`` apart."""
     pts = _drop_repeats(points, 1e-12 * max(float(np.max(np.ptp(points, axis=0))), 1e-300))
@@ -819,7 +829,7 @@ def smooth_flat(curve: NurbsCurve, knot_spacing: float) -> GuideSmoothing:
     inner = np.linspace(0.0, length, spans + 1)[1:-1]
     knots = np.concatenate([[0.0] * 4, inner, [length] * 4])
     try:
-        control = _lsq_spline(arc, pts, knots, 3)
+        control = _finite_fit(arc, pts, knots)
     except (ValueError, np.linalg.LinAlgError):
         raise GuideError(f"the guide could not be smoothed with knots {spacing:.4g} m apart; "
                          "use a larger knot spacing") from None

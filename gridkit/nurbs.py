@@ -19,7 +19,9 @@ or seeded from a dense sample (KD-tree).
 Conventions
 -----------
 * Full clamped knot vectors only: the first and last knot are repeated ``degree + 1``
-  times, interior knots at most ``degree`` times.
+  times, interior knots at most ``degree`` times. Other forms are converted at the edges, in
+  one place: :func:`clamp_knots` (an unclamped or uniform knot vector, by knot insertion)
+  and :func:`bezier_knots` (a Bezier patch is the B-spline with these knots).
 * Parameters outside the domain are clamped to it (evaluating a clamped NURBS outside
   its domain has no geometric meaning); NaN or inf parameters raise :class:`ShapeError`.
 * Surface control points are ``(nu, nv, 3)``: the first index runs along u.
@@ -51,7 +53,8 @@ from gridkit._validate import (
 )
 from gridkit.errors import DegreeError, KnotVectorError, NurbsError, ShapeError, WeightError
 
-__all__ = ["NurbsCurve", "NurbsSurface", "closest_points_on_surface_curve"]
+__all__ = ["NurbsCurve", "NurbsSurface", "bezier_knots", "clamp_knots",
+           "closest_points_on_surface_curve"]
 
 _HALF_SQRT2 = math.sqrt(0.5)
 _T = TypeVar("_T")
@@ -376,6 +379,109 @@ def _rational_surface(ders_w: np.ndarray, order: int) -> np.ndarray:
                 v -= _binomial(k, i) * inner
             out[:, k, m] = v / w[:, 0, 0, None]
     return out
+
+
+def bezier_knots(degree: int) -> np.ndarray:
+    """The full clamped knot vector of a Bezier curve or patch side of ``degree`` on [0, 1].
+
+    A Bezier polynomial of degree p with control points ``P_0 .. P_p`` (and weights) *is* the
+    B-spline with knots ``[0] * (p + 1) + [1] * (p + 1)`` on the same control points: its
+    basis functions are the Bernstein polynomials.
+
+    Examples
+    --------
+    >>> bezier_knots(3).tolist()
+    [0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0]
+    """
+    p = _as_degree(degree, "degree")
+    return np.concatenate([np.zeros(p + 1), np.ones(p + 1)])
+
+
+def _insert_knot(knots: np.ndarray, control: np.ndarray, degree: int, t: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Boehm's insertion of one knot ``t`` (P&T algorithm A5.1): the same curve on
+    ``(knots + [t], control (n + 1, ...))``; ``control`` homogeneous for rational curves."""
+    p = degree
+    k = int(np.searchsorted(knots, t, side="right")) - 1  # knots[k] <= t < knots[k + 1]
+    k = min(k, knots.size - p - 2)
+    out = np.empty((control.shape[0] + 1, *control.shape[1:]))
+    out[: k - p + 1] = control[: k - p + 1]
+    out[k + 1 :] = control[k:]
+    for i in range(k - p + 1, k + 1):
+        span = knots[i + p] - knots[i]
+        a = (t - knots[i]) / span if span > 0 else 0.0
+        out[i] = (1.0 - a) * control[i - 1] + a * control[i]
+    return np.insert(knots, k + 1, t), out
+
+
+def clamp_knots(degree: int, knots: Any, control_points: Any, weights: Any = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """The clamped form of a B-spline whose knot vector is unclamped (e.g. uniform).
+
+    A knot vector ``t_0 .. t_{n+p}`` of ``n`` control points has the domain
+    ``[t_p, t_n]``; where the end knots are not repeated ``p + 1`` times the curve does not
+    start or end at a control point. Inserting ``t_p`` and ``t_n`` until each has
+    multiplicity ``p + 1`` (Boehm's knot insertion, exact) and dropping the knots and control
+    points beyond them gives the same curve on its domain with a full clamped knot vector,
+    the one convention of this module. Rational control points are inserted in homogeneous
+    coordinates.
+
+    Parameters
+    ----------
+    degree : int
+    knots : (n + degree + 1,) float
+        Non-decreasing; clamped or not.
+    control_points : (n, ...) float
+        Any trailing shape (a surface's net with the direction to clamp first).
+    weights : (n, ...) float, optional
+
+    Returns
+    -------
+    knots : (n' + degree + 1,) float
+        Full clamped, over the same domain ``[t_p, t_n]``.
+    control_points : (n', ...) float
+    weights : (n', ...) float or None
+
+    Raises
+    ------
+    KnotVectorError
+        A knot vector of the wrong length, decreasing, or with an empty domain.
+
+    Examples
+    --------
+    >>> knots, control, _ = clamp_knots(2, [0, 1, 2, 3, 4, 5], [[0, 0], [1, 2], [3, 2]])
+    >>> knots.tolist(), control.tolist()   # the uniform quadratic on its domain [2, 3]
+    ([2.0, 2.0, 2.0, 3.0, 3.0, 3.0], [[0.5, 1.0], [1.0, 2.0], [2.0, 2.0]])
+    """
+    p = _as_degree(degree, "degree")
+    knots = np.asarray(_float_array(knots, "knots", KnotVectorError), dtype=float).ravel()
+    control = np.array(_float_array(control_points, "control_points"), dtype=float)
+    n = control.shape[0]
+    if knots.size != n + p + 1:
+        raise KnotVectorError(f"knots must have {n + p + 1} values (control points + degree + "
+                              f"1), got {knots.size}")
+    if np.any(np.diff(knots) < 0):
+        raise KnotVectorError("knots must be non-decreasing")
+    lo, hi = float(knots[p]), float(knots[n])
+    if not hi > lo:
+        raise KnotVectorError(f"the knot vector's domain [t_p, t_n] = [{lo}, {hi}] is empty")
+    w = None if weights is None else np.array(_float_array(weights, "weights", WeightError))
+    if w is not None:
+        if w.shape != control.shape[:w.ndim] or np.any(w <= 0):
+            raise WeightError(f"weights must be positive with shape {control.shape[:-1]}, got "
+                              f"shape {w.shape}")
+        control = np.concatenate([control * w[..., None], w[..., None]], axis=-1)
+    for t in (lo, hi):
+        while np.count_nonzero(knots == t) < p + 1:
+            knots, control = _insert_knot(knots, control, p, t)
+    first = int(np.flatnonzero(knots == lo)[0])
+    last = int(np.flatnonzero(knots == hi)[-1])
+    knots = knots[first : last + 1]
+    control = control[first : last - p]
+    if w is None:
+        return knots, control, None
+    w = control[..., -1]
+    return knots, control[..., :-1] / w[..., None], w
 
 
 def _uniform_clamped_knots(degree: int, count: int, start: float, end: float) -> np.ndarray:

@@ -10,10 +10,12 @@ Reading
 parse data only: nothing in a file is ever executed) and returns the chosen face as a
 :class:`gridkit.trim.TrimmedSurface`:
 
-- the face's B-spline surface (poles, weights, full clamped knot vectors, degrees); a
+- the face's B-spline surface (poles, weights, full clamped knot vectors, degrees: an
+  unclamped knot vector is clamped by knot insertion, :func:`gridkit.nurbs.clamp_knots`, and
+  a Bezier surface is read as the B-spline of :func:`gridkit.nurbs.bezier_knots`); a
   periodic B-spline is made non-periodic (and clamped) over its first period when the loops lie
   in it, else cut to the loops' range (a face across the seam); a face on any
-  other surface (plane, cylinder, cone, sphere, torus, revolution, extrusion, offset, Bezier) is
+  other surface (plane, cylinder, cone, sphere, torus, revolution, extrusion, offset) is
   converted with ``BRepBuilderAPI_NurbsConvert`` (exact for analytic surfaces; offset and other
   surfaces are approximated on their own parameters by ``GeomConvert_ApproxSurface``, so the
   pcurves stay valid) and accepted only when the converted surface and loops stay within
@@ -509,7 +511,14 @@ def _seq(arr: Any) -> list[float]:
 
 
 def _bspline_surface_data(surface: Any) -> _SurfaceData:
-    """Plain arrays from a non-periodic ``Geom_BSplineSurface``."""
+    """Plain arrays from a non-periodic ``Geom_BSplineSurface`` or a ``Geom_BezierSurface``,
+    with full clamped knot vectors: a Bezier patch gets :func:`gridkit.nurbs.bezier_knots`,
+    an unclamped (e.g. uniform) knot vector is clamped by :func:`gridkit.nurbs.clamp_knots`
+    (knot insertion: the same surface on the same domain)."""
+    from OCP.Geom import Geom_BezierSurface
+
+    from gridkit.nurbs import bezier_knots, clamp_knots
+
     nu, nv = surface.NbUPoles(), surface.NbVPoles()
     poles = np.empty((nu, nv, 3))
     weights = np.ones((nu, nv))
@@ -518,16 +527,20 @@ def _bspline_surface_data(surface: Any) -> _SurfaceData:
             p = surface.Pole(i + 1, j + 1)
             poles[i, j] = (p.X(), p.Y(), p.Z())
             weights[i, j] = surface.Weight(i + 1, j + 1)
+    pu, pv = surface.UDegree(), surface.VDegree()
+    rational = bool(surface.IsURational() or surface.IsVRational())
+    if isinstance(surface, Geom_BezierSurface):
+        return _SurfaceData(pu, pv, bezier_knots(pu), bezier_knots(pv), poles,
+                            weights if rational else None)
     knots_u = np.array(_seq(surface.UKnotSequence()))
     knots_v = np.array(_seq(surface.VKnotSequence()))
-    pu, pv = surface.UDegree(), surface.VDegree()
-    for name, knots, n, p in (("u", knots_u, nu, pu), ("v", knots_v, nv, pv)):
-        if knots.size != n + p + 1 or not (
-            np.all(knots[: p + 1] == knots[0]) and np.all(knots[-p - 1 :] == knots[-1])
-        ):
-            raise ExchangeError(f"the B-spline surface is not clamped in {name}")
-    rational = bool(surface.IsURational() or surface.IsVRational())
-    return _SurfaceData(pu, pv, knots_u, knots_v, poles, weights if rational else None)
+    w = weights if rational else None
+    knots_u, poles, w = clamp_knots(pu, knots_u, poles, w)
+    knots_v, poles_t, w_t = clamp_knots(pv, knots_v, np.swapaxes(poles, 0, 1),
+                                        None if w is None else w.T)
+    poles = np.ascontiguousarray(np.swapaxes(poles_t, 0, 1))
+    w = None if w_t is None else np.ascontiguousarray(w_t.T)
+    return _SurfaceData(pu, pv, knots_u, knots_v, poles, w)
 
 
 @dataclass(frozen=True)
@@ -697,14 +710,18 @@ def _as_bspline_face(face: Any) -> tuple[Any, Any, str, bool]:
     whether the B-spline is a conversion to be checked against the original)."""
     from OCP.BRep import BRep_Tool
     from OCP.BRepBuilderAPI import BRepBuilderAPI_NurbsConvert
-    from OCP.Geom import Geom_BSplineSurface, Geom_RectangularTrimmedSurface
+    from OCP.Geom import (
+        Geom_BezierSurface,
+        Geom_BSplineSurface,
+        Geom_RectangularTrimmedSurface,
+    )
 
     kind = _surface_kind(face)
     surface = _static(BRep_Tool, "Surface")(face)  # located: in the file's coordinates
     while isinstance(surface, Geom_RectangularTrimmedSurface):
         surface = surface.BasisSurface()
-    if isinstance(surface, Geom_BSplineSurface):
-        return face, surface, kind, False
+    if isinstance(surface, (Geom_BSplineSurface, Geom_BezierSurface)):
+        return face, surface, kind, False  # read as it is (Bezier: bezier_knots)
     try:
         if kind in _APPROXIMATED_KINDS:
             return face, _approximate_surface(face, surface), kind, True
@@ -799,11 +816,26 @@ def _conversion_error(
             distance = p.Distance(target.Value(float(u), float(v)))
         else:
             projector = GeomAPI_ProjectPointOnSurf(p, target)
-            if projector.NbPoints() == 0:
-                return math.inf
-            distance = projector.LowerDistance()
+            if projector.NbPoints() == 0:  # e.g. a cone's apex: no normal, no projection
+                distance = _singular_distance(target, p)
+            else:
+                distance = projector.LowerDistance()
         worst = max(worst, float(distance))
     return worst
+
+
+def _singular_distance(target: Any, point: Any) -> float:
+    """Distance (m) from ``point`` to the surface ``target`` where the orthogonal projection
+    finds none (at a singular point: a cone's apex, a sphere's pole, where every direction is
+    normal): Open CASCADE's ``ShapeAnalysis_Surface``, which checks the singularities first;
+    inf if it finds nothing either."""
+    from OCP.ShapeAnalysis import ShapeAnalysis_Surface
+
+    analysis = ShapeAnalysis_Surface(target)
+    uv = analysis.ValueOfUV(point, 1e-9)
+    if not (math.isfinite(uv.X()) and math.isfinite(uv.Y())):
+        return math.inf
+    return float(target.Value(uv.X(), uv.Y()).Distance(point))
 
 
 def _shifted(loop: _CurveData, shift: np.ndarray) -> _CurveData:

@@ -49,7 +49,8 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from gridkit.nurbs import NurbsSurface
     from gridkit.trim import TrimmedSurface
 
-__all__ = ["DEFAULT_METHOD", "METHODS", "Flattening", "default_resolution", "flatten"]
+__all__ = ["DEFAULT_METHOD", "METHODS", "UNEVEN_RATIO", "Flattening", "default_resolution",
+           "flatten", "lattice_parameters"]
 
 #: A flattening method: lattice nodes ``xyz (N + 1, M + 1, 3)`` -> flat ``(N + 1, M + 1, 2)``.
 FlatteningMethod = Callable[..., "NDArray[np.float64]"]
@@ -72,6 +73,15 @@ MAX_CELLS = 2000
 #: each side clamped to DEFAULT_RANGE
 DEFAULT_CELLS = 64
 DEFAULT_RANGE = (10, 200)
+
+#: a direction whose uniform lattice cells differ in length (mean over iso-curves) by more than
+#: this factor gets a lattice at equal arc lengths instead (:func:`lattice_parameters`)
+UNEVEN_RATIO = 4.0
+#: iso-curves (across the other direction) whose mean length measures a direction
+_ISO_CURVES = 9
+#: samples per knot span, and at least this many samples over a direction, for arc lengths
+_SPAN_SAMPLES = 16
+_MIN_SAMPLES = 513
 
 
 def check_method(method: Any) -> str:
@@ -132,6 +142,115 @@ def _polyline_length(points: np.ndarray) -> np.ndarray:
     return _norm(np.diff(points, axis=-2)).sum(axis=-1)
 
 
+def _samples(surface: Any, axis: int, lo: float, hi: float) -> np.ndarray:
+    """Parameters along one direction for arc lengths: uniform, plus :data:`_SPAN_SAMPLES` in
+    every knot span (so a short span carrying much of the surface is sampled too)."""
+    uniform = np.linspace(lo, hi, _MIN_SAMPLES)
+    knots = getattr(surface, ("knots_u", "knots_v")[axis], None)
+    if knots is None:
+        return uniform
+    breaks = np.unique(np.clip(np.asarray(knots, dtype=float), lo, hi))
+    if breaks.size < 2:
+        return uniform
+    local = np.linspace(0.0, 1.0, _SPAN_SAMPLES, endpoint=False)
+    spans = (breaks[:-1, None] + local[None, :] * np.diff(breaks)[:, None]).ravel()
+    return np.unique(np.concatenate([uniform, spans, breaks]))
+
+
+def _arc_lengths(surface: Any, u0: float, u1: float, v0: float, v1: float
+                 ) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """Per direction: ``(t (k,), s (k,))``, sample parameters and the cumulative mean length
+    (m) of :data:`_ISO_CURVES` iso-curves across the other direction (at equal arc-length
+    fractions of it, the sides included) up to each parameter."""
+    tu, tv = _samples(surface, 0, u0, u1), _samples(surface, 1, v0, v1)
+
+    def cumulative(xyz: np.ndarray) -> np.ndarray:  # (lines, k, 3) -> (k,)
+        step = _norm(np.diff(xyz, axis=1)).mean(axis=0)
+        return np.concatenate([[0.0], np.cumsum(step)])
+
+    # lines at the uniform parameters first, then at equal fractions of the mean length
+    lines = np.linspace(0.0, 1.0, _ISO_CURVES)
+    su = cumulative(np.swapaxes(_grid(surface, tu, v0 + lines * (v1 - v0)), 0, 1))
+    sv = cumulative(_grid(surface, u0 + lines * (u1 - u0), tv))
+    at_u = np.interp(lines * su[-1], su, tu) if su[-1] > 0 else u0 + lines * (u1 - u0)
+    at_v = np.interp(lines * sv[-1], sv, tv) if sv[-1] > 0 else v0 + lines * (v1 - v0)
+    su = cumulative(np.swapaxes(_grid(surface, tu, at_v), 0, 1))
+    sv = cumulative(_grid(surface, at_u, tv))
+    return (tu, su), (tv, sv)
+
+
+def _uneven(surface: Any, u0: float, u1: float, v0: float, v1: float) -> bool:
+    """Whether a knot span is shorter than 1/128 of its direction's range (where the default
+    resolution's 129 uniform samples could miss it)."""
+    for axis, lo, hi in ((0, u0, u1), (1, v0, v1)):
+        knots = getattr(surface, ("knots_u", "knots_v")[axis], None)
+        if knots is None:
+            continue
+        breaks = np.unique(np.clip(np.asarray(knots, dtype=float), lo, hi))
+        if breaks.size > 2 and np.diff(breaks).min() < (hi - lo) / 128:
+            return True
+    return False
+
+
+def _direction(t: np.ndarray, s: np.ndarray, count: int) -> np.ndarray:
+    """``count + 1`` lattice parameters along one direction: uniform, unless the uniform
+    cells' lengths differ by more than :data:`UNEVEN_RATIO`; then at equal arc lengths (with
+    1e-3 of a uniform spacing mixed in, so no cell is empty where the surface collapses)."""
+    uniform = np.linspace(t[0], t[-1], count + 1)
+    cells = np.diff(np.interp(uniform, t, s))
+    if s[-1] > 0 and cells.max() <= UNEVEN_RATIO * cells.min():
+        return uniform
+    blend = s / s[-1] + 1e-3 * (t - t[0]) / (t[-1] - t[0]) if s[-1] > 0 else t - t[0]
+    out = np.interp(np.linspace(blend[0], blend[-1], count + 1), blend, t)
+    out[0], out[-1] = t[0], t[-1]
+    return out
+
+
+def lattice_parameters(surface: NurbsSurface | TrimmedSurface, resolution: tuple[int, int]
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The flattening lattice's parameters ``(u (N + 1,), v (M + 1,))`` for a surface.
+
+    Along each direction the lattice is uniform in the parameter when that gives cells of
+    similar length on the surface; where the uniform cells differ in length by more than
+    :data:`UNEVEN_RATIO` (the mean length of 9 iso-curves across the other direction, sampled
+    in every knot span) the lattice follows the surface instead: its parameters are at equal
+    arc lengths, so a short knot span carrying much of the surface gets as many cells as its
+    size asks (a v-span [-1, 0] of [-520, 239] holding a third of a roof gets a third of the
+    cells, not a fraction of one).
+
+    Parameters
+    ----------
+    surface : NurbsSurface or TrimmedSurface
+    resolution : (N, M)
+        Cells along u and v.
+
+    Returns
+    -------
+    u : (N + 1,) float
+    v : (M + 1,) float
+        Strictly increasing, spanning the domain.
+
+    Examples
+    --------
+    >>> from gridkit.nurbs import NurbsSurface
+    >>> ramp = NurbsSurface(1, 2, [0, 0, 1, 1], [0, 0, 0, 1, 100, 100, 100],
+    ...                     [[[0, 0, 0], [0, 5, 0], [0, 10, 0], [0, 11, 0]],
+    ...                      [[4, 0, 0], [4, 5, 0], [4, 10, 0], [4, 11, 0]]])
+    >>> u, v = lattice_parameters(ramp, (4, 4))
+    >>> u.tolist()                       # even along u: uniform
+    [0.0, 0.25, 0.5, 0.75, 1.0]
+    >>> bool(v[1] < 1.0)   # 5.05 m of 11 m lie in v < 1: a cell of 4 ends inside it
+    True
+    >>> bool(np.diff(v).min() > 0)
+    True
+    """
+    base, _ = _split_surface(surface)
+    n, m = _as_resolution(resolution)
+    u0, u1, v0, v1 = _domain(base)
+    (tu, su), (tv, sv) = _arc_lengths(base, u0, u1, v0, v1)
+    return _direction(tu, su, n), _direction(tv, sv, m)
+
+
 def default_resolution(surface: NurbsSurface | TrimmedSurface) -> tuple[int, int]:
     """The default lattice ``(N, M)`` for a surface: cells roughly square in 3D.
 
@@ -154,6 +273,8 @@ def default_resolution(surface: NurbsSurface | TrimmedSurface) -> tuple[int, int
     u0, u1, v0, v1 = _domain(base)
     t = np.linspace(0.0, 1.0, 129)
     u, v = u0 + t * (u1 - u0), v0 + t * (v1 - v0)
+    if _uneven(base, u0, u1, v0, v1):  # sample every knot span: a short one may hold much
+        u, v = _samples(base, 0, u0, u1), _samples(base, 1, v0, v1)
     along_u = _grid(base, u, np.array([v0, 0.5 * (v0 + v1), v1]))  # (129, 3, 3)
     along_v = _grid(base, np.array([u0, 0.5 * (u0 + u1), u1]), v)  # (3, 129, 3)
     length_u = float(_polyline_length(np.swapaxes(along_u, 0, 1)).mean())
@@ -640,7 +761,8 @@ def flatten(surface: NurbsSurface | TrimmedSurface,
         a TrimmedSurface is kept for :meth:`Flattening.loops_flat`.
     resolution : (N, M) or int or None
         Cells along u and v (2..2000 each); ``None`` picks :func:`default_resolution`.
-        The lattice is uniform in the parameters.
+        The lattice is uniform in the parameters where that gives cells of similar length,
+        else at equal arc lengths (:func:`lattice_parameters`).
     method : str
         A key of :data:`METHODS`: ``"equal_area"`` (the default), the paper's identical-area
         unfolding (eqs 6-11); ``"lscm"``, a global least-squares conformal map scaled to the
@@ -677,9 +799,7 @@ def flatten(surface: NurbsSurface | TrimmedSurface,
     method = check_method(method)
     length_weight = number(length_weight, "length_weight", FlattenError, minimum=0.0)
     n, m = default_resolution(base) if resolution is None else _as_resolution(resolution)
-    u0, u1, v0, v1 = _domain(base)
-    u = np.linspace(u0, u1, n + 1)
-    v = np.linspace(v0, v1, m + 1)
+    u, v = lattice_parameters(base, (n, m))
     xyz = _grid(base, u, v)
     flat = METHODS[method](xyz, length_weight=length_weight)
     if not np.isfinite(flat).all():
