@@ -7,7 +7,11 @@ equal-area method and the least-squares conformal map, with their area and lengt
 by side, and the speed-up of the vectorised outward fronts over the paper's one-node-at-a-time
 order (the baseline, measured in the same run on the same lattice; both give the same result).
 Also the throughput of the maps ``to_flat`` / ``to_uv``. The issue's target: a 100 x 100
-lattice in under 2 s.
+lattice in under 2 s. Last, issue 13's uneven parametrisation (a v-span [-1, 0] of [-520, 239]
+holding a third of the surface): the lattice that follows the surface (``flatten``) against
+the uniform one of the same surface (the baseline, built in the same run), for the time of
+``flatten`` and of both maps, and the share of cells the short span gets (issue 14 asks
+``to_uv`` to be about as fast as ``to_flat``: the ratio is printed for both lattices).
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ import time
 
 import numpy as np
 
-from gridkit.flattening import flatten
+from gridkit.flattening import METHODS, Flattening, flatten
 from gridkit.flattening.equal_area import _equal_area, _equal_area_sequential
 from gridkit.nurbs import NurbsSurface
 
@@ -109,5 +113,44 @@ def main() -> None:
           f"{np.abs(back - uv).max():.1e}")
 
 
+def uneven_surface() -> NurbsSurface:
+    """20 m x 15 m, v in [-520, 239] with a third of the surface (5 m) in [-1, 0]."""
+    knots_v = np.r_[[-520.0] * 4, [-1.0] * 3, [0.0] * 3, [239.0] * 4]
+    y = np.linspace(0.0, 15.0, 10)
+    net = np.zeros((4, 10, 3))
+    net[..., 0] = np.linspace(0.0, 20.0, 4)[:, None]
+    net[..., 1] = y[None, :]
+    net[..., 2] = 2.0 * np.sin(np.pi * y / 15.0)[None, :]
+    return NurbsSurface(3, 3, [0, 0, 0, 0, 1, 1, 1, 1], knots_v, net)
+
+
+def uneven() -> None:
+    surface, resolution = uneven_surface(), (100, 100)
+
+    def uniform() -> Flattening:  # the lattice before issue 13: uniform in the parameters
+        (u0, u1), (v0, v1) = surface.domain
+        u = np.linspace(u0, u1, resolution[0] + 1)
+        v = np.linspace(v0, v1, resolution[1] + 1)
+        xyz = surface.evaluate_grid(u, v)
+        return Flattening(surface, None, u, v, xyz, METHODS["equal_area"](xyz), "equal_area")
+
+    t_uniform, f_uniform = _best(uniform)
+    t_adapted, f_adapted = _best(lambda: flatten(surface, resolution))
+    print(f"\nuneven parametrisation, lattice {resolution[0]} x {resolution[1]} (best of 3): "
+          f"flatten {t_adapted * 1e3:.1f} ms following the surface, {t_uniform * 1e3:.1f} ms "
+          f"uniform (baseline): {t_adapted / t_uniform:.2f}x")
+    rng = np.random.default_rng(1)
+    uv = np.column_stack([rng.random(100_000), rng.uniform(-1.0, 0.0, 100_000)])
+    for name, f in (("uniform (baseline)", f_uniform), ("following the surface", f_adapted)):
+        cells = int(np.count_nonzero((f.v[:-1] >= -1.0) & (f.v[1:] <= 0.0)))
+        t_flat, xy = _best(lambda f=f: f.to_flat(uv))
+        t_uv, back = _best(lambda f=f, xy=xy: f.to_uv(xy))
+        print(f"  {name:22s}: {cells:3d} of {resolution[1]} cells in v [-1, 0]; 100000 points "
+              f"in it: to_flat {t_flat * 1e3:.1f} ms, to_uv {t_uv * 1e3:.1f} ms (to_uv / "
+              f"to_flat = {t_uv / t_flat:.1f}x), round trip max error "
+              f"{np.abs(back - uv).max():.1e}")
+
+
 if __name__ == "__main__":
     main()
+    uneven()

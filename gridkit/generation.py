@@ -854,7 +854,9 @@ class _State:
         Each pass merges a matching of close pairs, closest first: an interior node merges
         into a boundary node (which stays on its loop), a boundary node into a corner, two
         boundary nodes of one loop into one at the mid parameter, two interior nodes into
-        their flat midpoint. Nodes on different loops and two corners are never merged, and
+        their flat midpoint. Nodes on different loops are never merged, two corners only
+        along a short side of their loop (the sharper stays: a pole's or a cone apex's
+        collapsed side becomes one node), and
         a loop keeps at least three nodes: when two nodes of a loop with only three merge,
         the merged-away node stays on the loop free of lines (they go to the merged node)
         and the loop's nodes free of lines are spread equally along the gaps between its
@@ -2046,6 +2048,14 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
     if not isinstance(trimmed, TrimmedSurface):
         raise GenerateError(f"generate needs a TrimmedSurface (or a NurbsSurface), got "
                             f"{type(trimmed).__name__}")
+    for name, at_0, at_1, lo, hi in trimmed.seams():
+        other = "v" if name == "u" else "u"
+        raise GenerateError(
+            f"the surface is closed across its seam {name} = {at_0:.6g} / {at_1:.6g} and the "
+            f"trimmed domain runs along both sides of it ({other} in [{lo:.6g}, {hi:.6g}]): "
+            f"gridkit grids open faces only (a grid cut along the seam would put two loops "
+            f"of nodes on one curve); split the face along a line the design allows, or trim "
+            f"it short of a full turn")
 
     from gridkit.flattening import DEFAULT_METHOD, METHODS, Flattening, flatten
 

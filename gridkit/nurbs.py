@@ -2435,6 +2435,23 @@ class NurbsSurface:
         """True when the surface has weights."""
         return self.weights is not None
 
+    @property
+    def closed_directions(self) -> tuple[bool, bool]:
+        """``(u, v)``: whether the surface closes on itself in that direction (its first and
+        last rows of control points and weights coincide, to 1e-12 of the net's size: a
+        cylinder's or a whole barrel's angle, a torus both ways), so that the sides
+        ``u = u0`` and ``u = u1`` (``v = v0``, ``v = v1``) are one seam on the surface.
+
+        Examples
+        --------
+        >>> plane = NurbsSurface(1, 1, [0, 0, 1, 1], [0, 0, 1, 1],
+        ...                      [[[0, 0, 0], [0, 1, 0]], [[1, 0, 0], [1, 1, 0]]])
+        >>> plane.closed_directions
+        (False, False)
+        """
+        closed = self._patches().closed
+        return bool(closed[0]), bool(closed[1])
+
     # --- evaluation -------------------------------------------------------------------
     def _uv(self, uv: Any, name: str = "uv") -> np.ndarray:
         """Parameters as a ``(k, 2)`` float array clamped to the domain (the caller's own

@@ -557,6 +557,50 @@ class TrimmedSurface:
         return self._polygon
 
     # ---------------------------------------------------------------- queries
+    def seams(self) -> list[tuple[str, float, float, float, float]]:
+        """Where the trimmed domain closes on itself across a seam of the surface.
+
+        In a closed direction of the surface (:attr:`NurbsSurface.closed_directions`, e.g. a
+        whole barrel's angle u) the sides ``u = u0`` and ``u = u1`` are one curve on the
+        surface. Where the outer loop runs along both sides over a common stretch (longer
+        than 1e-6 of the other direction's range), the trimmed domain meets itself there: a
+        closed band cut open along its seam.
+
+        Returns
+        -------
+        list of (name, at_0, at_1, lo, hi)
+            One entry per such seam: the direction's name (``"u"`` or ``"v"``), the two sides'
+            parameters, and the common stretch ``[lo, hi]`` in the other parameter. Empty
+            for an open domain (a patch trimmed short of a full turn).
+
+        Examples
+        --------
+        >>> from gridkit.cases import builtin_surface
+        >>> builtin_surface("crescent").seams()
+        []
+        """
+        out = []
+        ring = self.loop_uv(0, 4096)
+        (u0, u1), (v0, v1) = self.surface.domain
+        for axis, (closed, lo, hi, other) in enumerate(zip(
+                self.surface.closed_directions, (u0, v0), (u1, v1),
+                ((v0, v1), (u0, u1)), strict=True)):
+            if not closed:
+                continue
+            tol = 1e-9 * (hi - lo)
+            along = ring[:, 1 - axis]
+            stretches = []
+            for side in (lo, hi):
+                on = np.abs(ring[:, axis] - side) <= tol
+                stretches.append((along[on].min(), along[on].max()) if on.sum() > 1 else None)
+            if stretches[0] is None or stretches[1] is None:
+                continue
+            start = max(stretches[0][0], stretches[1][0])
+            end = min(stretches[0][1], stretches[1][1])
+            if end - start > 1e-6 * (other[1] - other[0]):
+                out.append(("uv"[axis], float(lo), float(hi), float(start), float(end)))
+        return out
+
     def contains(self, uv: Any, tolerance: float = 0.0) -> np.ndarray:
         """Which uv points lie in the trimmed domain.
 

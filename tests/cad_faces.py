@@ -171,6 +171,18 @@ def periodic_bspline_face():
     return _face_on(surface, outer=[(-1.0, 0.05), (1.0, 0.05), (1.0, 0.95), (-1.0, 0.95)])
 
 
+def closed_band_face():
+    """A whole barrel (surface of revolution, 360 deg): closed across its u seam, the seam
+    edge twice in the outer wire."""
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace
+    from OCP.Geom import Geom_SurfaceOfRevolution
+    from OCP.gp import gp_Ax1, gp_Dir, gp_Pnt
+
+    profile = _profile_curve([(5.0, 0.0), (6.5, 2.0), (6.0, 4.0), (5.0, 6.0)])
+    revol = Geom_SurfaceOfRevolution(profile, gp_Ax1(gp_Pnt(0, 0, 0), gp_Dir(0, 0, 1)))
+    return BRepBuilderAPI_MakeFace(revol, 0.0, 2 * math.pi, 0.0, 1.0, 1e-7).Face()
+
+
 def torus_patch_face():
     """A torus (R = 10 m, r = 4 m) patch across both seams: u in [-0.7, 0.7], v in [-1, 1]."""
     from OCP.Geom import Geom_ToroidalSurface
@@ -296,6 +308,7 @@ FACES = {
     "rational": (rational_face, "rational.step", "M"),
     "extrusion": (extrusion_face, "extrusion.iges", "M"),
     "open_wire": (open_wire_face, "open_wire.brep", "M"),
+    "closed_band": (closed_band_face, "closed_band.step", "M"),
 }
 
 

@@ -90,16 +90,60 @@ def test_equal_area_keeps_area_better_than_the_conformal_map(make):
     assert paper["area_error"] < 0.1 * conformal["area_error"]
 
 
+def _uniform_lattice_flattening(surface, resolution):
+    """The flattening of the lattice uniform in the parameters (what flatten() built before
+    it followed the surface's arc length), through the method itself."""
+    from gridkit.flattening import METHODS
+
+    (u0, u1), (v0, v1) = surface.domain
+    u, v = np.linspace(u0, u1, resolution[0] + 1), np.linspace(v0, v1, resolution[1] + 1)
+    xyz = surface.evaluate_grid(u, v)
+    return Flattening(surface, None, u, v, xyz, METHODS["equal_area"](xyz), "equal_area")
+
+
 def test_strongly_non_uniform_parameterisation_flattens_without_foldovers():
     surface = clustered_dome()
+    for resolution in ((20, 20), (120, 30)):
+        # the uniform lattice: 3D cells strongly graded, the largest many times the smallest
+        f = _uniform_lattice_flattening(surface, resolution)
+        d = f.distortion()
+        assert d["foldovers"] == 0
+        assert d["total_area_error"] < 0.01
+        graded = f.cell_areas()[1]
+        assert graded.max() > 20 * graded.min()
     for resolution in (None, (20, 20), (120, 30)):
+        # flatten() follows the surface: u at equal arc lengths, cells within a factor 4
         f = flatten(surface, resolution)
         d = f.distortion()
         assert d["foldovers"] == 0
         assert d["total_area_error"] < 0.01
-        # the 3D cells are strongly graded: the largest is many times the smallest
         area_3d = f.cell_areas()[1]
-        assert area_3d.max() > 20 * area_3d.min()
+        assert area_3d.max() < 4 * area_3d.min()
+        np.testing.assert_allclose(f.v, np.linspace(0, 1, f.v.size))  # v was even: uniform
+
+
+def test_uneven_knot_span_gets_its_share_of_the_lattice():
+    """Issue 13: a v-span [-1, 0] of [-520, 239] carrying a third of the surface got a fraction
+    of one cell of the uniform lattice; the lattice now gives it about a third of the cells,
+    and to_flat / to_uv stay inverse on it."""
+    knots_v = np.r_[[-520.0] * 4, [-1.0] * 3, [0.0] * 3, [239.0] * 4]
+    y = np.linspace(0.0, 15.0, 10)
+    net = np.zeros((4, 10, 3))
+    net[..., 0] = np.linspace(0.0, 20.0, 4)[:, None]
+    net[..., 1] = y[None, :]
+    net[..., 2] = 2.0 * np.sin(np.pi * y / 15.0)[None, :]
+    surface = NurbsSurface(3, 3, [0, 0, 0, 0, 1, 1, 1, 1], knots_v, net)
+    f = flatten(surface, (20, 30))
+    cells = np.count_nonzero((f.v[:-1] >= -1.0) & (f.v[1:] <= 0.0))
+    assert 8 <= cells <= 11
+    uniform = _uniform_lattice_flattening(surface, (20, 30))
+    assert np.count_nonzero((uniform.v[:-1] >= -1.0) & (uniform.v[1:] <= 0.0)) == 0
+    rng = np.random.default_rng(3)
+    uv = np.column_stack([rng.uniform(0, 1, 400), rng.uniform(-1.0, 0.0, 400)])
+    np.testing.assert_allclose(f.to_uv(f.to_flat(uv)), uv, atol=1e-9)
+    # the lattice's rows along v are about equally long on the surface
+    rows = np.linalg.norm(np.diff(f.xyz[10], axis=0), axis=1)
+    assert rows.max() < 1.5 * rows.min()
 
 
 def test_whole_sphere_with_poles_flattens_without_foldovers():

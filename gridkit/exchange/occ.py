@@ -29,7 +29,8 @@ parse data only: nothing in a file is ever executed) and returns the chosen face
   end control points to their midpoint; a gap larger than :data:`LOOP_GAP_TOLERANCE` times the
   uv domain size is refused as an open wire. A loop that overshoots the surface's uv domain
   by at most :data:`DOMAIN_SNAP_TOLERANCE` of its size (CAD round-off at a natural boundary)
-  has its control points clamped into the domain.
+  has its control points clamped into the domain (moving it by at most
+  :data:`DOMAIN_SNAP_DISPLACEMENT` of the size).
 - STEP files without pcurves (written by many CAD systems) get pcurves projected by Open
   CASCADE's reader (about 1e-5 of the uv size); the loops are then that accurate.
 - A file holding a surface split into several faces (a polysurface) gives one face only.
@@ -96,6 +97,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = [
     "CONVERSION_TOLERANCE",
+    "DOMAIN_SNAP_DISPLACEMENT",
     "DOMAIN_SNAP_TOLERANCE",
     "LOOP_GAP_TOLERANCE",
     "FaceInfo",
@@ -123,6 +125,10 @@ LOOP_GAP_TOLERANCE = 1e-4
 #: clamping control points into the domain), as a fraction of the domain size. CAD files
 #: often have pcurves that overshoot a natural boundary by round-off or modelling tolerance.
 DOMAIN_SNAP_TOLERANCE = 1e-6
+
+#: Largest displacement of such a loop by the pull back in, as a fraction of the domain size,
+#: where its control points lie farther out than the loop (approximated pcurves)
+DOMAIN_SNAP_DISPLACEMENT = 1e-5
 
 #: Open CASCADE's Precision::Confusion (m): a member shorter than this cannot be an edge
 _EDGE_CONFUSION = 1e-7
@@ -900,8 +906,11 @@ def _snap_into_domain(curve: NurbsCurve, surface: NurbsSurface) -> NurbsCurve:
     leaves the domain by at most :data:`DOMAIN_SNAP_TOLERANCE` of its size.
 
     The curve is a convex combination of its control points (positive weights), so moving
-    every control point by at most d moves the curve by at most d; the displacement is
-    checked on a dense sample before the snapped curve is accepted.
+    every control point by at most d moves the curve by at most d. Control points may lie
+    farther out than the curve (the approximated pcurves of a converted torus overshoot a
+    side by 3e-7 of the domain, their control points by 2e-5): the snapped curve is accepted
+    when it stays within :data:`DOMAIN_SNAP_DISPLACEMENT` of the size from the curve, on a
+    dense sample.
     """
     (u0, u1), (v0, v1) = surface.domain
     lo, hi = np.array([u0, v0]), np.array([u1, v1])
@@ -912,10 +921,12 @@ def _snap_into_domain(curve: NurbsCurve, surface: NurbsSurface) -> NurbsCurve:
     if excursion == 0.0 or excursion > limit:
         return curve
     control = np.clip(np.asarray(curve.control_points), lo, hi)
-    if float(np.max(np.abs(control - curve.control_points))) > limit:
-        return curve
+    if float(np.max(np.abs(control - curve.control_points))) <= limit:
+        return type(curve)(curve.degree, curve.knots, control, curve.weights)
     snapped = type(curve)(curve.degree, curve.knots, control, curve.weights)
-    return snapped
+    t = np.linspace(*curve.domain, 16001)
+    moved = float(np.max(np.abs(snapped.evaluate(t) - curve.evaluate(t))))
+    return snapped if moved <= DOMAIN_SNAP_DISPLACEMENT * size else curve
 
 
 def _nurbs_surface(data: _SurfaceData) -> NurbsSurface:
