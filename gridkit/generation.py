@@ -159,11 +159,25 @@ def _loop_params(curve: NurbsCurve, count: int) -> np.ndarray:
 
 
 def _sample_loop(curve: NurbsCurve, flattening: Any, count: int) -> _Loop:
+    """The loop at ``count`` uniform parameters (and its knots), refined where a step is
+    longer than twice the mean in the flat plane: a loop running through a short knot span
+    of an uneven surface (a v-span [-1, 0] of [-520, 239] holding a third of the roof) gets
+    samples there as dense as elsewhere, so its flat polyline stays on the lattice."""
     t = _loop_params(curve, count)
-    flat = np.asarray(flattening.to_flat(curve.evaluate(t)), float)
-    if not np.all(np.isfinite(flat)):
-        raise GenerateError("a trimming loop could not be mapped into the flat plane (NaN); "
-                            "the flattening must cover the whole trimmed domain")
+    for _ in range(3):
+        flat = np.asarray(flattening.to_flat(curve.evaluate(t)), float)
+        if not np.all(np.isfinite(flat)):
+            raise GenerateError("a trimming loop could not be mapped into the flat plane "
+                                "(NaN); the flattening must cover the whole trimmed domain")
+        step = np.linalg.norm(np.diff(flat, axis=0), axis=1)
+        target = float(step.sum()) / count
+        long = np.flatnonzero(step > 2.0 * target)
+        if long.size == 0 or not target > 0:
+            break
+        pieces = np.minimum(np.ceil(step[long] / target).astype(np.int64), 4096)
+        extra = [t[i] + (t[i + 1] - t[i]) * np.arange(1, k) / k
+                 for i, k in zip(long, pieces, strict=True)]
+        t = np.union1d(t, np.concatenate(extra))
     flat[-1] = flat[0]
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(flat, axis=0), axis=1))])
     return _Loop(curve=curve, t=t, flat=flat, arc=arc)

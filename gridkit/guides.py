@@ -192,6 +192,32 @@ def _curve_sample(curve: NurbsCurve, count: int) -> tuple[np.ndarray, np.ndarray
     return t, curve.evaluate(t)
 
 
+def _sketch_on_surface(surface: Any, xyz: np.ndarray, uv: np.ndarray, count: int
+                       ) -> np.ndarray:
+    """``(count, 2)`` uv points of a guide sketched by points ``xyz (k, 3)`` on the surface
+    (their closest points ``uv (k, 2)``): the cubic through the sketch *in 3D* (chord-length
+    parameters), sampled at ``count`` parameters and each sample pulled back to the surface by
+    its closest point, warm-started between the sketch's own uv points.
+
+    The pull-back follows the surface, not its parameters: a cubic through the uv points
+    (chord-length parameters in uv) rings wherever the parametrisation is uneven (a v-span
+    [-1, 0] of [-520, 239] holding a third of a roof shrinks a third of the guide to a
+    1/759 of its uv length; the interpolant then swung back across the span).
+    """
+    curve = _interpolate(xyz, "Guide (xyz)")
+    t, dense = _curve_sample(curve, count)
+    pts = _drop_repeats(xyz, 1e-12 * max(float(np.max(np.ptp(xyz, axis=0))), 1e-300))
+    chord = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    if pts.shape[0] != uv.shape[0]:  # repeated sketch points: their uv, once
+        keep = np.concatenate([[True], np.linalg.norm(np.diff(xyz, axis=0), axis=1) > 0])
+        uv = uv[keep][: pts.shape[0]]
+    at = (t - t[0]) / (t[-1] - t[0]) * chord[-1]
+    seed = np.column_stack([np.interp(at, chord, uv[:, 0]), np.interp(at, chord, uv[:, 1])])
+    back = np.asarray(surface.closest_points(dense, uv0=seed, verify=True)[0], float)
+    back[0], back[-1] = uv[0], uv[-1]
+    return back
+
+
 def _polyline_dense(points: np.ndarray, count: int) -> np.ndarray:
     """``count`` points at equal arc-length steps along a polyline (its vertices kept)."""
     seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
@@ -319,8 +345,9 @@ class Guide:
             raise GuideError(f"Guide (xyz) {what} {i} {np.round(xyz[i], 6).tolist()} is "
                              f"{dist[i]:.3g} m from the surface; sketched points must lie "
                              f"within tolerance={self.tolerance:g} m of it")
-        uv_curve = _interpolate(np.asarray(uv, float), "Guide (pulled back to uv)")
-        return _curve_sample(uv_curve, count)[1]
+        if what == "sample":
+            return np.asarray(uv, float)
+        return _sketch_on_surface(surface, xyz, np.asarray(uv, float), count)
 
     def to_flat(self, flattening: Any) -> NurbsCurve:
         """The guide in the flat plane.
