@@ -673,3 +673,80 @@ def test_a_sharp_corner_closer_than_the_tolerance_to_another_loop() -> None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+
+
+# ------------------------------------------------------------- issue 13, item 5 (CAD faces)
+def _uneven_surface():
+    """20 m x 15 m; v in [-520, 239] with a third of the surface (5 m) in the span [-1, 0]."""
+    from gridkit.nurbs import NurbsSurface
+
+    knots_v = np.r_[[-520.0] * 4, [-1.0] * 3, [0.0] * 3, [239.0] * 4]
+    y = np.linspace(0.0, 15.0, 10)
+    net = np.zeros((4, 10, 3))
+    net[..., 0] = np.linspace(0.0, 20.0, 4)[:, None]
+    net[..., 1] = y[None, :]
+    net[..., 2] = 2.0 * np.sin(np.pi * y / 15.0)[None, :]
+    return NurbsSurface(3, 3, [0, 0, 0, 0, 1, 1, 1, 1], knots_v, net)
+
+
+def test_uneven_parametrisation_with_sketched_guides():
+    """Guides sketched in 3D (the roof's diagonals) on a surface whose short v-span holds a
+    third of it: the grid is as even there as elsewhere (before: the xyz guides' uv
+    interpolant swung back across the span and the guides came out 0.2 deg apart)."""
+    from gridkit.guides import Guide
+
+    surface = _uneven_surface()
+    trimmed = TrimmedSurface(surface)
+    s = np.linspace(0.0, 1.0, 9)
+
+    def diagonal(a, b):
+        chord = a[None] + s[:, None] * (b - a)[None]
+        return surface.closest_points(chord)[1]
+
+    corners = surface.evaluate(np.array([[0, -520], [1, 239], [0, 239], [1, -520]]))
+    guides = [Guide(diagonal(corners[0], corners[1]), space="xyz"),
+              Guide(diagonal(corners[2], corners[3]), space="xyz")]
+    rod = 1.0
+    grid = generate(trimmed, guides, rod)
+    assert grid.n_nodes > 250
+    np.testing.assert_allclose(grid.xyz, surface.evaluate(grid.uv), atol=1e-9)
+    family = grid.edges[grid.edge_roles <= EDGE_B]
+    lengths = np.linalg.norm(grid.xyz[family[:, 0]] - grid.xyz[family[:, 1]], axis=1)
+    # family members in the short span (y 5-10 m) are as long as the others
+    middle = np.all((grid.xyz[family][:, :, 1] > 5.5) & (grid.xyz[family][:, :, 1] < 9.5), 1)
+    assert middle.sum() > 40
+    assert abs(np.median(lengths[middle]) - rod) < 0.03
+    assert abs(np.median(lengths[~middle]) - rod) < 0.03
+
+
+def test_closed_surface_across_its_seam_is_refused():
+    """A trimmed domain that runs along both sides of a closed direction's seam (a whole
+    sphere's v) is refused with a message naming the seam, not gridded into two loops of
+    nodes on one curve."""
+    from gridkit.nurbs import NurbsSurface
+
+    sphere = TrimmedSurface(NurbsSurface.sphere(radius=5.0))
+    assert sphere.seams() == [("v", 0.0, 1.0, pytest.approx(0.0, abs=1e-3),
+                               pytest.approx(1.0, abs=1e-3))]
+    guides = [np.array([[0.2, 0.1], [0.8, 0.9]]), np.array([[0.2, 0.9], [0.8, 0.1]])]
+    with pytest.raises(GenerateError, match=r"closed across its seam v = 0 / 1 .* split the "
+                                            r"face along a line the design allows"):
+        generate(sphere, guides, 1.0)
+    # trimmed short of a full turn: no seam, a grid
+    band = TrimmedSurface(NurbsSurface.sphere(radius=5.0),
+                          outer=np.array([[0.2, 0.05], [0.8, 0.05], [0.8, 0.7], [0.2, 0.7]]))
+    assert band.seams() == []
+    assert generate(band, guides, 1.0).n_nodes > 50
+
+
+def test_a_non_finite_smoothing_fit_is_a_guide_error(monkeypatch):
+    """A NaN from the least-squares fit is the fit's failure, never a curve whose
+    "control_points contains NaN" (a key no user wrote)."""
+    import gridkit.guides as guides_module
+
+    curve = NurbsCurve.interpolate(np.array([[0.0, 0.0], [3.0, 1.0], [6.0, 0.0], [9.0, 1.0]]))
+    monkeypatch.setattr(guides_module, "_lsq_spline",
+                        lambda x, y, knots, degree: np.full((knots.size - 4, 2), np.nan))
+    with pytest.raises(GuideError, match="could not be smoothed") as err:
+        guides_module.smooth_flat(curve, 2.0)
+    assert "control_points" not in str(err.value)

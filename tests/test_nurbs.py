@@ -1281,3 +1281,74 @@ def test_lsq_spline_refuses_undetermined_control_points():
     knots = np.concatenate([[0.0] * 4, np.linspace(0.0, 1.0, 30)[1:-1], [1.0] * 4])
     with pytest.raises(np.linalg.LinAlgError, match="singular"):
         _lsq_spline(x, np.column_stack([x, x]), knots, 3)
+
+
+# ------------------------------------------------------------------ clamping, Bezier (issue 13)
+@pytest.mark.parametrize("seed", range(6))
+def test_clamp_knots_keeps_the_curve_on_its_domain(seed):
+    """An unclamped (uniform or random) knot vector, clamped by knot insertion: the same curve
+    on [t_p, t_n], checked against scipy's BSpline on the unclamped original (rational curves
+    in homogeneous coordinates)."""
+    from scipy.interpolate import BSpline
+
+    from gridkit.nurbs import clamp_knots
+
+    rng = np.random.default_rng(seed)
+    degree = int(rng.integers(1, 5))
+    count = degree + int(rng.integers(1, 7))
+    knots = (np.arange(count + degree + 1, dtype=float) if seed % 2 == 0
+             else np.sort(rng.uniform(-3, 5, count + degree + 1)))
+    control = rng.uniform(-2, 2, (count, 3))
+    weights = rng.uniform(0.5, 2.0, count) if seed % 3 == 0 else None
+    new_knots, new_control, new_weights = clamp_knots(degree, knots, control, weights)
+    lo, hi = knots[degree], knots[count]
+    assert new_knots[0] == lo and new_knots[-1] == hi
+    assert np.all(new_knots[: degree + 1] == lo) and np.all(new_knots[-degree - 1:] == hi)
+    curve = NurbsCurve(degree, new_knots, new_control, new_weights)
+    t = np.linspace(lo, hi, 101)
+    if weights is None:
+        expected = BSpline(knots, control, degree)(t)
+    else:
+        homogeneous = BSpline(knots, np.column_stack([control * weights[:, None], weights]),
+                              degree)(t)
+        expected = homogeneous[:, :3] / homogeneous[:, 3:]
+    np.testing.assert_allclose(curve.evaluate(t), expected, atol=1e-11)
+    # clamping a clamped vector changes nothing
+    again = clamp_knots(degree, new_knots, new_control, new_weights)
+    np.testing.assert_array_equal(again[0], new_knots)
+    np.testing.assert_allclose(again[1], new_control, atol=1e-15)
+
+
+def test_clamp_knots_refuses_bad_knot_vectors():
+    from gridkit.nurbs import clamp_knots
+
+    with pytest.raises(KnotVectorError, match="must have 6 values"):
+        clamp_knots(2, [0, 1, 2, 3, 4], [[0, 0], [1, 1], [2, 0]])
+    with pytest.raises(KnotVectorError, match="non-decreasing"):
+        clamp_knots(2, [0, 1, 3, 2, 4, 5], [[0, 0], [1, 1], [2, 0]])
+    with pytest.raises(KnotVectorError, match="domain"):
+        clamp_knots(2, [0, 0, 1, 1, 1, 1], [[0, 0], [1, 1], [2, 0]])
+
+
+def test_bezier_knots_give_the_bernstein_patch():
+    from gridkit.nurbs import bezier_knots
+
+    rng = np.random.default_rng(2)
+    pu, pv = 3, 2
+    net = rng.uniform(-1, 1, (pu + 1, pv + 1, 3))
+    surface = NurbsSurface(pu, pv, bezier_knots(pu), bezier_knots(pv), net)
+    uv = rng.uniform(0, 1, (50, 2))
+
+    def bernstein(p, t):
+        return np.stack([math.comb(p, i) * t**i * (1 - t) ** (p - i) for i in range(p + 1)], 1)
+
+    expected = np.einsum("ki,kj,ijc->kc", bernstein(pu, uv[:, 0]), bernstein(pv, uv[:, 1]), net)
+    np.testing.assert_allclose(surface.evaluate(uv), expected, atol=1e-13)
+
+
+def test_closed_directions():
+    sphere = NurbsSurface.sphere(radius=2.0)
+    assert sphere.closed_directions == (False, True)   # v around z; u runs pole to pole
+    half = NurbsSurface(2, 2, [0, 0, 0, 1, 1, 1], [0, 0, 0, 1, 1, 1],
+                        np.random.default_rng(0).uniform(0, 1, (3, 3, 3)))
+    assert half.closed_directions == (False, False)

@@ -361,7 +361,8 @@ def _stage_error(exc: GridkitError, label: str) -> GridkitError:
         key = f"guides[{m.group(1)}]" if m is not None else "guides"
         text = text[m.end():] if m is not None else text
     elif isinstance(exc, GenerateError):
-        for words, k in ((("merge_tolerance",), "grid.merge_tolerance"),
+        for words, k in ((("closed across its seam",), "surface"),
+                         (("merge_tolerance",), "grid.merge_tolerance"),
                          (("guide_smoothing", "smoothing"), "grid.guide_smoothing"),
                          (("pattern",), "grid.pattern"),
                          (("rod_length", "rod length", "nodes", "members"), "grid.rod_length")):
