@@ -259,22 +259,6 @@ def mapped_curve(surface: NurbsSurface, curve: NurbsCurve,
     return NurbsCurve(degree, knots, points), worst
 
 
-def _insert(degree: int, knots: np.ndarray, points: np.ndarray, u: float
-            ) -> tuple[np.ndarray, np.ndarray]:
-    """Insert the knot ``u`` once (P&T A5.1) into a full knot vector; ``points (n, ...)``
-    homogeneous, along axis 0."""
-    k = int(np.searchsorted(knots, u, side="right")) - 1
-    k = min(max(k, degree), points.shape[0] - 1)
-    new = np.empty((points.shape[0] + 1, *points.shape[1:]))
-    new[: k - degree + 1] = points[: k - degree + 1]
-    new[k + 1:] = points[k:]
-    for i in range(k - degree + 1, k + 1):
-        gap = knots[i + degree] - knots[i]
-        alpha = 0.0 if gap == 0 else (u - knots[i]) / gap
-        new[i] = alpha * points[i] + (1 - alpha) * points[i - 1]
-    return np.insert(knots, k + 1, u), new
-
-
 def clamp(degree: int, knots: np.ndarray, points: np.ndarray
           ) -> tuple[np.ndarray, np.ndarray]:
     """A full clamped knot vector and homogeneous points ``(n, ...)`` for the same curve (or
@@ -292,6 +276,8 @@ def clamp(degree: int, knots: np.ndarray, points: np.ndarray
     >>> points[:, 0].tolist()            # a uniform quadratic: the line x = t + 1.5
     [0.5, 1.0, 2.0, 3.0, 3.5]
     """
+    from gridkit.nurbs import clamp_knots
+
     p = degree
     knots = np.asarray(knots, float)
     points = np.asarray(points, float)
@@ -303,16 +289,5 @@ def clamp(degree: int, knots: np.ndarray, points: np.ndarray
     start, end = full[p], full[n]
     if not start < end:
         raise ExchangeError(f"the domain [{start:.6g}, {end:.6g}] of a knot vector is empty")
-    while np.count_nonzero(full == start) < p:
-        full, points = _insert(p, full, points, start)
-    # start of multiplicity m at full[j:j + m]: the curve starts at points[j + m - p - 1]
-    j = int(np.searchsorted(full, start, side="left"))
-    m = np.count_nonzero(full == start)
-    full = np.concatenate([np.full(p + 1, start), full[j + m:]])
-    points = points[j + m - p - 1:]
-    while np.count_nonzero(full == end) < p:
-        full, points = _insert(p, full, points, end)
-    e = int(np.searchsorted(full, end, side="left"))  # the curve ends at points[e - 1]
-    full = np.concatenate([full[:e], np.full(p + 1, end)])
-    points = points[:e]
+    full, points, _ = clamp_knots(p, full, points)  # the one knot insertion (gridkit.nurbs)
     return full, points
