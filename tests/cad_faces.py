@@ -346,9 +346,10 @@ def write_face(shape, path: Path, file_unit: str = "M") -> None:
     assert writer.Write(str(path))
 
 
-def ocp_face_check(face, xyz: np.ndarray, tol: float = 1e-6) -> tuple[float, int]:
+def ocp_face_check(face, xyz: np.ndarray, tol: float = 1e-6) -> tuple[float, int, float]:
     """(largest distance (m) of the points to the face's surface, number of points the face
-    classifies OUT of its wires), with OCP only.
+    classifies OUT of its wires, the largest distance (m) of those to the trimmed face, by
+    ``BRepExtrema_DistShapeShape``: how far outside they are), with OCP only.
 
     Each point is projected by ``GeomAPI_ProjectPointOnSurf`` (a global search on a uniform
     parameter sample); where that misses (a very uneven parametrisation defeats its sample),
@@ -386,18 +387,22 @@ def ocp_face_check(face, xyz: np.ndarray, tol: float = 1e-6) -> tuple[float, int
             near = surface.Value(found.X(), found.Y()).Distance(points[k])
             if near < distance[k]:
                 distance[k], uv[k] = near, (found.X(), found.Y())
-    outside = 0
-    for u, v in uv:
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeVertex
+    from OCP.BRepExtrema import BRepExtrema_DistShapeShape
+
+    outside, depth = 0, 0.0
+    for (u, v), p in zip(uv, points, strict=True):
         if not np.isfinite(u):
-            outside += 1
-            continue
+            return float(distance.max()), len(points), math.inf
         if periods[0]:  # the face's own period of a closed direction
             u = u_min + (u - u_min + 1e-9) % periods[0] - 1e-9
         if periods[1]:
             v = v_min + (v - v_min + 1e-9) % periods[1] - 1e-9
-        state = BRepClass_FaceClassifier(face, gp_Pnt2d(u, v), 1e-5).State()
-        outside += int(state == TopAbs_OUT)
-    return float(distance.max()), outside
+        if BRepClass_FaceClassifier(face, gp_Pnt2d(u, v), 1e-5).State() == TopAbs_OUT:
+            outside += 1
+            vertex = BRepBuilderAPI_MakeVertex(p).Vertex()
+            depth = max(depth, float(BRepExtrema_DistShapeShape(vertex, face).Value()))
+    return float(distance.max()), outside, depth
 
 
 def first_face(shape):
