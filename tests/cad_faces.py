@@ -314,36 +314,9 @@ FACES = {
 
 def write_face(shape, path: Path, file_unit: str = "M") -> None:
     """Write ``shape`` (metres) with OCP's own writers, the file stating ``file_unit``."""
-    from OCP.BRepTools import BRepTools
-    from OCP.Interface import Interface_Static
+    from test_exchange import write_with_ocp
 
-    set_cval = _static(Interface_Static, "SetCVal")
-    suffix = path.suffix.lower()
-    if suffix == ".brep":
-        assert _static(BRepTools, "Write")(shape, str(path))
-        return
-    if suffix == ".step":
-        from OCP.STEPControl import STEPControl_StepModelType, STEPControl_Writer
-
-        writer = STEPControl_Writer()
-        set_cval("xstep.cascade.unit", "M")
-        set_cval("write.step.unit", file_unit)
-        writer.Transfer(shape, STEPControl_StepModelType.STEPControl_AsIs)
-        writer.Write(str(path))
-        set_cval("xstep.cascade.unit", "MM")
-        set_cval("write.step.unit", "MM")
-        return
-    from OCP.IGESControl import IGESControl_Controller, IGESControl_Writer
-
-    _static(IGESControl_Controller, "Init")()
-    writer = IGESControl_Writer(file_unit, 0)
-    model = writer.Model()
-    section = model.GlobalSection()
-    section.SetCascadeUnit(1000.0)  # the shape is in metres (1000 mm)
-    model.SetGlobalSection(section)
-    writer.AddShape(shape)
-    writer.ComputeModel()
-    assert writer.Write(str(path))
+    write_with_ocp(shape, path, file_unit)
 
 
 def ocp_face_check(face, xyz: np.ndarray, tol: float = 1e-6) -> tuple[float, int, float]:

@@ -138,6 +138,18 @@ def clustered_dome() -> NurbsSurface:
     return NurbsSurface(3, 3, knots_u, knots_v, net)
 
 
+def uneven_surface() -> NurbsSurface:
+    """20 m x 15 m whose v-span [-1, 0] of [-520, 239] holds a third of it (5 m): three Bezier
+    pieces along v joined C0 (issue 13's very uneven parametrisation)."""
+    knots_v = np.r_[[-520.0] * 4, [-1.0] * 3, [0.0] * 3, [239.0] * 4]
+    y = np.linspace(0.0, 15.0, 10)
+    net = np.zeros((4, 10, 3))
+    net[..., 0] = np.linspace(0.0, 20.0, 4)[:, None]
+    net[..., 1] = y[None, :]
+    net[..., 2] = 2.0 * np.sin(np.pi * y / 15.0)[None, :]
+    return NurbsSurface(3, 3, [0, 0, 0, 0, 1, 1, 1, 1], knots_v, net)
+
+
 def random_trimmed_case(seed: int) -> tuple[Any, list[np.ndarray], float, str]:
     """A random roof: a trimmed height-field NURBS with holes, two crossing guides, a rod length.
 

@@ -16,6 +16,7 @@ from surfaces import (
     oblique_cylinder,
     saddle,
     sphere_patch,
+    uneven_surface,
 )
 
 from gridkit.errors import FlattenError, GridkitError
@@ -126,13 +127,7 @@ def test_uneven_knot_span_gets_its_share_of_the_lattice():
     """Issue 13: a v-span [-1, 0] of [-520, 239] carrying a third of the surface got a fraction
     of one cell of the uniform lattice; the lattice now gives it about a third of the cells,
     and to_flat / to_uv stay inverse on it."""
-    knots_v = np.r_[[-520.0] * 4, [-1.0] * 3, [0.0] * 3, [239.0] * 4]
-    y = np.linspace(0.0, 15.0, 10)
-    net = np.zeros((4, 10, 3))
-    net[..., 0] = np.linspace(0.0, 20.0, 4)[:, None]
-    net[..., 1] = y[None, :]
-    net[..., 2] = 2.0 * np.sin(np.pi * y / 15.0)[None, :]
-    surface = NurbsSurface(3, 3, [0, 0, 0, 0, 1, 1, 1, 1], knots_v, net)
+    surface = uneven_surface()
     f = flatten(surface, (20, 30))
     cells = np.count_nonzero((f.v[:-1] >= -1.0) & (f.v[1:] <= 0.0))
     assert 8 <= cells <= 11

@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from plane_checks import polyline_distance
 from scipy.spatial import cKDTree
-from surfaces import height_surface
+from surfaces import height_surface, uneven_surface
 
 from gridkit.errors import GenerateError, GuideError
 from gridkit.flattening import flatten
@@ -676,26 +676,13 @@ def test_a_sharp_corner_closer_than_the_tolerance_to_another_loop() -> None:
 
 
 # ------------------------------------------------------------- issue 13, item 5 (CAD faces)
-def _uneven_surface():
-    """20 m x 15 m; v in [-520, 239] with a third of the surface (5 m) in the span [-1, 0]."""
-    from gridkit.nurbs import NurbsSurface
-
-    knots_v = np.r_[[-520.0] * 4, [-1.0] * 3, [0.0] * 3, [239.0] * 4]
-    y = np.linspace(0.0, 15.0, 10)
-    net = np.zeros((4, 10, 3))
-    net[..., 0] = np.linspace(0.0, 20.0, 4)[:, None]
-    net[..., 1] = y[None, :]
-    net[..., 2] = 2.0 * np.sin(np.pi * y / 15.0)[None, :]
-    return NurbsSurface(3, 3, [0, 0, 0, 0, 1, 1, 1, 1], knots_v, net)
-
-
 def test_uneven_parametrisation_with_sketched_guides():
     """Guides sketched in 3D (the roof's diagonals) on a surface whose short v-span holds a
     third of it: the grid is as even there as elsewhere (before: the xyz guides' uv
     interpolant swung back across the span and the guides came out 0.2 deg apart)."""
     from gridkit.guides import Guide
 
-    surface = _uneven_surface()
+    surface = uneven_surface()
     trimmed = TrimmedSurface(surface)
     s = np.linspace(0.0, 1.0, 9)
 
