@@ -580,7 +580,11 @@ class TrimmedSurface:
         []
         """
         out = []
-        ring = self.loop_uv(0, 4096)
+        outer = self.loops[0]
+        t0, t1 = outer.domain
+        knots = np.asarray(outer.knots)
+        ring = outer.evaluate(np.union1d(np.linspace(t0, t1, 4097), knots[(knots > t0)
+                                                                          & (knots < t1)]))
         (u0, u1), (v0, v1) = self.surface.domain
         for axis, (closed, lo, hi, other) in enumerate(zip(
                 self.surface.closed_directions, (u0, v0), (u1, v1),
