@@ -150,8 +150,9 @@ def cylinder_seam_face():
                     holes=[(0.0, 4.0, 0.25)])
 
 
-def periodic_bspline_face():
-    """A periodic B-spline surface of revolution (a barrel), trimmed across its u seam."""
+def periodic_bspline_face(half_turn: float = 1.0):
+    """A periodic B-spline surface of revolution (a barrel, u of period 2 pi), trimmed across
+    its u seam to u in [-half_turn, half_turn]."""
     from OCP.BRep import BRep_Tool
     from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace, BRepBuilderAPI_NurbsConvert
     from OCP.Geom import Geom_SurfaceOfRevolution
@@ -168,7 +169,8 @@ def periodic_bspline_face():
     surface = _static(BRep_Tool, "Surface")(_static(TopoDS, "Face")(explorer.Current())).Copy()
     surface.SetUPeriodic()
     assert surface.IsUPeriodic()
-    return _face_on(surface, outer=[(-1.0, 0.05), (1.0, 0.05), (1.0, 0.95), (-1.0, 0.95)])
+    h = half_turn
+    return _face_on(surface, outer=[(-h, 0.05), (h, 0.05), (h, 0.95), (-h, 0.95)])
 
 
 def closed_band_face():
@@ -297,6 +299,7 @@ FACES = {
     "unclamped": (unclamped_face, "unclamped.brep", "M"),
     "cylinder_seam": (cylinder_seam_face, "cylinder_seam.step", "M"),
     "periodic_bspline": (periodic_bspline_face, "periodic.brep", "M"),
+    "periodic_wide": (lambda: periodic_bspline_face(2.8), "periodic_wide.step", "M"),
     "torus_patch": (torus_patch_face, "torus.step", "M"),
     "sphere_pole": (sphere_cap_face, "sphere_cap.step", "M"),
     "cone_apex": (cone_apex_face, "cone.iges", "M"),

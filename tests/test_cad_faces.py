@@ -39,8 +39,10 @@ REFUSED = {
                    r"gridkit grids open faces only .* split the face along a line the design "
                    r"allows, or trim it short of a full turn",
 }
-#: the issue's 15 files (the closed barrel is one more, refused with its seam named)
-FIFTEEN = [name for name in cad_faces.FACES if name != "closed_band"]
+#: the issue's 15 kinds of file; two more: a whole barrel (refused, its seam named) and a
+#: barrel patch of 320 deg across its seam
+EXTRA = ("closed_band", "periodic_wide")
+FIFTEEN = [name for name in cad_faces.FACES if name not in EXTRA]
 TRIANGLES = ("holes3_inch", "torus_patch", "cone_apex", "offset")
 
 
