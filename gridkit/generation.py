@@ -2232,6 +2232,11 @@ def _check_frameable(surface: NurbsSurface, curves: list[NurbsCurve], tolerance:
         turn = np.degrees(np.arctan2(np.linalg.norm(np.cross(d1, d2), axis=1),
                                      np.einsum("ij,ij->i", d1, d2)))
         corners = pc[turn > CORNER_ANGLE_DEG]
+        if corners.shape[0] > 1:  # the two ends of a side collapsed to a point (a pole, a
+            # cone's apex) are one corner: merge_short makes them one node
+            apart = np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1)
+            corners = corners[apart > 1e-6 * tolerance] if np.any(
+                apart > 1e-6 * tolerance) else corners[:1]
         loop_corners.append(corners)
         if corners.shape[0] < 2:
             continue
