@@ -7,8 +7,9 @@ surface, a rational surface, an extrusion, a wire open in uv, and a whole closed
 written as STEP, IGES or BREP with OCP's own writers. A case file names each one; the guides
 are the two iso-lines through the middle of the face's outer loop (a designer's first try),
 and the rod gives about 300 cells. Every run that exits 0 must give a grid that meets the
-validity contract (``gridkit.metrics.validity``) and whose nodes lie on the face, inside its
-wires, by OCP's own projection and classification of the file read back with OCP.
+validity contract (``gridkit.metrics.validity``, recomputed here and as metrics.json records
+it) and whose nodes lie on the face, inside its wires, by OCP's own projection and
+classification of the file read back with OCP.
 """
 
 from __future__ import annotations
@@ -106,6 +107,10 @@ def test_cad_face_gives_a_valid_grid_or_a_clear_refusal(runs, name):
     trimmed = exchange.read_surface(path)
     report = validity(grid, trimmed)
     assert report.valid, report.summary()
+    recorded = json.loads((out / "metrics.json").read_text())["validity"]
+    assert recorded["valid"] and not recorded["accepted_invalid"]
+    assert recorded["after"]["valid"] and recorded["after"]["counts"] == dict.fromkeys(
+        recorded["after"]["counts"], 0)
     # against the file itself, with OCP only: on the face's surface, inside its wires
     face = cad_faces.first_face(read_with_ocp(path))
     distance, outside, depth = cad_faces.ocp_face_check(face, grid.xyz)
