@@ -80,8 +80,8 @@ UNEVEN_RATIO = 4.0
 #: iso-curves (across the other direction) whose mean length measures a direction
 _ISO_CURVES = 9
 #: samples per knot span, and at least this many samples over a direction, for arc lengths
-_SPAN_SAMPLES = 16
-_MIN_SAMPLES = 513
+_SPAN_SAMPLES = 8
+_MIN_SAMPLES = 257
 
 
 def check_method(method: Any) -> str:
@@ -157,26 +157,22 @@ def _samples(surface: Any, axis: int, lo: float, hi: float) -> np.ndarray:
     return np.unique(np.concatenate([uniform, spans, breaks]))
 
 
-def _arc_lengths(surface: Any, u0: float, u1: float, v0: float, v1: float
-                 ) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
-    """Per direction: ``(t (k,), s (k,))``, sample parameters and the cumulative mean length
-    (m) of :data:`_ISO_CURVES` iso-curves across the other direction (at equal arc-length
-    fractions of it, the sides included) up to each parameter."""
-    tu, tv = _samples(surface, 0, u0, u1), _samples(surface, 1, v0, v1)
-
-    def cumulative(xyz: np.ndarray) -> np.ndarray:  # (lines, k, 3) -> (k,)
-        step = _norm(np.diff(xyz, axis=1)).mean(axis=0)
-        return np.concatenate([[0.0], np.cumsum(step)])
-
-    # lines at the uniform parameters first, then at equal fractions of the mean length
-    lines = np.linspace(0.0, 1.0, _ISO_CURVES)
-    su = cumulative(np.swapaxes(_grid(surface, tu, v0 + lines * (v1 - v0)), 0, 1))
-    sv = cumulative(_grid(surface, u0 + lines * (u1 - u0), tv))
-    at_u = np.interp(lines * su[-1], su, tu) if su[-1] > 0 else u0 + lines * (u1 - u0)
-    at_v = np.interp(lines * sv[-1], sv, tv) if sv[-1] > 0 else v0 + lines * (v1 - v0)
-    su = cumulative(np.swapaxes(_grid(surface, tu, at_v), 0, 1))
-    sv = cumulative(_grid(surface, at_u, tv))
-    return (tu, su), (tv, sv)
+def _cumulative_length(surface: Any, t: np.ndarray, across: np.ndarray, axis: int
+                       ) -> np.ndarray:
+    """``(k,)`` cumulative mean length (m), up to each parameter ``t`` along ``axis``, of the
+    iso-curves at the parameters ``across`` of the other direction."""
+    if hasattr(surface, "evaluate"):  # the patch kernel: faster than the design matrices
+        a, b = np.meshgrid(across, t, indexing="ij")      # (lines, k)
+        uv = np.column_stack([b.ravel(), a.ravel()] if axis == 0 else [a.ravel(), b.ravel()])
+        xyz = np.asarray(surface.evaluate(uv), float).reshape(across.size, t.size, 3)
+        if not np.isfinite(xyz).all():
+            raise FlattenError("the surface evaluates to NaN or inf on the flattening lattice")
+    else:
+        xyz = _grid(surface, t, across) if axis == 0 else _grid(surface, across, t)
+        if axis == 0:
+            xyz = np.swapaxes(xyz, 0, 1)                   # (lines, k, 3)
+    step = _norm(np.diff(xyz, axis=1)).mean(axis=0)
+    return np.concatenate([[0.0], np.cumsum(step)])
 
 
 def _uneven(surface: Any, u0: float, u1: float, v0: float, v1: float) -> bool:
@@ -192,18 +188,19 @@ def _uneven(surface: Any, u0: float, u1: float, v0: float, v1: float) -> bool:
     return False
 
 
-def _direction(t: np.ndarray, s: np.ndarray, count: int) -> np.ndarray:
-    """``count + 1`` lattice parameters along one direction: uniform, unless the uniform
-    cells' lengths differ by more than :data:`UNEVEN_RATIO`; then at equal arc lengths (with
-    1e-3 of a uniform spacing mixed in, so no cell is empty where the surface collapses)."""
+def _direction(t: np.ndarray, s: np.ndarray, count: int) -> tuple[np.ndarray, bool]:
+    """``count + 1`` lattice parameters along one direction, and whether they are adapted:
+    uniform, unless the uniform cells' lengths differ by more than :data:`UNEVEN_RATIO`; then
+    at equal arc lengths (with 1e-3 of a uniform spacing mixed in, so no cell is empty where
+    the surface collapses)."""
     uniform = np.linspace(t[0], t[-1], count + 1)
     cells = np.diff(np.interp(uniform, t, s))
     if s[-1] > 0 and cells.max() <= UNEVEN_RATIO * cells.min():
-        return uniform
+        return uniform, False
     blend = s / s[-1] + 1e-3 * (t - t[0]) / (t[-1] - t[0]) if s[-1] > 0 else t - t[0]
     out = np.interp(np.linspace(blend[0], blend[-1], count + 1), blend, t)
     out[0], out[-1] = t[0], t[-1]
-    return out
+    return out, True
 
 
 def lattice_parameters(surface: NurbsSurface | TrimmedSurface, resolution: tuple[int, int]
@@ -247,8 +244,20 @@ def lattice_parameters(surface: NurbsSurface | TrimmedSurface, resolution: tuple
     base, _ = _split_surface(surface)
     n, m = _as_resolution(resolution)
     u0, u1, v0, v1 = _domain(base)
-    (tu, su), (tv, sv) = _arc_lengths(base, u0, u1, v0, v1)
-    return _direction(tu, su, n), _direction(tv, sv, m)
+    tu, tv = _samples(base, 0, u0, u1), _samples(base, 1, v0, v1)
+    lines = np.linspace(0.0, 1.0, _ISO_CURVES)
+    su = _cumulative_length(base, tu, v0 + lines * (v1 - v0), 0)
+    sv = _cumulative_length(base, tv, u0 + lines * (u1 - u0), 1)
+    (u, adapted_u), (v, adapted_v) = _direction(tu, su, n), _direction(tv, sv, m)
+    # a direction measured on iso-curves at uniform parameters of an uneven other direction
+    # may miss most of the surface: measured again on iso-curves at equal arc lengths of it
+    if adapted_v:
+        across = np.interp(lines * sv[-1], sv, tv)
+        u, _ = _direction(tu, _cumulative_length(base, tu, across, 0), n)
+    if adapted_u:
+        across = np.interp(lines * su[-1], su, tu)
+        v, _ = _direction(tv, _cumulative_length(base, tv, across, 1), m)
+    return u, v
 
 
 def default_resolution(surface: NurbsSurface | TrimmedSurface) -> tuple[int, int]:
