@@ -1210,18 +1210,42 @@ def _cross(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray) -> np
     return ax * by - ay * bx
 
 
+def _piece_boxes(s0: np.ndarray, s1: np.ndarray, ext: np.ndarray, cell: float, grow: float
+                 ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The segments ``s0[i]-s1[i]`` cut into pieces no longer than ``cell`` (m): each piece's
+    segment (None when no segment is cut) and its box grown by ``grow`` (m), as x low, y low,
+    x high, y high, each ``(pieces,)``."""
+    pieces = np.maximum(np.ceil(ext / cell), 1).astype(np.int64)
+    owner = None
+    if s0.shape[0] == int(pieces.sum()):                     # every segment is one piece
+        c0, c1 = s0, s1
+    else:
+        owner = np.repeat(np.arange(s0.shape[0], dtype=np.int64), pieces)
+        first = np.cumsum(pieces) - pieces
+        k = (np.arange(owner.size) - first[owner])[:, None]
+        start = s0[owner]
+        step = ((s1 - s0) / pieces[:, None])[owner]
+        c0 = start + k * step
+        c1 = start + (k + 1) * step
+        c1[first + pieces - 1] = s1                          # each last piece ends exactly
+    x0, y0, x1, y1 = c0[:, 0], c0[:, 1], c1[:, 0], c1[:, 1]
+    return (owner, np.minimum(x0, x1) - grow, np.minimum(y0, y1) - grow,
+            np.maximum(x0, x1) + grow, np.maximum(y0, y1) + grow)
+
+
 def box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
               pad: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Pairs of segments ``a0[i]-a1[i]``, ``b0[j]-b1[j]`` whose bounding boxes, grown by
     ``pad`` (m), touch or overlap: a superset of the pairs that cross or come within ``pad``.
 
-    A uniform grid in numpy (no geometry objects): the cell size is the median segment extent
-    of both sets, every segment is cut for this search into pieces no longer than a cell (so
-    a long segment covers a thin band of cells, not its whole box), each piece's grown box is
-    entered in the cells it covers, the entries of the two sets are joined by cell, and two
-    piece boxes that meet are kept in one cell only (the one holding the low corner of their
-    overlap). Pairs are unique, sorted by ``(i, j)``. Time and memory grow with the number of
-    segments and of candidate pairs, as a sort of them.
+    A uniform grid in numpy (no geometry objects). Every segment is cut for this search into
+    pieces no longer than the median segment extent of both sets (so a long segment covers a
+    thin band of boxes, not its whole box). The set with more pieces is entered in a grid of
+    cells as large as the largest piece box, each piece once, in the cell of its box's low
+    corner, sorted by cell; each piece of the other set searches the three rows of cells that
+    can hold the low corner of a box meeting its own (a run of cells per row, found by binary
+    search), and the boxes found are tested exactly. Pairs are unique, sorted by ``(i, j)``.
+    Time and memory grow with the number of pieces and of candidate pairs, as a sort of them.
 
     Parameters
     ----------
@@ -1246,68 +1270,63 @@ def box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
     p, q = a0.shape[0], b0.shape[0]
     if p == 0 or q == 0:
         return empty, empty
+    same = a0 is b0 and a1 is b1
     ext_a = np.abs(a1 - a0).max(axis=1)
-    ext_b = np.abs(b1 - b0).max(axis=1)
+    ext_b = ext_a if same else np.abs(b1 - b0).max(axis=1)
     lo = np.minimum(np.minimum(a0, a1).min(axis=0), np.minimum(b0, b1).min(axis=0)) - 2 * pad
     hi = np.maximum(np.maximum(a0, a1).max(axis=0), np.maximum(b0, b1).max(axis=0)) + 2 * pad
     span = float(np.max(hi - lo))
     if not (np.isfinite(span) and span > 0):
         return (np.repeat(np.arange(p, dtype=np.int64), q),
                 np.tile(np.arange(q, dtype=np.int64), p))
-    # the cell size that minimises the pairs of entries per cell is about the segments' extent
+    # pieces about the segments' extent, and no more than about 4 (p + q) cells of that size,
+    # nor pieces below rounding of the span
     cell = float(np.median(np.concatenate([ext_a, ext_b]))) + 2.0 * pad
-    # and no more cells than about 4 (p + q), nor cells below rounding of the span
     cell = max(cell, span / (2.0 * math.sqrt(p + q)), 1e-12 * span)
-    grow = pad + 1e-9 * cell  # a point on a cell wall is seen from both sides
-    width = int(math.ceil(span / cell)) + 3
-
-    def entries(s0: np.ndarray, s1: np.ndarray, ext: np.ndarray) -> tuple[np.ndarray, ...]:
-        """(cell key, segment, piece box low, piece box high, cell x, cell y) per entry."""
-        pieces = np.maximum(np.ceil(ext / cell), 1).astype(np.int64)
-        split = s0.shape[0] != int(pieces.sum())
-        if not split:  # every segment is one piece
-            owner = np.arange(s0.shape[0], dtype=np.int64)
-            c0, c1 = s0, s1
-        else:
-            owner = np.repeat(np.arange(s0.shape[0], dtype=np.int64), pieces)
-            first = np.cumsum(pieces) - pieces
-            k = np.arange(owner.size) - first[owner]
-            step = (s1 - s0) / pieces[:, None]
-            c0 = s0[owner] + k[:, None] * step[owner]
-            c1 = np.where((k + 1 == pieces[owner])[:, None], s1[owner],
-                          s0[owner] + (k + 1)[:, None] * step[owner])
-        box_lo = np.minimum(c0, c1) - grow
-        box_hi = np.maximum(c0, c1) + grow
-        cmin = np.floor((box_lo - lo) / cell).astype(np.int64)
-        cmax = np.floor((box_hi - lo) / cell).astype(np.int64)
-        nx = cmax[:, 0] - cmin[:, 0] + 1
-        count = nx * (cmax[:, 1] - cmin[:, 1] + 1)
-        who = np.repeat(np.arange(owner.size), count)
-        local = np.arange(who.size) - np.repeat(np.cumsum(count) - count, count)
-        cx = cmin[who, 0] + local % nx[who]
-        cy = cmin[who, 1] + local // nx[who]
-        return cx * width + cy, owner[who], box_lo[who], box_hi[who], cx, cy, split
-
-    key_a, own_a, lo_a, hi_a, cx_a, cy_a, split_a = entries(a0, a1, ext_a)
-    key_b, own_b, lo_b, hi_b, _, _, split_b = entries(b0, b1, ext_b)
-    order = np.argsort(key_b, kind="stable")
-    key_b = key_b[order]
-    start = np.searchsorted(key_b, key_a, "left")
-    count = np.searchsorted(key_b, key_a, "right") - start
+    grow = pad + 1e-9 * cell  # a point on a box's wall meets the box
+    box_a = _piece_boxes(a0, a1, ext_a, cell, grow)
+    box_b = box_a if same else _piece_boxes(b0, b1, ext_b, cell, grow)
+    swap = box_b[1].size < box_a[1].size
+    own_s, lxs, lys, hxs, hys = box_b if swap else box_a      # the set that searches
+    own_e, lxe, lye, hxe, hye = box_a if swap else box_b      # the set entered in the grid
+    # cells a little larger than every box: a box meeting another has its low corner in the
+    # other's cells or in the row or column of cells below them
+    size = max(float((hxs - lxs).max()), float((hys - lys).max()),
+               float((hxe - lxe).max()), float((hye - lye).max())) * (1 + 1e-6) + 1e-9 * span
+    width = int(math.ceil(span / size)) + 4
+    key = ((np.floor((lye - lo[1]) / size).astype(np.int64) + 1) * width
+           + np.floor((lxe - lo[0]) / size).astype(np.int64) + 1)
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    gx0 = np.floor((lxs - lo[0]) / size).astype(np.int64)         # cell - 1, in key offsets
+    gx1 = np.floor((hxs - lo[0]) / size).astype(np.int64) + 1
+    gy0 = np.floor((lys - lo[1]) / size).astype(np.int64)
+    gy1 = np.floor((hys - lo[1]) / size).astype(np.int64) + 1
+    starts, counts = [], []
+    for row in range(3):                  # a box spans at most two rows: three to search
+        y = gy0 + row
+        first = np.searchsorted(key, y * width + gx0, "left")
+        last = np.searchsorted(key, y * width + gx1, "right")
+        starts.append(first)
+        counts.append(np.where(y <= gy1, last - first, 0))
+    start = np.concatenate(starts)
+    count = np.concatenate(counts)
     total = int(count.sum())
     if total == 0:
         return empty, empty
-    ea = np.repeat(np.arange(key_a.size), count)
-    eb = order[np.repeat(start - (np.cumsum(count) - count), count) + np.arange(total)]
-    # each pair of piece boxes that meet is kept once: in the cell holding the low corner of
-    # their overlap
-    low = np.maximum(lo_a[ea], lo_b[eb])
-    meet = np.all(low <= np.minimum(hi_a[ea], hi_b[eb]), axis=1)
-    corner = np.floor((low - lo) / cell).astype(np.int64)
-    meet &= (corner[:, 0] == cx_a[ea]) & (corner[:, 1] == cy_a[ea])
-    pair = own_a[ea[meet]] * q + own_b[eb[meet]]
+    es = np.repeat(np.tile(np.arange(lxs.size, dtype=np.int64), 3), count)
+    ee = order[np.repeat(start - (np.cumsum(count) - count), count) + np.arange(total)]
+    meet = ((np.maximum(lxs[es], lxe[ee]) <= np.minimum(hxs[es], hxe[ee]))
+            & (np.maximum(lys[es], lye[ee]) <= np.minimum(hys[es], hye[ee])))
+    es, ee = es[meet], ee[meet]
+    if own_s is not None:
+        es = own_s[es]
+    if own_e is not None:
+        ee = own_e[ee]
+    ia, ib = (ee, es) if swap else (es, ee)
+    pair = ia * q + ib
     pair.sort()
-    if (split_a or split_b) and pair.size:  # pieces of two segments may pair more than once
+    if pair.size and (own_s is not None or own_e is not None):  # pieces of a pair may meet twice
         pair = pair[np.concatenate([[True], pair[1:] != pair[:-1]])]
     return pair // q, pair % q
 

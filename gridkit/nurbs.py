@@ -122,8 +122,10 @@ def _check_knots(knots: Any, degree: int, count: int, name: str) -> np.ndarray:
             raise KnotVectorError(
                 f"{name} must be clamped with end multiplicity exactly degree + 1 = {degree + 1}"
             )
-        _, multiplicity = np.unique(interior, return_counts=True)
-        if np.any(multiplicity > degree):
+        # the knots are non-decreasing: a knot of multiplicity > degree equals the knot
+        # degree places after it
+        if interior.size > degree and np.any(interior[degree:] == interior[:-degree]):
+            _, multiplicity = np.unique(interior, return_counts=True)
             raise KnotVectorError(
                 f"{name} has an interior knot of multiplicity {int(multiplicity.max())}; "
                 f"at most degree = {degree} is valid"
@@ -1738,11 +1740,16 @@ class NurbsCurve:
                               f"got {count}")
         knots = _check_knots(self.knots, degree, count, "knots")
         weights = None if self.weights is None else _check_weights(self.weights, (count,))
+        self._set(degree, knots, points, weights)
+
+    def _set(self, degree: int, knots: np.ndarray, points: np.ndarray,
+             weights: np.ndarray | None) -> None:
+        """Store validated fields (float arrays this curve owns) and the homogeneous net."""
         object.__setattr__(self, "degree", degree)
         object.__setattr__(self, "knots", _readonly(knots))
         object.__setattr__(self, "control_points", _readonly(points))
         object.__setattr__(self, "weights", None if weights is None else _readonly(weights))
-        w = np.ones(count) if weights is None else weights
+        w = np.ones(points.shape[0]) if weights is None else weights
         object.__setattr__(self, "_homogeneous",
                            _readonly(np.concatenate([points * w[:, None], w[:, None]], axis=1)))
 
@@ -2225,7 +2232,13 @@ class NurbsCurve:
         chord = np.linalg.norm(np.diff(arr, axis=0), axis=1)
         s = np.concatenate([[0.0], np.cumsum(chord)])
         knots = np.concatenate([[0.0], s, [s[-1]]])
-        return cls(1, knots, arr)
+        if not np.all(s[1:] > s[:-1]):         # a step lost to rounding: the checks say so
+            return cls(1, knots, arr)
+        # points checked above, knots strictly increasing and clamped: valid as built
+        curve = object.__new__(cls)
+        object.__setattr__(curve, "_cache", {})
+        curve._set(1, knots, arr, None)
+        return curve
 
     @classmethod
     def circle(cls, center: Any, radius: float) -> NurbsCurve:
