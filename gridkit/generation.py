@@ -409,23 +409,29 @@ def _trim(lines: _Lines, loops: list[_Loop], polygon: Any, flattening: Any, rod:
 
     # boundary points on the uv loop curves: bisection on the loop parameter between the two
     # samples of the crossed chord, for the crossing of F(t) = to_flat(loop(t)) with the line
-    t = np.empty(line.size)
-    flat = np.empty((line.size, 2))
+    # (every loop's crossings at once: one flattening call per step)
     j = bseg[ib]
-    for li, lp in enumerate(loops):
-        sel = np.flatnonzero(loop == li)
-        if sel.size == 0:
-            continue
-        lo, hi = lp.t[j[sel]].copy(), lp.t[j[sel] + 1].copy()
-        t_lin = lo + fb[sel] * (hi - lo)
-        p0 = lines.a0[ia[sel]]
-        d = lines.a1[ia[sel]] - p0
+    per_loop = [(li, lp, np.flatnonzero(loop == li)) for li, lp in enumerate(loops)]
+    per_loop = [(li, lp, sel) for li, lp, sel in per_loop if sel.size]
+    lo, hi = np.empty(line.size), np.empty(line.size)
+    for _, lp, sel in per_loop:
+        lo[sel], hi[sel] = lp.t[j[sel]], lp.t[j[sel] + 1]
+    t_lin = lo + fb * (hi - lo)
+    p0 = lines.a0[ia]
+    d = lines.a1[ia] - p0
 
-        def side(tt: np.ndarray, p0: np.ndarray = p0, d: np.ndarray = d,
-                 lp: _Loop = lp) -> np.ndarray:
-            q = lp.flat_at(flattening, tt) - p0
-            return d[:, 0] * q[:, 1] - d[:, 1] * q[:, 0]
+    def flat_at(tt: np.ndarray) -> np.ndarray:
+        uv = np.empty((tt.size, 2))
+        for _, lp, sel in per_loop:
+            uv[sel] = lp.curve.evaluate(tt[sel])
+        return np.asarray(flattening.to_flat(uv), float)
 
+    def side(tt: np.ndarray) -> np.ndarray:
+        q = flat_at(tt) - p0
+        return d[:, 0] * q[:, 1] - d[:, 1] * q[:, 0]
+
+    t, flat = t_lin, np.empty((0, 2))
+    if line.size:
         glo, ghi = side(lo), side(hi)
         ok = glo * ghi < 0
         for _ in range(40):
@@ -435,10 +441,10 @@ def _trim(lines: _Lines, loops: list[_Loop], polygon: Any, flattening: Any, rod:
             lo = np.where(left, mid, lo)
             glo = np.where(left, gm, glo)
             hi = np.where(left, hi, mid)
-        tt = np.where(ok, 0.5 * (lo + hi), t_lin)
-        tt = np.where(tt >= lp.t[-1], lp.t[0], tt)           # closing point is t0
-        t[sel] = tt
-        flat[sel] = lp.flat_at(flattening, tt)
+        t = np.where(ok, 0.5 * (lo + hi), t_lin)
+        for _, lp, sel in per_loop:                           # a closing point is t0
+            t[sel] = np.where(t[sel] >= lp.t[-1], lp.t[0], t[sel])
+        flat = flat_at(t)
     keys = lines.base[line] + s
     return _Crossings(line=line, s=s, loop=loop, t=t, flat=flat, is_end=rank % 2 == 1,
                       keys=keys, first=first)

@@ -1266,6 +1266,20 @@ def box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
     >>> box_pairs(a0, a1, b0, b1)
     (array([0]), array([0]))
     """
+    q = b0.shape[0]
+    if a0 is b0 and a1 is b1 and q:  # one set with itself: half the pairs, then mirrored
+        ia, ib = _box_pairs(a0, a1, b0, b1, pad, upper=True)
+        every = np.arange(q, dtype=np.int64)
+        pair = np.concatenate([ia * q + ib, ib * q + ia, every * q + every])
+        pair.sort()
+        return pair // q, pair % q
+    return _box_pairs(a0, a1, b0, b1, pad)
+
+
+def _box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
+               pad: float = 0.0, upper: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`box_pairs`; with ``upper`` (``a`` and ``b`` the same arrays) only the pairs
+    ``i < j``."""
     empty = np.zeros(0, np.int64)
     p, q = a0.shape[0], b0.shape[0]
     if p == 0 or q == 0:
@@ -1277,8 +1291,9 @@ def box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
     hi = np.maximum(np.maximum(a0, a1).max(axis=0), np.maximum(b0, b1).max(axis=0)) + 2 * pad
     span = float(np.max(hi - lo))
     if not (np.isfinite(span) and span > 0):
-        return (np.repeat(np.arange(p, dtype=np.int64), q),
-                np.tile(np.arange(q, dtype=np.int64), p))
+        ia = np.repeat(np.arange(p, dtype=np.int64), q)
+        ib = np.tile(np.arange(q, dtype=np.int64), p)
+        return (ia[ia < ib], ib[ia < ib]) if upper else (ia, ib)
     # pieces about the segments' extent, and no more than about 4 (p + q) cells of that size,
     # nor pieces below rounding of the span
     cell = float(np.median(np.concatenate([ext_a, ext_b]))) + 2.0 * pad
@@ -1316,6 +1331,9 @@ def box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
         return empty, empty
     es = np.repeat(np.tile(np.arange(lxs.size, dtype=np.int64), 3), count)
     ee = order[np.repeat(start - (np.cumsum(count) - count), count) + np.arange(total)]
+    if upper:  # one set: each pair of segments once, from its lower index
+        below = (es if own_s is None else own_s[es]) < (ee if own_e is None else own_e[ee])
+        es, ee = es[below], ee[below]
     meet = ((np.maximum(lxs[es], lxe[ee]) <= np.minimum(hxs[es], hxe[ee]))
             & (np.maximum(lys[es], lye[ee]) <= np.minimum(hys[es], hye[ee])))
     es, ee = es[meet], ee[meet]
@@ -1361,7 +1379,10 @@ def segment_crossings(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.nda
              np.zeros(0))
     if a0.shape[0] == 0 or b0.shape[0] == 0:
         return empty
-    ia, ib = box_pairs(a0, a1, b0, b1)
+    same = a0 is b0 and a1 is b1
+    # one set with itself: each pair once (a segment never crosses itself under the rule), the
+    # test being symmetric to the bit: the pair (j, i) computes the same four sides as (i, j)
+    ia, ib = _box_pairs(a0, a1, b0, b1, upper=True) if same else box_pairs(a0, a1, b0, b1)
     if ia.size == 0:
         return empty
     p0, p1, q0, q1 = a0[ia], a1[ia], b0[ib], b1[ib]
@@ -1376,5 +1397,11 @@ def segment_crossings(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.nda
     s0, s1, r0, r1 = s0[hit], s1[hit], r0[hit], r1[hit]
     fa = np.clip(r0 / (r0 - r1), 0.0, 1.0)
     fb = np.clip(s0 / (s0 - s1), 0.0, 1.0)
+    if same:
+        q = a0.shape[0]
+        ia, ib, fa, fb = (np.concatenate([ia, ib]), np.concatenate([ib, ia]),
+                          np.concatenate([fa, fb]), np.concatenate([fb, fa]))
+        order = np.argsort(ia * q + ib)
+        ia, ib, fa, fb = ia[order], ib[order], fa[order], fb[order]
     points = a0[ia] + fa[:, None] * (a1[ia] - a0[ia])
     return ia, ib, points, fa, fb
