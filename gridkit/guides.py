@@ -1304,39 +1304,43 @@ def _box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
     swap = box_b[1].size < box_a[1].size
     own_s, lxs, lys, hxs, hys = box_b if swap else box_a      # the set that searches
     own_e, lxe, lye, hxe, hye = box_a if swap else box_b      # the set entered in the grid
-    # cells a little larger than every box: a box meeting another has its low corner in the
-    # other's cells or in the row or column of cells below them
-    size = max(float((hxs - lxs).max()), float((hys - lys).max()),
+    # cells as large as the pieces and a little larger than every box: a box meeting another
+    # has its low corner in the other's cells or in the row or column of cells below them;
+    # no more than about 4 (p + q) cells
+    size = max(cell, float((hxs - lxs).max()), float((hys - lys).max()),
                float((hxe - lxe).max()), float((hye - lye).max())) * (1 + 1e-6) + 1e-9 * span
     width = int(math.ceil(span / size)) + 4
     key = ((np.floor((lye - lo[1]) / size).astype(np.int64) + 1) * width
            + np.floor((lxe - lo[0]) / size).astype(np.int64) + 1)
     order = np.argsort(key, kind="stable")
-    key = key[order]
-    gx0 = np.floor((lxs - lo[0]) / size).astype(np.int64)         # cell - 1, in key offsets
+    begin = np.zeros(width * width + 1, np.int64)           # each cell's first sorted entry
+    np.cumsum(np.bincount(key, minlength=width * width), out=begin[1:])
+    lxe, lye, hxe, hye = lxe[order], lye[order], hxe[order], hye[order]
+    # the searched cells, in key coordinates (cell + 1; below 0 there is no cell)
+    gx0 = np.maximum(np.floor((lxs - lo[0]) / size).astype(np.int64), 0)
     gx1 = np.floor((hxs - lo[0]) / size).astype(np.int64) + 1
-    gy0 = np.floor((lys - lo[1]) / size).astype(np.int64)
+    gy0 = np.maximum(np.floor((lys - lo[1]) / size).astype(np.int64), 0)
     gy1 = np.floor((hys - lo[1]) / size).astype(np.int64) + 1
     starts, counts = [], []
     for row in range(3):                  # a box spans at most two rows: three to search
-        y = gy0 + row
-        first = np.searchsorted(key, y * width + gx0, "left")
-        last = np.searchsorted(key, y * width + gx1, "right")
+        y = (gy0 + row) * width
+        first = begin[y + gx0]
         starts.append(first)
-        counts.append(np.where(y <= gy1, last - first, 0))
+        counts.append(np.where(gy0 + row <= gy1, begin[y + gx1 + 1] - first, 0))
     start = np.concatenate(starts)
     count = np.concatenate(counts)
     total = int(count.sum())
     if total == 0:
         return empty, empty
     es = np.repeat(np.tile(np.arange(lxs.size, dtype=np.int64), 3), count)
-    ee = order[np.repeat(start - (np.cumsum(count) - count), count) + np.arange(total)]
+    at = np.repeat(start - (np.cumsum(count) - count), count) + np.arange(total)  # sorted
     if upper:  # one set: each pair of segments once, from its lower index
+        ee = order[at]
         below = (es if own_s is None else own_s[es]) < (ee if own_e is None else own_e[ee])
-        es, ee = es[below], ee[below]
-    meet = ((np.maximum(lxs[es], lxe[ee]) <= np.minimum(hxs[es], hxe[ee]))
-            & (np.maximum(lys[es], lye[ee]) <= np.minimum(hys[es], hye[ee])))
-    es, ee = es[meet], ee[meet]
+        es, at = es[below], at[below]
+    meet = ((np.maximum(lxs[es], lxe[at]) <= np.minimum(hxs[es], hxe[at]))
+            & (np.maximum(lys[es], lye[at]) <= np.minimum(hys[es], hye[at])))
+    es, ee = es[meet], order[at[meet]]
     if own_s is not None:
         es = own_s[es]
     if own_e is not None:
