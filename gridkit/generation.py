@@ -1677,6 +1677,42 @@ def _annulus_diagonals(xyz: np.ndarray, flat: np.ndarray, outer: np.ndarray,
     return np.array(best[1], np.int64).reshape(-1, 2)
 
 
+def _cycles(nxt: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """The cycles of the permutation ``nxt (k,)``, numbered in the order of their smallest
+    element, each walked from it along ``nxt``: the walk ``(k,)`` (cycle after cycle), the
+    cycle of each element of the walk ``(k,)`` and the number of cycles.
+
+    The cycles are the components of the graph ``h -> nxt[h]`` (scipy's connected
+    components); the place of each element along its cycle comes from list ranking by
+    pointer jumping (each round doubles the steps known; rounds grow as the log of the
+    longest cycle), so time grows as ``k log k`` at most, in numpy.
+    """
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    k = nxt.size
+    every = np.arange(k)
+    graph = csr_matrix((np.ones(k, np.int8), (every, nxt)), shape=(k, k))
+    n_cycles, component = connected_components(graph, directed=True, connection="weak")
+    _, smallest = np.unique(component, return_index=True)     # each component's first element
+    rank = np.empty(n_cycles, np.int64)
+    rank[np.argsort(smallest, kind="stable")] = np.arange(n_cycles)
+    label = rank[component]
+    root = np.zeros(k, bool)
+    root[smallest] = True
+    # steps from each cycle's smallest element: list ranking along the reversed permutation
+    ahead = np.empty(k, np.int64)
+    ahead[nxt] = every                                          # the element before each
+    ahead[root] = every[root]
+    steps = (~root).astype(np.int64)
+    longest = int(np.bincount(label).max())
+    for _ in range(max(longest - 1, 1).bit_length()):
+        steps += steps[ahead]
+        ahead = ahead[ahead]
+    walk = np.lexsort((steps, label))
+    return walk, label[walk], int(n_cycles)
+
+
 def _faces(flat: np.ndarray, uv: np.ndarray, edges: np.ndarray, erole: np.ndarray,
            eline: np.ndarray) -> list[tuple[int, ...]]:
     """Bounded faces of the planar graph in the flat plane, returned counter-clockwise in uv.
@@ -1701,24 +1737,7 @@ def _faces(flat: np.ndarray, uv: np.ndarray, edges: np.ndarray, erole: np.ndarra
     twin = (np.arange(2 * m) + m) % (2 * m)
     v = src[twin]
     nxt = order[start[v] + (pos[twin] - start[v] - 1) % cnt[v]]
-    # cycles of the permutation nxt (integer walk; O(half-edges))
-    label = np.full(2 * m, -1, np.int64)
-    walk = np.empty(2 * m, np.int64)
-    nxt_list = nxt.tolist()
-    k = 0
-    n_cycles = 0
-    for h0 in range(2 * m):
-        if label[h0] >= 0:
-            continue
-        h = h0
-        while label[h] < 0:
-            label[h] = n_cycles
-            walk[k] = h
-            k += 1
-            h = nxt_list[h]
-        n_cycles += 1
-    hs = walk
-    lab = label[hs]
+    hs, lab, n_cycles = _cycles(nxt)
     size = np.bincount(lab, minlength=n_cycles)
 
     def area(p: np.ndarray) -> np.ndarray:

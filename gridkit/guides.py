@@ -1239,12 +1239,15 @@ def box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
     ``pad`` (m), touch or overlap: a superset of the pairs that cross or come within ``pad``.
 
     A uniform grid in numpy (no geometry objects). Every segment is cut for this search into
-    pieces no longer than the median segment extent of both sets (so a long segment covers a
-    thin band of boxes, not its whole box). The set with more pieces is entered in a grid of
-    cells as large as the largest piece box, each piece once, in the cell of its box's low
-    corner, sorted by cell; each piece of the other set searches the three rows of cells that
-    can hold the low corner of a box meeting its own (a run of cells per row, found by binary
-    search), and the boxes found are tested exactly. Pairs are unique, sorted by ``(i, j)``.
+    pieces no longer than nine segments in ten of both sets (so a long segment covers a thin
+    band of boxes, not its whole box); a pair is kept when a box of a piece of each meets
+    (grown by ``pad`` and 1e-9 of the piece length), so the pairs lie between those within
+    ``pad`` and those whose whole boxes meet. The set with more pieces is entered in a grid
+    of cells a little larger than every piece box, each piece once, in the cell of its box's
+    low corner, in cell order; each piece of the other set searches the three rows of cells
+    that can hold the low corner of a box meeting its own (a run of cells per row), and the
+    boxes found are tested exactly. Pairs are unique, sorted by ``(i, j)``; for one set with
+    itself (the same arrays) each pair is searched once and mirrored.
     Time and memory grow with the number of pieces and of candidate pairs, as a sort of them.
 
     Parameters
@@ -1294,9 +1297,10 @@ def _box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
         ia = np.repeat(np.arange(p, dtype=np.int64), q)
         ib = np.tile(np.arange(q, dtype=np.int64), p)
         return (ia[ia < ib], ib[ia < ib]) if upper else (ia, ib)
-    # pieces about the segments' extent, and no more than about 4 (p + q) cells of that size,
-    # nor pieces below rounding of the span
-    cell = float(np.median(np.concatenate([ext_a, ext_b]))) + 2.0 * pad
+    # pieces as long as nine segments in ten (most segments stay whole: cutting the many
+    # segments of about the typical length in two would double the boxes), and no more than
+    # about 4 (p + q) cells of that size, nor pieces below rounding of the span
+    cell = float(np.percentile(np.concatenate([ext_a, ext_b]), 90)) + 2.0 * pad
     cell = max(cell, span / (2.0 * math.sqrt(p + q)), 1e-12 * span)
     grow = pad + 1e-9 * cell  # a point on a box's wall meets the box
     box_a = _piece_boxes(a0, a1, ext_a, cell, grow)
@@ -1315,7 +1319,10 @@ def _box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
     order = np.argsort(key, kind="stable")
     begin = np.zeros(width * width + 1, np.int64)           # each cell's first sorted entry
     np.cumsum(np.bincount(key, minlength=width * width), out=begin[1:])
-    lxe, lye, hxe, hye = lxe[order], lye[order], hxe[order], hye[order]
+    # boxes as rows (low x, low y, high x, high y): one gather per candidate and side; the
+    # entered ones in cell order, so that the candidates of one cell are neighbours in memory
+    rows_e = np.stack([lxe, lye, hxe, hye], axis=1)[order]
+    rows_s = np.stack([lxs, lys, hxs, hys], axis=1)
     # the searched cells, in key coordinates (cell + 1; below 0 there is no cell)
     gx0 = np.maximum(np.floor((lxs - lo[0]) / size).astype(np.int64), 0)
     gx1 = np.floor((hxs - lo[0]) / size).astype(np.int64) + 1
@@ -1332,19 +1339,17 @@ def _box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
     total = int(count.sum())
     if total == 0:
         return empty, empty
+    ids_s = np.arange(lxs.size, dtype=np.int64) if own_s is None else own_s  # segments
+    ids_e = order if own_e is None else own_e[order]          # of the entries in cell order
     es = np.repeat(np.tile(np.arange(lxs.size, dtype=np.int64), 3), count)
     at = np.repeat(start - (np.cumsum(count) - count), count) + np.arange(total)  # sorted
     if upper:  # one set: each pair of segments once, from its lower index
-        ee = order[at]
-        below = (es if own_s is None else own_s[es]) < (ee if own_e is None else own_e[ee])
+        below = ids_s[es] < ids_e[at]
         es, at = es[below], at[below]
-    meet = ((np.maximum(lxs[es], lxe[at]) <= np.minimum(hxs[es], hxe[at]))
-            & (np.maximum(lys[es], lye[at]) <= np.minimum(hys[es], hye[at])))
-    es, ee = es[meet], order[at[meet]]
-    if own_s is not None:
-        es = own_s[es]
-    if own_e is not None:
-        ee = own_e[ee]
+    bs, be = rows_s[es], rows_e[at]
+    meet = ((np.maximum(bs[:, 0], be[:, 0]) <= np.minimum(bs[:, 2], be[:, 2]))
+            & (np.maximum(bs[:, 1], be[:, 1]) <= np.minimum(bs[:, 3], be[:, 3])))
+    es, ee = ids_s[es[meet]], ids_e[at[meet]]
     ia, ib = (ee, es) if swap else (es, ee)
     pair = ia * q + ib
     pair.sort()

@@ -19,6 +19,7 @@ from gridkit.guides import (
     GuideFoldError,
     GuideSmoothingWarning,
     advance,
+    box_pairs,
     check_guide_smoothing,
     flat_length,
     offset_points,
@@ -74,6 +75,35 @@ def test_segment_crossings_match_shapely(seed: int) -> None:
     # the points lie on both segments
     d = shapely.distance(shapely.points(pts), lb[ib])
     assert np.all(d < 1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.sampled_from([0.0, 1e-3, 0.4]), st.booleans())
+def test_box_pairs_between_near_pairs_and_box_pairs(seed: int, pad: float, itself: bool
+                                                    ) -> None:
+    # every pair within pad is found, and no pair whose whole boxes (each grown by pad) are
+    # apart; short segments with a few long ones (cut into pieces), and points
+    rng = np.random.default_rng(seed)
+    a0 = rng.uniform(0, 10, (60, 2))
+    a1 = a0 + rng.normal(0, 0.5, (60, 2)) * np.where(rng.uniform(size=(60, 1)) < 0.2, 12, 1)
+    a1[:5] = a0[:5]
+    b0, b1 = (a0, a1) if itself else (rng.uniform(0, 10, (45, 2)), rng.uniform(0, 10, (45, 2)))
+    ia, ib = box_pairs(a0, a1, b0, b1, pad=pad)
+    found = set(zip(ia.tolist(), ib.tolist(), strict=True))
+    assert len(found) == ia.size and np.all(np.diff(ia * b0.shape[0] + ib) > 0)  # sorted, once
+    la = shapely.linestrings(np.stack([a0, a1], 1))
+    lb = shapely.linestrings(np.stack([b0, b1], 1))
+    dist = shapely.distance(la[:, None], lb[None, :])
+    near = {(i, j) for i, j in zip(*np.nonzero(dist <= pad), strict=True)}
+    assert near <= found
+    lo_a, hi_a = np.minimum(a0, a1) - pad, np.maximum(a0, a1) + pad
+    lo_b, hi_b = np.minimum(b0, b1) - pad, np.maximum(b0, b1) + pad
+    slack = 1e-6
+    apart = np.any((lo_a[:, None] > hi_b[None] + slack) | (lo_b[None] > hi_a[:, None] + slack),
+                   axis=2)
+    assert not any(apart[i, j] for i, j in found)
+    if itself:
+        assert found == {(j, i) for i, j in found}
 
 
 # ----------------------------------------------------------------------------------------
