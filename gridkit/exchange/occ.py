@@ -1151,7 +1151,7 @@ def _cad_items(grid: Grid, surface: TrimmedSurface | None,
     """(name, shape) in file order: role compounds, nodes, optional design surface.
 
     For STEP the ``members`` and ``nodes`` items are placeholders (a compound of one vertex
-    each) whose representations :func:`_write_step` replaces by the wireframe topology: Open
+    each) whose representations :func:`_write_step` fills with the wireframe topology: Open
     CASCADE's translation of every member and node, thrown away there, took half the time of
     a STEP export (2.5 s of 5.6 s at 9,315 nodes).
     """
@@ -1195,85 +1195,81 @@ def _xcaf_document(items: list[tuple[str, Any]]) -> Any:
     return document
 
 
-def _step_wireframe_items(grid: Grid) -> tuple[Any, list[Any]]:
-    """The grid as STEP topology: one ``EDGE_BASED_WIREFRAME_MODEL`` named ``members`` holding
-    one ``CONNECTED_EDGE_SET`` per member (in role order: family a, family b, boundary,
-    diagonal), each set and its ``EDGE_CURVE`` named by the role
-    (:data:`gridkit.grid.EDGE_ROLE_LABELS`); every
-    edge lies on a ``LINE`` from node i towards node j and ends on the shared
-    ``VERTEX_POINT`` s of its two nodes (one per node).
+def _step_real(values: np.ndarray) -> list[str]:
+    """ISO 10303-21 reals of finite ``values``: Python's shortest round-trip digits, with the
+    decimal point the format requires (``2.0``, ``1.E-05``)."""
+    out = [repr(v) for v in values.tolist()]
+    for k, text in enumerate(out):
+        if "e" in text:
+            mantissa, exponent = text.split("e")
+            out[k] = f"{mantissa if '.' in mantissa else mantissa + '.'}E{exponent}"
+    return out
+
+
+def _step_list(ids: np.ndarray) -> str:
+    """``#a,#b,...`` of entity ids, eight to a line (readers need no line limit; people do)."""
+    refs = [f"#{i}" for i in ids.tolist()]
+    return ",\n  ".join(",".join(refs[k:k + 8]) for k in range(0, len(refs), 8))
+
+
+def _step_wireframe_text(grid: Grid, first: int, out: io.TextIOBase) -> tuple[int, np.ndarray]:
+    """Write the grid's wireframe as ISO 10303-21 entities numbered from ``first`` to ``out``:
+    one ``CARTESIAN_POINT`` and ``VERTEX_POINT`` per node, then per member (in role order:
+    family a, family b, boundary, diagonal) a ``DIRECTION``, ``VECTOR``, ``LINE`` (through
+    node i's point, towards node j), ``EDGE_CURVE`` (from node i's vertex to node j's) and a
+    ``CONNECTED_EDGE_SET`` of that one edge, the edge and the set named by the role
+    (:data:`gridkit.grid.EDGE_ROLE_LABELS`), and last one ``EDGE_BASED_WIREFRAME_MODEL``
+    named ``members`` holding every set.
 
     One set per member rather than per role: Open CASCADE's reader makes each set a wire and
     heals a wire of unconnected edges by moving their ends and adding edges (a quad grid's
     family set came back with 7 members fewer and dozens of invented ones).
 
-    Returns
-    -------
-    model : StepShape_EdgeBasedWireframeModel
-    vertices : list of StepShape_VertexPoint
-        One per node, in node order (the same entities the edges end on).
+    The text is made in numpy and Python strings, in blocks of members (Open CASCADE's STEP
+    entities, one Python call each, took 0.25 ms per member, and its writer 0.08 ms). The
+    ids: points ``first + k``, vertices ``first + n + k`` (node k of n), the five entities of
+    the s-th member written ``first + 2 n + 5 s`` on, the model ``first + 2 n + 5 m`` (m
+    members). Returns the model's id and the vertex ids ``(n,)``.
     """
-    from OCP.StepGeom import (
-        StepGeom_CartesianPoint,
-        StepGeom_Direction,
-        StepGeom_Line,
-        StepGeom_Vector,
-    )
-    from OCP.StepShape import (
-        StepShape_ConnectedEdgeSet,
-        StepShape_EdgeBasedWireframeModel,
-        StepShape_EdgeCurve,
-        StepShape_VertexPoint,
-    )
-    from OCP.TCollection import TCollection_HAsciiString
-
-    try:
-        from OCP.collections import HArray1_StepShape_ConnectedEdgeSet as SetArray
-        from OCP.collections import HArray1_StepShape_Edge as EdgeArray
-    except ImportError:  # OCP 7.x
-        from OCP.StepShape import StepShape_HArray1OfConnectedEdgeSet as SetArray
-        from OCP.StepShape import StepShape_HArray1OfEdge as EdgeArray
-
-    no_name = TCollection_HAsciiString("")
     xyz = np.asarray(grid.xyz, float)
     edges = np.asarray(grid.edges, np.int64).reshape(-1, 2)
     roles = np.asarray(grid.edge_roles).reshape(-1)
-    vertices = []
-    for x, y, z in xyz.tolist():
-        point = StepGeom_CartesianPoint()
-        point.Init3D(no_name, x, y, z)
-        vertex = StepShape_VertexPoint()
-        vertex.Init(no_name, point)
-        vertices.append(vertex)
+    n = xyz.shape[0]
+    point = first + np.arange(n)
+    vertex = point + n
+    block = 100_000
+    for start in range(0, n, block):
+        ids = point[start:start + block].tolist()
+        x, y, z = (_step_real(xyz[start:start + block, a]) for a in range(3))
+        out.write("".join(f"#{i} = CARTESIAN_POINT('',({a},{b},{c}));\n"
+                          for i, a, b, c in zip(ids, x, y, z, strict=True)))
+        out.write("".join(f"#{v} = VERTEX_POINT('',#{c});\n"
+                          for v, c in zip(vertex[start:start + block].tolist(), ids,
+                                          strict=True)))
+    order = np.concatenate([np.flatnonzero(roles == code)
+                            for code in range(len(EDGE_ROLE_LABELS))]).astype(np.int64)
     direction = xyz[edges[:, 1]] - xyz[edges[:, 0]]
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)  # zero length refused before
-    role_names = {code: TCollection_HAsciiString(name)
-                  for code, name in enumerate(EDGE_ROLE_LABELS)}
-    sets = []
-    for code in range(len(EDGE_ROLE_LABELS)):
-        for k in np.flatnonzero(roles == code).tolist():
-            i, j = int(edges[k, 0]), int(edges[k, 1])
-            ratios = StepGeom_Direction()
-            ratios.Init3D(no_name, *direction[k].tolist())
-            vector = StepGeom_Vector()
-            vector.Init(no_name, ratios, 1.0)
-            line = StepGeom_Line()  # through node i (its own point entity), towards node j
-            line.Init(no_name, vertices[i].VertexGeometry(), vector)
-            edge = StepShape_EdgeCurve()
-            edge.Init(role_names[code], vertices[i], vertices[j], line, True)
-            member = EdgeArray(1, 1)
-            member.SetValue(1, edge)
-            # one set per member: a set is read as one wire, and Open CASCADE's reader heals
-            # a wire of unconnected edges by moving and adding edges
-            edge_set = StepShape_ConnectedEdgeSet()
-            edge_set.Init(role_names[code], member)
-            sets.append(edge_set)
-    boundary = SetArray(1, len(sets))
-    for slot, edge_set in enumerate(sets, start=1):
-        boundary.SetValue(slot, edge_set)
-    model = StepShape_EdgeBasedWireframeModel()
-    model.Init(TCollection_HAsciiString("members"), boundary)
-    return model, vertices
+    base = first + 2 * n
+    sets = base + 5 * np.arange(order.size) + 4
+    for start in range(0, order.size, block):
+        ks = order[start:start + block]
+        ids = (base + 5 * np.arange(start, start + ks.size)).tolist()
+        d = [_step_real(direction[ks, a]) for a in range(3)]
+        i, j = edges[ks, 0], edges[ks, 1]
+        names = [EDGE_ROLE_LABELS[r] for r in roles[ks].tolist()]
+        out.write("".join(
+            f"#{e} = DIRECTION('',({dx},{dy},{dz}));\n"
+            f"#{e + 1} = VECTOR('',#{e},1.);\n"
+            f"#{e + 2} = LINE('',#{pi},#{e + 1});\n"
+            f"#{e + 3} = EDGE_CURVE('{name}',#{vi},#{vj},#{e + 2},.T.);\n"
+            f"#{e + 4} = CONNECTED_EDGE_SET('{name}',(#{e + 3}));\n"
+            for e, dx, dy, dz, pi, vi, vj, name in zip(
+                ids, *d, point[i].tolist(), vertex[i].tolist(), vertex[j].tolist(), names,
+                strict=True)))
+    model = base + 5 * order.size
+    out.write(f"#{model} = EDGE_BASED_WIREFRAME_MODEL('members',(\n  {_step_list(sets)}));\n")
+    return model, vertex
 
 
 def _step_representations(step_model: Any) -> dict[str, Any]:
@@ -1313,11 +1309,12 @@ def _write_step(items: list[tuple[str, Any]], target: str, grid: Grid) -> None:
     Open CASCADE's STEP writer turns free edges and vertices into geometry only
     (``GEOMETRIC_CURVE_SET`` s of trimmed lines and points: every member gets two vertices of
     its own when read back). So the XCAF document is transferred for its products, names,
-    units and the design surface, and then the ``members`` and ``nodes`` representations get
-    their items replaced by :func:`_step_wireframe_items`: one edge-based wireframe model
-    whose edges share one ``VERTEX_POINT`` per node, and the nodes' representation lists those
-    same vertices. The model's entities are then rebuilt from its roots (the replaced curve
-    sets are dropped) and written.
+    units and the design surface; the ``members`` and ``nodes`` representations get their
+    curve sets replaced by one named marker point each, the model's entities are rebuilt
+    from its roots (the replaced curve sets are dropped) and written; then
+    :func:`_splice_wireframe` writes the wireframe into that text in place of the markers
+    (:func:`_step_wireframe_text`): one edge-based wireframe model whose edges share one
+    ``VERTEX_POINT`` per node, and the nodes' representation lists those same vertices.
 
     Open CASCADE's reader shares vertices within one wireframe model only (its vertex map is
     local to the model), hence one model for all roles, the roles named on the edges and edge
@@ -1329,6 +1326,8 @@ def _write_step(items: list[tuple[str, Any]], target: str, grid: Grid) -> None:
     from OCP.Interface import Interface_ShareTool
     from OCP.STEPCAFControl import STEPCAFControl_Writer
     from OCP.STEPControl import STEPControl_Controller, STEPControl_StepModelType
+    from OCP.StepGeom import StepGeom_CartesianPoint
+    from OCP.TCollection import TCollection_HAsciiString
 
     document = _xcaf_document(items)
     _static(STEPControl_Controller, "Init")()  # registers the statics (once per process)
@@ -1346,15 +1345,50 @@ def _write_step(items: list[tuple[str, Any]], target: str, grid: Grid) -> None:
         representations = _step_representations(step_model)
         if "members" not in representations or "nodes" not in representations:
             raise ExchangeError("Open CASCADE's STEP model lacks the members or nodes product")
-        wireframe, vertices = _step_wireframe_items(grid)
-        _set_items(representations["members"], [wireframe])
-        _set_items(representations["nodes"], vertices)
+        for name in ("members", "nodes"):  # a named point marks where the items go
+            marker = StepGeom_CartesianPoint()
+            marker.Init3D(TCollection_HAsciiString(_STEP_MARKER + name), 0.0, 0.0, 0.0)
+            _set_items(representations[name], [marker])
         step_model.ClearEntities()
         for root in kept_roots:
             step_model.AddWithRefs(root)
         status = writer.Write(target)
     if status != IFSelect_ReturnStatus.IFSelect_RetDone:
         raise ExchangeError(f"Open CASCADE could not write STEP ({status.name})")
+    _splice_wireframe(Path(target), grid)
+
+
+#: the name of the points that stand in the STEP text for the members' and nodes' items
+_STEP_MARKER = "gridkit wireframe of the "
+
+
+def _splice_wireframe(path: Path, grid: Grid) -> None:
+    """Put the grid's wireframe (:func:`_step_wireframe_text`) into the STEP file Open
+    CASCADE wrote at ``path``: the marker points go, their references in the two
+    representations become the wireframe model (``members``) and the list of the vertices
+    (``nodes``), and the new entities, numbered after the file's last, end the data section.
+    """
+    import re
+
+    text = path.read_text()
+    marker = {}
+    for name in ("members", "nodes"):
+        hit = re.search(rf"^#(\d+) = CARTESIAN_POINT\('{_STEP_MARKER}{name}',.*?;\n", text,
+                        re.MULTILINE | re.DOTALL)
+        if hit is None:
+            raise ExchangeError(f"Open CASCADE's STEP text lacks the {name} representation")
+        marker[name] = hit.group(1)
+        text = text[:hit.start()] + text[hit.end():]
+    first = max(int(k) for k in re.findall(r"^#(\d+) = ", text, re.MULTILINE)) + 1
+    n, m = grid.n_nodes, grid.n_edges
+    new = {marker["members"]: f"#{first + 2 * n + 5 * m}",             # the wireframe model
+           marker["nodes"]: _step_list(first + n + np.arange(n))}      # the vertices
+    text = re.sub(r"#(\d+)(?!\d)", lambda hit: new.get(hit.group(1), hit.group(0)), text)
+    end = text.rindex("ENDSEC;")                                        # of the data section
+    with path.open("w") as out:
+        out.write(text[:end])
+        _step_wireframe_text(grid, first, out)
+        out.write(text[end:])
 
 
 def _write_iges(items: list[tuple[str, Any]], target: str) -> None:
