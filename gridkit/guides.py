@@ -118,6 +118,22 @@ def _drop_repeats(points: np.ndarray, tol: float) -> np.ndarray:
     return out
 
 
+def _polyline_curves(lines: np.ndarray, tol: float) -> tuple[NurbsCurve, ...]:
+    """``NurbsCurve.polyline(_drop_repeats(line, tol))`` of every line of ``lines (K, n, 2)``
+    (the same curves), the steps of all lines measured at once."""
+    if lines.shape[1] < 2 or not np.all(np.isfinite(lines)):
+        return tuple(NurbsCurve.polyline(_drop_repeats(line, tol)) for line in lines)
+    step = np.linalg.norm(np.diff(lines, axis=1), axis=2)
+    keep = np.concatenate([np.ones((lines.shape[0], 1), bool), step > tol], axis=1)
+    curves = []
+    for line, kept in zip(lines, keep, strict=True):
+        points = line[kept]
+        if not kept[-1] and points.shape[0] >= 2:
+            points[-1] = line[-1]
+        curves.append(NurbsCurve._polyline_of(points))
+    return tuple(curves)
+
+
 def _interpolate(points: np.ndarray, name: str) -> NurbsCurve:
     """A smooth curve through ``points`` (cubic; lower degree for 2 or 3 points)."""
     scale = float(np.max(np.ptp(points, axis=0))) if points.shape[0] else 0.0
@@ -1188,8 +1204,7 @@ def _advance_exact(guide_flat: NurbsCurve, rod_length: float,
                          "inside the region; use a guide without loops")
 
     scale = off.diameter
-    curves = tuple(NurbsCurve.polyline(_drop_repeats(off.lines[k], 1e-12 * scale))
-                   for k in keep)
+    curves = _polyline_curves(off.lines[keep], 1e-12 * scale)
     return GuideFamily(lines=curves, offsets=off.ks[keep].astype(np.int64), rod_length=off.rod)
 
 

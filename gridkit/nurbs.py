@@ -2224,6 +2224,12 @@ class NurbsCurve:
         _check_finite(arr, "points")
         if closed and arr.shape[0] >= 1 and np.any(arr[0] != arr[-1]):
             arr = np.vstack([arr, arr[:1]])
+        return cls._polyline_of(arr)
+
+    @classmethod
+    def _polyline_of(cls, arr: np.ndarray) -> NurbsCurve:
+        """:meth:`polyline` of finite points ``arr (k, d)``, a float array the curve may own
+        (checked by the caller)."""
         if arr.shape[0] >= 2:
             keep = np.concatenate([[True], np.any(np.diff(arr, axis=0) != 0, axis=1)])
             arr = arr[keep]
