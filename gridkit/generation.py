@@ -242,31 +242,31 @@ class _Lines:
         segments whose bounding boxes meet it (the lines run far beyond the trimmed region,
         three quarters of their length on the stadium; nothing outside it crosses a loop or
         another line inside it). Arc lengths stay those along the whole lines."""
-        a0, a1, line, s0, seg, cums = [], [], [], [], [], []
-        for i, p in enumerate(polylines):
-            d = np.linalg.norm(np.diff(p, axis=0), axis=1)
-            c = np.concatenate([[0.0], np.cumsum(d)])
-            start, end = p[:-1], p[1:]
-            if box is not None:
-                lo, hi = np.minimum(start, end), np.maximum(start, end)
-                near = np.flatnonzero((lo[:, 0] <= box[2]) & (hi[:, 0] >= box[0])
-                                      & (lo[:, 1] <= box[3]) & (hi[:, 1] >= box[1]))
-                if near.size < d.size:
-                    start, end, d_kept, c_kept = start[near], end[near], d[near], c[near]
-                else:
-                    d_kept, c_kept = d, c[:-1]
-            else:
-                d_kept, c_kept = d, c[:-1]
-            a0.append(start)
-            a1.append(end)
-            line.append(np.full(d_kept.size, i, np.int64))
-            s0.append(c_kept)
-            seg.append(d_kept)
-            cums.append(c)
-        lengths = np.array([c[-1] for c in cums])
+        # all lines at once: the arc lengths by a cumulative sum along the rows of a padded
+        # table (the same sums, in the same order, as line by line)
+        count = np.array([p.shape[0] for p in polylines], np.int64)
+        points = np.concatenate(polylines)
+        first = np.concatenate([[0], np.cumsum(count)[:-1]])
+        is_seg = np.ones(points.shape[0], bool)
+        is_seg[(first + count - 1)[count > 0]] = False     # a line's last point starts none
+        seg_at = np.flatnonzero(is_seg)
+        start, end = points[seg_at], points[seg_at + 1]
+        d = np.linalg.norm(end - start, axis=1)
+        line = np.repeat(np.arange(count.size, dtype=np.int64), np.maximum(count - 1, 0))
+        col = seg_at - first[line]
+        table = np.zeros((count.size, max(int(count.max()), 1)))
+        table[line, col + 1] = d
+        table = np.cumsum(table, axis=1)
+        s0 = table[line, col]
+        if box is not None:
+            lo, hi = np.minimum(start, end), np.maximum(start, end)
+            near = np.flatnonzero((lo[:, 0] <= box[2]) & (hi[:, 0] >= box[0])
+                                  & (lo[:, 1] <= box[3]) & (hi[:, 1] >= box[1]))
+            start, end, line, s0, d = start[near], end[near], line[near], s0[near], d[near]
+        cums = tuple(table[k, :max(n, 1)] for k, n in enumerate(count.tolist()))
+        lengths = table[np.arange(count.size), np.maximum(count - 1, 0)]
         base = np.concatenate([[0.0], np.cumsum(lengths + 1.0)[:-1]])
-        return cls(np.concatenate(a0), np.concatenate(a1), np.concatenate(line),
-                   np.concatenate(s0), np.concatenate(seg), base, tuple(polylines), tuple(cums))
+        return cls(start, end, line, s0, d, base, tuple(polylines), cums)
 
     def point_at(self, line: np.ndarray, s: np.ndarray) -> np.ndarray:
         """Points at arc lengths ``s`` along lines ``line`` (vectorised over a global key)."""
