@@ -1757,12 +1757,13 @@ def _faces(flat: np.ndarray, uv: np.ndarray, edges: np.ndarray, erole: np.ndarra
     np.maximum.at(line_max, lab, eline[ek])
     hole = (not_boundary == 0) & (line_min == line_max) & (line_min >= 1)
     good = (size >= 3) & (area_flat > 0) & ~repeated & ~hole
-    bounds = np.concatenate([[0], np.cumsum(size)])
+    bounds = np.concatenate([[0], np.cumsum(size)]).tolist()
+    forward = (area_uv > 0).tolist()
     nodes = src[hs].tolist()
     out = []
     for c in np.flatnonzero(good).tolist():
         face = nodes[bounds[c]: bounds[c + 1]]
-        out.append(tuple(face) if area_uv[c] > 0 else tuple(face[::-1]))
+        out.append(tuple(face) if forward[c] else tuple(face[::-1]))
     return out
 
 

@@ -327,11 +327,12 @@ class Grid:
             raise GridError("Grid.faces must be a sequence (tuple or list) of node-index "
                             "sequences")
         faces = list(faces)
-        lengths = np.empty(len(faces), dtype=np.int64)
-        for f, face in enumerate(faces):
-            if isinstance(face, (str, bytes)) or not hasattr(face, "__len__"):
-                raise GridError(f"Grid.faces[{f}] is not a sequence of node indices")
-            lengths[f] = len(face)
+        sized = [-1 if isinstance(face, (str, bytes)) or not hasattr(face, "__len__")
+                 else len(face) for face in faces]
+        lengths = np.array(sized, dtype=np.int64).reshape(-1)
+        if np.any(lengths < 0):
+            f = _first_bad(lengths < 0)
+            raise GridError(f"Grid.faces[{f}] is not a sequence of node indices")
         if not faces:
             return ()
         short = lengths < 3
