@@ -49,6 +49,7 @@ from gridkit.guides import (
     box_pairs,
     check_guide_smoothing,
     segment_crossings,
+    self_crossings,
 )
 from gridkit.metrics import GridValidity, GridValidityWarning, ValidityLimits, Violation, validity
 from gridkit.nurbs import NurbsCurve
@@ -1075,9 +1076,7 @@ class _State:
             bad: set[int] = set()
             for pos in (self.flat, self.uv):
                 a0, a1 = pos[e[:, 0]], pos[e[:, 1]]
-                ia, ib, _, _, _ = segment_crossings(a0, a1, a0, a1)
-                sel = ia < ib
-                ia, ib = ia[sel], ib[sel]
+                ia, ib, _, _, _ = self_crossings(a0, a1)         # each pair once, ia < ib
                 shared = ((e[ia, 0] == e[ib, 0]) | (e[ia, 0] == e[ib, 1])
                           | (e[ia, 1] == e[ib, 0]) | (e[ia, 1] == e[ib, 1]))
                 ia, ib = ia[~shared], ib[~shared]

@@ -45,6 +45,7 @@ __all__ = [
     "offset_points",
     "box_pairs",
     "segment_crossings",
+    "self_crossings",
     "smooth_flat",
     "straighten_flat",
 ]
@@ -1407,8 +1408,35 @@ def segment_crossings(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.nda
     # one set with itself: each pair once (a segment never crosses itself under the rule), the
     # test being symmetric to the bit: the pair (j, i) computes the same four sides as (i, j)
     ia, ib = _box_pairs(a0, a1, b0, b1, upper=True) if same else box_pairs(a0, a1, b0, b1)
+    return _crossings_of(a0, a1, b0, b1, ia, ib, mirror=same)
+
+
+def self_crossings(a0: np.ndarray, a1: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The crossings of segments ``a0[i]-a1[i]`` among themselves, each pair once: what
+    :func:`segment_crossings` ``(a0, a1, a0, a1)`` gives with ``ia < ib`` (the same arrays,
+    in the same order), without the mirrored half.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> a0, a1 = np.array([[0.0, 0.0], [0.0, 1.0]]), np.array([[1.0, 1.0], [1.0, 0.0]])
+    >>> ia, ib, points, _, _ = self_crossings(a0, a1)
+    >>> ia.tolist(), ib.tolist(), points.tolist()
+    ([0], [1], [[0.5, 0.5]])
+    """
+    ia, ib = _box_pairs(a0, a1, a0, a1, upper=True)
+    return _crossings_of(a0, a1, a0, a1, ia, ib, mirror=False)
+
+
+def _crossings_of(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
+                  ia: np.ndarray, ib: np.ndarray, mirror: bool
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The crossings among candidate pairs ``(ia, ib)`` (:func:`segment_crossings`); with
+    ``mirror`` (one set, pairs ``i < j``) each crossing also as ``(j, i)``."""
     if ia.size == 0:
-        return empty
+        return (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0),
+                np.zeros(0))
     p0, p1, q0, q1 = a0[ia], a1[ia], b0[ib], b1[ib]
     dax, day = p1[:, 0] - p0[:, 0], p1[:, 1] - p0[:, 1]
     dbx, dby = q1[:, 0] - q0[:, 0], q1[:, 1] - q0[:, 1]
@@ -1421,7 +1449,7 @@ def segment_crossings(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.nda
     s0, s1, r0, r1 = s0[hit], s1[hit], r0[hit], r1[hit]
     fa = np.clip(r0 / (r0 - r1), 0.0, 1.0)
     fb = np.clip(s0 / (s0 - s1), 0.0, 1.0)
-    if same:
+    if mirror:
         q = a0.shape[0]
         ia, ib, fa, fb = (np.concatenate([ia, ib]), np.concatenate([ib, ia]),
                           np.concatenate([fa, fb]), np.concatenate([fb, fa]))

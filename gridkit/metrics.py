@@ -1001,12 +1001,13 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
         found[kind].append((severity, violation))
 
     boundary_edge = edge_roles == _EDGE_BOUNDARY
-    key_of = {}
-    for k, (i, j) in enumerate(edges.tolist()):
-        key_of[(min(i, j), max(i, j))] = k
+    key_of: dict[tuple[int, int], int] = {}  # member of each node pair, made when first asked
 
     def loop_side(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Whether each pair (a, b) is joined by a boundary member."""
+        if not key_of:
+            for k, (i, j) in enumerate(edges.tolist()):
+                key_of[(min(i, j), max(i, j))] = k
         out = np.zeros(a.size, bool)
         for s, (i, j) in enumerate(zip(a.tolist(), b.tolist(), strict=True)):
             k = key_of.get((min(i, j), max(i, j)))
@@ -1141,12 +1142,10 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
     if m > 1:
         import shapely
 
-        from gridkit.guides import segment_crossings
+        from gridkit.guides import self_crossings
 
         a0, a1 = uv[edges[:, 0]], uv[edges[:, 1]]
-        ia, ib, pts, _, _ = segment_crossings(a0, a1, a0, a1)
-        sel = ia < ib
-        ia, ib, pts = ia[sel], ib[sel], pts[sel]
+        ia, ib, pts, _, _ = self_crossings(a0, a1)               # each pair once, ia < ib
         shared = ((edges[ia, 0] == edges[ib, 0]) | (edges[ia, 0] == edges[ib, 1])
                   | (edges[ia, 1] == edges[ib, 0]) | (edges[ia, 1] == edges[ib, 1]))
         seen: set[tuple[int, int]] = set()
