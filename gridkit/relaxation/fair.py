@@ -64,6 +64,7 @@ from gridkit import _validate as check
 from gridkit.errors import RelaxError
 from gridkit.metrics import (
     LOOP_CROSSING_DEPTH,
+    ValidityLimits,
     delta_of_lengths,
     diagonal_joints,
     leave_depth,
@@ -167,8 +168,12 @@ class FairParams:
     soft_angle_deg, min_angle_deg : float, degrees, 0 < min_angle_deg < soft_angle_deg < 90
         The angle barrier starts at ``soft_angle_deg``; no face corner that starts at or above
         ``min_angle_deg`` ends below it, and one that starts below is lifted to it where the
-        geometry allows (it may not fall under 90% of its input angle). The same limits hold
-        a guarded corner away from 180 degrees.
+        geometry allows (it may not fall under 90% of its input angle). A corner of a face
+        of four or more nodes is held so at the validity contract's quad limit
+        (:attr:`gridkit.metrics.ValidityLimits.min_quad_angle_deg`, 20 deg) where that is
+        higher, its barrier starting as much higher (30 deg with the defaults): the relaxed
+        quad meets the contract where the generated one did. The same limits hold a guarded
+        corner away from 180 degrees.
     soft_length, min_length : float, fractions of l, 0 < min_length < soft_length <= 1
         The same for member lengths (measured on 80 random roofs: a soft limit above 0.6 l
         pushed the many cut pieces of 0.6-0.7 l and bent more lines near the loops).
@@ -425,10 +430,15 @@ class _Problem:
                      & (loops_of[node] == loops_of[nxt])) if node.size else np.zeros(0, bool)
         self.low_corners = np.flatnonzero(~same_loop)
         self.reflex_floor = _wall(math.radians(params.min_angle_deg), np.pi - angle0)
-        # the barriers' floors, which the guard also holds: the hard limit, or below the
+        self.reflex_soft = math.radians(params.soft_angle_deg)
+        # the barriers' floors, which the guard also holds: the hard limit (per corner: the
+        # contract's quad limit where higher for faces of four or more nodes), or below the
         # input value where that is lower (_wall)
-        self.angle_soft = math.radians(params.soft_angle_deg)
-        self.angle_floor = _wall(math.radians(params.min_angle_deg), angle0)
+        quad_raise = max(0.0, ValidityLimits().min_quad_angle_deg - params.min_angle_deg)
+        raised = np.where(size >= 4, quad_raise, 0.0) if node.size else np.zeros(0)
+        self.angle_hard = np.radians(params.min_angle_deg + raised)
+        self.angle_soft = np.radians(params.soft_angle_deg + raised)
+        self.angle_floor = _wall(self.angle_hard, angle0)
         self.length_soft = params.soft_length * l
         self.length_floor = _wall(params.min_length * l, length0)
         self.pairs = _face_pairs(grid.faces, edges)
@@ -442,8 +452,7 @@ class _Problem:
         self.joint_plane = _tangent_basis(self.n0[self.joints[:, 1]])
         # barrier weight factors, raised where a hard target is still missed (see boost)
         # (those that start below their hard limit start raised once: they have to get up)
-        self.boost_angle = np.where(angle0 < math.radians(params.min_angle_deg),
-                                    _BOOST_FACTOR, 1.0)
+        self.boost_angle = np.where(angle0 < self.angle_hard, _BOOST_FACTOR, 1.0)
         self.boost_length = np.where(length0 < params.min_length * l, _BOOST_FACTOR, 1.0)
         self.boost_pair = np.where(d0 < params.min_node_distance * l, _BOOST_FACTOR, 1.0)
         self._pattern()
@@ -546,7 +555,7 @@ class _Problem:
         which happens only where the input was below them."""
         p, x = self.params, s.x
         theta = self.angles(s)
-        corners = self.low_corners[theta[self.low_corners] < math.radians(p.min_angle_deg)]
+        corners = self.low_corners[theta[self.low_corners] < self.angle_hard[self.low_corners]]
         members = np.flatnonzero(self.lengths(s) < p.min_length * self.l)
         pairs = np.flatnonzero(np.linalg.norm(x[self.pairs[:, 1]] - x[self.pairs[:, 0]], axis=1)
                                < p.min_node_distance * self.l) if self.pairs.size else \
@@ -671,8 +680,8 @@ class _Problem:
         prev, node, nxt = self.cprev, self.cnode, self.cnext
         if node.size:
             theta = self.angles(s)
-            low = self.low_corners[theta[self.low_corners] < self.angle_soft]
-            high = self.guard[np.pi - theta[self.guard] < self.angle_soft]
+            low = self.low_corners[theta[self.low_corners] < self.angle_soft[self.low_corners]]
+            high = self.guard[np.pi - theta[self.guard] < self.reflex_soft]
             act = np.concatenate([low, high])
         else:
             act = np.zeros(0, np.intp)
@@ -680,7 +689,8 @@ class _Problem:
             sign = np.concatenate([np.ones(low.size), -np.ones(high.size)])
             value = np.concatenate([theta[low], np.pi - theta[high]])
             floor = np.concatenate([self.angle_floor[low], self.reflex_floor[high]])
-            r, dr = _band(value, floor, self.angle_soft, wb * self.boost_angle[act])
+            soft = np.concatenate([self.angle_soft[low], np.full(high.size, self.reflex_soft)])
+            r, dr = _band(value, floor, soft, wb * self.boost_angle[act])
             entries = []
             if jacobian:
                 th = theta[act]
