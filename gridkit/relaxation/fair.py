@@ -42,7 +42,7 @@ scaling), each step solved by block-Jacobi preconditioned conjugate gradients on
 normal equations. A trial step is accepted only if it lowers the energy and leaves the grid valid
 (the guard): no guarded face corner flips in uv and no face turns over, no corner angle, member
 or node pair falls to its floor, every interior node stays in the trimmed domain, every face with
-a nearly straight corner stays simple; a step that fails is halved a few times before the damping
+a nearly straight corner stays simple, no two members cross that did not in the input; a step that fails is halved a few times before the damping
 is raised. The run stops when the scaled gradient (the largest cosine between the residual vector
 and a Jacobian column), the step, or the relative energy decrease achieved or predicted falls
 under its tolerance, or when no valid step lowers the energy (a minimum on the guard's wall); the
@@ -127,6 +127,9 @@ MAX_ITERATIONS = 10_000_000  # as the particle spring's (ParticleSpringParams)
 # each, and the guard's share of the validity contract's depth (sparse samples miss a little)
 _LEAVE_SAMPLES = 17
 _LEAVE_MARGIN = 0.8
+# the guard's margin for a node on a member it is not an end of, a fraction of the surface's
+# uv span (the validity contract counts 1e-9 of it)
+_TOUCH_FRACTION = 1e-6
 
 # the per-step records of RelaxReport.history
 _HISTORY = ("energy", "delta", "max_step", "gradient", "damping", "cg_iterations")
@@ -296,6 +299,33 @@ def _band(value: np.ndarray, floor: np.ndarray, soft: float, weight: float | np.
     return r, -weight * (soft - floor) / gap**2
 
 
+def _crossing_pairs(uv: np.ndarray, ei: np.ndarray, ej: np.ndarray) -> np.ndarray:
+    """Keys ``a * m + b`` (a < b) of the pairs of members ``ei[k]-ej[k]`` (``(m,)`` node
+    indices) that cross in ``uv`` ``(n, 2)``, members sharing a node left out."""
+    from gridkit.guides import segment_crossings
+
+    m = ei.size
+    if m < 2:
+        return np.zeros(0, np.int64)
+    ia, ib, _, _, _ = segment_crossings(uv[ei], uv[ej], uv[ei], uv[ej])
+    keep = ia < ib
+    ia, ib = ia[keep], ib[keep]
+    shared = (ei[ia] == ei[ib]) | (ei[ia] == ej[ib]) | (ej[ia] == ei[ib]) | (ej[ia] == ej[ib])
+    return np.unique(ia[~shared].astype(np.int64) * m + ib[~shared])
+
+
+def _touching(uv: np.ndarray, ei: np.ndarray, ej: np.ndarray, eps: float) -> np.ndarray:
+    """Keys ``node * m + member`` of the nodes within ``eps`` (uv) of a member ``ei[k]-ej[k]``
+    they are not an end of (the validity contract's node on a member, with a margin)."""
+    import shapely
+
+    m = ei.size
+    tree = shapely.STRtree(shapely.linestrings(np.stack([uv[ei], uv[ej]], axis=1)))
+    pi, mi = tree.query(shapely.points(uv), predicate="dwithin", distance=eps)
+    off = (ei[mi] != pi) & (ej[mi] != pi)
+    return np.unique(pi[off].astype(np.int64) * m + mi[off])
+
+
 def _turn_uv(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Signed turn ``(b - a) x (c - b)`` of uv corners a -> b -> c, each ``(k, 2)``."""
     return (b[:, 0] - a[:, 0]) * (c[:, 1] - b[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - b[:, 0])
@@ -393,6 +423,13 @@ class _Problem:
         self.leave_ring = None
         if lm.size:
             self.leave_ring = trimmed.polygon().boundary
+        # no two members that do not cross in the input cross in the output (in uv): a cut
+        # piece swinging past the corner of a nearby hole crosses its loop members between
+        # the depth samples
+        self.crossings0 = _crossing_pairs(self.uv0, self.ei, self.ej)
+        (u0, u1), (v0, v1) = trimmed.surface.domain
+        self.touch_eps = _TOUCH_FRACTION * max(u1 - u0, v1 - v0)
+        self.touching0 = _touching(self.uv0, self.ei, self.ej, self.touch_eps)
 
         line = line_joints(grid, (_EDGE_A, _EDGE_B))
         diag = diagonal_joints(grid, _DIAGONAL_MAX_TURN_DEG)
@@ -830,6 +867,12 @@ class _Problem:
             rings = [shapely.linearrings(uv[list(f)]) for f in self.loose_faces]
             if not np.all(shapely.is_simple(rings)):
                 return "a face would cross itself"
+        if self.ei.size > 1 and not np.all(np.isin(_crossing_pairs(uv, self.ei, self.ej),
+                                                   self.crossings0)):
+            return "two members would cross"
+        if self.ei.size and not np.all(np.isin(_touching(uv, self.ei, self.ej, self.touch_eps),
+                                               self.touching0)):
+            return "a node would lie on a member"
         return None
 
 
