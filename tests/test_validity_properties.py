@@ -13,7 +13,13 @@ still met on some roofs and are only required to be reported (``node_distance``:
 loop corners closer than the merge tolerance that generation neither merges nor refuses;
 ``member_crossing``, ``loop_crossing``: a line member across a tight loop bend; and in the
 triangle pattern ``face_angle`` and ``member_angle``: the best split of some cut cells still has
-a corner of 6-10 deg) -- measured by ``scripts/validity_campaign.py``. Hypothesis draws the
+a corner of 6-10 deg) -- measured by ``scripts/validity_campaign.py``. A relaxed grid is held
+to the whole contract against its generated grid: no kind of breach the generated grid did not
+have (the fair guard holds quad corners at 20 deg, members from crossing, nodes off members and
+cut pieces within the contract's depth of the domain), but ``loop_crossing`` by a loop member:
+where two boundary nodes slide apart along a curved loop, the chord between them may stray past
+the contract's 0.01 l (0.013 l seen); guarding it stalled the relaxation of the British Museum
+case (its lines less fluent than generated), so it is reported, not forbidden. Hypothesis draws the
 roofs (derandomized, so CI sees the same examples every run); each example is small (25-50
 cells) to keep the 500+ examples to a few minutes on two cores.
 """
@@ -113,18 +119,20 @@ def test_generated_grids_meet_the_contract(knobs):
 @settings(max_examples=100, **_SETTINGS)
 @given(knobs=roofs)
 def test_relaxed_grids_meet_the_contract(knobs):
-    """The relaxed grid: reported as the contract says, and no forbidden breach (but quad
-    corners, see below) where the generated grid had none."""
+    """The relaxed grid: reported as the contract says, no forbidden breach where the
+    generated grid had none, and no kind of breach at all (of the whole contract) that the
+    generated grid did not have: the fair guard holds quad corners at the contract's 20 deg,
+    and no two members cross, and no node lies on a member, where they did not before."""
     out = _run(knobs, relaxed=True)
     if out is not None:
         roof, grid, after, seen = out
         before = _check_contract(roof, grid, seen)
         strict = _check_contract(roof, after, seen)
-        # the fair guard holds every corner at 10 deg, not the contract's 20 for quads: a quad
-        # corner it lets fall to 10-20 deg is reported (the relaxed report, exit 3), not
-        # forbidden here
-        strict.pop("face_angle", None)
         assert before or not strict, f"{roof.description}: {after.report.validity.summary()}"
+        had = {k for k, n in grid.report.validity.counts.items() if n} | {"loop_crossing"}
+        new = {k: n for k, n in after.report.validity.counts.items() if n and k not in had}
+        assert not new, f"{roof.description}: relaxation broke {new}: " \
+            f"{after.report.validity.summary()}"
 
 
 @pytest.mark.parametrize("pattern", ["quad", "triangle"])
