@@ -128,6 +128,9 @@ MAX_ITERATIONS = 10_000_000  # as the particle spring's (ParticleSpringParams)
 # each, and the guard's share of the validity contract's depth (sparse samples miss a little)
 _LEAVE_SAMPLES = 17
 _LEAVE_MARGIN = 0.8
+# quad corners are held this far above the contract's limit (deg): the final placement of the
+# boundary nodes on their loops moves a corner held at 20.0 to 19.9 (a random roof)
+_QUAD_MARGIN_DEG = 0.5
 # the guard's margin for a node on a member it is not an end of, a fraction of the surface's
 # uv span (the validity contract counts 1e-9 of it)
 _TOUCH_FRACTION = 1e-6
@@ -174,8 +177,8 @@ class FairParams:
         ``min_angle_deg`` ends below it, and one that starts below is lifted to it where the
         geometry allows (it may not fall under 90% of its input angle). A corner of a face
         of four or more nodes is held so at the validity contract's quad limit
-        (:attr:`gridkit.metrics.ValidityLimits.min_quad_angle_deg`, 20 deg) where that is
-        higher, its barrier starting as much higher (30 deg with the defaults): the relaxed
+        (:attr:`gridkit.metrics.ValidityLimits.min_quad_angle_deg`, 20 deg, and 0.5 deg)
+        where that is higher, its barrier starting as much higher (30.5 deg with the defaults): the relaxed
         quad meets the contract where the generated one did. The same limits hold a guarded
         corner away from 180 degrees.
     soft_length, min_length : float, fractions of l, 0 < min_length < soft_length <= 1
@@ -472,7 +475,8 @@ class _Problem:
         # the barriers' floors, which the guard also holds: the hard limit (per corner: the
         # contract's quad limit where higher for faces of four or more nodes), or below the
         # input value where that is lower (_wall)
-        quad_raise = max(0.0, ValidityLimits().min_quad_angle_deg - params.min_angle_deg)
+        quad_raise = max(0.0, ValidityLimits().min_quad_angle_deg + _QUAD_MARGIN_DEG
+                         - params.min_angle_deg)
         raised = np.where(size >= 4, quad_raise, 0.0) if node.size else np.zeros(0)
         self.angle_hard = np.radians(params.min_angle_deg + raised)
         self.angle_soft = np.radians(params.soft_angle_deg + raised)
