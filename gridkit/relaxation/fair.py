@@ -178,9 +178,9 @@ class FairParams:
         geometry allows (it may not fall under 90% of its input angle). A corner of a face
         of four or more nodes is held so at the validity contract's quad limit
         (:attr:`gridkit.metrics.ValidityLimits.min_quad_angle_deg`, 20 deg, and 0.5 deg)
-        where that is higher, its barrier starting as much higher (30.5 deg with the defaults): the relaxed
-        quad meets the contract where the generated one did. The same limits hold a guarded
-        corner away from 180 degrees.
+        where that is higher, its barrier starting as much higher (30.5 deg with the
+        defaults): the relaxed quad meets the contract where the generated one did. The same
+        limits hold a guarded corner away from 180 degrees.
     soft_length, min_length : float, fractions of l, 0 < min_length < soft_length <= 1
         The same for member lengths (measured on 80 random roofs: a soft limit above 0.6 l
         pushed the many cut pieces of 0.6-0.7 l and bent more lines near the loops).
