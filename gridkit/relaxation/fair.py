@@ -306,14 +306,12 @@ def _band(value: np.ndarray, floor: np.ndarray, soft: float, weight: float | np.
 def _crossing_pairs(uv: np.ndarray, ei: np.ndarray, ej: np.ndarray) -> np.ndarray:
     """Keys ``a * m + b`` (a < b) of the pairs of members ``ei[k]-ej[k]`` (``(m,)`` node
     indices) that cross in ``uv`` ``(n, 2)``, members sharing a node left out."""
-    from gridkit.guides import segment_crossings
+    from gridkit.guides import self_crossings
 
     m = ei.size
     if m < 2:
         return np.zeros(0, np.int64)
-    ia, ib, _, _, _ = segment_crossings(uv[ei], uv[ej], uv[ei], uv[ej])
-    keep = ia < ib
-    ia, ib = ia[keep], ib[keep]
+    ia, ib, _, _, _ = self_crossings(uv[ei], uv[ej])   # each pair once, ia < ib
     shared = (ei[ia] == ei[ib]) | (ei[ia] == ej[ib]) | (ej[ia] == ei[ib]) | (ej[ia] == ej[ib])
     return np.unique(ia[~shared].astype(np.int64) * m + ib[~shared])
 
