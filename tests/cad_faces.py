@@ -20,42 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
+from gridkit.exchange.occ import _arr1_double, _arr1_int, _arr2_double, _arr2_pnt
+
 
 def _static(owner, name):
     return getattr(owner, name + "_s", None) or getattr(owner, name)
-
-
-def _arr1(values, kind="double"):
-    from OCP import collections as C
-
-    cls = {"double": C.Array1_double, "int": C.Array1_int}[kind]
-    arr = cls(1, len(values))
-    for k, x in enumerate(values):
-        arr.SetValue(k + 1, float(x) if kind == "double" else int(x))
-    return arr
-
-
-def _poles(points):
-    from OCP.collections import Array2_gp_Pnt
-    from OCP.gp import gp_Pnt
-
-    nu, nv = points.shape[:2]
-    arr = Array2_gp_Pnt(1, nu, 1, nv)
-    for i in range(nu):
-        for j in range(nv):
-            arr.SetValue(i + 1, j + 1, gp_Pnt(*map(float, points[i, j])))
-    return arr
-
-
-def _weights(values):
-    from OCP.collections import Array2_double
-
-    nu, nv = values.shape
-    arr = Array2_double(1, nu, 1, nv)
-    for i in range(nu):
-        for j in range(nv):
-            arr.SetValue(i + 1, j + 1, float(values[i, j]))
-    return arr
 
 
 def _net(nu, nv, size_u, size_v, height, phase=0.0):
@@ -102,11 +71,11 @@ def _face_on(surface, outer=None, holes=(), tol=1e-7):
 def _bspline(points, knots_u, mults_u, knots_v, mults_v, pu, pv, weights=None):
     from OCP.Geom import Geom_BSplineSurface
 
-    args = [_poles(points)]
+    args = [_arr2_pnt(points)]
     if weights is not None:
-        args.append(_weights(weights))
-    return Geom_BSplineSurface(*args, _arr1(knots_u), _arr1(knots_v), _arr1(mults_u, "int"),
-                               _arr1(mults_v, "int"), pu, pv)
+        args.append(_arr2_double(np.asarray(weights, float)))
+    return Geom_BSplineSurface(*args, _arr1_double(knots_u), _arr1_double(knots_v),
+                               _arr1_int(mults_u), _arr1_int(mults_v), pu, pv)
 
 
 # ============================================================================ the faces
@@ -114,7 +83,7 @@ def bezier_face():
     """A plain bicubic Bezier dome (Geom_BezierSurface), 12 m x 9 m, one round hole."""
     from OCP.Geom import Geom_BezierSurface
 
-    surface = Geom_BezierSurface(_poles(_net(4, 4, 12.0, 9.0, 2.5)))
+    surface = Geom_BezierSurface(_arr2_pnt(_net(4, 4, 12.0, 9.0, 2.5)))
     return _face_on(surface, holes=[(0.55, 0.5, 0.12)])
 
 
@@ -137,7 +106,7 @@ def _profile_curve(points):
     for k, (x, z) in enumerate(points):
         poles.SetValue(k + 1, gp_Pnt(float(x), 0.0, float(z)))
     n = len(points)
-    return Geom_BSplineCurve(poles, _arr1([0.0, 1.0]), _arr1([n, n], "int"), n - 1)
+    return Geom_BSplineCurve(poles, _arr1_double([0.0, 1.0]), _arr1_int([n, n]), n - 1)
 
 
 def cylinder_seam_face():
