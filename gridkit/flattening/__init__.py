@@ -363,6 +363,9 @@ def _build_index(corners: np.ndarray) -> _CellIndex:
 #: cells :meth:`Flattening.to_uv` walks through from its first guess before it searches
 _WALK_STEPS = 4
 
+#: points per block of :meth:`Flattening.to_uv`: the block's temporaries stay in cache
+_UV_BLOCK = 8192
+
 
 def _bucket(points: np.ndarray, origin: np.ndarray, size: np.ndarray,
             shape: tuple[int, int]) -> np.ndarray:
@@ -370,18 +373,42 @@ def _bucket(points: np.ndarray, origin: np.ndarray, size: np.ndarray,
     return np.clip(cell, 0, np.array(shape) - 1)
 
 
-def _inverse_bilinear(corners: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Solve ``bilinear(corners, s, t) = x`` for ``(s, t)``; corners ``(k, 4, 2)``, x ``(k, 2)``.
+#: rows of the per-cell table of :func:`_cell_terms` (what :func:`_inverse_bilinear` needs)
+_TERMS = ("p00 x", "p00 y", "e x", "e y", "f x", "f y", "g x", "g y", "e x g", "e x f", "size")
+
+
+def _cell_terms(corners: np.ndarray) -> np.ndarray:
+    """The constants of each cell's bilinear map, ``(11, C)`` (rows :data:`_TERMS`), from its
+    corners ``(C, 4, 2)`` (00, 10, 11, 01): the map is ``p00 + s e + t f + s t g``; ``e x g``
+    and ``e x f`` are cross products, ``size`` the sum of the four edge lengths."""
+    p00, p10, p11, p01 = corners[:, 0], corners[:, 1], corners[:, 2], corners[:, 3]
+    e, f, g = p10 - p00, p01 - p00, p11 - p10 - p01 + p00
+    size = _norm(e) + _norm(f) + _norm(p11 - p10) + _norm(p11 - p01)
+    return np.ascontiguousarray(np.vstack([p00.T, e.T, f.T, g.T, _cross2(e, g)[None],
+                                           _cross2(e, f)[None], size[None]]))
+
+
+def _finite_or_half(values: np.ndarray) -> None:
+    """Replace the NaN and infinite entries of ``values`` by 0.5, in place."""
+    bad = ~np.isfinite(values)
+    if bad.any():
+        values[bad] = 0.5
+
+
+def _inverse_bilinear(terms: np.ndarray, x: np.ndarray, y: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Solve ``bilinear(cell, s, t) = (x, y)`` for ``(s, t)``; ``terms (11, k)``: the columns
+    of :func:`_cell_terms` of each point's cell; ``x, y (k,)``.
 
     Closed form (a quadratic in s, the root nearest [0, 1]) followed by two Newton steps on
-    the full 2x2 system for full precision. Returns ``(st (k, 2), violation (k,))`` where
-    ``violation`` is how far ``(s, t)`` lies outside the unit square (inf if unsolved).
+    the full 2x2 system for full precision. Returns ``(s (k,), t (k,), violation (k,))``
+    where ``violation`` is how far ``(s, t)`` lies outside the unit square (inf if unsolved).
+    Structure of arrays: every operation on whole ``(k,)`` rows.
     """
-    p00, p10, p11, p01 = corners[:, 0], corners[:, 1], corners[:, 2], corners[:, 3]
-    e, f, g, h = p10 - p00, p01 - p00, p11 - p10 - p01 + p00, x - p00
-    a2 = _cross2(e, g)
-    a1 = _cross2(e, f) - _cross2(h, g)
-    a0 = -_cross2(h, f)
+    ex, ey, fx, fy, gx, gy, a2, ef, size = terms[2:]
+    hx, hy = x - terms[0], y - terms[1]
+    a1 = ef - (hx * gy - hy * gx)
+    a0 = -(hx * fy - hy * fx)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         root = np.sqrt(np.maximum(a1 * a1 - 4.0 * a2 * a0, 0.0))
         q = -0.5 * (a1 + np.where(a1 >= 0, root, -root))
@@ -389,24 +416,32 @@ def _inverse_bilinear(corners: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, n
         r2 = np.where(q != 0, a0 / q, 0.0)
         d1 = np.maximum(np.maximum(-r1, r1 - 1.0), 0.0)
         d2 = np.maximum(np.maximum(-r2, r2 - 1.0), 0.0)
-        s = np.where(np.nan_to_num(d1, nan=np.inf) < np.nan_to_num(d2, nan=np.inf), r1, r2)
-        s = np.nan_to_num(s, nan=0.5, posinf=0.5, neginf=0.5)
-        col = f + s[:, None] * g
-        t = np.sum((h - s[:, None] * e) * col, axis=1) / np.sum(col * col, axis=1)
-        t = np.nan_to_num(t, nan=0.5, posinf=0.5, neginf=0.5)
+        # the root nearer [0, 1]; a NaN distance counts as farther than any other
+        s = np.where((d1 < d2) | (np.isnan(d2) & ~np.isnan(d1)), r1, r2)
+        _finite_or_half(s)
+        cx, cy = fx + s * gx, fy + s * gy
+        t = ((hx - s * ex) * cx + (hy - s * ey) * cy) / (cx * cx + cy * cy)
+        _finite_or_half(t)
         for _ in range(2):
-            ju, jv = e + t[:, None] * g, f + s[:, None] * g
-            res = s[:, None] * e + t[:, None] * f + (s * t)[:, None] * g - h
-            det = _cross2(ju, jv)
-            ds = _cross2(res, jv) / det
-            dt = _cross2(ju, res) / det
+            jux, juy, jvx, jvy = ex + t * gx, ey + t * gy, fx + s * gx, fy + s * gy
+            st = s * t
+            rx = s * ex + t * fx + st * gx - hx
+            ry = s * ey + t * fy + st * gy - hy
+            det = jux * jvy - juy * jvx
+            ds = (rx * jvy - ry * jvx) / det
+            dt = (jux * ry - juy * rx) / det
             ok = np.isfinite(ds) & np.isfinite(dt)
-            s, t = np.where(ok, s - ds, s), np.where(ok, t - dt, t)
-        res = s[:, None] * e + t[:, None] * f + (s * t)[:, None] * g - h
-        size = _norm(e) + _norm(f) + _norm(p11 - p10) + _norm(p11 - p01)
-        violation = np.maximum.reduce([-s, s - 1.0, -t, t - 1.0, np.zeros_like(s)])
-        violation = np.where(_norm(res) <= 1e-10 * size, violation, np.inf)
-    return np.column_stack([s, t]), violation
+            if ok.all():
+                s, t = s - ds, t - dt
+            else:
+                s, t = np.where(ok, s - ds, s), np.where(ok, t - dt, t)
+        st = s * t
+        rx = s * ex + t * fx + st * gx - hx
+        ry = s * ey + t * fy + st * gy - hy
+        violation = np.maximum(np.maximum(np.maximum(-s, s - 1.0), np.maximum(-t, t - 1.0)),
+                               0.0)
+        violation[~(np.sqrt(rx * rx + ry * ry) <= 1e-10 * size)] = np.inf
+    return s, t, violation
 
 
 # ----------------------------------------------------------------------------------------
@@ -504,6 +539,11 @@ class Flattening:
     def _index(self) -> _CellIndex:
         return _build_index(self._corners)
 
+    @cached_property
+    def _terms(self) -> np.ndarray:
+        """Each cell's bilinear map constants, ``(11, N * M)`` (:func:`_cell_terms`)."""
+        return _cell_terms(self._corners)
+
     # --- maps -------------------------------------------------------------------------
     def to_flat(self, uv: ArrayLike) -> NDArray[np.float64]:
         """Map parameters to the flat plane, bilinearly in the lattice cell containing them.
@@ -574,56 +614,94 @@ class Flattening:
         """
         xy = _as_points(xy, "xy")
         out = np.full(xy.shape, np.nan)
-        if xy.shape[0] == 0:
-            return out
+        for start in range(0, xy.shape[0], _UV_BLOCK):
+            block = slice(start, start + _UV_BLOCK)
+            self._to_uv_block(xy[block, 0], xy[block, 1], out[block])
+        return out
+
+    def _to_uv_block(self, x: np.ndarray, y: np.ndarray, out: np.ndarray) -> None:
+        """:meth:`to_uv` of the points ``(x, y)`` (each ``(k,)``) into ``out (k, 2)``
+        (left NaN for points not found)."""
         index = self._index
-        top = index.origin + index.size * np.array(index.shape)
-        inside = np.all((xy >= index.origin) & (xy <= top), axis=1)
-        point_ids = np.flatnonzero(inside)
-        cell_xy = _bucket(xy[point_ids], index.origin, index.size, index.shape)
-        bucket = cell_xy[:, 1] * index.shape[0] + cell_xy[:, 0]
+        (ox, oy), (sx, sy), (gx, gy) = index.origin, index.size, index.shape
+        top_x, top_y = ox + sx * gx, oy + sy * gy
+        inside = (x >= ox) & (x <= top_x) & (y >= oy) & (y <= top_y)
+        if inside.all():
+            point_ids, px, py = None, np.ascontiguousarray(x), np.ascontiguousarray(y)
+        else:
+            point_ids = np.flatnonzero(inside)
+            px, py = x[point_ids], y[point_ids]
+        bx = np.floor((px - ox) / sx).astype(np.intp)  # the bucket, as _bucket
+        by = np.floor((py - oy) / sy).astype(np.intp)
+        np.clip(bx, 0, gx - 1, out=bx)
+        np.clip(by, 0, gy - 1, out=by)
+        bucket = by * gx
+        bucket += bx
         n, m = self.u.size - 1, self.v.size - 1
-        cell = self._guess[bucket]
+        terms = self._terms
+        cell = self._guess.take(bucket)
         todo = np.flatnonzero(cell >= 0)
-        done_rows, done_cell, done_st = [], [], []
+        count = px.size
+        # the cell and local coordinates of each point found (-1: not found yet)
+        found = np.full(count, -1, np.intp)
+        s_all = t_all = None
         for _ in range(_WALK_STEPS):
             if todo.size == 0:
                 break
-            st, violation = _inverse_bilinear(self._corners[cell[todo]], xy[point_ids[todo]])
+            if todo.size == count:  # every point: no gathers of the rows
+                here = cell
+                s, t, violation = _inverse_bilinear(terms.take(here, axis=1), px, py)
+            else:
+                here = cell.take(todo)
+                s, t, violation = _inverse_bilinear(terms.take(here, axis=1), px.take(todo),
+                                                    py.take(todo))
             hit = violation == 0.0
-            done_rows.append(todo[hit])
-            done_cell.append(cell[todo[hit]])
-            done_st.append(st[hit])
-            todo, st = todo[~hit], st[~hit]
-            s, t = st[:, 0], st[:, 1]
-            ci, cj = cell[todo] // m, cell[todo] % m
+            if s_all is None and todo.size == count:  # the first pass over every point
+                found[hit] = here[hit]
+                s_all, t_all = s, t
+                miss = np.flatnonzero(~hit)
+                todo, here, s, t = miss, here.take(miss), s.take(miss), t.take(miss)
+            else:
+                if s_all is None:
+                    s_all, t_all = np.empty(count), np.empty(count)
+                rows = todo[hit]
+                found[rows], s_all[rows], t_all[rows] = here[hit], s[hit], t[hit]
+                miss = ~hit
+                todo, here, s, t = todo[miss], here[miss], s[miss], t[miss]
+            ci, cj = here // m, here % m
             ni = np.clip(ci + (s > 1.0) - (s < 0.0), 0, n - 1)
             nj = np.clip(cj + (t > 1.0) - (t < 0.0), 0, m - 1)
             moves = np.isfinite(s) & np.isfinite(t) & ((ni != ci) | (nj != cj))
             todo = todo[moves]
             cell[todo] = ni[moves] * m + nj[moves]
-        walked = np.concatenate(done_rows) if done_rows else np.zeros(0, np.intp)
-        rest = np.ones(point_ids.size, bool)
-        rest[walked] = False
-        rows = [walked]
-        cells = [np.concatenate(done_cell) if done_cell else np.zeros(0, np.intp)]
-        sts = [np.concatenate(done_st) if done_st else np.zeros((0, 2))]
-        others = np.flatnonzero(rest)
+        others = np.flatnonzero(found < 0)
         if others.size:
-            found, found_cell, found_st = self._search_cells(xy[point_ids[others]],
-                                                             bucket[others])
-            rows.append(others[found])
-            cells.append(found_cell)
-            sts.append(found_st)
-        rows_all = point_ids[np.concatenate(rows)]
-        cell_all = np.concatenate(cells)
-        st_all = np.concatenate(sts)
-        ci, cj = cell_all // m, cell_all % m
-        s, t = np.clip(st_all[:, 0], 0.0, 1.0), np.clip(st_all[:, 1], 0.0, 1.0)
+            if s_all is None:
+                s_all, t_all = np.empty(count), np.empty(count)
+            rows, cells, st = self._search_cells(np.column_stack([px[others], py[others]]),
+                                                 bucket[others])
+            rows = others[rows]
+            found[rows], s_all[rows], t_all[rows] = cells, st[:, 0], st[:, 1]
+            done = np.flatnonzero(found >= 0)
+            if point_ids is None:
+                point_ids = done
+            else:
+                point_ids = point_ids[done]
+            found, s_all, t_all = found[done], s_all[done], t_all[done]
+        if found.size == 0:
+            return
+        ci, cj = found // m, found % m
+        s, t = np.clip(s_all, 0.0, 1.0), np.clip(t_all, 0.0, 1.0)
         u, v = self.u, self.v
-        out[rows_all, 0] = u[ci] + s * (u[ci + 1] - u[ci])
-        out[rows_all, 1] = v[cj] + t * (v[cj + 1] - v[cj])
-        return out
+        uc, vc = u.take(ci), v.take(cj)
+        s *= u.take(ci + 1) - uc
+        s += uc
+        t *= v.take(cj + 1) - vc
+        t += vc
+        if point_ids is None:
+            out[:, 0], out[:, 1] = s, t
+        else:
+            out[point_ids, 0], out[point_ids, 1] = s, t
 
     def _search_cells(self, xy: np.ndarray, bucket: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -638,14 +716,14 @@ class Flattening:
         pair_cell = index.cells[np.repeat(first, counts) + local]
         if pair_cell.size == 0:
             return np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros((0, 2))
-        st, violation = _inverse_bilinear(self._corners[pair_cell], xy[pair_point])
+        s, t, violation = _inverse_bilinear(self._terms.take(pair_cell, axis=1),
+                                            xy[pair_point, 0], xy[pair_point, 1])
         # best candidate per point: smallest violation (cells sharing an edge both contain it)
         order = np.lexsort((violation, pair_point))
-        pair_point, pair_cell = pair_point[order], pair_cell[order]
-        st, violation = st[order], violation[order]
-        head = np.flatnonzero(np.r_[True, pair_point[1:] != pair_point[:-1]])
+        head = order[np.flatnonzero(np.r_[True, pair_point[order][1:]
+                                          != pair_point[order][:-1]])]
         head = head[violation[head] <= 1e-9]
-        return pair_point[head], pair_cell[head], st[head]
+        return pair_point[head], pair_cell[head], np.column_stack([s[head], t[head]])
 
     def loops_flat(self, count: int | None = None) -> list[np.ndarray]:
         """The trimming loops mapped into the plane, outer first.
