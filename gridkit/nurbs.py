@@ -520,6 +520,36 @@ _CHUNK = 8192
 _SOLVE_CHUNK = 32768
 """Points per block of the closest-point iteration (larger: its per-call overhead weighs)."""
 
+_WORKING_BYTES = 2048
+"""Bytes of temporaries per point that a block of the closest-point iteration allocates and
+frees at its peak (measured: 3,855 pages for a block of 10,000 points, about 1.6 kB each)."""
+
+_HEADROOM_MAX = 32 << 20
+"""The largest block glibc's malloc adapts its thresholds to (its DEFAULT_MMAP_THRESHOLD_MAX
+on 64-bit systems), bytes."""
+
+_headroom_done = [0]  # the largest headroom made so far in this process, bytes
+
+
+def _heap_headroom(nbytes: int) -> None:
+    """Make the C heap keep ``nbytes`` of freed memory mapped, where the allocator adapts.
+
+    glibc's malloc gives the top of its heap back to the system whenever a ``free`` leaves
+    more than its trim threshold there; that threshold is twice its mmap threshold, which it
+    raises to the size of the largest block it has served by ``mmap`` and then freed. The
+    closest-point iteration allocates and frees megabytes of temporaries in every step, more
+    than twice its largest single array, so with the thresholds it leaves by itself every
+    call took its working set from the system again, page by page: on this 2-core VM 3,855
+    page faults per call of 10,000 points, about half of its time. One allocation of the
+    working set's size, never touched (no page of it is used) and freed at once, raises the
+    thresholds to it, as any program freeing a large array does; later calls reuse the freed
+    temporaries. Other allocators: one untouched allocation, once per size.
+    """
+    nbytes = min(int(nbytes), _HEADROOM_MAX)
+    if nbytes > max(_headroom_done[0], 1 << 20):
+        np.empty(nbytes // 8)
+        _headroom_done[0] = nbytes
+
 
 def _factorials(n: int) -> np.ndarray:
     return np.array([math.factorial(a) for a in range(n)], dtype=float)
@@ -1531,6 +1561,7 @@ def _solve(model: Any, target: np.ndarray, start: np.ndarray | None, samples: An
     m, k = model.lo.shape[0], target.shape[1]
     x, f, points = np.empty((m, k)), np.empty(k), np.empty_like(target)
     size = -(-k // max(-(-k // _SOLVE_CHUNK), 1))  # blocks of equal size
+    _heap_headroom(size * _WORKING_BYTES)
     for begin in range(0, k, max(size, 1)):
         block = slice(begin, begin + size)
         t = target[:, block]
