@@ -135,6 +135,10 @@ _QUAD_MARGIN_DEG = 0.5
 # uv span (the validity contract counts 1e-9 of it)
 _TOUCH_FRACTION = 1e-6
 
+# the guard's neighbour lists (_Neighbours): candidate pairs within this fraction of the
+# median member's uv extent, found again once a node has moved that far
+_NEIGHBOUR_PAD = 0.25
+
 # the per-step records of RelaxReport.history
 _HISTORY = ("energy", "delta", "max_step", "gradient", "damping", "cg_iterations")
 
@@ -303,31 +307,6 @@ def _band(value: np.ndarray, floor: np.ndarray, soft: float, weight: float | np.
     return r, -weight * (soft - floor) / gap**2
 
 
-def _crossing_pairs(uv: np.ndarray, ei: np.ndarray, ej: np.ndarray) -> np.ndarray:
-    """Keys ``a * m + b`` (a < b) of the pairs of members ``ei[k]-ej[k]`` (``(m,)`` node
-    indices) that cross in ``uv`` ``(n, 2)``, members sharing a node left out."""
-    from gridkit.guides import self_crossings
-
-    m = ei.size
-    if m < 2:
-        return np.zeros(0, np.int64)
-    ia, ib, _, _, _ = self_crossings(uv[ei], uv[ej])   # each pair once, ia < ib
-    shared = (ei[ia] == ei[ib]) | (ei[ia] == ej[ib]) | (ej[ia] == ei[ib]) | (ej[ia] == ej[ib])
-    return np.unique(ia[~shared].astype(np.int64) * m + ib[~shared])
-
-
-def _touching(uv: np.ndarray, ei: np.ndarray, ej: np.ndarray, eps: float) -> np.ndarray:
-    """Keys ``node * m + member`` of the nodes within ``eps`` (uv) of a member ``ei[k]-ej[k]``
-    they are not an end of (the validity contract's node on a member, with a margin)."""
-    import shapely
-
-    m = ei.size
-    tree = shapely.STRtree(shapely.linestrings(np.stack([uv[ei], uv[ej]], axis=1)))
-    pi, mi = tree.query(shapely.points(uv), predicate="dwithin", distance=eps)
-    off = (ei[mi] != pi) & (ej[mi] != pi)
-    return np.unique(pi[off].astype(np.int64) * m + mi[off])
-
-
 def _turn_uv(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Signed turn ``(b - a) x (c - b)`` of uv corners a -> b -> c, each ``(k, 2)``."""
     return (b[:, 0] - a[:, 0]) * (c[:, 1] - b[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - b[:, 0])
@@ -352,6 +331,196 @@ def _angles(x: np.ndarray, prev: np.ndarray, node: np.ndarray, nxt: np.ndarray) 
     cy = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
     cz = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
     return np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), np.einsum("ij,ij->i", e1, e2))
+
+
+def _beside(n: int, ei: np.ndarray, ej: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs (node P, member B), P not an end of B, where every member at P ends at an end of
+    B: P has one neighbour, an end of B, or two, the ends of B (a triangle P, u, w)."""
+    if ei.size == 0:
+        return np.zeros(0, np.intp), np.zeros(0, np.intp)
+    ends = np.concatenate([ei, ej])
+    other = np.concatenate([ej, ei])
+    member = np.concatenate([np.arange(ei.size)] * 2)
+    key = np.unique(ends.astype(np.int64) * n + other)  # distinct neighbours of each node
+    node, nb = key // n, key % n
+    degree = np.bincount(node, minlength=n)
+    nodes_out, members_out = [], []
+    # one neighbour Q: every member at Q not at P
+    one = degree[node] == 1
+    p1, q1 = node[one], nb[one]
+    order = np.argsort(ends, kind="stable")
+    start = np.searchsorted(ends[order], np.arange(n + 1))
+    count = start[q1 + 1] - start[q1]
+    at = np.repeat(start[q1] - np.cumsum(count) + count, count) + np.arange(int(count.sum()))
+    cand_p, cand_b = np.repeat(p1, count), member[order[at]]
+    keep = (ei[cand_b] != cand_p) & (ej[cand_b] != cand_p)
+    nodes_out.append(cand_p[keep])
+    members_out.append(cand_b[keep])
+    # two neighbours u < w: the members joining u and w
+    two = np.flatnonzero(degree[node] == 2)
+    if two.size:
+        first = two[::2]  # the sorted keys: a node's two neighbours are consecutive
+        p2, u, w = node[first], nb[first], nb[first + 1]
+        lo, hi = np.minimum(ei, ej), np.maximum(ei, ej)
+        mkey = lo.astype(np.int64) * n + hi
+        morder = np.argsort(mkey, kind="stable")
+        want = u.astype(np.int64) * n + w
+        left = np.searchsorted(mkey[morder], want, "left")
+        right = np.searchsorted(mkey[morder], want, "right")
+        count = right - left
+        at = np.repeat(left - np.cumsum(count) + count, count) + np.arange(int(count.sum()))
+        nodes_out.append(np.repeat(p2, count))
+        members_out.append(morder[at])
+    return (np.concatenate(nodes_out).astype(np.intp),
+            np.concatenate(members_out).astype(np.intp))
+
+
+class _Neighbours:
+    """The guard's candidate pairs, kept with a margin (a Verlet list) and renewed node by node.
+
+    Member pairs that could cross, (node, member) pairs where the node could come within
+    ``eps`` of the member, and the interior nodes that could reach a loop, are those whose
+    boxes (:func:`gridkit.guides.box_pairs`, each grown by ``pad``) meet at the nodes'
+    reference positions. While no node is further than ``pad - eps`` (in u or v) from its
+    reference, every pair that crosses (or touches) now is among the candidates, and every
+    interior node that is not a candidate is on the same side of every loop as at its
+    reference: the exact tests on the candidates alone give what they give on all pairs.
+    A node further away takes its present position as its reference, and the candidates of
+    the members it ends (and its own) are found again; the rest are kept.
+    """
+
+    def __init__(self, trimmed: TrimmedSurface, n: int, ei: np.ndarray, ej: np.ndarray,
+                 interior: np.ndarray, eps: float, pad: float) -> None:
+        import shapely
+
+        self.trimmed, self.ei, self.ej, self.interior = trimmed, ei, ej, interior
+        self.eps = eps
+        self.pad = max(pad, 2.0 * eps)
+        self.limit = self.pad - eps
+        poly = trimmed.polygon()
+        coords = [shapely.get_coordinates(r) for r in (poly.exterior, *poly.interiors)]
+        ring = np.concatenate([np.stack([c[:-1], c[1:]], axis=1) for c in coords])
+        self.ring_tree = shapely.STRtree(shapely.linestrings(ring))
+        # the segments of the search: the members, then every node no member ends (a point)
+        lone = np.setdiff1d(np.arange(n), np.concatenate([ei, ej]))
+        self.seg_a = np.concatenate([ei, lone])
+        self.seg_b = np.concatenate([ej, lone])
+        self.static_node, self.static_member = _beside(n, ei, ej)
+        self.ref: np.ndarray | None = None
+        self.renewed = 0  # nodes given a new reference (the first build counts them all)
+
+    def _box_pairs(self, segments: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """Candidate pairs (a < b) of segments (members, then the lone nodes as points) that
+        share no node, of which one is among ``segments`` (all if None), from the
+        references."""
+        from gridkit.guides import _box_pairs, box_pairs
+
+        r0, r1 = self.ref[self.seg_a], self.ref[self.seg_b]
+        if segments is None:
+            ia, ib = _box_pairs(r0, r1, r0, r1, pad=self.pad, upper=True)
+        else:
+            ia, ib = box_pairs(r0[segments], r1[segments], r0, r1, pad=self.pad)
+            ia = segments[ia]
+            ia, ib = np.minimum(ia, ib), np.maximum(ia, ib)
+            m = self.seg_a.size
+            key = np.unique(ia * m + ib)  # a pair of two renewed segments comes twice
+            ia, ib = key // m, key % m
+        a0, a1, b0, b1 = self.seg_a[ia], self.seg_b[ia], self.seg_a[ib], self.seg_b[ib]
+        apart = (a0 != b0) & (a0 != b1) & (a1 != b0) & (a1 != b1)
+        return ia[apart], ib[apart]
+
+    def _derive(self) -> None:
+        """The crossing and touching candidates from the segment pairs. A node P comes near a
+        member B it is not an end of only where a member P ends that shares no node with B
+        comes near B (a pair of the list), or where every member at P ends at an end of B
+        (a node of one or two neighbours, both ends of B: the static pairs)."""
+        ia, ib = self.pair_a, self.pair_b
+        m = self.ei.size
+        member = ib < m  # (ia < ib: then ia is a member too)
+        self.cross_a, self.cross_b = ia[member], ib[member]
+        a_member = ia < m
+        # (nodes of segment ib, member ia), (nodes of ia, member ib), the static pairs
+        self.touch_node = np.concatenate([self.seg_a[ib[a_member]], self.seg_b[ib[a_member]],
+                                          self.ei[ia[member]], self.ej[ia[member]],
+                                          self.static_node])
+        self.touch_member = np.concatenate([ia[a_member], ia[a_member], ib[member],
+                                            ib[member], self.static_member])
+
+    def _loop_status(self, which: np.ndarray) -> None:
+        """Near a loop, or (far from every loop) outside the domain, for the interior nodes
+        at positions ``which`` of ``interior``, from their references."""
+        import shapely
+
+        pts = self.ref[self.interior[which]]
+        hit, _ = self.ring_tree.query(shapely.points(pts), predicate="dwithin",
+                                      distance=2.0 * self.pad)
+        near = np.zeros(which.size, bool)
+        near[hit] = True
+        self.near[which] = near
+        far = which[~near]
+        self.far_out[which] = False
+        if far.size:
+            self.far_out[far] = ~self.trimmed.contains(self.ref[self.interior[far]])
+
+    def update(self, uv: np.ndarray) -> None:
+        """Renew the references (and candidates) of the nodes of ``uv`` beyond the margin."""
+        if self.ref is None:
+            self.ref = uv.copy()
+            self.renewed += uv.shape[0]
+            self.pair_a, self.pair_b = self._box_pairs(None)
+            self._derive()
+            self.near = np.zeros(self.interior.size, bool)
+            self.far_out = np.zeros(self.interior.size, bool)
+            self._loop_status(np.arange(self.interior.size))
+            return
+        moved = np.abs(uv - self.ref).max(axis=1) > self.limit if uv.size else np.zeros(0, bool)
+        if not moved.any():
+            return
+        nodes = np.flatnonzero(moved)
+        self.ref[nodes] = uv[nodes]
+        self.renewed += nodes.size
+        dirty = moved[self.seg_a] | moved[self.seg_b]
+        keep = ~(dirty[self.pair_a] | dirty[self.pair_b])
+        ia, ib = self._box_pairs(np.flatnonzero(dirty))
+        self.pair_a = np.concatenate([self.pair_a[keep], ia])
+        self.pair_b = np.concatenate([self.pair_b[keep], ib])
+        self._derive()
+        which = np.flatnonzero(moved[self.interior])
+        if which.size:
+            self._loop_status(which)
+
+    def crossings(self, uv: np.ndarray) -> np.ndarray:
+        """Keys ``a * m + b`` (a < b) of the member pairs that cross in ``uv``, members
+        sharing a node left out (as :func:`gridkit.guides.self_crossings` finds them)."""
+        from gridkit.guides import _crossings_of
+
+        self.update(uv)
+        a0, a1 = uv[self.ei], uv[self.ej]
+        ia, ib, _, _, _ = _crossings_of(a0, a1, a0, a1, self.cross_a, self.cross_b, False)
+        return np.unique(ia.astype(np.int64) * self.ei.size + ib)
+
+    def touching(self, uv: np.ndarray) -> np.ndarray:
+        """Keys ``node * m + member`` of the nodes within ``eps`` of a member they are not an
+        end of (point-to-segment distance)."""
+        self.update(uv)
+        node, member = self.touch_node, self.touch_member
+        p, a, b = uv[node], uv[self.ei[member]], uv[self.ej[member]]
+        ab, ap = b - a, p - a
+        length2 = np.einsum("ij,ij->i", ab, ab)
+        f = np.clip(np.einsum("ij,ij->i", ap, ab) / np.where(length2 > 0, length2, 1.0),
+                    0.0, 1.0)
+        gap = ap - f[:, None] * ab
+        hit = np.einsum("ij,ij->i", gap, gap) <= self.eps * self.eps
+        return np.unique(node[hit].astype(np.int64) * self.ei.size + member[hit])
+
+    def inside(self, uv: np.ndarray) -> bool:
+        """Whether every interior node lies in the trimmed domain
+        (:meth:`gridkit.trim.TrimmedSurface.contains`)."""
+        self.update(uv)
+        if self.far_out.any():
+            return False
+        near = self.interior[self.near]
+        return bool(np.all(self.trimmed.contains(uv[near]))) if near.size else True
 
 
 class _Problem:
@@ -428,10 +597,16 @@ class _Problem:
         # no two members that do not cross in the input cross in the output (in uv): a cut
         # piece swinging past the corner of a nearby hole crosses its loop members between
         # the depth samples
-        self.crossings0 = _crossing_pairs(self.uv0, self.ei, self.ej)
+        # (and no node comes onto a member it was not on): both found among the candidate
+        # pairs of a neighbour list (_Neighbours), renewed when nodes have moved far enough
         (u0, u1), (v0, v1) = trimmed.surface.domain
-        self.touch_eps = _TOUCH_FRACTION * max(u1 - u0, v1 - v0)
-        self.touching0 = _touching(self.uv0, self.ei, self.ej, self.touch_eps)
+        touch_eps = _TOUCH_FRACTION * max(u1 - u0, v1 - v0)
+        extent = np.abs(self.uv0[self.ej] - self.uv0[self.ei]).max(axis=1) if self.ei.size \
+            else np.zeros(1)
+        self.neighbours = _Neighbours(trimmed, n, self.ei, self.ej, self.interior, touch_eps,
+                                      _NEIGHBOUR_PAD * float(np.median(extent)))
+        self.crossings0 = self.neighbours.crossings(self.uv0)
+        self.touching0 = self.neighbours.touching(self.uv0)
 
         line = line_joints(grid, (_EDGE_A, _EDGE_B))
         diag = diagonal_joints(grid, _DIAGONAL_MAX_TURN_DEG)
@@ -856,7 +1031,7 @@ class _Problem:
             dist = np.linalg.norm(x[self.pairs[:, 1]] - x[self.pairs[:, 0]], axis=1)
             if np.any(dist <= self.pair_floor):
                 return "two nodes of a face would come too close"
-        if self.interior.size and not np.all(self.trimmed.contains(uv[self.interior])):
+        if self.interior.size and not self.neighbours.inside(uv):
             return "an interior node would leave the trimmed domain"
         lm = self.leave_members
         if lm.size:
@@ -870,11 +1045,10 @@ class _Problem:
             rings = [shapely.linearrings(uv[list(f)]) for f in self.loose_faces]
             if not np.all(shapely.is_simple(rings)):
                 return "a face would cross itself"
-        if self.ei.size > 1 and not np.all(np.isin(_crossing_pairs(uv, self.ei, self.ej),
+        if self.ei.size > 1 and not np.all(np.isin(self.neighbours.crossings(uv),
                                                    self.crossings0)):
             return "two members would cross"
-        if self.ei.size and not np.all(np.isin(_touching(uv, self.ei, self.ej, self.touch_eps),
-                                               self.touching0)):
+        if self.ei.size and not np.all(np.isin(self.neighbours.touching(uv), self.touching0)):
             return "a node would lie on a member"
         return None
 
