@@ -235,6 +235,49 @@ def test_preconditioner_inverts_the_node_blocks_and_truncated_steps_descend() ->
     np.testing.assert_allclose(x, np.linalg.solve(a_dense, b), rtol=1e-8)
 
 
+@pytest.mark.parametrize("seed", [0, 3, 5])
+def test_the_guard_neighbour_lists_find_what_a_search_of_all_pairs_finds(seed: int) -> None:
+    # the guard's candidate lists (a Verlet list renewed node by node): crossings, nodes on
+    # members and containment must be exactly those of the tests on every pair, for moves
+    # within the margin, beyond it for a few nodes, and beyond it for most
+    import shapely
+
+    from gridkit.guides import self_crossings
+
+    grid, _, trimmed = random_grids(seed)
+    problem = fair_module._Problem(grid, trimmed, FairParams())
+    lists = problem.neighbours
+    ei, ej, m = problem.ei, problem.ej, problem.ei.size
+    rng = np.random.default_rng(seed)
+    uv = np.asarray(grid.uv, float).copy()
+    seen = {"cross": 0, "touch": 0, "out": 0}
+    for step in range(40):
+        scale = lists.pad * (0.3, 3.0, 8.0)[step % 3]
+        share = (1.0, 0.02, 0.6)[step % 3]
+        move = rng.random(uv.shape[0]) < share
+        uv[move] += rng.normal(0.0, scale, (int(move.sum()), 2))
+        if step % 5 == 4:  # a node put onto a member it is not an end of
+            k = int(rng.integers(m))
+            node = int(rng.choice(np.setdiff1d(problem.interior, [ei[k], ej[k]])))
+            uv[node] = 0.5 * (uv[ei[k]] + uv[ej[k]])
+        ia, ib, _, _, _ = self_crossings(uv[ei], uv[ej])
+        apart = (ei[ia] != ei[ib]) & (ei[ia] != ej[ib]) & (ej[ia] != ei[ib]) & (ej[ia] != ej[ib])
+        cross = np.unique(ia[apart].astype(np.int64) * m + ib[apart])
+        tree = shapely.STRtree(shapely.linestrings(np.stack([uv[ei], uv[ej]], axis=1)))
+        pi, mi = tree.query(shapely.points(uv), predicate="dwithin", distance=lists.eps)
+        off = (ei[mi] != pi) & (ej[mi] != pi)
+        touch = np.unique(pi[off].astype(np.int64) * m + mi[off])
+        inside = bool(np.all(trimmed.contains(uv[problem.interior])))
+        np.testing.assert_array_equal(lists.crossings(uv), cross)
+        np.testing.assert_array_equal(lists.touching(uv), touch)
+        assert lists.inside(uv) == inside
+        seen["cross"] += cross.size > 0
+        seen["touch"] += touch.size > 0
+        seen["out"] += not inside
+    assert min(seen.values()) > 0  # every test had something to find
+    assert lists.renewed > grid.n_nodes  # and the lists were renewed
+
+
 def test_report_says_how_the_run_went() -> None:
     grid, trimmed = small_case()
     calls: list[tuple[int, int]] = []

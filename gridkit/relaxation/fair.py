@@ -139,6 +139,9 @@ _TOUCH_FRACTION = 1e-6
 # median member's uv extent, found again once a node has moved that far
 _NEIGHBOUR_PAD = 0.25
 
+# ... all of them found again at once when more than this share of the members would be
+_RENEW_ALL = 0.2
+
 # the per-step records of RelaxReport.history
 _HISTORY = ("energy", "delta", "max_step", "gradient", "damping", "cg_iterations")
 
@@ -375,6 +378,70 @@ def _beside(n: int, ei: np.ndarray, ej: np.ndarray) -> tuple[np.ndarray, np.ndar
             np.concatenate(members_out).astype(np.intp))
 
 
+class _BoxGrid:
+    """Axis-aligned boxes ``(k, 2)`` low and high corners in a uniform grid of cells as large as
+    the largest box, each box entered in the cell of its low corner, in cell order: the boxes meeting a box of no more than a cell lie in three runs of cells (three
+    rows), found by binary search. Boxes can be moved (their cells sorted again); a moved box
+    larger than a cell makes the cells anew."""
+
+    _OFFSET = 1 << 30  # cell indices, shifted positive
+    _WIDTH = 1 << 31
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        self._build(lo, hi)
+
+    def _build(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        self.lo, self.hi = lo.copy(), hi.copy()
+        extent = float((hi - lo).max()) if lo.size else 0.0
+        span = float((hi.max(axis=0) - lo.min(axis=0)).max()) if lo.size else 1.0
+        self.size = max(1.0001 * extent, 1e-9 * span, 1e-300)
+        self.origin = lo.min(axis=0) if lo.size else np.zeros(2)
+        self.key = self._key(lo)
+        self._sort()
+
+    def _cells(self, xy: np.ndarray) -> np.ndarray:
+        return np.floor((xy - self.origin) / self.size).astype(np.int64) + self._OFFSET
+
+    def _key(self, lo: np.ndarray) -> np.ndarray:
+        cell = self._cells(lo)
+        return cell[:, 1] * self._WIDTH + cell[:, 0]
+
+    def _sort(self) -> None:
+        self.order = np.argsort(self.key, kind="stable")
+        self.sorted = self.key[self.order]
+
+    def move(self, which: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+        """New corners ``lo``, ``hi`` for the boxes ``which``."""
+        self.lo[which], self.hi[which] = lo, hi
+        if lo.size and float((hi - lo).max()) > self.size:
+            self._build(self.lo, self.hi)
+            return
+        self.key[which] = self._key(lo)
+        self._sort()
+
+    def meeting(self, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pairs ``(i, j)``, ``i`` in ``which``, ``j != i``, of boxes that touch or overlap."""
+        lo, hi = self.lo[which], self.hi[which]
+        c0 = self._cells(lo - self.size)
+        c1 = self._cells(hi)
+        starts, counts = [], []
+        for row in range(3):
+            y = (c0[:, 1] + row) * self._WIDTH
+            first = np.searchsorted(self.sorted, y + c0[:, 0], "left")
+            last = np.searchsorted(self.sorted, y + c1[:, 0], "right")
+            starts.append(first)
+            counts.append(np.where(c0[:, 1] + row <= c1[:, 1], last - first, 0))
+        start = np.concatenate(starts)
+        count = np.concatenate(counts)
+        total = int(count.sum())
+        qi = np.repeat(np.tile(which, 3), count)
+        at = np.repeat(start - (np.cumsum(count) - count), count) + np.arange(total)
+        j = self.order[at]
+        meet = ((np.maximum(self.lo[qi], self.lo[j]) <= np.minimum(self.hi[qi], self.hi[j]))
+                .all(axis=1) & (qi != j))
+        return qi[meet], j[meet]
+
+
 class _Neighbours:
     """The guard's candidate pairs, kept with a margin (a Verlet list) and renewed node by node.
 
@@ -386,7 +453,9 @@ class _Neighbours:
     interior node that is not a candidate is on the same side of every loop as at its
     reference: the exact tests on the candidates alone give what they give on all pairs.
     A node further away takes its present position as its reference, and the candidates of
-    the members it ends (and its own) are found again; the rest are kept.
+    the members it ends (and its own) are found again (:class:`_BoxGrid`); the rest are kept.
+    Where that is more than ``_RENEW_ALL`` of the members, every node takes its present
+    position and all candidates are found anew (:func:`gridkit.guides.box_pairs`).
     """
 
     def __init__(self, trimmed: TrimmedSurface, n: int, ei: np.ndarray, ej: np.ndarray,
@@ -409,20 +478,26 @@ class _Neighbours:
         self.ref: np.ndarray | None = None
         self.renewed = 0  # nodes given a new reference (the first build counts them all)
 
+    def _boxes(self, segments: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The reference boxes of ``segments``, grown by ``pad``."""
+        r0, r1 = self.ref[self.seg_a[segments]], self.ref[self.seg_b[segments]]
+        return np.minimum(r0, r1) - self.pad, np.maximum(r0, r1) + self.pad
+
     def _box_pairs(self, segments: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """Candidate pairs (a < b) of segments (members, then the lone nodes as points) that
         share no node, of which one is among ``segments`` (all if None), from the
-        references."""
-        from gridkit.guides import _box_pairs, box_pairs
+        references (their boxes, grown by ``pad``, meet)."""
+        from gridkit.guides import _box_pairs
 
-        r0, r1 = self.ref[self.seg_a], self.ref[self.seg_b]
+        m = self.seg_a.size
         if segments is None:
+            self.grid = _BoxGrid(*self._boxes(np.arange(m)))
+            r0, r1 = self.ref[self.seg_a], self.ref[self.seg_b]
             ia, ib = _box_pairs(r0, r1, r0, r1, pad=self.pad, upper=True)
         else:
-            ia, ib = box_pairs(r0[segments], r1[segments], r0, r1, pad=self.pad)
-            ia = segments[ia]
+            self.grid.move(segments, *self._boxes(segments))
+            ia, ib = self.grid.meeting(segments)
             ia, ib = np.minimum(ia, ib), np.maximum(ia, ib)
-            m = self.seg_a.size
             key = np.unique(ia * m + ib)  # a pair of two renewed segments comes twice
             ia, ib = key // m, key % m
         a0, a1, b0, b1 = self.seg_a[ia], self.seg_b[ia], self.seg_a[ib], self.seg_b[ib]
@@ -477,9 +552,13 @@ class _Neighbours:
         if not moved.any():
             return
         nodes = np.flatnonzero(moved)
+        dirty = moved[self.seg_a] | moved[self.seg_b]
+        if np.count_nonzero(dirty) > _RENEW_ALL * dirty.size:  # cheaper all at once
+            self.ref = None
+            self.update(uv)
+            return
         self.ref[nodes] = uv[nodes]
         self.renewed += nodes.size
-        dirty = moved[self.seg_a] | moved[self.seg_b]
         keep = ~(dirty[self.pair_a] | dirty[self.pair_b])
         ia, ib = self._box_pairs(np.flatnonzero(dirty))
         self.pair_a = np.concatenate([self.pair_a[keep], ia])
