@@ -379,8 +379,9 @@ def _beside(n: int, ei: np.ndarray, ej: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 
 class _BoxGrid:
-    """Axis-aligned boxes ``(k, 2)`` low and high corners in a uniform grid of cells as large as
-    the largest box, each box entered in the cell of its low corner, in cell order: the boxes meeting a box of no more than a cell lie in three runs of cells (three
+    """Axis-aligned boxes (low and high corners, ``(k, 2)`` each) in a uniform grid of cells
+    as large as the largest box, each box entered in the cell of its low corner, in cell
+    order: the boxes meeting a box of no more than a cell lie in three runs of cells (three
     rows), found by binary search. Boxes can be moved (their cells sorted again); a moved box
     larger than a cell makes the cells anew."""
 
