@@ -336,48 +336,6 @@ def _angles(x: np.ndarray, prev: np.ndarray, node: np.ndarray, nxt: np.ndarray) 
     return np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), np.einsum("ij,ij->i", e1, e2))
 
 
-def _beside(n: int, ei: np.ndarray, ej: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pairs (node P, member B), P not an end of B, where every member at P ends at an end of
-    B: P has one neighbour, an end of B, or two, the ends of B (a triangle P, u, w)."""
-    if ei.size == 0:
-        return np.zeros(0, np.intp), np.zeros(0, np.intp)
-    ends = np.concatenate([ei, ej])
-    other = np.concatenate([ej, ei])
-    member = np.concatenate([np.arange(ei.size)] * 2)
-    key = np.unique(ends.astype(np.int64) * n + other)  # distinct neighbours of each node
-    node, nb = key // n, key % n
-    degree = np.bincount(node, minlength=n)
-    nodes_out, members_out = [], []
-    # one neighbour Q: every member at Q not at P
-    one = degree[node] == 1
-    p1, q1 = node[one], nb[one]
-    order = np.argsort(ends, kind="stable")
-    start = np.searchsorted(ends[order], np.arange(n + 1))
-    count = start[q1 + 1] - start[q1]
-    at = np.repeat(start[q1] - np.cumsum(count) + count, count) + np.arange(int(count.sum()))
-    cand_p, cand_b = np.repeat(p1, count), member[order[at]]
-    keep = (ei[cand_b] != cand_p) & (ej[cand_b] != cand_p)
-    nodes_out.append(cand_p[keep])
-    members_out.append(cand_b[keep])
-    # two neighbours u < w: the members joining u and w
-    two = np.flatnonzero(degree[node] == 2)
-    if two.size:
-        first = two[::2]  # the sorted keys: a node's two neighbours are consecutive
-        p2, u, w = node[first], nb[first], nb[first + 1]
-        lo, hi = np.minimum(ei, ej), np.maximum(ei, ej)
-        mkey = lo.astype(np.int64) * n + hi
-        morder = np.argsort(mkey, kind="stable")
-        want = u.astype(np.int64) * n + w
-        left = np.searchsorted(mkey[morder], want, "left")
-        right = np.searchsorted(mkey[morder], want, "right")
-        count = right - left
-        at = np.repeat(left - np.cumsum(count) + count, count) + np.arange(int(count.sum()))
-        nodes_out.append(np.repeat(p2, count))
-        members_out.append(morder[at])
-    return (np.concatenate(nodes_out).astype(np.intp),
-            np.concatenate(members_out).astype(np.intp))
-
-
 class _BoxGrid:
     """Axis-aligned boxes (low and high corners, ``(k, 2)`` each) in a uniform grid of cells
     as large as the largest box, each box entered in the cell of its low corner, in cell
@@ -388,14 +346,14 @@ class _BoxGrid:
     _OFFSET = 1 << 30  # cell indices, shifted positive
     _WIDTH = 1 << 31
 
-    def __init__(self, lo: np.ndarray, hi: np.ndarray) -> None:
-        self._build(lo, hi)
+    def __init__(self, lo: np.ndarray, hi: np.ndarray, size: float = 0.0) -> None:
+        self._build(lo, hi, size)
 
-    def _build(self, lo: np.ndarray, hi: np.ndarray) -> None:
+    def _build(self, lo: np.ndarray, hi: np.ndarray, size: float = 0.0) -> None:
         self.lo, self.hi = lo.copy(), hi.copy()
         extent = float((hi - lo).max()) if lo.size else 0.0
         span = float((hi.max(axis=0) - lo.min(axis=0)).max()) if lo.size else 1.0
-        self.size = max(1.0001 * extent, 1e-9 * span, 1e-300)
+        self.size = max(1.0001 * extent, size, 1e-9 * span, 1e-300)
         self.origin = lo.min(axis=0) if lo.size else np.zeros(2)
         self.key = self._key(lo)
         self._sort()
@@ -415,14 +373,14 @@ class _BoxGrid:
         """New corners ``lo``, ``hi`` for the boxes ``which``."""
         self.lo[which], self.hi[which] = lo, hi
         if lo.size and float((hi - lo).max()) > self.size:
-            self._build(self.lo, self.hi)
+            self._build(self.lo, self.hi, self.size)
             return
         self.key[which] = self._key(lo)
         self._sort()
 
-    def meeting(self, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pairs ``(i, j)``, ``i`` in ``which``, ``j != i``, of boxes that touch or overlap."""
-        lo, hi = self.lo[which], self.hi[which]
+    def meeting(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pairs ``(i, j)`` of query boxes ``lo[i]``-``hi[i]`` (``(k, 2)``, none larger than a
+        cell) and boxes ``j`` of the grid that touch or overlap."""
         c0 = self._cells(lo - self.size)
         c1 = self._cells(hi)
         starts, counts = [], []
@@ -435,11 +393,10 @@ class _BoxGrid:
         start = np.concatenate(starts)
         count = np.concatenate(counts)
         total = int(count.sum())
-        qi = np.repeat(np.tile(which, 3), count)
+        qi = np.repeat(np.tile(np.arange(lo.shape[0]), 3), count)
         at = np.repeat(start - (np.cumsum(count) - count), count) + np.arange(total)
         j = self.order[at]
-        meet = ((np.maximum(self.lo[qi], self.lo[j]) <= np.minimum(self.hi[qi], self.hi[j]))
-                .all(axis=1) & (qi != j))
+        meet = (np.maximum(lo[qi], self.lo[j]) <= np.minimum(hi[qi], self.hi[j])).all(axis=1)
         return qi[meet], j[meet]
 
 
@@ -448,18 +405,18 @@ class _Neighbours:
 
     Member pairs that could cross, (node, member) pairs where the node could come within
     ``eps`` of the member, and the interior nodes that could reach a loop, are those whose
-    boxes (:func:`gridkit.guides.box_pairs`, each grown by ``pad``) meet at the nodes'
-    reference positions. While no node is further than ``pad - eps`` (in u or v) from its
-    reference, every pair that crosses (or touches) now is among the candidates, and every
-    interior node that is not a candidate is on the same side of every loop as at its
-    reference: the exact tests on the candidates alone give what they give on all pairs.
-    A node further away takes its present position as its reference, and the candidates of
-    the members it ends (and its own) are found again (:class:`_BoxGrid`); the rest are kept.
-    Where that is more than ``_RENEW_ALL`` of the members, every node takes its present
-    position and all candidates are found anew (:func:`gridkit.guides.box_pairs`).
+    boxes (each grown by ``pad``) meet at the nodes' reference positions. While no node is
+    further than ``pad - eps`` (in u or v) from its reference, every pair that crosses (or
+    touches) now is among the candidates, and every interior node that is not a candidate is
+    on the same side of every loop as at its reference: the exact tests on the candidates
+    alone give what they give on all pairs. A node further away takes its present position
+    as its reference, and the candidates of the members it ends (and its own) are found
+    again (:class:`_BoxGrid`); the rest are kept. Where that is more than ``_RENEW_ALL`` of
+    the members, every node takes its present position and all candidates are found anew
+    (:func:`gridkit.guides.box_pairs`).
     """
 
-    def __init__(self, trimmed: TrimmedSurface, n: int, ei: np.ndarray, ej: np.ndarray,
+    def __init__(self, trimmed: TrimmedSurface, ei: np.ndarray, ej: np.ndarray,
                  interior: np.ndarray, eps: float, pad: float) -> None:
         import shapely
 
@@ -471,56 +428,43 @@ class _Neighbours:
         coords = [shapely.get_coordinates(r) for r in (poly.exterior, *poly.interiors)]
         ring = np.concatenate([np.stack([c[:-1], c[1:]], axis=1) for c in coords])
         self.ring_tree = shapely.STRtree(shapely.linestrings(ring))
-        # the segments of the search: the members, then every node no member ends (a point)
-        lone = np.setdiff1d(np.arange(n), np.concatenate([ei, ej]))
-        self.seg_a = np.concatenate([ei, lone])
-        self.seg_b = np.concatenate([ej, lone])
-        self.static_node, self.static_member = _beside(n, ei, ej)
         self.ref: np.ndarray | None = None
         self.renewed = 0  # nodes given a new reference (the first build counts them all)
 
-    def _boxes(self, segments: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The reference boxes of ``segments``, grown by ``pad``."""
-        r0, r1 = self.ref[self.seg_a[segments]], self.ref[self.seg_b[segments]]
+    def _member_boxes(self, members: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r0, r1 = self.ref[self.ei[members]], self.ref[self.ej[members]]
         return np.minimum(r0, r1) - self.pad, np.maximum(r0, r1) + self.pad
 
-    def _box_pairs(self, segments: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """Candidate pairs (a < b) of segments (members, then the lone nodes as points) that
-        share no node, of which one is among ``segments`` (all if None), from the
-        references (their boxes, grown by ``pad``, meet)."""
-        from gridkit.guides import _box_pairs
+    def _node_boxes(self, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r = self.ref[nodes]
+        return r - self.pad, r + self.pad
 
-        m = self.seg_a.size
-        if segments is None:
-            self.grid = _BoxGrid(*self._boxes(np.arange(m)))
-            r0, r1 = self.ref[self.seg_a], self.ref[self.seg_b]
-            ia, ib = _box_pairs(r0, r1, r0, r1, pad=self.pad, upper=True)
-        else:
-            self.grid.move(segments, *self._boxes(segments))
-            ia, ib = self.grid.meeting(segments)
-            ia, ib = np.minimum(ia, ib), np.maximum(ia, ib)
-            key = np.unique(ia * m + ib)  # a pair of two renewed segments comes twice
-            ia, ib = key // m, key % m
-        a0, a1, b0, b1 = self.seg_a[ia], self.seg_b[ia], self.seg_a[ib], self.seg_b[ib]
-        apart = (a0 != b0) & (a0 != b1) & (a1 != b0) & (a1 != b1)
-        return ia[apart], ib[apart]
+    def _apart(self, ia: np.ndarray, ib: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ei, ej = self.ei, self.ej
+        keep = (ei[ia] != ei[ib]) & (ei[ia] != ej[ib]) & (ej[ia] != ei[ib]) & (ej[ia] != ej[ib])
+        return ia[keep], ib[keep]
 
-    def _derive(self) -> None:
-        """The crossing and touching candidates from the segment pairs. A node P comes near a
-        member B it is not an end of only where a member P ends that shares no node with B
-        comes near B (a pair of the list), or where every member at P ends at an end of B
-        (a node of one or two neighbours, both ends of B: the static pairs)."""
-        ia, ib = self.pair_a, self.pair_b
-        m = self.ei.size
-        member = ib < m  # (ia < ib: then ia is a member too)
-        self.cross_a, self.cross_b = ia[member], ib[member]
-        a_member = ia < m
-        # (nodes of segment ib, member ia), (nodes of ia, member ib), the static pairs
-        self.touch_node = np.concatenate([self.seg_a[ib[a_member]], self.seg_b[ib[a_member]],
-                                          self.ei[ia[member]], self.ej[ia[member]],
-                                          self.static_node])
-        self.touch_member = np.concatenate([ia[a_member], ia[a_member], ib[member],
-                                            ib[member], self.static_member])
+    def _off(self, node: np.ndarray, member: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        keep = (self.ei[member] != node) & (self.ej[member] != node)
+        return node[keep], member[keep]
+
+    def _build(self, uv: np.ndarray) -> None:
+        """Every reference at ``uv``, every candidate found anew."""
+        from gridkit.guides import _box_pairs, box_pairs
+
+        self.ref = uv.copy()
+        self.renewed += uv.shape[0]
+        m, n = self.ei.size, uv.shape[0]
+        r0, r1 = uv[self.ei], uv[self.ej]
+        self.cross_a, self.cross_b = self._apart(*_box_pairs(r0, r1, r0, r1, pad=self.pad,
+                                                             upper=True))
+        self.touch_node, self.touch_member = self._off(*box_pairs(uv, uv, r0, r1,
+                                                                  pad=self.pad))
+        self.members = _BoxGrid(*self._member_boxes(np.arange(m)))
+        self.nodes = _BoxGrid(*self._node_boxes(np.arange(n)), size=self.members.size)
+        self.near = np.zeros(self.interior.size, bool)
+        self.far_out = np.zeros(self.interior.size, bool)
+        self._loop_status(np.arange(self.interior.size))
 
     def _loop_status(self, which: np.ndarray) -> None:
         """Near a loop, or (far from every loop) outside the domain, for the interior nodes
@@ -541,30 +485,40 @@ class _Neighbours:
     def update(self, uv: np.ndarray) -> None:
         """Renew the references (and candidates) of the nodes of ``uv`` beyond the margin."""
         if self.ref is None:
-            self.ref = uv.copy()
-            self.renewed += uv.shape[0]
-            self.pair_a, self.pair_b = self._box_pairs(None)
-            self._derive()
-            self.near = np.zeros(self.interior.size, bool)
-            self.far_out = np.zeros(self.interior.size, bool)
-            self._loop_status(np.arange(self.interior.size))
+            self._build(uv)
             return
         moved = np.abs(uv - self.ref).max(axis=1) > self.limit if uv.size else np.zeros(0, bool)
         if not moved.any():
             return
-        nodes = np.flatnonzero(moved)
-        dirty = moved[self.seg_a] | moved[self.seg_b]
+        dirty = moved[self.ei] | moved[self.ej]
         if np.count_nonzero(dirty) > _RENEW_ALL * dirty.size:  # cheaper all at once
-            self.ref = None
-            self.update(uv)
+            self._build(uv)
             return
+        nodes, members = np.flatnonzero(moved), np.flatnonzero(dirty)
+        m = self.ei.size
         self.ref[nodes] = uv[nodes]
         self.renewed += nodes.size
-        keep = ~(dirty[self.pair_a] | dirty[self.pair_b])
-        ia, ib = self._box_pairs(np.flatnonzero(dirty))
-        self.pair_a = np.concatenate([self.pair_a[keep], ia])
-        self.pair_b = np.concatenate([self.pair_b[keep], ib])
-        self._derive()
+        self.members.move(members, *self._member_boxes(members))
+        self.nodes.move(nodes, *self._node_boxes(nodes))
+        if self.nodes.size < self.members.size:  # a member grew beyond the cells
+            self.nodes = _BoxGrid(self.nodes.lo, self.nodes.hi, size=self.members.size)
+        # member pairs
+        keep = ~(dirty[self.cross_a] | dirty[self.cross_b])
+        ia, ib = self.members.meeting(*self._member_boxes(members))
+        ia = members[ia]
+        key = np.unique(np.minimum(ia, ib) * m + np.maximum(ia, ib))  # two renewed: twice
+        ia, ib = self._apart(key // m, key % m)
+        self.cross_a = np.concatenate([self.cross_a[keep], ia])
+        self.cross_b = np.concatenate([self.cross_b[keep], ib])
+        # (node, member) pairs: renewed nodes with every member, every node with renewed
+        # members
+        keep = ~(moved[self.touch_node] | dirty[self.touch_member])
+        pa, ma = self.members.meeting(*self._node_boxes(nodes))
+        mb, pb = self.nodes.meeting(*self._member_boxes(members))
+        key = np.unique(np.concatenate([nodes[pa] * m + ma, pb * m + members[mb]]))
+        pi, mi = self._off(key // m, key % m)
+        self.touch_node = np.concatenate([self.touch_node[keep], pi])
+        self.touch_member = np.concatenate([self.touch_member[keep], mi])
         which = np.flatnonzero(moved[self.interior])
         if which.size:
             self._loop_status(which)
@@ -683,7 +637,7 @@ class _Problem:
         touch_eps = _TOUCH_FRACTION * max(u1 - u0, v1 - v0)
         extent = np.abs(self.uv0[self.ej] - self.uv0[self.ei]).max(axis=1) if self.ei.size \
             else np.zeros(1)
-        self.neighbours = _Neighbours(trimmed, n, self.ei, self.ej, self.interior, touch_eps,
+        self.neighbours = _Neighbours(trimmed, self.ei, self.ej, self.interior, touch_eps,
                                       _NEIGHBOUR_PAD * float(np.median(extent)))
         self.crossings0 = self.neighbours.crossings(self.uv0)
         self.touching0 = self.neighbours.touching(self.uv0)
