@@ -274,17 +274,19 @@ def _corners(faces: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
 
 def _face_pairs(faces: Any, edges: np.ndarray) -> np.ndarray:
     """Pairs ``(k, 2)`` of nodes of one face that no member joins (quad diagonals, ...)."""
-    pairs = []
+    by_size: dict[int, list[Any]] = {}
     for f in faces:
-        k = len(f)
-        if k < 4:
-            continue
-        for a in range(k):
-            for b in range(a + 2, k if a else k - 1):
-                pairs.append((f[a], f[b]))
+        if len(f) >= 4:
+            by_size.setdefault(len(f), []).append(f)
+    pairs = []
+    for k, group in by_size.items():  # the faces of k nodes as one (F, k) array
+        nodes = np.asarray(group, np.intp).reshape(-1, k)
+        a, b = zip(*[(a, b) for a in range(k) for b in range(a + 2, k if a else k - 1)],
+                   strict=True)
+        pairs.append(np.stack([nodes[:, list(a)].ravel(), nodes[:, list(b)].ravel()], axis=1))
     if not pairs:
         return np.zeros((0, 2), np.intp)
-    arr = np.unique(np.sort(np.asarray(pairs, np.intp), axis=1), axis=0)
+    arr = np.unique(np.sort(np.concatenate(pairs), axis=1), axis=0)
     if edges.size:
         n = int(max(arr.max(), edges.max())) + 1
         key_e = np.sort(edges, axis=1) @ np.array([n, 1])
