@@ -43,7 +43,9 @@ normal equations. A trial step is accepted only if it lowers the energy and leav
 (the guard): no guarded face corner flips in uv and no face turns over, no corner angle, member
 or node pair falls to its floor, every interior node stays in the trimmed domain, every face with
 a nearly straight corner stays simple, no two members cross (nor a node lies on a member) that
-did not in the input; a step that fails is halved a few times before the damping is raised.
+did not in the input (those three tested exactly, on candidates kept in neighbour lists that
+are renewed only where nodes have moved further than a margin); a step that fails is halved a
+few times before the damping is raised.
 The run stops when the scaled gradient (the largest cosine between the residual vector and a
 Jacobian column), the step, or the relative energy decrease achieved or predicted falls under its
 tolerance, or when no valid step lowers the energy (a minimum on the guard's wall); the
