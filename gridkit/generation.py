@@ -1163,6 +1163,21 @@ class _Mender:
     def __init__(self, state: _State, rod: float, limits: ValidityLimits,
                  trimmed: TrimmedSurface) -> None:
         self.state, self.rod, self.limits, self.trimmed = state, rod, limits, trimmed
+        self.checked: tuple[Grid, GridValidity] | None = None
+
+    def check(self, grid: Grid) -> GridValidity:
+        """:func:`gridkit.metrics.validity` of ``grid`` under the mender's limits; the last
+        grid checked and its verdict are kept (:meth:`validity_of` reuses them)."""
+        checked = validity(grid, self.trimmed, self.limits)
+        self.checked = (grid, checked)
+        return checked
+
+    def validity_of(self, grid: Grid) -> GridValidity:
+        """The verdict on ``grid``: the one :meth:`check` gave if it was the last grid
+        checked (the same object: grids are immutable), else a fresh check."""
+        if self.checked is not None and self.checked[0] is grid:
+            return self.checked[1]
+        return self.check(grid)
 
     # ------------------------------------------------------------------ bookkeeping
     def degree(self) -> np.ndarray:
@@ -1207,7 +1222,7 @@ class _Mender:
         """Mend until the grid meets the contract or no rule applies; returns the grid."""
         grid, keep = state_grid()
         for _ in range(_REPAIR_ROUNDS):
-            checked = validity(grid, self.trimmed, self.limits)
+            checked = self.check(grid)
             if checked.valid or not self.mend(grid, keep, checked):
                 break
             self.tidy()
@@ -1228,7 +1243,7 @@ class _Mender:
         for _ in range(_REPAIR_ROUNDS):
             grid, keep = state_grid()
             tri = _triangulate(grid, self.trimmed)
-            checked = validity(tri, self.trimmed, self.limits)
+            checked = self.check(tri)
             if checked.valid or not self._mend_triangles(grid, keep, tri, checked):
                 return tri
             self.tidy()
@@ -2200,7 +2215,8 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
     if pattern == "triangle":
         grid = (mender.run_triangles(lambda: _assemble_state(state, rod))
                 if mender is not None else _triangulate(grid, trimmed))
-    checked = validity(grid, trimmed, limits)
+    checked = (mender.validity_of(grid) if mender is not None
+               else validity(grid, trimmed, limits))
     _refuse_tight_corner(grid, checked, tight, rod)
     report = GenerateReport(flattening=flattening, guide_smoothing=smoothing_report,
                             mapped_guides=tuple(flat_guides),
