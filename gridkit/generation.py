@@ -1657,7 +1657,7 @@ def _annulus_diagonals(xyz: np.ndarray, flat: np.ndarray, outer: np.ndarray,
     other way, the bridge back) is triangulated by the dynamic programme of
     :meth:`gridkit.grid.Grid.triangulate` on its flat positions; the best over bridges wins.
     """
-    from gridkit.grid import _best_triangulation
+    from gridkit.grid import _best_triangulations
 
     outer = np.asarray(outer, np.intp)
     inner = np.asarray(inner, np.intp)
@@ -1671,21 +1671,20 @@ def _annulus_diagonals(xyz: np.ndarray, flat: np.ndarray, outer: np.ndarray,
     if area(inner) > 0:
         inner = inner[::-1]  # the hole's ring runs the other way round the annulus
     best: tuple[float, list[tuple[int, int]]] | None = None
-    for a in range(outer.size):
-        for b in range(inner.size):
-            o = np.roll(outer, -a)
-            h = np.roll(inner, -b)
-            ring = np.concatenate([o, [o[0]], h, [h[0]]])
-            found = _best_triangulation(flat[ring], xyz[ring])
-            if found is None:
-                continue
-            quality, _, chords = found
-            pairs = {(min(int(ring[i]), int(ring[j])), max(int(ring[i]), int(ring[j])))
-                     for i, j in chords}
-            pairs.add((min(int(o[0]), int(h[0])), max(int(o[0]), int(h[0]))))
-            pairs = {p for p in pairs if p[0] != p[1]}
-            if best is None or quality > best[0]:
-                best = (quality, sorted(pairs))
+    bridges = [(np.roll(outer, -a), np.roll(inner, -b))
+               for a in range(outer.size) for b in range(inner.size)]
+    rings = [np.concatenate([o, [o[0]], h, [h[0]]]) for o, h in bridges]
+    solved = _best_triangulations([flat[r] for r in rings], [xyz[r] for r in rings])
+    for (o, h), ring, found in zip(bridges, rings, solved, strict=True):
+        if found is None:
+            continue
+        quality, _, chords = found
+        pairs = {(min(int(ring[i]), int(ring[j])), max(int(ring[i]), int(ring[j])))
+                 for i, j in chords}
+        pairs.add((min(int(o[0]), int(h[0])), max(int(o[0]), int(h[0]))))
+        pairs = {p for p in pairs if p[0] != p[1]}
+        if best is None or quality > best[0]:
+            best = (quality, sorted(pairs))
     if best is None:
         return None
     return np.array(best[1], np.int64).reshape(-1, 2)

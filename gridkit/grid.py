@@ -523,11 +523,15 @@ class Grid:
             ok13 = (_tri_area(w[:, 1], w[:, 2], w[:, 3]) * quad_area > 0) & (
                 _tri_area(w[:, 1], w[:, 3], w[:, 0]) * quad_area > 0)
             if trimmed is not None:
-                leave02 = self._leaves(trimmed, q[:, 0], q[:, 2])
-                leave13 = self._leaves(trimmed, q[:, 1], q[:, 3])
+                leave02, leave13 = np.split(
+                    self._leaves(trimmed, np.concatenate([q[:, 0], q[:, 1]]),
+                                 np.concatenate([q[:, 2], q[:, 3]])), 2)
                 use02 = np.where(leave02 & ~leave13, False,
                                  np.where(leave13 & ~leave02, True, use02))
             use02 = np.where(ok02 & ~ok13, True, np.where(ok13 & ~ok02, False, use02))
+        polygons = [f for f, face in enumerate(self.faces) if len(face) > 4]
+        split = dict(zip(polygons, self._polygon_triangles([self.faces[f] for f in polygons],
+                                                           trimmed), strict=True))
         # triangles per face, in face order (quads handled from the arrays above)
         per_face: list[list[tuple[int, int, int]]] = []
         quad_pos = {f: k for k, f in enumerate(quads)}
@@ -543,7 +547,7 @@ class Grid:
                     per_face.append([(b, c, d), (b, d, a)])
                     diag.append((b, d))
             else:
-                tris, dg = self._polygon_triangles(face, trimmed)
+                tris, dg = split[f]
                 per_face.append(tris)
                 diag.extend(dg)
 
@@ -577,29 +581,45 @@ class Grid:
             out[near] = depth > LOOP_CROSSING_DEPTH * self.rod_length
         return out
 
-    def _polygon_triangles(self, face: tuple[int, ...], trimmed: Any = None
-                           ) -> tuple[list[tuple[int, int, int]], list[tuple[int, int]]]:
-        """The triangulation of one polygonal face (five or more nodes) that maximises its
+    def _polygon_triangles(self, faces: list[tuple[int, ...]], trimmed: Any = None
+                           ) -> list[tuple[list[tuple[int, int, int]], list[tuple[int, int]]]]:
+        """The triangulation of each polygonal face (five or more nodes) that maximises its
         smallest triangle angle in 3D (see :meth:`triangulate` and
-        :func:`_best_triangulation`), without chords that leave ``trimmed`` where one exists;
-        a degenerate polygon is fanned."""
-        ring = np.asarray(face, np.intp)
-        found = None
-        if trimmed is not None:
-            n = ring.size
-            ii, jj = np.triu_indices(n, 2)
-            leaves = self._leaves(trimmed, ring[ii], ring[jj])
-            if leaves.any():
-                forbidden = np.zeros((n, n), bool)
-                forbidden[ii[leaves], jj[leaves]] = forbidden[jj[leaves], ii[leaves]] = True
-                found = _best_triangulation(self.uv[ring], self.xyz[ring], forbidden)
-        if found is None:
-            found = _best_triangulation(self.uv[ring], self.xyz[ring])
-        if found is None:
-            return self._fan(face)  # no admissible triangulation: a degenerate polygon
-        _, tris, chords = found
-        return ([(int(ring[i]), int(ring[k]), int(ring[j])) for i, k, j in tris],
-                [(int(ring[i]), int(ring[j])) for i, j in chords])
+        :func:`_best_triangulations`), without chords that leave ``trimmed`` where one
+        exists; a degenerate polygon is fanned. Returns ``(triangles, diagonals)`` per face
+        (node indices)."""
+        rings = [np.asarray(face, np.intp) for face in faces]
+        forbidden: list[np.ndarray | None] = [None] * len(rings)
+        if trimmed is not None and rings:
+            pairs = [np.triu_indices(ring.size, 2) for ring in rings]
+            leaves = np.split(self._leaves(trimmed,
+                                           np.concatenate([r[ii] for r, (ii, _) in
+                                                           zip(rings, pairs, strict=True)]),
+                                           np.concatenate([r[jj] for r, (_, jj) in
+                                                           zip(rings, pairs, strict=True)])),
+                              np.cumsum([ii.size for ii, _ in pairs])[:-1])
+            for k, (ring, (ii, jj), out) in enumerate(zip(rings, pairs, leaves, strict=True)):
+                if out.any():
+                    n = ring.size
+                    mask = np.zeros((n, n), bool)
+                    mask[ii[out], jj[out]] = mask[jj[out], ii[out]] = True
+                    forbidden[k] = mask
+        found = _best_triangulations([self.uv[r] for r in rings], [self.xyz[r] for r in rings],
+                                     forbidden)
+        again = [k for k, f in enumerate(found) if f is None and forbidden[k] is not None]
+        for k, f in zip(again, _best_triangulations([self.uv[rings[k]] for k in again],
+                                                    [self.xyz[rings[k]] for k in again]),
+                        strict=True):
+            found[k] = f
+        out_faces = []
+        for face, ring, f in zip(faces, rings, found, strict=True):
+            if f is None:
+                out_faces.append(self._fan(face))  # no admissible triangulation: degenerate
+                continue
+            _, tris, chords = f
+            out_faces.append(([(int(ring[i]), int(ring[k]), int(ring[j])) for i, k, j in tris],
+                              [(int(ring[i]), int(ring[j])) for i, j in chords]))
+        return out_faces
 
     def _fan(self, face: tuple[int, ...]
              ) -> tuple[list[tuple[int, int, int]], list[tuple[int, int]]]:
@@ -763,67 +783,122 @@ class Grid:
 
 def _best_triangulation(uv: np.ndarray, xyz: np.ndarray, forbidden: np.ndarray | None = None
                         ) -> tuple[float, list[tuple[int, int, int]], list[tuple[int, int]]] | None:
-    """The triangulation of the polygon ``uv (n, 2)`` (its nodes at ``xyz (n, 3)``) that
-    maximises its smallest triangle angle in 3D, without new nodes.
+    """The triangulation of one polygon ``uv (n, 2)`` (nodes at ``xyz (n, 3)``):
+    :func:`_best_triangulations` of a batch of one."""
+    return _best_triangulations([uv], [xyz], [forbidden])[0]
+
+
+_TRIANGULATION_BATCH = 1 << 21  # polygons of n nodes are solved k at a time, k n^3 <= this
+
+
+def _best_triangulations(uvs: list[np.ndarray], xyzs: list[np.ndarray],
+                         forbidden: list[np.ndarray | None] | None = None
+                         ) -> list[tuple[float, list[tuple[int, int, int]],
+                                         list[tuple[int, int]]] | None]:
+    """For each polygon ``uvs[p] (n, 2)`` (its nodes at ``xyzs[p] (n, 3)``), the
+    triangulation that maximises its smallest triangle angle in 3D, without new nodes.
 
     Dynamic programming over the sub-polygons ``ring[i..j]`` (the classic optimal polygon
     triangulation): ``best[i, j]`` is the largest achievable smallest angle of a
     triangulation of ``ring[i..j]`` closed by the chord ``i-j``; a triangle ``(i, k, j)`` is
     admissible when it keeps the polygon's orientation in uv and its chords lie inside the
-    polygon (cross no side of it, contain no other node) and are not ``forbidden`` (an
-    ``(n, n)`` bool, optional). Equal qualities keep the lower k.
+    polygon (cross no side of it, contain no other node) and are not ``forbidden[p]`` (an
+    ``(n, n)`` bool, or None). Equal qualities keep the lower k.
     A polygon that touches itself at a node (a keyhole: the same point twice) is allowed.
+    Polygons of the same node count are solved together, the programme's steps running
+    across them as arrays.
 
     Returns
     -------
-    (quality, triangles, chords) or None
-        The smallest angle (radians), the triangles as ring positions ``(i, k, j)`` and the
-        chords (diagonals) as ring positions ``(i, j)``; None when no triangulation is
-        admissible (a degenerate polygon).
+    list of (quality, triangles, chords) or None
+        Per polygon: the smallest angle (radians), the triangles as ring positions
+        ``(i, k, j)`` and the chords (diagonals) as ring positions ``(i, j)``; None when no
+        triangulation is admissible (a degenerate polygon).
     """
-    n = uv.shape[0]
-    orient = 1.0 if float(_signed_area(uv[None])[0]) >= 0.0 else -1.0
-    scale = float(np.ptp(uv, axis=0).max()) or 1.0
-    eps = 1e-14 * scale * scale
-    inside = _chords_inside(uv, orient, eps)  # (n, n) chord i-j lies in the polygon
+    out: list[tuple[float, list[tuple[int, int, int]], list[tuple[int, int]]] | None]
+    out = [None] * len(uvs)
+    if forbidden is None:
+        forbidden = [None] * len(uvs)
+    by_size: dict[int, list[int]] = {}
+    for p, uv in enumerate(uvs):
+        by_size.setdefault(int(uv.shape[0]), []).append(p)
+    for n, members in by_size.items():
+        step = max(1, _TRIANGULATION_BATCH // (n ** 3))
+        for start in range(0, len(members), step):
+            group = members[start:start + step]
+            uv = np.stack([uvs[p] for p in group]).astype(float, copy=False)
+            xyz = np.stack([xyzs[p] for p in group]).astype(float, copy=False)
+            banned = ([forbidden[p] for p in group]
+                      if any(forbidden[p] is not None for p in group) else None)
+            for p, found in zip(group, _triangulate_batch(uv, xyz, banned), strict=True):
+                out[p] = found
+    return out
+
+
+def _triangulate_batch(uv: np.ndarray, xyz: np.ndarray, forbidden: list[np.ndarray | None] | None
+                       ) -> list[tuple[float, list[tuple[int, int, int]],
+                                       list[tuple[int, int]]] | None]:
+    """:func:`_best_triangulations` of ``b`` polygons of ``n`` nodes each: ``uv (b, n, 2)``,
+    ``xyz (b, n, 3)``, ``forbidden`` a list of ``(n, n)`` bool or None."""
+    b, n = uv.shape[0], uv.shape[1]
+    orient = np.where(_signed_area(uv) >= 0.0, 1.0, -1.0)                       # (b,)
+    scale = np.ptp(uv, axis=1).max(axis=1)
+    scale = np.where(scale != 0.0, scale, 1.0)
+    eps = 1e-14 * scale * scale                                                 # (b,)
+    inside = _chords_inside(uv, orient, eps)  # (b, n, n) chord i-j lies in the polygon
     if forbidden is not None:  # chords that must not be used (sides always may)
         side = np.zeros((n, n), bool)
         idx = np.arange(n)
         side[idx, (idx + 1) % n] = side[(idx + 1) % n, idx] = True
-        inside &= ~forbidden | side
-    i_, k_, j_ = np.meshgrid(np.arange(n), np.arange(n), np.arange(n), indexing="ij")
-    turn = orient * 2.0 * _tri_area(uv[i_.ravel()], uv[k_.ravel()], uv[j_.ravel()])
-    quality = np.where(turn > eps, _min_angle(xyz[i_.ravel()], xyz[k_.ravel()],
-                                              xyz[j_.ravel()]), -np.inf).reshape(n, n, n)
-    best = np.full((n, n), -np.inf)
-    choice = np.full((n, n), -1, np.intp)
+        for p, banned in enumerate(forbidden):
+            if banned is not None:
+                inside[p] &= ~banned | side
+    i_, k_, j_ = (a.ravel() for a in np.meshgrid(np.arange(n), np.arange(n), np.arange(n),
+                                                 indexing="ij"))
+    turn = (orient[:, None] * 2.0 * _tri_area(uv[:, i_].reshape(-1, 2), uv[:, k_].reshape(-1, 2),
+                                              uv[:, j_].reshape(-1, 2)).reshape(b, -1))
+    quality = np.where(turn > eps[:, None],
+                       _min_angle(xyz[:, i_].reshape(-1, 3), xyz[:, k_].reshape(-1, 3),
+                                  xyz[:, j_].reshape(-1, 3)).reshape(b, -1),
+                       -np.inf).reshape(b, n, n, n)
+    best = np.full((b, n, n), -np.inf)
+    choice = np.full((b, n, n), -1, np.intp)
     for i in range(n - 1):
-        best[i, i + 1] = np.inf
+        best[:, i, i + 1] = np.inf
+    rows = np.arange(b)
     for span in range(2, n):
         for i in range(n - span):
             j = i + span
-            if not inside[i, j]:
+            live = rows[inside[:, i, j]]
+            if live.size == 0:
                 continue
             ks = np.arange(i + 1, j)
-            value = np.minimum(np.minimum(best[i, ks], best[ks, j]), quality[i, ks, j])
-            pick = int(np.argmax(value))
-            best[i, j], choice[i, j] = value[pick], ks[pick]
-    if not np.isfinite(best[0, n - 1]) or best[0, n - 1] <= 0:
-        return None
-    tris: list[tuple[int, int, int]] = []
-    chords: list[tuple[int, int]] = []
-    stack = [(0, n - 1)]
-    while stack:
-        i, j = stack.pop()
-        if j - i < 2:
+            value = np.minimum(np.minimum(best[live, i][:, ks], best[live][:, ks, j]),
+                               quality[live, i][:, ks, j])
+            pick = np.argmax(value, axis=1)
+            best[live, i, j] = value[np.arange(live.size), pick]
+            choice[live, i, j] = ks[pick]
+    results: list[tuple[float, list[tuple[int, int, int]], list[tuple[int, int]]] | None] = []
+    for p in range(b):
+        total = float(best[p, 0, n - 1])
+        if not math.isfinite(total) or total <= 0:
+            results.append(None)
             continue
-        k = int(choice[i, j])
-        tris.append((i, k, j))
-        for a, b in ((i, k), (k, j)):
-            if b - a >= 2:
-                chords.append((a, b))
-                stack.append((a, b))
-    return float(best[0, n - 1]), tris, chords
+        tris: list[tuple[int, int, int]] = []
+        chords: list[tuple[int, int]] = []
+        stack = [(0, n - 1)]
+        while stack:
+            i, j = stack.pop()
+            if j - i < 2:
+                continue
+            k = int(choice[p, i, j])
+            tris.append((i, k, j))
+            for a, c in ((i, k), (k, j)):
+                if c - a >= 2:
+                    chords.append((a, c))
+                    stack.append((a, c))
+        results.append((total, tris, chords))
+    return results
 
 
 def _tri_area(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -841,43 +916,48 @@ def _min_angle(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     return np.minimum(np.minimum(angle(a, b, c), angle(b, c, a)), angle(c, a, b))
 
 
-def _chords_inside(uv: np.ndarray, orient: float, eps: float) -> np.ndarray:
-    """``(n, n)`` bool: the chord between ring nodes i and j lies inside the polygon ``uv``
-    (edges of the polygon count as inside). A chord is inside when it crosses no edge and
-    leaves node i into the polygon's interior angle."""
-    n = uv.shape[0]
+def _chords_inside(uv: np.ndarray, orient: np.ndarray, eps: np.ndarray) -> np.ndarray:
+    """``(b, n, n)`` bool: the chord between ring nodes i and j lies inside the polygon
+    ``uv[p] (n, 2)`` of the batch ``uv (b, n, 2)`` (orientations ``orient (b,)``, ±1, and
+    tolerances ``eps (b,)``); edges of the polygon count as inside. A chord is inside when it
+    crosses no edge and leaves node i into the polygon's interior angle."""
+    b, n = uv.shape[0], uv.shape[1]
     idx = np.arange(n)
-    ok = np.zeros((n, n), bool)
-    ok[idx, (idx + 1) % n] = ok[(idx + 1) % n, idx] = True
+    ok = np.zeros((b, n, n), bool)
+    ok[:, idx, (idx + 1) % n] = ok[:, (idx + 1) % n, idx] = True
 
-    def cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        return (a[..., 0] - o[..., 0]) * (b[..., 1] - o[..., 1]) - (a[..., 1] - o[..., 1]) * (
-            b[..., 0] - o[..., 0])
+    def cross(o: np.ndarray, a: np.ndarray, c: np.ndarray) -> np.ndarray:
+        return (a[..., 0] - o[..., 0]) * (c[..., 1] - o[..., 1]) - (a[..., 1] - o[..., 1]) * (
+            c[..., 0] - o[..., 0])
 
     ii, jj = np.triu_indices(n, 2)
     keep = ~((ii == 0) & (jj == n - 1))
     ii, jj = ii[keep], jj[keep]
     if ii.size == 0:
         return ok
-    p, q = uv[ii][:, None], uv[jj][:, None]  # (m, 1, 2)
-    e0, e1 = uv[None, idx], uv[None, (idx + 1) % n]  # (1, n, 2)
+    tol = eps[:, None, None]
+    p, q = uv[:, ii][:, :, None], uv[:, jj][:, :, None]  # (b, m, 1, 2)
+    e0, e1 = uv[:, None, idx], uv[:, None, (idx + 1) % n]  # (b, 1, n, 2)
     d1, d2 = cross(p, q, e0), cross(p, q, e1)
     d3, d4 = cross(e0, e1, p), cross(e0, e1, q)
-    proper = (d1 * d2 < -eps) & (d3 * d4 < -eps)
+    proper = (d1 * d2 < -tol) & (d3 * d4 < -tol)
     # an edge end on the chord's interior also blocks it
-    touch = ((np.abs(d1) <= eps) & _between(p, q, e0)) | ((np.abs(d2) <= eps) & _between(p, q, e1))
+    touch = (((np.abs(d1) <= tol) & _between(p, q, e0))
+             | ((np.abs(d2) <= tol) & _between(p, q, e1)))
     shares = (idx[None] == ii[:, None]) | (idx[None] == jj[:, None]) | (
         (idx[None] + 1) % n == ii[:, None]) | ((idx[None] + 1) % n == jj[:, None])
-    blocked = np.any((proper | touch) & ~shares, axis=1)
+    blocked = np.any((proper | touch) & ~shares, axis=-1)                       # (b, m)
     # leaving node i into the interior: the chord direction lies in the cone at i
-    prev, nxt = uv[(ii - 1) % n], uv[(ii + 1) % n]
-    at = uv[ii]
-    convex = orient * cross(prev, at, nxt) > 0
-    left_next = orient * cross(at, nxt, uv[jj]) > 0  # target left of at->nxt
-    left_prev = orient * cross(prev, at, uv[jj]) > 0  # target left of prev->at
+    prev, nxt = uv[:, (ii - 1) % n], uv[:, (ii + 1) % n]
+    at, to = uv[:, ii], uv[:, jj]
+    sign = orient[:, None]
+    convex = sign * cross(prev, at, nxt) > 0
+    left_next = sign * cross(at, nxt, to) > 0  # target left of at->nxt
+    left_prev = sign * cross(prev, at, to) > 0  # target left of prev->at
     in_cone = np.where(convex, left_next & left_prev, left_next | left_prev)
     good = ~blocked & in_cone
-    ok[ii[good], jj[good]] = ok[jj[good], ii[good]] = True
+    ok[:, ii, jj] = good
+    ok[:, jj, ii] = good
     return ok
 
 
