@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any, Union
 
 import numpy as np
 
+from gridkit._rows import row_norms
 from gridkit._validate import choice, integer, length, number
 from gridkit.errors import FlattenError, GenerateError, GuideError
 from gridkit.grid import (
@@ -170,7 +171,7 @@ def _sample_loop(curve: NurbsCurve, flattening: Any, count: int) -> _Loop:
         if not np.all(np.isfinite(flat)):
             raise GenerateError("a trimming loop could not be mapped into the flat plane "
                                 "(NaN); the flattening must cover the whole trimmed domain")
-        step = np.linalg.norm(np.diff(flat, axis=0), axis=1)
+        step = row_norms(np.diff(flat, axis=0))
         target = float(step.sum()) / count
         long = np.flatnonzero(step > 2.0 * target)
         if long.size == 0 or not target > 0:
@@ -180,7 +181,7 @@ def _sample_loop(curve: NurbsCurve, flattening: Any, count: int) -> _Loop:
                  for i, k in zip(long, pieces, strict=True)]
         t = np.union1d(t, np.concatenate(extra))
     flat[-1] = flat[0]
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(flat, axis=0), axis=1))])
+    arc = np.concatenate([[0.0], np.cumsum(row_norms(np.diff(flat, axis=0)))])
     return _Loop(curve=curve, t=t, flat=flat, arc=arc)
 
 
@@ -216,7 +217,7 @@ def _turning(loop: _Loop, flattening: Any, t: np.ndarray) -> np.ndarray:
     pc_end = loop.flat_at(flattening, np.array([t1]))[0]
     d_in = np.where((t == t0)[:, None], pc_end - pm, pc - pm)
     d_out = pp - pc
-    norm = np.linalg.norm(d_in, axis=1) * np.linalg.norm(d_out, axis=1)
+    norm = row_norms(d_in) * row_norms(d_out)
     cosang = np.einsum("kd,kd->k", d_in, d_out) / np.maximum(norm, 1e-300)
     return np.where(norm > 0, np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0))), 0.0)
 
@@ -252,7 +253,7 @@ class _Lines:
         is_seg[(first + count - 1)[count > 0]] = False     # a line's last point starts none
         seg_at = np.flatnonzero(is_seg)
         start, end = points[seg_at], points[seg_at + 1]
-        d = np.linalg.norm(end - start, axis=1)
+        d = row_norms(end - start)
         line = np.repeat(np.arange(count.size, dtype=np.int64), np.maximum(count - 1, 0))
         col = seg_at - first[line]
         table = np.zeros((count.size, max(int(count.max()), 1)))
@@ -333,10 +334,10 @@ def _clear_loops(polylines: tuple, loops: list[_Loop], polygon: Any, rod: float)
     for k in np.unique(hit_line):
         pts = polylines[k]
         tangent = np.gradient(pts, axis=0)
-        tangent /= np.maximum(np.linalg.norm(tangent, axis=1), 1e-300)[:, None]
+        tangent /= np.maximum(row_norms(tangent), 1e-300)[:, None]
         normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
         v = verts[vi[np.flatnonzero(hit_line == k)[0]]]
-        j = int(np.argmin(np.linalg.norm(pts - v, axis=1)))
+        j = int(np.argmin(row_norms(pts - v)))
         step = _NUDGE * rod
         probe = pts[j] + step * normal[j]
         outward = -1.0 if shapely.contains_xy(polygon, probe[0], probe[1]) else 1.0
@@ -641,7 +642,7 @@ def _single_pattern(builder: _Builder, lines: _Lines, cr: _Crossings,
     cand[swap] = cand[swap][:, ::-1]
     cand = np.unique(cand, axis=0)
     p, q = pts[cand[:, 0]], pts[cand[:, 1]]
-    length = np.linalg.norm(q - p, axis=1)
+    length = row_norms(q - p)
     ok = (length <= 2.0 * rod) & (length > 0)
     # two boundary nodes of one loop are joined by boundary members along the loop already;
     # a rung between them would run along (or cut across) the boundary
@@ -742,7 +743,7 @@ def _boundary_rungs(builder: _Builder, ctx: dict | None, lines: _Lines, loops: l
     node, line, s_pos, is_div = ctx["node"], ctx["line"], ctx["s"], ctx["is_div"]
     h = 1e-3 * rod
     tangent = lines.point_at(line, s_pos + h) - lines.point_at(line, np.maximum(s_pos - h, 0))
-    tangent /= np.maximum(np.linalg.norm(tangent, axis=1), 1e-300)[:, None]
+    tangent /= np.maximum(row_norms(tangent), 1e-300)[:, None]
     normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
     todo_p, todo_side, todo_label = [], [], []
     for side, missing, count, other in ((1.0, ctx["up"] == 0, ctx["down"], ctx["label_down"]),
@@ -773,7 +774,7 @@ def _boundary_rungs(builder: _Builder, ctx: dict | None, lines: _Lines, loops: l
     b0 = np.concatenate([lp.flat[:-1] for lp in loops])
     b1 = np.concatenate([lp.flat[1:] for lp in loops])
     ia, _, _, fa, _ = segment_crossings(pp, qq, b0, b1)
-    length = np.linalg.norm(qq - pp, axis=1)
+    length = row_norms(qq - pp)
     margin = 1e-3 * rod / np.maximum(length[ia], 1e-300)
     inside[np.unique(ia[(fa > margin) & (fa < 1 - margin)])] = False
     if edges.size:
@@ -898,7 +899,7 @@ class _State:
             # two nodes of one loop merge only along a boundary member (consecutive on the
             # loop), never across the loop's inside
             along = np.concatenate([self.erole == EDGE_BOUNDARY, np.zeros(near.shape[0], bool)])
-            length = np.linalg.norm(self.xyz[e[:, 0]] - self.xyz[e[:, 1]], axis=1)
+            length = row_norms(self.xyz[e[:, 0]] - self.xyz[e[:, 1]])
             short = np.flatnonzero(length < min_length)
             if short.size == 0:
                 return
@@ -1027,7 +1028,7 @@ class _State:
         ring = np.concatenate([anchor_t, new_t])
         ring = ring[np.argsort(np.interp(ring, lp.t, lp.arc), kind="stable")]
         xyz = np.asarray(self.surface.evaluate(lp.curve.evaluate(ring)), float)
-        sides = np.linalg.norm(np.roll(xyz, -1, axis=0) - xyz, axis=1)
+        sides = row_norms(np.roll(xyz, -1, axis=0) - xyz)
         if ring.size < 3 or float(sides.min()) < min_length:
             return None
         plan = {int(node): float(value) for node, value in zip(free, new_t, strict=True)}
@@ -1056,7 +1057,7 @@ class _State:
         a hole and the outer boundary, say. Boundary members stay (loops stay framed).
         """
         e = self.edges
-        length = np.linalg.norm(self.xyz[e[:, 0]] - self.xyz[e[:, 1]], axis=1)
+        length = row_norms(self.xyz[e[:, 0]] - self.xyz[e[:, 1]])
         keep = (length >= min_length) | (self.erole == EDGE_BOUNDARY)
         self.edges, self.erole, self.eline = e[keep], self.erole[keep], self.eline[keep]
 
@@ -1082,7 +1083,7 @@ class _State:
                 ia, ib = ia[~shared], ib[~shared]
                 if ia.size == 0:
                     continue
-                length = np.linalg.norm(a1 - a0, axis=1)
+                length = row_norms(a1 - a0)
                 a_bnd = self.erole[ia] == EDGE_BOUNDARY
                 b_bnd = self.erole[ib] == EDGE_BOUNDARY
                 pick = np.where(a_bnd, ib, np.where(b_bnd, ia,
@@ -1511,7 +1512,7 @@ class _Mender:
         p, q = st.flat[first], st.flat[second]
         d = q - p
         foot = np.clip(((arc - p) @ d) / max(float(d @ d), 1e-300), 0.0, 1.0)
-        stray = np.linalg.norm(arc - (p + foot[:, None] * d), axis=1)
+        stray = row_norms(arc - (p + foot[:, None] * d))
         m = int(np.argmax(stray))
         if stray[m] <= LOOP_CROSSING_DEPTH * self.rod:
             return False
@@ -1524,7 +1525,7 @@ class _Mender:
         # pair) that taking a node out of this frame had just removed: the two rules undid
         # each other until the rounds ran out
         other = np.flatnonzero(st.alive & (st.role != NODE_INTERIOR) & (st.loop != li))
-        if other.size and float(np.linalg.norm(st.xyz[other] - xyz, axis=1).min()) < tol:
+        if other.size and float(row_norms(st.xyz[other] - xyz).min()) < tol:
             return False
         self._add_loop_node(li, float(ts[m]), first, second)
         return True
@@ -1568,7 +1569,7 @@ class _Mender:
         a, b = st.flat[prev], st.flat[nxt]
         d = b - a
         along = np.clip(((arc - a) @ d) / max(float(d @ d), 1e-300), 0.0, 1.0)
-        stray = np.linalg.norm(arc - (a + along[:, None] * d), axis=1).max()
+        stray = row_norms(arc - (a + along[:, None] * d)).max()
         return bool(stray <= _DISSOLVE_SAGITTA * self.rod)
 
     def _dissolve(self, i: int, prev: int, nxt: int, li: int) -> None:
@@ -1590,7 +1591,7 @@ class _Mender:
         span = (t_next - t_prev) % period
         ts = lp.t[0] + (t_prev + span * np.linspace(0.15, 0.85, 15) - lp.t[0]) % period
         xyz = np.asarray(st.surface.evaluate(lp.curve.evaluate(ts)), float)
-        far = np.linalg.norm(xyz - st.xyz[other], axis=1)
+        far = row_norms(xyz - st.xyz[other])
         best = int(np.argmax(far))
         if far[best] <= float(np.linalg.norm(st.xyz[i] - st.xyz[other])) + 1e-9 * self.rod:
             return False
@@ -1798,7 +1799,7 @@ def _guides_apart(a: NurbsCurve, b: NurbsCurve) -> float:
         return d / max(float(np.linalg.norm(d)), 1e-300)
 
     def tangent(points: np.ndarray, at: Any) -> np.ndarray:
-        k = int(np.argmin(np.linalg.norm(points - np.asarray(at, float), axis=1)))
+        k = int(np.argmin(row_norms(points - np.asarray(at, float))))
         k = min(max(k, 1), points.shape[0] - 2)
         return unit(points[k + 1] - points[k - 1])
 
@@ -1837,7 +1838,7 @@ def crossing_angles(grid: Grid) -> tuple[np.ndarray, np.ndarray]:
         count = np.bincount(node, minlength=n)
         rank = np.arange(node.size) - np.searchsorted(node, node)
         d = xyz[other] - xyz[node]
-        d /= np.maximum(np.linalg.norm(d, axis=1), 1e-300)[:, None]
+        d /= np.maximum(row_norms(d), 1e-300)[:, None]
         padded = np.full((n, 2, 3), np.nan)
         keep = rank < 2
         padded[node[keep], rank[keep]] = d[keep]
@@ -2233,7 +2234,7 @@ def _frame_spacing(surface: NurbsSurface, curve: NurbsCurve, count: int = 600
     and the loop's length."""
     t = np.linspace(*curve.domain, count + 1)
     xyz = np.asarray(surface.evaluate(curve.evaluate(t)), float)
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xyz, axis=0), axis=1))])
+    arc = np.concatenate([[0.0], np.cumsum(row_norms(np.diff(xyz, axis=0)))])
     total = float(arc[-1])
     if not total > 0:
         return 0.0, 0.0
@@ -2241,9 +2242,9 @@ def _frame_spacing(surface: NurbsSurface, curve: NurbsCurve, count: int = 600
     at = np.mod(start[:, None] + total * np.array([0.0, 1 / 3, 2 / 3])[None, :], total)
     p = np.stack([np.column_stack([np.interp(at[:, k], arc, xyz[:, d]) for d in range(3)])
                   for k in range(3)], axis=1)                                  # (60, 3, 3)
-    gaps = np.stack([np.linalg.norm(p[:, 0] - p[:, 1], axis=1),
-                     np.linalg.norm(p[:, 1] - p[:, 2], axis=1),
-                     np.linalg.norm(p[:, 2] - p[:, 0], axis=1)], axis=1)
+    gaps = np.stack([row_norms(p[:, 0] - p[:, 1]),
+                     row_norms(p[:, 1] - p[:, 2]),
+                     row_norms(p[:, 2] - p[:, 0])], axis=1)
     return float(gaps.min(axis=1).max()), total
 
 
@@ -2269,18 +2270,18 @@ def _check_frameable(surface: NurbsSurface, curves: list[NurbsCurve], tolerance:
         pm, pc, pp = (np.asarray(surface.evaluate(curve.evaluate(x)), float) for x in
                       (np.where(cand == t0, t1 - h, cand - h), cand, np.minimum(cand + h, t1)))
         d1, d2 = pc - pm, pp - pc
-        turn = np.degrees(np.arctan2(np.linalg.norm(np.cross(d1, d2), axis=1),
+        turn = np.degrees(np.arctan2(row_norms(np.cross(d1, d2)),
                                      np.einsum("ij,ij->i", d1, d2)))
         corners = pc[turn > CORNER_ANGLE_DEG]
         if corners.shape[0] > 1:  # the two ends of a side collapsed to a point (a pole, a
             # cone's apex) are one corner: merge_short makes them one node
-            apart = np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1)
+            apart = row_norms(corners - np.roll(corners, 1, axis=0))
             corners = corners[apart > 1e-6 * tolerance] if np.any(
                 apart > 1e-6 * tolerance) else corners[:1]
         loop_corners.append(corners)
         if corners.shape[0] < 2:
             continue
-        gaps = np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1)
+        gaps = row_norms(corners - np.roll(corners, -1, axis=0))
         i = int(np.argmin(gaps))
         if gaps[i] < tolerance:
             name = "the outline" if k == 0 else f"hole {k}"
@@ -2353,7 +2354,7 @@ def _refuse_tight_corner(grid: Grid, checked: GridValidity,
             continue
         spot = xyz[np.asarray(v.nodes, np.intp)]
         for corner, gap, message in tight:
-            if np.linalg.norm(spot - corner, axis=1).min() <= rod:
+            if row_norms(spot - corner).min() <= rod:
                 raise GenerateError(
                     f"{message} ({v.message}): move the loops apart, or lower "
                     f"merge_tolerance to {math.floor(100 * gap / rod) / 100:g} or less")

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from gridkit._rows import row_norms
 from gridkit._validate import length, real_array
 from gridkit.errors import GridError
 
@@ -501,8 +502,8 @@ class Grid:
         if quads:
             q = np.array([self.faces[f] for f in quads], dtype=np.int64)  # (k, 4)
             p = self.xyz[q]
-            d02 = np.linalg.norm(p[:, 0] - p[:, 2], axis=1)
-            d13 = np.linalg.norm(p[:, 1] - p[:, 3], axis=1)
+            d02 = row_norms(p[:, 0] - p[:, 2])
+            d13 = row_norms(p[:, 1] - p[:, 3])
             tie = np.abs(d02 - d13) <= _TIE_RTOL * np.maximum(d02, d13)
             low02 = np.minimum(q[:, 0], q[:, 2]) < np.minimum(q[:, 1], q[:, 3])
             # the diagonal whose two triangles have the larger smallest angle (in 3D); equal
@@ -911,7 +912,7 @@ def _min_angle(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Smallest angle (radians) of triangles ``(a, b, c)``; points are ``(k, 3)``."""
     def angle(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
         e1, e2 = q - p, r - p
-        return np.arctan2(np.linalg.norm(np.cross(e1, e2), axis=1), np.einsum("ij,ij->i", e1, e2))
+        return np.arctan2(row_norms(np.cross(e1, e2)), np.einsum("ij,ij->i", e1, e2))
 
     return np.minimum(np.minimum(angle(a, b, c), angle(b, c, a)), angle(c, a, b))
 

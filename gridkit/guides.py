@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from gridkit import _validate as check
+from gridkit._rows import row_max, row_norms
 from gridkit.errors import GuideError
 from gridkit.nurbs import NurbsCurve, _lsq_spline
 
@@ -111,7 +112,7 @@ def _drop_repeats(points: np.ndarray, tol: float) -> np.ndarray:
     """Drop consecutive points closer than ``tol`` (keeps the first and the last)."""
     if points.shape[0] < 2:
         return points
-    step = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    step = row_norms(np.diff(points, axis=0))
     keep = np.concatenate([[True], step > tol])
     out = points[keep]
     if not keep[-1] and out.shape[0] >= 2:
@@ -124,7 +125,7 @@ def _polyline_curves(lines: np.ndarray, tol: float) -> tuple[NurbsCurve, ...]:
     (the same curves), the steps of all lines measured at once."""
     if lines.shape[1] < 2 or not np.all(np.isfinite(lines)):
         return tuple(NurbsCurve.polyline(_drop_repeats(line, tol)) for line in lines)
-    step = np.linalg.norm(np.diff(lines, axis=1), axis=2)
+    step = row_norms(np.diff(lines, axis=1))
     keep = np.concatenate([np.ones((lines.shape[0], 1), bool), step > tol], axis=1)
     curves = []
     for line, kept in zip(lines, keep, strict=True):
@@ -139,7 +140,7 @@ def _interpolate(points: np.ndarray, name: str) -> NurbsCurve:
     """A smooth curve through ``points`` (cubic; lower degree for 2 or 3 points)."""
     scale = float(np.max(np.ptp(points, axis=0))) if points.shape[0] else 0.0
     pts = _drop_repeats(points, 1e-12 * max(scale, 1e-300))
-    length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))) if pts.shape[0] else 0.0
+    length = float(np.sum(row_norms(np.diff(pts, axis=0)))) if pts.shape[0] else 0.0
     if pts.shape[0] < 2 or not length > 1e-12 * max(scale, 1.0):
         raise GuideError(f"{name} is degenerate (zero length); a guide-line needs at least two "
                          "distinct points")
@@ -156,8 +157,8 @@ def _cell_size(flattening: Any) -> float:
 
 def _mean_edge(lattice: np.ndarray) -> float:
     """Mean edge length of a lattice of points ``(N + 1, M + 1, d)``."""
-    du = np.linalg.norm(np.diff(lattice, axis=0), axis=-1)
-    dv = np.linalg.norm(np.diff(lattice, axis=1), axis=-1)
+    du = row_norms(np.diff(lattice, axis=0))
+    dv = row_norms(np.diff(lattice, axis=1))
     return float(0.5 * (du.mean() + dv.mean()))
 
 
@@ -174,7 +175,7 @@ def _finite_fit(s: np.ndarray, pts: np.ndarray, knots: np.ndarray) -> np.ndarray
 def _smooth_fit(points: np.ndarray, cell: float, name: str) -> NurbsCurve:
     """Least-squares cubic through a dense sample, knots ``_FIT_CELLS * cell`` apart."""
     pts = _drop_repeats(points, 1e-12 * max(float(np.max(np.ptp(points, axis=0))), 1e-300))
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    s = np.concatenate([[0.0], np.cumsum(row_norms(np.diff(pts, axis=0)))])
     length = float(s[-1]) if s.size else 0.0
     if pts.shape[0] < 16 or not cell > 0 or not length > 0:
         return _interpolate(points, name)
@@ -224,9 +225,9 @@ def _sketch_on_surface(surface: Any, xyz: np.ndarray, uv: np.ndarray, count: int
     curve = _interpolate(xyz, "Guide (xyz)")
     t, dense = _curve_sample(curve, count)
     pts = _drop_repeats(xyz, 1e-12 * max(float(np.max(np.ptp(xyz, axis=0))), 1e-300))
-    chord = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    chord = np.concatenate([[0.0], np.cumsum(row_norms(np.diff(pts, axis=0)))])
     if pts.shape[0] != uv.shape[0]:  # repeated sketch points: their uv, once
-        keep = np.concatenate([[True], np.linalg.norm(np.diff(xyz, axis=0), axis=1) > 0])
+        keep = np.concatenate([[True], row_norms(np.diff(xyz, axis=0)) > 0])
         uv = uv[keep][: pts.shape[0]]
     at = (t - t[0]) / (t[-1] - t[0]) * chord[-1]
     seed = np.column_stack([np.interp(at, chord, uv[:, 0]), np.interp(at, chord, uv[:, 1])])
@@ -237,7 +238,7 @@ def _sketch_on_surface(surface: Any, xyz: np.ndarray, uv: np.ndarray, count: int
 
 def _polyline_dense(points: np.ndarray, count: int) -> np.ndarray:
     """``count`` points at equal arc-length steps along a polyline (its vertices kept)."""
-    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    seg = row_norms(np.diff(points, axis=0))
     cum = np.concatenate([[0.0], np.cumsum(seg)])
     s = np.union1d(np.linspace(0.0, cum[-1], count), cum)
     return np.stack([np.interp(s, cum, points[:, 0]), np.interp(s, cum, points[:, 1])], axis=1)
@@ -303,7 +304,7 @@ class Guide:
         if pts.shape[0] < 2:
             raise GuideError(f"Guide curve has {pts.shape[0]} point(s); a guide-line needs at "
                              "least two distinct points")
-        length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+        length = float(np.sum(row_norms(np.diff(pts, axis=0))))
         scale = float(np.max(np.abs(pts)))
         if not length > 1e-12 * max(scale, 1.0):
             raise GuideError("Guide curve is degenerate (zero length); a guide-line needs at "
@@ -429,7 +430,7 @@ class Guide:
         if not np.all(np.isfinite(flat)):
             raise GuideError("Guide could not be mapped into the flat plane (the flattening "
                              "returned NaN); keep the guide inside the surface's uv domain")
-        step = np.linalg.norm(np.diff(flat, axis=0), axis=1)
+        step = row_norms(np.diff(flat, axis=0))
         if step.size and step.max() > _UNEVEN_STEPS * max(step.mean(), 1e-300):
             arc = np.concatenate([[0.0], np.cumsum(step)])
             even = np.interp(np.linspace(0.0, arc[-1], flat.shape[0]), arc, fraction)
@@ -506,7 +507,7 @@ class Guide:
         surface = flattening.surface
         uv, _ = self._mapped(flattening)
         xyz = np.asarray(surface.evaluate(uv), float)
-        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xyz, axis=0), axis=1))])
+        arc = np.concatenate([[0.0], np.cumsum(row_norms(np.diff(xyz, axis=0)))])
         length = float(arc[-1])
         cell = _mean_edge(np.asarray(flattening.xyz, float))
         keep = np.concatenate([[True], np.diff(arc) > 1e-12 * max(length, 1e-300)])
@@ -524,8 +525,8 @@ class Guide:
         second = (suu * dc[:, :1] ** 2 + 2.0 * suv * dc[:, :1] * dc[:, 1:]
                   + svv * dc[:, 1:] ** 2 + su * ddc[:, :1] + sv * ddc[:, 1:])
         normal = np.cross(su, sv)
-        size = np.linalg.norm(normal, axis=1)
-        speed = np.linalg.norm(first, axis=1)
+        size = row_norms(normal)
+        speed = row_norms(first)
         good = (size > 1e-12 * max(float(size.max(initial=0.0)), 1e-300)) & (speed > 0)
         kappa = np.zeros(count)
         kappa[good] = (np.einsum("ij,ij->i", np.cross(first[good], second[good]), normal[good])
@@ -611,7 +612,7 @@ def _sample_curve(curve: NurbsCurve, count: int
     """Points, unit tangents, signed curvature and speed at ``count`` uniform parameters."""
     t = np.linspace(*curve.domain, count)
     d = curve.derivatives(t, order=2)
-    speed = np.linalg.norm(d[:, 1], axis=1)
+    speed = row_norms(d[:, 1])
     kappa = (d[:, 1, 0] * d[:, 2, 1] - d[:, 1, 1] * d[:, 2, 0]) / np.maximum(speed, 1e-300) ** 3
     return d[:, 0], d[:, 1] / np.maximum(speed, 1e-300)[:, None], kappa, speed
 
@@ -633,7 +634,7 @@ def _smooth_sample(curve: NurbsCurve, rod_length: float
     """
     fine_pts, fine_tan, fine_kappa, fine_speed = _sample_curve(curve, 2049)
     t0, t1 = curve.domain
-    length = float(np.sum(np.linalg.norm(np.diff(fine_pts, axis=0), axis=1)))
+    length = float(np.sum(row_norms(np.diff(fine_pts, axis=0))))
     if np.any(fine_speed <= 1e-14 * max(length, 1e-300) / max(t1 - t0, 1e-300)):
         raise GuideError("the guide-line has a stationary point (zero tangent); give a guide "
                          "with a regular parametrisation")
@@ -820,7 +821,7 @@ def check_guide_smoothing(value: Any) -> str | float:
 def _arc_sample(curve: NurbsCurve) -> tuple[np.ndarray, np.ndarray]:
     """``_SMOOTH_SAMPLES`` points of ``curve`` at uniform parameters and their arc lengths."""
     pts = curve.evaluate(np.linspace(*curve.domain, _SMOOTH_SAMPLES))
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    arc = np.concatenate([[0.0], np.cumsum(row_norms(np.diff(pts, axis=0)))])
     return pts, arc
 
 
@@ -882,10 +883,10 @@ def smooth_flat(curve: NurbsCurve, knot_spacing: float) -> GuideSmoothing:
     # |smooth(s(t)) - curve(t)| bounds the distance from curve(t) to the smoothed curve and
     # from smooth(s(t)) to the guide, and s(t) runs over the whole smoothed curve
     fine = curve.evaluate(np.linspace(*curve.domain, _DEVIATION_SAMPLES))
-    fine_arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(fine, axis=0), axis=1))])
+    fine_arc = np.concatenate([[0.0], np.cumsum(row_norms(np.diff(fine, axis=0)))])
     fine_arc *= length / fine_arc[-1]
-    gap = np.linalg.norm(smooth.evaluate(fine_arc) - fine, axis=1)
-    deviation = float(max(gap.max(), np.linalg.norm(smooth.evaluate(arc) - pts, axis=1).max()))
+    gap = row_norms(smooth.evaluate(fine_arc) - fine)
+    deviation = float(max(gap.max(), row_norms(smooth.evaluate(arc) - pts).max()))
     return GuideSmoothing(curve=smooth, knot_spacing=length / spans, max_deviation=deviation)
 
 
@@ -1140,8 +1141,7 @@ def _first_fold(off: _Offsets, kappa: np.ndarray) -> tuple[int, int, np.ndarray]
 
 def _fine_fractions(off: _Offsets) -> np.ndarray:
     """Fractions of the flat arc length at the fine samples of the fold test."""
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(off.fine_pts, axis=0),
-                                                          axis=1))])
+    arc = np.concatenate([[0.0], np.cumsum(row_norms(np.diff(off.fine_pts, axis=0)))])
     return arc / max(float(arc[-1]), 1e-300)
 
 
@@ -1188,7 +1188,7 @@ def _advance_exact(guide_flat: NurbsCurve, rod_length: float,
     seg = np.diff(off.lines[keep], axis=1)                        # (k, n - 1, 2)
     seg_len = np.sqrt(np.einsum("knd,knd->kn", seg, seg))
     mean = np.einsum("knd,kn->kd", seg, 1.0 / np.maximum(seg_len, 1e-300))
-    mean /= np.maximum(np.linalg.norm(mean, axis=1), 1e-300)[:, None]
+    mean /= np.maximum(row_norms(mean), 1e-300)[:, None]
     monotone = np.all((np.einsum("knd,kd->kn", seg, mean) > 1e-9 * seg_len)
                       | (seg_len == 0), axis=1)
     check_idx = keep[~monotone]
@@ -1304,8 +1304,8 @@ def _box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
     if p == 0 or q == 0:
         return empty, empty
     same = a0 is b0 and a1 is b1
-    ext_a = np.abs(a1 - a0).max(axis=1)
-    ext_b = ext_a if same else np.abs(b1 - b0).max(axis=1)
+    ext_a = row_max(np.abs(a1 - a0))
+    ext_b = ext_a if same else row_max(np.abs(b1 - b0))
     lo = np.minimum(np.minimum(a0, a1).min(axis=0), np.minimum(b0, b1).min(axis=0)) - 2 * pad
     hi = np.maximum(np.maximum(a0, a1).max(axis=0), np.maximum(b0, b1).max(axis=0)) + 2 * pad
     span = float(np.max(hi - lo))

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from gridkit import _validate as check
+from gridkit._rows import row_norms
 from gridkit.errors import GridError
 from gridkit.grid import EDGE_BOUNDARY as _EDGE_BOUNDARY
 from gridkit.grid import EDGE_DIAGONAL as _EDGE_DIAGONAL
@@ -909,7 +910,7 @@ def _corner_angles(xyz: np.ndarray, prev: np.ndarray, node: np.ndarray, nxt: np.
                    ) -> np.ndarray:
     """Angles (degrees) at ``node`` between the directions to ``prev`` and ``next`` (3D)."""
     e1, e2 = xyz[prev] - xyz[node], xyz[nxt] - xyz[node]
-    cross = np.linalg.norm(np.cross(e1, e2), axis=1)
+    cross = row_norms(np.cross(e1, e2))
     return np.degrees(np.arctan2(cross, np.einsum("ij,ij->i", e1, e2)))
 
 
@@ -1046,7 +1047,7 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
         p, q = xyz[flat] - centre[face_id], xyz[nxt] - centre[face_id]
         vec = np.stack([np.bincount(face_id, c, minlength=sizes.size)
                         for c in np.cross(p, q).T], axis=1)
-        area = 0.5 * np.linalg.norm(vec, axis=1) / (rod * rod)
+        area = 0.5 * row_norms(vec) / (rod * rod)
         for f in np.flatnonzero(area < limits.min_face_area).tolist():
             add("face_area", float(area[f]), Violation(
                 "face_area", f"face {f} near {_at(centre[f])} has an area of {area[f]:.3g} "
@@ -1067,7 +1068,7 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
         slot = np.arange(node.size) - first[node]
         direction = np.full((n, width, 3), np.nan)
         d = xyz[other] - xyz[node]
-        length = np.linalg.norm(d, axis=1)
+        length = row_norms(d)
         direction[node, slot] = d / np.where(length > 0, length, 1.0)[:, None]
         ids = np.full((n, width), -1)
         ids[node, slot] = member
@@ -1099,7 +1100,7 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
         tol = limits.merge_tolerance * rod
         pairs = cKDTree(xyz).query_pairs(tol, output_type="ndarray")
         if pairs.size:
-            dist = np.linalg.norm(xyz[pairs[:, 0]] - xyz[pairs[:, 1]], axis=1) / rod
+            dist = row_norms(xyz[pairs[:, 0]] - xyz[pairs[:, 1]]) / rod
             for (i, j), dd in zip(pairs.tolist(), dist.tolist(), strict=True):
                 mid = 0.5 * (xyz[i] + xyz[j])
                 add("node_distance", dd, Violation(
@@ -1204,8 +1205,8 @@ def leave_depth(trimmed: TrimmedSurface, uv_a: np.ndarray, uv_b: np.ndarray,
     if out.any():
         gap[out] = shapely.distance(shapely.points(points[out]), trimmed.polygon())
     gap = gap.reshape(k, -1).max(axis=1)
-    metres = np.linalg.norm(xyz_b - xyz_a, axis=1)
-    per_metre = np.linalg.norm(uv_b - uv_a, axis=1) / np.maximum(metres, 1e-300)
+    metres = row_norms(xyz_b - xyz_a)
+    per_metre = row_norms(uv_b - uv_a) / np.maximum(metres, 1e-300)
     return gap / np.maximum(per_metre, 1e-300)
 
 
@@ -1231,7 +1232,7 @@ def _loop_checks(grid: Any, trimmed: Any, add: Callable[[str, float, Violation],
         ia, ib, _, fa, _ = segment_crossings(a0, a1, b0, b1)
         loop = bloop[ib]
         own = boundary_edge[ia] & (edge_lines[ia] == loop)
-        seg = np.linalg.norm(a1[ia] - a0[ia], axis=1)
+        seg = row_norms(a1[ia] - a0[ia])
         # crossings within 1e-3 of a member's length of its ends are where it meets a loop
         inner = (fa * seg > 1e-3 * seg + tol) & ((1.0 - fa) * seg > 1e-3 * seg + tol)
         crossed = {}

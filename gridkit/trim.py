@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 import shapely
 
+from gridkit._rows import row_norms
 from gridkit._validate import data_keys, data_table, integer, number, points, type_name
 from gridkit.errors import NurbsError, TrimError
 from gridkit.nurbs import NurbsCurve, NurbsSurface
@@ -71,7 +72,7 @@ def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray
     s = np.divide(np.einsum("ij,ij->i", p - a, ab), denom, out=np.zeros_like(denom),
                   where=denom > 0)
     s = np.clip(s, 0.0, 1.0)
-    return np.linalg.norm(p - (a + s[:, None] * ab), axis=1)
+    return row_norms(p - (a + s[:, None] * ab))
 
 
 def _adaptive_params(curve: NurbsCurve, tol: float) -> np.ndarray:
@@ -706,7 +707,7 @@ class TrimmedSurface:
         step = 200_000
         for s in range(0, uv.shape[0], step):
             d = self.surface.derivatives(uv[s:s + step], 1)
-            out[s:s + step] = np.linalg.norm(np.cross(d[:, 1, 0], d[:, 0, 1]), axis=1)
+            out[s:s + step] = row_norms(np.cross(d[:, 1, 0], d[:, 0, 1]))
         return out
 
     def _integrate_area(self) -> float:

@@ -1,0 +1,66 @@
+"""Row-wise reductions over a short last axis (private).
+
+numpy reduces a ``(n, 2)`` or ``(n, 3)`` array along its last axis one short row at a time,
+about 10 to 40 times slower than the same sums written as column arithmetic. The helpers
+here give the same bits as the numpy reductions they replace (a sum of two or three terms
+is added in the same order), so a caller may swap them in without moving any result.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def row_norms(a: np.ndarray) -> np.ndarray:
+    """Euclidean norms of the rows of ``a (..., d)``: ``np.linalg.norm(a, axis=-1)``, bit for
+    bit, for real ``a``.
+
+    For ``d <= 3`` the squares are summed column by column, in the order numpy's reduction
+    adds them (a reduction of fewer than eight terms is sequential); longer rows go to numpy.
+
+    Parameters
+    ----------
+    a : (..., d) float
+
+    Returns
+    -------
+    (...) float
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> row_norms(np.array([[3.0, 4.0], [1.0, 0.0]])).tolist()
+    [5.0, 1.0]
+    """
+    a = np.asarray(a)
+    d = a.shape[-1]
+    if d > 3 or a.dtype.kind not in "fiu":
+        return np.linalg.norm(a, axis=-1)
+    if d == 0:
+        return np.zeros(a.shape[:-1])
+    x = a[..., 0].astype(float, copy=False)
+    total = x * x
+    for k in range(1, d):
+        x = a[..., k].astype(float, copy=False)
+        total = total + x * x
+    return np.sqrt(total)
+
+
+def row_max(a: np.ndarray) -> np.ndarray:
+    """The largest entry of each row of ``a (..., d)``: ``a.max(axis=-1)`` (same values; a
+    NaN in a row gives NaN, as numpy's does).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> row_max(np.array([[3.0, 4.0], [1.0, 0.0]])).tolist()
+    [4.0, 1.0]
+    """
+    a = np.asarray(a)
+    d = a.shape[-1]
+    if d == 0 or d > 3:
+        return a.max(axis=-1)
+    out = a[..., 0]
+    for k in range(1, d):
+        out = np.maximum(out, a[..., k])
+    return out
