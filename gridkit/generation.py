@@ -182,6 +182,8 @@ def _sample_loop(curve: NurbsCurve, flattening: Any, count: int) -> _Loop:
         t = np.union1d(t, np.concatenate(extra))
     flat[-1] = flat[0]
     arc = np.concatenate([[0.0], np.cumsum(row_norms(np.diff(flat, axis=0)))])
+    for a in (t, flat, arc):
+        a.setflags(write=False)  # kept with the trimmed surface (_memo): never changed
     return _Loop(curve=curve, t=t, flat=flat, arc=arc)
 
 
@@ -2116,8 +2118,9 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
     if flattening_method is not None:
         choice(flattening_method, "flattening_method", METHODS, FlattenError)
     if flattening is None:
-        flattening = flatten(trimmed, resolution=resolution,
-                             method=flattening_method or DEFAULT_METHOD)
+        method = flattening_method or DEFAULT_METHOD
+        flattening = _memo(trimmed, ("flattening", resolution, method), None,
+                           lambda: flatten(trimmed, resolution=resolution, method=method))
     else:
         if not isinstance(flattening, Flattening):
             raise GenerateError(f"flattening must be a Flattening (from gridkit.flattening."
@@ -2133,7 +2136,8 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
     curves = list(trimmed.loops)
 
     # node-count estimate from a coarse sample, before anything proportional to 1 / l
-    coarse = [_sample_loop(c, flattening, 64) for c in curves]
+    coarse = _memo(trimmed, ("coarse loops", id(flattening)), flattening,
+                   lambda: [_sample_loop(c, flattening, 64) for c in curves])
     area = abs(_ring_area(coarse[0].flat)) - sum(abs(_ring_area(lp.flat)) for lp in coarse[1:])
     perimeter = sum(float(lp.arc[-1]) for lp in coarse)
     estimate = max(area, 0.0) / rod / rod + perimeter / rod      # inf for absurdly small l
@@ -2147,11 +2151,13 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
                             f"{max_nodes}; use a rod length of at least "
                             f"{math.sqrt(max(area, 0.0) / max_nodes):.3g} m or raise max_nodes")
 
-    loops = []
-    for c, lp in zip(curves, coarse, strict=True):
-        count = int(min(max(math.ceil(_LOOP_DENSITY * lp.arc[-1] / rod), 64), 200_000))
-        loops.append(_sample_loop(c, flattening, count))
-    tight = _check_frameable(surface, curves, limits.merge_tolerance * rod, rod)
+    counts = tuple(int(min(max(math.ceil(_LOOP_DENSITY * lp.arc[-1] / rod), 64), 200_000))
+                   for lp in coarse)
+    loops = _memo(trimmed, ("loops", id(flattening), counts), flattening,
+                  lambda: [_sample_loop(c, flattening, count)
+                           for c, count in zip(curves, counts, strict=True)])
+    tight = _memo(trimmed, ("frameable", limits.merge_tolerance * rod, rod), None,
+                  lambda: _check_frameable(surface, curves, limits.merge_tolerance * rod, rod))
     import shapely
 
     polygon = shapely.Polygon(loops[0].flat, [lp.flat for lp in loops[1:]])
@@ -2225,6 +2231,19 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
     if not checked.valid:
         _warn(GridValidityWarning(f"generate: {checked.summary()}"))
     return grid.with_report(report), records
+
+
+def _memo(trimmed: TrimmedSurface, key: tuple[Any, ...], owner: Any, build: Any) -> Any:
+    """``build()`` kept with ``trimmed`` under ``key`` and ``owner`` (the flattening it was
+    made from, or None): what a designer's regenerations of one surface share (its
+    flattening, the loops sampled in it, the frameability of its holes) is made once
+    (:meth:`gridkit.trim.TrimmedSurface._memo`). A key that cannot be hashed (a resolution
+    given as a list, say) is built every time."""
+    try:
+        hash(key)
+    except TypeError:
+        return build()
+    return trimmed._memo(key, owner, build)
 
 
 def _frame_spacing(surface: NurbsSurface, curve: NurbsCurve, count: int = 600

@@ -669,6 +669,23 @@ class TrimmedSurface:
             grown_cache[reach] = geom
         return geom
 
+    def _memo(self, key: Any, owner: Any, build: Any) -> Any:
+        """A value derived from this (immutable) trimmed surface, ``key`` and the immutable
+        object ``owner`` (or None): ``build()`` the first time, then the value kept with the
+        surface (the same object; at most 32 values, the oldest dropped first). ``owner`` is
+        held and compared by identity, so a value is never served for another object that
+        happens to reuse an id. A ``build`` that raises keeps nothing."""
+        store = self._cache.setdefault("memo", {})
+        entry = store.get(key)
+        if entry is not None and entry[0] is owner:
+            return entry[1]
+        value = build()
+        store.pop(key, None)
+        if len(store) >= 32:
+            store.pop(next(iter(store)))
+        store[key] = (owner, value)
+        return value
+
     @staticmethod
     def _points_uv(uv: Any) -> np.ndarray:
         return points(uv, 2, "uv", TrimError)
