@@ -1338,26 +1338,30 @@ def _box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
     # boxes as rows (low x, low y, high x, high y): one gather per candidate and side; the
     # entered ones in cell order, so that the candidates of one cell are neighbours in memory
     rows_e = np.stack([lxe, lye, hxe, hye], axis=1)[order]
-    rows_s = np.stack([lxs, lys, hxs, hys], axis=1)
     # the searched cells, in key coordinates (cell + 1; below 0 there is no cell)
     gx0 = np.maximum(np.floor((lxs - lo[0]) / size).astype(np.int64), 0)
     gx1 = np.floor((hxs - lo[0]) / size).astype(np.int64) + 1
     gy0 = np.maximum(np.floor((lys - lo[1]) / size).astype(np.int64), 0)
     gy1 = np.floor((hys - lo[1]) / size).astype(np.int64) + 1
+    # the searching boxes in cell order too, so that consecutive searches read neighbouring
+    # entries (the pairs are sorted at the end: the order of the search changes none)
+    walk = np.argsort(gy0 * width + gx0, kind="stable")
+    gx0, gx1, gy0, gy1 = gx0[walk], gx1[walk], gy0[walk], gy1[walk]
+    rows_s = np.stack([lxs, lys, hxs, hys], axis=1)[walk]
     starts, counts = [], []
     for row in range(3):                  # a box spans at most two rows: three to search
         y = (gy0 + row) * width
         first = begin[y + gx0]
         starts.append(first)
         counts.append(np.where(gy0 + row <= gy1, begin[y + gx1 + 1] - first, 0))
-    start = np.concatenate(starts)
-    count = np.concatenate(counts)
+    start = np.stack(starts, axis=1).ravel()                 # each box's three rows together
+    count = np.stack(counts, axis=1).ravel()
     total = int(count.sum())
     if total == 0:
         return empty, empty
-    ids_s = np.arange(lxs.size, dtype=np.int64) if own_s is None else own_s  # segments
+    ids_s = walk if own_s is None else own_s[walk]            # segments, in search order
     ids_e = order if own_e is None else own_e[order]          # of the entries in cell order
-    es = np.repeat(np.tile(np.arange(lxs.size, dtype=np.int64), 3), count)
+    es = np.repeat(np.repeat(np.arange(lxs.size, dtype=np.int64), 3), count)
     at = np.repeat(start - (np.cumsum(count) - count), count) + np.arange(total)  # sorted
     if upper:  # one set: each pair of segments once, from its lower index
         below = ids_s[es] < ids_e[at]
