@@ -1143,7 +1143,7 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
     if m > 1:
         import shapely
 
-        from gridkit.guides import self_crossings
+        from gridkit.guides import box_pairs, self_crossings
 
         a0, a1 = uv[edges[:, 0]], uv[edges[:, 1]]
         ia, ib, pts, _, _ = self_crossings(a0, a1)               # each pair once, ia < ib
@@ -1158,10 +1158,18 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
                 "member_crossing", f"members {a} and {b} cross near {_at(where)}",
                 _point(where), 0.0, 0.0, nodes=(*map(int, edges[a]), *map(int, edges[b])),
                 members=(a, b)))
-        # a node on a member it is not an end of (overlapping members, T-junctions)
+        # a node on a member it is not an end of (overlapping members, T-junctions): the
+        # nodes whose boxes come within eps of a member's box other than their own members'
+        # (numpy, box_pairs) are the only ones shapely is asked about, on the tree of every
+        # member (so each hit comes in the order the whole query gives it)
         eps = 1e-9 * max(scale, 1e-300)
-        tree = shapely.STRtree(shapely.linestrings(np.stack([a0, a1], axis=1)))
-        pi, mi = tree.query(shapely.points(uv), predicate="dwithin", distance=eps)
+        ni, mk = box_pairs(uv, uv, a0, a1, pad=eps)
+        near = np.unique(ni[(edges[mk, 0] != ni) & (edges[mk, 1] != ni)])
+        pi = mi = np.zeros(0, np.int64)
+        if near.size:
+            tree = shapely.STRtree(shapely.linestrings(np.stack([a0, a1], axis=1)))
+            pi, mi = tree.query(shapely.points(uv[near]), predicate="dwithin", distance=eps)
+            pi = near[pi]
         off = (edges[mi, 0] != pi) & (edges[mi, 1] != pi)
         for i, k in zip(pi[off].tolist(), mi[off].tolist(), strict=True):
             add("member_crossing", 0.0, Violation(
