@@ -302,8 +302,9 @@ class _Crossings:
         return self.count_before(lines, line, s) % 2 == 1
 
 
-def _clear_loops(polylines: tuple, loops: list[_Loop], polygon: Any, rod: float) -> tuple:
-    """Nudge lines that run exactly through loop samples off the loops.
+def _clear_loops(polylines: tuple, loops: list[_Loop], polygon: Any, rod: float) -> _Lines:
+    """Nudge lines that run exactly through loop samples off the loops; returns the segment
+    soup of the lines (:meth:`_Lines.build` within l of the loops' box).
 
     A line that coincides with a stretch of a loop (a straight boundary parallel to the
     family at a multiple of l from the guide) or touches a loop exactly at a sample (a
@@ -330,7 +331,7 @@ def _clear_loops(polylines: tuple, loops: list[_Loop], polygon: Any, rod: float)
         order = np.lexsort((si, vi))
         si, vi = si[order], vi[order]
     if vi.size == 0:
-        return tuple(polylines)
+        return built  # no line moved: the soup of the lines as they are
     out = list(polylines)
     hit_line = built.line[si]
     for k in np.unique(hit_line):
@@ -350,7 +351,7 @@ def _clear_loops(polylines: tuple, loops: list[_Loop], polygon: Any, rod: float)
             if best is None or count < best[0]:
                 best = (count, moved)
         out[k] = best[1]
-    return tuple(out)
+    return _Lines.build(tuple(out), _grown_box(verts, rod))
 
 
 def _grown_box(points: np.ndarray, rod: float) -> tuple[float, float, float, float]:
@@ -2188,9 +2189,7 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
         smoothable=[g.space != "flat" for g in guide_list],
         labels=[f"guide {k}" for k in range(len(flat_guides))],
         design=[functools.partial(g.surface_curvature, flattening) for g in guide_list])
-    near = _grown_box(allpts, rod)
-    lines = [_Lines.build(_clear_loops(f.polylines(), loops, polygon, rod), near)
-             for f in families]
+    lines = [_clear_loops(f.polylines(), loops, polygon, rod) for f in families]
     crossings = [_trim(ln, loops, polygon, flattening, rod) for ln in lines]
 
     builder = _Builder()
