@@ -360,9 +360,11 @@ def _grown_box(points: np.ndarray, rod: float) -> tuple[float, float, float, flo
     return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
 
 
-def _trim(lines: _Lines, loops: list[_Loop], polygon: Any, flattening: Any, rod: float
-          ) -> _Crossings:
-    """Intersect every line with every loop (Fig 17) and refine the points on the uv loops.
+def _trim(families: list[_Lines], loops: list[_Loop], polygon: Any, flattening: Any,
+          rod: float) -> list[_Crossings]:
+    """Intersect every line of each family with every loop (Fig 17) and refine the points on
+    the uv loops (the crossings of both families refined together, one flattening call per
+    step of the bisection).
 
     A tangency (the line only touches a loop) gives two crossings at the same point under the
     half-open rule of :func:`gridkit.guides.segment_crossings`; such pairs are dropped, so a
@@ -370,13 +372,73 @@ def _trim(lines: _Lines, loops: list[_Loop], polygon: Any, flattening: Any, rod:
     the crossings alternate entering / leaving the trimmed domain (outside the outer loop or
     inside a hole is outside): pieces between crossing ``2p`` and ``2p + 1`` are kept.
     """
-    import shapely
-
     b0 = np.concatenate([lp.flat[:-1] for lp in loops])
     b1 = np.concatenate([lp.flat[1:] for lp in loops])
     bloop = np.concatenate([np.full(lp.flat.shape[0] - 1, i, np.int64)
                             for i, lp in enumerate(loops)])
     bseg = np.concatenate([np.arange(lp.flat.shape[0] - 1) for lp in loops])
+    found = [_line_crossings(lines, b0, b1, bloop, bseg, polygon, rod) for lines in families]
+    # boundary points on the uv loop curves: bisection on the loop parameter between the two
+    # samples of the crossed chord, for the crossing of F(t) = to_flat(loop(t)) with the line
+    # (every loop's crossings of every family at once: one flattening call per step)
+    loop = np.concatenate([f[1] for f in found])
+    j = np.concatenate([f[2] for f in found])
+    fb = np.concatenate([f[3] for f in found])
+    p0 = np.concatenate([f[4] for f in found]).reshape(-1, 2)
+    d = np.concatenate([f[5] for f in found]).reshape(-1, 2)
+    per_loop = [(li, lp, np.flatnonzero(loop == li)) for li, lp in enumerate(loops)]
+    per_loop = [(li, lp, sel) for li, lp, sel in per_loop if sel.size]
+    lo, hi = np.empty(loop.size), np.empty(loop.size)
+    for _, lp, sel in per_loop:
+        lo[sel], hi[sel] = lp.t[j[sel]], lp.t[j[sel] + 1]
+    t_lin = lo + fb * (hi - lo)
+
+    def flat_at(tt: np.ndarray) -> np.ndarray:
+        uv = np.empty((tt.size, 2))
+        for _, lp, sel in per_loop:
+            uv[sel] = lp.curve.evaluate(tt[sel])
+        return np.asarray(flattening.to_flat(uv), float)
+
+    def side(tt: np.ndarray) -> np.ndarray:
+        q = flat_at(tt) - p0
+        return d[:, 0] * q[:, 1] - d[:, 1] * q[:, 0]
+
+    t, flat = t_lin, np.empty((0, 2))
+    if loop.size:
+        glo, ghi = side(lo), side(hi)
+        ok = glo * ghi < 0
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            gm = side(mid)
+            left = np.sign(gm) == np.sign(glo)
+            lo = np.where(left, mid, lo)
+            glo = np.where(left, gm, glo)
+            hi = np.where(left, hi, mid)
+        t = np.where(ok, 0.5 * (lo + hi), t_lin)
+        for _, lp, sel in per_loop:                           # a closing point is t0
+            t[sel] = np.where(t[sel] >= lp.t[-1], lp.t[0], t[sel])
+        flat = flat_at(t)
+    out = []
+    at = 0
+    for lines, (line, fam_loop, _, _, _, _, s_, rank, first) in zip(families, found,
+                                                                   strict=True):
+        c = line.size
+        keys = lines.base[line] + s_
+        out.append(_Crossings(line=line, s=s_, loop=fam_loop, t=t[at:at + c],
+                              flat=flat[at:at + c] if loop.size else np.empty((0, 2)),
+                              is_end=rank % 2 == 1, keys=keys, first=first))
+        at += c
+    return out
+
+
+def _line_crossings(lines: _Lines, b0: np.ndarray, b1: np.ndarray, bloop: np.ndarray,
+                    bseg: np.ndarray, polygon: Any, rod: float) -> tuple[np.ndarray, ...]:
+    """The crossings of one family's lines with the loops' chords (:func:`_trim`), sorted
+    along each line, tangencies dropped: ``(line, loop, chord, fraction along the chord,
+    the crossed line segment's start and direction, arc length along the line, rank along
+    the line, each line's first crossing)``."""
+    import shapely
+
     ia, ib, _, fa, fb = segment_crossings(lines.a0, lines.a1, b0, b1)
     line = lines.line[ia]
     s = lines.s0[ia] + fa * lines.seg_len[ia]
@@ -412,47 +474,7 @@ def _trim(lines: _Lines, loops: list[_Loop], polygon: Any, flattening: Any, rod:
     first = np.concatenate([[0], np.cumsum(counts)])
     rank = np.arange(line.size) - first[line]
 
-    # boundary points on the uv loop curves: bisection on the loop parameter between the two
-    # samples of the crossed chord, for the crossing of F(t) = to_flat(loop(t)) with the line
-    # (every loop's crossings at once: one flattening call per step)
-    j = bseg[ib]
-    per_loop = [(li, lp, np.flatnonzero(loop == li)) for li, lp in enumerate(loops)]
-    per_loop = [(li, lp, sel) for li, lp, sel in per_loop if sel.size]
-    lo, hi = np.empty(line.size), np.empty(line.size)
-    for _, lp, sel in per_loop:
-        lo[sel], hi[sel] = lp.t[j[sel]], lp.t[j[sel] + 1]
-    t_lin = lo + fb * (hi - lo)
-    p0 = lines.a0[ia]
-    d = lines.a1[ia] - p0
-
-    def flat_at(tt: np.ndarray) -> np.ndarray:
-        uv = np.empty((tt.size, 2))
-        for _, lp, sel in per_loop:
-            uv[sel] = lp.curve.evaluate(tt[sel])
-        return np.asarray(flattening.to_flat(uv), float)
-
-    def side(tt: np.ndarray) -> np.ndarray:
-        q = flat_at(tt) - p0
-        return d[:, 0] * q[:, 1] - d[:, 1] * q[:, 0]
-
-    t, flat = t_lin, np.empty((0, 2))
-    if line.size:
-        glo, ghi = side(lo), side(hi)
-        ok = glo * ghi < 0
-        for _ in range(40):
-            mid = 0.5 * (lo + hi)
-            gm = side(mid)
-            left = np.sign(gm) == np.sign(glo)
-            lo = np.where(left, mid, lo)
-            glo = np.where(left, gm, glo)
-            hi = np.where(left, hi, mid)
-        t = np.where(ok, 0.5 * (lo + hi), t_lin)
-        for _, lp, sel in per_loop:                           # a closing point is t0
-            t[sel] = np.where(t[sel] >= lp.t[-1], lp.t[0], t[sel])
-        flat = flat_at(t)
-    keys = lines.base[line] + s
-    return _Crossings(line=line, s=s, loop=loop, t=t, flat=flat, is_end=rank % 2 == 1,
-                      keys=keys, first=first)
+    return line, loop, bseg[ib], fb, lines.a0[ia], lines.a1[ia] - lines.a0[ia], s, rank, first
 
 
 def _kept_segments(lines: _Lines, cr: _Crossings) -> np.ndarray:
@@ -2190,7 +2212,7 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
         labels=[f"guide {k}" for k in range(len(flat_guides))],
         design=[functools.partial(g.surface_curvature, flattening) for g in guide_list])
     lines = [_clear_loops(f.polylines(), loops, polygon, rod) for f in families]
-    crossings = [_trim(ln, loops, polygon, flattening, rod) for ln in lines]
+    crossings = _trim(lines, loops, polygon, flattening, rod)
 
     builder = _Builder()
     if len(families) == 2:
