@@ -64,3 +64,30 @@ def row_max(a: np.ndarray) -> np.ndarray:
     for k in range(1, d):
         out = np.maximum(out, a[..., k])
     return out
+
+
+def column_min(a: np.ndarray) -> np.ndarray:
+    """The smallest entry of each column of ``a (n, d)``: ``a.min(axis=0)`` (same values),
+    one contiguous reduction per column instead of numpy's pass over short rows.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> column_min(np.array([[3.0, 4.0], [1.0, 5.0]])).tolist()
+    [1.0, 4.0]
+    """
+    a = np.asarray(a)
+    return np.array([a[:, k].min() for k in range(a.shape[1])], dtype=a.dtype)
+
+
+def column_max(a: np.ndarray) -> np.ndarray:
+    """The largest entry of each column of ``a (n, d)``: ``a.max(axis=0)`` (same values).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> column_max(np.array([[3.0, 4.0], [1.0, 5.0]])).tolist()
+    [3.0, 5.0]
+    """
+    a = np.asarray(a)
+    return np.array([a[:, k].max() for k in range(a.shape[1])], dtype=a.dtype)

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any, Union
 
 import numpy as np
 
-from gridkit._rows import row_norms
+from gridkit._rows import column_max, column_min, row_norms
 from gridkit._validate import choice, integer, length, number
 from gridkit.errors import FlattenError, GenerateError, GuideError
 from gridkit.grid import (
@@ -356,7 +356,7 @@ def _clear_loops(polylines: tuple, loops: list[_Loop], polygon: Any, rod: float)
 
 def _grown_box(points: np.ndarray, rod: float) -> tuple[float, float, float, float]:
     """The bounding box of ``points (k, 2)`` grown by ``rod`` on every side."""
-    lo, hi = points.min(axis=0) - rod, points.max(axis=0) + rod
+    lo, hi = column_min(points) - rod, column_max(points) + rod
     return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
 
 
@@ -651,7 +651,7 @@ def _single_pattern(builder: _Builder, lines: _Lines, cr: _Crossings,
     order = np.lexsort((all_s, all_line))
     rank = np.empty(order.size, np.int64)
     rank[order] = np.arange(order.size)
-    big = 10.0 * (float(np.max(np.ptp(pts, axis=0))) + rod) * 4.0
+    big = 10.0 * (float(np.max(column_max(pts) - column_min(pts))) + rod) * 4.0
     tree = cKDTree(np.column_stack([pts, all_line * big]))
     pairs = []
     for step in (1, -1):
@@ -2185,7 +2185,7 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
 
     polygon = shapely.Polygon(loops[0].flat, [lp.flat for lp in loops[1:]])
     allpts = np.concatenate([lp.flat for lp in loops])
-    region = (*allpts.min(axis=0), *allpts.max(axis=0))
+    region = (*column_min(allpts), *column_max(allpts))
 
     flat_guides = []
     for k, g in enumerate(guide_list):
@@ -2420,7 +2420,7 @@ def _triangulate(grid: Grid, trimmed: TrimmedSurface | None = None) -> Grid:
     if not quads:
         return tri
     uv = grid.uv
-    scale = float(np.max(np.ptp(uv, axis=0))) or 1.0
+    scale = float(np.max(column_max(uv) - column_min(uv))) or 1.0
     eps = 1e-9 * scale * scale
 
     def areas(t: np.ndarray) -> np.ndarray:

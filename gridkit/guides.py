@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from gridkit import _validate as check
-from gridkit._rows import row_max, row_norms
+from gridkit._rows import column_max, column_min, row_max, row_norms
 from gridkit.errors import GuideError
 from gridkit.nurbs import NurbsCurve, _lsq_spline
 
@@ -1074,8 +1074,8 @@ def _offsets(guide_flat: NurbsCurve, rod_length: float,
     fine_tan, fine_kappa = fine[:, :2], fine[:, 2]
 
     # candidate offsets: enough to sweep the union of the guide's and the region's boxes
-    lo = np.minimum(points.min(axis=0), box[:2])
-    hi = np.maximum(points.max(axis=0), box[2:])
+    lo = np.minimum(column_min(points), box[:2])
+    hi = np.maximum(column_max(points), box[2:])
     diameter = float(np.hypot(*(hi - lo)))
     side = math.ceil(diameter / rod) + 1
     if side > _MAX_LINES_PER_SIDE:
@@ -1306,8 +1306,8 @@ def _box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
     same = a0 is b0 and a1 is b1
     ext_a = row_max(np.abs(a1 - a0))
     ext_b = ext_a if same else row_max(np.abs(b1 - b0))
-    lo = np.minimum(np.minimum(a0, a1).min(axis=0), np.minimum(b0, b1).min(axis=0)) - 2 * pad
-    hi = np.maximum(np.maximum(a0, a1).max(axis=0), np.maximum(b0, b1).max(axis=0)) + 2 * pad
+    lo = np.minimum(column_min(np.minimum(a0, a1)), column_min(np.minimum(b0, b1))) - 2 * pad
+    hi = np.maximum(column_max(np.maximum(a0, a1)), column_max(np.maximum(b0, b1))) + 2 * pad
     span = float(np.max(hi - lo))
     if not (np.isfinite(span) and span > 0):
         ia = np.repeat(np.arange(p, dtype=np.int64), q)

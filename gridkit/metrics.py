@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from gridkit import _validate as check
-from gridkit._rows import row_norms
+from gridkit._rows import column_max, column_min, row_norms
 from gridkit.errors import GridError
 from gridkit.grid import EDGE_BOUNDARY as _EDGE_BOUNDARY
 from gridkit.grid import EDGE_DIAGONAL as _EDGE_DIAGONAL
@@ -1136,7 +1136,7 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
                     loop=int(loops_c[0]) if loops_c.size == 1 else -1))
 
     # --- crossings in uv --------------------------------------------------------------
-    scale = float(np.ptp(uv, axis=0).max()) if n else 0.0
+    scale = float((column_max(uv) - column_min(uv)).max()) if n else 0.0
     if trimmed is not None:
         (u0, u1), (v0, v1) = trimmed.surface.domain
         scale = max(u1 - u0, v1 - v0)
