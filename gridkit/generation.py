@@ -846,10 +846,11 @@ def _dedupe_edges(edges: np.ndarray, erole: np.ndarray, eline: np.ndarray
     edges, erole, eline = edges[keep], erole[keep], eline[keep]
     if edges.shape[0] == 0:
         return edges, erole, eline
-    key = np.sort(edges, axis=1)
-    order = np.lexsort((_ROLE_PREFERENCE[erole], key[:, 1], key[:, 0]))
-    key = key[order]
-    first = np.concatenate([[True], np.any(key[1:] != key[:-1], axis=1)])
+    low = np.minimum(edges[:, 0], edges[:, 1])
+    high = np.maximum(edges[:, 0], edges[:, 1])
+    order = np.lexsort((_ROLE_PREFERENCE[erole], high, low))
+    low, high = low[order], high[order]
+    first = np.concatenate([[True], (low[1:] != low[:-1]) | (high[1:] != high[:-1])])
     sel = np.sort(order[first])
     return edges[sel], erole[sel], eline[sel]
 

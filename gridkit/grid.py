@@ -222,6 +222,8 @@ class Grid:
             raise GridError(f"Grid.xyz and Grid.uv need one row per node, got {n} xyz rows and "
                             f"{uv.shape[0]} uv rows (uv must have shape ({n}, 2) to match xyz)")
         for name, arr in (("xyz", xyz), ("uv", uv)):
+            if np.isfinite(arr).all():
+                continue
             bad = ~np.all(np.isfinite(arr), axis=1)
             if np.any(bad):
                 raise GridError(f"Grid.{name} of node {_first_bad(bad)} is not finite "
@@ -240,9 +242,11 @@ class Grid:
                 k = _first_bad(loops)
                 raise GridError(f"Grid.edges[{k}] joins node {edges[k, 0]} to itself; an edge "
                                 "needs two different nodes")
-            key = np.sort(edges, axis=1)
+            key = np.stack([np.minimum(edges[:, 0], edges[:, 1]),
+                            np.maximum(edges[:, 0], edges[:, 1])], axis=1)
             order = np.lexsort((key[:, 1], key[:, 0]))
-            same = np.all(key[order[1:]] == key[order[:-1]], axis=1)
+            low, high = key[order, 0], key[order, 1]
+            same = (low[1:] == low[:-1]) & (high[1:] == high[:-1])
             if np.any(same):
                 j = _first_bad(same)
                 a, b = sorted((int(order[j]), int(order[j + 1])))
