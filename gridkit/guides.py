@@ -1193,6 +1193,11 @@ def _advance_exact(guide_flat: NurbsCurve, rod_length: float,
                       | (seg_len == 0), axis=1)
     check_idx = keep[~monotone]
     if off.near is not None:
+        # a line simple within the box of the grown domain is simple within the grown domain
+        # (a part of a simple line is simple): only the others are clipped to it
+        box = shapely.bounds(off.near)
+        check_idx = check_idx[~shapely.is_simple(shapely.clip_by_rect(off.geoms[check_idx],
+                                                                      *box))]
         clipped = shapely.intersection(off.geoms[check_idx], off.near)
     else:
         clipped = shapely.clip_by_rect(off.geoms[check_idx], *off.grown)
