@@ -387,6 +387,31 @@ def test_generation_is_deterministic(roof) -> None:
     assert a == b
 
 
+def test_what_regenerations_share_is_kept_with_the_surface() -> None:
+    """The flattening generate makes, and the loops sampled in it, are made once per trimmed
+    surface (and per resolution / method); the grids are those of a fresh surface."""
+    surface = height_surface(70.0, 100.0, a=-0.003, b=-0.002)
+
+    def fresh() -> TrimmedSurface:
+        return TrimmedSurface(surface, holes=(NurbsCurve.circle([0.5, 0.5], 0.2),))
+
+    trimmed = fresh()
+    first = generate(trimmed, [GU, GV], 3.0)
+    again = generate(trimmed, [GU, GV], 4.0)
+    assert again.report.flattening is first.report.flattening        # flattened once
+    assert again == generate(fresh(), [GU, GV], 4.0)
+    assert first == generate(fresh(), [GU, GV], 3.0)
+    coarse = generate(trimmed, [GU, GV], 3.0, resolution=(24, 24))
+    assert coarse.report.flattening is not first.report.flattening
+    assert coarse.report.flattening.resolution == (24, 24)
+    assert coarse == generate(fresh(), [GU, GV], 3.0, resolution=(24, 24))
+    other = flatten(trimmed, resolution=(30, 30))                   # loops of another flattening
+    assert generate(trimmed, [GU, GV], 3.0, flattening=other) == generate(
+        fresh(), [GU, GV], 3.0, flattening=other)
+    loops = trimmed._memo(("coarse loops", id(other)), other, list)
+    assert loops and not loops[0].flat.flags.writeable               # kept values are frozen
+
+
 # ----------------------------------------------------------------------------------------
 # property-based: random surfaces, outlines with holes, guide directions
 # ----------------------------------------------------------------------------------------

@@ -1,0 +1,66 @@
+"""The row and column reductions of gridkit._rows give numpy's bits, and the batched
+max-min-angle triangulation gives what one polygon at a time gives."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gridkit._rows import column_max, column_min, row_max, row_norms
+from gridkit.grid import _best_triangulation, _best_triangulations
+
+
+@pytest.mark.parametrize("d", [1, 2, 3, 4])
+@pytest.mark.parametrize("scale", [1e-200, 1e-6, 1.0, 1e6, 1e150])
+def test_row_norms_and_row_max_are_numpys_bits(d: int, scale: float) -> None:
+    rng = np.random.default_rng(d)
+    a = rng.standard_normal((5000, d)) * scale * np.exp(3 * rng.standard_normal((5000, 1)))
+    with np.errstate(over="ignore"):                   # squares past 1e308 are inf in both
+        assert np.array_equal(row_norms(a), np.linalg.norm(a, axis=-1))
+    assert np.array_equal(row_max(a), a.max(axis=-1))
+    stacked = a.reshape(50, 100, d)
+    assert np.array_equal(row_norms(stacked), np.linalg.norm(stacked, axis=-1))
+    assert np.array_equal(row_norms(np.arange(6).reshape(3, 2)), [1.0, np.hypot(2, 3),
+                                                                  np.hypot(4, 5)])
+
+
+def test_column_min_and_max_are_numpys() -> None:
+    rng = np.random.default_rng(7)
+    a = rng.standard_normal((999, 2))
+    assert np.array_equal(column_min(a), a.min(axis=0))
+    assert np.array_equal(column_max(a), a.max(axis=0))
+    a[17, 1] = np.nan
+    assert np.isnan(column_min(a)[1]) and np.isnan(column_max(a)[1])
+    assert column_min(a)[0] == a[:, 0].min()
+
+
+def _polygon(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """A star-shaped polygon of ``n`` nodes (counter-clockwise) on a bumpy surface."""
+    angle = np.sort(rng.uniform(0, 2 * np.pi, n))
+    radius = rng.uniform(0.4, 1.0, n)
+    uv = np.column_stack([radius * np.cos(angle), radius * np.sin(angle)])
+    xyz = np.column_stack([uv, 0.3 * np.sin(3 * uv[:, 0]) * uv[:, 1]])
+    return uv, xyz
+
+
+def test_polygons_triangulated_together_as_one_by_one() -> None:
+    rng = np.random.default_rng(11)
+    polygons = [_polygon(rng, n) for n in (5, 6, 5, 7, 8, 5, 6, 9)]
+    forbidden: list[np.ndarray | None] = [None] * len(polygons)
+    ban = np.zeros((6, 6), bool)
+    ban[0, 3] = ban[3, 0] = True                       # one chord of the first hexagon
+    forbidden[1] = ban
+    together = _best_triangulations([p[0] for p in polygons], [p[1] for p in polygons],
+                                    forbidden)
+    for (uv, xyz), banned, found in zip(polygons, forbidden, together, strict=True):
+        alone = _best_triangulation(uv, xyz, banned)
+        assert found == alone
+        quality, triangles, chords = found
+        assert len(triangles) == uv.shape[0] - 2 and len(chords) == uv.shape[0] - 3
+        assert quality > 0
+    assert (0, 3) not in together[1][2] and (3, 0) not in together[1][2]
+    # a degenerate polygon (all nodes on a line) has no admissible triangulation
+    line = np.column_stack([np.linspace(0, 1, 5), np.zeros(5)])
+    flat = _best_triangulations([line, polygons[0][0]],
+                                [np.column_stack([line, np.zeros(5)]), polygons[0][1]])
+    assert flat[0] is None and flat[1] == together[0]
