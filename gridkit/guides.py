@@ -934,15 +934,17 @@ def _advance_guides(guides_flat: Sequence[NurbsCurve], rod_length: float,
     designs = list(design) if design is not None else [None] * len(curves)
 
     def run(records: list[GuideSmoothing]) -> list[GuideFamily]:
-        out = []
+        # every guide's offsets checked (folds, self-crossings) before any family's curves
+        # are made: a fold of a later guide wastes no curves of an earlier one
+        checked = []
         for name, rec in zip(names, records, strict=True):
             try:
-                out.append(_advance_exact(rec.curve, rod_length, region, domain=domain))
+                checked.append(_advance_checked(rec.curve, rod_length, region, domain=domain))
             except GuideError as exc:
                 if not name:
                     raise
                 raise type(exc)(f"{name}: {exc}") from None
-        return out
+        return [_family(off) for off in checked]
 
     as_given = [GuideSmoothing(curve=c) for c in curves]
     if smoothing != "auto":
@@ -1167,10 +1169,20 @@ def _design_fold(guide_flat: NurbsCurve, design: tuple[np.ndarray, np.ndarray],
             "less curved guide")
 
 
-def _advance_exact(guide_flat: NurbsCurve, rod_length: float,
-                   region: tuple[float, float, float, float], *, domain: Any = None
-                   ) -> GuideFamily:
-    """:func:`advance` of the guide exactly as given (no smoothing)."""
+def _family(off: _Offsets) -> GuideFamily:
+    """The family of the offsets ``off`` checked by :func:`_advance_checked`: the lines
+    that meet the region as polylines."""
+    keep = off.keep
+    curves = _polyline_curves(off.lines[keep], 1e-12 * off.diameter)
+    return GuideFamily(lines=curves, offsets=off.ks[keep].astype(np.int64), rod_length=off.rod)
+
+
+def _advance_checked(guide_flat: NurbsCurve, rod_length: float,
+                     region: tuple[float, float, float, float], *, domain: Any = None
+                     ) -> _Offsets:
+    """The offsets of the guide exactly as given, checked: none folds where the domain needs
+    it (:class:`GuideFoldError`) and none crosses itself inside the region
+    (:class:`GuideError`)."""
     import shapely
 
     off = _offsets(guide_flat, rod_length, region, domain)
@@ -1208,10 +1220,7 @@ def _advance_exact(guide_flat: NurbsCurve, rod_length: float,
         name = "the initial guide" if off.ks[k] == 0 else f"guide-line offset {int(off.ks[k]):+d}"
         raise GuideError(f"{name} crosses itself near flat ({where[0]:.4g}, {where[1]:.4g}) "
                          "inside the region; use a guide without loops")
-
-    scale = off.diameter
-    curves = _polyline_curves(off.lines[keep], 1e-12 * scale)
-    return GuideFamily(lines=curves, offsets=off.ks[keep].astype(np.int64), rod_length=off.rod)
+    return off
 
 
 def _self_crossing(line: np.ndarray) -> np.ndarray:
