@@ -46,6 +46,7 @@ from gridkit.guides import (
     GuideFamily,
     GuideSmoothingWarning,
     _advance_guides,
+    _crossings_of,
     _smoothing_message,
     box_pairs,
     check_guide_smoothing,
@@ -239,6 +240,9 @@ class _Lines:
     base: np.ndarray           # (L,) global key offset of each line (key = base[line] + s)
     points: tuple              # per line (n_i, 2) vertices
     cum: tuple                 # per line (n_i,) cumulative arc length
+    # candidate (segment, loop chord) pairs whose boxes meet (box_pairs, a superset of the
+    # crossings), when _clear_loops found them for these very segments; else None
+    loop_pairs: tuple[np.ndarray, np.ndarray] | None = None
 
     @classmethod
     def build(cls, polylines: tuple, box: tuple[float, ...] | None = None) -> _Lines:
@@ -320,7 +324,17 @@ def _clear_loops(polylines: tuple, loops: list[_Loop], polygon: Any, rod: float)
     b1 = np.concatenate([lp.flat[1:] for lp in loops])
     built = _Lines.build(polylines, _grown_box(verts, rod))
     near = 1e-7 * rod
-    si, vi = box_pairs(built.a0, built.a1, verts, verts, pad=near)
+    # segments near a loop chord (boxes within ``near``): the candidates of both the
+    # crossings (:func:`_trim`) and the loop vertices near a segment (each vertex ends a chord)
+    ci, cj = box_pairs(built.a0, built.a1, b0, b1, pad=near)
+    size = np.array([lp.flat.shape[0] - 1 for lp in loops])
+    start = np.concatenate([[0], np.cumsum(size)[:-1]])
+    chord_end = np.arange(verts.shape[0]) + 1                 # the vertex each chord ends at
+    last = start + size - 1
+    chord_end[last] = start                                   # a loop's closing chord
+    nv = verts.shape[0]
+    both = np.unique(np.concatenate([ci * nv + cj, ci * nv + chord_end[cj]]))
+    si, vi = both // nv, both % nv
     if si.size:  # within ``near`` of the segment (the distance to its nearest point)
         a, d = built.a0[si], built.a1[si] - built.a0[si]
         dd = np.einsum("ij,ij->i", d, d)
@@ -330,8 +344,8 @@ def _clear_loops(polylines: tuple, loops: list[_Loop], polygon: Any, rod: float)
         si, vi = si[close], vi[close]
         order = np.lexsort((si, vi))
         si, vi = si[order], vi[order]
-    if vi.size == 0:
-        return built  # no line moved: the soup of the lines as they are
+    if vi.size == 0:  # no line moved: the soup of the lines as they are
+        return replace(built, loop_pairs=(ci, cj))
     out = list(polylines)
     hit_line = built.line[si]
     for k in np.unique(hit_line):
@@ -439,7 +453,11 @@ def _line_crossings(lines: _Lines, b0: np.ndarray, b1: np.ndarray, bloop: np.nda
     the line, each line's first crossing)``."""
     import shapely
 
-    ia, ib, _, fa, fb = segment_crossings(lines.a0, lines.a1, b0, b1)
+    if lines.loop_pairs is not None:  # the candidates _clear_loops found (a superset)
+        ia, ib, _, fa, fb = _crossings_of(lines.a0, lines.a1, b0, b1, *lines.loop_pairs,
+                                          mirror=False)
+    else:
+        ia, ib, _, fa, fb = segment_crossings(lines.a0, lines.a1, b0, b1)
     line = lines.line[ia]
     s = lines.s0[ia] + fa * lines.seg_len[ia]
     order = np.lexsort((s, line))
