@@ -1209,6 +1209,7 @@ class _Mender:
                  trimmed: TrimmedSurface) -> None:
         self.state, self.rod, self.limits, self.trimmed = state, rod, limits, trimmed
         self.checked: tuple[Grid, GridValidity] | None = None
+        self.assembled: tuple[Grid, np.ndarray] | None = None
 
     def check(self, grid: Grid) -> GridValidity:
         """:func:`gridkit.metrics.validity` of ``grid`` under the mender's limits; the last
@@ -1268,7 +1269,10 @@ class _Mender:
         grid, keep = state_grid()
         for _ in range(_REPAIR_ROUNDS):
             checked = self.check(grid)
-            if checked.valid or not self.mend(grid, keep, checked):
+            if checked.valid:
+                self.assembled = (grid, keep)  # the state's grid as it stands: nothing mended
+                break
+            if not self.mend(grid, keep, checked):
                 break
             self.tidy()
             grid, keep = state_grid()
@@ -1286,7 +1290,8 @@ class _Mender:
         (:meth:`mend` rules on the quadrilateral grid's members).
         """
         for _ in range(_REPAIR_ROUNDS):
-            grid, keep = state_grid()
+            grid, keep = self.assembled if self.assembled is not None else state_grid()
+            self.assembled = None
             tri = _triangulate(grid, self.trimmed)
             checked = self.check(tri)
             if checked.valid or not self._mend_triangles(grid, keep, tri, checked):
