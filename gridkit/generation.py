@@ -41,6 +41,7 @@ from gridkit.grid import (
     NODE_INTERIOR,
     Grid,
 )
+from gridkit.grid import _min_angle as _tri_min_angle
 from gridkit.guides import (
     Guide,
     GuideFamily,
@@ -1287,7 +1288,9 @@ class _Mender:
         face of the quadrilateral grid: a free loop node of that face (the third of three
         nodes in a row along a loop, where the sliver of 179 degrees was) is taken out of
         its loop; where the face has none, the face's cut piece at the bad corner goes
-        (:meth:`mend` rules on the quadrilateral grid's members).
+        (:meth:`mend` rules on the quadrilateral grid's members). What no rule mends (a
+        narrow gap between two loops, a long cut cell whose best split still has a corner
+        under 10 deg) gets a new interior node in that cell (:func:`_fan_bad_polygons`).
         """
         for _ in range(_REPAIR_ROUNDS):
             grid, keep = self.assembled if self.assembled is not None else state_grid()
@@ -1295,10 +1298,15 @@ class _Mender:
             tri = _triangulate(grid, self.trimmed)
             checked = self.check(tri)
             if checked.valid or not self._mend_triangles(grid, keep, tri, checked):
-                return tri
+                break
             self.tidy()
-        grid, keep = state_grid()
-        return _triangulate(grid, self.trimmed)
+        else:
+            grid, keep = state_grid()
+            tri = _triangulate(grid, self.trimmed)
+            checked = validity(tri, self.trimmed, self.limits)
+        if checked.valid:
+            return tri
+        return _fan_bad_polygons(grid, tri, self.trimmed, self.limits, checked)
 
     def _mend_triangles(self, grid: Grid, keep: np.ndarray, tri: Grid,
                         checked: GridValidity) -> bool:
@@ -1695,6 +1703,162 @@ class _Mender:
         if best is None:
             return None, np.zeros(0, np.intp)
         return True, best[1]
+
+
+
+#: the Steiner point of a cut cell whose best split still breaks the contract
+#: (:func:`_fan_bad_polygons`) is sought among the cell's area centroid and points on the
+#: way from it to each of its nodes, at these fractions of the way, each joined first to
+#: the ``_STEINER_NEAREST`` nodes nearest to it
+_STEINER_STEPS = (0.0, 0.15, 0.3, 0.45)
+_STEINER_NEAREST = 3
+#: the best splits of a face tried, in turn, until one breaks the contract nowhere new
+_STEINER_TRIES = 6
+
+
+def _steiner_split(ring: np.ndarray, uv: np.ndarray, xyz: np.ndarray, trimmed: TrimmedSurface,
+                   clear: float, others: np.ndarray, rod: float
+                   ) -> list[tuple[float, np.ndarray, np.ndarray, list[tuple[int, int, int]]]]:
+    """The best splits (at most :data:`_STEINER_TRIES`, best first) of the face ``ring
+    (n,)`` (node ids into ``uv (N, 2)``, ``xyz (N, 3)``) with one new interior node, each
+    ``(smallest angle rad, node uv (2,), node xyz (3,), triangles)``, the triangles as node
+    ids with the new node as ``-1``; empty where no candidate is admissible.
+
+    Each candidate point (:data:`_STEINER_STEPS`) inside the trimmed domain and at least
+    ``clear`` (m, 3D) from every point of ``others (k, 3)`` is joined to one of its nearest
+    nodes of the face (a slit: the face ``r_0 .. r_i, p, r_i .. r_n-1`` touches itself at
+    ``r_i``), and that face is split by :func:`gridkit.grid._best_triangulation` (its
+    largest smallest angle in 3D, every triangle keeping the face's orientation in uv, every
+    chord inside the face and none leaving the trimmed domain by more than
+    ``LOOP_CROSSING_DEPTH`` of the rod length ``rod``, m): the fan from the point to all the
+    face's nodes is one of the splits it weighs."""
+    from gridkit.grid import _best_triangulation
+
+    w = uv[ring]
+    nxt = np.roll(w, -1, axis=0)
+    cross = w[:, 0] * nxt[:, 1] - nxt[:, 0] * w[:, 1]
+    area = 0.5 * float(cross.sum())
+    if not abs(area) > 0.0:
+        return []
+    centroid = ((w + nxt) * cross[:, None]).sum(axis=0) / (6.0 * area)
+    cand = np.concatenate([centroid[None, :]]
+                          + [centroid + s * (w - centroid) for s in _STEINER_STEPS[1:]])
+    cand = cand[trimmed.contains(cand)]
+    if not cand.shape[0]:
+        return []
+    p = np.asarray(trimmed.surface.evaluate(cand), float).reshape(-1, 3)
+    gap = np.linalg.norm(p[:, None, :] - others[None, :, :], axis=2).min(axis=1)
+    cand, p = cand[gap >= clear], p[gap >= clear]
+    best: list[tuple[float, np.ndarray, np.ndarray, list[tuple[int, int, int]]]] = []
+    n = ring.size
+    from gridkit.metrics import LOOP_CROSSING_DEPTH, leave_depth
+
+    def leaves(ring_uv: np.ndarray, ring_xyz: np.ndarray) -> np.ndarray:
+        """(n + 1, n + 1) bool: the chords that leave the trimmed domain by more than the
+        contract's depth (where a loop curves into the face past its chord)."""
+        ii, jj = np.triu_indices(ring_uv.shape[0], 2)
+        out = np.zeros((ring_uv.shape[0],) * 2, bool)
+        deep = leave_depth(trimmed, ring_uv[ii], ring_uv[jj], ring_xyz[ii], ring_xyz[jj])
+        far = deep > LOOP_CROSSING_DEPTH * rod
+        out[ii[far], jj[far]] = out[jj[far], ii[far]] = True
+        return out
+
+    for c_uv, c_xyz in zip(cand, p, strict=True):
+        near = np.argsort(np.linalg.norm(w - c_uv, axis=1))[:_STEINER_NEAREST]
+        for i in near.tolist():
+            order = np.concatenate([np.arange(i + 1), [-1], np.arange(i, n)])   # ring slots
+            ids = np.where(order >= 0, ring[np.maximum(order, 0)], -1)
+            ring_uv = np.where((order >= 0)[:, None], w[np.maximum(order, 0)], c_uv)
+            ring_xyz = np.where((order >= 0)[:, None], xyz[ring][np.maximum(order, 0)], c_xyz)
+            found = _best_triangulation(ring_uv, ring_xyz, leaves(ring_uv, ring_xyz))
+            if found is not None:
+                best.append((found[0], c_uv, c_xyz,
+                             [tuple(int(ids[k]) for k in t) for t in found[1]]))
+    best.sort(key=lambda x: -x[0])
+    return best[:_STEINER_TRIES]
+
+
+def _fan_bad_polygons(grid: Grid, tri: Grid, trimmed: TrimmedSurface,
+                      limits: ValidityLimits, checked: GridValidity) -> Grid:
+    """The triangle pattern's last remedy: a face of ``grid`` (four or more nodes) whose
+    best split in ``tri`` (its triangulation) still has a corner, a face or a diagonal that
+    breaks the contract (``checked``: a narrow gap between two loops, a long cut cell of
+    shallow crossings) gets one new interior node, and is split again with it
+    (:func:`_steiner_split`) where that raises its smallest angle. Face by face, the best
+    splits are tried in turn; one is kept when the grid then breaks the contract at fewer
+    spots and at no more of any kind than before. Returns the grid kept (``tri`` where no
+    split was)."""
+    counts = [len(f) - 2 for f in grid.faces]
+    owner = np.repeat(np.arange(grid.n_faces), counts)
+    starts = np.concatenate([[0], np.cumsum(counts)]).astype(int)
+    m = grid.n_edges
+    bad: set[int] = set()
+    for v in checked.violations:
+        faces = list(v.faces)
+        if not faces and v.members and v.kind in ("member_angle", "loop_crossing", "outside",
+                                                  "member_crossing"):
+            ends = {int(x) for k in v.members if k >= m for x in tri.edges[k]}
+            if not ends:
+                continue
+            faces = [f for f, face in enumerate(tri.faces) if len(ends & set(face)) >= 2]
+        bad.update(int(owner[f]) for f in faces)
+    bad = {f for f in bad if len(grid.faces[f]) >= 4}
+    if not bad:
+        return tri
+    per_face = [list(tri.faces[starts[f]:starts[f + 1]]) for f in range(grid.n_faces)]
+    sides = {(min(i, j), max(i, j)) for i, j in grid.edges.tolist()}
+    clear = limits.merge_tolerance * float(tri.rod_length)
+    n0 = tri.n_nodes
+    current, now = tri, checked
+
+    def build(per: list, new_uv: np.ndarray, new_xyz: np.ndarray) -> Grid:
+        faces = tuple(tuple(int(x) for x in t3) for ts in per for t3 in ts)
+        chords: dict[tuple[int, int], None] = {}
+        for t3 in faces:
+            for i in range(3):
+                e = (min(t3[i], t3[(i + 1) % 3]), max(t3[i], t3[(i + 1) % 3]))
+                if e not in sides:
+                    chords[e] = None
+        pairs = np.asarray(list(chords), np.int64).reshape(-1, 2)
+        extra = new_xyz.shape[0]
+        return replace(
+            tri, report=None,
+            xyz=np.concatenate([tri.xyz, new_xyz]), uv=np.concatenate([tri.uv, new_uv]),
+            node_roles=np.concatenate([tri.node_roles,
+                                       np.full(extra, NODE_INTERIOR, tri.node_roles.dtype)]),
+            node_loops=np.concatenate([tri.node_loops,
+                                       np.full(extra, -1, tri.node_loops.dtype)]),
+            boundary_t=np.concatenate([tri.boundary_t, np.full(extra, np.nan)]),
+            fixed=np.concatenate([np.asarray(tri.fixed, bool), np.zeros(extra, bool)]),
+            edges=np.concatenate([tri.edges[:m], pairs]),
+            edge_roles=np.concatenate([tri.edge_roles[:m],
+                                       np.full(pairs.shape[0], EDGE_DIAGONAL,
+                                               tri.edge_roles.dtype)]),
+            edge_lines=np.concatenate([tri.edge_lines[:m],
+                                       np.full(pairs.shape[0], -1, tri.edge_lines.dtype)]),
+            faces=faces)
+
+    new_uv, new_xyz = np.zeros((0, 2)), np.zeros((0, 3))
+    for f in sorted(bad):
+        ring = np.asarray(grid.faces[f], np.intp)
+        t = np.asarray(per_face[f], np.intp)
+        xyz, uv = np.asarray(current.xyz, float), np.asarray(current.uv, float)
+        before = float(np.min(_tri_min_angle(xyz[t[:, 0]], xyz[t[:, 1]], xyz[t[:, 2]])))
+        node = n0 + new_xyz.shape[0]
+        for quality, c_uv, c_xyz, tris in _steiner_split(ring, uv, xyz, trimmed, clear, xyz,
+                                                         float(tri.rod_length)):
+            if not quality > before:
+                break
+            per = list(per_face)
+            per[f] = [tuple(node if x < 0 else x for x in t3) for t3 in tris]
+            nu, nx = np.concatenate([new_uv, c_uv[None]]), np.concatenate([new_xyz, c_xyz[None]])
+            trial = build(per, nu, nx)
+            after = validity(trial, trimmed, limits)
+            if len(after.violations) < len(now.violations) and not any(
+                    n > now.counts.get(k, 0) for k, n in after.counts.items()):
+                per_face, new_uv, new_xyz, current, now = per, nu, nx, trial, after
+                break
+    return current
 
 
 def _annulus_diagonals(xyz: np.ndarray, flat: np.ndarray, outer: np.ndarray,

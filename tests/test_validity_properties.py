@@ -156,3 +156,41 @@ def test_a_hole_inside_one_cell_is_joined_to_the_grid(pattern):
     joined = np.isin(edges[:, 0], hole) ^ np.isin(edges[:, 1], hole)
     assert joined.sum() >= 2  # members from the grid to the hole's nodes
     assert validity(grid, roof.trimmed).valid
+
+
+def test_a_narrow_cut_cell_gets_a_new_node():
+    """Seed 8006 of the campaign, reparametrised (a barrel, an L outline, one hole near the
+    outline, one guide, triangles): the best split of the cell between the hole and the
+    outline had a corner of 6.06 deg; the cell now gets one interior node joined by diagonals
+    only, and every triangle keeps 10 deg."""
+    import inspect
+
+    from gridkit.grid import EDGE_DIAGONAL
+
+    first = random_roof(8006)
+    accepted = inspect.signature(random_roof).parameters
+    knobs = {k: v for k, v in first.knobs.items() if k in accepted and k != "seed"}
+    roof = random_roof(8006, **{**knobs, "rational": "reparam"})
+    assert roof.pattern == "triangle"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", GridValidityWarning)
+        grid = generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+    checked = validity(grid, roof.trimmed)
+    assert checked.valid, checked.summary()
+    edges, roles = np.asarray(grid.edges), np.asarray(grid.edge_roles)
+    interior = np.flatnonzero(np.asarray(grid.node_roles) == NODE_INTERIOR)
+    only_diagonals = [i for i in interior
+                      if np.all(roles[(edges == i).any(axis=1)] == EDGE_DIAGONAL)]
+    assert len(only_diagonals) == 1
+    assert all(len(f) == 3 for f in grid.faces)
+    xyz = np.asarray(grid.xyz)
+    t = np.asarray(grid.faces)
+    a, b, c = xyz[t[:, 0]], xyz[t[:, 1]], xyz[t[:, 2]]
+
+    def angle(p, q, r):
+        u, w = q - p, r - p
+        return np.degrees(np.arctan2(np.linalg.norm(np.cross(u, w), axis=1),
+                                     np.einsum("ij,ij->i", u, w)))
+
+    smallest = np.minimum(np.minimum(angle(a, b, c), angle(b, c, a)), angle(c, a, b))
+    assert smallest.min() >= 10.0
