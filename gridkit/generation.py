@@ -1182,6 +1182,9 @@ _DISSOLVE_MAX = 2.0
 #: ... and only if the loop between those neighbours strays at most this many rod lengths
 #: from that member (the frame of a curved loop keeps its nodes)
 _DISSOLVE_SAGITTA = 0.1
+#: an interior node of a bad triangle closer than this many rod lengths to a loop member of
+#: it goes onto the loop (:meth:`_Mender._snap`)
+_SNAP_DISTANCE = 0.25
 
 
 class _Mender:
@@ -1342,6 +1345,14 @@ class _Mender:
                     continue
                 done_faces.add(polygon)
                 nodes = keep[np.asarray(grid.faces[polygon], np.intp)]
+                # an interior node of the bad triangle next to a loop member of it (a
+                # triangle of nearly 180 deg there): the node goes onto the loop
+                if self._snap(v.nodes, keep):
+                    return True
+                # a loop of the face bulging into it past its loop member (the split that
+                # avoids the chords through the bulge is the bad one): the member is split
+                if self._split_bulge(nodes):
+                    return True
                 hit = [int(keep[i]) for i in v.nodes if free[int(keep[i])]]
                 rest = [int(x) for x in nodes if free[x]]
                 if hit + rest:
@@ -1369,6 +1380,70 @@ class _Mender:
                 taken.add(x)
                 changed = True
         return changed
+
+    def _split_bulge(self, nodes: np.ndarray) -> bool:
+        """The first loop member among the sides of the face ``nodes`` (state nodes, in
+        order) that its loop bulges past by more than ``LOOP_CROSSING_DEPTH`` l is split
+        (:meth:`_split_loop_member`); whether one was."""
+        st = self.state
+        ring = [int(x) for x in nodes]
+        boundary = {(int(i), int(j)) for i, j in st.edges[st.erole == EDGE_BOUNDARY].tolist()}
+        for a, b in zip(ring, ring[1:] + ring[:1], strict=True):
+            if st.role[a] == NODE_INTERIOR or st.role[b] == NODE_INTERIOR or \
+                    st.loop[a] != st.loop[b] or not ((a, b) in boundary or (b, a) in boundary):
+                continue
+            li = int(st.loop[a])
+            ids, _, _ = st._loop_ring(li)
+            k = int(np.flatnonzero(ids == a)[0])
+            first, second = (a, b) if int(ids[(k + 1) % ids.size]) == b else (b, a)
+            if self._split_loop_member(first, second, li):
+                return True
+        return False
+
+    def _snap(self, corner: tuple[int, ...], keep: np.ndarray) -> bool:
+        """A bad triangle ``corner`` (grid nodes) of one interior node and two nodes that a
+        loop member joins, the interior node closer than ``_SNAP_DISTANCE`` l to that
+        member: the node is moved onto the loop (the point of the loop nearest to it, at
+        least the merge tolerance from the member's ends), the member split there. Whether
+        it was."""
+        import shapely
+
+        st = self.state
+        ids = [int(keep[i]) for i in corner]
+        inner = [i for i in ids if st.role[i] == NODE_INTERIOR]
+        ends = [i for i in ids if st.role[i] != NODE_INTERIOR]
+        if len(inner) != 1 or len(ends) != 2 or st.loop[ends[0]] != st.loop[ends[1]]:
+            return False
+        x, (a, b) = inner[0], ends
+        pair = (np.sort(st.edges, axis=1) == sorted((a, b))).all(axis=1) & (
+            st.erole == EDGE_BOUNDARY)
+        if not pair.any():
+            return False
+        li = int(st.loop[a])
+        lp = st.loops[li]
+        ring = shapely.LineString(lp.flat)
+        t = float(np.interp(shapely.line_locate_point(ring, shapely.Point(*st.flat[x])),
+                            lp.arc, lp.t))
+        xyz = np.asarray(st.surface.evaluate(lp.curve.evaluate(np.array([t]))), float)[0]
+        tol = self.limits.merge_tolerance * self.rod
+        if float(np.linalg.norm(xyz - st.xyz[x])) > _SNAP_DISTANCE * self.rod or min(
+                float(np.linalg.norm(xyz - st.xyz[a])),
+                float(np.linalg.norm(xyz - st.xyz[b]))) < tol:
+            return False
+        ring_ids, ts, _ = st._loop_ring(li)
+        k = int(np.flatnonzero(ring_ids == a)[0])
+        first, second = (a, b) if int(ring_ids[(k + 1) % ring_ids.size]) == b else (b, a)
+        span = (st.t[second] - st.t[first]) % lp.period
+        if not 0 < (t - st.t[first]) % lp.period < span:
+            return False
+        st.role[x], st.loop[x], st.t[x] = NODE_BOUNDARY, li, t
+        st._place(np.array([x]))
+        st.edges = st.edges[~pair]
+        st.erole, st.eline = st.erole[~pair], st.eline[~pair]
+        st.edges = np.concatenate([st.edges, [[first, x], [x, second]]])
+        st.erole = np.concatenate([st.erole, [EDGE_BOUNDARY, EDGE_BOUNDARY]]).astype(np.int8)
+        st.eline = np.concatenate([st.eline, [li, li]])
+        return True
 
     def _dissolve_free(self, i: int) -> bool:
         """Take free loop node ``i`` out of its loop (if the loop keeps four nodes and the
@@ -1542,8 +1617,6 @@ class _Mender:
         halves keep the merge tolerance. Whether it was split."""
         import shapely
 
-        from gridkit.metrics import LOOP_CROSSING_DEPTH
-
         st = self.state
         lp = st.loops[li]
         a, b = st.flat[i], st.flat[j]
@@ -1560,6 +1633,17 @@ class _Mender:
         s_spot = float(np.interp(t_spot, lp.t, lp.arc))
         j = int(np.searchsorted(pos, s_spot, side="right")) - 1   # the frame member's start
         first, second = int(ids[j % ids.size]), int(ids[(j + 1) % ids.size])
+        return self._split_loop_member(first, second, li)
+
+    def _split_loop_member(self, first: int, second: int, li: int) -> bool:
+        """The loop member from node ``first`` to the next node ``second`` of loop ``li``:
+        split by a new loop node where the loop strays farthest from it, if that is more
+        than ``LOOP_CROSSING_DEPTH`` l and the new node keeps the merge tolerance from both
+        ends and from every other loop's node. Whether it was split."""
+        from gridkit.metrics import LOOP_CROSSING_DEPTH
+
+        st = self.state
+        lp = st.loops[li]
         period = lp.period
         span = (st.t[second] - st.t[first]) % period
         if span <= 0:
@@ -2521,6 +2605,7 @@ def _check_frameable(surface: NurbsSurface, curves: list[NurbsCurve], tolerance:
                 f"shorter; redraw that side longer, or lower merge_tolerance to "
                 f"{math.floor(100 * gaps[i] / rod) / 100:g} or less")
     tight = _tight_corners(surface, curves, loop_corners, tolerance, rod)
+    tight += _close_loops(surface, curves, tolerance, rod)
     for k, curve in enumerate(curves[1:], start=1):
         spacing, size = _frame_spacing(surface, curve)
         if spacing < tolerance:
@@ -2568,6 +2653,39 @@ def _tight_corners(surface: NurbsSurface, curves: list[NurbsCurve],
                     f"({tolerance / rod:.3g} of the rod length {rod:.4g} m), and the grid "
                     f"cannot frame the gap")))
     return tight
+
+
+def _close_loops(surface: NurbsSurface, curves: list[NurbsCurve], tolerance: float,
+                 rod: float, samples: int = 2001) -> list[tuple[np.ndarray, float, str]]:
+    """The spots where two loops (``curves``, uv, sampled at ``samples`` points each on
+    ``surface``) come closer than the merge tolerance (m) to each other, one per pair of
+    loops (its closest), as ``(spot (3,) m, gap m, the refusal's message)``.
+
+    Nodes of two loops never merge, so a frame on each side of such a gap has nodes or
+    members closer than the tolerance, or chords that cut through the other loop (random
+    roofs: a round hole 0.1 m from the outline at l = 1.9 m, framed by three nodes whose
+    diagonals to the outline ran 0.19 l through the hole). :func:`generate` refuses the
+    design only where the mended grid breaks the contract within a rod length of the spot."""
+    from scipy.spatial import cKDTree
+
+    points = [np.asarray(surface.evaluate(c.evaluate(np.linspace(*c.domain, samples))), float)
+              for c in curves]
+    trees = [cKDTree(p) for p in points]
+    close = []
+    for a in range(len(curves)):
+        for b in range(a + 1, len(curves)):
+            gap, at = trees[b].query(points[a], distance_upper_bound=tolerance)
+            if not np.isfinite(gap).any():
+                continue
+            i = int(np.argmin(gap))
+            spot = 0.5 * (points[a][i] + points[b][int(at[i])])
+            names = ["the outline" if k == 0 else f"hole {k}" for k in (a, b)]
+            close.append((spot, float(gap[i]), (
+                f"{names[0]} comes {gap[i]:.3g} m from {names[1]} near "
+                f"({', '.join(f'{x:.4g}' for x in spot)}), less than the merge tolerance "
+                f"{tolerance:.3g} m ({tolerance / rod:.3g} of the rod length {rod:.4g} m), "
+                f"and the grid cannot frame the gap")))
+    return close
 
 
 def _refuse_tight_corner(grid: Grid, checked: GridValidity,
