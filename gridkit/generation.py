@@ -1579,7 +1579,7 @@ class _Mender:
         neither is free, the cut pieces of the one that is not a corner go (it is free next
         round)."""
         st = self.state
-        if self._unpin(a, b):
+        if self._respace_small_ring(a, b) or self._unpin(a, b):
             return True
         for i in (a, b):
             if i < 0 or not st.alive[i] or st.role[i] != NODE_BOUNDARY:
@@ -1589,6 +1589,45 @@ class _Mender:
                 self._drop(set(mine.tolist()))
                 return True
         return False
+
+    def _respace_small_ring(self, a: int, b: int) -> bool:
+        """Two nodes of one loop framed by three nodes (a small hole), closer than the merge
+        tolerance: the three nodes are placed again along the loop a third of its length
+        (3D) apart, at the start of the 60 tried that keeps them farthest apart (as
+        :func:`_frame_spacing` measures what a hole allows), each node keeping its place in
+        the ring's order; only where that parts them more than now. Whether it did."""
+        st = self.state
+        if a < 0 or b < 0 or st.role[a] == NODE_INTERIOR or st.role[b] == NODE_INTERIOR or \
+                st.loop[a] != st.loop[b]:
+            return False
+        li = int(st.loop[a])
+        ids, _, _ = st._loop_ring(li)
+        if ids.size != 3 or np.any(st.role[ids] == NODE_CORNER):
+            return False
+        lp = st.loops[li]
+        t = np.linspace(*lp.curve.domain, 601)
+        xyz = np.asarray(st.surface.evaluate(lp.curve.evaluate(t)), float)
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xyz, axis=0), axis=1))])
+        total = float(arc[-1])
+        if not total > 0:
+            return False
+        start = np.linspace(0.0, total / 3.0, 60, endpoint=False)
+        at = np.mod(start[:, None] + total * np.array([0.0, 1 / 3, 2 / 3])[None, :], total)
+        p = np.stack([np.column_stack([np.interp(at[:, k], arc, xyz[:, d]) for d in range(3)])
+                      for k in range(3)], axis=1)                              # (60, 3, 3)
+        gaps = np.linalg.norm(p - np.roll(p, -1, axis=1), axis=2).min(axis=1)
+        best = int(np.argmax(gaps))
+        now = np.linalg.norm(st.xyz[ids] - np.roll(st.xyz[ids], -1, axis=0), axis=1).min()
+        if not gaps[best] > now + 1e-9 * self.rod:
+            return False
+        new_t = np.interp(at[best], arc, t)                    # increasing along the loop
+        # the rotation of the new places that moves the ring's nodes least, order kept
+        moved = [np.linalg.norm(st.xyz[ids] - np.roll(p[best], -r, axis=0), axis=1).sum()
+                 for r in range(3)]
+        r = int(np.argmin(moved))
+        st.t[ids] = np.roll(new_t, -r)
+        st._place(ids)
+        return True
 
     def _unpin(self, a: int, b: int) -> bool:
         """:meth:`free_spot` for a free loop node among ``a``, ``b``."""

@@ -158,19 +158,16 @@ def test_a_hole_inside_one_cell_is_joined_to_the_grid(pattern):
     assert validity(grid, roof.trimmed).valid
 
 
-def test_a_narrow_cut_cell_gets_a_new_node():
-    """Seed 8006 of the campaign, reparametrised (a barrel, an L outline, one hole near the
-    outline, one guide, triangles): the best split of the cell between the hole and the
-    outline had a corner of 6.06 deg; the cell now gets one interior node joined by diagonals
-    only, and every triangle keeps 10 deg."""
-    import inspect
-
+@pytest.mark.parametrize("seed, rational", [(8075, "weights")])
+def test_a_cut_cell_no_rule_mends_gets_a_new_node(seed, rational, monkeypatch):
+    """A roof of the campaign (a U outline, a hole near the outline and one near it,
+    triangles) whose best split of one cut cell still breaks the contract where no mending
+    rule applies: that cell gets one interior node joined by diagonals only, and the grid
+    meets the contract (without the new node, it does not)."""
+    import gridkit.generation as generation
     from gridkit.grid import EDGE_DIAGONAL
 
-    first = random_roof(8006)
-    accepted = inspect.signature(random_roof).parameters
-    knobs = {k: v for k, v in first.knobs.items() if k in accepted and k != "seed"}
-    roof = random_roof(8006, **{**knobs, "rational": "reparam"})
+    roof = _campaign_roof(seed, rational)
     assert roof.pattern == "triangle"
     with warnings.catch_warnings():
         warnings.simplefilter("error", GridValidityWarning)
@@ -183,14 +180,42 @@ def test_a_narrow_cut_cell_gets_a_new_node():
                       if np.all(roles[(edges == i).any(axis=1)] == EDGE_DIAGONAL)]
     assert len(only_diagonals) == 1
     assert all(len(f) == 3 for f in grid.faces)
+    gaps = np.linalg.norm(np.asarray(grid.xyz) - np.asarray(grid.xyz)[only_diagonals[0]],
+                          axis=1)
+    assert np.sort(gaps)[1] >= 0.3 * grid.rod_length
+    monkeypatch.setattr(generation, "_fan_bad_polygons", lambda grid, tri, *rest: tri)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        plain = generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+    assert not validity(plain, roof.trimmed).valid
+
+
+def _campaign_roof(seed: int, rational: str):
+    """The roof of ``scripts/validity_campaign.py --paired``: the seed's knobs with that
+    surface kind."""
+    import inspect
+
+    first = random_roof(seed)
+    accepted = inspect.signature(random_roof).parameters
+    knobs = {k: v for k, v in first.knobs.items() if k in accepted and k != "seed"}
+    return random_roof(seed, **{**knobs, "rational": rational})
+
+
+@pytest.mark.parametrize("seed, rational", [(8048, "weights"), (8000, "reparam")])
+def test_a_three_node_hole_ring_keeps_the_tolerance(seed, rational):
+    """A hole inside one cell framed by three nodes, two of them merged or placed closer
+    than the merge tolerance (0.249 l and 0.297 l in the campaign): the three are placed
+    again a third of the loop apart, and the grid meets the contract."""
+    roof = _campaign_roof(seed, rational)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", GridValidityWarning)
+        grid = generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+    assert validity(grid, roof.trimmed).valid
+    loops = np.asarray(grid.node_loops)
     xyz = np.asarray(grid.xyz)
-    t = np.asarray(grid.faces)
-    a, b, c = xyz[t[:, 0]], xyz[t[:, 1]], xyz[t[:, 2]]
-
-    def angle(p, q, r):
-        u, w = q - p, r - p
-        return np.degrees(np.arctan2(np.linalg.norm(np.cross(u, w), axis=1),
-                                     np.einsum("ij,ij->i", u, w)))
-
-    smallest = np.minimum(np.minimum(angle(a, b, c), angle(b, c, a)), angle(c, a, b))
-    assert smallest.min() >= 10.0
+    small = [k for k in set(loops.tolist()) if k > 0 and (loops == k).sum() == 3]
+    assert small
+    for k in small:
+        ring = xyz[loops == k]
+        gaps = np.linalg.norm(ring - np.roll(ring, 1, axis=0), axis=1)
+        assert gaps.min() >= 0.3 * grid.rod_length
