@@ -47,7 +47,7 @@ _SETTINGS = {"deadline": None, "derandomize": True, "database": None,
              "suppress_health_check": [HealthCheck.too_slow]}
 
 #: the kinds of breach the tests require to be reported but do not yet forbid (see above)
-_REPORTED_ONLY = frozenset({"node_distance", "member_crossing", "loop_crossing"})
+_REPORTED_ONLY = frozenset({"loop_crossing"})
 #: and in the triangle pattern (every face a triangle), the small corners of the best split of
 #: some cut cells (6-10 deg where 10 is the limit)
 _TRIANGLE_REPORTED_ONLY = frozenset({"face_angle", "member_angle"})

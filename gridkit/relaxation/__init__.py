@@ -29,6 +29,8 @@ import dataclasses
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from gridkit import _validate as check
 from gridkit.errors import RelaxError
 from gridkit.relaxation._report import RelaxReport
@@ -154,8 +156,83 @@ def relax(grid: Grid, trimmed: TrimmedSurface,
     before = getattr(grid.report, "validity", None)
     limits = before.limits if before is not None else ValidityLimits()
     checked = validity(relaxed, trimmed, limits)
+    if not checked.valid:
+        relaxed, checked, moved = _step_back(grid, relaxed, trimmed, limits, checked)
+        if moved:
+            report = dataclasses.replace(report, message=(
+                f"{report.message}; {moved} nodes moved back toward the input where the "
+                "relaxed grid broke the validity contract at spots the input did not"))
     report = dataclasses.replace(report, validity=checked)
     if not checked.valid:
         _warn(GridValidityWarning(f"relax ({name}): {checked.summary()}"))
     return relaxed.with_report(report)
 
+
+
+#: the fractions of the way back to the input tried, in turn, by :func:`_step_back`
+_STEP_BACK = (0.5, 1.0)
+#: rounds of :func:`_step_back` (each may widen the nodes moved by one ring of neighbours)
+_STEP_BACK_ROUNDS = 4
+
+
+def _step_back(grid: Any, relaxed: Any, trimmed: Any, limits: Any, checked: Any
+               ) -> tuple[Any, Any, int]:
+    """The relaxation's final clean-up: where ``relaxed`` breaks the validity contract at a
+    spot (a kind and its nodes) that the input ``grid`` does not, the nodes of those spots
+    are moved back toward their input places (interior nodes in uv, loop nodes along their
+    loop), half-way and then all the way, then with their neighbours too; a move is kept
+    only when the grid then has fewer such new spots and no more spots in all. Returns the
+    grid kept, its check, and how many nodes were moved (0: ``relaxed`` as it was)."""
+    from gridkit.grid import NODE_INTERIOR
+    from gridkit.metrics import validity
+
+    base = validity(grid, trimmed, limits)
+    old = {(v.kind, frozenset(v.nodes)) for v in base.violations}
+
+    def new_spots(c: Any) -> list[Any]:
+        return [v for v in c.violations if (v.kind, frozenset(v.nodes)) not in old]
+
+    fresh = new_spots(checked)
+    if not fresh:
+        return relaxed, checked, 0
+    uv0, uv1 = np.asarray(grid.uv, float), np.asarray(relaxed.uv, float)
+    t0, t1 = np.asarray(grid.boundary_t, float), np.asarray(relaxed.boundary_t, float)
+    roles, loops = np.asarray(grid.node_roles), np.asarray(grid.node_loops)
+    edges = np.asarray(grid.edges)
+    current, now, moved = relaxed, checked, np.zeros(grid.n_nodes, bool)
+
+    def placed(nodes: np.ndarray, alpha: float) -> Any:
+        uv = np.asarray(current.uv, float).copy()
+        bt = np.asarray(current.boundary_t, float).copy()
+        inner = nodes[roles[nodes] == NODE_INTERIOR]
+        uv[inner] = uv1[inner] + alpha * (uv0[inner] - uv1[inner])
+        for li in np.unique(loops[nodes[roles[nodes] != NODE_INTERIOR]]).tolist():
+            curve = trimmed.loops[int(li)]
+            lo, hi = curve.domain
+            period = hi - lo
+            on = nodes[(roles[nodes] != NODE_INTERIOR) & (loops[nodes] == li)]
+            step = (t0[on] - t1[on] + 0.5 * period) % period - 0.5 * period
+            bt[on] = lo + (t1[on] + alpha * step - lo) % period
+            uv[on] = np.asarray(curve.evaluate(bt[on]), float).reshape(-1, 2)
+        xyz = np.asarray(trimmed.surface.evaluate(uv), float)
+        return current.with_positions(xyz, uv, boundary_t=bt)
+
+    ring = 0
+    for _ in range(_STEP_BACK_ROUNDS):
+        fresh = new_spots(now)
+        if not fresh:
+            break
+        nodes = np.unique(np.concatenate([np.asarray(v.nodes, np.intp) for v in fresh]))
+        for _ in range(ring):
+            nodes = np.unique(np.concatenate([nodes, edges[np.isin(edges, nodes).any(axis=1)]
+                                              .ravel()]))
+        for alpha in _STEP_BACK:
+            trial = placed(nodes, alpha)
+            c = validity(trial, trimmed, limits)
+            if len(new_spots(c)) < len(fresh) and len(c.violations) <= len(now.violations):
+                current, now = trial, c
+                moved[nodes] = True
+                break
+        else:
+            ring += 1
+    return current, now, int(moved.sum())
