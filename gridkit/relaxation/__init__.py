@@ -110,7 +110,10 @@ def relax(grid: Grid, trimmed: TrimmedSurface,
     Grid
         The relaxed grid (same topology and roles), with its :class:`RelaxReport` as
         ``.report``; ``.report.validity`` is the grid checked against the validity contract
-        (:func:`gridkit.metrics.validity`).
+        (:func:`gridkit.metrics.validity`). Where the relaxed grid breaks it at a spot the
+        input did not, those nodes are moved back toward their input places (a final
+        clean-up, kept only where it helps; the report's ``message`` says how many nodes
+        were), except with the paper's unguarded ``prevent_folds=False``.
 
     Warns
     -----
@@ -156,7 +159,8 @@ def relax(grid: Grid, trimmed: TrimmedSurface,
     before = getattr(grid.report, "validity", None)
     limits = before.limits if before is not None else ValidityLimits()
     checked = validity(relaxed, trimmed, limits)
-    if not checked.valid:
+    if not checked.valid and getattr(params, "prevent_folds", True):
+        # (the paper's unguarded particle spring, prevent_folds=False, is left as it moved)
         relaxed, checked, moved = _step_back(grid, relaxed, trimmed, limits, checked)
         if moved:
             report = dataclasses.replace(report, message=(
