@@ -1323,7 +1323,11 @@ class _Mender:
         drop: set[int] = set()
         quad: list[Violation] = []
         split = False
+        spots: list[tuple[int, int]] = []
         for v in checked.violations:
+            if v.kind == "node_distance":  # as in the quadrilateral grid (:meth:`mend`)
+                spots.append((int(keep[v.nodes[0]]), int(keep[v.nodes[1]])))
+                continue
             faces = list(v.faces)
             if not faces and v.members:
                 diagonals = [k for k in v.members if k >= m]
@@ -1369,6 +1373,9 @@ class _Mender:
         changed = split
         if split:  # the frame changed: the members' numbers are those of before
             return True
+        for a, b in spots:
+            if self.free_spot(a, b):
+                return True
         if quad:  # the quadrilateral grid's own members: the rules of mend
             changed |= self.mend(grid, keep, replace(checked, violations=tuple(quad)))
         elif drop:
@@ -1704,7 +1711,9 @@ class _Mender:
         # next to the other loop's node, and the new node there makes the sliver face (and the node
         # pair) that taking a node out of this frame had just removed: the two rules undid
         # each other until the rounds ran out
-        other = np.flatnonzero(st.alive & (st.role != NODE_INTERIOR) & (st.loop != li))
+        # (and of another stretch of this loop: across a sharp tip of the outline)
+        other = np.flatnonzero(st.alive & (st.role != NODE_INTERIOR))
+        other = other[(other != first) & (other != second)]
         if other.size and float(row_norms(st.xyz[other] - xyz).min()) < tol:
             return False
         self._add_loop_node(li, float(ts[m]), first, second)
