@@ -1,29 +1,29 @@
-"""Property tests of the grid validity contract (issue 13): random trimmed roofs
-(:mod:`roofs`: polynomial and rational surfaces, uneven parametrisations, holes near each
-other, near the outline and smaller than a cell, quad and triangle, one or two guides) through
-``generate`` and, for some, ``relax``.
+"""Property tests of the grid validity contract (issue 13): random trimmed roofs (:mod:`roofs`:
+polynomial and rational surfaces, uneven parametrisations, holes near each other, near the
+outline and smaller than a cell, quad and triangle, one or two guides) through ``generate`` and,
+for some, ``relax``.
 
-Every grid that comes back is checked against the contract (:func:`gridkit.metrics.validity`)
-by the test itself, not by trusting the report: the report must equal the check, a grid that
-breaks it must come with a GridValidityWarning naming the first spot (never silent), and these
-kinds of breach must not occur at all: slivers and flat faces (``face_angle``, ``face_area``,
+Every grid that comes back is checked against the contract (:func:`gridkit.metrics.validity`) by
+the test itself, not by trusting the report: the report must equal the check, a grid that breaks
+it must come with a GridValidityWarning naming the first spot (never silent), and these kinds of
+breach must not occur at all: slivers and flat faces (``face_angle``, ``face_area``,
 ``member_angle``), loops or nodes joined to nothing (``disconnected``), loops framed out of
-order (``loop_order``) and nodes or members outside the domain (``outside``). Three kinds are
-still met on some roofs and are only required to be reported (``node_distance``: loops or
-loop corners closer than the merge tolerance that generation neither merges nor refuses;
-``member_crossing``, ``loop_crossing``: a line member across a tight loop bend; and in the
-triangle pattern ``face_angle`` and ``member_angle``: the best split of some cut cells still has
-a corner of 6-10 deg) -- measured by ``scripts/validity_campaign.py``. A relaxed grid is held
-to the whole contract against its generated grid: no kind of breach the generated grid did not
-have (the fair guard holds quad corners at 20 deg, members from crossing, nodes off members and
-cut pieces within the contract's depth of the domain), but ``loop_crossing`` by a loop member:
-where two boundary nodes slide apart along a curved loop, the chord between them may stray past
-the contract's 0.01 l (0.013 l seen); guarding it stalled the relaxation of the British Museum
-case (its lines less fluent than generated), so it is reported, not forbidden; and
-``member_angle`` (two members at a node that bound no face corner together) and
-``node_distance`` (two nodes of different loops or faces sliding together), which the guard does
-not yet watch. Hypothesis draws the
-roofs (derandomized, so CI sees the same examples every run); each example is small (25-50
+order (``loop_order``), nodes or members outside the domain (``outside``), nodes closer than the
+merge tolerance (``node_distance``) and members crossing (``member_crossing``). Some kinds are
+still met on some roofs and are only required to be reported (``loop_crossing``: a diagonal
+across a tight loop bend; and in the triangle pattern ``face_angle`` and ``member_angle``: some
+cut cells at sharp outline tips or shallow crossings still have a corner of 8-10 deg after every
+remedy) -- measured by ``scripts/validity_campaign.py``. A relaxed grid is held to the whole
+contract against its generated grid: no kind of breach the generated grid did not have (the fair
+guard holds quad corners at 20 deg, members from crossing, nodes off members and cut pieces
+within the contract's depth of the domain), but ``loop_crossing`` by a loop member: where two
+boundary nodes slide apart along a curved loop, the chord between them may stray past the
+contract's 0.01 l (0.013 l seen); guarding it stalled the relaxation of the British Museum case
+(its lines less fluent than generated), so it is reported, not forbidden; and ``member_angle``
+(two members at a node that bound no face corner together) and ``node_distance`` (two nodes of
+different loops or faces sliding together), which the guard does not yet watch (relax's final
+clean-up moves such new spots back toward the input where that helps). Hypothesis draws
+the roofs (derandomized, so CI sees the same examples every run); each example is small (25-50
 cells) to keep the 500+ examples to a few minutes on two cores.
 """
 
