@@ -1306,7 +1306,7 @@ class _Mender:
         else:
             grid, keep = state_grid()
             tri = _triangulate(grid, self.trimmed)
-            checked = validity(tri, self.trimmed, self.limits)
+            checked = self.check(tri)
         if checked.valid:
             return tri
         return _fan_bad_polygons(grid, tri, self.trimmed, self.limits, checked)
