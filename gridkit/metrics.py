@@ -545,20 +545,36 @@ def _canonical_rotation(feat: np.ndarray, count: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------- planarity
 def panel_planarity(grid: Grid) -> float:
     """freeGrid panel planarity: 1 + mean over faces of >= 4 nodes of (mean node distance to
-    the face's least-squares plane (SVD) / half the face perimeter). 1.0 is ideal (and the
-    value when there are no such faces, e.g. a triangulated grid)."""
+    the face's least-squares plane / half the face perimeter). 1.0 is ideal (and the value
+    when there are no such faces, e.g. a triangulated grid).
+
+    The least-squares plane passes through the face's centroid, normal to the right singular
+    vector of the smallest singular value of the centred nodes (metrics.md's SVD): the
+    eigenvector of the smallest eigenvalue of their 3 x 3 scatter matrix, found in closed
+    form (:func:`_least_squares_normals`); the distances agree with the SVD's to rounding.
+
+    Examples
+    --------
+    >>> from gridkit.grid import Grid
+    >>> tent = Grid(xyz=[[0, 0, 0], [1, 0, 0], [1, 1, 0.2], [0, 1, 0]],
+    ...             uv=[[0, 0], [1, 0], [1, 1], [0, 1]],
+    ...             edges=[[0, 1], [1, 2], [2, 3], [3, 0]], faces=((0, 1, 2, 3),),
+    ...             node_roles=[2, 2, 2, 2], node_loops=[0, 0, 0, 0],
+    ...             boundary_t=[0.0, 0.25, 0.5, 0.75], edge_roles=[2, 2, 2, 2],
+    ...             edge_lines=[0, 0, 0, 0], rod_length=1.0)
+    >>> round(panel_planarity(tent), 6)
+    1.024506
+    """
     _require_grid(grid)
     xyz = np.asarray(grid.xyz, float)
+    flat, sizes = _flat_faces(grid.faces)
+    starts = np.cumsum(sizes) - sizes
     ratios = []
-    by_size: dict[int, list[tuple[int, ...]]] = {}
-    for face in grid.faces:
-        if len(face) >= 4:
-            by_size.setdefault(len(face), []).append(tuple(face))
-    for group in by_size.values():
-        p = xyz[np.asarray(group, np.intp)]  # (nf, s, 3)
+    for size in np.unique(sizes[sizes >= 4]).tolist():
+        first = starts[sizes == size]
+        p = xyz[flat[first[:, None] + np.arange(size)]]  # (nf, s, 3)
         centred = p - p.mean(axis=1, keepdims=True)
-        _, _, vh = np.linalg.svd(centred)
-        normal = vh[:, -1]
+        normal = _least_squares_normals(centred)
         dist = np.abs(np.einsum("fsj,fj->fs", centred, normal)).mean(axis=1)
         perimeter = np.linalg.norm(np.roll(p, -1, axis=1) - p, axis=2).sum(axis=1)
         ratios.append(np.divide(dist, 0.5 * perimeter, out=np.zeros_like(dist),
@@ -566,6 +582,47 @@ def panel_planarity(grid: Grid) -> float:
     if not ratios:
         return 1.0
     return float(1.0 + np.concatenate(ratios).mean())
+
+
+def _least_squares_normals(centred: np.ndarray) -> np.ndarray:
+    """Unit normals ``(nf, 3)`` of the total-least-squares planes of point sets ``centred
+    (nf, s, 3)`` (each centred on its mean): the eigenvector of the smallest eigenvalue of
+    the scatter matrix ``C = centred^T centred``, which is the SVD's last right singular
+    vector (up to sign).
+
+    The eigenvalue by the trigonometric closed form of a symmetric 3 x 3 matrix (Smith,
+    CACM 1961), the eigenvector as the longest cross product of two rows of ``C - lambda I``
+    (they span the plane orthogonal to it). Where the smallest eigenvalue is (near) double,
+    so that no such product is well defined (collinear or coincident nodes), the normal
+    comes from :func:`numpy.linalg.eigh`, any vector of that eigenspace fitting equally.
+    """
+    cx, cy, cz = (np.ascontiguousarray(centred[:, :, k]) for k in range(3))
+    a, b, d = (np.einsum("fs,fs->f", u, u) for u in (cx, cy, cz))  # the diagonal of C
+    x, y, z = (np.einsum("fs,fs->f", u, w) for u, w in ((cx, cy), (cx, cz), (cy, cz)))
+    q = (a + b + d) / 3.0
+    a, b, d = a - q, b - q, d - q  # C - q I
+    half = np.sqrt((a * a + b * b + d * d + 2.0 * (x * x + y * y + z * z)) / 6.0)
+    scale = np.where(half > 0.0, half, 1.0)
+    det = a * (b * d - z * z) - x * (x * d - z * y) + y * (x * z - b * y)
+    phi = np.arccos(np.clip(det / (2.0 * scale ** 3), -1.0, 1.0)) / 3.0
+    shift = 2.0 * half * np.cos(phi + 2.0 * np.pi / 3.0)  # smallest eigenvalue - q
+    a, b, d = a - shift, b - shift, d - shift  # rows (a x y), (x b z), (y z d) of C - lambda I
+    normal = np.stack([x * z - y * b, y * x - a * z, a * b - x * x])  # row 0 x row 1
+    length = np.einsum("kf,kf->f", normal, normal)
+    for other in (np.stack([x * d - y * z, y * y - a * d, a * z - x * y]),   # row 0 x row 2
+                  np.stack([b * d - z * z, z * y - x * d, x * z - b * y])):  # row 1 x row 2
+        other_length = np.einsum("kf,kf->f", other, other)
+        longer = other_length > length
+        normal = np.where(longer, other, normal)
+        length = np.where(longer, other_length, length)
+    normal = (normal / np.sqrt(np.where(length > 0.0, length, 1.0))).T
+    # a product under 1e-8 of |C - lambda I|^2 is rounding: the smallest eigenvalue is double
+    rows_squared = a * a + b * b + d * d + 2.0 * (x * x + y * y + z * z)
+    weak = np.flatnonzero(~(length > 1e-16 * rows_squared * rows_squared))
+    if weak.size:
+        scatter = np.einsum("fsi,fsj->fij", centred[weak], centred[weak])
+        normal[weak] = np.linalg.eigh(scatter)[1][:, :, 0]
+    return normal
 
 
 # ----------------------------------------------------------------------------- fidelity

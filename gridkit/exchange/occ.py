@@ -1195,21 +1195,41 @@ def _xcaf_document(items: list[tuple[str, Any]]) -> Any:
     return document
 
 
-def _step_real(values: np.ndarray) -> list[str]:
-    """ISO 10303-21 reals of finite ``values``: Python's shortest round-trip digits, with the
-    decimal point the format requires (``2.0``, ``1.E-05``)."""
-    out = [repr(v) for v in values.tolist()]
-    for k, text in enumerate(out):
-        if "e" in text:
-            mantissa, exponent = text.split("e")
-            out[k] = f"{mantissa if '.' in mantissa else mantissa + '.'}E{exponent}"
-    return out
+def _step_real_rows(values: np.ndarray) -> list[str]:
+    """ISO 10303-21 reals of the finite ``values (k, c)``, each row as ``"x,y,z"`` text.
+
+    The digits are the shortest that read back bit for bit (orjson's, as :func:`repr`'s),
+    with the decimal point and upper-case exponent the format requires: ``2.0``, ``0.00001``,
+    ``1.5E-7``, ``1.E+16``.
+    """
+    import re
+
+    import orjson
+
+    text = orjson.dumps(np.ascontiguousarray(values, np.float64),
+                        option=orjson.OPT_SERIALIZE_NUMPY).decode()
+    if "e" in text:  # "1.5e-7" -> "1.5E-7", "1e+16" -> "1.E+16"
+        text = re.sub(r"(?<![\d.])(\d+)E", r"\1.E", text.replace("e", "E"))
+    if values.shape[0] == 0:
+        return []
+    return text[2:-2].split("],[")
+
+
+def _step_ids(ids: np.ndarray) -> list[str]:
+    """The decimal text of the integers ``ids (k,)``."""
+    import orjson
+
+    if ids.size == 0:
+        return []
+    return orjson.dumps(np.ascontiguousarray(ids, np.int64),
+                        option=orjson.OPT_SERIALIZE_NUMPY).decode()[1:-1].split(",")
 
 
 def _step_list(ids: np.ndarray) -> str:
     """``#a,#b,...`` of entity ids, eight to a line (readers need no line limit; people do)."""
-    refs = [f"#{i}" for i in ids.tolist()]
-    return ",\n  ".join(",".join(refs[k:k + 8]) for k in range(0, len(refs), 8))
+    refs = _step_ids(ids)
+    return ",\n  ".join(",".join("#" + r for r in refs[k:k + 8])
+                        for k in range(0, len(refs), 8))
 
 
 def _step_wireframe_text(grid: Grid, first: int, out: io.TextIOBase) -> tuple[int, np.ndarray]:
@@ -1225,8 +1245,9 @@ def _step_wireframe_text(grid: Grid, first: int, out: io.TextIOBase) -> tuple[in
     heals a wire of unconnected edges by moving their ends and adding edges (a quad grid's
     family set came back with 7 members fewer and dozens of invented ones).
 
-    The text is made in numpy and Python strings, in blocks of members (Open CASCADE's STEP
-    entities, one Python call each, took 0.25 ms per member, and its writer 0.08 ms). The
+    The text is made from numbers turned to text a block at a time (:func:`_step_real_rows`,
+    :func:`_step_ids`) and one format string per entity (Open CASCADE's STEP entities, one
+    Python call each, took 0.25 ms per member, and its writer 0.08 ms). The
     ids: points ``first + k``, vertices ``first + n + k`` (node k of n), the five entities of
     the s-th member written ``first + 2 n + 5 s`` on, the model ``first + 2 n + 5 m`` (m
     members). Returns the model's id and the vertex ids ``(n,)``.
@@ -1239,34 +1260,35 @@ def _step_wireframe_text(grid: Grid, first: int, out: io.TextIOBase) -> tuple[in
     vertex = point + n
     block = 100_000
     for start in range(0, n, block):
-        ids = point[start:start + block].tolist()
-        x, y, z = (_step_real(xyz[start:start + block, a]) for a in range(3))
-        out.write("".join(f"#{i} = CARTESIAN_POINT('',({a},{b},{c}));\n"
-                          for i, a, b, c in zip(ids, x, y, z, strict=True)))
-        out.write("".join(f"#{v} = VERTEX_POINT('',#{c});\n"
-                          for v, c in zip(vertex[start:start + block].tolist(), ids,
-                                          strict=True)))
+        ids = _step_ids(point[start:start + block])
+        rows = _step_real_rows(xyz[start:start + block])
+        out.write("".join([f"#{i} = CARTESIAN_POINT('',({r}));\n"
+                           for i, r in zip(ids, rows, strict=True)]))
+        out.write("".join([f"#{v} = VERTEX_POINT('',#{c});\n"
+                           for v, c in zip(_step_ids(vertex[start:start + block]), ids,
+                                           strict=True)]))
     order = np.concatenate([np.flatnonzero(roles == code)
                             for code in range(len(EDGE_ROLE_LABELS))]).astype(np.int64)
     direction = xyz[edges[:, 1]] - xyz[edges[:, 0]]
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)  # zero length refused before
     base = first + 2 * n
     sets = base + 5 * np.arange(order.size) + 4
+    labels = np.array(EDGE_ROLE_LABELS, object)
     for start in range(0, order.size, block):
         ks = order[start:start + block]
-        ids = (base + 5 * np.arange(start, start + ks.size)).tolist()
-        d = [_step_real(direction[ks, a]) for a in range(3)]
+        e = base + 5 * np.arange(start, start + ks.size)
         i, j = edges[ks, 0], edges[ks, 1]
-        names = [EDGE_ROLE_LABELS[r] for r in roles[ks].tolist()]
-        out.write("".join(
-            f"#{e} = DIRECTION('',({dx},{dy},{dz}));\n"
-            f"#{e + 1} = VECTOR('',#{e},1.);\n"
-            f"#{e + 2} = LINE('',#{pi},#{e + 1});\n"
-            f"#{e + 3} = EDGE_CURVE('{name}',#{vi},#{vj},#{e + 2},.T.);\n"
-            f"#{e + 4} = CONNECTED_EDGE_SET('{name}',(#{e + 3}));\n"
-            for e, dx, dy, dz, pi, vi, vj, name in zip(
-                ids, *d, point[i].tolist(), vertex[i].tolist(), vertex[j].tolist(), names,
-                strict=True)))
+        columns = [_step_ids(e + k) for k in range(5)]
+        out.write("".join([
+            f"#{e0} = DIRECTION('',({d}));\n"
+            f"#{e1} = VECTOR('',#{e0},1.);\n"
+            f"#{e2} = LINE('',#{pi},#{e1});\n"
+            f"#{e3} = EDGE_CURVE('{name}',#{vi},#{vj},#{e2},.T.);\n"
+            f"#{e4} = CONNECTED_EDGE_SET('{name}',(#{e3}));\n"
+            for e0, e1, e2, e3, e4, d, pi, vi, vj, name in zip(
+                *columns, _step_real_rows(direction[ks]), _step_ids(point[i]),
+                _step_ids(vertex[i]), _step_ids(vertex[j]), labels[roles[ks]].tolist(),
+                strict=True)]))
     model = base + 5 * order.size
     out.write(f"#{model} = EDGE_BASED_WIREFRAME_MODEL('members',(\n  {_step_list(sets)}));\n")
     return model, vertex
