@@ -408,6 +408,26 @@ def children(shape) -> list:
     return found
 
 
+def test_step_reals_read_back_bit_for_bit():
+    # ISO 10303-21 REAL: sign, digits, a decimal point, digits, an optional E exponent
+    from gridkit.exchange.occ import _step_list, _step_real_rows
+
+    rng = np.random.default_rng(11)
+    values = rng.normal(0.0, 1.0, (4000, 3)) * 10.0 ** rng.integers(-12, 20, (4000, 3))
+    values[:3] = [[1e16, 5e-324, -1.5e-7], [1e-5, 1e-6, 1e-7], [-0.0, 2.0, 1e22]]
+    rows = _step_real_rows(values)
+    reals = [text for row in rows for text in row.split(",")]
+    real = re.compile(r"[+-]?\d+\.\d*(E[+-]?\d+)?")
+    assert all(real.fullmatch(text) for text in reals)
+    back = np.array([float(text) for text in reals]).reshape(values.shape)
+    assert np.array_equal(back.view(np.int64), values.view(np.int64))
+    assert rows[0] == "1.E+16,5.E-324,-1.5E-7" and rows[2] == "-0.0,2.0,1.E+22"
+    assert _step_real_rows(np.zeros((0, 3))) == []
+    assert _step_list(np.arange(3, 13)) == "#3,#4,#5,#6,#7,#8,#9,#10,\n  #11,#12"
+    assert _step_list(np.arange(3, 11)) == "#3,#4,#5,#6,#7,#8,#9,#10"
+    assert _step_list(np.array([7])) == "#7" and _step_list(np.zeros(0, int)) == ""
+
+
 @pytest.mark.parametrize("with_surface", [False, True])
 def test_step_members_share_one_vertex_per_node(grid, holed, tmp_path, with_surface):
     """STEP keeps the topology: edges on shared vertices, one per node, grouped by role."""

@@ -444,6 +444,32 @@ def test_json_round_trip_bit_for_bit():
     assert Grid.from_dict(g.to_dict()) == g
 
 
+def test_json_numbers_are_those_of_the_arrays_bit_for_bit():
+    # the floats whose shortest text the writer spells differently from json.dumps (exponent
+    # thresholds, subnormals, huge values): any JSON reader must read the same doubles
+    rng = np.random.default_rng(3)
+    g = quad_patch(4, seed=2).triangulate()
+    xyz = rng.normal(0.0, 1.0, g.xyz.shape) * 10.0 ** rng.integers(-9, 18, g.xyz.shape)
+    xyz[:4] = [[1e-5, 1e-6, 1e-7], [1.5e-7, 5e-324, -0.0], [1e16, 9.999999999999999e15, 1e22],
+               [0.1 + 0.2, 123456789012.5, -2.0]]
+    g = dataclasses.replace(g, xyz=xyz, uv=rng.random(g.uv.shape) * 1e-6)
+    text = g.to_json()
+    data = json.loads(text)
+    assert np.array_equal(np.array(data["xyz"]).view(np.int64), xyz.view(np.int64))
+    assert np.array_equal(np.array(data["uv"]).view(np.int64), g.uv.view(np.int64))
+    expected = json.loads(json.dumps(g.to_dict(), allow_nan=False))
+    assert data == expected  # the same numbers, names and nulls as to_dict's
+    bt = np.array([np.nan if v is None else v for v in data["boundary_t"]])
+    assert np.array_equal(np.isnan(bt), np.isnan(g.boundary_t))
+    assert np.array_equal(bt[~np.isnan(bt)].view(np.int64),
+                          g.boundary_t[~np.isnan(g.boundary_t)].view(np.int64))
+    assert type(data["edges"][0][0]) is int and type(data["fixed"][0]) is bool
+    pretty = g.to_json(indent=2)
+    assert pretty.count("\n") > g.n_nodes and json.loads(pretty) == data
+    with pytest.raises(GridError, match="indent must be None or 2, got 4"):
+        g.to_json(indent=4)
+
+
 def test_json_layout():
     g = quad_patch(2).triangulate()
     d = json.loads(g.to_json())

@@ -83,6 +83,32 @@ def test_panel_planarity_of_a_twisted_quad() -> None:
     assert panel_planarity(flat) == pytest.approx(1.0, abs=1e-15)
 
 
+def test_panel_planarity_normals_are_those_of_the_svd() -> None:
+    # the closed-form normal against metrics.md's SVD on faces of 4 and 5 nodes: near-planar,
+    # strongly warped, far from the origin, and degenerate (collinear, coincident nodes)
+    from gridkit.metrics import _least_squares_normals
+
+    rng = np.random.default_rng(5)
+    for size in (4, 5):
+        ring = np.stack([np.cos(np.arange(size) * 2 * np.pi / size),
+                         np.sin(np.arange(size) * 2 * np.pi / size), np.zeros(size)], 1)
+        p = (ring[None] * rng.uniform(0.1, 2.0, (600, 1, 1))
+             + rng.normal(0.0, 1.0, (600, size, 3)) * 10.0 ** rng.uniform(-9, 0, (600, 1, 1))
+             + rng.uniform(-1e3, 1e3, (600, 1, 3)))
+        p[0] = [[k, 2.0 * k, 0.0] for k in range(size)]  # collinear
+        p[1] = 0.0  # one point
+        p[2, :2] = p[2, 0]  # two nodes at one point
+        centred = p - p.mean(axis=1, keepdims=True)
+        normal = _least_squares_normals(centred)
+        assert np.allclose(np.linalg.norm(normal, axis=1), 1.0, atol=1e-15)
+        svd = np.linalg.svd(centred)[2][:, -1]
+        ours = np.abs(np.einsum("fsj,fj->fs", centred, normal)).mean(axis=1)
+        theirs = np.abs(np.einsum("fsj,fj->fs", centred, svd)).mean(axis=1)
+        scale = np.abs(centred).max(axis=(1, 2))
+        assert np.all(np.abs(ours - theirs) <= 1e-13 * scale + 1e-9 * theirs)
+        assert ours[0] == pytest.approx(0.0, abs=1e-14) and ours[1] == 0.0
+
+
 def test_triangulated_grid_is_planar() -> None:
     s = freeform_surface()
     quad = lattice_grid(s, 5)

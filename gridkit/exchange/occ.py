@@ -77,6 +77,7 @@ import contextlib
 import io
 import math
 import os
+import re
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -1202,17 +1203,19 @@ def _step_real_rows(values: np.ndarray) -> list[str]:
     with the decimal point and upper-case exponent the format requires: ``2.0``, ``0.00001``,
     ``1.5E-7``, ``1.E+16``.
     """
-    import re
-
     import orjson
 
-    text = orjson.dumps(np.ascontiguousarray(values, np.float64),
-                        option=orjson.OPT_SERIALIZE_NUMPY).decode()
-    if "e" in text:  # "1.5e-7" -> "1.5E-7", "1e+16" -> "1.E+16"
-        text = re.sub(r"(?<![\d.])(\d+)E", r"\1.E", text.replace("e", "E"))
     if values.shape[0] == 0:
         return []
-    return text[2:-2].split("],[")
+    rows = orjson.dumps(np.ascontiguousarray(values, np.float64),
+                        option=orjson.OPT_SERIALIZE_NUMPY).decode()[2:-2].split("],[")
+    # exponents are rare (|x| < 1e-6 or >= 1e16): "1.5e-7" -> "1.5E-7", "1e+16" -> "1.E+16"
+    return [_EXPONENT.sub(r"\1.E", row.replace("e", "E")) if "e" in row else row
+            for row in rows]
+
+
+#: a mantissa without a decimal point before its exponent (in upper-cased orjson text)
+_EXPONENT = re.compile(r"(?<![\d.])(\d+)E")
 
 
 def _step_ids(ids: np.ndarray) -> list[str]:
@@ -1227,9 +1230,18 @@ def _step_ids(ids: np.ndarray) -> list[str]:
 
 def _step_list(ids: np.ndarray) -> str:
     """``#a,#b,...`` of entity ids, eight to a line (readers need no line limit; people do)."""
-    refs = _step_ids(ids)
-    return ",\n  ".join(",".join("#" + r for r in refs[k:k + 8])
-                        for k in range(0, len(refs), 8))
+    import orjson
+
+    ids = np.ascontiguousarray(ids, np.int64).reshape(-1)
+    if ids.size == 0:
+        return ""
+    whole = ids.size - ids.size % 8
+    lines = []
+    for part in (ids[:whole].reshape(-1, 8), ids[whole:].reshape(1, -1)):
+        if part.size:  # "[[1,2],[3,4]]" -> "#1,#2,\n  #3,#4"
+            text = orjson.dumps(part, option=orjson.OPT_SERIALIZE_NUMPY).decode()[2:-2]
+            lines.append("#" + text.replace(",", ",#").replace("],#[", ",\n  #"))
+    return ",\n  ".join(lines)
 
 
 def _step_wireframe_text(grid: Grid, first: int, out: io.TextIOBase) -> tuple[int, np.ndarray]:
@@ -1390,7 +1402,6 @@ def _splice_wireframe(path: Path, grid: Grid) -> None:
     representations become the wireframe model (``members``) and the list of the vertices
     (``nodes``), and the new entities, numbered after the file's last, end the data section.
     """
-    import re
 
     text = path.read_text()
     marker = {}
