@@ -8,9 +8,10 @@ scripts of ``benchmarks/`` giving the detail:
    warm-started from 1 cm; scattered evaluation against geomdl on the British Museum net and
    the exact sphere; the sphere's closest-point accuracy; ``measure(grid, trimmed)`` on
    British Museum case 1 (``nurbs.py``, ``metrics.py``);
-2. the design loop on British Museum case 1: ``generate`` (its flattening included), a
-   designer regeneration, the first ``load_case`` in a fresh process (the fitted surface read
-   from the disk cache), ``gridkit demo`` and ``import gridkit`` in fresh processes;
+2. the design loop on British Museum case 1: ``generate`` (its flattening included: a new
+   trimmed surface each call), a designer regeneration, the first ``load_case`` in a fresh
+   process (the fitted surface read from the disk cache), ``gridkit demo`` and
+   ``import gridkit`` in fresh processes;
 3. scale: the stadium at about 10k, 100k and 1M nodes stage by stage with each stage's
    growth against n log n (``scale.py``), a 1000 x 1000 flattening lattice, ``to_uv``
    against ``to_flat`` on 100,000 points;
@@ -25,6 +26,7 @@ Run: ``.venv/bin/python benchmarks/summary.py [--rods 1.5 0.48 0.151] [--budget 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import subprocess
@@ -155,12 +157,19 @@ def item2() -> None:
     warnings.simplefilter("ignore", GuideSmoothingWarning)
     run = lambda **k: generate(case.trimmed, case.guides, case.rod_length, case.pattern, **k)  # noqa: E731
     run()
-    full = best(run) * 1e3
+    # generate keeps the flattening it makes with the trimmed surface (TrimmedSurface._memo),
+    # so a repeat on one surface does not flatten again: the figure judged is generate on a
+    # new trimmed surface of the same inputs each call (made before the clock starts)
+    fresh_surfaces = [dataclasses.replace(case.trimmed) for _ in range(7)]
+    full = best(lambda: generate(fresh_surfaces.pop(), case.guides, case.rod_length,
+                                 case.pattern)) * 1e3
+    repeated = best(run) * 1e3
     flattening = flatten(case.trimmed)
     given = best(lambda: run(flattening=flattening)) * 1e3
     flat_ms = best(lambda: flatten(case.trimmed)) * 1e3
-    row("2", "generate, BM case 1 (flattening included)", f"{full:.0f} ms "
-        f"(flatten alone {flat_ms:.0f} ms; generate given the flattening {given:.0f} ms)",
+    row("2", "generate, BM case 1 (flattening included, a new trimmed surface each call)",
+        f"{full:.0f} ms (flatten alone {flat_ms:.0f} ms; generate given the flattening "
+        f"{given:.0f} ms; repeated on one surface, its flattening kept, {repeated:.0f} ms)",
         "< 150 ms", full < 150)
     try:
         from gridkit.widgets import Designer
