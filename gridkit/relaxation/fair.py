@@ -764,11 +764,15 @@ class _Problem:
         a, b = self.ei[k], self.ej[k]
         uv_a, uv_b = s.uv[a], s.uv[b]
         frac = np.linspace(0.0, 1.0, _LEAVE_SAMPLES)
-        pts = (1.0 - frac)[None, :, None] * uv_a[:, None] + frac[None, :, None] * uv_b[:, None]
-        flat = pts.reshape(-1, 2)
+        if members.size == self.leave_members.size:  # all of them: found once per state
+            flat, out = self.leave_samples(s)
+        else:
+            pts = ((1.0 - frac)[None, :, None] * uv_a[:, None]
+                   + frac[None, :, None] * uv_b[:, None])
+            flat = pts.reshape(-1, 2)
+            out = ~self.trimmed.contains(flat)
         gap = np.zeros(flat.shape[0])
         away = np.zeros_like(flat)
-        out = ~self.trimmed.contains(flat)
         if out.any():
             lines = shapely.shortest_line(shapely.points(flat[out]), self.leave_ring)
             coords = shapely.get_coordinates(lines).reshape(-1, 2, 2)
@@ -788,6 +792,21 @@ class _Problem:
         f = frac[deepest][:, None]
         g = direction / per_metre[:, None]
         return depth, (1.0 - f) * g, f * g
+
+    def leave_samples(self, s: _State) -> tuple[np.ndarray, np.ndarray]:
+        """The ``_LEAVE_SAMPLES`` samples in uv of every cut piece (``leave_members``),
+        ``(k * _LEAVE_SAMPLES, 2)``, as :func:`gridkit.metrics.leave_depth` takes them, and
+        which lie outside the trimmed domain: computed once per state (the guard and the
+        leave barrier test the same points)."""
+        if s.leave_out is None:
+            k = self.leave_members
+            uv_a, uv_b = s.uv[self.ei[k]], s.uv[self.ej[k]]
+            frac = np.linspace(0.0, 1.0, _LEAVE_SAMPLES)
+            pts = ((1.0 - frac)[None, :, None] * uv_a[:, None]
+                   + frac[None, :, None] * uv_b[:, None])
+            s.leave_points = pts.reshape(-1, 2)
+            s.leave_out = ~self.trimmed.contains(s.leave_points)
+        return s.leave_points, s.leave_out
 
     def angles(self, s: _State) -> np.ndarray:
         """Every face corner's angle (radians), computed once per state."""
@@ -1073,9 +1092,13 @@ class _Problem:
             return "an interior node would leave the trimmed domain"
         lm = self.leave_members
         if lm.size:
-            a, b = self.ei[lm], self.ej[lm]
-            if np.any(leave_depth(self.trimmed, uv[a], uv[b], x[a], x[b], _LEAVE_SAMPLES)
-                      >= self.leave_allowed):
+            # depth 0 (under every leave_allowed) where every sample is inside: the depth
+            # measured only for the pieces with a sample outside (the same samples)
+            _, out = self.leave_samples(s)
+            some = np.flatnonzero(out.reshape(lm.size, -1).any(axis=1))
+            a, b = self.ei[lm[some]], self.ej[lm[some]]
+            if some.size and np.any(leave_depth(self.trimmed, uv[a], uv[b], x[a], x[b],
+                                                _LEAVE_SAMPLES) >= self.leave_allowed[some]):
                 return "a member at a loop would leave the trimmed domain"
         if self.loose_faces:
             import shapely
@@ -1101,6 +1124,11 @@ class _State:
     angles: np.ndarray | None = None  # face corner angles, once computed (_Problem.angles)
     uv_tangent: np.ndarray | None = None  # (n, 2): d uv / d t (boundary nodes), else 0
     lengths: np.ndarray | None = None  # member lengths, once computed (_Problem.lengths)
+    # (k * _LEAVE_SAMPLES, 2) and (k * _LEAVE_SAMPLES,): the samples of the cut pieces
+    # (k = all leave_members) and which lie outside the domain, once found
+    # (_Problem.leave_samples: the guard and the leave barrier share them)
+    leave_points: np.ndarray | None = None
+    leave_out: np.ndarray | None = None
 
 
 # ------------------------------------------------------------------------------ solver
