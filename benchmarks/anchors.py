@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -256,7 +257,11 @@ def relaxation_rows(echo: bool = True) -> list[tuple[str, str, float, str, bool 
         grid, trimmed, border = spring_lattice(count, rest=rest)
         free = ~border
         edges = np.asarray(grid.edges)
-        t_gk, relaxed = _best(lambda g=grid, t=trimmed: relax(g, t, params), repeat=1)
+        with warnings.catch_warnings():
+            # the lattice is a bare spring net (its border nodes are fixed, none lies on the
+            # plane's outer loop): validity says so on every call, which is not the benchmark
+            warnings.filterwarnings("ignore", message=".*the outer loop has no nodes")
+            t_gk, relaxed = _best(lambda g=grid, t=trimmed: relax(g, t, params), repeat=1)
         res_gk = spring_residual(np.asarray(relaxed.xyz), edges, grid.rod_length, free)
         t_dr, xyz_dr, steps = run_compas_dr(grid, border, res_gk[0])
         res_dr = spring_residual(xyz_dr, edges, grid.rod_length, free)
