@@ -153,8 +153,8 @@ def _solve_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, inner_i: n
     ni, nj, d = at(flat, inner_i), at(flat, inner_j), at(flat, diag)
     # triangle (q1, q2, P): E from 3D, sign from the uv lattice (index space)
     # (the three triangles D-Ni-P, D-Nj-P, Ni-Nj-P, component by component)
-    area_3d = np.stack([_triangle_area_3d(d3, ni3, p3), _triangle_area_3d(d3, nj3, p3),
-                        _triangle_area_3d(ni3, nj3, p3)], axis=1)  # E_1..E_3
+    area_3d = _triangle_area_3d(np.stack([d3, d3, ni3], axis=1), np.stack([ni3, nj3, nj3], axis=1),
+                                p3[:, None])                       # E_1..E_3, (k, 3)
     idx_q1 = np.stack([diag, diag, inner_i], axis=1).astype(float)
     idx_q2 = np.stack([inner_i, inner_j, inner_j], axis=1).astype(float)
     sign = np.sign(_cross2(idx_q2 - idx_q1, node[:, None, :].astype(float) - idx_q1))
@@ -188,8 +188,9 @@ def _solve_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, inner_i: n
         ly = [py - e[:, 1] for e in ends]
         dist = [np.maximum(np.sqrt(lx[e] * lx[e] + ly[e] * ly[e]), 1e-300) for e in range(2)]
         len_res = [weight[e] * (dist[e] - length_3d[e]) for e in range(2)]
-        jx = [weight[e] / dist[e] * lx[e] for e in range(2)]
-        jy = [weight[e] / dist[e] * ly[e] for e in range(2)]
+        per = [weight[e] / dist[e] for e in range(2)]
+        jx = [per[e] * lx[e] for e in range(2)]
+        jy = [per[e] * ly[e] for e in range(2)]
         # eq (10): Delta S = sum (S_i - E_i)^2 (+ regulariser); eq (11): grad Delta S = 0,
         # solved by Gauss-Newton (exact in one step when length_weight == 0)
         j00 = a00 + jx[0] * jx[0] + jx[1] * jx[1]
@@ -201,12 +202,16 @@ def _solve_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, inner_i: n
               + jy[0] * len_res[0] + jy[1] * len_res[1])
         det = j00 * j11 - j01 * j01
         good = np.abs(det) > 1e-30 * np.maximum(j00 * j11, 1e-300)
-        det = np.where(good, det, 1.0)
-        step_x = np.where(good, -(j11 * r0 - j01 * r1) / det, 0.0)
-        step_y = np.where(good, -(j00 * r1 - j01 * r0) / det, 0.0)
+        if good.all():  # the usual case: no singular solve to leave where it is
+            step_x = -(j11 * r0 - j01 * r1) / det
+            step_y = -(j00 * r1 - j01 * r0) / det
+        else:
+            det = np.where(good, det, 1.0)
+            step_x = np.where(good, -(j11 * r0 - j01 * r1) / det, 0.0)
+            step_y = np.where(good, -(j00 * r1 - j01 * r0) / det, 0.0)
         px = px + step_x
         py = py + step_y
-        if np.all(np.sqrt(step_x * step_x + step_y * step_y) <= limit):
+        if (np.sqrt(step_x * step_x + step_y * step_y) <= limit).all():
             break
     p = np.column_stack([px, py])
     p = _convexity_guard(p, guess, d, ni, nj, sign[:, 1])
