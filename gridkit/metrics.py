@@ -1221,7 +1221,17 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
         # member (so each hit comes in the order the whole query gives it)
         eps = 1e-9 * max(scale, 1e-300)
         ni, mk = box_pairs(uv, uv, a0, a1, pad=eps)
-        near = np.unique(ni[(edges[mk, 0] != ni) & (edges[mk, 1] != ni)])
+        other = (edges[mk, 0] != ni) & (edges[mk, 1] != ni)
+        ni, mk = ni[other], mk[other]
+        # of those, the nodes within 2 eps of such a member (numpy, rounding far below eps):
+        # a superset of those shapely finds within eps, and for a grid without such nodes
+        # (the usual case) shapely is not asked at all
+        seg = a1[mk] - a0[mk]
+        rel = uv[ni] - a0[mk]
+        along = np.einsum("ij,ij->i", seg, seg)
+        t = np.clip(np.einsum("ij,ij->i", rel, seg) / np.where(along > 0, along, 1.0), 0.0, 1.0)
+        gap = row_norms(rel - t[:, None] * seg)
+        near = np.unique(ni[gap <= 2.0 * eps])
         pi = mi = np.zeros(0, np.int64)
         if near.size:
             tree = shapely.STRtree(shapely.linestrings(np.stack([a0, a1], axis=1)))

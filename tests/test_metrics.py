@@ -370,3 +370,26 @@ def test_boundary_deviation_at_a_polyline_corner() -> None:
     moved = g.with_positions(xyz, uv)
     m = measure(moved, tr)
     assert m["boundary_deviation_max"] == pytest.approx(0.5, rel=1e-9)
+
+
+# ------------------------------------------------------------------ validity
+def test_validity_names_a_node_lying_on_a_member_and_no_other() -> None:
+    # nodes 1 and 5 hang below the members 0-2 and 3-4 on members of their own: node 1 on
+    # member 0-2 (a T-junction in the plane), node 5 1e-6 m below 3-4 (far beyond the
+    # 1e-9 tolerance of the uv size)
+    from gridkit.metrics import validity
+
+    def on_members(xyz: np.ndarray) -> list:
+        grid = _chain_grid(xyz, [(0, 2), (1, 6), (3, 4), (5, 7), (0, 3), (2, 4)])
+        return [(v.nodes, v.members, v.message) for v in validity(grid).violations
+                if "lies on member" in v.message]
+
+    xyz = np.array([[0.0, 0.0, 0], [1.0, 0.0, 0], [2.0, 0.0, 0], [0.0, 2.0, 0],
+                    [2.0, 2.0, 0], [1.0, 2.0 - 1e-6, 0], [1.0, -1.0, 0], [1.0, 1.0, 0]])
+    found = on_members(xyz)
+    assert [(nodes, members) for nodes, members, _ in found] == [((1, 0, 2), (0,))]
+    assert found[0][2] == "node 1 (1, 0, 0) lies on member 0 (0-2), which it is not an end of"
+    xyz[1, 1] = -1e-6   # moved off the member by 1e-6 m: no longer on it
+    assert on_members(xyz) == []
+    xyz[5, 1] = 2.0     # and node 5 onto member 3-4
+    assert [(nodes, members) for nodes, members, _ in on_members(xyz)] == [((5, 3, 4), (2,))]
