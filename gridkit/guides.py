@@ -1276,9 +1276,12 @@ def box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
     of cells a little larger than every piece box, each piece once, in the cell of its box's
     low corner, in cell order; each piece of the other set searches the three rows of cells
     that can hold the low corner of a box meeting its own (a run of cells per row), and the
-    boxes found are tested exactly. Pairs are unique, sorted by ``(i, j)``; for one set with
-    itself (the same arrays) each pair is searched once and mirrored.
-    Time and memory grow with the number of pieces and of candidate pairs, as a sort of them.
+    boxes found are tested exactly, about ``2**17`` candidates at a time. Pairs are unique,
+    sorted by ``(i, j)``; for one set with itself (the same arrays) each pair is searched once
+    (each piece takes only the entries after its own in cell order: a pair of pieces that
+    meet is found from both) and mirrored.
+    Time grows with the number of pieces and of candidate pairs, as a sort of them; memory
+    with the pieces and the pairs found.
 
     Parameters
     ----------
@@ -1307,6 +1310,10 @@ def box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
         pair.sort()
         return pair // q, pair % q
     return _box_pairs(a0, a1, b0, b1, pad)
+
+
+#: candidate pairs :func:`box_pairs` tests at a time (their temporaries stay in cache)
+_BOX_CHUNK = 1 << 17
 
 
 def _box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
@@ -1362,30 +1369,58 @@ def _box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
     walk = np.argsort(gy0 * width + gx0, kind="stable")
     gx0, gx1, gy0, gy1 = gx0[walk], gx1[walk], gy0[walk], gy1[walk]
     rows_s = np.stack([lxs, lys, hxs, hys], axis=1)[walk]
+    # one set with itself: a pair of boxes that meet is found from each of the two (each
+    # box's low corner lies in the other's searched cells), so each box takes only the
+    # entries after its own in cell order (those before it find it): half the candidates
+    half = upper and same
+    if half:
+        after = np.empty(order.size, np.int64)
+        after[order] = np.arange(1, order.size + 1)           # own entry position + 1
+        after = after[walk]
     starts, counts = [], []
     for row in range(3):                  # a box spans at most two rows: three to search
         y = (gy0 + row) * width
         first = begin[y + gx0]
+        if half:
+            first = np.maximum(first, after)
         starts.append(first)
-        counts.append(np.where(gy0 + row <= gy1, begin[y + gx1 + 1] - first, 0))
+        counts.append(np.where(gy0 + row <= gy1,
+                               np.maximum(begin[y + gx1 + 1] - first, 0), 0))
     start = np.stack(starts, axis=1).ravel()                 # each box's three rows together
     count = np.stack(counts, axis=1).ravel()
-    total = int(count.sum())
+    ends = np.cumsum(count)
+    total = int(ends[-1])
     if total == 0:
         return empty, empty
     ids_s = walk if own_s is None else own_s[walk]            # segments, in search order
     ids_e = order if own_e is None else own_e[order]          # of the entries in cell order
-    es = np.repeat(np.repeat(np.arange(lxs.size, dtype=np.int64), 3), count)
-    at = np.repeat(start - (np.cumsum(count) - count), count) + np.arange(total)  # sorted
-    if upper:  # one set: each pair of segments once, from its lower index
-        below = ids_s[es] < ids_e[at]
-        es, at = es[below], at[below]
-    bs, be = rows_s[es], rows_e[at]
-    meet = ((np.maximum(bs[:, 0], be[:, 0]) <= np.minimum(bs[:, 2], be[:, 2]))
-            & (np.maximum(bs[:, 1], be[:, 1]) <= np.minimum(bs[:, 3], be[:, 3])))
-    es, ee = ids_s[es[meet]], ids_e[at[meet]]
-    ia, ib = (ee, es) if swap else (es, ee)
-    pair = ia * q + ib
+    # the candidates in runs of about _BOX_CHUNK (each a run of whole box rows): their
+    # temporaries stay small (in cache, and no fresh pages per call at a million segments)
+    cuts = np.searchsorted(ends, np.arange(_BOX_CHUNK, total, _BOX_CHUNK), side="right")
+    bounds = np.concatenate([[0], cuts, [count.size]]).tolist()
+    found = []
+    for r0, r1 in zip(bounds[:-1], bounds[1:], strict=True):
+        if r1 <= r0:
+            continue
+        run = count[r0:r1]
+        size = int(ends[r1 - 1] - (ends[r0 - 1] if r0 else 0))
+        if size == 0:
+            continue
+        es = np.repeat(np.arange(r0, r1, dtype=np.int64) // 3, run)
+        at = np.repeat(start[r0:r1] - (np.cumsum(run) - run), run) + np.arange(size)  # sorted
+        if upper and not half:  # each pair of segments once, from its lower index
+            below = ids_s[es] < ids_e[at]
+            es, at = es[below], at[below]
+        bs, be = rows_s[es], rows_e[at]
+        meet = ((np.maximum(bs[:, 0], be[:, 0]) <= np.minimum(bs[:, 2], be[:, 2]))
+                & (np.maximum(bs[:, 1], be[:, 1]) <= np.minimum(bs[:, 3], be[:, 3])))
+        hit_s, hit_e = ids_s[es[meet]], ids_e[at[meet]]
+        if half:  # each pair once, as (lower, higher) segment; a segment's own pieces none
+            two = hit_s != hit_e
+            hit_s, hit_e = (np.minimum(hit_s[two], hit_e[two]),
+                            np.maximum(hit_s[two], hit_e[two]))
+        found.append(hit_e * q + hit_s if swap else hit_s * q + hit_e)
+    pair = np.concatenate(found) if found else empty
     pair.sort()
     if pair.size and (own_s is not None or own_e is not None):  # pieces of a pair may meet twice
         pair = pair[np.concatenate([[True], pair[1:] != pair[:-1]])]
