@@ -127,6 +127,15 @@ def _polyline_curves(lines: np.ndarray, tol: float) -> tuple[NurbsCurve, ...]:
         return tuple(NurbsCurve.polyline(_drop_repeats(line, tol)) for line in lines)
     step = row_norms(np.diff(lines, axis=1))
     keep = np.concatenate([np.ones((lines.shape[0], 1), bool), step > tol], axis=1)
+    # every line's kept points one after another, each line's last point in place of its
+    # last kept one (where that is not the last), then the curves made together
+    last = keep.shape[1] - 1 - np.argmax(keep[:, ::-1], axis=1)
+    moved = np.flatnonzero(~keep[:, -1] & (keep.sum(axis=1) >= 2))
+    ends = lines.copy() if moved.size else lines
+    ends[moved, last[moved]] = lines[moved, -1]
+    together = NurbsCurve._polylines_of(ends[keep], keep.sum(axis=1))
+    if together is not None:
+        return tuple(together)
     curves = []
     for line, kept in zip(lines, keep, strict=True):
         points = line[kept]

@@ -2278,6 +2278,53 @@ class NurbsCurve:
         return curve
 
     @classmethod
+    def _polylines_of(cls, points: np.ndarray, counts: np.ndarray) -> list[NurbsCurve] | None:
+        """:meth:`_polyline_of` of each run of ``counts (K,)`` points of ``points (sum, d)``
+        (finite floats, in runs one after another), the same curves, their chords and knots
+        made for all runs at once (each curve's arrays are views of shared ones); None when a
+        run has fewer than 2 distinct points or a step lost to rounding (the caller then makes
+        them one by one, for the checks' message)."""
+        counts = np.asarray(counts, np.int64)
+        if points.shape[0] < 2 or counts.size == 0 or np.any(counts < 1):
+            return None
+        starts = np.cumsum(counts) - counts
+        keep = np.concatenate([[True], np.any(np.diff(points, axis=0) != 0, axis=1)])
+        keep[starts] = True                       # each run's first point (repeats within)
+        points = points[keep]
+        counts = np.add.reduceat(keep.astype(np.int64), starts)
+        if np.any(counts < 2):
+            return None
+        starts = np.cumsum(counts) - counts
+        chord = np.linalg.norm(np.diff(points, axis=0), axis=1)
+        steps_of = counts - 1                     # chords of each run (not those between)
+        run = np.repeat(np.arange(counts.size), steps_of)
+        local = np.arange(run.size) - np.repeat(np.cumsum(steps_of) - steps_of, steps_of)
+        pad = np.zeros((counts.size, int(counts.max())))
+        pad[run, local] = chord[starts[run] + local]
+        # knots [0, 0, s_1, ..., s_(c-1), s_(c-1)]: the running sums along each row (the
+        # zeros after a run repeat its last sum)
+        knots = np.concatenate([np.zeros((counts.size, 2)), np.cumsum(pad, axis=1)], axis=1)
+        steps = knots[:, 2:] > knots[:, 1:-1]
+        inside = np.arange(pad.shape[1])[None, :] < (counts - 1)[:, None]
+        if not np.all(steps | ~inside):           # a step lost to rounding: the checks say so
+            return None
+        homogeneous = _readonly(np.concatenate([points * np.ones(points.shape[0])[:, None],
+                                                np.ones((points.shape[0], 1))], axis=1))
+        points, knots = _readonly(points), _readonly(knots)
+        curves = []
+        for r, (a, c) in enumerate(zip(starts.tolist(), counts.tolist(), strict=True)):
+            curve = object.__new__(cls)
+            put = object.__setattr__
+            put(curve, "_cache", {})
+            put(curve, "degree", 1)
+            put(curve, "knots", knots[r, :c + 2])
+            put(curve, "control_points", points[a:a + c])
+            put(curve, "weights", None)
+            put(curve, "_homogeneous", homogeneous[a:a + c])
+            curves.append(curve)
+        return curves
+
+    @classmethod
     def circle(cls, center: Any, radius: float) -> NurbsCurve:
         """Rational quadratic circle, counter-clockwise, 9 control points, domain [0, 1].
 
