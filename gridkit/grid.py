@@ -377,6 +377,8 @@ class Grid:
             raise GridError(f"Grid.faces[{f}] = {list(faces[f])} repeats a node; a face is a "
                             "cycle of distinct nodes")
         values = flat.tolist()
+        if lengths.min() == lengths.max():  # faces of one size (all triangles, say): cut at once
+            return tuple(zip(*[iter(values)] * int(lengths[0]), strict=True))
         bounds = np.concatenate([[0], np.cumsum(lengths)]).tolist()
         return tuple(tuple(values[a:b]) for a, b in zip(bounds[:-1], bounds[1:], strict=True))
 
@@ -538,34 +540,42 @@ class Grid:
         split = dict(zip(polygons, self._polygon_triangles([self.faces[f] for f in polygons],
                                                            trimmed), strict=True))
         # triangles per face, in face order (quads handled from the arrays above)
-        per_face: list[list[tuple[int, int, int]]] = []
-        quad_pos = {f: k for k, f in enumerate(quads)}
+        quad_tris: list[Any] = []
+        quad_diag: list[Any] = []
+        if quads:
+            a, b, c, d = q.T
+            first = np.where(use02[:, None], np.stack([a, b, c], 1), np.stack([b, c, d], 1))
+            second = np.where(use02[:, None], np.stack([a, c, d], 1), np.stack([b, d, a], 1))
+            quad_tris = list(zip(map(tuple, first.tolist()), map(tuple, second.tolist()),
+                                 strict=True))
+            quad_diag = list(map(tuple, np.where(use02[:, None], np.stack([a, c], 1),
+                                                 np.stack([b, d], 1)).tolist()))
+        faces_out: list[tuple[int, ...]] = []
+        k_quad = 0
         for f, face in enumerate(self.faces):
             if len(face) == 3:
-                per_face.append([face])  # type: ignore[list-item]
+                faces_out.append(face)
             elif len(face) == 4:
-                a, b, c, d = face
-                if use02[quad_pos[f]]:
-                    per_face.append([(a, b, c), (a, c, d)])
-                    diag.append((a, c))
-                else:
-                    per_face.append([(b, c, d), (b, d, a)])
-                    diag.append((b, d))
+                faces_out.extend(quad_tris[k_quad])
+                diag.append(quad_diag[k_quad])
+                k_quad += 1
             else:
                 tris, dg = split[f]
-                per_face.append(tris)
+                faces_out.extend(tris)
                 diag.extend(dg)
 
-        faces = tuple(t for tris in per_face for t in tris)
-        existing = {(min(i, j), max(i, j)) for i, j in self.edges.tolist()}
-        new_edges: list[tuple[int, int]] = []
-        for i, j in diag:
-            key = (min(i, j), max(i, j))
-            if key not in existing:
-                existing.add(key)
-                new_edges.append((int(i), int(j)))
-        k = len(new_edges)
-        edges = np.concatenate([self.edges, np.array(new_edges, dtype=np.int64).reshape(k, 2)])
+        faces = tuple(faces_out)
+        # the diagonals that are not members yet, each once, in face order
+        n = max(self.n_nodes, 1)
+        ends = np.array(diag, dtype=np.int64).reshape(-1, 2)
+        key = np.minimum(ends[:, 0], ends[:, 1]) * n + np.maximum(ends[:, 0], ends[:, 1])
+        have = np.minimum(self.edges[:, 0], self.edges[:, 1]) * n + np.maximum(
+            self.edges[:, 0], self.edges[:, 1])
+        first_of = np.zeros(key.size, bool)
+        first_of[np.unique(key, return_index=True)[1]] = True
+        new_edges = ends[first_of & ~np.isin(key, have)]
+        k = new_edges.shape[0]
+        edges = np.concatenate([self.edges, new_edges])
         edge_roles = np.concatenate([self.edge_roles, np.full(k, EDGE_DIAGONAL, np.int8)])
         edge_lines = np.concatenate([self.edge_lines, np.full(k, -1, np.int64)])
         return replace(self, report=None, edges=edges, faces=faces, edge_roles=edge_roles,
