@@ -1113,11 +1113,29 @@ def _offsets(guide_flat: NurbsCurve, rod_length: float,
     hits[side] = True                                            # the initial guide stays
     sel = np.flatnonzero(hits)
     keep = np.arange(sel.min(), sel.max() + 1)
-    near = shapely.buffer(domain, rod) if domain is not None else None
+    near = _grown_domain(domain, rod) if domain is not None else None
     return _Offsets(rod=rod, points=points, tangents=tangents, fine_pts=fine_pts,
                     fine_tan=fine_tan, fine_kappa=fine_kappa, ks=ks, dist=dist, side=side,
                     keep=keep, lines=lines, geoms=geoms, near=near, grown=grown,
                     diameter=diameter)
+
+
+#: the last domain grown by :func:`_grown_domain`: ``(domain, rod, grown)`` (geometries are
+#: immutable, and the domain is held, so it is the same object while it is kept here)
+_GROWN: list[tuple[Any, float, Any]] = []
+
+
+def _grown_domain(domain: Any, rod: float) -> Any:
+    """``shapely.buffer(domain, rod)``, made once for the offsets of every guide (and every
+    step of the smoothing ladder) advanced in one domain at one rod length."""
+    import shapely
+
+    last = _GROWN[0] if _GROWN else None
+    if last is not None and last[0] is domain and last[1] == rod:
+        return last[2]
+    grown = shapely.buffer(domain, rod)
+    _GROWN[:] = [(domain, rod, grown)]
+    return grown
 
 
 def _first_fold(off: _Offsets, kappa: np.ndarray) -> tuple[int, int, np.ndarray] | None:
