@@ -1517,18 +1517,21 @@ def _crossings_of(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray
     if ia.size == 0:
         return (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0),
                 np.zeros(0))
-    p0, p1, q0, q1 = a0[ia], a1[ia], b0[ib], b1[ib]
-    dax, day = p1[:, 0] - p0[:, 0], p1[:, 1] - p0[:, 1]
-    dbx, dby = q1[:, 0] - q0[:, 0], q1[:, 1] - q0[:, 1]
-    s0 = _cross(dax, day, q0[:, 0] - p0[:, 0], q0[:, 1] - p0[:, 1])   # side of q0 wrt a
-    s1 = _cross(dax, day, q1[:, 0] - p0[:, 0], q1[:, 1] - p0[:, 1])
-    r0 = _cross(dbx, dby, p0[:, 0] - q0[:, 0], p0[:, 1] - q0[:, 1])   # side of p0 wrt b
-    r1 = _cross(dbx, dby, p1[:, 0] - q0[:, 0], p1[:, 1] - q0[:, 1])
-    hit = ((s0 > 0) != (s1 > 0)) & ((r0 > 0) != (r1 > 0))
-    ia, ib = ia[hit], ib[hit]
-    s0, s1, r0, r1 = s0[hit], s1[hit], r0[hit], r1[hit]
-    fa = np.clip(r0 / (r0 - r1), 0.0, 1.0)
-    fb = np.clip(s0 / (s0 - s1), 0.0, 1.0)
+    parts = []
+    for at in range(0, ia.size, _BOX_CHUNK):    # in runs: small temporaries
+        ja, jb = ia[at:at + _BOX_CHUNK], ib[at:at + _BOX_CHUNK]
+        p0, p1, q0, q1 = a0[ja], a1[ja], b0[jb], b1[jb]
+        dax, day = p1[:, 0] - p0[:, 0], p1[:, 1] - p0[:, 1]
+        dbx, dby = q1[:, 0] - q0[:, 0], q1[:, 1] - q0[:, 1]
+        s0 = _cross(dax, day, q0[:, 0] - p0[:, 0], q0[:, 1] - p0[:, 1])   # side of q0 wrt a
+        s1 = _cross(dax, day, q1[:, 0] - p0[:, 0], q1[:, 1] - p0[:, 1])
+        r0 = _cross(dbx, dby, p0[:, 0] - q0[:, 0], p0[:, 1] - q0[:, 1])   # side of p0 wrt b
+        r1 = _cross(dbx, dby, p1[:, 0] - q0[:, 0], p1[:, 1] - q0[:, 1])
+        hit = ((s0 > 0) != (s1 > 0)) & ((r0 > 0) != (r1 > 0))
+        s0, s1, r0, r1 = s0[hit], s1[hit], r0[hit], r1[hit]
+        parts.append((ja[hit], jb[hit], np.clip(r0 / (r0 - r1), 0.0, 1.0),
+                      np.clip(s0 / (s0 - s1), 0.0, 1.0)))
+    ia, ib, fa, fb = (np.concatenate(x) for x in zip(*parts, strict=True))
     if mirror:
         q = a0.shape[0]
         ia, ib, fa, fb = (np.concatenate([ia, ib]), np.concatenate([ib, ia]),
