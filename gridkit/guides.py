@@ -1274,17 +1274,23 @@ def _piece_boxes(s0: np.ndarray, s1: np.ndarray, ext: np.ndarray, cell: float, g
     x high, y high, each ``(pieces,)``."""
     pieces = np.maximum(np.ceil(ext / cell), 1).astype(np.int64)
     owner = None
-    if s0.shape[0] == int(pieces.sum()):                     # every segment is one piece
+    cut = np.flatnonzero(pieces > 1)
+    if cut.size == 0:                                        # every segment is one piece
         c0, c1 = s0, s1
-    else:
-        owner = np.repeat(np.arange(s0.shape[0], dtype=np.int64), pieces)
-        first = np.cumsum(pieces) - pieces
-        k = (np.arange(owner.size) - first[owner])[:, None]
-        start = s0[owner]
-        step = ((s1 - s0) / pieces[:, None])[owner]
-        c0 = start + k * step
-        c1 = start + (k + 1) * step
-        c1[first + pieces - 1] = s1                          # each last piece ends exactly
+    else:  # the whole segments first, then the pieces of the cut ones (the pairs found do
+        # not depend on the order of the pieces)
+        whole = np.flatnonzero(pieces == 1)
+        count = pieces[cut]
+        which = np.repeat(np.arange(cut.size), count)         # of the cut segments
+        first = np.cumsum(count) - count
+        k = (np.arange(which.size) - first[which])[:, None]
+        start = s0[cut][which]
+        step = ((s1[cut] - s0[cut]) / count[:, None])[which]
+        p0 = start + k * step
+        p1 = start + (k + 1) * step
+        p1[first + count - 1] = s1[cut]                      # each last piece ends exactly
+        owner = np.concatenate([whole, cut[which]])
+        c0, c1 = np.concatenate([s0[whole], p0]), np.concatenate([s1[whole], p1])
     x0, y0, x1, y1 = c0[:, 0], c0[:, 1], c1[:, 0], c1[:, 1]
     return (owner, np.minimum(x0, x1) - grow, np.minimum(y0, y1) - grow,
             np.maximum(x0, x1) + grow, np.maximum(y0, y1) + grow)
