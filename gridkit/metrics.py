@@ -966,8 +966,10 @@ def _at(p: np.ndarray) -> str:
 def _corner_angles(xyz: np.ndarray, prev: np.ndarray, node: np.ndarray, nxt: np.ndarray
                    ) -> np.ndarray:
     """Angles (degrees) at ``node`` between the directions to ``prev`` and ``next`` (3D)."""
+    from gridkit.flattening._lattice import _cross3  # np.cross's products, bit for bit
+
     e1, e2 = xyz[prev] - xyz[node], xyz[nxt] - xyz[node]
-    cross = row_norms(np.cross(e1, e2))
+    cross = row_norms(np.stack(_cross3(e1, e2), axis=1))
     return np.degrees(np.arctan2(cross, np.einsum("ij,ij->i", e1, e2)))
 
 
@@ -1073,7 +1075,9 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
         return out
 
     # --- faces: corner angles and areas ---------------------------------------------
-    faces = [f for f in grid.faces if len(f) >= 3]
+    faces = grid.faces  # a Grid's faces have 3 nodes or more (it checks them): kept whole
+    if len(faces) and int(np.fromiter(map(len, faces), np.intp, len(faces)).min()) < 3:
+        faces = [f for f in faces if len(f) >= 3]
     if faces:
         flat, sizes = _flat_faces(faces)
         face_id = np.repeat(np.arange(sizes.size), sizes)
