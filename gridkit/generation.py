@@ -2652,8 +2652,9 @@ def _check_frameable(surface: NurbsSurface, curves: list[NurbsCurve], tolerance:
                 f"{rod:.4g} m): each corner is a node, and the member between them would be "
                 f"shorter; redraw that side longer, or lower merge_tolerance to "
                 f"{math.floor(100 * gaps[i] / rod) / 100:g} or less")
-    tight = _tight_corners(surface, curves, loop_corners, tolerance, rod)
-    tight += _close_loops(surface, curves, tolerance, rod)
+    dense = _dense_loops(surface, curves)           # one sample of the loops for both checks
+    tight = _tight_corners(surface, curves, loop_corners, tolerance, rod, dense)
+    tight += _close_loops(surface, curves, tolerance, rod, dense=dense)
     for k, curve in enumerate(curves[1:], start=1):
         spacing, size = _frame_spacing(surface, curve)
         if spacing < tolerance:
@@ -2666,8 +2667,17 @@ def _check_frameable(surface: NurbsSurface, curves: list[NurbsCurve], tolerance:
     return tight
 
 
+def _dense_loops(surface: NurbsSurface, curves: list[NurbsCurve], samples: int = 2001
+                 ) -> list[np.ndarray]:
+    """Each loop (``curves``, uv) at ``samples`` points equally spaced in its parameter, on
+    ``surface`` ((samples, 3) m each)."""
+    return [np.asarray(surface.evaluate(c.evaluate(np.linspace(*c.domain, samples))), float)
+            for c in curves]
+
+
 def _tight_corners(surface: NurbsSurface, curves: list[NurbsCurve],
-                   loop_corners: list[np.ndarray], tolerance: float, rod: float
+                   loop_corners: list[np.ndarray], tolerance: float, rod: float,
+                   dense: list[np.ndarray] | None = None
                    ) -> list[tuple[np.ndarray, float, str]]:
     """The sharp corners of one loop (``loop_corners[k]``, (n_k, 3) m, on the surface) closer
     than the merge tolerance to another loop (``curves``, uv, sampled densely on
@@ -2678,11 +2688,11 @@ def _tight_corners(surface: NurbsSurface, curves: list[NurbsCurve],
     contract's ``node_distance``) or run a member past it through the gap, leaving a sliver
     face between the two loops (random roofs: a square hole's corner 0.05 m from the outline
     gave a triangle of 0.8 deg). Often the mender frames the gap anyway; :func:`generate`
-    refuses the design only when the grid breaks the contract near such a corner."""
+    refuses the design only when the grid breaks the contract near such a corner. ``dense``:
+    :func:`_dense_loops` of the loops, if made already."""
     from gridkit.trim import _segment_distance
 
-    samples = [np.asarray(surface.evaluate(c.evaluate(np.linspace(*c.domain, 2001))), float)
-               for c in curves]
+    samples = _dense_loops(surface, curves) if dense is None else dense
     tight = []
     for a, corners in enumerate(loop_corners):
         for b, ring in enumerate(samples):
@@ -2704,7 +2714,8 @@ def _tight_corners(surface: NurbsSurface, curves: list[NurbsCurve],
 
 
 def _close_loops(surface: NurbsSurface, curves: list[NurbsCurve], tolerance: float,
-                 rod: float, samples: int = 2001) -> list[tuple[np.ndarray, float, str]]:
+                 rod: float, samples: int = 2001, dense: list[np.ndarray] | None = None
+                 ) -> list[tuple[np.ndarray, float, str]]:
     """The spots where two loops (``curves``, uv, sampled at ``samples`` points each on
     ``surface``) come closer than the merge tolerance (m) to each other, one per pair of
     loops (its closest), as ``(spot (3,) m, gap m, the refusal's message)``.
@@ -2713,11 +2724,11 @@ def _close_loops(surface: NurbsSurface, curves: list[NurbsCurve], tolerance: flo
     members closer than the tolerance, or chords that cut through the other loop (random
     roofs: a round hole 0.1 m from the outline at l = 1.9 m, framed by three nodes whose
     diagonals to the outline ran 0.19 l through the hole). :func:`generate` refuses the
-    design only where the mended grid breaks the contract within a rod length of the spot."""
+    design only where the mended grid breaks the contract within a rod length of the spot.
+    ``dense``: :func:`_dense_loops` of the loops at ``samples`` points, if made already."""
     from scipy.spatial import cKDTree
 
-    points = [np.asarray(surface.evaluate(c.evaluate(np.linspace(*c.domain, samples))), float)
-              for c in curves]
+    points = _dense_loops(surface, curves, samples) if dense is None else dense
     trees = [cKDTree(p) for p in points]
     close = []
     for a in range(len(curves)):
