@@ -18,12 +18,15 @@ from gridkit.guides import (
     GuideFamily,
     GuideFoldError,
     GuideSmoothingWarning,
+    _drop_repeats,
+    _polyline_curves,
     advance,
     box_pairs,
     check_guide_smoothing,
     flat_length,
     offset_points,
     segment_crossings,
+    self_crossings,
     smooth_flat,
 )
 from gridkit.nurbs import NurbsCurve
@@ -104,6 +107,49 @@ def test_box_pairs_between_near_pairs_and_box_pairs(seed: int, pad: float, itsel
     assert not any(apart[i, j] for i, j in found)
     if itself:
         assert found == {(j, i) for i, j in found}
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.sampled_from([0.0, 1e-3, 0.4]))
+def test_box_pairs_of_one_set_searched_in_half_are_those_of_two_copies(seed: int, pad: float
+                                                                       ) -> None:
+    # one set with itself is searched in half (each piece taking only the entries after its
+    # own); two equal copies are searched in full: the same pairs, and self_crossings the
+    # crossings of segment_crossings of the copies with i < j. Short segments, a few long
+    # ones (cut into pieces), points, and ends on a lattice (boxes sharing cells and walls)
+    rng = np.random.default_rng(seed)
+    a0 = np.round(rng.uniform(0, 10, (80, 2)), int(seed % 3))
+    a1 = a0 + rng.normal(0, 0.5, (80, 2)) * np.where(rng.uniform(size=(80, 1)) < 0.2, 12, 1)
+    a1[:5] = a0[:5]
+    c0, c1 = a0.copy(), a1.copy()
+    half = box_pairs(a0, a1, a0, a1, pad=pad)
+    full = box_pairs(a0, a1, c0, c1, pad=pad)
+    assert half[0].tolist() == full[0].tolist() and half[1].tolist() == full[1].tolist()
+    ia, ib, points, fa, fb = self_crossings(a0, a1)
+    ja, jb, q, ga, gb = segment_crossings(a0, a1, c0, c1)
+    upper = ja < jb
+    assert ia.tolist() == ja[upper].tolist() and ib.tolist() == jb[upper].tolist()
+    assert np.array_equal(points, q[upper]) and np.array_equal(fa, ga[upper])
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000))
+def test_polylines_made_together_are_those_made_one_by_one(seed: int) -> None:
+    # a family's polylines (_polyline_curves: the steps within tol dropped, each line's last
+    # point kept) are the curves NurbsCurve.polyline makes of each line alone, bit for bit
+    rng = np.random.default_rng(seed)
+    lines = np.cumsum(rng.normal(0, 1, (int(rng.integers(1, 6)), int(rng.integers(3, 40)), 2)),
+                      axis=1)
+    lines[:, 2:4] = lines[:, 1:2]                        # repeated points
+    lines[0, -2:] = lines[0, -3] + 1e-15                 # a last step within tol
+    tol = 1e-12
+    together = _polyline_curves(lines, tol)
+    for line, curve in zip(lines, together, strict=True):
+        alone = NurbsCurve.polyline(_drop_repeats(line, tol))
+        assert curve == alone and curve.knots.tobytes() == alone.knots.tobytes()
+        assert np.array_equal(curve.evaluate(np.linspace(*curve.domain, 7)),
+                              alone.evaluate(np.linspace(*alone.domain, 7)))
+        assert not curve.control_points.flags.writeable and not curve.knots.flags.writeable
 
 
 # ----------------------------------------------------------------------------------------
