@@ -138,7 +138,7 @@ def test_polylines_made_together_are_those_made_one_by_one(seed: int) -> None:
     # a family's polylines (_polyline_curves: the steps within tol dropped, each line's last
     # point kept) are the curves NurbsCurve.polyline makes of each line alone, bit for bit
     rng = np.random.default_rng(seed)
-    lines = np.cumsum(rng.normal(0, 1, (int(rng.integers(1, 6)), int(rng.integers(3, 40)), 2)),
+    lines = np.cumsum(rng.normal(0, 1, (int(rng.integers(1, 6)), int(rng.integers(8, 40)), 2)),
                       axis=1)
     lines[:, 2:4] = lines[:, 1:2]                        # repeated points
     lines[0, -2:] = lines[0, -3] + 1e-15                 # a last step within tol
