@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import warnings
 
 import numpy as np
@@ -33,6 +34,7 @@ from gridkit.guides import (
     advance,
     flat_length,
 )
+from gridkit.metrics import ValidityLimits
 from gridkit.nurbs import NurbsCurve
 from gridkit.trim import TrimmedSurface
 
@@ -476,6 +478,27 @@ def _guide(theta: float, bow: float = 0.0):
                                   degree=2)
 
 
+def _shallowest_crossing(surface, theta: float, phi: float, bow: float) -> float:
+    """The smallest angle (deg, folded into [0, 90]) on ``surface`` between the tangents of
+    guide ``_guide(theta, bow)`` (its offsets are parallel to it) and the straight direction
+    ``theta + phi``, both pushed through the surface's first derivatives along the guide."""
+    curve = _guide(theta, bow)
+    if isinstance(curve, np.ndarray):
+        curve = NurbsCurve.polyline(curve)
+    lo, hi = curve.domain
+    t = np.linspace(lo, hi, 201)
+    uv = curve.evaluate(t)
+    d_uv = curve.derivatives(t, 1)[:, 1]
+    other = np.array([np.cos(theta + phi), np.sin(theta + phi)])
+    ders = surface.derivatives(uv, 1)
+    su, sv = ders[:, 1, 0], ders[:, 0, 1]
+    first = su * d_uv[:, :1] + sv * d_uv[:, 1:]
+    second = su * other[0] + sv * other[1]
+    cos = np.abs(np.sum(first * second, axis=1)) / (
+        np.linalg.norm(first, axis=1) * np.linalg.norm(second, axis=1))
+    return float(np.degrees(np.arccos(np.clip(cos, 0.0, 1.0))).min())
+
+
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.filter_too_much,
                                                                  HealthCheck.too_slow])
 @given(scenes())
@@ -491,8 +514,24 @@ def test_random_scenes_satisfy_every_invariant(scene) -> None:
             grid = generate(trimmed, guides, rod, flattening=fl)
             report = grid.report
     except GuideError as exc:
-        # a bowed guide may legitimately fold over a large domain; that must be reported
-        assert bow != 0.0 and "folds on itself" in str(exc)
+        message = str(exc)
+        if "folds on itself" in message:
+            # a bowed guide may legitimately fold over a large domain; that must be reported
+            assert bow != 0.0, message
+            return
+        # the other documented refusal (issue 13 item 4): the lines cross on the surface
+        # under the quad faces' hard minimum. uv directions 50-130 deg apart can cross far
+        # more shallowly on a long plane (u and v scaled by width and depth), and a bowed
+        # guide turns its family further. The angle named must be under the limit and no
+        # shallower than the two families' shallowest crossing on the surface, found here
+        # from the guides' own tangents (on a plane the flattening keeps angles).
+        found = re.search(r"cross at ([0-9.]+) deg on the surface", message)
+        assert found, message
+        angle = float(found.group(1))
+        assert angle < ValidityLimits().min_quad_angle_deg, message
+        assert two, message
+        if a == b == c == 0.0:
+            assert angle >= _shallowest_crossing(surface, theta, phi, bow) - 1.0, message
         return
     check_grid(grid, trimmed, rod)
     # the family of the guide that was advanced (smoothed when it folded as mapped)
