@@ -105,11 +105,14 @@ _BLAS_DOT_MAX = 10_000
 # the inexact steps: conjugate-gradient relative residual and iteration cap. The cap truncates
 # the last, nearly flat steps (measured on the stadium at 27k nodes: two of 21 steps took 1,643
 # and 2,000 iterations, 90% of all, for 0.1% of the energy); a truncated step is still a descent
-# step. Capped at 500, the stadium converges to the same energy and delta in 22 steps and 2,389
-# iterations at 27k nodes (uncapped 21 and 4,048), 21 and 2,674 at 99k (21 and 4,848); at 250
-# it took more steps (27), each of which costs more than the iterations saved at 99k nodes
-_CG_RTOL = (1e-4, 1e-2)  # the forcing term's bounds (Eisenstat-Walker, choice 2)
-_CG_MAXITER = 500
+# step. The forcing term (the CG tolerance relative to the gradient) lies between these bounds:
+# loose (0.1) far from the solution, where an accurate step is wasted on a model that is about
+# to change, tight where the gradient falls fast. Measured on the stadium with ftol 1e-4 (27k
+# nodes; 99k): bounds (1e-4, 1e-2) and cap 500, 19 steps and 1,389 CG iterations (18, 1,711);
+# (1e-4, 0.1) and 500, 20 and 893; (1e-4, 0.1) and 300, 20 and 695 (16, 740), the same delta
+# to 1e-4 and p95 turning to 0.002 deg; cap 200 or 120 took as long or longer (more steps)
+_CG_RTOL = (1e-4, 0.1)  # the forcing term's bounds (Eisenstat-Walker, choice 2)
+_CG_MAXITER = 300
 # a step that breaks the guard or does not lower the energy is halved this many times before
 # the damping is raised
 _BACKTRACKS = 3
@@ -203,7 +206,10 @@ class FairParams:
         Stop when an accepted step moves no node by more than ``xtol * l``.
     ftol : float >= 0
         Stop when an accepted step lowers the energy by less than ``ftol`` times the energy
-        (or the next is predicted to).
+        (or the next is predicted to). At the default 1e-4 the case studies end with the delta
+        of ``ftol=1e-6`` to 0.0003 m and the p95 turning to 0.05 deg, in up to half the time
+        (the last steps of a large grid lower the energy by 1e-5 to 1e-6 each, at the
+        conjugate-gradient cap).
     fix_corners : bool
         Keep the corner nodes fixed (their loops turn there). ``False`` lets them slide along
         their loops like other boundary nodes, even where ``grid.fixed`` marks them (its
@@ -227,7 +233,7 @@ class FairParams:
     iterations: int = 200
     gtol: float = 1e-5
     xtol: float = 1e-4
-    ftol: float = 1e-6
+    ftol: float = 1e-4
     fix_corners: bool = True
 
     def __post_init__(self) -> None:
