@@ -1156,13 +1156,17 @@ def _dot(a: np.ndarray, b: np.ndarray) -> float:
     return float(blocks.sum()) + float(np.dot(a[m:], b[m:]))
 
 
-def _block_jacobi(a_mat: sp.csr_matrix, pairs: int) -> Callable[[np.ndarray], np.ndarray]:
+def _block_jacobi(a_mat: sp.csr_matrix, pairs: int, damp: np.ndarray | None = None,
+                  diag: np.ndarray | None = None) -> Callable[[np.ndarray], np.ndarray]:
     """The preconditioner of :func:`_pcg`: ``r -> z`` with the inverted 2 x 2 blocks of the
     first ``pairs`` pairs of unknowns (an interior node's u and v), then the inverted diagonal
     (boundary nodes' t), applied entry by entry (no sparse product: the blocks of the block
     ``[[a, b], [b, c]]`` give ``z_2i = (c r_2i - b r_2i+1) / det``,
-    ``z_2i+1 = (a r_2i+1 - b r_2i) / det``)."""
-    diag = a_mat.diagonal()
+    ``z_2i+1 = (a r_2i+1 - b r_2i) / det``), of ``a_mat + diag(damp)`` when ``damp`` is given
+    (``diag``: ``a_mat``'s diagonal, if known)."""
+    diag = a_mat.diagonal() if diag is None else diag
+    if damp is not None:
+        diag = diag + damp
     m = 2 * pairs
     a, c = diag[0:m:2], diag[1:m:2]
     off = a_mat.diagonal(1)[0:m:2]
@@ -1188,16 +1192,20 @@ def _block_jacobi(a_mat: sp.csr_matrix, pairs: int) -> Callable[[np.ndarray], np
     return apply
 
 
-def _pcg(a_mat: sp.csr_matrix, b: np.ndarray, rtol: float, maxiter: int, pairs: int
+def _pcg(a_mat: sp.csr_matrix, b: np.ndarray, rtol: float, maxiter: int, pairs: int,
+         damp: np.ndarray | None = None, diag: np.ndarray | None = None
          ) -> tuple[np.ndarray, int]:
-    """Conjugate gradients on the symmetric positive definite ``a_mat x = b`` from x = 0, until
+    """Conjugate gradients on the symmetric positive definite ``A x = b`` from x = 0, until
     ``|b - A x| <= rtol |b|`` or ``maxiter`` iterations, preconditioned block by block
     (:func:`_block_jacobi`): the 2 x 2 blocks of the first ``pairs`` pairs of unknowns (an
     interior node's u and v) inverted, the rest of the diagonal (boundary nodes' t) divided by.
+    ``A`` is ``a_mat``, or ``a_mat + diag(damp)`` when ``damp`` is given (the damped normal
+    equations without a damped copy of the matrix: the damping is added in each product;
+    ``diag``: ``a_mat``'s diagonal, if known).
     Stopped early, the iterate is still a descent direction of the quadratic model (a truncated
     Newton step), which the Levenberg-Marquardt loop accepts or shortens like any other.
     Vector updates run in place."""
-    precondition = _block_jacobi(a_mat, pairs)
+    precondition = _block_jacobi(a_mat, pairs, damp, diag)
     x = np.zeros_like(b)
     r = b.copy()
     z = precondition(r)
@@ -1207,6 +1215,9 @@ def _pcg(a_mat: sp.csr_matrix, b: np.ndarray, rtol: float, maxiter: int, pairs: 
     target = (rtol * rtol) * _dot(b, b)
     for k in range(1, maxiter + 1):
         ap = a_mat @ p
+        if damp is not None:
+            np.multiply(damp, p, out=work)
+            ap += work
         alpha = rz / _dot(p, ap)
         np.multiply(p, alpha, out=work)
         x += work
@@ -1266,12 +1277,11 @@ def _minimise(pr: _Problem, state: _State, budget: int, hist: dict[str, list[flo
                 break
         iteration += 1
         damp = mu * np.maximum(diag, 1e-12 * max(float(diag.max()), 1e-300))
-        a_mat = hess + sp.diags(damp)
         gnorm = math.sqrt(_dot(grad, grad))
         if previous_gnorm is not None:  # solve as accurately as the gradient is falling
             forcing = min(_CG_RTOL[1], max(_CG_RTOL[0], 0.9 * (gnorm / previous_gnorm) ** 2))
         previous_gnorm = gnorm
-        step, cg_iterations = _pcg(a_mat, -grad, forcing, _CG_MAXITER, pr.n_int)
+        step, cg_iterations = _pcg(hess, -grad, forcing, _CG_MAXITER, pr.n_int, damp, diag)
         hstep = _dot(step, hess @ step)
         gstep = _dot(grad, step)
         predicted = -(2.0 * gstep + hstep)
