@@ -278,6 +278,28 @@ def test_the_guard_neighbour_lists_find_what_a_search_of_all_pairs_finds(seed: i
     assert lists.renewed > grid.n_nodes  # and the lists were renewed
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_the_strip_sweep_finds_every_meeting_pair_of_boxes_once(seed: int) -> None:
+    # _meeting_pairs (the guard's renewal of all candidates) against the test of every pair:
+    # boxes of mixed sizes (points, long thin ones, ones spanning many strips), boxes that only
+    # touch (shared walls and corners on a lattice), in a strip height smaller and larger
+    # than the boxes
+    rng = np.random.default_rng(seed)
+    k = 300
+    lo = rng.uniform(0.0, 10.0, (k, 2))
+    size = rng.choice([0.0, 0.3, 1.0, 6.0], (k, 2)) * rng.random((k, 2))
+    lo[: k // 3] = np.round(lo[: k // 3])  # on a lattice: shared walls and corners
+    size[: k // 3] = 1.0
+    hi = lo + size
+    meet = (np.maximum(lo[:, None], lo[None]) <= np.minimum(hi[:, None], hi[None])).all(axis=2)
+    want = np.flatnonzero(np.triu(meet, 1).ravel())
+    for height in (0.05, 0.7, 20.0):
+        i, j = fair_module._meeting_pairs(lo, hi, height)
+        assert np.all(i < j)
+        got = np.sort(i * k + j)
+        np.testing.assert_array_equal(got, want)  # every pair, and each once
+
+
 def test_report_says_how_the_run_went() -> None:
     grid, trimmed = small_case()
     calls: list[tuple[int, int]] = []

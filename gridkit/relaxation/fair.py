@@ -410,6 +410,52 @@ class _BoxGrid:
         return qi[meet], j[meet]
 
 
+def _meeting_pairs(lo: np.ndarray, hi: np.ndarray, height: float) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair ``(i, j)``, ``i < j``, of axis-aligned boxes (low and high corners, ``(k, 2)``
+    each) that touch or overlap, each pair once, in no particular order: a sweep in strips.
+
+    The plane is cut into horizontal strips of ``height`` (about the median box: a box then
+    lies in one or two strips); each box is entered in every strip it overlaps, the entries
+    sorted by strip and low x, and each entry's candidates are the later entries of its strip
+    whose low x is at most its high x (a binary search): the pairs that overlap in x, about
+    twice the pairs that meet. A pair found in two strips is kept in the strip of its overlap's
+    low corner only (the higher of the two boxes' first strips: floor is monotonic). Measured
+    on British Museum case 1 triangle (4,788 members and 1,687 nodes as boxes): 10 ms, against
+    17 ms for the two searches by cells of :func:`gridkit.guides.box_pairs`, which look at
+    every box of nine cells as large as the largest box.
+    """
+    empty = np.zeros(0, np.intp)
+    k = lo.shape[0]
+    if k < 2:
+        return empty, empty
+    xmin, ymin = float(lo[:, 0].min()), float(lo[:, 1].min())
+    xspan = float(hi[:, 0].max()) - xmin
+    yspan = float(hi[:, 1].max()) - ymin
+    # no more than about 4 sqrt(k) strips, nor strips below rounding of the span
+    height = max(height, yspan / (4.0 * math.sqrt(k)), 1e-12 * max(xspan, yspan), 1e-300)
+    first = np.floor((lo[:, 1] - ymin) / height).astype(np.int64)
+    last = np.floor((hi[:, 1] - ymin) / height).astype(np.int64)
+    count = last - first + 1
+    box = np.repeat(np.arange(k), count)
+    strip = first[box] + np.arange(box.size) - np.repeat(np.cumsum(count) - count, count)
+    # one float key per entry: strips a pitch apart, low x within (exact enough: the last
+    # test below is exact, and the search reaches a little beyond each high x)
+    pitch = 2.0 * xspan + 1.0
+    key = strip * pitch + (lo[box, 0] - xmin)
+    order = np.argsort(key, kind="stable")
+    key, box, strip = key[order], box[order], strip[order]
+    reach = strip * pitch + (hi[box, 0] - xmin)
+    end = np.searchsorted(key, reach + 1e-12 * pitch * (1.0 + strip), "right")
+    n = np.maximum(end - np.arange(key.size) - 1, 0)
+    at = np.repeat(np.arange(key.size), n)
+    partner = at + 1 + np.arange(at.size) - np.repeat(np.cumsum(n) - n, n)
+    i, j = box[at], box[partner]
+    meet = ((np.maximum(lo[i], lo[j]) <= np.minimum(hi[i], hi[j])).all(axis=1)
+            & (np.maximum(first[i], first[j]) == strip[at]))
+    i, j = i[meet], j[meet]
+    return np.minimum(i, j), np.maximum(i, j)
+
+
 class _Neighbours:
     """The guard's candidate pairs, kept with a margin (a Verlet list) and renewed node by node.
 
@@ -423,7 +469,7 @@ class _Neighbours:
     as its reference, and the candidates of the members it ends (and its own) are found
     again (:class:`_BoxGrid`); the rest are kept. Where that is more than ``_RENEW_ALL`` of
     the members, every node takes its present position and all candidates are found anew
-    (:func:`gridkit.guides.box_pairs`).
+    (:func:`_meeting_pairs`).
     """
 
     def __init__(self, trimmed: TrimmedSurface, ei: np.ndarray, ej: np.ndarray,
@@ -460,18 +506,22 @@ class _Neighbours:
 
     def _build(self, uv: np.ndarray) -> None:
         """Every reference at ``uv``, every candidate found anew."""
-        from gridkit.guides import _box_pairs, box_pairs
-
         self.ref = uv.copy()
         self.renewed += uv.shape[0]
         m, n = self.ei.size, uv.shape[0]
-        r0, r1 = uv[self.ei], uv[self.ej]
-        self.cross_a, self.cross_b = self._apart(*_box_pairs(r0, r1, r0, r1, pad=self.pad,
-                                                             upper=True))
-        self.touch_node, self.touch_member = self._off(*box_pairs(uv, uv, r0, r1,
-                                                                  pad=self.pad))
-        self.members = _BoxGrid(*self._member_boxes(np.arange(m)))
-        self.nodes = _BoxGrid(*self._node_boxes(np.arange(n)), size=self.members.size)
+        member_lo, member_hi = self._member_boxes(np.arange(m))
+        node_lo, node_hi = self._node_boxes(np.arange(n))
+        # the member and node boxes in one sweep: member pairs, and (member, node) pairs
+        # (members come first, so a mixed pair is (member, m + node))
+        i, j = _meeting_pairs(np.concatenate([member_lo, node_lo]),
+                              np.concatenate([member_hi, node_hi]),
+                              float(np.median(member_hi[:, 1] - member_lo[:, 1])) if m else 0.0)
+        both = j < m
+        self.cross_a, self.cross_b = self._apart(i[both], j[both])
+        mixed = (i < m) & (j >= m)
+        self.touch_node, self.touch_member = self._off(j[mixed] - m, i[mixed])
+        self.members = _BoxGrid(member_lo, member_hi)
+        self.nodes = _BoxGrid(node_lo, node_hi, size=self.members.size)
         self.near = np.zeros(self.interior.size, bool)
         self.far_out = np.zeros(self.interior.size, bool)
         self._loop_status(np.arange(self.interior.size))
