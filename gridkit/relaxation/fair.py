@@ -968,21 +968,22 @@ class _Problem:
             if jacobian:
                 # d r / d x_a = wf B (I - d1 d1^T) / |e1|, d r / d x_c = wf B (I - d2 d2^T) / |e2|,
                 # d r / d x_b = -(both); applied to each node's tangent vectors
+                # (B t and d . t once per node and column: the middle node's B t serves both
+                # of its members, s1 (B t - (d1 . t) B d1) + s2 (B t - (d2 . t) B d2))
                 bd1 = np.einsum("kij,kj->ki", plane, d1)
                 bd2 = np.einsum("kij,kj->ki", plane, d2)
-
-                def apply(t: np.ndarray, dd: np.ndarray, bdd: np.ndarray, scale: np.ndarray
-                          ) -> np.ndarray:
-                    dt = np.einsum("ij,ij->i", dd, t)
-                    return scale[:, None] * (np.einsum("kij,kj->ki", plane, t)
-                                             - bdd * dt[:, None])
-
-                s1, s2 = wf / n1, wf / n2
+                s1, s2 = (wf / n1)[:, None], (wf / n2)[:, None]
+                s12 = s1 + s2
+                t_a, t_b, t_c = tangent[a], tangent[b], tangent[c]  # (k, 2, 3) each
                 for col, out in ((0, vals_u), (1, vals_v)):
-                    ta, tb, tc = tangent[a, col], tangent[b, col], tangent[c, col]
-                    out.append(apply(ta, d1, bd1, s1).ravel())
-                    out.append((-(apply(tb, d1, bd1, s1) + apply(tb, d2, bd2, s2))).ravel())
-                    out.append(apply(tc, d2, bd2, s2).ravel())
+                    ta, tb, tc = t_a[:, col], t_b[:, col], t_c[:, col]
+                    out.append((s1 * (np.einsum("kij,kj->ki", plane, ta)
+                                      - bd1 * np.einsum("ij,ij->i", d1, ta)[:, None])).ravel())
+                    out.append((s1 * np.einsum("ij,ij->i", d1, tb)[:, None] * bd1
+                                + s2 * np.einsum("ij,ij->i", d2, tb)[:, None] * bd2
+                                - s12 * np.einsum("kij,kj->ki", plane, tb)).ravel())
+                    out.append((s2 * (np.einsum("kij,kj->ki", plane, tc)
+                                      - bd2 * np.einsum("ij,ij->i", d2, tc)[:, None])).ravel())
         else:
             r_fair = np.zeros(0)
         terms["fairness"] = _dot(r_fair, r_fair)
