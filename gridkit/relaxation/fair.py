@@ -870,6 +870,14 @@ class _Problem:
             s.angles = _angles(s.x, self.cprev, self.cnode, self.cnext)
         return s.angles
 
+    def pair_distances(self, s: _State) -> tuple[np.ndarray, np.ndarray]:
+        """The vectors ``(k, 3)`` and distances (m) between the nodes of ``pairs``, computed
+        once per state."""
+        if s.pair_distances is None:
+            dp = s.x[self.pairs[:, 1]] - s.x[self.pairs[:, 0]]
+            s.pair_vectors, s.pair_distances = dp, np.linalg.norm(dp, axis=1)
+        return s.pair_vectors, s.pair_distances
+
     def lengths(self, s: _State) -> np.ndarray:
         """Every member's length (m), computed once per state."""
         if s.lengths is None:
@@ -881,13 +889,12 @@ class _Problem:
         """Corners under ``min_angle_deg``, members under ``min_length`` l and face node pairs
         under ``min_node_distance`` l (index arrays): hard targets the barriers have not met,
         which happens only where the input was below them."""
-        p, x = self.params, s.x
+        p = self.params
         theta = self.angles(s)
         corners = self.low_corners[theta[self.low_corners] < self.angle_hard[self.low_corners]]
         members = np.flatnonzero(self.lengths(s) < p.min_length * self.l)
-        pairs = np.flatnonzero(np.linalg.norm(x[self.pairs[:, 1]] - x[self.pairs[:, 0]], axis=1)
-                               < p.min_node_distance * self.l) if self.pairs.size else \
-            np.zeros(0, np.intp)
+        pairs = np.flatnonzero(self.pair_distances(s)[1] < p.min_node_distance * self.l) \
+            if self.pairs.size else np.zeros(0, np.intp)
         return corners, members, pairs
 
     def delta(self, s: _State) -> float:
@@ -934,6 +941,8 @@ class _Problem:
         self.csr_indices = pattern.indices.copy()
         self.csr_indptr = pattern.indptr.copy()
         self.csr_perm = (pattern.data - 1.0).astype(np.intp)
+        # the CSR values in one gather from the per-slot derivatives [d/du or d/dt..., d/dv...]
+        self.csr_take = np.concatenate([si, node.size + si, sb])[self.csr_perm]
 
     def residuals(self, s: _State, jacobian: bool
                   ) -> tuple[np.ndarray, sp.csr_matrix | None, dict[str, float]]:
@@ -1051,8 +1060,7 @@ class _Problem:
         # node pairs of a face that no member joins
         if self.pairs.size:
             pi, pj = self.pairs[:, 0], self.pairs[:, 1]
-            dp = x[pj] - x[pi]
-            dist = np.linalg.norm(dp, axis=1)
+            dp, dist = self.pair_distances(s)
             act = np.flatnonzero(dist < self.pair_soft)
         else:
             act = np.zeros(0, np.intp)
@@ -1084,11 +1092,8 @@ class _Problem:
         if not jacobian:
             return r, None, terms
         # smooth blocks through the fixed pattern
-        vu = np.concatenate(vals_u) if vals_u else np.zeros(0)
-        vv = np.concatenate(vals_v) if vals_v else np.zeros(0)
-        si, sb = self.slot_interior, self.slot_boundary
-        values = np.concatenate([vu[si], vv[si], vu[sb]])
-        smooth = sp.csr_matrix((values[self.csr_perm], self.csr_indices, self.csr_indptr),
+        values = np.concatenate(vals_u + vals_v)[self.csr_take]
+        smooth = sp.csr_matrix((values, self.csr_indices, self.csr_indptr),
                                shape=(self.n_smooth, self.nvar))
         if not barrier_r:
             return r, smooth, terms
@@ -1116,7 +1121,13 @@ class _Problem:
         barrier = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows),
                                                         np.concatenate(cols))),
                                 shape=(base, self.nvar))
-        return r, sp.vstack([smooth, barrier], format="csr"), terms
+        # the barrier rows under the smooth ones: the two CSR arrays end to end (what
+        # scipy.sparse.vstack gives, without its checks and copies)
+        indptr = np.concatenate([smooth.indptr, barrier.indptr[1:] + smooth.indptr[-1]])
+        stacked = sp.csr_matrix((np.concatenate([smooth.data, barrier.data]),
+                                 np.concatenate([smooth.indices, barrier.indices]), indptr),
+                                shape=(self.n_smooth + base, self.nvar))
+        return r, stacked, terms
 
     # ------------------------------------------------------------------ the guard
     def violation(self, s: _State) -> str | None:
@@ -1142,8 +1153,7 @@ class _Problem:
         if np.any(self.lengths(s) <= self.length_floor):
             return "a member would fall under the minimum length"
         if self.pairs.size:
-            dist = np.linalg.norm(x[self.pairs[:, 1]] - x[self.pairs[:, 0]], axis=1)
-            if np.any(dist <= self.pair_floor):
+            if np.any(self.pair_distances(s)[1] <= self.pair_floor):
                 return "two nodes of a face would come too close"
         if self.interior.size and not self.neighbours.inside(uv):
             return "an interior node would leave the trimmed domain"
@@ -1181,6 +1191,10 @@ class _State:
     angles: np.ndarray | None = None  # face corner angles, once computed (_Problem.angles)
     uv_tangent: np.ndarray | None = None  # (n, 2): d uv / d t (boundary nodes), else 0
     lengths: np.ndarray | None = None  # member lengths, once computed (_Problem.lengths)
+    # (k, 3) and (k,): vectors and distances of the face node pairs, once computed
+    # (_Problem.pair_distances)
+    pair_vectors: np.ndarray | None = None
+    pair_distances: np.ndarray | None = None
     # (k * _LEAVE_SAMPLES, 2) and (k * _LEAVE_SAMPLES,): the samples of the cut pieces
     # (k = all leave_members) and which lie outside the domain, once found
     # (_Problem.leave_samples: the guard and the leave barrier share them)
