@@ -421,8 +421,8 @@ def _meeting_pairs(lo: np.ndarray, hi: np.ndarray, height: float) -> tuple[np.nd
     twice the pairs that meet. A pair found in two strips is kept in the strip of its overlap's
     low corner only (the higher of the two boxes' first strips: floor is monotonic). Measured
     on British Museum case 1 triangle (4,788 members and 1,687 nodes as boxes): 10 ms, against
-    17 ms for the two searches by cells of :func:`gridkit.guides.box_pairs`, which look at
-    every box of nine cells as large as the largest box.
+    13 ms for the two searches by cells of :func:`gridkit.guides.box_pairs` (which look at the
+    boxes of cells as large as the largest box), the same pairs.
     """
     empty = np.zeros(0, np.intp)
     k = lo.shape[0]
