@@ -1309,7 +1309,11 @@ class _Mender:
             checked = self.check(tri)
         if checked.valid:
             return tri
-        return _fan_bad_polygons(grid, tri, self.trimmed, self.limits, checked)
+        tri = _fan_bad_polygons(grid, tri, self.trimmed, self.limits, checked)
+        checked = self.check(tri)
+        if checked.valid:
+            return tri
+        return _split_and_flip(tri, self.trimmed, self.limits, checked)
 
     def _mend_triangles(self, grid: Grid, keep: np.ndarray, tri: Grid,
                         checked: GridValidity) -> bool:
@@ -1992,6 +1996,246 @@ def _fan_bad_polygons(grid: Grid, tri: Grid, trimmed: TrimmedSurface,
                 break
     return current
 
+
+#: passes of :func:`_flip_bad_diagonals` over the triangles under the contract's angle
+_FLIP_ROUNDS = 200
+
+
+def _flipped(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimits) -> Grid:
+    """The triangle pattern's remedy across cells: a diagonal member (role ``diagonal``, not
+    a line or loop member) of a triangle with a corner under the contract's angle is swapped
+    for the other diagonal of the two triangles on its sides (a Lawson flip) where that
+    raises the smaller of their smallest angles (3D), the two new triangles keep their
+    orientation in uv and the new diagonal leaves the domain by no more than
+    ``LOOP_CROSSING_DEPTH`` l. Flips go on, worst triangle first, until none helps; where a
+    hole joined to a long cell (:meth:`_Mender.connect`) or a cut cell's own split left fans
+    of slivers at one corner, the flips gather the corner's small angles into one triangle.
+    A line member is swapped the same way where the triangle's third node lies almost on
+    it (a corner over ``180 - 2 * min_triangle_angle_deg``: a hole's or the outline's corner
+    touching a line) and the triangle's two other sides are diagonals: the line runs through
+    that node instead (its two pieces take the line's role), the flat triangle goes.
+    Returns the flipped grid (``tri`` itself where no flip helps)."""
+    from gridkit.metrics import LOOP_CROSSING_DEPTH, leave_depth
+
+    xyz, uv = np.asarray(tri.xyz, float), np.asarray(tri.uv, float)
+    rod = float(tri.rod_length)
+    faces = [tuple(int(x) for x in f) for f in tri.faces]
+    if not faces or any(len(f) != 3 for f in faces):
+        return tri
+    edges = [tuple(int(x) for x in e) for e in tri.edges.tolist()]
+    roles = np.asarray(tri.edge_roles).tolist()
+    lines = np.asarray(tri.edge_lines).tolist()
+    index = {frozenset(e): k for k, e in enumerate(edges)}
+    limit = math.radians(limits.min_triangle_angle_deg)
+    flat_corner = math.pi - 2.0 * limit
+
+    def corner(a: int, c: int, b: int) -> float:
+        u, w = xyz[a] - xyz[c], xyz[b] - xyz[c]
+        return math.acos(max(-1.0, min(1.0, float(u @ w) / max(
+            float(np.linalg.norm(u) * np.linalg.norm(w)), 1e-300))))
+
+    def quality(t: tuple[int, int, int]) -> float:
+        a, b, c = t
+        return float(_tri_min_angle(xyz[[a]], xyz[[b]], xyz[[c]])[0])
+
+    def signed(t: tuple[int, int, int]) -> float:
+        a, b, c = (uv[x] for x in t)
+        return float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+
+    side: dict[frozenset, list[int]] = {}
+    for f, t in enumerate(faces):
+        for i in range(3):
+            side.setdefault(frozenset((t[i], t[(i + 1) % 3])), []).append(f)
+    angle = [quality(t) for t in faces]
+    refused: set[frozenset] = set()
+    changed = False
+    for _ in range(_FLIP_ROUNDS):
+        best = None
+        for f in sorted((f for f in range(len(faces)) if angle[f] < limit),
+                        key=lambda f: angle[f]):
+            t = faces[f]
+            for i in range(3):
+                a, b, c = t[i], t[(i + 1) % 3], t[(i + 2) % 3]
+                key = frozenset((a, b))
+                k = index.get(key)
+                if k is None or roles[k] == EDGE_BOUNDARY or len(side.get(key, ())) != 2:
+                    continue
+                if roles[k] != EDGE_DIAGONAL and not (
+                        corner(a, c, b) > flat_corner
+                        and all(roles[index.get(frozenset(e), k)] == EDGE_DIAGONAL
+                                for e in ((a, c), (c, b)))):
+                    continue
+                g = [x for x in side[key] if x != f][0]
+                d = [x for x in faces[g] if x != a and x != b][0]
+                new = frozenset((c, d))
+                if new in index or new in refused:
+                    continue
+                t1, t2 = (a, d, c), (d, b, c)   # t = (a, b, c) ccw, its neighbour (b, a, d)
+                s = signed(t)
+                if not (signed(t1) * s > 0 and signed(t2) * s > 0):
+                    continue
+                gain = min(quality(t1), quality(t2)) - min(angle[f], angle[g])
+                if gain > 1e-9 and (best is None or gain > best[0]):
+                    best = (gain, f, g, key, new, t1, t2)
+            if best is not None:
+                break
+        if best is None:
+            break
+        _, f, g, key, new, t1, t2 = best
+        c, d = (int(x) for x in new)
+        deep = leave_depth(trimmed, uv[[c]], uv[[d]], xyz[[c]], xyz[[d]])[0]
+        if deep > LOOP_CROSSING_DEPTH * rod:
+            refused.add(new)
+            continue
+        k = index.pop(key)
+        if roles[k] != EDGE_DIAGONAL:  # the line runs through c: its pieces take its role
+            a, b = (int(x) for x in key)
+            for e in ((a, c), (c, b)):
+                j = index[frozenset(e)]
+                roles[j], lines[j] = roles[k], lines[k]
+            roles[k], lines[k] = EDGE_DIAGONAL, -1
+        edges[k] = (c, d)
+        index[new] = k
+        for x in (f, g):
+            for i in range(3):
+                e = frozenset((faces[x][i], faces[x][(i + 1) % 3]))
+                side[e] = [y for y in side.get(e, []) if y != x]
+        faces[f], faces[g] = t1, t2
+        for x in (f, g):
+            for i in range(3):
+                side.setdefault(frozenset((faces[x][i], faces[x][(i + 1) % 3])), []).append(x)
+        angle[f], angle[g] = quality(t1), quality(t2)
+        changed = True
+    if not changed:
+        return tri
+    return replace(tri, report=None, edges=np.asarray(edges, np.int64).reshape(-1, 2),
+                   edge_roles=np.asarray(roles, tri.edge_roles.dtype),
+                   edge_lines=np.asarray(lines, tri.edge_lines.dtype), faces=tuple(faces))
+
+
+def _better(after: GridValidity, before: GridValidity) -> bool:
+    """Whether ``after`` breaks the contract at fewer spots than ``before`` and at no more
+    of any kind (the rule by which the mender's last remedies keep a change)."""
+    return len(after.violations) < len(before.violations) and not any(
+        n > before.counts.get(k, 0) for k, n in after.counts.items())
+
+
+def _flip_bad_diagonals(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimits,
+                        checked: GridValidity) -> tuple[Grid, GridValidity]:
+    """:func:`_flipped` ``tri``, kept when it breaks the contract at fewer spots and at no
+    more of any kind than ``tri`` (``checked``); returns the grid kept and its check."""
+    trial = _flipped(tri, trimmed, limits)
+    if trial is tri:
+        return tri, checked
+    after = validity(trial, trimmed, limits)
+    return (trial, after) if _better(after, checked) else (tri, checked)
+
+
+#: where a triangle stays under the contract's angle after the flips, its longest member
+#: that is not a loop member (longer than ``_SPLIT_MIN`` l) gets a new node at these
+#: fractions of its length, tried in turn (:func:`_split_and_flip`)
+_SPLIT_AT = (0.5, 0.35, 0.65)
+_SPLIT_MIN = 1.2
+#: rounds of :func:`_split_and_flip` (one new node each at most)
+_SPLIT_ROUNDS = 6
+
+
+def _split_member(tri: Grid, trimmed: TrimmedSurface, k: int, at: float) -> Grid | None:
+    """``tri`` with member ``k`` (a line member or a diagonal with a triangle on each side)
+    split by a new interior node at the fraction ``at`` of its uv chord (on the surface):
+    its two pieces keep its role and line, the new node is joined to the third node of each
+    triangle (four triangles for two). None where the member has not two triangles."""
+    a, b = (int(x) for x in tri.edges[k])
+    faces = [tuple(int(x) for x in f) for f in tri.faces]
+    around = [f for f, t in enumerate(faces) if a in t and b in t]
+    if len(around) != 2:
+        return None
+    n = tri.n_nodes
+    uv_new = (1.0 - at) * np.asarray(tri.uv[a], float) + at * np.asarray(tri.uv[b], float)
+    if not bool(trimmed.contains(uv_new[None])[0]):
+        return None
+    xyz_new = np.asarray(trimmed.surface.evaluate(uv_new[None]), float).reshape(1, 3)
+    others = []
+    for f in around:
+        t = faces[f]
+        i = t.index(a)
+        c = [x for x in t if x != a and x != b][0]
+        others.append(c)
+        if t[(i + 1) % 3] == b:  # (a, b, c) ccw
+            faces[f] = (a, n, c)
+            faces.append((n, b, c))
+        else:  # (b, a, c) ccw
+            faces[f] = (b, n, c)
+            faces.append((n, a, c))
+    edges = np.asarray(tri.edges).copy()
+    edges[k] = (a, n)
+    extra = np.array([[n, b]] + [[n, c] for c in others], edges.dtype)
+    roles = np.concatenate([tri.edge_roles, np.array(
+        [tri.edge_roles[k]] + [EDGE_DIAGONAL] * len(others), tri.edge_roles.dtype)])
+    lines = np.concatenate([tri.edge_lines, np.array(
+        [tri.edge_lines[k]] + [-1] * len(others), tri.edge_lines.dtype)])
+    return replace(
+        tri, report=None,
+        xyz=np.concatenate([tri.xyz, xyz_new]), uv=np.concatenate([tri.uv, uv_new[None]]),
+        node_roles=np.concatenate([tri.node_roles, np.full(1, NODE_INTERIOR,
+                                                           tri.node_roles.dtype)]),
+        node_loops=np.concatenate([tri.node_loops, np.full(1, -1, tri.node_loops.dtype)]),
+        boundary_t=np.concatenate([tri.boundary_t, [np.nan]]),
+        fixed=np.concatenate([np.asarray(tri.fixed, bool), [False]]),
+        edges=np.concatenate([edges, extra]), edge_roles=roles, edge_lines=lines,
+        faces=tuple(faces))
+
+
+def _split_and_flip(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimits,
+                    checked: GridValidity) -> Grid:
+    """The triangle pattern's last remedies: the flips of :func:`_flipped`, then, while a
+    triangle keeps a corner under the contract's angle (a long cell of shallow crossings or
+    around a hole joined to it, whose corner gathers a fan of slivers), its longest member
+    that is not a loop member is split by a new node (:func:`_split_member`, at the
+    fractions ``_SPLIT_AT``) and the flips run again: the corner then keeps one triangle.
+    Each change is kept when the grid then breaks the contract at fewer spots and at no more
+    of any kind (:func:`_better`). Returns the grid kept."""
+    current, now = _flip_bad_diagonals(tri, trimmed, limits, checked)
+    rod = float(tri.rod_length)
+    tried: set[tuple[int, int]] = set()
+    for _ in range(_SPLIT_ROUNDS):
+        bad = sorted((v for v in now.violations if v.kind == "face_angle" and v.faces),
+                     key=lambda v: v.value)
+        if not bad:
+            break
+        xyz = np.asarray(current.xyz, float)
+        edges = np.asarray(current.edges)
+        index = {frozenset((int(i), int(j))): k for k, (i, j) in enumerate(edges.tolist())}
+        found = False
+        for v in bad:
+            t = current.faces[v.faces[0]]
+            sides = [index.get(frozenset((t[i], t[(i + 1) % 3]))) for i in range(3)]
+            sides = [k for k in sides if k is not None
+                     and current.edge_roles[k] != EDGE_BOUNDARY]
+            sides.sort(key=lambda k: -float(np.linalg.norm(xyz[edges[k, 0]]
+                                                           - xyz[edges[k, 1]])))
+            for k in sides[:2]:
+                ends = (int(min(edges[k])), int(max(edges[k])))
+                if ends in tried or float(np.linalg.norm(
+                        xyz[ends[0]] - xyz[ends[1]])) < _SPLIT_MIN * rod:
+                    continue
+                tried.add(ends)
+                for at in _SPLIT_AT:
+                    split = _split_member(current, trimmed, k, at)
+                    if split is None:
+                        break
+                    trial = _flipped(split, trimmed, limits)
+                    after = validity(trial, trimmed, limits)
+                    if _better(after, now):
+                        current, now, found = trial, after, True
+                        break
+                if found:
+                    break
+            if found:
+                break
+        if not found:
+            break
+    return current
 
 def _annulus_diagonals(xyz: np.ndarray, flat: np.ndarray, outer: np.ndarray,
                        inner: np.ndarray) -> np.ndarray | None:
