@@ -2011,9 +2011,12 @@ def _flipped(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimits) -> Grid
     hole joined to a long cell (:meth:`_Mender.connect`) or a cut cell's own split left fans
     of slivers at one corner, the flips gather the corner's small angles into one triangle.
     A line member is swapped the same way where the triangle's third node lies almost on
-    it (a corner over ``180 - 2 * min_triangle_angle_deg``: a hole's or the outline's corner
+    it (a corner over ``180 - 3 * min_triangle_angle_deg``: a hole's or the outline's corner
     touching a line) and the triangle's two other sides are diagonals: the line runs through
-    that node instead (its two pieces take the line's role), the flat triangle goes.
+    that node instead (its two pieces take the line's role), the flat triangle goes. And a
+    cut piece (a line member with an end on a loop: a line meeting a loop at a grazing
+    angle) is swapped likewise, the new member a diagonal (the line then ends a piece
+    earlier, as where :class:`_Mender` removes a cut piece).
     Returns the flipped grid (``tri`` itself where no flip helps)."""
     from gridkit.metrics import LOOP_CROSSING_DEPTH, leave_depth
 
@@ -2027,7 +2030,8 @@ def _flipped(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimits) -> Grid
     lines = np.asarray(tri.edge_lines).tolist()
     index = {frozenset(e): k for k, e in enumerate(edges)}
     limit = math.radians(limits.min_triangle_angle_deg)
-    flat_corner = math.pi - 2.0 * limit
+    flat_corner = math.pi - 3.0 * limit
+    on_loop = np.asarray(tri.node_roles) != NODE_INTERIOR
 
     def corner(a: int, c: int, b: int) -> float:
         u, w = xyz[a] - xyz[c], xyz[b] - xyz[c]
@@ -2060,10 +2064,9 @@ def _flipped(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimits) -> Grid
                 k = index.get(key)
                 if k is None or roles[k] == EDGE_BOUNDARY or len(side.get(key, ())) != 2:
                     continue
-                if roles[k] != EDGE_DIAGONAL and not (
-                        corner(a, c, b) > flat_corner
-                        and all(roles[index.get(frozenset(e), k)] == EDGE_DIAGONAL
-                                for e in ((a, c), (c, b)))):
+                through = roles[k] != EDGE_DIAGONAL and corner(a, c, b) > flat_corner and all(
+                    roles[index.get(frozenset(e), k)] == EDGE_DIAGONAL for e in ((a, c), (c, b)))
+                if roles[k] != EDGE_DIAGONAL and not through and not (on_loop[a] or on_loop[b]):
                     continue
                 g = [x for x in side[key] if x != f][0]
                 d = [x for x in faces[g] if x != a and x != b][0]
@@ -2076,24 +2079,24 @@ def _flipped(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimits) -> Grid
                     continue
                 gain = min(quality(t1), quality(t2)) - min(angle[f], angle[g])
                 if gain > 1e-9 and (best is None or gain > best[0]):
-                    best = (gain, f, g, key, new, t1, t2)
+                    best = (gain, f, g, key, (c, d), t1, t2, through)
             if best is not None:
                 break
         if best is None:
             break
-        _, f, g, key, new, t1, t2 = best
-        c, d = (int(x) for x in new)
+        _, f, g, key, (c, d), t1, t2, through = best
+        new = frozenset((c, d))
         deep = leave_depth(trimmed, uv[[c]], uv[[d]], xyz[[c]], xyz[[d]])[0]
         if deep > LOOP_CROSSING_DEPTH * rod:
             refused.add(new)
             continue
         k = index.pop(key)
-        if roles[k] != EDGE_DIAGONAL:  # the line runs through c: its pieces take its role
+        if through:  # the line runs through c: its pieces take its role
             a, b = (int(x) for x in key)
             for e in ((a, c), (c, b)):
                 j = index[frozenset(e)]
                 roles[j], lines[j] = roles[k], lines[k]
-            roles[k], lines[k] = EDGE_DIAGONAL, -1
+        roles[k], lines[k] = EDGE_DIAGONAL, -1
         edges[k] = (c, d)
         index[new] = k
         for x in (f, g):
