@@ -1495,6 +1495,8 @@ class _Mender:
                                   cut_only=True)
             elif v.kind == "member_angle":
                 pick = self._pick(list(v.members), cut_only=True)
+                if pick is None and self._tip(int(keep[v.nodes[0]]), v.members):
+                    return True  # the loop's own tip: checked again as such
             elif v.kind == "face_area":
                 ring = list(v.nodes)
                 sides = [member(ring[i], ring[(i + 1) % len(ring)]) for i in range(len(ring))]
@@ -1534,6 +1536,20 @@ class _Mender:
         for ring in rings:
             changed |= self.connect(ring)
         return changed
+
+    def _tip(self, i: int, members: tuple[int, ...]) -> bool:
+        """State node ``i``, a loop node (not a corner) whose two members under the member
+        angle (state members ``members``) are its loop's own members, becomes a corner of
+        its loop (``NODE_CORNER``): the loop turns there, within one frame member on either
+        side, by more than ``180 - min_member_angle_deg`` (the tip of a thin lens-shaped
+        hole), so the two members meet at the loop's own angle wherever a node is put near
+        the tip (a chord across it would leave the domain). Whether it did."""
+        st = self.state
+        if st.role[i] != NODE_BOUNDARY or not all(
+                st.erole[k] == EDGE_BOUNDARY and st.eline[k] == st.loop[i] for k in members):
+            return False
+        st.role[i] = NODE_CORNER
+        return True
 
     def tidy(self) -> None:
         """After removals: close nodes merged and stray members dropped as at first
