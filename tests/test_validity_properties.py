@@ -219,3 +219,78 @@ def test_a_three_node_hole_ring_keeps_the_tolerance(seed, rational):
         ring = xyz[loops == k]
         gaps = np.linalg.norm(ring - np.roll(ring, 1, axis=0), axis=1)
         assert gaps.min() >= 0.3 * grid.rod_length
+
+
+def _generate_quietly(roof):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+
+
+@pytest.mark.parametrize("seed, rational", [(8039, "reparam"), (8053, "weights"),
+                                            (8075, "reparam"), (8077, "weights")])
+def test_triangles_flipped_across_cells_meet_the_contract(seed, rational, monkeypatch):
+    """Roofs of the campaign whose triangles kept a corner of 2.6-9.8 deg after every
+    remedy inside one cell (a hole's corner on a line, a line grazing the outline at a
+    corner of a star): the flips of diagonals, cut pieces and lines through a node lying
+    almost on them across cells give a grid that meets the contract, with no new node and
+    every face a triangle; without the flips it does not."""
+    import gridkit.generation as generation
+
+    roof = _campaign_roof(seed, rational)
+    assert roof.pattern == "triangle"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", GridValidityWarning)
+        grid = generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+    assert validity(grid, roof.trimmed).valid
+    assert all(len(f) == 3 for f in grid.faces)
+    monkeypatch.setattr(generation, "_split_and_flip", lambda tri, *rest: tri)
+    plain = _generate_quietly(roof)
+    assert plain.n_nodes == grid.n_nodes  # the flips add no node
+    assert not validity(plain, roof.trimmed).valid
+
+
+@pytest.mark.parametrize("seed, rational", [(8029, "weights"), (8061, "reparam")])
+def test_a_long_member_of_a_bad_triangle_is_split(seed, rational, monkeypatch):
+    """Roofs of the campaign whose bad triangles the flips alone do not mend (a fan of
+    slivers at one corner of a long cell): a long member gets one new node, the flips run
+    again, and the grid meets the contract with every new node at least the merge tolerance
+    from every other; without the split it does not."""
+    import gridkit.generation as generation
+
+    roof = _campaign_roof(seed, rational)
+    grid = _generate_quietly(roof)
+    assert validity(grid, roof.trimmed).valid
+    xyz = np.asarray(grid.xyz)
+    gaps = np.linalg.norm(xyz[:, None] - xyz[None], axis=2) + np.eye(grid.n_nodes) * 1e9
+    assert gaps.min() >= 0.3 * grid.rod_length
+    monkeypatch.setattr(generation, "_split_member", lambda *args: None)
+    plain = _generate_quietly(roof)
+    assert plain.n_nodes < grid.n_nodes
+    assert not validity(plain, roof.trimmed).valid
+
+
+def test_the_tip_of_a_thin_hole_is_its_own_corner(monkeypatch):
+    """A thin lens-shaped hole (campaign seed 8000 on a weighted surface, quads) framed by
+    three nodes, one at its tip where its two chords meet at 9 deg: that node becomes a
+    corner of its loop (judged as the loop's own corner) and the grid meets the contract;
+    without that rule it breaks it at the tip."""
+    import gridkit.generation as generation
+    from gridkit.grid import EDGE_BOUNDARY, NODE_CORNER
+
+    roof = _campaign_roof(8000, "weights")
+    assert roof.pattern == "quad"
+    grid = _generate_quietly(roof)
+    checked = validity(grid, roof.trimmed)
+    assert checked.valid, checked.summary()
+    tips = [v for v in checked.design_limits if v.kind == "member_angle" and v.value < 10]
+    assert tips
+    edges, roles = np.asarray(grid.edges), np.asarray(grid.edge_roles)
+    for v in tips:
+        node = v.nodes[0]
+        assert grid.node_roles[node] == NODE_CORNER
+        at = (edges == node).any(axis=1)
+        assert at.sum() == 2 and np.all(roles[at] == EDGE_BOUNDARY)
+    monkeypatch.setattr(generation._Mender, "_tip", lambda self, i, members: False)
+    plain = _generate_quietly(roof)
+    assert not validity(plain, roof.trimmed).valid
