@@ -163,7 +163,7 @@ def test_a_cut_cell_no_rule_mends_gets_a_new_node(seed, rational, monkeypatch):
     """A roof of the campaign (a U outline, a hole near the outline and one near it,
     triangles) whose best split of one cut cell still breaks the contract where no mending
     rule applies: that cell gets one interior node joined by diagonals only, and the grid
-    meets the contract (without the new node, it does not)."""
+    meets the contract (without the new node, and the flips after it, it does not)."""
     import gridkit.generation as generation
     from gridkit.grid import EDGE_DIAGONAL
 
@@ -184,6 +184,8 @@ def test_a_cut_cell_no_rule_mends_gets_a_new_node(seed, rational, monkeypatch):
                           axis=1)
     assert np.sort(gaps)[1] >= 0.3 * grid.rod_length
     monkeypatch.setattr(generation, "_fan_bad_polygons", lambda grid, tri, *rest: tri)
+    # (the flips across cells that follow, :func:`_split_and_flip`, mend this roof too)
+    monkeypatch.setattr(generation, "_split_and_flip", lambda tri, *rest: tri)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         plain = generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
