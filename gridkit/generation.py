@@ -2155,8 +2155,11 @@ def _flip_bad_diagonals(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimi
 #: fractions of its length, tried in turn (:func:`_split_and_flip`)
 _SPLIT_AT = (0.5, 0.35, 0.65)
 _SPLIT_MIN = 1.2
-#: rounds of :func:`_split_and_flip` (one new node each at most)
+#: rounds of :func:`_split_and_flip` (one new node each at most), and the most splits it
+#: tries in all (each a check of the whole grid: a grid bad in many places, by design, is
+#: not searched at length)
 _SPLIT_ROUNDS = 6
+_SPLIT_TRIES = 24
 
 
 def _split_member(tri: Grid, trimmed: TrimmedSurface, k: int, at: float) -> Grid | None:
@@ -2213,10 +2216,12 @@ def _split_and_flip(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimits,
     that is not a loop member is split by a new node (:func:`_split_member`, at the
     fractions ``_SPLIT_AT``) and the flips run again: the corner then keeps one triangle.
     Each change is kept when the grid then breaks the contract at fewer spots and at no more
-    of any kind (:func:`_better`). Returns the grid kept."""
+    of any kind (:func:`_better`), at most ``_SPLIT_TRIES`` splits tried in all. Returns the
+    grid kept."""
     current, now = _flip_bad_diagonals(tri, trimmed, limits, checked)
     rod = float(tri.rod_length)
     tried: set[tuple[int, int]] = set()
+    budget = _SPLIT_TRIES
     for _ in range(_SPLIT_ROUNDS):
         bad = sorted((v for v in now.violations if v.kind == "face_angle" and v.faces),
                      key=lambda v: v.value)
@@ -2240,6 +2245,9 @@ def _split_and_flip(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimits,
                     continue
                 tried.add(ends)
                 for at in _SPLIT_AT:
+                    if budget <= 0:
+                        return current
+                    budget -= 1
                     split = _split_member(current, trimmed, k, at)
                     if split is None:
                         break
