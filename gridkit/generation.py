@@ -2880,16 +2880,17 @@ def _frame_spacing(surface: NurbsSurface, curve: NurbsCurve, count: int = 600
 
 
 def _check_frameable(surface: NurbsSurface, curves: list[NurbsCurve], tolerance: float,
-                     rod: float) -> list[tuple[np.ndarray, float, str]]:
+                     rod: float) -> list[tuple[Any, ...]]:
     """Refuse a hole too small to be framed: three nodes on it (the fewest a loop has) could
     not keep the merge tolerance from one another, so its members would be shorter than
-    the tolerance and its nodes closer than it (the validity contract); and a loop with two
-    sharp corners (turning more than ``CORNER_ANGLE_DEG``, each a node of the grid) closer
-    than the tolerance, for the same reason. Returns the sharp corners of one loop closer
-    than the tolerance to another loop (:func:`_tight_corners`), refused by
-    :func:`generate` where the grid breaks the contract near them."""
+    the tolerance and its nodes closer than it (the validity contract). Returns the tight
+    spots, refused by :func:`generate` only where the grid breaks the contract near them:
+    two sharp corners of one loop (turning more than ``CORNER_ANGLE_DEG``) closer than the
+    tolerance (:func:`_close_corners`: merged into one node), the sharp corners of one loop
+    closer than the tolerance to another loop (:func:`_tight_corners`) and two loops closer
+    than it (:func:`_close_loops`)."""
     loop_corners: list[np.ndarray] = []
-    for k, curve in enumerate(curves):
+    for curve in curves:
         knots = np.asarray(curve.knots)
         t0, t1 = curve.domain
         values, counts = np.unique(knots[(knots > t0) & (knots < t1)], return_counts=True)
@@ -2910,21 +2911,9 @@ def _check_frameable(surface: NurbsSurface, curves: list[NurbsCurve], tolerance:
             corners = corners[apart > 1e-6 * tolerance] if np.any(
                 apart > 1e-6 * tolerance) else corners[:1]
         loop_corners.append(corners)
-        if corners.shape[0] < 2:
-            continue
-        gaps = row_norms(corners - np.roll(corners, -1, axis=0))
-        i = int(np.argmin(gaps))
-        if gaps[i] < tolerance:
-            name = "the outline" if k == 0 else f"hole {k}"
-            raise GenerateError(
-                f"{name} has two sharp corners {gaps[i]:.3g} m apart near "
-                f"({', '.join(f'{x:.4g}' for x in corners[i])}), less than the merge "
-                f"tolerance {tolerance:.3g} m ({tolerance / rod:.3g} of the rod length "
-                f"{rod:.4g} m): each corner is a node, and the member between them would be "
-                f"shorter; redraw that side longer, or lower merge_tolerance to "
-                f"{math.floor(100 * gaps[i] / rod) / 100:g} or less")
     dense = _dense_loops(surface, curves)           # one sample of the loops for both checks
-    tight = _tight_corners(surface, curves, loop_corners, tolerance, rod, dense)
+    tight = _close_corners(curves, loop_corners, tolerance, rod)
+    tight += _tight_corners(surface, curves, loop_corners, tolerance, rod, dense)
     tight += _close_loops(surface, curves, tolerance, rod, dense=dense)
     for k, curve in enumerate(curves[1:], start=1):
         spacing, size = _frame_spacing(surface, curve)
@@ -2944,6 +2933,34 @@ def _dense_loops(surface: NurbsSurface, curves: list[NurbsCurve], samples: int =
     ``surface`` ((samples, 3) m each)."""
     return [np.asarray(surface.evaluate(c.evaluate(np.linspace(*c.domain, samples))), float)
             for c in curves]
+
+
+def _close_corners(curves: list[NurbsCurve], loop_corners: list[np.ndarray], tolerance: float,
+                   rod: float) -> list[tuple[np.ndarray, float, str, str]]:
+    """The pairs of consecutive sharp corners of one loop (``loop_corners[k]``, (n_k, 3) m,
+    on the surface) closer than the merge tolerance, each as ``(spot (3,) m, gap m, the
+    refusal's message, its remedy)``: the spot is the midpoint of the two corners.
+
+    Each corner starts as a node, so the member between two such corners would be shorter
+    than the tolerance; :meth:`_State.merge_short` merges them into one node (the sharper
+    corner stays, the loop member runs as a chord past the other), as it merges any two
+    nodes that close. :func:`generate` refuses the design only where the grid still breaks
+    the contract within a rod length of the spot (a small loop whose corners cannot all
+    merge and keep three nodes), as for :func:`_tight_corners`."""
+    close = []
+    for k, corners in enumerate(loop_corners):
+        if corners.shape[0] < 2:
+            continue
+        gaps = row_norms(corners - np.roll(corners, -1, axis=0))
+        name = "the outline" if k == 0 else f"hole {k}"
+        for i in np.flatnonzero(gaps < tolerance).tolist():
+            spot = 0.5 * (corners[i] + corners[(i + 1) % corners.shape[0]])
+            close.append((spot, float(gaps[i]), (
+                f"{name} has two sharp corners {gaps[i]:.3g} m apart near "
+                f"({', '.join(f'{x:.4g}' for x in spot)}), less than the merge tolerance "
+                f"{tolerance:.3g} m ({tolerance / rod:.3g} of the rod length {rod:.4g} m), "
+                f"and the grid cannot merge them into one node there"), "redraw that side longer"))
+    return close
 
 
 def _tight_corners(surface: NurbsSurface, curves: list[NurbsCurve],
@@ -3019,9 +3036,11 @@ def _close_loops(surface: NurbsSurface, curves: list[NurbsCurve], tolerance: flo
 
 
 def _refuse_tight_corner(grid: Grid, checked: GridValidity,
-                         tight: list[tuple[np.ndarray, float, str]], rod: float) -> None:
-    """Raise the refusal of the first tight corner (:func:`_tight_corners`) within a rod
-    length of a spot where ``grid`` breaks the contract (``checked``); else nothing."""
+                         tight: list[tuple[Any, ...]], rod: float) -> None:
+    """Raise the refusal of the first tight spot (:func:`_close_corners`,
+    :func:`_tight_corners`, :func:`_close_loops`: ``(spot, gap, message[, remedy])``)
+    within a rod length of a spot where ``grid`` breaks the contract (``checked``); else
+    nothing."""
     if checked.valid or not tight:
         return
     xyz = np.asarray(grid.xyz, float)
@@ -3029,10 +3048,11 @@ def _refuse_tight_corner(grid: Grid, checked: GridValidity,
         if not v.nodes:
             continue
         spot = xyz[np.asarray(v.nodes, np.intp)]
-        for corner, gap, message in tight:
+        for corner, gap, message, *remedy in tight:
             if row_norms(spot - corner).min() <= rod:
                 raise GenerateError(
-                    f"{message} ({v.message}): move the loops apart, or lower "
+                    f"{message} ({v.message}): {remedy[0] if remedy else 'move the loops apart'}"
+                    f", or lower "
                     f"merge_tolerance to {math.floor(100 * gap / rod) / 100:g} or less")
 
 

@@ -1170,8 +1170,58 @@ def _first_fold(off: _Offsets, kappa: np.ndarray) -> tuple[int, int, np.ndarray]
 
 def _fine_fractions(off: _Offsets) -> np.ndarray:
     """Fractions of the flat arc length at the fine samples of the fold test."""
-    arc = np.concatenate([[0.0], np.cumsum(row_norms(np.diff(off.fine_pts, axis=0)))])
+    arc = _fine_arc(off)
     return arc / max(float(arc[-1]), 1e-300)
+
+
+def _fine_arc(off: _Offsets) -> np.ndarray:
+    """Flat arc length (m) at the fine samples of the fold test, ``(f,)``."""
+    return np.concatenate([[0.0], np.cumsum(row_norms(np.diff(off.fine_pts, axis=0)))])
+
+
+def _member_curvature(arc: np.ndarray, kappa: np.ndarray, rod_length: float) -> np.ndarray:
+    """A curve's curvature as a grid of members ``rod_length`` long resolves it: the mean of
+    ``kappa`` over the arc ``[s - l / 2, s + l / 2]`` about each sample (cut at the ends).
+
+    A polyline of members ``l`` long turning by ``theta`` at a node has an offset at distance
+    ``d`` that folds when about ``d theta / l >= 1``: the turning per member over its length,
+    the mean curvature over ``l``, is what the grid's guide-lines fold by. A bend shorter than
+    a member (a wiggle that an uneven or rational parametrisation gives a uv-straight guide)
+    folds an exact offset in a swallowtail smaller than a member, which the grid cannot
+    show and guide smoothing absorbs.
+
+    Parameters
+    ----------
+    arc : (n,) float
+        Arc length at the samples (m), increasing.
+    kappa : (n,) float
+        Signed curvature there (1/m).
+    rod_length : float
+        The member length l (m).
+
+    Returns
+    -------
+    (n,) float
+        The mean signed curvature over one member about each sample (1/m).
+
+    Examples
+    --------
+    >>> s = np.linspace(0.0, 10.0, 1001)
+    >>> spike = np.where(np.abs(s - 5.0) < 0.05, 1.0, 0.1)      # radius 1 m over 0.1 m
+    >>> mean = _member_curvature(s, spike, 2.0)                   # over a 2 m member
+    >>> bool(0.14 < mean.max() < 0.16)                             # 0.1 + 0.9 x 0.1 / 2
+    True
+    """
+    arc = np.asarray(arc, float)
+    kappa = np.asarray(kappa, float)
+    if arc.size < 2 or not rod_length > 0:
+        return kappa.copy()
+    area = np.concatenate([[0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * np.diff(arc))])
+    lo = np.clip(arc - 0.5 * rod_length, arc[0], arc[-1])
+    hi = np.clip(arc + 0.5 * rod_length, arc[0], arc[-1])
+    width = hi - lo
+    mean = (np.interp(hi, arc, area) - np.interp(lo, arc, area)) / np.maximum(width, 1e-300)
+    return np.where(width > 0, mean, kappa)
 
 
 def _design_fold(guide_flat: NurbsCurve, design: tuple[np.ndarray, np.ndarray],
@@ -1181,19 +1231,24 @@ def _design_fold(guide_flat: NurbsCurve, design: tuple[np.ndarray, np.ndarray],
 
     ``design`` is :meth:`Guide.surface_curvature` (fractions of the guide's length and its
     geodesic curvature); the offsets needed and where they lie come from the flat guide, the
-    curvature that makes them fold from the surface. Returns the fold's message, or None.
+    curvature that makes them fold from the surface, as a grid of members ``rod_length``
+    long resolves it (:func:`_member_curvature`: a bend shorter than a member, such as the
+    wiggle an uneven or rational parametrisation gives a uv-straight guide, is absorbed,
+    not refused). Returns the fold's message, or None.
     """
     off = _offsets(guide_flat, rod_length, region, domain)
     fraction, kappa = design
-    on_surface = np.interp(_fine_fractions(off), fraction, kappa)
+    arc = _fine_arc(off)
+    on_surface = _member_curvature(
+        arc, np.interp(arc / max(float(arc[-1]), 1e-300), fraction, kappa), off.rod)
     found = _first_fold(off, on_surface)
     if found is None:
         return None
     k, j, (x, y) = found
     return (f"guide-line offset {int(off.ks[k]):+d} ({abs(off.dist[k]):.4g} m) folds on "
             f"itself near flat ({x:.4g}, {y:.4g}): the guide's radius of curvature on the "
-            f"surface there is {1 / abs(on_surface[j]):.4g} m, less than the offset; use a "
-            "less curved guide")
+            f"surface there is {1 / abs(on_surface[j]):.4g} m over a member "
+            f"({off.rod:.4g} m), less than the offset; use a less curved guide")
 
 
 def _family(off: _Offsets) -> GuideFamily:

@@ -801,3 +801,21 @@ def test_a_non_finite_smoothing_fit_is_a_guide_error(monkeypatch):
     with pytest.raises(GuideError, match="could not be smoothed") as err:
         guides_module.smooth_flat(curve, 2.0)
     assert "control_points" not in str(err.value)
+
+
+def test_two_sharp_corners_closer_than_the_tolerance_merge_into_one_node() -> None:
+    """An outline corner cut by a chamfer 0.68 m long (two sharp corners of 45 deg, closer
+    than the merge tolerance 1.2 m at l = 4 m) is framed with one node there (the sharper
+    corner stays, the outline's member runs past the other as a chord), and the grid meets
+    the contract in both patterns; it used to be refused."""
+    ring = np.array([[0.1, 0.1], [0.888, 0.1], [0.9, 0.116], [0.9, 0.9], [0.1, 0.9]])
+    trimmed = TrimmedSurface(height_surface(40.0, 30.0), ring)
+    corners = trimmed.surface.evaluate(np.array([[0.888, 0.1], [0.9, 0.116]]))
+    assert 0.6 < float(np.linalg.norm(corners[1] - corners[0])) < 0.7
+    for pattern in ("quad", "triangle"):
+        grid = generate(trimmed, _DIAGONALS, 4.0, pattern)
+        check_grid(grid, trimmed, 4.0)
+        assert grid.report.validity.valid
+        near = np.linalg.norm(grid.xyz - corners.mean(axis=0), axis=1) < 1.2
+        assert np.sum(near) == 1
+        assert grid.node_roles[near][0] == NODE_CORNER

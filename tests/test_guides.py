@@ -424,3 +424,26 @@ def test_advance_with_a_fixed_knot_spacing_smooths_first() -> None:
         warnings.simplefilter("error", GuideSmoothingWarning)   # asked for: no warning
         fam = advance(guide, 2.0, _BUMP_REGION, guide_smoothing=20.0)
     assert fam == advance(smooth_flat(guide, 20.0).curve, 2.0, _BUMP_REGION)
+
+
+def test_design_fold_is_judged_at_the_member_length() -> None:
+    """A guide is refused for folding on the surface only when it bends by more than its
+    offsets can take over a member (the mean curvature over one rod length): a bend of
+    radius 2 m only 0.1 m long (a wiggle of a rational parametrisation) folds no line of a
+    grid of 1 m members 11 m across; the same radius over 4 m does."""
+    from gridkit.guides import _design_fold
+
+    guide = NurbsCurve.polyline(np.array([[0.0, 0.0], [20.0, 0.0]]))
+    region = (0.0, -10.0, 20.0, 10.0)
+    domain = shapely.box(*region)
+    fraction = np.linspace(0.0, 1.0, 4001)
+    along = 20.0 * fraction
+
+    def design(width: float) -> tuple[np.ndarray, np.ndarray]:
+        return fraction, np.where(np.abs(along - 10.0) < 0.5 * width, 0.5, 0.02)
+
+    assert _design_fold(guide, design(0.1), 1.0, region, domain) is None
+    message = _design_fold(guide, design(4.0), 1.0, region, domain)
+    assert message is not None and "radius of curvature on the surface there is 2" in message
+    # over a member of 0.1 m the short bend is a fold again (the grid resolves it)
+    assert _design_fold(guide, design(0.1), 0.1, region, domain) is not None
