@@ -45,6 +45,7 @@ from gridkit.grid import _min_angle as _tri_min_angle
 from gridkit.guides import (
     Guide,
     GuideFamily,
+    GuideFoldError,
     GuideSmoothingWarning,
     _advance_guides,
     _crossings_of,
@@ -2610,6 +2611,9 @@ def generate(trimmed: TrimmedSurface | NurbsSurface,
       (mapped ones) are smoothed automatically: a guide given in the flat plane is the
       designer's exact curve and a fold of it is reported. When one mapped guide folds, every
       mapped guide takes the same step of the ladder, so the two families are treated alike.
+      A guide whose own offsets fold on the surface (its geodesic curvature over one member)
+      is refused unless a curve within ``merge_tolerance * l`` of it does not fold and gives
+      a grid that meets the validity contract; then that curve is used (warned).
 
     Examples
     --------
@@ -2801,7 +2805,8 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
         flat_guides, rod, region, domain=polygon, guide_smoothing=smoothing,
         smoothable=[g.space != "flat" for g in guide_list],
         labels=[f"guide {k}" for k in range(len(flat_guides))],
-        design=[functools.partial(g.surface_curvature, flattening) for g in guide_list])
+        design=[functools.partial(g.surface_curvature, flattening) for g in guide_list],
+        absorb_deviation=tol * rod)
     lines = [_clear_loops(f.polylines(), loops, polygon, rod) for f in families]
     crossings = _trim(lines, loops, polygon, flattening, rod)
 
@@ -2836,6 +2841,7 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
     checked = (mender.validity_of(grid) if mender is not None
                else validity(grid, trimmed, limits))
     _refuse_tight_corner(grid, checked, tight, rod)
+    _refuse_absorbed_fold(records, checked, tol * rod)
     report = GenerateReport(flattening=flattening, guide_smoothing=smoothing_report,
                             mapped_guides=tuple(flat_guides),
                             flat_guides=tuple(r.curve for r in records),
@@ -3033,6 +3039,21 @@ def _close_loops(surface: NurbsSurface, curves: list[NurbsCurve], tolerance: flo
                 f"{tolerance:.3g} m ({tolerance / rod:.3g} of the rod length {rod:.4g} m), "
                 f"and the grid cannot frame the gap")))
     return close
+
+
+def _refuse_absorbed_fold(records: list[Any], checked: GridValidity, deviation: float) -> None:
+    """Raise the fold of a guide's own offsets on the surface that guide smoothing absorbed
+    (``GuideSmoothing.design_fold``: a curve within the merge tolerance ``deviation`` (m) of
+    the design does not fold) when the grid made from it breaks the validity contract
+    (``checked``); else nothing. An absorbed fold gives a valid grid or the refusal."""
+    fold = next((r.design_fold for r in records if r.design_fold), "")
+    if not fold or checked.valid:
+        return
+    moved = max(r.max_deviation for r in records)
+    raise GuideFoldError(
+        f"{fold} (the guides smoothed within {moved:.3g} m of it, under the merge tolerance "
+        f"{deviation:.3g} m, give a grid that breaks the validity contract: "
+        f"{checked.violations[0].message})")
 
 
 def _refuse_tight_corner(grid: Grid, checked: GridValidity,

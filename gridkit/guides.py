@@ -790,6 +790,10 @@ class GuideSmoothing:
     straight : bool
         The guide was replaced by a straight line (:func:`straighten_flat`, the last step of
         :data:`SMOOTHING_FALLBACK`; ``knot_spacing`` is then the line's length).
+    design_fold : str
+        The fold of the guide's own offsets on the surface that the smoothing absorbed
+        (``max_deviation`` within the deviation allowed, see :func:`generate
+        <gridkit.generation.generate>`); empty when none.
     """
 
     curve: NurbsCurve
@@ -797,6 +801,7 @@ class GuideSmoothing:
     max_deviation: float = 0.0
     reason: str = ""
     straight: bool = False
+    design_fold: str = ""
 
     @property
     def smoothed(self) -> bool:
@@ -918,7 +923,7 @@ def _advance_guides(guides_flat: Sequence[NurbsCurve], rod_length: float,
                     region: tuple[float, float, float, float], *, domain: Any = None,
                     guide_smoothing: str | float = 0.0,
                     smoothable: Sequence[bool] | None = None, labels: Sequence[str] | None = None,
-                    design: Sequence[Any] | None = None
+                    design: Sequence[Any] | None = None, absorb_deviation: float = 0.0
                     ) -> tuple[list[GuideFamily], list[GuideSmoothing]]:
     """Advance every guide, with guide smoothing (no warning; see :func:`advance`).
 
@@ -934,7 +939,11 @@ def _advance_guides(guides_flat: Sequence[NurbsCurve], rod_length: float,
     (:class:`GuideFoldError`, naming its radius on the surface); when no smoothable guide
     does (each has a design), the fold is the flattening's doing and the ladder goes on to
     :data:`SMOOTHING_FALLBACK` (one cubic span, then a straight line), so it is absorbed,
-    never refused.
+    never refused. A fold of the guide's own offsets on the surface is absorbed the same way
+    when a step of the fallback keeps every smoothed guide within ``absorb_deviation`` (m) of
+    its given curve (the records then carry the fold in ``design_fold``; :func:`generate
+    <gridkit.generation.generate>` refuses it after all if the grid breaks the validity
+    contract); otherwise it is refused.
     """
     smoothing = check_guide_smoothing(guide_smoothing)
     curves = list(guides_flat)
@@ -989,8 +998,18 @@ def _advance_guides(guides_flat: Sequence[NurbsCurve], rod_length: float,
     for name, curve, ok, shape in zip(names, curves, can_smooth, designs, strict=True):
         if ok and shape is not None:
             fold = _design_fold(curve, shape, rod_length, region, domain)
-            if fold is not None:
-                raise GuideFoldError(f"{name}: {fold}" if name else fold)
+            if fold is None:
+                continue
+            fold = f"{name}: {fold}" if name else fold
+            # a curve within absorb_deviation of the design whose offsets do not fold: the
+            # design's fold is smaller than what the grid can tell apart; it is absorbed
+            for step in SMOOTHING_FALLBACK if absorb_deviation > 0 else ():
+                done = attempt(step)
+                if done is not None and all(r.max_deviation <= absorb_deviation
+                                            for r in done[1] if r.smoothed):
+                    return done[0], [replace(r, reason=fold, design_fold=fold)
+                                     if r.smoothed else r for r in done[1]]
+            raise GuideFoldError(fold)
     if all(shape is not None for ok, shape in zip(can_smooth, designs, strict=True) if ok):
         for step in SMOOTHING_FALLBACK:
             done = attempt(step)

@@ -819,3 +819,29 @@ def test_two_sharp_corners_closer_than_the_tolerance_merge_into_one_node() -> No
         near = np.linalg.norm(grid.xyz - corners.mean(axis=0), axis=1) < 1.2
         assert np.sum(near) == 1
         assert grid.node_roles[near][0] == NODE_CORNER
+
+
+def test_a_fold_on_the_surface_a_curve_within_the_tolerance_does_not_have_is_absorbed() -> None:
+    """A guide whose own offsets fold on the surface, where a curve within the merge
+    tolerance of it does not fold, is smoothed (warned, naming the fold and the deviation)
+    and the grid meets the contract; when the grid from the smoothed guide would break the
+    contract, the fold is refused after all, in one line saying so. Both used to be refused
+    (random roofs with rational weights: uv-straight guides bent on the surface)."""
+    from roofs import random_roof
+
+    knobs = {"shape": "saddle", "rational": "weights", "guides": 2, "pattern": "triangle",
+             "curved": False, "sketched": False}
+    roof = random_roof(8081, outline="ell", holes=("near_hole", "tiny"), cells=191, **knobs)
+    with pytest.warns(GuideSmoothingWarning, match=r"guide 0: guide-line offset .* folds on "
+                      r"itself .* on the surface there is .* over a member"):
+        grid = generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+    assert grid.report.validity.valid
+    deviation = grid.report.guide_smoothing["max_deviation_m"]
+    assert 0.0 < max(deviation) <= 0.3 * roof.rod_length
+    roof = random_roof(8061, outline="blob", holes=("near_outline", "free"), cells=222, **knobs)
+    with pytest.raises(GuideFoldError, match=r"^guide 1: guide-line offset .* folds on itself "
+                       r".* \(the guides smoothed within 0\.\d+ m of it, under the merge "
+                       r"tolerance .* give a grid that breaks the validity contract: .*\)$"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
