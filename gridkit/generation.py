@@ -2830,7 +2830,11 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
     if grid.n_edges == 0:
         raise GenerateError("generation produced no members; the rod length is larger than "
                             "the trimmed domain")
-    crossing = _check_crossing(grid, pattern, limits) if len(families) == 2 else None
+    try:
+        crossing = _check_crossing(grid, pattern, limits) if len(families) == 2 else None
+    except GuideError as exc:  # the smoothing that absorbed a fold made the crossing shallow
+        _refuse_absorbed_fold(records, str(exc), tol * rod)
+        raise
     smoothing_report = None
     if any(r.smoothed for r in records):
         smoothing_report = {"knot_spacing_m": [r.knot_spacing for r in records],
@@ -2841,7 +2845,8 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
     checked = (mender.validity_of(grid) if mender is not None
                else validity(grid, trimmed, limits))
     _refuse_tight_corner(grid, checked, tight, rod)
-    _refuse_absorbed_fold(records, checked, tol * rod)
+    if not checked.valid:
+        _refuse_absorbed_fold(records, checked.violations[0].message, tol * rod)
     report = GenerateReport(flattening=flattening, guide_smoothing=smoothing_report,
                             mapped_guides=tuple(flat_guides),
                             flat_guides=tuple(r.curve for r in records),
@@ -3041,19 +3046,19 @@ def _close_loops(surface: NurbsSurface, curves: list[NurbsCurve], tolerance: flo
     return close
 
 
-def _refuse_absorbed_fold(records: list[Any], checked: GridValidity, deviation: float) -> None:
+def _refuse_absorbed_fold(records: list[Any], outcome: str, deviation: float) -> None:
     """Raise the fold of a guide's own offsets on the surface that guide smoothing absorbed
     (``GuideSmoothing.design_fold``: a curve within the merge tolerance ``deviation`` (m) of
-    the design does not fold) when the grid made from it breaks the validity contract
-    (``checked``); else nothing. An absorbed fold gives a valid grid or the refusal."""
+    the design does not fold) when what the smoothed guides gave is no grid (``outcome``:
+    the grid's first breach of the validity contract, or the refusal of their crossing);
+    nothing when no fold was absorbed. An absorbed fold gives a valid grid or this refusal."""
     fold = next((r.design_fold for r in records if r.design_fold), "")
-    if not fold or checked.valid:
+    if not fold:
         return
     moved = max(r.max_deviation for r in records)
     raise GuideFoldError(
-        f"{fold} (the guides smoothed within {moved:.3g} m of it, under the merge tolerance "
-        f"{deviation:.3g} m, give a grid that breaks the validity contract: "
-        f"{checked.violations[0].message})")
+        f"{fold} (smoothing the guides within {moved:.3g} m of it, under the merge tolerance "
+        f"{deviation:.3g} m, gives no valid grid: {outcome.rstrip('.')})")
 
 
 def _refuse_tight_corner(grid: Grid, checked: GridValidity,

@@ -840,8 +840,8 @@ def test_a_fold_on_the_surface_a_curve_within_the_tolerance_does_not_have_is_abs
     assert 0.0 < max(deviation) <= 0.3 * roof.rod_length
     roof = random_roof(8061, outline="blob", holes=("near_outline", "free"), cells=222, **knobs)
     with pytest.raises(GuideFoldError, match=r"^guide 1: guide-line offset .* folds on itself "
-                       r".* \(the guides smoothed within 0\.\d+ m of it, under the merge "
-                       r"tolerance .* give a grid that breaks the validity contract: .*\)$"):
+                       r".* \(smoothing the guides within 0\.\d+ m of it, under the merge "
+                       r"tolerance .*, gives no valid grid: .*\)$"):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
