@@ -302,6 +302,32 @@ def _face_pairs(faces: Any, edges: np.ndarray) -> np.ndarray:
     return arr
 
 
+#: loop nodes that share no face but lie within this many rod lengths of each other at the
+#: start (an outline and a hole a gap apart, two stretches of one loop across a neck) are
+#: held apart like a face's node pairs: they may slide along their loops towards each other
+_LOOP_PAIR_REACH = 2.0
+
+
+def _loop_pairs(pairs: np.ndarray, x: np.ndarray, loop_nodes: np.ndarray, edges: np.ndarray,
+                reach: float) -> np.ndarray:
+    """``pairs (k, 2)`` (sorted rows, unique) with the pairs of ``loop_nodes`` within
+    ``reach`` (m) of each other in ``x (n, 3)`` that no member joins, added: the node pairs
+    the spacing barrier and the guard hold at least ``min_node_distance`` apart."""
+    if loop_nodes.size < 2:
+        return pairs
+    from scipy.spatial import cKDTree
+
+    near = cKDTree(x[loop_nodes]).query_pairs(reach, output_type="ndarray")
+    if not near.size:
+        return pairs
+    near = np.sort(loop_nodes[near], axis=1)
+    n = len(x)
+    if edges.size:
+        key_e = np.sort(edges, axis=1) @ np.array([n, 1])
+        near = near[~np.isin(near @ np.array([n, 1]), key_e)]
+    return np.unique(np.concatenate([pairs.reshape(-1, 2), near]).astype(np.intp), axis=0)
+
+
 def _wall(hard: float, start: np.ndarray) -> np.ndarray:
     """What the guard holds a value above, and where its barrier becomes infinite: the hard
     limit, or ``_FLOOR_MARGIN`` below the input value where the input lies under it. A value
@@ -750,7 +776,8 @@ class _Problem:
         self.angle_floor = _wall(self.angle_hard, angle0)
         self.length_soft = params.soft_length * l
         self.length_floor = _wall(params.min_length * l, length0)
-        self.pairs = _face_pairs(grid.faces, edges)
+        self.pairs = _loop_pairs(_face_pairs(grid.faces, edges), self.x0,
+                                 np.flatnonzero(boundary), edges, _LOOP_PAIR_REACH * l)
         d0 = np.linalg.norm(self.x0[self.pairs[:, 1]] - self.x0[self.pairs[:, 0]], axis=1)
         self.pair_soft = params.soft_node_distance * l
         self.pair_floor = _wall(params.min_node_distance * l, d0)
