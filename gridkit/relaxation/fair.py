@@ -12,7 +12,7 @@ The energy is a sum of squared, dimensionless residuals (lengths in units of the
       + sum_free_nodes  w_a^2 |x - x_0|^2 / l^2                          anchor
       + sum_corners     w_b^2 b(theta; f, s)^2                           angle barrier
       + sum_members     w_b^2 b(L / l; f, s)^2                           length barrier
-      + sum_face_pairs  w_b^2 b(D / l; f, s)^2                           spacing barrier
+      + sum_node_pairs  w_b^2 b(D / l; f, s)^2                           spacing barrier
 
     b(v; f, s) = (s - f) / (v - f) - 1 for f < v < s, else 0 (zero at the soft limit s,
                  infinite at the floor f)
@@ -1084,7 +1084,7 @@ class _Problem:
             terms["length_barrier"] = _dot(r, r)
         else:
             terms["length_barrier"] = 0.0
-        # node pairs of a face that no member joins
+        # node pairs of a face that no member joins, and nearby loop nodes (_loop_pairs)
         if self.pairs.size:
             pi, pj = self.pairs[:, 0], self.pairs[:, 1]
             dp, dist = self.pair_distances(s)
