@@ -294,12 +294,16 @@ def _face_pairs(faces: Any, edges: np.ndarray) -> np.ndarray:
         pairs.append(np.stack([nodes[:, list(a)].ravel(), nodes[:, list(b)].ravel()], axis=1))
     if not pairs:
         return np.zeros((0, 2), np.intp)
-    arr = np.unique(np.sort(np.concatenate(pairs), axis=1), axis=0)
-    if edges.size:
-        n = int(max(arr.max(), edges.max())) + 1
-        key_e = np.sort(edges, axis=1) @ np.array([n, 1])
-        arr = arr[~np.isin(arr @ np.array([n, 1]), key_e)]
-    return arr
+    return _unjoined(np.unique(np.sort(np.concatenate(pairs), axis=1), axis=0), edges)
+
+
+def _unjoined(pairs: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """The rows of ``pairs (k, 2)`` (each sorted) that no member of ``edges (m, 2)`` joins."""
+    if not (pairs.size and edges.size):
+        return pairs
+    n = int(max(pairs.max(), edges.max())) + 1
+    key_e = np.sort(edges, axis=1) @ np.array([n, 1])
+    return pairs[~np.isin(pairs @ np.array([n, 1]), key_e)]
 
 
 #: loop nodes that share no face but lie within this many rod lengths of each other at the
@@ -320,11 +324,7 @@ def _loop_pairs(pairs: np.ndarray, x: np.ndarray, loop_nodes: np.ndarray, edges:
     near = cKDTree(x[loop_nodes]).query_pairs(reach, output_type="ndarray")
     if not near.size:
         return pairs
-    near = np.sort(loop_nodes[near], axis=1)
-    n = len(x)
-    if edges.size:
-        key_e = np.sort(edges, axis=1) @ np.array([n, 1])
-        near = near[~np.isin(near @ np.array([n, 1]), key_e)]
+    near = _unjoined(np.sort(loop_nodes[near], axis=1), edges)
     return np.unique(np.concatenate([pairs.reshape(-1, 2), near]).astype(np.intp), axis=0)
 
 
