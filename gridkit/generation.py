@@ -2007,8 +2007,7 @@ def _fan_bad_polygons(grid: Grid, tri: Grid, trimmed: TrimmedSurface,
             nu, nx = np.concatenate([new_uv, c_uv[None]]), np.concatenate([new_xyz, c_xyz[None]])
             trial = build(per, nu, nx)
             after = validity(trial, trimmed, limits)
-            if len(after.violations) < len(now.violations) and not any(
-                    n > now.counts.get(k, 0) for k, n in after.counts.items()):
+            if _better(after, now):
                 per_face, new_uv, new_xyz, current, now = per, nu, nx, trial, after
                 break
     return current
