@@ -36,6 +36,7 @@ the unsmoothed guide.
 
 from __future__ import annotations
 
+import asyncio
 import html
 import math
 import os
@@ -83,6 +84,14 @@ MEASURE_ROWS: tuple[tuple[str, str, str], ...] = (
     ("turning_p95_deg", "p95 turning (deg)", "{:.2f}"),
 )
 """(key, label, format) of the measures shown beside the view, in order."""
+
+#: seconds by which a view in the browser must have applied an edit of its figure (each view
+#: acknowledges every edit); past it the view is rebuilt (see :class:`_ViewWatch`). A 3D edit
+#: took up to 2 s to be applied on this machine under load; a lost one never is.
+VIEW_ACK_SECONDS = 15.0
+#: the most times one view is rebuilt in a session (a browser that is just slow stops costing
+#: re-renders after this many)
+VIEW_REBUILDS = 3
 
 FAIR_FIELDS = (("fairness_weight", "fairness"),)
 """The fair method's controls: the fairness weight, the designer's length/fluency trade-off."""
@@ -284,6 +293,10 @@ class Designer:
         # edits made before its first display would not reach the browser
         self.figure: Any = None
         self.flat_view: Any = None
+        self._shown: Grid | None = None
+        self._watches: dict[str, _ViewWatch] = {}
+        self._view_check: Any = None
+        self.view_rebuilds = {"figure": 0, "flat_view": 0}
         self.regenerate()
         self._figure_height = figure_height
         self._build_views(figure_height)
@@ -380,21 +393,30 @@ class Designer:
         self._relax_box = w.VBox(relax_rows)
 
     def _build_views(self, height: int) -> None:
+        self._build_figure(height)
+        self._build_flat_view(height)
+
+    def _on_show(self) -> Any:
+        """The grid the views show (the last one put in them, else the current grid)."""
+        grid = self._shown if self._shown is not None else self.grid
+        return grid if grid is not None else _empty_grid_like()
+
+    def _build_figure(self, height: int) -> None:
+        """The 3D view of the grid on show and the surface."""
         go, viz = self._go, self._viz
-        grid = self.grid if self.grid is not None else _empty_grid_like()
-        fig = viz.grid_figure(grid, self.trimmed)
+        fig = viz.grid_figure(self._on_show(), self.trimmed)
         fig.update_layout(height=height, width=640, uirevision="keep",
                           legend=dict(font=dict(size=10)))
         self.figure = go.FigureWidget(fig)
+        self._watches["figure"] = _ViewWatch(self.figure)
         names = [name for name, _, _ in viz.MEMBER_TRACES]
         self._member_traces = [t for t in self.figure.data if t.name in names]
         self._nodes_trace = next(t for t in self.figure.data if t.name == "fixed nodes")
-        self._build_flat_view(height)
 
     def _build_flat_view(self, height: int) -> None:
-        """The flat-plane view of the current flattening, guides and grid."""
+        """The flat-plane view of the current flattening, guides and grid on show."""
         go, viz = self._go, self._viz
-        grid = self.grid if self.grid is not None else _empty_grid_like()
+        grid = self._on_show()
         names = [name for name, _, _ in viz.MEMBER_TRACES]
         flat = viz.flat_figure(self.flattening, webgl=False)
         for trace in viz.flat_grid_traces(self.flattening, grid, webgl=False):
@@ -405,6 +427,7 @@ class Designer:
         flat.update_layout(height=height, width=440, uirevision="keep", showlegend=False,
                            margin=dict(l=40, r=10, t=10, b=40))
         self.flat_view = go.FigureWidget(flat)
+        self._watches["flat_view"] = _ViewWatch(self.flat_view)
         self._flat_guides = [t for t in self.flat_view.data if t.name.startswith("guide ")]
         self._flat_members = [t for t in self.flat_view.data if t.name in names][-len(names):]
 
@@ -691,6 +714,7 @@ class Designer:
             return
         with self.flat_view.batch_update():
             self._set_flat_guides()
+        self._watch_views()
 
     def _set_flat_guides(self) -> None:
         for trace, p in zip(self._flat_guides, self.guide_points(), strict=True):
@@ -698,6 +722,7 @@ class Designer:
 
     def _show_grid(self, grid: Any, guides: bool = False) -> None:
         """Put ``grid`` in both views (and the current guides in the flat view)."""
+        self._shown = grid
         if self.figure is None:
             return
         viz = self._viz
@@ -719,6 +744,54 @@ class Designer:
                 trace.x, trace.y = new.x, new.y
             if guides:
                 self._set_flat_guides()
+        self._watch_views()
+
+    def _watch_views(self) -> None:
+        """Check, :data:`VIEW_ACK_SECONDS` after each edit, that the browser applied it.
+
+        Seen in Voila under load (plotly 7, anywidget 0.11): now and then one of the two
+        FigureWidget views comes up with no listeners for edits, so it shows the first grid for
+        the whole session while the measures follow the controls; a page reload mends it, and
+        so does a new widget. Each view acknowledges every edit it applies (plotly's
+        ``_js2py_traceDeltas``), so a view that has acknowledged one (a browser is there) but
+        not an edit sent this long ago is built again with the grid on show, at most
+        :data:`VIEW_REBUILDS` times. Without an event loop (no kernel) there is no view to
+        watch.
+        """
+        for watch in self._watches.values():
+            watch.note_edit()
+        if self._view_check is None:
+            self._schedule_view_check(VIEW_ACK_SECONDS)
+
+    def _schedule_view_check(self, seconds: float) -> None:
+        try:
+            loop = asyncio.get_running_loop()
+        except RuntimeError:
+            return
+        self._view_check = loop.call_later(seconds, self._check_views)
+
+    def _check_views(self, now: float | None = None) -> None:
+        """Build again each view that has not applied an edit sent
+        :data:`VIEW_ACK_SECONDS` before ``now`` (``time.monotonic()``, by default)."""
+        now = time.monotonic() if now is None else now
+        self._view_check = None
+        lost = [name for name, watch in self._watches.items()
+                if watch.lost(now) and self.view_rebuilds[name] < VIEW_REBUILDS]
+        old = [getattr(self, name) for name in lost]
+        for name in lost:
+            self.view_rebuilds[name] += 1
+            if name == "figure":
+                self._build_figure(self._figure_height)
+            else:
+                self._build_flat_view(self._figure_height)
+        if lost:
+            self.widget.children = (self._controls_box, self.flat_view, self.figure,
+                                    self._side)
+            for widget in old:
+                widget.close()  # its model in the browser goes with it
+        due = [watch.due(now) for watch in self._watches.values()]
+        if any(d is not None for d in due):  # edits still young: look again when they are due
+            self._schedule_view_check(min(d for d in due if d is not None))
 
     def _repr_mimebundle_(self, **kwargs: Any) -> Any:
         return self.widget._repr_mimebundle_(**kwargs)
@@ -727,6 +800,45 @@ class Designer:
         from IPython.display import display
 
         display(self.widget)
+
+
+class _ViewWatch:
+    """Which edits of one plotly ``FigureWidget`` its browser view has applied.
+
+    plotly numbers each edit (``_last_trace_edit_id``) and the browser's view sends the number
+    back (``_js2py_traceDeltas``) once it has drawn it, and once when it first draws.
+    """
+
+    def __init__(self, figure: Any) -> None:
+        self.figure = figure
+        self.applied = -1  # no view has drawn anything yet
+        self.sent: list[tuple[int, float]] = []  # (edit number, time.monotonic()) not applied
+        figure.observe(self._on_applied, names="_js2py_traceDeltas")
+
+    def _on_applied(self, change: Any) -> None:
+        message = change["new"]
+        if message and "trace_edit_id" in message:
+            self.applied = max(self.applied, int(message["trace_edit_id"]))
+            self.sent = [(n, t) for n, t in self.sent if n > self.applied]
+
+    def note_edit(self) -> None:
+        """Remember the figure's last edit and when it was sent (now)."""
+        number = int(self.figure._last_trace_edit_id)
+        if number > self.applied and (not self.sent or self.sent[-1][0] < number):
+            self.sent.append((number, time.monotonic()))
+
+    def lost(self, now: float) -> bool:
+        """A view has drawn the figure (a browser is there) but not an edit sent at least
+        :data:`VIEW_ACK_SECONDS` before ``now``."""
+        return self.applied >= 0 and any(
+            n > self.applied and now - t >= VIEW_ACK_SECONDS for n, t in self.sent)
+
+    def due(self, now: float) -> float | None:
+        """Seconds from ``now`` until the next edit not yet applied is due, or None (none
+        waits: those past due are lost, or no browser has drawn the figure)."""
+        waiting = [t + VIEW_ACK_SECONDS - now for n, t in self.sent if n > self.applied]
+        waiting = [s for s in waiting if s > 0.0]
+        return min(waiting) if waiting else None
 
 
 def _empty_grid_like() -> Any:

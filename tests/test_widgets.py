@@ -356,3 +356,61 @@ def test_export_offers_every_format_and_writes_3dm_and_ifc(designer, tmp_path):
     assert designer.export_path.value == str(tmp_path / "plan.STP")
     designer.export_path.value = str(tmp_path / "plan.txt")
     assert designer.export_format.value == ".step"
+
+
+# --------------------------------------------------------------------------- lost views
+def _browser_draws(figure):
+    """What a browser view sends once it has drawn the figure's last edit."""
+    figure._js2py_traceDeltas = {"trace_deltas": [], "trace_edit_id":
+                                 int(figure._last_trace_edit_id)}
+
+
+def _later():
+    """A time past every edit's due time."""
+    import time
+
+    return time.monotonic() + widgets.VIEW_ACK_SECONDS + 1.0
+
+
+def test_a_view_that_does_not_apply_an_edit_is_built_again_with_the_grid_on_show(designer):
+    from gridkit import viz
+
+    _browser_draws(designer.figure)
+    _browser_draws(designer.flat_view)
+    old_figure, old_flat = designer.figure, designer.flat_view
+    designer.controls["rotate_1"].value = 12.0       # an edit of both views
+    _browser_draws(designer.flat_view)              # the flat view applies it, the 3D not
+    designer._check_views()                         # not yet due: nothing is lost
+    assert designer.figure is old_figure
+    assert designer._watches["figure"].lost(_later())
+    assert not designer._watches["flat_view"].lost(_later())
+    designer._check_views(_later())
+    assert designer.figure is not old_figure and designer.flat_view is old_flat
+    assert designer.view_rebuilds == {"figure": 1, "flat_view": 0}
+    assert designer.widget.children[1:3] == (designer.flat_view, designer.figure)
+    a = next(t for t in designer.figure.data if t.name == "members A")
+    expected = next(t for t in viz.grid_traces(designer.grid) if t.name == "members A")
+    np.testing.assert_allclose(np.asarray(a.x, float), np.asarray(expected.x, float))
+    # the new view is watched too: drawn, then not its next edit
+    _browser_draws(designer.figure)
+    designer.controls["rotate_1"].value = 14.0
+    assert designer._watches["figure"].lost(_later())
+
+
+def test_no_view_is_rebuilt_without_a_browser_or_once_it_applied_the_edit(designer):
+    old = designer.figure
+    designer.controls["rotate_1"].value = 12.0       # no browser: nothing ever drew it
+    designer._check_views(_later())
+    assert designer.figure is old and designer.view_rebuilds["figure"] == 0
+    _browser_draws(designer.figure)                 # drawn: nothing lost
+    designer._check_views(_later())
+    assert designer.figure is old
+    assert designer._watches["figure"].due(_later()) is None
+
+
+def test_a_lost_view_is_rebuilt_at_most_view_rebuilds_times(designer):
+    for k in range(widgets.VIEW_REBUILDS + 2):
+        _browser_draws(designer.figure)
+        designer.controls["rotate_1"].value = 10.0 + k
+        designer._check_views(_later())
+    assert designer.view_rebuilds["figure"] == widgets.VIEW_REBUILDS
