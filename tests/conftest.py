@@ -1,12 +1,25 @@
-"""Shared fixtures: the standard test surfaces (built by ``surfaces.py``) and the built-ins."""
+"""Shared fixtures: the standard test surfaces (built by ``surfaces.py``) and the built-ins.
+
+Every hypothesis test runs derandomized (the same examples on every run, no example database),
+so the suite passes or fails the same way on every clean clone; ``HYPOTHESIS_PROFILE=explore``
+draws new random examples (and more of them) for a search by hand.
+"""
 
 from __future__ import annotations
 
+import os
+
 import pytest
 import surfaces
+from hypothesis import settings
 
 from gridkit.nurbs import NurbsSurface
 from gridkit.trim import TrimmedSurface
+
+settings.register_profile("gridkit", derandomize=True, database=None)
+settings.register_profile("explore", derandomize=False, database=None,
+                          max_examples=settings.default.max_examples * 4)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "gridkit"))
 
 
 @pytest.fixture
