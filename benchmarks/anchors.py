@@ -23,11 +23,14 @@ anchor that is not installed is reported as such and its rows are skipped.
    residual gridkit reached (its ``tol1`` set to gridkit's residual norm, its displacement
    tolerance off). Both residuals are computed by the same function from the final positions
    (the out-of-balance force of the free nodes, in units of EA). Target: gridkit at least 10x
-   faster to the same residual. Also reported, without target: a 30 x 30 lattice prestressed
-   (rest length 0.9 m, the equilibrium a net in tension), where every member keeps a residual
-   at the solution and a Gauss-Newton method such as gridkit's converges only linearly (it
-   leaves out the geometric stiffness of members in tension), while dynamic relaxation does
-   not care.
+   faster to the same residual. Both tools are timed warm: before the timed runs each relaxes
+   a 6 x 6 lattice once, so neither pays its one-time costs in a timed run (gridkit's
+   relaxation imports scipy.sparse and scipy.spatial on its first call: 0.8-2 s in a fresh
+   process, more than the whole 30 x 30 relaxation). Also reported, without target: a 30 x 30
+   lattice prestressed (rest length 0.9 m, the equilibrium a net in tension), where every
+   member keeps a residual at the solution and a Gauss-Newton method such as gridkit's
+   converges only linearly (it leaves out the geometric stiffness of members in tension),
+   while dynamic relaxation does not care.
 
 Run: ``.venv/bin/python benchmarks/anchors.py``
 """
@@ -253,6 +256,12 @@ def relaxation_rows(echo: bool = True) -> list[tuple[str, str, float, str, bool 
         print(f"  {'nodes':>7}{'rest':>6}{'gridkit s':>11}{'iters':>7}{'residual':>10}"
               f"{'compas_dr s':>13}"
               f"{'steps':>8}{'residual':>10}{'speed-up':>10}")
+    with warnings.catch_warnings():   # the warm-up: one-time costs out of the timed runs
+        warnings.filterwarnings("ignore", message=".*the outer loop has no nodes")
+        grid, trimmed, border = spring_lattice(6)
+        warm = relax(grid, trimmed, params)
+        run_compas_dr(grid, border, spring_residual(np.asarray(warm.xyz),
+                                                    np.asarray(grid.edges), 1.0, ~border)[0])
     for count, rest in [(c, 1.0) for c in LATTICES] + [(PRESTRESSED, 0.9)]:
         grid, trimmed, border = spring_lattice(count, rest=rest)
         free = ~border
