@@ -318,19 +318,36 @@ def diagonal_joints(grid: Grid, max_turn_deg: float = 60.0) -> np.ndarray:
     s2 = start[count == 2]
     joints = [np.stack([other[s2], node[s2], other[s2 + 1]], axis=1)]
     joints[0] = joints[0][_turn(xyz, *joints[0].T) <= max_turn_deg]
-    for s, c in zip(start[count > 2], count[count > 2], strict=True):
-        ends = other[s : s + c].tolist()
-        centre = int(node[s])
-        while len(ends) >= 2:
-            a_idx, b_idx = np.triu_indices(len(ends), 1)
-            ends_arr = np.array(ends)
-            turn = _turn(xyz, ends_arr[a_idx], np.full(a_idx.size, centre), ends_arr[b_idx])
-            best = int(np.argmin(turn))
-            if turn[best] > max_turn_deg:
+    # nodes with more diagonals: repeatedly the straightest pair of those left, all nodes of
+    # one count of diagonals at once (round by round), in the order of a node-by-node loop
+    # (by node, then round): the first of equal turns in the order of the pairs (a < b)
+    found, keys = [], []
+    for c in np.unique(count[count > 2]).tolist():
+        s = start[count == c]
+        ends = other[s[:, None] + np.arange(c)]  # (F, c)
+        centre = node[s]
+        a_idx, b_idx = np.triu_indices(c, 1)
+        f = ends.shape[0]
+        turn = _turn(xyz, ends[:, a_idx].ravel(), np.repeat(centre, a_idx.size),
+                     ends[:, b_idx].ravel()).reshape(f, -1)
+        alive = np.ones((f, c), bool)
+        going = np.ones(f, bool)
+        rows = np.arange(f)
+        for round_ in range(c // 2):
+            masked = np.where(alive[:, a_idx] & alive[:, b_idx], turn, np.inf)
+            best = np.argmin(masked, axis=1)
+            going &= masked[rows, best] <= max_turn_deg
+            if not going.any():
                 break
-            joints.append(np.array([[ends_arr[a_idx[best]], centre, ends_arr[b_idx[best]]]]))
-            for i in sorted((a_idx[best], b_idx[best]), reverse=True):
-                ends.pop(i)
+            at = rows[going]
+            ia, ib = a_idx[best[at]], b_idx[best[at]]
+            found.append(np.stack([ends[at, ia], centre[at], ends[at, ib]], axis=1))
+            keys.append(np.stack([centre[at], np.full(at.size, round_)], axis=1))
+            alive[at, ia] = False
+            alive[at, ib] = False
+    if found:
+        key = np.concatenate(keys)
+        joints.append(np.concatenate(found)[np.lexsort((key[:, 1], key[:, 0]))])
     return np.concatenate(joints).astype(np.intp)
 
 

@@ -58,6 +58,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, fields
+from itertools import chain
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -269,8 +270,8 @@ def _corners(faces: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
     if not faces:
         empty = np.zeros(0, np.intp)
         return empty, empty, empty, empty, empty
-    sizes = np.fromiter((len(f) for f in faces), np.intp, len(faces))
-    node = np.concatenate([np.asarray(f, np.intp) for f in faces])
+    sizes = np.fromiter(map(len, faces), np.intp, len(faces))
+    node = np.fromiter(chain.from_iterable(faces), np.intp, int(sizes.sum()))
     face = np.repeat(np.arange(sizes.size), sizes)
     start = np.concatenate([[0], np.cumsum(sizes)[:-1]])[face]
     local = np.arange(node.size) - start
@@ -294,7 +295,17 @@ def _face_pairs(faces: Any, edges: np.ndarray) -> np.ndarray:
         pairs.append(np.stack([nodes[:, list(a)].ravel(), nodes[:, list(b)].ravel()], axis=1))
     if not pairs:
         return np.zeros((0, 2), np.intp)
-    return _unjoined(np.unique(np.sort(np.concatenate(pairs), axis=1), axis=0), edges)
+    return _unjoined(_unique_rows(np.sort(np.concatenate(pairs), axis=1)), edges)
+
+
+def _unique_rows(pairs: np.ndarray) -> np.ndarray:
+    """The distinct rows of ``pairs (k, 2)`` (non-negative ints), sorted (as
+    ``np.unique(pairs, axis=0)`` gives them, by one key per row: several times faster)."""
+    if not pairs.size:
+        return pairs.reshape(0, 2).astype(np.intp)
+    n = int(pairs.max()) + 1
+    key = np.unique(pairs[:, 0].astype(np.int64) * n + pairs[:, 1])
+    return np.stack([key // n, key % n], axis=1).astype(np.intp)
 
 
 def _unjoined(pairs: np.ndarray, edges: np.ndarray) -> np.ndarray:
@@ -325,7 +336,7 @@ def _loop_pairs(pairs: np.ndarray, x: np.ndarray, loop_nodes: np.ndarray, edges:
     if not near.size:
         return pairs
     near = _unjoined(np.sort(loop_nodes[near], axis=1), edges)
-    return np.unique(np.concatenate([pairs.reshape(-1, 2), near]).astype(np.intp), axis=0)
+    return _unique_rows(np.concatenate([pairs.reshape(-1, 2), near]).astype(np.intp))
 
 
 def _wall(hard: float, start: np.ndarray) -> np.ndarray:
@@ -432,7 +443,10 @@ class _BoxGrid:
         qi = np.repeat(np.tile(np.arange(lo.shape[0]), 3), count)
         at = np.repeat(start - (np.cumsum(count) - count), count) + np.arange(total)
         j = self.order[at]
-        meet = (np.maximum(lo[qi], self.lo[j]) <= np.minimum(hi[qi], self.hi[j])).all(axis=1)
+        meet = np.ones(qi.size, bool)
+        for axis in (0, 1):  # coordinate by coordinate (see _meeting_pairs)
+            meet &= (np.maximum(lo[qi, axis], self.lo[j, axis])
+                     <= np.minimum(hi[qi, axis], self.hi[j, axis]))
         return qi[meet], j[meet]
 
 
@@ -476,8 +490,12 @@ def _meeting_pairs(lo: np.ndarray, hi: np.ndarray, height: float) -> tuple[np.nd
     at = np.repeat(np.arange(key.size), n)
     partner = at + 1 + np.arange(at.size) - np.repeat(np.cumsum(n) - n, n)
     i, j = box[at], box[partner]
-    meet = ((np.maximum(lo[i], lo[j]) <= np.minimum(hi[i], hi[j])).all(axis=1)
-            & (np.maximum(first[i], first[j]) == strip[at]))
+    # the exact test coordinate by coordinate on 1-d arrays (a reduction over rows of two,
+    # .all(axis=1), cost three times the rest together)
+    meet = np.maximum(first[i], first[j]) == strip[at]
+    for axis in (0, 1):
+        low, high = lo[:, axis].copy(), hi[:, axis].copy()
+        meet &= np.maximum(low[i], low[j]) <= np.minimum(high[i], high[j])
     i, j = i[meet], j[meet]
     return np.minimum(i, j), np.maximum(i, j)
 
@@ -573,7 +591,8 @@ class _Neighbours:
         if self.ref is None:
             self._build(uv)
             return
-        moved = np.abs(uv - self.ref).max(axis=1) > self.limit if uv.size else np.zeros(0, bool)
+        away = np.abs(uv - self.ref)
+        moved = (away[:, 0] > self.limit) | (away[:, 1] > self.limit)
         if not moved.any():
             return
         dirty = moved[self.ei] | moved[self.ej]
@@ -961,13 +980,14 @@ class _Problem:
         si, sb = self.slot_interior, self.slot_boundary
         coo_row = np.concatenate([row[si], row[si], row[sb]])
         coo_col = np.concatenate([col[si], col[si] + 1, col[sb]])
-        order = np.arange(coo_row.size, dtype=float)
-        pattern = sp.csr_matrix((order + 1.0, (coo_row, coo_col)),
-                                shape=(self.n_smooth, self.nvar))
-        pattern.sort_indices()
-        self.csr_indices = pattern.indices.copy()
-        self.csr_indptr = pattern.indptr.copy()
-        self.csr_perm = (pattern.data - 1.0).astype(np.intp)
+        # the CSR order of the entries (row, then column: no two share both), by one sort
+        # instead of scipy's COO conversion (a quarter of the time)
+        self.csr_perm = np.lexsort((coo_col, coo_row))
+        wide = max(coo_row.size, self.nvar, self.n_smooth) >= np.iinfo(np.int32).max
+        index = np.int64 if wide else np.int32
+        self.csr_indices = coo_col[self.csr_perm].astype(index)
+        self.csr_indptr = np.concatenate(
+            [[0], np.cumsum(np.bincount(coo_row, minlength=self.n_smooth))]).astype(index)
         # the CSR values in one gather from the per-slot derivatives [d/du or d/dt..., d/dv...]
         self.csr_take = np.concatenate([si, node.size + si, sb])[self.csr_perm]
 
