@@ -278,6 +278,34 @@ def test_the_guard_neighbour_lists_find_what_a_search_of_all_pairs_finds(seed: i
     assert lists.renewed > grid.n_nodes  # and the lists were renewed
 
 
+@pytest.mark.parametrize("seed", [0, 3, 5])
+def test_the_domain_cells_answer_as_the_trimmed_surface_does(seed: int) -> None:
+    # _DomainCells (the inside test of the cut pieces' samples): the same answer as
+    # TrimmedSurface.contains for points anywhere, on the loops, a hair off them, and at the
+    # samples of the cut pieces; with cells of several sizes
+    import shapely
+
+    grid, _, trimmed = random_grids(seed)
+    problem = fair_module._Problem(grid, trimmed, FairParams())
+    rng = np.random.default_rng(seed)
+    poly = trimmed.polygon()
+    ring = np.concatenate([shapely.get_coordinates(r) for r in (poly.exterior, *poly.interiors)])
+    lo, hi = ring.min(axis=0), ring.max(axis=0)
+    anywhere = lo - 0.2 * (hi - lo) + rng.random((20_000, 2)) * 1.4 * (hi - lo)
+    near = np.concatenate([ring + rng.normal(0.0, scale, ring.shape)
+                           for scale in (0.0, 1e-9, 1e-6, 1e-3)])
+    samples, _ = problem.leave_samples(problem.state(problem.start()))
+    points = np.concatenate([anywhere, near, samples])
+    want = trimmed.contains(points)
+    assert 0 < want.sum() < want.size
+    span = float((hi - lo).max())
+    for size in (problem.leave_cells.size, 0.01 * span, 0.2 * span):
+        cells = fair_module._DomainCells(trimmed, size)
+        assert cells.active
+        for _ in range(2):  # the cells' centres classified on the first call, kept after
+            np.testing.assert_array_equal(cells.contains(points), want)
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_the_strip_sweep_finds_every_meeting_pair_of_boxes_once(seed: int) -> None:
     # _meeting_pairs (the guard's renewal of all candidates) against the test of every pair:

@@ -148,6 +148,10 @@ _NEIGHBOUR_PAD = 0.25
 # ... all of them found again at once when more than this share of the members would be
 _RENEW_ALL = 0.2
 
+# the cells of _DomainCells (the inside test of the cut pieces' samples), this fraction of the
+# median cut piece's uv extent
+_CELL_FRACTION = 0.1
+
 # the per-step records of RelaxReport.history
 _HISTORY = ("energy", "delta", "max_step", "gradient", "damping", "cg_iterations")
 
@@ -381,6 +385,81 @@ def _angles(x: np.ndarray, prev: np.ndarray, node: np.ndarray, nxt: np.ndarray) 
     cy = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
     cz = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
     return np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), np.einsum("ij,ij->i", e1, e2))
+
+
+class _DomainCells:
+    """:meth:`gridkit.trim.TrimmedSurface.contains` for many points, the same answers faster:
+    the uv plane cut into square cells of side ``size``; a cell that no loop passes within a
+    cell of (*clear*) lies wholly on one side of every loop, and its points are answered by
+    its centre (tested once, when first met); the points of the other cells are tested
+    exactly.
+
+    The cells near a loop are those of the 3 x 3 neighbourhoods of samples of the loops'
+    polygon (:meth:`~gridkit.trim.TrimmedSurface.polygon`) spaced at most ``size / 2``: a
+    point of a loop lies within ``size / 4`` of a sample, so a cell holding one, or a point
+    within ``contains``'s band of one (``CHORD_TOLERANCE`` of the domain, far under a cell),
+    is not clear. Measured on British Museum case 1 triangle: 17 samples of each of its 536
+    cut pieces, 1.11 ms a state by ``contains``, 0.56 ms by the cells (a quarter of the samples
+    lie in cells near a loop)."""
+
+    _MAX_CELLS = 2_000_000
+
+    def __init__(self, trimmed: TrimmedSurface, size: float) -> None:
+        import shapely
+
+        from gridkit.trim import CHORD_TOLERANCE
+
+        self.trimmed = trimmed
+        poly = trimmed.polygon()
+        lo_x, lo_y, hi_x, hi_y = poly.bounds
+        span = max(hi_x - lo_x, hi_y - lo_y, 1e-300)
+        (u0, u1), (v0, v1) = trimmed.surface.domain
+        domain = max(u1 - u0, v1 - v0, span)
+        size = max(size, span * math.sqrt(1.0 / self._MAX_CELLS), 1e-300)
+        # the band of contains (CHORD_TOLERANCE of the domain) must lie well inside a cell
+        self.active = size > 1e3 * CHORD_TOLERANCE * domain
+        self.size = size
+        self.origin = np.array([lo_x - 2.0 * size, lo_y - 2.0 * size])
+        self.shape = (int(math.ceil((hi_y - lo_y) / size)) + 5,
+                      int(math.ceil((hi_x - lo_x) / size)) + 5)  # (rows: v, columns: u)
+        # -1: clear, not yet classified; 0: clear, outside; 1: clear, inside; 2: near a loop
+        self.state = np.full(self.shape, -1, np.int8)
+        for ring in (poly.exterior, *poly.interiors):
+            xy = shapely.get_coordinates(ring)
+            a, b = xy[:-1], xy[1:]
+            steps = np.maximum(np.ceil(np.hypot(*(b - a).T) / (0.5 * size)), 1).astype(np.intp)
+            seg = np.repeat(np.arange(a.shape[0]), steps)
+            f = (np.arange(seg.size) - np.repeat(np.cumsum(steps) - steps, steps)) / steps[seg]
+            pts = np.concatenate([a[seg] + f[:, None] * (b - a)[seg], xy[-1:]])
+            cell = self._cells(pts)
+            for dy in (-1, 0, 1):
+                for dx in (-1, 0, 1):
+                    self.state[cell[:, 1] + dy, cell[:, 0] + dx] = 2
+
+    def _cells(self, uv: np.ndarray) -> np.ndarray:
+        return np.floor((uv - self.origin) / self.size).astype(np.intp)
+
+    def contains(self, uv: np.ndarray) -> np.ndarray:
+        """Which of the points ``uv (k, 2)`` lie in the trimmed domain (as ``contains``)."""
+        if not self.active or uv.shape[0] == 0:
+            return self.trimmed.contains(uv)
+        cell = self._cells(uv)
+        rows, cols = self.shape
+        within = (cell[:, 0] >= 0) & (cell[:, 0] < cols) & (cell[:, 1] >= 0) & (cell[:, 1] < rows)
+        # a point beyond the cells lies two cells or more outside the domain's bounds
+        flat = np.where(within, cell[:, 1] * cols + cell[:, 0], 0)
+        state = self.state.reshape(-1)
+        now = np.where(within, state[flat], 0)
+        new = np.unique(flat[now == -1])
+        if new.size:
+            centre = self.origin + (np.stack([new % cols, new // cols], axis=1) + 0.5) * self.size
+            state[new] = self.trimmed.contains(centre).astype(np.int8)
+            now = np.where(within, state[flat], 0)
+        inside = now == 1
+        near = np.flatnonzero(now == 2)
+        if near.size:
+            inside[near] = self.trimmed.contains(uv[near])
+        return inside
 
 
 class _BoxGrid:
@@ -733,6 +812,8 @@ class _Problem:
         self.leave_ring = None
         if lm.size:
             self.leave_ring = trimmed.polygon().boundary
+            extent = np.abs(self.uv0[self.ej[lm]] - self.uv0[self.ei[lm]]).max(axis=1)
+            self.leave_cells = _DomainCells(trimmed, _CELL_FRACTION * float(np.median(extent)))
         # no two members that do not cross in the input cross in the output (in uv): a cut
         # piece swinging past the corner of a nearby hole crosses its loop members between
         # the depth samples
@@ -907,7 +988,7 @@ class _Problem:
             pts = ((1.0 - frac)[None, :, None] * uv_a[:, None]
                    + frac[None, :, None] * uv_b[:, None])
             s.leave_points = pts.reshape(-1, 2)
-            s.leave_out = ~self.trimmed.contains(s.leave_points)
+            s.leave_out = ~self.leave_cells.contains(s.leave_points)
         return s.leave_points, s.leave_out
 
     def angles(self, s: _State) -> np.ndarray:
