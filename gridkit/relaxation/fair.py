@@ -596,10 +596,13 @@ class _Neighbours:
     """
 
     def __init__(self, trimmed: TrimmedSurface, ei: np.ndarray, ej: np.ndarray,
-                 interior: np.ndarray, eps: float, pad: float) -> None:
+                 interior: np.ndarray, eps: float, pad: float,
+                 contains: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
         import shapely
 
         self.trimmed, self.ei, self.ej, self.interior = trimmed, ei, ej, interior
+        # the inside test (TrimmedSurface.contains, or the same answers by _DomainCells)
+        self.contains = trimmed.contains if contains is None else contains
         self.eps = eps
         self.pad = max(pad, 2.0 * eps)
         self.limit = self.pad - eps
@@ -619,8 +622,8 @@ class _Neighbours:
         return r - self.pad, r + self.pad
 
     def _apart(self, ia: np.ndarray, ib: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        ei, ej = self.ei, self.ej
-        keep = (ei[ia] != ei[ib]) & (ei[ia] != ej[ib]) & (ej[ia] != ei[ib]) & (ej[ia] != ej[ib])
+        a0, a1, b0, b1 = self.ei[ia], self.ej[ia], self.ei[ib], self.ej[ib]
+        keep = (a0 != b0) & (a0 != b1) & (a1 != b0) & (a1 != b1)
         return ia[keep], ib[keep]
 
     def _off(self, node: np.ndarray, member: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -663,7 +666,7 @@ class _Neighbours:
         far = which[~near]
         self.far_out[which] = False
         if far.size:
-            self.far_out[far] = ~self.trimmed.contains(self.ref[self.interior[far]])
+            self.far_out[far] = ~self.contains(self.ref[self.interior[far]])
 
     def update(self, uv: np.ndarray) -> None:
         """Renew the references (and candidates) of the nodes of ``uv`` beyond the margin."""
@@ -738,7 +741,7 @@ class _Neighbours:
         if self.far_out.any():
             return False
         near = self.interior[self.near]
-        return bool(np.all(self.trimmed.contains(uv[near]))) if near.size else True
+        return bool(np.all(self.contains(uv[near]))) if near.size else True
 
 
 class _Problem:
@@ -810,10 +813,12 @@ class _Problem:
         self.leave_allowed = np.maximum(_LEAVE_MARGIN * LOOP_CROSSING_DEPTH * l,
                                         (1.0 + _FLOOR_MARGIN) * depth0)
         self.leave_ring = None
+        contains = None
         if lm.size:
             self.leave_ring = trimmed.polygon().boundary
             extent = np.abs(self.uv0[self.ej[lm]] - self.uv0[self.ei[lm]]).max(axis=1)
             self.leave_cells = _DomainCells(trimmed, _CELL_FRACTION * float(np.median(extent)))
+            contains = self.leave_cells.contains
         # no two members that do not cross in the input cross in the output (in uv): a cut
         # piece swinging past the corner of a nearby hole crosses its loop members between
         # the depth samples
@@ -824,7 +829,7 @@ class _Problem:
         extent = np.abs(self.uv0[self.ej] - self.uv0[self.ei]).max(axis=1) if self.ei.size \
             else np.zeros(1)
         self.neighbours = _Neighbours(trimmed, self.ei, self.ej, self.interior, touch_eps,
-                                      _NEIGHBOUR_PAD * float(np.median(extent)))
+                                      _NEIGHBOUR_PAD * float(np.median(extent)), contains)
         self.crossings0 = self.neighbours.crossings(self.uv0)
         self.touching0 = self.neighbours.touching(self.uv0)
 
@@ -851,11 +856,16 @@ class _Problem:
             orient = turn = np.zeros(0)
             guarded = np.zeros(0, bool)
         self.guard = np.flatnonzero(guarded)
+        self.guard_corners = (prev[self.guard], node[self.guard], nxt[self.guard])
         self.guard_sign = orient[guarded]
         self.corner_face = face
         self.face_sign = np.sign(shoelace) if node.size else np.zeros(0)
         loose = np.unique(face[~guarded])
         self.loose_faces = [tuple(grid.faces[i]) for i in loose.tolist()] if loose.size else []
+        # their nodes end to end, and which face each belongs to (the rings in one call)
+        self.loose_nodes = np.fromiter(chain.from_iterable(self.loose_faces), np.intp)
+        self.loose_ring = np.repeat(np.arange(len(self.loose_faces)),
+                                    [len(f) for f in self.loose_faces]).astype(np.intp)
         angle0 = _angles(self.x0, prev, node, nxt)
         # a corner of three nodes of one loop (a triangle cut off by the loop) has the angles
         # the loop gives it; moving the nodes along the loop cannot open it, so it is only held
@@ -1263,7 +1273,8 @@ class _Problem:
         uv, x = s.uv, s.x
         g = self.guard
         if g.size:
-            turn = _turn_uv(uv[self.cprev[g]], uv[self.cnode[g]], uv[self.cnext[g]])
+            gp, gn, gx = self.guard_corners
+            turn = _turn_uv(uv[gp], uv[gn], uv[gx])
             if np.any(turn * self.guard_sign <= 0):
                 return "a face would fold"
         if self.cnode.size:
@@ -1298,7 +1309,7 @@ class _Problem:
         if self.loose_faces:
             import shapely
 
-            rings = [shapely.linearrings(uv[list(f)]) for f in self.loose_faces]
+            rings = shapely.linearrings(uv[self.loose_nodes], indices=self.loose_ring)
             if not np.all(shapely.is_simple(rings)):
                 return "a face would cross itself"
         if self.ei.size > 1 and not np.all(np.isin(self.neighbours.crossings(uv),
