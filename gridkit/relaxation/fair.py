@@ -270,11 +270,13 @@ class FairParams:
 # ------------------------------------------------------------------------------ topology
 def _corners(faces: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Every face corner as (prev, node, next, face, size), flat arrays."""
-    faces = [f for f in faces if len(f) >= 3]
-    if not faces:
+    sizes = np.fromiter(map(len, faces), np.intp, len(faces))
+    if sizes.size and sizes.min() < 3:  # (a Grid's faces have three nodes or more)
+        faces = [f for f in faces if len(f) >= 3]
+        sizes = sizes[sizes >= 3]
+    if not sizes.size:
         empty = np.zeros(0, np.intp)
         return empty, empty, empty, empty, empty
-    sizes = np.fromiter(map(len, faces), np.intp, len(faces))
     node = np.fromiter(chain.from_iterable(faces), np.intp, int(sizes.sum()))
     face = np.repeat(np.arange(sizes.size), sizes)
     start = np.concatenate([[0], np.cumsum(sizes)[:-1]])[face]
@@ -1071,9 +1073,9 @@ class _Problem:
         si, sb = self.slot_interior, self.slot_boundary
         coo_row = np.concatenate([row[si], row[si], row[sb]])
         coo_col = np.concatenate([col[si], col[si] + 1, col[sb]])
-        # the CSR order of the entries (row, then column: no two share both), by one sort
-        # instead of scipy's COO conversion (a quarter of the time)
-        self.csr_perm = np.lexsort((coo_col, coo_row))
+        # the CSR order of the entries (row, then column: no two share both), by one sort of
+        # one key per entry instead of scipy's COO conversion (a tenth of the time)
+        self.csr_perm = np.argsort(coo_row.astype(np.int64) * max(self.nvar, 1) + coo_col)
         wide = max(coo_row.size, self.nvar, self.n_smooth) >= np.iinfo(np.int32).max
         index = np.int64 if wide else np.int32
         self.csr_indices = coo_col[self.csr_perm].astype(index)
@@ -1452,12 +1454,14 @@ def _max_move(pr: _Problem, a: _State, b: _State) -> float:
 
 
 def _minimise(pr: _Problem, state: _State, budget: int, hist: dict[str, list[float]],
-              progress: Callable[[int, int], None] | None, start: int, mu: float = 1e-3
+              progress: Callable[[int, int], None] | None, start: int, mu: float = 1e-3,
+              first: tuple[np.ndarray, sp.csr_matrix] | None = None
               ) -> tuple[_State, bool, str, int, float]:
     """Levenberg-Marquardt from ``state`` with damping ``mu`` until a stopping rule or
     ``budget`` iterations (counted from ``start``); appends to ``hist``. Returns (state,
-    converged, message, iterations used so far, damping)."""
-    r, jac, _ = pr.residuals(state, True)
+    converged, message, iterations used so far, damping). ``first``: the residuals and
+    Jacobian at ``state``, if known."""
+    r, jac = pr.residuals(state, True)[:2] if first is None else first
     energy = _dot(r, r)
     nu = 2.0
     forcing, previous_gnorm = _CG_RTOL[1], None
@@ -1608,10 +1612,11 @@ def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = 
         report = RelaxReport("fair", True, False, 0, "nothing to move: every node is fixed",
                              terms, terms, {key: np.zeros(0) for key in _HISTORY}, params)
         return grid, report
-    _, _, terms0 = pr.residuals(state, False)
+    r0, jac0, terms0 = pr.residuals(state, True)  # the terms before, and the first step's
     hist: dict[str, list[float]] = {key: [] for key in _HISTORY}
     budget = params.iterations
-    state, converged, message, used, mu = _minimise(pr, state, budget, hist, progress, 0)
+    state, converged, message, used, mu = _minimise(pr, state, budget, hist, progress, 0,
+                                                    first=(r0, jac0))
     # Penalty continuation: a stub the input had shorter than min_length (or a corner under
     # min_angle, a pair of nodes nearer than min_node_distance) can end just short of the
     # target where its barrier and the fairness balance; its barrier is raised and the
