@@ -400,11 +400,13 @@ class _DomainCells:
     polygon (:meth:`~gridkit.trim.TrimmedSurface.polygon`) spaced at most ``size / 2``: a
     point of a loop lies within ``size / 4`` of a sample, so a cell holding one, or a point
     within ``contains``'s band of one (``CHORD_TOLERANCE`` of the domain, far under a cell),
-    is not clear. Measured on British Museum case 1 triangle: 17 samples of each of its 536
+    is not clear. Where more than half the points of a call lie in cells near a loop (cells
+    grown to fit ``_MAX_CELLS`` on a large grid), the cells stand aside and ``contains``
+    answers. Measured on British Museum case 1 triangle: 17 samples of each of its 536
     cut pieces, 1.11 ms a state by ``contains``, 0.56 ms by the cells (a quarter of the samples
     lie in cells near a loop)."""
 
-    _MAX_CELLS = 2_000_000
+    _MAX_CELLS = 8_000_000  # (one byte each)
 
     def __init__(self, trimmed: TrimmedSurface, size: float) -> None:
         import shapely
@@ -419,7 +421,7 @@ class _DomainCells:
         domain = max(u1 - u0, v1 - v0, span)
         size = max(size, span * math.sqrt(1.0 / self._MAX_CELLS), 1e-300)
         # the band of contains (CHORD_TOLERANCE of the domain) must lie well inside a cell
-        self.active = size > 1e3 * CHORD_TOLERANCE * domain
+        self.active = size > 10.0 * CHORD_TOLERANCE * domain
         self.size = size
         self.origin = np.array([lo_x - 2.0 * size, lo_y - 2.0 * size])
         self.shape = (int(math.ceil((hi_y - lo_y) / size)) + 5,
@@ -461,6 +463,8 @@ class _DomainCells:
         near = np.flatnonzero(now == 2)
         if near.size:
             inside[near] = self.trimmed.contains(uv[near])
+        if near.size > 0.5 * uv.shape[0]:  # cells too coarse for these points: no gain
+            self.active = False
         return inside
 
 
@@ -1073,9 +1077,12 @@ class _Problem:
         si, sb = self.slot_interior, self.slot_boundary
         coo_row = np.concatenate([row[si], row[si], row[sb]])
         coo_col = np.concatenate([col[si], col[si] + 1, col[sb]])
-        # the CSR order of the entries (row, then column: no two share both), by one sort of
-        # one key per entry instead of scipy's COO conversion (a tenth of the time)
-        self.csr_perm = np.argsort(coo_row.astype(np.int64) * max(self.nvar, 1) + coo_col)
+        # the CSR order of the entries (row, then column: no two share both), by one stable
+        # sort of one key per entry (a merge of the runs the blocks are built in) instead of
+        # scipy's COO conversion: 0.3 against 1.0 ms on British Museum case 1 triangle (77k
+        # entries), 17 against 60 ms on the stadium at 99k nodes (3.7M)
+        self.csr_perm = np.argsort(coo_row.astype(np.int64) * max(self.nvar, 1) + coo_col,
+                                   kind="stable")
         wide = max(coo_row.size, self.nvar, self.n_smooth) >= np.iinfo(np.int32).max
         index = np.int64 if wide else np.int32
         self.csr_indices = coo_col[self.csr_perm].astype(index)
