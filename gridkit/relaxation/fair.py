@@ -392,9 +392,9 @@ def _angles(x: np.ndarray, prev: np.ndarray, node: np.ndarray, nxt: np.ndarray) 
 class _DomainCells:
     """:meth:`gridkit.trim.TrimmedSurface.contains` for many points, the same answers faster:
     the uv plane cut into square cells of side ``size``; a cell that no loop passes within a
-    cell of (*clear*) lies wholly on one side of every loop, and its points are answered by
-    its centre (tested once, when first met); the points of the other cells are tested
-    exactly.
+    cell of (*clear*) lies wholly on one side of every loop, and so does a run of clear cells
+    along a row: its cells' points are answered by the centre of its first cell (tested once,
+    when the cells are made); the points of the other cells are tested exactly.
 
     The cells near a loop are those of the 3 x 3 neighbourhoods of samples of the loops'
     polygon (:meth:`~gridkit.trim.TrimmedSurface.polygon`) spaced at most ``size / 2``: a
@@ -426,8 +426,8 @@ class _DomainCells:
         self.origin = np.array([lo_x - 2.0 * size, lo_y - 2.0 * size])
         self.shape = (int(math.ceil((hi_y - lo_y) / size)) + 5,
                       int(math.ceil((hi_x - lo_x) / size)) + 5)  # (rows: v, columns: u)
-        # -1: clear, not yet classified; 0: clear, outside; 1: clear, inside; 2: near a loop
-        self.state = np.full(self.shape, -1, np.int8)
+        # 0: clear, outside; 1: clear, inside; 2: near a loop
+        self.state = np.zeros(self.shape, np.int8)
         for ring in (poly.exterior, *poly.interiors):
             xy = shapely.get_coordinates(ring)
             a, b = xy[:-1], xy[1:]
@@ -439,6 +439,21 @@ class _DomainCells:
             for dy in (-1, 0, 1):
                 for dx in (-1, 0, 1):
                     self.state[cell[:, 1] + dy, cell[:, 0] + dx] = 2
+        # the cells run by run along each row (a run: cells all near a loop, or all clear): a
+        # clear run crosses no loop, so the centre of its first cell classifies it
+        flat = self.state.reshape(-1)
+        cols = self.shape[1]
+        change = np.empty(flat.size, bool)
+        change[0] = True
+        np.not_equal(flat[1:], flat[:-1], out=change[1:])
+        change[::cols] = True
+        starts = np.flatnonzero(change)
+        value = flat[starts].copy()
+        clear = np.flatnonzero(value != 2)
+        at = starts[clear]
+        centre = self.origin + (np.stack([at % cols, at // cols], axis=1) + 0.5) * size
+        value[clear] = trimmed.contains(centre)
+        self.state = np.repeat(value, np.diff(np.append(starts, flat.size))).reshape(self.shape)
 
     def _cells(self, uv: np.ndarray) -> np.ndarray:
         return np.floor((uv - self.origin) / self.size).astype(np.intp)
@@ -452,13 +467,7 @@ class _DomainCells:
         within = (cell[:, 0] >= 0) & (cell[:, 0] < cols) & (cell[:, 1] >= 0) & (cell[:, 1] < rows)
         # a point beyond the cells lies two cells or more outside the domain's bounds
         flat = np.where(within, cell[:, 1] * cols + cell[:, 0], 0)
-        state = self.state.reshape(-1)
-        now = np.where(within, state[flat], 0)
-        new = np.unique(flat[now == -1])
-        if new.size:
-            centre = self.origin + (np.stack([new % cols, new // cols], axis=1) + 0.5) * self.size
-            state[new] = self.trimmed.contains(centre).astype(np.int8)
-            now = np.where(within, state[flat], 0)
+        now = np.where(within, self.state.reshape(-1)[flat], 0)
         inside = now == 1
         near = np.flatnonzero(now == 2)
         if near.size:
