@@ -554,9 +554,10 @@ def _meeting_pairs(lo: np.ndarray, hi: np.ndarray, height: float) -> tuple[np.nd
     whose low x is at most its high x (a binary search): the pairs that overlap in x, about
     twice the pairs that meet. A pair found in two strips is kept in the strip of its overlap's
     low corner only (the higher of the two boxes' first strips: floor is monotonic). Measured
-    on British Museum case 1 triangle (4,788 members and 1,687 nodes as boxes): 10 ms, against
-    13 ms for the two searches by cells of :func:`gridkit.guides.box_pairs` (which look at the
-    boxes of cells as large as the largest box), the same pairs.
+    on British Museum case 1 triangle (4,788 members and 1,687 nodes as boxes): 3.8 ms (8.1 ms
+    with the box test as one reduction over rows of two), against 13 ms for the two searches by
+    cells of :func:`gridkit.guides.box_pairs` (which look at the boxes of cells as large as the
+    largest box), the same pairs.
     """
     empty = np.zeros(0, np.intp)
     k = lo.shape[0]
