@@ -1275,14 +1275,18 @@ class _Problem:
                          np.einsum("ij,ij->i", g[inner], tn[inner, 1]),
                          np.einsum("ij,ij->i", g[outer], tn[outer, 0])]
             base += rb.size
-        barrier = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows),
-                                                        np.concatenate(cols))),
-                                shape=(base, self.nvar))
+        # in CSR order by one stable sort of one key per entry (no two share a row and a
+        # column: a barrier's nodes are distinct), as scipy's COO conversion orders them
+        b_row, b_col = np.concatenate(rows), np.concatenate(cols)
+        order = np.argsort(b_row.astype(np.int64) * self.nvar + b_col, kind="stable")
+        b_indptr = np.cumsum(np.bincount(b_row, minlength=base))
         # the barrier rows under the smooth ones: the two CSR arrays end to end (what
         # scipy.sparse.vstack gives, without its checks and copies)
-        indptr = np.concatenate([smooth.indptr, barrier.indptr[1:] + smooth.indptr[-1]])
-        stacked = sp.csr_matrix((np.concatenate([smooth.data, barrier.data]),
-                                 np.concatenate([smooth.indices, barrier.indices]), indptr),
+        indptr = np.concatenate([smooth.indptr, b_indptr + smooth.indptr[-1]])
+        index = smooth.indices.dtype
+        stacked = sp.csr_matrix((np.concatenate([smooth.data, np.concatenate(vals)[order]]),
+                                 np.concatenate([smooth.indices, b_col[order].astype(index)]),
+                                 indptr.astype(index)),
                                 shape=(self.n_smooth + base, self.nvar))
         return r, stacked, terms
 
