@@ -91,3 +91,38 @@ def column_max(a: np.ndarray) -> np.ndarray:
     """
     a = np.asarray(a)
     return np.array([a[:, k].max() for k in range(a.shape[1])], dtype=a.dtype)
+
+
+def stable_argsort(keys: np.ndarray) -> np.ndarray:
+    """``np.argsort(keys, kind="stable")`` of non-negative integer ``keys (n,)``, index for
+    index, by sorting values instead of indices.
+
+    Each key is joined to its position (``key * n + i``: unique, so any sort orders them
+    as the stable one does) and the values are sorted; numpy sorts ``n`` integers several
+    times faster than it argsorts them stably. Keys too large for the joined value to fit
+    an int64 go to numpy's stable argsort.
+
+    Parameters
+    ----------
+    keys : (n,) int, >= 0
+
+    Returns
+    -------
+    (n,) int64
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> stable_argsort(np.array([2, 0, 2, 1, 0])).tolist()
+    [1, 4, 3, 0, 2]
+    """
+    keys = np.asarray(keys)
+    n = keys.size
+    if n < 2:
+        return np.arange(n, dtype=np.int64)
+    top = int(keys.max())
+    if keys.dtype.kind not in "iu" or int(keys.min()) < 0 or (top + 1) * n >= 1 << 62:
+        return np.argsort(keys, kind="stable")
+    joined = keys.astype(np.int64) * n + np.arange(n, dtype=np.int64)
+    joined.sort()
+    return joined % n

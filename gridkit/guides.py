@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from gridkit import _validate as check
-from gridkit._rows import column_max, column_min, row_max, row_norms
+from gridkit._rows import column_max, column_min, row_max, row_norms, stable_argsort
 from gridkit.errors import GuideError
 from gridkit.nurbs import NurbsCurve, _lsq_spline
 
@@ -1358,13 +1358,15 @@ def _piece_boxes(s0: np.ndarray, s1: np.ndarray, ext: np.ndarray, cell: float, g
         which = np.repeat(np.arange(cut.size), count)         # of the cut segments
         first = np.cumsum(count) - count
         k = (np.arange(which.size) - first[which])[:, None]
-        start = s0[cut][which]
-        step = ((s1[cut] - s0[cut]) / count[:, None])[which]
+        s0_cut, s1_cut = s0.take(cut, axis=0), s1.take(cut, axis=0)
+        start = s0_cut.take(which, axis=0)
+        step = ((s1_cut - s0_cut) / count[:, None]).take(which, axis=0)
         p0 = start + k * step
         p1 = start + (k + 1) * step
-        p1[first + count - 1] = s1[cut]                      # each last piece ends exactly
+        p1[first + count - 1] = s1_cut                      # each last piece ends exactly
         owner = np.concatenate([whole, cut[which]])
-        c0, c1 = np.concatenate([s0[whole], p0]), np.concatenate([s1[whole], p1])
+        c0 = np.concatenate([s0.take(whole, axis=0), p0])
+        c1 = np.concatenate([s1.take(whole, axis=0), p1])
     x0, y0, x1, y1 = c0[:, 0], c0[:, 1], c1[:, 0], c1[:, 1]
     return (owner, np.minimum(x0, x1) - grow, np.minimum(y0, y1) - grow,
             np.maximum(x0, x1) + grow, np.maximum(y0, y1) + grow)
@@ -1460,12 +1462,12 @@ def _box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
     width = int(math.ceil(span / size)) + 4
     key = ((np.floor((lye - lo[1]) / size).astype(np.int64) + 1) * width
            + np.floor((lxe - lo[0]) / size).astype(np.int64) + 1)
-    order = np.argsort(key, kind="stable")
+    order = stable_argsort(key)
     begin = np.zeros(width * width + 1, np.int64)           # each cell's first sorted entry
     np.cumsum(np.bincount(key, minlength=width * width), out=begin[1:])
     # boxes as rows (low x, low y, high x, high y): one gather per candidate and side; the
     # entered ones in cell order, so that the candidates of one cell are neighbours in memory
-    rows_e = np.stack([lxe, lye, hxe, hye], axis=1)[order]
+    rows_e = np.stack([lxe, lye, hxe, hye], axis=1).take(order, axis=0)
     # the searched cells, in key coordinates (cell + 1; below 0 there is no cell)
     gx0 = np.maximum(np.floor((lxs - lo[0]) / size).astype(np.int64), 0)
     gx1 = np.floor((hxs - lo[0]) / size).astype(np.int64) + 1
@@ -1473,9 +1475,9 @@ def _box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
     gy1 = np.floor((hys - lo[1]) / size).astype(np.int64) + 1
     # the searching boxes in cell order too, so that consecutive searches read neighbouring
     # entries (the pairs are sorted at the end: the order of the search changes none)
-    walk = np.argsort(gy0 * width + gx0, kind="stable")
+    walk = stable_argsort(gy0 * width + gx0)
     gx0, gx1, gy0, gy1 = gx0[walk], gx1[walk], gy0[walk], gy1[walk]
-    rows_s = np.stack([lxs, lys, hxs, hys], axis=1)[walk]
+    rows_s = np.stack([lxs, lys, hxs, hys], axis=1).take(walk, axis=0)
     # one set with itself: a pair of boxes that meet is found from each of the two (each
     # box's low corner lies in the other's searched cells), so each box takes only the
     # entries after its own in cell order (those before it find it): half the candidates
@@ -1518,7 +1520,7 @@ def _box_pairs(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
         if upper and not half:  # each pair of segments once, from its lower index
             below = ids_s[es] < ids_e[at]
             es, at = es[below], at[below]
-        bs, be = rows_s[es], rows_e[at]
+        bs, be = rows_s.take(es, axis=0), rows_e.take(at, axis=0)
         meet = ((np.maximum(bs[:, 0], be[:, 0]) <= np.minimum(bs[:, 2], be[:, 2]))
                 & (np.maximum(bs[:, 1], be[:, 1]) <= np.minimum(bs[:, 3], be[:, 3])))
         hit_s, hit_e = ids_s[es[meet]], ids_e[at[meet]]
@@ -1600,7 +1602,8 @@ def _crossings_of(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray
     parts = []
     for at in range(0, ia.size, _BOX_CHUNK):    # in runs: small temporaries
         ja, jb = ia[at:at + _BOX_CHUNK], ib[at:at + _BOX_CHUNK]
-        p0, p1, q0, q1 = a0[ja], a1[ja], b0[jb], b1[jb]
+        p0, p1, q0, q1 = (a0.take(ja, axis=0), a1.take(ja, axis=0), b0.take(jb, axis=0),
+                          b1.take(jb, axis=0))
         dax, day = p1[:, 0] - p0[:, 0], p1[:, 1] - p0[:, 1]
         dbx, dby = q1[:, 0] - q0[:, 0], q1[:, 1] - q0[:, 1]
         s0 = _cross(dax, day, q0[:, 0] - p0[:, 0], q0[:, 1] - p0[:, 1])   # side of q0 wrt a
@@ -1618,5 +1621,6 @@ def _crossings_of(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray
                           np.concatenate([fa, fb]), np.concatenate([fb, fa]))
         order = np.argsort(ia * q + ib)
         ia, ib, fa, fb = ia[order], ib[order], fa[order], fb[order]
-    points = a0[ia] + fa[:, None] * (a1[ia] - a0[ia])
+    a0_hit = a0.take(ia, axis=0)
+    points = a0_hit + fa[:, None] * (a1.take(ia, axis=0) - a0_hit)
     return ia, ib, points, fa, fb

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gridkit._rows import column_max, column_min, row_max, row_norms
+from gridkit._rows import column_max, column_min, row_max, row_norms, stable_argsort
 from gridkit.grid import _best_triangulation, _best_triangulations
 
 
@@ -22,6 +22,19 @@ def test_row_norms_and_row_max_are_numpys_bits(d: int, scale: float) -> None:
     assert np.array_equal(row_norms(stacked), np.linalg.norm(stacked, axis=-1))
     assert np.array_equal(row_norms(np.arange(6).reshape(3, 2)), [1.0, np.hypot(2, 3),
                                                                   np.hypot(4, 5)])
+
+
+@pytest.mark.parametrize("top", [1, 7, 80_000, 1 << 50])
+@pytest.mark.parametrize("n", [0, 1, 2, 3, 1000, 30_000])
+def test_stable_argsort_is_numpys_stable_argsort(n: int, top: int) -> None:
+    rng = np.random.default_rng(n + top % 97)
+    keys = rng.integers(0, top, n)                   # many ties for the small tops
+    order = stable_argsort(keys)
+    assert order.dtype == np.int64
+    assert np.array_equal(order, np.argsort(keys, kind="stable"))
+    if top < 1 << 31:                                # narrower keys give the same order
+        assert np.array_equal(stable_argsort(keys.astype(np.int32)),
+                              np.argsort(keys, kind="stable"))
 
 
 def test_column_min_and_max_are_numpys() -> None:

@@ -565,15 +565,31 @@ class Flattening:
         tol_u, tol_v = 1e-12 * (u[-1] - u[0]), 1e-12 * (v[-1] - v[0])
         inside = ((uv[:, 0] >= u[0] - tol_u) & (uv[:, 0] <= u[-1] + tol_u)
                   & (uv[:, 1] >= v[0] - tol_v) & (uv[:, 1] <= v[-1] + tol_v))
-        pu, pv = np.clip(uv[inside, 0], u[0], u[-1]), np.clip(uv[inside, 1], v[0], v[-1])
+        rows = None if inside.all() else np.flatnonzero(inside)
+        pu, pv = (uv[:, 0], uv[:, 1]) if rows is None else (uv[:, 0].take(rows),
+                                                             uv[:, 1].take(rows))
+        pu, pv = np.clip(pu, u[0], u[-1]), np.clip(pv, v[0], v[-1])
         i = np.clip(np.searchsorted(u, pu, side="right") - 1, 0, u.size - 2)
         j = np.clip(np.searchsorted(v, pv, side="right") - 1, 0, v.size - 2)
-        s = ((pu - u[i]) / (u[i + 1] - u[i]))[:, None]
-        t = ((pv - v[j]) / (v[j + 1] - v[j]))[:, None]
-        f = self.flat
-        out[inside] = ((1 - s) * (1 - t) * f[i, j] + s * (1 - t) * f[i + 1, j]
-                       + s * t * f[i + 1, j + 1] + (1 - s) * t * f[i, j + 1])
+        u0, v0 = u.take(i), v.take(j)
+        s = ((pu - u0) / (u.take(i + 1) - u0))[:, None]
+        t = ((pv - v0) / (v.take(j + 1) - v0))[:, None]
+        # the four corners gathered by row of the lattice flattened to (nodes, 2): the same
+        # values as f[i, j] and its neighbours, several times faster than fancy indexing
+        f, width = self._flat_rows, v.size
+        at = i * width + j
+        corner = ((1 - s) * (1 - t) * f.take(at, axis=0) + s * (1 - t) * f.take(at + width, axis=0)
+                  + s * t * f.take(at + width + 1, axis=0) + (1 - s) * t * f.take(at + 1, axis=0))
+        if rows is None:
+            return corner
+        out[rows] = corner
         return out
+
+    @cached_property
+    def _flat_rows(self) -> np.ndarray:
+        """The flat lattice as rows ``(N + 1) * (M + 1), 2``, node ``(i, j)`` at row
+        ``i * (M + 1) + j``."""
+        return np.ascontiguousarray(self.flat).reshape(-1, 2)
 
     @cached_property
     def _guess(self) -> np.ndarray:
