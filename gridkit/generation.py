@@ -260,7 +260,7 @@ class _Lines:
         is_seg = np.ones(points.shape[0], bool)
         is_seg[(first + count - 1)[count > 0]] = False     # a line's last point starts none
         seg_at = np.flatnonzero(is_seg)
-        start, end = points[seg_at], points[seg_at + 1]
+        start, end = points.take(seg_at, axis=0), points.take(seg_at + 1, axis=0)
         d = row_norms(end - start)
         line = np.repeat(np.arange(count.size, dtype=np.int64), np.maximum(count - 1, 0))
         col = seg_at - first[line]
@@ -272,7 +272,8 @@ class _Lines:
             lo, hi = np.minimum(start, end), np.maximum(start, end)
             near = np.flatnonzero((lo[:, 0] <= box[2]) & (hi[:, 0] >= box[0])
                                   & (lo[:, 1] <= box[3]) & (hi[:, 1] >= box[1]))
-            start, end, line, s0, d = start[near], end[near], line[near], s0[near], d[near]
+            start, end = start.take(near, axis=0), end.take(near, axis=0)
+            line, s0, d = line[near], s0[near], d[near]
         cums = tuple(table[k, :max(n, 1)] for k, n in enumerate(count.tolist()))
         lengths = table[np.arange(count.size), np.maximum(count - 1, 0)]
         base = np.concatenate([[0.0], np.cumsum(lengths + 1.0)[:-1]])
@@ -338,10 +339,11 @@ def _clear_loops(polylines: tuple, loops: list[_Loop], polygon: Any, rod: float)
     both = np.unique(np.concatenate([ci * nv + cj, ci * nv + chord_end[cj]]))
     si, vi = both // nv, both % nv
     if si.size:  # within ``near`` of the segment (the distance to its nearest point)
-        a, d = built.a0[si], built.a1[si] - built.a0[si]
+        a = built.a0.take(si, axis=0)
+        d = built.a1.take(si, axis=0) - a
         dd = np.einsum("ij,ij->i", d, d)
         f = np.clip(np.einsum("ij,ij->i", verts[vi] - a, d) / np.where(dd > 0, dd, 1.0), 0, 1)
-        gap = verts[vi] - (a + f[:, None] * d)
+        gap = verts.take(vi, axis=0) - (a + f[:, None] * d)
         close = np.einsum("ij,ij->i", gap, gap) <= near * near
         si, vi = si[close], vi[close]
         order = np.lexsort((si, vi))

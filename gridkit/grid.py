@@ -332,8 +332,11 @@ class Grid:
             raise GridError("Grid.faces must be a sequence (tuple or list) of node-index "
                             "sequences")
         faces = list(faces)
-        sized = [-1 if isinstance(face, (str, bytes)) or not hasattr(face, "__len__")
-                 else len(face) for face in faces]
+        # tuples (what gridkit makes) are sized at once; anything else is looked at face by face
+        plain = all(type(face) is tuple for face in faces)
+        sized = list(map(len, faces)) if plain else [
+            -1 if isinstance(face, (str, bytes)) or not hasattr(face, "__len__") else len(face)
+            for face in faces]
         lengths = np.array(sized, dtype=np.int64).reshape(-1)
         if np.any(lengths < 0):
             f = _first_bad(lengths < 0)
@@ -376,6 +379,8 @@ class Grid:
             f = int(face_id[order][_first_bad(repeat)])
             raise GridError(f"Grid.faces[{f}] = {list(faces[f])} repeats a node; a face is a "
                             "cycle of distinct nodes")
+        if plain and set(map(type, chain.from_iterable(faces))) == {int}:
+            return tuple(faces)  # tuples of Python ints already: what the cut below makes
         values = flat.tolist()
         if lengths.min() == lengths.max():  # faces of one size (all triangles, say): cut at once
             return tuple(zip(*[iter(values)] * int(lengths[0]), strict=True))
@@ -507,7 +512,7 @@ class Grid:
         quads = [f for f, face in enumerate(self.faces) if len(face) == 4]
         if quads:
             q = np.array([self.faces[f] for f in quads], dtype=np.int64)  # (k, 4)
-            p = self.xyz[q]
+            p = self.xyz.take(q, axis=0)                                 # (k, 4, 3)
             d02 = row_norms(p[:, 0] - p[:, 2])
             d13 = row_norms(p[:, 1] - p[:, 3])
             tie = np.abs(d02 - d13) <= _TIE_RTOL * np.maximum(d02, d13)
@@ -523,7 +528,7 @@ class Grid:
             # A diagonal is admissible only if both of its triangles keep the face's
             # orientation in uv (non-convex or degenerate quads, e.g. a boundary node lying
             # on the segment between two others): take the admissible one when only one is.
-            w = self.uv[q]  # (k, 4, 2)
+            w = self.uv.take(q, axis=0)  # (k, 4, 2)
             quad_area = _signed_area(w)
             ok02 = (_tri_area(w[:, 0], w[:, 1], w[:, 2]) * quad_area > 0) & (
                 _tri_area(w[:, 0], w[:, 2], w[:, 3]) * quad_area > 0)

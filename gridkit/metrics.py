@@ -985,7 +985,8 @@ def _corner_angles(xyz: np.ndarray, prev: np.ndarray, node: np.ndarray, nxt: np.
     """Angles (degrees) at ``node`` between the directions to ``prev`` and ``next`` (3D)."""
     from gridkit.flattening._lattice import _cross3  # np.cross's products, bit for bit
 
-    e1, e2 = xyz[prev] - xyz[node], xyz[nxt] - xyz[node]
+    at = xyz.take(node, axis=0)
+    e1, e2 = xyz.take(prev, axis=0) - at, xyz.take(nxt, axis=0) - at
     cross = row_norms(np.stack(_cross3(e1, e2), axis=1))
     return np.degrees(np.arctan2(cross, np.einsum("ij,ij->i", e1, e2)))
 
@@ -1121,8 +1122,10 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
                 else:
                     add("face_angle", -float(angle[c]), v)
         # vector areas: 1/2 |sum (p_i - c) x (p_(i+1) - c)| about each face's centroid
-        centre = np.stack([np.bincount(face_id, xyz[flat, a]) / sizes for a in range(3)], 1)
-        p, q = xyz[flat] - centre[face_id], xyz[nxt] - centre[face_id]
+        corner = xyz.take(flat, axis=0)
+        centre = np.stack([np.bincount(face_id, corner[:, a]) / sizes for a in range(3)], 1)
+        at_face = centre.take(face_id, axis=0)
+        p, q = corner - at_face, xyz.take(nxt, axis=0) - at_face
         vec = np.stack([np.bincount(face_id, c, minlength=sizes.size)
                         for c in np.cross(p, q).T], axis=1)
         area = 0.5 * row_norms(vec) / (rod * rod)
@@ -1145,7 +1148,7 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
         # padded stars: (n, width) member directions
         slot = np.arange(node.size) - first[node]
         direction = np.full((n, width, 3), np.nan)
-        d = xyz[other] - xyz[node]
+        d = xyz.take(other, axis=0) - xyz.take(node, axis=0)
         length = row_norms(d)
         direction[node, slot] = d / np.where(length > 0, length, 1.0)[:, None]
         ids = np.full((n, width), -1)
@@ -1153,7 +1156,8 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
         ends = np.full((n, width), -1)
         ends[node, slot] = other
         a_idx, b_idx = np.triu_indices(width, 1)
-        cos = np.einsum("nkd,nkd->nk", direction[:, a_idx], direction[:, b_idx])
+        cos = np.einsum("nkd,nkd->nk", direction.take(a_idx, axis=1),
+                        direction.take(b_idx, axis=1))
         with np.errstate(invalid="ignore"):
             pair_angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
         close = np.argwhere(pair_angle < limits.min_member_angle_deg)
@@ -1223,7 +1227,7 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
 
         from gridkit.guides import box_pairs, self_crossings
 
-        a0, a1 = uv[edges[:, 0]], uv[edges[:, 1]]
+        a0, a1 = uv.take(edges[:, 0], axis=0), uv.take(edges[:, 1], axis=0)
         ia, ib, pts, _, _ = self_crossings(a0, a1)               # each pair once, ia < ib
         shared = ((edges[ia, 0] == edges[ib, 0]) | (edges[ia, 0] == edges[ib, 1])
                   | (edges[ia, 1] == edges[ib, 0]) | (edges[ia, 1] == edges[ib, 1]))
@@ -1247,8 +1251,9 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
         # of those, the nodes within 2 eps of such a member (numpy, rounding far below eps):
         # a superset of those shapely finds within eps, and for a grid without such nodes
         # (the usual case) shapely is not asked at all
-        seg = a1[mk] - a0[mk]
-        rel = uv[ni] - a0[mk]
+        a0_mk = a0.take(mk, axis=0)
+        seg = a1.take(mk, axis=0) - a0_mk
+        rel = uv.take(ni, axis=0) - a0_mk
         along = np.einsum("ij,ij->i", seg, seg)
         t = np.clip(np.einsum("ij,ij->i", rel, seg) / np.where(along > 0, along, 1.0), 0.0, 1.0)
         gap = row_norms(rel - t[:, None] * seg)
@@ -1299,7 +1304,8 @@ def leave_depth(trimmed: TrimmedSurface, uv_a: np.ndarray, uv_b: np.ndarray,
     gap = np.zeros(points.shape[0])
     out = ~trimmed.contains(points)  # prepared and fast; distances only for what is out
     if out.any():
-        gap[out] = shapely.distance(shapely.points(points[out]), trimmed.polygon())
+        gap[out] = shapely.distance(shapely.points(points.compress(out, axis=0)),
+                                    trimmed.polygon())
     gap = gap.reshape(k, -1).max(axis=1)
     metres = row_norms(xyz_b - xyz_a)
     per_metre = row_norms(uv_b - uv_a) / np.maximum(metres, 1e-300)
@@ -1324,11 +1330,11 @@ def _loop_checks(grid: Any, trimmed: Any, add: Callable[[str, float, Violation],
     rod = float(grid.rod_length)
     limit = LOOP_CROSSING_DEPTH * rod
     if edges.shape[0]:
-        a0, a1 = uv[edges[:, 0]], uv[edges[:, 1]]
+        a0, a1 = uv.take(edges[:, 0], axis=0), uv.take(edges[:, 1], axis=0)
         ia, ib, _, fa, _ = segment_crossings(a0, a1, b0, b1)
         loop = bloop[ib]
         own = boundary_edge[ia] & (edge_lines[ia] == loop)
-        seg = row_norms(a1[ia] - a0[ia])
+        seg = row_norms(a1.take(ia, axis=0) - a0.take(ia, axis=0))
         # crossings within 1e-3 of a member's length of its ends are where it meets a loop
         inner = (fa * seg > 1e-3 * seg + tol) & ((1.0 - fa) * seg > 1e-3 * seg + tol)
         crossed = {}
@@ -1340,8 +1346,9 @@ def _loop_checks(grid: Any, trimmed: Any, add: Callable[[str, float, Violation],
         cand = np.flatnonzero(~boundary_edge & (on_loop[edges[:, 0]] | on_loop[edges[:, 1]]
                                                 | np.isin(np.arange(edges.shape[0]),
                                                           list(crossed))))
-        depth = leave_depth(trimmed, a0[cand], a1[cand], xyz[edges[cand, 0]],
-                            xyz[edges[cand, 1]])
+        ends = edges.take(cand, axis=0)
+        depth = leave_depth(trimmed, a0.take(cand, axis=0), a1.take(cand, axis=0),
+                            xyz.take(ends[:, 0], axis=0), xyz.take(ends[:, 1], axis=0))
         for k, d in zip(cand[depth > limit].tolist(), depth[depth > limit].tolist(),
                         strict=True):
             i, j = int(edges[k, 0]), int(edges[k, 1])
