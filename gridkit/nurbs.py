@@ -40,6 +40,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from gridkit._rows import row_norms
 from gridkit._validate import (
     check_finite,
     data_array,
@@ -2288,14 +2289,19 @@ class NurbsCurve:
         if points.shape[0] < 2 or counts.size == 0 or np.any(counts < 1):
             return None
         starts = np.cumsum(counts) - counts
-        keep = np.concatenate([[True], np.any(np.diff(points, axis=0) != 0, axis=1)])
+        moved = np.diff(points, axis=0) != 0
+        keep = np.empty(points.shape[0], bool)
+        keep[0] = True
+        keep[1:] = moved[:, 0]
+        for k in range(1, moved.shape[1]):        # any coordinate moved, column by column
+            keep[1:] |= moved[:, k]
         keep[starts] = True                       # each run's first point (repeats within)
-        points = points[keep]
+        points = points.compress(keep, axis=0)
         counts = np.add.reduceat(keep.astype(np.int64), starts)
         if np.any(counts < 2):
             return None
         starts = np.cumsum(counts) - counts
-        chord = np.linalg.norm(np.diff(points, axis=0), axis=1)
+        chord = row_norms(np.diff(points, axis=0))  # np.linalg.norm's bits
         steps_of = counts - 1                     # chords of each run (not those between)
         run = np.repeat(np.arange(counts.size), steps_of)
         local = np.arange(run.size) - np.repeat(np.cumsum(steps_of) - steps_of, steps_of)
@@ -2308,7 +2314,7 @@ class NurbsCurve:
         inside = np.arange(pad.shape[1])[None, :] < (counts - 1)[:, None]
         if not np.all(steps | ~inside):           # a step lost to rounding: the checks say so
             return None
-        homogeneous = _readonly(np.concatenate([points * np.ones(points.shape[0])[:, None],
+        homogeneous = _readonly(np.concatenate([points.astype(float, copy=False),
                                                 np.ones((points.shape[0], 1))], axis=1))
         points, knots = _readonly(points), _readonly(knots)
         curves = []

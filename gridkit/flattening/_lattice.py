@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from gridkit._rows import row_norms
+
 
 def _cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """z component of the cross product of 2D vectors, broadcast over leading axes."""
@@ -11,7 +13,9 @@ def _cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _norm(a: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.sum(a * a, axis=-1))
+    """Euclidean norms over the last axis: ``np.sqrt(np.sum(a * a, axis=-1))``, bit for bit
+    (the squares summed column by column, as numpy's reduction of a short row adds them)."""
+    return row_norms(a)
 
 
 def _cross3(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -32,7 +36,8 @@ def _angle_3d(centre: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angle ``a - centre - b`` in radians, ``(..., 3)`` -> ``(...)`` (robust atan2 form)."""
     ca, cb = a - centre, b - centre
     x, y, z = _cross3(ca, cb)
-    return np.arctan2(np.sqrt(x * x + y * y + z * z), np.sum(ca * cb, axis=-1))
+    dot = ca[..., 0] * cb[..., 0] + ca[..., 1] * cb[..., 1] + ca[..., 2] * cb[..., 2]  # np.sum's
+    return np.arctan2(np.sqrt(x * x + y * y + z * z), dot)
 
 
 def _cell_area_3d(xyz: np.ndarray) -> np.ndarray:
