@@ -29,6 +29,7 @@ import copy
 import json
 import math
 from dataclasses import dataclass, field, fields, replace
+from functools import lru_cache
 from itertools import chain
 from typing import Any
 
@@ -611,7 +612,7 @@ class Grid:
         rings = [np.asarray(face, np.intp) for face in faces]
         forbidden: list[np.ndarray | None] = [None] * len(rings)
         if trimmed is not None and rings:
-            pairs = [np.triu_indices(ring.size, 2) for ring in rings]
+            pairs = [_chord_pairs(ring.size) for ring in rings]
             leaves = np.split(self._leaves(trimmed,
                                            np.concatenate([r[ii] for r, (ii, _) in
                                                            zip(rings, pairs, strict=True)]),
@@ -974,6 +975,16 @@ def _triangulate_batch(uv: np.ndarray, xyz: np.ndarray, forbidden: list[np.ndarr
     return results
 
 
+@lru_cache(maxsize=64)
+def _chord_pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.triu_indices(n, 2)``: the node pairs ``i < j - 1`` of an ``n``-gon, made once per
+    size (read-only; cut polygons come in a few sizes, many of each)."""
+    ii, jj = np.triu_indices(n, 2)
+    ii.setflags(write=False)
+    jj.setflags(write=False)
+    return ii, jj
+
+
 def _tri_area(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Signed areas of triangles ``(a, b, c)``; ``a, b, c`` are ``(k, 2)``."""
     return 0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
@@ -1003,7 +1014,7 @@ def _chords_inside(uv: np.ndarray, orient: np.ndarray, eps: np.ndarray) -> np.nd
         return (a[..., 0] - o[..., 0]) * (c[..., 1] - o[..., 1]) - (a[..., 1] - o[..., 1]) * (
             c[..., 0] - o[..., 0])
 
-    ii, jj = np.triu_indices(n, 2)
+    ii, jj = _chord_pairs(n)
     keep = ~((ii == 0) & (jj == n - 1))
     ii, jj = ii[keep], jj[keep]
     if ii.size == 0:

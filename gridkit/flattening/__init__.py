@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from gridkit._rows import column_max, column_min, row_max
 from gridkit._validate import choice, integer, number, points
 from gridkit.errors import FlattenError
 from gridkit.flattening import equal_area, lscm
@@ -338,10 +339,13 @@ class _CellIndex:
 
 def _build_index(corners: np.ndarray) -> _CellIndex:
     """Index of cells ``corners (C, 4, 2)`` (00, 10, 11, 01)."""
-    lo, hi = corners.min(axis=1), corners.max(axis=1)
-    pad = 1e-9 * np.maximum(hi - lo, 1e-300).max(axis=1, keepdims=True)
+    c0, c1, c2, c3 = corners[:, 0], corners[:, 1], corners[:, 2], corners[:, 3]
+    # the reductions over the four corners and the two axes written out (the same values)
+    lo = np.minimum(np.minimum(np.minimum(c0, c1), c2), c3)
+    hi = np.maximum(np.maximum(np.maximum(c0, c1), c2), c3)
+    pad = 1e-9 * row_max(np.maximum(hi - lo, 1e-300))[:, None]
     lo, hi = lo - pad, hi + pad
-    origin, top = lo.min(axis=0), hi.max(axis=0)
+    origin, top = column_min(lo), column_max(hi)
     extent = np.maximum(top - origin, 1e-300)
     ncell = corners.shape[0]
     gx = max(1, int(math.ceil(math.sqrt(ncell * extent[0] / extent[1]))))
@@ -601,12 +605,19 @@ class Flattening:
         bucket = np.repeat(np.arange(gx * gy), counts)
         centre = index.origin + index.size * np.column_stack([bucket % gx + 0.5,
                                                               bucket // gx + 0.5])
-        gap = self._corners[index.cells].mean(axis=1) - centre
+        gap = self._corner_means.take(index.cells, axis=0) - centre
         order = np.lexsort((np.einsum("ij,ij->i", gap, gap), bucket))
         guess = np.full(gx * gy, -1, np.intp)
         first = np.flatnonzero(np.r_[True, bucket[order][1:] != bucket[order][:-1]])
         guess[bucket[order][first]] = index.cells[order][first]
         return guess
+
+    @cached_property
+    def _corner_means(self) -> np.ndarray:
+        """The mean of each cell's four flat corners, ``(N * M, 2)``:
+        ``_corners.mean(axis=1)``, its sum in the same order."""
+        c = self._corners
+        return (((c[:, 0] + c[:, 1]) + c[:, 2]) + c[:, 3]) / 4.0
 
     def to_uv(self, xy: ArrayLike) -> NDArray[np.float64]:
         """Map flat points back to parameters: the exact inverse of :meth:`to_flat`.
