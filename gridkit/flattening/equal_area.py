@@ -176,30 +176,34 @@ def _solve_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, inner_i: n
     a00 = gx[0] * gx[0] + gx[1] * gx[1] + gx[2] * gx[2]
     a01 = gx[0] * gy[0] + gx[1] * gy[1] + gx[2] * gy[2]
     a11 = gy[0] * gy[0] + gy[1] * gy[1] + gy[2] * gy[2]
-    ends = (ni, nj)
     guess = ni + nj - d
     px, py = guess[:, 0].copy(), guess[:, 1].copy()
     scale = np.maximum(_norm(ni - d) + _norm(nj - d), 1e-300)
     limit = 1e-13 * scale
+    # the rows stacked, (3, k) for the area rows and (2, k) for the length rows: each
+    # operation below is the one the row-by-row form does, element by element, and the sums
+    # over rows are added in the same order
+    grad_x, grad_y, shift, goals = np.stack(gx), np.stack(gy), np.stack(offset), np.stack(goal)
+    end_x, end_y = np.stack([ni[:, 0], nj[:, 0]]), np.stack([ni[:, 1], nj[:, 1]])
+    weights, lengths = np.stack(weight), np.stack(length_3d)
     for _ in range(8):
         # residuals: S_i - E_i (three area rows), then the two length rows
-        area_res = [gx[r] * px + gy[r] * py + offset[r] - goal[r] for r in range(3)]
-        lx = [px - e[:, 0] for e in ends]
-        ly = [py - e[:, 1] for e in ends]
-        dist = [np.maximum(np.sqrt(lx[e] * lx[e] + ly[e] * ly[e]), 1e-300) for e in range(2)]
-        len_res = [weight[e] * (dist[e] - length_3d[e]) for e in range(2)]
-        per = [weight[e] / dist[e] for e in range(2)]
-        jx = [per[e] * lx[e] for e in range(2)]
-        jy = [per[e] * ly[e] for e in range(2)]
+        area_res = grad_x * px + grad_y * py + shift - goals
+        lx, ly = px - end_x, py - end_y
+        dist = np.maximum(np.sqrt(lx * lx + ly * ly), 1e-300)
+        len_res = weights * (dist - lengths)
+        per = weights / dist
+        jx, jy = per * lx, per * ly
         # eq (10): Delta S = sum (S_i - E_i)^2 (+ regulariser); eq (11): grad Delta S = 0,
         # solved by Gauss-Newton (exact in one step when length_weight == 0)
-        j00 = a00 + jx[0] * jx[0] + jx[1] * jx[1]
-        j01 = a01 + jx[0] * jy[0] + jx[1] * jy[1]
-        j11 = a11 + jy[0] * jy[0] + jy[1] * jy[1]
-        r0 = (gx[0] * area_res[0] + gx[1] * area_res[1] + gx[2] * area_res[2]
-              + jx[0] * len_res[0] + jx[1] * len_res[1])
-        r1 = (gy[0] * area_res[0] + gy[1] * area_res[1] + gy[2] * area_res[2]
-              + jy[0] * len_res[0] + jy[1] * len_res[1])
+        xx, xy, yy = jx * jx, jx * jy, jy * jy
+        j00 = a00 + xx[0] + xx[1]
+        j01 = a01 + xy[0] + xy[1]
+        j11 = a11 + yy[0] + yy[1]
+        ga_x, ga_y = grad_x * area_res, grad_y * area_res
+        jl_x, jl_y = jx * len_res, jy * len_res
+        r0 = ga_x[0] + ga_x[1] + ga_x[2] + jl_x[0] + jl_x[1]
+        r1 = ga_y[0] + ga_y[1] + ga_y[2] + jl_y[0] + jl_y[1]
         det = j00 * j11 - j01 * j01
         good = np.abs(det) > 1e-30 * np.maximum(j00 * j11, 1e-300)
         if good.all():  # the usual case: no singular solve to leave where it is
