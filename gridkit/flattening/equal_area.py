@@ -159,33 +159,31 @@ def _solve_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, inner_i: n
     idx_q2 = np.stack([inner_i, inner_j, inner_j], axis=1).astype(float)
     sign = np.sign(_cross2(idx_q2 - idx_q1, node[:, None, :].astype(float) - idx_q1))
     target = sign * area_3d
-    # S_i = 0.5 cross(q2 - q1, p - q1) = grad_i . p + offset_i  (linear in p)
-    q1 = (d, d, ni)
-    q2 = (ni, nj, nj)
-    gx = [0.5 * -(b[:, 1] - a[:, 1]) for a, b in zip(q1, q2, strict=True)]  # d S_i / d p_x
-    gy = [0.5 * (b[:, 0] - a[:, 0]) for a, b in zip(q1, q2, strict=True)]   # d S_i / d p_y
-    offset = [-(gx[r] * q1[r][:, 0] + gy[r] * q1[r][:, 1]) for r in range(3)]
-    goal = [target[:, r] for r in range(3)]
-    length_3d = (_norm(p3 - ni3), _norm(p3 - nj3))
+    # S_i = 0.5 cross(q2 - q1, p - q1) = grad_i . p + offset_i  (linear in p); the three
+    # area rows stacked (3, k) and the two length rows (2, k): every operation is the one a
+    # row-by-row form does, element by element, and each sum over rows adds them in order
+    q1 = np.stack([d, d, ni])                                          # (3, k, 2)
+    q2 = np.stack([ni, nj, nj])
+    grad_x = 0.5 * -(q2[:, :, 1] - q1[:, :, 1])                        # d S_i / d p_x
+    grad_y = 0.5 * (q2[:, :, 0] - q1[:, :, 0])                         # d S_i / d p_y
+    shift = -(grad_x * q1[:, :, 0] + grad_y * q1[:, :, 1])
+    goals = target.T
+    ends = np.stack([ni, nj])                                          # (2, k, 2)
+    end_x, end_y = ends[:, :, 0], ends[:, :, 1]
+    lengths = _norm(p3[None] - np.stack([ni3, nj3]))                   # 3D P-Ni, P-Nj
     cell_size = np.sqrt(area_3d[:, 0] + area_3d[:, 1])
     cell_area = cell_size * cell_size
     # the regulariser's weights (constant over the iterations)
-    weight = [length_weight * cell_area / np.maximum(np.maximum(length_3d[e], cell_size),
-                                                     1e-300) for e in range(2)]
-    # the area rows' part of J^T J (constant): sums in the order of the rows, as below
-    a00 = gx[0] * gx[0] + gx[1] * gx[1] + gx[2] * gx[2]
-    a01 = gx[0] * gy[0] + gx[1] * gy[1] + gx[2] * gy[2]
-    a11 = gy[0] * gy[0] + gy[1] * gy[1] + gy[2] * gy[2]
+    weights = length_weight * cell_area / np.maximum(np.maximum(lengths, cell_size), 1e-300)
+    # the area rows' part of J^T J (constant)
+    g_xx, g_xy, g_yy = grad_x * grad_x, grad_x * grad_y, grad_y * grad_y
+    a00 = g_xx[0] + g_xx[1] + g_xx[2]
+    a01 = g_xy[0] + g_xy[1] + g_xy[2]
+    a11 = g_yy[0] + g_yy[1] + g_yy[2]
     guess = ni + nj - d
     px, py = guess[:, 0].copy(), guess[:, 1].copy()
     scale = np.maximum(_norm(ni - d) + _norm(nj - d), 1e-300)
     limit = 1e-13 * scale
-    # the rows stacked, (3, k) for the area rows and (2, k) for the length rows: each
-    # operation below is the one the row-by-row form does, element by element, and the sums
-    # over rows are added in the same order
-    grad_x, grad_y, shift, goals = np.stack(gx), np.stack(gy), np.stack(offset), np.stack(goal)
-    end_x, end_y = np.stack([ni[:, 0], nj[:, 0]]), np.stack([ni[:, 1], nj[:, 1]])
-    weights, lengths = np.stack(weight), np.stack(length_3d)
     for _ in range(8):
         # residuals: S_i - E_i (three area rows), then the two length rows
         area_res = grad_x * px + grad_y * py + shift - goals
