@@ -1150,11 +1150,12 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
         direction = np.full((n, width, 3), np.nan)
         d = xyz.take(other, axis=0) - xyz.take(node, axis=0)
         length = row_norms(d)
-        direction[node, slot] = d / np.where(length > 0, length, 1.0)[:, None]
+        at = node * width + slot                   # each star slot, in the arrays' rows
+        direction.reshape(-1, 3)[at] = d / np.where(length > 0, length, 1.0)[:, None]
         ids = np.full((n, width), -1)
-        ids[node, slot] = member
+        ids.reshape(-1)[at] = member
         ends = np.full((n, width), -1)
-        ends[node, slot] = other
+        ends.reshape(-1)[at] = other
         a_idx, b_idx = np.triu_indices(width, 1)
         cos = np.einsum("nkd,nkd->nk", direction.take(a_idx, axis=1),
                         direction.take(b_idx, axis=1))
