@@ -3,8 +3,11 @@
 Each size runs in a fresh process (so its peak memory is its own): ``generate`` (flattening
 included), ``relax`` (the fair default, to convergence), ``measure``, and the writes of
 ``grid.json`` and ``grid.step`` (``exchange.write``, atomic). Printed per size and stage: the
-seconds, the process's peak resident memory after the stage, and, between sizes, the growth
-exponent of each stage's time against ``n log n``'s. The issue's targets: the ~1M-node run
+wall seconds, the process's CPU seconds (all its threads: on a machine shared with other work
+the wall time is the CPU time stretched by the waiting, so the CPU time is the steadier
+figure), the process's peak resident memory after the stage, and, between sizes, the growth
+exponent of each stage's time against ``n log n``'s; with each size, the load average when it
+started. The issue's targets: the ~1M-node run
 whole under 5 minutes within 8 GB, and no stage growing worse than ``n log n``.
 
 A stage is skipped (and the run's total reported as over the budget) once the run has used
@@ -18,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import subprocess
 import sys
 import tempfile
@@ -38,6 +42,8 @@ def _child(rod: float, budget: float) -> None:
     import resource
     import warnings
 
+    import numpy as np
+
     from gridkit import exchange
     from gridkit.cases import load_case
     from gridkit.generation import generate
@@ -57,9 +63,10 @@ def _child(rod: float, budget: float) -> None:
         if time.perf_counter() - start > budget:
             print(json.dumps({"stage": name, "skipped": True}), flush=True)
             return
-        t = time.perf_counter()
+        t, cpu = time.perf_counter(), time.process_time()
         extra = run()
-        row = {"stage": name, "seconds": time.perf_counter() - t, "peak_gb": peak_gb()}
+        row = {"stage": name, "seconds": time.perf_counter() - t,
+               "cpu_s": time.process_time() - cpu, "peak_gb": peak_gb()}
         row.update(extra or {})
         print(json.dumps(row), flush=True)
 
@@ -73,7 +80,8 @@ def _child(rod: float, budget: float) -> None:
     def do_relax() -> dict:
         state["relaxed"] = relax(state["grid"], case.trimmed)
         report = state["relaxed"].report
-        return {"iterations": report.iterations, "converged": bool(report.converged)}
+        return {"iterations": report.iterations, "converged": bool(report.converged),
+                "cg_iterations": int(np.sum(report.history["cg_iterations"]))}
 
     def do_measure() -> dict:
         metrics = measure(state.get("relaxed", state["grid"]), case.trimmed)
@@ -119,12 +127,14 @@ def growth(n0: int, s0: float, n1: int, s1: float) -> tuple[float, float]:
 
 def measure_scale(rods: tuple[float, ...] = RODS, budget: float = 900.0,
                   echo: bool = True) -> list[dict]:
-    """Run every size; return one dict per size: ``rod``, ``nodes``, ``stages`` (the rows)."""
+    """Run every size; return one dict per size: ``rod``, ``nodes``, ``stages`` (the rows),
+    ``load`` (the load average, 1, 5 and 15 minutes, as the size started)."""
     sizes = []
     for rod in rods:
+        load = os.getloadavg()
         rows = run_size(rod, budget)
         nodes = rows.get("generate", {}).get("nodes", 0)
-        sizes.append({"rod": rod, "nodes": nodes, "stages": rows})
+        sizes.append({"rod": rod, "nodes": nodes, "stages": rows, "load": load})
         if echo:
             print_size(sizes[-1])
     return sizes
@@ -132,8 +142,9 @@ def measure_scale(rods: tuple[float, ...] = RODS, budget: float = 900.0,
 
 def print_size(size: dict) -> None:
     rows = size["stages"]
-    print(f"stadium at l = {size['rod']} m: {size['nodes']} nodes")
-    total, complete = 0.0, True
+    load = ", ".join(f"{x:.2f}" for x in size["load"])
+    print(f"stadium at l = {size['rod']} m: {size['nodes']} nodes (load average {load})")
+    total, cpu, complete = 0.0, 0.0, True
     for name in STAGES:
         row = rows.get(name)
         if row is None or row.get("skipped"):
@@ -141,25 +152,30 @@ def print_size(size: dict) -> None:
             complete = False
             continue
         total += row["seconds"]
-        extra = {k: v for k, v in row.items() if k not in ("stage", "seconds", "peak_gb")}
+        cpu += row["cpu_s"]
+        extra = {k: v for k, v in row.items()
+                 if k not in ("stage", "seconds", "cpu_s", "peak_gb")}
         note = ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
                          for k, v in extra.items())
-        print(f"  {name:<9} {row['seconds']:8.2f} s   peak {row['peak_gb']:5.2f} GB   {note}")
+        print(f"  {name:<9} {row['seconds']:8.2f} s  (cpu {row['cpu_s']:8.2f} s)   peak "
+              f"{row['peak_gb']:5.2f} GB   {note}")
     if "error" in rows:
         print(f"  failed: {rows['error']['message']}")
     size["total"] = total if complete else math.inf
+    size["cpu"] = cpu if complete else math.inf
     size["peak_gb"] = max((r.get("peak_gb", 0.0) for r in rows.values()), default=0.0)
-    shown = f"{total:.1f} s" if complete else "over the budget"
+    shown = f"{total:.1f} s (cpu {cpu:.1f} s)" if complete else "over the budget"
     print(f"  total {shown}, peak "
           f"{size['peak_gb']:.2f} GB")
 
 
 def print_growth(sizes: list[dict], key: str = "seconds") -> list[tuple[str, float, float]]:
-    """Each stage's growth exponent between consecutive sizes against n log n's, of its time
-    (``key="seconds"``) or of the process's peak memory after it (``key="peak_gb"``); returns
+    """Each stage's growth exponent between consecutive sizes against n log n's, of its wall
+    time (``key="seconds"``), its CPU time (``"cpu_s"``) or the process's peak memory after
+    it (``"peak_gb"``); returns
     (stage, worst exponent, n log n exponent) per stage measured at two sizes or more."""
     out = []
-    what = "time" if key == "seconds" else "peak memory after it"
+    what = {"seconds": "time", "cpu_s": "CPU time"}.get(key, "peak memory after it")
     print(f"growth of each stage's {what} (exponent p of n^p between sizes; n log n in "
           "brackets)")
     for name in STAGES:
@@ -190,10 +206,12 @@ def main() -> int:
         return 0
     sizes = measure_scale(tuple(args.rods), args.budget)
     print_growth(sizes)
+    print_growth(sizes, "cpu_s")
     print_growth(sizes, "peak_gb")
     big = sizes[-1]
     ok = big["total"] < TOTAL_TARGET_S and big["peak_gb"] < MEMORY_TARGET_GB
-    shown = f"{big['total']:.0f} s" if math.isfinite(big["total"]) else "over the budget"
+    shown = (f"{big['total']:.0f} s (cpu {big['cpu']:.0f} s)" if math.isfinite(big["total"])
+             else "over the budget")
     print(f"{big['nodes']} nodes end to end: {shown} "
           f"(target {TOTAL_TARGET_S:.0f} s), peak {big['peak_gb']:.2f} GB (target "
           f"{MEMORY_TARGET_GB:.0f} GB): {'met' if ok else 'MISSED'}")

@@ -234,19 +234,23 @@ def item3(rods: tuple[float, ...], budget: float) -> None:
     for size in sizes:
         for name in scale.STAGES:
             stage = size["stages"].get(name, {})
-            measured = (f"{stage['seconds']:.2f} s, peak {stage['peak_gb']:.2f} GB"
+            measured = (f"{stage['seconds']:.2f} s (cpu {stage['cpu_s']:.2f} s), peak "
+                        f"{stage['peak_gb']:.2f} GB"
                         if "seconds" in stage else "skipped (budget)" if stage else "not run")
             row("3", f"stadium l = {size['rod']} m ({size['nodes']} nodes): {name}", measured,
                 "(growth below)", None)
     big = sizes[-1]
     finite = math.isfinite(big["total"])
     row("3", f"stadium at l = {big['rod']} m ({big['nodes']} nodes): generate, relax, "
-        "measure, grid.json, STEP", (f"{big['total']:.0f} s" if finite else
+        "measure, grid.json, STEP", (f"{big['total']:.0f} s (cpu {big['cpu']:.0f} s)" if finite else
                                      "over the budget") + f", peak {big['peak_gb']:.2f} GB",
         "< 300 s, < 8 GB", finite and big["total"] < 300 and big["peak_gb"] < 8)
     span = f"{sizes[0]['nodes'] // 1000}k to {sizes[-1]['nodes'] // 1000}k nodes"
     for name, worst, ref in scale.print_growth(sizes):
         row("3", f"growth of {name}'s time, {span} (worst step)", f"n^{worst:.2f}",
+            f"<= n log n (n^{ref:.2f})", worst <= ref + 0.05)
+    for name, worst, ref in scale.print_growth(sizes, "cpu_s"):
+        row("3", f"growth of {name}'s CPU time, {span} (worst step)", f"n^{worst:.2f}",
             f"<= n log n (n^{ref:.2f})", worst <= ref + 0.05)
     for name, worst, ref in scale.print_growth(sizes, "peak_gb"):
         row("3", f"growth of the peak memory after {name}, {span} (worst step)",
