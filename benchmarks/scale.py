@@ -52,7 +52,8 @@ def _child(rod: float, budget: float) -> None:
     from gridkit.relaxation import relax
 
     def peak_gb() -> float:
-        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # kB on Linux
+        # ru_maxrss is in KiB on Linux; GB here are 1e9 bytes, as the 8 GB target's
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e9
 
     case = load_case(CASE)
     start = time.perf_counter()
