@@ -1316,7 +1316,11 @@ class _Mender:
         checked = self.check(tri)
         if checked.valid:
             return tri
-        return _split_and_flip(tri, self.trimmed, self.limits, checked)
+        tri = _split_and_flip(tri, self.trimmed, self.limits, checked)
+        checked = self.check(tri)
+        if checked.valid:
+            return tri
+        return _keep_cells(tri, self.trimmed, self.limits, checked)
 
     def _mend_triangles(self, grid: Grid, keep: np.ndarray, tri: Grid,
                         checked: GridValidity) -> bool:
@@ -2141,6 +2145,198 @@ def _better(after: GridValidity, before: GridValidity) -> bool:
         n > before.counts.get(k, 0) for k, n in after.counts.items())
 
 
+def _flip_member(tri: Grid, k: int) -> Grid | None:
+    """``tri`` with the diagonal member ``k`` swapped for the other diagonal of the two
+    triangles on its sides (a Lawson flip); None where ``k`` has not two triangles or the two
+    new triangles would not keep their orientation in uv (the pair is not convex there)."""
+    a, b = (int(x) for x in tri.edges[k])
+    faces = [tuple(int(x) for x in f) for f in tri.faces]
+    around = [f for f, t in enumerate(faces) if len(t) == 3 and a in t and b in t]
+    if len(around) != 2:
+        return None
+    f, g = around
+    t = faces[f]
+    i = t.index(a)
+    if t[(i + 1) % 3] != b:  # (a, b, c) counter-clockwise in f
+        f, g = g, f
+        t = faces[f]
+    c = next(x for x in t if x != a and x != b)
+    d = next(x for x in faces[g] if x != a and x != b)
+    if any({c, d} <= {int(x) for x in e} for e in tri.edges.tolist()):
+        return None
+    uv = np.asarray(tri.uv, float)
+
+    def signed(p: tuple[int, int, int]) -> float:
+        u, v, w = uv[list(p)]
+        return float((v[0] - u[0]) * (w[1] - u[1]) - (v[1] - u[1]) * (w[0] - u[0]))
+
+    s = signed((a, b, c))
+    t1, t2 = (a, d, c), (d, b, c)
+    if not (signed(t1) * s > 0 and signed(t2) * s > 0):
+        return None
+    faces[f], faces[g] = t1, t2
+    edges = np.asarray(tri.edges).copy()
+    edges[k] = (c, d)
+    return replace(tri, report=None, edges=edges, faces=tuple(faces))
+
+
+def _flip_crossing_diagonals(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimits,
+                             checked: GridValidity) -> tuple[Grid, GridValidity]:
+    """The triangle pattern's remedy for a diagonal that crosses a loop, another member or
+    leaves the domain (where a tiny hole's three-node ring or a loop's bulge lies across the
+    cell it splits): the diagonal is swapped for the other diagonal of its two triangles
+    (:func:`_flip_member`), then the angle flips of :func:`_flipped` run, and the change is
+    kept when the grid breaks the contract at fewer spots and at no more of any kind
+    (:func:`_better`). Returns the grid kept and its check."""
+    current, now = tri, checked
+    tried: set[frozenset] = set()
+    for _ in range(_SPLIT_TRIES):
+        bad = [k for v in now.violations
+               if v.kind in ("loop_crossing", "outside", "member_crossing")
+               for k in v.members if current.edge_roles[k] == EDGE_DIAGONAL]
+        bad = [k for k in bad if frozenset(int(x) for x in current.edges[k]) not in tried]
+        if not bad:
+            break
+        found = False
+        for k in bad:
+            tried.add(frozenset(int(x) for x in current.edges[k]))
+            flip = _flip_member(current, k)
+            if flip is None:
+                continue
+            for trial in (flip, _flipped(flip, trimmed, limits)):
+                after = validity(trial, trimmed, limits)
+                if _better(after, now):
+                    current, now, found = trial, after, True
+                    break
+            if found:
+                break
+        if not found:
+            break
+    return current, now
+
+
+def _merged_cell(tri: Grid, start: int) -> tuple[list[int], tuple[int, ...]] | None:
+    """The triangles of ``tri`` reached from triangle ``start`` across diagonal members (role
+    ``diagonal``: the split of one cell of the quadrilateral grid, with any node a remedy
+    added inside it) and the cell they make, its nodes counter-clockwise in uv as the
+    triangles run; None where they do not make one simple cell (a ring of triangles round
+    a hole joined to the grid)."""
+    faces = tri.faces
+    roles = np.asarray(tri.edge_roles)
+    index = {frozenset((int(i), int(j))): k for k, (i, j) in enumerate(tri.edges.tolist())}
+    side: dict[frozenset, list[int]] = {}
+    for f, t in enumerate(faces):
+        if len(t) == 3:
+            for i in range(3):
+                side.setdefault(frozenset((t[i], t[(i + 1) % 3])), []).append(f)
+    if len(faces[start]) != 3:
+        return None
+    cell, todo = {start}, [start]
+    while todo:
+        t = faces[todo.pop()]
+        for i in range(3):
+            e = frozenset((t[i], t[(i + 1) % 3]))
+            k = index.get(e)
+            if k is None or roles[k] != EDGE_DIAGONAL:
+                continue
+            for g in side.get(e, []):
+                if g not in cell:
+                    cell.add(g)
+                    todo.append(g)
+    if len(cell) < 2:
+        return None
+    directed: dict[tuple[int, int], int] = {}
+    for f in cell:
+        t = faces[f]
+        for i in range(3):
+            directed[(int(t[i]), int(t[(i + 1) % 3]))] = f
+    outer = {a: b for (a, b) in directed if (b, a) not in directed}
+    if not outer or len(outer) != len({b for b in outer.values()}):
+        return None
+    first = next(iter(outer))
+    ring = [first]
+    while len(ring) <= len(outer):
+        nxt = outer.get(ring[-1])
+        if nxt is None:
+            return None
+        if nxt == first:
+            break
+        ring.append(nxt)
+    if len(ring) != len(outer):
+        return None
+    return sorted(cell), tuple(ring)
+
+
+def _keep_cells(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimits,
+                checked: GridValidity) -> Grid:
+    """The triangle pattern's remedy where no split of a cell meets the contract (a cell
+    spanning the gap between two loops closer than the merge tolerance, whose every
+    diagonal crosses a loop or leaves a sliver; a cut cell at such a gap): the cell's
+    triangles (those joined across diagonal members, :func:`_merged_cell`) become the one
+    cell of the quadrilateral grid again, judged as a quadrilateral (or polygon) by the
+    contract, any node a remedy added inside it gone with its diagonals. Cell by cell, a
+    change is kept when the grid then breaks the contract at fewer spots and at no more of
+    any kind (:func:`_better`). Returns the grid kept (``tri`` where no cell was kept)."""
+    current, now = tri, checked
+    tried: set[tuple[int, ...]] = set()
+    for _ in range(_SPLIT_TRIES):
+        m_roles = np.asarray(current.edge_roles)
+        starts: list[int] = []
+        for v in now.violations:
+            starts += [f for f in v.faces if len(current.faces[f]) == 3]
+            for k in v.members:
+                if m_roles[k] == EDGE_DIAGONAL:
+                    a, b = (int(x) for x in current.edges[k])
+                    starts += [f for f, t in enumerate(current.faces)
+                               if len(t) == 3 and a in t and b in t]
+        found = False
+        for f in dict.fromkeys(starts):
+            merged = _merged_cell(current, f)
+            if merged is None or tuple(sorted(merged[1])) in tried:
+                continue
+            tried.add(tuple(sorted(merged[1])))
+            trial = _with_cell(current, *merged)
+            after = validity(trial, trimmed, limits)
+            if _better(after, now):
+                current, now, found = trial, after, True
+                break
+        if not found:
+            break
+    return current
+
+
+def _with_cell(tri: Grid, triangles: list[int], ring: tuple[int, ...]) -> Grid:
+    """``tri`` with ``triangles`` (face indices) replaced by the one face ``ring`` (nodes,
+    counter-clockwise in uv): the diagonal members inside it go, and so does any node left
+    with no member (a node a remedy had added inside the cell)."""
+    gone = set(triangles)
+    on_ring = set(ring)
+    sides = {frozenset((ring[i], ring[(i + 1) % len(ring)])) for i in range(len(ring))}
+    inner: set[frozenset] = set()
+    for f in triangles:
+        t = tri.faces[f]
+        for i in range(3):
+            e = frozenset((int(t[i]), int(t[(i + 1) % 3])))
+            if e not in sides:
+                inner.add(e)
+    edges = np.asarray(tri.edges)
+    keep_edge = np.array([frozenset((int(i), int(j))) not in inner for i, j in edges.tolist()])
+    faces = [t for f, t in enumerate(tri.faces) if f not in gone] + [ring]
+    used = np.zeros(tri.n_nodes, bool)
+    used[edges[keep_edge].ravel()] = True
+    used[list(on_ring)] = True
+    index = np.cumsum(used) - 1
+    fixed = np.asarray(tri.fixed, bool)
+    return replace(
+        tri, report=None, xyz=np.asarray(tri.xyz)[used], uv=np.asarray(tri.uv)[used],
+        node_roles=np.asarray(tri.node_roles)[used], node_loops=np.asarray(tri.node_loops)[used],
+        boundary_t=np.asarray(tri.boundary_t)[used], fixed=fixed[used],
+        edges=index[edges[keep_edge]].astype(edges.dtype),
+        edge_roles=np.asarray(tri.edge_roles)[keep_edge],
+        edge_lines=np.asarray(tri.edge_lines)[keep_edge],
+        faces=tuple(tuple(int(index[x]) for x in t) for t in faces))
+
+
 def _flip_bad_diagonals(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimits,
                         checked: GridValidity) -> tuple[Grid, GridValidity]:
     """:func:`_flipped` ``tri``, kept when it breaks the contract at fewer spots and at no
@@ -2221,6 +2417,7 @@ def _split_and_flip(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimits,
     of any kind (:func:`_better`), at most ``_SPLIT_TRIES`` splits tried in all. Returns the
     grid kept."""
     current, now = _flip_bad_diagonals(tri, trimmed, limits, checked)
+    current, now = _flip_crossing_diagonals(current, trimmed, limits, now)
     rod = float(tri.rod_length)
     tried: set[tuple[int, int]] = set()
     budget = _SPLIT_TRIES
