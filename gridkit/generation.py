@@ -2215,13 +2215,16 @@ def _flip_crossing_diagonals(tri: Grid, trimmed: TrimmedSurface, limits: Validit
     return current, now
 
 
-def _merged_cell(tri: Grid, start: int) -> tuple[list[int], tuple[int, ...]] | None:
-    """The triangles of ``tri`` reached from triangle ``start`` across diagonal members (role
-    ``diagonal``: the split of one cell of the quadrilateral grid, with any node a remedy
-    added inside it) and the cell they make, its nodes counter-clockwise in uv as the
-    triangles run; None where they do not make one simple cell (a ring of triangles round
-    a hole joined to the grid)."""
+def _merged_cells(tri: Grid, start: int) -> list[tuple[list[int], tuple[int, ...]]]:
+    """The cells that triangle ``start`` of ``tri`` may be merged into, smallest first, each
+    as (its triangles, its nodes counter-clockwise in uv as the triangles run): with the
+    triangle across each of its diagonal members (role ``diagonal``; a quadrilateral), then
+    all the triangles reached from it across diagonal members (the split of one cell of
+    the quadrilateral grid, with any node a remedy added inside it); only those that make
+    one simple cell (not a ring of triangles round a hole joined to the grid)."""
     faces = tri.faces
+    if len(faces[start]) != 3:
+        return []
     roles = np.asarray(tri.edge_roles)
     index = {frozenset((int(i), int(j))): k for k, (i, j) in enumerate(tri.edges.tolist())}
     side: dict[frozenset, list[int]] = {}
@@ -2229,22 +2232,34 @@ def _merged_cell(tri: Grid, start: int) -> tuple[list[int], tuple[int, ...]] | N
         if len(t) == 3:
             for i in range(3):
                 side.setdefault(frozenset((t[i], t[(i + 1) % 3])), []).append(f)
-    if len(faces[start]) != 3:
-        return None
-    cell, todo = {start}, [start]
-    while todo:
-        t = faces[todo.pop()]
+
+    def across(f: int) -> list[int]:
+        t, out = faces[f], []
         for i in range(3):
             e = frozenset((t[i], t[(i + 1) % 3]))
             k = index.get(e)
-            if k is None or roles[k] != EDGE_DIAGONAL:
-                continue
-            for g in side.get(e, []):
-                if g not in cell:
-                    cell.add(g)
-                    todo.append(g)
-    if len(cell) < 2:
-        return None
+            if k is not None and roles[k] == EDGE_DIAGONAL:
+                out += [g for g in side.get(e, []) if g != f]
+        return out
+
+    cell, todo = {start}, [start]
+    while todo:
+        for g in across(todo.pop()):
+            if g not in cell:
+                cell.add(g)
+                todo.append(g)
+    groups = [{start, g} for g in across(start)] + ([cell] if len(cell) > 2 else [])
+    out = []
+    for group in groups:
+        ring = _cell_ring(faces, group)
+        if ring is not None:
+            out.append((sorted(group), ring))
+    return out
+
+
+def _cell_ring(faces: tuple, cell: set[int]) -> tuple[int, ...] | None:
+    """The outline of the triangles ``cell`` (indices into ``faces``), counter-clockwise as
+    they run; None where it is not one simple cycle."""
     directed: dict[tuple[int, int], int] = {}
     for f in cell:
         t = faces[f]
@@ -2264,19 +2279,20 @@ def _merged_cell(tri: Grid, start: int) -> tuple[list[int], tuple[int, ...]] | N
         ring.append(nxt)
     if len(ring) != len(outer):
         return None
-    return sorted(cell), tuple(ring)
+    return tuple(ring)
 
 
 def _keep_cells(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimits,
                 checked: GridValidity) -> Grid:
     """The triangle pattern's remedy where no split of a cell meets the contract (a cell
     spanning the gap between two loops closer than the merge tolerance, whose every
-    diagonal crosses a loop or leaves a sliver; a cut cell at such a gap): the cell's
-    triangles (those joined across diagonal members, :func:`_merged_cell`) become the one
-    cell of the quadrilateral grid again, judged as a quadrilateral (or polygon) by the
-    contract, any node a remedy added inside it gone with its diagonals. Cell by cell, a
-    change is kept when the grid then breaks the contract at fewer spots and at no more of
-    any kind (:func:`_better`). Returns the grid kept (``tri`` where no cell was kept)."""
+    diagonal crosses a loop or leaves a sliver; a cut cell at such a gap): some of the
+    triangles at the spot become one cell again, judged as a quadrilateral (or polygon) by
+    the contract (:func:`_merged_cells`: the triangle with one across a diagonal, or the
+    whole split of the quadrilateral grid's cell, any node a remedy added inside it gone
+    with its diagonals). Spot by spot, of the merges that break the contract at fewer spots
+    and at no more of any kind (:func:`_better`), the one leaving the fewest spots is kept
+    (the smaller cell on a tie). Returns the grid kept (``tri`` where none was)."""
     current, now = tri, checked
     tried: set[tuple[int, ...]] = set()
     for _ in range(_SPLIT_TRIES):
@@ -2291,14 +2307,19 @@ def _keep_cells(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimits,
                                if len(t) == 3 and a in t and b in t]
         found = False
         for f in dict.fromkeys(starts):
-            merged = _merged_cell(current, f)
-            if merged is None or tuple(sorted(merged[1])) in tried:
-                continue
-            tried.add(tuple(sorted(merged[1])))
-            trial = _with_cell(current, *merged)
-            after = validity(trial, trimmed, limits)
-            if _better(after, now):
-                current, now, found = trial, after, True
+            best = None
+            for merged in _merged_cells(current, f):
+                if tuple(sorted(merged[1])) in tried:
+                    continue
+                tried.add(tuple(sorted(merged[1])))
+                trial = _with_cell(current, *merged)
+                after = validity(trial, trimmed, limits)
+                rank = (len(after.violations), len(merged[1]))
+                if _better(after, now) and (best is None or rank < best[0]):
+                    best = (rank, trial, after)
+            if best is not None:
+                _, current, now = best
+                found = True
                 break
         if not found:
             break
