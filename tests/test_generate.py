@@ -34,7 +34,7 @@ from gridkit.guides import (
     advance,
     flat_length,
 )
-from gridkit.metrics import ValidityLimits
+from gridkit.metrics import ValidityLimits, validity
 from gridkit.nurbs import NurbsCurve
 from gridkit.trim import TrimmedSurface
 
@@ -725,15 +725,26 @@ def test_a_sharp_corner_closer_than_the_tolerance_to_another_loop() -> None:
     near = TrimmedSurface(height_surface(40.0, 30.0), holes=(diamond,))
     grid = generate(near, _DIAGONALS, 4.0)
     assert grid.report.validity.valid
-    # a random roof (bumpy, rational weights, a U outline, two holes next to each other):
-    # the outline's corner 0.19 m from hole 2 leaves spots the mender cannot fix
+    # a random roof (bumpy, rational weights, a U outline, two holes next to each other,
+    # triangles): the outline's corner 0.19 m from hole 2; no split of the cell across the
+    # gap meets the contract, so that cell stays the quadrilateral grid's (refused before)
     roof = random_roof(7024, shape="bumpy", rational="weights", outline="u",
                        holes=("near_hole", "near_hole"), guides=2, pattern="triangle",
                        curved=False, sketched=False, cells=74)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        kept = generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+    assert validity(kept, roof.trimmed).valid
+    assert sum(len(f) > 3 for f in kept.faces) == 1
+    # a random roof (a barrel, a star outline, two holes near it, quads): the outline's
+    # corner 0.21 m from hole 3 leaves two nodes 0.16 l apart that the mender cannot part
+    roof = random_roof(8013, shape="barrel", rational="", outline="star",
+                       holes=("near_outline", "tiny", "near_outline"), guides=2,
+                       pattern="quad", curved=False, sketched=False, cells=265)
     with pytest.raises(GenerateError, match=r"^the outline has a sharp corner at \(.*\) "
-                       r"0\.19\d* m from hole 2, less than the merge tolerance .* and the grid "
+                       r"0\.21\d* m from hole 3, less than the merge tolerance .* and the grid "
                        r"cannot frame the gap \(.*\): move the loops apart, or lower "
-                       r"merge_tolerance to 0\.0\d or less$"):
+                       r"merge_tolerance to 0\.1\d or less$"):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)

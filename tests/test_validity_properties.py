@@ -186,6 +186,8 @@ def test_a_cut_cell_no_rule_mends_gets_a_new_node(seed, rational, monkeypatch):
     monkeypatch.setattr(generation, "_fan_bad_polygons", lambda grid, tri, *rest: tri)
     # (the flips across cells that follow, :func:`_split_and_flip`, mend this roof too)
     monkeypatch.setattr(generation, "_split_and_flip", lambda tri, *rest: tri)
+    # (nor the last remedy, which keeps a cell of the quadrilateral grid unsplit)
+    monkeypatch.setattr(generation, "_keep_cells", lambda tri, *rest: tri)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         plain = generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
@@ -247,6 +249,8 @@ def test_triangles_flipped_across_cells_meet_the_contract(seed, rational, monkey
     assert validity(grid, roof.trimmed).valid
     assert all(len(f) == 3 for f in grid.faces)
     monkeypatch.setattr(generation, "_split_and_flip", lambda tri, *rest: tri)
+    # (nor the last remedy, which keeps a cell of the quadrilateral grid unsplit)
+    monkeypatch.setattr(generation, "_keep_cells", lambda tri, *rest: tri)
     plain = _generate_quietly(roof)
     assert plain.n_nodes == grid.n_nodes  # the flips add no node
     assert not validity(plain, roof.trimmed).valid
@@ -267,6 +271,8 @@ def test_a_long_member_of_a_bad_triangle_is_split(seed, rational, monkeypatch):
     gaps = np.linalg.norm(xyz[:, None] - xyz[None], axis=2) + np.eye(grid.n_nodes) * 1e9
     assert gaps.min() >= 0.3 * grid.rod_length
     monkeypatch.setattr(generation, "_split_member", lambda *args: None)
+    # (nor the last remedy, which keeps a cell of the quadrilateral grid unsplit)
+    monkeypatch.setattr(generation, "_keep_cells", lambda tri, *rest: tri)
     plain = _generate_quietly(roof)
     assert plain.n_nodes < grid.n_nodes
     assert not validity(plain, roof.trimmed).valid
