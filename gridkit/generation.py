@@ -1296,7 +1296,9 @@ class _Mender:
         its loop; where the face has none, the face's cut piece at the bad corner goes
         (:meth:`mend` rules on the quadrilateral grid's members). What no rule mends (a
         narrow gap between two loops, a long cut cell whose best split still has a corner
-        under 10 deg) gets a new interior node in that cell (:func:`_fan_bad_polygons`).
+        under 10 deg) gets a new interior node in that cell (:func:`_fan_bad_polygons`);
+        then the flips and splits across cells (:func:`_split_and_flip`); and a cell no
+        split of which meets the contract stays the quadrilateral grid's (:func:`_keep_cells`).
         """
         for _ in range(_REPAIR_ROUNDS):
             grid, keep = self.assembled if self.assembled is not None else state_grid()
@@ -2745,7 +2747,9 @@ def generate(trimmed: TrimmedSurface | NurbsSurface,
     pattern : {"quad", "triangle"}
         "triangle" returns the same grid with one diagonal per quadrilateral
         (:meth:`Grid.triangulate`; a quadrilateral that the shorter diagonal would split into a
-        flat triangle gets the other one).
+        flat triangle gets the other one). A cell at a loop no split of which meets the
+        validity contract (across a gap between two loops closer than the merge tolerance,
+        beside a tiny hole's three-node ring) stays a quadrilateral, judged as one.
     flattening : gridkit.flattening.Flattening, optional
         Reuse a flattening of ``trimmed``; computed with ``resolution`` and
         ``flattening_method`` when omitted.

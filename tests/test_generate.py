@@ -849,7 +849,11 @@ def test_a_fold_on_the_surface_a_curve_within_the_tolerance_does_not_have_is_abs
     assert grid.report.validity.valid
     deviation = grid.report.guide_smoothing["max_deviation_m"]
     assert 0.0 < max(deviation) <= 0.3 * roof.rod_length
-    roof = random_roof(8061, outline="blob", holes=("near_outline", "free"), cells=222, **knobs)
+    # (campaign roof 8061 on weights, triangles, was refused so before the triangle pattern
+    # kept a cell its splits could not mend; 8030, quads: the smoothed guides cross too
+    # shallowly for quadrilaterals)
+    roof = random_roof(8030, outline="domain", holes=(), cells=268,
+                       **{**knobs, "shape": "barrel", "pattern": "quad"})
     with pytest.raises(GuideFoldError, match=r"^guide 1: guide-line offset .* folds on itself "
                        r".* \(smoothing the guides within 0\.\d+ m of it, under the merge "
                        r"tolerance .*, gives no valid grid: .*\)$"):

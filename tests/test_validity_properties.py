@@ -302,3 +302,57 @@ def test_the_tip_of_a_thin_hole_is_its_own_corner(monkeypatch):
     monkeypatch.setattr(generation._Mender, "_tip", lambda self, i, members: False)
     plain = _generate_quietly(roof)
     assert not validity(plain, roof.trimmed).valid
+
+
+@pytest.mark.parametrize("seed, rational", [(8008, "weights"), (8040, "reparam"),
+                                            (8079, "reparam"), (8081, "reparam"), (8082, "")])
+def test_a_cell_no_split_of_which_meets_the_contract_is_kept(seed, rational, monkeypatch):
+    """Campaign roofs (triangles) that came back breaking the contract after every remedy: a
+    tiny hole's three-node ring whose arc bulges past both diagonals of the cell beside it
+    (0.02-0.07 l outside the domain), or a cut cell whose every split leaves a corner under
+    10 deg. That cell stays the quadrilateral grid's cell (judged at the contract's 20 deg
+    for quadrilaterals), every other face a triangle, and the grid meets the contract;
+    without that rule it does not."""
+    import gridkit.generation as generation
+
+    roof = _campaign_roof(seed, rational)
+    assert roof.pattern == "triangle"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", GridValidityWarning)
+        grid = generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+    checked = validity(grid, roof.trimmed)
+    assert checked.valid, checked.summary()
+    kept = [f for f in grid.faces if len(f) > 3]
+    assert len(kept) == 1
+    on_loop = np.asarray(grid.node_roles) != NODE_INTERIOR
+    assert on_loop[list(kept[0])].sum() >= 2  # a cell at a loop, not one inside the grid
+    monkeypatch.setattr(generation, "_keep_cells", lambda tri, *rest: tri)
+    plain = _generate_quietly(roof)
+    assert all(len(f) == 3 for f in plain.faces)
+    assert not validity(plain, roof.trimmed).valid
+
+
+@pytest.mark.parametrize("seed, rational", [(8070, ""), (8047, ""), (8010, "reparam"),
+                                            (8066, "reparam")])
+def test_a_gap_between_two_loops_is_framed_by_a_kept_cell(seed, rational, monkeypatch):
+    """Campaign roofs (triangles) with two loops closer than the merge tolerance (a hole
+    0.16-0.45 m from the outline or from another hole, a sharp corner 0.39 m from a hole)
+    whose quadrilateral grid meets the contract, but every split of the cell across the gap
+    crossed a loop or left a sliver, so the design was refused as a tight spot: the cell is
+    kept unsplit and the grid meets the contract; without that rule the design is refused
+    as before."""
+    import gridkit.generation as generation
+
+    roof = _campaign_roof(seed, rational)
+    assert roof.pattern == "triangle"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", GridValidityWarning)
+        grid = generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+    checked = validity(grid, roof.trimmed)
+    assert checked.valid, checked.summary()
+    kept = [f for f in grid.faces if len(f) > 3]
+    assert 1 <= len(kept) <= 2
+    monkeypatch.setattr(generation, "_keep_cells", lambda tri, *rest: tri)
+    with pytest.raises(GridkitError, match=r"(comes|has a sharp corner at) .* less than the "
+                       r"merge tolerance .* and the grid cannot frame the gap"):
+        _generate_quietly(roof)
