@@ -2147,76 +2147,6 @@ def _better(after: GridValidity, before: GridValidity) -> bool:
         n > before.counts.get(k, 0) for k, n in after.counts.items())
 
 
-def _flip_member(tri: Grid, k: int) -> Grid | None:
-    """``tri`` with the diagonal member ``k`` swapped for the other diagonal of the two
-    triangles on its sides (a Lawson flip); None where ``k`` has not two triangles or the two
-    new triangles would not keep their orientation in uv (the pair is not convex there)."""
-    a, b = (int(x) for x in tri.edges[k])
-    faces = [tuple(int(x) for x in f) for f in tri.faces]
-    around = [f for f, t in enumerate(faces) if len(t) == 3 and a in t and b in t]
-    if len(around) != 2:
-        return None
-    f, g = around
-    t = faces[f]
-    i = t.index(a)
-    if t[(i + 1) % 3] != b:  # (a, b, c) counter-clockwise in f
-        f, g = g, f
-        t = faces[f]
-    c = next(x for x in t if x != a and x != b)
-    d = next(x for x in faces[g] if x != a and x != b)
-    if any({c, d} <= {int(x) for x in e} for e in tri.edges.tolist()):
-        return None
-    uv = np.asarray(tri.uv, float)
-
-    def signed(p: tuple[int, int, int]) -> float:
-        u, v, w = uv[list(p)]
-        return float((v[0] - u[0]) * (w[1] - u[1]) - (v[1] - u[1]) * (w[0] - u[0]))
-
-    s = signed((a, b, c))
-    t1, t2 = (a, d, c), (d, b, c)
-    if not (signed(t1) * s > 0 and signed(t2) * s > 0):
-        return None
-    faces[f], faces[g] = t1, t2
-    edges = np.asarray(tri.edges).copy()
-    edges[k] = (c, d)
-    return replace(tri, report=None, edges=edges, faces=tuple(faces))
-
-
-def _flip_crossing_diagonals(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimits,
-                             checked: GridValidity) -> tuple[Grid, GridValidity]:
-    """The triangle pattern's remedy for a diagonal that crosses a loop, another member or
-    leaves the domain (where a tiny hole's three-node ring or a loop's bulge lies across the
-    cell it splits): the diagonal is swapped for the other diagonal of its two triangles
-    (:func:`_flip_member`), then the angle flips of :func:`_flipped` run, and the change is
-    kept when the grid breaks the contract at fewer spots and at no more of any kind
-    (:func:`_better`). Returns the grid kept and its check."""
-    current, now = tri, checked
-    tried: set[frozenset] = set()
-    for _ in range(_SPLIT_TRIES):
-        bad = [k for v in now.violations
-               if v.kind in ("loop_crossing", "outside", "member_crossing")
-               for k in v.members if current.edge_roles[k] == EDGE_DIAGONAL]
-        bad = [k for k in bad if frozenset(int(x) for x in current.edges[k]) not in tried]
-        if not bad:
-            break
-        found = False
-        for k in bad:
-            tried.add(frozenset(int(x) for x in current.edges[k]))
-            flip = _flip_member(current, k)
-            if flip is None:
-                continue
-            for trial in (flip, _flipped(flip, trimmed, limits)):
-                after = validity(trial, trimmed, limits)
-                if _better(after, now):
-                    current, now, found = trial, after, True
-                    break
-            if found:
-                break
-        if not found:
-            break
-    return current, now
-
-
 def _merged_cells(tri: Grid, start: int) -> list[tuple[list[int], tuple[int, ...]]]:
     """The cells that triangle ``start`` of ``tri`` may be merged into, smallest first, each
     as (its triangles, its nodes counter-clockwise in uv as the triangles run): with the
@@ -2440,7 +2370,6 @@ def _split_and_flip(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimits,
     of any kind (:func:`_better`), at most ``_SPLIT_TRIES`` splits tried in all. Returns the
     grid kept."""
     current, now = _flip_bad_diagonals(tri, trimmed, limits, checked)
-    current, now = _flip_crossing_diagonals(current, trimmed, limits, now)
     rod = float(tri.rod_length)
     tried: set[tuple[int, int]] = set()
     budget = _SPLIT_TRIES
