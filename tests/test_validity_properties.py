@@ -10,10 +10,11 @@ breach must not occur at all: slivers and flat faces (``face_angle``, ``face_are
 ``member_angle``), loops or nodes joined to nothing (``disconnected``), loops framed out of
 order (``loop_order``), nodes or members outside the domain (``outside``), nodes closer than the
 merge tolerance (``node_distance``) and members crossing (``member_crossing``). Some kinds are
-still met on some roofs and are only required to be reported (``loop_crossing``: a diagonal
-across a tight loop bend; and in the triangle pattern ``face_angle`` and ``member_angle``: some
-cut cells at sharp outline tips or shallow crossings still have a corner of 8-10 deg after every
-remedy) -- measured by ``scripts/validity_campaign.py``. A relaxed grid is held to the whole
+still met on some roofs and are only required to be reported (in the triangle pattern
+``face_angle`` and ``member_angle``: some cut cells at sharp outline tips or shallow crossings
+still have a corner of 8-10 deg after every remedy; ``loop_crossing``, a diagonal across a tight
+loop bend or a tiny hole's arc, is forbidden in a generated grid since such a cell is kept
+unsplit) -- measured by ``scripts/validity_campaign.py``. A relaxed grid is held to the whole
 contract against its generated grid: no kind of breach the generated grid did not have (the fair
 guard holds quad corners at 20 deg, members from crossing, nodes off members and cut pieces
 within the contract's depth of the domain), but ``loop_crossing`` by a loop member: where two
@@ -46,8 +47,12 @@ from gridkit.relaxation import relax
 _SETTINGS = {"deadline": None, "derandomize": True, "database": None,
              "suppress_health_check": [HealthCheck.too_slow]}
 
-#: the kinds of breach the tests require to be reported but do not yet forbid (see above)
-_REPORTED_ONLY = frozenset({"loop_crossing"})
+#: the kinds of breach the tests require to be reported but do not yet forbid (see above):
+#: none in a generated grid (a diagonal across a tight loop bend, or across a tiny hole's
+#: arc, now leaves its cell unsplit: ``_keep_cells``); in a relaxed grid, a loop member's
+#: chord straying past a curved loop
+_REPORTED_ONLY = frozenset()
+_RELAXED_REPORTED_ONLY = frozenset({"loop_crossing"})
 #: and in the triangle pattern (every face a triangle), the small corners of the best split of
 #: some cut cells (6-10 deg where 10 is the limit)
 _TRIANGLE_REPORTED_ONLY = frozenset({"face_angle", "member_angle"})
@@ -90,13 +95,15 @@ def _run(knobs: dict, relaxed: bool):
     return roof, grid, after, [w for w in seen if issubclass(w.category, GridValidityWarning)]
 
 
-def _strict(checked, pattern: str) -> dict[str, int]:
+def _strict(checked, pattern: str, relaxed: bool = False) -> dict[str, int]:
     allowed = _REPORTED_ONLY | (_TRIANGLE_REPORTED_ONLY if pattern == "triangle" else set())
+    allowed |= _RELAXED_REPORTED_ONLY if relaxed else set()
     return {k: n for k, n in checked.counts.items() if n and k not in allowed}
 
 
-def _check_contract(roof, grid, validity_warnings) -> dict[str, int]:
-    """Check one grid (see the module docstring); returns its forbidden breaches."""
+def _check_contract(roof, grid, validity_warnings, relaxed: bool = False) -> dict[str, int]:
+    """Check one grid (see the module docstring); returns its forbidden breaches
+    (``relaxed``: of a relaxed grid)."""
     checked = validity(grid, roof.trimmed)
     # the report is the contract, checked again here; never silent
     assert grid.report.validity.valid == checked.valid
@@ -109,7 +116,7 @@ def _check_contract(roof, grid, validity_warnings) -> dict[str, int]:
     np.testing.assert_allclose(roof.trimmed.surface.evaluate(uv), xyz, atol=1e-6)
     interior = np.asarray(grid.node_roles) == NODE_INTERIOR
     assert roof.trimmed.contains(uv[interior]).all()
-    return _strict(checked, roof.pattern)
+    return _strict(checked, roof.pattern, relaxed)
 
 
 @settings(max_examples=400, **_SETTINGS)
@@ -133,7 +140,7 @@ def test_relaxed_grids_meet_the_contract(knobs):
     if out is not None:
         roof, grid, after, seen = out
         before = _check_contract(roof, grid, seen)
-        strict = _check_contract(roof, after, seen)
+        strict = _check_contract(roof, after, seen, relaxed=True)
         assert before or not strict, f"{roof.description}: {after.report.validity.summary()}"
         had = {k for k, n in grid.report.validity.counts.items() if n} | _RELAX_REPORTED_ONLY
         new = {k: n for k, n in after.report.validity.counts.items() if n and k not in had}
