@@ -347,6 +347,29 @@ def test_report_says_how_the_run_went() -> None:
         history["energy"][0] = 0.0  # read-only
 
 
+def test_the_jacobian_is_evaluated_only_for_accepted_steps(monkeypatch) -> None:
+    # a trial that passes the guard can still fail to lower the energy (the crescent: 65 such
+    # trials and accepted steps together, 21 accepted); its residuals are enough to reject it,
+    # the Jacobian (seven times their cost at 1M nodes) is the accepted trial's, the next step's
+    grid, _, trimmed = case_grids("crescent/crescent")
+    counts = {True: 0, False: 0}
+    residuals = fair_module._Problem.residuals
+
+    def counted(self, s, jacobian):
+        counts[bool(jacobian)] += 1
+        return residuals(self, s, jacobian)
+
+    monkeypatch.setattr(fair_module._Problem, "residuals", counted)
+    relaxed = relax(grid, trimmed)
+    accepted = len(relaxed.report.history["energy"])
+    # one Jacobian per accepted step, one at the start of each minimisation (the first and
+    # each round of penalty continuation), none for a rejected trial
+    assert accepted < counts[True] <= accepted + 1 + fair_module._BOOST_ROUNDS
+    rejected_by_energy = counts[False] - 1 - accepted  # less the closing terms' evaluation
+    assert rejected_by_energy > 0  # the case exercises the rejection
+    assert relaxed == case_grids("crescent/crescent")[1]  # the same result as relax's
+
+
 def test_deterministic() -> None:
     grid, trimmed = small_case()
     a, b = relax(grid, trimmed), relax(grid, trimmed)

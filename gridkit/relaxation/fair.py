@@ -45,7 +45,10 @@ or node pair falls to its floor, every interior node stays in the trimmed domain
 a nearly straight corner stays simple, no two members cross (nor a node lies on a member) that
 did not in the input (those three tested exactly, on candidates kept in neighbour lists that
 are renewed only where nodes have moved further than a margin); a step that fails is halved a
-few times before the damping is raised.
+few times before the damping is raised. A trial that passes the guard is judged by its residuals
+alone; the Jacobian (about seven times their cost) is evaluated for the accepted trial only, as
+the next step's (on the 1M-node stadium 16 of the 39 trials that passed the guard did not lower
+the energy enough, and each had cost a Jacobian).
 The run stops when the scaled gradient (the largest cosine between the residual vector and a
 Jacobian column), the step, or the relative energy decrease achieved or predicted falls under its
 tolerance, or when no valid step lowers the energy (a minimum on the guard's wall); the
@@ -1529,11 +1532,15 @@ def _minimise(pr: _Problem, state: _State, budget: int, hist: dict[str, list[flo
             trial = pr.state(pr.wrap(state.q + fraction * step))
             why = pr.violation(trial)
             if why is None:
-                # with its Jacobian: most trials are accepted, and then it is the next one's
-                r_new, jac_new, _ = pr.residuals(trial, True)
+                # the residuals alone (a seventh of the cost with the Jacobian): a trial that
+                # passes the guard can still fail to lower the energy, and on the 1M-node
+                # stadium 16 of 39 did (a full step onto a member's length barrier); the
+                # Jacobian only for the accepted trial, the next step's
+                r_new = pr.residuals(trial, False)[0]
                 energy_new = _dot(r_new, r_new)
                 rho = (energy - energy_new) / pred
                 if rho > 1e-4 and math.isfinite(energy_new):
+                    jac_new = pr.residuals(trial, True)[1]
                     ok = True
                     break
             fraction *= 0.5
