@@ -350,7 +350,7 @@ def test_report_says_how_the_run_went() -> None:
 def test_the_jacobian_is_evaluated_only_for_accepted_steps(monkeypatch) -> None:
     # a trial that passes the guard can still fail to lower the energy (the crescent: 65 such
     # trials and accepted steps together, 21 accepted); its residuals are enough to reject it,
-    # the Jacobian (seven times their cost at 1M nodes) is the accepted trial's, the next step's
+    # the Jacobian (five to seven times their cost) is the accepted trial's, the next step's
     grid, _, trimmed = case_grids("crescent/crescent")
     counts = {True: 0, False: 0}
     residuals = fair_module._Problem.residuals

@@ -46,7 +46,7 @@ a nearly straight corner stays simple, no two members cross (nor a node lies on 
 did not in the input (those three tested exactly, on candidates kept in neighbour lists that
 are renewed only where nodes have moved further than a margin); a step that fails is halved a
 few times before the damping is raised. A trial that passes the guard is judged by its residuals
-alone; the Jacobian (about seven times their cost) is evaluated for the accepted trial only, as
+alone; the Jacobian (five to seven times their cost) is evaluated for the accepted trial only, as
 the next step's (on the 1M-node stadium 16 of the 39 trials that passed the guard did not lower
 the energy enough, and each had cost a Jacobian).
 The run stops when the scaled gradient (the largest cosine between the residual vector and a
@@ -1532,10 +1532,11 @@ def _minimise(pr: _Problem, state: _State, budget: int, hist: dict[str, list[flo
             trial = pr.state(pr.wrap(state.q + fraction * step))
             why = pr.violation(trial)
             if why is None:
-                # the residuals alone (a seventh of the cost with the Jacobian): a trial that
-                # passes the guard can still fail to lower the energy, and on the 1M-node
-                # stadium 16 of 39 did (a full step onto a member's length barrier); the
-                # Jacobian only for the accepted trial, the next step's
+                # the residuals alone (a fifth to a seventh of the cost with the Jacobian): a
+                # trial that passes the guard can still fail to lower the energy (on the
+                # 1M-node stadium 16 of 39 did); the Jacobian only for the accepted trial, the
+                # next step's (where every trial is accepted, 100k-300k nodes, this costs one
+                # residual evaluation more per step)
                 r_new = pr.residuals(trial, False)[0]
                 energy_new = _dot(r_new, r_new)
                 rho = (energy - energy_new) / pred
