@@ -539,7 +539,13 @@ def test_random_scenes_satisfy_every_invariant(scene) -> None:
     err = family_spacing(trimmed, fl, first, rod)
     assert err.size and np.max(err) < 0.01
     tri = generate(trimmed, guides, rod, pattern="triangle", flattening=fl)
-    assert all(len(f) == 3 for f in tri.faces)
+    # every face a triangle, but for a cell kept where no split of it meets the contract
+    # (generation._keep_cells, documented): such a cell has no node the quad grid lacks
+    kept = [f for f in tri.faces if len(f) != 3]
+    assert len(kept) <= 2, kept
+    quad_nodes = {tuple(p) for p in np.round(np.asarray(grid.xyz), 9)}
+    assert all(tuple(np.round(np.asarray(tri.xyz)[v], 9)) in quad_nodes
+               for f in kept for v in f), kept
     check_grid(tri, trimmed, rod)
     if two and bow == 0.0:
         # the quad grid's own lines: interior nodes of line i are l from line i + 1 (measured
