@@ -311,6 +311,19 @@ def test_the_tip_of_a_thin_hole_is_its_own_corner(monkeypatch):
     assert not validity(plain, roof.trimmed).valid
 
 
+def _valid_triangle_grid_and_kept_cells(seed: int, rational: str):
+    """(roof, grid, kept cells) of a campaign roof in the triangle pattern, generated with no
+    validity warning and meeting the contract; the kept cells are its faces of 4+ nodes."""
+    roof = _campaign_roof(seed, rational)
+    assert roof.pattern == "triangle"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", GridValidityWarning)
+        grid = generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+    checked = validity(grid, roof.trimmed)
+    assert checked.valid, checked.summary()
+    return roof, grid, [f for f in grid.faces if len(f) > 3]
+
+
 @pytest.mark.parametrize("seed, rational", [(8008, "weights"), (8040, "reparam"),
                                             (8079, "reparam"), (8081, "reparam"), (8082, "")])
 def test_a_cell_no_split_of_which_meets_the_contract_is_kept(seed, rational, monkeypatch):
@@ -322,14 +335,7 @@ def test_a_cell_no_split_of_which_meets_the_contract_is_kept(seed, rational, mon
     without that rule it does not."""
     import gridkit.generation as generation
 
-    roof = _campaign_roof(seed, rational)
-    assert roof.pattern == "triangle"
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", GridValidityWarning)
-        grid = generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
-    checked = validity(grid, roof.trimmed)
-    assert checked.valid, checked.summary()
-    kept = [f for f in grid.faces if len(f) > 3]
+    roof, grid, kept = _valid_triangle_grid_and_kept_cells(seed, rational)
     assert len(kept) == 1
     on_loop = np.asarray(grid.node_roles) != NODE_INTERIOR
     assert on_loop[list(kept[0])].sum() >= 2  # a cell at a loop, not one inside the grid
@@ -350,14 +356,7 @@ def test_a_gap_between_two_loops_is_framed_by_a_kept_cell(seed, rational, monkey
     as before."""
     import gridkit.generation as generation
 
-    roof = _campaign_roof(seed, rational)
-    assert roof.pattern == "triangle"
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", GridValidityWarning)
-        grid = generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
-    checked = validity(grid, roof.trimmed)
-    assert checked.valid, checked.summary()
-    kept = [f for f in grid.faces if len(f) > 3]
+    roof, grid, kept = _valid_triangle_grid_and_kept_cells(seed, rational)
     assert 1 <= len(kept) <= 2
     monkeypatch.setattr(generation, "_keep_cells", lambda tri, *rest: tri)
     with pytest.raises(GridkitError, match=r"(comes|has a sharp corner at) .* less than the "
