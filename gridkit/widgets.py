@@ -477,6 +477,10 @@ class Designer:
         self.widget = w.HBox([controls, self.flat_view, self.figure, self._side],
                              layout=w.Layout(flex_flow="row wrap"))
 
+    def _place_views(self) -> None:
+        """Put the current views in the layout (after one of them was built again)."""
+        self.widget.children = (self._controls_box, self.flat_view, self.figure, self._side)
+
     # ---------------------------------------------------------------- current design
     def design(self) -> GuideDesign:
         """The guide-line controls as a :class:`gridkit.design.GuideDesign` (a case file's
@@ -563,8 +567,7 @@ class Designer:
         self._set_base()
         if self.flat_view is not None:
             self._build_flat_view(self._figure_height)
-            self.widget.children = (self._controls_box, self.flat_view, self.figure,
-                                    self._side)
+            self._place_views()
         return self.regenerate()
 
     def regenerate(self) -> bool:
@@ -785,8 +788,7 @@ class Designer:
             else:
                 self._build_flat_view(self._figure_height)
         if lost:
-            self.widget.children = (self._controls_box, self.flat_view, self.figure,
-                                    self._side)
+            self._place_views()
             for widget in old:
                 widget.close()  # its model in the browser goes with it
         due = [watch.due(now) for watch in self._watches.values()]
