@@ -232,6 +232,28 @@ def test_fronts_reproduce_the_papers_sequential_order(resolution):
     np.testing.assert_allclose(fronts, sequential, rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("block", [1, 5, 37, None])
+def test_lattice_terms_found_ahead_give_the_fronts_bit_for_bit(monkeypatch, block):
+    # _equal_area finds the lattice-only terms of many fronts in one call (blocks of about
+    # _TERMS_BLOCK nodes); each front placed with its own terms found at its turn (terms=None)
+    # must give the same bits, whatever the block size
+    from gridkit.flattening import equal_area as ea
+
+    n, m = 11, 16
+    xyz = saddle(depth=2.0).evaluate_grid(np.linspace(0, 1, n + 1), np.linspace(0, 1, m + 1))
+    reference = np.full((n + 1, m + 1, 2), np.nan)
+    ea._place_centre(xyz, reference, n // 2, m // 2)
+    for axis, axis_near, area, area_near in ea._fronts(n, m):
+        if len(axis):
+            ea._place_axis_nodes(xyz, reference, axis, *axis_near)
+        if len(area):
+            ea._solve_nodes(xyz, reference, area, *area_near)
+    if block is not None:
+        monkeypatch.setattr(ea, "_TERMS_BLOCK", block)
+    assert np.isfinite(reference).all()
+    assert np.array_equal(_equal_area(xyz), reference)
+
+
 def test_convexity_guard_resolves_a_folding_solve():
     # 3D: P lies on the segment Ni-Nj, so the best area fit makes the flat cell a triangle;
     # the guard moves P towards the parallelogram completion until the cell is convex

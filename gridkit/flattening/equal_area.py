@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 
@@ -34,6 +35,11 @@ __all__ = ["LENGTH_WEIGHT", "flatten_lattice"]
 LENGTH_WEIGHT = 1e-2
 
 _TWO_PI = 2.0 * math.pi
+
+#: nodes whose lattice-only terms :func:`_equal_area` finds in one call: few fronts' worth
+#: on a large lattice (temporaries that stay in cache), every front on a small one (one call
+#: instead of two per front; measured on British Museum case 1, 56 x 75 nodes: 31 -> 25 ms)
+_TERMS_BLOCK = 8192
 
 
 # ----------------------------------------------------------------------------------------
@@ -69,8 +75,26 @@ def _place_centre(xyz: np.ndarray, flat: np.ndarray, i0: int, j0: int) -> None:
         flat[i, j] = (r * math.cos(phi), r * math.sin(phi))
 
 
+def _axis_terms(xyz: np.ndarray, node: np.ndarray, centre: np.ndarray, side1: np.ndarray,
+                side2: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The 3D side of :func:`_place_axis_nodes` for half-axis nodes ``(k, 2)``: each new
+    angle's share of the free flat angle (eq 7), the 3D area of the two new triangles
+    (eq 9's left side) and the 3D length ``|CR|``, each ``(k,)``. They depend on the lattice
+    alone, so :func:`_equal_area` finds them for every front at once."""
+    def at(idx: np.ndarray) -> np.ndarray:
+        return xyz[idx[:, 0], idx[:, 1]]
+
+    c3, r3, s13, s23 = at(centre), at(node), at(side1), at(side2)
+    alpha1 = _angle_3d(c3, s13, r3)                              # 3D angle side1-C-R
+    alpha2 = _angle_3d(c3, r3, s23)                              # 3D angle R-C-side2
+    share = alpha1 / np.maximum(alpha1 + alpha2, 1e-300)
+    area_3d = _triangle_area_3d(c3, s13, r3) + _triangle_area_3d(c3, r3, s23)
+    return share, area_3d, _norm(r3 - c3)
+
+
 def _place_axis_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, centre: np.ndarray,
-                      back: np.ndarray, side1: np.ndarray, side2: np.ndarray) -> None:
+                      back: np.ndarray, side1: np.ndarray, side2: np.ndarray,
+                      terms: tuple[np.ndarray, ...] | None = None) -> None:
     """Place nodes on the four half-axes through A0 beyond the first ring (vectorised).
 
     Choice (the paper says only that A1 "can then be used as a center to flatten its
@@ -86,15 +110,15 @@ def _place_axis_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, centr
       the sum of their 3D areas: eqs (8)-(9) with one free edge. If that is degenerate (a new
       angle of pi or more) the 3D length ``|CR|`` is kept.
 
-    All index arguments are ``(k, 2)`` integer arrays.
+    All index arguments are ``(k, 2)`` integer arrays; ``terms``: :func:`_axis_terms` of
+    these nodes, if known.
     """
     def at(grid: np.ndarray, idx: np.ndarray) -> np.ndarray:
         return grid[idx[:, 0], idx[:, 1]]
 
-    c3, r3, s13, s23 = at(xyz, centre), at(xyz, node), at(xyz, side1), at(xyz, side2)
+    share, area_3d, length_3d = (_axis_terms(xyz, node, centre, side1, side2) if terms is None
+                                 else terms)
     c, b, s1, s2 = at(flat, centre), at(flat, back), at(flat, side1), at(flat, side2)
-    alpha1 = _angle_3d(c3, s13, r3)                              # 3D angle side1-C-R
-    alpha2 = _angle_3d(c3, r3, s23)                              # 3D angle R-C-side2
     psi1 = np.arctan2(s1[:, 1] - c[:, 1], s1[:, 0] - c[:, 0])
     psi2 = np.arctan2(s2[:, 1] - c[:, 1], s2[:, 0] - c[:, 0])
     psib = np.arctan2(b[:, 1] - c[:, 1], b[:, 0] - c[:, 0])
@@ -103,21 +127,47 @@ def _place_axis_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, centr
     # the free arc is the one from side1 to side2 that does not contain 'back'
     turn = np.where(ccw_b > ccw_2, 1.0, -1.0)
     free = np.where(turn > 0, ccw_2, _TWO_PI - ccw_2)            # flat angle left for R
-    share = alpha1 / np.maximum(alpha1 + alpha2, 1e-300)
     beta1, beta2 = free * share, free * (1.0 - share)  # rule of eq 7, free angles only
     phi = psi1 + turn * beta1
-    area_3d = _triangle_area_3d(c3, s13, r3) + _triangle_area_3d(c3, r3, s23)
-    per_length = 0.5 * (_norm(s1 - c) * np.sin(beta1) + _norm(s2 - c) * np.sin(beta2))
-    length_3d = _norm(r3 - c3)
-    ok = (per_length > 1e-12 * np.maximum(_norm(s1 - c) + _norm(s2 - c), 1e-300)) & (area_3d > 0)
+    side_1, side_2 = _norm(s1 - c), _norm(s2 - c)
+    per_length = 0.5 * (side_1 * np.sin(beta1) + side_2 * np.sin(beta2))
+    ok = (per_length > 1e-12 * np.maximum(side_1 + side_2, 1e-300)) & (area_3d > 0)
     radius = np.where(ok, area_3d / np.where(ok, per_length, 1.0), length_3d)  # as eqs 8-9
     flat[node[:, 0], node[:, 1]] = c + radius[:, None] * np.column_stack([np.cos(phi),
                                                                           np.sin(phi)])
 
 
+def _area_terms(xyz: np.ndarray, node: np.ndarray, inner_i: np.ndarray, inner_j: np.ndarray,
+                diag: np.ndarray, length_weight: float = LENGTH_WEIGHT) -> tuple[np.ndarray, ...]:
+    """The 3D side of :func:`_solve_nodes` for nodes ``(k, 2)``: the signed 3D areas of the
+    three triangles, ``(3, k)`` (the goals ``E_i`` of eq 10, signed as in the uv lattice), the
+    sign of the second triangle ``(k,)`` (the new cell's orientation), the 3D lengths P-Ni and
+    P-Nj and the regulariser's weights, ``(2, k)`` each. They depend on the lattice alone, so
+    :func:`_equal_area` finds them for every front at once."""
+    def at(idx: np.ndarray) -> np.ndarray:
+        return xyz[idx[:, 0], idx[:, 1]]
+
+    p3, ni3, nj3, d3 = at(node), at(inner_i), at(inner_j), at(diag)
+    # triangle (q1, q2, P): E from 3D, sign from the uv lattice (index space)
+    # (the three triangles D-Ni-P, D-Nj-P, Ni-Nj-P, component by component)
+    area_3d = _triangle_area_3d(np.stack([d3, d3, ni3], axis=1), np.stack([ni3, nj3, nj3], axis=1),
+                                p3[:, None])                       # E_1..E_3, (k, 3)
+    idx_q1 = np.stack([diag, diag, inner_i], axis=1).astype(float)
+    idx_q2 = np.stack([inner_i, inner_j, inner_j], axis=1).astype(float)
+    sign = np.sign(_cross2(idx_q2 - idx_q1, node[:, None, :].astype(float) - idx_q1))
+    goals = (sign * area_3d).T
+    lengths = _norm(p3[None] - np.stack([ni3, nj3]))                   # 3D P-Ni, P-Nj
+    cell_size = np.sqrt(area_3d[:, 0] + area_3d[:, 1])
+    cell_area = cell_size * cell_size
+    # the regulariser's weights (constant over the iterations)
+    weights = length_weight * cell_area / np.maximum(np.maximum(lengths, cell_size), 1e-300)
+    return goals, sign[:, 1], lengths, weights
+
+
 def _solve_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, inner_i: np.ndarray,
                  inner_j: np.ndarray, diag: np.ndarray,
-                 length_weight: float = LENGTH_WEIGHT) -> np.ndarray:
+                 length_weight: float = LENGTH_WEIGHT,
+                 terms: tuple[np.ndarray, ...] | None = None) -> np.ndarray:
     """Identical-area placement of nodes from their three flat inner neighbours (eqs 10-11).
 
     For a node P with flat inner neighbours ``Ni``, ``Nj`` and inner diagonal ``D`` the three
@@ -143,22 +193,17 @@ def _solve_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, inner_i: n
       map would fold), P is moved back towards the parallelogram completion (halving the
       step) until it is (where the parallelogram itself is convex, see _convexity_guard).
 
-    All index arguments are ``(k, 2)`` integer arrays. Returns the flat points ``(k, 2)``
-    (also written into ``flat``).
+    All index arguments are ``(k, 2)`` integer arrays; ``terms``: :func:`_area_terms` of these
+    nodes (with ``length_weight``), if known. Returns the flat points ``(k, 2)`` (also written
+    into ``flat``).
     """
     def at(grid: np.ndarray, idx: np.ndarray) -> np.ndarray:
         return grid[idx[:, 0], idx[:, 1]]
 
-    p3, ni3, nj3, d3 = at(xyz, node), at(xyz, inner_i), at(xyz, inner_j), at(xyz, diag)
+    goals, orientation, lengths, weights = (
+        _area_terms(xyz, node, inner_i, inner_j, diag, length_weight) if terms is None
+        else terms)
     ni, nj, d = at(flat, inner_i), at(flat, inner_j), at(flat, diag)
-    # triangle (q1, q2, P): E from 3D, sign from the uv lattice (index space)
-    # (the three triangles D-Ni-P, D-Nj-P, Ni-Nj-P, component by component)
-    area_3d = _triangle_area_3d(np.stack([d3, d3, ni3], axis=1), np.stack([ni3, nj3, nj3], axis=1),
-                                p3[:, None])                       # E_1..E_3, (k, 3)
-    idx_q1 = np.stack([diag, diag, inner_i], axis=1).astype(float)
-    idx_q2 = np.stack([inner_i, inner_j, inner_j], axis=1).astype(float)
-    sign = np.sign(_cross2(idx_q2 - idx_q1, node[:, None, :].astype(float) - idx_q1))
-    target = sign * area_3d
     # S_i = 0.5 cross(q2 - q1, p - q1) = grad_i . p + offset_i  (linear in p); the three
     # area rows stacked (3, k) and the two length rows (2, k): every operation is the one a
     # row-by-row form does, element by element, and each sum over rows adds them in order
@@ -167,14 +212,8 @@ def _solve_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, inner_i: n
     grad_x = 0.5 * -(q2[:, :, 1] - q1[:, :, 1])                        # d S_i / d p_x
     grad_y = 0.5 * (q2[:, :, 0] - q1[:, :, 0])                         # d S_i / d p_y
     shift = -(grad_x * q1[:, :, 0] + grad_y * q1[:, :, 1])
-    goals = target.T
     ends = np.stack([ni, nj])                                          # (2, k, 2)
     end_x, end_y = ends[:, :, 0], ends[:, :, 1]
-    lengths = _norm(p3[None] - np.stack([ni3, nj3]))                   # 3D P-Ni, P-Nj
-    cell_size = np.sqrt(area_3d[:, 0] + area_3d[:, 1])
-    cell_area = cell_size * cell_size
-    # the regulariser's weights (constant over the iterations)
-    weights = length_weight * cell_area / np.maximum(np.maximum(lengths, cell_size), 1e-300)
     # the area rows' part of J^T J (constant)
     g_xx, g_xy, g_yy = grad_x * grad_x, grad_x * grad_y, grad_y * grad_y
     a00 = g_xx[0] + g_xx[1] + g_xx[2]
@@ -216,7 +255,7 @@ def _solve_nodes(xyz: np.ndarray, flat: np.ndarray, node: np.ndarray, inner_i: n
         if (np.sqrt(step_x * step_x + step_y * step_y) <= limit).all():
             break
     p = np.column_stack([px, py])
-    p = _convexity_guard(p, guess, d, ni, nj, sign[:, 1])
+    p = _convexity_guard(p, guess, d, ni, nj, orientation)
     flat[node[:, 0], node[:, 1]] = p
     return p
 
@@ -319,16 +358,36 @@ def _equal_area(xyz: np.ndarray, length_weight: float = LENGTH_WEIGHT) -> np.nda
        triangles with its flat inner neighbours, eqs (10)-(11) (:func:`_solve_nodes`).
 
     The four regions are swept outwards together, one front at a time (:func:`_schedule`).
+    What a node's placement takes from the lattice alone (3D angles, areas and lengths:
+    :func:`_axis_terms`, :func:`_area_terms`) is found for every front at once, before the
+    sweep; the sweep does the flat side, front by front (the same arithmetic, element by
+    element, as front by front throughout).
     """
     n, m = xyz.shape[0] - 1, xyz.shape[1] - 1
     i0, j0 = n // 2, m // 2
     flat = np.full((n + 1, m + 1, 2), np.nan)
     _place_centre(xyz, flat, i0, j0)
-    for axis, axis_near, area, area_near in _fronts(n, m):
+    fronts, (axis_all, axis_near_all, axis_at), (area_all, area_near_all, area_at) = \
+        _sweep(n, m)
+    end = 0  # the fronts before ``end`` have their terms found
+    for f, (axis, axis_near, area, area_near) in enumerate(fronts):
+        if f == end:  # the terms of the next fronts, about _TERMS_BLOCK nodes (one at least)
+            end = max(int(np.searchsorted(area_at, area_at[f] + _TERMS_BLOCK, "right")) - 1,
+                      f + 1)
+            ax, ar = slice(axis_at[f], axis_at[end]), slice(area_at[f], area_at[end])
+            axis_terms = _axis_terms(xyz, axis_all[ax], *(axis_near_all[k][ax]
+                                                          for k in (0, 2, 3)))
+            area_terms = _area_terms(xyz, area_all[ar], *(x[ar] for x in area_near_all),
+                                     length_weight)
+            axis_base, area_base = axis_at[f], area_at[f]
         if len(axis):
-            _place_axis_nodes(xyz, flat, axis, *axis_near)
+            a0, a1 = axis_at[f] - axis_base, axis_at[f + 1] - axis_base
+            _place_axis_nodes(xyz, flat, axis, *axis_near,
+                              terms=tuple(t[a0:a1] for t in axis_terms))
         if len(area):
-            _solve_nodes(xyz, flat, area, *area_near, length_weight)
+            a0, a1 = area_at[f] - area_base, area_at[f + 1] - area_base
+            _solve_nodes(xyz, flat, area, *area_near, length_weight,
+                         terms=tuple(t[..., a0:a1] for t in area_terms))
     return flat
 
 
@@ -346,6 +405,28 @@ def _fronts(n: int, m: int) -> tuple[tuple[np.ndarray, tuple[np.ndarray, ...], n
             arr.setflags(write=False)
         out.append((axis, axis_near, area, area_near))
     return tuple(out)
+
+
+@lru_cache(maxsize=8)
+def _sweep(n: int, m: int) -> tuple[Any, ...]:
+    """:func:`_fronts`, and its axis and area nodes of all fronts end to end with their
+    neighbours and where each front's begin: ``(fronts, (axis (a, 2), axis neighbours (4
+    of (a, 2)), offsets (f + 1,)), (area, area neighbours (3 of (b, 2)), offsets))``."""
+    fronts = _fronts(n, m)
+
+    def joined(at: int, near_at: int, count: int) -> tuple[Any, ...]:
+        nodes = [front[at] for front in fronts]
+        sizes = [len(x) for x in nodes]
+        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.intp)
+        nodes_all = np.concatenate([x.reshape(-1, 2) for x in nodes]).astype(np.intp)
+        near_all = tuple(np.concatenate([front[near_at][k] for front in fronts
+                                         if len(front[at])] or [np.zeros((0, 2), np.intp)])
+                         for k in range(count))
+        for arr in (offsets, nodes_all, *near_all):
+            arr.setflags(write=False)
+        return nodes_all, near_all, offsets
+
+    return fronts, joined(0, 1, 4), joined(2, 3, 3)
 
 
 def _sequential_order(n: int, m: int) -> list[tuple[int, int]]:
