@@ -384,8 +384,9 @@ def _tangent_basis(normal: np.ndarray) -> np.ndarray:
 
 def _angles(x: np.ndarray, prev: np.ndarray, node: np.ndarray, nxt: np.ndarray) -> np.ndarray:
     """Angles (radians) at ``node`` of the corners ``prev - node - next``."""
-    e1 = x[prev] - x[node]
-    e2 = x[nxt] - x[node]
+    at = x.take(node, axis=0)  # (take: the gathers at a third of fancy indexing's cost)
+    e1 = x.take(prev, axis=0) - at
+    e2 = x.take(nxt, axis=0) - at
     cx = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
     cy = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
     cz = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
@@ -735,7 +736,7 @@ class _Neighbours:
         from gridkit.guides import _crossings_of
 
         self.update(uv)
-        a0, a1 = uv[self.ei], uv[self.ej]
+        a0, a1 = uv.take(self.ei, axis=0), uv.take(self.ej, axis=0)
         ia, ib, _, _, _ = _crossings_of(a0, a1, a0, a1, self.cross_a, self.cross_b, False)
         return np.unique(ia.astype(np.int64) * self.ei.size + ib)
 
@@ -744,7 +745,8 @@ class _Neighbours:
         end of (point-to-segment distance)."""
         self.update(uv)
         node, member = self.touch_node, self.touch_member
-        p, a, b = uv[node], uv[self.ei[member]], uv[self.ej[member]]
+        p, a, b = (uv.take(node, axis=0), uv.take(self.ei.take(member), axis=0),
+                   uv.take(self.ej.take(member), axis=0))
         ab, ap = b - a, p - a
         length2 = np.einsum("ij,ij->i", ab, ab)
         f = np.clip(np.einsum("ij,ij->i", ap, ab) / np.where(length2 > 0, length2, 1.0),
@@ -1012,7 +1014,7 @@ class _Problem:
         leave barrier test the same points)."""
         if s.leave_out is None:
             k = self.leave_members
-            uv_a, uv_b = s.uv[self.ei[k]], s.uv[self.ej[k]]
+            uv_a, uv_b = s.uv.take(self.ei.take(k), axis=0), s.uv.take(self.ej.take(k), axis=0)
             frac = np.linspace(0.0, 1.0, _LEAVE_SAMPLES)
             pts = ((1.0 - frac)[None, :, None] * uv_a[:, None]
                    + frac[None, :, None] * uv_b[:, None])
@@ -1030,14 +1032,14 @@ class _Problem:
         """The vectors ``(k, 3)`` and distances (m) between the nodes of ``pairs``, computed
         once per state."""
         if s.pair_distances is None:
-            dp = s.x[self.pairs[:, 1]] - s.x[self.pairs[:, 0]]
+            dp = s.x.take(self.pairs[:, 1], axis=0) - s.x.take(self.pairs[:, 0], axis=0)
             s.pair_vectors, s.pair_distances = dp, np.linalg.norm(dp, axis=1)
         return s.pair_vectors, s.pair_distances
 
     def lengths(self, s: _State) -> np.ndarray:
         """Every member's length (m), computed once per state."""
         if s.lengths is None:
-            d = s.x[self.ej] - s.x[self.ei]
+            d = s.x.take(self.ej, axis=0) - s.x.take(self.ei, axis=0)
             s.lengths = np.sqrt(np.einsum("ij,ij->i", d, d))
         return s.lengths
 
@@ -1114,21 +1116,24 @@ class _Problem:
         vals_v: list[np.ndarray] = []  # in the slot order of _pattern
 
         # length (eq 12's springs, slack length l)
-        d = x[self.ej] - x[self.ei]
+        d = x.take(self.ej, axis=0) - x.take(self.ei, axis=0)
         length = self.lengths(s)
         unit = d / np.where(length > 0, length, 1.0)[:, None]
         r_length = self.w_length * (length - l) / l
         terms["length"] = _dot(r_length, r_length)
         if jacobian:
             g = (self.w_length / l)[:, None] * unit
+            tangent_u = np.ascontiguousarray(tangent[:, 0])
+            tangent_v = np.ascontiguousarray(tangent[:, 1])
             for node, sign in ((self.ej, 1.0), (self.ei, -1.0)):
-                vals_u.append(sign * np.einsum("ij,ij->i", g, tangent[node, 0]))
-                vals_v.append(sign * np.einsum("ij,ij->i", g, tangent[node, 1]))
+                vals_u.append(sign * np.einsum("ij,ij->i", g, tangent_u.take(node, axis=0)))
+                vals_v.append(sign * np.einsum("ij,ij->i", g, tangent_v.take(node, axis=0)))
 
         # fairness: projected difference of unit directions at every line joint
         a, b, c = self.joints.T
         if a.size:
-            e1, e2 = x[b] - x[a], x[c] - x[b]
+            xb = x.take(b, axis=0)
+            e1, e2 = xb - x.take(a, axis=0), x.take(c, axis=0) - xb
             n1, n2 = np.sqrt(np.einsum("ij,ij->i", e1, e1)), np.sqrt(np.einsum("ij,ij->i", e2, e2))
             d1, d2 = e1 / n1[:, None], e2 / n2[:, None]
             plane = self.joint_plane  # (k, 2, 3): B, with P_n = B^T B
@@ -1143,7 +1148,8 @@ class _Problem:
                 bd2 = np.einsum("kij,kj->ki", plane, d2)
                 s1, s2 = (wf / n1)[:, None], (wf / n2)[:, None]
                 s12 = s1 + s2
-                t_a, t_b, t_c = tangent[a], tangent[b], tangent[c]  # (k, 2, 3) each
+                t_a, t_b, t_c = (tangent.take(a, axis=0), tangent.take(b, axis=0),
+                                 tangent.take(c, axis=0))  # (k, 2, 3) each
                 for col, out in ((0, vals_u), (1, vals_v)):
                     ta, tb, tc = t_a[:, col], t_b[:, col], t_c[:, col]
                     out.append((s1 * (np.einsum("kij,kj->ki", plane, ta)
@@ -1252,7 +1258,7 @@ class _Problem:
         if not jacobian:
             return r, None, terms
         # smooth blocks through the fixed pattern
-        values = np.concatenate(vals_u + vals_v)[self.csr_take]
+        values = np.concatenate(vals_u + vals_v).take(self.csr_take)
         smooth = sp.csr_matrix((values, self.csr_indices, self.csr_indptr),
                                shape=(self.n_smooth, self.nvar))
         if not barrier_r:
@@ -1300,7 +1306,7 @@ class _Problem:
         g = self.guard
         if g.size:
             gp, gn, gx = self.guard_corners
-            turn = _turn_uv(uv[gp], uv[gn], uv[gx])
+            turn = _turn_uv(uv.take(gp, axis=0), uv.take(gn, axis=0), uv.take(gx, axis=0))
             if np.any(turn * self.guard_sign <= 0):
                 return "a face would fold"
         if self.cnode.size:
