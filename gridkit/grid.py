@@ -535,16 +535,30 @@ class Grid:
                 _tri_area(w[:, 0], w[:, 2], w[:, 3]) * quad_area > 0)
             ok13 = (_tri_area(w[:, 1], w[:, 2], w[:, 3]) * quad_area > 0) & (
                 _tri_area(w[:, 1], w[:, 3], w[:, 0]) * quad_area > 0)
-            if trimmed is not None:
-                leave02, leave13 = np.split(
-                    self._leaves(trimmed, np.concatenate([q[:, 0], q[:, 1]]),
-                                 np.concatenate([q[:, 2], q[:, 3]])), 2)
+        polygons = [f for f, face in enumerate(self.faces) if len(face) > 4]
+        rings = [np.asarray(self.faces[f], np.intp) for f in polygons]
+        chords = [_chord_pairs(ring.size) for ring in rings]
+        chord_leaves: list[np.ndarray] | None = None
+        if trimmed is not None:
+            # the quadrilaterals' two diagonals and every chord of the polygons in one call
+            ends = [np.concatenate([q[:, 0], q[:, 1]]), np.concatenate([q[:, 2], q[:, 3]])] \
+                if quads else [np.zeros(0, np.intp)] * 2
+            a = np.concatenate([ends[0], *(r[ii] for r, (ii, _) in zip(rings, chords,
+                                                                         strict=True))])
+            b = np.concatenate([ends[1], *(r[jj] for r, (_, jj) in zip(rings, chords,
+                                                                         strict=True))])
+            leaves = self._leaves(trimmed, a, b)
+            k2 = ends[0].size
+            chord_leaves = np.split(leaves[k2:], np.cumsum([ii.size for ii, _ in chords])[:-1]) \
+                if rings else []
+            if quads:
+                leave02, leave13 = np.split(leaves[:k2], 2)
                 use02 = np.where(leave02 & ~leave13, False,
                                  np.where(leave13 & ~leave02, True, use02))
+        if quads:
             use02 = np.where(ok02 & ~ok13, True, np.where(ok13 & ~ok02, False, use02))
-        polygons = [f for f, face in enumerate(self.faces) if len(face) > 4]
-        split = dict(zip(polygons, self._polygon_triangles([self.faces[f] for f in polygons],
-                                                           trimmed), strict=True))
+        split = dict(zip(polygons, self._polygon_triangles(rings, chords, chord_leaves),
+                         strict=True))
         # triangles per face, in face order (quads handled from the arrays above)
         quad_tris: list[Any] = []
         quad_diag: list[Any] = []
@@ -602,24 +616,19 @@ class Grid:
             out[near] = depth > LOOP_CROSSING_DEPTH * self.rod_length
         return out
 
-    def _polygon_triangles(self, faces: list[tuple[int, ...]], trimmed: Any = None
+    def _polygon_triangles(self, rings: list[np.ndarray],
+                           chords: list[tuple[np.ndarray, np.ndarray]],
+                           leaves: list[np.ndarray] | None = None
                            ) -> list[tuple[list[tuple[int, int, int]], list[tuple[int, int]]]]:
-        """The triangulation of each polygonal face (five or more nodes) that maximises its
-        smallest triangle angle in 3D (see :meth:`triangulate` and
-        :func:`_best_triangulations`), without chords that leave ``trimmed`` where one
-        exists; a degenerate polygon is fanned. Returns ``(triangles, diagonals)`` per face
-        (node indices)."""
-        rings = [np.asarray(face, np.intp) for face in faces]
+        """The triangulation of each polygonal face (``rings``: its nodes, five or more) that
+        maximises its smallest triangle angle in 3D (see :meth:`triangulate` and
+        :func:`_best_triangulations`), without chords that leave the trimmed domain where one
+        exists (``leaves``: for each face, which of its ``chords`` (:func:`_chord_pairs`)
+        do; None: no trimmed surface); a degenerate polygon is fanned. Returns
+        ``(triangles, diagonals)`` per face (node indices)."""
         forbidden: list[np.ndarray | None] = [None] * len(rings)
-        if trimmed is not None and rings:
-            pairs = [_chord_pairs(ring.size) for ring in rings]
-            leaves = np.split(self._leaves(trimmed,
-                                           np.concatenate([r[ii] for r, (ii, _) in
-                                                           zip(rings, pairs, strict=True)]),
-                                           np.concatenate([r[jj] for r, (_, jj) in
-                                                           zip(rings, pairs, strict=True)])),
-                              np.cumsum([ii.size for ii, _ in pairs])[:-1])
-            for k, (ring, (ii, jj), out) in enumerate(zip(rings, pairs, leaves, strict=True)):
+        if leaves is not None and rings:
+            for k, (ring, (ii, jj), out) in enumerate(zip(rings, chords, leaves, strict=True)):
                 if out.any():
                     n = ring.size
                     mask = np.zeros((n, n), bool)
@@ -633,9 +642,9 @@ class Grid:
                         strict=True):
             found[k] = f
         out_faces = []
-        for face, ring, f in zip(faces, rings, found, strict=True):
+        for ring, f in zip(rings, found, strict=True):
             if f is None:
-                out_faces.append(self._fan(face))  # no admissible triangulation: degenerate
+                out_faces.append(self._fan(tuple(ring.tolist())))  # degenerate: no admissible
                 continue
             _, tris, chords = f
             out_faces.append(([(int(ring[i]), int(ring[k]), int(ring[j])) for i, k, j in tris],

@@ -8,7 +8,7 @@ functions too (:func:`delta`, :func:`turning_angles`, :func:`joint_types`,
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, fields, replace
 from itertools import chain
 from typing import TYPE_CHECKING, Any
@@ -992,7 +992,8 @@ def _corner_angles(xyz: np.ndarray, prev: np.ndarray, node: np.ndarray, nxt: np.
 
 
 def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
-             limits: ValidityLimits | None = None, **changes: Any) -> GridValidity:
+             limits: ValidityLimits | None = None, *, kinds: Iterable[str] | None = None,
+             **changes: Any) -> GridValidity:
     """Check a grid against the validity contract: a grid an engineer can use.
 
     The contract (limits from :class:`ValidityLimits`, ``l`` the rod length):
@@ -1030,6 +1031,11 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
         (``loop_crossing``, ``loop_order``, ``outside``) are skipped.
     limits : ValidityLimits, optional
         Default: ``ValidityLimits()``.
+    kinds : iterable of str, optional
+        Only these kinds of :data:`VALIDITY_KINDS` are checked (default: every kind); the
+        result's ``valid`` then says that the grid breaks none of them. For example
+        ``kinds=("face_angle", "face_area")`` checks the faces alone, in a small part of the
+        time of the whole contract.
     **changes
         Single limits replacing those of ``limits`` (for example ``merge_tolerance=0.2``).
 
@@ -1040,7 +1046,7 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
     Raises
     ------
     GridError
-        A grid or trimmed surface of the wrong type, or a bad limit.
+        A grid or trimmed surface of the wrong type, a bad limit, or an unknown kind.
 
     Examples
     --------
@@ -1063,6 +1069,14 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
         raise GridError(f"limits must be a ValidityLimits or None, got {type(limits).__name__}")
     if changes:
         limits = limits.replace(**changes)
+    if kinds is None:
+        want = set(VALIDITY_KINDS)
+    else:
+        want = set(kinds) if not isinstance(kinds, str) else {kinds}
+        unknown = sorted(want - set(VALIDITY_KINDS))
+        if unknown:
+            raise GridError(f"unknown validity kind(s) {', '.join(map(repr, unknown))}; the "
+                            f"kinds are {', '.join(VALIDITY_KINDS)}")
     found: dict[str, list[tuple[float, Violation]]] = {k: [] for k in VALIDITY_KINDS}
     design: list[Violation] = []
     xyz = np.asarray(grid.xyz, float)
@@ -1096,7 +1110,7 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
     faces = grid.faces  # a Grid's faces have 3 nodes or more (it checks them): kept whole
     if len(faces) and int(np.fromiter(map(len, faces), np.intp, len(faces)).min()) < 3:
         faces = [f for f in faces if len(f) >= 3]
-    if faces:
+    if faces and want & {"face_angle", "face_area"}:
         flat, sizes = _flat_faces(faces)
         face_id = np.repeat(np.arange(sizes.size), sizes)
         start = np.concatenate([[0], np.cumsum(sizes)[:-1]])[face_id]
@@ -1136,7 +1150,7 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
                 limits.min_face_area, nodes=tuple(int(i) for i in faces[f]), faces=(f,)))
 
     # --- members at each node ---------------------------------------------------------
-    if m:
+    if m and "member_angle" in want:
         node = np.concatenate([edges[:, 0], edges[:, 1]])
         other = np.concatenate([edges[:, 1], edges[:, 0]])
         member = np.concatenate([np.arange(m), np.arange(m)])
@@ -1177,7 +1191,7 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
                 add("member_angle", float(pair_angle[i, k]), v)
 
     # --- node spacing -----------------------------------------------------------------
-    if n > 1:
+    if n > 1 and "node_distance" in want:
         from scipy.spatial import cKDTree
 
         tol = limits.merge_tolerance * rod
@@ -1192,7 +1206,7 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
                     _point(mid), dd, limits.merge_tolerance, nodes=(i, j)))
 
     # --- connectivity -----------------------------------------------------------------
-    if n > 1:
+    if n > 1 and "disconnected" in want:
         from scipy.sparse import coo_matrix
         from scipy.sparse.csgraph import connected_components
 
@@ -1223,7 +1237,7 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
     if trimmed is not None:
         (u0, u1), (v0, v1) = trimmed.surface.domain
         scale = max(u1 - u0, v1 - v0)
-    if m > 1:
+    if m > 1 and "member_crossing" in want:
         import shapely
 
         from gridkit.guides import box_pairs, self_crossings
@@ -1271,11 +1285,11 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
                 f"({int(edges[k, 0])}-{int(edges[k, 1])}), which it is not an end of",
                 _point(xyz[i]), 0.0, 0.0, nodes=(i, *map(int, edges[k])), members=(k,)))
 
-    if trimmed is not None:
+    if trimmed is not None and want & {"loop_crossing", "loop_order", "outside"}:
         _loop_checks(grid, trimmed, add, xyz, uv, edges, boundary_edge, edge_lines,
                      node_roles, node_loops, scale)
 
-    violations = tuple(v for kind in VALIDITY_KINDS
+    violations = tuple(v for kind in VALIDITY_KINDS if kind in want
                        for _, v in sorted(found[kind], key=lambda item: item[0]))
     return GridValidity(valid=not violations, violations=violations,
                         design_limits=tuple(design), limits=limits)

@@ -866,3 +866,38 @@ def test_a_fold_on_the_surface_a_curve_within_the_tolerance_does_not_have_is_abs
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+
+
+@pytest.mark.parametrize("seed", [11, 19, 53, 2])
+def test_triangles_judged_by_their_triangulation_give_the_grid_of_two_checks(monkeypatch, seed):
+    # the triangle pattern judges the first grid by its triangulation where the grid's own
+    # faces, member angles, spacing and connections pass (_Mender._meets_by_triangles); the
+    # grid and verdict must be those of the plain flow (the quadrilateral grid checked whole,
+    # then its triangulation) on roofs taking each branch: 11 (its own faces fail), 19 (the
+    # triangulation fails, the quadrilateral grid passes: its triangulation is reused), 53
+    # (the quadrilateral grid crosses a loop: the triangulation fails too), 2 (both pass)
+    from roofs import random_roof
+
+    import gridkit.generation as generation
+
+    roof = random_roof(seed)
+
+    def run() -> tuple:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            grid = generate(roof.trimmed, list(roof.guides), roof.rod_length, "triangle")
+        return (grid.xyz.tobytes(), grid.edges.tobytes(), grid.faces,
+                grid.edge_roles.tobytes(), grid.report.validity.summary())
+
+    taken = []
+    meets = generation._Mender._meets_by_triangles
+
+    def spy(self, grid):
+        taken.append(meets(self, grid))
+        return taken[-1]
+
+    monkeypatch.setattr(generation._Mender, "_meets_by_triangles", spy)
+    judged = run()
+    assert taken and taken[0] == (seed == 2)
+    monkeypatch.setattr(generation._Mender, "_meets_by_triangles", lambda self, grid: False)
+    assert run() == judged

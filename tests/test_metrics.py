@@ -393,3 +393,29 @@ def test_validity_names_a_node_lying_on_a_member_and_no_other() -> None:
     assert on_members(xyz) == []
     xyz[5, 1] = 2.0     # and node 5 onto member 3-4
     assert [(nodes, members) for nodes, members, _ in on_members(xyz)] == [((5, 3, 4), (2,))]
+
+
+def test_validity_checks_only_the_kinds_asked() -> None:
+    # the relaxation example's grid breaks the contract where its limits are raised: faces
+    # (every quad corner under 89 deg) and node spacing (a merge tolerance of 0.9 l); a check
+    # of some kinds gives the full check's violations of those kinds, in its order, and no
+    # other
+    from gridkit.cases import builtin_surface
+    from gridkit.generation import generate
+    from gridkit.metrics import VALIDITY_KINDS, validity
+
+    roof = builtin_surface("relaxation_example")
+    grid = generate(roof, [[[-18, -13], [18, 13]], [[-18, 13], [18, -13]]], 4.0)
+    strict = {"min_quad_angle_deg": 89, "merge_tolerance": 0.45}
+    full = validity(grid, roof, **strict)
+    assert full.counts["face_angle"] > 0 and full.counts["node_distance"] > 0
+    for kinds in [("face_angle", "face_area"), ("node_distance",), ("member_crossing",
+                                                                     "outside"), VALIDITY_KINDS]:
+        part = validity(grid, roof, kinds=kinds, **strict)
+        assert part.violations == tuple(v for v in full.violations if v.kind in kinds)
+        assert part.valid == (not any(full.counts[k] for k in kinds))
+    assert validity(grid, roof, kinds="face_angle", **strict).counts["face_angle"] \
+        == full.counts["face_angle"]
+    with pytest.raises(GridError, match=r"unknown validity kind\(s\) 'faces'; the kinds are "
+                                        r"face_angle, face_area, "):
+        validity(grid, roof, kinds=("faces", "face_area"))
