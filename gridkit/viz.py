@@ -38,11 +38,13 @@ __all__ = [
     "deviation_percent",
     "flat_figure",
     "flat_grid_traces",
+    "flat_member_lines",
     "grid_figure",
     "grid_traces",
     "history_figure",
     "lattice_figure",
     "length_histogram",
+    "member_lines",
     "segments",
     "surface_figure",
     "surface_mesh",
@@ -190,6 +192,41 @@ def _loop_traces(trimmed: TrimmedSurface) -> list[Any]:
     return traces
 
 
+def member_lines(grid: Grid, deviation: np.ndarray | None = None
+                 ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray | None]]:
+    """What :func:`grid_traces` draws, as arrays: per role, in :data:`MEMBER_TRACES` order,
+    ``(line, lengths, colours)``: the members as one polyline broken by NaN rows, ``(3 k, 3)``
+    (m), each point's member length ``(3 k,)`` (m), and for the roles coloured by deviation
+    each point's deviation from the rod length (percent, ``(3 k,)``; None for fixed colours).
+    ``deviation``: :func:`deviation_percent` of the grid, if known. (The designer updates its
+    figure from these, without building traces.)
+
+    Examples
+    --------
+    >>> from gridkit.cases import builtin_surface
+    >>> from gridkit.generation import generate
+    >>> roof = builtin_surface("relaxation_example")
+    >>> grid = generate(roof, [[[-18, -13], [18, 13]], [[-18, 13], [18, -13]]], 4.0)
+    >>> [(line.shape[1], colours is None) for line, _, colours in member_lines(grid)]
+    [(3, False), (3, False), (3, False), (3, True), (3, True)]
+    >>> lines = flat_member_lines(grid.report.flattening, grid)
+    >>> len(lines), lines[0].shape[1]
+    (5, 2)
+    """
+    xyz = np.asarray(grid.xyz, float)
+    edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
+    lengths = np.asarray(grid.edge_lengths(), float)
+    deviation = deviation_percent(grid) if deviation is None else deviation
+    out = []
+    for (_, _, colour), mask in zip(MEMBER_TRACES, _role_masks(grid), strict=True):
+        line = segments(xyz, edges[mask])
+        if line.size == 0:
+            line = np.zeros((0, 3))
+        out.append((line, np.repeat(lengths[mask], 3),
+                    np.repeat(deviation[mask], 3) if colour is None else None))
+    return out
+
+
 def grid_traces(grid: Grid) -> list[go.Scatter3d]:
     """The member traces of a grid, one per role, in :data:`MEMBER_TRACES` order.
 
@@ -199,19 +236,12 @@ def grid_traces(grid: Grid) -> list[go.Scatter3d]:
     the same length and names.
     """
     go = _go()
-    xyz = np.asarray(grid.xyz, float)
-    edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
-    lengths = np.asarray(grid.edge_lengths(), float)
-    deviation = deviation_percent(grid)
     traces = []
-    for (name, width, colour), mask in zip(MEMBER_TRACES, _role_masks(grid), strict=True):
-        line = segments(xyz, edges[mask])
-        if line.size == 0:
-            line = np.zeros((0, 3))
-        per_point = np.repeat(lengths[mask], 3)
+    for (name, width, colour), (line, per_point, shade) in zip(MEMBER_TRACES,
+                                                                member_lines(grid), strict=True):
         line_style: dict[str, Any] = dict(width=width)
         if colour is None:
-            line_style.update(color=np.repeat(deviation[mask], 3), coloraxis="coloraxis")
+            line_style.update(color=shade, coloraxis="coloraxis")
         else:
             line_style.update(color=colour)
         traces.append(go.Scatter3d(
@@ -492,17 +522,26 @@ def flat_grid_traces(flattening: Flattening, grid: Grid, *, webgl: bool = True) 
     """
     go = _go()
     scatter = go.Scattergl if webgl else go.Scatter
-    flat_nodes = np.asarray(flattening.to_flat(np.asarray(grid.uv, float)), float)
-    edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
     traces = []
-    for (name, _, _), mask in zip(MEMBER_TRACES, _role_masks(grid), strict=True):
-        line = segments(flat_nodes, edges[mask])
-        if line.size == 0:
-            line = np.zeros((0, 2))
+    for (name, _, _), line in zip(MEMBER_TRACES, flat_member_lines(flattening, grid),
+                                  strict=True):
         traces.append(scatter(x=line[:, 0], y=line[:, 1], mode="lines", name=name,
                                    line=dict(color=ROLE_COLOURS[name], width=1.5),
                                    hoverinfo="skip"))
     return traces
+
+
+def flat_member_lines(flattening: Flattening, grid: Grid) -> list[np.ndarray]:
+    """What :func:`flat_grid_traces` draws, as arrays: per role, in :data:`MEMBER_TRACES`
+    order, the members in the flat plane as one polyline broken by NaN rows, ``(3 k, 2)``
+    (m)."""
+    flat_nodes = np.asarray(flattening.to_flat(np.asarray(grid.uv, float)), float)
+    edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
+    out = []
+    for mask in _role_masks(grid):
+        line = segments(flat_nodes, edges[mask])
+        out.append(line if line.size else np.zeros((0, 2)))
+    return out
 
 
 # --------------------------------------------------------------------------- charts

@@ -729,22 +729,25 @@ class Designer:
         if self.figure is None:
             return
         viz = self._viz
-        new3d = viz.grid_traces(grid)
+        # the arrays the traces would hold (viz.member_lines), not new traces: a trace built
+        # and then copied validates every array twice (half the time of this update)
+        deviation = viz.deviation_percent(grid)
+        lines = viz.member_lines(grid, deviation)
         fixed = np.asarray(grid.xyz, float)[np.asarray(grid.fixed, bool)]
-        span = viz._deviation_range(viz.deviation_percent(grid))
+        span = viz._deviation_range(deviation)
         with self.figure.batch_update():
-            for trace, new in zip(self._member_traces, new3d, strict=True):
-                trace.x, trace.y, trace.z = new.x, new.y, new.z
-                trace.customdata = new.customdata
-                if new.line.coloraxis:
-                    trace.line.color = new.line.color
+            for trace, (line, per_point, shade) in zip(self._member_traces, lines, strict=True):
+                trace.x, trace.y, trace.z = line[:, 0], line[:, 1], line[:, 2]
+                trace.customdata = per_point
+                if shade is not None:
+                    trace.line.color = shade
             self._nodes_trace.x, self._nodes_trace.y, self._nodes_trace.z = fixed.T
             self.figure.layout.coloraxis.cmin = -span
             self.figure.layout.coloraxis.cmax = span
-        newflat = viz.flat_grid_traces(self.flattening, grid, webgl=False)
         with self.flat_view.batch_update():
-            for trace, new in zip(self._flat_members, newflat, strict=True):
-                trace.x, trace.y = new.x, new.y
+            for trace, line in zip(self._flat_members, viz.flat_member_lines(self.flattening,
+                                                                             grid), strict=True):
+                trace.x, trace.y = line[:, 0], line[:, 1]
             if guides:
                 self._set_flat_guides()
         self._watch_views()

@@ -86,6 +86,33 @@ def test_designer_shows_a_grid_and_its_measures(designer):
     assert len(holes.x) > 0
 
 
+def test_both_views_hold_the_traces_of_the_grid_on_show(designer):
+    # the designer writes the arrays of viz.member_lines / flat_member_lines into its traces
+    # (no traces built per update): each view must then hold what grid_traces and
+    # flat_grid_traces draw for the grid on show, after a regeneration and after Relax
+    from gridkit import viz
+
+    def same(a, b):
+        return np.array_equal(np.asarray(a, float), np.asarray(b, float), equal_nan=True)
+
+    designer.controls["pattern"].value = "triangle"
+    for step in ("regenerate", "relax"):
+        if step == "relax":
+            assert designer.relax()
+        grid = designer.grid
+        shown = {t.name: t for t in designer.figure.data}
+        for new in viz.grid_traces(grid):
+            trace = shown[new.name]
+            assert all(same(getattr(trace, k), getattr(new, k)) for k in "xyz"), new.name
+            assert same(trace.customdata, new.customdata)
+            if new.line.coloraxis:
+                assert same(trace.line.color, new.line.color)
+        flat = {t.name: t for t in designer.flat_view.data}
+        for new in viz.flat_grid_traces(designer.flattening, grid, webgl=False):
+            assert same(flat[new.name].x, new.x) and same(flat[new.name].y, new.y)
+        assert len(shown["diagonals"].x) > 0
+
+
 def test_moving_a_slider_changes_figure_and_measures(designer):
     before_x = member_xyz(designer).copy()
     before_html = designer.measures_view.value
