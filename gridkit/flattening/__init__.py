@@ -138,11 +138,6 @@ def _grid(surface: Any, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return xyz
 
 
-def _polyline_length(points: np.ndarray) -> np.ndarray:
-    """Lengths of polylines ``(..., k, 3)`` along their second-last axis."""
-    return _norm(np.diff(points, axis=-2)).sum(axis=-1)
-
-
 def _samples(surface: Any, axis: int, lo: float, hi: float) -> np.ndarray:
     """Parameters along one direction for arc lengths: uniform, plus :data:`_SPAN_SAMPLES` in
     every knot span (so a short span carrying much of the surface is sampled too)."""
@@ -285,10 +280,11 @@ def default_resolution(surface: NurbsSurface | TrimmedSurface) -> tuple[int, int
     u, v = u0 + t * (u1 - u0), v0 + t * (v1 - v0)
     if _uneven(base, u0, u1, v0, v1):  # sample every knot span: a short one may hold much
         u, v = _samples(base, 0, u0, u1), _samples(base, 1, v0, v1)
-    along_u = _grid(base, u, np.array([v0, 0.5 * (v0 + v1), v1]))  # (129, 3, 3)
-    along_v = _grid(base, np.array([u0, 0.5 * (u0 + u1), u1]), v)  # (3, 129, 3)
-    length_u = float(_polyline_length(np.swapaxes(along_u, 0, 1)).mean())
-    length_v = float(_polyline_length(along_v).mean())
+    # the mean length of the three iso-curves each way (by the patch kernel where the surface
+    # has one: 3.5 of the 4.6 ms this took on the British Museum net went to the design
+    # matrices' product of a long axis by a short one)
+    length_u = float(_cumulative_length(base, u, np.array([v0, 0.5 * (v0 + v1), v1]), 0)[-1])
+    length_v = float(_cumulative_length(base, v, np.array([u0, 0.5 * (u0 + u1), u1]), 1)[-1])
     if not (length_u > 0.0 and length_v > 0.0):
         raise FlattenError(f"surface is degenerate: iso-curve lengths along u {length_u:g} m "
                            f"and along v {length_v:g} m must both be positive")
