@@ -68,6 +68,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from gridkit import _validate as check
+from gridkit._rows import row_max, row_norms
 from gridkit.errors import RelaxError
 from gridkit.metrics import (
     LOOP_CROSSING_DEPTH,
@@ -822,7 +823,7 @@ class _Problem:
         w[cut] = params.cut_weight
         w[edge_roles == _EDGE_BOUNDARY] = params.loop_weight
         self.w_length = w
-        length0 = np.linalg.norm(self.x0[self.ej] - self.x0[self.ei], axis=1)
+        length0 = row_norms(self.x0[self.ej] - self.x0[self.ei])
         # a boundary node sliding along a convex stretch of its loop (the round end of a
         # hole) swings its cut pieces: one that meets the loop at a grazing angle then runs
         # through the hole; the guard holds each to the validity contract's depth, or to where
@@ -837,7 +838,7 @@ class _Problem:
         contains = None
         if lm.size:
             self.leave_ring = trimmed.polygon().boundary
-            extent = np.abs(self.uv0[self.ej[lm]] - self.uv0[self.ei[lm]]).max(axis=1)
+            extent = row_max(np.abs(self.uv0[self.ej[lm]] - self.uv0[self.ei[lm]]))
             self.leave_cells = _DomainCells(trimmed, _CELL_FRACTION * float(np.median(extent)))
             contains = self.leave_cells.contains
         # no two members that do not cross in the input cross in the output (in uv): a cut
@@ -847,7 +848,7 @@ class _Problem:
         # pairs of a neighbour list (_Neighbours), renewed when nodes have moved far enough
         (u0, u1), (v0, v1) = trimmed.surface.domain
         touch_eps = _TOUCH_FRACTION * max(u1 - u0, v1 - v0)
-        extent = np.abs(self.uv0[self.ej] - self.uv0[self.ei]).max(axis=1) if self.ei.size \
+        extent = row_max(np.abs(self.uv0[self.ej] - self.uv0[self.ei])) if self.ei.size \
             else np.zeros(1)
         self.neighbours = _Neighbours(trimmed, self.ei, self.ej, self.interior, touch_eps,
                                       _NEIGHBOUR_PAD * float(np.median(extent)), contains)
@@ -870,8 +871,8 @@ class _Problem:
             shoelace = np.bincount(face, uv[node, 0] * uv[nxt, 1] - uv[nxt, 0] * uv[node, 1])
             orient = np.sign(shoelace)[face]
             turn = _turn_uv(uv[prev], uv[node], uv[nxt])
-            scale = (np.linalg.norm(uv[node] - uv[prev], axis=1)
-                     * np.linalg.norm(uv[nxt] - uv[node], axis=1))
+            scale = (row_norms(uv[node] - uv[prev])
+                     * row_norms(uv[nxt] - uv[node]))
             guarded = turn * orient > _GUARD_MIN_SINE * scale
         else:
             orient = turn = np.zeros(0)
@@ -909,7 +910,7 @@ class _Problem:
         self.length_floor = _wall(params.min_length * l, length0)
         self.pairs = _loop_pairs(_face_pairs(grid.faces, edges), self.x0,
                                  np.flatnonzero(boundary), edges, _LOOP_PAIR_REACH * l)
-        d0 = np.linalg.norm(self.x0[self.pairs[:, 1]] - self.x0[self.pairs[:, 0]], axis=1)
+        d0 = row_norms(self.x0[self.pairs[:, 1]] - self.x0[self.pairs[:, 0]])
         self.pair_soft = params.soft_node_distance * l
         self.pair_floor = _wall(params.min_node_distance * l, d0)
         # fairness projects on the tangent plane at the joint's input position: a fixed
@@ -991,7 +992,7 @@ class _Problem:
             lines = shapely.shortest_line(shapely.points(flat[out]), self.leave_ring)
             coords = shapely.get_coordinates(lines).reshape(-1, 2, 2)
             vec = coords[:, 0] - coords[:, 1]  # from the nearest boundary point to the sample
-            dist = np.linalg.norm(vec, axis=1)
+            dist = row_norms(vec)
             gap[out] = dist
             away[out] = vec / np.where(dist > 0, dist, 1.0)[:, None]
         gap = gap.reshape(k.size, -1)
@@ -999,8 +1000,8 @@ class _Problem:
         rows = np.arange(k.size)
         depth_uv = gap[rows, deepest]
         direction = away.reshape(k.size, -1, 2)[rows, deepest]
-        metres = np.linalg.norm(s.x[b] - s.x[a], axis=1)
-        per_metre = np.maximum(np.linalg.norm(uv_b - uv_a, axis=1)
+        metres = row_norms(s.x[b] - s.x[a])
+        per_metre = np.maximum(row_norms(uv_b - uv_a)
                                / np.maximum(metres, 1e-300), 1e-300)
         depth = depth_uv / per_metre
         f = frac[deepest][:, None]
@@ -1033,7 +1034,7 @@ class _Problem:
         once per state."""
         if s.pair_distances is None:
             dp = s.x.take(self.pairs[:, 1], axis=0) - s.x.take(self.pairs[:, 0], axis=0)
-            s.pair_vectors, s.pair_distances = dp, np.linalg.norm(dp, axis=1)
+            s.pair_vectors, s.pair_distances = dp, row_norms(dp)
         return s.pair_vectors, s.pair_distances
 
     def lengths(self, s: _State) -> np.ndarray:
@@ -1200,7 +1201,7 @@ class _Problem:
                 th = theta[act]
                 e1 = x[prev[act]] - x[node[act]]
                 e2 = x[nxt[act]] - x[node[act]]
-                n1, n2 = np.linalg.norm(e1, axis=1), np.linalg.norm(e2, axis=1)
+                n1, n2 = row_norms(e1), row_norms(e2)
                 u1, u2 = e1 / n1[:, None], e2 / n2[:, None]
                 cos, sin = np.cos(th)[:, None], np.sin(th)[:, None]
                 dth = (dr * sign)[:, None]
