@@ -22,7 +22,7 @@ import math
 import os
 import sys
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, Union
 
@@ -425,14 +425,7 @@ def _trim(families: list[_Lines], loops: list[_Loop], polygon: Any, flattening: 
     if loop.size:
         glo, ghi = side(lo), side(hi)
         ok = glo * ghi < 0
-        for _ in range(40):
-            mid = 0.5 * (lo + hi)
-            gm = side(mid)
-            left = np.sign(gm) == np.sign(glo)
-            lo = np.where(left, mid, lo)
-            glo = np.where(left, gm, glo)
-            hi = np.where(left, hi, mid)
-        t = np.where(ok, 0.5 * (lo + hi), t_lin)
+        t = np.where(ok, _bracketed_roots(side, lo, hi, glo, ghi), t_lin)
         for _, lp, sel in per_loop:                           # a closing point is t0
             t[sel] = np.where(t[sel] >= lp.t[-1], lp.t[0], t[sel])
         flat = flat_at(t)
@@ -447,6 +440,56 @@ def _trim(families: list[_Lines], loops: list[_Loop], polygon: Any, flattening: 
                               is_end=rank % 2 == 1, keys=keys, first=first))
         at += c
     return out
+
+
+#: the loop-crossing roots of :func:`_trim` are found to this fraction of their bracket (a
+#: loop chord's parameter span), as 40 halvings would
+_ROOT_FRACTION = 2.0 ** -40
+#: at most this many steps of :func:`_bracketed_roots` (each halving the bracket at worst)
+_ROOT_STEPS = 60
+
+
+def _bracketed_roots(f: Callable[[np.ndarray], np.ndarray], lo: np.ndarray, hi: np.ndarray,
+                     f_lo: np.ndarray, f_hi: np.ndarray) -> np.ndarray:
+    """Roots of ``f`` (vectorised: one call for all) in the brackets ``[lo, hi]`` (``(k,)``
+    each, ``f_lo``, ``f_hi`` the values at their ends; where they have the same sign there
+    is no bracket, and the middle is returned), by the Illinois variant of false position:
+    the secant point of the bracket each step, the end with its sign moved there, and the
+    other end's value halved when one end has moved twice in a row (so both ends close in:
+    superlinear, never slower than about one halving a step). A root is kept once its
+    bracket or its last step is under :data:`_ROOT_FRACTION` of the first bracket, its value
+    is 0, or the secant point falls on an end (whose value is then nil to rounding: that
+    end). Measured on British Museum case 1's loops: 7 calls of ``f`` where 40 halvings
+    took 40, the crossings within 7e-14 (loop parameter and flat metres) of theirs."""
+    lo, hi, f_lo, f_hi = lo.copy(), hi.copy(), f_lo.copy(), f_hi.copy()
+    tol = _ROOT_FRACTION * np.abs(hi - lo)
+    root = 0.5 * (lo + hi)
+    active = f_lo * f_hi < 0  # a bracket
+    moved = np.zeros(lo.size, np.int8)  # the end moved last: -1 low, +1 high
+    for count in range(_ROOT_STEPS):
+        if not active.any():
+            break
+        span = f_hi - f_lo
+        x = np.where(span != 0, lo - f_lo * (hi - lo) / np.where(span != 0, span, 1.0),
+                     0.5 * (lo + hi))
+        inside = (x > np.minimum(lo, hi)) & (x < np.maximum(lo, hi))
+        # a secant point on an end (not strictly inside): that end's value is nil to rounding
+        # next to the other's, so it is the root
+        ends = active & ~inside
+        root = np.where(ends, np.where(np.abs(f_lo) <= np.abs(f_hi), lo, hi), root)
+        active &= inside
+        x = np.where(inside, x, 0.5 * (lo + hi))
+        fx = f(x)
+        low = np.sign(fx) == np.sign(f_lo)                   # x replaces the low end
+        step = np.abs(x - root) if count else np.full(lo.size, np.inf)  # (root: an iterate)
+        root = np.where(active, x, root)
+        f_hi = np.where(active & low & (moved == -1), 0.5 * f_hi, f_hi)
+        f_lo = np.where(active & ~low & (moved == 1), 0.5 * f_lo, f_lo)
+        lo, f_lo = np.where(active & low, x, lo), np.where(active & low, fx, f_lo)
+        hi, f_hi = np.where(active & ~low, x, hi), np.where(active & ~low, fx, f_hi)
+        moved = np.where(active, np.where(low, -1, 1), moved).astype(np.int8)
+        active &= ~((np.abs(hi - lo) <= tol) | (step <= tol) | (fx == 0))
+    return root
 
 
 def _line_crossings(lines: _Lines, b0: np.ndarray, b1: np.ndarray, bloop: np.ndarray,

@@ -901,3 +901,37 @@ def test_triangles_judged_by_their_triangulation_give_the_grid_of_two_checks(mon
     assert taken and taken[0] == (seed == 2)
     monkeypatch.setattr(generation._Mender, "_meets_by_triangles", lambda self, grid: False)
     assert run() == judged
+
+
+def test_bracketed_roots_find_every_root_of_a_bracket_in_few_calls():
+    # the loop crossings' root finder (_trim): Illinois false position on many brackets at
+    # once; roots within 2**-40 of their bracket, in far fewer calls than 40 halvings; no
+    # bracket (the same sign at both ends): the middle
+    from gridkit.generation import _bracketed_roots
+
+    lo = np.array([1.0, 0.0, -1.0, 0.0, 2.0, 0.0])
+    hi = np.array([2.0, 3.0, 1.0, 1.0, 3.0, 1e-3])
+    exact = np.array([2.0 ** (1 / 3), np.pi / 2, -0.3, 0.999, np.nan, 2e-4])
+    calls = []
+
+    def f(x: np.ndarray) -> np.ndarray:
+        calls.append(1)
+        with np.errstate(over="ignore"):  # (the one-root runs below feed x[0] to them all)
+            return np.array([x[0] ** 3 - 2.0, np.cos(x[1]), 5.0 * (x[2] + 0.3),
+                             np.tanh(40.0 * (x[3] - 0.999)), x[4] ** 2 + 1.0,
+                             np.expm1(1e4 * (x[5] - 2e-4))])
+
+    f_lo, f_hi = f(lo), f(hi)
+    calls.clear()
+    root = _bracketed_roots(f, lo, hi, f_lo, f_hi)
+    bracketed = ~np.isnan(exact)
+    assert np.all(np.abs(root - exact)[bracketed] <= 2.0 ** -40 * (hi - lo)[bracketed] + 1e-15)
+    assert root[4] == 2.5  # x^2 + 1 has no root in [2, 3]: the middle
+    # 40 halvings: 40 calls; here 18, the exponential's (a smooth root alone: 2 to 8)
+    assert len(calls) <= 20
+    for k, most in ((0, 8), (1, 6), (2, 2), (3, 6)):
+        calls.clear()
+        one = _bracketed_roots(lambda x, k=k: f(np.full(6, x[0]))[k:k + 1],
+                               lo[k:k + 1], hi[k:k + 1], f_lo[k:k + 1], f_hi[k:k + 1])
+        assert abs(one[0] - exact[k]) <= 2.0 ** -40 * (hi[k] - lo[k]) + 1e-15
+        assert len(calls) <= most
