@@ -2,7 +2,8 @@
 
 1. British Museum case 1, triangular grid (1,687 nodes): wall time of each method (best of
    three runs), iterations, whether it converged, and what it gives (delta, p95 turning along
-   the a/b lines). Target: the fair method under 0.3 s.
+   the a/b lines). Target: the fair method under 0.3 s; and the designer's Relax on the same
+   case (relaxation, measures and views), under 0.3 s.
 2. The stadium case study generated at rod lengths giving about 10k, 30k and 100k nodes:
    wall time of the fair method to convergence and of 100 particle-spring iterations, and the
    growth of the fair method's time against n log n. Target: 100,000 nodes under 20 s,
@@ -66,6 +67,33 @@ def case_study() -> bool:
     print(f"  fair / particle spring time: {seconds['fair'] / seconds['particle_spring']:.2f}; "
           f"target fair < 0.3 s: {'met' if ok else 'MISSED'} ({seconds['fair']:.3f} s; "
           f"{load()})")
+    return ok and designer_relax()
+
+
+def designer_relax() -> bool:
+    """The designer's Relax on British Museum case 1 triangle: the fair relaxation of the grid
+    on show, its measures and both views updated (what a click costs), best of five, each on
+    a fresh regeneration. Target: under 0.3 s."""
+    try:
+        from gridkit.widgets import Designer
+    except ImportError:
+        print("  (designer extra not installed: the designer's Relax skipped)")
+        return True
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", GuideSmoothingWarning)
+        designer = Designer(load_case(ROOT / "case_studies/british_museum/case1_triangle.toml"))
+    times = []
+    for _ in range(5):
+        designer.regenerate()
+        t = time.perf_counter()
+        assert designer.relax(), designer.error
+        times.append(time.perf_counter() - t)
+    best = min(times)
+    ok = best < 0.3
+    print(f"  designer Relax ({designer.unrelaxed.n_nodes} nodes, "
+          f"{designer.relax_result.iterations} iterations, measures and views included): "
+          f"{best:.3f} s best of 5 (median {sorted(times)[2]:.3f} s); target < 0.3 s: "
+          f"{'met' if ok else 'MISSED'} ({load()})")
     return ok
 
 
