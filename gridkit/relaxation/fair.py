@@ -1117,10 +1117,12 @@ class _Problem:
         vals_v: list[np.ndarray] = []  # in the slot order of _pattern
 
         # length (eq 12's springs, slack length l)
-        d = x.take(self.ej, axis=0) - x.take(self.ei, axis=0)
         length = self.lengths(s)
-        unit = d / np.where(length > 0, length, 1.0)[:, None]
-        r_length = self.w_length * (length - l) / l
+        if s.length_terms is None:
+            d = x.take(self.ej, axis=0) - x.take(self.ei, axis=0)
+            unit = d / np.where(length > 0, length, 1.0)[:, None]
+            s.length_terms = (unit, self.w_length * (length - l) / l)
+        unit, r_length = s.length_terms
         terms["length"] = _dot(r_length, r_length)
         if jacobian:
             g = (self.w_length / l)[:, None] * unit
@@ -1133,13 +1135,17 @@ class _Problem:
         # fairness: projected difference of unit directions at every line joint
         a, b, c = self.joints.T
         if a.size:
-            xb = x.take(b, axis=0)
-            e1, e2 = xb - x.take(a, axis=0), x.take(c, axis=0) - xb
-            n1, n2 = np.sqrt(np.einsum("ij,ij->i", e1, e1)), np.sqrt(np.einsum("ij,ij->i", e2, e2))
-            d1, d2 = e1 / n1[:, None], e2 / n2[:, None]
             plane = self.joint_plane  # (k, 2, 3): B, with P_n = B^T B
             wf = self.w_fair
-            r_fair = (wf[:, None] * np.einsum("kij,kj->ki", plane, d2 - d1)).ravel()
+            if s.fair_terms is None:
+                xb = x.take(b, axis=0)
+                e1, e2 = xb - x.take(a, axis=0), x.take(c, axis=0) - xb
+                n1 = np.sqrt(np.einsum("ij,ij->i", e1, e1))
+                n2 = np.sqrt(np.einsum("ij,ij->i", e2, e2))
+                d1, d2 = e1 / n1[:, None], e2 / n2[:, None]
+                r = (wf[:, None] * np.einsum("kij,kj->ki", plane, d2 - d1)).ravel()
+                s.fair_terms = (n1, n2, d1, d2, r)
+            n1, n2, d1, d2, r_fair = s.fair_terms
             if jacobian:
                 # d r / d x_a = wf B (I - d1 d1^T) / |e1|, d r / d x_c = wf B (I - d2 d2^T) / |e2|,
                 # d r / d x_b = -(both); applied to each node's tangent vectors
@@ -1244,7 +1250,9 @@ class _Problem:
         # inside, rising to infinity at the validity contract's depth; entries in uv; a
         # barrier on members, counted in length_barrier (ENERGY_TERMS)
         if self.leave_members.size:
-            depth, ga, gb = self.leave(s, np.arange(self.leave_members.size))
+            if s.leave_all is None:
+                s.leave_all = self.leave(s, np.arange(self.leave_members.size))
+            depth, ga, gb = s.leave_all
             act = np.flatnonzero(depth > 0)
             if act.size:
                 r, dr = _band(-depth[act], -self.leave_allowed[act], 0.0, wb)
@@ -1372,6 +1380,18 @@ class _State:
     # (_Problem.leave_samples: the guard and the leave barrier share them)
     leave_points: np.ndarray | None = None
     leave_out: np.ndarray | None = None
+    # :meth:`_Problem.leave` of every cut piece, once found (the residuals of a trial and then,
+    # once it is accepted, its Jacobian take the same depths)
+    leave_all: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    # the length and fairness residuals and what their Jacobian reuses, once computed
+    # (_Problem.residuals: a trial's residuals, then its Jacobian once it is accepted)
+    length_terms: tuple[np.ndarray, np.ndarray] | None = None
+    fair_terms: tuple[np.ndarray, ...] | None = None
+
+    def forget(self) -> None:
+        """Drop what the residuals kept for the Jacobian (once it is made: at a million nodes
+        some hundred megabytes a state)."""
+        self.length_terms = self.fair_terms = self.leave_all = None
 
 
 # ------------------------------------------------------------------------------ solver
@@ -1549,6 +1569,7 @@ def _minimise(pr: _Problem, state: _State, budget: int, hist: dict[str, list[flo
                 rho = (energy - energy_new) / pred
                 if rho > 1e-4 and math.isfinite(energy_new):
                     jac_new = pr.residuals(trial, True)[1]
+                    trial.forget()
                     ok = True
                     break
             fraction *= 0.5
@@ -1649,6 +1670,7 @@ def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = 
                              terms, terms, {key: np.zeros(0) for key in _HISTORY}, params)
         return grid, report
     r0, jac0, terms0 = pr.residuals(state, True)  # the terms before, and the first step's
+    state.forget()
     hist: dict[str, list[float]] = {key: [] for key in _HISTORY}
     budget = params.iterations
     state, converged, message, used, mu = _minimise(pr, state, budget, hist, progress, 0,
