@@ -174,13 +174,7 @@ def test_a_cut_cell_no_rule_mends_gets_a_new_node(seed, rational, monkeypatch):
     import gridkit.generation as generation
     from gridkit.grid import EDGE_DIAGONAL
 
-    roof = _campaign_roof(seed, rational)
-    assert roof.pattern == "triangle"
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", GridValidityWarning)
-        grid = generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
-    checked = validity(grid, roof.trimmed)
-    assert checked.valid, checked.summary()
+    roof, grid, _ = _valid_triangle_grid_and_kept_cells(seed, rational)
     edges, roles = np.asarray(grid.edges), np.asarray(grid.edge_roles)
     interior = np.flatnonzero(np.asarray(grid.node_roles) == NODE_INTERIOR)
     only_diagonals = [i for i in interior
@@ -195,9 +189,7 @@ def test_a_cut_cell_no_rule_mends_gets_a_new_node(seed, rational, monkeypatch):
     monkeypatch.setattr(generation, "_split_and_flip", lambda tri, *rest: tri)
     # (nor the last remedy, which keeps a cell of the quadrilateral grid unsplit)
     monkeypatch.setattr(generation, "_keep_cells", lambda tri, *rest: tri)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        plain = generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+    plain = _generate_quietly(roof)
     assert not validity(plain, roof.trimmed).valid
 
 
