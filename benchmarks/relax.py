@@ -67,7 +67,8 @@ def case_study() -> bool:
     print(f"  fair / particle spring time: {seconds['fair'] / seconds['particle_spring']:.2f}; "
           f"target fair < 0.3 s: {'met' if ok else 'MISSED'} ({seconds['fair']:.3f} s; "
           f"{load()})")
-    return ok and designer_relax()
+    designer_ok = designer_relax()  # printed whatever the line above says
+    return ok and designer_ok
 
 
 def designer_relax() -> bool:
