@@ -1,9 +1,11 @@
-"""Row-wise reductions over a short last axis (private).
+"""Row-wise reductions over a short last axis, and sorts and set tests of integers (private).
 
 numpy reduces a ``(n, 2)`` or ``(n, 3)`` array along its last axis one short row at a time,
 about 10 to 40 times slower than the same sums written as column arithmetic. The helpers
 here give the same bits as the numpy reductions they replace (a sum of two or three terms
 is added in the same order), so a caller may swap them in without moving any result.
+The same holds for the integer helpers (:func:`stable_argsort`, :func:`unique`,
+:func:`isin`): the same answers as numpy's, found by one sort.
 """
 
 from __future__ import annotations
@@ -126,3 +128,74 @@ def stable_argsort(keys: np.ndarray) -> np.ndarray:
     joined = keys.astype(np.int64) * n + np.arange(n, dtype=np.int64)
     joined.sort()
     return joined % n
+
+
+def unique(a: np.ndarray) -> np.ndarray:
+    """``np.unique(a)`` (the sorted distinct values of ``a``, flattened) for integer or
+    boolean ``a``, the same array, by one sort; other dtypes go to numpy.
+
+    numpy 2.3 and later find distinct values by a hash table before sorting them: measured
+    here ten times slower than a sort at 1,000 to 100,000 integers (1.5 ms against 0.16 ms at
+    10,000) and 55 times at six million (6.4 s against 0.11 s, most of the relaxation's
+    set-up on the 1M-node stadium).
+
+    Parameters
+    ----------
+    a : array_like of int or bool, any shape
+
+    Returns
+    -------
+    (k,) sorted distinct values, ``a``'s dtype
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> unique(np.array([[3, 1], [3, 2]])).tolist()
+    [1, 2, 3]
+    """
+    a = np.asarray(a)
+    if a.dtype.kind not in "biu":
+        return np.unique(a)
+    values = np.sort(a, axis=None)
+    if values.size < 2:
+        return values
+    first = np.empty(values.size, bool)
+    first[0] = True
+    np.not_equal(values[1:], values[:-1], out=first[1:])
+    return values[first]
+
+
+def isin(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.isin(a, b)``: which entries of ``a`` are among those of ``b`` (``a``'s shape), for
+    integer or boolean arrays by a binary search in ``b``'s distinct values
+    (:func:`unique`: numpy's own test finds them by its hash table); other dtypes go to numpy.
+
+    Parameters
+    ----------
+    a : array_like of int or bool, any shape
+    b : array_like of int or bool, any shape
+
+    Returns
+    -------
+    bool array of ``a``'s shape
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> isin(np.array([[4, 1], [2, 7]]), np.array([7, 2, 2])).tolist()
+    [[False, False], [True, True]]
+    """
+    a, b = np.asarray(a), np.asarray(b)
+    if a.dtype.kind not in "biu" or b.dtype.kind not in "biu":
+        return np.isin(a, b)
+    values = unique(b)
+    if a.size == 0 or values.size == 0:
+        return np.zeros(a.shape, bool)
+    if a.dtype != values.dtype:  # compare in one integer type that holds both
+        common = np.promote_types(a.dtype, values.dtype)
+        if common.kind == "f":  # uint64 with a signed type: numpy's test
+            return np.isin(a, b)
+        a, values = a.astype(common, copy=False), values.astype(common, copy=False)
+    at = np.searchsorted(values, a)
+    np.minimum(at, values.size - 1, out=at)
+    return values.take(at) == a

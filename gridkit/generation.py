@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any, Union
 
 import numpy as np
 
-from gridkit._rows import column_max, column_min, row_norms
+from gridkit._rows import column_max, column_min, isin, row_norms, unique
 from gridkit._validate import choice, integer, length, number
 from gridkit.errors import FlattenError, GenerateError, GuideError
 from gridkit.grid import (
@@ -336,7 +336,7 @@ def _clear_loops(polylines: tuple, loops: list[_Loop], polygon: Any, rod: float)
     last = start + size - 1
     chord_end[last] = start                                   # a loop's closing chord
     nv = verts.shape[0]
-    both = np.unique(np.concatenate([ci * nv + cj, ci * nv + chord_end[cj]]))
+    both = unique(np.concatenate([ci * nv + cj, ci * nv + chord_end[cj]]))
     si, vi = both // nv, both % nv
     if si.size:  # within ``near`` of the segment (the distance to its nearest point)
         a = built.a0.take(si, axis=0)
@@ -352,7 +352,7 @@ def _clear_loops(polylines: tuple, loops: list[_Loop], polygon: Any, rod: float)
         return replace(built, loop_pairs=(ci, cj))
     out = list(polylines)
     hit_line = built.line[si]
-    for k in np.unique(hit_line):
+    for k in unique(hit_line):
         pts = polylines[k]
         tangent = np.gradient(pts, axis=0)
         tangent /= np.maximum(row_norms(tangent), 1e-300)[:, None]
@@ -746,14 +746,14 @@ def _single_pattern(builder: _Builder, lines: _Lines, cr: _Crossings,
     b1 = np.concatenate([lp.flat[1:] for lp in loops])
     ia, _, _, fa, _ = segment_crossings(p, q, b0, b1)
     margin = 1e-3 * rod / np.maximum(length[ia], 1e-300)
-    bad = np.unique(ia[(fa > margin) & (fa < 1 - margin)])
+    bad = unique(ia[(fa > margin) & (fa < 1 - margin)])
     keep = np.ones(cand.shape[0], bool)
     keep[bad] = False
     cand, length = cand[keep], length[keep]
     # non-crossing between the same pair of lines: greedy by length
     lower = all_line[cand[:, 0]]
     accepted = np.zeros(cand.shape[0], bool)
-    for pair_line in np.unique(lower):
+    for pair_line in unique(lower):
         sel = np.flatnonzero(lower == pair_line)
         sel = sel[np.argsort(length[sel], kind="stable")]
         ri, rj = rank[cand[sel, 0]], rank[cand[sel, 1]]
@@ -866,11 +866,11 @@ def _boundary_rungs(builder: _Builder, ctx: dict | None, lines: _Lines, loops: l
     ia, _, _, fa, _ = segment_crossings(pp, qq, b0, b1)
     length = row_norms(qq - pp)
     margin = 1e-3 * rod / np.maximum(length[ia], 1e-300)
-    inside[np.unique(ia[(fa > margin) & (fa < 1 - margin)])] = False
+    inside[unique(ia[(fa > margin) & (fa < 1 - margin)])] = False
     if edges.size:
         ia, _, _, fa, _ = segment_crossings(pp, qq, flat[edges[:, 0]], flat[edges[:, 1]])
         margin = 1e-6 * rod / np.maximum(length[ia], 1e-300)
-        inside[np.unique(ia[(fa > margin) & (fa < 1 - margin)])] = False
+        inside[unique(ia[(fa > margin) & (fa < 1 - margin)])] = False
     rows, cols, length = rows[inside], cols[inside], length[inside]
     if rows.size == 0:
         return
@@ -1656,7 +1656,7 @@ class _Mender:
             interior = (st.role == NODE_INTERIOR) & st.alive
             dangling = np.flatnonzero(interior & (degree == 1))
             if dangling.size:
-                gone = np.isin(st.edges, dangling).any(axis=1)
+                gone = isin(st.edges, dangling).any(axis=1)
                 st.edges, st.erole, st.eline = st.edges[~gone], st.erole[~gone], st.eline[~gone]
                 st.alive[dangling] = False
                 continue
@@ -1936,7 +1936,7 @@ class _Mender:
         best = None
         for face in grid.faces:
             nodes = keep[np.asarray(face, np.intp)]
-            if np.isin(nodes, ring).any():
+            if isin(nodes, ring).any():
                 continue
             poly = shapely.Polygon(st.flat[nodes])
             if poly.is_valid and poly.contains(shapely.Point(*point)):
@@ -2713,7 +2713,7 @@ def _check_crossing(grid: Grid, pattern: str, limits: Any) -> dict[str, Any] | N
     theta, at = float(angle[k]), grid.xyz[node[k]]
     rod = grid.rod_length
     implied = rod / max(math.sin(math.radians(theta)), 1e-300)
-    lines = np.isin(np.asarray(grid.edge_roles), (EDGE_A, EDGE_B))
+    lines = isin(np.asarray(grid.edge_roles), (EDGE_A, EDGE_B))
     longest = float(grid.edge_lengths()[lines].max(initial=0.0))
     where = "(" + ", ".join(f"{x:.4g}" for x in at) + ")"
     hard = (limits.min_triangle_angle_deg if pattern == "triangle"

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from gridkit._rows import row_norms
+from gridkit._rows import isin, row_norms
 from gridkit._validate import length, real_array
 from gridkit.errors import GridError
 
@@ -593,7 +593,7 @@ class Grid:
             self.edges[:, 0], self.edges[:, 1])
         first_of = np.zeros(key.size, bool)
         first_of[np.unique(key, return_index=True)[1]] = True
-        new_edges = ends[first_of & ~np.isin(key, have)]
+        new_edges = ends[first_of & ~isin(key, have)]
         k = new_edges.shape[0]
         edges = np.concatenate([self.edges, new_edges])
         edge_roles = np.concatenate([self.edge_roles, np.full(k, EDGE_DIAGONAL, np.int8)])

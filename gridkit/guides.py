@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from gridkit import _validate as check
-from gridkit._rows import column_max, column_min, row_max, row_norms, stable_argsort
+from gridkit._rows import column_max, column_min, isin, row_max, row_norms, stable_argsort
 from gridkit.errors import GuideError
 from gridkit.nurbs import NurbsCurve, _lsq_spline
 
@@ -1170,7 +1170,7 @@ def _first_fold(off: _Offsets, kappa: np.ndarray) -> tuple[int, int, np.ndarray]
 
     fold = off.dist[:, None] * kappa[None, :] >= 1.0 - 1e-9
     fold[off.side] = False
-    fold[~np.isin(np.arange(off.ks.size), off.keep)] = False
+    fold[~isin(np.arange(off.ks.size), off.keep)] = False
     cand = np.argwhere(fold)
     if not cand.size:
         return None

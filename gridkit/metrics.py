@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from gridkit import _validate as check
-from gridkit._rows import column_max, column_min, row_norms
+from gridkit._rows import column_max, column_min, isin, row_norms, unique
 from gridkit.errors import GridError
 from gridkit.grid import EDGE_BOUNDARY as _EDGE_BOUNDARY
 from gridkit.grid import EDGE_DIAGONAL as _EDGE_DIAGONAL
@@ -283,7 +283,7 @@ def line_joints(grid: Grid, roles: tuple[int, ...] = (0, 1)) -> np.ndarray:
     edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
     edge_roles = np.asarray(grid.edge_roles)
     edge_a, edge_b, at_node, _, _ = _pairings(grid)
-    keep = np.isin(edge_roles[edge_a], roles)
+    keep = isin(edge_roles[edge_a], roles)
     edge_a, edge_b, at_node = edge_a[keep], edge_b[keep], at_node[keep]
     ends_a, ends_b = edges[edge_a], edges[edge_b]
     before = np.where(ends_a[:, 0] == at_node, ends_a[:, 1], ends_a[:, 0])
@@ -322,7 +322,7 @@ def diagonal_joints(grid: Grid, max_turn_deg: float = 60.0) -> np.ndarray:
     # one count of diagonals at once (round by round), in the order of a node-by-node loop
     # (by node, then round): the first of equal turns in the order of the pairs (a < b)
     found, keys = [], []
-    for c in np.unique(count[count > 2]).tolist():
+    for c in unique(count[count > 2]).tolist():
         s = start[count == c]
         ends = other[s[:, None] + np.arange(c)]  # (F, c)
         centre = node[s]
@@ -487,7 +487,7 @@ def joint_types(grid: Grid, angle_step_deg: float = 1.0) -> int:
     size = np.zeros(top + 1)
     np.maximum.at(size, k, np.abs(xyz[joints]).max(axis=1))
     weak = np.linalg.norm(nrm, axis=1) < 1e-12 * (1.0 + size[k])
-    for kw in np.unique(k[weak]):  # no faces: the normal of the best-fit plane of the star
+    for kw in unique(k[weak]):  # no faces: the normal of the best-fit plane of the star
         rows = np.flatnonzero(weak & (k == kw))
         _, _, vh = np.linalg.svd(star[rows, :kw])
         nrm[rows] = vh[:, -1]
@@ -587,7 +587,7 @@ def panel_planarity(grid: Grid) -> float:
     flat, sizes = _flat_faces(grid.faces)
     starts = np.cumsum(sizes) - sizes
     ratios = []
-    for size in np.unique(sizes[sizes >= 4]).tolist():
+    for size in unique(sizes[sizes >= 4]).tolist():
         first = starts[sizes == size]
         p = xyz[flat[first[:, None] + np.arange(size)]]  # (nf, s, 3)
         centred = p - p.mean(axis=1, keepdims=True)
@@ -1219,7 +1219,7 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
                 if c == main:
                     continue
                 members_c = np.flatnonzero(label == c)
-                loops_c = np.unique(node_loops[members_c])
+                loops_c = unique(node_loops[members_c])
                 where = xyz[members_c].mean(axis=0)
                 if loops_c.size == 1 and loops_c[0] >= 0:
                     name = "the outer loop" if loops_c[0] == 0 else f"hole {int(loops_c[0])}"
@@ -1272,7 +1272,7 @@ def validity(grid: Grid, trimmed: TrimmedSurface | None = None,
         along = np.einsum("ij,ij->i", seg, seg)
         t = np.clip(np.einsum("ij,ij->i", rel, seg) / np.where(along > 0, along, 1.0), 0.0, 1.0)
         gap = row_norms(rel - t[:, None] * seg)
-        near = np.unique(ni[gap <= 2.0 * eps])
+        near = unique(ni[gap <= 2.0 * eps])
         pi = mi = np.zeros(0, np.int64)
         if near.size:
             tree = shapely.STRtree(shapely.linestrings(np.stack([a0, a1], axis=1)))
@@ -1359,7 +1359,7 @@ def _loop_checks(grid: Any, trimmed: Any, add: Callable[[str, float, Violation],
         # line members (and diagonals): how far they leave the domain, if they meet a loop
         on_loop = node_roles != _NODE_INTERIOR
         cand = np.flatnonzero(~boundary_edge & (on_loop[edges[:, 0]] | on_loop[edges[:, 1]]
-                                                | np.isin(np.arange(edges.shape[0]),
+                                                | isin(np.arange(edges.shape[0]),
                                                           list(crossed))))
         ends = edges.take(cand, axis=0)
         depth = leave_depth(trimmed, a0.take(cand, axis=0), a1.take(cand, axis=0),

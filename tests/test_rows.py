@@ -6,7 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gridkit._rows import column_max, column_min, row_max, row_norms, stable_argsort
+from gridkit._rows import (
+    column_max,
+    column_min,
+    isin,
+    row_max,
+    row_norms,
+    stable_argsort,
+    unique,
+)
 from gridkit.grid import _best_triangulation, _best_triangulations
 
 
@@ -35,6 +43,25 @@ def test_stable_argsort_is_numpys_stable_argsort(n: int, top: int) -> None:
     if top < 1 << 31:                                # narrower keys give the same order
         assert np.array_equal(stable_argsort(keys.astype(np.int32)),
                               np.argsort(keys, kind="stable"))
+
+
+@pytest.mark.parametrize("dtype", [np.int64, np.int32, np.uint32, np.uint8, np.bool_])
+@pytest.mark.parametrize("n", [0, 1, 2, 1000, 30_000])
+def test_unique_and_isin_are_numpys(dtype: type, n: int) -> None:
+    rng = np.random.default_rng(n + 3)
+    top = 2 if dtype is np.bool_ else (200 if dtype is np.uint8 else 3 * n + 5)
+    a = rng.integers(0, top, (n, 2)).astype(dtype)                # repeats, two columns
+    b = rng.integers(0, top, n // 3 + 1).astype(np.int64)
+    assert np.array_equal(unique(a), np.unique(a)) and unique(a).dtype == np.unique(a).dtype
+    assert np.array_equal(isin(a, b), np.isin(a, b)) and isin(a, b).shape == a.shape
+    assert np.array_equal(isin(b, a), np.isin(b, a))
+    assert not isin(a, b[:0]).any() and isin(a[:0], b).shape == (0, 2)
+    # signed against unsigned, negative values, and floats (numpy's own)
+    c = rng.integers(-50, 50, n).astype(np.int32)
+    assert np.array_equal(isin(c, a), np.isin(c, a))
+    f = rng.random(n).round(1)
+    assert np.array_equal(unique(f), np.unique(f))
+    assert np.array_equal(isin(f, f[: n // 2]), np.isin(f, f[: n // 2]))
 
 
 def test_column_min_and_max_are_numpys() -> None:

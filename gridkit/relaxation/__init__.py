@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from gridkit import _validate as check
+from gridkit._rows import isin, unique
 from gridkit.errors import RelaxError
 from gridkit.relaxation._report import RelaxReport
 from gridkit.relaxation.fair import ENERGY_TERMS, FairParams, relax_fair
@@ -210,7 +211,7 @@ def _step_back(grid: Any, relaxed: Any, trimmed: Any, limits: Any, checked: Any
         bt = np.asarray(current.boundary_t, float).copy()
         inner = nodes[roles[nodes] == NODE_INTERIOR]
         uv[inner] = uv1[inner] + alpha * (uv0[inner] - uv1[inner])
-        for li in np.unique(loops[nodes[roles[nodes] != NODE_INTERIOR]]).tolist():
+        for li in unique(loops[nodes[roles[nodes] != NODE_INTERIOR]]).tolist():
             curve = trimmed.loops[int(li)]
             lo, hi = curve.domain
             period = hi - lo
@@ -226,9 +227,9 @@ def _step_back(grid: Any, relaxed: Any, trimmed: Any, limits: Any, checked: Any
         fresh = new_spots(now)
         if not fresh:
             break
-        nodes = np.unique(np.concatenate([np.asarray(v.nodes, np.intp) for v in fresh]))
+        nodes = unique(np.concatenate([np.asarray(v.nodes, np.intp) for v in fresh]))
         for _ in range(ring):
-            nodes = np.unique(np.concatenate([nodes, edges[np.isin(edges, nodes).any(axis=1)]
+            nodes = unique(np.concatenate([nodes, edges[isin(edges, nodes).any(axis=1)]
                                               .ravel()]))
         for alpha in _STEP_BACK:
             trial = placed(nodes, alpha)

@@ -68,7 +68,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from gridkit import _validate as check
-from gridkit._rows import row_max, row_norms
+from gridkit._rows import isin, row_max, row_norms, unique
 from gridkit.errors import RelaxError
 from gridkit.metrics import (
     LOOP_CROSSING_DEPTH,
@@ -314,7 +314,7 @@ def _unique_rows(pairs: np.ndarray) -> np.ndarray:
     if not pairs.size:
         return pairs.reshape(0, 2).astype(np.intp)
     n = int(pairs.max()) + 1
-    key = np.unique(pairs[:, 0].astype(np.int64) * n + pairs[:, 1])
+    key = unique(pairs[:, 0].astype(np.int64) * n + pairs[:, 1])
     return np.stack([key // n, key % n], axis=1).astype(np.intp)
 
 
@@ -324,7 +324,7 @@ def _unjoined(pairs: np.ndarray, edges: np.ndarray) -> np.ndarray:
         return pairs
     n = int(max(pairs.max(), edges.max())) + 1
     key_e = np.sort(edges, axis=1) @ np.array([n, 1])
-    return pairs[~np.isin(pairs @ np.array([n, 1]), key_e)]
+    return pairs[~isin(pairs @ np.array([n, 1]), key_e)]
 
 
 #: loop nodes that share no face but lie within this many rod lengths of each other at the
@@ -714,7 +714,7 @@ class _Neighbours:
         keep = ~(dirty[self.cross_a] | dirty[self.cross_b])
         ia, ib = self.members.meeting(*self._member_boxes(members))
         ia = members[ia]
-        key = np.unique(np.minimum(ia, ib) * m + np.maximum(ia, ib))  # two renewed: twice
+        key = unique(np.minimum(ia, ib) * m + np.maximum(ia, ib))  # two renewed: twice
         ia, ib = self._apart(key // m, key % m)
         self.cross_a = np.concatenate([self.cross_a[keep], ia])
         self.cross_b = np.concatenate([self.cross_b[keep], ib])
@@ -723,7 +723,7 @@ class _Neighbours:
         keep = ~(moved[self.touch_node] | dirty[self.touch_member])
         pa, ma = self.members.meeting(*self._node_boxes(nodes))
         mb, pb = self.nodes.meeting(*self._member_boxes(members))
-        key = np.unique(np.concatenate([nodes[pa] * m + ma, pb * m + members[mb]]))
+        key = unique(np.concatenate([nodes[pa] * m + ma, pb * m + members[mb]]))
         pi, mi = self._off(key // m, key % m)
         self.touch_node = np.concatenate([self.touch_node[keep], pi])
         self.touch_member = np.concatenate([self.touch_member[keep], mi])
@@ -739,7 +739,7 @@ class _Neighbours:
         self.update(uv)
         a0, a1 = uv.take(self.ei, axis=0), uv.take(self.ej, axis=0)
         ia, ib, _, _, _ = _crossings_of(a0, a1, a0, a1, self.cross_a, self.cross_b, False)
-        return np.unique(ia.astype(np.int64) * self.ei.size + ib)
+        return unique(ia.astype(np.int64) * self.ei.size + ib)
 
     def touching(self, uv: np.ndarray) -> np.ndarray:
         """Keys ``node * m + member`` of the nodes within ``eps`` of a member they are not an
@@ -754,7 +754,7 @@ class _Neighbours:
                     0.0, 1.0)
         gap = ap - f[:, None] * ab
         hit = np.einsum("ij,ij->i", gap, gap) <= self.eps * self.eps
-        return np.unique(node[hit].astype(np.int64) * self.ei.size + member[hit])
+        return unique(node[hit].astype(np.int64) * self.ei.size + member[hit])
 
     def inside(self, uv: np.ndarray) -> bool:
         """Whether every interior node lies in the trimmed domain
@@ -797,7 +797,7 @@ class _Problem:
             i = int(self.bnodes[np.flatnonzero(bad)[0]])
             raise RelaxError(f"boundary node {i} has loop {int(loops_of[i])}; valid loops are "
                              f"0..{len(self.loops) - 1}")
-        self.loop_groups = [(k, np.flatnonzero(self.bloop == k)) for k in np.unique(self.bloop)]
+        self.loop_groups = [(k, np.flatnonzero(self.bloop == k)) for k in unique(self.bloop)]
         for k, sel in self.loop_groups:  # a boundary node without a parameter: find it
             missing = ~np.isfinite(self.t0[self.bnodes[sel]])
             if missing.any():
@@ -882,7 +882,7 @@ class _Problem:
         self.guard_sign = orient[guarded]
         self.corner_face = face
         self.face_sign = np.sign(shoelace) if node.size else np.zeros(0)
-        loose = np.unique(face[~guarded])
+        loose = unique(face[~guarded])
         self.loose_faces = [tuple(grid.faces[i]) for i in loose.tolist()] if loose.size else []
         # their nodes end to end, and which face each belongs to (the rings in one call)
         self.loose_nodes = np.fromiter(chain.from_iterable(self.loose_faces), np.intp)
@@ -1353,10 +1353,10 @@ class _Problem:
             rings = shapely.linearrings(uv[self.loose_nodes], indices=self.loose_ring)
             if not np.all(shapely.is_simple(rings)):
                 return "a face would cross itself"
-        if self.ei.size > 1 and not np.all(np.isin(self.neighbours.crossings(uv),
+        if self.ei.size > 1 and not np.all(isin(self.neighbours.crossings(uv),
                                                    self.crossings0)):
             return "two members would cross"
-        if self.ei.size and not np.all(np.isin(self.neighbours.touching(uv), self.touching0)):
+        if self.ei.size and not np.all(isin(self.neighbours.touching(uv), self.touching0)):
             return "a node would lie on a member"
         return None
 
