@@ -132,6 +132,20 @@ def test_case_study_lengths_even_out(name: str) -> None:
     assert np.std(after.edge_lengths()) < np.std(before.edge_lengths())
 
 
+@pytest.mark.parametrize("name", ["stadium/stadium", "crescent/crescent"])
+def test_a_step_refused_at_a_kink_of_the_energy_ends_the_run(name: str) -> None:
+    # on these two the last steps meet a kink of the energy (members pushed past a barrier's
+    # onset): the run ends at the first step refused in every trial, instead of raising the
+    # damping over the same refused step (without the rule the stadium took 23 iterations
+    # for 17 kept steps and stopped by ftol, the crescent 29 for 20), and ends converged,
+    # saying why
+    _, after, _ = case_grids(name)
+    report = after.report
+    kept = len(report.history["energy"])
+    assert report.converged and "kink of the energy" in report.message
+    assert report.iterations == kept + 1
+
+
 @pytest.mark.parametrize("name", ["british_museum/case1_quad", "stadium/stadium",
                                   "round_hole/round_hole_quad"])
 def test_lower_fairness_reaches_the_delta_target(name: str) -> None:

@@ -131,6 +131,9 @@ _BOOST_ROUNDS = 4
 _BOOST_FACTOR = 4.0
 # give up on a step when the damping grows beyond this factor of the Hessian diagonal
 _MU_MAX = 1e12
+# a step refused whole (every trial), predicting less than this fraction of the energy,
+# after steps were kept: converged at a kink of the energy (_minimise)
+_TAIL_FTOL = 1e-2
 
 MAX_ITERATIONS = 10_000_000  # as the particle spring's (ParticleSpringParams)
 
@@ -1519,6 +1522,7 @@ def _minimise(pr: _Problem, state: _State, budget: int, hist: dict[str, list[flo
     params = pr.params
     converged, message = False, ""
     stalled = 0
+    kept = 0  # steps accepted by this call
     window: list[float] = []  # the energy after each accepted step
     iteration = start
     grad = diag = None
@@ -1583,6 +1587,7 @@ def _minimise(pr: _Problem, state: _State, budget: int, hist: dict[str, list[flo
             hist["damping"].append(mu)
             hist["cg_iterations"].append(cg_iterations)
             state = trial
+            kept += 1
             r, jac, energy = r_new, jac_new, energy_new
             grad = None
             if fraction == 1.0:  # a full step the model predicted well: trust it more
@@ -1618,6 +1623,17 @@ def _minimise(pr: _Problem, state: _State, budget: int, hist: dict[str, list[flo
                     f"of the guard; scaled gradient {gscale:.2e})")
                 break
         else:
+            if kept and 0 <= predicted < _TAIL_FTOL * energy:
+                # every trial of a step refused, once steps have been kept, the step predicting
+                # less than _TAIL_FTOL of the energy: the energy has a kink here (members
+                # pushed past a barrier's onset, where the quadratic model does not see the
+                # barrier) and more damping brings the same refused step back (on the 1M-node
+                # stadium six times, 24 trials, for no decrease)
+                converged, message = True, (
+                    f"converged: no trial of a step predicting an energy decrease of "
+                    f"{predicted / max(energy, 1e-300):.2e} of itself lowered it (a kink of the "
+                    f"energy at a barrier's onset; scaled gradient {gscale:.2e})")
+                break
             mu *= nu
             nu *= 2.0
             if mu > _MU_MAX:
