@@ -139,11 +139,16 @@ def test_a_step_refused_at_a_kink_of_the_energy_ends_the_run(name: str) -> None:
     # damping over the same refused step (without the rule the stadium took 23 iterations
     # for 17 kept steps and stopped by ftol, the crescent 29 for 20), and ends converged,
     # saying why
-    _, after, _ = case_grids(name)
+    before, after, trimmed = case_grids(name)
     report = after.report
     kept = len(report.history["energy"])
     assert report.converged and "kink of the energy" in report.message
     assert report.iterations == kept + 1
+    # ftol = 0 turns the rule off with the other energy test: the run goes on past the kink
+    if name == "stadium/stadium":
+        longer = relax(before, trimmed, ftol=0.0).report
+        assert longer.converged and "kink" not in longer.message
+        assert longer.iterations > report.iterations
 
 
 @pytest.mark.parametrize("name", ["british_museum/case1_quad", "stadium/stadium",

@@ -131,9 +131,10 @@ _BOOST_ROUNDS = 4
 _BOOST_FACTOR = 4.0
 # give up on a step when the damping grows beyond this factor of the Hessian diagonal
 _MU_MAX = 1e12
-# a step refused whole (every trial), predicting less than this fraction of the energy,
-# after steps were kept: converged at a kink of the energy (_minimise)
-_TAIL_FTOL = 1e-2
+# a step refused whole (every trial), predicting less than this many times ftol of the
+# energy (1% at the default ftol; never with ftol = 0), after steps were kept: converged at a
+# kink of the energy (_minimise)
+_KINK_FTOL_FACTOR = 100.0
 
 MAX_ITERATIONS = 10_000_000  # as the particle spring's (ParticleSpringParams)
 
@@ -221,7 +222,9 @@ class FairParams:
         (or the next is predicted to). At the default 1e-4 the case studies end with the delta
         of ``ftol=1e-6`` to 0.0003 m and the p95 turning to 0.05 deg, in up to half the time
         (the last steps of a large grid lower the energy by 1e-5 to 1e-6 each, at the
-        conjugate-gradient cap).
+        conjugate-gradient cap). A step refused in every trial while predicting less than
+        100 ``ftol`` of the energy also ends the run, once steps have been kept (a kink of the
+        energy at a barrier's onset, which more damping does not get past). 0 turns both off.
     fix_corners : bool
         Keep the corner nodes fixed (their loops turn there). ``False`` lets them slide along
         their loops like other boundary nodes, even where ``grid.fixed`` marks them (its
@@ -1623,9 +1626,9 @@ def _minimise(pr: _Problem, state: _State, budget: int, hist: dict[str, list[flo
                     f"of the guard; scaled gradient {gscale:.2e})")
                 break
         else:
-            if kept and 0 <= predicted < _TAIL_FTOL * energy:
+            if kept and 0 <= predicted < _KINK_FTOL_FACTOR * params.ftol * energy:
                 # every trial of a step refused, once steps have been kept, the step predicting
-                # less than _TAIL_FTOL of the energy: the energy has a kink here (members
+                # less than 100 ftol of the energy: the energy has a kink here (members
                 # pushed past a barrier's onset, where the quadratic model does not see the
                 # barrier) and more damping brings the same refused step back (on the 1M-node
                 # stadium six times, 24 trials, for no decrease)
