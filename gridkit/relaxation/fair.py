@@ -1525,8 +1525,7 @@ def _minimise(pr: _Problem, state: _State, budget: int, hist: dict[str, list[flo
     params = pr.params
     converged, message = False, ""
     stalled = 0
-    kept = 0  # steps accepted by this call
-    window: list[float] = []  # the energy after each accepted step
+    window: list[float] = []  # the energy after each step accepted by this call
     iteration = start
     grad = diag = None
     gscale = math.inf
@@ -1590,7 +1589,6 @@ def _minimise(pr: _Problem, state: _State, budget: int, hist: dict[str, list[flo
             hist["damping"].append(mu)
             hist["cg_iterations"].append(cg_iterations)
             state = trial
-            kept += 1
             r, jac, energy = r_new, jac_new, energy_new
             grad = None
             if fraction == 1.0:  # a full step the model predicted well: trust it more
@@ -1626,7 +1624,7 @@ def _minimise(pr: _Problem, state: _State, budget: int, hist: dict[str, list[flo
                     f"of the guard; scaled gradient {gscale:.2e})")
                 break
         else:
-            if kept and 0 <= predicted < _KINK_FTOL_FACTOR * params.ftol * energy:
+            if window and 0 <= predicted < _KINK_FTOL_FACTOR * params.ftol * energy:
                 # every trial of a step refused, once steps have been kept, the step predicting
                 # less than 100 ftol of the energy: the energy has a kink here (members
                 # pushed past a barrier's onset, where the quadratic model does not see the
