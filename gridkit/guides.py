@@ -1168,12 +1168,26 @@ def _first_fold(off: _Offsets, kappa: np.ndarray) -> tuple[int, int, np.ndarray]
     """
     import shapely
 
-    fold = off.dist[:, None] * kappa[None, :] >= 1.0 - 1e-9
-    fold[off.side] = False
-    fold[~isin(np.arange(off.ks.size), off.keep)] = False
-    cand = np.argwhere(fold)
-    if not cand.size:
+    # the (offset, sample) pairs with dist * kappa >= 1 - 1e-9, in that order, among the
+    # offsets kept and not on the guide's side, and the samples where one of them can fold:
+    # a rounded product is monotone in each factor, so a sample's largest is that of the
+    # largest or the smallest distance (the same products as the whole table's)
+    row = np.ones(off.ks.size, bool)
+    row[off.side] = False
+    row &= isin(np.arange(off.ks.size), off.keep)
+    rows = np.flatnonzero(row)
+    if not rows.size:
         return None
+    dist = off.dist[rows]
+    threshold = 1.0 - 1e-9
+    cols = np.flatnonzero(np.maximum(float(dist.max()) * kappa, float(dist.min()) * kappa)
+                          >= threshold)
+    if not cols.size:
+        return None
+    r, c = np.nonzero(dist[:, None] * kappa[cols][None, :] >= threshold)
+    if not r.size:
+        return None
+    cand = np.column_stack([rows[r], cols[c]])
     fine_normal = np.stack([-off.fine_tan[:, 1], off.fine_tan[:, 0]], axis=1)
     at = off.fine_pts[cand[:, 1]] + off.dist[cand[:, 0], None] * fine_normal[cand[:, 1]]
     if off.near is not None:

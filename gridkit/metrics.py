@@ -1309,8 +1309,6 @@ def leave_depth(trimmed: TrimmedSurface, uv_a: np.ndarray, uv_b: np.ndarray,
     -------
     (k,) float, m
     """
-    import shapely
-
     k = uv_a.shape[0]
     if k == 0:
         return np.zeros(0)
@@ -1319,8 +1317,18 @@ def leave_depth(trimmed: TrimmedSurface, uv_a: np.ndarray, uv_b: np.ndarray,
     gap = np.zeros(points.shape[0])
     out = ~trimmed.contains(points)  # prepared and fast; distances only for what is out
     if out.any():
-        gap[out] = shapely.distance(shapely.points(points.compress(out, axis=0)),
-                                    trimmed.polygon())
+        # a sample outside lies no farther from the domain than the nearest sample of its
+        # member that contains() counts inside (within its band of the polygon): the bound
+        # that lets the distance look only at the ring segments near it
+        rows = out.reshape(k, samples)
+        index = np.broadcast_to(np.arange(samples), rows.shape)
+        before = np.maximum.accumulate(np.where(rows, -1, index), axis=1)
+        after = np.minimum.accumulate(np.where(rows, samples, index)[:, ::-1], axis=1)[:, ::-1]
+        reach = np.where(before >= 0, index - before, samples)
+        reach = np.minimum(reach, np.where(after < samples, after - index, samples))
+        step = row_norms(uv_b - uv_a) / max(samples - 1, 1)
+        bound = np.where(reach < samples, reach * step[:, None], np.inf).reshape(-1)
+        gap[out] = trimmed._outside_distance(points.compress(out, axis=0), bound.compress(out))
     gap = gap.reshape(k, -1).max(axis=1)
     metres = row_norms(xyz_b - xyz_a)
     per_metre = row_norms(uv_b - uv_a) / np.maximum(metres, 1e-300)

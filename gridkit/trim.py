@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import shapely
 
-from gridkit._rows import row_norms
+from gridkit._rows import row_norms, unique
 from gridkit._validate import data_keys, data_table, integer, number, points, type_name
 from gridkit.errors import NurbsError, TrimError
 from gridkit.nurbs import NurbsCurve, NurbsSurface
@@ -63,6 +63,18 @@ def _loop_name(index: int) -> str:
 
 def _fmt(p: np.ndarray) -> str:
     return f"(u, v) = ({p[0]:.6g}, {p[1]:.6g})"
+
+
+#: beyond this many points outside the polygon, :meth:`TrimmedSurface.contains` drops those
+#: farther than its reach from it by the polygon dilated before it measures the rest; fewer
+#: are measured at once (the dilated polygon, made once per reach and surface, costs 0.85 ms
+#: on British Museum case 1 and saves about 0.7 us a point: 93 points 0.12 ms measured, 0.06
+#: ms prefiltered)
+_PREFILTER_POINTS = 2000
+
+#: the farthest (a fraction of the domain's size) that :meth:`TrimmedSurface._outside_distance`
+#: searches near segments for a point: beyond, the candidates cost more than shapely's scan
+_NEAR_REACH = 1.0 / 32.0
 
 
 def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -633,8 +645,9 @@ class TrimmedSurface:
         reach = max(tol, band)
         if reach > 0.0 and not np.all(inside):
             rest = np.flatnonzero(~inside)
-            grown = self._grown(reach)  # cheap prefilter: the domain dilated by `reach`
-            rest = rest[shapely.intersects_xy(grown, arr[rest, 0], arr[rest, 1])]
+            if rest.size > _PREFILTER_POINTS:  # a cheap prefilter: the domain dilated by reach
+                grown = self._grown(reach)
+                rest = rest[shapely.intersects_xy(grown, arr[rest, 0], arr[rest, 1])]
             if rest.size:
                 pts = shapely.points(arr[rest])
                 near = np.zeros(rest.size, bool)
@@ -644,6 +657,51 @@ class TrimmedSurface:
                     near |= _dwithin(self._boundary("curved"), pts, band)
                 inside[rest[near]] = True
         return inside
+
+    def _outside_distance(self, uv: np.ndarray, bound: np.ndarray) -> np.ndarray:
+        """The uv distance of points ``uv (k, 2)`` outside the sampled polygon
+        (:meth:`polygon`) from it, as ``shapely.distance`` gives it: the distance to its
+        nearest ring segment. ``bound (k,)``: how far each point is at most from a point that
+        :meth:`contains` counts inside (``inf`` where the caller knows none), so from the
+        polygon at most that and ``contains``'s band: the ring segments that near are found
+        by :func:`gridkit.guides.box_pairs` and measured exactly; the points without a bound
+        are left to shapely (a scan of every ring segment: 2.9 ms for 93 points against
+        British Museum case 1's 1,790).
+
+        Returns
+        -------
+        (k,) float
+            uv units.
+        """
+        from gridkit.guides import box_pairs
+
+        segments = self._cache.get("segments")
+        if segments is None:
+            rings = [np.asarray(r, float) for r in self._rings]
+            segments = (np.concatenate(rings), np.concatenate([np.roll(r, -1, axis=0)
+                                                               for r in rings]))
+            self._cache["segments"] = segments
+        s0, s1 = segments
+        out = np.full(uv.shape[0], np.inf)
+        size = self._cache["size"]
+        reach = (np.asarray(bound, float) + self._cache["band"]) * (1.0 + 1e-9) + 1e-12 * size
+        # the points in classes of reach within a factor 16, each searched with its largest
+        # (one long reach does not widen the search of the others); a reach beyond
+        # _NEAR_REACH of the domain is left to shapely, which scans every segment anyway
+        level = np.floor(np.log(np.maximum(reach, 1e-300) / size) / math.log(16.0))
+        level[~(reach < _NEAR_REACH * size)] = np.inf
+        for value in unique(level[np.isfinite(level)]).tolist():
+            which = np.flatnonzero(level == value)
+            p = uv.take(which, axis=0)
+            ip, js = box_pairs(p, p, s0, s1, float(reach[which].max()))  # every segment near
+            d = _segment_distance(p.take(ip, axis=0), s0.take(js, axis=0), s1.take(js, axis=0))
+            near = np.full(which.size, np.inf)
+            np.minimum.at(near, ip, d)
+            out[which] = near
+        rest = np.flatnonzero(~np.isfinite(out))  # no bound, or none met (cannot happen)
+        if rest.size:
+            out[rest] = shapely.distance(shapely.points(uv.take(rest, axis=0)), self._polygon)
+        return out
 
     def _boundary(self, which: str) -> Any:
         """All loop rings ("boundary") or the rings of curved loops ("curved"), prepared."""

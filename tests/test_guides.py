@@ -447,3 +447,40 @@ def test_design_fold_is_judged_at_the_member_length() -> None:
     assert message is not None and "radius of curvature on the surface there is 2" in message
     # over a member of 0.1 m the short bend is a fold again (the grid resolves it)
     assert _design_fold(guide, design(0.1), 0.1, region, domain) is not None
+
+
+@pytest.mark.parametrize("domain", [None, shapely.box(0.0, 0.0, 40.0, 40.0),
+                                    shapely.box(0.0, 30.0, 40.0, 40.0),
+                                    shapely.box(18.0, 14.0, 23.0, 19.0)])
+@pytest.mark.parametrize("scale", [1.0, 0.6, -0.8, 0.05])
+def test_first_fold_is_the_first_folding_pair_in_the_domain(domain, scale: float) -> None:
+    """_first_fold returns the first (offset, sample) pair, offset by offset, of the whole
+    table ``dist * kappa >= 1 - 1e-9`` (offsets kept, the guide itself left out) whose cusp
+    point lies within l of the domain: here against that table built whole, for a tight arc
+    with its curvature scaled (and flipped), folding in and out of several domains."""
+    from gridkit.guides import _first_fold, _offsets
+
+    guide = NurbsCurve.interpolate(np.array([[15.0, 20.0], [20.0, 25.0], [25.0, 20.0]]))
+    region = (0.0, 0.0, 40.0, 40.0)
+    off = _offsets(guide, 2.0, region, domain)
+    kappa = scale * off.fine_kappa
+    fold = off.dist[:, None] * kappa[None, :] >= 1.0 - 1e-9
+    fold[off.side] = False
+    fold[~np.isin(np.arange(off.ks.size), off.keep)] = False
+    expected = None
+    normal = np.stack([-off.fine_tan[:, 1], off.fine_tan[:, 0]], axis=1)
+    for k, j in np.argwhere(fold):
+        at = off.fine_pts[j] + off.dist[k] * normal[j]
+        if off.near is not None:
+            inside = bool(shapely.contains_xy(off.near, at[0], at[1]))
+        else:
+            inside = bool(np.all((at >= off.grown[:2]) & (at <= off.grown[2:])))
+        if inside:
+            expected = (int(k), int(j), at)
+            break
+    found = _first_fold(off, kappa)
+    if expected is None:
+        assert found is None
+    else:
+        assert found is not None and found[:2] == expected[:2]
+        np.testing.assert_array_equal(found[2], expected[2])

@@ -419,3 +419,33 @@ def test_validity_checks_only_the_kinds_asked() -> None:
     with pytest.raises(GridError, match=r"unknown validity kind\(s\) 'faces'; the kinds are "
                                         r"face_angle, face_area, "):
         validity(grid, roof, kinds=("faces", "face_area"))
+
+
+@pytest.mark.parametrize("name", ["crescent", "stadium", "round_hole"])
+def test_leave_depth_is_the_sampled_distance_from_the_domain(name: str) -> None:
+    """leave_depth measures, in metres by each member's scale, the largest distance of its 33
+    samples outside the domain from the sampled polygon: here against shapely's distance of
+    every sample, for members from loop points in every direction, some far outside."""
+    import shapely
+
+    from gridkit.cases import builtin_surface
+    from gridkit.metrics import _CROSSING_SAMPLES, leave_depth
+
+    trimmed = builtin_surface(name)
+    (u0, u1), (v0, v1) = trimmed.surface.domain
+    span = max(u1 - u0, v1 - v0)
+    rng = np.random.default_rng(7)
+    loops = np.concatenate([trimmed.loop_uv(k) for k in range(len(trimmed.loops))])
+    a = loops[rng.integers(0, loops.shape[0], 1500)]
+    reach = span * rng.choice([0.003, 0.02, 0.1], a.shape[0])[:, None]
+    b = np.clip(a + rng.normal(size=a.shape) * reach, (u0, v0), (u1, v1))
+    xa, xb = trimmed.surface.evaluate(a), trimmed.surface.evaluate(b)
+    depth = leave_depth(trimmed, a, b, xa, xb)
+    t = np.linspace(0.0, 1.0, _CROSSING_SAMPLES)[None, :, None]
+    samples = ((1.0 - t) * a[:, None] + t * b[:, None]).reshape(-1, 2)
+    gap = np.where(trimmed.contains(samples), 0.0,
+                   shapely.distance(shapely.points(samples), trimmed.polygon()))
+    per_metre = np.linalg.norm(b - a, axis=1) / np.linalg.norm(xb - xa, axis=1)
+    expected = gap.reshape(a.shape[0], -1).max(axis=1) / per_metre
+    assert np.count_nonzero(expected > 0) > 200
+    np.testing.assert_allclose(depth, expected, rtol=1e-9, atol=1e-12 * span)
