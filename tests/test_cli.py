@@ -109,6 +109,22 @@ def test_demo_from_the_installed_command(tmp_path):
     assert 4878 / 3 < grid.n_edges < 4878 * 3
 
 
+def test_python_dash_m_gridkit_is_the_command(tmp_path):
+    """``python -m gridkit`` runs the same command as the installed script: a case runs and
+    writes its grid, and bad input exits 2 with one line naming the command."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    case = ROOT / "case_studies" / "relaxation_example" / "relaxation_example.toml"
+    out = tmp_path / "o"
+    proc = subprocess.run([sys.executable, "-m", "gridkit", "run", str(case), "--out", str(out)],
+                          capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert Grid.from_json((out / "grid.json").read_text()).n_nodes > 0
+    proc = subprocess.run([sys.executable, "-m", "gridkit", "run", str(tmp_path / "no.toml")],
+                          capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("gridkit")
+
+
 def test_cases_lists_builtins_and_files(capsys):
     assert cli.main(["cases"]) == 0
     out = capsys.readouterr().out
