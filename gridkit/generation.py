@@ -2723,7 +2723,8 @@ def _check_crossing(grid: Grid, pattern: str, limits: Any) -> dict[str, Any] | N
             f"the guide-lines cross at {theta:.1f} deg on the surface near {where}, under the "
             f"{hard:g} deg that a {pattern} grid's faces need; members along them would run "
             f"up to {implied:.3g} m ({implied / rod:.2g} l): draw the two guides further apart "
-            f"in direction (at least {SHALLOW_CROSSING_DEG:g} deg for even members)")
+            f"in direction (at least {max(hard, SHALLOW_CROSSING_DEG):g} deg"
+            + ("" if hard > SHALLOW_CROSSING_DEG else " for even members") + ")")
     record = {"min_deg": theta, "node": int(node[k]), "implied_member_m": implied,
               "longest_member_m": longest, "shallow": theta < SHALLOW_CROSSING_DEG}
     if theta < SHALLOW_CROSSING_DEG:

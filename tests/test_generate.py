@@ -935,3 +935,22 @@ def test_bracketed_roots_find_every_root_of_a_bracket_in_few_calls():
                                lo[k:k + 1], hi[k:k + 1], f_lo[k:k + 1], f_hi[k:k + 1])
         assert abs(one[0] - exact[k]) <= 2.0 ** -40 * (hi[k] - lo[k]) + 1e-15
         assert len(calls) <= most
+
+
+@pytest.mark.parametrize("phi_deg, limits, advice", [
+    (15.0, ValidityLimits(), "at least 30 deg for even members)"),
+    (45.0, ValidityLimits(min_quad_angle_deg=60.0), "at least 60 deg)"),
+])
+def test_a_crossing_under_the_face_limit_is_refused_with_advice_that_meets_it(
+        phi_deg: float, limits: ValidityLimits, advice: str) -> None:
+    """Guides crossing under the quad faces' smallest angle are refused; the advice names an
+    angle that meets both that limit and the shallow-crossing warning's 30 deg (a limit of 60
+    deg is not answered with 'at least 30')."""
+    surface = height_surface(20.0, 20.0)
+    trimmed = TrimmedSurface.from_uv(surface)
+    guides = [_guide(0.0), _guide(np.radians(phi_deg))]
+    with pytest.raises(GuideError, match=r"cross at ([0-9.]+) deg") as caught:
+        generate(trimmed, guides, 1.5, validity_limits=limits)
+    message = str(caught.value)
+    assert message.endswith(advice), message
+    assert abs(float(re.search(r"cross at ([0-9.]+) deg", message).group(1)) - phi_deg) < 1.0
