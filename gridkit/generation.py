@@ -3159,6 +3159,7 @@ def _check_frameable(surface: NurbsSurface, curves: list[NurbsCurve], tolerance:
     dense = _dense_loops(surface, curves)           # one sample of the loops for both checks
     tight = _close_corners(curves, loop_corners, tolerance, rod)
     tight += _tight_corners(surface, curves, loop_corners, tolerance, rod, dense)
+    tight += _narrow_corners(loop_corners, tolerance, rod, dense)
     tight += _close_loops(surface, curves, tolerance, rod, dense=dense)
     for k, curve in enumerate(curves[1:], start=1):
         spacing, size = _frame_spacing(surface, curve)
@@ -3244,6 +3245,52 @@ def _tight_corners(surface: NurbsSurface, curves: list[NurbsCurve],
                     f"({tolerance / rod:.3g} of the rod length {rod:.4g} m), and the grid "
                     f"cannot frame the gap")))
     return tight
+
+
+def _narrow_corners(loop_corners: list[np.ndarray], tolerance: float, rod: float,
+                    dense: list[np.ndarray]) -> list[tuple[np.ndarray, float, str, str]]:
+    """The sharp corners of a loop that the same loop comes back to within the merge
+    tolerance (a hole or an arm of the outline narrower than the tolerance there), each as
+    ``(corner (3,) m, gap m, the refusal's message, its remedy)``.
+
+    The loop's dense samples (``dense[k]``, (s, 3) m) within the tolerance of the corner that
+    run on from its nearest sample both ways are its own two sides; a sample within the
+    tolerance beyond a sample outside it is the loop's other side. The corner is a node
+    of its loop's frame, so the frame may put another of its own nodes there, closer than the
+    tolerance (random roofs: a four-node frame of a thin hole with opposite corners 0.275 l
+    apart). :func:`generate` refuses the design only where the grid breaks the contract within
+    a rod length of such a corner (:func:`_refuse_tight_corner`)."""
+    narrow = []
+    for k, (corners, ring) in enumerate(zip(loop_corners, dense, strict=True)):
+        if not corners.shape[0]:
+            continue
+        ring = ring[:-1] if np.all(ring[0] == ring[-1]) else ring  # closed: last = first
+        count = ring.shape[0]
+        name = "the outline" if k == 0 else f"hole {k}"
+        for corner in corners:
+            gap = row_norms(ring - corner)
+            near = gap < tolerance
+            far = np.flatnonzero(~near)
+            if far.size == 0 or not near.any():  # the whole loop near the corner, or none
+                continue
+            # the corner's own sides: the run of near samples through the nearest one, between
+            # the far samples before and after it (cyclically)
+            at = int(np.argmin(gap))
+            j = int(np.searchsorted(far, at))
+            before, after = int(far[j - 1]), int(far[j % far.size])
+            run = (after - before) % count if far.size > 1 else count
+            other = near & ~((((np.arange(count) - before) % count) > 0)
+                             & (((np.arange(count) - before) % count) < run))
+            if not other.any():
+                continue
+            width = float(gap[other].min())
+            narrow.append((corner, width, (
+                f"{name} comes back within {width:.3g} m of its sharp corner at "
+                f"({', '.join(f'{x:.4g}' for x in corner)}), less than the merge tolerance "
+                f"{tolerance:.3g} m ({tolerance / rod:.3g} of the rod length {rod:.4g} m): it is "
+                f"too narrow there for the grid to frame"),
+                "widen it there" + ("" if k == 0 else " or remove the hole")))
+    return narrow
 
 
 def _close_loops(surface: NurbsSurface, curves: list[NurbsCurve], tolerance: float,

@@ -756,6 +756,53 @@ def test_a_sharp_corner_closer_than_the_tolerance_to_another_loop() -> None:
             generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
 
 
+def test_a_loop_narrower_than_the_tolerance_at_a_corner() -> None:
+    """A loop that comes back within the merge tolerance of one of its own sharp corners (a
+    thin hole, a narrow arm of the outline) can leave two of its frame's nodes closer than
+    the tolerance. _narrow_corners finds such corners (their own two sides do not count);
+    where the grid breaks the contract near one, the design is refused in one line naming
+    the loop, the corner, the width and a tolerance that would do."""
+    from roofs import random_roof
+
+    from gridkit.generation import _narrow_corners
+
+    def ring(*points):  # a closed polyline in z = 0, 400 samples a side (m)
+        t = np.linspace(0.0, 1.0, 401)[:-1, None]
+        sides = [(1 - t) * np.array(p) + t * np.array(q)
+                 for p, q in zip(points, points[1:] + points[:1], strict=True)]
+        return np.column_stack([np.concatenate(sides), np.zeros(400 * len(points))])
+
+    # a thin rhombus 4 m long, 0.4 m wide: its side corners (0, +-0.2) see the other side
+    # 2 / sqrt(25.25) = 0.398 m away, beyond their own sides (2 m long); its tips' sides meet
+    # at the tip and do not count; a unit square has no such corner
+    rhombus = ring((-2.0, 0.0), (0.0, -0.2), (2.0, 0.0), (0.0, 0.2))
+    sides = np.array([[0.0, -0.2, 0.0], [0.0, 0.2, 0.0]])
+    tips = np.array([[-2.0, 0.0, 0.0], [2.0, 0.0, 0.0]])
+    found = _narrow_corners([sides], 0.5, 1.0, [rhombus])
+    assert [width for _, width, _, _ in found] == pytest.approx([2 / np.sqrt(25.25)] * 2,
+                                                                abs=1e-5)
+    assert "the outline comes back within 0.398 m of its sharp corner at (0, -0.2, 0)" in \
+        found[0][2]
+    assert _narrow_corners([sides], 0.3, 1.0, [rhombus]) == []
+    assert _narrow_corners([tips], 0.5, 1.0, [rhombus]) == []
+    square = ring((0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0))
+    assert _narrow_corners([np.array([[1.0, 0.0, 0.0]])], 0.5, 1.0, [square]) == []
+    # a random roof (a dome, an L outline, four holes, uneven parametrisation, one guide,
+    # triangles): hole 2, a small rhombus, comes back 0.43 m from a corner of its own where
+    # its four-node frame puts two nodes 0.275 l apart (reported as an invalid grid before)
+    roof = random_roof(8154, shape="dome", rational="reparam", outline="ell",
+                       holes=("tiny", "tiny", "near_outline", "free"), guides=1,
+                       pattern="triangle", curved=False, sketched=True, cells=246)
+    with pytest.raises(GenerateError, match=r"^hole 2 comes back within 0\.429 m of its sharp "
+                       r"corner at \(.*\), less than the merge tolerance .*: it is too narrow "
+                       r"there for the grid to frame \(nodes .* are 0\.275 l apart, .*\): "
+                       r"widen it there or remove the hole, or lower merge_tolerance to 0\.24 "
+                       r"or less$"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+
+
 # ------------------------------------------------------------- issue 13, item 5 (CAD faces)
 def test_uneven_parametrisation_with_sketched_guides():
     """Guides sketched in 3D (the roof's diagonals) on a surface whose short v-span holds a
