@@ -3279,8 +3279,8 @@ def _narrow_corners(loop_corners: list[np.ndarray], tolerance: float, rod: float
             j = int(np.searchsorted(far, at))
             before, after = int(far[j - 1]), int(far[j % far.size])
             run = (after - before) % count if far.size > 1 else count
-            other = near & ~((((np.arange(count) - before) % count) > 0)
-                             & (((np.arange(count) - before) % count) < run))
+            along = (np.arange(count) - before) % count  # from the far sample before it
+            other = near & ~((along > 0) & (along < run))
             if not other.any():
                 continue
             width = float(gap[other].min())

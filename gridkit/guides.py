@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from gridkit import _validate as check
-from gridkit._rows import column_max, column_min, isin, row_max, row_norms, stable_argsort
+from gridkit._rows import column_max, column_min, row_max, row_norms, stable_argsort
 from gridkit.errors import GuideError
 from gridkit.nurbs import NurbsCurve, _lsq_spline
 
@@ -1172,9 +1172,9 @@ def _first_fold(off: _Offsets, kappa: np.ndarray) -> tuple[int, int, np.ndarray]
     # offsets kept and not on the guide's side, and the samples where one of them can fold:
     # a rounded product is monotone in each factor, so a sample's largest is that of the
     # largest or the smallest distance (the same products as the whole table's)
-    row = np.ones(off.ks.size, bool)
+    row = np.zeros(off.ks.size, bool)
+    row[off.keep] = True
     row[off.side] = False
-    row &= isin(np.arange(off.ks.size), off.keep)
     rows = np.flatnonzero(row)
     if not rows.size:
         return None

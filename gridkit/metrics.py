@@ -1347,9 +1347,7 @@ def _loop_checks(grid: Any, trimmed: Any, add: Callable[[str, float, Violation],
     n_loops = len(trimmed.loops)
     # --- members leaving the domain ---------------------------------------------------
     rings = [np.asarray(trimmed.loop_uv(k), float) for k in range(n_loops)]
-    b0 = np.concatenate([r for r in rings])
-    b1 = np.concatenate([np.roll(r, -1, axis=0) for r in rings])
-    bloop = np.concatenate([np.full(r.shape[0], k) for k, r in enumerate(rings)])
+    b0, b1, bloop = trimmed._ring_segments()
     rod = float(grid.rod_length)
     limit = LOOP_CROSSING_DEPTH * rod
     if edges.shape[0]:

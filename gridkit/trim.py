@@ -658,6 +658,20 @@ class TrimmedSurface:
                 inside[rest[near]] = True
         return inside
 
+    def _ring_segments(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The sides of the sampled polygon (:meth:`polygon`), every loop's ring in turn, as
+        ``(start (s, 2), end (s, 2), loop (s,))`` in uv: made once, read-only."""
+        segments = self._cache.get("segments")
+        if segments is None:
+            rings = [np.asarray(r, float) for r in self._rings]
+            segments = (np.concatenate(rings),
+                        np.concatenate([np.roll(r, -1, axis=0) for r in rings]),
+                        np.concatenate([np.full(r.shape[0], k) for k, r in enumerate(rings)]))
+            for array in segments:
+                array.setflags(write=False)
+            self._cache["segments"] = segments
+        return segments
+
     def _outside_distance(self, uv: np.ndarray, bound: np.ndarray) -> np.ndarray:
         """The uv distance of points ``uv (k, 2)`` outside the sampled polygon
         (:meth:`polygon`) from it, as ``shapely.distance`` gives it: the distance to its
@@ -675,13 +689,7 @@ class TrimmedSurface:
         """
         from gridkit.guides import box_pairs
 
-        segments = self._cache.get("segments")
-        if segments is None:
-            rings = [np.asarray(r, float) for r in self._rings]
-            segments = (np.concatenate(rings), np.concatenate([np.roll(r, -1, axis=0)
-                                                               for r in rings]))
-            self._cache["segments"] = segments
-        s0, s1 = segments
+        s0, s1, _ = self._ring_segments()
         out = np.full(uv.shape[0], np.inf)
         size = self._cache["size"]
         reach = (np.asarray(bound, float) + self._cache["band"]) * (1.0 + 1e-9) + 1e-12 * size

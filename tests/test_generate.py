@@ -717,6 +717,13 @@ def test_hole_too_small_for_three_members_of_the_tolerance_is_refused() -> None:
     assert sides.size == 3 and sides.min() >= 0.14 * 4.0
 
 
+def _generate_quietly(roof):
+    """``generate`` on a random roof (:mod:`roofs`), its warnings silenced."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+
+
 def test_a_sharp_corner_closer_than_the_tolerance_to_another_loop() -> None:
     """A sharp corner of one loop closer than the merge tolerance to another loop is a node
     the other loop's frame must pass within the tolerance. Where the grid still meets the
@@ -737,9 +744,7 @@ def test_a_sharp_corner_closer_than_the_tolerance_to_another_loop() -> None:
     roof = random_roof(7024, shape="bumpy", rational="weights", outline="u",
                        holes=("near_hole", "near_hole"), guides=2, pattern="triangle",
                        curved=False, sketched=False, cells=74)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        kept = generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+    kept = _generate_quietly(roof)
     assert validity(kept, roof.trimmed).valid
     assert sum(len(f) > 3 for f in kept.faces) == 1
     # a random roof (a barrel, a star outline, two holes near it, quads): the outline's
@@ -751,9 +756,7 @@ def test_a_sharp_corner_closer_than_the_tolerance_to_another_loop() -> None:
                        r"0\.21\d* m from hole 3, less than the merge tolerance .* and the grid "
                        r"cannot frame the gap \(.*\): move the loops apart, or lower "
                        r"merge_tolerance to 0\.1\d or less$"):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+        _generate_quietly(roof)
 
 
 def test_a_loop_narrower_than_the_tolerance_at_a_corner() -> None:
@@ -798,9 +801,7 @@ def test_a_loop_narrower_than_the_tolerance_at_a_corner() -> None:
                        r"there for the grid to frame \(nodes .* are 0\.275 l apart, .*\): "
                        r"widen it there or remove the hole, or lower merge_tolerance to 0\.24 "
                        r"or less$"):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+        _generate_quietly(roof)
 
 
 # ------------------------------------------------------------- issue 13, item 5 (CAD faces)
@@ -910,9 +911,7 @@ def test_a_fold_on_the_surface_a_curve_within_the_tolerance_does_not_have_is_abs
     with pytest.raises(GuideFoldError, match=r"^guide 1: guide-line offset .* folds on itself "
                        r".* \(smoothing the guides within 0\.\d+ m of it, under the merge "
                        r"tolerance .*, gives no valid grid: .*\)$"):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+        _generate_quietly(roof)
 
 
 @pytest.mark.parametrize("seed", [11, 19, 53, 2])

@@ -633,10 +633,8 @@ class _Neighbours:
         self.eps = eps
         self.pad = max(pad, 2.0 * eps)
         self.limit = self.pad - eps
-        poly = trimmed.polygon()
-        coords = [shapely.get_coordinates(r) for r in (poly.exterior, *poly.interiors)]
-        ring = np.concatenate([np.stack([c[:-1], c[1:]], axis=1) for c in coords])
-        self.ring_tree = shapely.STRtree(shapely.linestrings(ring))
+        start, end, _ = trimmed._ring_segments()
+        self.ring_tree = shapely.STRtree(shapely.linestrings(np.stack([start, end], axis=1)))
         self.ref: np.ndarray | None = None
         self.renewed = 0  # nodes given a new reference (the first build counts them all)
 
