@@ -2270,6 +2270,17 @@ def _merged_cells(tri: Grid, start: int) -> list[tuple[list[int], tuple[int, ...
     return out
 
 
+def _across_line(tri: Grid, member: int) -> list[tuple[list[int], tuple[int, ...]]]:
+    """The cell that the two triangles on either side of line member ``member`` of ``tri``
+    make without it (a cut piece ending on a tiny hole's ring that runs across the hole's
+    arc, which no diagonal of its cells caused), as :func:`_merged_cells` gives cells; none
+    where the member does not lie between two triangles."""
+    a, b = (int(x) for x in tri.edges[member])
+    group = {f for f, t in enumerate(tri.faces) if len(t) == 3 and a in t and b in t}
+    ring = _cell_ring(tri.faces, group) if len(group) == 2 else None
+    return [] if ring is None else [(sorted(group), ring)]
+
+
 def _cell_ring(faces: tuple, cell: set[int]) -> tuple[int, ...] | None:
     """The outline of the triangles ``cell`` (indices into ``faces``), counter-clockwise as
     they run; None where it is not one simple cycle."""
@@ -2311,6 +2322,7 @@ def _keep_cells(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimits,
     for _ in range(_SPLIT_TRIES):
         m_roles = np.asarray(current.edge_roles)
         starts: list[int] = []
+        crossing: list[int] = []
         for v in now.violations:
             starts += [f for f in v.faces if len(current.faces[f]) == 3]
             for k in v.members:
@@ -2318,10 +2330,14 @@ def _keep_cells(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimits,
                     a, b = (int(x) for x in current.edges[k])
                     starts += [f for f, t in enumerate(current.faces)
                                if len(t) == 3 and a in t and b in t]
+                elif v.kind == "loop_crossing" and m_roles[k] in (EDGE_A, EDGE_B):
+                    crossing.append(int(k))
+        spots = ([_merged_cells(current, f) for f in dict.fromkeys(starts)]
+                 + [_across_line(current, k) for k in dict.fromkeys(crossing)])
         found = False
-        for f in dict.fromkeys(starts):
+        for cells in spots:
             best = None
-            for merged in _merged_cells(current, f):
+            for merged in cells:
                 if tuple(sorted(merged[1])) in tried:
                     continue
                 tried.add(tuple(sorted(merged[1])))
@@ -3073,12 +3089,18 @@ def _generate(trimmed: TrimmedSurface | NurbsSurface, guides: Any, rod_length: f
     if any(r.smoothed for r in records):
         smoothing_report = {"knot_spacing_m": [r.knot_spacing for r in records],
                             "max_deviation_m": [r.max_deviation for r in records]}
+    quads = grid
     if pattern == "triangle":
         grid = (mender.run_triangles(lambda: _assemble_state(state, rod))
                 if mender is not None else _triangulate(grid, trimmed))
     checked = (mender.validity_of(grid) if mender is not None
                else validity(grid, trimmed, limits))
     _refuse_tight_corner(grid, checked, tight, rod)
+    if pattern == "triangle" and crossing is not None and not checked.valid:
+        shallow = _shallow_breach(quads, grid, checked, limits)
+        if shallow:
+            _refuse_absorbed_fold(records, shallow, tol * rod)
+            raise GuideError(shallow)
     if not checked.valid:
         _refuse_absorbed_fold(records, checked.violations[0].message, tol * rod)
     report = GenerateReport(flattening=flattening, guide_smoothing=smoothing_report,
@@ -3298,7 +3320,9 @@ def _close_loops(surface: NurbsSurface, curves: list[NurbsCurve], tolerance: flo
                  ) -> list[tuple[np.ndarray, float, str]]:
     """The spots where two loops (``curves``, uv, sampled at ``samples`` points each on
     ``surface``) come closer than the merge tolerance (m) to each other, one per pair of
-    loops (its closest), as ``(spot (3,) m, gap m, the refusal's message)``.
+    loops, as ``(stretch (k, 3) m, gap m, the refusal's message)``: the samples of both
+    loops within the tolerance of the other, and the smallest gap (named, with the point
+    midway across it, in the message).
 
     Nodes of two loops never merge, so a frame on each side of such a gap has nodes or
     members closer than the tolerance, or chords that cut through the other loop (random
@@ -3314,12 +3338,17 @@ def _close_loops(surface: NurbsSurface, curves: list[NurbsCurve], tolerance: flo
     for a in range(len(curves)):
         for b in range(a + 1, len(curves)):
             gap, at = trees[b].query(points[a], distance_upper_bound=tolerance)
-            if not np.isfinite(gap).any():
+            near = np.isfinite(gap)
+            if not near.any():
                 continue
             i = int(np.argmin(gap))
             spot = 0.5 * (points[a][i] + points[b][int(at[i])])
+            # the whole stretch of the gap (both sides), where a breach is looked for: a
+            # hole running along the outline for several rod lengths has its worst cell
+            # where the gap closes, rods away from the closest point
+            stretch = np.concatenate([points[a][near], points[b][at[near]]])
             names = ["the outline" if k == 0 else f"hole {k}" for k in (a, b)]
-            close.append((spot, float(gap[i]), (
+            close.append((stretch, float(gap[i]), (
                 f"{names[0]} comes {gap[i]:.3g} m from {names[1]} near "
                 f"({', '.join(f'{x:.4g}' for x in spot)}), less than the merge tolerance "
                 f"{tolerance:.3g} m ({tolerance / rod:.3g} of the rod length {rod:.4g} m), "
@@ -3342,12 +3371,50 @@ def _refuse_absorbed_fold(records: list[Any], outcome: str, deviation: float) ->
         f"{deviation:.3g} m, gives no valid grid: {outcome.rstrip('.')})")
 
 
+def _shallow_breach(quads: Grid, grid: Grid, checked: GridValidity, limits: ValidityLimits
+                    ) -> str:
+    """The refusal of a triangle grid that breaks the contract near a shallow crossing, or "".
+
+    A triangle grid keeps whole a cell no split of which meets the contract (a long cut
+    cell at a loop), and such a cell of four nodes is held to the contract's quad angle
+    (:attr:`~gridkit.metrics.ValidityLimits.min_quad_angle_deg`); where the guide-lines
+    cross under that angle its corners cannot meet it, nor, often, the triangles of its best
+    split. So where ``grid`` breaks the contract (``checked``) within two of the members the
+    crossing implies (``2 l / sin(angle)``, the reach of its long rhombi) of a crossing of
+    ``quads`` (the grid before triangulation, :func:`crossing_angles`) under that angle, the
+    design is refused, naming both; a valid grid never is.
+    """
+    angle, node = crossing_angles(quads)
+    shallow = angle < limits.min_quad_angle_deg
+    if not shallow.any():
+        return ""
+    angle, where = angle[shallow], np.asarray(quads.xyz, float)[node[shallow]]
+    reach = 2.0 * grid.rod_length / np.sin(np.radians(angle))
+    xyz = np.asarray(grid.xyz, float)
+    for v in checked.violations:
+        if not v.nodes:
+            continue
+        spot = xyz[np.asarray(v.nodes, np.intp)]
+        gap = row_norms(spot[:, None, :] - where[None, :, :]).min(axis=0)
+        near = np.flatnonzero(gap <= reach)
+        if near.size == 0:
+            continue
+        k = int(near[np.argmin(angle[near])])
+        at = "(" + ", ".join(f"{c:.4g}" for c in where[k]) + ")"
+        return (f"the guide-lines cross at {angle[k]:.1f} deg on the surface near {at}, under "
+                f"the {limits.min_quad_angle_deg:g} deg that a cell of four nodes needs (a "
+                f"triangle grid keeps whole the cells no split of which meets the contract), "
+                f"and the grid breaks the contract there ({v.message}): draw the two guides "
+                f"further apart in direction (at least {SHALLOW_CROSSING_DEG:g} deg)")
+    return ""
+
+
 def _refuse_tight_corner(grid: Grid, checked: GridValidity,
                          tight: list[tuple[Any, ...]], rod: float) -> None:
     """Raise the refusal of the first tight spot (:func:`_close_corners`,
-    :func:`_tight_corners`, :func:`_close_loops`: ``(spot, gap, message[, remedy])``)
-    within a rod length of a spot where ``grid`` breaks the contract (``checked``); else
-    nothing."""
+    :func:`_tight_corners`, :func:`_narrow_corners`, :func:`_close_loops`: ``(spot, gap,
+    message[, remedy])``, the spot a point (3,) or a gap's stretch (k, 3)) within a rod
+    length of a spot where ``grid`` breaks the contract (``checked``); else nothing."""
     if checked.valid or not tight:
         return
     xyz = np.asarray(grid.xyz, float)
@@ -3356,7 +3423,8 @@ def _refuse_tight_corner(grid: Grid, checked: GridValidity,
             continue
         spot = xyz[np.asarray(v.nodes, np.intp)]
         for corner, gap, message, *remedy in tight:
-            if row_norms(spot - corner).min() <= rod:
+            where = np.reshape(corner, (-1, 3))  # a corner (3,), or a gap's stretch (k, 3)
+            if row_norms(spot[:, None, :] - where[None, :, :]).min() <= rod:
                 raise GenerateError(
                     f"{message} ({v.message}): {remedy[0] if remedy else 'move the loops apart'}"
                     f", or lower "

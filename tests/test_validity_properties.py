@@ -5,25 +5,18 @@ for some, ``relax``.
 
 Every grid that comes back is checked against the contract (:func:`gridkit.metrics.validity`) by
 the test itself, not by trusting the report: the report must equal the check, a grid that breaks
-it must come with a GridValidityWarning naming the first spot (never silent), and these kinds of
-breach must not occur at all: slivers and flat faces (``face_angle``, ``face_area``,
-``member_angle``), loops or nodes joined to nothing (``disconnected``), loops framed out of
-order (``loop_order``), nodes or members outside the domain (``outside``), nodes closer than the
-merge tolerance (``node_distance``) and members crossing (``member_crossing``). Some kinds are
-still met on some roofs and are only required to be reported (in the triangle pattern
-``face_angle`` and ``member_angle``: some cut cells at sharp outline tips or shallow crossings
-still have a corner of 8-10 deg after every remedy; ``loop_crossing``, a diagonal across a tight
-loop bend or a tiny hole's arc, is forbidden in a generated grid since such a cell is kept
-unsplit) -- measured by ``scripts/validity_campaign.py``. A relaxed grid is held to the whole
-contract against its generated grid: no kind of breach the generated grid did not have (the fair
-guard holds quad corners at 20 deg, members from crossing, nodes off members and cut pieces
-within the contract's depth of the domain), but ``loop_crossing`` by a loop member: where two
-boundary nodes slide apart along a curved loop, the chord between them may stray past the
-contract's 0.01 l (0.013 l seen); guarding it stalled the relaxation of the British Museum case
-(its lines less fluent than generated), so it is reported, not forbidden; and ``member_angle``
-(two members at a node that bound no face corner together) and ``node_distance`` (two nodes of
-different loops or faces sliding together), which the guard does not yet watch (relax's final
-clean-up moves such new spots back toward the input where that helps). Hypothesis draws
+it must come with a GridValidityWarning naming the first spot (never silent), and no kind of
+breach may occur at all: the whole contract holds on every grid that comes back, generated or
+relaxed (slivers and flat faces, ``face_angle``, ``face_area``, ``member_angle``; loops or nodes
+joined to nothing, ``disconnected``; loops framed out of order, ``loop_order``; nodes or members
+outside the domain or across a loop, ``outside``, ``loop_crossing``; nodes closer than the merge
+tolerance, ``node_distance``; members crossing, ``member_crossing``). What generation cannot
+frame it refuses in one line (a hole too small, a tight spot, a shallow crossing where the
+grid would break the contract). Earlier versions only required some kinds to be
+reported (small corners of cut cells at shallow crossings in the triangle pattern; a relaxed
+loop member's chord past a curved loop, two nodes sliding together, members at a node
+closing up): ``scripts/validity_campaign.py`` on seeds 8000-8199 (600 roofs, with the fair
+relaxation) and these examples now meet the whole contract. Hypothesis draws
 the roofs (derandomized, so CI sees the same examples every run); each example is small (25-50
 cells) to keep the 500+ examples to a few minutes on two cores.
 """
@@ -46,19 +39,6 @@ from gridkit.relaxation import relax
 
 _SETTINGS = {"deadline": None, "derandomize": True, "database": None,
              "suppress_health_check": [HealthCheck.too_slow]}
-
-#: the kinds of breach the tests require to be reported but do not yet forbid (see above):
-#: none in a generated grid (a diagonal across a tight loop bend, or across a tiny hole's
-#: arc, now leaves its cell unsplit: ``_keep_cells``); in a relaxed grid, a loop member's
-#: chord straying past a curved loop
-_REPORTED_ONLY = frozenset()
-_RELAXED_REPORTED_ONLY = frozenset({"loop_crossing"})
-#: and in the triangle pattern (every face a triangle), the small corners of the best split of
-#: some cut cells (6-10 deg where 10 is the limit)
-_TRIANGLE_REPORTED_ONLY = frozenset({"face_angle", "member_angle"})
-
-#: the kinds a relaxation may still bring to a grid that did not have them (see above)
-_RELAX_REPORTED_ONLY = frozenset({"loop_crossing", "member_angle", "node_distance"})
 
 roofs = st.builds(
     dict,
@@ -95,15 +75,8 @@ def _run(knobs: dict, relaxed: bool):
     return roof, grid, after, [w for w in seen if issubclass(w.category, GridValidityWarning)]
 
 
-def _strict(checked, pattern: str, relaxed: bool = False) -> dict[str, int]:
-    allowed = _REPORTED_ONLY | (_TRIANGLE_REPORTED_ONLY if pattern == "triangle" else set())
-    allowed |= _RELAXED_REPORTED_ONLY if relaxed else set()
-    return {k: n for k, n in checked.counts.items() if n and k not in allowed}
-
-
-def _check_contract(roof, grid, validity_warnings, relaxed: bool = False) -> dict[str, int]:
-    """Check one grid (see the module docstring); returns its forbidden breaches
-    (``relaxed``: of a relaxed grid)."""
+def _check_contract(roof, grid, validity_warnings) -> dict[str, int]:
+    """Check one grid (see the module docstring); returns its breaches by kind."""
     checked = validity(grid, roof.trimmed)
     # the report is the contract, checked again here; never silent
     assert grid.report.validity.valid == checked.valid
@@ -116,7 +89,7 @@ def _check_contract(roof, grid, validity_warnings, relaxed: bool = False) -> dic
     np.testing.assert_allclose(roof.trimmed.surface.evaluate(uv), xyz, atol=1e-6)
     interior = np.asarray(grid.node_roles) == NODE_INTERIOR
     assert roof.trimmed.contains(uv[interior]).all()
-    return _strict(checked, roof.pattern, relaxed)
+    return {k: n for k, n in checked.counts.items() if n}
 
 
 @settings(max_examples=400, **_SETTINGS)
@@ -125,27 +98,23 @@ def test_generated_grids_meet_the_contract(knobs):
     out = _run(knobs, relaxed=False)
     if out is not None:
         roof, grid, _, seen = out
-        strict = _check_contract(roof, grid, seen)
-        assert not strict, f"{roof.description}: {grid.report.validity.summary()}"
+        breaches = _check_contract(roof, grid, seen)
+        assert not breaches, f"{roof.description}: {grid.report.validity.summary()}"
 
 
 @settings(max_examples=100, **_SETTINGS)
 @given(knobs=roofs)
 def test_relaxed_grids_meet_the_contract(knobs):
-    """The relaxed grid: reported as the contract says, no forbidden breach where the
-    generated grid had none, and no kind of breach at all (of the whole contract) that the
-    generated grid did not have: the fair guard holds quad corners at the contract's 20 deg,
-    and no two members cross, and no node lies on a member, where they did not before."""
+    """The relaxed grid of a valid generated grid meets the whole contract, as reported: the
+    fair guard holds quad corners at the contract's 20 deg, members from crossing, nodes off
+    members and cut pieces within the contract's depth of the domain."""
     out = _run(knobs, relaxed=True)
     if out is not None:
         roof, grid, after, seen = out
         before = _check_contract(roof, grid, seen)
-        strict = _check_contract(roof, after, seen, relaxed=True)
-        assert before or not strict, f"{roof.description}: {after.report.validity.summary()}"
-        had = {k for k, n in grid.report.validity.counts.items() if n} | _RELAX_REPORTED_ONLY
-        new = {k: n for k, n in after.report.validity.counts.items() if n and k not in had}
-        assert not new, f"{roof.description}: relaxation broke {new}: " \
-            f"{after.report.validity.summary()}"
+        after_breaches = _check_contract(roof, after, seen)
+        assert not before and not after_breaches, \
+            f"{roof.description}: {after.report.validity.summary()}"
 
 
 @pytest.mark.parametrize("pattern", ["quad", "triangle"])
@@ -324,14 +293,21 @@ def test_a_cell_no_split_of_which_meets_the_contract_is_kept(seed, rational, mon
     (0.02-0.07 l outside the domain), or a cut cell whose every split leaves a corner under
     10 deg. That cell stays the quadrilateral grid's cell (judged at the contract's 20 deg
     for quadrilaterals), every other face a triangle, and the grid meets the contract;
-    without that rule it does not."""
+    without that rule it does not (8040 reparam, whose guides cross at 16.1 deg, is then
+    refused as a shallow crossing where the grid breaks the contract)."""
     import gridkit.generation as generation
+    from gridkit.errors import GuideError
 
     roof, grid, kept = _valid_triangle_grid_and_kept_cells(seed, rational)
     assert len(kept) == 1
     on_loop = np.asarray(grid.node_roles) != NODE_INTERIOR
     assert on_loop[list(kept[0])].sum() >= 2  # a cell at a loop, not one inside the grid
     monkeypatch.setattr(generation, "_keep_cells", lambda tri, *rest: tri)
+    if (seed, rational) == (8040, "reparam"):
+        with pytest.raises(GuideError, match=r"cross at 16\.1 deg .* that a cell of four "
+                           r"nodes needs .* breaks the contract there"):
+            _generate_quietly(roof)
+        return
     plain = _generate_quietly(roof)
     assert all(len(f) == 3 for f in plain.faces)
     assert not validity(plain, roof.trimmed).valid
@@ -354,3 +330,80 @@ def test_a_gap_between_two_loops_is_framed_by_a_kept_cell(seed, rational, monkey
     with pytest.raises(GridkitError, match=r"(comes|has a sharp corner at) .* less than the "
                        r"merge tolerance .* and the grid cannot frame the gap"):
         _generate_quietly(roof)
+
+
+def test_a_triangle_grid_breaking_the_contract_at_a_shallow_crossing_is_refused(monkeypatch):
+    """Campaign roof 8020 (reparametrised saddle, L outline, triangles): the guides cross at
+    17.1 deg, under the contract's 20 deg for the cells of four nodes a triangle grid keeps
+    whole, and the narrow arm's long cut cells kept corners of 2.5-9.4 deg after every
+    remedy: an invalid grid (exit 3). It is refused in one line naming the crossing, the
+    breach and the angle that would do; without the rule the grid breaks the contract, and
+    the same roof in the quad pattern is refused by the crossing alone."""
+    import gridkit.generation as generation
+    from gridkit.errors import GuideError
+
+    roof = _campaign_roof(8020, "reparam")
+    assert roof.pattern == "triangle"
+    with pytest.raises(GuideError, match=r"^the guide-lines cross at 17\.1 deg .* under the 20 "
+                       r"deg that a cell of four nodes needs .* and the grid breaks the "
+                       r"contract there \(face \d+ has a corner of \d\.\d+ deg .*\): draw the "
+                       r"two guides further apart in direction \(at least 30 deg\)$") as info:
+        _generate_quietly(roof)
+    assert "\n" not in str(info.value)
+    with pytest.raises(GuideError, match=r"cross at 17\.1 deg .* under the 20 deg that a quad "
+                       r"grid's faces need"):
+        generate(roof.trimmed, list(roof.guides), roof.rod_length, "quad")
+    monkeypatch.setattr(generation, "_shallow_breach", lambda *args: "")
+    plain = _generate_quietly(roof)
+    checked = validity(plain, roof.trimmed)
+    assert not checked.valid and checked.counts["face_angle"] >= 1
+
+
+def test_a_cut_piece_across_a_tiny_hole_is_taken_out_with_its_cells(monkeypatch):
+    """A hypothesis roof (rational dome, elliptic outline, a free and a tiny hole, triangles):
+    after every other remedy a line member ending on the tiny hole's three-node ring ran
+    0.024 l across the hole's arc (a loop crossing no diagonal caused). The two triangles
+    beside it become one cell without it (:func:`gridkit.generation._across_line`, judged
+    as a quadrilateral) and the grid meets the contract; without that remedy it does not."""
+    import gridkit.generation as generation
+
+    roof = random_roof(625, shape="dome", rational="weights", outline="ellipse",
+                       holes=("free", "tiny"), guides=2, pattern="triangle", curved=True,
+                       sketched=False, cells=33.5)
+    grid = _generate_quietly(roof)
+    assert validity(grid, roof.trimmed).valid
+
+    def kept_at_the_tiny_hole(g):
+        loops = np.asarray(g.node_loops)
+        return [f for f in g.faces if len(f) == 4 and (loops[list(f)] == loops.max()).sum() == 2]
+
+    monkeypatch.setattr(generation, "_across_line", lambda tri, member: [])
+    plain = _generate_quietly(roof)
+    checked = validity(plain, roof.trimmed)
+    assert checked.counts["loop_crossing"] == 1 and checked.counts.get("face_angle", 0) == 0
+    # the remedy's cell: one more four-node cell with two nodes of the tiny hole's ring
+    assert len(kept_at_the_tiny_hole(grid)) == len(kept_at_the_tiny_hole(plain)) + 1
+
+
+def test_a_breach_along_a_narrow_gap_is_refused_as_the_gap():
+    """A hypothesis roof (reparametrised wave, L outline, a hole near the outline, triangles):
+    the hole runs along the outline 0.26 m from it (the merge tolerance is 1.25 m) and the
+    cell kept across the gap had a corner of 15.3 deg where the gap closes, two rod lengths
+    from the gap's closest point: an invalid grid. A gap is the whole stretch where the two
+    loops are closer than the tolerance, so the design is refused as that gap, in one line."""
+    import re
+
+    roof = random_roof(7110444, shape="wave", rational="reparam", outline="ell",
+                       holes=("near_outline", "free", "free"), guides=2, pattern="triangle",
+                       curved=True, sketched=False, cells=39.25)
+    with pytest.raises(GridkitError, match=r"^the outline comes 0\.265 m from hole 1 near .* "
+                       r"less than the merge tolerance 1\.25 m .* and the grid cannot frame the "
+                       r"gap \(face \d+ has a corner of 15\.3 deg .*\): move the loops apart, or "
+                       r"lower merge_tolerance to [\d.]+ or less$") as info:
+        _generate_quietly(roof)
+    text = str(info.value)
+    assert "\n" not in text
+    points = [np.array([float(c) for c in m.split(",")])
+              for m in re.findall(r"\(([-\d.e]+, [-\d.e]+, [-\d.e]+)\)", text)]
+    closest, breach = points[0], points[1]
+    assert np.linalg.norm(breach - closest) > 1.5 * roof.rod_length  # beyond the old reach
