@@ -222,6 +222,64 @@ def test_jacobian_matches_the_energy_gradient() -> None:
         assert numeric == pytest.approx(grad[i], rel=1e-4, abs=1e-6 * np.abs(grad).max())
 
 
+def test_turning_cap_jacobian_matches_its_energy_gradient() -> None:
+    # the turning cap's hinge (on in relax_fair's continuation), its bound set low enough
+    # (|d_out - d_in| = 0.05, a turn of 2.9 deg) that many joints are past it: its rows'
+    # Jacobian against the energy
+    trimmed = gridkit.builtin_surface("relaxation_example")
+    grid = generate(trimmed, [[[-18, -13], [18, 13]], [[-18, 13], [18, -13]]], 4.0)
+    problem = fair_module._Problem(grid, trimmed, FairParams())
+    problem.cap_on, problem.cap_limit = True, 0.05
+    rng = np.random.default_rng(2)
+    q = problem.start() + rng.normal(0.0, 3e-3, problem.nvar)
+    state = problem.state(q)
+    size = fair_module._joint_turns(state.x, problem.cap_joints)[2]
+    assert (size > problem.cap_limit).sum() >= 5  # the hinge is on at several joints
+    r, jac, _ = problem.residuals(state, True)
+    problem.cap_on = False
+    r_off = problem.residuals(problem.state(q), False)[0]
+    problem.cap_on = True
+    assert r.size == r_off.size + (size > problem.cap_limit).sum()
+    grad = 2.0 * (jac.T @ r)
+
+    def energy(x: np.ndarray) -> float:
+        res, _, _ = problem.residuals(problem.state(x), False)
+        return float(res @ res)
+
+    for i in rng.choice(problem.nvar, 25, replace=False):
+        h = 1e-7
+        e = np.zeros(problem.nvar)
+        e[i] = h
+        numeric = (energy(q + e) - energy(q - e)) / (2 * h)
+        assert numeric == pytest.approx(grad[i], rel=1e-4, abs=1e-6 * np.abs(grad).max())
+
+
+@pytest.mark.parametrize("seed", [65, 68])
+def test_the_turning_cap_holds_the_sharpest_turn(seed: int) -> None:
+    # random roofs whose relaxation, without the cap, ends with a line turning 4.9 and 5.9
+    # degrees more sharply than the input's sharpest (a cut piece lengthened to min_length
+    # beside a short line): with it, the run resumes with the hinge on and ends within
+    # issue 11's 5 degrees, valid and converged; grids that end within the cap do not change
+    trimmed, guides, rod_length, pattern = random_trimmed_case(seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", GuideSmoothingWarning)
+        grid = generate(trimmed, guides, rod_length, pattern)
+    t0 = line_turning(grid)
+    uncapped = relax(grid, trimmed, turning_cap_weight=0.0)
+    assert line_turning(uncapped).max() > t0.max() + 4.5
+    capped = relax(grid, trimmed)
+    assert "turning cap on" in capped.report.message and capped.report.converged
+    assert line_turning(capped).max() <= t0.max() + 5.0
+    check_valid(grid, capped, trimmed)
+
+
+def test_the_turning_cap_leaves_a_grid_that_ends_within_it() -> None:
+    before, after, trimmed = case_grids("british_museum/case1_quad")
+    plain = relax(before, trimmed, turning_cap_weight=0.0)
+    np.testing.assert_array_equal(np.asarray(plain.uv), np.asarray(after.uv))
+    assert "turning cap" not in after.report.message
+
+
 def test_preconditioner_inverts_the_node_blocks_and_truncated_steps_descend() -> None:
     # the block-Jacobi preconditioner of the CG solves: the exact inverse of the 2 x 2 (u, v)
     # blocks of the interior nodes and of the diagonal of the boundary nodes' t
@@ -461,7 +519,8 @@ def test_the_guard_keeps_faces_valid_without_fairness() -> None:
     dict(fairness_weight=-1.0), dict(fairness_weight=math.nan), dict(barrier_weight=0.0),
     dict(iterations=0), dict(iterations=2.5), dict(fix_corners="yes"),
     dict(min_angle_deg=25.0), dict(soft_length=1.5), dict(min_node_distance=0.0),
-    dict(gtol=-1.0), dict(length_weight=True)])
+    dict(gtol=-1.0), dict(length_weight=True), dict(turning_cap_deg=-1.0),
+    dict(turning_cap_weight=math.inf)])
 def test_bad_parameters_are_refused(bad: dict) -> None:
     with pytest.raises(RelaxError, match="FairParams"):
         FairParams(**bad)

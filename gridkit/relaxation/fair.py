@@ -36,6 +36,11 @@ The energy is a sum of squared, dimensionless residuals (lengths in units of the
   short cut piece at a loop); such barriers start raised, and are raised again while the value
   stays under its hard limit (penalty continuation, a few rounds), so the target is met wherever
   the geometry allows.
+* **turning cap**: a run that ends with a joint of an a/b line turning more than the input's
+  sharpest turn plus ``turning_cap_deg`` resumes with a hinge
+  ``w_t (|d_out - d_in| - 2 sin(cap / 2))`` on every joint past the cap (``w_t`` the cap weight
+  times the fairness weight), counted in the fairness term (a continuation like the
+  barriers': grids that end within the cap are as without it).
 
 The solver is Levenberg-Marquardt on the sparse Jacobian (Nielsen's damping update, Marquardt
 scaling), each step solved by block-Jacobi preconditioned conjugate gradients on the damped
@@ -229,6 +234,20 @@ class FairParams:
         Keep the corner nodes fixed (their loops turn there). ``False`` lets them slide along
         their loops like other boundary nodes, even where ``grid.fixed`` marks them (its
         default); the other nodes marked in ``grid.fixed`` always stay.
+    turning_cap_deg : float >= 0, degrees
+        The turning cap: no joint of an a/b line may end turning more than the input's
+        sharpest turn along those lines plus this margin. Where the minimisation ends past
+        it (a line of two members across a loop's curve, whose middle node moves where a cut
+        piece is lengthened to ``min_length``: +6 to +8 deg seen), a hinge
+        ``w_t (|d_out - d_in| - 2 sin(cap / 2))`` on every joint past the cap is added to the
+        fairness term and the minimisation resumed (a continuation, as for the barriers: a
+        grid that ends within the cap is relaxed exactly as without it). The default 4.5
+        keeps the largest turning within 5 degrees of the input's.
+    turning_cap_weight : float >= 0
+        The hinge's weight as a multiple of ``fairness_weight``: ``w_t = turning_cap_weight *
+        fairness_weight`` (50 at the defaults; the cap is a stiffer fairness on the joints
+        past it, so ``fairness_weight = 0`` stays a pure length relaxation); ``0`` turns the
+        cap off.
     """
 
     length_weight: float = 1.0
@@ -250,6 +269,8 @@ class FairParams:
     xtol: float = 1e-4
     ftol: float = 1e-4
     fix_corners: bool = True
+    turning_cap_deg: float = 4.5
+    turning_cap_weight: float = 10.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -371,6 +392,20 @@ def _band(value: np.ndarray, floor: np.ndarray, soft: float, weight: float | np.
     gap = value - floor
     r = weight * ((soft - floor) / gap - 1.0)
     return r, -weight * (soft - floor) / gap**2
+
+
+def _joint_turns(x: np.ndarray, joints: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """At the joints ``(k, 3)`` (node before, joint, node after) of positions ``x`` (n, 3):
+    the turning angles (radians), ``d_out - d_in`` (k, 3) and its length ``2 sin(turn / 2)``,
+    and the two members' unit directions' lengths ``|e_in|``, ``|e_out|`` (k,) each."""
+    a, b, c = joints.T
+    xb = x.take(b, axis=0)
+    e1, e2 = xb - x.take(a, axis=0), x.take(c, axis=0) - xb
+    n1, n2 = row_norms(e1), row_norms(e2)
+    f = e2 / n2[:, None] - e1 / n1[:, None]
+    size = row_norms(f)
+    return 2.0 * np.arcsin(np.minimum(0.5 * size, 1.0)), f, size, n1, n2
 
 
 def _turn_uv(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -867,6 +902,16 @@ class _Problem:
         keep = self.w_fair > 0
         self.joints, self.w_fair = self.joints[keep], self.w_fair[keep]
         self.n0 = self.surface.normals(self.uv0) if n else np.zeros((0, 3))
+        # the turning cap (FairParams.turning_cap_deg) on the a/b lines' joints, as a bound
+        # on |d_out - d_in| = 2 sin(turn / 2); its hinge is on only once a run ends past it
+        self.cap_joints = line.reshape(-1, 3)
+        self.cap_on = False
+        if self.cap_joints.size:
+            turn0 = _joint_turns(self.x0, self.cap_joints)[0]
+            cap = float(np.max(turn0)) + math.radians(params.turning_cap_deg)
+            self.cap_limit = 2.0 * math.sin(min(cap, math.pi) / 2.0)
+        else:
+            self.cap_limit = 2.0
 
         prev, node, nxt, face, size = _corners(grid.faces)
         self.cprev, self.cnode, self.cnext = prev, node, nxt
@@ -1267,6 +1312,27 @@ class _Problem:
                                        if jacobian else [])
                 terms["length_barrier"] += _dot(r, r)
 
+        # the turning cap's hinge, once on (relax_fair): counted in the fairness term
+        if self.cap_on:
+            _, f, size, n1, n2 = _joint_turns(x, self.cap_joints)
+            act = np.flatnonzero(size > self.cap_limit)
+            if act.size:
+                wt = p.turning_cap_weight * p.fairness_weight
+                r = wt * (size[act] - self.cap_limit)
+                entries = []
+                if jacobian:
+                    # d |f| / d x_a = (m - d1 (d1 . m)) / |e1| with m = f / |f|, likewise x_c
+                    # with d2 and |e2|, and x_b the negative of their sum
+                    a, b, c = self.cap_joints[act].T
+                    m = f[act] / size[act, None]
+                    d1 = (x[b] - x[a]) / n1[act, None]
+                    d2 = (x[c] - x[b]) / n2[act, None]
+                    ga = wt * (m - d1 * np.einsum("ij,ij->i", d1, m)[:, None]) / n1[act, None]
+                    gc = wt * (m - d2 * np.einsum("ij,ij->i", d2, m)[:, None]) / n2[act, None]
+                    entries = [(a, ga), (b, -(ga + gc)), (c, gc)]
+                barrier_r.append(r)
+                barrier_entries.append(entries)
+                terms["fairness"] += _dot(r, r)
         r = np.concatenate([r_length, r_fair, r_anchor, *barrier_r])
         if not jacobian:
             return r, None, terms
@@ -1705,6 +1771,21 @@ def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = 
         raised += corners.size + members.size + pairs.size
         state, converged, message, used, mu = _minimise(pr, state, budget, hist, progress,
                                                         used, mu)
+    # The turning cap: a run that ends with a joint of an a/b line past it resumes with the
+    # cap's hinge on (a grid that ends within it is as without the cap); the barriers stay
+    # as raised above.
+    capped = ""
+    if (params.turning_cap_weight * params.fairness_weight > 0 and pr.cap_joints.size
+            and used < budget
+            and np.max(_joint_turns(state.x, pr.cap_joints)[2]) > pr.cap_limit):
+        pr.cap_on = True
+        state.forget()
+        state, converged, message, used, mu = _minimise(pr, state, budget, hist, progress,
+                                                        used, mu)
+        pr.cap_on = False
+        cap = math.degrees(2.0 * math.asin(0.5 * pr.cap_limit))
+        capped = (f"; resumed with the turning cap on ({cap:.1f} deg: the input's sharpest "
+                  f"turn plus {params.turning_cap_deg:g} deg), which a line went past")
     if raised:
         message += (f"; barriers raised {raised} times where the input was below a hard "
                     "target")
@@ -1717,6 +1798,7 @@ def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = 
                                                  f"{params.min_node_distance:g} l")) if k]
         if missed:
             message += "; still " + ", ".join(missed)
+    message += capped
     # the terms with the barriers as defined, comparable with those of the input
     pr.boost_angle[:], pr.boost_length[:], pr.boost_pair[:] = 1.0, 1.0, 1.0
     _, _, terms = pr.residuals(state, False)
