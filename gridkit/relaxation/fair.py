@@ -397,8 +397,9 @@ def _band(value: np.ndarray, floor: np.ndarray, soft: float, weight: float | np.
 def _joint_turns(x: np.ndarray, joints: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """At the joints ``(k, 3)`` (node before, joint, node after) of positions ``x`` (n, 3):
-    the turning angles (radians), ``d_out - d_in`` (k, 3) and its length ``2 sin(turn / 2)``,
-    and the two members' unit directions' lengths ``|e_in|``, ``|e_out|`` (k,) each."""
+    the turning angles (radians), ``d_out - d_in`` (k, 3) of the members' unit directions and
+    its length ``2 sin(turn / 2)``, and the two members' lengths ``|e_in|``, ``|e_out|`` (m),
+    each (k,)."""
     a, b, c = joints.T
     xb = x.take(b, axis=0)
     e1, e2 = xb - x.take(a, axis=0), x.take(c, axis=0) - xb
