@@ -55,7 +55,14 @@ from gridkit.guides import (
     segment_crossings,
     self_crossings,
 )
-from gridkit.metrics import GridValidity, GridValidityWarning, ValidityLimits, Violation, validity
+from gridkit.metrics import (
+    GridValidity,
+    GridValidityWarning,
+    ValidityLimits,
+    Violation,
+    _at,
+    validity,
+)
 from gridkit.nurbs import NurbsCurve
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
@@ -2270,15 +2277,13 @@ def _merged_cells(tri: Grid, start: int) -> list[tuple[list[int], tuple[int, ...
     return out
 
 
-def _across_line(tri: Grid, member: int) -> list[tuple[list[int], tuple[int, ...]]]:
-    """The cell that the two triangles on either side of line member ``member`` of ``tri``
-    make without it (a cut piece ending on a tiny hole's ring that runs across the hole's
-    arc, which no diagonal of its cells caused), as :func:`_merged_cells` gives cells; none
-    where the member does not lie between two triangles."""
-    a, b = (int(x) for x in tri.edges[member])
-    group = {f for f, t in enumerate(tri.faces) if len(t) == 3 and a in t and b in t}
-    ring = _cell_ring(tri.faces, group) if len(group) == 2 else None
-    return [] if ring is None else [(sorted(group), ring)]
+def _across_line(tri: Grid, beside: list[int]) -> list[tuple[list[int], tuple[int, ...]]]:
+    """The cell that the triangles ``beside`` a line member of ``tri`` (face indices) make
+    without it (a cut piece ending on a tiny hole's ring that runs across the hole's arc,
+    which no diagonal of its cells caused), as :func:`_merged_cells` gives cells; none where
+    the member does not lie between two triangles."""
+    ring = _cell_ring(tri.faces, set(beside)) if len(beside) == 2 else None
+    return [] if ring is None else [(sorted(beside), ring)]
 
 
 def _cell_ring(faces: tuple, cell: set[int]) -> tuple[int, ...] | None:
@@ -2322,18 +2327,22 @@ def _keep_cells(tri: Grid, trimmed: TrimmedSurface, limits: ValidityLimits,
     for _ in range(_SPLIT_TRIES):
         m_roles = np.asarray(current.edge_roles)
         starts: list[int] = []
-        crossing: list[int] = []
+        crossing: dict[int, list[int]] = {}  # line members across a loop: their triangles
         for v in now.violations:
             starts += [f for f in v.faces if len(current.faces[f]) == 3]
             for k in v.members:
-                if m_roles[k] == EDGE_DIAGONAL:
-                    a, b = (int(x) for x in current.edges[k])
-                    starts += [f for f, t in enumerate(current.faces)
-                               if len(t) == 3 and a in t and b in t]
-                elif v.kind == "loop_crossing" and m_roles[k] in (EDGE_A, EDGE_B):
-                    crossing.append(int(k))
+                line = v.kind == "loop_crossing" and m_roles[k] in (EDGE_A, EDGE_B)
+                if m_roles[k] != EDGE_DIAGONAL and not line:
+                    continue
+                a, b = (int(x) for x in current.edges[k])
+                beside = [f for f, t in enumerate(current.faces)
+                          if len(t) == 3 and a in t and b in t]
+                if line:
+                    crossing[int(k)] = beside
+                else:
+                    starts += beside
         spots = ([_merged_cells(current, f) for f in dict.fromkeys(starts)]
-                 + [_across_line(current, k) for k in dict.fromkeys(crossing)])
+                 + [_across_line(current, beside) for beside in crossing.values()])
         found = False
         for cells in spots:
             best = None
@@ -2731,7 +2740,7 @@ def _check_crossing(grid: Grid, pattern: str, limits: Any) -> dict[str, Any] | N
     implied = rod / max(math.sin(math.radians(theta)), 1e-300)
     lines = isin(np.asarray(grid.edge_roles), (EDGE_A, EDGE_B))
     longest = float(grid.edge_lengths()[lines].max(initial=0.0))
-    where = "(" + ", ".join(f"{x:.4g}" for x in at) + ")"
+    where = _at(at)
     hard = (limits.min_triangle_angle_deg if pattern == "triangle"
             else limits.min_quad_angle_deg)
     if theta < hard:
@@ -3225,7 +3234,7 @@ def _close_corners(curves: list[NurbsCurve], loop_corners: list[np.ndarray], tol
             spot = 0.5 * (corners[i] + corners[(i + 1) % corners.shape[0]])
             close.append((spot, float(gaps[i]), (
                 f"{name} has two sharp corners {gaps[i]:.3g} m apart near "
-                f"({', '.join(f'{x:.4g}' for x in spot)}), less than the merge tolerance "
+                f"{_at(spot)}, less than the merge tolerance "
                 f"{tolerance:.3g} m ({tolerance / rod:.3g} of the rod length {rod:.4g} m), "
                 f"and the grid cannot merge them into one node there"), "redraw that side longer"))
     return close
@@ -3262,7 +3271,7 @@ def _tight_corners(surface: NurbsSurface, curves: list[NurbsCurve],
                 names = ["the outline" if k == 0 else f"hole {k}" for k in (a, b)]
                 tight.append((corners[i], float(gaps[i]), (
                     f"{names[0]} has a sharp corner at "
-                    f"({', '.join(f'{x:.4g}' for x in corners[i])}) {gaps[i]:.3g} m from "
+                    f"{_at(corners[i])} {gaps[i]:.3g} m from "
                     f"{names[1]}, less than the merge tolerance {tolerance:.3g} m "
                     f"({tolerance / rod:.3g} of the rod length {rod:.4g} m), and the grid "
                     f"cannot frame the gap")))
@@ -3308,7 +3317,7 @@ def _narrow_corners(loop_corners: list[np.ndarray], tolerance: float, rod: float
             width = float(gap[other].min())
             narrow.append((corner, width, (
                 f"{name} comes back within {width:.3g} m of its sharp corner at "
-                f"({', '.join(f'{x:.4g}' for x in corner)}), less than the merge tolerance "
+                f"{_at(corner)}, less than the merge tolerance "
                 f"{tolerance:.3g} m ({tolerance / rod:.3g} of the rod length {rod:.4g} m): it is "
                 f"too narrow there for the grid to frame"),
                 "widen it there" + ("" if k == 0 else " or remove the hole")))
@@ -3350,7 +3359,7 @@ def _close_loops(surface: NurbsSurface, curves: list[NurbsCurve], tolerance: flo
             names = ["the outline" if k == 0 else f"hole {k}" for k in (a, b)]
             close.append((stretch, float(gap[i]), (
                 f"{names[0]} comes {gap[i]:.3g} m from {names[1]} near "
-                f"({', '.join(f'{x:.4g}' for x in spot)}), less than the merge tolerance "
+                f"{_at(spot)}, less than the merge tolerance "
                 f"{tolerance:.3g} m ({tolerance / rod:.3g} of the rod length {rod:.4g} m), "
                 f"and the grid cannot frame the gap")))
     return close
@@ -3400,8 +3409,8 @@ def _shallow_breach(quads: Grid, grid: Grid, checked: GridValidity, limits: Vali
         if near.size == 0:
             continue
         k = int(near[np.argmin(angle[near])])
-        at = "(" + ", ".join(f"{c:.4g}" for c in where[k]) + ")"
-        return (f"the guide-lines cross at {angle[k]:.1f} deg on the surface near {at}, under "
+        return (f"the guide-lines cross at {angle[k]:.1f} deg on the surface near "
+                f"{_at(where[k])}, under "
                 f"the {limits.min_quad_angle_deg:g} deg that a cell of four nodes needs (a "
                 f"triangle grid keeps whole the cells no split of which meets the contract), "
                 f"and the grid breaks the contract there ({v.message}): draw the two guides "

@@ -233,7 +233,7 @@ def test_turning_cap_jacobian_matches_its_energy_gradient() -> None:
     rng = np.random.default_rng(2)
     q = problem.start() + rng.normal(0.0, 3e-3, problem.nvar)
     state = problem.state(q)
-    size = fair_module._joint_turns(state.x, problem.cap_joints)[2]
+    size = fair_module._joint_bends(state.x, problem.cap_joints)
     assert (size > problem.cap_limit).sum() >= 5  # the hinge is on at several joints
     r, jac, _ = problem.residuals(state, True)
     problem.cap_on = False

@@ -394,19 +394,14 @@ def _band(value: np.ndarray, floor: np.ndarray, soft: float, weight: float | np.
     return r, -weight * (soft - floor) / gap**2
 
 
-def _joint_turns(x: np.ndarray, joints: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """At the joints ``(k, 3)`` (node before, joint, node after) of positions ``x`` (n, 3):
-    the turning angles (radians), ``d_out - d_in`` (k, 3) of the members' unit directions and
-    its length ``2 sin(turn / 2)``, and the two members' lengths ``|e_in|``, ``|e_out|`` (m),
-    each (k,)."""
+def _joint_bends(x: np.ndarray, joints: np.ndarray) -> np.ndarray:
+    """``|d_out - d_in|`` (k,) at the joints ``(k, 3)`` (node before, joint, node after) of
+    positions ``x`` (n, 3), the difference of the members' unit directions: ``2 sin(turn / 2)``
+    of the joint's turning angle."""
     a, b, c = joints.T
     xb = x.take(b, axis=0)
     e1, e2 = xb - x.take(a, axis=0), x.take(c, axis=0) - xb
-    n1, n2 = row_norms(e1), row_norms(e2)
-    f = e2 / n2[:, None] - e1 / n1[:, None]
-    size = row_norms(f)
-    return 2.0 * np.arcsin(np.minimum(0.5 * size, 1.0)), f, size, n1, n2
+    return row_norms(e2 / row_norms(e2)[:, None] - e1 / row_norms(e1)[:, None])
 
 
 def _turn_uv(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -903,13 +898,14 @@ class _Problem:
         keep = self.w_fair > 0
         self.joints, self.w_fair = self.joints[keep], self.w_fair[keep]
         self.n0 = self.surface.normals(self.uv0) if n else np.zeros((0, 3))
-        # the turning cap (FairParams.turning_cap_deg) on the a/b lines' joints, as a bound
-        # on |d_out - d_in| = 2 sin(turn / 2); its hinge is on only once a run ends past it
+        # the turning cap (FairParams.turning_cap_deg) on the a/b lines' joints (the first
+        # of self.joints while fairness_weight > 0, which the cap needs), as a bound on
+        # |d_out - d_in| = 2 sin(turn / 2); its hinge is on only once a run ends past it
         self.cap_joints = line.reshape(-1, 3)
         self.cap_on = False
         if self.cap_joints.size:
-            turn0 = _joint_turns(self.x0, self.cap_joints)[0]
-            cap = float(np.max(turn0)) + math.radians(params.turning_cap_deg)
+            bend0 = float(np.max(_joint_bends(self.x0, self.cap_joints)))
+            cap = 2.0 * math.asin(min(0.5 * bend0, 1.0)) + math.radians(params.turning_cap_deg)
             self.cap_limit = 2.0 * math.sin(min(cap, math.pi) / 2.0)
         else:
             self.cap_limit = 2.0
@@ -1313,9 +1309,13 @@ class _Problem:
                                        if jacobian else [])
                 terms["length_barrier"] += _dot(r, r)
 
-        # the turning cap's hinge, once on (relax_fair): counted in the fairness term
+        # the turning cap's hinge, once on (relax_fair): counted in the fairness term, on the
+        # fairness term's own unit directions at the a/b lines' joints (s.fair_terms)
         if self.cap_on:
-            _, f, size, n1, n2 = _joint_turns(x, self.cap_joints)
+            k = self.cap_joints.shape[0]
+            n1, n2, d1, d2 = (t[:k] for t in s.fair_terms[:4])
+            f = d2 - d1
+            size = row_norms(f)
             act = np.flatnonzero(size > self.cap_limit)
             if act.size:
                 wt = p.turning_cap_weight * p.fairness_weight
@@ -1326,10 +1326,9 @@ class _Problem:
                     # with d2 and |e2|, and x_b the negative of their sum
                     a, b, c = self.cap_joints[act].T
                     m = f[act] / size[act, None]
-                    d1 = (x[b] - x[a]) / n1[act, None]
-                    d2 = (x[c] - x[b]) / n2[act, None]
-                    ga = wt * (m - d1 * np.einsum("ij,ij->i", d1, m)[:, None]) / n1[act, None]
-                    gc = wt * (m - d2 * np.einsum("ij,ij->i", d2, m)[:, None]) / n2[act, None]
+                    u1, u2 = d1[act], d2[act]
+                    ga = wt * (m - u1 * np.einsum("ij,ij->i", u1, m)[:, None]) / n1[act, None]
+                    gc = wt * (m - u2 * np.einsum("ij,ij->i", u2, m)[:, None]) / n2[act, None]
                     entries = [(a, ga), (b, -(ga + gc)), (c, gc)]
                 barrier_r.append(r)
                 barrier_entries.append(entries)
@@ -1778,7 +1777,7 @@ def relax_fair(grid: Grid, trimmed: TrimmedSurface, params: FairParams | None = 
     capped = ""
     if (params.turning_cap_weight * params.fairness_weight > 0 and pr.cap_joints.size
             and used < budget
-            and np.max(_joint_turns(state.x, pr.cap_joints)[2]) > pr.cap_limit):
+            and np.max(_joint_bends(state.x, pr.cap_joints)) > pr.cap_limit):
         pr.cap_on = True
         state.forget()
         state, converged, message, used, mu = _minimise(pr, state, budget, hist, progress,
