@@ -3388,33 +3388,44 @@ def _shallow_breach(quads: Grid, grid: Grid, checked: GridValidity, limits: Vali
     cell at a loop), and such a cell of four nodes is held to the contract's quad angle
     (:attr:`~gridkit.metrics.ValidityLimits.min_quad_angle_deg`); where the guide-lines
     cross under that angle its corners cannot meet it, nor, often, the triangles of its best
-    split. So where ``grid`` breaks the contract (``checked``) within two of the members the
-    crossing implies (``2 l / sin(angle)``, the reach of its long rhombi) of a crossing of
-    ``quads`` (the grid before triangulation, :func:`crossing_angles`) under that angle, the
-    design is refused, naming both; a valid grid never is.
+    split. Nor, where they cross under :data:`SHALLOW_CROSSING_DEG` (the shallow-crossing
+    warning), can a cell that a loop cuts from one of their long rhombi: its corners at the
+    loop are sharper than the rhombus's (campaign roof 8700: guides 21.2 deg apart, a kept
+    cell with corners of 15.1 and 24.8 deg beside two of 158 and 163 deg on a hole, each
+    split leaving a corner under 9 deg). So where ``grid`` breaks the contract
+    (``checked``) within two of the members the crossing implies (``2 l / sin(angle)``, the
+    reach of its long rhombi) of a crossing of ``quads`` (the grid before triangulation,
+    :func:`crossing_angles`) under the quad angle, or has a face corner under its limit
+    within that reach of a crossing under the larger of the two angles, the design is
+    refused, naming both; a valid grid never is.
     """
     angle, node = crossing_angles(quads)
-    shallow = angle < limits.min_quad_angle_deg
+    shallow = angle < max(limits.min_quad_angle_deg, SHALLOW_CROSSING_DEG)
     if not shallow.any():
         return ""
     angle, where = angle[shallow], np.asarray(quads.xyz, float)[node[shallow]]
     reach = 2.0 * grid.rod_length / np.sin(np.radians(angle))
     xyz = np.asarray(grid.xyz, float)
+    below_quad = angle < limits.min_quad_angle_deg
     for v in checked.violations:
         if not v.nodes:
             continue
         spot = xyz[np.asarray(v.nodes, np.intp)]
         gap = row_norms(spot[:, None, :] - where[None, :, :]).min(axis=0)
-        near = np.flatnonzero(gap <= reach)
+        # between the quad limit and 30 deg only a corner is the rhombi's doing
+        near = np.flatnonzero((gap <= reach) & (below_quad | (v.kind == "face_angle")))
         if near.size == 0:
             continue
         k = int(near[np.argmin(angle[near])])
+        why = (f"the {limits.min_quad_angle_deg:g} deg that a cell of four nodes needs (a "
+               f"triangle grid keeps whole the cells no split of which meets the contract)"
+               if angle[k] < limits.min_quad_angle_deg else
+               f"{SHALLOW_CROSSING_DEG:g} deg, where the loops cut the long rhombi into cells "
+               f"with corners sharper than theirs")
         return (f"the guide-lines cross at {angle[k]:.1f} deg on the surface near "
-                f"{_at(where[k])}, under "
-                f"the {limits.min_quad_angle_deg:g} deg that a cell of four nodes needs (a "
-                f"triangle grid keeps whole the cells no split of which meets the contract), "
-                f"and the grid breaks the contract there ({v.message}): draw the two guides "
-                f"further apart in direction (at least {SHALLOW_CROSSING_DEG:g} deg)")
+                f"{_at(where[k])}, under {why}, and the grid breaks the contract there "
+                f"({v.message}): draw the two guides further apart in direction (at least "
+                f"{max(limits.min_quad_angle_deg, SHALLOW_CROSSING_DEG):g} deg)")
     return ""
 
 

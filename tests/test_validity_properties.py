@@ -23,6 +23,7 @@ cells) to keep the 500+ examples to a few minutes on two cores.
 
 from __future__ import annotations
 
+import re
 import warnings
 
 import numpy as np
@@ -217,8 +218,11 @@ def test_triangles_flipped_across_cells_meet_the_contract(seed, rational, monkey
     assert validity(grid, roof.trimmed).valid
     assert all(len(f) == 3 for f in grid.faces)
     monkeypatch.setattr(generation, "_split_and_flip", lambda tri, *rest: tri)
-    # (nor the last remedy, which keeps a cell of the quadrilateral grid unsplit)
+    # (nor the last remedy, which keeps a cell of the quadrilateral grid unsplit; nor the
+    # refusal of a grid breaking the contract near guides crossing under 30 deg, which
+    # 8053's 22.2 deg crossing would otherwise meet)
     monkeypatch.setattr(generation, "_keep_cells", lambda tri, *rest: tri)
+    monkeypatch.setattr(generation, "_shallow_breach", lambda *args: "")
     plain = _generate_quietly(roof)
     assert plain.n_nodes == grid.n_nodes  # the flips add no node
     assert not validity(plain, roof.trimmed).valid
@@ -357,6 +361,35 @@ def test_a_triangle_grid_breaking_the_contract_at_a_shallow_crossing_is_refused(
     plain = _generate_quietly(roof)
     checked = validity(plain, roof.trimmed)
     assert not checked.valid and checked.counts["face_angle"] >= 1
+
+
+def test_a_triangle_grid_breaking_the_contract_near_a_crossing_under_30_deg_is_refused(
+        monkeypatch):
+    """Campaign roof 8700 (wave with weights, blob outline, a tiny, a near and a free hole,
+    triangles): the guides cross at 21.2-21.7 deg, above the contract's 20 deg but under the
+    30 deg shallow-crossing warning, and a cell a hole cuts from one of their long rhombi
+    kept corners of 15.1 and 24.8 deg beside two of 158 and 163 deg (each split leaves a
+    corner under 9 deg): an invalid grid (exit 3). It is refused in one line naming the
+    crossing, the breach and the 30 deg that would do; without the rule the grid breaks the
+    contract at that cell."""
+    import gridkit.generation as generation
+    from gridkit.errors import GuideError
+
+    roof = _campaign_roof(8700, "weights")
+    assert roof.pattern == "triangle"
+    with pytest.raises(GuideError, match=r"^the guide-lines cross at 2[01]\.\d deg on the "
+                       r"surface near .* under 30 deg, where the loops cut the long rhombi "
+                       r"into cells with corners sharper than theirs, and the grid breaks the "
+                       r"contract there \(face \d+ has a corner of 15\.1 deg .*\): draw the "
+                       r"two guides further apart in direction \(at least 30 deg\)$") as info:
+        _generate_quietly(roof)
+    assert "\n" not in str(info.value)
+    assert float(re.search(r"cross at ([0-9.]+) deg", str(info.value)).group(1)) >= 20.0
+    monkeypatch.setattr(generation, "_shallow_breach", lambda *args: "")
+    plain = _generate_quietly(roof)
+    checked = validity(plain, roof.trimmed)
+    assert not checked.valid and checked.counts["face_angle"] == 1
+    assert sum(checked.counts.values()) == 1
 
 
 def test_a_cut_piece_across_a_tiny_hole_is_taken_out_with_its_cells(monkeypatch):
