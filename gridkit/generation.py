@@ -98,7 +98,8 @@ _MIN_GUIDE_ANGLE_DEG = 10.0
 #: :class:`GuideCrossingWarning`: members along them run up to l / sin(angle) (2 l at 30 deg).
 #: Under the smallest face angle of the validity contract for the pattern
 #: (:class:`gridkit.metrics.ValidityLimits`: 20 deg for quads, 10 for triangles) the design is
-#: refused.
+#: refused; so is a triangle grid with a face corner under its limit near a crossing under
+#: this angle (:func:`_shallow_breach`).
 SHALLOW_CROSSING_DEG = 30.0
 
 
