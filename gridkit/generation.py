@@ -2689,13 +2689,17 @@ def crossing_angles(grid: Grid) -> tuple[np.ndarray, np.ndarray]:
 
     At every interior node with two members of each family, each at least half the rod
     length long (a regular crossing), the smallest angle between one of its a members and one
-    of its b members, folded into [0, 90] degrees: the corner of the rhombi there.
+    of its b members, folded into [0, 90] degrees: the corner of the rhombi there. A grid
+    with no regular crossing (guides so close in direction that each pair of lines crosses
+    once, near a loop) is measured at every interior node where members of both families
+    (at least half the rod length) meet.
 
     Returns
     -------
     angle_deg : (k,) float
     node : (k,) int
-        The nodes (regular crossings only; empty for a single-family grid).
+        The nodes (regular crossings, or the meetings above where there is none; empty for a
+        single-family grid).
     """
     edges = np.asarray(grid.edges, np.intp).reshape(-1, 2)
     roles = np.asarray(grid.edge_roles)
@@ -2718,11 +2722,17 @@ def crossing_angles(grid: Grid) -> tuple[np.ndarray, np.ndarray]:
         padded[node[keep], rank[keep]] = d[keep]
         dirs.append((padded, count))
     (da, ca), (db, cb) = dirs
-    regular = np.flatnonzero((ca == 2) & (cb == 2)
-                             & (np.asarray(grid.node_roles) == NODE_INTERIOR))
+    inside = np.asarray(grid.node_roles) == NODE_INTERIOR
+    regular = np.flatnonzero((ca == 2) & (cb == 2) & inside)
     if regular.size == 0:
-        return np.zeros(0), np.zeros(0, np.intp)
+        # no line of either family runs through a crossing (guides so close in direction
+        # that each pair of lines crosses once, near a loop: campaign roof 8862 weights,
+        # 10.3 deg): the interior nodes where members of both families meet
+        regular = np.flatnonzero((ca >= 1) & (cb >= 1) & inside)
+        if regular.size == 0:
+            return np.zeros(0), np.zeros(0, np.intp)
     cos = np.abs(np.einsum("nid,njd->nij", da[regular], db[regular]))
+    cos = np.where(np.isnan(cos), -1.0, cos)  # (a node with one member of a family)
     angle = np.degrees(np.arccos(np.clip(cos.max(axis=(1, 2)), 0.0, 1.0)))
     return angle, regular
 

@@ -34,7 +34,7 @@ from roofs import HOLE_MODES, OUTLINES, SHAPES, random_roof
 
 from gridkit.errors import GridkitError
 from gridkit.generation import generate
-from gridkit.grid import NODE_INTERIOR
+from gridkit.grid import EDGE_A, EDGE_B, NODE_INTERIOR
 from gridkit.metrics import GridValidityWarning, validity
 from gridkit.relaxation import relax
 
@@ -390,6 +390,43 @@ def test_a_triangle_grid_breaking_the_contract_near_a_crossing_under_30_deg_is_r
     checked = validity(plain, roof.trimmed)
     assert not checked.valid and checked.counts["face_angle"] == 1
     assert sum(checked.counts.values()) == 1
+
+
+def test_guides_crossing_once_near_a_loop_are_measured_where_their_lines_meet():
+    """Campaign roof 8862 with weights (saddle, the whole domain, triangles): the guides as
+    smoothed run 13 deg apart in the flat plane, so each pair of lines crosses once, and no
+    line of either family runs through a crossing; the crossing went unmeasured (no record,
+    no warning) and the grid came back with a/b members of 5.6 l and one of 9.6 l. It is
+    measured where members of both families meet (10.3 deg): the triangle pattern warns
+    naming the angle and the longest member, the quad pattern is refused under its 20 deg."""
+    from gridkit.errors import GuideError
+    from gridkit.generation import GuideCrossingWarning, crossing_angles
+
+    roof = _campaign_roof(8862, "weights")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        grid = generate(roof.trimmed, list(roof.guides), roof.rod_length, "triangle")
+    crossing = grid.report.crossing
+    assert crossing is not None and crossing["shallow"]
+    assert 10.0 <= crossing["min_deg"] < 11.0
+    assert crossing["longest_member_m"] > 5.0 * roof.rod_length
+    shallow = [w for w in caught if issubclass(w.category, GuideCrossingWarning)]
+    assert len(shallow) == 1
+    assert re.search(r"cross at 10\.3 deg .* \(5\.6 l\) there", str(shallow[0].message))
+    with pytest.raises(GuideError, match=r"cross at 10\.3 deg .* under the 20 deg that a quad "
+                       r"grid's faces need"):
+        generate(roof.trimmed, list(roof.guides), roof.rod_length, "quad")
+    # where lines do run through crossings, those alone are measured: the same seed's
+    # polynomial surface (other guides), whose lines cross at 62.7 deg
+    plain = _campaign_roof(8862, "")
+    quads = _generate_quietly(plain) if plain.pattern == "quad" else generate(
+        plain.trimmed, list(plain.guides), plain.rod_length, "quad")
+    angle, node = crossing_angles(quads)
+    edges, roles = np.asarray(quads.edges), np.asarray(quads.edge_roles)
+    for family in (EDGE_A, EDGE_B):
+        count = np.bincount(edges[roles == family].ravel(), minlength=quads.n_nodes)
+        assert (count[node] == 2).all()
+    assert abs(angle.min() - 62.69) < 0.01
 
 
 def test_a_cut_piece_across_a_tiny_hole_is_taken_out_with_its_cells(monkeypatch):
