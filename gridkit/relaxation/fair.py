@@ -197,7 +197,11 @@ class FairParams:
         lowers delta by 11-24% on the case studies (2.5: 14-29%).
     diagonal_fairness_weight : float >= 0
         Weight of the fairness term along the lines of diagonals of triangular grids (higher
-        values straighten the diagonals at the a/b lines' expense).
+        values straighten the diagonals at the a/b lines' expense). The default 2 lowered
+        the diagonals' p95 turning on 16 of 16 triangle grids checked but one whose
+        diagonals are straight as generated (1: on the same 15, by less), and on 35 of 37
+        random roofs (1: 32), for up to 0.7% of delta, the a/b lines' p95 within 0.7 deg
+        of the generated grid's on the 16 (docs/method.md).
     anchor_weight : float >= 0
         Weight of the pull towards the input positions.
     barrier_weight : float > 0
@@ -255,7 +259,7 @@ class FairParams:
     loop_weight: float = 1.0
     diagonal_weight: float = 1.0
     fairness_weight: float = 5.0
-    diagonal_fairness_weight: float = 1.0
+    diagonal_fairness_weight: float = 2.0
     anchor_weight: float = 0.02
     barrier_weight: float = 1.0
     soft_angle_deg: float = 20.0
