@@ -429,6 +429,35 @@ def test_guides_crossing_once_near_a_loop_are_measured_where_their_lines_meet():
     assert abs(angle.min() - 62.69) < 0.01
 
 
+def test_the_relaxation_steps_back_until_its_new_spots_are_gone(monkeypatch):
+    """Campaign roof 8862 with weights (triangles, guides crossing at 10.3 deg, a fan of
+    members of 5-10 l at two loop nodes): the fair relaxation left members 8-9 deg apart at
+    nodes whose generated members were 11.5-12 deg apart. The final clean-up moves those
+    spots' nodes back toward their input places, widening by a ring of neighbours where a
+    round helps neither; the first round mended three spots and two came back one ring out,
+    which four rounds did not reach and eight do: the relaxed grid meets the contract."""
+    import gridkit.relaxation as relaxation
+
+    roof = _campaign_roof(8862, "weights")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        grid = generate(roof.trimmed, list(roof.guides), roof.rod_length, roof.pattern)
+    assert validity(grid, roof.trimmed).valid
+
+    def relaxed_quietly():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", GridValidityWarning)
+            return relax(grid, roof.trimmed)
+
+    after = relaxed_quietly()
+    assert validity(after, roof.trimmed).valid and after.report.validity.valid
+    moved = int(re.search(r"(\d+) nodes moved back toward the input", after.report.message)[1])
+    assert 0 < moved < grid.n_nodes  # not the input handed back whole
+    monkeypatch.setattr(relaxation, "_STEP_BACK_ROUNDS", 4)
+    fewer = relaxed_quietly()
+    assert fewer.report.validity.counts["member_angle"] >= 1
+
+
 def test_a_cut_piece_across_a_tiny_hole_is_taken_out_with_its_cells(monkeypatch):
     """A hypothesis roof (rational dome, elliptic outline, a free and a tiny hole, triangles):
     after every other remedy a line member ending on the tiny hole's three-node ring ran

@@ -176,8 +176,10 @@ def relax(grid: Grid, trimmed: TrimmedSurface,
 
 #: the fractions of the way back to the input tried, in turn, by :func:`_step_back`
 _STEP_BACK = (0.5, 1.0)
-#: rounds of :func:`_step_back` (each may widen the nodes moved by one ring of neighbours)
-_STEP_BACK_ROUNDS = 4
+#: rounds of :func:`_step_back` (each may widen the nodes moved by one ring of neighbours;
+#: campaign roof 8862 weights, a fan of 5-10 l members, needed 6: two spots mended by the
+#: first round came back one ring out)
+_STEP_BACK_ROUNDS = 8
 
 
 def _step_back(grid: Any, relaxed: Any, trimmed: Any, limits: Any, checked: Any
