@@ -1216,6 +1216,7 @@ class _Problem:
                                 - s12 * np.einsum("kij,kj->ki", plane, tb)).ravel())
                     out.append((s2 * (np.einsum("kij,kj->ki", plane, tc)
                                       - bd2 * np.einsum("ij,ij->i", d2, tc)[:, None])).ravel())
+                del t_a, t_b, t_c, ta, tb, tc  # (k, 2, 3) each: let go before the rest
         else:
             r_fair = np.zeros(0)
         terms["fairness"] = _dot(r_fair, r_fair)
@@ -1340,10 +1341,16 @@ class _Problem:
         r = np.concatenate([r_length, r_fair, r_anchor, *barrier_r])
         if not jacobian:
             return r, None, terms
-        # smooth blocks through the fixed pattern
-        values = np.concatenate(vals_u + vals_v).take(self.csr_take)
+        # smooth blocks through the fixed pattern (the blocks let go once joined, the joined
+        # array once taken: each is as large as the Jacobian's values, 0.3 GB at a million
+        # nodes, and the run's peak memory is while a Jacobian is built)
+        values = np.concatenate(vals_u + vals_v)
+        vals_u.clear()
+        vals_v.clear()
+        values = values.take(self.csr_take)
         smooth = sp.csr_matrix((values, self.csr_indices, self.csr_indptr),
                                shape=(self.n_smooth, self.nvar))
+        del values
         if not barrier_r:
             return r, smooth, terms
         # barrier rows, few: assembled as they come
@@ -1376,9 +1383,10 @@ class _Problem:
         # scipy.sparse.vstack gives, without its checks and copies)
         indptr = np.concatenate([smooth.indptr, b_indptr + smooth.indptr[-1]])
         index = smooth.indices.dtype
-        stacked = sp.csr_matrix((np.concatenate([smooth.data, np.concatenate(vals)[order]]),
-                                 np.concatenate([smooth.indices, b_col[order].astype(index)]),
-                                 indptr.astype(index)),
+        data = np.concatenate([smooth.data, np.concatenate(vals)[order]])
+        indices = np.concatenate([smooth.indices, b_col[order].astype(index)])
+        del smooth  # (its arrays, copied above)
+        stacked = sp.csr_matrix((data, indices, indptr.astype(index)),
                                 shape=(self.n_smooth + base, self.nvar))
         return r, stacked, terms
 
@@ -1642,6 +1650,10 @@ def _minimise(pr: _Problem, state: _State, budget: int, hist: dict[str, list[flo
                 energy_new = _dot(r_new, r_new)
                 rho = (energy - energy_new) / pred
                 if rho > 1e-4 and math.isfinite(energy_new):
+                    # the old Jacobian, its transpose and the normal matrix go before the
+                    # new Jacobian is built (the next step makes its own): the run's peak
+                    # memory was here, with both Jacobians alive
+                    jac = jac_t = hess = None
                     jac_new = pr.residuals(trial, True)[1]
                     trial.forget()
                     ok = True
