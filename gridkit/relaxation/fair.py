@@ -1117,7 +1117,9 @@ class _Problem:
         Every residual row of these blocks depends on the positions of a fixed set of nodes
         (its *slots*); through the chain rule a slot gives two columns (u, v) for an interior
         node, one (t) for a boundary node and none for a fixed node. The CSR pattern is built
-        once; each iteration only computes the values, in the order of ``self.slot_node``.
+        once; each iteration only computes the values, slot by slot, and gathers them into the
+        CSR order with ``self.csr_take`` (the slots' arrays are not kept: at a million nodes
+        they are 0.8 GB).
         """
         a, b, c = self.joints.T
         mov = self.movable if self.params.anchor_weight > 0 else np.zeros(0, np.intp)
@@ -1135,27 +1137,23 @@ class _Problem:
         self.anchor_nodes = mov
         row = np.concatenate(slot_row)
         node = np.concatenate(slot_node)
-        self.slot_node = node
         kind = self.node_kind[node]
         col = self.node_col[node]
-        self.slot_interior = np.flatnonzero(kind == 1)
-        self.slot_boundary = np.flatnonzero(kind == 2)
-        si, sb = self.slot_interior, self.slot_boundary
+        si, sb = np.flatnonzero(kind == 1), np.flatnonzero(kind == 2)
         coo_row = np.concatenate([row[si], row[si], row[sb]])
         coo_col = np.concatenate([col[si], col[si] + 1, col[sb]])
         # the CSR order of the entries (row, then column: no two share both), by one stable
         # sort of one key per entry (a merge of the runs the blocks are built in) instead of
         # scipy's COO conversion: 0.3 against 1.0 ms on British Museum case 1 triangle (77k
         # entries), 17 against 60 ms on the stadium at 99k nodes (3.7M)
-        self.csr_perm = np.argsort(coo_row.astype(np.int64) * max(self.nvar, 1) + coo_col,
-                                   kind="stable")
+        perm = np.argsort(coo_row.astype(np.int64) * max(self.nvar, 1) + coo_col, kind="stable")
         wide = max(coo_row.size, self.nvar, self.n_smooth) >= np.iinfo(np.int32).max
         index = np.int64 if wide else np.int32
-        self.csr_indices = coo_col[self.csr_perm].astype(index)
+        self.csr_indices = coo_col[perm].astype(index)
         self.csr_indptr = np.concatenate(
             [[0], np.cumsum(np.bincount(coo_row, minlength=self.n_smooth))]).astype(index)
         # the CSR values in one gather from the per-slot derivatives [d/du or d/dt..., d/dv...]
-        self.csr_take = np.concatenate([si, node.size + si, sb])[self.csr_perm]
+        self.csr_take = np.concatenate([si, node.size + si, sb])[perm]
 
     def residuals(self, s: _State, jacobian: bool
                   ) -> tuple[np.ndarray, sp.csr_matrix | None, dict[str, float]]:
