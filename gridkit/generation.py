@@ -1719,15 +1719,19 @@ class _Mender:
         """Two nodes of one loop framed by three nodes (a small hole), closer than the merge
         tolerance: the three nodes are placed again along the loop a third of its length
         (3D) apart, at the start of the 60 tried that keeps them farthest apart (as
-        :func:`_frame_spacing` measures what a hole allows), each node keeping its place in
-        the ring's order; only where that parts them more than now. Whether it did."""
+        :func:`_frame_spacing` measures what a hole allows), or, where one of the three is a
+        corner (the tip of a thin hole, :meth:`_tip`), from that corner, which stays, if the
+        others then keep the merge tolerance (else it is placed with them, a corner no
+        more); each node keeping its place in the ring's order; only where that parts them
+        more than now. Whether it did."""
         st = self.state
         if a < 0 or b < 0 or st.role[a] == NODE_INTERIOR or st.role[b] == NODE_INTERIOR or \
                 st.loop[a] != st.loop[b]:
             return False
         li = int(st.loop[a])
-        ids, _, _ = st._loop_ring(li)
-        if ids.size != 3 or np.any(st.role[ids] == NODE_CORNER):
+        ids, ring_t, _ = st._loop_ring(li)
+        corner = np.flatnonzero(st.role[ids] == NODE_CORNER)
+        if ids.size != 3 or corner.size > 1:
             return False
         lp = st.loops[li]
         t = np.linspace(*lp.curve.domain, 601)
@@ -1736,12 +1740,22 @@ class _Mender:
         total = float(arc[-1])
         if not total > 0:
             return False
-        start = np.linspace(0.0, total / 3.0, 60, endpoint=False)
-        at = np.mod(start[:, None] + total * np.array([0.0, 1 / 3, 2 / 3])[None, :], total)
-        p = np.stack([np.column_stack([np.interp(at[:, k], arc, xyz[:, d]) for d in range(3)])
-                      for k in range(3)], axis=1)                              # (60, 3, 3)
-        gaps = np.linalg.norm(p - np.roll(p, -1, axis=1), axis=2).min(axis=1)
+
+        def places(start: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            at = np.mod(start[:, None] + total * np.array([0.0, 1 / 3, 2 / 3])[None, :], total)
+            p = np.stack([np.column_stack([np.interp(at[:, k], arc, xyz[:, d])
+                                           for d in range(3)]) for k in range(3)], axis=1)
+            return at, p, np.linalg.norm(p - np.roll(p, -1, axis=1), axis=2).min(axis=1)
+
+        at, p, gaps = places(np.linspace(0.0, total / 3.0, 60, endpoint=False))  # (60, 3, 3)
         best = int(np.argmax(gaps))
+        keep_corner = False
+        if corner.size:
+            # a corner (the tip of a thin hole, _tip) stays where the others, a third of the
+            # loop on either side of it, keep the tolerance; else it is a corner no more
+            at_c, p_c, gaps_c = places(np.interp([ring_t[corner[0]]], t, arc))
+            if gaps_c[0] >= self.limits.merge_tolerance * self.rod:
+                at, p, gaps, best, keep_corner = at_c, p_c, gaps_c, 0, True
         now = np.linalg.norm(st.xyz[ids] - np.roll(st.xyz[ids], -1, axis=0), axis=1).min()
         if not gaps[best] > now + 1e-9 * self.rod:
             return False
@@ -1749,7 +1763,9 @@ class _Mender:
         # the rotation of the new places that moves the ring's nodes least, order kept
         moved = [np.linalg.norm(st.xyz[ids] - np.roll(p[best], -r, axis=0), axis=1).sum()
                  for r in range(3)]
-        r = int(np.argmin(moved))
+        r = int(np.argmin(moved)) if not keep_corner else int(-corner[0]) % 3  # (it stays)
+        if corner.size and not keep_corner:
+            st.role[ids[corner]] = NODE_BOUNDARY
         st.t[ids] = np.roll(new_t, -r)
         st._place(ids)
         return True

@@ -458,6 +458,25 @@ def test_the_relaxation_steps_back_until_its_new_spots_are_gone(monkeypatch):
     assert fewer.report.validity.counts["member_angle"] >= 1
 
 
+def test_a_three_node_ring_with_a_tip_corner_is_respaced():
+    """Campaign roof 9398 reparametrised (barrel, star outline, a tiny thin hole, triangles):
+    the tiny hole's three-node ring had its tip made a corner of the loop (its two loop
+    members met under the member angle) and two other nodes 0.072 l apart, which the
+    respacing of three-node rings left alone for the corner: an invalid grid (exit 3). Placed
+    a third of the loop from the corner the two would be 0.299 l apart, under the 0.3 l
+    tolerance, so the three are placed as on a ring without a corner (the tip a corner no
+    more): the grid meets the contract."""
+    roof = _campaign_roof(9398, "reparam")
+    grid = _generate_quietly(roof)
+    assert validity(grid, roof.trimmed).valid
+    loops = np.asarray(grid.node_loops)
+    sizes = np.bincount(loops[loops >= 0])
+    tiny = int(np.flatnonzero(sizes == 3)[0])
+    ring = np.asarray(grid.xyz)[loops == tiny]
+    gaps = np.linalg.norm(ring - np.roll(ring, 1, axis=0), axis=1)
+    assert gaps.min() >= 0.3 * roof.rod_length
+
+
 def test_a_cut_piece_across_a_tiny_hole_is_taken_out_with_its_cells(monkeypatch):
     """A hypothesis roof (rational dome, elliptic outline, a free and a tiny hole, triangles):
     after every other remedy a line member ending on the tiny hole's three-node ring ran
