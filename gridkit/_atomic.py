@@ -20,12 +20,12 @@ import contextlib
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 
 from gridkit.errors import ExchangeError, GridkitError
 
-__all__ = ["Job", "Producer", "bytes_producer", "move_into", "text_producer",
+__all__ = ["Job", "Producer", "bytes_producer", "move_into", "pieces_producer", "text_producer",
            "write_directory", "write_file", "write_files"]
 
 #: writes the content of one file to the temporary path it is given
@@ -154,6 +154,18 @@ def bytes_producer(make_data: Callable[[], bytes]) -> Producer:
         data = make_data()
         with open(temporary, "wb") as handle:
             handle.write(data)
+
+    return produce
+
+
+def pieces_producer(make_pieces: Callable[[], Iterable[bytes]]) -> Producer:
+    """A producer writing the byte strings of ``make_pieces()`` (called inside the atomic
+    write) one after the other."""
+
+    def produce(temporary: str) -> None:
+        with open(temporary, "wb") as handle:
+            for piece in make_pieces():
+                handle.write(piece)
 
     return produce
 

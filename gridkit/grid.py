@@ -71,6 +71,8 @@ EDGE_ROLE_NAMES: tuple[str, ...] = ("a", "b", "boundary", "diagonal")
 #: layers in upper case, .3dm layers, IFC member descriptions)
 EDGE_ROLE_LABELS: tuple[str, ...] = ("family_a", "family_b", "boundary", "diagonal")
 
+#: rows of a long array :meth:`Grid.to_json` writes at a time (its pieces stay in cache)
+_JSON_ROWS = 32768
 #: format tag of the JSON layout written by :meth:`Grid.to_json`
 FORMAT = "gridkit.grid/1"
 
@@ -814,8 +816,16 @@ class Grid:
         return self._json_bytes(indent).decode()
 
     def _json_bytes(self, indent: int | None = None) -> bytes:
-        """:meth:`to_json` as the UTF-8 bytes orjson writes (the ``.json`` writer stores them
-        as they are: at a million nodes, 0.5 s of decoding and encoding again saved)."""
+        """:meth:`to_json` as UTF-8 bytes."""
+        return b"".join(self._json_pieces(indent))
+
+    def _json_pieces(self, indent: int | None = None) -> list[bytes]:
+        """:meth:`to_json`'s UTF-8 bytes in pieces, as orjson writes them (the ``.json``
+        writer stores them one after the other). The compact text's long arrays are written
+        in runs of :data:`_JSON_ROWS` rows, joined as orjson joins rows: the same bytes as
+        one call, in time that grows with the grid (one call's grows faster past about 20 MB:
+        0.68 s for a million rows of three floats against 0.044 s for 100k) and without
+        decoding and encoding the whole text again."""
         import orjson
 
         if indent is None:
@@ -844,7 +854,22 @@ class Grid:
             "edge_lines": contiguous(self.edge_lines, np.int64),
             "fixed": contiguous(self.fixed, np.bool_),
         }
-        return orjson.dumps(data, option=option)
+        if indent is not None:
+            return [orjson.dumps(data, option=option)]
+        pieces = [b"{"]
+        for k, (key, value) in enumerate(data.items()):
+            pieces.append((b"," if k else b"") + orjson.dumps(key) + b":")
+            rows = len(value) if isinstance(value, (np.ndarray, list, tuple)) else 0
+            if rows <= _JSON_ROWS:
+                pieces.append(orjson.dumps(value, option=option))
+                continue
+            pieces.append(b"[")
+            for start in range(0, rows, _JSON_ROWS):
+                run = orjson.dumps(value[start:start + _JSON_ROWS], option=option)[1:-1]
+                pieces.append((b"," if start else b"") + run)
+            pieces.append(b"]")
+        pieces.append(b"}")
+        return pieces
 
     @classmethod
     def from_json(cls, text: str | bytes) -> Grid:

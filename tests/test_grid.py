@@ -470,6 +470,27 @@ def test_json_numbers_are_those_of_the_arrays_bit_for_bit():
         g.to_json(indent=4)
 
 
+@pytest.mark.parametrize("rows", [1, 3, 16])
+def test_json_written_in_runs_of_rows_is_the_text_of_one_call(rows, monkeypatch, tmp_path):
+    """Long arrays are written in runs of ``_JSON_ROWS`` rows (the arrays here longer than
+    the runs): the same bytes as orjson's text of the whole layout in one call, and the
+    ``.json`` writer's file the same bytes again."""
+    import orjson
+
+    import gridkit.grid as grid_module
+    from gridkit import exchange
+
+    g = quad_patch(4, seed=5).triangulate()
+    assert np.isnan(np.asarray(g.boundary_t)).any() and g.n_nodes > 16
+    whole = orjson.dumps(g.to_dict())  # one call, from lists (NaN written null)
+    monkeypatch.setattr(grid_module, "_JSON_ROWS", rows)
+    pieces = g._json_pieces()
+    assert len(pieces) > g.n_nodes // rows  # the arrays were cut
+    assert b"".join(pieces) == whole == g.to_json().encode()
+    exchange.write(g, tmp_path / "grid.json")
+    assert (tmp_path / "grid.json").read_bytes() == whole
+
+
 def test_json_layout():
     g = quad_patch(2).triangulate()
     d = json.loads(g.to_json())

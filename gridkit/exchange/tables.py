@@ -54,7 +54,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from gridkit._atomic import bytes_producer, text_producer
+from gridkit._atomic import pieces_producer, text_producer
 from gridkit.exchange._paths import as_path
 from gridkit.grid import EDGE_ROLE_NAMES, NODE_ROLE_NAMES
 
@@ -130,5 +130,5 @@ def csv_jobs(grid: Grid, path: Path, surface: TrimmedSurface | None) -> Sequence
 
 def json_jobs(grid: Grid, path: Path, surface: TrimmedSurface | None) -> Sequence[Job]:
     """The ``.json`` writer: :meth:`Grid.to_json` (format ``gridkit.grid/1``), its UTF-8
-    bytes as orjson makes them."""
-    return [(path, bytes_producer(grid._json_bytes))]
+    bytes in the pieces orjson makes them."""
+    return [(path, pieces_producer(grid._json_pieces))]
