@@ -198,8 +198,8 @@ class FairParams:
     diagonal_fairness_weight : float >= 0
         Weight of the fairness term along the lines of diagonals of triangular grids (higher
         values straighten the diagonals at the a/b lines' expense). The default 2 lowered
-        the diagonals' p95 turning on 16 of 16 triangle grids checked but one whose
-        diagonals are straight as generated (1: on the same 15, by less), and on 35 of 37
+        the diagonals' p95 turning on 15 of the 16 triangle grids checked (the 16th's
+        diagonals are straight as generated; 1: on the same 15, by less) and on 35 of 37
         random roofs (1: 32), for up to 0.7% of delta, the a/b lines' p95 within 0.7 deg
         of the generated grid's on the 16 (docs/method.md).
     anchor_weight : float >= 0
