@@ -3427,7 +3427,8 @@ def _shallow_breach(quads: Grid, grid: Grid, checked: GridValidity, limits: Vali
     refused, naming both; a valid grid never is.
     """
     angle, node = crossing_angles(quads)
-    shallow = angle < max(limits.min_quad_angle_deg, SHALLOW_CROSSING_DEG)
+    shallowest = max(limits.min_quad_angle_deg, SHALLOW_CROSSING_DEG)
+    shallow = angle < shallowest
     if not shallow.any():
         return ""
     angle, where = angle[shallow], np.asarray(quads.xyz, float)[node[shallow]]
@@ -3452,7 +3453,7 @@ def _shallow_breach(quads: Grid, grid: Grid, checked: GridValidity, limits: Vali
         return (f"the guide-lines cross at {angle[k]:.1f} deg on the surface near "
                 f"{_at(where[k])}, under {why}, and the grid breaks the contract there "
                 f"({v.message}): draw the two guides further apart in direction (at least "
-                f"{max(limits.min_quad_angle_deg, SHALLOW_CROSSING_DEG):g} deg)")
+                f"{shallowest:g} deg)")
     return ""
 
 

@@ -813,11 +813,7 @@ class Grid:
         >>> '[0.00001,0.0,0.0]' in square.to_json()
         True
         """
-        return self._json_bytes(indent).decode()
-
-    def _json_bytes(self, indent: int | None = None) -> bytes:
-        """:meth:`to_json` as UTF-8 bytes."""
-        return b"".join(self._json_pieces(indent))
+        return b"".join(self._json_pieces(indent)).decode()
 
     def _json_pieces(self, indent: int | None = None) -> list[bytes]:
         """:meth:`to_json`'s UTF-8 bytes in pieces, as orjson writes them (the ``.json``

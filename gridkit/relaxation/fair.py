@@ -1345,8 +1345,7 @@ class _Problem:
         values = np.concatenate(vals_u + vals_v)
         vals_u.clear()
         vals_v.clear()
-        values = values.take(self.csr_take)
-        smooth = sp.csr_matrix((values, self.csr_indices, self.csr_indptr),
+        smooth = sp.csr_matrix((values.take(self.csr_take), self.csr_indices, self.csr_indptr),
                                shape=(self.n_smooth, self.nvar))
         del values
         if not barrier_r:
@@ -1381,10 +1380,9 @@ class _Problem:
         # scipy.sparse.vstack gives, without its checks and copies)
         indptr = np.concatenate([smooth.indptr, b_indptr + smooth.indptr[-1]])
         index = smooth.indices.dtype
-        data = np.concatenate([smooth.data, np.concatenate(vals)[order]])
-        indices = np.concatenate([smooth.indices, b_col[order].astype(index)])
-        del smooth  # (its arrays, copied above)
-        stacked = sp.csr_matrix((data, indices, indptr.astype(index)),
+        stacked = sp.csr_matrix((np.concatenate([smooth.data, np.concatenate(vals)[order]]),
+                                 np.concatenate([smooth.indices, b_col[order].astype(index)]),
+                                 indptr.astype(index)),
                                 shape=(self.n_smooth + base, self.nvar))
         return r, stacked, terms
 
